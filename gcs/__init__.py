@@ -1,0 +1,1 @@
+"""qswarm ground station: outer loop (guidance route + optimal APF), engine, launcher."""

@@ -1,0 +1,27 @@
+"""qswarm SITL vehicle: Quanser Qdrone dynamics, inner loop and MAVLink 2 endpoint.
+
+This package never imports :mod:`gcs` (dependencies point one way).
+
+numba's on-disk cache (``cache=True``) is only invalidated when the file of the cached function
+changes, not when a kernel it calls in another file does. So the cache folder is keyed by a
+hash of every kernel source file: an edited kernel gets a fresh cache, an unchanged install
+reuses its warm one. Set ``NUMBA_CACHE_DIR`` to choose the folder yourself.
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+
+def _kernel_cache_dir() -> str:
+    here = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted([*here.glob("*.py"), *(here.parent / "gcs").glob("*.py")]):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return str(base / "qswarm" / "numba" / digest.hexdigest()[:16])
+
+
+if "NUMBA_CACHE_DIR" not in os.environ:
+    os.environ["NUMBA_CACHE_DIR"] = _kernel_cache_dir()
