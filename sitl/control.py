@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sitl.dynamics import VX, VY, VZ, P, Q, R, X, Y, Z, attitude_terms, euler_rates
+from sitl.dynamics import QX, QY, VX, VY, VZ, P, Q, R, X, Y, Z, attitude_terms, euler_rates
 from sitl.params import (
     AIR_D,
     AIR_G,
@@ -113,7 +113,7 @@ def fuzzy_position(error_m: float, rel_velocity_mps: float, gains: np.ndarray) -
         + gains[FZ_CLOSE_SLOW_KP] * distance
         - gains[FZ_CLOSE_SLOW_KD] * closing
     )
-    out = (
+    out = (  # Table III
         far * gains[FZ_OUT_FAR]
         + middle * (fast * gains[FZ_OUT_MIDDLE_FAST] + slow * gains[FZ_OUT_MIDDLE_SLOW])
         + close * (fast * gains[FZ_OUT_CLOSE_FAST] + slow * close_slow)
@@ -148,48 +148,73 @@ def cruise_governor(ax: float, ay: float, vx: float, vy: float, g: float, gains:
 
 
 @njit(cache=True)
-def inner_loop(
-    s: np.ndarray, sp: np.ndarray, air: np.ndarray, gains: np.ndarray, u: np.ndarray
+def tilt_references(s: np.ndarray, sp: np.ndarray, g: float, gains: np.ndarray):
+    """Position control: Table III per axis -> ``(s7_ref, s8_ref)``.
+
+    ``X'' = s7 U1/m`` (eq. 13) and ``Y'' = -s8 U1/m`` (eq. 18), so the fuzzy outputs are read as
+    accelerations ``g * s``; the setpoint's acceleration feed-forward is added and the
+    cruise-speed limit applied to the vector before each axis is saturated again.
+    """
+    limit = gains[GAIN_TILT_MAX]
+    ax = g * fuzzy_position(sp[SP_X] - s[X], s[VX] - sp[SP_VX], gains) + sp[SP_AX]  # eq. 13
+    ay = g * fuzzy_position(sp[SP_Y] - s[Y], s[VY] - sp[SP_VY], gains) + sp[SP_AY]  # eq. 18
+    ax, ay = cruise_governor(ax, ay, s[VX], s[VY], g, gains)
+    return min(max(ax / g, -limit), limit), min(max(-ay / g, -limit), limit)
+
+
+@njit(cache=True)
+def altitude_thrust(
+    s: np.ndarray, sp: np.ndarray, cos_tilt: float, air: np.ndarray, gains: np.ndarray
+) -> float:
+    """Altitude control, eq. 8 (so that eq. 7 becomes eq. 9): ``U1`` in [0, thrust_max].
+
+    ``cos_tilt = cos phi cos theta``; beyond ~84 deg of tilt (or upside down) it is floored at
+    0.1 so the feedback linearisation stays finite.
+    """
+    z_acc = gains[GAIN_K1] * (sp[SP_Z] - s[Z]) + gains[GAIN_L1] * (sp[SP_VZ] - s[VZ]) + sp[SP_AZ]
+    u1 = air[AIR_M] / max(cos_tilt, 0.1) * (air[AIR_G] + z_acc + air[AIR_D] * s[VZ])  # eq. 8
+    return min(max(u1, 0.0), air[AIR_THRUST_MAX])
+
+
+@njit(cache=True)
+def attitude_inputs(
+    s: np.ndarray,
+    s7_ref: float,
+    s8_ref: float,
+    yaw_ref: float,
+    air: np.ndarray,
+    gains: np.ndarray,
+    u: np.ndarray,
 ) -> None:
-    """Compute ``u = [U1, U2, U3, U4]`` for state ``s`` and setpoint ``sp`` (one vehicle)."""
-    m, g, d = air[AIR_M], air[AIR_G], air[AIR_D]
-    jxx, jyy, jzz, arm = air[AIR_JXX], air[AIR_JYY], air[AIR_JZZ], air[AIR_L]
+    """Attitude (eq. 13-20, paper-notes 3) and heading (eq. 10-12) control -> ``u[1:4]``.
+
+    The angular acceleration follows ``K (s_ref - s) - L s_dot`` (``s_ref_dot = s_ref_ddot =
+    0``, docs/model.md): s7 = cos phi sin theta depends on pitch, so it drives U3 (eq. 5);
+    s8 = sin phi on roll, so U2 (eq. 4). ``s_dot`` uses the full body-rate to Euler-rate
+    transform. Heading: ``r_dot = K4 (psi_ref - psi) - L4 psi_dot`` (the paper's psi_ref is 0).
+    With ``cancel_gyroscopic`` the ``(J - J) q r`` terms of eq. 4-6 are cancelled exactly.
+    """
+    jxx, jyy, jzz = air[AIR_JXX], air[AIR_JYY], air[AIR_JZZ]
     p, q, r = s[P], s[Q], s[R]
     sin_p, cos_p, sin_t, cos_t, psi = attitude_terms(s)
     phi_dot, theta_dot, psi_dot = euler_rates(sin_p, cos_p, sin_t, cos_t, p, q, r)
-
-    # Altitude, eq. 8 (-> eq. 9), thrust limited to [0, thrust_max].
-    z_acc = gains[GAIN_K1] * (sp[SP_Z] - s[Z]) + gains[GAIN_L1] * (sp[SP_VZ] - s[VZ]) + sp[SP_AZ]
-    u1 = m / (cos_p * cos_t) * (g + z_acc + d * s[VZ])
-    u1 = min(max(u1, 0.0), air[AIR_THRUST_MAX])
-
-    # Position, Table III per axis -> s7_ref (X'' = s7 U1/m, eq. 13), s8_ref (Y'' = -s8 U1/m,
-    # eq. 18), with the acceleration feed-forward and the cruise-speed limit on the vector.
-    limit = gains[GAIN_TILT_MAX]
-    ex, ey = sp[SP_X] - s[X], sp[SP_Y] - s[Y]
-    rvx, rvy = s[VX] - sp[SP_VX], s[VY] - sp[SP_VY]
-    ax = g * fuzzy_position(ex, rvx, gains) + sp[SP_AX]
-    ay = g * fuzzy_position(ey, rvy, gains) + sp[SP_AY]
-    ax, ay = cruise_governor(ax, ay, s[VX], s[VY], g, gains)
-    s7_ref = min(max(ax / g, -limit), limit)
-    s8_ref = min(max(-ay / g, -limit), limit)
-
-    # Attitude, eq. 13-20 as paper-notes 3: the angular acceleration follows
-    # K (s_ref - s) - L s_dot (s_ref_dot = s_ref_ddot = 0, docs/model.md). s7 = cos phi sin theta
-    # depends on pitch (U3), s8 = sin phi on roll (U2).
-    s7 = cos_p * sin_t
     s7_dot = -sin_p * sin_t * phi_dot + cos_p * cos_t * theta_dot
-    s8 = sin_p
-    s8_dot = cos_p * phi_dot
-    q_dot = gains[GAIN_K2] * (s7_ref - s7) - gains[GAIN_L2] * s7_dot
-    p_dot = gains[GAIN_K3] * (s8_ref - s8) - gains[GAIN_L3] * s8_dot
-
-    # Heading, eq. 10-12, generalised to a yaw reference (the paper's is 0).
-    yaw_err = (sp[SP_YAW] - psi + math.pi) % (2.0 * math.pi) - math.pi
-    r_dot = gains[GAIN_K4] * yaw_err - gains[GAIN_L4] * psi_dot
-
+    q_dot = gains[GAIN_K2] * (s7_ref - cos_p * sin_t) - gains[GAIN_L2] * s7_dot  # eq. 17
+    p_dot = gains[GAIN_K3] * (s8_ref - sin_p) - gains[GAIN_L3] * cos_p * phi_dot  # eq. 20
+    yaw_err = (yaw_ref - psi + math.pi) % (2.0 * math.pi) - math.pi
+    r_dot = gains[GAIN_K4] * yaw_err - gains[GAIN_L4] * psi_dot  # eq. 12
     gyro = gains[GAIN_CANCEL_GYRO]
-    u[0] = u1
-    u[1] = jxx / arm * (p_dot - gyro * (jyy - jzz) / jxx * q * r)
-    u[2] = jyy / arm * (q_dot - gyro * (jzz - jxx) / jyy * p * r)
-    u[3] = jzz / d * (r_dot - gyro * (jxx - jyy) / jzz * p * q)
+    u[1] = jxx / air[AIR_L] * (p_dot - gyro * (jyy - jzz) / jxx * q * r)  # eq. 19
+    u[2] = jyy / air[AIR_L] * (q_dot - gyro * (jzz - jxx) / jyy * p * r)  # eq. 15
+    u[3] = jzz / air[AIR_D] * (r_dot - gyro * (jxx - jyy) / jzz * p * q)  # eq. 10
+
+
+@njit(cache=True)
+def inner_loop(
+    s: np.ndarray, sp: np.ndarray, air: np.ndarray, gains: np.ndarray, u: np.ndarray
+) -> None:
+    """The whole inner loop of one vehicle: ``u = [U1, U2, U3, U4]`` from state and setpoint."""
+    cos_tilt = 1.0 - 2.0 * (s[QX] * s[QX] + s[QY] * s[QY])  # R[2,2] = cos phi cos theta
+    u[0] = altitude_thrust(s, sp, cos_tilt, air, gains)
+    s7_ref, s8_ref = tilt_references(s, sp, air[AIR_G], gains)
+    attitude_inputs(s, s7_ref, s8_ref, sp[SP_YAW], air, gains, u)

@@ -129,7 +129,7 @@ def attitude_terms(s: np.ndarray) -> tuple[float, float, float, float, float]:
     r20 = 2.0 * (qx * qz - qw * qy)  # -sin theta
     r21 = 2.0 * (qy * qz + qw * qx)  # sin phi cos theta
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)  # cos phi cos theta
-    cos_t = math.sqrt(r21 * r21 + r22 * r22)
+    cos_t = max(math.sqrt(r21 * r21 + r22 * r22), 1e-12)  # finite at exactly +-90 deg
     psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
     return r21 / cos_t, r22 / cos_t, -r20, cos_t, psi
 
