@@ -16,6 +16,7 @@ from sitl.errors import ConfigError
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("gcs.bench", "print performance benchmarks (model, engine, sitl, swarm)"),
+    "router": ("gcs.router", "run a Zenoh router (Python session in router mode)"),
 }
 
 
