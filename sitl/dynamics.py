@@ -93,9 +93,9 @@ def rk4_step(s: np.ndarray, u: np.ndarray, air: np.ndarray, dt: float, work: np.
     derivative(tmp, u, air, k4)
     for i in range(STATE_SIZE):
         s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    norm = math.sqrt(s[QW] ** 2 + s[QX] ** 2 + s[QY] ** 2 + s[QZ] ** 2)
+    inv_norm = 1.0 / math.sqrt(s[QW] * s[QW] + s[QX] * s[QX] + s[QY] * s[QY] + s[QZ] * s[QZ])
     for i in range(QW, QZ + 1):
-        s[i] /= norm
+        s[i] *= inv_norm
     apply_ground(s)
 
 
@@ -115,7 +115,7 @@ def apply_ground(s: np.ndarray) -> None:
     for i in (VX, VY, VZ, P, Q, R):
         s[i] = 0.0
     qw, qz = s[QW], s[QZ]
-    yaw = math.atan2(2.0 * (qw * qz + s[QX] * s[QY]), 1.0 - 2.0 * (s[QY] ** 2 + qz * qz))
+    yaw = math.atan2(2.0 * (qw * qz + s[QX] * s[QY]), 1.0 - 2.0 * (s[QY] * s[QY] + qz * qz))
     s[QW], s[QX], s[QY], s[QZ] = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
 
 

@@ -1,0 +1,368 @@
+"""Optimal artificial potential field (section II.D, eq. 25-32) and the avoidance strategies.
+
+Each vehicle has its own target (the mission target for the leader, its guidance point for a
+follower) and its position reference is ``X_ref = X + F_total`` (eq. 28), with the X and Y
+components of ``F_total`` scaled by the formation-keeping rule (:func:`xy_scale`).
+
+Obstacles are vertical cylinders standing on the ground, rows ``(centre x, centre y, height
+h, radius r)`` [m; ENU]. ``rho`` is the horizontal distance to the cylinder surface and
+repulsion acts only if ``rho <= rho0`` and ``z - half_height <= h``. The goal-aware
+repulsion ``1/2 k_rep (1/rho - 1/rho0)^2 ||X - X_target||^n`` (Ge & Cui) is written once
+(:func:`_add_repulsion`) and used for obstacles (eq. 26) and for other vehicles (eq. 27).
+The kernels take the scalar configuration as the float64 array of :meth:`ApfConfig.as_array`
+(``APF_*`` layout). docs/outer-loop.md maps every equation and lists the designer's choices.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numba import njit
+
+OB_X, OB_Y, OB_H, OB_R = range(4)  #: obstacle row layout (M, 4)
+(
+    APF_K_ATT,
+    APF_K_REP,
+    APF_N,
+    APF_RHO_UAV,
+    APF_RHO_MIN,
+    APF_TOO_FAR,
+    APF_LEADER_SLOWDOWN,
+    APF_FOLLOWER_SPEEDUP,
+    APF_HALF_HEIGHT,
+) = range(9)
+
+
+@dataclass(frozen=True)
+class ApfConfig:
+    """Gains (section III), strategies (paper-notes 6-7) and the designer's choices."""
+
+    k_att: float = 0.3  #: attractive gain (eq. 25) [-] (F is added to X: metres)
+    k_rep: float = 0.04  #: repulsive gain (eq. 26-27)
+    n: float = 2.0  #: goal-distance exponent (eq. 26-27)
+    rho_uav_m: float = 4.0  #: vehicle-vehicle influence distance (eq. 27) [m], choice
+    rho_min_m: float = 0.01  #: rho is floored here (inside an obstacle or a collision) [m]
+    too_far_m: float = 5.0  #: "too far" from a guidance point [m], choice
+    leader_slowdown: float = 100.0  #: leader's X, Y force divided by this
+    follower_speedup: float = 1.5  #: lagging follower's X, Y force multiplied by this
+    minimal_factor: float = 2.0  #: a in rho0 = a * radius (minimal avoidance)
+    total_margin_m: float = 20.0 - 8.0 * math.sqrt(5.0)  #: extent + this = 20 m for the V
+    combined_fraction: float = 0.25  #: combined: minimal if r < this * leader-follower dist
+    strategy: Literal["total", "minimal", "combined"] = "total"
+
+    def __post_init__(self) -> None:
+        for name in ("k_att", "k_rep", "n", "rho_uav_m", "rho_min_m", "too_far_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("leader_slowdown", "follower_speedup", "minimal_factor"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.total_margin_m < 0.0 or self.combined_fraction < 0.0:
+            raise ValueError("total_margin_m and combined_fraction must be >= 0")
+
+    def as_array(self, half_height_m: float) -> np.ndarray:
+        """The kernels' parameters (``APF_*`` layout); ``half_height_m`` is the vehicle's
+        (``Airframe.half_height_m``, 0.075 m for the Qdrone) used by the height rule."""
+        return np.array(
+            [
+                self.k_att,
+                self.k_rep,
+                self.n,
+                self.rho_uav_m,
+                self.rho_min_m,
+                self.too_far_m,
+                self.leader_slowdown,
+                self.follower_speedup,
+                half_height_m,
+            ],
+            dtype=np.float64,
+        )
+
+
+def rho0_for_obstacles(
+    strategy: str,
+    radii: np.ndarray,
+    extent: float,
+    leader_follower2_dist: float,
+    cfg: ApfConfig,
+) -> np.ndarray:
+    """Influence distance ``rho0`` per obstacle (paper-notes 7) -> (M,) [m].
+
+    total: formation extent + margin (20 m for the V); minimal: ``a * r``; combined: minimal
+    where ``r < combined_fraction * leader_follower2_dist`` (2.24 m for the V), else total.
+    """
+    radii = np.asarray(radii, dtype=np.float64)
+    total = np.full_like(radii, extent + cfg.total_margin_m)
+    minimal = cfg.minimal_factor * radii
+    if strategy == "total":
+        return total
+    if strategy == "minimal":
+        return minimal
+    if strategy == "combined":
+        return np.where(radii < cfg.combined_fraction * leader_follower2_dist, minimal, total)
+    raise ValueError(f"unknown strategy {strategy!r} (total, minimal, combined)")
+
+
+@njit(cache=True)
+def xy_scale(is_leader: bool, error_m: float, params: np.ndarray) -> float:
+    """Formation keeping (section II.D): factor on the X and Y components of ``F_total``.
+
+    ``error_m``: for the leader, the largest distance of any follower to its guidance point;
+    for a follower, its own distance to its guidance point [m]. Beyond ``too_far`` the leader
+    gets ``1 / leader_slowdown`` and a follower ``follower_speedup``; otherwise 1.
+    """
+    if error_m <= params[APF_TOO_FAR]:
+        return 1.0
+    if is_leader:
+        return 1.0 / params[APF_LEADER_SLOWDOWN]
+    return params[APF_FOLLOWER_SPEEDUP]
+
+
+@njit(cache=True)
+def xy_scales(positions: np.ndarray, guidance: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """:func:`xy_scale` for every vehicle (vehicle 0 is the leader) -> (N,)."""
+    n = positions.shape[0]
+    errors = np.empty(n)
+    for i in range(n):
+        errors[i] = math.sqrt(np.sum((positions[i] - guidance[i]) ** 2))
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = xy_scale(i == 0, np.max(errors[1:]) if i == 0 and n > 1 else errors[i], params)
+    return out
+
+
+@njit(cache=True)
+def attractive_potential(x: np.ndarray, target: np.ndarray, params: np.ndarray) -> float:
+    """Eq. 25: ``U_att = 1/2 k_att ||X - X_target||^2``."""
+    return 0.5 * params[APF_K_ATT] * np.sum((x - target) ** 2)
+
+
+@njit(cache=True)
+def attractive_force(x: np.ndarray, target: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """Eq. 29: ``F_att = -grad U_att = -k_att (X - X_target)``."""
+    return -params[APF_K_ATT] * (x - target)
+
+
+@njit(cache=True, inline="always")
+def _goal_terms(x: np.ndarray, target: np.ndarray, n: float):
+    """``(||X - X_target||^n, ||X - X_target||^(n-2))``; the second is 0 at the target."""
+    gx, gy, gz = x[0] - target[0], x[1] - target[1], x[2] - target[2]
+    g = math.sqrt(gx * gx + gy * gy + gz * gz)
+    return g**n, (g ** (n - 2.0) if g > 0.0 else 0.0)
+
+
+@njit(cache=True)
+def _add_repulsion(
+    rho: float,
+    rho0: float,
+    ux: float,
+    uy: float,
+    uz: float,
+    x: np.ndarray,
+    target: np.ndarray,
+    params: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Add ``-grad`` of ``1/2 k_rep (1/rho - 1/rho0)^2 ||X - X_target||^n`` to ``out``.
+
+    ``(ux, uy, uz) = d rho / dX``. The first term is eq. 31 (away from the obstacle), the
+    second eq. 32 (toward the goal; ``||g||^(n-1) dg/dX = ||g||^(n-2) (X - X_target)``).
+    """
+    k_rep, n = params[APF_K_REP], params[APF_N]
+    w = 1.0 / rho - 1.0 / rho0
+    gn, gn2 = _goal_terms(x, target, n)
+    a = k_rep * w / (rho * rho) * gn
+    b = -0.5 * n * k_rep * w * w * gn2
+    out[0] += a * ux + b * (x[0] - target[0])
+    out[1] += a * uy + b * (x[1] - target[1])
+    out[2] += a * uz + b * (x[2] - target[2])
+
+
+@njit(cache=True, inline="always")
+def _obstacle_rho(x: np.ndarray, ob: np.ndarray, rho0: float, params: np.ndarray):
+    """``(active, rho, ux, uy)``: horizontal distance to the surface and its gradient."""
+    dx, dy = x[0] - ob[OB_X], x[1] - ob[OB_Y]
+    d = math.sqrt(dx * dx + dy * dy)
+    rho = max(d - ob[OB_R], params[APF_RHO_MIN])
+    active = rho <= rho0 and x[2] - params[APF_HALF_HEIGHT] <= ob[OB_H]
+    if d > 0.0:
+        return active, rho, dx / d, dy / d
+    return active, rho, 0.0, 0.0
+
+
+@njit(cache=True)
+def obstacle_potential(
+    x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
+) -> float:
+    """Eq. 26 summed over the obstacles: 0 outside ``rho0`` or above the obstacle."""
+    total = 0.0
+    gn = _goal_terms(x, target, params[APF_N])[0]
+    for m in range(obstacles.shape[0]):
+        active, rho, _, _ = _obstacle_rho(x, obstacles[m], rho0[m], params)
+        if active:
+            w = 1.0 / rho - 1.0 / rho0[m]
+            total += 0.5 * params[APF_K_REP] * w * w * gn
+    return total
+
+
+@njit(cache=True)
+def obstacle_force(
+    x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
+) -> np.ndarray:
+    """Eq. 30-32: ``F_rep = F_rep1 + F_rep2`` summed over the obstacles (in row order)."""
+    out = np.zeros(3)
+    for m in range(obstacles.shape[0]):
+        active, rho, ux, uy = _obstacle_rho(x, obstacles[m], rho0[m], params)
+        if active:
+            _add_repulsion(rho, rho0[m], ux, uy, 0.0, x, target, params, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _pair_rho(x: np.ndarray, other: np.ndarray, params: np.ndarray):
+    """``(active, rho, ux, uy, uz)`` of eq. 27: Euclidean distance and its gradient."""
+    dx, dy, dz = x[0] - other[0], x[1] - other[1], x[2] - other[2]
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    rho = max(d, params[APF_RHO_MIN])
+    if d > 0.0:
+        return d <= params[APF_RHO_UAV], rho, dx / d, dy / d, dz / d
+    return True, rho, 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def _add_pair_force(
+    x: np.ndarray, target: np.ndarray, other: np.ndarray, params: np.ndarray, out: np.ndarray
+) -> None:
+    """The one pairwise term of eq. 27: add the repulsion of vehicle ``other`` to ``out``."""
+    active, rho, ux, uy, uz = _pair_rho(x, other, params)
+    if active:
+        _add_repulsion(rho, params[APF_RHO_UAV], ux, uy, uz, x, target, params, out)
+
+
+@njit(cache=True)
+def vehicle_potential(
+    x: np.ndarray, target: np.ndarray, neighbours: np.ndarray, params: np.ndarray
+) -> float:
+    """Eq. 27 with ``rho_uav`` in place of ``rho0`` (continuous at ``rho_uav``)."""
+    total = 0.0
+    gn = _goal_terms(x, target, params[APF_N])[0]
+    for j in range(neighbours.shape[0]):
+        active, rho, _, _, _ = _pair_rho(x, neighbours[j], params)
+        if active:
+            w = 1.0 / rho - 1.0 / params[APF_RHO_UAV]
+            total += 0.5 * params[APF_K_REP] * w * w * gn
+    return total
+
+
+@njit(cache=True)
+def vehicle_force(
+    x: np.ndarray, target: np.ndarray, neighbours: np.ndarray, params: np.ndarray
+) -> np.ndarray:
+    """``F_quad = -grad U_quad`` from ``neighbours`` (K, 3), summed in the given row order
+    (callers pass ascending vehicle index, as :func:`position_references` does)."""
+    out = np.zeros(3)
+    for j in range(neighbours.shape[0]):
+        _add_pair_force(x, target, neighbours[j], params, out)
+    return out
+
+
+@njit(cache=True)
+def _reference(
+    x: np.ndarray,
+    target: np.ndarray,
+    obstacles: np.ndarray,
+    rho0: np.ndarray,
+    f_quad: np.ndarray,
+    scale_xy: float,
+    params: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Eq. 28 and the position reference: ``out = X + (s, s, 1) * (F_att + F_rep + F_quad)``."""
+    f = attractive_force(x, target, params) + obstacle_force(x, target, obstacles, rho0, params)
+    f += f_quad
+    out[0] = x[0] + scale_xy * f[0]
+    out[1] = x[1] + scale_xy * f[1]
+    out[2] = x[2] + f[2]
+
+
+@njit(cache=True)
+def position_reference(
+    x: np.ndarray,
+    target: np.ndarray,
+    obstacles: np.ndarray,
+    rho0: np.ndarray,
+    neighbour_positions: np.ndarray,
+    params: np.ndarray,
+    scale_xy: float,
+) -> np.ndarray:
+    """One vehicle's outer loop: ``X_ref = X + F_total`` (eq. 28) -> (3,) [m; ENU].
+
+    ``neighbour_positions`` (K, 3): the other vehicles, in ascending vehicle index;
+    ``scale_xy`` from :func:`xy_scale`; ``params`` from :meth:`ApfConfig.as_array`.
+    """
+    out = np.empty(3)
+    f_quad = vehicle_force(x, target, neighbour_positions, params)
+    _reference(x, target, obstacles, rho0, f_quad, scale_xy, params, out)
+    return out
+
+
+@njit(cache=True)
+def _cell_keys(positions: np.ndarray, cell: float):
+    """Integer cell coordinates ``(N, 3)``, their lower corner and the grid's shape."""
+    cells = np.floor(positions / cell).astype(np.int64)
+    lo = np.empty(3, dtype=np.int64)
+    shape = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        lo[a] = cells[:, a].min()
+        shape[a] = cells[:, a].max() - lo[a] + 1
+    keys = ((cells[:, 0] - lo[0]) * shape[1] + (cells[:, 1] - lo[1])) * shape[2] + (
+        cells[:, 2] - lo[2]
+    )
+    return cells - lo, shape, keys
+
+
+@njit(cache=True)
+def position_references(
+    positions: np.ndarray,
+    targets: np.ndarray,
+    obstacles: np.ndarray,
+    rho0: np.ndarray,
+    scales: np.ndarray,
+    params: np.ndarray,
+) -> np.ndarray:
+    """:func:`position_reference` for all N vehicles at once -> (N, 3), bit-identical to it.
+
+    Vehicle-vehicle repulsion uses a uniform grid of cells of size ``rho_uav`` (sorted cell
+    keys, binary search): a vehicle's neighbours within ``rho_uav`` lie in the 27 cells around
+    it, so the cost is about N when the density is bounded. The candidates are summed in
+    ascending vehicle index, as the one-vehicle path does.
+    """
+    n = positions.shape[0]
+    out = np.empty((n, 3))
+    if n == 0:
+        return out
+    # a hair larger than rho_uav, so that rounding never puts a pair within rho_uav two cells apart
+    cells, shape, keys = _cell_keys(positions, params[APF_RHO_UAV] * (1.0 + 1e-9))
+    order = np.argsort(keys, kind="mergesort")
+    sorted_keys = keys[order]
+    candidates = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        count = 0
+        for ox in range(max(cells[i, 0] - 1, 0), min(cells[i, 0] + 2, shape[0])):
+            for oy in range(max(cells[i, 1] - 1, 0), min(cells[i, 1] + 2, shape[1])):
+                for oz in range(max(cells[i, 2] - 1, 0), min(cells[i, 2] + 2, shape[2])):
+                    key = (ox * shape[1] + oy) * shape[2] + oz
+                    lo = np.searchsorted(sorted_keys, key, side="left")
+                    hi = np.searchsorted(sorted_keys, key, side="right")
+                    for k in range(lo, hi):
+                        if order[k] != i:
+                            candidates[count] = order[k]
+                            count += 1
+        f_quad = np.zeros(3)
+        for j in np.sort(candidates[:count]):
+            _add_pair_force(positions[i], targets[i], positions[j], params, f_quad)
+        _reference(positions[i], targets[i], obstacles, rho0, f_quad, scales[i], params, out[i])
+    return out
