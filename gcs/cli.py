@@ -13,35 +13,49 @@ import sys
 
 from sitl.errors import ConfigError
 
-#: subcommand -> (module, one-line help)
+#: subcommand -> (module, one-line help); the module's ``add_arguments`` and ``run`` are used,
+#: or ``add_<name>_arguments`` and ``run_<name>`` where one module serves several subcommands.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("gcs.bench", "print performance benchmarks (model, engine, sitl, swarm)"),
+    "sitl": ("sitl.app", "run one simulated Qdrone as a MAVLink 2 SITL vehicle"),
+    "run": ("gcs.run", "fly a scenario (default: the paper's case I) and write a run folder"),
+    "compare": ("gcs.compare", "fly every strategy on a scenario: the paper's Table XI"),
+    "sweep": ("gcs.compare", "fly a grid of scenario values in parallel: the paper's Table X"),
     "router": ("gcs.router", "run a Zenoh router (Python session in router mode)"),
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="qswarm", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="qswarm", description="SITL MAVLink bridge for Qdrone swarms (Sahal et al.)"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, (module_name, help_text) in SUBCOMMANDS.items():
-        module = importlib.import_module(module_name)
-        module.add_arguments(sub.add_parser(name, help=help_text, description=help_text))
+    for name, (_, help_text) in SUBCOMMANDS.items():
+        _entry_points(name)[0](sub.add_parser(name, help=help_text, description=help_text))
     return parser
+
+
+def _entry_points(name: str):
+    """``(add_arguments, run)`` of a subcommand."""
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    if hasattr(module, f"run_{name}"):
+        return getattr(module, f"add_{name}_arguments"), getattr(module, f"run_{name}")
+    return module.add_arguments, module.run
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     # Load only the chosen subcommand's module when one is named (fast start for `sitl`).
     if argv and argv[0] in SUBCOMMANDS:
-        module_name, help_text = SUBCOMMANDS[argv[0]]
-        module = importlib.import_module(module_name)
-        parser = argparse.ArgumentParser(prog=f"qswarm {argv[0]}", description=help_text)
-        module.add_arguments(parser)
+        parser = argparse.ArgumentParser(
+            prog=f"qswarm {argv[0]}", description=SUBCOMMANDS[argv[0]][1]
+        )
+        add, runner = _entry_points(argv[0])
+        add(parser)
         args = parser.parse_args(argv[1:])
-        runner = module.run
     else:
         args = build_parser().parse_args(argv)
-        runner = importlib.import_module(SUBCOMMANDS[args.command][0]).run
+        runner = _entry_points(args.command)[1]
     try:
         return int(runner(args) or 0)
     except ConfigError as exc:
