@@ -33,7 +33,9 @@ OB_X, OB_Y, OB_H, OB_R = range(4)  #: obstacle row layout (M, 4)
     APF_LEADER_SLOWDOWN,
     APF_FOLLOWER_SPEEDUP,
     APF_HALF_HEIGHT,
-) = range(9)
+    APF_GOAL_FLOOR,
+    APF_ESCAPE_GAIN,
+) = range(11)
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,8 @@ class ApfConfig:
     total_margin_m: float = 20.0 - 8.0 * math.sqrt(5.0)  #: extent + this = 20 m for the V
     combined_fraction: float = 0.25  #: combined: minimal if r < this * leader-follower dist
     strategy: Literal["total", "minimal", "combined"] = "total"
+    goal_floor_m: float = 10.0  #: ||X - X_target|| is floored here in eq. 26-27 [m], choice
+    escape_gain: float = 1.0  #: tangential escape around obstacles, x |F_rep1| (0 = off), choice
 
     def __post_init__(self) -> None:
         for name in ("k_att", "k_rep", "n", "rho_uav_m", "rho_min_m", "too_far_m"):
@@ -60,8 +64,9 @@ class ApfConfig:
         for name in ("leader_slowdown", "follower_speedup", "minimal_factor"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.total_margin_m < 0.0 or self.combined_fraction < 0.0:
-            raise ValueError("total_margin_m and combined_fraction must be >= 0")
+        for name in ("total_margin_m", "combined_fraction", "goal_floor_m", "escape_gain"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     def as_array(self, half_height_m: float) -> np.ndarray:
         """The kernels' parameters (``APF_*`` layout); ``half_height_m`` is the vehicle's
@@ -77,9 +82,27 @@ class ApfConfig:
                 self.leader_slowdown,
                 self.follower_speedup,
                 half_height_m,
+                self.goal_floor_m,
+                self.escape_gain,
             ],
             dtype=np.float64,
         )
+
+
+def uses_total(
+    strategy: str, radii: np.ndarray, leader_follower2_dist: float, cfg: ApfConfig
+) -> np.ndarray:
+    """(M,) bool: which obstacles the strategy avoids totally (paper-notes 7): all for total,
+    none for minimal; combined: those with ``r >= combined_fraction * leader_follower2_dist``
+    (2.24 m for the V)."""
+    radii = np.asarray(radii, dtype=np.float64)
+    if strategy == "total":
+        return np.ones(radii.shape, dtype=bool)
+    if strategy == "minimal":
+        return np.zeros(radii.shape, dtype=bool)
+    if strategy == "combined":
+        return radii >= cfg.combined_fraction * leader_follower2_dist
+    raise ValueError(f"unknown strategy {strategy!r} (total, minimal, combined)")
 
 
 def rho0_for_obstacles(
@@ -91,19 +114,28 @@ def rho0_for_obstacles(
 ) -> np.ndarray:
     """Influence distance ``rho0`` per obstacle (paper-notes 7) -> (M,) [m].
 
-    total: formation extent + margin (20 m for the V); minimal: ``a * r``; combined: minimal
-    where ``r < combined_fraction * leader_follower2_dist`` (2.24 m for the V), else total.
+    total: formation extent + margin (20 m for the V); minimal: ``a * r``; combined: per
+    obstacle as :func:`uses_total`.
     """
     radii = np.asarray(radii, dtype=np.float64)
-    total = np.full_like(radii, extent + cfg.total_margin_m)
-    minimal = cfg.minimal_factor * radii
-    if strategy == "total":
-        return total
-    if strategy == "minimal":
-        return minimal
-    if strategy == "combined":
-        return np.where(radii < cfg.combined_fraction * leader_follower2_dist, minimal, total)
-    raise ValueError(f"unknown strategy {strategy!r} (total, minimal, combined)")
+    total = uses_total(strategy, radii, leader_follower2_dist, cfg)
+    return np.where(total, extent + cfg.total_margin_m, cfg.minimal_factor * radii)
+
+
+def leader_obstacles(obstacles: np.ndarray, rho0: np.ndarray, total: np.ndarray, extent: float):
+    """The leader's view of the obstacles avoided totally: the formation is one body.
+
+    Section II.D: "the formation will be treated as one body ... so that the formation will
+    avoid a safe distance for all quadcopters". The leader carries the formation (radius =
+    its extent), so for it each such obstacle is inflated by the extent: ``rho`` becomes the
+    distance from the formation's outline to the surface and ``rho0`` shrinks by the same
+    amount (the margin), which keeps the influence region ``rho <= rho0`` of the strategy.
+    Returns ``(obstacles', rho0')``; followers use the obstacles as they are.
+    """
+    inflated = np.array(obstacles, dtype=np.float64).reshape(-1, 4)
+    body = np.where(total, extent, 0.0)
+    inflated[:, OB_R] += body
+    return inflated, np.asarray(rho0, dtype=np.float64) - body
 
 
 @njit(cache=True)
@@ -147,11 +179,19 @@ def attractive_force(x: np.ndarray, target: np.ndarray, params: np.ndarray) -> n
 
 
 @njit(cache=True, inline="always")
-def _goal_terms(x: np.ndarray, target: np.ndarray, n: float):
-    """``(||X - X_target||^n, ||X - X_target||^(n-2))``; the second is 0 at the target."""
+def _goal_terms(x: np.ndarray, target: np.ndarray, params: np.ndarray):
+    """``(G^n, d(G^n)/dg / (n g))`` with ``G = max(g, goal_floor)``, ``g = ||X - X_target||``.
+
+    The floor keeps the goal-aware repulsion alive near a vehicle's own target: a follower's
+    target is its guidance point, a few metres away, where ``g^n`` would switch its obstacle
+    and neighbour repulsion off. Below the floor the factor is constant (gradient 0).
+    """
+    n, floor = params[APF_N], params[APF_GOAL_FLOOR]
     gx, gy, gz = x[0] - target[0], x[1] - target[1], x[2] - target[2]
     g = math.sqrt(gx * gx + gy * gy + gz * gz)
-    return g**n, (g ** (n - 2.0) if g > 0.0 else 0.0)
+    if g <= floor:
+        return floor**n, 0.0
+    return g**n, g ** (n - 2.0)
 
 
 @njit(cache=True)
@@ -173,7 +213,7 @@ def _add_repulsion(
     """
     k_rep, n = params[APF_K_REP], params[APF_N]
     w = 1.0 / rho - 1.0 / rho0
-    gn, gn2 = _goal_terms(x, target, n)
+    gn, gn2 = _goal_terms(x, target, params)
     a = k_rep * w / (rho * rho) * gn
     b = -0.5 * n * k_rep * w * w * gn2
     out[0] += a * ux + b * (x[0] - target[0])
@@ -199,7 +239,7 @@ def obstacle_potential(
 ) -> float:
     """Eq. 26 summed over the obstacles: 0 outside ``rho0`` or above the obstacle."""
     total = 0.0
-    gn = _goal_terms(x, target, params[APF_N])[0]
+    gn = _goal_terms(x, target, params)[0]
     for m in range(obstacles.shape[0]):
         active, rho, _, _ = _obstacle_rho(x, obstacles[m], rho0[m], params)
         if active:
@@ -218,6 +258,40 @@ def obstacle_force(
         active, rho, ux, uy = _obstacle_rho(x, obstacles[m], rho0[m], params)
         if active:
             _add_repulsion(rho, rho0[m], ux, uy, 0.0, x, target, params, out)
+    return out
+
+
+@njit(cache=True)
+def escape_force(
+    x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
+) -> np.ndarray:
+    """Tangential escape around each active obstacle (beyond the paper, ``escape_gain``).
+
+    Eq. 31 pushes straight away from the axis, so a vehicle flying head-on at an obstacle
+    (the paper's cases I and II lie on the route) stalls where repulsion and attraction
+    cancel: a saddle of the field. This adds ``escape_gain * |F_rep1|`` along the horizontal
+    tangent of the cylinder on the side of the goal (counter-clockwise when the goal is dead
+    ahead, within 3 degrees), so the vehicle slides around the obstacle at the distance where
+    the potential field holds it. It is not the gradient of a potential; ``escape_gain: 0``
+    gives the paper's field alone.
+    """
+    out = np.zeros(3)
+    gain = params[APF_ESCAPE_GAIN]
+    if gain == 0.0:
+        return out
+    gn = _goal_terms(x, target, params)[0]
+    for m in range(obstacles.shape[0]):
+        active, rho, ux, uy = _obstacle_rho(x, obstacles[m], rho0[m], params)
+        if not active:
+            continue
+        tx, ty = -uy, ux  # counter-clockwise tangent
+        gx, gy = target[0] - x[0], target[1] - x[1]
+        g = math.sqrt(gx * gx + gy * gy)
+        side = 1.0 if g == 0.0 or (tx * gx + ty * gy) >= -0.05 * g else -1.0
+        w = 1.0 / rho - 1.0 / rho0[m]
+        magnitude = gain * params[APF_K_REP] * w / (rho * rho) * gn
+        out[0] += side * magnitude * tx
+        out[1] += side * magnitude * ty
     return out
 
 
@@ -248,7 +322,7 @@ def vehicle_potential(
 ) -> float:
     """Eq. 27 with ``rho_uav`` in place of ``rho0`` (continuous at ``rho_uav``)."""
     total = 0.0
-    gn = _goal_terms(x, target, params[APF_N])[0]
+    gn = _goal_terms(x, target, params)[0]
     for j in range(neighbours.shape[0]):
         active, rho, _, _, _ = _pair_rho(x, neighbours[j], params)
         if active:
@@ -280,9 +354,10 @@ def _reference(
     params: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Eq. 28 and the position reference: ``out = X + (s, s, 1) * (F_att + F_rep + F_quad)``."""
+    """Eq. 28 and the position reference: ``out = X + (s, s, 1) * F_total``, with
+    ``F_total = F_att + F_rep + F_quad`` plus the tangential escape (:func:`escape_force`)."""
     f = attractive_force(x, target, params) + obstacle_force(x, target, obstacles, rho0, params)
-    f += f_quad
+    f += f_quad + escape_force(x, target, obstacles, rho0, params)
     out[0] = x[0] + scale_xy * f[0]
     out[1] = x[1] + scale_xy * f[1]
     out[2] = x[2] + f[2]

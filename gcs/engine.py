@@ -56,17 +56,25 @@ class Flight:
     wall_time_s: float
 
 
-def strategy_rho0(res: ResolvedScenario) -> np.ndarray:
-    """rho0 per obstacle for the scenario's strategy (paper-notes 7)."""
+@dataclass(frozen=True)
+class Avoidance:
+    """The strategy's obstacle geometry (paper-notes 7): followers see ``obstacles`` with
+    ``rho0``; the leader sees the totally avoided ones inflated by the formation's extent."""
+
+    obstacles: np.ndarray  #: (M, 4)
+    rho0: np.ndarray  #: (M,) [m]
+    leader_obstacles: np.ndarray  #: (M, 4)
+    leader_rho0: np.ndarray  #: (M,) [m]
+
+
+def avoidance(res: ResolvedScenario) -> Avoidance:
     sc = res.scenario
     obstacles = sc.obstacle_array()
-    return apf.rho0_for_obstacles(
-        sc.apf.strategy,
-        obstacles[:, 3],
-        formation_extent(res.formation),
-        leader_to_first_follower_distance(res.formation),
-        sc.apf,
-    )
+    extent = formation_extent(res.formation)
+    lf2 = leader_to_first_follower_distance(res.formation)
+    total = apf.uses_total(sc.apf.strategy, obstacles[:, 3], lf2, sc.apf)
+    rho0 = apf.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3], extent, lf2, sc.apf)
+    return Avoidance(obstacles, rho0, *apf.leader_obstacles(obstacles, rho0, total, extent))
 
 
 def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None = None) -> Flight:
@@ -75,7 +83,7 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
     n = res.n_vehicles
     air, gains = veh.airframe.as_array(), veh.inner_loop.as_array()
     params = sc.apf.as_array(veh.airframe.half_height_m)
-    obstacles, rho0 = sc.obstacle_array(), strategy_rho0(res)
+    avoid = avoidance(res)
     guides, offsets = form.guides(), form.offsets()
     target = np.array(sc.mission.target_m, dtype=np.float64)
     kernel = advance_parallel if n >= PARALLEL_FROM else advance
@@ -111,7 +119,16 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
             targets[0] = target
             scales = apf.xy_scales(positions, guidance, params)
             setpoints[:, :3] = apf.position_references(
-                positions, targets, obstacles, rho0, scales, params
+                positions, targets, avoid.obstacles, avoid.rho0, scales, params
+            )
+            setpoints[0, :3] = apf.position_reference(
+                positions[0],
+                target,
+                avoid.leader_obstacles,
+                avoid.leader_rho0,
+                positions[1:],
+                params,
+                scales[0],
             )
             # Reference velocity: a follower's guidance point moves with its guide.
             setpoints[:, SP_VX : SP_VX + 3] = 0.0
@@ -144,7 +161,7 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
         references=np.array(rows_ref),
         guidance=np.array(rows_g),
         phases=phases,
-        rho0_m=rho0,
+        rho0_m=avoid.rho0,
         reached_target=reached_at is not None,
         time_to_target_s=reached_at,
         wall_time_s=time.perf_counter() - wall_start,

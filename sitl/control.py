@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sitl.dynamics import QX, QY, VX, VY, VZ, P, Q, R, X, Y, Z, attitude_terms, euler_rates
+from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z, attitude_terms, euler_rates
 from sitl.params import (
     AIR_D,
     AIR_G,
@@ -54,6 +54,7 @@ from sitl.params import (
     GAIN_L2,
     GAIN_L3,
     GAIN_L4,
+    GAIN_LATERAL_DAMPING,
     GAIN_TILT_MAX,
 )
 
@@ -97,29 +98,26 @@ def fuzzy_memberships(distance_m: float, closing_mps: float, gains: np.ndarray):
 
 
 @njit(cache=True)
-def fuzzy_position(error_m: float, rel_velocity_mps: float, gains: np.ndarray) -> float:
-    """Sugeno controller of one horizontal axis (Table III) -> s_ref.
+def fuzzy_output(distance_m: float, closing_mps: float, gains: np.ndarray) -> float:
+    """Table III: the Sugeno output for a distance to the reference [m] and a closing speed
+    toward it [m/s] (relative to the reference velocity; negative when moving away).
 
-    ``error_m = X_ref - X``; ``rel_velocity_mps = Xdot - Xdot_ref``. Rule strengths are products
-    of memberships and the output their weighted mean (the weights sum to one), signed by the
-    direction of the error and saturated to ``|s_ref| <= tilt_ref_max``.
+    Rule strengths are products of memberships and the output their weighted mean (the
+    weights sum to one), saturated to ``|s_ref| <= tilt_ref_max``; positive means
+    "accelerate toward the reference".
     """
-    direction = 1.0 if error_m >= 0.0 else -1.0
-    distance = abs(error_m)
-    closing = direction * rel_velocity_mps
-    close, middle, far, slow, fast = fuzzy_memberships(distance, closing, gains)
+    close, middle, far, slow, fast = fuzzy_memberships(distance_m, closing_mps, gains)
     close_slow = (
         gains[FZ_OUT_CLOSE_SLOW]
-        + gains[FZ_CLOSE_SLOW_KP] * distance
-        - gains[FZ_CLOSE_SLOW_KD] * closing
+        + gains[FZ_CLOSE_SLOW_KP] * distance_m
+        - gains[FZ_CLOSE_SLOW_KD] * closing_mps
     )
     out = (  # Table III
         far * gains[FZ_OUT_FAR]
         + middle * (fast * gains[FZ_OUT_MIDDLE_FAST] + slow * gains[FZ_OUT_MIDDLE_SLOW])
         + close * (fast * gains[FZ_OUT_CLOSE_FAST] + slow * close_slow)
     )
-    limit = gains[GAIN_TILT_MAX]
-    return min(max(direction * out, -limit), limit)
+    return min(max(out, -gains[GAIN_TILT_MAX]), gains[GAIN_TILT_MAX])
 
 
 @njit(cache=True, inline="always")
@@ -148,18 +146,36 @@ def cruise_governor(ax: float, ay: float, vx: float, vy: float, g: float, gains:
 
 
 @njit(cache=True)
-def tilt_references(s: np.ndarray, sp: np.ndarray, g: float, gains: np.ndarray):
-    """Position control: Table III per axis -> ``(s7_ref, s8_ref)``.
+def tilt_references(
+    s: np.ndarray, sp: np.ndarray, cos_psi: float, sin_psi: float, g: float, gains: np.ndarray
+):
+    """Position control: Table III on the horizontal error vector -> ``(s7_ref, s8_ref)``.
 
-    ``X'' = s7 U1/m`` (eq. 13) and ``Y'' = -s8 U1/m`` (eq. 18), so the fuzzy outputs are read as
-    accelerations ``g * s``; the setpoint's acceleration feed-forward is added and the
-    cruise-speed limit applied to the vector before each axis is saturated again.
+    The paper's distance is the planar distance from the vehicle to the reference; the fuzzy
+    output is applied along that direction, and the velocity across it (relative to the
+    reference velocity) is damped with ``lateral_damping``. ``X'' = s7 U1/m`` (eq. 13) and
+    ``Y'' = -s8 U1/m`` (eq. 18) read the result as accelerations ``g * s``. The setpoint's
+    acceleration feed-forward is added, the cruise-speed limit applied, and the tilt vector
+    saturated to ``|s| <= tilt_ref_max`` (30 deg in any direction, not per axis).
+
+    Eq. 13 and 18 hold for psi = 0. For any heading, eq. 1-2 give
+    ``[X'', Y''] = [[cos psi, sin psi], [sin psi, -cos psi]] [s7, s8] U1/m``; the matrix is its
+    own inverse, so ``s7 = cos psi ax + sin psi ay`` and ``s8 = sin psi ax - cos psi ay`` (per g).
     """
-    limit = gains[GAIN_TILT_MAX]
-    ax = g * fuzzy_position(sp[SP_X] - s[X], s[VX] - sp[SP_VX], gains) + sp[SP_AX]  # eq. 13
-    ay = g * fuzzy_position(sp[SP_Y] - s[Y], s[VY] - sp[SP_VY], gains) + sp[SP_AY]  # eq. 18
+    ex, ey = sp[SP_X] - s[X], sp[SP_Y] - s[Y]
+    rvx, rvy = s[VX] - sp[SP_VX], s[VY] - sp[SP_VY]
+    distance = math.sqrt(ex * ex + ey * ey)
+    ux, uy = (ex / distance, ey / distance) if distance > 1e-12 else (0.0, 0.0)
+    closing = rvx * ux + rvy * uy
+    out = fuzzy_output(distance, closing, gains)
+    k_lat = gains[GAIN_LATERAL_DAMPING]
+    ax = g * (out * ux - k_lat * (rvx - closing * ux)) + sp[SP_AX]  # eq. 13
+    ay = g * (out * uy - k_lat * (rvy - closing * uy)) + sp[SP_AY]  # eq. 18
     ax, ay = cruise_governor(ax, ay, s[VX], s[VY], g, gains)
-    return min(max(ax / g, -limit), limit), min(max(-ay / g, -limit), limit)
+    tilt = math.sqrt(ax * ax + ay * ay) / g
+    scale = gains[GAIN_TILT_MAX] / tilt if tilt > gains[GAIN_TILT_MAX] else 1.0
+    ax, ay = scale * ax / g, scale * ay / g
+    return cos_psi * ax + sin_psi * ay, sin_psi * ax - cos_psi * ay
 
 
 @njit(cache=True)
@@ -214,7 +230,12 @@ def inner_loop(
     s: np.ndarray, sp: np.ndarray, air: np.ndarray, gains: np.ndarray, u: np.ndarray
 ) -> None:
     """The whole inner loop of one vehicle: ``u = [U1, U2, U3, U4]`` from state and setpoint."""
-    cos_tilt = 1.0 - 2.0 * (s[QX] * s[QX] + s[QY] * s[QY])  # R[2,2] = cos phi cos theta
+    qw, qx, qy, qz = s[QW], s[QX], s[QY], s[QZ]
+    cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)  # R[2,2] = cos phi cos theta
     u[0] = altitude_thrust(s, sp, cos_tilt, air, gains)
-    s7_ref, s8_ref = tilt_references(s, sp, air[AIR_G], gains)
+    # Heading from R[0,0] = cos psi cos theta, R[1,0] = sin psi cos theta.
+    r00, r10 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz)
+    norm = math.sqrt(r00 * r00 + r10 * r10)
+    cos_psi, sin_psi = (r00 / norm, r10 / norm) if norm > 1e-12 else (1.0, 0.0)
+    s7_ref, s8_ref = tilt_references(s, sp, cos_psi, sin_psi, air[AIR_G], gains)
     attitude_inputs(s, s7_ref, s8_ref, sp[SP_YAW], air, gains, u)

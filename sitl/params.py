@@ -101,12 +101,15 @@ class InnerLoop:
     tilt_ref_max: float = 0.5  #: |s_ref| limit (Table III output, 30 deg)
     cruise_speed_mps: float = 5.0  #: horizontal ground-speed limit (paper-notes 4)
     cruise_gain: float = 0.1  #: s reduction per m/s of approach to a speed limit [s/m]
+    lateral_damping: float = 0.2  #: s per m/s of velocity across the error direction [s/m]
     cancel_gyroscopic: bool = True  #: cancel the (J - J) q r terms of eq. 14/16 exactly
     fuzzy: Fuzzy = Fuzzy()
 
     def __post_init__(self) -> None:
         if not 0.0 < self.tilt_ref_max < 1.0:
             raise ValueError("tilt_ref_max must be in (0, 1)")
+        if self.lateral_damping < 0.0:
+            raise ValueError("lateral_damping must be >= 0")
         for name in ("cruise_speed_mps", "cruise_gain"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
@@ -160,6 +163,7 @@ class VehicleConfig:
     GAIN_TILT_MAX,
     GAIN_CRUISE,
     GAIN_CRUISE_GAIN,
+    GAIN_LATERAL_DAMPING,
     GAIN_CANCEL_GYRO,
     FZ_CLOSE,
     FZ_FAR,
@@ -174,7 +178,7 @@ class VehicleConfig:
     FZ_OUT_CLOSE_SLOW,
     FZ_CLOSE_SLOW_KP,
     FZ_CLOSE_SLOW_KD,
-) = range(25)
+) = range(26)
 
 
 def load_vehicle(name: str | Path = "qdrone") -> VehicleConfig:

@@ -22,6 +22,7 @@ inner_loop:
   tilt_ref_max: 0.5       # |s_ref| limit [-], 30 deg        (Table III)
   cruise_speed_mps: 5.0   # horizontal ground-speed limit [m/s] (designer's choice)
   cruise_gain: 0.1        # s reduction per m/s below the limit [s/m] (designer's choice)
+  lateral_damping: 0.2    # tilt per m/s of velocity across the error direction [s/m] (designer's choice)
   cancel_gyroscopic: true # cancel the (J - J) q r terms exactly (designer's choice)
   fuzzy:
     close_m: 6.0          # close/middle boundary [m]        (Table III text)

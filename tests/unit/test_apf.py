@@ -12,12 +12,14 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcs.apf import (
+    APF_GOAL_FLOOR,
     APF_K_REP,
     APF_N,
     APF_RHO_UAV,
     ApfConfig,
     attractive_force,
     attractive_potential,
+    escape_force,
     obstacle_force,
     obstacle_potential,
     position_reference,
@@ -62,22 +64,27 @@ def params_with(**changes: float) -> np.ndarray:
 # --- potentials written out by hand ------------------------------------------------------------
 
 
-def test_potentials_by_hand() -> None:
+@pytest.mark.parametrize(("floor", "goal_factor"), [(0.0, 4.0**2), (10.0, 10.0**2)])
+def test_potentials_by_hand(floor: float, goal_factor: float) -> None:
+    """The paper's eq. 25-27 (floor 0), and with ||X - X_target|| = 4 m floored at 10 m."""
+    params = params_with(goal_floor_m=floor)
     x, target = np.array([5.0, 0.0, 10.0]), np.array([5.0, 4.0, 10.0])
-    assert attractive_potential(x, target, PARAMS) == pytest.approx(0.5 * 0.3 * 16.0)
-    np.testing.assert_allclose(attractive_force(x, target, PARAMS), [0.0, 0.3 * 4.0, 0.0])
+    assert attractive_potential(x, target, params) == pytest.approx(0.5 * 0.3 * 16.0)
+    np.testing.assert_allclose(attractive_force(x, target, params), [0.0, 0.3 * 4.0, 0.0])
     obstacle = np.array([[0.0, 0.0, 50.0, 2.0]])  # surface 3 m away, rho0 = 20
-    u_rep = 0.5 * 0.04 * (1 / 3 - 1 / 20) ** 2 * 4.0**2
-    assert obstacle_potential(x, target, obstacle, np.array([20.0]), PARAMS) == pytest.approx(u_rep)
+    u_rep = 0.5 * 0.04 * (1 / 3 - 1 / 20) ** 2 * goal_factor
+    assert obstacle_potential(x, target, obstacle, np.array([20.0]), params) == pytest.approx(u_rep)
     other = np.array([[5.0, -2.0, 10.0]])  # 2 m away, rho_uav = 4
-    u_quad = 0.5 * 0.04 * (1 / 2 - 1 / 4) ** 2 * 4.0**2
-    assert vehicle_potential(x, target, other, PARAMS) == pytest.approx(u_quad)
+    u_quad = 0.5 * 0.04 * (1 / 2 - 1 / 4) ** 2 * goal_factor
+    assert vehicle_potential(x, target, other, params) == pytest.approx(u_quad)
 
 
 def test_repulsion_vanishes_at_the_goal_and_is_continuous_at_the_influence_distance() -> None:
     x = np.array([5.0, 0.0, 10.0])
     obstacle = np.array([[0.0, 0.0, 50.0, 2.0]])
-    np.testing.assert_array_equal(obstacle_force(x, x, obstacle, np.array([20.0]), PARAMS), 0.0)
+    paper = params_with(goal_floor_m=0.0)  # Ge & Cui: no repulsion at the goal itself
+    np.testing.assert_array_equal(obstacle_force(x, x, obstacle, np.array([20.0]), paper), 0.0)
+    assert obstacle_force(x, x, obstacle, np.array([20.0]), PARAMS)[0] > 0.0  # floored: it pushes
     target = np.array([100.0, 0.0, 10.0])
     edge = np.array([[5.0 - 22.0 + 1e-9, 0.0, 50.0, 2.0]])  # rho = 20 - 1e-9
     assert 0.0 < obstacle_potential(x, target, edge, np.array([20.0]), PARAMS) < 1e-15
@@ -125,6 +132,7 @@ def far_from_kinks(x, target, obstacles, rho0) -> bool:
         and np.all(np.abs(height) > 1e-3)
         and np.all(rho > 0.1)
         and np.linalg.norm(x - target) > 0.1
+        and abs(np.linalg.norm(x - target) - ApfConfig().goal_floor_m) > 1e-3
     )
 
 
@@ -202,9 +210,35 @@ def test_total_force_is_minus_the_gradient_and_the_reference_adds_it(case, other
     expected = -numerical_gradient(potential, x)
     assert np.linalg.norm(total - expected) <= 1e-6 * sum(np.linalg.norm(f) for f in parts)
     reference = position_reference(x, target, obstacles, rho0, neighbours, params, scale)
+    total += escape_force(x, target, obstacles, rho0, params)  # the non-potential part
     np.testing.assert_allclose(
         reference, x + np.array([scale, scale, 1.0]) * total, rtol=1e-12, atol=1e-9
     )
+
+
+# --- the tangential escape (beyond the paper) --------------------------------------------------
+
+
+@pytest.mark.parametrize(("goal_y", "side"), [(0.0, 1.0), (30.0, -1.0), (-30.0, 1.0)])
+def test_escape_is_tangential_on_the_goal_side(goal_y: float, side: float) -> None:
+    """Head-on (goal dead ahead behind the obstacle) it turns counter-clockwise; otherwise
+    toward the side of the goal. Its size is escape_gain times the radial eq. 31 term."""
+    x = np.array([-30.0, 0.0, 10.0])
+    target = np.array([100.0, goal_y, 10.0])
+    obstacle = np.array([[0.0, 0.0, 50.0, 20.0]])  # surface 10 m ahead, rho0 = 20
+    rho0 = np.array([20.0])
+    params = params_with(escape_gain=0.7)
+    escape = escape_force(x, target, obstacle, rho0, params)
+    radial = obstacle_force(x, target, obstacle, rho0, params_with(n=2.0, escape_gain=0.7))
+    g2 = float(np.sum((x - target) ** 2))
+    f_rep1 = 0.04 * (1 / 10 - 1 / 20) / 10**2 * g2  # eq. 31 with n = 2
+    assert escape[0] == 0.0 and escape[2] == 0.0  # perpendicular to d rho / dX = (-1, 0, 0)
+    # counter-clockwise around the axis from (-1, 0) is (0, -1)
+    assert escape[1] == pytest.approx(-side * 0.7 * f_rep1, rel=1e-12)
+    assert radial[0] < 0.0
+    assert np.all(escape_force(x, target, obstacle, rho0, params_with(escape_gain=0.0)) == 0.0)
+    far = np.array([[0.0, 0.0, 50.0, 5.0]])  # surface 25 m away: outside rho0
+    assert np.all(escape_force(x, target, far, rho0, params) == 0.0)
 
 
 # --- the height rule ---------------------------------------------------------------------------
@@ -296,17 +330,19 @@ def test_all_vehicles_equal_one_vehicle_bit_for_bit(swarm) -> None:
 
 
 def brute_force_quad(positions: np.ndarray, targets: np.ndarray, params: np.ndarray):
-    """Eq. 27's force by dense O(N^2) numpy, written from the equation."""
+    """Eq. 27's force by dense O(N^2) numpy, written from the equation (with the goal
+    distance floored at goal_floor, below which the goal factor is constant)."""
     k_rep, n, rho_uav = params[APF_K_REP], params[APF_N], params[APF_RHO_UAV]
+    floor = params[APF_GOAL_FLOOR]
     diff = positions[:, None, :] - positions[None, :, :]
     d = np.linalg.norm(diff, axis=2)
     near = (d <= rho_uav) & ~np.eye(len(positions), dtype=bool)
     d_safe = np.where(near, d, 1.0)
     w = np.where(near, 1.0 / d_safe - 1.0 / rho_uav, 0.0)
     goal = positions - targets
-    g = np.linalg.norm(goal, axis=1)[:, None]
+    g = np.maximum(np.linalg.norm(goal, axis=1), floor)[:, None]
     away = np.sum((k_rep * w / d_safe**2 * g**n / d_safe)[:, :, None] * diff, axis=1)
-    toward = -0.5 * n * k_rep * np.sum(w**2, axis=1)[:, None] * g ** (n - 2) * goal
+    toward = -0.5 * n * k_rep * np.sum(w**2, axis=1)[:, None] * g ** (n - 2) * goal * (g > floor)
     return away + toward
 
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.control import SETPOINT_SIZE, attitude_inputs, fuzzy_position, inner_loop
+from sitl.control import SETPOINT_SIZE, attitude_inputs, fuzzy_output, inner_loop
 from sitl.dynamics import STATE_SIZE, VX, VY, Z, attitude_terms, hover_state, rk4_step
 from sitl.params import InnerLoop, Rates, VehicleConfig
 from sitl.simulate import advance, advance_parallel
@@ -162,15 +162,12 @@ def test_attitude_loop_follows_second_order_response(qdrone, air, gains):
     ],
 )
 def test_table_iii_rules_at_their_cores(gains, distance_m, closing_mps, expected, rule):
-    # The reference ahead (error > 0) approached at closing_mps, then the mirror image: the
-    # output is signed by the direction of the error.
-    assert fuzzy_position(distance_m, closing_mps, gains) == pytest.approx(expected), rule
-    assert fuzzy_position(-distance_m, -closing_mps, gains) == pytest.approx(-expected), rule
+    assert fuzzy_output(distance_m, closing_mps, gains) == pytest.approx(expected), rule
 
 
-@given(st.floats(-1e6, 1e6), st.floats(-1e3, 1e3))
-def test_fuzzy_output_is_saturated(gains, error, rel_velocity):
-    assert abs(fuzzy_position(error, rel_velocity, gains)) <= 0.5
+@given(st.floats(0, 1e6), st.floats(-1e3, 1e3))
+def test_fuzzy_output_is_saturated(gains, distance, closing):
+    assert abs(fuzzy_output(distance, closing, gains)) <= 0.5
 
 
 def test_50m_step_settles_without_oscillation(qdrone):
@@ -189,6 +186,29 @@ def test_50m_step_settles_without_oscillation(qdrone):
     headings = [attitude_terms(s)[4] for s in traj]
     assert np.max(np.abs(headings)) < 1e-9
     assert np.max(np.abs(traj[:, 1])) < 1e-9  # no cross-track motion
+
+
+@pytest.mark.parametrize("yaw_deg", [90.0, -90.0, 180.0])
+def test_position_control_does_not_depend_on_heading(qdrone, yaw_deg):
+    """Eq. 13/18 assume psi = 0; the tilt references are rotated by the heading, so a vehicle
+    holding any heading flies the same path. Along one world axis at these headings the
+    manoeuvre is a pure roll or a pure pitch, and s7 = cos phi sin theta, s8 = sin phi are then
+    the same function of the tilt, so the paths agree to rounding. (A diagonal leg mixes roll
+    and pitch, where the ZYX Euler parameterisation of s7/s8 is not symmetric: close, not equal.)
+    """
+    sp = np.zeros(SETPOINT_SIZE)
+    sp[0], sp[Z] = 30.0, 10.0
+    level = fly(hover_state(0.0, 0.0, 10.0), sp, qdrone, 20.0, sample_s=0.5)
+    start = hover_state(0.0, 0.0, 10.0)
+    half = math.radians(yaw_deg) / 2
+    start[6], start[9] = math.cos(half), math.sin(half)
+    sp[9] = math.radians(yaw_deg)
+    turned = fly(start, sp, qdrone, 20.0, sample_s=0.5)
+    assert np.max(np.abs(turned[:, :6] - level[:, :6])) < 1e-6
+    assert (
+        abs(attitude_terms(turned[-1])[4] - math.remainder(math.radians(yaw_deg), 2 * math.pi))
+        < 1e-6
+    )
 
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
@@ -246,7 +266,52 @@ def test_vehicles_stepped_together_equal_each_alone(qdrone, seed, n):
         assert np.array_equal(alone[0], threaded[i])
 
 
-def test_gain_layout_matches_dataclass():
-    fields = [f.name for f in dataclasses.fields(InnerLoop) if f.name != "fuzzy"]
-    arr = InnerLoop(k1=1.5, l4=7.25).as_array()
-    assert arr[fields.index("k1")] == 1.5 and arr[fields.index("l4")] == 7.25
+def test_kernel_layouts_match_the_dataclasses():
+    """Every index constant picks its own field out of ``as_array`` (unique values)."""
+    from sitl import params as layout
+
+    names = {
+        "K1": "k1",
+        "L1": "l1",
+        "K2": "k2",
+        "L2": "l2",
+        "K3": "k3",
+        "L3": "l3",
+        "K4": "k4",
+        "L4": "l4",
+        "TILT_MAX": "tilt_ref_max",
+        "CRUISE": "cruise_speed_mps",
+        "CRUISE_GAIN": "cruise_gain",
+        "LATERAL_DAMPING": "lateral_damping",
+        "CANCEL_GYRO": "cancel_gyroscopic",
+    }
+    fuzzy_fields = [f.name for f in dataclasses.fields(layout.Fuzzy)]
+    loop_fields = [f.name for f in dataclasses.fields(InnerLoop) if f.name != "fuzzy"]
+    arr = InnerLoop().as_array()
+    assert len(arr) == len(loop_fields) + len(fuzzy_fields)
+    for const, field in names.items():
+        assert getattr(layout, f"GAIN_{const}") == loop_fields.index(field), const
+    for const in [c for c in dir(layout) if c.startswith("FZ_")]:
+        field = const[3:].lower()
+        field = {
+            "close": "close_m",
+            "far": "far_m",
+            "close_overlap": "close_overlap_m",
+            "far_overlap": "far_overlap_m",
+            "fast": "fast_mps",
+            "speed_overlap": "speed_overlap_mps",
+        }.get(field, field)
+        assert getattr(layout, const) == len(loop_fields) + fuzzy_fields.index(field), const
+    air_fields = [f.name for f in dataclasses.fields(layout.Airframe)]
+    for const, field in {
+        "M": "mass_kg",
+        "G": "gravity_mps2",
+        "JXX": "jxx_kgm2",
+        "JYY": "jyy_kgm2",
+        "JZZ": "jzz_kgm2",
+        "L": "arm_m",
+        "D": "drag",
+        "THRUST_MAX": "thrust_max_n",
+        "HALF_HEIGHT": "half_height_m",
+    }.items():
+        assert getattr(layout, f"AIR_{const}") == air_fields.index(field), const

@@ -14,4 +14,4 @@ def test_model_md_references_carry_their_equation():
     assert len(rows) >= 15
     for marker, path, line in rows:
         text = (ROOT / path).read_text().splitlines()[int(line) - 1]
-        assert f"# {marker}" in text, (marker, path, line, text)
+        assert re.search(re.escape(f"# {marker}") + r"(?!\d)", text), (marker, path, line, text)

@@ -1,0 +1,69 @@
+"""MAVSDK (mavsdk-grpc 4.0.5 and its bundled mavsdk_server) flies the SITL vehicle."""
+
+import asyncio
+import math
+
+import pytest
+
+from sitl.bench_sitl import free_tcp_port, free_udp_port, sitl_process, warm_kernels
+
+mavsdk_grpc = pytest.importorskip("mavsdk_grpc")
+from mavsdk_grpc import System  # noqa: E402
+from mavsdk_grpc.offboard import PositionNedYaw  # noqa: E402
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.mavsdk,
+    # mavsdk_grpc 4.0.5 finds its server binary with importlib.resources.path (deprecated).
+    pytest.mark.filterwarnings("ignore:path is deprecated:DeprecationWarning"),
+]
+SPEED = "3"  # realtime x 3 keeps the flight short; MAVSDK's wall-clock timeouts still hold
+
+
+async def _first(stream, cond, timeout):
+    async def run():
+        async for item in stream:
+            if cond(item):
+                return item
+        raise AssertionError("stream ended")
+
+    return await asyncio.wait_for(run(), timeout)
+
+
+async def _fly(udp_port: int, grpc_port: int) -> None:
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await _first(drone.core.connection_state(), lambda s: s.is_connected, 20)
+        await _first(drone.telemetry.health_all_ok(), bool, 20)
+        await drone.action.set_takeoff_altitude(10.0)
+        assert await drone.action.get_takeoff_altitude() == pytest.approx(10.0)
+        await drone.action.arm()
+        await _first(drone.telemetry.armed(), bool, 5)
+        await drone.action.takeoff()
+        await _first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.7, 20)
+        await _first(drone.telemetry.in_air(), bool, 5)
+        # Offboard: 20 m north of the start (yaw 90 deg NED = the vehicle's heading, east).
+        target = PositionNedYaw(20.0, 0.0, -10.0, 90.0)
+        await drone.offboard.set_position_ned(target)
+        await drone.offboard.start()
+        assert await drone.offboard.is_active()
+
+        def reached(pv):
+            p = pv.position
+            return math.dist((p.north_m, p.east_m, p.down_m), (20.0, 0.0, -10.0)) < 1.0
+
+        await _first(drone.telemetry.position_velocity_ned(), reached, 25)
+        await drone.action.land()
+        await _first(drone.telemetry.in_air(), lambda a: not a, 30)
+        await _first(drone.telemetry.armed(), lambda a: not a, 10)
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_connect_takeoff_offboard_land():
+    warm_kernels()
+    udp_port, gcs_port, grpc_port = free_udp_port(), free_udp_port(), free_tcp_port()
+    with sitl_process(udp_port, gcs_port, "--speed", SPEED) as proc:
+        asyncio.run(asyncio.wait_for(_fly(udp_port, grpc_port), 90))
+        assert proc.poll() is None

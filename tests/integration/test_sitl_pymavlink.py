@@ -1,0 +1,320 @@
+"""The SITL vehicle process against a pymavlink ground station on real UDP sockets."""
+
+import itertools
+import math
+import os
+import signal
+import struct
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl import vehicle as vh
+from sitl.bench_sitl import Client, sitl_process, warm_kernels
+
+pytestmark = pytest.mark.integration
+NAN = math.nan
+HZ = 500
+POS_ONLY = 0x9F8  # MAVSDK's position + yaw mask
+#: NED yaw of ENU heading 0. The inner loop (sitl/control.py) assumes psi ~ 0 (paper): other
+#: headings are not flown here.
+YAW_EAST = math.pi / 2
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _warm():
+    warm_kernels()
+
+
+@pytest.fixture()
+def lockstep(request):
+    """(api client, gcs client, process) of a lockstep vehicle; killed afterwards."""
+    extra = getattr(request, "param", ())
+    api, gcs = Client(), Client()
+    with sitl_process(api.port, gcs.port, "--clock", "lockstep", *extra) as proc:
+        api.wait("HEARTBEAT", 30.0)
+        gcs.wait("HEARTBEAT", 5.0)
+        api.log.clear()
+        yield api, gcs, proc
+    api.close()
+    gcs.close()
+
+
+def heartbeat_after(api, ticks=1):
+    api.log.clear()
+    api.grant(ticks)
+    hbs = [m for m in api.log if m.get_type() == "HEARTBEAT"]
+    if hbs:
+        return hbs[-1]
+    return api.wait("HEARTBEAT", 5.0)
+
+
+def sp_local(api, n, e, d, yaw=NAN, mask=POS_ONLY, target=1):
+    api.mav.set_position_target_local_ned_send(
+        0, target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0.0)
+
+
+def take_off(api, alt=10.0, max_s=40.0):
+    assert api.command(400, 1.0).result == 0
+    assert api.command(22, NAN, 0, 0, NAN, NAN, NAN, NAN).result == 0
+    for _ in range(int(max_s * 5)):
+        api.grant(HZ // 5)
+        if any(m.get_type() == "STATUSTEXT" and m.text == "Takeoff complete" for m in api.log):
+            return
+    raise AssertionError("takeoff did not complete")
+
+
+def test_heartbeat_fields(lockstep):
+    api, gcs, _ = lockstep
+    hb = heartbeat_after(api, 1)
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == vh.MODE_HOLD and hb.system_status == mavlink.MAV_STATE_STANDBY
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    ss = [m for m in api.log if m.get_type() == "SYS_STATUS"][-1]
+    assert ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    api.command(400, 1.0)
+    hb = heartbeat_after(api, HZ)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert gcs.wait("HEARTBEAT", 2.0).custom_mode == vh.MODE_HOLD
+
+
+def test_stream_rates_after_set_message_interval(lockstep):
+    api, _, _ = lockstep
+    lpn, att = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE
+    assert api.command(511, lpn, 1e6 / 100.0).result == 0
+    assert api.command(511, att, 1e6 / 25.0).result == 0
+    assert api.command(511, mavlink.MAVLINK_MSG_ID_VFR_HUD, -1).result == 0  # off
+    assert api.command(511, 12345, 1000).result == mavlink.MAV_RESULT_UNSUPPORTED
+    api.grant(1)
+    api.log.clear()
+    for _ in range(10):
+        api.grant(HZ // 5)  # 2 s of sim time in all
+    count = {}
+    for m in api.log:
+        count[m.get_type()] = count.get(m.get_type(), 0) + 1
+    assert abs(count["LOCAL_POSITION_NED"] - 200) <= 20
+    assert abs(count["ATTITUDE"] - 50) <= 5
+    assert abs(count["HEARTBEAT"] - 2) <= 0.2 * 2
+    assert "VFR_HUD" not in count
+    # Realtime check of the same mechanism: the default heartbeat is 1 Hz of sim time.
+    stamps = [m.time_boot_ms for m in api.log if m.get_type() == "LOCAL_POSITION_NED"]
+    assert all(b - a == 10 for a, b in itertools.pairwise(stamps))
+
+
+def test_every_command_answered(lockstep):
+    api, _, _ = lockstep
+    m = mavlink
+    R = m  # results
+    expect = [
+        (m.MAV_CMD_REQUEST_MESSAGE, (148,), R.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"),
+        (m.MAV_CMD_REQUEST_MESSAGE, (242,), R.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
+        (m.MAV_CMD_REQUEST_MESSAGE, (300,), R.MAV_RESULT_UNSUPPORTED, None),
+        (m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,), R.MAV_RESULT_ACCEPTED,
+         "AUTOPILOT_VERSION"),
+        (m.MAV_CMD_GET_HOME_POSITION, (), R.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
+        (m.MAV_CMD_SET_MESSAGE_INTERVAL, (245, 1e6), R.MAV_RESULT_ACCEPTED, None),
+        (m.MAV_CMD_GET_MESSAGE_INTERVAL, (245,), R.MAV_RESULT_ACCEPTED, "MESSAGE_INTERVAL"),
+        (m.MAV_CMD_DO_SET_MODE, (1, 6, 0), R.MAV_RESULT_TEMPORARILY_REJECTED, None),
+        (m.MAV_CMD_DO_SET_MODE, (1, 3, 0), R.MAV_RESULT_DENIED, None),  # POSCTL
+        (m.MAV_CMD_DO_SET_MODE, (0, 4, 3), R.MAV_RESULT_UNSUPPORTED, None),
+        (m.MAV_CMD_DO_SET_MODE, (1, 4, 3), R.MAV_RESULT_ACCEPTED, None),
+        (m.MAV_CMD_NAV_LAND, (), R.MAV_RESULT_DENIED, None),  # not armed
+        (m.MAV_CMD_NAV_RETURN_TO_LAUNCH, (), R.MAV_RESULT_DENIED, None),
+        (m.MAV_CMD_DO_REPOSITION, (-1, 1, 0, NAN, NAN, NAN, NAN), R.MAV_RESULT_DENIED, None),
+        (m.MAV_CMD_COMPONENT_ARM_DISARM, (0,), R.MAV_RESULT_ACCEPTED, None),
+        (m.MAV_CMD_DO_CHANGE_SPEED, (1, 4.0, -1), R.MAV_RESULT_ACCEPTED, None),
+        (m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, (1,), R.MAV_RESULT_UNSUPPORTED, None),
+        (m.MAV_CMD_USER_2, (), R.MAV_RESULT_UNSUPPORTED, None),
+        (m.MAV_CMD_NAV_TAKEOFF, (NAN, 0, 0, NAN, NAN, NAN, NAN), R.MAV_RESULT_ACCEPTED, None),
+        (m.MAV_CMD_COMPONENT_ARM_DISARM, (1,), R.MAV_RESULT_ACCEPTED, None),
+    ]
+    for cmd, params, result, reply in expect:
+        api.log.clear()
+        ack = api.command(cmd, *params)
+        assert ack.result == result, (cmd, params, ack)
+        assert (ack.target_system, ack.target_component) == (245, 190)
+        if reply:
+            api.wait(reply, 2.0)
+    api.grant(10 * HZ)  # take off (AUTO.TAKEOFF then Hold)
+    assert heartbeat_after(api).custom_mode == vh.MODE_HOLD
+    # Legacy SET_MODE is acknowledged with command 11.
+    api.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, vh.MODE_RTL)
+    ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == 11)
+    assert ack.result == 0
+    # DO_REPOSITION as COMMAND_INT (QGC), in flight: accepted, then Hold.
+    api.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                             m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, NAN,
+                             int(47.3978 * 1e7), int(8.5456 * 1e7), 6.0)
+    ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == m.MAV_CMD_DO_REPOSITION)
+    assert ack.result == 0
+    assert api.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == R.MAV_RESULT_DENIED
+    assert api.command(m.MAV_CMD_NAV_LAND).result == R.MAV_RESULT_ACCEPTED
+    assert api.command(m.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == R.MAV_RESULT_ACCEPTED
+    assert api.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196).result == 0
+    # Addressed to another system: silently dropped.
+    api.mav.command_long_send(7, 1, m.MAV_CMD_USER_2, 0, 0, 0, 0, 0, 0, 0, 0)
+    with pytest.raises(TimeoutError):
+        api.wait("COMMAND_ACK", 0.5)
+
+
+def _params(client):
+    client.mav.param_request_list_send(1, 1)
+    got = {}
+    end = time.monotonic() + 5
+    total = None
+    while time.monotonic() < end and (total is None or len(got) < total):
+        for m in client.recv(0.5):
+            if m.get_type() == "PARAM_VALUE":
+                total = m.param_count
+                got[m.param_index] = m
+    return got, total
+
+
+def test_parameters_list_read_set(lockstep):
+    api, gcs, _ = lockstep
+    got, total = _params(api)
+    assert total and len(got) == total and sorted(got) == list(range(total))
+    names = {m.param_id: m for m in got.values()}
+    assert names["MIS_TAKEOFF_ALT"].param_value == pytest.approx(2.5)
+    assert names["QD_K1"].param_value == 16.0
+    gf = names["GF_ACTION"]
+    assert gf.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", gf.param_value))[0] == 2  # bytewise
+    # Read by name and by index.
+    api.mav.param_request_read_send(1, 1, b"QD_K1", -1)
+    r = api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "QD_K1")
+    api.mav.param_request_read_send(1, 1, b"", r.param_index)
+    same = api.wait("PARAM_VALUE", 2.0, lambda m: m.param_index == r.param_index)
+    assert same.param_value == 16.0
+    # Set a float: answered on both links.
+    gcs.log.clear()
+    api.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 10.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    def is_alt(m):
+        return m.param_id == "MIS_TAKEOFF_ALT"
+
+    assert api.wait("PARAM_VALUE", 2.0, is_alt).param_value == 10.0
+    assert gcs.wait("PARAM_VALUE", 2.0, is_alt).param_value == 10.0
+    # Set an int bytewise, PX4 style.
+    enc = struct.unpack("<f", struct.pack("<i", 5))[0]
+    api.mav.param_set_send(1, 1, b"GF_ACTION", enc, mavlink.MAV_PARAM_TYPE_INT32)
+    v = api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "GF_ACTION")
+    assert struct.unpack("<i", struct.pack("<f", v.param_value))[0] == 5
+    # Invalid values are refused (the unchanged value comes back, with a STATUSTEXT).
+    api.mav.param_set_send(1, 1, b"QD_MASS", -1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "QD_MASS").param_value == 1.0
+    assert any(m.get_type() == "STATUSTEXT" and "QD_MASS" in m.text for m in api.log)
+    api.mav.param_set_send(1, 1, b"QD_CTRL_HZ", 100.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "QD_CTRL_HZ").param_value == 500
+    # A gain change in flight takes effect: the default takeoff now climbs to 10 m.
+    take_off(api)
+    lpn = [m for m in api.log if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert lpn.z == pytest.approx(-10.0, abs=0.3)
+    api.mav.param_set_send(1, 1, b"QD_K1", 4.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "QD_K1").param_value == 4.0
+    # Missions: empty list, uploads acknowledged, clear acknowledged.
+    api.mav.mission_request_list_send(1, 1, 0)
+    assert api.wait("MISSION_COUNT", 2.0).count == 0
+    api.mav.mission_count_send(1, 1, 1, 0)
+    req = api.wait("MISSION_REQUEST_INT", 2.0)
+    assert req.seq == 0
+    api.mav.mission_item_int_send(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 0, 0, 10.0, 0)
+    assert api.wait("MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_ACCEPTED
+    api.mav.mission_clear_all_send(1, 1, 0)
+    assert api.wait("MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_ACCEPTED
+    api.mav.timesync_send(0, 123456)
+    ts = api.wait("TIMESYNC", 2.0)
+    assert ts.ts1 == 123456 and ts.tc1 > 0
+
+
+def _flight(api) -> list[bytes]:
+    """Take off, hover, fly offboard 20 m north of the start (3, 4); every frame received."""
+    take_off(api, max_s=20)
+    api.grant(HZ)
+    for _ in range(5):
+        sp_local(api, 24.0, 3.0, -2.5, yaw=YAW_EAST)
+    assert api.command(176, 1, 6, 0).result == 0
+    for _ in range(20 * 50):
+        sp_local(api, 24.0, 3.0, -2.5, yaw=YAW_EAST)
+        api.grant(10)
+    return [bytes(m.get_msgbuf()) for m in api.log]
+
+
+def test_lockstep_flight_is_bit_identical():
+    runs = []
+    for _ in range(2):
+        api, gcs = Client(), Client()
+        with sitl_process(api.port, gcs.port, "--clock", "lockstep", "--start", "3,4,0"):
+            api.wait("HEARTBEAT", 30.0)
+            api.log.clear()
+            runs.append((_flight(api), [m for m in api.log if m.get_type() ==
+                                        "LOCAL_POSITION_NED"]))
+        api.close()
+        gcs.close()
+    assert runs[0][0] == runs[1][0]
+    last = runs[0][1][-1]
+    assert abs(last.x - 24.0) < 1.0 and abs(last.y - 3.0) < 0.5  # north = 4 + 20, east = 3
+    # The wire values are float32 of the float64 state in NED (reproducible exactly).
+    assert last.x == struct.unpack("<f", struct.pack("<f", last.x))[0]
+
+
+@pytest.mark.parametrize("lockstep", [("--param", "COM_OF_LOSS_T=0.5",
+                                        "--param", "COM_OF_LAND_T=2")], indirect=True)
+def test_setpoint_timeout_hold_then_land(lockstep):
+    api, _, _ = lockstep
+    take_off(api, max_s=20)
+    for _ in range(3):
+        sp_local(api, 0.0, 0.0, -2.5)
+    assert api.command(176, 1, 6, 0).result == 0
+    for _ in range(50):
+        sp_local(api, 0.0, 0.0, -2.5)
+        api.grant(10)
+    assert heartbeat_after(api).custom_mode == vh.MODE_OFFBOARD
+    # Stop streaming: Hold within COM_OF_LOSS_T (+ a tick), then Land 2 s later.
+    api.log.clear()
+    api.grant(int(0.5 * HZ) + 2)
+    texts = [m.text for m in api.log if m.get_type() == "STATUSTEXT"]
+    assert any("offboard lost" in t for t in texts)
+    assert heartbeat_after(api, 1).custom_mode == vh.MODE_HOLD
+    api.grant(2 * HZ)
+    assert heartbeat_after(api, 1).custom_mode == vh.MODE_LAND
+
+
+def test_nan_setpoint_ignored_with_statustext(lockstep):
+    api, _, _ = lockstep
+    sp_local(api, NAN, 0.0, -5.0)
+    st = api.wait("STATUSTEXT", 2.0)
+    assert "NaN" in st.text
+    assert api.command(176, 1, 6, 0).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    sp_local(api, NAN, 0.0, -5.0, mask=POS_ONLY | 1)  # x ignored: fine
+    assert api.command(176, 1, 6, 0).result == 0
+
+
+def test_sigterm_stops_fast_and_flushes_tlog(tmp_path):
+    api, gcs = Client(), Client()
+    with sitl_process(api.port, gcs.port, log_dir=str(tmp_path)) as proc:
+        api.wait("HEARTBEAT", 30.0)
+        hb2 = api.wait("HEARTBEAT", 3.0)
+        assert hb2.system_status == mavlink.MAV_STATE_STANDBY
+        api.command(400, 1.0)
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(5.0)
+        assert time.monotonic() - t0 < 1.0 and rc == 0
+    api.close()
+    gcs.close()
+    tlog = tmp_path / "sitl-1-api.tlog"
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    types = set()
+    while (m := log.recv_match()) is not None:
+        types.add(m.get_type())
+    log.close()
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_LONG", "COMMAND_ACK"} <= types
+    assert (tmp_path / "sitl-1-stats.json").is_file()
