@@ -51,10 +51,11 @@ class ApfConfig:
     leader_slowdown: float = 100.0  #: leader's X, Y force divided by this
     follower_speedup: float = 1.5  #: lagging follower's X, Y force multiplied by this
     minimal_factor: float = 2.0  #: a in rho0 = a * radius (minimal avoidance)
+    minimal_floor_m: float = 6.0  #: minimal rho0 is at least this: reaction distance [m], choice
     total_margin_m: float = 20.0 - 8.0 * math.sqrt(5.0)  #: extent + this = 20 m for the V
     combined_fraction: float = 0.25  #: combined: minimal if r < this * leader-follower dist
     strategy: Literal["total", "minimal", "combined"] = "total"
-    goal_floor_m: float = 10.0  #: ||X - X_target|| is floored here in eq. 26-27 [m], choice
+    goal_floor_m: float = 100.0  #: ||X - X_target|| is floored here in eq. 26-27 [m], choice
     escape_gain: float = 1.0  #: tangential escape around obstacles, x |F_rep1| (0 = off), choice
 
     def __post_init__(self) -> None:
@@ -64,7 +65,8 @@ class ApfConfig:
         for name in ("leader_slowdown", "follower_speedup", "minimal_factor"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("total_margin_m", "combined_fraction", "goal_floor_m", "escape_gain"):
+        for name in ("total_margin_m", "combined_fraction", "goal_floor_m", "escape_gain",
+                     "minimal_floor_m"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -114,12 +116,15 @@ def rho0_for_obstacles(
 ) -> np.ndarray:
     """Influence distance ``rho0`` per obstacle (paper-notes 7) -> (M,) [m].
 
-    total: formation extent + margin (20 m for the V); minimal: ``a * r``; combined: per
-    obstacle as :func:`uses_total`.
+    total: formation extent + margin (20 m for the V); minimal: ``a * r``, but at least
+    ``minimal_floor_m`` (a vehicle at cruise speed needs about 4 m to turn away: with the
+    paper's 2 r = 3 m for r = 1.5 it reaches the obstacle before the field has turned it);
+    combined: per obstacle as :func:`uses_total`.
     """
     radii = np.asarray(radii, dtype=np.float64)
     total = uses_total(strategy, radii, leader_follower2_dist, cfg)
-    return np.where(total, extent + cfg.total_margin_m, cfg.minimal_factor * radii)
+    minimal = np.maximum(cfg.minimal_factor * radii, cfg.minimal_floor_m)
+    return np.where(total, extent + cfg.total_margin_m, minimal)
 
 
 def leader_obstacles(obstacles: np.ndarray, rho0: np.ndarray, total: np.ndarray, extent: float):

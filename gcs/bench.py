@@ -8,6 +8,7 @@ and the measured values, plus ``machine`` (cores, CPU model, Python, numba).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import platform
@@ -22,7 +23,7 @@ import numpy as np
 
 from sitl.params import VehicleConfig, load_vehicle
 
-SUITES = ("model",)
+SUITES = ("model", "engine", "sitl")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
         "model": lambda: bench_model(
             vehicle, [int(n) for n in args.cases.split(",")], args.seconds
         ),
+        "engine": lambda: importlib.import_module("gcs.bench_engine").bench_engine(),
+        "sitl": lambda: importlib.import_module("sitl.bench_sitl").bench_sitl(),
     }
     rows = suites[args.suite]()
     machine = machine_info()

@@ -17,6 +17,7 @@ import yaml
 
 from gcs.engine import Flight
 from gcs.metrics import FlightMetrics, compute_metrics, formation_index
+from gcs.mission import PHASE_NAMES
 from gcs.scenario import ResolvedScenario
 from sitl import config
 
@@ -104,7 +105,7 @@ def write_trajectory(path: Path, flight: Flight) -> None:
     ).reshape(t_count * n, -1)
     times = np.repeat(flight.t_s, n)
     vehicles = np.tile(np.arange(1, n + 1), t_count)
-    phases = np.repeat(np.array(flight.phases), n)
+    phases = np.array(PHASE_NAMES)[flight.phases.reshape(-1)]
     with path.open("w") as f:
         f.write(",".join(TRAJECTORY_COLUMNS) + "\n")
         for t, v, ph, row in zip(times, vehicles, phases, numeric, strict=True):

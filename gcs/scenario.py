@@ -42,7 +42,6 @@ class Mission:
     arrive_radius_m: float = 2.0  #: arrived when the leader is this close to the target [m]
     takeoff_alt_m: float = 2.0  #: vertical climb before the outer loop starts [m]
     takeoff_tolerance_m: float = 0.3  #: every vehicle this close to its takeoff point [m]
-    land: bool = False  #: land every vehicle where it is after arriving
     max_time_s: float = 900.0  #: give up after this much sim time [s]
 
 

@@ -59,8 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl import link as lk
     from sitl.clock import LockstepClock, RealtimeClock
+    from sitl.link import MavlinkServer
+    from sitl.mavparams import PARAM_INDEX, ParamError, set_param
     from sitl.params import load_vehicle
     from sitl.vehicle import Vehicle
 
@@ -75,17 +76,17 @@ def run(args: argparse.Namespace) -> int:
     vehicle = Vehicle(cfg, args.start, yaw_enu_rad=math.radians(args.yaw_deg))
     for item in args.param:
         name, _, raw = item.partition("=")
-        if name not in lk.PARAM_INDEX:
+        if name not in PARAM_INDEX:
             raise ConfigError("--param", name, "unknown parameter")
         try:
-            lk.set_param(vehicle, lk.PARAM_INDEX[name], float(raw))
-        except (ValueError, lk.ParamError) as exc:
+            set_param(vehicle, PARAM_INDEX[name], float(raw))
+        except (ValueError, ParamError) as exc:
             raise ConfigError("--param", name, str(exc)) from None
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
-    server = lk.MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
-                              lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
+    server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
+                           lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
              else RealtimeClock(vehicle.tick_s, args.speed))
     stop = []
@@ -109,9 +110,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _loop(server, clock, stop: list) -> None:
+    """Run due ticks, sleep until the next one that sends something, handle packets.
+
+    Realtime: ticks without output are run in a batch when the next output (a stream, see
+    :meth:`MavlinkServer.next_event_tick`) falls due, so the loop wakes about 60 times per
+    sim second instead of 500. Arriving packets wake it at once: it first runs the ticks due
+    by then (a packet never reaches a tick due before it arrived), then handles them, then
+    wakes for the next tick (the one that first uses them) at its due time.
+    """
     vehicle = server.v
     links = server.links
     last_presence = -math.inf
+    handled = 0
     while not stop:
         n = clock.due(vehicle.ticks)
         if n:
@@ -121,15 +131,20 @@ def _loop(server, clock, stop: list) -> None:
             if now - server.last_grant_wall >= clock.idle_s:
                 server.presence_heartbeat()
             last_presence = now
-        timeout = min(clock.wait_s(vehicle.ticks), SELECT_MAX_S)
+        wake = vehicle.ticks + 1 if handled else server.next_event_tick()
+        timeout = min(clock.wait_s(wake), SELECT_MAX_S)
         fds = [ep.fileno() for ep in links]
         try:
             readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
         except (InterruptedError, ValueError, OSError):
             readable = []
-        for ep in links:
-            if ep.fileno() in readable or not ep.udp:
-                server.poll(ep)
+        handled = 0
+        for ep, fd in zip(links, fds, strict=True):
+            if fd in readable or not ep.udp:
+                n = clock.due(vehicle.ticks)  # catch up first
+                if n:
+                    server.run_ticks(n)
+                handled += server.poll(ep)
 
 
 def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None:

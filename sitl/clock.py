@@ -42,9 +42,10 @@ class RealtimeClock:
             n = self.max_lag_ticks
         return max(n, 0)
 
-    def wait_s(self, ticks_done: int) -> float:
-        """Wall seconds until the next tick is due (0 if already due)."""
-        return max(0.0, self._wall_of(ticks_done + 1) - time.perf_counter())
+    def wait_s(self, tick: int) -> float:
+        """Wall seconds until tick ``tick`` (1-based: the one that makes ``ticks_done ==
+        tick``) is due; 0 if it already is."""
+        return max(0.0, self._wall_of(tick) - time.perf_counter())
 
 
 class LockstepClock:
@@ -59,5 +60,6 @@ class LockstepClock:
     def due(self, ticks_done: int) -> int:
         return 0
 
-    def wait_s(self, ticks_done: int) -> float:
+    def wait_s(self, tick: int) -> float:
+        """Nothing falls due by itself: wait up to the idle period for a grant."""
         return self.idle_s

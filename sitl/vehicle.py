@@ -4,7 +4,8 @@ No sockets and no wall clock: :class:`Vehicle` owns the state row ``(1, 13)`` an
 setpoint row ``(1, 10)`` (layouts in :mod:`sitl.dynamics` and :mod:`sitl.control`, world ENU)
 and advances them with :func:`sitl.simulate.advance` in whole control ticks. Every timeout is
 counted in ticks, i.e. in sim time, so a faster-than-real-time or lockstep run behaves exactly
-like a real-time one. :mod:`sitl.link` converts MAVLink (NED) to the ENU calls below.
+like a real-time one. :mod:`sitl.commands` and :mod:`sitl.setpoints` convert MAVLink (NED)
+to the ENU calls below.
 
 Modes use PX4's ``custom_mode`` encoding (``main << 16 | sub << 24``): AUTO.LOITER ("Hold",
 also the mode on the ground), AUTO.TAKEOFF, OFFBOARD, AUTO.LAND, AUTO.RTL. docs/sitl.md lists

@@ -9,7 +9,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.bench_sitl import Client, sitl_process, warm_kernels
+from sitl.client import Client
+from sitl.launch import sitl_process, warm_kernels
 
 pytestmark = pytest.mark.integration
 N_FRAMES = 100_000
@@ -24,7 +25,8 @@ def _templates() -> list[bytes]:
         mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 1000, 0, 0, 0, 0, 0, 0),
         mavlink.MAVLink_command_int_message(1, 1, 6, 192, 0, 0, -1, 1, 0, nan, 1, 2, 3.0),
         mavlink.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, 1, 0x9F8, 5, 5, -5, 0, 0, 0, 0, 0, 0, 0, 0),
+            0, 1, 1, 1, 0x9F8, 5, 5, -5, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mavlink.MAVLink_param_set_message(1, 1, b"QD_K1", 3.0, 9),
         mavlink.MAVLink_set_mode_message(1, 1, 0x06040000),
         mavlink.MAVLink_mission_count_message(1, 1, 3, 0),
@@ -86,8 +88,13 @@ def _snapshot(api: Client):
         params[m.param_id] = m.param_value
         if len(params) == m.param_count:
             break
-    return (hb.base_mode, hb.custom_mode, hb.system_status,
-            (lpn.time_boot_ms, lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz), params)
+    return (
+        hb.base_mode,
+        hb.custom_mode,
+        hb.system_status,
+        (lpn.time_boot_ms, lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz),
+        params,
+    )
 
 
 def test_fuzz_frames_do_not_crash_or_change_state():
@@ -116,8 +123,11 @@ def test_fuzz_frames_do_not_crash_or_change_state():
         after = _snapshot(api)
         assert after == before
         assert api.grant(1).result == 0
-        hb = api.wait("HEARTBEAT", 3.0) if not [
-            m for m in api.log[-50:] if m.get_type() == "HEARTBEAT"] else None
+        hb = (
+            api.wait("HEARTBEAT", 3.0)
+            if not [m for m in api.log[-50:] if m.get_type() == "HEARTBEAT"]
+            else None
+        )
         assert hb is None or hb.type == 2
     api.close()
     gcs.close()

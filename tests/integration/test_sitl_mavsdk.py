@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from sitl.bench_sitl import free_tcp_port, free_udp_port, sitl_process, warm_kernels
+from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
 
 mavsdk_grpc = pytest.importorskip("mavsdk_grpc")
 from mavsdk_grpc import System  # noqa: E402

@@ -14,7 +14,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl import vehicle as vh
-from sitl.bench_sitl import Client, sitl_process, warm_kernels
+from sitl.client import Client
+from sitl.launch import sitl_process, warm_kernels
 
 pytestmark = pytest.mark.integration
 NAN = math.nan
@@ -55,7 +56,8 @@ def heartbeat_after(api, ticks=1):
 
 def sp_local(api, n, e, d, yaw=NAN, mask=POS_ONLY, target=1):
     api.mav.set_position_target_local_ned_send(
-        0, target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0.0)
+        0, target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0.0
+    )
 
 
 def take_off(api, alt=10.0, max_s=40.0):
@@ -116,8 +118,12 @@ def test_every_command_answered(lockstep):
         (m.MAV_CMD_REQUEST_MESSAGE, (148,), R.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"),
         (m.MAV_CMD_REQUEST_MESSAGE, (242,), R.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
         (m.MAV_CMD_REQUEST_MESSAGE, (300,), R.MAV_RESULT_UNSUPPORTED, None),
-        (m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,), R.MAV_RESULT_ACCEPTED,
-         "AUTOPILOT_VERSION"),
+        (
+            m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+            (1,),
+            R.MAV_RESULT_ACCEPTED,
+            "AUTOPILOT_VERSION",
+        ),
         (m.MAV_CMD_GET_HOME_POSITION, (), R.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
         (m.MAV_CMD_SET_MESSAGE_INTERVAL, (245, 1e6), R.MAV_RESULT_ACCEPTED, None),
         (m.MAV_CMD_GET_MESSAGE_INTERVAL, (245,), R.MAV_RESULT_ACCEPTED, "MESSAGE_INTERVAL"),
@@ -149,9 +155,21 @@ def test_every_command_answered(lockstep):
     ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == 11)
     assert ack.result == 0
     # DO_REPOSITION as COMMAND_INT (QGC), in flight: accepted, then Hold.
-    api.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                             m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, NAN,
-                             int(47.3978 * 1e7), int(8.5456 * 1e7), 6.0)
+    api.mav.command_int_send(
+        1,
+        1,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        m.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1,
+        1,
+        0,
+        NAN,
+        int(47.3978 * 1e7),
+        int(8.5456 * 1e7),
+        6.0,
+    )
     ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == m.MAV_CMD_DO_REPOSITION)
     assert ack.result == 0
     assert api.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == R.MAV_RESULT_DENIED
@@ -196,6 +214,7 @@ def test_parameters_list_read_set(lockstep):
     # Set a float: answered on both links.
     gcs.log.clear()
     api.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 10.0, mavlink.MAV_PARAM_TYPE_REAL32)
+
     def is_alt(m):
         return m.param_id == "MIS_TAKEOFF_ALT"
 
@@ -253,8 +272,9 @@ def test_lockstep_flight_is_bit_identical():
         with sitl_process(api.port, gcs.port, "--clock", "lockstep", "--start", "3,4,0"):
             api.wait("HEARTBEAT", 30.0)
             api.log.clear()
-            runs.append((_flight(api), [m for m in api.log if m.get_type() ==
-                                        "LOCAL_POSITION_NED"]))
+            runs.append(
+                (_flight(api), [m for m in api.log if m.get_type() == "LOCAL_POSITION_NED"])
+            )
         api.close()
         gcs.close()
     assert runs[0][0] == runs[1][0]
@@ -264,8 +284,9 @@ def test_lockstep_flight_is_bit_identical():
     assert last.x == struct.unpack("<f", struct.pack("<f", last.x))[0]
 
 
-@pytest.mark.parametrize("lockstep", [("--param", "COM_OF_LOSS_T=0.5",
-                                        "--param", "COM_OF_LAND_T=2")], indirect=True)
+@pytest.mark.parametrize(
+    "lockstep", [("--param", "COM_OF_LOSS_T=0.5", "--param", "COM_OF_LAND_T=2")], indirect=True
+)
 def test_setpoint_timeout_hold_then_land(lockstep):
     api, _, _ = lockstep
     take_off(api, max_s=20)

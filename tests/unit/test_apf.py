@@ -25,6 +25,7 @@ from gcs.apf import (
     position_reference,
     position_references,
     rho0_for_obstacles,
+    uses_total,
     vehicle_force,
     vehicle_potential,
     xy_scale,
@@ -259,9 +260,13 @@ def test_height_rule(delta: float, pushes: bool) -> None:
 
 
 def test_strategies_for_the_v() -> None:
-    cfg, v = ApfConfig(), v_formation()
+    cfg, v = ApfConfig(minimal_floor_m=0.0), v_formation()  # the paper's rho0 = a r
     extent, lf = formation_extent(v), leader_to_first_follower_distance(v)
     radii = np.array([1.5, 15.0])
+    # combined picks minimal for r = 1.5 and total for r = 15 (case IV)
+    np.testing.assert_array_equal(uses_total("combined", radii, lf, cfg), [False, True])
+    floored = rho0_for_obstacles("minimal", radii, extent, lf, ApfConfig())
+    np.testing.assert_allclose(floored, [ApfConfig().minimal_floor_m, 30.0])
     np.testing.assert_allclose(rho0_for_obstacles("total", radii, extent, lf, cfg), 20.0)
     np.testing.assert_allclose(rho0_for_obstacles("minimal", radii, extent, lf, cfg), [3.0, 30.0])
     np.testing.assert_allclose(rho0_for_obstacles("combined", radii, extent, lf, cfg), [3.0, 20.0])

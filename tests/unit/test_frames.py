@@ -89,8 +89,9 @@ def test_ned_attitude_rotates_vectors_consistently(r, p, y, a, b, c):
     assert np.allclose(f.ned_to_enu(world_ned), world_enu, atol=1e-6)
 
 
-@given(st.floats(-80, 80), st.floats(-179, 179), st.floats(-100, 3000),
-       fin, fin, st.floats(-100, 1000))
+@given(
+    st.floats(-80, 80), st.floats(-179, 179), st.floats(-100, 3000), fin, fin, st.floats(-100, 1000)
+)
 def test_global_round_trip(lat0, lon0, alt0, x, y, z):
     g = f.local_enu_to_global([x, y, z], lat0, lon0, alt0)
     back = f.global_to_local_enu(g[0], g[1], g[2], lat0, lon0, alt0)

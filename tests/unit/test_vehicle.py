@@ -117,12 +117,14 @@ def test_offboard_position_and_loss_failsafe(v):
 def test_velocity_only_setpoint_integrates_reference(v):
     fly_to_hover(v)
     x0 = v.state[0, 0]
-    v.offboard_setpoint([math.nan, math.nan, 5.0], [1.0, math.nan, math.nan], NAN3,
-                        math.nan, math.nan)
+    v.offboard_setpoint(
+        [math.nan, math.nan, 5.0], [1.0, math.nan, math.nan], NAN3, math.nan, math.nan
+    )
     v.set_mode(vh.MODE_OFFBOARD)
     for _ in range(10):
-        v.offboard_setpoint([math.nan, math.nan, 5.0], [1.0, math.nan, math.nan], NAN3,
-                            math.nan, math.nan)
+        v.offboard_setpoint(
+            [math.nan, math.nan, 5.0], [1.0, math.nan, math.nan], NAN3, math.nan, math.nan
+        )
         v.step(HZ // 2)
     assert abs(v.setpoint[0, 0] - (x0 + 5.0)) < 1e-6  # 5 s at 1 m/s
     assert abs(v.state[0, 3] - 1.0) < 0.2

@@ -1,0 +1,188 @@
+"""The outer loop of the mission, written once for one vehicle and for all.
+
+Per outer-loop tick each vehicle is in one phase: ``TAKEOFF`` (climb straight up to its
+takeoff point, ``mission.takeoff_alt_m`` above its start) until it is within
+``takeoff_tolerance_m`` of that point on every axis, then ``FORMATION``: the guidance route
+(eq. 21-24) gives followers their guidance points, the optimal APF (eq. 25-32) gives every
+vehicle ``X_ref = X + F_total``, and a follower's reference velocity is its guide's velocity
+(its guidance point moves with the guide; the fuzzy controller's velocity input is relative
+to it). The leader's reference velocity is 0 (its target is fixed).
+
+Inputs and outputs cross the MAVLink boundary in both the in-process engine and a
+multi-process run, so both round them the same way (:func:`wire`): positions, velocities and
+setpoints are float32 on the wire (LOCAL_POSITION_NED, SET_POSITION_TARGET_LOCAL_NED).
+:func:`all_setpoints` (the engine) and :func:`vehicle_setpoint` (one ground-station agent)
+return the same bits for the same inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs import apf
+from gcs.formation import (
+    formation_extent,
+    guidance_points,
+    leader_course_rad,
+    leader_to_first_follower_distance,
+)
+from gcs.scenario import ResolvedScenario
+from sitl.control import SETPOINT_SIZE, SP_VX, SP_YAW
+from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
+
+TAKEOFF, FORMATION = 0, 1
+PHASE_NAMES = ("takeoff", "formation")
+
+
+def wire(values: np.ndarray | float) -> np.ndarray:
+    """Round float64 values through float32, as MAVLink's position/setpoint fields do."""
+    return np.asarray(values, dtype=np.float64).astype(np.float32).astype(np.float64)
+
+
+@dataclass(frozen=True)
+class OuterLoop:
+    """Everything the outer loop needs that does not change during a run."""
+
+    params: np.ndarray  #: APF kernel parameters (ApfConfig.as_array)
+    obstacles: np.ndarray  #: (M, 4) as the followers see them
+    rho0: np.ndarray  #: (M,) influence distances of the strategy [m]
+    leader_obstacles: np.ndarray  #: (M, 4) the leader's view (total: one body)
+    leader_rho0: np.ndarray  #: (M,)
+    guides: np.ndarray  #: (N,) guide index per vehicle, -1 for the leader
+    offsets: np.ndarray  #: (N, 3) offset from the guide [m; ENU]
+    target: np.ndarray  #: (3,) the mission target [m; ENU]
+    takeoff: np.ndarray  #: (N, 3) takeoff points [m; ENU]
+    takeoff_tolerance_m: float
+    yaw_ref: float  #: heading setpoint [rad; ENU] as it arrives over the wire
+    rotate_with_course: bool
+    reference_course_rad: float
+    course_hold_m: float
+
+    @classmethod
+    def from_scenario(cls, res: ResolvedScenario) -> OuterLoop:
+        sc, form = res.scenario, res.formation
+        obstacles = sc.obstacle_array()
+        extent = formation_extent(form)
+        lf2 = leader_to_first_follower_distance(form)
+        total = apf.uses_total(sc.apf.strategy, obstacles[:, 3], lf2, sc.apf)
+        rho0 = apf.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3], extent, lf2, sc.apf)
+        leader_obstacles, leader_rho0 = apf.leader_obstacles(obstacles, rho0, total, extent)
+        takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
+        takeoff[:, 2] = np.maximum(takeoff[:, 2], sc.mission.takeoff_alt_m)
+        return cls(
+            params=sc.apf.as_array(res.vehicle.airframe.half_height_m),
+            obstacles=obstacles,
+            rho0=rho0,
+            leader_obstacles=leader_obstacles,
+            leader_rho0=leader_rho0,
+            guides=form.guides(),
+            offsets=form.offsets(),
+            target=np.array(sc.mission.target_m, dtype=np.float64),
+            takeoff=wire(takeoff),
+            takeoff_tolerance_m=sc.mission.takeoff_tolerance_m,
+            yaw_ref=yaw_ned_to_enu(float(np.float32(yaw_enu_to_ned(0.0)))),
+            rotate_with_course=form.rotate_with_course,
+            reference_course_rad=math.radians(form.reference_course_deg),
+            course_hold_m=form.course_hold_m,
+        )
+
+    def initial_course(self) -> float:
+        return self.reference_course_rad
+
+    def course(self, positions: np.ndarray, previous_rad: float) -> float:
+        """The leader's course (held near the target), for ``rotate_with_course``."""
+        return leader_course_rad(positions[0], self.target, previous_rad, self.course_hold_m)
+
+    def guidance(self, positions: np.ndarray, course_rad: float) -> np.ndarray:
+        """(N, 3) guidance points, eq. 21-24 (the leader's row is its own position)."""
+        rotation = course_rad - self.reference_course_rad if self.rotate_with_course else 0.0
+        return guidance_points(positions, self.guides, self.offsets, rotation)
+
+    def phase(self, i: int, position: np.ndarray, phase: int) -> int:
+        """A vehicle's phase this tick: takeoff ends when its takeoff point is reached."""
+        if phase == TAKEOFF and np.all(
+            np.abs(position - self.takeoff[i]) < self.takeoff_tolerance_m
+        ):
+            return FORMATION
+        return phase
+
+
+def all_setpoints(
+    loop: OuterLoop,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    phases: np.ndarray,
+    course_rad: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Setpoints (N, 10) and guidance points (N, 3) of every vehicle (the engine's path).
+
+    ``positions``/``velocities`` (N, 3) as observed over the wire; ``phases`` (N,) this tick.
+    """
+    n = positions.shape[0]
+    guidance = loop.guidance(positions, course_rad)
+    targets = guidance.copy()
+    targets[0] = loop.target
+    scales = apf.xy_scales(positions, guidance, loop.params)
+    refs = apf.position_references(
+        positions, targets, loop.obstacles, loop.rho0, scales, loop.params
+    )
+    refs[0] = apf.position_reference(
+        positions[0],
+        loop.target,
+        loop.leader_obstacles,
+        loop.leader_rho0,
+        positions[1:],
+        loop.params,
+        scales[0],
+    )
+    setpoints = np.zeros((n, SETPOINT_SIZE))
+    setpoints[:, :3] = refs
+    setpoints[1:, SP_VX : SP_VX + 3] = velocities[loop.guides[1:]]
+    climbing = phases == TAKEOFF
+    setpoints[climbing, :3] = loop.takeoff[climbing]
+    setpoints[climbing, SP_VX : SP_VX + 3] = 0.0
+    setpoints[:, SP_YAW] = loop.yaw_ref
+    return wire(setpoints), guidance
+
+
+def vehicle_setpoint(
+    loop: OuterLoop,
+    i: int,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    phase: int,
+    course_rad: float,
+) -> np.ndarray:
+    """Vehicle ``i``'s setpoint (10,): what one ground-station agent computes.
+
+    ``positions``/``velocities`` (N, 3): the agent's own vehicle from MAVLink, the others
+    from the neighbour bus (the leader needs its followers' to keep the formation; a follower
+    its guide's and its neighbours'). Equal to row ``i`` of :func:`all_setpoints`.
+    """
+    setpoint = np.zeros(SETPOINT_SIZE)
+    setpoint[SP_YAW] = loop.yaw_ref
+    if phase == TAKEOFF:
+        setpoint[:3] = loop.takeoff[i]
+        return wire(setpoint)
+    guidance = loop.guidance(positions, course_rad)
+    scale = apf.xy_scales(positions, guidance, loop.params)[i]
+    others = np.delete(positions, i, axis=0)
+    if i == 0:
+        setpoint[:3] = apf.position_reference(
+            positions[0],
+            loop.target,
+            loop.leader_obstacles,
+            loop.leader_rho0,
+            others,
+            loop.params,
+            scale,
+        )
+    else:
+        setpoint[:3] = apf.position_reference(
+            positions[i], guidance[i], loop.obstacles, loop.rho0, others, loop.params, scale
+        )
+        setpoint[SP_VX : SP_VX + 3] = velocities[loop.guides[i]]
+    return wire(setpoint)

@@ -1,0 +1,78 @@
+"""Start SITL vehicle processes and pick free local ports (tests, benchmarks, launchers).
+
+:func:`sitl_process` is a context manager over one ``python -m sitl`` child that is always
+stopped on exit (SIGTERM, then SIGKILL after 3 s); ports come from the OS
+(:func:`free_udp_port`, :func:`free_tcp_port`) so parallel runs never collide. The fixed PX4
+convention (API port 14540 + instance, GCS port 14550, sysid instance + 1) lives in
+:mod:`sitl.app`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_udp_port() -> int:
+    """A UDP port the OS just handed out (bind port 0, then release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_port() -> int:
+    """A TCP port the OS just handed out (bind port 0, then release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def sitl_process(api_port: int, gcs_port: int, *extra: str, sysid: int = 1,
+                 instance: int = 0, log_dir: str | None = None,
+                 env: dict | None = None) -> Iterator[subprocess.Popen]:
+    """Start ``python -m sitl`` sending to the given local UDP ports; always stopped at exit.
+
+    ``extra`` are more command-line arguments (e.g. ``"--clock", "lockstep"``).
+    """
+    cmd = [sys.executable, "-m", "sitl", "--instance", str(instance), "--sysid", str(sysid),
+           "--api-url", f"udpout:127.0.0.1:{api_port}",
+           "--gcs-url", f"udpout:127.0.0.1:{gcs_port}", *extra]
+    if log_dir:
+        cmd += ["--log-dir", log_dir]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env or os.environ.copy(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(3.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(3.0)
+        if proc.stderr:
+            proc.stderr.close()
+
+
+def warm_kernels() -> None:
+    """Compile (or load) the numba kernels once, so child processes start fast."""
+    import numpy as np
+
+    from sitl.dynamics import hover_state
+    from sitl.params import load_vehicle
+    from sitl.simulate import advance
+
+    cfg = load_vehicle()
+    s = hover_state()[None, :].copy()
+    advance(s, np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array(),
+            1e-3, 2, 1)

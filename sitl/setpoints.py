@@ -1,0 +1,128 @@
+"""MAVLink position targets -> world ENU: offboard setpoints and command altitudes.
+
+Pure functions of the message and the vehicle's state (no sockets): SET_POSITION_TARGET_LOCAL_NED
+(frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED, BODY_FRD) and
+SET_POSITION_TARGET_GLOBAL_INT (GLOBAL*, RELATIVE_ALT*, TERRAIN_ALT* = relative). type_mask
+bits set mean "ignore": such fields become NaN. A NaN/inf in a used position, velocity or
+acceleration field, or an inf yaw, rejects the whole setpoint; NaN yaw / yaw rate mean "keep
+the heading" (docs/sitl.md).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import NamedTuple
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl import frames
+
+m = mavlink
+#: Frames whose altitude is relative to home (terrain is flat: relative too).
+RELATIVE_ALT_FRAMES = (m.MAV_FRAME_GLOBAL_RELATIVE_ALT, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                       m.MAV_FRAME_GLOBAL_TERRAIN_ALT, m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+GLOBAL_FRAMES = (m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT, *RELATIVE_ALT_FRAMES)
+LOCAL_FRAMES = (m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_LOCAL_OFFSET_NED)
+BODY_FRAMES = (m.MAV_FRAME_BODY_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BODY_FRD)
+#: Frames whose position is an offset from the vehicle.
+OFFSET_FRAMES = (m.MAV_FRAME_LOCAL_OFFSET_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BODY_FRD)
+
+
+class Setpoint(NamedTuple):
+    """An offboard setpoint in world ENU; NaN components are ignored (type_mask)."""
+
+    pos_enu: list[float]  #: position [m]
+    vel_enu: list[float]  #: velocity [m/s]
+    acc_enu: list[float]  #: acceleration [m/s^2]
+    yaw_enu: float  #: heading [rad], NaN = keep
+    yaw_rate_enu: float  #: heading rate [rad/s, counter-clockwise], NaN = none
+
+
+def alt_to_z(alt_m: float, frame: int, home_z_m: float, origin_alt_m: float) -> float:
+    """A command altitude (AMSL, or above home for relative frames) -> ENU z [m]; NaN stays."""
+    if not math.isfinite(alt_m):
+        return math.nan
+    if frame in RELATIVE_ALT_FRAMES:
+        return home_z_m + alt_m
+    return alt_m - origin_alt_m
+
+
+def _masked(mask: int, bits: int, values) -> tuple[list[float], bool]:
+    """Values with ignored bits set to NaN, and whether the used ones are all finite."""
+    out, ok = [], True
+    for i, val in enumerate(values):
+        if mask & (bits << i):
+            out.append(math.nan)
+        else:
+            out.append(float(val))
+            ok = ok and math.isfinite(val)
+    return out, ok
+
+
+def _decode(msg, pos_ned):
+    """Common part of both SET_POSITION_TARGET_*: (pos, vel, acc, yaw, yaw_rate) masked, NED,
+    or None if a used field is not finite."""
+    mask = msg.type_mask
+    pos, ok_p = _masked(mask, 1, pos_ned)
+    vel, ok_v = _masked(mask, 1 << 3, (msg.vx, msg.vy, msg.vz))
+    acc, ok_a = _masked(mask, 1 << 6, (msg.afx, msg.afy, msg.afz))
+    yaw, _ = _masked(mask, 1 << 10, (msg.yaw,))
+    rate, _ = _masked(mask, 1 << 11, (msg.yaw_rate,))
+    if math.isinf(yaw[0]) or math.isinf(rate[0]):
+        return None
+    if not (ok_p and ok_v and ok_a):
+        return None
+    return pos, vel, acc, yaw[0], rate[0]
+
+
+def _to_enu(pos_enu, vel_ned, acc_ned, yaw_ned, rate_ned) -> Setpoint:
+    vel = [vel_ned[1], vel_ned[0], -vel_ned[2]]
+    acc = [acc_ned[1], acc_ned[0], -acc_ned[2]]
+    yaw = frames.yaw_ned_to_enu(yaw_ned) if yaw_ned == yaw_ned else math.nan
+    return Setpoint(pos_enu, vel, acc, yaw, -rate_ned)  # NED yaw rate is clockwise
+
+
+def from_local_ned(msg, state_row, yaw_ned_rad: float) -> Setpoint | str:
+    """SET_POSITION_TARGET_LOCAL_NED -> :class:`Setpoint`, or why it is rejected.
+
+    ``state_row`` is the vehicle's state (position in [0:3], ENU) and ``yaw_ned_rad`` its
+    heading, for the offset and body frames.
+    """
+    d = _decode(msg, (msg.x, msg.y, msg.z))
+    if d is None:
+        return "NaN or inf"
+    pos, vel, acc, yaw, rate = d
+    frame = msg.coordinate_frame
+    if frame in BODY_FRAMES:
+        c, sn = math.cos(yaw_ned_rad), math.sin(yaw_ned_rad)
+        vel = [c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2]]
+        acc = [c * acc[0] - sn * acc[1], sn * acc[0] + c * acc[1], acc[2]]
+        if frame != m.MAV_FRAME_BODY_NED:
+            pos = [c * pos[0] - sn * pos[1], sn * pos[0] + c * pos[1], pos[2]]
+    elif frame not in LOCAL_FRAMES:
+        return f"frame {frame} unsupported"
+    pos_enu = [pos[1], pos[0], -pos[2]]
+    if frame in OFFSET_FRAMES:
+        pos_enu = [pos_enu[i] + state_row[i] for i in range(3)]  # NaN stays NaN (ignored)
+    return _to_enu(pos_enu, vel, acc, yaw, rate)
+
+
+def from_global_int(msg, origin, home_z_m: float) -> Setpoint | str:
+    """SET_POSITION_TARGET_GLOBAL_INT -> :class:`Setpoint`, or why it is rejected.
+
+    ``origin`` is the geodetic (lat, lon, alt) of the world ENU origin, ``home_z_m`` the
+    vehicle's home height (relative-altitude frames).
+    """
+    d = _decode(msg, (msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt))
+    if d is None:
+        return "NaN or inf"
+    pos, vel, acc, yaw, rate = d
+    frame = msg.coordinate_frame
+    if frame not in GLOBAL_FRAMES:
+        return f"frame {frame} unsupported"
+    e = frames.global_to_local_enu(pos[0], pos[1], 0.0, *origin)
+    z = alt_to_z(pos[2], frame, home_z_m, origin[2]) if pos[2] == pos[2] else math.nan
+    return _to_enu([float(e[0]), float(e[1]), z], vel, acc, yaw, rate)

@@ -1,0 +1,54 @@
+"""The outer loop is one implementation: an agent's one-vehicle setpoint equals the engine's."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.mission import FORMATION, TAKEOFF, OuterLoop, all_setpoints, vehicle_setpoint, wire
+from gcs.scenario import load_scenario
+
+LOOPS = {
+    name: OuterLoop.from_scenario(load_scenario(name))
+    for name in ("case1_big_obstacle", "case4_combined")
+}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.floats(0.0, 6.3))
+def test_vehicle_setpoint_equals_the_engines_row(name, seed, course):
+    loop = LOOPS[name]
+    rng = np.random.default_rng(seed)
+    n = len(loop.guides)
+    centre = rng.uniform(0, 400, 2)
+    positions = wire(
+        np.column_stack([centre + rng.uniform(-25, 25, (n, 2)), rng.uniform(0, 40, n)])
+    )
+    velocities = wire(rng.uniform(-5, 5, (n, 3)))
+    phases = rng.choice([TAKEOFF, FORMATION], n)
+    together, _ = all_setpoints(loop, positions, velocities, phases, course)
+    for i in range(n):
+        alone = vehicle_setpoint(loop, i, positions, velocities, phases[i], course)
+        assert np.array_equal(alone, together[i]), i
+
+
+def test_setpoints_are_what_the_wire_carries():
+    loop = LOOPS["case1_big_obstacle"]
+    positions = wire(
+        np.array(
+            [
+                [1.0, 1.0, 10.0],
+                [50.0, 1.0, 9.0],
+                [1.0, 50.0, 8.0],
+                [25.0, 20.0, 7.0],
+                [20.0, 25.0, 6.0],
+            ]
+        )
+    )
+    setpoints, _ = all_setpoints(
+        loop, positions, np.zeros((5, 3)), np.full(5, FORMATION), loop.initial_course()
+    )
+    assert np.array_equal(setpoints, setpoints.astype(np.float32).astype(np.float64))
+    climbing, _ = all_setpoints(loop, positions, np.zeros((5, 3)), np.full(5, TAKEOFF), 0.0)
+    assert np.array_equal(climbing[:, :3], loop.takeoff)
