@@ -1,0 +1,178 @@
+"""A real MAVProxy 1.8.75 ground station against the SITL vehicle on local UDP sockets.
+
+MAVProxy listens (``--master=udpin:127.0.0.1:PORT``) and the vehicle sends first on its
+ground-control link, as with PX4 SITL. Commands are piped into MAVProxy's standard input
+(``--cmd`` would run before it connects; ``--non-interactive`` would not read stdin at all).
+
+Install (the core console needs only pyserial beyond this project's own dependencies)::
+
+    pip install pyserial==3.5 && pip install --no-deps MAVProxy==1.8.75
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from sitl import vehicle as vh
+from sitl.client import Client
+from sitl.launch import free_udp_port, sitl_process, warm_kernels
+
+pytestmark = [pytest.mark.integration, pytest.mark.mavproxy]
+
+
+def _mavproxy_exe() -> str | None:
+    """``mavproxy.py`` beside this interpreter (a venv's bin) first, else on PATH."""
+    return shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which(
+        "mavproxy.py"
+    )
+
+
+MAVPROXY = _mavproxy_exe()
+needs_mavproxy = pytest.mark.skipif(
+    MAVPROXY is None,
+    reason="mavproxy.py not found: pip install pyserial==3.5 && "
+    "pip install --no-deps MAVProxy==1.8.75",
+)
+
+
+class MavProxy:
+    """A ``mavproxy.py`` child: stdin for commands, stdout collected by a reader thread."""
+
+    def __init__(self, port: int, workdir: Path) -> None:
+        env = os.environ.copy()
+        # Its own HOME and cwd: no user ~/.mavproxy/mavinit.scr, no state left behind.
+        env.update(HOME=str(workdir), PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--no-state"],
+            cwd=workdir,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            errors="replace",
+            bufsize=1,
+        )
+        self._text = ""
+        self._cond = threading.Condition()
+        self._reader = threading.Thread(target=self._read, name="mavproxy-stdout", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self._cond:
+                self._text += line
+                self._cond.notify_all()
+
+    @property
+    def output(self) -> str:
+        with self._cond:
+            return self._text
+
+    def expect(self, pattern: str, timeout: float, start: int = 0) -> re.Match:
+        """The first match of ``pattern`` in the output (from offset ``start``) within
+        ``timeout`` s; fails with the output so far otherwise."""
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                m = rx.search(self._text, start)
+                if m:
+                    return m
+                left = end - time.monotonic()
+                if left <= 0 or self.proc.poll() is not None:
+                    break
+                self._cond.wait(min(left, 0.5))
+            text = self._text
+        pytest.fail(
+            f"MAVProxy printed no {pattern!r} within {timeout} s "
+            f"(exit code {self.proc.poll()}); its output:\n{text}"
+        )
+
+    def send(self, line: str) -> int:
+        """Type one command; returns the output offset before it, for :meth:`expect`."""
+        start = len(self.output)
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        return start
+
+    def close(self) -> None:
+        """Stop it whatever state it is in (SIGTERM, then SIGKILL) and release its pipes."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self._reader.join(5.0)
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            with contextlib.suppress(OSError):  # stdin: the child went with data unflushed
+                pipe.close()
+
+
+def _vehicle_params(api: Client) -> dict:
+    """Every PARAM_VALUE of a full PARAM_REQUEST_LIST, by name, with a consistent count."""
+    api.mav.param_request_list_send(1, 1)
+    got, total = {}, None
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and (total is None or len(got) < total):
+        for m in api.recv(0.5):
+            if m.get_type() == "PARAM_VALUE":
+                total = m.param_count
+                got[m.param_index] = m
+    assert total and sorted(got) == list(range(total)), "incomplete list from the vehicle"
+    return {m.param_id: m for m in got.values()}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _warm():
+    warm_kernels()
+
+
+@needs_mavproxy
+@pytest.mark.timeout(150)
+def test_mavproxy_sees_vehicle_mode_and_parameters(tmp_path):
+    gcs_port = free_udp_port()
+    api = Client()
+    mp = MavProxy(gcs_port, tmp_path)  # listening before the vehicle sends
+    try:
+        with sitl_process(api.port, gcs_port, "--clock", "realtime"):
+            hb = api.wait("HEARTBEAT", 30.0)
+            params = _vehicle_params(api)
+
+            # (1) Heartbeat: MAVProxy detects system 1, component 1.
+            mp.expect(r"Detected vehicle 1:1 on link 0", 30.0)
+            # (2) Mode: the PX4 name of the vehicle's current mode (Hold = AUTO.LOITER).
+            assert hb.custom_mode == vh.MODE_HOLD
+            mode = mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
+            assert mode == "LOITER"
+            mp.expect(rf"\bMode {mode}\b", 10.0)
+            mp.expect(rf"\b{mode}> ", 10.0)  # its prompt names the mode too
+            # (3) The complete parameter list. MAVProxy tries MAVLink FTP first; the vehicle
+            # has none, so that times out (about 12 s) before PARAM_REQUEST_LIST.
+            got = mp.expect(r"Received (\d+) parameters", 60.0)
+            assert int(got.group(1)) == len(params)
+            for name in ("MIS_TAKEOFF_ALT", "QD_K1"):
+                start = mp.send(f"param show {name}")
+                shown = mp.expect(rf"\b{name}\s+(\S+)", 10.0, start)
+                assert float(shown.group(1)) == pytest.approx(params[name].param_value)
+            assert params["MIS_TAKEOFF_ALT"].param_value == pytest.approx(2.5)
+            assert mp.proc.poll() is None, mp.output
+    finally:
+        mp.close()
+        api.close()
+    assert "Traceback" not in mp.output, mp.output
