@@ -69,7 +69,7 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
     while True:
         observed = wire(states[:, :6])
         positions, velocities = observed[:, :3], observed[:, 3:]
-        phases = np.array([loop.phase(i, positions[i], phases[i]) for i in range(n)])
+        phases = loop.next_phases(positions, phases)
         course = loop.course(positions, course)
         setpoints, guidance = all_setpoints(loop, positions, velocities, phases, course)
         rows_t.append(tick * dt_outer)

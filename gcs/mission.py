@@ -101,13 +101,14 @@ class OuterLoop:
         rotation = course_rad - self.reference_course_rad if self.rotate_with_course else 0.0
         return guidance_points(positions, self.guides, self.offsets, rotation)
 
-    def phase(self, i: int, position: np.ndarray, phase: int) -> int:
-        """A vehicle's phase this tick: takeoff ends when its takeoff point is reached."""
-        if phase == TAKEOFF and np.all(
-            np.abs(position - self.takeoff[i]) < self.takeoff_tolerance_m
-        ):
-            return FORMATION
-        return phase
+    def next_phases(
+        self, positions: np.ndarray, phases: np.ndarray, rows: slice = slice(None)
+    ) -> np.ndarray:
+        """Phases this tick of the vehicles ``rows`` (all by default; an agent passes its own
+        one-row slice): takeoff ends when the vehicle is within the tolerance of its takeoff
+        point on every axis."""
+        near = np.all(np.abs(positions - self.takeoff[rows]) < self.takeoff_tolerance_m, axis=1)
+        return np.where((phases == TAKEOFF) & near, FORMATION, phases)
 
 
 def all_setpoints(

@@ -4,8 +4,10 @@ This package never imports :mod:`gcs` (dependencies point one way).
 
 numba's on-disk cache (``cache=True``) is only invalidated when the file of the cached function
 changes, not when a kernel it calls in another file does. So the cache folder is keyed by a
-hash of every kernel source file: an edited kernel gets a fresh cache, an unchanged install
-reuses its warm one. Set ``NUMBA_CACHE_DIR`` to choose the folder yourself.
+hash of every kernel source file (the modules that import numba, here and in ``gcs``): an
+edited kernel gets a fresh cache, an unchanged install reuses its warm one. ``gcs`` imports
+this package first, so the variable is set before numba is imported. Set
+``NUMBA_CACHE_DIR`` to choose the folder yourself.
 """
 
 import hashlib
@@ -17,8 +19,10 @@ def _kernel_cache_dir() -> str:
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for path in sorted([*here.glob("*.py"), *(here.parent / "gcs").glob("*.py")]):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+        source = path.read_bytes()
+        if b"from numba import" in source:
+            digest.update(path.name.encode())
+            digest.update(source)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     return str(base / "qswarm" / "numba" / digest.hexdigest()[:16])
 

@@ -33,6 +33,19 @@ def test_vehicle_setpoint_equals_the_engines_row(name, seed, course):
         assert np.array_equal(alone, together[i]), i
 
 
+def test_phases_of_one_vehicle_equal_the_engines():
+    loop = LOOPS["case1_big_obstacle"]
+    positions = loop.takeoff + np.array(
+        [[0.0, 0.0, -0.29], [0.0, 0.0, -0.31], [0.2, 0.0, 0.1], [0.0, 0.5, 0.0], [0.0, 0.0, 0.0]]
+    )
+    phases = np.array([TAKEOFF, TAKEOFF, TAKEOFF, TAKEOFF, FORMATION])
+    together = loop.next_phases(positions, phases)
+    assert together.tolist() == [FORMATION, TAKEOFF, FORMATION, TAKEOFF, FORMATION]
+    for i in range(5):
+        alone = loop.next_phases(positions[i : i + 1], phases[i : i + 1], slice(i, i + 1))
+        assert alone.tolist() == [together[i]]
+
+
 def test_setpoints_are_what_the_wire_carries():
     loop = LOOPS["case1_big_obstacle"]
     positions = wire(
