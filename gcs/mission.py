@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from gcs import apf
 from gcs.formation import (
@@ -107,8 +108,16 @@ class OuterLoop:
         """Phases this tick of the vehicles ``rows`` (all by default; an agent passes its own
         one-row slice): takeoff ends when the vehicle is within the tolerance of its takeoff
         point on every axis."""
-        near = np.all(np.abs(positions - self.takeoff[rows]) < self.takeoff_tolerance_m, axis=1)
-        return np.where((phases == TAKEOFF) & near, FORMATION, phases)
+        return _next_phases(positions, phases, self.takeoff[rows], self.takeoff_tolerance_m)
+
+
+@njit(cache=True)
+def _next_phases(positions, phases, takeoff, tolerance):
+    out = phases.copy()
+    for i in range(positions.shape[0]):
+        if phases[i] == TAKEOFF and np.all(np.abs(positions[i] - takeoff[i]) < tolerance):
+            out[i] = FORMATION
+    return out
 
 
 def all_setpoints(
@@ -122,31 +131,64 @@ def all_setpoints(
 
     ``positions``/``velocities`` (N, 3) as observed over the wire; ``phases`` (N,) this tick.
     """
-    n = positions.shape[0]
-    guidance = loop.guidance(positions, course_rad)
-    targets = guidance.copy()
-    targets[0] = loop.target
-    scales = apf.xy_scales(positions, guidance, loop.params)
-    refs = apf.position_references(
-        positions, targets, loop.obstacles, loop.rho0, scales, loop.params
-    )
-    refs[0] = apf.position_reference(
-        positions[0],
-        loop.target,
+    rotation = course_rad - loop.reference_course_rad if loop.rotate_with_course else 0.0
+    return _all_setpoints(
+        positions,
+        velocities,
+        phases,
+        rotation,
+        loop.params,
+        loop.obstacles,
+        loop.rho0,
         loop.leader_obstacles,
         loop.leader_rho0,
-        positions[1:],
-        loop.params,
-        scales[0],
+        loop.guides,
+        loop.offsets,
+        loop.target,
+        loop.takeoff,
+        loop.yaw_ref,
+    )
+
+
+@njit(cache=True)
+def _all_setpoints(
+    positions,
+    velocities,
+    phases,
+    rotation,
+    params,
+    obstacles,
+    rho0,
+    leader_obstacles,
+    leader_rho0,
+    guides,
+    offsets,
+    target,
+    takeoff,
+    yaw_ref,
+):
+    """:func:`all_setpoints` in one kernel call (no per-tick Python in the engine)."""
+    n = positions.shape[0]
+    guidance = guidance_points(positions, guides, offsets, rotation)
+    targets = guidance.copy()
+    targets[0] = target
+    scales = apf.xy_scales(positions, guidance, params)
+    refs = apf.position_references(positions, targets, obstacles, rho0, scales, params)
+    refs[0] = apf.position_reference(
+        positions[0], target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
     )
     setpoints = np.zeros((n, SETPOINT_SIZE))
-    setpoints[:, :3] = refs
-    setpoints[1:, SP_VX : SP_VX + 3] = velocities[loop.guides[1:]]
-    climbing = phases == TAKEOFF
-    setpoints[climbing, :3] = loop.takeoff[climbing]
-    setpoints[climbing, SP_VX : SP_VX + 3] = 0.0
-    setpoints[:, SP_YAW] = loop.yaw_ref
-    return wire(setpoints), guidance
+    for i in range(n):
+        if phases[i] == TAKEOFF:
+            setpoints[i, :3] = takeoff[i]
+        else:
+            setpoints[i, :3] = refs[i]
+            if i > 0:
+                setpoints[i, SP_VX : SP_VX + 3] = velocities[guides[i]]
+        setpoints[i, SP_YAW] = yaw_ref
+        for k in range(SETPOINT_SIZE):
+            setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))  # the wire (float32)
+    return setpoints, guidance
 
 
 def vehicle_setpoint(

@@ -1,0 +1,381 @@
+"""The ground station's MAVLink client of one vehicle (ours, PX4 or ArduPilot Copter).
+
+:class:`VehicleLink` talks to one vehicle over any pymavlink connection string
+(``udpin:127.0.0.1:14540``, ``tcp:...``, a serial port). It is single-threaded and blocking
+with timeouts: every call reads what has arrived (updating :meth:`VehicleLink.state`) while it
+waits. Commands wait for their COMMAND_ACK, are resent within their timeout and raise
+:class:`CommandRejectedError` or :class:`LinkTimeoutError` naming the command. Positions are
+world ENU inside, NED on the wire (:mod:`sitl.frames`); telemetry values are the float64 of the
+float32 wire values, nothing else is rounded. ``grant`` drives a lockstep ``qswarm sitl``
+(docs/sitl.md). See docs/gcs-link.md.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
+
+m = mavlink
+CMD_LOCKSTEP_GRANT = 31010  #: MAV_CMD_USER_1: our SITL's lockstep grant (sitl.commands)
+FORCE_MAGIC = 21196.0  #: ARM_DISARM param2 that forces arming / disarming in flight
+#: PX4 custom_mode (main << 16 | sub << 24) of the modes the station uses.
+PX4_OFFBOARD = 0x00060000
+PX4_NAMES = {0x10000: "MANUAL", 0x20000: "ALTCTL", 0x30000: "POSCTL", 0x60000: "OFFBOARD",
+             0x70000: "STABILIZED", 0x02040000: "AUTO.TAKEOFF", 0x03040000: "AUTO.LOITER",
+             0x04040000: "AUTO.MISSION", 0x05040000: "AUTO.RTL", 0x06040000: "AUTO.LAND"}
+#: ArduPilot Copter mode numbers.
+APM_GUIDED, APM_LAND = 4, 9
+APM_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
+             17: "BRAKE"}
+#: SET_POSITION_TARGET type_mask bits (set = ignore).
+IGNORE_VEL = 0x038
+IGNORE_ACC = 0x1C0
+IGNORE_YAW = 0x400
+IGNORE_YAW_RATE = 0x800
+RESULT_NAMES = {k: v.name for k, v in m.enums["MAV_RESULT"].items()}
+
+
+class LinkError(RuntimeError):
+    """Something went wrong talking to the vehicle."""
+
+
+class LinkTimeoutError(LinkError, TimeoutError):
+    """The vehicle did not answer within the timeout."""
+
+
+class CommandRejectedError(LinkError):
+    """The vehicle answered a command with a result other than ACCEPTED."""
+
+    def __init__(self, command: int, result: int, text: str = "") -> None:
+        self.command, self.result, self.text = command, result, text
+        why = f": {text}" if text else ""
+        super().__init__(f"{command_name(command)} {RESULT_NAMES.get(result, result)}{why}")
+
+
+class Flavour(enum.StrEnum):
+    """Which autopilot's conventions the vehicle follows (HEARTBEAT.autopilot)."""
+
+    PX4 = "px4"  #: PX4 and our ``qswarm sitl``
+    ARDUPILOT = "ardupilot"  #: ArduPilot Copter
+
+
+FLAVOURS = {m.MAV_AUTOPILOT_PX4: Flavour.PX4, m.MAV_AUTOPILOT_ARDUPILOTMEGA: Flavour.ARDUPILOT}
+
+
+def command_name(command: int) -> str:
+    """``MAV_CMD_...`` name of a command id (or the lockstep grant / the number)."""
+    if command == CMD_LOCKSTEP_GRANT:
+        return "LOCKSTEP_GRANT(31010)"
+    entry = m.enums["MAV_CMD"].get(command)
+    return f"{entry.name}({command})" if entry else f"command {command}"
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """The latest own state from telemetry, world ENU.
+
+    ``pos_enu``/``vel_enu`` come from LOCAL_POSITION_NED (float64 of the float32 wire values),
+    ``yaw_enu`` from ATTITUDE, ``armed``/``mode`` from HEARTBEAT; ``time_boot_ms`` is the
+    stamp of the LOCAL_POSITION_NED (sim time for our SITL), -1 before the first one.
+    """
+
+    pos_enu: np.ndarray  #: position [m], shape (3,)
+    vel_enu: np.ndarray  #: velocity [m/s], shape (3,)
+    yaw_enu: float  #: heading [rad], from east, counter-clockwise; NaN before ATTITUDE
+    armed: bool
+    mode: int  #: HEARTBEAT custom_mode
+    mode_name: str
+    time_boot_ms: int
+
+    @property
+    def time_s(self) -> float:
+        """``time_boot_ms`` in seconds."""
+        return self.time_boot_ms / 1000.0
+
+
+class VehicleLink:
+    """MAVLink client of one vehicle; connects and requests streams on construction.
+
+    Parameters
+    ----------
+    url : str
+        Any pymavlink connection string, e.g. ``udpin:127.0.0.1:14540``.
+    sysid : int or None
+        The vehicle's system id; None = the first autopilot whose heartbeat arrives.
+    rate_hz : float
+        Outer-loop rate: LOCAL_POSITION_NED and ATTITUDE are requested at it.
+    timeout : float
+        Seconds to wait for the first heartbeat (and for the stream requests).
+    source_system, source_component : int
+        The station's own ids (MAVSDK's 245/190 by default).
+    """
+
+    def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
+                 timeout: float = 10.0, source_system: int = 245,
+                 source_component: int = 190) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system,
+                                               source_component=source_component,
+                                               dialect="common")
+        self.mav = self.conn.mav
+        self.own_ids = (source_system, source_component)
+        self.sysid, self.compid = sysid or 0, 0
+        self.autopilot = -1
+        self.flavour = Flavour.PX4
+        self.home_alt_m = math.nan  #: home altitude AMSL (HOME_POSITION) [m]
+        self._pos = np.full(3, np.nan)
+        self._vel = np.full(3, np.nan)
+        self._yaw = math.nan
+        self._armed, self._mode, self._t_ms = False, -1, -1
+        self._acks: list = []  # COMMAND_ACKs addressed to us, not yet consumed
+        self._texts: list[str] = []  # STATUSTEXTs since the last command was sent
+        self._last_setpoint: tuple | None = None
+        try:
+            self._wait_heartbeat(timeout)
+            for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
+                self.set_message_interval(msg_id, rate_hz, timeout=timeout)
+        except BaseException:
+            self.conn.close()
+            raise
+
+    # ---------------------------------------------------------------- connection
+    def __enter__(self) -> VehicleLink:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the connection."""
+        self.conn.close()
+
+    def _wait_heartbeat(self, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while self.autopilot < 0:
+            if not self.poll(end - time.monotonic()) and time.monotonic() >= end:
+                who = f"system {self.sysid}" if self.sysid else "any vehicle"
+                raise LinkTimeoutError(f"no heartbeat from {who} on {self.conn.address} "
+                                  f"within {timeout:g} s")
+        if self.autopilot not in FLAVOURS:
+            raise LinkError(f"system {self.sysid}: autopilot {self.autopilot} is not supported "
+                            "(PX4 = 12 or ArduPilot = 3)")
+        self.flavour = FLAVOURS[self.autopilot]
+
+    # ---------------------------------------------------------------- receiving
+    def poll(self, timeout: float = 0.0) -> int:
+        """Read every message that arrives within ``timeout`` s until none is pending.
+
+        Returns how many were read (0 if nothing came). Never raises on silence.
+        """
+        end = time.monotonic() + max(timeout, 0.0)
+        n = 0
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is not None:
+                n += self._handle(msg)
+                continue
+            left = end - time.monotonic()
+            if n or left <= 0:
+                return n
+            self.conn.select(min(left, 0.05))
+
+    def _handle(self, msg) -> int:
+        """Update the state from one message; 1 if it came from our vehicle."""
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return 0
+        src = msg.get_srcSystem()
+        if (mtype == "HEARTBEAT" and self.autopilot < 0 and self.sysid in (0, src)
+                and msg.autopilot != m.MAV_AUTOPILOT_INVALID):
+            self.sysid, self.compid, self.autopilot = src, msg.get_srcComponent(), msg.autopilot
+        if src != self.sysid or self.autopilot < 0:
+            return 0
+        if mtype == "LOCAL_POSITION_NED":
+            self._pos = np.array([msg.y, msg.x, -msg.z])
+            self._vel = np.array([msg.vy, msg.vx, -msg.vz])
+            self._t_ms = msg.time_boot_ms
+        elif mtype == "ATTITUDE":
+            self._yaw = yaw_ned_to_enu(msg.yaw)
+        elif mtype == "HEARTBEAT" and msg.get_srcComponent() == self.compid:
+            self._armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._mode = msg.custom_mode
+        elif mtype == "HOME_POSITION":
+            self.home_alt_m = msg.altitude / 1000.0
+        elif mtype == "STATUSTEXT":
+            self._texts.append(msg.text)
+        elif mtype == "COMMAND_ACK" and (msg.target_system, msg.target_component) in (
+            self.own_ids, (0, 0)
+        ):
+            self._acks.append(msg)
+        return 1
+
+    def state(self) -> VehicleState:
+        """The latest own state (see :class:`VehicleState`); reads nothing new."""
+        names = PX4_NAMES if self.flavour == Flavour.PX4 else APM_NAMES
+        return VehicleState(self._pos.copy(), self._vel.copy(), self._yaw, self._armed,
+                            self._mode, names.get(self._mode, str(self._mode)), self._t_ms)
+
+    # ---------------------------------------------------------------- commands
+    def command(self, command: int, *params: float, timeout: float = 3.0,
+                retries: int = 3) -> object:
+        """COMMAND_LONG to the vehicle; returns its ACCEPTED COMMAND_ACK.
+
+        Sent up to ``1 + retries`` times, evenly spread over ``timeout`` s (an IN_PROGRESS ACK
+        is skipped, it extends nothing). Raises :class:`CommandRejectedError` on any other
+        result, :class:`LinkTimeoutError` when no final ACK arrived within ``timeout``.
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        end = time.monotonic() + timeout
+        step = timeout / (retries + 1)
+        self._acks.clear()
+        self._texts.clear()
+        for attempt in range(retries + 1):
+            self.mav.command_long_send(self.sysid, self.compid, command, attempt, *p)
+            ack = self._wait_ack(command, min(end, time.monotonic() + step))
+            if ack is not None:
+                return ack
+        raise LinkTimeoutError(f"{command_name(command)}: no COMMAND_ACK from system {self.sysid} "
+                          f"within {timeout:g} s ({retries + 1} attempts)")
+
+    def _wait_ack(self, command: int, deadline: float):
+        """The final ACK of ``command`` before ``deadline`` (None if none), raising if bad."""
+        while True:
+            for ack in self._acks:
+                if ack.command != command or ack.result == m.MAV_RESULT_IN_PROGRESS:
+                    continue
+                self._acks.clear()
+                if ack.result != m.MAV_RESULT_ACCEPTED:
+                    self.poll(0.05)  # the STATUSTEXT explaining it follows the ACK
+                    raise CommandRejectedError(command, ack.result, "; ".join(self._texts))
+                return ack
+            self._acks.clear()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self.poll(left)
+
+    def set_message_interval(self, msg_id: int, rate_hz: float, timeout: float = 3.0) -> None:
+        """SET_MESSAGE_INTERVAL: stream ``msg_id`` at ``rate_hz`` (<= 0: off)."""
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
+        self.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, timeout=timeout)
+
+    def set_mode(self, custom_mode: int, timeout: float = 3.0) -> None:
+        """DO_SET_MODE with a custom mode (PX4 custom_mode or ArduPilot mode number)."""
+        if self.flavour == Flavour.PX4:
+            main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        else:
+            main, sub = custom_mode, 0
+        self.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                     timeout=timeout)
+
+    def arm(self, force: bool = False, timeout: float = 3.0) -> None:
+        """Arm (``force``: skip the pre-arm checks)."""
+        self.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_MAGIC if force else 0,
+                     timeout=timeout)
+
+    def disarm(self, force: bool = False, timeout: float = 3.0) -> None:
+        """Disarm (``force``: also in flight)."""
+        self.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_MAGIC if force else 0,
+                     timeout=timeout)
+
+    def takeoff(self, alt_m: float, timeout: float = 3.0) -> None:
+        """Take off to ``alt_m`` above home.
+
+        PX4: NAV_TAKEOFF with the AMSL altitude (HOME_POSITION requested if not yet known).
+        ArduPilot: GUIDED, arm if disarmed, then NAV_TAKEOFF with the relative altitude.
+        """
+        nan = math.nan
+        if self.flavour == Flavour.ARDUPILOT:
+            self.set_mode(APM_GUIDED, timeout)
+            if not self._armed:
+                self.arm(timeout=timeout)
+            self.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, alt_m, timeout=timeout)
+            return
+        if not math.isfinite(self.home_alt_m):
+            self.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_HOME_POSITION,
+                         timeout=timeout)
+            end = time.monotonic() + timeout
+            while not math.isfinite(self.home_alt_m) and time.monotonic() < end:
+                self.poll(end - time.monotonic())
+            if not math.isfinite(self.home_alt_m):
+                raise LinkTimeoutError(f"no HOME_POSITION from system {self.sysid} "
+                                  f"within {timeout:g} s")
+        self.command(m.MAV_CMD_NAV_TAKEOFF, nan, 0, 0, nan, nan, nan,
+                     self.home_alt_m + alt_m, timeout=timeout)
+
+    def start_offboard(self, timeout: float = 3.0, primes: int = 3) -> None:
+        """Hand the vehicle to the setpoint stream.
+
+        PX4: resend the last setpoint ``primes`` times (the stream must exist before the mode
+        change), then DO_SET_MODE OFFBOARD. ArduPilot: GUIDED. Send a setpoint first
+        (:meth:`send_setpoint`), and keep sending them (PX4 holds after ~1 s without).
+        """
+        if self.flavour == Flavour.ARDUPILOT:
+            self.set_mode(APM_GUIDED, timeout)
+            return
+        if self._last_setpoint is None:
+            raise LinkError("start_offboard: send a setpoint first (send_setpoint)")
+        for _ in range(primes):
+            self.send_setpoint(*self._last_setpoint)
+        self.set_mode(PX4_OFFBOARD, timeout)
+
+    def land(self, timeout: float = 3.0) -> None:
+        """Land where the vehicle is (PX4: NAV_LAND; ArduPilot: LAND mode)."""
+        if self.flavour == Flavour.ARDUPILOT:
+            self.set_mode(APM_LAND, timeout)
+            return
+        nan = math.nan
+        self.command(m.MAV_CMD_NAV_LAND, 0, 0, 0, nan, nan, nan, nan, timeout=timeout)
+
+    # ---------------------------------------------------------------- setpoints, time
+    def send_setpoint(self, pos_enu: Sequence[float], vel_enu: Sequence[float] | None = None,
+                      yaw_enu: float | None = None) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED): position, optional velocity
+        feed-forward and heading (None: ignored; NaN: "keep heading" for PX4), all ENU.
+
+        The wire carries float32 of the NED values. No ACK: setpoints are a stream.
+        """
+        mask = IGNORE_ACC | IGNORE_YAW_RATE
+        x, y, z = (float(v) for v in pos_enu)
+        if vel_enu is None:
+            mask |= IGNORE_VEL
+            vx = vy = vz = 0.0
+        else:
+            vx, vy, vz = (float(v) for v in vel_enu)
+        if yaw_enu is None:
+            mask |= IGNORE_YAW
+            yaw_ned = 0.0
+        else:
+            yaw_ned = yaw_enu_to_ned(yaw_enu) if yaw_enu == yaw_enu else math.nan
+        self.mav.set_position_target_local_ned_send(
+            0, self.sysid, self.compid, m.MAV_FRAME_LOCAL_NED, mask,
+            y, x, -z, vy, vx, -vz, 0.0, 0.0, 0.0, yaw_ned, 0.0)
+        self._last_setpoint = (pos_enu, vel_enu, yaw_enu)
+
+    def grant(self, n_ticks: int, timeout: float = 10.0) -> int:
+        """Lockstep: let the vehicle run ``n_ticks`` control ticks; its total tick count.
+
+        Sent once (a resend would grant twice); reads every message up to the done ACK, so
+        :meth:`state` then holds the telemetry of the interval's end.
+        """
+        self._acks.clear()
+        self._texts.clear()
+        self.mav.command_long_send(self.sysid, self.compid, CMD_LOCKSTEP_GRANT, 0,
+                                   float(n_ticks), 0, 0, 0, 0, 0, 0)
+        ack = self._wait_ack(CMD_LOCKSTEP_GRANT, time.monotonic() + timeout)
+        if ack is None:
+            raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)} of {n_ticks} ticks: no "
+                              f"COMMAND_ACK from system {self.sysid} within {timeout:g} s")
+        return int(ack.result_param2)
