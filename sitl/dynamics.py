@@ -48,49 +48,75 @@ def hover_state(x_m: float = 0.0, y_m: float = 0.0, z_m: float = 0.0) -> np.ndar
 
 
 @njit(cache=True, inline="always")
-def derivative(s: np.ndarray, u: np.ndarray, air: np.ndarray, out: np.ndarray) -> None:
-    """Write ds/dt of one vehicle into ``out``: eq. 1-2 (X, Y), eq. 7 (Z with drag), eq. 4-6."""
+def rates(s, u: np.ndarray, air: np.ndarray):
+    """ds/dt of one vehicle as a 13-tuple: eq. 1-2 (X, Y), eq. 7 (Z with drag), eq. 4-6.
+
+    ``s`` is a state row or a 13-tuple (RK4's stage states stay tuples, in registers).
+    """
     m, g, d = air[AIR_M], air[AIR_G], air[AIR_D]
     jxx, jyy, jzz, arm = air[AIR_JXX], air[AIR_JYY], air[AIR_JZZ], air[AIR_L]
     qw, qx, qy, qz = s[QW], s[QX], s[QY], s[QZ]
     p, q, r = s[P], s[Q], s[R]
     thrust_acc = u[0] / m
-    out[X] = s[VX]
-    out[Y] = s[VY]
-    out[Z] = s[VZ]
-    # Third column of R(q): the brackets of eq. 1, 2 and 3.
-    out[VX] = 2.0 * (qx * qz + qw * qy) * thrust_acc  # eq. 1
-    out[VY] = 2.0 * (qy * qz - qw * qx) * thrust_acc  # eq. 2
-    out[VZ] = -g + (1.0 - 2.0 * (qx * qx + qy * qy)) * thrust_acc - d * s[VZ]  # eq. 7
-    # Quaternion kinematics: q_dot = 1/2 q (x) [0, p, q, r].
-    out[QW] = 0.5 * (-qx * p - qy * q - qz * r)
-    out[QX] = 0.5 * (qw * p + qy * r - qz * q)
-    out[QY] = 0.5 * (qw * q + qz * p - qx * r)
-    out[QZ] = 0.5 * (qw * r + qx * q - qy * p)
-    out[P] = (jyy - jzz) / jxx * q * r + u[1] * arm / jxx  # eq. 4
-    out[Q] = (jzz - jxx) / jyy * p * r + u[2] * arm / jyy  # eq. 5
-    out[R] = (jxx - jyy) / jzz * p * q + u[3] * d / jzz  # eq. 6
+    return (
+        s[VX],
+        s[VY],
+        s[VZ],
+        # Third column of R(q): the brackets of eq. 1, 2 and 3.
+        2.0 * (qx * qz + qw * qy) * thrust_acc,  # eq. 1
+        2.0 * (qy * qz - qw * qx) * thrust_acc,  # eq. 2
+        -g + (1.0 - 2.0 * (qx * qx + qy * qy)) * thrust_acc - d * s[VZ],  # eq. 7
+        # Quaternion kinematics: q_dot = 1/2 q (x) [0, p, q, r].
+        0.5 * (-qx * p - qy * q - qz * r),
+        0.5 * (qw * p + qy * r - qz * q),
+        0.5 * (qw * q + qz * p - qx * r),
+        0.5 * (qw * r + qx * q - qy * p),
+        (jyy - jzz) / jxx * q * r + u[1] * arm / jxx,  # eq. 4
+        (jzz - jxx) / jyy * p * r + u[2] * arm / jyy,  # eq. 5
+        (jxx - jyy) / jzz * p * q + u[3] * d / jzz,  # eq. 6
+    )
+
+
+@njit(cache=True)
+def derivative(s: np.ndarray, u: np.ndarray, air: np.ndarray, out: np.ndarray) -> None:
+    """:func:`rates` written into the array ``out``."""
+    ds = rates(s, u, air)
+    for i in range(STATE_SIZE):
+        out[i] = ds[i]
 
 
 @njit(cache=True, inline="always")
-def rk4_step(s: np.ndarray, u: np.ndarray, air: np.ndarray, dt: float, work: np.ndarray) -> None:
+def _stage(s, k, h: float):
+    """The RK4 stage state ``s + h k`` as a 13-tuple."""
+    return (
+        s[0] + h * k[0],
+        s[1] + h * k[1],
+        s[2] + h * k[2],
+        s[3] + h * k[3],
+        s[4] + h * k[4],
+        s[5] + h * k[5],
+        s[6] + h * k[6],
+        s[7] + h * k[7],
+        s[8] + h * k[8],
+        s[9] + h * k[9],
+        s[10] + h * k[10],
+        s[11] + h * k[11],
+        s[12] + h * k[12],
+    )
+
+
+@njit(cache=True, inline="always")
+def rk4_step(s: np.ndarray, u: np.ndarray, air: np.ndarray, dt: float) -> None:
     """Advance one vehicle's state ``s`` in place by one classical RK4 step with ``u`` held.
 
-    ``work`` is a (5, 13) scratch array (k1..k4 and the stage state), so the step allocates
-    nothing. The quaternion is renormalised after the step (a projection that keeps 4th order),
-    then the ground floor is applied.
+    The stages are tuples, so the step allocates nothing and keeps them in registers. The
+    quaternion is renormalised after the step (a projection that keeps 4th order), then the
+    ground floor is applied.
     """
-    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
-    derivative(s, u, air, k1)
-    for i in range(STATE_SIZE):
-        tmp[i] = s[i] + 0.5 * dt * k1[i]
-    derivative(tmp, u, air, k2)
-    for i in range(STATE_SIZE):
-        tmp[i] = s[i] + 0.5 * dt * k2[i]
-    derivative(tmp, u, air, k3)
-    for i in range(STATE_SIZE):
-        tmp[i] = s[i] + dt * k3[i]
-    derivative(tmp, u, air, k4)
+    k1 = rates(s, u, air)
+    k2 = rates(_stage(s, k1, 0.5 * dt), u, air)
+    k3 = rates(_stage(s, k2, 0.5 * dt), u, air)
+    k4 = rates(_stage(s, k3, dt), u, air)
     for i in range(STATE_SIZE):
         s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     inv_norm = 1.0 / math.sqrt(s[QW] * s[QW] + s[QX] * s[QX] + s[QY] * s[QY] + s[QZ] * s[QZ])

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from sitl.control import inner_loop
-from sitl.dynamics import STATE_SIZE, rk4_step
+from sitl.dynamics import rk4_step
 
 
 @njit(cache=True)
@@ -28,11 +28,10 @@ def _advance_one(
     n_control: int,
 ) -> None:
     u = np.empty(4)
-    work = np.empty((5, STATE_SIZE))
     for _ in range(n_control):
         inner_loop(s, sp, air, gains, u)
         for _ in range(physics_per_control):
-            rk4_step(s, u, air, dt_s, work)
+            rk4_step(s, u, air, dt_s)
 
 
 @njit(cache=True)

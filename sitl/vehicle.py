@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.control import SETPOINT_SIZE
-from sitl.dynamics import QW, QX, QY, QZ, STATE_SIZE, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
+from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.params import VehicleConfig
 from sitl.simulate import advance
 
@@ -140,7 +140,6 @@ class Vehicle:
         self.physics_dt_s = config.rates.physics_dt_s
         self.physics_per_control = config.rates.physics_per_control
         self._zero_u = np.zeros(4)
-        self._work = np.empty((5, STATE_SIZE))
         self.home_enu = self.state[0, :3].copy()
         self.ticks = 0
         self.armed = False
@@ -405,7 +404,7 @@ class Vehicle:
         if not self.armed:
             if s[Z] > 0.0 or s[VZ] != 0.0:  # forced disarm in flight: zero thrust, falls
                 for _ in range(self.physics_per_control):
-                    rk4_step(s, self._zero_u, self.air, self.physics_dt_s, self._work)
+                    rk4_step(s, self._zero_u, self.air, self.physics_dt_s)
             self.ticks += 1
             self._update_ground()
             return

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sitl.control import SETPOINT_SIZE, attitude_inputs, fuzzy_output, inner_loop
-from sitl.dynamics import STATE_SIZE, VX, VY, Z, attitude_terms, hover_state, rk4_step
+from sitl.dynamics import VX, VY, Z, attitude_terms, hover_state, rk4_step
 from sitl.params import InnerLoop, Rates, VehicleConfig
 from sitl.simulate import advance, advance_parallel
 
@@ -136,13 +136,12 @@ def test_attitude_loop_follows_second_order_response(qdrone, air, gains):
     step = 0.02
     s = hover_state(0.0, 0.0, 100.0)
     u = np.zeros(4)
-    work = np.empty((5, STATE_SIZE))
     samples = []
     for _ in range(1000):  # 1 s, torques at the physics rate
         _, cos_p, _, cos_t, _ = attitude_terms(s)
         u[0] = air[0] * air[1] / (cos_p * cos_t)
         attitude_inputs(s, step, 0.0, 0.0, air, gains, u)
-        rk4_step(s, u, air, DT, work)
+        rk4_step(s, u, air, DT)
         _, cos_p, sin_t, _, _ = attitude_terms(s)
         samples.append(cos_p * sin_t)
     t = np.arange(1, 1001) * DT

@@ -26,9 +26,8 @@ from sitl.params import Airframe
 def integrate(s: np.ndarray, u: np.ndarray, air: np.ndarray, dt: float, steps: int) -> np.ndarray:
     """Open-loop integration with inputs held (the kernel's RK4 step, called from Python)."""
     s = s.copy()
-    work = np.empty((5, STATE_SIZE))
     for _ in range(steps):
-        rk4_step(s, u, air, dt, work)
+        rk4_step(s, u, air, dt)
     return s
 
 
