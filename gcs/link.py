@@ -41,7 +41,6 @@ APM_GUIDED, APM_LAND = 4, 9
 APM_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
              17: "BRAKE"}
 #: SET_POSITION_TARGET type_mask bits (set = ignore).
-IGNORE_VEL = 0x038
 IGNORE_ACC = 0x1C0
 IGNORE_YAW = 0x400
 IGNORE_YAW_RATE = 0x800
@@ -341,27 +340,27 @@ class VehicleLink:
 
     # ---------------------------------------------------------------- setpoints, time
     def send_setpoint(self, pos_enu: Sequence[float], vel_enu: Sequence[float] | None = None,
-                      yaw_enu: float | None = None) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED): position, optional velocity
-        feed-forward and heading (None: ignored; NaN: "keep heading" for PX4), all ENU.
+                      yaw_enu: float = math.nan) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED), world ENU in, NED on the wire.
 
-        The wire carries float32 of the NED values. No ACK: setpoints are a stream.
+        Position [m], velocity feed-forward [m/s] and heading [rad]; a NaN component (or
+        ``vel_enu=None``, or a NaN heading) sets its type_mask ignore bit instead (PX4 then
+        integrates a velocity-only axis; NaN heading = keep it). Acceleration and yaw rate are
+        always ignored. The wire carries float32 values. No ACK: setpoints are a stream.
         """
+        pos_ned = [pos_enu[1], pos_enu[0], -pos_enu[2]]
+        vel_ned = [math.nan] * 3 if vel_enu is None else [vel_enu[1], vel_enu[0], -vel_enu[2]]
         mask = IGNORE_ACC | IGNORE_YAW_RATE
-        x, y, z = (float(v) for v in pos_enu)
-        if vel_enu is None:
-            mask |= IGNORE_VEL
-            vx = vy = vz = 0.0
-        else:
-            vx, vy, vz = (float(v) for v in vel_enu)
-        if yaw_enu is None:
+        for bit, v in enumerate([*pos_ned, *vel_ned]):
+            if math.isnan(v):
+                mask |= 1 << bit
+        if math.isnan(yaw_enu):
             mask |= IGNORE_YAW
-            yaw_ned = 0.0
-        else:
-            yaw_ned = yaw_enu_to_ned(yaw_enu) if yaw_enu == yaw_enu else math.nan
+        p, v = (np.nan_to_num(np.asarray(x, dtype=float), nan=0.0) for x in (pos_ned, vel_ned))
+        yaw_ned = 0.0 if math.isnan(yaw_enu) else yaw_enu_to_ned(yaw_enu)
         self.mav.set_position_target_local_ned_send(
             0, self.sysid, self.compid, m.MAV_FRAME_LOCAL_NED, mask,
-            y, x, -z, vy, vx, -vz, 0.0, 0.0, 0.0, yaw_ned, 0.0)
+            *p.tolist(), *v.tolist(), 0.0, 0.0, 0.0, yaw_ned, 0.0)
         self._last_setpoint = (pos_enu, vel_enu, yaw_enu)
 
     def grant(self, n_ticks: int, timeout: float = 10.0) -> int:
