@@ -39,9 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--strategy", choices=STRATEGIES, help="override the scenario's strategy")
     parser.add_argument(
         "--engine",
-        choices=("inprocess",),
+        choices=("inprocess", "sitl"),
         default="inprocess",
-        help="inprocess: every vehicle in this process",
+        help="inprocess: every vehicle in this process; sitl: one lockstep qswarm sitl process "
+        "per vehicle, agents sharing states over Zenoh",
     )
 
 
@@ -95,10 +96,15 @@ def run(args: argparse.Namespace) -> int:
     from gcs.report import write_run
 
     res = resolve(args, args.strategy)
-    progress = Progress(args.quiet)
-    flight = fly(res, progress)
-    progress.done()
     folder = args.out or default_folder(res)
+    progress = Progress(args.quiet)
+    if args.engine == "sitl":
+        from gcs.swarm import fly_sitl
+
+        flight = fly_sitl(res, progress, log_dir=folder)
+    else:
+        flight = fly(res, progress)
+    progress.done()
     result = write_run(folder, res, flight, args.engine, plots=not args.no_plots)
     print_summary(result)
     print(f"run folder: {folder}")
