@@ -131,6 +131,7 @@ def _loop(server, clock, stop: list) -> None:
             if now - server.last_grant_wall >= clock.idle_s:
                 server.presence_heartbeat()
             last_presence = now
+        server.flush()
         wake = vehicle.ticks + 1 if handled else server.next_event_tick()
         timeout = min(clock.wait_s(wake), SELECT_MAX_S)
         fds = [ep.fileno() for ep in links]
@@ -144,6 +145,7 @@ def _loop(server, clock, stop: list) -> None:
                 n = clock.due(vehicle.ticks)  # catch up first
                 if n:
                     server.run_ticks(n)
+                    server.flush()
                 handled += server.poll(ep)
 
 

@@ -8,7 +8,11 @@
   window after start-up; resting = disarmed on the ground with 50 Hz setpoints arriving,
   hovering = armed and holding 2.5 m after a takeoff);
 * ``sitl/lockstep_1tick`` and ``sitl/lockstep_10tick``: lockstep grants and control ticks
-  per second through a pymavlink client (one grant in flight at a time);
+  per second through a pymavlink client (one grant in flight at a time; the vehicle rests
+  disarmed on the ground);
+* ``sitl/lockstep_outer_loop``: outer-loop ticks per second of one vehicle hovering in
+  OFFBOARD, one tick = one SET_POSITION_TARGET_LOCAL_NED + one grant of 10 control ticks
+  (a 50 Hz outer loop), the station reading the vehicle's LOCAL_POSITION_NED of each tick;
 * ``sitl/setpoint_latency``: setpoint datagram received -> start of the control tick that
   uses it, p50/p99 [ms], measured inside the vehicle (stats JSON) in realtime.
 """
@@ -18,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import select
 import tempfile
 import time
 from pathlib import Path
@@ -27,6 +32,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.client import Client
+from sitl.commands import CMD_LOCKSTEP_GRANT
 from sitl.launch import sitl_process, warm_kernels
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -74,19 +80,133 @@ def _realtime(seconds: float, hover: bool) -> tuple[float, dict]:
     return share, stats
 
 
+class _Station:
+    """The lean lockstep ground station of the benchmark (one grant in flight at a time).
+
+    pymavlink packs everything it sends and decodes what it reads, but it reads only what a
+    50 Hz outer loop needs: COMMAND_ACK (the grant is done) and LOCAL_POSITION_NED (the
+    position to act on). The other frames of a datagram are stepped over by their MAVLink 2
+    header (length byte) without decoding; anything else (a MAVLink 1 or signed frame) goes
+    through pymavlink's parser whole. Message objects are built once and re-packed.
+    """
+
+    def __init__(self, client: Client) -> None:
+        self.sock = client.conn.port
+        self.addr = next(iter(client.conn.clients))  # the vehicle (it has sent to us)
+        self.mav = client.mav
+        self.decoder = mavlink.MAVLink(None)
+        self.decoder.robust_parsing = True
+        self.m_grant = mavlink.MAVLink_command_long_message(1, 1, CMD_LOCKSTEP_GRANT, 0,
+                                                            0, 0, 0, 0, 0, 0, 0)
+        self.m_sp = mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x9F8, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0,
+            math.pi / 2, 0.0)
+        self.lpn = None  #: the latest LOCAL_POSITION_NED
+
+    def _send(self, msg) -> None:
+        mav = self.mav
+        self.sock.sendto(msg.pack(mav), self.addr)
+        mav.seq = (mav.seq + 1) % 256
+
+    def setpoint(self, n: float, e: float, d: float) -> None:
+        m = self.m_sp
+        m.x, m.y, m.z = n, e, d
+        self._send(m)
+
+    def grant(self, ticks: int, timeout: float = 5.0):
+        """Grant ``ticks`` control ticks; returns the done COMMAND_ACK."""
+        self.m_grant.param1 = float(ticks)
+        self._send(self.m_grant)
+        end = time.perf_counter() + timeout
+        while True:
+            if not select.select([self.sock], [], [], max(0.0, end - time.perf_counter()))[0]:
+                raise TimeoutError("no COMMAND_ACK for the grant")
+            while True:
+                try:
+                    data = self.sock.recv(65535)
+                except BlockingIOError:
+                    break
+                ack = self._read(data)
+                if ack is not None:
+                    return ack
+
+    def _read(self, data: bytes):
+        ack, i, size = None, 0, len(data)
+        while i < size:
+            plain = i + 12 <= size and data[i] == 0xFD and not data[i + 2]  # unsigned MAVLink 2
+            if not plain or i + 12 + data[i + 1] > size:
+                msgs = [m for m in (self.decoder.parse_buffer(data[i:]) or [])
+                        if m.get_type() != "BAD_DATA"]
+                self.decoder.buf, self.decoder.buf_index = bytearray(), 0
+                frames = [(m.get_msgId(), m) for m in msgs]
+                i = size
+            else:
+                n = data[i + 1] + 12
+                msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                frames = []
+                if msg_id in (_ACK, _LPN):
+                    frames.append((msg_id, self.decoder.decode(bytearray(data[i:i + n]))))
+                i += n
+            for msg_id, m in frames:
+                if msg_id == _LPN:
+                    self.lpn = m
+                elif msg_id == _ACK and m.command == CMD_LOCKSTEP_GRANT:
+                    ack = m
+        return ack
+
+
+_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
+_LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
 def _lockstep_rate(ticks_per_grant: int, seconds: float) -> tuple[float, float]:
     """(grants per second, ticks per second) of back-to-back grants."""
     api, gcs = Client(), Client()
     with sitl_process(api.port, gcs.port, "--clock", "lockstep"):
         api.wait("HEARTBEAT", 60.0)
         api.grant(1)
+        station = _Station(api)
         n = 0
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds:
-            api.grant(ticks_per_grant)
+            station.grant(ticks_per_grant)
             n += 1
-            api.log.clear()
         dt = time.perf_counter() - t0
+    api.close()
+    gcs.close()
+    return n / dt, n * ticks_per_grant / dt
+
+
+def _outer_loop_rate(seconds: float, ticks_per_grant: int = 10) -> tuple[float, float]:
+    """(outer-loop ticks per second, control ticks per second) of a hovering vehicle in
+    OFFBOARD: per outer tick a position setpoint, then a grant of ``ticks_per_grant``."""
+    api, gcs = Client(), Client()
+    hz = 500
+    with sitl_process(api.port, gcs.port, "--clock", "lockstep"):
+        api.wait("HEARTBEAT", 60.0)
+        api.command(400, 1.0, timeout=30.0)
+        api.command(22, *[math.nan] * 7, timeout=30.0)  # to MIS_TAKEOFF_ALT (2.5 m)
+        for _ in range(100):
+            api.grant(hz // 5)
+            if any(m.get_type() == "STATUSTEXT" and m.text == "Takeoff complete"
+                   for m in api.log):
+                break
+            api.log.clear()
+        station = _Station(api)
+        for _ in range(5):
+            station.setpoint(0.0, 0.0, -2.5)
+        if api.command(176, 1, 6, 0, timeout=30.0).result != 0:  # OFFBOARD
+            raise RuntimeError("the vehicle refused OFFBOARD")
+        api.log.clear()
+        n = 0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            station.setpoint(0.0, 0.0, -2.5)  # hold 2.5 m; station.lpn is the latest position
+            station.grant(ticks_per_grant)
+            n += 1
+        dt = time.perf_counter() - t0
+        if station.lpn is None or abs(station.lpn.z + 2.5) > 0.5:
+            raise RuntimeError("the vehicle did not hover during the outer-loop benchmark")
     api.close()
     gcs.close()
     return n / dt, n * ticks_per_grant / dt
@@ -107,6 +227,9 @@ def bench_sitl(realtime_s: float = 10.0, lockstep_s: float = 3.0) -> list[dict]:
         grants, tick_rate = _lockstep_rate(ticks, lockstep_s)
         rows.append({"name": f"sitl/lockstep_{ticks}tick", "grants_per_s": round(grants),
                      "ticks_per_s": round(tick_rate)})
+    outer, tick_rate = _outer_loop_rate(lockstep_s)
+    rows.append({"name": "sitl/lockstep_outer_loop", "outer_ticks_per_s": round(outer),
+                 "ticks_per_s": round(tick_rate)})
     lat = stats["setpoint_latency_s"]
     rows.append({"name": "sitl/setpoint_latency",
                  "p50_ms": round(1e3 * lat["p50"], 3) if lat["n"] else math.nan,

@@ -125,38 +125,58 @@ class MavlinkServer:
             for severity, text in msgs:
                 self.statustext(severity, text)
 
+    def flush(self) -> None:
+        """Send what both links have queued (one datagram each, if it fits)."""
+        self.api.flush()
+        self.gcs.flush()
+
     def presence_heartbeat(self) -> None:
         """Lockstep idle: a heartbeat off the sim schedule so stations can find us."""
         self.send_all(self.telemetry.message(mavlink.MAVLINK_MSG_ID_HEARTBEAT))
 
     # ------------------------------------------------------------------ time
     def run_ticks(self, n: int) -> None:
-        """Advance ``n`` control ticks; after each, send the streams that fell due."""
+        """Advance ``n`` control ticks; after each, send the streams that fell due.
+
+        Ticks run in stretches up to the next tick at which a stream falls due (or a vehicle
+        note is queued), which :meth:`Vehicle.run` may run as one kernel call; the messages,
+        their order and their sim-time stamps are those of ticking one by one.
+        """
         if self.setpoint_wall:
             self.latencies_s.append(time.perf_counter() - self.setpoint_wall)
             self.setpoint_wall = 0.0
         v, message, epoch = self.v, self.telemetry.message, self.epoch_us
         api, gcs = self.api, self.gcs
-        for _ in range(n):
-            v.step(1)
+        sa, sg = api.streams, gcs.streams
+        end = v.ticks + n
+        while v.ticks < end:
+            due = sa.next_any_us if sa.next_any_us < sg.next_any_us else sg.next_any_us
+            stop = end if due == math.inf else min(end, self._tick_at(due))
+            v.run(stop - v.ticks, stop_on_note=True)
             if v.messages:
                 self.flush_vehicle_messages()
             now = v.time_us
-            for ep in (api, gcs):
-                if now >= ep.streams.next_any_us:
-                    for msg_id in ep.streams.due(now):
-                        ep.send(message(msg_id), epoch + now)
+            if now >= sa.next_any_us:
+                for msg_id in sa.due(now):
+                    api.send(message(msg_id), epoch + now)
+            if now >= sg.next_any_us:
+                for msg_id in sg.due(now):
+                    gcs.send(message(msg_id), epoch + now)
 
-    def next_event_tick(self) -> int:
-        """The first tick after which a stream falls due (at least the next tick)."""
-        due_us = min(ep.streams.next_any_us for ep in self.links)
+    def _tick_at(self, due_us: float) -> int:
+        """The first tick after the current one whose sim time [us] is >= ``due_us``."""
         tick_us, k = self.v.tick_us, self.v.ticks + 1
-        if due_us == math.inf:
-            return k + round(self.v.control_hz)  # nothing streams: a second of sim time
         k = max(k, math.floor(due_us / tick_us))
         while round(k * tick_us) < due_us:
             k += 1
         return k
+
+    def next_event_tick(self) -> int:
+        """The first tick after which a stream falls due (at least the next tick)."""
+        due_us = min(ep.streams.next_any_us for ep in self.links)
+        if due_us == math.inf:
+            return self.v.ticks + 1 + round(self.v.control_hz)  # nothing streams: a second
+        return self._tick_at(due_us)
 
     # ------------------------------------------------------------------ input
     def poll(self, ep: Endpoint) -> int:
@@ -173,6 +193,8 @@ class MavlinkServer:
                         self.statustext(vh.SEV_WARNING,
                                         f"Rejected {msg.get_type()}: {type(exc).__name__}",
                                         throttle=True)
+            if msgs:
+                self.flush()  # the replies to one datagram leave together, before the next
         return handled
 
     def _handle(self, ep: Endpoint, msg) -> None:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.control import SETPOINT_SIZE
-from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
+from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z, hover_state, rk4_step
 from sitl.params import VehicleConfig
 from sitl.simulate import advance
 
@@ -105,6 +105,9 @@ class Settings:
 class Vehicle:
     """The vehicle state machine around the physics kernel. All positions world ENU [m].
 
+    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`); the class
+    attribute :attr:`batching` = False forces one tick at a time (same results: tests).
+
     Parameters
     ----------
     config : VehicleConfig
@@ -116,6 +119,8 @@ class Vehicle:
     yaw_enu_rad : float
         Initial heading.
     """
+
+    batching = True  #: run provably silent ticks as one kernel call (see :meth:`run`)
 
     def __init__(
         self,
@@ -396,8 +401,29 @@ class Vehicle:
     # ----------------------------------------------------------------------- stepping
     def step(self, n_ticks: int = 1) -> None:
         """Advance ``n_ticks`` control ticks (mode logic, then one kernel tick, each)."""
-        for _ in range(n_ticks):
+        done = 0
+        while done < n_ticks:
+            done += self.run(n_ticks - done)
+
+    def run(self, max_ticks: int, stop_on_note: bool = False) -> int:
+        """Advance up to ``max_ticks`` (>= 1) control ticks; returns how many ran.
+
+        The result is exactly that of as many single ticks (:meth:`_tick`): ticks whose
+        per-tick logic provably does nothing run as one kernel call (:meth:`_batch_len`),
+        the others one by one. With ``stop_on_note`` it returns after the first tick that
+        queued a note (STATUSTEXT), so the caller can send it at that tick's sim time.
+        """
+        k = self._batch_len(max_ticks) if max_ticks > 1 and self.batching else 0
+        if k > 1:
+            self._run_batch(k)
+            return k
+        done = 0
+        while done < max_ticks:
             self._tick()
+            done += 1
+            if stop_on_note and self.messages:
+                break
+        return done
 
     def _tick(self) -> None:
         s = self.state[0]
@@ -445,6 +471,103 @@ class Vehicle:
                              else "Disarmed: no takeoff")
         else:
             self._ground_ticks = 0
+
+    # ----------------------------------------------------------------------- batching
+    def _batch_len(self, max_ticks: int) -> int:
+        """How many of the next ticks (<= ``max_ticks``) can run as one kernel call with the
+        same result as one by one; 0 or 1 if the next tick must run alone.
+
+        A tick's Python part is needed only when it can change something: the mode logic
+        (takeoff/land/RTL ramps, offboard integration, the offboard-loss and failsafe-land
+        timers), a geofence transition, ground contact (auto-disarm, ``was_airborne``). A
+        batch is taken only where none of these can happen:
+
+        * disarmed and resting on the ground: nothing moves (physics is skipped), only the
+          tick counter advances;
+        * armed in Hold (failsafe-land timer not expiring) or Offboard with a constant
+          reference (every axis position-given or unused, yaw given or unused; the loss timer
+          not expiring): the setpoint row is the same on every tick, and the position stays
+          farther from the ground and from the geofence boundaries than it can move in the
+          batch. That distance is bounded from the airframe: thrust is saturated at
+          ``thrust_max``, so ``|dv/dt| <= A = 2 (thrust_max / m + g + d (|v0| + |dv|))`` (the
+          2 covers RK4 stage quaternions off the unit norm, up to body rates of ~800 rad/s;
+          batches start only below 100 rad/s), and the move in ``T`` is at most
+          ``|v0| T + A T^2 + 1 mm``.
+        """
+        s = self.state[0]
+        if not self.armed:
+            if s[Z] > 0.0 or s[VZ] != 0.0:
+                return 0  # falling: per-tick zero-thrust physics
+            return max_ticks
+        mode = self.mode
+        t0 = self.ticks
+        if mode == MODE_OFFBOARD:
+            last = self.last_setpoint_tick + self._ticks(self.settings.offboard_loss_s)
+            limit = last - t0 + 1  # tick t0 + j checks t0 + j - last_setpoint > loss
+            pos, vel, acc = self._ob_pos, self._ob_vel, self._ob_acc
+            for i in range(3):
+                p = pos[i]
+                if p != p and (vel[i] == vel[i] or acc[i] == acc[i]):
+                    return 0  # velocity / acceleration only: the reference moves each tick
+            if self._ob_yaw != self._ob_yaw and self._ob_yaw_rate == self._ob_yaw_rate:
+                return 0  # yaw rate: integrated each tick
+        elif mode == MODE_HOLD:
+            if self._failsafe_hold_since >= 0:
+                land = self._failsafe_hold_since + self._ticks(self.settings.offboard_loss_land_s)
+                limit = land - t0  # tick t0 + j lands when t0 + j - since >= land time
+            else:
+                limit = max_ticks
+        else:
+            return 0  # takeoff / land / RTL: the reference ramps each tick
+        k = min(max_ticks, limit)
+        if k < 2 or self.on_ground or self._ground_ticks or not self.was_airborne:
+            return 0
+        rates = max(abs(s[P]), abs(s[Q]), abs(s[R]))
+        if not rates <= 100.0:  # also rejects NaN
+            return 0
+        speed = math.sqrt(s[VX] * s[VX] + s[VY] * s[VY] + s[VZ] * s[VZ])
+        air = self.config.airframe
+        acc_thrust = 2.0 * (air.thrust_max_n / air.mass_kg + air.gravity_mps2)
+        st, h = self.settings, self.home_enu
+        dx, dy, dz = s[X] - h[0], s[Y] - h[1], s[Z] - h[2]
+        r_home = math.sqrt(dx * dx + dy * dy)
+        while k >= 2:
+            t = k * self.tick_s
+            drag_t = 2.0 * air.drag * t
+            if not (speed < 1e6 and drag_t < 0.5):
+                return 0
+            # |dv| <= (acc_thrust + 2 d (speed + |dv|)) t, solved for the bound A = |dv| / t:
+            acc_bound = (acc_thrust + 2.0 * air.drag * speed) / (1.0 - drag_t)
+            reach = speed * t + acc_bound * t * t + 1e-3
+            if s[Z] - reach > 2.0 * GROUND_Z_M:
+                if self.geofence_breached:
+                    ok = ((st.geofence_radius_m > 0.0 and r_home - reach > st.geofence_radius_m)
+                          or (st.geofence_alt_m > 0.0 and dz - reach > st.geofence_alt_m))
+                else:
+                    ok = ((st.geofence_radius_m <= 0.0
+                           or r_home + reach < st.geofence_radius_m)
+                          and (st.geofence_alt_m <= 0.0 or dz + reach < st.geofence_alt_m))
+                if ok:
+                    return k
+            k //= 2
+        return 0
+
+    def _run_batch(self, k: int) -> None:
+        """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the
+        same setpoint every tick), one kernel call, the ground update once."""
+        if not self.armed:  # resting on the ground: nothing moves
+            self.ticks += k
+            self._update_ground()
+            return
+        if self.mode == MODE_OFFBOARD:
+            self._tick_offboard()
+        advance(
+            self.state, self.setpoint, self.air, self.gains, self.physics_dt_s,
+            self.physics_per_control, k,
+        )
+        self.ticks += k
+        self._update_ground()
+        self._ground_ticks = 0
 
     def _update_ground(self) -> None:
         s = self.state[0]

@@ -339,3 +339,95 @@ def test_sigterm_stops_fast_and_flushes_tlog(tmp_path):
     log.close()
     assert {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_LONG", "COMMAND_ACK"} <= types
     assert (tmp_path / "sitl-1-stats.json").is_file()
+
+
+def _fixed_flight(api, gcs, ticks_per_grant: int) -> tuple[list, list]:
+    """Arm, take off, hover, fly offboard on a fixed sim-time schedule, granting
+    ``ticks_per_grant`` ticks at a time; (API, GCS) messages received, grant ACKs left out."""
+    k = ticks_per_grant
+
+    def run(ticks: int, setpoint=None) -> None:
+        for t in range(0, ticks, k):
+            if setpoint and t % 10 == 0:  # a 50 Hz outer loop whatever the grant size
+                sp_local(api, *setpoint, yaw=YAW_EAST)
+            api.grant(k)
+            gcs.recv(0.0)
+
+    assert api.command(400, 1.0).result == 0
+    assert api.command(22, NAN, 0, 0, NAN, NAN, NAN, NAN).result == 0
+    run(6 * HZ)  # the climb to 2.5 m and a hover
+    for _ in range(5):
+        sp_local(api, 13.0, 3.0, -2.5, yaw=YAW_EAST)
+    assert api.command(176, 1, 6, 0).result == 0
+    run(4 * HZ, (13.0, 3.0, -2.5))  # offboard: 9 m north
+    run(2 * HZ)  # no setpoints: offboard lost -> Hold after COM_OF_LOSS_T
+    time.sleep(0.05)
+    gcs.recv(0.2)
+
+    def content(m):  # what the message says: id and payload (sequence numbers differ)
+        buf = bytes(m.get_msgbuf())
+        return m.get_msgId(), buf[10:-2]
+
+    api_msgs = [content(m) for m in api.log
+                if not (m.get_type() == "COMMAND_ACK" and m.command == 31010)]
+    return api_msgs, [bytes(m.get_msgbuf()) for m in gcs.log]
+
+
+def test_lockstep_telemetry_same_for_1_and_10_tick_grants():
+    """Granting 1 tick at a time or 10 at a time gives the same telemetry, the same STATUSTEXTs
+    and ACKs at the same sim times; on the GCS link (no grant ACKs) the same bytes."""
+    runs = []
+    for k in (1, 10):
+        api, gcs = Client(), Client()
+        with sitl_process(api.port, gcs.port, "--clock", "lockstep", "--start", "3,4,0"):
+            api.wait("HEARTBEAT", 30.0)
+            gcs.wait("HEARTBEAT", 5.0)
+            api.grant(1)  # align: both runs start their schedule at tick 1
+            api.log.clear()
+            gcs.recv(0.2)
+            gcs.log.clear()
+            runs.append(_fixed_flight(api, gcs, k))
+        api.close()
+        gcs.close()
+    (api1, gcs1), (api10, gcs10) = runs
+    assert len(api1) > 1500 and len(gcs1) > 300  # 12 s of sim time
+    assert api1 == api10
+    assert gcs1 == gcs10
+    texts = [p for i, p in api1 if i == mavlink.MAVLINK_MSG_ID_STATUSTEXT]
+    assert any(b"offboard lost" in t for t in texts)
+
+
+def test_batched_ticks_equal_single_ticks():
+    """In process: the vehicle's kernel batching (Vehicle.run) gives bit for bit the states,
+    setpoints, modes and notes of ticking one by one, through takeoff, offboard, loss, land."""
+    from sitl.params import load_vehicle
+
+    def fly(batching: bool) -> list:
+        v = vh.Vehicle(load_vehicle(), (3.0, 4.0, 0.0))
+        v.batching = batching
+        rec = []
+
+        def step(n: int) -> None:
+            v.step(n)
+            rec.append((v.ticks, v.state.tobytes(), v.setpoint.tobytes(), v.mode, v.armed,
+                        v.on_ground, v._ground_ticks, v.geofence_breached, tuple(v.messages)))
+            v.messages = []
+
+        target = ([3.0, 24.0, 2.5], [NAN] * 3, [NAN] * 3, 0.0, NAN)
+        step(250)
+        v.arm()
+        v.takeoff()
+        for _ in range(300):
+            step(10)
+        v.offboard_setpoint(*target)
+        v.set_mode(vh.MODE_OFFBOARD)
+        for _ in range(500):
+            v.offboard_setpoint(*target)
+            step(10)
+        for _ in range(1000):  # offboard lost -> Hold -> Land -> auto-disarm
+            step(7)
+        return rec
+
+    batched = fly(True)
+    assert batched == fly(False)
+    assert not batched[-1][4]  # landed and disarmed in the end
