@@ -6,8 +6,11 @@ with timeouts: every call reads what has arrived (updating :meth:`VehicleLink.st
 waits. Commands wait for their COMMAND_ACK, are resent within their timeout and raise
 :class:`CommandRejectedError` or :class:`LinkTimeoutError` naming the command. Positions are
 world ENU inside, NED on the wire (:mod:`sitl.frames`); telemetry values are the float64 of the
-float32 wire values, nothing else is rounded. ``grant`` drives a lockstep ``qswarm sitl``
-(docs/sitl.md). See docs/gcs-link.md.
+float32 wire values, nothing else is rounded. ``grant`` (or ``send_grant`` to every vehicle,
+then ``wait_grant`` each) drives a lockstep ``qswarm sitl`` (docs/sitl.md). On UDP the link
+reads datagrams itself and decodes only the messages it uses (:mod:`sitl.mavframes`); setpoints
+and grants are pre-built messages packed by :func:`sitl.endpoint.fast_pack`. See
+docs/gcs-link.md.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.endpoint import install_fast_pack
 from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
+from sitl.mavframes import FrameReader
 
 m = mavlink
 CMD_LOCKSTEP_GRANT = 31010  #: MAV_CMD_USER_1: our SITL's lockstep grant (sitl.commands)
@@ -45,6 +50,11 @@ IGNORE_ACC = 0x1C0
 IGNORE_YAW = 0x400
 IGNORE_YAW_RATE = 0x800
 RESULT_NAMES = {k: v.name for k, v in m.enums["MAV_RESULT"].items()}
+_HEARTBEAT, _LPN, _ATTITUDE = (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                               m.MAVLINK_MSG_ID_ATTITUDE)
+_HOME, _TEXT, _ACK = (m.MAVLINK_MSG_ID_HOME_POSITION, m.MAVLINK_MSG_ID_STATUSTEXT,
+                      m.MAVLINK_MSG_ID_COMMAND_ACK)
+_FLOAT_MAX = 1.7976931348623157e308  # what np.nan_to_num made of an infinity (pack then fails)
 
 
 class LinkError(RuntimeError):
@@ -134,13 +144,30 @@ class VehicleLink:
         self.autopilot = -1
         self.flavour = Flavour.PX4
         self.home_alt_m = math.nan  #: home altitude AMSL (HOME_POSITION) [m]
-        self._pos = np.full(3, np.nan)
-        self._vel = np.full(3, np.nan)
+        nan3 = (math.nan,) * 3
+        self._pos: tuple[float, ...] = nan3  # ENU, from LOCAL_POSITION_NED
+        self._vel: tuple[float, ...] = nan3
         self._yaw = math.nan
         self._armed, self._mode, self._t_ms = False, -1, -1
         self._acks: list = []  # COMMAND_ACKs addressed to us, not yet consumed
         self._texts: list[str] = []  # STATUSTEXTs since the last command was sent
         self._last_setpoint: tuple | None = None
+        self._grant_ticks: int | None = None  # the grant in flight (send_grant), if any
+        # Receiving: UDP datagrams are read here and stepped frame by frame (only what
+        # _on_frame uses is decoded); other connections go through pymavlink's recv_msg.
+        self._udp = isinstance(self.conn, mavutil.mavudp)
+        self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT, _ACK),
+                                   fields=(_LPN, _ATTITUDE))
+        if hasattr(self.mav, "signing"):  # the connection's signing rules decide, as before
+            self._reader.parser.signing = self.mav.signing
+        # Sending: message objects built once, packed by sitl.endpoint.fast_pack (pymavlink's
+        # bytes; signed frames take pymavlink's path), sent by the connection's mav.send.
+        self._fast_send = isinstance(self.mav, m.MAVLink)
+        self._m_setpoint = install_fast_pack(m.MAVLink_set_position_target_local_ned_message(
+            0, 0, 0, m.MAV_FRAME_LOCAL_NED, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0))
+        self._m_grant = install_fast_pack(m.MAVLink_command_long_message(
+            0, 0, CMD_LOCKSTEP_GRANT, 0, 0.0, 0, 0, 0, 0, 0, 0))
         try:
             self._wait_heartbeat(timeout)
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
@@ -176,54 +203,77 @@ class VehicleLink:
     def poll(self, timeout: float = 0.0) -> int:
         """Read every message that arrives within ``timeout`` s until none is pending.
 
-        Returns how many were read (0 if nothing came). Never raises on silence.
+        Returns how many were read from our vehicle (0 if nothing came). Never raises on
+        silence.
         """
         end = time.monotonic() + max(timeout, 0.0)
         n = 0
         while True:
-            msg = self.conn.recv_msg()
-            if msg is not None:
-                n += self._handle(msg)
-                continue
+            if self._udp:
+                n += self._read_datagrams()
+            else:
+                msg = self.conn.recv_msg()
+                if msg is not None:
+                    n += self._handle(msg)
+                    continue
             left = end - time.monotonic()
             if n or left <= 0:
                 return n
             self.conn.select(min(left, 0.05))
 
+    def _read_datagrams(self) -> int:
+        """UDP: read every pending datagram (pymavlink's ``recv``: one ``recvfrom`` each, the
+        connection's peer bookkeeping kept) and handle its frames; how many were ours."""
+        conn, read, n = self.conn, self._reader.read, 0
+        while True:
+            data = conn.recv()
+            if not data:
+                return n
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            for frame in read(data):
+                n += self._on_frame(*frame)
+
     def _handle(self, msg) -> int:
-        """Update the state from one message; 1 if it came from our vehicle."""
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            return 0
-        src = msg.get_srcSystem()
-        if (mtype == "HEARTBEAT" and self.autopilot < 0 and self.sysid in (0, src)
-                and msg.autopilot != m.MAV_AUTOPILOT_INVALID):
-            self.sysid, self.compid, self.autopilot = src, msg.get_srcComponent(), msg.autopilot
+        """Update the state from one pymavlink message; 1 if it came from our vehicle."""
+        frame = self._reader.from_message(msg)
+        return 0 if frame is None else self._on_frame(*frame)
+
+    def _on_frame(self, msg_id: int, src: int, comp: int, body) -> int:
+        """Update the state from one frame (:class:`sitl.mavframes.FrameReader`: a field tuple
+        for LOCAL_POSITION_NED and ATTITUDE, a pymavlink message for the other ids used, None
+        for the rest); 1 if it came from our vehicle."""
+        if body is None:
+            return int(src == self.sysid and self.autopilot >= 0)
+        if (msg_id == _HEARTBEAT and self.autopilot < 0 and self.sysid in (0, src)
+                and body.autopilot != m.MAV_AUTOPILOT_INVALID):
+            self.sysid, self.compid, self.autopilot = src, comp, body.autopilot
         if src != self.sysid or self.autopilot < 0:
             return 0
-        if mtype == "LOCAL_POSITION_NED":
-            self._pos = np.array([msg.y, msg.x, -msg.z])
-            self._vel = np.array([msg.vy, msg.vx, -msg.vz])
-            self._t_ms = msg.time_boot_ms
-        elif mtype == "ATTITUDE":
-            self._yaw = yaw_ned_to_enu(msg.yaw)
-        elif mtype == "HEARTBEAT" and msg.get_srcComponent() == self.compid:
-            self._armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
-            self._mode = msg.custom_mode
-        elif mtype == "HOME_POSITION":
-            self.home_alt_m = msg.altitude / 1000.0
-        elif mtype == "STATUSTEXT":
-            self._texts.append(msg.text)
-        elif mtype == "COMMAND_ACK" and (msg.target_system, msg.target_component) in (
+        if msg_id == _LPN:
+            self._t_ms, x, y, z, vx, vy, vz = body
+            self._pos = (y, x, -z)
+            self._vel = (vy, vx, -vz)
+        elif msg_id == _ATTITUDE:
+            self._yaw = yaw_ned_to_enu(body[3])
+        elif msg_id == _HEARTBEAT:
+            if comp == self.compid:
+                self._armed = bool(body.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+                self._mode = body.custom_mode
+        elif msg_id == _HOME:
+            self.home_alt_m = body.altitude / 1000.0
+        elif msg_id == _TEXT:
+            self._texts.append(body.text)
+        elif msg_id == _ACK and (body.target_system, body.target_component) in (
             self.own_ids, (0, 0)
         ):
-            self._acks.append(msg)
+            self._acks.append(body)
         return 1
 
     def state(self) -> VehicleState:
         """The latest own state (see :class:`VehicleState`); reads nothing new."""
         names = PX4_NAMES if self.flavour == Flavour.PX4 else APM_NAMES
-        return VehicleState(self._pos.copy(), self._vel.copy(), self._yaw, self._armed,
+        return VehicleState(np.array(self._pos), np.array(self._vel), self._yaw, self._armed,
                             self._mode, names.get(self._mode, str(self._mode)), self._t_ms)
 
     # ---------------------------------------------------------------- commands
@@ -348,33 +398,110 @@ class VehicleLink:
         integrates a velocity-only axis; NaN heading = keep it). Acceleration and yaw rate are
         always ignored. The wire carries float32 values. No ACK: setpoints are a stream.
         """
-        pos_ned = [pos_enu[1], pos_enu[0], -pos_enu[2]]
-        vel_ned = [math.nan] * 3 if vel_enu is None else [vel_enu[1], vel_enu[0], -vel_enu[2]]
+        ned = [float(pos_enu[1]), float(pos_enu[0]), float(-pos_enu[2])]
+        if vel_enu is None:
+            ned += (math.nan, math.nan, math.nan)
+        else:
+            ned += (float(vel_enu[1]), float(vel_enu[0]), float(-vel_enu[2]))
         mask = IGNORE_ACC | IGNORE_YAW_RATE
-        for bit, v in enumerate([*pos_ned, *vel_ned]):
-            if math.isnan(v):
-                mask |= 1 << bit
+        for bit in range(6):
+            v = ned[bit]
+            if not math.isfinite(v):  # NaN: ignored and sent as 0; +-inf: fails to pack
+                if math.isnan(v):
+                    mask |= 1 << bit
+                    ned[bit] = 0.0
+                else:
+                    ned[bit] = math.copysign(_FLOAT_MAX, v)
         if math.isnan(yaw_enu):
             mask |= IGNORE_YAW
-        p, v = (np.nan_to_num(np.asarray(x, dtype=float), nan=0.0) for x in (pos_ned, vel_ned))
-        yaw_ned = 0.0 if math.isnan(yaw_enu) else yaw_enu_to_ned(yaw_enu)
-        self.mav.set_position_target_local_ned_send(
-            0, self.sysid, self.compid, m.MAV_FRAME_LOCAL_NED, mask,
-            *p.tolist(), *v.tolist(), 0.0, 0.0, 0.0, yaw_ned, 0.0)
+            yaw_ned = 0.0
+        else:
+            yaw_ned = yaw_enu_to_ned(yaw_enu)
+        if self._fast_send:
+            msg = self._m_setpoint
+            msg.target_system, msg.target_component, msg.type_mask = self.sysid, self.compid, mask
+            msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz = ned
+            msg.yaw = yaw_ned
+            self.mav.send(msg)
+        else:  # a MAVLink 1 sender (pymavlink imported without MAVLINK20): its own messages
+            self.mav.set_position_target_local_ned_send(
+                0, self.sysid, self.compid, m.MAV_FRAME_LOCAL_NED, mask, *ned, 0.0, 0.0, 0.0,
+                yaw_ned, 0.0)
         self._last_setpoint = (pos_enu, vel_enu, yaw_enu)
 
     def grant(self, n_ticks: int, timeout: float = 10.0) -> int:
         """Lockstep: let the vehicle run ``n_ticks`` control ticks; its total tick count.
 
         Sent once (a resend would grant twice); reads every message up to the done ACK, so
-        :meth:`state` then holds the telemetry of the interval's end.
+        :meth:`state` then holds the telemetry of the interval's end. The same as
+        :meth:`send_grant` then :meth:`wait_grant`.
         """
+        self.send_grant(n_ticks)
+        return self.wait_grant(timeout)
+
+    def send_grant(self, n_ticks: int) -> None:
+        """Lockstep: send a grant of ``n_ticks`` control ticks without waiting for it.
+
+        The vehicle runs while the station does something else (e.g. grants the other
+        vehicles: send every grant first, then :meth:`wait_grant` each, and the vehicle
+        processes compute in parallel). One grant in flight per link: collect it with
+        :meth:`wait_grant` before the next one or any other command; raises
+        :class:`LinkError` if one is still in flight.
+        """
+        if self._grant_ticks is not None:
+            raise LinkError(f"send_grant: the grant of {self._grant_ticks} ticks to system "
+                            f"{self.sysid} is still in flight (wait_grant first)")
         self._acks.clear()
         self._texts.clear()
-        self.mav.command_long_send(self.sysid, self.compid, CMD_LOCKSTEP_GRANT, 0,
-                                   float(n_ticks), 0, 0, 0, 0, 0, 0)
-        ack = self._wait_ack(CMD_LOCKSTEP_GRANT, time.monotonic() + timeout)
+        if self._fast_send:
+            msg = self._m_grant
+            msg.target_system, msg.target_component = self.sysid, self.compid
+            msg.param1 = float(n_ticks)
+            self.mav.send(msg)
+        else:
+            self.mav.command_long_send(self.sysid, self.compid, CMD_LOCKSTEP_GRANT, 0,
+                                       float(n_ticks), 0, 0, 0, 0, 0, 0)
+        self._grant_ticks = n_ticks
+
+    def wait_grant(self, timeout: float = 10.0) -> int:
+        """Lockstep: wait for the done ACK of the grant sent by :meth:`send_grant`; returns
+        the vehicle's total tick count (``result_param2``).
+
+        Reads every message up to the ACK (:meth:`state` is then the interval's end). Raises
+        :class:`CommandRejectedError` if the vehicle refused the grant (e.g. a bad tick count),
+        :class:`LinkTimeoutError` if no ACK came within ``timeout`` s (the grant is then
+        abandoned) and :class:`LinkError` if no grant is in flight.
+        """
+        n_ticks = self._grant_ticks
+        if n_ticks is None:
+            raise LinkError(f"wait_grant: no grant to system {self.sysid} in flight "
+                            "(send_grant first)")
+        try:
+            ack = self._wait_ack(CMD_LOCKSTEP_GRANT, time.monotonic() + timeout)
+        finally:
+            self._grant_ticks = None
         if ack is None:
             raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)} of {n_ticks} ticks: no "
                               f"COMMAND_ACK from system {self.sysid} within {timeout:g} s")
         return int(ack.result_param2)
+
+
+def grant_all(links: Sequence[VehicleLink], n_ticks: int, timeout: float = 10.0) -> list[int]:
+    """Lockstep: grant ``n_ticks`` to every vehicle at once; their total tick counts.
+
+    Sends every grant before waiting for any ACK, so the vehicles run in parallel. If a send
+    or a wait raises, the grants still in flight are abandoned (their links take new grants)
+    and the error propagates.
+    """
+    sent, totals = 0, []
+    try:
+        for link in links:
+            link.send_grant(n_ticks)
+            sent += 1
+        for link in links:
+            totals.append(link.wait_grant(timeout))
+    except BaseException:
+        for link in links[:sent]:
+            link._grant_ticks = None  # abandoned: the link takes new grants
+        raise
+    return totals

@@ -8,8 +8,8 @@
   window after start-up; resting = disarmed on the ground with 50 Hz setpoints arriving,
   hovering = armed and holding 2.5 m after a takeoff);
 * ``sitl/lockstep_1tick`` and ``sitl/lockstep_10tick``: lockstep grants and control ticks
-  per second through a pymavlink client (one grant in flight at a time; the vehicle rests
-  disarmed on the ground);
+  per second through a lean pymavlink station (:class:`_Station`; one grant in flight at a
+  time; the vehicle rests disarmed on the ground);
 * ``sitl/lockstep_outer_loop``: outer-loop ticks per second of one vehicle hovering in
   OFFBOARD, one tick = one SET_POSITION_TARGET_LOCAL_NED + one grant of 10 control ticks
   (a 50 Hz outer loop), the station reading the vehicle's LOCAL_POSITION_NED of each tick;
@@ -33,7 +33,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.client import Client
 from sitl.commands import CMD_LOCKSTEP_GRANT
+from sitl.endpoint import install_fast_pack
 from sitl.launch import sitl_process, warm_kernels
+from sitl.mavframes import FrameReader
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
@@ -83,25 +85,25 @@ def _realtime(seconds: float, hover: bool) -> tuple[float, dict]:
 class _Station:
     """The lean lockstep ground station of the benchmark (one grant in flight at a time).
 
-    pymavlink packs everything it sends and decodes what it reads, but it reads only what a
-    50 Hz outer loop needs: COMMAND_ACK (the grant is done) and LOCAL_POSITION_NED (the
-    position to act on). The other frames of a datagram are stepped over by their MAVLink 2
-    header (length byte) without decoding; anything else (a MAVLink 1 or signed frame) goes
-    through pymavlink's parser whole. Message objects are built once and re-packed.
+    It sends pre-built message objects packed by :func:`sitl.endpoint.fast_pack` (pymavlink's
+    bytes) and reads with the station's frame stepper (:class:`sitl.mavframes.FrameReader`,
+    the one :class:`gcs.link.VehicleLink` uses): of what arrives it decodes only what a 50 Hz
+    outer loop needs, COMMAND_ACK (the grant is done) and LOCAL_POSITION_NED (the position to
+    act on); the other frames are stepped over by their MAVLink 2 header.
     """
 
     def __init__(self, client: Client) -> None:
         self.sock = client.conn.port
         self.addr = next(iter(client.conn.clients))  # the vehicle (it has sent to us)
         self.mav = client.mav
-        self.decoder = mavlink.MAVLink(None)
-        self.decoder.robust_parsing = True
-        self.m_grant = mavlink.MAVLink_command_long_message(1, 1, CMD_LOCKSTEP_GRANT, 0,
-                                                            0, 0, 0, 0, 0, 0, 0)
-        self.m_sp = mavlink.MAVLink_set_position_target_local_ned_message(
+        self.reader = FrameReader(messages=(_ACK,), fields=(_LPN,))
+        self.m_grant = install_fast_pack(mavlink.MAVLink_command_long_message(
+            1, 1, CMD_LOCKSTEP_GRANT, 0, 0, 0, 0, 0, 0, 0, 0))
+        self.m_sp = install_fast_pack(mavlink.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x9F8, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0,
-            math.pi / 2, 0.0)
-        self.lpn = None  #: the latest LOCAL_POSITION_NED
+            math.pi / 2, 0.0))
+        #: the latest LOCAL_POSITION_NED: (time_boot_ms, x, y, z, vx, vy, vz)
+        self.lpn: tuple | None = None
 
     def _send(self, msg) -> None:
         mav = self.mav
@@ -126,37 +128,19 @@ class _Station:
                     data = self.sock.recv(65535)
                 except BlockingIOError:
                     break
-                ack = self._read(data)
+                ack = None
+                for msg_id, _src, _comp, body in self.reader.read(data):
+                    if msg_id == _LPN:
+                        self.lpn = body
+                    elif msg_id == _ACK and body.command == CMD_LOCKSTEP_GRANT:
+                        ack = body
                 if ack is not None:
                     return ack
-
-    def _read(self, data: bytes):
-        ack, i, size = None, 0, len(data)
-        while i < size:
-            plain = i + 12 <= size and data[i] == 0xFD and not data[i + 2]  # unsigned MAVLink 2
-            if not plain or i + 12 + data[i + 1] > size:
-                msgs = [m for m in (self.decoder.parse_buffer(data[i:]) or [])
-                        if m.get_type() != "BAD_DATA"]
-                self.decoder.buf, self.decoder.buf_index = bytearray(), 0
-                frames = [(m.get_msgId(), m) for m in msgs]
-                i = size
-            else:
-                n = data[i + 1] + 12
-                msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-                frames = []
-                if msg_id in (_ACK, _LPN):
-                    frames.append((msg_id, self.decoder.decode(bytearray(data[i:i + n]))))
-                i += n
-            for msg_id, m in frames:
-                if msg_id == _LPN:
-                    self.lpn = m
-                elif msg_id == _ACK and m.command == CMD_LOCKSTEP_GRANT:
-                    ack = m
-        return ack
 
 
 _ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_LPN_Z = 3  # index of z in a LOCAL_POSITION_NED field tuple
 
 
 def _lockstep_rate(ticks_per_grant: int, seconds: float) -> tuple[float, float]:
@@ -205,7 +189,7 @@ def _outer_loop_rate(seconds: float, ticks_per_grant: int = 10) -> tuple[float, 
             station.grant(ticks_per_grant)
             n += 1
         dt = time.perf_counter() - t0
-        if station.lpn is None or abs(station.lpn.z + 2.5) > 0.5:
+        if station.lpn is None or abs(station.lpn[_LPN_Z] + 2.5) > 0.5:
             raise RuntimeError("the vehicle did not hover during the outer-loop benchmark")
     api.close()
     gcs.close()

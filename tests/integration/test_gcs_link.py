@@ -1,4 +1,4 @@
-"""gcs.link.VehicleLink against real `qswarm sitl` processes (lockstep) and a silent vehicle."""
+"""gcs.link.VehicleLink against real `qswarm sitl` processes (lockstep) and scripted vehicles."""
 
 import contextlib
 import math
@@ -11,14 +11,17 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import (
+    CMD_LOCKSTEP_GRANT,
     CommandRejectedError,
     Flavour,
+    LinkError,
     LinkTimeoutError,
     VehicleLink,
+    grant_all,
 )
 from sitl import setpoints
 from sitl import vehicle as vh
-from sitl.launch import free_udp_port, sitl_process, warm_kernels
+from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
 from sitl.params import load_vehicle
 
 pytestmark = pytest.mark.integration
@@ -33,14 +36,19 @@ def _warm():
 
 
 @contextlib.contextmanager
-def lockstep_link(*extra: str):
-    """A VehicleLink to a fresh lockstep vehicle started at START."""
+def lockstep_link(*extra: str, sysid: int = 1, start=START, tcp: bool = False):
+    """A VehicleLink to a fresh lockstep vehicle started at ``start`` (UDP, or TCP)."""
     api, gcs_sock = free_udp_port(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))  # somewhere for the GCS link to send
-    args = ("--clock", "lockstep", "--start", ",".join(map(str, START)), *extra)
+    args = ("--clock", "lockstep", "--start", ",".join(map(str, start)), *extra)
+    url = f"udpin:127.0.0.1:{api}"
+    if tcp:  # the vehicle listens, the station connects (pymavlink's TCP path)
+        port = free_tcp_port()
+        args, url = (*args, "--api-url", f"tcpin:127.0.0.1:{port}"), f"tcp:127.0.0.1:{port}"
     try:
-        with sitl_process(api, gcs_sock.getsockname()[1], *args), \
-                VehicleLink(f"udpin:127.0.0.1:{api}", timeout=30.0) as link:
+        with sitl_process(api, gcs_sock.getsockname()[1], *args, sysid=sysid,
+                          instance=sysid - 1), \
+                VehicleLink(url, sysid=sysid, timeout=30.0) as link:
             yield link
     finally:
         gcs_sock.close()
@@ -49,8 +57,8 @@ def lockstep_link(*extra: str):
 class Replica:
     """The same vehicle stepped in this process, fed the setpoints exactly as on the wire."""
 
-    def __init__(self, link: VehicleLink) -> None:
-        self.v = vh.Vehicle(load_vehicle(), START)
+    def __init__(self, link: VehicleLink, start=START) -> None:
+        self.v = vh.Vehicle(load_vehicle(), start)
         self.parser = mavlink.MAVLink(None)
         self.sent: list = []
         send = link.mav.send
@@ -179,3 +187,266 @@ def test_silent_vehicle_command_times_out_after_retries():
     assert [m.confirmation for m in seen] == [0, 1, 2, 3]
     assert all(m.target_system == 7 and m.command == 511 for m in seen)
     assert math.isclose(seen[0].param2, 20000.0)
+
+
+def take_off(links: list[VehicleLink], reps: list[Replica]) -> list:
+    """Arm, stream a point 2 m above the start and switch to OFFBOARD (at tick 0)."""
+    targets = []
+    for link, rep in zip(links, reps, strict=True):
+        link.arm()
+        rep.v.arm()
+        start = rep.v.state[0, :3]
+        targets.append((start[0], start[1], 2.0))
+        link.send_setpoint(targets[-1], (0.0, 0.0, 0.0), YAW0)
+        link.start_offboard()
+        rep.apply_setpoints()
+        assert rep.v.set_mode(vh.MODE_OFFBOARD)[0] == mavlink.MAV_RESULT_ACCEPTED
+    return targets
+
+
+def check(link: VehicleLink, rep: Replica, ticks: int) -> None:
+    """The link's state after a grant is the replica's, bit for bit."""
+    st = link.state()
+    assert ticks == rep.v.ticks and st.time_boot_ms == ticks * 2
+    pos, vel = rep.wire()
+    assert np.array_equal(st.pos_enu, pos) and np.array_equal(st.vel_enu, vel)
+
+
+def test_grants_in_flight_on_three_vehicles_at_once():
+    """send_grant to every vehicle, then wait_grant each (in any order): every vehicle's
+    state is its replica's, bit for bit, as with one grant at a time."""
+    starts = [(0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (0.0, 3.0, 0.0)]
+    with contextlib.ExitStack() as stack:
+        links = [stack.enter_context(lockstep_link(sysid=i + 1, start=st))
+                 for i, st in enumerate(starts)]
+        assert [link.sysid for link in links] == [1, 2, 3]
+        reps = [Replica(link, st) for link, st in zip(links, starts, strict=True)]
+        targets = take_off(links, reps)
+        for k in range(150):  # 3 s: climbing
+            for link, rep, target in zip(links, reps, targets, strict=True):
+                link.send_setpoint(target, (0.0, 0.0, 0.0), YAW0)
+                rep.apply_setpoints()
+            for link in links:
+                link.send_grant(OUTER)
+            order = links if k % 2 else links[::-1]
+            totals = {link.sysid: link.wait_grant() for link in order}
+            for link, rep in zip(links, reps, strict=True):
+                rep.v.step(OUTER)
+                check(link, rep, totals[link.sysid])
+        assert all(link.state().pos_enu[2] > 1.0 for link in links)
+        for link, rep in zip(links, reps, strict=True):  # grant_all: the same, in one call
+            link.send_setpoint(targets[0], (0.0, 0.0, 0.0), YAW0)
+            rep.apply_setpoints()
+        for total, link, rep in zip(grant_all(links, OUTER), links, reps, strict=True):
+            rep.v.step(OUTER)
+            check(link, rep, total)
+
+        # One grant in flight per link; a wait needs a grant.
+        links[0].send_grant(1)
+        with pytest.raises(LinkError, match="still in flight"):
+            links[0].send_grant(1)
+        assert links[0].wait_grant() == reps[0].v.ticks + 1
+        with pytest.raises(LinkError, match=r"no grant .* in flight"):
+            links[0].wait_grant()
+        # A refused grant among good ones raises on its own link only.
+        links[1].send_grant(-1)
+        links[2].send_grant(0)
+        with pytest.raises(CommandRejectedError, match=r"LOCKSTEP_GRANT.*DENIED"):
+            links[1].wait_grant()
+        assert links[2].wait_grant() == reps[2].v.ticks
+        assert links[1].grant(0) == reps[1].v.ticks  # the refused link takes new grants
+
+
+def test_tcp_link_reads_through_pymavlink_the_same_values():
+    """Non-UDP connections keep pymavlink's own reader: the same bit-exact state."""
+    with lockstep_link(tcp=True) as link:
+        assert not link._udp
+        rep = Replica(link)
+        (target,) = take_off([link], [rep])
+        for _ in range(100):
+            step(link, rep, target)
+
+
+class ScriptedVehicle:
+    """A PX4-flavoured vehicle in a thread: heartbeats, ACKs every COMMAND_LONG (a grant
+    ``answer_grants`` with LOCAL_POSITION_NED, ATTITUDE and the ACK in one datagram), keeps
+    every datagram received. ``sign``: its frames are signed with ``KEY``."""
+
+    KEY = bytes(range(32))
+
+    def __init__(self, answer_grants: bool = True, sign: bool = False) -> None:
+        self.port, self.answer_grants = free_udp_port(), answer_grants
+        self.mav = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
+        if sign:
+            self.mav.signing.secret_key, self.mav.signing.sign_outgoing = self.KEY, True
+            self.mav.signing.link_id = 1
+            # MAVLink signing time: 10 us units since 2015-01-01 (a receiver with a key
+            # rejects a new stream more than a minute behind its own clock)
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.signing.secret_key = self.KEY  # checks signed frames, takes unsigned ones
+        self.parser.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
+        self.received: list[bytes] = []
+        self.ticks = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> "ScriptedVehicle":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def lpn(self) -> tuple:
+        """The LOCAL_POSITION_NED fields at the current tick (odd float32 values)."""
+        k = self.ticks
+        return (2 * k, 0.1 * k, -1.0 / 3.0, -2.5 - k, math.pi, -0.0, 1e-3 * k)
+
+    def _run(self) -> None:
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+                                               mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.settimeout(0.02)
+            dest, last_hb = ("127.0.0.1", self.port), 0.0
+            while not self._stop.is_set():
+                if time.monotonic() - last_hb > 0.05:
+                    s.sendto(hb.pack(self.mav), dest)
+                    self.mav.seq = (self.mav.seq + 1) % 256
+                    last_hb = time.monotonic()
+                try:
+                    data = s.recv(65535)
+                except TimeoutError:
+                    continue
+                self.received.append(data)
+                out = b""
+                for m in self.parser.parse_buffer(data) or []:
+                    if m.get_type() != "COMMAND_LONG":
+                        continue
+                    if m.command == CMD_LOCKSTEP_GRANT:
+                        if not self.answer_grants:
+                            continue
+                        self.ticks += int(m.param1)
+                        out += self._pack(mavlink.MAVLink_local_position_ned_message(
+                            *self.lpn()))
+                        out += self._pack(mavlink.MAVLink_attitude_message(
+                            2 * self.ticks, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0))
+                    out += self._pack(mavlink.MAVLink_command_ack_message(
+                        m.command, 0, 0, self.ticks, m.get_srcSystem(), m.get_srcComponent()))
+                if out:
+                    s.sendto(out, dest)
+
+    def _pack(self, msg) -> bytes:
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return frame
+
+
+def reference_setpoint(mav, seq: int, sysid: int, compid: int, pos, vel, yaw) -> bytes:
+    """The frame pymavlink builds for a setpoint, computed as VehicleLink always did
+    (np.nan_to_num), with pymavlink's own message and packing."""
+    from sitl.frames import yaw_enu_to_ned
+
+    pos_ned = [pos[1], pos[0], -pos[2]]
+    vel_ned = [math.nan] * 3 if vel is None else [vel[1], vel[0], -vel[2]]
+    mask = 0x1C0 | 0x800
+    for bit, v in enumerate([*pos_ned, *vel_ned]):
+        if math.isnan(v):
+            mask |= 1 << bit
+    if math.isnan(yaw):
+        mask |= 0x400
+    p, v = (np.nan_to_num(np.asarray(x, dtype=float), nan=0.0) for x in (pos_ned, vel_ned))
+    yaw_ned = 0.0 if math.isnan(yaw) else yaw_enu_to_ned(yaw)
+    ref = mavlink.MAVLink(None, srcSystem=mav.srcSystem, srcComponent=mav.srcComponent)
+    ref.seq = seq
+    return bytes(mavlink.MAVLink_set_position_target_local_ned_message(
+        0, sysid, compid, mavlink.MAV_FRAME_LOCAL_NED, mask, *p.tolist(), *v.tolist(),
+        0.0, 0.0, 0.0, yaw_ned, 0.0).pack(ref))
+
+
+def wait_received(vehicle: ScriptedVehicle, count: int) -> list[bytes]:
+    end = time.monotonic() + 5.0
+    while len(vehicle.received) < count and time.monotonic() < end:
+        time.sleep(0.01)
+    return vehicle.received[-count:] if count else []
+
+
+def test_setpoint_and_grant_bytes_are_pymavlinks():
+    f32 = np.float32
+    cases = [
+        (np.array([3.0, 4.0, 2.0]), np.array([0.5, -0.25, 0.0]), 0.3),
+        ((3, 4, 0), None, math.nan),  # ints, velocity ignored, heading kept
+        ((math.nan, 4.0, -0.0), (1.0, math.nan, 0.1), -3.0),  # NaN axes, negative zero
+        (np.array([1.1, 2.2, 3.3], dtype=f32), np.array([1e-40, 0, 7], dtype=f32), 1.0),
+        ((3.4e38, -3.4e38, 1e-45), (0.1, 0.2, 0.3), math.pi),
+    ]
+    with ScriptedVehicle() as vehicle, VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
+        before = len(vehicle.received)
+        expected = []
+        for pos, vel, yaw in cases:
+            expected.append(reference_setpoint(link.mav, link.mav.seq, link.sysid, link.compid,
+                                               pos, vel, yaw))
+            link.send_setpoint(pos, vel, yaw)
+        ref = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        ref.seq = link.mav.seq
+        expected.append(bytes(ref.command_long_encode(
+            9, 1, CMD_LOCKSTEP_GRANT, 0, 25.0, 0, 0, 0, 0, 0, 0).pack(ref)))
+        assert link.grant(25) == 25
+        assert wait_received(vehicle, len(vehicle.received) - before) == expected
+        # An infinity cannot go out as float32: the same error as ever, nothing sent.
+        seq = link.mav.seq
+        with pytest.raises(OverflowError):
+            link.send_setpoint((math.inf, 0.0, 0.0), None)
+        assert link.mav.seq == seq and link._last_setpoint[0] == cases[-1][0]
+        # The received values are pymavlink's float32 decode, bit for bit.
+        st = link.state()
+        _t, x, y, z, vx, vy, vz = (float(np.float32(v)) for v in vehicle.lpn())
+        assert st.time_boot_ms == 50
+        assert st.pos_enu.tolist() == [y, x, -z] and st.vel_enu.tolist() == [vy, vx, -vz]
+        assert math.copysign(1.0, st.vel_enu[0]) == -1.0  # vy = -0.0 stays -0.0
+
+
+def test_signed_frames_both_ways():
+    """A signing vehicle's frames are decoded through pymavlink; a link set up to sign
+    sends signed setpoints and grants (sitl.endpoint.fast_pack falls back to pymavlink)."""
+    with ScriptedVehicle(sign=True) as vehicle, \
+            VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
+        assert link.grant(10) == 10 and link.state().time_boot_ms == 20
+        assert link.state().yaw_enu == pytest.approx(math.pi / 2 - 0.25)
+        link.conn.setup_signing(ScriptedVehicle.KEY, sign_outgoing=True)
+        before = len(vehicle.received)
+        link.send_setpoint((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), 0.0)
+        assert link.grant(5) == 15
+        frames = wait_received(vehicle, len(vehicle.received) - before)
+        checker = mavlink.MAVLink(None)
+        checker.signing.secret_key = ScriptedVehicle.KEY  # rejects anything unsigned
+        msgs = [checker.decode(bytearray(f)) for f in frames]
+        assert [m.get_type() for m in msgs] == ["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"]
+        assert all(m._signed for m in msgs)
+        assert (msgs[0].x, msgs[0].y, msgs[0].z) == (2.0, 1.0, -3.0)
+
+
+def test_wait_grant_times_out_then_takes_a_new_grant():
+    with ScriptedVehicle(answer_grants=False) as vehicle, \
+            VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
+        link.send_grant(10)
+        t0 = time.monotonic()
+        with pytest.raises(LinkTimeoutError, match=r"LOCKSTEP_GRANT\(31010\) of 10 ticks"):
+            link.wait_grant(timeout=0.3)
+        assert 0.25 < time.monotonic() - t0 < 1.0
+        with pytest.raises(LinkTimeoutError):
+            grant_all([link], 3, timeout=0.1)
+        link.send_grant(1)  # nothing in flight any more
+
+
+def test_a_link_with_a_key_rejects_unsigned_frames():
+    """The connection's signing rules apply to the frames the link decodes (pymavlink's)."""
+    with ScriptedVehicle() as vehicle, VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
+        assert link.grant(1) == 1
+        link.conn.setup_signing(ScriptedVehicle.KEY, sign_outgoing=True)
+        with pytest.raises(LinkTimeoutError):
+            link.grant(1, timeout=0.3)  # the vehicle's unsigned ACK is not accepted
+        link.poll(0.3)  # (a late one is read, and rejected, here)
+        link.conn.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
+        assert link.grant(1) == 3
