@@ -23,7 +23,7 @@ import numpy as np
 
 from sitl.params import VehicleConfig, load_vehicle
 
-SUITES = ("model", "engine", "sitl")
+SUITES = ("model", "engine", "sitl", "swarm")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         ),
         "engine": lambda: importlib.import_module("gcs.bench_engine").bench_engine(),
         "sitl": lambda: importlib.import_module("sitl.bench_sitl").bench_sitl(),
+        "swarm": lambda: importlib.import_module("gcs.bench_swarm").bench_swarm(),
     }
     rows = suites[args.suite]()
     machine = machine_info()

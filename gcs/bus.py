@@ -22,7 +22,7 @@ Encoding (``struct``, little-endian, no padding, 72 bytes, version 1)::
     14      3xf64    x,y,z    position, local ENU [m]
     38      3xf64    vx,vy,vz velocity, local ENU [m/s]
     62      float64  yaw      heading, ENU (0 = East, counter-clockwise positive) [rad]
-    70      uint16   flags    StateFlags bits (armed, in air, offboard)
+    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation)
 
 Float64 throughout so that a multi-process run feeds the outer loop bit-identical inputs to
 the in-process engine.
@@ -32,7 +32,10 @@ Semantics:
 * **Latest state.** A subscriber keeps only the newest state per vehicle, by ``seq``; an
   older or repeated one is dropped. When a vehicle's liveliness token disappears, its next
   state is accepted whatever its ``seq`` (a restarted publisher counts from 0 again). The
-  last state of a vanished vehicle is kept (its last known position still matters).
+  last state of a vanished vehicle is kept (its last known position still matters). The
+  last :data:`HISTORY` accepted states per vehicle are also kept by ``seq``, so a lockstep
+  station can ask for exactly tick ``k`` (:meth:`Bus.wait_seq`) even when a faster
+  neighbour has already published ``k + 1``.
 * **Staleness** is measured on one of two time bases, chosen per bus: ``"sim"`` (lockstep):
   age = caller's sim time - the state's ``t_s``; ``"wall"`` (realtime): age =
   ``time.monotonic()`` given by the caller - the monotonic time the state was received.
@@ -92,9 +95,14 @@ class StateFlags(enum.IntFlag):
     ARMED = 1
     IN_AIR = 2
     OFFBOARD = 4
+    FORMATION = 8  #: the vehicle's outer loop is past take-off (gcs.mission.FORMATION)
 
 
-_KNOWN_FLAGS = int(StateFlags.ARMED | StateFlags.IN_AIR | StateFlags.OFFBOARD)
+_KNOWN_FLAGS = int(
+    StateFlags.ARMED | StateFlags.IN_AIR | StateFlags.OFFBOARD | StateFlags.FORMATION
+)
+#: States kept per vehicle by sequence number, for :meth:`Bus.wait_seq` (lockstep).
+HISTORY = 16
 
 
 class DecodeError(ValueError):
@@ -331,6 +339,7 @@ class Bus:
         self._on_state = on_state
         self._cond = threading.Condition()
         self._latest: dict[int, tuple[VehicleState, float]] = {}
+        self._history: dict[int, dict[int, VehicleState]] = {}
         self._alive: set[int] = set()
         self._restarted: set[int] = set()
         self._last_payload: dict[int, bytes] = {}
@@ -429,6 +438,10 @@ class Bus:
                 return
             self._restarted.discard(sysid)
             self._latest[sysid] = (state, received_s)
+            history = self._history.setdefault(sysid, {})
+            history[state.seq] = state
+            if len(history) > HISTORY:
+                del history[min(history)]
             self._cond.notify_all()
         if self._on_state is not None:
             try:
@@ -494,22 +507,51 @@ class Bus:
         so a state put before this bus's subscription was matched is still obtained.
         """
         wanted = {check_sysid(s) for s in sysids}
-        if need == "state" and not wanted <= self._subscribers.keys():
+        if need == "alive":
+            return self._wait(lambda: wanted - self._alive, timeout_s)
+        self._check_subscribed(wanted)
+        return self._wait(lambda: wanted - self._latest.keys(), timeout_s, query=True)
+
+    def wait_seq(self, sysids: Sequence[int], seq: int, timeout_s: float) -> list[VehicleState]:
+        """The states numbered ``seq`` of ``sysids`` (in that order), waiting for missing
+        ones (re-queried every 0.1 s, like :meth:`wait_for`); raise TimeoutError."""
+        wanted = {check_sysid(s) for s in sysids}
+        self._check_subscribed(wanted)
+
+        def missing() -> set[int]:
+            return {s for s in wanted if seq not in self._history.get(s, ())}
+
+        if not self._wait(missing, timeout_s, query=True):
+            with self._cond:
+                late = sorted(missing())
+            raise TimeoutError(
+                f"neighbour bus: no state {seq} of vehicles {late} within {timeout_s:g} s"
+            )
+        with self._cond:
+            return [self._history[s][seq] for s in sysids]
+
+    def _check_subscribed(self, wanted: set[int]) -> None:
+        if not wanted <= self._subscribers.keys():
             raise ValueError(
-                f"wait_for states of unsubscribed vehicles "
+                f"waiting for states of unsubscribed vehicles "
                 f"{sorted(wanted - self._subscribers.keys())}"
             )
+
+    def _wait(
+        self, missing: Callable[[], set[int]], timeout_s: float, *, query: bool = False
+    ) -> bool:
+        """Wait until ``missing()`` (evaluated under the lock) is empty, re-querying the
+        missing vehicles' states every 0.1 s when ``query``; False on timeout."""
         deadline = time.monotonic() + timeout_s
         next_query = time.monotonic() + _REQUERY_S
         while True:
             with self._cond:
-                seen = self._latest.keys() if need == "state" else self._alive
-                missing = wanted - seen
+                left = missing()
                 now = time.monotonic()
-                if not missing or now >= deadline:
-                    return not missing
+                if not left or now >= deadline:
+                    return not left
                 self._cond.wait(min(deadline, next_query) - now)
-            if need == "state" and time.monotonic() >= next_query:
-                for sysid in missing:
+            if query and time.monotonic() >= next_query:
+                for sysid in left:
                     self._query(sysid)
                 next_query = time.monotonic() + _REQUERY_S

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from sitl.errors import ConfigError
@@ -19,6 +20,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("gcs.bench", "print performance benchmarks (model, engine, sitl, swarm)"),
     "sitl": ("sitl.app", "run one simulated Qdrone as a MAVLink 2 SITL vehicle"),
     "run": ("gcs.run", "fly a scenario (default: the paper's case I) and write a run folder"),
+    "gcs": ("gcs.run", "run the ground-station agents of some vehicles (others elsewhere)"),
+    "vehicles": ("gcs.swarm", "start a scenario's vehicles as SITL processes, until Ctrl-C"),
     "compare": ("gcs.compare", "fly every strategy on a scenario: the paper's Table XI"),
     "sweep": ("gcs.compare", "fly a grid of scenario values in parallel: the paper's Table X"),
     "router": ("gcs.router", "run a Zenoh router (Python session in router mode)"),
@@ -56,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         args = build_parser().parse_args(argv)
         runner = _entry_points(args.command)[1]
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # clean-up (children, logs) runs too
     try:
         return int(runner(args) or 0)
     except ConfigError as exc:
@@ -63,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":

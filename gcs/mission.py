@@ -57,7 +57,9 @@ class OuterLoop:
     target: np.ndarray  #: (3,) the mission target [m; ENU]
     takeoff: np.ndarray  #: (N, 3) takeoff points [m; ENU]
     takeoff_tolerance_m: float
-    yaw_ref: float  #: heading setpoint [rad; ENU] as it arrives over the wire
+    #: heading setpoint [rad; ENU] as the vehicle decodes it: ENU 0 sent as a float32 NED
+    #: heading, turned back into ENU in float64 (not a float32 value itself)
+    yaw_ref: float
     rotate_with_course: bool
     reference_course_rad: float
     course_hold_m: float
@@ -185,9 +187,9 @@ def _all_setpoints(
             setpoints[i, :3] = refs[i]
             if i > 0:
                 setpoints[i, SP_VX : SP_VX + 3] = velocities[guides[i]]
-        setpoints[i, SP_YAW] = yaw_ref
         for k in range(SETPOINT_SIZE):
             setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))  # the wire (float32)
+        setpoints[i, SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
     return setpoints, guidance
 
 
@@ -206,10 +208,9 @@ def vehicle_setpoint(
     its guide's and its neighbours'). Equal to row ``i`` of :func:`all_setpoints`.
     """
     setpoint = np.zeros(SETPOINT_SIZE)
-    setpoint[SP_YAW] = loop.yaw_ref
     if phase == TAKEOFF:
         setpoint[:3] = loop.takeoff[i]
-        return wire(setpoint)
+        return _on_the_wire(setpoint, loop)
     guidance = loop.guidance(positions, course_rad)
     scale = apf.xy_scales(positions, guidance, loop.params)[i]
     others = np.delete(positions, i, axis=0)
@@ -228,4 +229,13 @@ def vehicle_setpoint(
             positions[i], guidance[i], loop.obstacles, loop.rho0, others, loop.params, scale
         )
         setpoint[SP_VX : SP_VX + 3] = velocities[loop.guides[i]]
-    return wire(setpoint)
+    return _on_the_wire(setpoint, loop)
+
+
+def _on_the_wire(setpoint: np.ndarray, loop: OuterLoop) -> np.ndarray:
+    """A setpoint as the vehicle decodes it: float32 values, and the heading as the vehicle
+    turns the float32 NED heading back into ENU (``loop.yaw_ref``; rounding the ENU value
+    through float32 again would differ in the last bits)."""
+    setpoint = wire(setpoint)
+    setpoint[SP_YAW] = loop.yaw_ref
+    return setpoint

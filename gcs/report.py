@@ -113,12 +113,17 @@ def write_trajectory(path: Path, flight: Flight) -> None:
 
 
 def write_run(
-    folder: Path, res: ResolvedScenario, flight: Flight, engine: str, plots: bool = True
+    folder: Path,
+    res: ResolvedScenario,
+    flight: Flight,
+    engine: str,
+    plots: bool = True,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write the whole run folder; returns the summary."""
+    """Write the whole run folder; returns the summary (``extra``: engine-specific keys)."""
     folder.mkdir(parents=True, exist_ok=True)
     metrics = flight_metrics(res, flight)
-    result = summary(res, flight, metrics, engine)
+    result = summary(res, flight, metrics, engine) | (extra or {})
     (folder / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
     write_trajectory(folder / "trajectory.csv", flight)
     resolved = {

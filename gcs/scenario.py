@@ -43,6 +43,8 @@ class Mission:
     takeoff_alt_m: float = 2.0  #: vertical climb before the outer loop starts [m]
     takeoff_tolerance_m: float = 0.3  #: every vehicle this close to its takeoff point [m]
     max_time_s: float = 900.0  #: give up after this much sim time [s]
+    #: a neighbour's state older than this is stale; a follower with a stale guide holds [s]
+    stale_after_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,9 @@ class Scenario:
     apf: ApfConfig = field(default_factory=ApfConfig)
     mission: Mission = field(default_factory=Mission)
     outer_hz: float = 50.0  #: outer-loop (guidance route + APF) rate [Hz]
+    #: ``qswarm gcs``: pymavlink connection string per vehicle, in order (empty: PX4's SITL
+    #: convention, ``udpin:0.0.0.0:14540+I`` for vehicle I = 0..N-1)
+    connections: tuple[str, ...] = ()
 
     def obstacle_array(self) -> np.ndarray:
         """``(M, 4)`` rows ``(x, y, height, radius)``, the APF kernels' layout."""

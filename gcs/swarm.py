@@ -1,192 +1,205 @@
-"""``qswarm run --engine sitl``: one ``qswarm sitl`` process per vehicle, flown in lockstep by
-a ground station whose agents share states over Zenoh (issue 5, first part).
+"""``qswarm run --engine sitl``: one ``qswarm sitl`` process per vehicle and one ground
+station flying them all (issue 5).
 
-Per outer-loop tick, top to bottom (the same order as :mod:`gcs.engine`, so both fly the same
-trajectory to the bit):
+:func:`fly_sitl` picks free local ports for every vehicle's API link (any N), starts the
+vehicle processes (``subprocess``: fork + exec, before the Zenoh session is opened), connects
+one :class:`gcs.link.VehicleLink` per vehicle, opens the neighbour bus and flies the agents
+with :func:`gcs.station.fly_station`. Every vehicle's ground-control link goes to
+``gcs_port`` (default 14550: QGroundControl there sees every vehicle). The children are always
+stopped on the way out: at the end, on an error and on Ctrl-C.
 
-1. every agent reads its own vehicle's state from MAVLink (LOCAL_POSITION_NED: float32) and
-   publishes it on the neighbour bus;
-2. every agent takes the others' states from the bus only, decides its phase and computes its
-   setpoint with :func:`gcs.mission.vehicle_setpoint`, and sends it;
-3. every vehicle is granted ``control_hz / outer_hz`` control ticks (COMMAND_LONG 31010).
-
-The vehicles' internal state is float64 and identical to the engine's; what the station (and
-this run's ``trajectory.csv``) sees of it is the float32 telemetry, so the comparison with the
-engine is made on the wire-rounded positions (equal to the bit). Attitude is not streamed at
-the outer-loop rate: the recorded attitude is the heading alone.
+In lockstep the trajectory equals the in-process engine's to the bit on what crosses MAVLink:
+the vehicles' internal state is float64 and identical to the engine's; what the station (and
+this run's ``trajectory.csv``) sees of it is the float32 telemetry, which the engine rounds
+the same way (:func:`gcs.mission.wire`).
 """
 
 from __future__ import annotations
 
+import argparse
+import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
 
-import numpy as np
+import zenoh
 
-from gcs.bus import Bus, VehicleState, zenoh_config
+from gcs.agent import Agent
+from gcs.bus import Bus, zenoh_config
 from gcs.engine import Flight
 from gcs.link import VehicleLink
-from gcs.mission import FORMATION, TAKEOFF, OuterLoop, vehicle_setpoint, wire
+from gcs.mission import OuterLoop
 from gcs.scenario import ResolvedScenario
-from sitl.control import SP_VX
-from sitl.dynamics import STATE_SIZE
-from sitl.launch import free_udp_port, sitl_process, warm_kernels
+from gcs.station import Clock, ClockReport, fly_station
+from sitl.app import API_BASE_PORT, GCS_PORT
+from sitl.errors import ConfigError
+from sitl.launch import free_udp_port, sitl_command, warm_kernels
 
 CONNECT_TIMEOUT_S = 60.0  #: a vehicle process must send its first heartbeat within this
+
+
+def start_vehicles(
+    stack: ExitStack,
+    res: ResolvedScenario,
+    api_urls: list[str],
+    gcs_url: str,
+    clock: Clock,
+    speed: float = 1.0,
+    log_dir: Path | None = None,
+    sysids: list[int] | None = None,
+) -> list[subprocess.Popen]:
+    """Start one ``qswarm sitl`` process per vehicle of ``sysids`` (default all) at its
+    scenario start, entered into ``stack`` (stopped when it closes)."""
+    warm_kernels()  # children load the compiled kernels instead of compiling them N times
+    clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
+    procs = []
+    for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
+        start = ",".join(map(str, res.scenario.starts_m[sysid - 1]))
+        args = [*clock_args, "--start", start, "--api-url", api_url, "--gcs-url", gcs_url]
+        if log_dir:
+            args += ["--log-dir", str(log_dir)]
+        procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
+    return procs
 
 
 def fly_sitl(
     res: ResolvedScenario,
     progress: Callable[[float, float], None] | None = None,
+    *,
     log_dir: Path | None = None,
+    clock: Clock = "lockstep",
+    speed: float = 1.0,
+    gcs_port: int = GCS_PORT,
     swarm: str = "qswarm",
-) -> Flight:
-    """Fly the scenario through N lockstep SITL processes; always stops them."""
+    bus_config: zenoh.Config | None = None,
+) -> tuple[Flight, ClockReport]:
+    """Fly the scenario through N SITL processes; always stops them."""
     sc = res.scenario
-    n = res.n_vehicles
-    sysids = list(range(1, n + 1))
+    sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
-    ticks = res.control_ticks_per_outer
-    warm_kernels()  # children load the compiled kernels instead of compiling them N times
     with ExitStack() as stack:
-        gcs_port = free_udp_port()  # the ground-control link: a port nobody needs to read
-        links = []
-        for i, start in enumerate(sc.starts_m):
-            api_port = free_udp_port()
+        api_ports = [free_udp_port() for _ in sysids]
+        start_vehicles(
+            stack,
+            res,
+            [f"udpout:127.0.0.1:{port}" for port in api_ports],
+            f"udpout:127.0.0.1:{gcs_port}",
+            clock,
+            speed,
+            log_dir,
+        )
+        links = [
             stack.enter_context(
-                sitl_process(
-                    api_port,
-                    gcs_port,
-                    "--clock",
-                    "lockstep",
-                    "--start",
-                    ",".join(map(str, start)),
-                    sysid=sysids[i],
-                    instance=i,
-                    log_dir=str(log_dir) if log_dir else None,
+                VehicleLink(
+                    f"udpin:127.0.0.1:{port}",
+                    sysid=sysid,
+                    rate_hz=sc.outer_hz,
+                    timeout=CONNECT_TIMEOUT_S,
                 )
             )
-            links.append(
-                stack.enter_context(
-                    VehicleLink(
-                        f"udpin:127.0.0.1:{api_port}",
-                        sysid=sysids[i],
-                        rate_hz=sc.outer_hz,
-                        timeout=CONNECT_TIMEOUT_S,
-                    )
-                )
+            for port, sysid in zip(api_ports, sysids, strict=True)
+        ]
+        bus = stack.enter_context(
+            Bus(
+                bus_config or zenoh_config(),
+                swarm=swarm,
+                own=sysids,
+                time_base="sim" if clock == "lockstep" else "wall",
             )
-        bus = stack.enter_context(Bus(zenoh_config(), swarm=swarm, own=sysids, time_base="sim"))
-        bus.subscribe(sysids)
-        for i, link in enumerate(links):
-            link.arm()
-            link.send_setpoint(loop.takeoff[i], np.zeros(3), loop.yaw_ref)
-            link.start_offboard()
-        return _lockstep(res, loop, links, bus, sysids, ticks, progress)
+        )
+        agents = [
+            Agent(loop, i, sysid, link, bus, start)
+            for i, (sysid, link, start) in enumerate(zip(sysids, links, sc.starts_m, strict=True))
+        ]
+        for agent in agents:
+            agent.start_mission()
+        return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress)
 
 
-def _lockstep(
-    res,
-    loop: OuterLoop,
-    links: list[VehicleLink],
-    bus: Bus,
-    sysids: list[int],
-    ticks: int,
-    progress,
-) -> Flight:
-    sc, n = res.scenario, res.n_vehicles
-    starts = wire(np.array(sc.starts_m, dtype=np.float64).reshape(n, 3))
-    phases = np.full(n, TAKEOFF)
-    courses = np.full(n, loop.initial_course())
-    rows_t, rows_s, rows_ref, rows_g, rows_phase = [], [], [], [], []
-    tick, reached_at = 0, None
-    max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
-    wall_start = time.perf_counter()
-    while True:
-        t_s = tick / sc.outer_hz
-        own = [_own_state(link, start) for link, start in zip(links, starts, strict=True)]
-        for i, (pos, vel, yaw) in enumerate(own):
-            bus.publish(VehicleState(sysids[i], tick, t_s, *pos, *vel, yaw))
-        seen = _bus_states(bus, sysids, tick)
-        setpoints = np.zeros((n, 10))
-        for i in range(n):  # agent i: itself from MAVLink, the others from the bus
-            positions, velocities = seen[:, :3].copy(), seen[:, 3:6].copy()
-            positions[i], velocities[i] = own[i][0], own[i][1]
-            phases[i] = loop.next_phases(positions[i : i + 1], phases[i : i + 1], slice(i, i + 1))[
-                0
-            ]
-            courses[i] = loop.course(positions, courses[i])
-            setpoints[i] = vehicle_setpoint(loop, i, positions, velocities, phases[i], courses[i])
-            links[i].send_setpoint(setpoints[i, :3], setpoints[i, SP_VX : SP_VX + 3], loop.yaw_ref)
-        positions = seen[:, :3]
-        rows_t.append(t_s)
-        rows_s.append(_states(seen))
-        rows_ref.append(setpoints[:, :3])
-        rows_g.append(loop.guidance(positions, courses[0]))
-        rows_phase.append(phases.copy())
-        distance = float(np.linalg.norm(positions[0] - loop.target))
-        if progress is not None and tick % round(sc.outer_hz) == 0:
-            progress(t_s, distance)
-        if phases[0] == FORMATION and distance <= sc.mission.arrive_radius_m:
-            reached_at = t_s
-            break
-        if tick == max_ticks:
-            break
-        for link in links:
-            link.grant(ticks)
-        tick += 1
-    return Flight(
-        t_s=np.array(rows_t),
-        states=np.array(rows_s),
-        references=np.array(rows_ref),
-        guidance=np.array(rows_g),
-        phases=np.array(rows_phase),
-        rho0_m=loop.rho0,
-        reached_target=reached_at is not None,
-        time_to_target_s=reached_at,
-        wall_time_s=time.perf_counter() - wall_start,
+def add_vehicles_arguments(parser: argparse.ArgumentParser) -> None:
+    from gcs.run import add_scenario_overrides, sysid_list
+
+    add_scenario_overrides(parser)
+    parser.add_argument(
+        "--vehicles",
+        type=sysid_list,
+        default=None,
+        metavar="1,2,3",
+        help="system ids to start (default: all of the scenario)",
     )
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
+    parser.add_argument(
+        "--api-host",
+        default="127.0.0.1",
+        help="where the ground station runs: vehicle I sends its API link to "
+        "udpout:HOST:14540+I (default 127.0.0.1)",
+    )
+    parser.add_argument(
+        "--api-url",
+        action="append",
+        default=[],
+        metavar="SYSID=URL",
+        help="one vehicle's API link instead, repeatable",
+    )
+    parser.add_argument(
+        "--gcs-url",
+        default=f"udpout:127.0.0.1:{GCS_PORT}",
+        help=f"every vehicle's ground-control link (default udpout:127.0.0.1:{GCS_PORT})",
+    )
+    parser.add_argument("--log-dir", type=Path, default=None, help="tlogs and stats here")
 
 
-def _own_state(link: VehicleLink, start: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Position, velocity and heading of a vehicle from its telemetry; before the first
-    LOCAL_POSITION_NED (tick 0: streams are sent as ticks run) it is where it was started,
-    at rest, heading east."""
-    st = link.state()
-    if np.all(np.isfinite(st.pos_enu)) and np.all(np.isfinite(st.vel_enu)):
-        return st.pos_enu, st.vel_enu, st.yaw_enu
-    return start, np.zeros(3), 0.0
+def resolve_host(host: str, flag: str) -> str:
+    """A host name as an IP address, looked up once (a UDP send to a name would look it up on
+    every datagram); ConfigError if it does not resolve."""
+    try:
+        return socket.gethostbyname(host)
+    except OSError as exc:
+        raise ConfigError(flag, host, f"does not resolve ({exc})") from None
 
 
-def _bus_states(bus: Bus, sysids: list[int], seq: int, timeout_s: float = 5.0) -> np.ndarray:
-    """(N, 7) position, velocity, yaw of every vehicle at sequence ``seq``, from the bus."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        latest = [bus.latest(s) for s in sysids]
-        if all(st is not None and st.seq == seq for st in latest):
-            return np.array(
-                [
-                    (st.x_m, st.y_m, st.z_m, st.vx_mps, st.vy_mps, st.vz_mps, st.yaw_rad)
-                    for st in latest
-                ]
-            )
-        if time.monotonic() > deadline:
-            missing = [
-                s for s, st in zip(sysids, latest, strict=True) if st is None or st.seq != seq
-            ]
-            raise TimeoutError(
-                f"neighbour bus: no state {seq} of vehicles {missing} within {timeout_s:g} s"
-            )
-        time.sleep(0.0001)
+def resolve_url_host(url: str, flag: str) -> str:
+    """``udpout:HOST:PORT`` / ``udpin:`` / ``tcp:`` with HOST resolved (:func:`resolve_host`);
+    other connection strings unchanged."""
+    kind, sep, rest = url.partition(":")
+    host, sep2, port = rest.rpartition(":")
+    if kind in ("udpout", "udpin", "udp", "tcp") and sep and sep2 and host:
+        return f"{kind}:{resolve_host(host, flag)}:{port}"
+    return url
 
 
-def _states(seen: np.ndarray) -> np.ndarray:
-    """State rows (layout of sitl.dynamics) from what the station sees: position, velocity and
-    the heading (a yaw-only attitude quaternion); body rates unknown (0)."""
-    out = np.zeros((seen.shape[0], STATE_SIZE))
-    out[:, :6] = seen[:, :6]
-    out[:, 6] = np.cos(0.5 * seen[:, 6])
-    out[:, 9] = np.sin(0.5 * seen[:, 6])
-    return out
+def run_vehicles(args: argparse.Namespace) -> int:
+    """``qswarm vehicles SCENARIO``: the scenario's vehicles as SITL processes, until Ctrl-C
+    (or SIGTERM) or until one of them exits."""
+    from gcs.run import parse_sysid_urls, resolve
+
+    res = resolve(args)
+    sysids = args.vehicles or list(range(1, res.n_vehicles + 1))
+    host = resolve_host(args.api_host, "--api-host")
+    urls = {s: f"udpout:{host}:{API_BASE_PORT + s - 1}" for s in sysids}
+    urls |= parse_sysid_urls(args.api_url, "--api-url", sysids)
+    urls = {s: resolve_url_host(url, "--api-url") for s, url in urls.items()}
+    args.gcs_url = resolve_url_host(args.gcs_url, "--gcs-url")
+    with ExitStack() as stack:
+        procs = start_vehicles(
+            stack,
+            res,
+            [urls[s] for s in sysids],
+            args.gcs_url,
+            args.clock,
+            args.speed,
+            args.log_dir,
+            sysids,
+        )
+        for sysid in sysids:
+            print(f"vehicle {sysid}: API link {urls[sysid]}, ground control {args.gcs_url}")
+        sys.stdout.flush()
+        while all(p.poll() is None for p in procs):
+            time.sleep(0.2)
+        gone = [s for s, p in zip(sysids, procs, strict=True) if p.poll() is not None]
+        print(f"vehicles {gone} exited; stopping the others", file=sys.stderr)
+    return 1

@@ -15,6 +15,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import select
 import signal
 import sys
@@ -27,6 +28,7 @@ API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 c
 GCS_PORT = 14550  #: ground-control link remote port, shared by all vehicles
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  #: PX4's SITL default (Zurich), never 0/0
 SELECT_MAX_S = 0.05  #: the loop wakes at least this often (stop latency)
+PARENT_CHECK_S = 0.5  #: --exit-with-parent: how often the parent is checked
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -54,6 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--clock", choices=("realtime", "lockstep"), default="realtime")
     a("--speed", type=float, default=1.0, help="realtime speed factor")
     a("--log-dir", default=None, help="write .tlog files and a stats JSON here")
+    a("--exit-with-parent", action="store_true",
+      help="stop when the process that started this one dies (launchers use it)")
     a("--param", action="append", default=[], metavar="NAME=VALUE",
       help="set a vehicle parameter at start (e.g. COM_OF_LOSS_T=0.5); repeatable")
 
@@ -98,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     cpu0 = time.process_time()
     wall0 = time.perf_counter()
     try:
-        _loop(server, clock, stop)
+        _loop(server, clock, stop, os.getppid() if args.exit_with_parent else None)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -109,8 +113,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _loop(server, clock, stop: list) -> None:
+def _loop(server, clock, stop: list, parent: int | None = None) -> None:
     """Run due ticks, sleep until the next one that sends something, handle packets.
+
+    With ``parent`` (a pid) it also stops, within about a second, once that process is gone
+    (this one is then re-parented), so a launcher killed with SIGKILL leaves no vehicle behind.
 
     Realtime: ticks without output are run in a batch when the next output (a stream, see
     :meth:`MavlinkServer.next_event_tick`) falls due, so the loop wakes about 60 times per
@@ -120,13 +127,17 @@ def _loop(server, clock, stop: list) -> None:
     """
     vehicle = server.v
     links = server.links
-    last_presence = -math.inf
+    last_presence = last_parent_check = -math.inf
     handled = 0
     while not stop:
         n = clock.due(vehicle.ticks)
         if n:
             server.run_ticks(n)
         now = time.perf_counter()
+        if parent is not None and now - last_parent_check >= PARENT_CHECK_S:
+            if os.getppid() != parent:
+                return
+            last_parent_check = now
         if clock.lockstep and now - last_presence >= clock.idle_s:
             if now - server.last_grant_wall >= clock.idle_s:
                 server.presence_heartbeat()

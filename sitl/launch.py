@@ -43,11 +43,21 @@ def sitl_process(api_port: int, gcs_port: int, *extra: str, sysid: int = 1,
 
     ``extra`` are more command-line arguments (e.g. ``"--clock", "lockstep"``).
     """
-    cmd = [sys.executable, "-m", "sitl", "--instance", str(instance), "--sysid", str(sysid),
-           "--api-url", f"udpout:127.0.0.1:{api_port}",
-           "--gcs-url", f"udpout:127.0.0.1:{gcs_port}", *extra]
+    args = ["--api-url", f"udpout:127.0.0.1:{api_port}",
+            "--gcs-url", f"udpout:127.0.0.1:{gcs_port}", *extra]
     if log_dir:
-        cmd += ["--log-dir", log_dir]
+        args += ["--log-dir", log_dir]
+    with sitl_command(args, sysid=sysid, instance=instance, env=env) as proc:
+        yield proc
+
+
+@contextlib.contextmanager
+def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
+                 env: dict | None = None) -> Iterator[subprocess.Popen]:
+    """Start ``python -m sitl --instance I --sysid S *args``; stopped at exit (SIGTERM, then
+    SIGKILL after 3 s), and by itself if this process dies first (``--exit-with-parent``)."""
+    cmd = [sys.executable, "-m", "sitl", "--instance", str(instance), "--sysid", str(sysid),
+           "--exit-with-parent", *args]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env or os.environ.copy(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:

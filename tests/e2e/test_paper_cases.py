@@ -65,6 +65,7 @@ def test_case2_minimal_splits_and_total_keeps_one_side():
 
 def test_engine_is_deterministic(tmp_path):
     args = [sys.executable, "-m", "gcs", "run", "case2_small_obstacle", "--no-plots", "--quiet"]
+    args += ["--engine", "inprocess"]
     for name in ("a", "b"):
         subprocess.run(
             [*args, "--out", str(tmp_path / name)], check=True, capture_output=True, timeout=300
@@ -105,6 +106,8 @@ def test_run_writes_plots_and_config(tmp_path):
             "gcs",
             "run",
             "case1_big_obstacle",
+            "--engine",
+            "inprocess",
             "--quiet",
             "--set",
             "mission.max_time_s=20",

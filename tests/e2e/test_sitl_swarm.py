@@ -1,71 +1,303 @@
-"""Issue 5 (first part): the paper's case I flown by five lockstep SITL processes and a
-ground station whose agents share states over Zenoh matches the in-process engine."""
+"""Issue 5: the paper's missions flown by N ``qswarm sitl`` processes and a ground station
+whose agents share states over Zenoh: equal to the in-process engine, deterministic, live in
+real time, spread over several station processes, and always cleaned up."""
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import signal
+import socket
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
 from gcs.engine import fly
 from gcs.mission import wire
+from gcs.report import flight_metrics, write_trajectory
 from gcs.scenario import load_scenario
 from gcs.swarm import fly_sitl
+from sitl.launch import REPO, free_tcp_port, free_udp_port, sitl_process
 
 pytestmark = pytest.mark.integration
 
+CASES = [
+    ("case1_big_obstacle", "total"),
+    ("case1_big_obstacle", "minimal"),
+    ("case2_small_obstacle", "total"),
+    ("case2_small_obstacle", "minimal"),
+    ("case3_various_obstacles", "total"),
+    ("case3_various_obstacles", "minimal"),
+    ("case4_combined", "combined"),
+]
 
-def children() -> set[int]:
-    out = subprocess.run(
-        ["pgrep", "-f", "-P", str(__import__("os").getpid()), "sitl"],
-        capture_output=True,
-        text=True,
-    )
-    return {int(p) for p in out.stdout.split()}
+
+def processes_mentioning(*texts: str) -> list[int]:
+    """Pids of live processes whose command line contains every one of ``texts``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if all(t in cmdline for t in texts) and state != "Z":
+            pids.append(int(entry.name))
+    return pids
 
 
-def test_lockstep_sitl_run_equals_the_engine_to_the_bit(tmp_path):
-    """30 s of case I (take-off, form-up, cruise): every position and velocity the station sees
-    equals the engine's, rounded as the wire rounds it (float32), at every outer-loop tick."""
-    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=30"])
-    engine = fly(res)
-    sitl = fly_sitl(res, log_dir=tmp_path)
+def udp_port_is_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def qswarm(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gcs", *args]
+
+
+def assert_same_as_engine(sitl, engine) -> None:
+    """Every position and velocity the station saw equals the engine's state as the wire
+    rounds it (float32), at every tick; same setpoints, same phases, same end."""
     assert sitl.t_s.shape == engine.t_s.shape
-    difference = np.abs(sitl.states[:, :, :6] - wire(engine.states[:, :, :6]))
-    assert difference.max() == 0.0
+    assert np.abs(sitl.states[:, :, :6] - wire(engine.states[:, :, :6])).max() == 0.0
     assert np.array_equal(sitl.references, engine.references)
     assert np.array_equal(sitl.phases, engine.phases)
-    assert sorted(p.name for p in tmp_path.glob("*.tlog"))[:2] == [
-        "sitl-1-api.tlog",
-        "sitl-1-gcs.tlog",
-    ]
-    assert not children()  # every vehicle process was stopped
+    assert sitl.time_to_target_s == engine.time_to_target_s
 
 
-def test_run_cli_with_the_sitl_engine(tmp_path):
+@pytest.mark.parametrize(("case", "strategy"), CASES)
+def test_lockstep_sitl_run_of_every_case_equals_the_engine(case, strategy, tmp_path):
+    res = load_scenario(case, [f"apf.strategy={strategy}"])
+    engine = fly(res)
+    sitl, clock = fly_sitl(res, log_dir=tmp_path, gcs_port=free_udp_port(), swarm="t" + case[4])
+    assert sitl.reached_target
+    assert flight_metrics(res, sitl).collisions == 0
+    assert_same_as_engine(sitl, engine)
+    assert clock.ticks == len(sitl.t_s)
+    assert len(list(tmp_path.glob("sitl-*-api.tlog"))) == res.n_vehicles
+    assert not processes_mentioning(str(tmp_path))  # every vehicle process was stopped
+
+
+def test_two_lockstep_runs_write_identical_trajectories(tmp_path):
+    res = load_scenario("case2_small_obstacle", ["mission.max_time_s=20"])
+    for name in ("a", "b"):
+        flight, _ = fly_sitl(res, gcs_port=free_udp_port(), swarm=name)
+        write_trajectory(tmp_path / f"{name}.csv", flight)
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+
+
+def test_run_cli_defaults_to_sitl_and_leaves_nothing_behind(tmp_path):
+    """A run that fails (too short to arrive): reported with exit code 1, a full run folder
+    with one tlog per vehicle, then no child process and every port free."""
+    out = tmp_path / "run"
+    gcs_port = free_udp_port()
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "gcs",
+        qswarm(
             "run",
             "case2_small_obstacle",
-            "--engine",
-            "sitl",
             "--quiet",
             "--no-plots",
+            "--out",
+            str(out),
             "--set",
             "mission.max_time_s=6",
-            "--out",
-            str(tmp_path / "run"),
-        ],
+            "--gcs-port",
+            str(gcs_port),
+        ),
         capture_output=True,
         text=True,
         timeout=240,
+        cwd=REPO,
     )
     assert proc.returncode == 1, proc.stderr  # 6 s is too short to arrive: reported
     assert "/ sitl" in proc.stdout
-    assert (tmp_path / "run/trajectory.csv").stat().st_size > 0
-    assert len(list((tmp_path / "run").glob("sitl-*-api.tlog"))) == 5
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["engine"] == "sitl" and summary["clock"] == "lockstep"
+    assert summary["outer_ticks"] == 301
+    assert len(list(out.glob("sitl-*-api.tlog"))) == 5
+    assert not processes_mentioning(str(out))
+    assert udp_port_is_free(gcs_port)
+
+
+@pytest.mark.parametrize(
+    ("signum", "code"),
+    [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)],
+)
+def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, code, tmp_path):
+    """Ctrl-C and SIGTERM: the run stops its vehicles; SIGKILL (no clean-up possible): the
+    vehicles notice their parent is gone and stop by themselves."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        qswarm("run", "case1_big_obstacle", "--quiet", "--no-plots", "--out", str(out),
+               "--gcs-port", str(free_udp_port())),
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(out.glob("sitl-*-api.tlog"))) < 5 or not all(
+            p.stat().st_size > 10000 for p in out.glob("sitl-*-api.tlog")
+        ):  # the vehicles are flying
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.2)
+        children = processes_mentioning(str(out), "-m sitl")
+        cmdlines = [Path(f"/proc/{p}/cmdline").read_bytes().decode() for p in children]
+        ports = [int(m) for c in cmdlines for m in re.findall(r"udpout:127.0.0.1:(\d+)", c)]
+        assert len(children) == 5 and len(ports) == 10
+        proc.send_signal(signum)
+        assert proc.wait(30) == code
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+    deadline = time.monotonic() + 5.0
+    while processes_mentioning(str(out), "-m sitl") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not processes_mentioning(str(out))
+    assert all(udp_port_is_free(p) for p in ports)
+
+
+def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
+    """5 vehicles at speed 1 for 20 s: a pymavlink client on the ground-control port (where
+    QGroundControl listens) sees all five system ids; missed deadlines are reported."""
+    gcs_port = free_udp_port()
+    watcher = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}")
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        qswarm(
+            "run",
+            "case1_big_obstacle",
+            "--clock",
+            "realtime",
+            "--quiet",
+            "--no-plots",
+            "--out",
+            str(out),
+            "--set",
+            "mission.max_time_s=20",
+            "--gcs-port",
+            str(gcs_port),
+        ),
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    seen: set[int] = set()
+    try:
+        while proc.poll() is None:
+            msg = watcher.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if msg is not None:
+                seen.add(msg.get_srcSystem())
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        watcher.close()
+    assert proc.returncode == 1, stderr  # 20 s: not arrived, reported
+    assert seen == {1, 2, 3, 4, 5}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["clock"] == "realtime" and summary["outer_ticks"] == 1001
+    print(
+        "realtime deadline misses:",
+        summary["deadline_misses"],
+        "of 1001 ticks,",
+        f"max lateness {summary['max_lateness_s'] * 1000:.1f} ms",
+    )
+    assert summary["deadline_misses"] <= 10  # <= 1 %
+    assert 18.0 < summary["wall_time_s"] < 23.0
+    assert not processes_mentioning(str(out))
+
+
+def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
+    """``qswarm gcs --vehicles 1,2,3`` and ``--vehicles 4,5`` as two processes (two Zenoh
+    peers, one connecting to the other), five lockstep SITL vehicles: each station's view of
+    the whole swarm equals the in-process engine's."""
+    overrides = ["mission.max_time_s=25"]
+    res = load_scenario("case1_big_obstacle", overrides)
+    engine = fly(res)
+    api_ports = [free_udp_port() for _ in range(5)]
+    zenoh_port = free_tcp_port()
+    common = ["case1_big_obstacle", "--quiet", "--no-plots", "--set", overrides[0]]
+    common += [
+        "--swarm",
+        "two",
+        *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(api_ports)],
+    ]
+    with __import__("contextlib").ExitStack() as stack:
+        for i, port in enumerate(api_ports):
+            stack.enter_context(
+                sitl_process(
+                    port,
+                    free_udp_port(),
+                    "--clock",
+                    "lockstep",
+                    "--start",
+                    ",".join(map(str, res.scenario.starts_m[i])),
+                    sysid=i + 1,
+                    instance=i,
+                )
+            )
+        stations = [
+            subprocess.Popen(
+                qswarm(
+                    "gcs",
+                    *common,
+                    "--vehicles",
+                    "1,2,3",
+                    "--out",
+                    str(tmp_path / "a"),
+                    "--zenoh-listen",
+                    f"tcp/127.0.0.1:{zenoh_port}",
+                ),
+                cwd=REPO,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            ),
+            subprocess.Popen(
+                qswarm(
+                    "gcs",
+                    *common,
+                    "--vehicles",
+                    "4,5",
+                    "--out",
+                    str(tmp_path / "b"),
+                    "--zenoh-connect",
+                    f"tcp/127.0.0.1:{zenoh_port}",
+                ),
+                cwd=REPO,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            ),
+        ]
+        try:
+            results = [s.communicate(timeout=240) for s in stations]
+        finally:
+            for s in stations:
+                if s.poll() is None:
+                    s.kill()
+    for s, (_, err) in zip(stations, results, strict=True):
+        assert s.returncode == 1, err  # 25 s: not arrived, reported
+    expected = wire(engine.states[:, :, :6])
+    for name, own in (("a", [0, 1, 2]), ("b", [3, 4])):
+        rows = np.loadtxt(
+            tmp_path / name / "trajectory.csv", delimiter=",", skiprows=1, usecols=range(3, 9)
+        ).reshape(len(engine.t_s), 5, 6)
+        assert np.abs(rows - expected).max() < 1e-6  # csv: 9 significant digits
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["own_vehicles"] == [i + 1 for i in own]

@@ -30,7 +30,7 @@ def states(floats: st.SearchStrategy[float]) -> st.SearchStrategy[VehicleState]:
         VehicleState,
         sysid=st.integers(1, 255),
         seq=st.integers(0, 2**32 - 1),
-        flags=st.integers(0, 7).map(StateFlags),
+        flags=st.integers(0, 15).map(StateFlags),
         **{name: floats for name in FLOAT_FIELDS},
     )
 
@@ -76,7 +76,7 @@ def test_wrong_version_is_rejected(version: int) -> None:
 
 @pytest.mark.parametrize(
     ("offset", "value", "problem"),
-    [(1, b"\x00", "system id"), (70, b"\x08\x00", "flag bits")],
+    [(1, b"\x00", "system id"), (70, b"\x10\x00", "flag bits")],
 )
 def test_invalid_field_is_rejected(offset: int, value: bytes, problem: str) -> None:
     data = bytearray(example().encode())

@@ -8,6 +8,8 @@ from hypothesis import strategies as st
 
 from gcs.mission import FORMATION, TAKEOFF, OuterLoop, all_setpoints, vehicle_setpoint, wire
 from gcs.scenario import load_scenario
+from sitl.control import SP_YAW
+from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
 
 LOOPS = {
     name: OuterLoop.from_scenario(load_scenario(name))
@@ -62,6 +64,10 @@ def test_setpoints_are_what_the_wire_carries():
     setpoints, _ = all_setpoints(
         loop, positions, np.zeros((5, 3)), np.full(5, FORMATION), loop.initial_course()
     )
-    assert np.array_equal(setpoints, setpoints.astype(np.float32).astype(np.float64))
+    values = np.delete(setpoints, SP_YAW, axis=1)
+    assert np.array_equal(values, values.astype(np.float32).astype(np.float64))
+    # the heading as the vehicle decodes it: float32 NED on the wire, turned into ENU in float64
+    decoded = yaw_ned_to_enu(float(np.float32(yaw_enu_to_ned(loop.yaw_ref))))
+    assert np.all(setpoints[:, SP_YAW] == decoded)
     climbing, _ = all_setpoints(loop, positions, np.zeros((5, 3)), np.full(5, TAKEOFF), 0.0)
     assert np.array_equal(climbing[:, :3], loop.takeoff)

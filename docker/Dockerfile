@@ -1,0 +1,18 @@
+# One image for every qswarm role: vehicles (`qswarm vehicles`), ground stations (`qswarm gcs`),
+# the whole run (`qswarm run`) and a Zenoh router (`qswarm router`).
+# Build from the repository root:  docker build -f docker/Dockerfile -t qswarm .
+FROM python:3.11-slim
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY sitl ./sitl
+COPY gcs ./gcs
+COPY configs ./configs
+RUN pip install --no-cache-dir -e . \
+    # compile the numba kernels into the image: containers start warm
+    && python -c "from sitl.launch import warm_kernels; warm_kernels()"
+
+# Run folders (summary.json, trajectory.csv, tlogs, plots) go here; mount a volume on it.
+VOLUME /app/runs
+ENTRYPOINT ["qswarm"]
+CMD ["run"]

@@ -1,0 +1,97 @@
+"""``qswarm bench swarm``: what flying N SITL processes from one ground station costs.
+
+Rows (the format of :mod:`gcs.bench`):
+
+* ``swarm/lockstep case1``: real-time factor of the paper's case I, 5 SITL processes in
+  lockstep, from take-off to the target (the ``qswarm run`` default);
+* ``swarm/lockstep grid N``: the same for a grid of N = 10, 25, 50 vehicles flying
+  :data:`GRID_SECONDS` of sim time (:func:`gcs.bench_engine.grid_scenario`);
+* ``swarm/realtime grid N``: N vehicles at speed 1 for :data:`REALTIME_SECONDS`: the share
+  of outer-loop ticks that missed their deadline (:mod:`gcs.station`); the realtime capacity
+  is the largest N with at most 1 % missed;
+* ``swarm/start cold`` and ``swarm/start warm``: wall time from a fresh interpreter to the
+  first setpoint sent (case I, 5 vehicles), with an empty and with a filled numba cache;
+* ``bus latency ...``: one-way state propagation over Zenoh between two processes
+  (:mod:`gcs.bench_bus`).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+
+from gcs.bench_bus import bench_bus
+from gcs.bench_engine import grid_scenario
+from gcs.scenario import load_scenario
+from gcs.swarm import fly_sitl
+from sitl.launch import REPO, free_udp_port
+
+GRID_SIZES = (10, 25, 50)
+GRID_SECONDS = 10.0
+REALTIME_SIZES = (10, 25, 50)
+REALTIME_SECONDS = 10.0
+
+_FIRST_SETPOINT = """
+import time
+t0 = time.perf_counter()
+import sys
+from gcs.scenario import load_scenario
+from gcs.swarm import fly_sitl
+from sitl.launch import free_udp_port
+
+def first(sim_s, distance_m):
+    print(time.perf_counter() - t0, flush=True)
+
+fly_sitl(load_scenario("case1_big_obstacle", ["mission.max_time_s=0"]), first,
+         gcs_port=free_udp_port(), swarm="benchstart")
+"""
+
+
+def bench_swarm() -> list[dict]:
+    rows = [_start_row(cold) for cold in (True, False)]
+    rows.append(_flight_row("swarm/lockstep case1", load_scenario("case1_big_obstacle")))
+    for n in GRID_SIZES:
+        rows.append(_flight_row(f"swarm/lockstep grid {n}", grid_scenario(n, GRID_SECONDS)))
+    for n in REALTIME_SIZES:
+        res = grid_scenario(n, REALTIME_SECONDS)
+        rows.append(_flight_row(f"swarm/realtime grid {n}", res, clock="realtime"))
+    rows.extend(bench_bus())
+    return rows
+
+
+def _flight_row(name: str, res, clock: str = "lockstep") -> dict:
+    flight, report = fly_sitl(res, clock=clock, gcs_port=free_udp_port(), swarm="bench")
+    sim = float(flight.t_s[-1])
+    return {
+        "name": name,
+        "n_vehicles": res.n_vehicles,
+        "sim_time_s": sim,
+        "wall_time_s": flight.wall_time_s,
+        "real_time_factor": sim / flight.wall_time_s,
+        "missed_pct": 100.0 * report.deadline_misses / report.ticks,
+        "max_lateness_ms": 1000.0 * report.max_lateness_s,
+    }
+
+
+def _start_row(cold: bool) -> dict:
+    """Fresh interpreter -> first setpoint of case I [s]; cold = empty numba cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ)
+        if cold:
+            env["NUMBA_CACHE_DIR"] = cache
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST_SETPOINT],
+            env=env,
+            cwd=REPO,
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        ).stdout
+    return {
+        "name": f"swarm/start {'cold' if cold else 'warm'}",
+        "n_vehicles": 5,
+        "to_first_setpoint_s": float(out.split()[0]),
+    }
