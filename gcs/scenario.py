@@ -19,6 +19,17 @@ from sitl import config
 from sitl.errors import ConfigError
 from sitl.params import VehicleConfig, load_vehicle
 
+#: The paper's runs (scenario, strategy): cases I-III with total and minimal, IV combined.
+PAPER_RUNS = (
+    ("case1_big_obstacle", "total"),
+    ("case1_big_obstacle", "minimal"),
+    ("case2_small_obstacle", "total"),
+    ("case2_small_obstacle", "minimal"),
+    ("case3_various_obstacles", "total"),
+    ("case3_various_obstacles", "minimal"),
+    ("case4_combined", "combined"),
+)
+
 
 @dataclass(frozen=True)
 class Obstacle:

@@ -12,17 +12,9 @@ import pytest
 
 from gcs.engine import fly
 from gcs.report import flight_metrics
+from gcs.scenario import PAPER_RUNS as CASES
 from gcs.scenario import load_scenario
 
-CASES = [
-    ("case1_big_obstacle", "total"),
-    ("case1_big_obstacle", "minimal"),
-    ("case2_small_obstacle", "total"),
-    ("case2_small_obstacle", "minimal"),
-    ("case3_various_obstacles", "total"),
-    ("case3_various_obstacles", "minimal"),
-    ("case4_combined", "combined"),
-]
 _flights: dict = {}
 
 

@@ -21,21 +21,13 @@ from pymavlink import mavutil
 from gcs.engine import fly
 from gcs.mission import wire
 from gcs.report import flight_metrics, write_trajectory
+from gcs.scenario import PAPER_RUNS as CASES
 from gcs.scenario import load_scenario
 from gcs.swarm import fly_sitl
 from sitl.launch import REPO, free_tcp_port, free_udp_port, sitl_process
 
 pytestmark = pytest.mark.integration
 
-CASES = [
-    ("case1_big_obstacle", "total"),
-    ("case1_big_obstacle", "minimal"),
-    ("case2_small_obstacle", "total"),
-    ("case2_small_obstacle", "minimal"),
-    ("case3_various_obstacles", "total"),
-    ("case3_various_obstacles", "minimal"),
-    ("case4_combined", "combined"),
-]
 
 
 def processes_mentioning(*texts: str) -> list[int]:
@@ -253,37 +245,16 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
             )
         stations = [
             subprocess.Popen(
-                qswarm(
-                    "gcs",
-                    *common,
-                    "--vehicles",
-                    "1,2,3",
-                    "--out",
-                    str(tmp_path / "a"),
-                    "--zenoh-listen",
-                    f"tcp/127.0.0.1:{zenoh_port}",
-                ),
+                qswarm("gcs", *common, "--vehicles", own, "--out", str(tmp_path / name), *zenoh),
                 cwd=REPO,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
-            ),
-            subprocess.Popen(
-                qswarm(
-                    "gcs",
-                    *common,
-                    "--vehicles",
-                    "4,5",
-                    "--out",
-                    str(tmp_path / "b"),
-                    "--zenoh-connect",
-                    f"tcp/127.0.0.1:{zenoh_port}",
-                ),
-                cwd=REPO,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            ),
+            )
+            for name, own, zenoh in (
+                ("a", "1,2,3", ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]),
+                ("b", "4,5", ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]),
+            )
         ]
         try:
             results = [s.communicate(timeout=240) for s in stations]
