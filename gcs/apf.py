@@ -143,7 +143,7 @@ def leader_obstacles(obstacles: np.ndarray, rho0: np.ndarray, total: np.ndarray,
     return inflated, np.asarray(rho0, dtype=np.float64) - body
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def xy_scale(is_leader: bool, error_m: float, params: np.ndarray) -> float:
     """Formation keeping (section II.D): factor on the X and Y components of ``F_total``.
 
@@ -158,38 +158,83 @@ def xy_scale(is_leader: bool, error_m: float, params: np.ndarray) -> float:
     return params[APF_FOLLOWER_SPEEDUP]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def xy_scales(positions: np.ndarray, guidance: np.ndarray, params: np.ndarray) -> np.ndarray:
     """:func:`xy_scale` for every vehicle (vehicle 0 is the leader) -> (N,)."""
     n = positions.shape[0]
     errors = np.empty(n)
     for i in range(n):
-        errors[i] = math.sqrt(np.sum((positions[i] - guidance[i]) ** 2))
+        dx, dy, dz = _minus(_row(positions, i), _row(guidance, i))
+        errors[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
     out = np.empty(n)
     for i in range(n):
         out[i] = xy_scale(i == 0, np.max(errors[1:]) if i == 0 and n > 1 else errors[i], params)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _xyz(v):
+    """The first three entries of a vector as a tuple (the kernels' in-register 3-vectors)."""
+    return v[0], v[1], v[2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _constants(params: np.ndarray) -> tuple:
+    """The ``APF_*`` array as a tuple: the inner kernels then touch no array (no refcounts)."""
+    return (
+        params[0], params[1], params[2], params[3], params[4], params[5],
+        params[6], params[7], params[8], params[9], params[10],
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _row(a: np.ndarray, i: int):
+    """Row ``i`` of an (N, 3) array as a 3-tuple (no array view: views cost refcounting)."""
+    return a[i, 0], a[i, 1], a[i, 2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _minus(a, b):
+    """``a - b`` of two 3-vectors as a tuple."""
+    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _array(v) -> np.ndarray:
+    """A 3-tuple as a (3,) array (the public functions' return type)."""
+    out = np.empty(3)
+    out[0], out[1], out[2] = v[0], v[1], v[2]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
 def attractive_potential(x: np.ndarray, target: np.ndarray, params: np.ndarray) -> float:
     """Eq. 25: ``U_att = 1/2 k_att ||X - X_target||^2``."""
     return 0.5 * params[APF_K_ATT] * np.sum((x - target) ** 2)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _attraction(x, target, params: np.ndarray | tuple):
+    """Eq. 29 as a 3-tuple: ``F_att = -grad U_att = -k_att (X - X_target)``."""
+    k_att = params[APF_K_ATT]
+    gx, gy, gz = _minus(x, target)
+    return -k_att * gx, -k_att * gy, -k_att * gz
+
+
+@njit(cache=True, error_model="numpy")
 def attractive_force(x: np.ndarray, target: np.ndarray, params: np.ndarray) -> np.ndarray:
     """Eq. 29: ``F_att = -grad U_att = -k_att (X - X_target)``."""
     return -params[APF_K_ATT] * (x - target)
 
 
-@njit(cache=True, inline="always")
-def _goal_terms(x: np.ndarray, target: np.ndarray, params: np.ndarray):
+@njit(cache=True, error_model="numpy", inline="always")
+def _goal_terms(x, target, params: np.ndarray | tuple):
     """``(G^n, d(G^n)/dg / (n g))`` with ``G = max(g, goal_floor)``, ``g = ||X - X_target||``.
 
     The floor keeps the goal-aware repulsion alive near a vehicle's own target: a follower's
     target is its guidance point, a few metres away, where ``g^n`` would switch its obstacle
-    and neighbour repulsion off. Below the floor the factor is constant (gradient 0).
+    and neighbour repulsion off. Below the floor the factor is constant (gradient 0). The
+    terms depend on the vehicle alone, so the kernels compute them once per vehicle.
     """
     n, floor = params[APF_N], params[APF_GOAL_FLOOR]
     gx, gy, gz = x[0] - target[0], x[1] - target[1], x[2] - target[2]
@@ -199,46 +244,40 @@ def _goal_terms(x: np.ndarray, target: np.ndarray, params: np.ndarray):
     return g**n, g ** (n - 2.0)
 
 
-@njit(cache=True)
-def _add_repulsion(
-    rho: float,
-    rho0: float,
-    ux: float,
-    uy: float,
-    uz: float,
-    x: np.ndarray,
-    target: np.ndarray,
-    params: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """Add ``-grad`` of ``1/2 k_rep (1/rho - 1/rho0)^2 ||X - X_target||^n`` to ``out``.
+@njit(cache=True, error_model="numpy", inline="always")
+def _repulsion(rho: float, rho0: float, ux: float, uy: float, uz: float, x, target, goal, params):
+    """``-grad`` of ``1/2 k_rep (1/rho - 1/rho0)^2 ||X - X_target||^n`` as a 3-tuple.
 
-    ``(ux, uy, uz) = d rho / dX``. The first term is eq. 31 (away from the obstacle), the
-    second eq. 32 (toward the goal; ``||g||^(n-1) dg/dX = ||g||^(n-2) (X - X_target)``).
+    ``(ux, uy, uz) = d rho / dX``; ``goal = _goal_terms(x, target)``. The first term is eq. 31
+    (away from the obstacle), the second eq. 32 (toward the goal;
+    ``||g||^(n-1) dg/dX = ||g||^(n-2) (X - X_target)``).
     """
     k_rep, n = params[APF_K_REP], params[APF_N]
     w = 1.0 / rho - 1.0 / rho0
-    gn, gn2 = _goal_terms(x, target, params)
+    gn, gn2 = goal
     a = k_rep * w / (rho * rho) * gn
     b = -0.5 * n * k_rep * w * w * gn2
-    out[0] += a * ux + b * (x[0] - target[0])
-    out[1] += a * uy + b * (x[1] - target[1])
-    out[2] += a * uz + b * (x[2] - target[2])
+    return (
+        a * ux + b * (x[0] - target[0]),
+        a * uy + b * (x[1] - target[1]),
+        a * uz + b * (x[2] - target[2]),
+    )
 
 
-@njit(cache=True, inline="always")
-def _obstacle_rho(x: np.ndarray, ob: np.ndarray, rho0: float, params: np.ndarray):
-    """``(active, rho, ux, uy)``: horizontal distance to the surface and its gradient."""
-    dx, dy = x[0] - ob[OB_X], x[1] - ob[OB_Y]
+@njit(cache=True, error_model="numpy", inline="always")
+def _obstacle_rho(x, obstacles: np.ndarray, m: int, rho0: float, params: np.ndarray | tuple):
+    """``(active, rho, ux, uy)`` of obstacle ``m``: horizontal distance to the surface and
+    its gradient."""
+    dx, dy = x[0] - obstacles[m, OB_X], x[1] - obstacles[m, OB_Y]
     d = math.sqrt(dx * dx + dy * dy)
-    rho = max(d - ob[OB_R], params[APF_RHO_MIN])
-    active = rho <= rho0 and x[2] - params[APF_HALF_HEIGHT] <= ob[OB_H]
+    rho = max(d - obstacles[m, OB_R], params[APF_RHO_MIN])
+    active = rho <= rho0 and x[2] - params[APF_HALF_HEIGHT] <= obstacles[m, OB_H]
     if d > 0.0:
         return active, rho, dx / d, dy / d
     return active, rho, 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def obstacle_potential(
     x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
 ) -> float:
@@ -246,27 +285,58 @@ def obstacle_potential(
     total = 0.0
     gn = _goal_terms(x, target, params)[0]
     for m in range(obstacles.shape[0]):
-        active, rho, _, _ = _obstacle_rho(x, obstacles[m], rho0[m], params)
+        active, rho, _, _ = _obstacle_rho(x, obstacles, m, rho0[m], params)
         if active:
             w = 1.0 / rho - 1.0 / rho0[m]
             total += 0.5 * params[APF_K_REP] * w * w * gn
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _obstacle_force(x, target, obstacles: np.ndarray, rho0: np.ndarray, goal, params):
+    """Eq. 30-32 as a 3-tuple: ``F_rep = F_rep1 + F_rep2`` summed over the obstacles."""
+    fx, fy, fz = 0.0, 0.0, 0.0
+    for m in range(obstacles.shape[0]):
+        active, rho, ux, uy = _obstacle_rho(x, obstacles, m, rho0[m], params)
+        if active:
+            dx, dy, dz = _repulsion(rho, rho0[m], ux, uy, 0.0, x, target, goal, params)
+            fx, fy, fz = fx + dx, fy + dy, fz + dz
+    return fx, fy, fz
+
+
+@njit(cache=True, error_model="numpy")
 def obstacle_force(
     x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
 ) -> np.ndarray:
     """Eq. 30-32: ``F_rep = F_rep1 + F_rep2`` summed over the obstacles (in row order)."""
-    out = np.zeros(3)
+    goal = _goal_terms(x, target, params)
+    return _array(_obstacle_force(x, target, obstacles, rho0, goal, params))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _escape_force(x, target, obstacles: np.ndarray, rho0: np.ndarray, goal, params):
+    """:func:`escape_force` as a 3-tuple (``goal = _goal_terms(x, target)``)."""
+    gain = params[APF_ESCAPE_GAIN]
+    if gain == 0.0:
+        return 0.0, 0.0, 0.0
+    gn = goal[0]
+    fx, fy = 0.0, 0.0
     for m in range(obstacles.shape[0]):
-        active, rho, ux, uy = _obstacle_rho(x, obstacles[m], rho0[m], params)
-        if active:
-            _add_repulsion(rho, rho0[m], ux, uy, 0.0, x, target, params, out)
-    return out
+        active, rho, ux, uy = _obstacle_rho(x, obstacles, m, rho0[m], params)
+        if not active:
+            continue
+        tx, ty = -uy, ux  # counter-clockwise tangent
+        gx, gy = target[0] - x[0], target[1] - x[1]
+        g = math.sqrt(gx * gx + gy * gy)
+        side = 1.0 if g == 0.0 or (tx * gx + ty * gy) >= -0.05 * g else -1.0
+        w = 1.0 / rho - 1.0 / rho0[m]
+        magnitude = gain * params[APF_K_REP] * w / (rho * rho) * gn
+        fx += side * magnitude * tx
+        fy += side * magnitude * ty
+    return fx, fy, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def escape_force(
     x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
 ) -> np.ndarray:
@@ -280,28 +350,12 @@ def escape_force(
     the potential field holds it. It is not the gradient of a potential; ``escape_gain: 0``
     gives the paper's field alone.
     """
-    out = np.zeros(3)
-    gain = params[APF_ESCAPE_GAIN]
-    if gain == 0.0:
-        return out
-    gn = _goal_terms(x, target, params)[0]
-    for m in range(obstacles.shape[0]):
-        active, rho, ux, uy = _obstacle_rho(x, obstacles[m], rho0[m], params)
-        if not active:
-            continue
-        tx, ty = -uy, ux  # counter-clockwise tangent
-        gx, gy = target[0] - x[0], target[1] - x[1]
-        g = math.sqrt(gx * gx + gy * gy)
-        side = 1.0 if g == 0.0 or (tx * gx + ty * gy) >= -0.05 * g else -1.0
-        w = 1.0 / rho - 1.0 / rho0[m]
-        magnitude = gain * params[APF_K_REP] * w / (rho * rho) * gn
-        out[0] += side * magnitude * tx
-        out[1] += side * magnitude * ty
-    return out
+    goal = _goal_terms(x, target, params)
+    return _array(_escape_force(x, target, obstacles, rho0, goal, params))
 
 
-@njit(cache=True, inline="always")
-def _pair_rho(x: np.ndarray, other: np.ndarray, params: np.ndarray):
+@njit(cache=True, error_model="numpy", inline="always")
+def _pair_rho(x, other, params: np.ndarray | tuple):
     """``(active, rho, ux, uy, uz)`` of eq. 27: Euclidean distance and its gradient."""
     dx, dy, dz = x[0] - other[0], x[1] - other[1], x[2] - other[2]
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -311,17 +365,17 @@ def _pair_rho(x: np.ndarray, other: np.ndarray, params: np.ndarray):
     return True, rho, 0.0, 0.0, 0.0
 
 
-@njit(cache=True)
-def _add_pair_force(
-    x: np.ndarray, target: np.ndarray, other: np.ndarray, params: np.ndarray, out: np.ndarray
-) -> None:
-    """The one pairwise term of eq. 27: add the repulsion of vehicle ``other`` to ``out``."""
+@njit(cache=True, error_model="numpy", inline="always")
+def _add_pair_force(x, target, other, goal, params: np.ndarray | tuple, f):
+    """The one pairwise term of eq. 27: ``f`` plus the repulsion of vehicle ``other``."""
     active, rho, ux, uy, uz = _pair_rho(x, other, params)
-    if active:
-        _add_repulsion(rho, params[APF_RHO_UAV], ux, uy, uz, x, target, params, out)
+    if not active:
+        return f
+    dx, dy, dz = _repulsion(rho, params[APF_RHO_UAV], ux, uy, uz, x, target, goal, params)
+    return f[0] + dx, f[1] + dy, f[2] + dz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def vehicle_potential(
     x: np.ndarray, target: np.ndarray, neighbours: np.ndarray, params: np.ndarray
 ) -> float:
@@ -336,39 +390,48 @@ def vehicle_potential(
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _vehicle_force(x, target, neighbours: np.ndarray, goal, params: np.ndarray | tuple):
+    """:func:`vehicle_force` as a 3-tuple."""
+    f = (0.0, 0.0, 0.0)
+    for j in range(neighbours.shape[0]):
+        f = _add_pair_force(x, target, _row(neighbours, j), goal, params, f)
+    return f
+
+
+@njit(cache=True, error_model="numpy")
 def vehicle_force(
     x: np.ndarray, target: np.ndarray, neighbours: np.ndarray, params: np.ndarray
 ) -> np.ndarray:
     """``F_quad = -grad U_quad`` from ``neighbours`` (K, 3), summed in the given row order
     (callers pass ascending vehicle index, as :func:`position_references` does)."""
-    out = np.zeros(3)
-    for j in range(neighbours.shape[0]):
-        _add_pair_force(x, target, neighbours[j], params, out)
-    return out
+    goal = _goal_terms(x, target, params)
+    return _array(_vehicle_force(x, target, neighbours, goal, params))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _reference(
-    x: np.ndarray,
-    target: np.ndarray,
+    x,
+    target,
     obstacles: np.ndarray,
     rho0: np.ndarray,
-    f_quad: np.ndarray,
+    f_quad,
     scale_xy: float,
-    params: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """Eq. 28 and the position reference: ``out = X + (s, s, 1) * F_total``, with
+    goal,
+    params: np.ndarray | tuple,
+):
+    """Eq. 28 and the position reference: ``X + (s, s, 1) * F_total`` as a 3-tuple, with
     ``F_total = F_att + F_rep + F_quad`` plus the tangential escape (:func:`escape_force`)."""
-    f = attractive_force(x, target, params) + obstacle_force(x, target, obstacles, rho0, params)
-    f += f_quad + escape_force(x, target, obstacles, rho0, params)
-    out[0] = x[0] + scale_xy * f[0]
-    out[1] = x[1] + scale_xy * f[1]
-    out[2] = x[2] + f[2]
+    att = _attraction(x, target, params)
+    rep = _obstacle_force(x, target, obstacles, rho0, goal, params)
+    esc = _escape_force(x, target, obstacles, rho0, goal, params)
+    fx = (att[0] + rep[0]) + (f_quad[0] + esc[0])
+    fy = (att[1] + rep[1]) + (f_quad[1] + esc[1])
+    fz = (att[2] + rep[2]) + (f_quad[2] + esc[2])
+    return x[0] + scale_xy * fx, x[1] + scale_xy * fy, x[2] + fz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def position_reference(
     x: np.ndarray,
     target: np.ndarray,
@@ -383,13 +446,13 @@ def position_reference(
     ``neighbour_positions`` (K, 3): the other vehicles, in ascending vehicle index;
     ``scale_xy`` from :func:`xy_scale`; ``params`` from :meth:`ApfConfig.as_array`.
     """
-    out = np.empty(3)
-    f_quad = vehicle_force(x, target, neighbour_positions, params)
-    _reference(x, target, obstacles, rho0, f_quad, scale_xy, params, out)
-    return out
+    x, target, c = _xyz(x), _xyz(target), _constants(params)
+    goal = _goal_terms(x, target, c)
+    f_quad = _vehicle_force(x, target, neighbour_positions, goal, c)
+    return _array(_reference(x, target, obstacles, rho0, f_quad, scale_xy, goal, c))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cell_keys(positions: np.ndarray, cell: float):
     """Integer cell coordinates ``(N, 3)``, their lower corner and the grid's shape."""
     cells = np.floor(positions / cell).astype(np.int64)
@@ -404,7 +467,65 @@ def _cell_keys(positions: np.ndarray, cell: float):
     return cells - lo, shape, keys
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _grid_neighbours(
+    i: int,
+    cells: np.ndarray,
+    shape: np.ndarray,
+    order: np.ndarray,
+    sorted_keys: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """The vehicles other than ``i`` in the 27 cells around it, ascending, into ``out`` ->
+    their count. For a given x and y cell the z cells are consecutive keys: one range."""
+    count = 0
+    z_lo, z_hi = max(cells[i, 2] - 1, 0), min(cells[i, 2] + 1, shape[2] - 1)
+    for ox in range(max(cells[i, 0] - 1, 0), min(cells[i, 0] + 2, shape[0])):
+        for oy in range(max(cells[i, 1] - 1, 0), min(cells[i, 1] + 2, shape[1])):
+            column = (ox * shape[1] + oy) * shape[2]
+            lo = np.searchsorted(sorted_keys, column + z_lo, side="left")
+            hi = np.searchsorted(sorted_keys, column + z_hi, side="right")
+            for k in range(lo, hi):
+                j = order[k]
+                if j == i:
+                    continue
+                at = count  # insertion sort: a handful of candidates
+                while at > 0 and out[at - 1] > j:
+                    out[at] = out[at - 1]
+                    at -= 1
+                out[at] = j
+                count += 1
+    return count
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _reference_of(
+    i: int,
+    positions: np.ndarray,
+    targets: np.ndarray,
+    obstacles: np.ndarray,
+    rho0: np.ndarray,
+    scales: np.ndarray,
+    params: np.ndarray | tuple,
+    others: np.ndarray,
+    count: int,
+    out: np.ndarray,
+) -> None:
+    """Row ``i`` of :func:`position_references` with the neighbours ``others[:count]``."""
+    x, target = _row(positions, i), _row(targets, i)
+    goal = _goal_terms(x, target, params)
+    f_quad = (0.0, 0.0, 0.0)
+    for k in range(count):
+        f_quad = _add_pair_force(x, target, _row(positions, others[k]), goal, params, f_quad)
+    ref = _reference(x, target, obstacles, rho0, f_quad, scales[i], goal, params)
+    out[i, 0], out[i, 1], out[i, 2] = ref
+
+
+#: up to this many vehicles, every other vehicle is a candidate (cheaper than the cell grid)
+ALL_PAIRS_UP_TO = 16
+
+
+@njit(cache=True, error_model="numpy")
 def position_references(
     positions: np.ndarray,
     targets: np.ndarray,
@@ -412,37 +533,32 @@ def position_references(
     rho0: np.ndarray,
     scales: np.ndarray,
     params: np.ndarray,
+    first: int = 0,
 ) -> np.ndarray:
-    """:func:`position_reference` for all N vehicles at once -> (N, 3), bit-identical to it.
+    """:func:`position_reference` for all N vehicles at once -> (N, 3), bit-identical to it
+    (rows from ``first`` on; the rows before are left unset).
 
     Vehicle-vehicle repulsion uses a uniform grid of cells of size ``rho_uav`` (sorted cell
     keys, binary search): a vehicle's neighbours within ``rho_uav`` lie in the 27 cells around
     it, so the cost is about N when the density is bounded. The candidates are summed in
-    ascending vehicle index, as the one-vehicle path does.
+    ascending vehicle index, as the one-vehicle path does (up to ``ALL_PAIRS_UP_TO`` vehicles
+    the candidates are simply all the others: the same pairs pass eq. 27's distance test).
     """
     n = positions.shape[0]
     out = np.empty((n, 3))
-    if n == 0:
+    others = np.empty(n, dtype=np.int64)
+    c = _constants(params)
+    if n <= ALL_PAIRS_UP_TO:
+        for i in range(first, n):
+            for j in range(n - 1):
+                others[j] = j if j < i else j + 1
+            _reference_of(i, positions, targets, obstacles, rho0, scales, c, others, n - 1, out)
         return out
     # a hair larger than rho_uav, so that rounding never puts a pair within rho_uav two cells apart
     cells, shape, keys = _cell_keys(positions, params[APF_RHO_UAV] * (1.0 + 1e-9))
     order = np.argsort(keys, kind="mergesort")
     sorted_keys = keys[order]
-    candidates = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        count = 0
-        for ox in range(max(cells[i, 0] - 1, 0), min(cells[i, 0] + 2, shape[0])):
-            for oy in range(max(cells[i, 1] - 1, 0), min(cells[i, 1] + 2, shape[1])):
-                for oz in range(max(cells[i, 2] - 1, 0), min(cells[i, 2] + 2, shape[2])):
-                    key = (ox * shape[1] + oy) * shape[2] + oz
-                    lo = np.searchsorted(sorted_keys, key, side="left")
-                    hi = np.searchsorted(sorted_keys, key, side="right")
-                    for k in range(lo, hi):
-                        if order[k] != i:
-                            candidates[count] = order[k]
-                            count += 1
-        f_quad = np.zeros(3)
-        for j in np.sort(candidates[:count]):
-            _add_pair_force(positions[i], targets[i], positions[j], params, f_quad)
-        _reference(positions[i], targets[i], obstacles, rho0, f_quad, scales[i], params, out[i])
+    for i in range(first, n):
+        count = _grid_neighbours(i, cells, shape, order, sorted_keys, others)
+        _reference_of(i, positions, targets, obstacles, rho0, scales, c, others, count, out)
     return out

@@ -27,7 +27,6 @@ from gcs import apf
 from gcs.formation import (
     formation_extent,
     guidance_points,
-    leader_course_rad,
     leader_to_first_follower_distance,
 )
 from gcs.scenario import ResolvedScenario
@@ -97,7 +96,7 @@ class OuterLoop:
 
     def course(self, positions: np.ndarray, previous_rad: float) -> float:
         """The leader's course (held near the target), for ``rotate_with_course``."""
-        return leader_course_rad(positions[0], self.target, previous_rad, self.course_hold_m)
+        return _leader_course(positions[0], self.target, previous_rad, self.course_hold_m)
 
     def guidance(self, positions: np.ndarray, course_rad: float) -> np.ndarray:
         """(N, 3) guidance points, eq. 21-24 (the leader's row is its own position)."""
@@ -113,13 +112,37 @@ class OuterLoop:
         return _next_phases(positions, phases, self.takeoff[rows], self.takeoff_tolerance_m)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _next_phases(positions, phases, takeoff, tolerance):
     out = phases.copy()
-    for i in range(positions.shape[0]):
-        if phases[i] == TAKEOFF and np.all(np.abs(positions[i] - takeoff[i]) < tolerance):
-            out[i] = FORMATION
+    _update_phases(positions, out, takeoff, tolerance)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _update_phases(positions, phases, takeoff, tolerance) -> None:
+    """:meth:`OuterLoop.next_phases` in place."""
+    for i in range(positions.shape[0]):
+        near = (
+            abs(positions[i, 0] - takeoff[i, 0]) < tolerance
+            and abs(positions[i, 1] - takeoff[i, 1]) < tolerance
+            and abs(positions[i, 2] - takeoff[i, 2]) < tolerance
+        )
+        if phases[i] == TAKEOFF and near:
+            phases[i] = FORMATION
+
+
+@njit(cache=True, error_model="numpy")
+def _leader_course(leader_m, target_m, previous_rad: float, hold_m: float) -> float:
+    """:func:`gcs.formation.leader_course_rad` as a kernel (the agents' and the engine's).
+
+    numba's ``math.hypot`` is libm's, which can differ from CPython's in the last bit; the
+    course is held within ``hold_m`` of the target either way.
+    """
+    dx, dy = target_m[0] - leader_m[0], target_m[1] - leader_m[1]
+    if math.hypot(dx, dy) <= hold_m:
+        return previous_rad
+    return math.atan2(dy, dx)
 
 
 def all_setpoints(
@@ -152,7 +175,7 @@ def all_setpoints(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _all_setpoints(
     positions,
     velocities,
@@ -175,18 +198,19 @@ def _all_setpoints(
     targets = guidance.copy()
     targets[0] = target
     scales = apf.xy_scales(positions, guidance, params)
-    refs = apf.position_references(positions, targets, obstacles, rho0, scales, params)
+    refs = apf.position_references(positions, targets, obstacles, rho0, scales, params, 1)
     refs[0] = apf.position_reference(
         positions[0], target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
     )
     setpoints = np.zeros((n, SETPOINT_SIZE))
     for i in range(n):
-        if phases[i] == TAKEOFF:
-            setpoints[i, :3] = takeoff[i]
-        else:
-            setpoints[i, :3] = refs[i]
-            if i > 0:
-                setpoints[i, SP_VX : SP_VX + 3] = velocities[guides[i]]
+        for k in range(3):  # element by element: no array views (they cost refcounting)
+            if phases[i] == TAKEOFF:
+                setpoints[i, k] = takeoff[i, k]
+            else:
+                setpoints[i, k] = refs[i, k]
+                if i > 0:
+                    setpoints[i, SP_VX + k] = velocities[guides[i], k]
         for k in range(SETPOINT_SIZE):
             setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))  # the wire (float32)
         setpoints[i, SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)

@@ -51,11 +51,14 @@ def numerical_gradient(potential, x: np.ndarray, h: float = 1e-5) -> np.ndarray:
     return grad
 
 
-def assert_minus_gradient(force: np.ndarray, potential, x: np.ndarray) -> None:
-    """Relative error <= 1e-6; forces below 1e-12 m (finite differences underflow) are 0."""
-    expected = -numerical_gradient(potential, x)
+def assert_minus_gradient(force: np.ndarray, potential, x: np.ndarray, h: float = 1e-5) -> None:
+    """Relative error <= 1e-6; forces below 1e-12 m (finite differences underflow) are 0, and
+    so is what the differences' own rounding hides (~eps |U| / h: a force tiny next to a large
+    potential, e.g. a neighbour a hair off the symmetry axis of a pair)."""
+    expected = -numerical_gradient(potential, x, h)
     error = np.linalg.norm(force - expected)
-    assert error <= 1e-6 * np.linalg.norm(force) + 1e-12, (force, expected)
+    rounding = 8.0 * np.finfo(float).eps * abs(potential(x)) / h
+    assert error <= 1e-6 * np.linalg.norm(force) + 1e-12 + rounding, (force, expected)
 
 
 def params_with(**changes: float) -> np.ndarray:
@@ -332,6 +335,12 @@ def test_all_vehicles_equal_one_vehicle_bit_for_bit(swarm) -> None:
             positions[i], targets[i], obstacles, rho0, others, params, scales[i]
         )
         np.testing.assert_array_equal(together[i].view(np.int64), alone.view(np.int64))
+
+
+def test_the_kernels_constant_tuple_holds_every_parameter() -> None:
+    from gcs import apf
+
+    assert apf._constants(PARAMS) == tuple(PARAMS)
 
 
 def brute_force_quad(positions: np.ndarray, targets: np.ndarray, params: np.ndarray):

@@ -11,12 +11,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.control import SETPOINT_SIZE, attitude_inputs, fuzzy_output, inner_loop
+from sitl.control import (
+    SETPOINT_SIZE,
+    _mod_two_pi,
+    attitude_inputs,
+    fuzzy_output,
+    heading_error,
+    inner_loop,
+)
 from sitl.dynamics import VX, VY, Z, attitude_terms, hover_state, rk4_step
 from sitl.params import InnerLoop, Rates, VehicleConfig
 from sitl.simulate import advance, advance_parallel
 
 DT = 1e-3
+TWO_PI = 2.0 * math.pi
+#: where ``_mod_two_pi`` changes formula, their neighbours, and the values fmod treats apart
+EDGES = [
+    v
+    for k in (-3, -2, -1, 0, 1, 2, 3)
+    for v in (k * TWO_PI, math.nextafter(k * TWO_PI, math.inf), math.nextafter(k * TWO_PI, -1e9))
+] + [-0.0, 5e-324, -5e-324, 1e308, -1.7e308, math.inf, -math.inf, math.nan]
 
 
 def second_order_step(k: float, damping: float, step: float, t: np.ndarray) -> np.ndarray:
@@ -140,7 +154,7 @@ def test_attitude_loop_follows_second_order_response(qdrone, air, gains):
     for _ in range(1000):  # 1 s, torques at the physics rate
         _, cos_p, _, cos_t, _ = attitude_terms(s)
         u[0] = air[0] * air[1] / (cos_p * cos_t)
-        attitude_inputs(s, step, 0.0, 0.0, air, gains, u)
+        u[1:] = attitude_inputs(s, step, 0.0, heading_error(s, 0.0), air, gains)
         rk4_step(s, u, air, DT)
         _, cos_p, sin_t, _, _ = attitude_terms(s)
         samples.append(cos_p * sin_t)
@@ -219,8 +233,7 @@ def test_controller_is_finite_and_saturated_for_any_finite_state(air, gains, sta
     s = np.array(state)
     quat = s[6:10]
     s[6:10] = quat / np.linalg.norm(quat) if np.linalg.norm(quat) > 1e-6 else (1, 0, 0, 0)
-    u = np.zeros(4)
-    inner_loop(s, np.array(setpoint), air, gains, u)
+    u = np.array(inner_loop(s, np.array(setpoint), air, gains))
     assert np.all(np.isfinite(u))
     assert 0.0 <= u[0] <= air[7]
 
@@ -263,6 +276,58 @@ def test_vehicles_stepped_together_equal_each_alone(qdrone, seed, n):
         advance(alone, setpoints[i : i + 1].copy(), *args)
         assert np.array_equal(alone[0], together[i])
         assert np.array_equal(alone[0], threaded[i])
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 9))
+def test_the_vectorised_kernel_equals_the_scalar_functions(qdrone, seed, n):
+    """``advance`` runs the vehicles in SIMD lanes; every bit equals the one-vehicle functions
+    (inner loop, RK4 step with the ground) called in a plain loop, ground contacts included."""
+    rng = np.random.default_rng(seed)
+    states = np.array([hover_state(*rng.uniform(-50, 50, 2), rng.uniform(0, 3)) for _ in range(n)])
+    states[:, 3:6] = rng.uniform(-3, 3, (n, 3))
+    setpoints = np.zeros((n, SETPOINT_SIZE))
+    setpoints[:, :3] = rng.uniform(-60, 60, (n, 3))
+    setpoints[:, 2] = rng.uniform(-5, 5, n)  # some sink into the floor
+    setpoints[:, 9] = rng.uniform(-20, 20, n)  # headings far outside (-pi, pi]
+    air, gains, r = qdrone.airframe.as_array(), qdrone.inner_loop.as_array(), qdrone.rates
+    ticks = 200
+    together = states.copy()
+    advance(together, setpoints, air, gains, r.physics_dt_s, r.physics_per_control, ticks)
+    for i in range(n):
+        s = states[i].copy()
+        for _ in range(ticks):
+            u = np.array(inner_loop(s, setpoints[i], air, gains))
+            for _ in range(r.physics_per_control):
+                rk4_step(s, u, air, r.physics_dt_s)
+        assert np.array_equal(s, together[i]), i
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.one_of(st.floats(-30.0, 30.0), st.floats(allow_nan=True), st.sampled_from(EDGES)))
+def test_the_heading_wrap_is_pythons_modulo_to_the_bit(x):
+    """``_mod_two_pi`` (no fmod call) equals Python's ``x % (2 pi)``, signed zeros included."""
+    got, expected = _mod_two_pi(x), x % TWO_PI
+    assert np.array(got).view(np.int64) == np.array(expected).view(np.int64) or (
+        math.isnan(got) and math.isnan(expected)
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-20.0, 20.0))
+def test_heading_error_wraps_psi_ref_minus_psi(qz, qw, yaw_ref):
+    norm = math.hypot(qw, qz)
+    s = hover_state()
+    s[6], s[9] = (qw / norm, qz / norm) if norm > 1e-6 else (1.0, 0.0)
+    expected = (yaw_ref - attitude_terms(s)[4] + math.pi) % TWO_PI - math.pi
+    assert heading_error(s, yaw_ref) == expected
+
+
+def test_the_kernels_constant_tuples_hold_every_parameter(air, gains):
+    from sitl import simulate
+
+    assert simulate._air(air) == tuple(air)
+    assert simulate._gains(gains) == tuple(gains)
 
 
 def test_kernel_layouts_match_the_dataclasses():
