@@ -24,8 +24,8 @@ import numpy as np
 
 from gcs.bus import Bus, StateFlags, VehicleState
 from gcs.link import Flavour, VehicleLink
-from gcs.mission import FORMATION, TAKEOFF, OuterLoop, vehicle_setpoint, wire
-from sitl.control import SETPOINT_SIZE, SP_VX, SP_YAW
+from gcs.mission import FORMATION, TAKEOFF, OuterLoop, hold_setpoint, vehicle_setpoint, wire
+from sitl.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
 SETPOINT_MODES = frozenset({"OFFBOARD", "GUIDED"})
@@ -94,9 +94,7 @@ class Agent:
         if self.phase == FORMATION and self.guide >= 0 and stale[self.guide]:
             if self.held is None:
                 self.held = self.position.copy()
-            setpoint = np.zeros(SETPOINT_SIZE)
-            setpoint[:3], setpoint[SP_YAW] = self.held, self.loop.yaw_ref
-            setpoint = wire(setpoint)
+            setpoint = hold_setpoint(self.loop, self.held)
         else:
             self.held = None
             setpoint = vehicle_setpoint(

@@ -231,35 +231,82 @@ def vehicle_setpoint(
     from the neighbour bus (the leader needs its followers' to keep the formation; a follower
     its guide's and its neighbours'). Equal to row ``i`` of :func:`all_setpoints`.
     """
+    rotation = course_rad - loop.reference_course_rad if loop.rotate_with_course else 0.0
+    return _vehicle_setpoint(
+        i,
+        positions,
+        velocities,
+        phase,
+        rotation,
+        loop.params,
+        loop.obstacles,
+        loop.rho0,
+        loop.leader_obstacles,
+        loop.leader_rho0,
+        loop.guides,
+        loop.offsets,
+        loop.target,
+        loop.takeoff,
+        loop.yaw_ref,
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _vehicle_setpoint(
+    i,
+    positions,
+    velocities,
+    phase,
+    rotation,
+    params,
+    obstacles,
+    rho0,
+    leader_obstacles,
+    leader_rho0,
+    guides,
+    offsets,
+    target,
+    takeoff,
+    yaw_ref,
+):
+    """:func:`vehicle_setpoint` in one kernel call (an agent's hot path)."""
     setpoint = np.zeros(SETPOINT_SIZE)
     if phase == TAKEOFF:
-        setpoint[:3] = loop.takeoff[i]
-        return _on_the_wire(setpoint, loop)
-    guidance = loop.guidance(positions, course_rad)
-    scale = apf.xy_scales(positions, guidance, loop.params)[i]
-    others = np.delete(positions, i, axis=0)
-    if i == 0:
-        setpoint[:3] = apf.position_reference(
-            positions[0],
-            loop.target,
-            loop.leader_obstacles,
-            loop.leader_rho0,
-            others,
-            loop.params,
-            scale,
-        )
+        for k in range(3):
+            setpoint[k] = takeoff[i, k]
     else:
-        setpoint[:3] = apf.position_reference(
-            positions[i], guidance[i], loop.obstacles, loop.rho0, others, loop.params, scale
-        )
-        setpoint[SP_VX : SP_VX + 3] = velocities[loop.guides[i]]
-    return _on_the_wire(setpoint, loop)
+        guidance = guidance_points(positions, guides, offsets, rotation)
+        scale = apf.xy_scales(positions, guidance, params)[i]
+        n = positions.shape[0]
+        others = np.empty((n - 1, 3))  # the other vehicles, in ascending index
+        row = 0
+        for j in range(n):
+            if j != i:
+                for k in range(3):
+                    others[row, k] = positions[j, k]
+                row += 1
+        if i == 0:
+            ref = apf.position_reference(
+                positions[0], target, leader_obstacles, leader_rho0, others, params, scale
+            )
+        else:
+            ref = apf.position_reference(
+                positions[i], guidance[i], obstacles, rho0, others, params, scale
+            )
+            for k in range(3):
+                setpoint[SP_VX + k] = velocities[guides[i], k]
+        for k in range(3):
+            setpoint[k] = ref[k]
+    for k in range(SETPOINT_SIZE):
+        setpoint[k] = np.float64(np.float32(setpoint[k]))  # the wire (float32)
+    setpoint[SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
+    return setpoint
 
 
-def _on_the_wire(setpoint: np.ndarray, loop: OuterLoop) -> np.ndarray:
-    """A setpoint as the vehicle decodes it: float32 values, and the heading as the vehicle
-    turns the float32 NED heading back into ENU (``loop.yaw_ref``; rounding the ENU value
-    through float32 again would differ in the last bits)."""
-    setpoint = wire(setpoint)
+def hold_setpoint(loop: OuterLoop, position: np.ndarray) -> np.ndarray:
+    """Hold ``position`` at rest (10,), as the vehicle decodes it (float32 values, the
+    heading ``loop.yaw_ref``)."""
+    setpoint = np.zeros(SETPOINT_SIZE)
+    setpoint[:3] = wire(position)
     setpoint[SP_YAW] = loop.yaw_ref
     return setpoint
