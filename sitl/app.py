@@ -127,25 +127,30 @@ def _loop(server, clock, stop: list, parent: int | None = None) -> None:
     """
     vehicle = server.v
     links = server.links
+    ticking = not clock.lockstep  # lockstep: nothing is ever due by itself (clock.due is 0)
+    fixed_fds = all(ep.udp for ep in links)  # a TCP link's socket changes on reconnects
+    fds = [ep.fileno() for ep in links]
     last_presence = last_parent_check = -math.inf
     handled = 0
     while not stop:
-        n = clock.due(vehicle.ticks)
-        if n:
-            server.run_ticks(n)
+        if ticking:
+            n = clock.due(vehicle.ticks)
+            if n:
+                server.run_ticks(n)
         now = time.perf_counter()
         if parent is not None and now - last_parent_check >= PARENT_CHECK_S:
             if os.getppid() != parent:
                 return
             last_parent_check = now
-        if clock.lockstep and now - last_presence >= clock.idle_s:
+        if not ticking and now - last_presence >= clock.idle_s:
             if now - server.last_grant_wall >= clock.idle_s:
                 server.presence_heartbeat()
             last_presence = now
         server.flush()
         wake = vehicle.ticks + 1 if handled else server.next_event_tick()
         timeout = min(clock.wait_s(wake), SELECT_MAX_S)
-        fds = [ep.fileno() for ep in links]
+        if not fixed_fds:
+            fds = [ep.fileno() for ep in links]
         try:
             readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
         except (InterruptedError, ValueError, OSError):
@@ -153,10 +158,11 @@ def _loop(server, clock, stop: list, parent: int | None = None) -> None:
         handled = 0
         for ep, fd in zip(links, fds, strict=True):
             if fd in readable or not ep.udp:
-                n = clock.due(vehicle.ticks)  # catch up first
-                if n:
-                    server.run_ticks(n)
-                    server.flush()
+                if ticking:
+                    n = clock.due(vehicle.ticks)  # catch up first
+                    if n:
+                        server.run_ticks(n)
+                        server.flush()
                 handled += server.poll(ep)
 
 

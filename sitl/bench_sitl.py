@@ -13,6 +13,8 @@
 * ``sitl/lockstep_outer_loop``: outer-loop ticks per second of one vehicle hovering in
   OFFBOARD, one tick = one SET_POSITION_TARGET_LOCAL_NED + one grant of 10 control ticks
   (a 50 Hz outer loop), the station reading the vehicle's LOCAL_POSITION_NED of each tick;
+* the lockstep rows also give ``vehicle_cpu_us``: CPU time of the vehicle process per grant
+  (per outer tick) [us], what N vehicles sharing the cores cost;
 * ``sitl/setpoint_latency``: setpoint datagram received -> start of the control tick that
   uses it, p50/p99 [ms], measured inside the vehicle (stats JSON) in realtime.
 """
@@ -143,30 +145,32 @@ _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _LPN_Z = 3  # index of z in a LOCAL_POSITION_NED field tuple
 
 
-def _lockstep_rate(ticks_per_grant: int, seconds: float) -> tuple[float, float]:
-    """(grants per second, ticks per second) of back-to-back grants."""
+def _lockstep_rate(ticks_per_grant: int, seconds: float) -> tuple[float, float, float]:
+    """(grants per second, ticks per second, vehicle CPU per grant [us]) of back-to-back
+    grants."""
     api, gcs = Client(), Client()
-    with sitl_process(api.port, gcs.port, "--clock", "lockstep"):
+    with sitl_process(api.port, gcs.port, "--clock", "lockstep") as proc:
         api.wait("HEARTBEAT", 60.0)
         api.grant(1)
         station = _Station(api)
         n = 0
-        t0 = time.perf_counter()
+        cpu0, t0 = _process_cpu_s(proc.pid), time.perf_counter()
         while time.perf_counter() - t0 < seconds:
             station.grant(ticks_per_grant)
             n += 1
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, _process_cpu_s(proc.pid) - cpu0
     api.close()
     gcs.close()
-    return n / dt, n * ticks_per_grant / dt
+    return n / dt, n * ticks_per_grant / dt, 1e6 * cpu / n
 
 
-def _outer_loop_rate(seconds: float, ticks_per_grant: int = 10) -> tuple[float, float]:
-    """(outer-loop ticks per second, control ticks per second) of a hovering vehicle in
-    OFFBOARD: per outer tick a position setpoint, then a grant of ``ticks_per_grant``."""
+def _outer_loop_rate(seconds: float, ticks_per_grant: int = 10) -> tuple[float, float, float]:
+    """(outer-loop ticks per second, control ticks per second, vehicle CPU per outer tick
+    [us]) of a hovering vehicle in OFFBOARD: per outer tick a position setpoint, then a grant
+    of ``ticks_per_grant``."""
     api, gcs = Client(), Client()
     hz = 500
-    with sitl_process(api.port, gcs.port, "--clock", "lockstep"):
+    with sitl_process(api.port, gcs.port, "--clock", "lockstep") as proc:
         api.wait("HEARTBEAT", 60.0)
         api.command(400, 1.0, timeout=30.0)
         api.command(22, *[math.nan] * 7, timeout=30.0)  # to MIS_TAKEOFF_ALT (2.5 m)
@@ -183,17 +187,17 @@ def _outer_loop_rate(seconds: float, ticks_per_grant: int = 10) -> tuple[float, 
             raise RuntimeError("the vehicle refused OFFBOARD")
         api.log.clear()
         n = 0
-        t0 = time.perf_counter()
+        cpu0, t0 = _process_cpu_s(proc.pid), time.perf_counter()
         while time.perf_counter() - t0 < seconds:
             station.setpoint(0.0, 0.0, -2.5)  # hold 2.5 m; station.lpn is the latest position
             station.grant(ticks_per_grant)
             n += 1
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, _process_cpu_s(proc.pid) - cpu0
         if station.lpn is None or abs(station.lpn[_LPN_Z] + 2.5) > 0.5:
             raise RuntimeError("the vehicle did not hover during the outer-loop benchmark")
     api.close()
     gcs.close()
-    return n / dt, n * ticks_per_grant / dt
+    return n / dt, n * ticks_per_grant / dt, 1e6 * cpu / n
 
 
 def bench_sitl(realtime_s: float = 10.0, lockstep_s: float = 3.0) -> list[dict]:
@@ -208,12 +212,12 @@ def bench_sitl(realtime_s: float = 10.0, lockstep_s: float = 3.0) -> list[dict]:
          "wall_s": realtime_s},
     ]
     for ticks in (1, 10):
-        grants, tick_rate = _lockstep_rate(ticks, lockstep_s)
+        grants, tick_rate, cpu_us = _lockstep_rate(ticks, lockstep_s)
         rows.append({"name": f"sitl/lockstep_{ticks}tick", "grants_per_s": round(grants),
-                     "ticks_per_s": round(tick_rate)})
-    outer, tick_rate = _outer_loop_rate(lockstep_s)
+                     "ticks_per_s": round(tick_rate), "vehicle_cpu_us": round(cpu_us)})
+    outer, tick_rate, cpu_us = _outer_loop_rate(lockstep_s)
     rows.append({"name": "sitl/lockstep_outer_loop", "outer_ticks_per_s": round(outer),
-                 "ticks_per_s": round(tick_rate)})
+                 "ticks_per_s": round(tick_rate), "vehicle_cpu_us": round(cpu_us)})
     lat = stats["setpoint_latency_s"]
     rows.append({"name": "sitl/setpoint_latency",
                  "p50_ms": round(1e3 * lat["p50"], 3) if lat["n"] else math.nan,

@@ -35,6 +35,7 @@ MAX_GRANT_TICKS = 10_000_000
 ON_REQUEST_ONLY = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 _INT32_MAX = 2**31 - 1
+_ACK = mavlink.MAVLink_command_ack_message
 
 
 @dataclass(slots=True)
@@ -42,7 +43,8 @@ class Command:
     """One command, whichever message carried it."""
 
     ep: Endpoint  #: the link it came on (the ACK goes back there)
-    msg: object  #: the message (sender ids for the ACK)
+    src: int  #: sender's system id (the ACK's target)
+    comp: int  #: sender's component id
     id: int  #: MAV_CMD (or 11 for SET_MODE)
     p: tuple  #: param1 .. param7 (COMMAND_INT: x, y are in lat_deg/lon_deg, param5/6 NaN)
     lat_deg: float  #: NaN when unset
@@ -56,7 +58,6 @@ class CommandService:
 
     def __init__(self, server: MavlinkServer) -> None:
         self.server = server
-        self.m_ack = mavlink.MAVLink_command_ack_message(0, 0, 0, 0, 0, 0)
         m = mavlink
         v = server.v
         self._table: dict[int, Callable[[Command], None]] = {
@@ -79,29 +80,30 @@ class CommandService:
         }
 
     def handlers(self) -> dict:
-        """Message type -> handler(ep, msg)."""
+        """Message type -> handler(ep, msg) (pymavlink messages)."""
         return {
-            "COMMAND_LONG": self.on_command_long,
             "COMMAND_INT": self.on_command_int,
             "SET_MODE": self.on_set_mode,
         }
 
     # ------------------------------------------------------------------ messages
-    def on_command_long(self, ep: Endpoint, msg) -> None:
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-             msg.param7)
-        self._run(Command(ep, msg, msg.command, p, p[4], p[5], p[6], mavlink.MAV_FRAME_GLOBAL))
+    def on_command_long(self, ep: Endpoint, src: int, comp: int, f: tuple) -> None:
+        """COMMAND_LONG as its field values (``target_system, target_component, command,
+        confirmation, param1 .. param7``; :class:`sitl.mavframes.FrameReader`)."""
+        p = f[4:11]
+        self._run(Command(ep, src, comp, f[2], p, p[4], p[5], p[6], mavlink.MAV_FRAME_GLOBAL))
 
     def on_command_int(self, ep: Endpoint, msg) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, math.nan, math.nan, msg.z)
         lat = msg.x / 1e7 if msg.x not in (0, _INT32_MAX) else math.nan
         lon = msg.y / 1e7 if msg.y not in (0, _INT32_MAX) else math.nan
-        self._run(Command(ep, msg, msg.command, p, lat, lon, msg.z, msg.frame))
+        self._run(Command(ep, msg.get_srcSystem(), msg.get_srcComponent(), msg.command, p, lat,
+                          lon, msg.z, msg.frame))
 
     def on_set_mode(self, ep: Endpoint, msg) -> None:
         """Legacy SET_MODE: acknowledged with command id 11."""
-        cmd = Command(ep, msg, mavlink.MAVLINK_MSG_ID_SET_MODE, (), math.nan, math.nan,
-                      math.nan, 0)
+        cmd = Command(ep, msg.get_srcSystem(), msg.get_srcComponent(),
+                      mavlink.MAVLINK_MSG_ID_SET_MODE, (), math.nan, math.nan, math.nan, 0)
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
             return
@@ -116,10 +118,7 @@ class CommandService:
 
     # ------------------------------------------------------------------ replies
     def _ack(self, c: Command, result: int, param2: int = 0) -> None:
-        a, msg = self.m_ack, c.msg
-        a.command, a.result, a.progress, a.result_param2 = c.id, result, 0, param2
-        a.target_system, a.target_component = msg.get_srcSystem(), msg.get_srcComponent()
-        self.server.send(c.ep, a)
+        self.server.send_values(c.ep, _ACK, (c.id, result, 0, param2, c.src, c.comp))
 
     def _reply(self, c: Command, result_reason: tuple[int, str]) -> None:
         """ACK a vehicle call's result, then its STATUSTEXTs."""

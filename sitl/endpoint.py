@@ -1,22 +1,31 @@
-"""One MAVLink link of the vehicle: a pymavlink connection, a private parser and a ``.tlog``.
+"""One MAVLink link of the vehicle: a pymavlink connection, a frame reader and a ``.tlog``.
 
 Any ``mavutil.mavlink_connection`` string works (``udpout:``, ``udpin:``, ``tcp:``). Sending
-uses pymavlink's sender state (sequence numbers, system/component id) and its generated
-payload packing; the MAVLink 2 framing (header, trailing-zero truncation, CRC) is done here,
-byte for byte what pymavlink builds but in a fraction of the time (:func:`fast_pack`). Frames
+uses pymavlink's sender state (sequence numbers, system/component id); payloads are packed by
+pymavlink's generated code (message objects, :meth:`Endpoint.send`) or straight from the field
+values with the message's own ``struct`` (:meth:`Endpoint.send_batch`: telemetry, ACKs;
+:func:`payload_packer`); the MAVLink 2 framing (header, trailing-zero truncation, CRC) is done
+here, byte for byte what pymavlink builds but in a fraction of the time (:func:`fast_pack`,
+tested against pymavlink for every numeric message of the dialect). Frames
 are queued and leave in as few datagrams as possible (:meth:`Endpoint.flush`, at most
 :data:`MAX_DATAGRAM` bytes each, whole frames only): the caller flushes after each received
-datagram and after each batch of ticks. Receiving goes through a parser of our own that is
-reset per UDP datagram, so a malformed datagram costs only itself.
+datagram and after each batch of ticks. Receiving: each UDP datagram is split into frames by
+the shared frame stepper (:class:`sitl.mavframes.FrameReader`, the one the ground station
+uses) with every message id of the dialect wanted, so every frame is CRC-checked exactly as
+pymavlink's robust parser checks it; the ids given as ``fields`` (the hot ones: setpoints,
+grants) come as tuples of field values, the others as pymavlink messages. A malformed datagram
+costs only itself. TCP links keep pymavlink's streaming parser.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import operator
 import os
 import struct
 import types
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
@@ -24,6 +33,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.mavframes import Frame, FrameReader
 from sitl.streams import StreamSchedule
 
 try:  # pymavlink's own fast CRC backend (an optional dependency of pymavlink)
@@ -33,7 +43,9 @@ except ImportError:  # pragma: no cover - pymavlink then uses its pure-Python CR
 
 #: Largest datagram we build from queued frames [bytes]: a 1500-byte MTU minus IP/UDP headers.
 MAX_DATAGRAM = 1472
-_V2_HEADER = struct.Struct("<BBBBBBBHB").pack
+#: The .tlog is written in chunks of about this many bytes [bytes].
+TLOG_CHUNK = 1 << 16
+_V2_HEADER = struct.Struct("<BBBBBBHB").pack  # the MAVLink 2 header after the magic byte
 _CRC_EXTRA = tuple(bytes((i,)) for i in range(256))
 _generic_pack = mavlink.MAVLink_message._pack
 
@@ -49,15 +61,68 @@ def fast_pack(msg, mav, crc_extra: int, payload: bytes, force_mavlink1: bool = F
     """
     if force_mavlink1 or _crc16 is None or mav.signing.sign_outgoing:
         return _generic_pack(msg, mav, crc_extra, payload, force_mavlink1)
-    body = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: trailing zeros stripped, >= 1
     mid = msg._header.msgId
-    head = _V2_HEADER(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                      mid & 0xFFFF, mid >> 16)
-    frame = head + body
-    crc = _crc16(_CRC_EXTRA[crc_extra], _crc16(memoryview(frame)[1:]))
-    frame += crc.to_bytes(2, "little")
+    frame = _frame_v2(mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16,
+                      _CRC_EXTRA[crc_extra], payload)
     msg._msgbuf = frame
     return frame
+
+
+def _frame_v2(seq: int, sysid: int, compid: int, mid_lo: int, mid_hi: int, crc_extra: bytes,
+              payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame of ``payload`` (message id ``mid_hi << 16 | mid_lo``):
+    trailing zeros stripped (at least one byte kept), CRC-16/MCRF4XX over the header after
+    the magic, the body and the CRC extra byte."""
+    body = payload.rstrip(b"\0") or payload[:1]
+    hb = _V2_HEADER(len(body), 0, 0, seq, sysid, compid, mid_lo, mid_hi) + body
+    return b"\xfd" + hb + _crc16(hb + crc_extra).to_bytes(2, "little")
+
+
+def payload_packer(cls) -> Callable[..., bytes]:
+    """A function of the field values of message class ``cls`` (declaration order, the
+    arguments of its constructor, arrays as sequences) returning the payload that pymavlink's
+    generated ``pack`` builds of them. Numeric fields only: ValueError for char fields."""
+    if "char" in cls.fieldtypes:
+        raise ValueError(f"{cls.msgname}: char fields are packed by pymavlink only")
+    upk = cls.unpacker.pack
+    wire = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
+    lengths = list(cls.array_lengths)  # wire order, 0 for a scalar
+    if not any(lengths):
+        if wire == list(range(len(wire))):
+            return upk  # declaration order is the wire order
+        get = operator.itemgetter(*wire)
+        return lambda *vals: upk(*get(vals))
+
+    last = lengths[-1]
+    if wire == list(range(len(wire))) and last and not any(lengths[:-1]):
+        return lambda *vals: upk(*vals[:-1], *vals[-1][:last])  # one trailing array
+    fields = list(zip(wire, lengths, strict=True))
+
+    def pack(*vals) -> bytes:
+        flat: list = []
+        for i, n in fields:
+            if n:
+                flat += [vals[i][k] for k in range(n)]  # as pymavlink: exactly n items
+            else:
+                flat.append(vals[i])
+        return upk(*flat)
+
+    return pack
+
+
+def _frame_spec(cls) -> tuple | None:
+    """``(payload packer, id & 0xFFFF, id >> 16, CRC extra byte)`` of message class ``cls``,
+    None if it has to be framed by pymavlink (char fields, no fast CRC); cached."""
+    if cls in _SPECS:
+        return _SPECS[cls]
+    spec = None
+    if _crc16 is not None and "char" not in cls.fieldtypes:
+        spec = (payload_packer(cls), cls.id & 0xFFFF, cls.id >> 16, _CRC_EXTRA[cls.crc_extra])
+    _SPECS[cls] = spec
+    return spec
+
+
+_SPECS: dict[type, tuple | None] = {}  # message class -> _frame_spec
 
 
 def install_fast_pack(msg):
@@ -68,18 +133,32 @@ def install_fast_pack(msg):
 
 
 class Tlog:
-    """pymavlink ``.tlog``: per frame an 8-byte big-endian microsecond stamp + raw bytes."""
+    """pymavlink ``.tlog``: per frame an 8-byte big-endian microsecond stamp + raw bytes.
+
+    Records collect in :attr:`buf` and go to the file once it holds :data:`TLOG_CHUNK`
+    bytes (:meth:`drain`, called by the endpoint when it sends a datagram) and at
+    :meth:`close`.
+    """
 
     def __init__(self, path: Path) -> None:
-        self.file = open(path, "wb", buffering=1 << 16)  # noqa: SIM115 (closed in close())
-        self._pack = struct.Struct(">Q").pack
+        self.file = open(path, "wb", buffering=0)  # noqa: SIM115 (closed in close())
+        self.buf = bytearray()  #: records not yet written
+        self.stamp = struct.Struct(">Q").pack  #: the 8-byte stamp of a time [us]
 
     def write(self, stamp_us: int, frame: bytes) -> None:
         """Append one frame stamped ``stamp_us`` [us since the Unix epoch]."""
-        self.file.write(self._pack(stamp_us) + frame)
+        buf = self.buf
+        buf += self.stamp(stamp_us)
+        buf += frame
+
+    def drain(self, at_least: int = TLOG_CHUNK) -> None:
+        """Write the collected records if there are ``at_least`` bytes of them."""
+        if len(self.buf) >= at_least:
+            self.file.write(self.buf)
+            self.buf.clear()
 
     def close(self) -> None:
-        self.file.flush()
+        self.drain(1)
         self.file.close()
 
 
@@ -98,10 +177,13 @@ class Endpoint:
         The telemetry schedule of this link.
     tlog_path : Path or None
         Write everything sent and every valid frame received there.
+    fields : iterable of int
+        Message ids (scalar fields only) that :meth:`read` gives as tuples of field values
+        (:class:`sitl.mavframes.FrameReader`); every other id comes as a pymavlink message.
     """
 
     def __init__(self, name: str, url: str, sysid: int, streams: StreamSchedule,
-                 tlog_path: Path | None = None) -> None:
+                 tlog_path: Path | None = None, fields: Iterable[int] = ()) -> None:
         self.name = name
         self.url = url
         self.conn = mavutil.mavlink_connection(
@@ -109,13 +191,21 @@ class Endpoint:
         )
         self.mav = self.conn.mav  # sender: sequence numbers, sysid/compid
         self.udp = isinstance(self.conn, mavutil.mavudp)
-        self.parser = mavlink.MAVLink(None)
+        #: receive one datagram (b"" if none): pymavlink's ``recv``, or straight from the socket
+        #: where pymavlink keeps no per-peer state (udpout without broadcast)
+        self._recv = self.conn.recv
+        if self.udp and not self.conn.udp_server and not self.conn.broadcast:
+            self._recv = functools.partial(self.conn.port.recv, mavutil.UDP_MAX_PACKET_LEN)
+        self.parser = mavlink.MAVLink(None)  # decoder of the reader; TCP: the stream parser
         self.parser.robust_parsing = True
+        fields = tuple(fields)
+        self.reader = FrameReader(messages=[i for i in mavlink.mavlink_map if i not in fields],
+                                  fields=fields, parser=self.parser)
         self.streams = streams
         self.tlog = Tlog(tlog_path) if tlog_path else None
         self.received = 0  #: valid frames received
         self.bad = 0  #: datagrams or frames that could not be parsed or handled
-        self._out: list[bytes] = []  # frames queued for the next datagram
+        self.queued: list[bytes] = []  #: frames waiting for the next datagram (:meth:`flush`)
         self._out_len = 0
 
     def fileno(self) -> int:
@@ -130,24 +220,46 @@ class Endpoint:
         p.expected_length = mavlink.HEADER_LEN_V1 + 2
         p.have_prefix_error = False
 
-    def read(self, max_datagrams: int = 256) -> Iterator[list]:
-        """Yield lists of decoded messages, one list per datagram (UDP) or read (TCP)."""
+    def read(self, max_datagrams: int = 256) -> Iterator[tuple[list[Frame], list | None]]:
+        """Yield ``(frames, raw)`` per datagram (UDP) or read (TCP): the valid frames in order
+        (:data:`sitl.mavframes.Frame`; the body is None for an id outside the dialect) and,
+        with a tlog, the raw bytes of each (else None). Bad frames only count in :attr:`bad`."""
+        recv, udp, reader = self._recv, self.udp, self.reader
         for _ in range(max_datagrams):
             try:
-                data = self.conn.recv()
-            except OSError:
+                data = recv()
+            except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
                 return
             if not data:
                 return
-            if self.udp:
-                self.reset_parser()
-            try:
-                msgs = self.parser.parse_buffer(data) or []
-            except Exception:
-                self.reset_parser()
-                self.bad += 1
+            if not udp:
+                yield self._parse_stream(data)
                 continue
-            yield msgs
+            # One UDP datagram: whole frames only, nothing carried over to the next one.
+            raw = None if self.tlog is None else []
+            frames = reader.read(data, raw)
+            if reader.bad:
+                self.bad += reader.bad
+                reader.bad = 0
+            yield frames, raw
+
+    def _parse_stream(self, data: bytes) -> tuple[list[Frame], list | None]:
+        """A TCP read: pymavlink's parser, which keeps a partial frame for the next read."""
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception:
+            self.reset_parser()
+            self.bad += 1
+            return [], None
+        frames, raw = [], []
+        for msg in msgs:
+            frame = self.reader.from_message(msg)
+            if frame is None:  # BAD_DATA
+                self.bad += 1
+            else:
+                frames.append(frame)
+                raw.append(msg.get_msgbuf())
+        return frames, raw
 
     def send(self, msg, stamp_us: int) -> None:
         """Queue ``msg`` for the next datagram (a packing error costs that message only) and
@@ -160,30 +272,88 @@ class Endpoint:
         except Exception:
             return
         mav.seq = (mav.seq + 1) & 0xFF
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(frame)
-        if self._out_len + len(frame) > MAX_DATAGRAM:
-            self.flush()
-        self._out.append(frame)
-        self._out_len += len(frame)
-        if self.tlog:
-            self.tlog.write(stamp_us, frame)
+        self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
+
+    def send_values(self, cls, values: Sequence, stamp_us: int) -> None:
+        """:meth:`send` of ``cls(*values)``, packed without building the message object."""
+        self.send_batch(((cls, values),), stamp_us)
+
+    def send_batch(self, batch: Iterable[tuple[type, Sequence]], stamp_us: int) -> None:
+        """:meth:`send` of ``cls(*values)`` for each ``(cls, values)`` of ``batch``, in order,
+        all at ``stamp_us``, packed straight from the values: the same bytes as pymavlink's
+        (signed links and messages with char fields take pymavlink's path). If taking an
+        item from ``batch`` raises, the messages before it are sent."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            for cls, values in batch:
+                self.send(cls(*values), stamp_us)
+            return
+        stamp = self.tlog.stamp(stamp_us) if self.tlog is not None else b""
+        seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+        frames: list[bytes] = []
+        try:
+            for cls, values in batch:
+                spec = _SPECS.get(cls) or _frame_spec(cls)
+                if spec is None:  # char fields: pymavlink packs it, after the ones before
+                    mav.seq = seq
+                    self._queue(frames, stamp)
+                    frames = []
+                    self.send(cls(*values), stamp_us)
+                    seq = mav.seq
+                    continue
+                pack, mid_lo, mid_hi, extra = spec
+                try:
+                    payload = pack(*values)
+                except Exception:  # a value out of range: that message only, as in send()
+                    continue
+                frames.append(_frame_v2(seq, sysid, compid, mid_lo, mid_hi, extra, payload))
+                seq = (seq + 1) & 0xFF
+        finally:
+            mav.seq = seq
+            self._queue(frames, stamp)
+
+    def _queue(self, frames: Sequence[bytes], stamp: bytes) -> None:
+        """Queue ``frames`` (their sequence numbers already counted) and log them with
+        ``stamp`` (:attr:`Tlog.stamp` bytes); a full datagram leaves first."""
+        total = sum(map(len, frames))
+        if self._out_len + total <= MAX_DATAGRAM:  # the usual case: they all fit
+            self.queued.extend(frames)
+            self._out_len += total
+            if self.tlog is not None and frames:  # Tlog.write of each, inlined
+                self.tlog.buf += stamp + stamp.join(frames)
+        else:
+            for frame in frames:
+                n = len(frame)
+                if self._out_len + n > MAX_DATAGRAM:
+                    self.flush()
+                self.queued.append(frame)
+                self._out_len += n
+                if self.tlog is not None:
+                    self.tlog.buf += stamp + frame
+        mav = self.mav
+        mav.total_packets_sent += len(frames)
+        mav.total_bytes_sent += total
 
     def flush(self) -> None:
         """Send the queued frames as one datagram (a socket error costs that datagram)."""
-        out = self._out
+        out = self.queued
         if not out:
             return
+        tlog = self.tlog
+        if tlog is not None and len(tlog.buf) >= TLOG_CHUNK:
+            tlog.drain()
         data = out[0] if len(out) == 1 else b"".join(out)
         out.clear()
         self._out_len = 0
-        with contextlib.suppress(Exception):
+        try:  # noqa: SIM105 - contextlib.suppress costs a context manager per datagram
             self.conn.write(data)
+        except Exception:  # a lost datagram, as UDP may lose one anyway
+            pass
 
-    def log(self, msg, stamp_us: int) -> None:
-        """Append a received message to the tlog (if any)."""
-        if self.tlog:
-            self.tlog.write(stamp_us, bytes(msg.get_msgbuf()))
+    def log(self, raw: bytes, stamp_us: int) -> None:
+        """Append a received frame's raw bytes to the tlog (if any)."""
+        if self.tlog is not None:
+            self.tlog.write(stamp_us, raw)  # (drained at the next flush)
 
     def close(self) -> None:
         """Send what is queued, flush the tlog and close the connection (idempotent)."""

@@ -37,6 +37,25 @@ from sitl.telemetry import Telemetry
 
 #: Sim epoch of SYSTEM_TIME and the .tlog when no wall epoch is wanted (2026-01-01T00:00Z).
 SIM_EPOCH_US = 1767225600 * 1_000_000
+#: The hot messages, read as tuples of field values (no pymavlink message objects): the
+#: station's setpoint and lockstep grant of every outer tick.
+_FIELD_IDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+              mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)
+
+
+def _target_indices(msg_id: int) -> tuple[int, int]:
+    """Indices of target_system and target_component in the fields of ``msg_id``."""
+    names = mavlink.mavlink_map[msg_id].fieldnames
+    return names.index("target_system"), names.index("target_component")
+
+
+def _type_name(frame) -> str:
+    """The message type of a frame (pymavlink's ``get_type()``)."""
+    mid, body = frame[0], frame[3]
+    if body is not None and body.__class__ is not tuple:
+        return body.get_type()
+    cls = mavlink.mavlink_map.get(mid)
+    return cls.msgname if cls is not None else f"UNKNOWN_{mid}"
 
 
 class MavlinkServer:
@@ -64,6 +83,7 @@ class MavlinkServer:
                  wall_epoch: bool = True) -> None:
         self.v = vehicle
         self.sysid = sysid
+        self._for_us = (0, sysid)  # target_system values addressed to us
         self.origin = tuple(float(x) for x in origin)
         self.lockstep = lockstep
         log = Path(log_dir) if log_dir else None
@@ -72,7 +92,8 @@ class MavlinkServer:
 
         def link(name: str, url: str, column: int) -> Endpoint:
             return Endpoint(name, url, sysid, StreamSchedule(column, vehicle.tick_us),
-                            log / f"sitl-{sysid}-{name}.tlog" if log else None)
+                            log / f"sitl-{sysid}-{name}.tlog" if log else None,
+                            fields=_FIELD_IDS)
 
         self.api = link("api", api_url, API)
         self.gcs = link("gcs", gcs_url, GCS)
@@ -86,13 +107,21 @@ class MavlinkServer:
         self.setpoint_wall = 0.0  # perf_counter() of the first unapplied setpoint, 0 if none
         self.latencies_s: list[float] = []
         self.commands = CommandService(self)
+        #: message type -> handler(ep, msg), for the ids read as pymavlink messages
         self._handlers = {
             **self.commands.handlers(),
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_sp_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_sp_global,
             **ParamService(self).handlers(),
             **MissionStub(self).handlers(),
             "TIMESYNC": self._on_timesync,
+        }
+        #: message id -> (handler(ep, src, comp, fields), index of target_system, of
+        #: target_component in the fields), for the ids read as field tuples (_FIELD_IDS)
+        self._field_handlers = {
+            mid: (handler, *_target_indices(mid)) for mid, handler in (
+                (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, self.commands.on_command_long),
+                (mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, self._on_sp_local),
+            )
         }
 
     # ------------------------------------------------------------------ output
@@ -102,6 +131,10 @@ class MavlinkServer:
 
     def send(self, ep: Endpoint, msg) -> None:
         ep.send(msg, self.stamp_us())
+
+    def send_values(self, ep: Endpoint, cls, values) -> None:
+        """Send ``cls(*values)`` on ``ep`` (:meth:`Endpoint.send_values`)."""
+        ep.send_batch(((cls, values),), self.epoch_us + self.v.time_us)
 
     def send_all(self, msg) -> None:
         for ep in self.links:
@@ -127,8 +160,10 @@ class MavlinkServer:
 
     def flush(self) -> None:
         """Send what both links have queued (one datagram each, if it fits)."""
-        self.api.flush()
-        self.gcs.flush()
+        if self.api.queued:
+            self.api.flush()
+        if self.gcs.queued:
+            self.gcs.flush()
 
     def presence_heartbeat(self) -> None:
         """Lockstep idle: a heartbeat off the sim schedule so stations can find us."""
@@ -145,7 +180,7 @@ class MavlinkServer:
         if self.setpoint_wall:
             self.latencies_s.append(time.perf_counter() - self.setpoint_wall)
             self.setpoint_wall = 0.0
-        v, message, epoch = self.v, self.telemetry.message, self.epoch_us
+        v, epoch = self.v, self.epoch_us
         api, gcs = self.api, self.gcs
         sa, sg = api.streams, gcs.streams
         end = v.ticks + n
@@ -157,11 +192,16 @@ class MavlinkServer:
                 self.flush_vehicle_messages()
             now = v.time_us
             if now >= sa.next_any_us:
-                for msg_id in sa.due(now):
-                    api.send(message(msg_id), epoch + now)
+                self._send_streams(api, sa.due(now), epoch + now)
             if now >= sg.next_any_us:
-                for msg_id in sg.due(now):
-                    gcs.send(message(msg_id), epoch + now)
+                self._send_streams(gcs, sg.due(now), epoch + now)
+
+    def _send_streams(self, ep: Endpoint, msg_ids: list[int], stamp_us: int) -> None:
+        """Send the telemetry messages ``msg_ids`` of this tick on ``ep``; each one's values
+        are computed as it is packed (one that fails leaves the earlier ones sent)."""
+        classes, values = self.telemetry.classes, self.telemetry.values
+        ep.send_batch(zip(map(classes.get, msg_ids), map(values, msg_ids), strict=True),
+                      stamp_us)
 
     def _tick_at(self, due_us: float) -> int:
         """The first tick after the current one whose sim time [us] is >= ``due_us``."""
@@ -182,36 +222,42 @@ class MavlinkServer:
     def poll(self, ep: Endpoint) -> int:
         """Read and handle everything waiting on ``ep``; returns how many messages."""
         handled = 0
-        for msgs in ep.read():
-            handled += len(msgs)
-            for msg in msgs:
+        for frames, raw in ep.read():
+            handled += len(frames)
+            for k, frame in enumerate(frames):
                 try:
-                    self._handle(ep, msg)
+                    self._handle(ep, frame, raw[k] if raw is not None else None)
                 except Exception as exc:
                     ep.bad += 1
                     with contextlib.suppress(Exception):
                         self.statustext(vh.SEV_WARNING,
-                                        f"Rejected {msg.get_type()}: {type(exc).__name__}",
+                                        f"Rejected {_type_name(frame)}: {type(exc).__name__}",
                                         throttle=True)
-            if msgs:
+            if frames:
                 self.flush()  # the replies to one datagram leave together, before the next
         return handled
 
-    def _handle(self, ep: Endpoint, msg) -> None:
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            ep.bad += 1
-            return
+    def _handle(self, ep: Endpoint, frame, raw) -> None:
+        """One valid frame: count it, log it, hand it to its handler if it is for us."""
+        mid, src, comp, body = frame
         ep.received += 1
-        ep.log(msg, self.stamp_us())
-        handler = self._handlers.get(mtype)
+        if raw is not None:
+            ep.log(raw, self.epoch_us + self.v.time_us)
+        if body.__class__ is tuple:
+            handler, i_sys, i_comp = self._field_handlers[mid]
+            if body[i_sys] in self._for_us and body[i_comp] in (0, 1):
+                handler(ep, src, comp, body)
+            return
+        if body is None:  # an id outside the dialect: logged, nothing to do
+            return
+        handler = self._handlers.get(body.get_type())
         if handler is None:
             return
-        ts = getattr(msg, "target_system", 0)
-        tc = getattr(msg, "target_component", 0)
+        ts = getattr(body, "target_system", 0)
+        tc = getattr(body, "target_component", 0)
         if ts not in (0, self.sysid) or tc not in (0, 1):
             return  # addressed to another vehicle or component
-        handler(ep, msg)
+        handler(ep, body)
 
     # ------------------------------------------------------------------ setpoints, time sync
     def _apply_setpoint(self, target: sp.Setpoint | str) -> None:
@@ -223,8 +269,8 @@ class MavlinkServer:
         else:
             self.flush_vehicle_messages()
 
-    def _on_sp_local(self, ep: Endpoint, msg) -> None:
-        target = sp.from_local_ned(msg, self.v.state[0], self.telemetry.yaw_ned())
+    def _on_sp_local(self, ep: Endpoint, src: int, comp: int, fields: tuple) -> None:
+        target = sp.from_local_ned_fields(fields, self.v.state[0], self.telemetry.yaw_ned)
         self._apply_setpoint(target)
 
     def _on_sp_global(self, ep: Endpoint, msg) -> None:

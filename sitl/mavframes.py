@@ -3,7 +3,9 @@
 A lockstep ground station receives about five telemetry frames per vehicle per outer tick and
 uses two or three of them; pymavlink's parser decodes (and files) every one. A
 :class:`FrameReader` walks a datagram by the frames' length bytes instead, exactly as
-pymavlink's robust parser delimits them, and decodes only the wanted message ids:
+pymavlink's robust parser delimits them, and decodes only the wanted message ids. The SITL
+vehicle reads its links with it too (:class:`sitl.endpoint.Endpoint`: every id of the dialect
+wanted, its setpoints and grants as ``fields``):
 
 * ``fields`` ids (messages made only of scalar fields, e.g. LOCAL_POSITION_NED, ATTITUDE):
   CRC checked here (the same CRC-16/MCRF4XX with the message's CRC extra) and unpacked with
@@ -23,8 +25,10 @@ datagrams carry whole frames; a parser that waited for the rest would only desyn
 
 from __future__ import annotations
 
+import operator
 import os
 import re
+import struct
 from collections.abc import Iterable
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
@@ -42,6 +46,8 @@ except ImportError:  # pragma: no cover - then every wanted frame is decoded by 
 Frame = tuple[int, int, int, object]
 
 _V2, _V1 = 0xFD, 0xFE
+_V2_HEADER = struct.Struct("<BBBBBBBHB").unpack_from  # magic .. message id (low 16, high 8)
+_ABSENT = object()  # kind of an id not wanted: stepped over
 _MAGIC = re.compile(b"[\xfd\xfe]")
 _MESSAGE = None  # kind of a ``messages`` id: decoded by pymavlink
 
@@ -75,12 +81,17 @@ class FrameReader:
             cls = mavlink.mavlink_map[mid]
             if any(n != 1 for n in cls.lengths) or "char" in cls.fieldtypes:
                 raise ValueError(f"{cls.msgname}: only scalar fields can be read as a tuple")
-            orders = None if list(cls.orders) == list(range(len(cls.orders))) else cls.orders
+            # declaration order from wire order (pymavlink's ``t[orders[i]]``), in one C call
+            orders = (None if list(cls.orders) == list(range(len(cls.orders)))
+                      else operator.itemgetter(*cls.orders))
             self._kind[mid] = (cls.unpacker, cls.unpacker.size, bytes((cls.crc_extra,)),
                                orders, cls.fieldnames)
 
-    def read(self, data: bytes) -> list[Frame]:
-        """The frames of one datagram, in order (bad frames and garbage left out)."""
+    def read(self, data: bytes, raw: list[bytes] | None = None) -> list[Frame]:
+        """The frames of one datagram, in order (bad frames and garbage left out).
+
+        ``raw``, if given, gets the bytes of each returned frame (e.g. for a ``.tlog``).
+        """
         out: list[Frame] = []
         size = len(data)
         if not size:
@@ -96,8 +107,8 @@ class FrameReader:
                 if i + 12 > size:  # truncated: the rest of the datagram is no frame
                     self.bad += 1
                     break
-                flags = data[i + 2]
-                n = data[i + 1] + (25 if flags & 1 else 12)
+                _, length, flags, _, _, src, comp, mid, mid_hi = _V2_HEADER(data, i)
+                n = length + (25 if flags & 1 else 12)
                 if i + n > size:
                     self.bad += 1
                     break
@@ -105,8 +116,8 @@ class FrameReader:
                     self.bad += 1
                     i += n
                     continue
-                mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-                src, comp, plain = data[i + 5], data[i + 6], not flags
+                mid |= mid_hi << 16
+                plain = not flags
             elif magic == _V1:
                 n = data[i + 1] + 8 if i + 1 < size else 8
                 if i + n > size:
@@ -118,11 +129,13 @@ class FrameReader:
                 found = _MAGIC.search(data, i + 1)
                 i = found.start() if found else size
                 continue
-            if mid not in kinds:
+            kind = kinds.get(mid, _ABSENT)
+            if kind is _ABSENT:
                 out.append((mid, src, comp, None))
+                if raw is not None:
+                    raw.append(data[i:i + n])
                 i += n
                 continue
-            kind = kinds[mid]
             if kind is not None and fast and plain:  # unsigned MAVLink 2, scalar fields
                 unpack, csize, extra, orders, _ = kind
                 end = i + n - 2
@@ -133,10 +146,12 @@ class FrameReader:
                 if end - i - 10 >= csize:  # longer than we know (newer dialect): truncate
                     body = unpack.unpack_from(data, i + 10)
                 else:  # MAVLink 2 trailing-zero truncation: pad
-                    body = unpack.unpack(bytes(mv[i + 10:end]).ljust(csize, b"\0"))
+                    body = unpack.unpack(bytes(data[i + 10:end]).ljust(csize, b"\0"))
                 if orders is not None:
-                    body = tuple(body[o] for o in orders)
+                    body = orders(body)
                 out.append((mid, src, comp, body))
+                if raw is not None:
+                    raw.append(data[i:i + n])
             else:
                 try:
                     msg = self.parser.decode(bytearray(mv[i:i + n]))
@@ -144,6 +159,8 @@ class FrameReader:
                     self.bad += 1
                 else:
                     out.append(self._frame(msg, mid, src, comp, kind))
+                    if raw is not None:
+                        raw.append(data[i:i + n])
             i += n
         return out
 

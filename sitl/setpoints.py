@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from typing import NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
@@ -29,6 +30,9 @@ LOCAL_FRAMES = (m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_LOCAL_OFFSET_NED)
 BODY_FRAMES = (m.MAV_FRAME_BODY_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BODY_FRD)
 #: Frames whose position is an offset from the vehicle.
 OFFSET_FRAMES = (m.MAV_FRAME_LOCAL_OFFSET_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BODY_FRD)
+#: SET_POSITION_TARGET_LOCAL_NED's fields in declaration order (:func:`from_local_ned_fields`).
+LOCAL_NED_FIELDS = tuple(m.MAVLink_set_position_target_local_ned_message.fieldnames)
+_IGNORE_YAW, _IGNORE_YAW_RATE = 1 << 10, 1 << 11  # type_mask bits
 
 
 class Setpoint(NamedTuple):
@@ -50,32 +54,39 @@ def alt_to_z(alt_m: float, frame: int, home_z_m: float, origin_alt_m: float) -> 
     return alt_m - origin_alt_m
 
 
-def _masked(mask: int, bits: int, values) -> tuple[list[float], bool]:
-    """Values with ignored bits set to NaN, and whether the used ones are all finite."""
-    out, ok = [], True
-    for i, val in enumerate(values):
-        if mask & (bits << i):
+def _axes(mask: int, bit: int, values) -> list[float] | None:
+    """Three values with the ignored ones (``mask`` bits ``bit``, ``bit << 1``, ``bit << 2``)
+    NaN; None if a used one is not finite."""
+    ignored = mask & (7 * bit)
+    if ignored == 7 * bit:
+        return [math.nan, math.nan, math.nan]
+    if not ignored:
+        return list(map(float, values)) if all(map(math.isfinite, values)) else None
+    out = []
+    for val in values:
+        if mask & bit:
             out.append(math.nan)
-        else:
+        elif math.isfinite(val):
             out.append(float(val))
-            ok = ok and math.isfinite(val)
-    return out, ok
+        else:
+            return None
+        bit <<= 1
+    return out
 
 
-def _decode(msg, pos_ned):
+def _decode(mask: int, pos_ned, vel_ned, acc_ned, yaw: float, yaw_rate: float):
     """Common part of both SET_POSITION_TARGET_*: (pos, vel, acc, yaw, yaw_rate) masked, NED,
-    or None if a used field is not finite."""
-    mask = msg.type_mask
-    pos, ok_p = _masked(mask, 1, pos_ned)
-    vel, ok_v = _masked(mask, 1 << 3, (msg.vx, msg.vy, msg.vz))
-    acc, ok_a = _masked(mask, 1 << 6, (msg.afx, msg.afy, msg.afz))
-    yaw, _ = _masked(mask, 1 << 10, (msg.yaw,))
-    rate, _ = _masked(mask, 1 << 11, (msg.yaw_rate,))
-    if math.isinf(yaw[0]) or math.isinf(rate[0]):
+    or None if a used field is not finite (NaN yaw / yaw rate are allowed: "keep")."""
+    yaw = math.nan if mask & _IGNORE_YAW else float(yaw)
+    rate = math.nan if mask & _IGNORE_YAW_RATE else float(yaw_rate)
+    if math.isinf(yaw) or math.isinf(rate):
         return None
-    if not (ok_p and ok_v and ok_a):
+    pos = _axes(mask, 1, pos_ned)
+    vel = None if pos is None else _axes(mask, 1 << 3, vel_ned)
+    acc = None if vel is None else _axes(mask, 1 << 6, acc_ned)
+    if acc is None:
         return None
-    return pos, vel, acc, yaw[0], rate[0]
+    return pos, vel, acc, yaw, rate
 
 
 def _to_enu(pos_enu, vel_ned, acc_ned, yaw_ned, rate_ned) -> Setpoint:
@@ -86,18 +97,28 @@ def _to_enu(pos_enu, vel_ned, acc_ned, yaw_ned, rate_ned) -> Setpoint:
 
 
 def from_local_ned(msg, state_row, yaw_ned_rad: float) -> Setpoint | str:
-    """SET_POSITION_TARGET_LOCAL_NED -> :class:`Setpoint`, or why it is rejected.
+    """SET_POSITION_TARGET_LOCAL_NED (a pymavlink message) -> :class:`Setpoint`, or why it
+    is rejected; see :func:`from_local_ned_fields`."""
+    fields = tuple(getattr(msg, name) for name in LOCAL_NED_FIELDS)
+    return from_local_ned_fields(fields, state_row, lambda: yaw_ned_rad)
 
-    ``state_row`` is the vehicle's state (position in [0:3], ENU) and ``yaw_ned_rad`` its
-    heading, for the offset and body frames.
+
+def from_local_ned_fields(fields: tuple, state_row,
+                          yaw_ned: Callable[[], float]) -> Setpoint | str:
+    """SET_POSITION_TARGET_LOCAL_NED as its field values (:data:`LOCAL_NED_FIELDS` order, as
+    :class:`sitl.mavframes.FrameReader` gives them) -> :class:`Setpoint`, or why it is rejected.
+
+    ``state_row`` is the vehicle's state (position in [0:3], ENU); ``yaw_ned()`` its heading
+    [rad], asked only for the body frames.
     """
-    d = _decode(msg, (msg.x, msg.y, msg.z))
+    frame = fields[3]  # then type_mask, x y z, vx vy vz, afx afy afz, yaw, yaw_rate
+    d = _decode(fields[4], fields[5:8], fields[8:11], fields[11:14], fields[14], fields[15])
     if d is None:
         return "NaN or inf"
     pos, vel, acc, yaw, rate = d
-    frame = msg.coordinate_frame
     if frame in BODY_FRAMES:
-        c, sn = math.cos(yaw_ned_rad), math.sin(yaw_ned_rad)
+        heading = yaw_ned()
+        c, sn = math.cos(heading), math.sin(heading)
         vel = [c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2]]
         acc = [c * acc[0] - sn * acc[1], sn * acc[0] + c * acc[1], acc[2]]
         if frame != m.MAV_FRAME_BODY_NED:
@@ -116,7 +137,8 @@ def from_global_int(msg, origin, home_z_m: float) -> Setpoint | str:
     ``origin`` is the geodetic (lat, lon, alt) of the world ENU origin, ``home_z_m`` the
     vehicle's home height (relative-altitude frames).
     """
-    d = _decode(msg, (msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt))
+    d = _decode(msg.type_mask, (msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt),
+                (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
     if d is None:
         return "NaN or inf"
     pos, vel, acc, yaw, rate = d

@@ -165,6 +165,10 @@ class Vehicle:
         self._ob_yaw = math.nan
         self._ob_yaw_rate = math.nan
         self._ob_ref_vel = [0.0, 0.0, 0.0]  # integrated velocity of acceleration-only axes
+        self._ob_constant = True  # the setpoint row is the same on every tick (batchable)
+        self._ob_row: list[float] | None = None  # _full_row(): all of that row, if known
+        self._home_xyz = tuple(self.home_enu.tolist())  # home as Python floats
+        self._reach_of: tuple = (None, 0.0, 0.0)  # (airframe, 2 (T/m + g), d): _reach_terms
         self.last_setpoint_tick = -1
         self.setpoints_received = 0
 
@@ -374,15 +378,17 @@ class Vehicle:
         Infinite values are rejected (False, with a STATUSTEXT). The setpoint refreshes the
         stream (sim time of arrival) whatever the mode; it drives the vehicle in OFFBOARD.
         """
-        values = [*pos_enu, *vel_enu, *acc_enu, yaw_enu, yaw_rate_enu]
-        if any(math.isinf(v) for v in values):
+        values = (*pos_enu, *vel_enu, *acc_enu, yaw_enu, yaw_rate_enu)
+        if any(map(math.isinf, values)):
             self._note(SEV_WARNING, "Offboard setpoint rejected: not finite")
             return False
-        self._ob_pos = [float(v) for v in pos_enu]
-        self._ob_vel = [float(v) for v in vel_enu]
-        self._ob_acc = [float(v) for v in acc_enu]
+        self._ob_pos = list(map(float, pos_enu))
+        self._ob_vel = list(map(float, vel_enu))
+        self._ob_acc = list(map(float, acc_enu))
         self._ob_yaw = float(yaw_enu)
         self._ob_yaw_rate = float(yaw_rate_enu)
+        self._ob_row = self._full_row()
+        self._ob_constant = self._ob_row is not None or self._reference_constant()
         self.last_setpoint_tick = self.ticks
         self.setpoints_received += 1
         return True
@@ -494,50 +500,81 @@ class Vehicle:
           batches start only below 100 rad/s), and the move in ``T`` is at most
           ``|v0| T + A T^2 + 1 mm``.
         """
-        s = self.state[0]
         if not self.armed:
-            if s[Z] > 0.0 or s[VZ] != 0.0:
+            if self.state.item(Z) > 0.0 or self.state.item(VZ) != 0.0:
                 return 0  # falling: per-tick zero-thrust physics
             return max_ticks
-        mode = self.mode
-        t0 = self.ticks
-        if mode == MODE_OFFBOARD:
-            last = self.last_setpoint_tick + self._ticks(self.settings.offboard_loss_s)
-            limit = last - t0 + 1  # tick t0 + j checks t0 + j - last_setpoint > loss
-            pos, vel, acc = self._ob_pos, self._ob_vel, self._ob_acc
-            for i in range(3):
-                p = pos[i]
-                if p != p and (vel[i] == vel[i] or acc[i] == acc[i]):
-                    return 0  # velocity / acceleration only: the reference moves each tick
-            if self._ob_yaw != self._ob_yaw and self._ob_yaw_rate == self._ob_yaw_rate:
-                return 0  # yaw rate: integrated each tick
-        elif mode == MODE_HOLD:
-            if self._failsafe_hold_since >= 0:
-                land = self._failsafe_hold_since + self._ticks(self.settings.offboard_loss_land_s)
-                limit = land - t0  # tick t0 + j lands when t0 + j - since >= land time
-            else:
-                limit = max_ticks
-        else:
-            return 0  # takeoff / land / RTL: the reference ramps each tick
-        k = min(max_ticks, limit)
+        k = min(max_ticks, self._batch_limit(max_ticks))
         if k < 2 or self.on_ground or self._ground_ticks or not self.was_airborne:
             return 0
+        return self._clear_batch(k)
+
+    def _batch_limit(self, max_ticks: int) -> int:
+        """Armed: how many ticks the mode logic is provably idle for (0 if it ramps or
+        integrates a reference every tick; the offboard-loss and failsafe-land timers)."""
+        mode = self.mode
+        if mode == MODE_OFFBOARD:
+            if not self._ob_constant:
+                return 0  # velocity / acceleration only, or yaw rate: integrated each tick
+            last = self.last_setpoint_tick + self._ticks(self.settings.offboard_loss_s)
+            return last - self.ticks + 1  # tick t0 + j checks t0 + j - last_setpoint > loss
+        if mode == MODE_HOLD:
+            if self._failsafe_hold_since >= 0:
+                land = self._failsafe_hold_since + self._ticks(self.settings.offboard_loss_land_s)
+                return land - self.ticks  # tick t0 + j lands when t0 + j - since >= land time
+            return max_ticks
+        return 0  # takeoff / land / RTL: the reference ramps each tick
+
+    def _reference_constant(self) -> bool:
+        """Offboard: every axis position-given or unused and the yaw given or unused, so the
+        setpoint row :meth:`_tick_offboard` writes is the same on every tick."""
+        pos, vel, acc = self._ob_pos, self._ob_vel, self._ob_acc
+        for i in range(3):
+            if pos[i] != pos[i] and (vel[i] == vel[i] or acc[i] == acc[i]):
+                return False
+        return not (self._ob_yaw != self._ob_yaw and self._ob_yaw_rate == self._ob_yaw_rate)
+
+    def _full_row(self) -> list[float] | None:
+        """The setpoint row :meth:`_tick_offboard` writes when every axis has a position and
+        the yaw is given (velocity and acceleration feed-forward 0 where not given), else None
+        (an axis or the yaw is kept or integrated: the row depends on the previous one)."""
+        (x, y, z), yaw = self._ob_pos, self._ob_yaw
+        if yaw != yaw or x != x or y != y or z != z:
+            return None
+        (vx, vy, vz), (ax, ay, az) = self._ob_vel, self._ob_acc
+        return [x, y, z, 0.0 if vx != vx else vx, 0.0 if vy != vy else vy,
+                0.0 if vz != vz else vz, 0.0 if ax != ax else ax, 0.0 if ay != ay else ay,
+                0.0 if az != az else az, yaw]
+
+    def _reach_terms(self) -> tuple[float, float]:
+        """``(2 (thrust_max / m + g), drag)`` of the airframe (cached per airframe object)."""
+        air = self.config.airframe
+        cached = self._reach_of
+        if cached[0] is not air:
+            cached = self._reach_of = (
+                air, 2.0 * (air.thrust_max_n / air.mass_kg + air.gravity_mps2), air.drag)
+        return cached[1], cached[2]
+
+    def _clear_batch(self, k: int) -> int:
+        """The longest of ``k, k // 2, k // 4, ...`` (>= 2) ticks in which the vehicle provably
+        stays clear of the ground and of the geofence boundaries (see :meth:`_batch_len`);
+        0 if none."""
+        s = self.state[0].tolist()
         rates = max(abs(s[P]), abs(s[Q]), abs(s[R]))
         if not rates <= 100.0:  # also rejects NaN
             return 0
         speed = math.sqrt(s[VX] * s[VX] + s[VY] * s[VY] + s[VZ] * s[VZ])
-        air = self.config.airframe
-        acc_thrust = 2.0 * (air.thrust_max_n / air.mass_kg + air.gravity_mps2)
-        st, h = self.settings, self.home_enu
+        acc_thrust, drag = self._reach_terms()
+        st, h = self.settings, self._home_xyz
         dx, dy, dz = s[X] - h[0], s[Y] - h[1], s[Z] - h[2]
         r_home = math.sqrt(dx * dx + dy * dy)
         while k >= 2:
             t = k * self.tick_s
-            drag_t = 2.0 * air.drag * t
+            drag_t = 2.0 * drag * t
             if not (speed < 1e6 and drag_t < 0.5):
                 return 0
             # |dv| <= (acc_thrust + 2 d (speed + |dv|)) t, solved for the bound A = |dv| / t:
-            acc_bound = (acc_thrust + 2.0 * air.drag * speed) / (1.0 - drag_t)
+            acc_bound = (acc_thrust + 2.0 * drag * speed) / (1.0 - drag_t)
             reach = speed * t + acc_bound * t * t + 1e-3
             if s[Z] - reach > 2.0 * GROUND_Z_M:
                 if self.geofence_breached:
@@ -570,9 +607,9 @@ class Vehicle:
         self._ground_ticks = 0
 
     def _update_ground(self) -> None:
-        s = self.state[0]
-        self.on_ground = s[Z] <= GROUND_Z_M and abs(s[VZ]) <= GROUND_VZ_MPS
-        if not self.on_ground and s[Z] > 2.0 * GROUND_Z_M:
+        z, vz = self.state.item(Z), self.state.item(VZ)
+        self.on_ground = z <= GROUND_Z_M and abs(vz) <= GROUND_VZ_MPS
+        if not self.on_ground and z > 2.0 * GROUND_Z_M:
             self.was_airborne = self.was_airborne or self.armed
 
     # ----------------------------------------------------------------------- modes
@@ -667,6 +704,11 @@ class Vehicle:
             self._note(SEV_CRITICAL, "Failsafe: offboard lost, holding")
             self.hold()
             self._failsafe_hold_since = self.ticks
+            return
+        row = self._ob_row
+        if row is not None:  # every axis position-given and the yaw given: the whole row
+            self.setpoint[0, :10] = row
+            self._ob_ref_vel = row[3:6]
             return
         sp, dt = self.setpoint[0], self.tick_s
         pos, vel, acc, ref_v = self._ob_pos, self._ob_vel, self._ob_acc, self._ob_ref_vel

@@ -181,3 +181,176 @@ def test_deterministic():
         w.step(2 * HZ)
         runs.append(w.state.copy())
     assert (runs[0] == runs[1]).all()
+
+
+# ----------------------------------------------------------------------------------------------
+# The vehicle's MAVLink fast paths (sitl.endpoint, sitl.telemetry, sitl.link): pymavlink's bytes.
+
+def _random_values(cls, rng):
+    """Constructor arguments of message class ``cls`` (numeric fields) drawn at random."""
+    ints = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767),
+            "uint16_t": (0, 65535), "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+            "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1),
+            "uint8_t_mavlink_version": (0, 255)}
+
+    def one(ftype):
+        if ftype in ("float", "double"):
+            return rng.choice([0.0, -0.0, rng.uniform(-1e6, 1e6), math.nan, 1e-40])
+        lo, hi = ints[ftype]
+        return rng.choice([0, lo, hi, rng.randint(lo, hi)])
+
+    vals = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        vals.append([one(ftype) for _ in range(n)] if n else one(ftype))
+    return vals
+
+
+def _pymavlink_payload(msg, mav) -> bytes:
+    """The payload pymavlink's generated ``pack`` hands to ``_pack``."""
+    seen = []
+    msg._pack = lambda _mav, _extra, payload, force_mavlink1=False: seen.append(payload) or b""
+    msg.pack(mav)
+    return seen[0]
+
+
+def test_payload_packer_matches_pymavlink_for_every_numeric_message():
+    import random
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.endpoint import payload_packer
+
+    rng, mav, n = random.Random(5), mavlink.MAVLink(None), 0
+    for cls in mavlink.mavlink_map.values():
+        if "char" in cls.fieldtypes:
+            with pytest.raises(ValueError):
+                payload_packer(cls)
+            continue
+        pack = payload_packer(cls)
+        for _ in range(5):
+            vals = _random_values(cls, rng)
+            assert pack(*vals) == _pymavlink_payload(cls(*vals), mav), cls.msgname
+        n += 1
+    assert n > 150
+
+
+def test_send_values_queues_and_logs_pymavlinks_frames(tmp_path):
+    import random
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.endpoint import Endpoint
+    from sitl.streams import API, StreamSchedule
+    from sitl.telemetry import Telemetry
+
+    ep = Endpoint("api", "udpout:127.0.0.1:9", 7, StreamSchedule(API, 2000.0), tmp_path / "t.tlog")
+    ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    ref.seq = ep.mav.seq = 250  # wraps
+    tel = Telemetry(vh.Vehicle(load_vehicle(), (1.0, 2.0, 3.0)), 7, (47.0, 8.0, 400.0), 0)
+    rng, expected = random.Random(1), []
+    for step in range(40):
+        ids = rng.sample(sorted(tel.fill), 4)
+        batch = [(tel.classes[i], tel.values(i, refill=True)) for i in ids]
+        batch.append((mavlink.MAVLink_command_ack_message, (31010, 0, 0, step, 245, 190)))
+        ep.send_batch(batch, 1000 * step)
+        for cls, vals in batch:
+            frame = bytes(cls(*vals).pack(ref))
+            ref.seq = (ref.seq + 1) % 256
+            expected.append((1000 * step, frame))
+        assert b"".join(ep.queued) == b"".join(f for _, f in expected[-len(ep.queued):])
+        ep.queued.clear()
+        ep._out_len = 0
+    ep.close()
+    data = (tmp_path / "t.tlog").read_bytes()
+    assert data == b"".join(s.to_bytes(8, "big") + f for s, f in expected)
+
+
+def test_scalar_global_position_is_frames_bit_for_bit():
+    import random
+
+    from sitl import frames
+    from sitl.telemetry import Telemetry
+
+    rng = random.Random(3)
+    for _ in range(2000):
+        origin = (rng.uniform(-89, 89), rng.uniform(-180, 180), rng.uniform(-100, 3000))
+        tel = Telemetry(vh.Vehicle(load_vehicle()), 1, origin, 0)
+        pos = [rng.gauss(0, 10 ** rng.uniform(-3, 4)) for _ in range(3)]
+        row = pos + [0.0] * 10
+        assert tel._global(row) == tuple(frames.local_enu_to_global(pos, *origin).tolist())
+
+
+@pytest.mark.parametrize("vel, acc", [(NAN3, NAN3), ([0.5, -1.0, 0.25], NAN3),
+                                      ([math.nan, 2.0, math.nan], [0.1, math.nan, -0.2])])
+def test_offboard_whole_row_equals_axis_by_axis(v, vel, acc):
+    """The whole-row shortcut of _tick_offboard writes what the per-axis rules write."""
+    fly_to_hover(v, 5.0)
+    v.offboard_setpoint([3.0, 4.0, 6.0], vel, acc, 0.7, math.nan)
+    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.ACCEPTED
+    w = vh.Vehicle(load_vehicle(), (1.0, 2.0, 0.0))
+    w.__dict__.update({k: (x.copy() if hasattr(x, "copy") else x) for k, x in v.__dict__.items()})
+    assert v._ob_row is not None
+    w._ob_row = None  # the per-axis rules
+    v._tick_offboard()
+    w._tick_offboard()
+    assert v.setpoint.tobytes() == w.setpoint.tobytes()
+    assert [float(x) for x in v._ob_ref_vel] == [float(x) for x in w._ob_ref_vel]
+
+
+def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
+    """Every valid frame pymavlink's robust parser finds in a datagram (unknown ids, signed and
+    MAVLink 1 frames too) is counted and logged, in order; bad frames are not."""
+    import random
+    import socket
+    import time
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.link import MavlinkServer
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    srv = MavlinkServer(vh.Vehicle(load_vehicle()), 1, (47.0, 8.0, 400.0),
+                        f"udpout:127.0.0.1:{sock.getsockname()[1]}", "udpout:127.0.0.1:9",
+                        lockstep=True, log_dir=tmp_path, wall_epoch=False)
+    srv.api.conn.port.bind(("127.0.0.1", 0))  # (a udpout socket is bound by its first send)
+    plain = mavlink.MAVLink(None, 245, 190)
+    signed = mavlink.MAVLink(None, 245, 190)
+    signed.signing.secret_key, signed.signing.sign_outgoing = bytes(range(32)), True
+    msgs = [mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 9, 1, 1, 0x9F8, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.5, 0),  # other vehicle
+            mavlink.MAVLink_command_long_message(9, 1, 31010, 0, 5, 0, 0, 0, 0, 0, 0)]
+    rng, sent = random.Random(2), []
+    for _ in range(60):
+        parts = []
+        for _ in range(rng.randint(1, 4)):
+            kind, msg = rng.randrange(6), rng.choice(msgs)
+            frame = bytearray(msg.pack(signed if kind == 1 else plain, force_mavlink1=kind == 2))
+            if kind == 3:
+                frame[-1] ^= 0xFF  # bad CRC
+            elif kind == 4:
+                frame = bytearray(b"\x00junk") + frame
+            elif kind == 5:
+                frame[7:10] = b"\x39\x30\x00"  # an id outside the dialect (CRC unchecked)
+            parts.append(bytes(frame))
+        data = b"".join(parts)
+        sock.sendto(data, srv.api.conn.port.getsockname())
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        sent += [bytes(m.get_msgbuf()) for m in parser.parse_buffer(data) or []
+                 if m.get_type() != "BAD_DATA"]
+    time.sleep(0.05)
+    srv.poll(srv.api)
+    received = srv.api.received
+    srv.close()
+    sock.close()
+    log, out, i = (tmp_path / "sitl-1-api.tlog").read_bytes(), [], 0
+    p = mavlink.MAVLink(None)
+    while i < len(log):
+        n = (log[i + 9] + (25 if log[i + 10] & 1 else 12)) if log[i + 8] == 0xFD else log[i + 9] + 8
+        out.append(log[i + 8:i + 8 + n])
+        i += 8 + n
+    assert out == sent and received == len(sent)
+    assert all(p.decode(bytearray(f)) for f in out)
