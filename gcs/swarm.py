@@ -36,7 +36,7 @@ from gcs.scenario import ResolvedScenario
 from gcs.station import Clock, ClockReport, fly_station
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
-from sitl.launch import free_udp_port, sitl_command, warm_kernels
+from sitl.launch import free_udp_ports, sitl_command, warm_kernels
 
 CONNECT_TIMEOUT_S = 60.0  #: a vehicle process must send its first heartbeat within this
 
@@ -81,7 +81,7 @@ def fly_sitl(
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
     with ExitStack() as stack:
-        api_ports = [free_udp_port() for _ in sysids]
+        api_ports = free_udp_ports(len(sysids), exclude={gcs_port})
         start_vehicles(
             stack,
             res,

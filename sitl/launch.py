@@ -15,7 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,9 +23,21 @@ REPO = Path(__file__).resolve().parents[1]
 
 def free_udp_port() -> int:
     """A UDP port the OS just handed out (bind port 0, then release it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_udp_ports(1)[0]
+
+
+def free_udp_ports(n: int, exclude: Collection[int] = ()) -> list[int]:
+    """``n`` distinct UDP ports, none in ``exclude``: all held bound until every one is
+    chosen (ports taken one at a time and released can repeat)."""
+    with contextlib.ExitStack() as stack:
+        ports: list[int] = []
+        while len(ports) < n:
+            s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+            if port not in exclude:
+                ports.append(port)
+        return ports
 
 
 def free_tcp_port() -> int:

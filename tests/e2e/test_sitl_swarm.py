@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from gcs.report import flight_metrics, write_trajectory
 from gcs.scenario import PAPER_RUNS as CASES
 from gcs.scenario import load_scenario
 from gcs.swarm import fly_sitl
-from sitl.launch import REPO, free_tcp_port, free_udp_port, sitl_process
+from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration
 
@@ -221,7 +222,7 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
     overrides = ["mission.max_time_s=25"]
     res = load_scenario("case1_big_obstacle", overrides)
     engine = fly(res)
-    api_ports = [free_udp_port() for _ in range(5)]
+    *api_ports, gcs_port = free_udp_ports(6)
     zenoh_port = free_tcp_port()
     common = ["case1_big_obstacle", "--quiet", "--no-plots", "--set", overrides[0]]
     common += [
@@ -229,12 +230,12 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
         "two",
         *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(api_ports)],
     ]
-    with __import__("contextlib").ExitStack() as stack:
+    with ExitStack() as stack:
         for i, port in enumerate(api_ports):
             stack.enter_context(
                 sitl_process(
                     port,
-                    free_udp_port(),
+                    gcs_port,
                     "--clock",
                     "lockstep",
                     "--start",

@@ -14,7 +14,7 @@ from gcs.bus import Bus, StateFlags, VehicleState, zenoh_config
 from gcs.link import VehicleLink
 from gcs.mission import FORMATION, OuterLoop, wire
 from gcs.scenario import load_scenario
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process
+from sitl.launch import free_tcp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration
 
@@ -28,11 +28,11 @@ def test_a_follower_holds_while_its_guide_is_stale_and_follows_when_it_is_back()
     stale_after = sc.mission.stale_after_s
     start = np.array(sc.starts_m[1])
     leader = np.array([80.0, 80.0, 10.0])  # far from the follower: it has to fly there
-    api, zport = free_udp_port(), free_tcp_port()
+    (api, gcs), zport = free_udp_ports(2), free_tcp_port()
     with (
         sitl_process(
             api,
-            free_udp_port(),
+            gcs,
             "--clock",
             "lockstep",
             "--start",
