@@ -30,7 +30,7 @@ import zenoh
 from gcs.agent import Agent
 from gcs.bus import Bus, zenoh_config
 from gcs.engine import Flight
-from gcs.link import VehicleLink
+from gcs.link import LinkError, LinkTimeoutError, VehicleLink
 from gcs.mission import OuterLoop
 from gcs.scenario import ResolvedScenario
 from gcs.station import Clock, ClockReport, fly_station
@@ -58,7 +58,7 @@ def start_vehicles(
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
         start = ",".join(map(str, res.scenario.starts_m[sysid - 1]))
-        args = [*clock_args, "--start", start, "--api-url", api_url, "--gcs-url", gcs_url]
+        args = [*clock_args, f"--start={start}", "--api-url", api_url, "--gcs-url", gcs_url]
         if log_dir:
             args += ["--log-dir", str(log_dir)]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
@@ -82,7 +82,7 @@ def fly_sitl(
     loop = OuterLoop.from_scenario(res)
     with ExitStack() as stack:
         api_ports = free_udp_ports(len(sysids), exclude={gcs_port})
-        start_vehicles(
+        procs = start_vehicles(
             stack,
             res,
             [f"udpout:127.0.0.1:{port}" for port in api_ports],
@@ -91,17 +91,24 @@ def fly_sitl(
             speed,
             log_dir,
         )
-        links = [
-            stack.enter_context(
-                VehicleLink(
+        links = []
+        for port, sysid, proc in zip(api_ports, sysids, procs, strict=True):
+            try:
+                link = VehicleLink(
                     f"udpin:127.0.0.1:{port}",
                     sysid=sysid,
                     rate_hz=sc.outer_hz,
                     timeout=CONNECT_TIMEOUT_S,
                 )
-            )
-            for port, sysid in zip(api_ports, sysids, strict=True)
-        ]
+            except LinkTimeoutError:
+                if proc.poll() is None:
+                    raise
+                why = proc.stderr.read().decode(errors="replace").strip().splitlines()
+                raise LinkError(
+                    f"vehicle {sysid} exited with code {proc.returncode}: "
+                    f"{why[-1] if why else 'no message'}"
+                ) from None
+            links.append(stack.enter_context(link))
         bus = stack.enter_context(
             Bus(
                 bus_config or zenoh_config(),
