@@ -36,7 +36,7 @@ from gcs.scenario import ResolvedScenario
 from gcs.station import Clock, ClockReport, fly_station
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
-from sitl.launch import free_udp_ports, sitl_command, warm_kernels
+from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
 
 CONNECT_TIMEOUT_S = 60.0  #: a vehicle process must send its first heartbeat within this
 
@@ -81,7 +81,10 @@ def fly_sitl(
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
     with ExitStack() as stack:
-        api_ports = free_udp_ports(len(sysids), exclude={gcs_port})
+        reserved = reserve_udp_ports(len(sysids), exclude={gcs_port})
+        for sock in reserved:
+            stack.callback(sock.close)
+        api_ports = [sock.getsockname()[1] for sock in reserved]
         procs = start_vehicles(
             stack,
             res,
@@ -92,7 +95,8 @@ def fly_sitl(
             log_dir,
         )
         links = []
-        for port, sysid, proc in zip(api_ports, sysids, procs, strict=True):
+        for port, sysid, proc, sock in zip(api_ports, sysids, procs, reserved, strict=True):
+            sock.close()  # the link binds the port at once
             try:
                 link = VehicleLink(
                     f"udpin:127.0.0.1:{port}",

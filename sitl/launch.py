@@ -27,17 +27,33 @@ def free_udp_port() -> int:
 
 
 def free_udp_ports(n: int, exclude: Collection[int] = ()) -> list[int]:
-    """``n`` distinct UDP ports, none in ``exclude``: all held bound until every one is
-    chosen (ports taken one at a time and released can repeat)."""
-    with contextlib.ExitStack() as stack:
-        ports: list[int] = []
-        while len(ports) < n:
-            s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+    """``n`` distinct UDP ports, none in ``exclude`` (released on return: see
+    :func:`reserve_udp_ports` to keep them from other sockets of this host meanwhile)."""
+    sockets = reserve_udp_ports(n, exclude)
+    ports = [s.getsockname()[1] for s in sockets]
+    for s in sockets:
+        s.close()
+    return ports
+
+
+def reserve_udp_ports(n: int, exclude: Collection[int] = ()) -> list[socket.socket]:
+    """``n`` bound UDP sockets on distinct ports, none in ``exclude``: hold them while child
+    processes start (their own sockets could otherwise take a chosen port) and close each
+    just before the port is bound for real."""
+    sockets: list[socket.socket] = []
+    try:
+        while len(sockets) < n:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-            if port not in exclude:
-                ports.append(port)
-        return ports
+            if s.getsockname()[1] in exclude:
+                s.close()
+                continue
+            sockets.append(s)
+    except BaseException:
+        for s in sockets:
+            s.close()
+        raise
+    return sockets
 
 
 def free_tcp_port() -> int:
