@@ -91,6 +91,25 @@ class OuterLoop:
             course_hold_m=form.course_hold_m,
         )
 
+    def kernel_args(self) -> tuple:
+        """The constant arguments of the setpoint kernels, in their order."""
+        return (
+            self.params,
+            self.obstacles,
+            self.rho0,
+            self.leader_obstacles,
+            self.leader_rho0,
+            self.guides,
+            self.offsets,
+            self.target,
+            self.takeoff,
+            self.yaw_ref,
+        )
+
+    def rotation(self, course_rad: float) -> float:
+        """Rotation of the formation's offsets for the leader's course [rad]."""
+        return course_rad - self.reference_course_rad if self.rotate_with_course else 0.0
+
     def initial_course(self) -> float:
         return self.reference_course_rad
 
@@ -100,8 +119,7 @@ class OuterLoop:
 
     def guidance(self, positions: np.ndarray, course_rad: float) -> np.ndarray:
         """(N, 3) guidance points, eq. 21-24 (the leader's row is its own position)."""
-        rotation = course_rad - self.reference_course_rad if self.rotate_with_course else 0.0
-        return guidance_points(positions, self.guides, self.offsets, rotation)
+        return guidance_points(positions, self.guides, self.offsets, self.rotation(course_rad))
 
     def next_phases(
         self, positions: np.ndarray, phases: np.ndarray, rows: slice = slice(None)
@@ -156,22 +174,12 @@ def all_setpoints(
 
     ``positions``/``velocities`` (N, 3) as observed over the wire; ``phases`` (N,) this tick.
     """
-    rotation = course_rad - loop.reference_course_rad if loop.rotate_with_course else 0.0
     return _all_setpoints(
         positions,
         velocities,
         phases,
-        rotation,
-        loop.params,
-        loop.obstacles,
-        loop.rho0,
-        loop.leader_obstacles,
-        loop.leader_rho0,
-        loop.guides,
-        loop.offsets,
-        loop.target,
-        loop.takeoff,
-        loop.yaw_ref,
+        loop.rotation(course_rad),
+        *loop.kernel_args(),
     )
 
 
@@ -231,23 +239,13 @@ def vehicle_setpoint(
     from the neighbour bus (the leader needs its followers' to keep the formation; a follower
     its guide's and its neighbours'). Equal to row ``i`` of :func:`all_setpoints`.
     """
-    rotation = course_rad - loop.reference_course_rad if loop.rotate_with_course else 0.0
     return _vehicle_setpoint(
         i,
         positions,
         velocities,
         phase,
-        rotation,
-        loop.params,
-        loop.obstacles,
-        loop.rho0,
-        loop.leader_obstacles,
-        loop.leader_rho0,
-        loop.guides,
-        loop.offsets,
-        loop.target,
-        loop.takeoff,
-        loop.yaw_ref,
+        loop.rotation(course_rad),
+        *loop.kernel_args(),
     )
 
 
