@@ -361,7 +361,7 @@ class Bus:
         self._entities: list[object] = []  # held so that they stay declared
         for sysid in sorted(self.own):
             key = state_key(self.swarm, sysid)
-            self._publishers[sysid] = self._session.declare_publisher(key)
+            self._publishers[sysid] = self._session.declare_publisher(key, express=True)
             self._entities.append(
                 self._session.declare_queryable(
                     key, lambda query, sysid=sysid: self._on_query(sysid, query)
@@ -384,15 +384,28 @@ class Bus:
 
     def publish(self, state: VehicleState) -> None:
         """Put one own vehicle's state; ``seq`` must exceed the last one published."""
-        publisher = self._publishers.get(state.sysid)
+        self.publish_values(state.sysid, state.seq, state.t_s, state.x_m, state.y_m, state.z_m,
+                            state.vx_mps, state.vy_mps, state.vz_mps, state.yaw_rad,
+                            int(state.flags))
+
+    def publish_values(self, sysid: int, seq: int, t_s: float, x_m: float, y_m: float,
+                       z_m: float, vx_mps: float, vy_mps: float, vz_mps: float,
+                       yaw_rad: float, flags: int) -> None:
+        """:meth:`publish` of the fields of a :class:`VehicleState` (in its order), without
+        building one: the station's per-tick path. The same checks: an own ``sysid``, ``seq``
+        above the last one, known ``flags`` bits."""
+        publisher = self._publishers.get(sysid)
         if publisher is None:
-            raise ValueError(f"vehicle {state.sysid} is not one of this bus's own {set(self.own)}")
-        last = self._last_seq.get(state.sysid)
-        if last is not None and state.seq <= last:
-            raise ValueError(f"vehicle {state.sysid}: seq {state.seq} after {last}")
-        payload = state.encode()
-        self._last_seq[state.sysid] = state.seq
-        self._last_payload[state.sysid] = payload  # served by the queryable
+            raise ValueError(f"vehicle {sysid} is not one of this bus's own {set(self.own)}")
+        last = self._last_seq.get(sysid, -1)
+        if not last < seq < 2**32:
+            raise ValueError(f"vehicle {sysid}: seq {seq} after {last}")
+        if flags & ~_KNOWN_FLAGS:
+            raise ValueError(f"unknown flag bits {flags:#x}")
+        payload = _WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
+                             vz_mps, yaw_rad, flags)
+        self._last_seq[sysid] = seq
+        self._last_payload[sysid] = payload  # served by the queryable
         publisher.put(payload)
 
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
