@@ -48,8 +48,11 @@ Semantics:
   0.1 s.
 
 Concurrency: Zenoh's default (indirect) callbacks on Zenoh's threads, a lock around the
-tables; no asyncio. The session is always closed by :meth:`Bus.close` / ``with`` (an unclosed
-session with callbacks hangs the process at exit).
+tables; no asyncio. Publishers are *express* (sent at once, not batched with later puts) and
+reach other sessions only; a bus that also subscribes to its own vehicles records their states
+in :meth:`Bus.publish` itself, decoded from the same payload, so a station waiting for its own
+agents' states never waits on a thread hop. The session is always closed by
+:meth:`Bus.close` / ``with`` (an unclosed session with callbacks hangs the process at exit).
 """
 
 from __future__ import annotations
@@ -317,8 +320,9 @@ class Bus:
     ``own``: the sysids this process publishes (each gets a publisher, a queryable serving
     its last state and a liveliness token). ``time_base``: ``"wall"`` or ``"sim"``, how
     :meth:`age_s` and :meth:`is_stale` measure age (module docstring). ``on_state``: called
-    as ``on_state(state, received_s)`` on a Zenoh thread for every accepted newer state
-    (keep it quick). Use as a context manager; the session is always closed.
+    as ``on_state(state, received_s)`` for every accepted newer state, on a Zenoh thread
+    (an own vehicle's state: in :meth:`publish`'s thread) (keep it quick). Use as a context
+    manager; the session is always closed.
     """
 
     def __init__(
@@ -339,7 +343,8 @@ class Bus:
         self._on_state = on_state
         self._cond = threading.Condition()
         self._latest: dict[int, tuple[VehicleState, float]] = {}
-        self._history: dict[int, dict[int, VehicleState]] = {}
+        #: per vehicle, the last HISTORY accepted states, state k in slot k % HISTORY
+        self._history: dict[int, list[VehicleState | None]] = {}
         self._alive: set[int] = set()
         self._restarted: set[int] = set()
         self._last_payload: dict[int, bytes] = {}
@@ -361,7 +366,11 @@ class Bus:
         self._entities: list[object] = []  # held so that they stay declared
         for sysid in sorted(self.own):
             key = state_key(self.swarm, sysid)
-            self._publishers[sysid] = self._session.declare_publisher(key, express=True)
+            # express: sent at once, not batched; REMOTE: this session's own subscribers get
+            # the state from publish_values directly (no hop through Zenoh's callback thread)
+            self._publishers[sysid] = self._session.declare_publisher(
+                key, express=True, allowed_destination=zenoh.Locality.REMOTE
+            )
             self._entities.append(
                 self._session.declare_queryable(
                     key, lambda query, sysid=sysid: self._on_query(sysid, query)
@@ -407,6 +416,8 @@ class Bus:
         self._last_seq[sysid] = seq
         self._last_payload[sysid] = payload  # served by the queryable
         publisher.put(payload)
+        if sysid in self._subscribers:  # delivered to this bus as a remote one would be
+            self._accept(sysid, VehicleState.decode(payload))
 
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
         payload = self._last_payload.get(sysid)
@@ -443,6 +454,10 @@ class Bus:
             if rejected == 1 or rejected % 1000 == 0:
                 logger.warning("%s: %s (%d rejected so far)", sample.key_expr, exc, rejected)
             return
+        self._accept(sysid, state)
+
+    def _accept(self, sysid: int, state: VehicleState) -> None:
+        """Record a decoded state of ``sysid`` if it is newer (or follows a restart)."""
         received_s = time.monotonic()
         with self._cond:
             previous = self._latest.get(sysid)
@@ -451,10 +466,10 @@ class Bus:
                 return
             self._restarted.discard(sysid)
             self._latest[sysid] = (state, received_s)
-            history = self._history.setdefault(sysid, {})
-            history[state.seq] = state
-            if len(history) > HISTORY:
-                del history[min(history)]
+            history = self._history.get(sysid)
+            if history is None:
+                history = self._history[sysid] = [None] * HISTORY
+            history[state.seq % HISTORY] = state
             self._cond.notify_all()
         if self._on_state is not None:
             try:
@@ -532,7 +547,7 @@ class Bus:
         self._check_subscribed(wanted)
 
         def missing() -> set[int]:
-            return {s for s in wanted if seq not in self._history.get(s, ())}
+            return {s for s in wanted if self._numbered(s, seq) is None}
 
         if not self._wait(missing, timeout_s, query=True):
             with self._cond:
@@ -541,7 +556,16 @@ class Bus:
                 f"neighbour bus: no state {seq} of vehicles {late} within {timeout_s:g} s"
             )
         with self._cond:
-            return [self._history[s][seq] for s in sysids]
+            states = [self._numbered(s, seq) for s in sysids]
+        if None in states:  # pushed out of the history by HISTORY newer ones meanwhile
+            raise TimeoutError(f"neighbour bus: state {seq} is no longer in the history")
+        return states  # type: ignore[return-value]
+
+    def _numbered(self, sysid: int, seq: int) -> VehicleState | None:
+        """State ``seq`` of ``sysid`` if it is still in the history (call under the lock)."""
+        history = self._history.get(sysid)
+        state = None if history is None else history[seq % HISTORY]
+        return state if state is not None and state.seq == seq else None
 
     def _check_subscribed(self, wanted: set[int]) -> None:
         if not wanted <= self._subscribers.keys():

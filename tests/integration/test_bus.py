@@ -227,6 +227,24 @@ def test_one_process_bus_and_garbage_payloads() -> None:
         wait_until(lambda: bus.latest(1).seq == 1, timeout_s=5.0)  # type: ignore[union-attr]
 
 
+def test_own_states_are_recorded_at_publish_once_and_still_reach_other_sessions() -> None:
+    port = free_port()
+    seen: list[tuple[int, int]] = []
+    with Bus(zenoh_config(listen=[endpoint(port)]), swarm=SWARM, own=[1],
+             on_state=lambda st, _t: seen.append((st.sysid, st.seq))) as bus:  # fmt: skip
+        bus.subscribe([1])
+        with Bus(zenoh_config(listen=[], connect=[endpoint(port)]), swarm=SWARM) as other:
+            other.subscribe([1])
+            assert other.wait_for([1], timeout_s=5.0, need="alive")
+            for seq in range(20):
+                publish_own(bus, 1, seq)
+                assert bus.wait_seq([1], seq, timeout_s=0.0)[0].seq == seq  # no waiting
+            wait_until(lambda: (st := other.latest(1)) is not None and st.seq == 19, 5.0)
+            assert other.wait_seq([1], 19, timeout_s=1.0)[0] == bus.latest(1)
+        time.sleep(0.1)  # a duplicate through Zenoh would arrive by now
+    assert seen == [(1, seq) for seq in range(20)]  # each own state exactly once
+
+
 def test_router_relays_between_two_clients(spawn: Spawn) -> None:
     port = free_port()
     router = spawn("-m", "gcs", "router", "--listen", endpoint(port))
