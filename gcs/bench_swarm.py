@@ -9,6 +9,8 @@ Rows (the format of :mod:`gcs.bench`):
 * ``swarm/realtime grid N``: N vehicles at speed 1 for :data:`REALTIME_SECONDS`: the share
   of outer-loop ticks that missed their deadline (:mod:`gcs.station`); the realtime capacity
   is the largest N with at most 1 % missed;
+* every flight row also gives the station's CPU time (this process, Zenoh's threads included)
+  per vehicle and outer-loop tick, from the first progress report (sim second 0) to the end;
 * ``swarm/start cold`` and ``swarm/start warm``: wall time from a fresh interpreter to the
   first setpoint sent (case I, 5 vehicles), with an empty and with a filled numba cache;
 * ``bus latency ...``: one-way state propagation over Zenoh between two processes
@@ -21,6 +23,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 
 from gcs.bench_bus import bench_bus
 from gcs.bench_engine import grid_scenario
@@ -62,8 +65,16 @@ def bench_swarm() -> list[dict]:
 
 
 def _flight_row(name: str, res, clock: str = "lockstep") -> dict:
-    flight, report = fly_sitl(res, clock=clock, gcs_port=free_udp_port(), swarm="bench")
+    marks: list[tuple[float, float]] = []  # (station CPU [s], sim time [s]) each sim second
+
+    def progress(sim_s: float, _distance_m: float) -> None:
+        marks.append((time.process_time(), sim_s))
+
+    flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
+                              swarm="bench")
     sim = float(flight.t_s[-1])
+    cpu_s = time.process_time() - marks[0][0]  # from the first progress report to the end
+    ticks = (sim - marks[0][1]) * res.scenario.outer_hz
     return {
         "name": name,
         "n_vehicles": res.n_vehicles,
@@ -72,6 +83,7 @@ def _flight_row(name: str, res, clock: str = "lockstep") -> dict:
         "real_time_factor": sim / flight.wall_time_s,
         "missed_pct": 100.0 * report.deadline_misses / report.ticks,
         "max_lateness_ms": 1000.0 * report.max_lateness_s,
+        "station_cpu_us_per_vehicle_tick": 1e6 * cpu_s / max(ticks, 1.0) / res.n_vehicles,
     }
 
 
