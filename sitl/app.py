@@ -1,9 +1,10 @@
 """``qswarm sitl``: one simulated Qdrone as a MAVLink 2 SITL vehicle (one process each).
 
-Concurrency model: a single thread running one ``select`` loop over the two link sockets; the
-physics, the mode logic and every MAVLink handler run in that thread, in order. Signals only
-set a flag (the loop wakes at least every 50 ms), so SIGINT/SIGTERM stop within that time:
-the tlogs are flushed and the sockets closed on the way out.
+Concurrency model: a single thread running one loop over the two link sockets (lockstep:
+:func:`_lockstep_loop`, realtime: :func:`_select_loop`); the physics, the mode logic and every
+MAVLink handler run in that thread, in order. Signals only set a flag (the loop wakes at least
+every 50 ms), so SIGINT/SIGTERM stop within that time: the tlogs are flushed and the sockets
+closed on the way out.
 
 Ports follow PX4 SITL: instance ``I`` gets system id ``I + 1`` and sends its API link to
 ``127.0.0.1:14540 + I`` and its ground-control link to ``127.0.0.1:14550``.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import math
 import os
@@ -28,6 +30,8 @@ API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 c
 GCS_PORT = 14550  #: ground-control link remote port, shared by all vehicles
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  #: PX4's SITL default (Zurich), never 0/0
 SELECT_MAX_S = 0.05  #: the loop wakes at least this often (stop latency)
+HOUSEKEEPING_S = 0.05  #: presence heartbeat and parent checks at most this often
+MAX_DATAGRAMS = 256  #: at most this many datagrams of one link are read per wake-up
 PARENT_CHECK_S = 0.5  #: --exit-with-parent: how often the parent is checked
 
 
@@ -55,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--api-url", default=None, help="API link (default udpout:127.0.0.1:14540+I)")
     a("--clock", choices=("realtime", "lockstep"), default="realtime")
     a("--speed", type=float, default=1.0, help="realtime speed factor")
+    a("--min-wake-ms", type=float, default=20.0,
+      help="realtime: wake at most every this many ms of wall time (telemetry leaves then)")
     a("--log-dir", default=None, help="write .tlog files and a stats JSON here")
     a("--exit-with-parent", action="store_true",
       help="stop when the process that started this one dies (launchers use it)")
@@ -76,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--sysid", str(sysid), "must be in 1..255")
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ConfigError("--speed", str(args.speed), "must be > 0")
+    if not 0.0 <= args.min_wake_ms <= 1000.0:
+        raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
     cfg = load_vehicle(args.vehicle)
     vehicle = Vehicle(cfg, args.start, yaw_enu_rad=math.radians(args.yaw_deg))
     for item in args.param:
@@ -92,13 +100,14 @@ def run(args: argparse.Namespace) -> int:
     server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
                            lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
-             else RealtimeClock(vehicle.tick_s, args.speed))
+             else RealtimeClock(vehicle.tick_s, args.speed, min_wake_s=args.min_wake_ms / 1e3))
     stop = []
 
     def _on_signal(signum, _frame):
         stop.append(signum)
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    gc.freeze()  # the ~10^5 start-up objects (numba, pymavlink) out of the collector's scans
     cpu0 = time.process_time()
     wall0 = time.perf_counter()
     try:
@@ -114,56 +123,138 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _loop(server, clock, stop: list, parent: int | None = None) -> None:
-    """Run due ticks, sleep until the next one that sends something, handle packets.
+    """Serve until ``stop`` is not empty: :func:`_lockstep_loop` for lockstep with UDP links,
+    else :func:`_select_loop`."""
+    if clock.lockstep and all(ep.udp for ep in server.links):
+        _lockstep_loop(server, clock, stop, parent)
+    else:
+        _select_loop(server, clock, stop, parent)
 
-    With ``parent`` (a pid) it also stops, within about a second, once that process is gone
-    (this one is then re-parented), so a launcher killed with SIGKILL leaves no vehicle behind.
+
+def _lockstep_loop(server, clock, stop: list, parent: int | None) -> None:
+    """Lockstep over UDP links: wait (``poll``, at most :data:`SELECT_MAX_S`) for a datagram
+    on either socket and handle it; the grants in them run the ticks. One ``poll`` and one
+    ``recv`` per datagram, nothing else on the way of a grant; once per wake-up the
+    housekeeping of :func:`_housekeeping` (presence heartbeat, parent check)."""
+    by_fd = {ep.fileno(): ep for ep in server.links}
+    poller = select.poll()
+    for fd in by_fd:
+        poller.register(fd, select.POLLIN)
+    wait, poll_one, wait_ms = poller.poll, server.poll_one, SELECT_MAX_S * 1000.0
+    house = _Housekeeping(server, clock, parent)
+    while not stop:
+        if time.perf_counter() >= house.next_s and not house.run():
+            return
+        for fd, _ in wait(wait_ms):
+            poll_one(by_fd[fd])
+
+
+class _Housekeeping:
+    """What the loops check now and then: the parent process (``--exit-with-parent``) every
+    :data:`PARENT_CHECK_S`, and in lockstep the presence heartbeat (:attr:`LockstepClock.idle_s`
+    of wall time without a grant: one per idle period on both links)."""
+
+    def __init__(self, server, clock, parent: int | None) -> None:
+        self.server, self.clock, self.parent = server, clock, parent
+        self.next_s = -math.inf  #: perf_counter() time of the next :meth:`run`
+        self._last_presence = self._last_parent_check = -math.inf
+
+    def run(self) -> bool:
+        """Check now; False if the parent is gone (stop)."""
+        now = time.perf_counter()
+        if self.parent is not None and now - self._last_parent_check >= PARENT_CHECK_S:
+            if os.getppid() != self.parent:
+                return False
+            self._last_parent_check = now
+        clock, server = self.clock, self.server
+        if clock.lockstep and now - self._last_presence >= clock.idle_s:
+            if now - server.last_grant_wall >= clock.idle_s:
+                server.presence_heartbeat()
+                server.flush()
+            self._last_presence = now
+        self.next_s = now + HOUSEKEEPING_S
+        return True
+
+
+def _select_loop(server, clock, stop: list, parent: int | None) -> None:
+    """Realtime (and lockstep over TCP): run due ticks, sleep until the next one that sends
+    something, handle packets.
 
     Realtime: ticks without output are run in a batch when the next output (a stream, see
-    :meth:`MavlinkServer.next_event_tick`) falls due, so the loop wakes about 60 times per
-    sim second instead of 500. Arriving packets wake it at once: it first runs the ticks due
-    by then (a packet never reaches a tick due before it arrived), then handles them, then
-    wakes for the next tick (the one that first uses them) at its due time.
+    :meth:`MavlinkServer.next_event_tick`) falls due, but the loop wakes at most every
+    :attr:`RealtimeClock.min_wake_s` of wall time (``--min-wake-ms``, 20 ms): then it sends
+    what fell due meanwhile, each message with its own sim time and values; about 50 wake-ups
+    per second at default rates, whatever the stream rates and the speed. UDP links that read
+    their socket directly (udpout) do not wake it: their datagrams are read at the next
+    wake-up with their kernel arrival times, each handled after the ticks due before it
+    arrived (the tick that first uses a setpoint is the first one due after its arrival, as
+    if it had been handled at once; only replies wait for the wake-up). Packets on the other
+    links wake it at once: it runs the ticks due by then, then handles them.
     """
     vehicle = server.v
-    links = server.links
     ticking = not clock.lockstep  # lockstep: nothing is ever due by itself (clock.due is 0)
-    fixed_fds = all(ep.udp for ep in links)  # a TCP link's socket changes on reconnects
-    fds = [ep.fileno() for ep in links]
-    last_presence = last_parent_check = -math.inf
-    handled = 0
+    stamped = [ep for ep in server.links if ticking and ep.stamp_arrivals()]
+    ready = select.poll()  # which stamped links have datagrams waiting
+    for ep in stamped:
+        ready.register(ep.fileno(), select.POLLIN)
+    waking = [ep for ep in server.links if ep not in stamped]
+    fixed_fds = all(ep.udp for ep in waking)  # a TCP link's socket changes on reconnects
+    fds = [ep.fileno() for ep in waking]
+    house = _Housekeeping(server, clock, parent)
+    woke = -math.inf
     while not stop:
+        if stamped:
+            _read_stamped(server, clock, stamped, ready)
         if ticking:
             n = clock.due(vehicle.ticks)
             if n:
                 server.run_ticks(n)
-        now = time.perf_counter()
-        if parent is not None and now - last_parent_check >= PARENT_CHECK_S:
-            if os.getppid() != parent:
-                return
-            last_parent_check = now
-        if not ticking and now - last_presence >= clock.idle_s:
-            if now - server.last_grant_wall >= clock.idle_s:
-                server.presence_heartbeat()
-            last_presence = now
+        if time.perf_counter() >= house.next_s and not house.run():
+            return
         server.flush()
-        wake = vehicle.ticks + 1 if handled else server.next_event_tick()
-        timeout = min(clock.wait_s(wake), SELECT_MAX_S)
+        timeout = min(clock.wait_s(server.next_event_tick()), SELECT_MAX_S)
+        if stamped:
+            timeout = max(timeout, woke + clock.min_wake_s - time.perf_counter())
         if not fixed_fds:
-            fds = [ep.fileno() for ep in links]
+            fds = [ep.fileno() for ep in waking]
         try:
             readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
         except (InterruptedError, ValueError, OSError):
             readable = []
-        handled = 0
-        for ep, fd in zip(links, fds, strict=True):
+        woke = time.perf_counter()
+        for ep, fd in zip(waking, fds, strict=True):
             if fd in readable or not ep.udp:
                 if ticking:
                     n = clock.due(vehicle.ticks)  # catch up first
                     if n:
                         server.run_ticks(n)
                         server.flush()
-                handled += server.poll(ep)
+                server.poll(ep)
+
+
+def _read_stamped(server, clock, links: list, ready: select.poll) -> None:
+    """Handle the datagrams waiting on ``links`` (``ready`` polls them) in order of arrival,
+    each after the ticks due before it arrived (:meth:`Endpoint.stamp_arrivals`)."""
+    got = []
+    by_fd = {ep.fileno(): ep for ep in links}
+    for fd, _ in ready.poll(0):
+        ep = by_fd[fd]
+        for _ in range(MAX_DATAGRAMS):
+            datagram = ep.read_one()
+            if datagram is None:
+                break
+            got.append((ep.arrival_s, len(got), ep, datagram))
+    if not got:
+        return
+    got.sort()  # by arrival (then as read: the order of one link is kept)
+    to_perf = time.perf_counter() - time.time()  # arrival stamps are epoch times
+    for arrival_s, _, ep, (frames, raw) in got:
+        received = arrival_s + to_perf
+        n = clock.due_at(server.v.ticks, received)
+        if n:
+            server.run_ticks(n)
+            server.flush()
+        server.handle_datagram(ep, frames, raw, received)
 
 
 def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None:

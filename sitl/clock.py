@@ -20,21 +20,29 @@ class RealtimeClock:
 
     lockstep = False
 
-    def __init__(self, tick_s: float, speed: float = 1.0, max_lag_s: float = 0.25) -> None:
+    def __init__(self, tick_s: float, speed: float = 1.0, max_lag_s: float = 0.25,
+                 min_wake_s: float = 0.02) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.tick_s = tick_s
         self.speed = speed
+        #: the serving loop wakes at most this often [s of wall time] (sitl.app._select_loop)
+        self.min_wake_s = min_wake_s
         self.max_lag_ticks = max(1, int(max_lag_s / tick_s))
         self.t0 = time.perf_counter()
         self.slips = 0
 
-    def _wall_of(self, tick: int) -> float:
+    def wall_of(self, tick: int) -> float:
+        """The ``perf_counter()`` time at which tick ``tick`` (1-based) is due."""
         return self.t0 + tick * self.tick_s / self.speed
 
     def due(self, ticks_done: int) -> int:
         """Control ticks due now, given ``ticks_done`` so far (slips if far behind)."""
-        target = int((time.perf_counter() - self.t0) * self.speed / self.tick_s)
+        return self.due_at(ticks_done, time.perf_counter())
+
+    def due_at(self, ticks_done: int, wall_s: float) -> int:
+        """Control ticks due by ``perf_counter()`` time ``wall_s`` (slips if far behind)."""
+        target = int((wall_s - self.t0) * self.speed / self.tick_s)
         n = target - ticks_done
         if n > self.max_lag_ticks:
             self.t0 += (n - self.max_lag_ticks) * self.tick_s / self.speed
@@ -45,7 +53,7 @@ class RealtimeClock:
     def wait_s(self, tick: int) -> float:
         """Wall seconds until tick ``tick`` (1-based: the one that makes ``ticks_done ==
         tick``) is due; 0 if it already is."""
-        return max(0.0, self._wall_of(tick) - time.perf_counter())
+        return max(0.0, self.wall_of(tick) - time.perf_counter())
 
 
 class LockstepClock:

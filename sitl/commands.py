@@ -27,10 +27,13 @@ if TYPE_CHECKING:
     from sitl.endpoint import Endpoint
     from sitl.link import MavlinkServer
 
-#: Lockstep time grant (docs/sitl.md): param1 = control ticks to advance.
+#: Lockstep time grant (docs/sitl.md "Lockstep protocol"): param1 = control ticks to advance,
+#: param2 + param3 * END_TICK_SPLIT = the tick count at which the grant ends (0: none).
 CMD_LOCKSTEP_GRANT = mavlink.MAV_CMD_USER_1
 #: Largest grant [ticks]: a whole number in a float32 stays exact far above this.
 MAX_GRANT_TICKS = 10_000_000
+#: A grant's end tick T travels as param2 = T mod 2^24, param3 = T // 2^24 (exact in float32).
+END_TICK_SPLIT = 1 << 24
 #: Messages that are sent on request only, never streamed.
 ON_REQUEST_ONLY = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
@@ -53,6 +56,18 @@ class Command:
     frame: int  #: MAV_FRAME
 
 
+def end_tick(param2: float, param3: float) -> int | None:
+    """A grant's end tick ``T`` from its param2 (``T mod 2^24``) and param3 (``T // 2^24``):
+    0 = none (a relative grant); None if either is not a whole number >= 0 or param2 is not
+    below 2^24."""
+    if not (0.0 <= param2 < END_TICK_SPLIT and 0.0 <= param3 < math.inf):  # NaN fails too
+        return None
+    lo, hi = int(param2), int(param3)
+    if lo != param2 or hi != param3:
+        return None
+    return hi * END_TICK_SPLIT + lo
+
+
 class CommandService:
     """Command handlers for a :class:`MavlinkServer`."""
 
@@ -61,7 +76,7 @@ class CommandService:
         m = mavlink
         v = server.v
         self._table: dict[int, Callable[[Command], None]] = {
-            CMD_LOCKSTEP_GRANT: self._grant,
+            CMD_LOCKSTEP_GRANT: lambda c: self.grant(c.ep, c.src, c.comp, *c.p[:3]),
             m.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
             m.MAV_CMD_NAV_TAKEOFF: lambda c: self._reply(c, v.takeoff(self._z(c))),
             m.MAV_CMD_NAV_LAND: lambda c: self._reply(c, v.land()),
@@ -89,7 +104,11 @@ class CommandService:
     # ------------------------------------------------------------------ messages
     def on_command_long(self, ep: Endpoint, src: int, comp: int, f: tuple) -> None:
         """COMMAND_LONG as its field values (``target_system, target_component, command,
-        confirmation, param1 .. param7``; :class:`sitl.mavframes.FrameReader`)."""
+        confirmation, param1 .. param7``; :class:`sitl.mavframes.FrameReader`); the lockstep
+        grant of every outer tick goes straight to :meth:`grant`."""
+        if f[2] == CMD_LOCKSTEP_GRANT:
+            self.grant(ep, src, comp, f[4], f[5], f[6])
+            return
         p = f[4:11]
         self._run(Command(ep, src, comp, f[2], p, p[4], p[5], p[6], mavlink.MAV_FRAME_GLOBAL))
 
@@ -134,19 +153,34 @@ class CommandService:
         return alt_to_z(c.alt_m, c.frame, srv.v.home_enu[2], srv.origin[2])
 
     # ------------------------------------------------------------------ commands
-    def _grant(self, c: Command) -> None:
-        srv, n = self.server, c.p[0]
-        if not srv.lockstep or c.ep is not srv.api:
+    def grant(self, ep: Endpoint, src: int, comp: int, n: float, param2: float,
+              param3: float) -> None:
+        """The lockstep time grant from ``src``/``comp`` on ``ep``, protocol version 2
+        (docs/sitl.md "Lockstep protocol"): ``n`` ticks, or with an end tick ``T`` only up to
+        ``T`` (a repeated grant runs none and re-sends the API link's telemetry of tick
+        ``T``); then the ACK."""
+        srv = self.server
+        end = end_tick(param2, param3)
+        if not srv.lockstep or ep is not srv.api:
             why = "not lockstep API link"
-        elif not (math.isfinite(n) and n >= 0 and n == int(n) and n <= MAX_GRANT_TICKS):
+        elif not (0.0 <= n <= MAX_GRANT_TICKS and n == int(n)):  # NaN fails too
             why = "bad tick count"
+        elif end is None:
+            why = "bad end tick"
         else:
-            srv.run_ticks(int(n))
+            v = srv.v
+            k = int(n) if not end else min(int(n), max(0, end - v.ticks))
+            if k:
+                srv.run_ticks(k)
+            elif end and end == v.ticks:
+                srv.resend_api_telemetry()
             srv.grants += 1
             srv.last_grant_wall = time.perf_counter()
-            self._ack(c, mavlink.MAV_RESULT_ACCEPTED, srv.v.ticks & 0x7FFFFFFF)
+            srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_ACCEPTED, 0,
+                                       v.ticks & 0x7FFFFFFF, src, comp))
             return
-        self._ack(c, mavlink.MAV_RESULT_DENIED)
+        srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_DENIED, 0, 0, src,
+                                   comp))
         srv.statustext(vh.SEV_WARNING, f"Time grant refused: {why}", throttle=True)
 
     def _arm_disarm(self, c: Command) -> None:

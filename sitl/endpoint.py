@@ -23,9 +23,12 @@ import contextlib
 import functools
 import operator
 import os
+import socket
 import struct
+import sys
+import time
 import types
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
@@ -46,6 +49,9 @@ MAX_DATAGRAM = 1472
 #: The .tlog is written in chunks of about this many bytes [bytes].
 TLOG_CHUNK = 1 << 16
 _V2_HEADER = struct.Struct("<BBBBBBHB").pack  # the MAVLink 2 header after the magic byte
+_TIMESPEC = struct.Struct("@ql")  # struct timespec: seconds, nanoseconds
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; Python's socket module does not name it)
+_SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
 _CRC_EXTRA = tuple(bytes((i,)) for i in range(256))
 _generic_pack = mavlink.MAVLink_message._pack
 
@@ -194,8 +200,15 @@ class Endpoint:
         #: receive one datagram (b"" if none): pymavlink's ``recv``, or straight from the socket
         #: where pymavlink keeps no per-peer state (udpout without broadcast)
         self._recv = self.conn.recv
+        #: where :meth:`flush` sends straight from the socket (udpout without broadcast), else
+        #: None (pymavlink's ``write``)
+        self._dest: tuple[str, int] | None = None
         if self.udp and not self.conn.udp_server and not self.conn.broadcast:
             self._recv = functools.partial(self.conn.port.recv, mavutil.UDP_MAX_PACKET_LEN)
+            host, port = self.conn.destination_addr
+            with contextlib.suppress(OSError):  # unresolvable now: pymavlink's write retries
+                self._dest = (socket.gethostbyname(host), port)
+        self._sendto = self.conn.port.sendto if self.udp else None
         self.parser = mavlink.MAVLink(None)  # decoder of the reader; TCP: the stream parser
         self.parser.robust_parsing = True
         fields = tuple(fields)
@@ -206,7 +219,36 @@ class Endpoint:
         self.received = 0  #: valid frames received
         self.bad = 0  #: datagrams or frames that could not be parsed or handled
         self.queued: list[bytes] = []  #: frames waiting for the next datagram (:meth:`flush`)
+        self.arrival_s = 0.0  #: kernel arrival time of the latest datagram (stamp_arrivals)
         self._out_len = 0
+
+    def stamp_arrivals(self) -> bool:
+        """From now on record each datagram's kernel arrival time, :attr:`arrival_s` (epoch
+        seconds) of the latest one read (its read time if the kernel gave none); False
+        (nothing changes) where that is not possible: links that do not read their socket
+        directly (only udpout does), or not Linux (``SO_TIMESTAMPNS``)."""
+        if self._dest is None or _SO_TIMESTAMPNS is None:
+            return False
+        sock = self.conn.port
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError:
+            return False
+        size, anc_size = mavutil.UDP_MAX_PACKET_LEN, socket.CMSG_SPACE(_TIMESPEC.size)
+
+        def recv() -> bytes:
+            data, anc, _, _ = sock.recvmsg(size, anc_size)
+            for level, kind, cdata in anc:
+                if (level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS
+                        and len(cdata) == _TIMESPEC.size):
+                    sec, ns = _TIMESPEC.unpack(cdata)
+                    self.arrival_s = sec + 1e-9 * ns
+                    return data
+            self.arrival_s = time.time()
+            return data
+
+        self._recv = recv
+        return True
 
     def fileno(self) -> int:
         """The socket to select on (-1 while a TCP link has none)."""
@@ -220,28 +262,26 @@ class Endpoint:
         p.expected_length = mavlink.HEADER_LEN_V1 + 2
         p.have_prefix_error = False
 
-    def read(self, max_datagrams: int = 256) -> Iterator[tuple[list[Frame], list | None]]:
-        """Yield ``(frames, raw)`` per datagram (UDP) or read (TCP): the valid frames in order
+    def read_one(self) -> tuple[list[Frame], list | None] | None:
+        """One UDP datagram or TCP read, None if nothing is waiting: its valid frames in order
         (:data:`sitl.mavframes.Frame`; the body is None for an id outside the dialect) and,
         with a tlog, the raw bytes of each (else None). Bad frames only count in :attr:`bad`."""
-        recv, udp, reader = self._recv, self.udp, self.reader
-        for _ in range(max_datagrams):
-            try:
-                data = recv()
-            except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
-                return
-            if not data:
-                return
-            if not udp:
-                yield self._parse_stream(data)
-                continue
-            # One UDP datagram: whole frames only, nothing carried over to the next one.
-            raw = None if self.tlog is None else []
-            frames = reader.read(data, raw)
-            if reader.bad:
-                self.bad += reader.bad
-                reader.bad = 0
-            yield frames, raw
+        try:
+            data = self._recv()
+        except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
+            return None
+        if not data:
+            return None
+        if not self.udp:
+            return self._parse_stream(data)
+        # One UDP datagram: whole frames only, nothing carried over to the next one.
+        raw = None if self.tlog is None else []
+        reader = self.reader
+        frames = reader.read(data, raw)
+        if reader.bad:
+            self.bad += reader.bad
+            reader.bad = 0
+        return frames, raw
 
     def _parse_stream(self, data: bytes) -> tuple[list[Frame], list | None]:
         """A TCP read: pymavlink's parser, which keeps a partial frame for the next read."""
@@ -312,27 +352,43 @@ class Endpoint:
             mav.seq = seq
             self._queue(frames, stamp)
 
+    def send_framed(self, data: bytes, ends: list[int], stamp_us: int) -> None:
+        """Queue (and log) whole unsigned frames built elsewhere with the next sequence
+        numbers (:meth:`sitl.telemetry.Telemetry.hot_frames`): ``data`` holds them back to
+        back, frame ``k`` ending at ``ends[k]``; as :meth:`send_batch` would."""
+        mav = self.mav
+        mav.seq = (mav.seq + len(ends)) & 0xFF
+        if self.tlog is None and self._out_len + len(data) <= MAX_DATAGRAM:
+            self.queued.append(data)  # whole frames: one item of the datagram
+            self._out_len += len(data)
+            mav.total_packets_sent += len(ends)
+            mav.total_bytes_sent += len(data)
+            return
+        starts = [0, *ends]
+        self._queue([data[a:b] for a, b in zip(starts, ends, strict=False)],
+                    self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
+
     def _queue(self, frames: Sequence[bytes], stamp: bytes) -> None:
         """Queue ``frames`` (their sequence numbers already counted) and log them with
         ``stamp`` (:attr:`Tlog.stamp` bytes); a full datagram leaves first."""
         total = sum(map(len, frames))
+        mav = self.mav  # pymavlink's sender statistics
+        mav.total_packets_sent += len(frames)
+        mav.total_bytes_sent += total
         if self._out_len + total <= MAX_DATAGRAM:  # the usual case: they all fit
-            self.queued.extend(frames)
+            self.queued += frames
             self._out_len += total
             if self.tlog is not None and frames:  # Tlog.write of each, inlined
                 self.tlog.buf += stamp + stamp.join(frames)
-        else:
-            for frame in frames:
-                n = len(frame)
-                if self._out_len + n > MAX_DATAGRAM:
-                    self.flush()
-                self.queued.append(frame)
-                self._out_len += n
-                if self.tlog is not None:
-                    self.tlog.buf += stamp + frame
-        mav = self.mav
-        mav.total_packets_sent += len(frames)
-        mav.total_bytes_sent += total
+            return
+        for frame in frames:
+            n = len(frame)
+            if self._out_len + n > MAX_DATAGRAM:
+                self.flush()
+            self.queued.append(frame)
+            self._out_len += n
+            if self.tlog is not None:
+                self.tlog.buf += stamp + frame
 
     def flush(self) -> None:
         """Send the queued frames as one datagram (a socket error costs that datagram)."""
@@ -345,8 +401,11 @@ class Endpoint:
         data = out[0] if len(out) == 1 else b"".join(out)
         out.clear()
         self._out_len = 0
-        try:  # noqa: SIM105 - contextlib.suppress costs a context manager per datagram
-            self.conn.write(data)
+        try:
+            if self._dest is not None:
+                self._sendto(data, self._dest)
+            else:
+                self.conn.write(data)
         except Exception:  # a lost datagram, as UDP may lose one anyway
             pass
 

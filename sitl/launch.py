@@ -107,6 +107,7 @@ def warm_kernels() -> None:
     import numpy as np
 
     from sitl.dynamics import hover_state
+    from sitl.hotframes import HOT_IDS, OUT_SIZE, pack_hot
     from sitl.params import load_vehicle
     from sitl.simulate import advance
 
@@ -114,3 +115,6 @@ def warm_kernels() -> None:
     s = hover_state()[None, :].copy()
     advance(s, np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array(),
             1e-3, 2, 1)
+    ids = np.array(sorted(HOT_IDS))
+    pack_hot(np.empty(OUT_SIZE, np.uint8), np.empty(len(ids), np.int64), ids, len(ids), s[0],
+             0, 0, 1, 1)

@@ -30,6 +30,7 @@ from sitl import setpoints as sp
 from sitl import vehicle as vh
 from sitl.commands import CommandService
 from sitl.endpoint import Endpoint
+from sitl.hotframes import HOT_IDS
 from sitl.mavparams import ParamService
 from sitl.missions import MissionStub
 from sitl.streams import API, GCS, StreamSchedule
@@ -104,8 +105,13 @@ class MavlinkServer:
         self._throttle: dict[str, int] = {}
         self.grants = 0
         self.last_grant_wall = 0.0
+        #: keep :attr:`latencies_s` (setpoint received -> start of the tick that uses it)
+        self.track_latency = log is not None
         self.setpoint_wall = 0.0  # perf_counter() of the first unapplied setpoint, 0 if none
         self.latencies_s: list[float] = []
+        self.received_s = 0.0  # perf_counter() arrival of the datagram being handled, 0: now
+        #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link
+        self._api_sent: tuple[int, list] = (-1, [])
         self.commands = CommandService(self)
         #: message type -> handler(ep, msg), for the ids read as pymavlink messages
         self._handlers = {
@@ -134,7 +140,7 @@ class MavlinkServer:
 
     def send_values(self, ep: Endpoint, cls, values) -> None:
         """Send ``cls(*values)`` on ``ep`` (:meth:`Endpoint.send_values`)."""
-        ep.send_batch(((cls, values),), self.epoch_us + self.v.time_us)
+        ep.send_values(cls, values, self.epoch_us + self.v.time_us)
 
     def send_all(self, msg) -> None:
         for ep in self.links:
@@ -180,62 +186,133 @@ class MavlinkServer:
         if self.setpoint_wall:
             self.latencies_s.append(time.perf_counter() - self.setpoint_wall)
             self.setpoint_wall = 0.0
-        v, epoch = self.v, self.epoch_us
-        api, gcs = self.api, self.gcs
-        sa, sg = api.streams, gcs.streams
-        end = v.ticks + n
-        while v.ticks < end:
-            due = sa.next_any_us if sa.next_any_us < sg.next_any_us else sg.next_any_us
-            stop = end if due == math.inf else min(end, self._tick_at(due))
-            v.run(stop - v.ticks, stop_on_note=True)
+        v, sa, sg = self.v, self.api.streams, self.gcs.streams
+        t = v.ticks
+        end = t + n
+        while t < end:
+            stop = sa.next_tick if sa.next_tick < sg.next_tick else sg.next_tick
+            if stop > end:
+                stop = end
+            elif stop <= t:
+                stop = t + 1
+            v.run(stop - t, stop_on_note=True)
             if v.messages:
                 self.flush_vehicle_messages()
-            now = v.time_us
-            if now >= sa.next_any_us:
-                self._send_streams(api, sa.due(now), epoch + now)
-            if now >= sg.next_any_us:
-                self._send_streams(gcs, sg.due(now), epoch + now)
+            t = v.ticks
+            if t >= sa.next_tick or t >= sg.next_tick:
+                self._send_due(t)
 
-    def _send_streams(self, ep: Endpoint, msg_ids: list[int], stamp_us: int) -> None:
-        """Send the telemetry messages ``msg_ids`` of this tick on ``ep``; each one's values
-        are computed as it is packed (one that fails leaves the earlier ones sent)."""
-        classes, values = self.telemetry.classes, self.telemetry.values
-        ep.send_batch(zip(map(classes.get, msg_ids), map(values, msg_ids), strict=True),
-                      stamp_us)
+    def _send_due(self, tick: int) -> None:
+        """Send the streams that fell due at ``tick`` (the current one) on each link."""
+        now = self.v.time_us
+        stamp = self.epoch_us + now
+        api, gcs = self.api, self.gcs
+        if tick >= api.streams.next_tick:
+            self._api_sent = (tick, self._send_streams(api, api.streams.due(now), stamp))
+        if tick >= gcs.streams.next_tick:
+            self._send_streams(gcs, gcs.streams.due(now), stamp)
 
-    def _tick_at(self, due_us: float) -> int:
-        """The first tick after the current one whose sim time [us] is >= ``due_us``."""
-        tick_us, k = self.v.tick_us, self.v.ticks + 1
-        k = max(k, math.floor(due_us / tick_us))
-        while round(k * tick_us) < due_us:
-            k += 1
-        return k
+    def _send_streams(self, ep: Endpoint, msg_ids: list[int], stamp_us: int) -> list:
+        """Send the telemetry messages ``msg_ids`` of this tick on ``ep``, in order; returns
+        how, for :meth:`_send_runs`: per run of messages either a tuple of hot ids
+        (:data:`sitl.hotframes.HOT_IDS`, framed in one compiled call from the state; not on a
+        signing link) or a list of ``(class, values)`` (:meth:`Telemetry.values`). If
+        computing one's values fails, the ones before it are sent and the error propagates."""
+        signed = ep.mav.signing.sign_outgoing
+        if not signed and HOT_IDS.issuperset(msg_ids):
+            self._send_hot(ep, msg_ids, stamp_us)  # the usual case: one run of hot ids
+            return [tuple(msg_ids)]
+        runs: list = []
+        try:
+            for msg_id in msg_ids:
+                if msg_id in HOT_IDS and not signed:
+                    if runs and runs[-1].__class__ is tuple:
+                        runs[-1] += (msg_id,)
+                    else:
+                        runs.append((msg_id,))
+                else:
+                    if not runs or runs[-1].__class__ is tuple:
+                        runs.append([])
+                    self.telemetry.collect((msg_id,), runs[-1])
+        finally:
+            self._send_runs(ep, runs, stamp_us)
+        return runs
+
+    def _send_hot(self, ep: Endpoint, msg_ids, stamp_us: int) -> None:
+        """Send the hot messages ``msg_ids`` of this tick, framed in one compiled call (or
+        one by one if a value does not fit its field)."""
+        mav = ep.mav
+        framed = self.telemetry.hot_frames(msg_ids, mav.seq, mav.srcSystem, mav.srcComponent)
+        if framed is None:
+            items: list = []
+            try:
+                self.telemetry.collect(msg_ids, items)
+            finally:
+                ep.send_batch(items, stamp_us)
+        else:
+            ep.send_framed(*framed, stamp_us)
+
+    def _send_runs(self, ep: Endpoint, runs: list, stamp_us: int) -> None:
+        """Send the telemetry of ``runs`` (:meth:`_send_streams`) of this tick on ``ep``."""
+        for run in runs:
+            if run.__class__ is tuple:
+                self._send_hot(ep, run, stamp_us)
+            else:
+                ep.send_batch(run, stamp_us)
+
+    def resend_api_telemetry(self) -> None:
+        """Send again, on the API link, the telemetry that fell due there at the current tick
+        (same values and stamps, new sequence numbers): a repeated lockstep grant."""
+        tick, runs = self._api_sent
+        if tick == self.v.ticks:
+            self._send_runs(self.api, runs, self.stamp_us())
 
     def next_event_tick(self) -> int:
         """The first tick after which a stream falls due (at least the next tick)."""
-        due_us = min(ep.streams.next_any_us for ep in self.links)
-        if due_us == math.inf:
-            return self.v.ticks + 1 + round(self.v.control_hz)  # nothing streams: a second
-        return self._tick_at(due_us)
+        t = self.v.ticks
+        due = min(self.api.streams.next_tick, self.gcs.streams.next_tick)
+        if due == math.inf:
+            return t + 1 + round(self.v.control_hz)  # nothing streams: a second
+        return due if due > t else t + 1
 
     # ------------------------------------------------------------------ input
-    def poll(self, ep: Endpoint) -> int:
-        """Read and handle everything waiting on ``ep``; returns how many messages."""
+    def poll(self, ep: Endpoint, max_datagrams: int = 256) -> int:
+        """Read and handle what is waiting on ``ep`` (up to ``max_datagrams``); returns how
+        many messages."""
         handled = 0
-        for frames, raw in ep.read():
-            handled += len(frames)
-            for k, frame in enumerate(frames):
-                try:
-                    self._handle(ep, frame, raw[k] if raw is not None else None)
-                except Exception as exc:
-                    ep.bad += 1
-                    with contextlib.suppress(Exception):
-                        self.statustext(vh.SEV_WARNING,
-                                        f"Rejected {_type_name(frame)}: {type(exc).__name__}",
-                                        throttle=True)
-            if frames:
-                self.flush()  # the replies to one datagram leave together, before the next
+        for _ in range(max_datagrams):
+            n = self.poll_one(ep)
+            if n is None:
+                break
+            handled += n
         return handled
+
+    def poll_one(self, ep: Endpoint) -> int | None:
+        """Read and handle one datagram (UDP) or read (TCP) waiting on ``ep``; how many
+        messages it held, None if nothing was waiting."""
+        got = ep.read_one()
+        if got is None:
+            return None
+        return self.handle_datagram(ep, *got)
+
+    def handle_datagram(self, ep: Endpoint, frames: list, raw: list | None,
+                        received_s: float = 0.0) -> int:
+        """Handle the frames of one datagram read from ``ep`` (``raw``: their bytes for the
+        tlog, or None), received at ``perf_counter()`` time ``received_s`` (0: now); how many.
+        The replies leave together (one datagram if they fit) before the next is handled."""
+        self.received_s = received_s
+        for k, frame in enumerate(frames):
+            try:
+                self._handle(ep, frame, raw[k] if raw is not None else None)
+            except Exception as exc:
+                ep.bad += 1
+                with contextlib.suppress(Exception):
+                    self.statustext(vh.SEV_WARNING,
+                                    f"Rejected {_type_name(frame)}: {type(exc).__name__}",
+                                    throttle=True)
+        if frames:
+            self.flush()
+        return len(frames)
 
     def _handle(self, ep: Endpoint, frame, raw) -> None:
         """One valid frame: count it, log it, hand it to its handler if it is for us."""
@@ -264,8 +341,8 @@ class MavlinkServer:
         if isinstance(target, str):
             self.statustext(vh.SEV_WARNING, f"Setpoint rejected: {target}", throttle=True)
         elif self.v.offboard_setpoint(*target):
-            if not self.setpoint_wall:
-                self.setpoint_wall = time.perf_counter()
+            if self.track_latency and not self.setpoint_wall:
+                self.setpoint_wall = self.received_s or time.perf_counter()
         else:
             self.flush_vehicle_messages()
 

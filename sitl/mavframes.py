@@ -46,7 +46,8 @@ except ImportError:  # pragma: no cover - then every wanted frame is decoded by 
 Frame = tuple[int, int, int, object]
 
 _V2, _V1 = 0xFD, 0xFE
-_V2_HEADER = struct.Struct("<BBBBBBBHB").unpack_from  # magic .. message id (low 16, high 8)
+_V2_HEADER = struct.Struct("<BBBBBBHB").unpack_from  # after the magic: .. id (low 16, high 8)
+_ZEROS = tuple(bytes(k) for k in range(256))  # padding of trailing-zero truncated payloads
 _ABSENT = object()  # kind of an id not wanted: stepped over
 _MAGIC = re.compile(b"[\xfd\xfe]")
 _MESSAGE = None  # kind of a ``messages`` id: decoded by pymavlink
@@ -88,18 +89,15 @@ class FrameReader:
                                orders, cls.fieldnames)
 
     def read(self, data: bytes, raw: list[bytes] | None = None) -> list[Frame]:
-        """The frames of one datagram, in order (bad frames and garbage left out).
+        """The frames of one datagram (``bytes``), in order (bad frames and garbage left out).
 
         ``raw``, if given, gets the bytes of each returned frame (e.g. for a ``.tlog``).
         """
         out: list[Frame] = []
         size = len(data)
-        if not size:
-            return out
         kinds = self._kind
         # With a signing key, pymavlink decides what an unsigned frame is worth: let it decode.
         fast = _crc16 is not None and self.parser.signing.secret_key is None
-        mv = memoryview(data)
         i = 0
         while i < size:
             magic = data[i]
@@ -107,7 +105,7 @@ class FrameReader:
                 if i + 12 > size:  # truncated: the rest of the datagram is no frame
                     self.bad += 1
                     break
-                _, length, flags, _, _, src, comp, mid, mid_hi = _V2_HEADER(data, i)
+                length, flags, _, _, src, comp, mid, mid_hi = _V2_HEADER(data, i + 1)
                 n = length + (25 if flags & 1 else 12)
                 if i + n > size:
                     self.bad += 1
@@ -116,53 +114,59 @@ class FrameReader:
                     self.bad += 1
                     i += n
                     continue
-                mid |= mid_hi << 16
-                plain = not flags
+                if mid_hi:
+                    mid |= mid_hi << 16
+                kind = kinds.get(mid, _ABSENT)
+                if kind is not _ABSENT and kind is not None and fast and not flags:
+                    # unsigned MAVLink 2 of a ``fields`` id: CRC, unpack, declaration order
+                    unpack, csize, extra, orders, _ = kind
+                    end = i + n - 2
+                    if _crc16(extra, _crc16(data[i + 1:end])) != data[end] | data[end + 1] << 8:
+                        self.bad += 1
+                        i += n
+                        continue
+                    if length >= csize:  # longer than we know (newer dialect): truncate
+                        body = unpack.unpack_from(data, i + 10)
+                    else:  # MAVLink 2 trailing-zero truncation: pad
+                        body = unpack.unpack(data[i + 10:end] + _ZEROS[csize - length])
+                    out.append((mid, src, comp, body if orders is None else orders(body)))
+                    if raw is not None:
+                        raw.append(data[i:i + n])
+                    i += n
+                    continue
             elif magic == _V1:
                 n = data[i + 1] + 8 if i + 1 < size else 8
                 if i + n > size:
                     self.bad += 1
                     break
-                mid, src, comp, plain = data[i + 5], data[i + 3], data[i + 4], False
+                mid, src, comp = data[i + 5], data[i + 3], data[i + 4]
+                kind = kinds.get(mid, _ABSENT)
             else:  # garbage: skip to the next magic byte, as pymavlink's robust parser does
                 self.bad += 1
                 found = _MAGIC.search(data, i + 1)
                 i = found.start() if found else size
                 continue
-            kind = kinds.get(mid, _ABSENT)
             if kind is _ABSENT:
                 out.append((mid, src, comp, None))
                 if raw is not None:
                     raw.append(data[i:i + n])
-                i += n
-                continue
-            if kind is not None and fast and plain:  # unsigned MAVLink 2, scalar fields
-                unpack, csize, extra, orders, _ = kind
-                end = i + n - 2
-                if _crc16(extra, _crc16(mv[i + 1:end])) != data[end] | data[end + 1] << 8:
-                    self.bad += 1
-                    i += n
-                    continue
-                if end - i - 10 >= csize:  # longer than we know (newer dialect): truncate
-                    body = unpack.unpack_from(data, i + 10)
-                else:  # MAVLink 2 trailing-zero truncation: pad
-                    body = unpack.unpack(bytes(data[i + 10:end]).ljust(csize, b"\0"))
-                if orders is not None:
-                    body = orders(body)
-                out.append((mid, src, comp, body))
-                if raw is not None:
-                    raw.append(data[i:i + n])
-            else:
-                try:
-                    msg = self.parser.decode(bytearray(mv[i:i + n]))
-                except Exception:  # MAVError: bad CRC or signature, or an undecodable payload
-                    self.bad += 1
-                else:
-                    out.append(self._frame(msg, mid, src, comp, kind))
-                    if raw is not None:
-                        raw.append(data[i:i + n])
+            else:  # a pymavlink message, or a signed / MAVLink 1 frame of a ``fields`` id
+                self._decode(data[i:i + n], mid, src, comp, kind, out, raw)
             i += n
         return out
+
+    def _decode(self, frame: bytes, mid: int, src: int, comp: int, kind, out: list[Frame],
+                raw: list[bytes] | None) -> None:
+        """Decode ``frame`` with pymavlink into ``out`` (and its bytes into ``raw``); a frame
+        pymavlink refuses (bad CRC or signature, undecodable payload) only counts as bad."""
+        try:
+            msg = self.parser.decode(bytearray(frame))
+        except Exception:  # MAVError
+            self.bad += 1
+            return
+        out.append(self._frame(msg, mid, src, comp, kind))
+        if raw is not None:
+            raw.append(frame)
 
     def from_message(self, msg) -> Frame | None:
         """The frame of a message pymavlink decoded elsewhere (None for BAD_DATA), with the

@@ -32,6 +32,9 @@ BODY_FRAMES = (m.MAV_FRAME_BODY_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BO
 OFFSET_FRAMES = (m.MAV_FRAME_LOCAL_OFFSET_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MAV_FRAME_BODY_FRD)
 #: SET_POSITION_TARGET_LOCAL_NED's fields in declaration order (:func:`from_local_ned_fields`).
 LOCAL_NED_FIELDS = tuple(m.MAVLink_set_position_target_local_ned_message.fieldnames)
+_LOCAL_NED_TYPES = tuple(m.MAVLink_set_position_target_local_ned_message.fieldtypes)
+_NAN3 = (math.nan, math.nan, math.nan)  # an axis triple all ignored
+_INFS = (math.inf, -math.inf)
 _IGNORE_YAW, _IGNORE_YAW_RATE = 1 << 10, 1 << 11  # type_mask bits
 
 
@@ -54,52 +57,58 @@ def alt_to_z(alt_m: float, frame: int, home_z_m: float, origin_alt_m: float) -> 
     return alt_m - origin_alt_m
 
 
-def _axes(mask: int, bit: int, values) -> list[float] | None:
-    """Three values with the ignored ones (``mask`` bits ``bit``, ``bit << 1``, ``bit << 2``)
+def _axes(mask: int, shift: int, a: float, b: float, c: float):
+    """``(a, b, c)`` (floats) with the ignored ones (``mask`` bits ``shift .. shift + 2``)
     NaN; None if a used one is not finite."""
-    ignored = mask & (7 * bit)
-    if ignored == 7 * bit:
-        return [math.nan, math.nan, math.nan]
-    if not ignored:
-        return list(map(float, values)) if all(map(math.isfinite, values)) else None
+    ignored = mask >> shift & 7
+    if not ignored:  # x - x is 0.0 exactly for a finite x (NaN for inf and NaN)
+        return (a, b, c) if a - a == 0.0 and b - b == 0.0 and c - c == 0.0 else None
+    if ignored == 7:
+        return _NAN3
     out = []
-    for val in values:
-        if mask & bit:
+    for k, val in enumerate((a, b, c)):
+        if ignored >> k & 1:
             out.append(math.nan)
-        elif math.isfinite(val):
-            out.append(float(val))
+        elif val - val == 0.0:
+            out.append(val)
         else:
             return None
-        bit <<= 1
     return out
 
 
-def _decode(mask: int, pos_ned, vel_ned, acc_ned, yaw: float, yaw_rate: float):
-    """Common part of both SET_POSITION_TARGET_*: (pos, vel, acc, yaw, yaw_rate) masked, NED,
-    or None if a used field is not finite (NaN yaw / yaw rate are allowed: "keep")."""
-    yaw = math.nan if mask & _IGNORE_YAW else float(yaw)
-    rate = math.nan if mask & _IGNORE_YAW_RATE else float(yaw_rate)
-    if math.isinf(yaw) or math.isinf(rate):
+def _decode(mask: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
+            ax: float, ay: float, az: float, yaw: float, yaw_rate: float):
+    """Common part of both SET_POSITION_TARGET_* (float fields as floats): (pos, vel, acc,
+    yaw, yaw_rate) masked, NED, or None if a used field is not finite (NaN yaw / yaw rate are
+    allowed: "keep")."""
+    yaw = math.nan if mask & _IGNORE_YAW else yaw
+    rate = math.nan if mask & _IGNORE_YAW_RATE else yaw_rate
+    if yaw in _INFS or rate in _INFS:
         return None
-    pos = _axes(mask, 1, pos_ned)
-    vel = None if pos is None else _axes(mask, 1 << 3, vel_ned)
-    acc = None if vel is None else _axes(mask, 1 << 6, acc_ned)
+    pos = _axes(mask, 0, x, y, z)
+    if pos is None:
+        return None
+    vel = _axes(mask, 3, vx, vy, vz)
+    if vel is None:
+        return None
+    acc = _axes(mask, 6, ax, ay, az)
     if acc is None:
         return None
     return pos, vel, acc, yaw, rate
 
 
 def _to_enu(pos_enu, vel_ned, acc_ned, yaw_ned, rate_ned) -> Setpoint:
-    vel = [vel_ned[1], vel_ned[0], -vel_ned[2]]
-    acc = [acc_ned[1], acc_ned[0], -acc_ned[2]]
     yaw = frames.yaw_ned_to_enu(yaw_ned) if yaw_ned == yaw_ned else math.nan
-    return Setpoint(pos_enu, vel, acc, yaw, -rate_ned)  # NED yaw rate is clockwise
+    return Setpoint(pos_enu, [vel_ned[1], vel_ned[0], -vel_ned[2]],
+                    [acc_ned[1], acc_ned[0], -acc_ned[2]], yaw,
+                    -rate_ned)  # NED yaw rate is clockwise
 
 
 def from_local_ned(msg, state_row, yaw_ned_rad: float) -> Setpoint | str:
     """SET_POSITION_TARGET_LOCAL_NED (a pymavlink message) -> :class:`Setpoint`, or why it
     is rejected; see :func:`from_local_ned_fields`."""
-    fields = tuple(getattr(msg, name) for name in LOCAL_NED_FIELDS)
+    fields = tuple(float(getattr(msg, name)) if kind == "float" else getattr(msg, name)
+                   for name, kind in zip(LOCAL_NED_FIELDS, _LOCAL_NED_TYPES, strict=True))
     return from_local_ned_fields(fields, state_row, lambda: yaw_ned_rad)
 
 
@@ -111,11 +120,13 @@ def from_local_ned_fields(fields: tuple, state_row,
     ``state_row`` is the vehicle's state (position in [0:3], ENU); ``yaw_ned()`` its heading
     [rad], asked only for the body frames.
     """
-    frame = fields[3]  # then type_mask, x y z, vx vy vz, afx afy afz, yaw, yaw_rate
-    d = _decode(fields[4], fields[5:8], fields[8:11], fields[11:14], fields[14], fields[15])
+    d = _decode(*fields[4:])  # type_mask, x y z, vx vy vz, afx afy afz, yaw, yaw_rate
     if d is None:
         return "NaN or inf"
     pos, vel, acc, yaw, rate = d
+    frame = fields[3]
+    if frame == m.MAV_FRAME_LOCAL_NED:  # the usual one
+        return _to_enu([pos[1], pos[0], -pos[2]], vel, acc, yaw, rate)
     if frame in BODY_FRAMES:
         heading = yaw_ned()
         c, sn = math.cos(heading), math.sin(heading)
@@ -137,8 +148,9 @@ def from_global_int(msg, origin, home_z_m: float) -> Setpoint | str:
     ``origin`` is the geodetic (lat, lon, alt) of the world ENU origin, ``home_z_m`` the
     vehicle's home height (relative-altitude frames).
     """
-    d = _decode(msg.type_mask, (msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt),
-                (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
+    d = _decode(msg.type_mask, msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt),
+                *map(float, (msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw,
+                             msg.yaw_rate)))
     if d is None:
         return "NaN or inf"
     pos, vel, acc, yaw, rate = d

@@ -47,8 +47,11 @@ class StreamSchedule:
         self.tick_us = tick_us
         self.interval_us: dict[int, float] = {}
         self.next_due_us: dict[int, float] = {}
-        #: The earliest of ``next_due_us`` (inf if nothing streams): one compare per tick.
+        #: The earliest of ``next_due_us`` (inf if nothing streams).
         self.next_any_us = math.inf
+        #: The first tick whose sim time is >= ``next_any_us`` (inf if nothing streams): one
+        #: compare per batch of ticks.
+        self.next_tick: float = math.inf
         for msg_id, hz in DEFAULT_RATES_HZ.items():
             self.set_interval(msg_id, 1e6 / hz[link] if hz[link] > 0 else -1.0, 0.0)
         self.default_interval_us = dict(self.interval_us)
@@ -62,7 +65,20 @@ class StreamSchedule:
         else:
             self.interval_us.pop(msg_id, None)
             self.next_due_us.pop(msg_id, None)
-        self.next_any_us = min(self.next_due_us.values(), default=math.inf)
+        self._set_next(min(self.next_due_us.values(), default=math.inf))
+
+    def _set_next(self, next_any_us: float) -> None:
+        """Set :attr:`next_any_us` and :attr:`next_tick` (the first ``k >= 0`` with
+        ``round(k * tick_us) >= next_any_us``, the vehicle's ``time_us`` of tick ``k``)."""
+        self.next_any_us = next_any_us
+        if next_any_us == math.inf:
+            self.next_tick = math.inf
+            return
+        tick_us = self.tick_us
+        k = int(next_any_us // tick_us)  # no earlier tick qualifies (tick_us >= 1)
+        while round(k * tick_us) < next_any_us:
+            k += 1
+        self.next_tick = k
 
     def default_of(self, msg_id: int) -> float:
         """The default interval of ``msg_id`` [us], -1 if it is off by default."""
@@ -79,5 +95,5 @@ class StreamSchedule:
                 out.append(msg_id)
                 nxt = due + iv[msg_id]
                 nd[msg_id] = nxt if nxt > now_us else now_us + iv[msg_id]
-        self.next_any_us = min(nd.values())
+        self._set_next(min(nd.values()))
         return out

@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 import os
 
+import numpy as np
+
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -21,6 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl import frames
 from sitl import vehicle as vh
 from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
+from sitl.hotframes import HOT_IDS, OUT_SIZE, pack_hot
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -103,6 +106,10 @@ class Telemetry:
         self.classes = {msg_id: m.mavlink_map[msg_id] for msg_id in self.fill}
         self._cache: dict[int, tuple[int, tuple]] = {}  # msg id -> (tick, field values)
         self._snap: tuple = (-1, [], 0, 0)  # _snapshot() of the tick of the latest fill
+        # hot_frames: scratch of the frames and their ends; message ids -> their array
+        self._hot_out = np.empty(OUT_SIZE, np.uint8)
+        self._hot_ends = np.empty(len(HOT_IDS), np.int64)
+        self._hot_ids: dict[tuple, np.ndarray] = {}
 
     def values(self, msg_id: int, refill: bool = False) -> tuple:
         """The field values of ``msg_id`` for the current tick, in declaration order (computed
@@ -117,6 +124,41 @@ class Telemetry:
         vals = self.fill[msg_id]()
         self._cache[msg_id] = (t, vals)
         return vals
+
+    def collect(self, msg_ids: list[int], out: list) -> None:
+        """Append ``(class, values)`` of each of ``msg_ids`` for the current tick to ``out``,
+        in order (:meth:`values` of each, inlined: the streams of every tick come here). If
+        computing one fails, the ones before it are in ``out`` and the error propagates."""
+        t = self.v.ticks
+        cache, classes = self._cache, self.classes
+        for msg_id in msg_ids:
+            hit = cache.get(msg_id)
+            if hit is not None and hit[0] == t:
+                out.append((classes[msg_id], hit[1]))
+                continue
+            if self._snap[0] != t:
+                self._snap = self._snapshot()
+            vals = self.fill[msg_id]()
+            cache[msg_id] = (t, vals)
+            out.append((classes[msg_id], vals))
+
+    def hot_frames(self, msg_ids, seq: int, sysid: int, compid: int) -> tuple | None:
+        """The MAVLink 2 frames of ``msg_ids`` (distinct, each in :data:`HOT_IDS`) for the
+        current tick, sequence numbers from ``seq``, packed by one compiled call
+        (:func:`sitl.hotframes.pack_hot`: the bytes :meth:`values` packed by
+        :meth:`sitl.endpoint.Endpoint.send_batch` give): ``(bytes, ends)``, the frames back to
+        back and the end of each; None if a value does not fit its field (pack those through
+        :meth:`values`)."""
+        key = tuple(msg_ids)
+        ids = self._hot_ids.get(key)
+        if ids is None:
+            ids = self._hot_ids[key] = np.array(key, np.int64)
+        v = self.v
+        size = pack_hot(self._hot_out, self._hot_ends, ids, len(key), v.state[0],
+                        v.time_us // 1000, seq, sysid, compid)
+        if size < 0:
+            return None
+        return self._hot_out[:size].tobytes(), self._hot_ends[:len(key)].tolist()
 
     def message(self, msg_id: int, refill: bool = False):
         """The pymavlink message ``msg_id`` of :meth:`values`."""

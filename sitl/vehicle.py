@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.control import SETPOINT_SIZE
-from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z, hover_state, rk4_step
+from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.params import VehicleConfig
 from sitl.simulate import advance
 
@@ -130,6 +130,7 @@ class Vehicle:
         yaw_enu_rad: float = 0.0,
     ) -> None:
         self.config = config
+        self.control_hz = config.rates.control_hz
         self.settings = settings or Settings()
         self.state = hover_state(*[float(v) for v in start_enu])[None, :].copy()
         self.state[0, QW] = math.cos(0.5 * yaw_enu_rad)
@@ -139,7 +140,6 @@ class Vehicle:
         self.setpoint[0, 9] = yaw_enu_rad
         self.air = config.airframe.as_array()
         self.gains = config.inner_loop.as_array()
-        self.control_hz = config.rates.control_hz
         self.tick_s = 1.0 / self.control_hz
         self.tick_us = 1e6 / self.control_hz
         self.physics_dt_s = config.rates.physics_dt_s
@@ -173,6 +173,18 @@ class Vehicle:
         self.setpoints_received = 0
 
     # ----------------------------------------------------------------------- properties
+    @property
+    def settings(self) -> Settings:
+        """Mode, failsafe and geofence behaviour (:class:`Settings`)."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: Settings) -> None:
+        self._settings = settings
+        #: COM_OF_LOSS_T and COM_OF_LAND_T in ticks (:meth:`_ticks`), read every tick
+        self._loss_ticks = self._ticks(settings.offboard_loss_s)
+        self._loss_land_ticks = self._ticks(settings.offboard_loss_land_s)
+
     @property
     def time_s(self) -> float:
         """Sim time since boot [s]."""
@@ -211,7 +223,7 @@ class Vehicle:
     def offboard_fresh(self) -> bool:
         """A setpoint arrived within COM_OF_LOSS_T (sim time)."""
         return self.last_setpoint_tick >= 0 and (
-            self.ticks - self.last_setpoint_tick <= self._ticks(self.settings.offboard_loss_s)
+            self.ticks - self.last_setpoint_tick <= self._loss_ticks
         )
 
     def prearm_failure(self) -> str | None:
@@ -452,8 +464,7 @@ class Vehicle:
         elif (
             mode == MODE_HOLD
             and self._failsafe_hold_since >= 0
-            and self.ticks - self._failsafe_hold_since
-            >= self._ticks(self.settings.offboard_loss_land_s)
+            and self.ticks - self._failsafe_hold_since >= self._loss_land_ticks
         ):
             self._note(SEV_CRITICAL, "Failsafe: offboard lost, landing")
             self._set_mode(MODE_LAND)
@@ -516,12 +527,12 @@ class Vehicle:
         if mode == MODE_OFFBOARD:
             if not self._ob_constant:
                 return 0  # velocity / acceleration only, or yaw rate: integrated each tick
-            last = self.last_setpoint_tick + self._ticks(self.settings.offboard_loss_s)
+            last = self.last_setpoint_tick + self._loss_ticks
             return last - self.ticks + 1  # tick t0 + j checks t0 + j - last_setpoint > loss
         if mode == MODE_HOLD:
             if self._failsafe_hold_since >= 0:
-                land = self._failsafe_hold_since + self._ticks(self.settings.offboard_loss_land_s)
-                return land - self.ticks  # tick t0 + j lands when t0 + j - since >= land time
+                # tick t0 + j lands when t0 + j - since >= the land time
+                return self._failsafe_hold_since + self._loss_land_ticks - self.ticks
             return max_ticks
         return 0  # takeoff / land / RTL: the reference ramps each tick
 
@@ -559,14 +570,14 @@ class Vehicle:
         """The longest of ``k, k // 2, k // 4, ...`` (>= 2) ticks in which the vehicle provably
         stays clear of the ground and of the geofence boundaries (see :meth:`_batch_len`);
         0 if none."""
-        s = self.state[0].tolist()
-        rates = max(abs(s[P]), abs(s[Q]), abs(s[R]))
+        x, y, z, vx, vy, vz, _, _, _, _, p, q, r = self.state.tolist()[0]  # X .. R
+        rates = max(abs(p), abs(q), abs(r))
         if not rates <= 100.0:  # also rejects NaN
             return 0
-        speed = math.sqrt(s[VX] * s[VX] + s[VY] * s[VY] + s[VZ] * s[VZ])
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         acc_thrust, drag = self._reach_terms()
-        st, h = self.settings, self._home_xyz
-        dx, dy, dz = s[X] - h[0], s[Y] - h[1], s[Z] - h[2]
+        st, (hx, hy, hz) = self.settings, self._home_xyz
+        dx, dy, dz = x - hx, y - hy, z - hz
         r_home = math.sqrt(dx * dx + dy * dy)
         while k >= 2:
             t = k * self.tick_s
@@ -576,7 +587,7 @@ class Vehicle:
             # |dv| <= (acc_thrust + 2 d (speed + |dv|)) t, solved for the bound A = |dv| / t:
             acc_bound = (acc_thrust + 2.0 * drag * speed) / (1.0 - drag_t)
             reach = speed * t + acc_bound * t * t + 1e-3
-            if s[Z] - reach > 2.0 * GROUND_Z_M:
+            if z - reach > 2.0 * GROUND_Z_M:
                 if self.geofence_breached:
                     ok = ((st.geofence_radius_m > 0.0 and r_home - reach > st.geofence_radius_m)
                           or (st.geofence_alt_m > 0.0 and dz - reach > st.geofence_alt_m))
@@ -700,7 +711,7 @@ class Vehicle:
         self._ob_ref_vel = [s[VX], s[VY], s[VZ]]
 
     def _tick_offboard(self) -> None:
-        if self.ticks - self.last_setpoint_tick > self._ticks(self.settings.offboard_loss_s):
+        if self.ticks - self.last_setpoint_tick > self._loss_ticks:
             self._note(SEV_CRITICAL, "Failsafe: offboard lost, holding")
             self.hold()
             self._failsafe_hold_since = self.ticks

@@ -76,7 +76,8 @@ def test_ned_attitude_matches_euler_rule(r, p, y):
     assert abs(f.wrap_pi(got[2] - expect[2])) < 1e-8
     back = f.quat_ned_frd_to_enu_flu(q_ned)
     q = f.euler_to_quat(r, p, y)
-    assert np.allclose(back, q if q[0] >= 0 else -q, atol=1e-9)
+    # q and -q are one rotation; where w ~ 0 the sign the conversion picks is arbitrary
+    assert np.allclose(back, q, atol=1e-9) or np.allclose(back, -q, atol=1e-9)
 
 
 @given(ang, pitch, ang, fin, fin, fin)

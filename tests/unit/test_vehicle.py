@@ -354,3 +354,70 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
         i += 8 + n
     assert out == sent and received == len(sent)
     assert all(p.decode(bytearray(f)) for f in out)
+
+
+def test_hot_frames_are_pymavlinks_for_random_and_special_states():
+    """sitl.hotframes (one compiled call per run of LOCAL_POSITION_NED, ATTITUDE,
+    ATTITUDE_QUATERNION) frames exactly what Telemetry.values packed by Endpoint.send_batch
+    (pymavlink's bytes) gives, or refuses (None) exactly when that drops a message."""
+    import random
+
+    from sitl.endpoint import Endpoint
+    from sitl.hotframes import HOT_IDS
+    from sitl.streams import API, StreamSchedule
+    from sitl.telemetry import Telemetry
+
+    v = vh.Vehicle(load_vehicle(), (1.0, 2.0, 3.0))
+    tel = Telemetry(v, 7, (47.0, 8.0, 400.0), 0)
+    ep = Endpoint("api", "udpout:127.0.0.1:9", 7, StreamSchedule(API, 2000.0))
+    rng = random.Random(2)
+    special = [0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e39, -1e39, 3.4028235e38,
+               3.4028236e38, 1e-46, 5e-324, 1.0, -1.0]
+    refused = 0
+    for _ in range(5000):
+        row = [rng.choice(special) if rng.random() < 0.15
+               else rng.gauss(0, 10 ** rng.uniform(-3, 3)) for _ in range(13)]
+        if rng.random() < 0.5:  # a unit quaternion
+            q = [rng.gauss(0, 1) for _ in range(4)]
+            norm = math.sqrt(sum(x * x for x in q)) or 1.0
+            row[6:10] = [x / norm for x in q]
+        v.state[0, :] = row
+        v.ticks = (rng.choice([0, 1, 2**31, 2**33 + 5]) if rng.random() < 0.1
+                   else rng.randrange(10**7))
+        ids, seq = rng.sample(sorted(HOT_IDS), rng.randint(1, 3)), rng.randrange(256)
+        hot = tel.hot_frames(ids, seq, 7, 1)
+        ep.mav.seq = seq
+        for mid in ids:
+            ep.send_batch([(tel.classes[mid], tel.values(mid, refill=True))], 0)
+        py, ep.queued, ep._out_len = list(ep.queued), [], 0
+        if hot is None:
+            refused += 1
+            assert len(py) < len(ids)  # pymavlink refuses one of them too
+        else:
+            data, ends = hot
+            assert [data[a:b] for a, b in zip([0, *ends], ends, strict=False)] == py
+    ep.close()
+    assert 0 < refused < 2500  # both outcomes are exercised
+
+
+def test_end_tick_of_grant_params():
+    from sitl.commands import END_TICK_SPLIT, end_tick
+
+    assert end_tick(0.0, 0.0) == end_tick(-0.0, 0.0) == 0
+    assert end_tick(5.0, 0.0) == 5 and end_tick(5.0, 2.0) == 5 + 2 * END_TICK_SPLIT
+    assert end_tick(END_TICK_SPLIT - 1.0, 0.0) == END_TICK_SPLIT - 1
+    for bad in [(END_TICK_SPLIT, 0.0), (1.5, 0.0), (-1.0, 0.0), (math.nan, 0.0), (math.inf, 0.0),
+                (0.0, -1.0), (0.0, 2.5), (0.0, math.nan), (0.0, math.inf)]:
+        assert end_tick(*bad) is None, bad
+
+
+def test_stream_schedule_next_tick_is_the_first_due_tick():
+    from sitl.streams import API, StreamSchedule
+
+    for hz in (500.0, 333.0, 250.0, 1000.0, 700.0):
+        tick_us = 1e6 / hz
+        s = StreamSchedule(API, tick_us)
+        for us in (0.0, 0.4, 1.0, 1999.0, 2000.0, 2001.0, 20000.0, 33333.3, 1e6, 3e6 + 0.5):
+            s._set_next(us)
+            k = s.next_tick
+            assert round(k * tick_us) >= us and (k == 0 or round((k - 1) * tick_us) < us)

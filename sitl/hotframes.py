@@ -1,0 +1,147 @@
+"""The hottest telemetry frames packed in one compiled call: LOCAL_POSITION_NED, ATTITUDE and
+ATTITUDE_QUATERNION, straight from the state row (numba).
+
+They stream at up to 50 Hz on both links and are functions of the state row alone, so
+:func:`pack_hot` computes their field values, packs the payloads and frames them (MAVLink 2,
+unsigned, trailing zeros stripped, CRC-16/MCRF4XX with the message's CRC extra) in one call:
+byte for byte the frames :mod:`sitl.telemetry` and :mod:`sitl.endpoint` (pymavlink's bytes)
+build of the same state, with the same IEEE operations in the same order (no fast-math; the
+libm ``atan2``/``asin`` CPython's ``math`` calls; Python's NaN rules of ``min``/``max`` and
+``math.atan2``). tests/unit/test_vehicle.py compares them for random and special states. A
+value that would not fit its field (a float beyond float32, a time beyond uint32: pymavlink
+refuses to pack it) makes the call return -1, and the caller packs those messages one by one
+instead (dropping the one that does not fit, as before).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+from numba import njit
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
+
+LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ATT = mavlink.MAVLINK_MSG_ID_ATTITUDE
+ATTQ = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+#: The message ids :func:`pack_hot` packs.
+HOT_IDS = frozenset((LPN, ATT, ATTQ))
+_LPN_EXTRA = mavlink.MAVLink_local_position_ned_message.crc_extra
+_ATT_EXTRA = mavlink.MAVLink_attitude_message.crc_extra
+_ATTQ_EXTRA = mavlink.MAVLink_attitude_quaternion_message.crc_extra
+_SQRT_HALF = 0.7071067811865476  # sitl.frames.quat_enu_flu_to_ned_frd_fast
+#: Bytes :func:`pack_hot` may write for one call (three frames of at most 60 bytes).
+OUT_SIZE = 256
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _crc_byte(crc: int, b: int) -> int:
+    """One byte into a CRC-16/MCRF4XX (MAVLink's X.25 accumulate)."""
+    tmp = (b ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+@njit(cache=True, error_model="numpy")
+def _frame(out: np.ndarray, pos: int, mid: int, extra: int, t_ms: int, vals: np.ndarray,
+           n: int, seq: int, sysid: int, compid: int) -> int:
+    """Write the frame of payload ``(uint32 t_ms, float32 vals[:n])`` at ``out[pos:]``; the
+    position after it, -1 if a value does not fit float32."""
+    pay = np.zeros(4 + 4 * n, np.uint8)
+    pay.view(np.uint32)[0] = t_ms
+    floats = pay.view(np.float32)
+    for i in range(n):
+        v = vals[i]
+        f = np.float32(v)
+        if np.isinf(f) and not np.isinf(v):  # struct's "f" refuses it (OverflowError)
+            return -1
+        floats[1 + i] = f
+    size = 4 + 4 * n
+    while size > 1 and pay[size - 1] == 0:  # MAVLink 2 trailing-zero truncation
+        size -= 1
+    out[pos] = 0xFD
+    out[pos + 1] = size
+    out[pos + 2] = 0
+    out[pos + 3] = 0
+    out[pos + 4] = seq
+    out[pos + 5] = sysid
+    out[pos + 6] = compid
+    out[pos + 7] = mid & 0xFF
+    out[pos + 8] = (mid >> 8) & 0xFF
+    out[pos + 9] = mid >> 16
+    out[pos + 10:pos + 10 + size] = pay[:size]
+    crc = 0xFFFF
+    for i in range(pos + 1, pos + 10 + size):
+        crc = _crc_byte(crc, out[i])
+    crc = _crc_byte(crc, extra)
+    end = pos + 10 + size
+    out[end] = crc & 0xFF
+    out[end + 1] = crc >> 8
+    return end + 2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _atan2(y: float, x: float) -> float:
+    """``math.atan2`` exactly as CPython computes it (its ``m_atan2``: the special values
+    itself, libm's ``atan2`` for the rest)."""
+    if math.isnan(x) or math.isnan(y):
+        return np.nan
+    if math.isinf(y):
+        if math.isinf(x):
+            return math.copysign((0.25 if x > 0.0 else 0.75) * math.pi, y)
+        return math.copysign(0.5 * math.pi, y)
+    if math.isinf(x) or y == 0.0:
+        return math.copysign(0.0 if math.copysign(1.0, x) == 1.0 else math.pi, y)
+    return math.atan2(y, x)
+
+
+@njit(cache=True, error_model="numpy")
+def _values(mid: int, s: np.ndarray, vals: np.ndarray) -> int:
+    """The float fields of ``mid`` (after time_boot_ms) into ``vals``; how many
+    (:meth:`sitl.telemetry.Telemetry._lpn`, ``_att``, ``_attq``)."""
+    if mid == LPN:  # north = y, east = x, down = -z (docs/sitl.md)
+        vals[0], vals[1], vals[2] = s[Y], s[X], -s[Z]
+        vals[3], vals[4], vals[5] = s[VY], s[VX], -s[VZ]
+        return 6
+    qw, qx, qy, qz = s[QW], s[QX], s[QY], s[QZ]
+    w, x = (qw + qz) * _SQRT_HALF, (qx + qy) * _SQRT_HALF
+    y, z = (qx - qy) * _SQRT_HALF, (qw - qz) * _SQRT_HALF
+    if mid == ATT:
+        vals[0] = _atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        sin_p = 2.0 * (w * y - x * z)
+        lo = sin_p if sin_p < 1.0 else 1.0  # min(1.0, sin_p): NaN -> 1.0, as Python's
+        vals[1] = math.asin(lo if lo > -1.0 else -1.0)  # max(-1.0, lo)
+        vals[2] = _atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        vals[3], vals[4], vals[5] = s[P], -s[Q], -s[R]
+        return 6
+    vals[0], vals[1], vals[2], vals[3] = w, x, y, z  # ATTITUDE_QUATERNION
+    vals[4], vals[5], vals[6] = s[P], -s[Q], -s[R]
+    vals[7] = vals[8] = vals[9] = vals[10] = 0.0  # repr_offset_q
+    return 11
+
+
+@njit(cache=True, error_model="numpy")
+def pack_hot(out: np.ndarray, ends: np.ndarray, ids: np.ndarray, n_ids: int, s: np.ndarray,
+             t_ms: int, seq: int, sysid: int, compid: int) -> int:
+    """Frame the messages ``ids[:n_ids]`` (each in :data:`HOT_IDS`) of state row ``s`` at
+    ``time_boot_ms = t_ms`` into ``out`` back to back, sequence numbers from ``seq``; the end
+    of frame ``k`` in ``ends[k]``. Returns the bytes written, -1 if a value does not fit."""
+    if not 0 <= t_ms <= 0xFFFFFFFF:
+        return -1
+    vals = np.empty(11)
+    pos = 0
+    for k in range(n_ids):
+        mid = ids[k]
+        extra = _LPN_EXTRA if mid == LPN else (_ATT_EXTRA if mid == ATT else _ATTQ_EXTRA)
+        n = _values(mid, s, vals)
+        pos = _frame(out, pos, mid, extra, t_ms, vals, n, (seq + k) & 0xFF, sysid, compid)
+        if pos < 0:
+            return -1
+        ends[k] = pos
+    return pos
