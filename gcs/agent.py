@@ -8,7 +8,12 @@ agents can share a process or live on different machines. Each tick:
 1. :meth:`Agent.observe`: own state -> own phase (:meth:`gcs.mission.OuterLoop.next_phases`)
    -> published with the ``FORMATION`` flag set once past take-off;
 2. :meth:`Agent.act`: the outer loop of the paper (guidance route eq. 21-24, optimal APF
-   eq. 25-32, :func:`gcs.mission.vehicle_setpoint`) on the bus states -> one setpoint sent.
+   eq. 25-32, :func:`gcs.mission.vehicle_setpoint` with the leader's course, in one kernel
+   call: :func:`gcs.mission.agent_setpoint`) on the bus states -> one setpoint sent
+   (in lockstep with the next grant, in one datagram).
+
+The per-tick path works on plain floats and tuples (no per-tick dataclasses or small arrays
+besides the setpoint kernel's).
 
 **Stale guide -> hold.** A follower whose guide's state is stale (older than
 ``mission.stale_after_s``, or never seen) stops following: it holds the position it had when
@@ -18,17 +23,21 @@ and flies on (its neighbours' last states still repel it).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.bus import Bus, StateFlags, VehicleState
-from gcs.link import Flavour, VehicleLink
-from gcs.mission import FORMATION, TAKEOFF, OuterLoop, hold_setpoint, vehicle_setpoint, wire
+from gcs.bus import Bus, StateFlags
+from gcs.link import Flavour, Vector, VehicleLink
+from gcs.mission import FORMATION, TAKEOFF, OuterLoop, agent_setpoint, hold_setpoint, wire
 from sitl.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
 SETPOINT_MODES = frozenset({"OFFBOARD", "GUIDED"})
+_ARMED, _OFFBOARD, _FORMATION = (int(StateFlags.ARMED), int(StateFlags.OFFBOARD),
+                                 int(StateFlags.FORMATION))
 
 
 @dataclass
@@ -43,64 +52,70 @@ class Agent:
     start: np.ndarray  #: (3,) start position [m; ENU], assumed until the first telemetry
     phase: int = TAKEOFF
     course_rad: float = field(init=False)
-    position: np.ndarray = field(init=False)  #: own position of this tick [m; ENU]
-    velocity: np.ndarray = field(init=False)  #: own velocity of this tick [m/s; ENU]
-    held: np.ndarray | None = None  #: position held while the guide is stale [m; ENU]
+    position: Vector = field(init=False)  #: own position of this tick [m; ENU]
+    velocity: Vector = field(init=False)  #: own velocity of this tick [m/s; ENU]
+    yaw: float = field(init=False)  #: own heading of this tick [rad; ENU], 0 if unknown
+    held: Vector | None = None  #: position held while the guide is stale [m; ENU]
+    guide: int = field(init=False)  #: index of this vehicle's guide, -1 for the leader
 
     def __post_init__(self) -> None:
         self.course_rad = self.loop.initial_course()
         self.start = wire(self.start)
-        self.position, self.velocity = self.start, np.zeros(3)
+        self.position, self.velocity, self.yaw = tuple(self.start.tolist()), (0.0,) * 3, 0.0
+        self.guide = int(self.loop.guides[self.index])
 
-    @property
-    def guide(self) -> int:
-        """Index of this vehicle's guide, -1 for the leader."""
-        return int(self.loop.guides[self.index])
+    def observe(self, seq: int, t_s: float) -> None:
+        """Read the own state (telemetry received so far), update the phase, publish it as
+        state ``seq`` at sim time ``t_s``."""
+        link = self.link
+        pos, vel, yaw = link.kinematics()
+        self.yaw = 0.0
+        if math.isfinite(sum(pos) + sum(vel)):  # (NaN before the first LOCAL_POSITION_NED)
+            self.position, self.velocity = pos, vel
+            if math.isfinite(yaw):
+                self.yaw = yaw
+        if self.phase == TAKEOFF:  # (the phase never goes back)
+            i = self.index
+            self.phase = int(self.loop.next_phases(
+                np.array([self.position]), np.array([TAKEOFF]), slice(i, i + 1))[0])
+        flags = _FORMATION if self.phase == FORMATION else 0
+        if link.armed:
+            flags |= _ARMED
+        if link.mode_name in SETPOINT_MODES:
+            flags |= _OFFBOARD
+        self.bus.publish_values(self.sysid, seq, t_s, *self.position, *self.velocity,
+                                self.yaw, flags)
 
-    def observe(self, seq: int, t_s: float) -> VehicleState:
-        """Read the own state (telemetry received so far), update the phase, publish it."""
-        st = self.link.state()
-        yaw = 0.0
-        if np.all(np.isfinite(st.pos_enu)) and np.all(np.isfinite(st.vel_enu)):
-            self.position, self.velocity = st.pos_enu, st.vel_enu
-            yaw = st.yaw_enu if np.isfinite(st.yaw_enu) else 0.0
-        i = self.index
-        self.phase = int(
-            self.loop.next_phases(self.position[None, :], np.array([self.phase]), slice(i, i + 1))[
-                0
-            ]
-        )
-        flags = StateFlags.NONE
-        if st.armed:
-            flags |= StateFlags.ARMED
-        if st.mode_name in SETPOINT_MODES:
-            flags |= StateFlags.OFFBOARD
-        if self.phase == FORMATION:
-            flags |= StateFlags.FORMATION
-        state = VehicleState(self.sysid, seq, t_s, *self.position, *self.velocity, yaw, flags)
-        self.bus.publish(state)
-        return state
-
-    def act(self, seen: np.ndarray, stale: np.ndarray) -> np.ndarray:
+    def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
+            grant_ticks: int | None = None) -> np.ndarray:
         """Compute and send this tick's setpoint (10,); returns it.
 
-        ``seen`` (N, 6): every vehicle's position and velocity as taken from the bus (the own
-        row is replaced by the own telemetry); ``stale`` (N,) bool: whose state is stale.
+        ``positions``/``velocities`` (N, 3): every vehicle's as taken from the bus (the own
+        row is taken from the own telemetry if it differs); ``stale`` (N,): whose state is
+        stale. ``grant_ticks``: lockstep, send the grant of the next interval with the
+        setpoint (:meth:`gcs.link.VehicleLink.send_setpoint_and_grant`).
         """
         i = self.index
-        positions, velocities = seen[:, :3].copy(), seen[:, 3:6].copy()
-        positions[i], velocities[i] = self.position, self.velocity
-        self.course_rad = self.loop.course(positions, self.course_rad)
+        if (positions[i].tolist() != [*self.position]
+                or velocities[i].tolist() != [*self.velocity]):
+            positions, velocities = positions.copy(), velocities.copy()
+            positions[i], velocities[i] = self.position, self.velocity
         if self.phase == FORMATION and self.guide >= 0 and stale[self.guide]:
+            self.course_rad = self.loop.course(positions, self.course_rad)
             if self.held is None:
-                self.held = self.position.copy()
-            setpoint = hold_setpoint(self.loop, self.held)
+                self.held = self.position
+            setpoint = hold_setpoint(self.loop, np.array(self.held))
         else:
             self.held = None
-            setpoint = vehicle_setpoint(
+            setpoint, self.course_rad = agent_setpoint(
                 self.loop, i, positions, velocities, self.phase, self.course_rad
             )
-        self.link.send_setpoint(setpoint[:3], setpoint[SP_VX : SP_VX + 3], self.loop.yaw_ref)
+        sp = setpoint.tolist()
+        pos, vel = sp[:3], sp[SP_VX : SP_VX + 3]
+        if grant_ticks is None:
+            self.link.send_setpoint(pos, vel, self.loop.yaw_ref)
+        else:
+            self.link.send_setpoint_and_grant(pos, vel, self.loop.yaw_ref, grant_ticks)
         return setpoint
 
     def start_mission(self) -> None:

@@ -49,10 +49,13 @@ Semantics:
 
 Concurrency: Zenoh's default (indirect) callbacks on Zenoh's threads, a lock around the
 tables; no asyncio. Publishers are *express* (sent at once, not batched with later puts) and
-reach other sessions only; a bus that also subscribes to its own vehicles records their states
-in :meth:`Bus.publish` itself, decoded from the same payload, so a station waiting for its own
-agents' states never waits on a thread hop. The session is always closed by
-:meth:`Bus.close` / ``with`` (an unclosed session with callbacks hangs the process at exit).
+reach other sessions only (on the ``"sim"`` time base, i.e. lockstep, with congestion
+control BLOCK: a full queue delays a put instead of dropping a state that a lockstep station
+waits for; on ``"wall"`` DROP, the next state supersedes it); a bus that also subscribes to
+its own vehicles records their states in :meth:`Bus.publish` itself, decoded from the same
+payload, so a station waiting for its own agents' states never waits on a thread hop. The
+session is always closed by :meth:`Bus.close` / ``with`` (an unclosed session with callbacks
+hangs the process at exit).
 """
 
 from __future__ import annotations
@@ -339,6 +342,8 @@ class Bus:
         self.swarm = check_swarm(swarm)
         self.own = frozenset(check_sysid(s) for s in own)
         self.time_base = time_base
+        self._congestion = (zenoh.CongestionControl.BLOCK if time_base == "sim"
+                            else zenoh.CongestionControl.DROP)
         self.rejected = 0  #: received payloads that did not decode (logged, then dropped)
         self._on_state = on_state
         self._cond = threading.Condition()
@@ -367,9 +372,12 @@ class Bus:
         for sysid in sorted(self.own):
             key = state_key(self.swarm, sysid)
             # express: sent at once, not batched; REMOTE: this session's own subscribers get
-            # the state from publish_values directly (no hop through Zenoh's callback thread)
+            # the state from publish_values directly (no hop through Zenoh's callback thread);
+            # sim time (lockstep): BLOCK, a put waits for queue space rather than dropping a
+            # state every lockstep station waits for; wall time: DROP, the next state wins
             self._publishers[sysid] = self._session.declare_publisher(
-                key, express=True, allowed_destination=zenoh.Locality.REMOTE
+                key, express=True, allowed_destination=zenoh.Locality.REMOTE,
+                congestion_control=self._congestion,
             )
             self._entities.append(
                 self._session.declare_queryable(

@@ -6,21 +6,25 @@ with timeouts: every call reads what has arrived (updating :meth:`VehicleLink.st
 waits. Commands wait for their COMMAND_ACK, are resent within their timeout and raise
 :class:`CommandRejectedError` or :class:`LinkTimeoutError` naming the command. Positions are
 world ENU inside, NED on the wire (:mod:`sitl.frames`); telemetry values are the float64 of the
-float32 wire values, nothing else is rounded. ``grant`` (or ``send_grant`` to every vehicle,
-then ``wait_grant`` each) drives a lockstep ``qswarm sitl`` (docs/sitl.md). On UDP the link
-reads datagrams itself and decodes only the messages it uses (:mod:`sitl.mavframes`); setpoints
-and grants are pre-built messages packed by :func:`sitl.endpoint.fast_pack`. See
-docs/gcs-link.md.
+float32 wire values, nothing else is rounded. ``grant`` (or ``send_grant`` /
+``send_setpoint_and_grant`` to every vehicle, then :func:`finish_grants`) drives a lockstep
+``qswarm sitl`` with grant protocol version 2 (end tick T, resent until answered;
+docs/gcs-link.md). On UDP the link reads datagrams itself and decodes only the messages it
+uses (:mod:`sitl.mavframes`); setpoints and grants are pre-built messages packed by
+:func:`sitl.endpoint.fast_pack`. See docs/gcs-link.md.
 """
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import math
 import os
+import select
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,9 +36,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.endpoint import install_fast_pack
 from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from sitl.mavframes import FrameReader
+from sitl.streams import API, DEFAULT_RATES_HZ
 
 m = mavlink
 CMD_LOCKSTEP_GRANT = 31010  #: MAV_CMD_USER_1: our SITL's lockstep grant (sitl.commands)
+MAX_GRANT_TICKS = 10_000_000  #: the largest grant the vehicle takes (sitl.commands)
+GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
+_END_SPLIT = 1 << 24  # grant end tick T = param2 + param3 * 2**24 (each exact in a float32)
+_TICKS_MASK = 0x7FFFFFFF  # COMMAND_ACK.result_param2 of a grant: the vehicle's ticks & this
 FORCE_MAGIC = 21196.0  #: ARM_DISARM param2 that forces arming / disarming in flight
 #: PX4 custom_mode (main << 16 | sub << 24) of the modes the station uses.
 PX4_OFFBOARD = 0x00060000
@@ -54,7 +63,15 @@ _HEARTBEAT, _LPN, _ATTITUDE = (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCA
                                m.MAVLINK_MSG_ID_ATTITUDE)
 _HOME, _TEXT, _ACK = (m.MAVLINK_MSG_ID_HOME_POSITION, m.MAVLINK_MSG_ID_STATUSTEXT,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
+#: Streams switched off on a PX4-flavoured link (``lean_streams``): what our SITL streams on
+#: its API link by default (sitl.streams) besides the HEARTBEAT, LOCAL_POSITION_NED and
+#: ATTITUDE the link reads (HOME_POSITION is requested when needed).
+UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items()
+                       if hz[API] > 0 and mid not in (_HEARTBEAT, _LPN, _ATTITUDE))
 _FLOAT_MAX = 1.7976931348623157e308  # what np.nan_to_num made of an infinity (pack then fails)
+
+
+Vector = tuple[float, float, float]  #: x, y, z [ENU]
 
 
 class LinkError(RuntimeError):
@@ -115,6 +132,30 @@ class VehicleState:
         return self.time_boot_ms / 1000.0
 
 
+class Ack(NamedTuple):
+    """The fields of a COMMAND_ACK, in declaration order (what :meth:`VehicleLink.command`
+    returns)."""
+
+    command: int
+    result: int
+    progress: int
+    result_param2: int
+    target_system: int
+    target_component: int
+
+
+@dataclass(slots=True)
+class _Grant:
+    """A lockstep grant in flight (:meth:`VehicleLink.send_grant`)."""
+
+    n_ticks: int
+    end: int  #: T, the vehicle's tick count at the grant's end; 0 = none (a relative grant)
+    setpoint: tuple | None  #: the setpoint sent in the same datagram (its packed fields)
+    resendable: bool  #: a repeat runs no tick twice (T known, or n = 0)
+    resend_at: float = math.inf  #: time.monotonic() of the next resend
+    ack: tuple | None = None  #: the COMMAND_ACK that finished it (fields), once read
+
+
 class VehicleLink:
     """MAVLink client of one vehicle; connects and requests streams on construction.
 
@@ -130,11 +171,17 @@ class VehicleLink:
         Seconds to wait for the first heartbeat (and for the stream requests).
     source_system, source_component : int
         The station's own ids (MAVSDK's 245/190 by default).
+    lean_streams : bool
+        PX4 flavour: also switch off the streams the link does not read
+        (:data:`UNUSED_STREAMS`; a vehicle that refuses one keeps it).
+    grant_resend_s : float
+        Lockstep: resend an unanswered grant after this many wall seconds.
     """
 
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
                  timeout: float = 10.0, source_system: int = 245,
-                 source_component: int = 190) -> None:
+                 source_component: int = 190, lean_streams: bool = True,
+                 grant_resend_s: float = GRANT_RESEND_S) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                source_component=source_component,
                                                dialect="common")
@@ -144,20 +191,25 @@ class VehicleLink:
         self.autopilot = -1
         self.flavour = Flavour.PX4
         self.home_alt_m = math.nan  #: home altitude AMSL (HOME_POSITION) [m]
-        nan3 = (math.nan,) * 3
-        self._pos: tuple[float, ...] = nan3  # ENU, from LOCAL_POSITION_NED
-        self._vel: tuple[float, ...] = nan3
+        #: lockstep: the vehicle's total tick count as last acknowledged; None = unknown
+        #: (before the first grant's ACK, and after a grant that timed out)
+        self.ticks: int | None = None
+        self.grant_resend_s = grant_resend_s
+        nan3 = (math.nan, math.nan, math.nan)
+        self._pos: Vector = nan3  # ENU, from LOCAL_POSITION_NED
+        self._vel: Vector = nan3
         self._yaw = math.nan
         self._armed, self._mode, self._t_ms = False, -1, -1
-        self._acks: list = []  # COMMAND_ACKs addressed to us, not yet consumed
+        self._acks: list[tuple] = []  # COMMAND_ACK fields addressed to us, not yet consumed
         self._texts: list[str] = []  # STATUSTEXTs since the last command was sent
         self._last_setpoint: tuple | None = None
-        self._grant_ticks: int | None = None  # the grant in flight (send_grant), if any
+        self._grant: _Grant | None = None  # the grant in flight (send_grant), if any
         # Receiving: UDP datagrams are read here and stepped frame by frame (only what
         # _on_frame uses is decoded); other connections go through pymavlink's recv_msg.
         self._udp = isinstance(self.conn, mavutil.mavudp)
-        self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT, _ACK),
-                                   fields=(_LPN, _ATTITUDE))
+        self._fd = self.conn.port.fileno() if self._udp else -1
+        self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT),
+                                   fields=(_LPN, _ATTITUDE, _ACK))
         if hasattr(self.mav, "signing"):  # the connection's signing rules decide, as before
             self._reader.parser.signing = self.mav.signing
         # Sending: message objects built once, packed by sitl.endpoint.fast_pack (pymavlink's
@@ -172,6 +224,8 @@ class VehicleLink:
             self._wait_heartbeat(timeout)
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
                 self.set_message_interval(msg_id, rate_hz, timeout=timeout)
+            if lean_streams and self.flavour == Flavour.PX4:
+                self._switch_off(UNUSED_STREAMS, timeout)
         except BaseException:
             self.conn.close()
             raise
@@ -199,6 +253,12 @@ class VehicleLink:
                             "(PX4 = 12 or ArduPilot = 3)")
         self.flavour = FLAVOURS[self.autopilot]
 
+    def _switch_off(self, msg_ids: Sequence[int], timeout: float) -> None:
+        """Stop streaming ``msg_ids`` on this link; a refusal leaves that stream as it was."""
+        for msg_id in msg_ids:
+            with contextlib.suppress(CommandRejectedError):
+                self.set_message_interval(msg_id, 0.0, timeout=timeout)
+
     # ---------------------------------------------------------------- receiving
     def poll(self, timeout: float = 0.0) -> int:
         """Read every message that arrives within ``timeout`` s until none is pending.
@@ -222,17 +282,26 @@ class VehicleLink:
             self.conn.select(min(left, 0.05))
 
     def _read_datagrams(self) -> int:
-        """UDP: read every pending datagram (pymavlink's ``recv``: one ``recvfrom`` each, the
-        connection's peer bookkeeping kept) and handle its frames; how many were ours."""
-        conn, read, n = self.conn, self._reader.read, 0
-        while True:
-            data = conn.recv()
-            if not data:
-                return n
-            if conn.first_byte:
-                conn.auto_mavlink_version(data)
-            for frame in read(data):
-                n += self._on_frame(*frame)
+        """UDP: read every pending datagram and handle its frames; how many were ours."""
+        n = 0
+        while (k := self._read_datagram()) is not None:
+            n += k
+        return n
+
+    def _read_datagram(self) -> int | None:
+        """UDP: read one datagram (pymavlink's ``recv``: one ``recvfrom``, the connection's
+        peer bookkeeping kept) and handle its frames; how many were ours, None if none was
+        pending."""
+        conn = self.conn
+        data = conn.recv()
+        if not data:
+            return None
+        if conn.first_byte:
+            conn.auto_mavlink_version(data)
+        n = 0
+        for frame in self._reader.read(data):
+            n += self._on_frame(*frame)
+        return n
 
     def _handle(self, msg) -> int:
         """Update the state from one pymavlink message; 1 if it came from our vehicle."""
@@ -241,8 +310,8 @@ class VehicleLink:
 
     def _on_frame(self, msg_id: int, src: int, comp: int, body) -> int:
         """Update the state from one frame (:class:`sitl.mavframes.FrameReader`: a field tuple
-        for LOCAL_POSITION_NED and ATTITUDE, a pymavlink message for the other ids used, None
-        for the rest); 1 if it came from our vehicle."""
+        for LOCAL_POSITION_NED, ATTITUDE and COMMAND_ACK, a pymavlink message for the other ids
+        used, None for the rest); 1 if it came from our vehicle."""
         if body is None:
             return int(src == self.sysid and self.autopilot >= 0)
         if (msg_id == _HEARTBEAT and self.autopilot < 0 and self.sysid in (0, src)
@@ -256,6 +325,9 @@ class VehicleLink:
             self._vel = (vy, vx, -vz)
         elif msg_id == _ATTITUDE:
             self._yaw = yaw_ned_to_enu(body[3])
+        elif msg_id == _ACK:
+            if (body[4], body[5]) in (self.own_ids, (0, 0)):
+                self._acks.append(body)
         elif msg_id == _HEARTBEAT:
             if comp == self.compid:
                 self._armed = bool(body.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -264,21 +336,32 @@ class VehicleLink:
             self.home_alt_m = body.altitude / 1000.0
         elif msg_id == _TEXT:
             self._texts.append(body.text)
-        elif msg_id == _ACK and (body.target_system, body.target_component) in (
-            self.own_ids, (0, 0)
-        ):
-            self._acks.append(body)
         return 1
 
     def state(self) -> VehicleState:
         """The latest own state (see :class:`VehicleState`); reads nothing new."""
-        names = PX4_NAMES if self.flavour == Flavour.PX4 else APM_NAMES
         return VehicleState(np.array(self._pos), np.array(self._vel), self._yaw, self._armed,
-                            self._mode, names.get(self._mode, str(self._mode)), self._t_ms)
+                            self._mode, self.mode_name, self._t_ms)
+
+    def kinematics(self) -> tuple[Vector, Vector, float]:
+        """``(position, velocity, yaw)`` of :meth:`state` as plain floats (NaN before the
+        first telemetry): the per-tick path."""
+        return self._pos, self._vel, self._yaw
+
+    @property
+    def armed(self) -> bool:
+        """HEARTBEAT: the vehicle is armed."""
+        return self._armed
+
+    @property
+    def mode_name(self) -> str:
+        """HEARTBEAT: the flight mode's name (its number if unknown)."""
+        names = PX4_NAMES if self.flavour == Flavour.PX4 else APM_NAMES
+        return names.get(self._mode, str(self._mode))
 
     # ---------------------------------------------------------------- commands
     def command(self, command: int, *params: float, timeout: float = 3.0,
-                retries: int = 3) -> object:
+                retries: int = 3) -> Ack:
         """COMMAND_LONG to the vehicle; returns its ACCEPTED COMMAND_ACK.
 
         Sent up to ``1 + retries`` times, evenly spread over ``timeout`` s (an IN_PROGRESS ACK
@@ -298,22 +381,27 @@ class VehicleLink:
         raise LinkTimeoutError(f"{command_name(command)}: no COMMAND_ACK from system {self.sysid} "
                           f"within {timeout:g} s ({retries + 1} attempts)")
 
-    def _wait_ack(self, command: int, deadline: float):
+    def _wait_ack(self, command: int, deadline: float) -> Ack | None:
         """The final ACK of ``command`` before ``deadline`` (None if none), raising if bad."""
         while True:
             for ack in self._acks:
-                if ack.command != command or ack.result == m.MAV_RESULT_IN_PROGRESS:
+                if ack[0] != command or ack[1] == m.MAV_RESULT_IN_PROGRESS:
                     continue
                 self._acks.clear()
-                if ack.result != m.MAV_RESULT_ACCEPTED:
-                    self.poll(0.05)  # the STATUSTEXT explaining it follows the ACK
-                    raise CommandRejectedError(command, ack.result, "; ".join(self._texts))
-                return ack
+                self._check_result(command, ack[1])
+                return Ack(*ack)
             self._acks.clear()
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
             self.poll(left)
+
+    def _check_result(self, command: int, result: int) -> None:
+        """Raise :class:`CommandRejectedError` (with the STATUSTEXTs that explain it, which
+        follow the ACK) unless ``result`` is ACCEPTED."""
+        if result != m.MAV_RESULT_ACCEPTED:
+            self.poll(0.05)
+            raise CommandRejectedError(command, result, "; ".join(self._texts))
 
     def set_message_interval(self, msg_id: int, rate_hz: float, timeout: float = 3.0) -> None:
         """SET_MESSAGE_INTERVAL: stream ``msg_id`` at ``rate_hz`` (<= 0: off)."""
@@ -398,43 +486,31 @@ class VehicleLink:
         integrates a velocity-only axis; NaN heading = keep it). Acceleration and yaw rate are
         always ignored. The wire carries float32 values. No ACK: setpoints are a stream.
         """
-        ned = [float(pos_enu[1]), float(pos_enu[0]), float(-pos_enu[2])]
-        if vel_enu is None:
-            ned += (math.nan, math.nan, math.nan)
-        else:
-            ned += (float(vel_enu[1]), float(vel_enu[0]), float(-vel_enu[2]))
-        mask = IGNORE_ACC | IGNORE_YAW_RATE
-        for bit in range(6):
-            v = ned[bit]
-            if not math.isfinite(v):  # NaN: ignored and sent as 0; +-inf: fails to pack
-                if math.isnan(v):
-                    mask |= 1 << bit
-                    ned[bit] = 0.0
-                else:
-                    ned[bit] = math.copysign(_FLOAT_MAX, v)
-        if math.isnan(yaw_enu):
-            mask |= IGNORE_YAW
-            yaw_ned = 0.0
-        else:
-            yaw_ned = yaw_enu_to_ned(yaw_enu)
+        fields = _setpoint_fields(pos_enu, vel_enu, yaw_enu)
         if self._fast_send:
-            msg = self._m_setpoint
-            msg.target_system, msg.target_component, msg.type_mask = self.sysid, self.compid, mask
-            msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz = ned
-            msg.yaw = yaw_ned
-            self.mav.send(msg)
+            self.mav.send(self._fill_setpoint(fields))
         else:  # a MAVLink 1 sender (pymavlink imported without MAVLINK20): its own messages
-            self.mav.set_position_target_local_ned_send(
-                0, self.sysid, self.compid, m.MAV_FRAME_LOCAL_NED, mask, *ned, 0.0, 0.0, 0.0,
-                yaw_ned, 0.0)
+            self._send_setpoint_slow(fields)
         self._last_setpoint = (pos_enu, vel_enu, yaw_enu)
+
+    def _fill_setpoint(self, fields: tuple) -> object:
+        """The pre-built setpoint message, filled with ``fields`` (:func:`_setpoint_fields`)."""
+        msg = self._m_setpoint
+        msg.target_system, msg.target_component = self.sysid, self.compid
+        msg.type_mask, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz), msg.yaw = fields
+        return msg
+
+    def _send_setpoint_slow(self, fields: tuple) -> None:
+        mask, ned, yaw_ned = fields
+        self.mav.set_position_target_local_ned_send(
+            0, self.sysid, self.compid, m.MAV_FRAME_LOCAL_NED, mask, *ned, 0.0, 0.0, 0.0,
+            yaw_ned, 0.0)
 
     def grant(self, n_ticks: int, timeout: float = 10.0) -> int:
         """Lockstep: let the vehicle run ``n_ticks`` control ticks; its total tick count.
 
-        Sent once (a resend would grant twice); reads every message up to the done ACK, so
-        :meth:`state` then holds the telemetry of the interval's end. The same as
-        :meth:`send_grant` then :meth:`wait_grant`.
+        Reads every message up to the done ACK, so :meth:`state` then holds the telemetry of
+        the interval's end. The same as :meth:`send_grant` then :meth:`wait_grant`.
         """
         self.send_grant(n_ticks)
         return self.wait_grant(timeout)
@@ -443,65 +519,260 @@ class VehicleLink:
         """Lockstep: send a grant of ``n_ticks`` control ticks without waiting for it.
 
         The vehicle runs while the station does something else (e.g. grants the other
-        vehicles: send every grant first, then :meth:`wait_grant` each, and the vehicle
-        processes compute in parallel). One grant in flight per link: collect it with
-        :meth:`wait_grant` before the next one or any other command; raises
-        :class:`LinkError` if one is still in flight.
+        vehicles: send every grant first, then :meth:`wait_grant` each or
+        :func:`finish_grants` all, and the vehicle processes compute in parallel). Once the
+        link knows the vehicle's tick count (:attr:`ticks`, from any grant's ACK) the grant
+        carries its end tick T (protocol version 2, docs/gcs-link.md) and is resent until it
+        is answered. One grant in flight per link: collect it before the next one or any
+        other command; raises :class:`LinkError` if one is still in flight.
         """
-        if self._grant_ticks is not None:
-            raise LinkError(f"send_grant: the grant of {self._grant_ticks} ticks to system "
+        self._start_grant(n_ticks, None)
+
+    def send_setpoint_and_grant(self, pos_enu: Sequence[float],
+                                vel_enu: Sequence[float] | None, yaw_enu: float,
+                                n_ticks: int) -> None:
+        """Lockstep: :meth:`send_setpoint` and :meth:`send_grant` as two frames of one UDP
+        datagram (setpoint first), so the vehicle wakes once; resent together."""
+        fields = _setpoint_fields(pos_enu, vel_enu, yaw_enu)
+        self._start_grant(n_ticks, fields)
+        self._last_setpoint = (pos_enu, vel_enu, yaw_enu)
+
+    def _start_grant(self, n_ticks: int, setpoint: tuple | None) -> None:
+        if self._grant is not None:
+            raise LinkError(f"send_grant: the grant of {self._grant.n_ticks} ticks to system "
                             f"{self.sysid} is still in flight (wait_grant first)")
+        end = 0  # relative: the tick count is unknown, or n is bad (the vehicle refuses it)
+        if self.ticks is not None and _whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS:
+            end = self.ticks + int(n_ticks)
         self._acks.clear()
         self._texts.clear()
+        grant = _Grant(n_ticks, end, setpoint, resendable=end > 0 or n_ticks == 0)
+        self._send_grant_datagram(grant)  # (raises before anything is sent if it cannot pack)
+        self._grant = grant
+
+    def _send_grant_datagram(self, g: _Grant) -> None:
+        """Send ``g`` (with its setpoint, in one datagram) and schedule its resend."""
+        p2, p3 = float(g.end % _END_SPLIT), float(g.end // _END_SPLIT)
         if self._fast_send:
             msg = self._m_grant
             msg.target_system, msg.target_component = self.sysid, self.compid
-            msg.param1 = float(n_ticks)
-            self.mav.send(msg)
+            msg.param1, msg.param2, msg.param3 = float(g.n_ticks), p2, p3
+            if g.setpoint is None:
+                self.mav.send(msg)
+            else:
+                self._send_pair(self._fill_setpoint(g.setpoint), msg)
         else:
+            if g.setpoint is not None:
+                self._send_setpoint_slow(g.setpoint)
             self.mav.command_long_send(self.sysid, self.compid, CMD_LOCKSTEP_GRANT, 0,
-                                       float(n_ticks), 0, 0, 0, 0, 0, 0)
-        self._grant_ticks = n_ticks
+                                       float(g.n_ticks), p2, p3, 0, 0, 0, 0)
+        if g.resendable:
+            g.resend_at = time.monotonic() + self.grant_resend_s
+
+    def _send_pair(self, first, second) -> None:
+        """Pack two messages as consecutive frames and send them as one datagram, with what
+        pymavlink's ``mav.send`` keeps per message (sequence number, counters, callback)."""
+        mav = self.mav
+        seq = mav.seq
+        head = first.pack(mav)
+        mav.seq = (seq + 1) % 256
+        try:
+            data = head + second.pack(mav)
+        except BaseException:
+            mav.seq = seq
+            raise
+        mav.seq = (seq + 2) % 256
+        mav.file.write(data)
+        mav.total_packets_sent += 2
+        mav.total_bytes_sent += len(data)
+        if mav.send_callback is not None:
+            for msg in (first, second):
+                mav.send_callback(msg, *mav.send_callback_args, **mav.send_callback_kwargs)
+
+    def _maybe_resend(self, now: float) -> float:
+        """Resend the grant in flight if :attr:`grant_resend_s` passed since it was last sent
+        (only a grant whose repeat runs no tick twice); when to look again."""
+        g = self._grant
+        if g is None or not g.resendable:
+            return math.inf
+        if now >= g.resend_at:
+            self._send_grant_datagram(g)
+        return g.resend_at
+
+    def _grant_answered(self) -> bool:
+        """Whether the ACK that finishes the grant in flight has been read: a refusal, or
+        ACCEPTED with ``result_param2 == T & 0x7FFFFFFF`` (any, for a relative grant).
+        Other ACKs are dropped (e.g. the answer to an earlier grant's resend)."""
+        g, acks = self._grant, self._acks
+        for ack in acks:
+            if ack[0] != CMD_LOCKSTEP_GRANT or ack[1] == m.MAV_RESULT_IN_PROGRESS:
+                continue
+            if ack[1] != m.MAV_RESULT_ACCEPTED or not g.end or ack[3] == g.end & _TICKS_MASK:
+                g.ack = ack
+                break
+        acks.clear()
+        return g.ack is not None
+
+    def _finish_grant(self) -> int:
+        """Close the answered grant: the vehicle's tick count, or raise if it was refused."""
+        g = self._grant
+        self._grant = None
+        self._check_result(CMD_LOCKSTEP_GRANT, g.ack[1])
+        self.ticks = g.end or g.ack[3]
+        return self.ticks
+
+    def _abandon_grant(self) -> None:
+        """Forget an unanswered grant (the link takes new grants); the vehicle may or may
+        not have run it, so its tick count is unknown."""
+        self._grant = None
+        self.ticks = None
 
     def wait_grant(self, timeout: float = 10.0) -> int:
         """Lockstep: wait for the done ACK of the grant sent by :meth:`send_grant`; returns
-        the vehicle's total tick count (``result_param2``).
+        the vehicle's total tick count (T, or ``result_param2`` for a relative grant).
 
-        Reads every message up to the ACK (:meth:`state` is then the interval's end). Raises
-        :class:`CommandRejectedError` if the vehicle refused the grant (e.g. a bad tick count),
-        :class:`LinkTimeoutError` if no ACK came within ``timeout`` s (the grant is then
-        abandoned) and :class:`LinkError` if no grant is in flight.
+        Reads every message up to the ACK (:meth:`state` is then the interval's end),
+        resending the grant as :meth:`send_grant` says. Raises :class:`CommandRejectedError`
+        if the vehicle refused the grant (e.g. a bad tick count), :class:`LinkTimeoutError`
+        if no ACK came within ``timeout`` s (the grant is then abandoned and :attr:`ticks`
+        unknown) and :class:`LinkError` if no grant is in flight.
         """
-        n_ticks = self._grant_ticks
-        if n_ticks is None:
+        g = self._grant
+        if g is None:
             raise LinkError(f"wait_grant: no grant to system {self.sysid} in flight "
                             "(send_grant first)")
+        deadline = time.monotonic() + timeout
         try:
-            ack = self._wait_ack(CMD_LOCKSTEP_GRANT, time.monotonic() + timeout)
-        finally:
-            self._grant_ticks = None
-        if ack is None:
-            raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)} of {n_ticks} ticks: no "
-                              f"COMMAND_ACK from system {self.sysid} within {timeout:g} s")
-        return int(ack.result_param2)
+            while not self._grant_answered():
+                now = time.monotonic()
+                if now >= deadline:
+                    raise LinkTimeoutError(
+                        f"{command_name(CMD_LOCKSTEP_GRANT)} of {g.n_ticks} ticks: no "
+                        f"COMMAND_ACK from system {self.sysid} within {timeout:g} s")
+                self.poll(min(deadline, self._maybe_resend(now)) - now)
+        except BaseException:
+            self._abandon_grant()
+            raise
+        return self._finish_grant()
+
+
+def _whole(x) -> bool:
+    """Whether ``x`` is a finite whole number."""
+    if x.__class__ is int:
+        return True
+    try:
+        return float(x).is_integer()
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
+def _setpoint_fields(pos_enu: Sequence[float], vel_enu: Sequence[float] | None,
+                     yaw_enu: float) -> tuple[int, list[float], float]:
+    """``(type_mask, [x, y, z, vx, vy, vz] NED, yaw NED)`` of a setpoint
+    (:meth:`VehicleLink.send_setpoint`)."""
+    ned = [float(pos_enu[1]), float(pos_enu[0]), float(-pos_enu[2])]
+    if vel_enu is None:
+        ned += (math.nan, math.nan, math.nan)
+    else:
+        ned += (float(vel_enu[1]), float(vel_enu[0]), float(-vel_enu[2]))
+    mask = IGNORE_ACC | IGNORE_YAW_RATE
+    if not math.isfinite(sum(ned)):  # (a finite sum: every value is finite)
+        for bit in range(6):
+            v = ned[bit]
+            if not math.isfinite(v):  # NaN: ignored and sent as 0; +-inf: fails to pack
+                if math.isnan(v):
+                    mask |= 1 << bit
+                    ned[bit] = 0.0
+                else:
+                    ned[bit] = math.copysign(_FLOAT_MAX, v)
+    if math.isnan(yaw_enu):
+        return mask | IGNORE_YAW, ned, 0.0
+    return mask, ned, yaw_enu_to_ned(yaw_enu)
+
+
+def finish_grants(links: Sequence[VehicleLink],
+                  timeout: float = 10.0) -> Iterator[tuple[VehicleLink, int]]:
+    """Lockstep: collect the grants in flight on ``links``, yielding ``(link, ticks)`` for
+    each as soon as its ACK is read (in arrival order; :meth:`VehicleLink.wait_grant` each).
+
+    UDP links are served by one ``select`` over all their sockets (one datagram read per
+    wake-up), so a vehicle that answers early is handled while the others still run; other
+    connections are waited for one by one. Unanswered grants are resent as
+    :meth:`VehicleLink.send_grant` says. Raises :class:`CommandRejectedError` for a refused
+    grant and :class:`LinkTimeoutError` if the grants are not all answered within
+    ``timeout`` s; whatever ends the iteration early abandons the grants still in flight.
+    """
+    for link in links:
+        if link._grant is None:
+            raise LinkError(f"finish_grants: no grant to system {link.sysid} in flight")
+    if not all(link._udp for link in links):
+        for i, link in enumerate(links):
+            try:
+                ticks = link.wait_grant(timeout)
+            except BaseException:
+                for other in links[i + 1:]:
+                    other._abandon_grant()
+                raise
+            yield link, ticks
+        return
+    pending = {link._fd: link for link in links}
+    deadline = time.monotonic() + timeout
+    try:
+        ready = [link for link in links if link._grant_answered()]
+        while True:
+            for link in ready:
+                del pending[link._fd]
+                yield link, link._finish_grant()
+            if not pending:
+                return
+            now = time.monotonic()
+            if now >= deadline:
+                late = sorted(link.sysid for link in pending.values())
+                raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)}: no COMMAND_ACK "
+                                       f"from systems {late} within {timeout:g} s")
+            wake = deadline
+            for link in pending.values():
+                wake = min(wake, link._maybe_resend(now))
+            readable = select.select(list(pending), [], [], max(wake - now, 0.0))[0]
+            ready = [link for link in map(pending.__getitem__, readable)
+                     if link._read_datagram() is not None and link._grant_answered()]
+    finally:
+        for link in pending.values():
+            if link._grant is not None:
+                link._abandon_grant()
 
 
 def grant_all(links: Sequence[VehicleLink], n_ticks: int, timeout: float = 10.0) -> list[int]:
     """Lockstep: grant ``n_ticks`` to every vehicle at once; their total tick counts.
 
-    Sends every grant before waiting for any ACK, so the vehicles run in parallel. If a send
-    or a wait raises, the grants still in flight are abandoned (their links take new grants)
-    and the error propagates.
+    Sends every grant before waiting for any ACK (:func:`finish_grants`), so the vehicles run
+    in parallel. If a send or a wait raises, the grants still in flight are abandoned (their
+    links take new grants) and the error propagates.
     """
-    sent, totals = 0, []
+    sent: list[VehicleLink] = []
     try:
         for link in links:
             link.send_grant(n_ticks)
-            sent += 1
-        for link in links:
-            totals.append(link.wait_grant(timeout))
+            sent.append(link)
     except BaseException:
-        for link in links[:sent]:
-            link._grant_ticks = None  # abandoned: the link takes new grants
+        for link in sent:
+            link._abandon_grant()
         raise
-    return totals
+    totals = dict(finish_grants(links, timeout))
+    return [totals[link] for link in links]
+
+
+def poll_all(links: Sequence[VehicleLink]) -> None:
+    """Read what has arrived on every link, without waiting: UDP links by ``select`` over
+    their sockets until none is readable (one datagram per readable socket per round, so no
+    read finds a socket empty); other connections polled one by one."""
+    udp = {link._fd: link for link in links if link._udp}
+    for link in links:
+        if not link._udp:
+            link.poll()
+    while udp:
+        readable = select.select(list(udp), [], [], 0.0)[0]
+        if not readable:
+            return
+        for fd in readable:
+            udp[fd]._read_datagram()

@@ -301,6 +301,75 @@ def _vehicle_setpoint(
     return setpoint
 
 
+def agent_setpoint(
+    loop: OuterLoop,
+    i: int,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    phase: int,
+    previous_course_rad: float,
+) -> tuple[np.ndarray, float]:
+    """One ground-station agent's tick in one kernel call: the leader's course
+    (:meth:`OuterLoop.course`) and, with it, vehicle ``i``'s setpoint
+    (:func:`vehicle_setpoint`); returns ``(setpoint, course)``."""
+    return _agent_setpoint(
+        i,
+        positions,
+        velocities,
+        phase,
+        previous_course_rad,
+        loop.rotate_with_course,
+        loop.reference_course_rad,
+        loop.course_hold_m,
+        *loop.kernel_args(),
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _agent_setpoint(
+    i,
+    positions,
+    velocities,
+    phase,
+    previous_rad,
+    rotate_with_course,
+    reference_course_rad,
+    course_hold_m,
+    params,
+    obstacles,
+    rho0,
+    leader_obstacles,
+    leader_rho0,
+    guides,
+    offsets,
+    target,
+    takeoff,
+    yaw_ref,
+):
+    """:func:`agent_setpoint`: :meth:`OuterLoop.course`, :meth:`OuterLoop.rotation` and
+    :func:`_vehicle_setpoint` in order."""
+    course = _leader_course(positions[0], target, previous_rad, course_hold_m)
+    rotation = course - reference_course_rad if rotate_with_course else 0.0
+    setpoint = _vehicle_setpoint(
+        i,
+        positions,
+        velocities,
+        phase,
+        rotation,
+        params,
+        obstacles,
+        rho0,
+        leader_obstacles,
+        leader_rho0,
+        guides,
+        offsets,
+        target,
+        takeoff,
+        yaw_ref,
+    )
+    return setpoint, course
+
+
 def hold_setpoint(loop: OuterLoop, position: np.ndarray) -> np.ndarray:
     """Hold ``position`` at rest (10,), as the vehicle decodes it (float32 values, the
     heading ``loop.yaw_ref``)."""

@@ -10,20 +10,31 @@ lockstep run flies the engine's trajectory to the bit:
    ``k`` of every vehicle (:meth:`gcs.bus.Bus.wait_seq`), which also keeps stations in other
    processes in step; **realtime** takes the latest ones and marks those older than
    ``mission.stale_after_s`` (sim seconds: wall age times ``speed``) as stale;
-3. every own agent computes and sends its setpoint;
+3. every own agent computes and sends its setpoint; **lockstep**: with the grant of the
+   next ``control_hz / outer_hz`` control ticks in the same datagram (grant protocol v2,
+   :mod:`gcs.link`), so vehicle ``i`` already runs while agent ``i + 1`` computes;
 4. the tick is recorded; the run ends when the leader's state carries the ``FORMATION``
-   flag and is within ``mission.arrive_radius_m`` of the target, or at ``max_time_s``;
-5. **lockstep**: every own vehicle is granted ``control_hz / outer_hz`` control ticks, all
-   grants sent first, then all ACKs collected (the vehicle processes run in parallel);
-   **realtime**: the loop sleeps to the tick's deadline ``start + k / (outer_hz * speed)``.
-   A tick *misses its deadline* when its work ends after the next tick's deadline.
+   flag and is within ``mission.arrive_radius_m`` of the target, or at ``max_time_s`` (that
+   tick's setpoints go out without a grant);
+5. **lockstep**: the grants are collected in the order the vehicles answer
+   (:func:`gcs.link.finish_grants`) and each agent observes and publishes state ``k + 1``
+   (step 1 of the next tick) as soon as its vehicle has answered; **realtime**: the loop
+   sleeps to the tick's deadline ``start + k / (outer_hz * speed)``. A tick *misses its
+   deadline* when its work ends after the next tick's deadline.
+
+Before tick 0, lockstep grants every own vehicle 0 ticks (the vehicles' tick counts, the
+start of protocol v2) and publishes state 0 the same way.
 
 What the station records of a vehicle is what it sees of it: the float32 telemetry and the
-heading (a yaw-only attitude); setpoints of vehicles flown by other stations are NaN.
+heading (a yaw-only attitude); setpoints of vehicles flown by other stations are NaN. Per
+tick it keeps the bus states, its own references, the phases and the leader's course; the
+state rows and the guidance points are computed from them once, after the flight (the same
+functions on the same values: the same numbers as per tick).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,13 +45,17 @@ import numpy as np
 from gcs.agent import Agent
 from gcs.bus import Bus, StateFlags, VehicleState
 from gcs.engine import Flight
-from gcs.mission import FORMATION, TAKEOFF
+from gcs.link import VehicleLink, finish_grants, poll_all
+from gcs.mission import FORMATION, TAKEOFF, OuterLoop
 from gcs.scenario import ResolvedScenario
 from sitl.dynamics import STATE_SIZE
 
 Clock = Literal["lockstep", "realtime"]
-STARTUP_TIMEOUT_S = 60.0  #: lockstep: wait this long for every vehicle's first state
+#: lockstep: wait this long for every vehicle's first state and first interval (the vehicles
+#: may load their kernels then)
+STARTUP_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0  #: lockstep: then this long per tick
+_FORMATION = int(StateFlags.FORMATION)
 
 
 @dataclass(frozen=True)
@@ -78,101 +93,155 @@ def fly_station(
     sc, n = res.scenario, res.n_vehicles
     loop = agents[0].loop
     period = 1.0 / sc.outer_hz
-    ticks_per_grant = res.control_ticks_per_outer
-    starts = np.array(sc.starts_m, dtype=np.float64).reshape(n, 3)
+    per_second = round(sc.outer_hz)
+    lockstep = clock == "lockstep"
+    ticks_per_grant = res.control_ticks_per_outer if lockstep else None
+    starts = [tuple(map(float, start)) for start in sc.starts_m]
+    by_link = {agent.link: agent for agent in agents}
+    fresh = [False] * n
     bus.subscribe(sysids)
-    rows_t, rows_s, rows_ref, rows_g, rows_phase = [], [], [], [], []
+    record = _Record(loop, n, [agent.index for agent in agents])
     tick, reached_at, misses, max_late = 0, None, 0, 0.0
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
     wall_start = time.perf_counter()
+    if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
+        for link in by_link:
+            link.send_grant(0)
+        _observe_as_answered(by_link, 0, 0.0, STARTUP_TIMEOUT_S)
     while True:
         t_s = tick * period
-        if clock == "realtime":
-            deadline = wall_start + t_s / speed
-            late = time.perf_counter() - deadline
-            if late < 0:
-                time.sleep(-late)
-            max_late = max(max_late, late)
-            for agent in agents:
-                agent.link.poll()
-        for agent in agents:
-            agent.observe(tick, t_s)
-        if clock == "lockstep":
+        if lockstep:
             timeout = STARTUP_TIMEOUT_S if tick == 0 else TICK_TIMEOUT_S
-            states: list[VehicleState | None] = list(bus.wait_seq(sysids, tick, timeout))
-            stale = np.zeros(n, dtype=bool)
+            states: Sequence[VehicleState | None] = bus.wait_seq(sysids, tick, timeout)
+            stale = fresh
         else:
-            now, alive = time.monotonic(), bus.alive()
-            states = [bus.latest(s) for s in sysids]
-            ages = [bus.age_s(s, now) for s in sysids]
-            stale = np.array(
-                [
-                    s not in alive or a is None or a * speed > sc.mission.stale_after_s
-                    for s, a in zip(sysids, ages, strict=True)
-                ]
-            )
+            max_late = max(max_late, _sleep_until(wall_start + t_s / speed))
+            poll_all(list(by_link))
+            for agent in agents:
+                agent.observe(tick, t_s)
+            states, stale = _latest(bus, sysids, speed, sc.mission.stale_after_s)
         seen = _seen(states, starts)
-        references = np.full((n, 3), np.nan)
-        for agent in agents:
-            references[agent.index] = agent.act(seen[:, :6], stale)[:3]
-        phases = np.array(
-            [
-                FORMATION if st is not None and st.flags & StateFlags.FORMATION else TAKEOFF
-                for st in states
-            ]
-        )
-        rows_t.append(t_s)
-        rows_s.append(_state_rows(seen))
-        rows_ref.append(references)
-        rows_g.append(loop.guidance(seen[:, :3], agents[0].course_rad))
-        rows_phase.append(phases)
-        distance = float(np.linalg.norm(seen[0, :3] - loop.target))
-        if progress is not None and tick % round(sc.outer_hz) == 0:
-            progress(t_s, distance)
-        if phases[0] == FORMATION and distance <= sc.mission.arrive_radius_m:
-            reached_at = t_s
+        positions, velocities = seen[:, :3].copy(), seen[:, 3:6].copy()
+        phases = [
+            FORMATION if st is not None and st.flags.value & _FORMATION else TAKEOFF
+            for st in states
+        ]
+        report = progress is not None and tick % per_second == 0
+        arrived = phases[0] == FORMATION and _within(seen[0, :3], loop.target,
+                                                     sc.mission.arrive_radius_m)
+        last = arrived or tick == max_ticks
+        grant = None if last else ticks_per_grant  # lockstep: the next interval's grant
+        references = [agent.act(positions, velocities, stale, grant)[:3] for agent in agents]
+        record.add(t_s, seen, references, agents[0].course_rad, phases)
+        if report:
+            progress(t_s, float(np.linalg.norm(seen[0, :3] - loop.target)))
+        if last:
+            reached_at = t_s if arrived else None
             break
-        if tick == max_ticks:
-            break
-        if clock == "lockstep":
-            for agent in agents:
-                agent.link.send_grant(ticks_per_grant)
-            for agent in agents:
-                agent.link.wait_grant()
+        if lockstep:
+            _observe_as_answered(by_link, tick + 1, (tick + 1) * period, timeout)
         elif time.perf_counter() > wall_start + (t_s + period) / speed:
             misses += 1
         tick += 1
-    flight = Flight(
-        t_s=np.array(rows_t),
-        states=np.array(rows_s),
-        references=np.array(rows_ref),
-        guidance=np.array(rows_g),
-        phases=np.array(rows_phase),
-        rho0_m=loop.rho0,
-        reached_target=reached_at is not None,
-        time_to_target_s=reached_at,
-        wall_time_s=time.perf_counter() - wall_start,
-    )
+    flight = record.flight(reached_at, time.perf_counter() - wall_start)
     return flight, ClockReport(clock, speed, tick + 1, misses, max_late)
 
 
-def _seen(states: Sequence[VehicleState | None], starts: np.ndarray) -> np.ndarray:
+def _observe_as_answered(by_link: dict[VehicleLink, Agent], seq: int, t_s: float,
+                         timeout_s: float) -> None:
+    """Lockstep: collect every own vehicle's grant; each agent observes and publishes state
+    ``seq`` as soon as its vehicle has answered (the others may still be running)."""
+    for link, _ in finish_grants(list(by_link), timeout_s):
+        by_link[link].observe(seq, t_s)
+
+
+def _sleep_until(deadline: float) -> float:
+    """Realtime: sleep to ``deadline`` (``time.perf_counter()``); how late it is [s]."""
+    late = time.perf_counter() - deadline
+    if late < 0:
+        time.sleep(-late)
+    return late
+
+
+def _latest(bus: Bus, sysids: Sequence[int], speed: float,
+            stale_after_s: float) -> tuple[list[VehicleState | None], list[bool]]:
+    """Realtime: every vehicle's latest state on the bus and whether it is stale (older
+    than ``stale_after_s`` sim seconds, never seen, or its liveliness token gone)."""
+    now, alive = time.monotonic(), bus.alive()
+    states = [bus.latest(s) for s in sysids]
+    stale = []
+    for sysid in sysids:
+        age = bus.age_s(sysid, now)
+        stale.append(sysid not in alive or age is None or age * speed > stale_after_s)
+    return states, stale
+
+
+def _within(position: np.ndarray, target: np.ndarray, radius: float) -> bool:
+    """Whether ``position`` is within ``radius`` of ``target`` by numpy's norm (the
+    engine's arrival test), decided by plain floats when it is not near the radius."""
+    squared = sum((p - t) ** 2 for p, t in zip(position.tolist(), target.tolist(), strict=True))
+    if math.sqrt(squared) > radius * (1.0 + 1e-9):
+        return False
+    return float(np.linalg.norm(position - target)) <= radius
+
+
+def _seen(states: Sequence[VehicleState | None], starts: Sequence[tuple]) -> np.ndarray:
     """(N, 7) position, velocity and heading of every vehicle as the bus gave them; a vehicle
     never heard of is assumed at rest at its start."""
-    seen = np.zeros((len(states), 7))
-    for i, st in enumerate(states):
-        if st is None:
-            seen[i, :3] = starts[i]
-        else:
-            seen[i] = (st.x_m, st.y_m, st.z_m, st.vx_mps, st.vy_mps, st.vz_mps, st.yaw_rad)
-    return seen
+    return np.array([
+        (*starts[i], 0.0, 0.0, 0.0, 0.0) if st is None else
+        (st.x_m, st.y_m, st.z_m, st.vx_mps, st.vy_mps, st.vz_mps, st.yaw_rad)
+        for i, st in enumerate(states)
+    ])
+
+
+class _Record:
+    """The rows of a :class:`gcs.engine.Flight`, one per tick; what can be derived from the
+    states (the state rows' attitude, the guidance points) is derived once at the end."""
+
+    def __init__(self, loop: OuterLoop, n: int, own: list[int]) -> None:
+        self.loop, self.n, self.own = loop, n, own
+        self.t: list[float] = []
+        self.seen: list[np.ndarray] = []
+        self.references: list[list[np.ndarray]] = []
+        self.courses: list[float] = []
+        self.phases: list[list[int]] = []
+
+    def add(self, t_s: float, seen: np.ndarray, references: list[np.ndarray],
+            course_rad: float, phases: list[int]) -> None:
+        """One tick: the bus states ``seen`` (N, 7), the own agents' position references,
+        the leader's course as the first own agent saw it and every vehicle's phase."""
+        self.t.append(t_s)
+        self.seen.append(seen)
+        self.references.append(references)
+        self.courses.append(course_rad)
+        self.phases.append(phases)
+
+    def flight(self, reached_at: float | None, wall_time_s: float) -> Flight:
+        seen = np.array(self.seen)
+        references = np.full((len(self.t), self.n, 3), np.nan)
+        references[:, self.own] = np.array(self.references)
+        guidance = np.array([self.loop.guidance(np.ascontiguousarray(row[:, :3]), course)
+                             for row, course in zip(seen, self.courses, strict=True)])
+        return Flight(
+            t_s=np.array(self.t),
+            states=_state_rows(seen),
+            references=references,
+            guidance=guidance,
+            phases=np.array(self.phases),
+            rho0_m=self.loop.rho0,
+            reached_target=reached_at is not None,
+            time_to_target_s=reached_at,
+            wall_time_s=wall_time_s,
+        )
 
 
 def _state_rows(seen: np.ndarray) -> np.ndarray:
-    """State rows (layout of sitl.dynamics) from what the station sees: position, velocity and
-    the heading (a yaw-only attitude quaternion); body rates unknown (0)."""
-    out = np.zeros((seen.shape[0], STATE_SIZE))
-    out[:, :6] = seen[:, :6]
-    out[:, 6] = np.cos(0.5 * seen[:, 6])
-    out[:, 9] = np.sin(0.5 * seen[:, 6])
+    """State rows (layout of sitl.dynamics) from what the station sees, (..., 7) -> (...,
+    STATE_SIZE): position, velocity and the heading (a yaw-only attitude quaternion); body
+    rates unknown (0)."""
+    out = np.zeros((*seen.shape[:-1], STATE_SIZE))
+    out[..., :6] = seen[..., :6]
+    out[..., 6] = np.cos(0.5 * seen[..., 6])
+    out[..., 9] = np.sin(0.5 * seen[..., 6])
     return out

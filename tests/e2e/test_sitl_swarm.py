@@ -7,10 +7,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import select
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -19,12 +21,16 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from gcs.agent import Agent
+from gcs.bus import Bus, zenoh_config
 from gcs.engine import fly
-from gcs.mission import wire
+from gcs.link import VehicleLink
+from gcs.mission import OuterLoop, wire
 from gcs.report import flight_metrics, write_trajectory
 from gcs.scenario import PAPER_RUNS as CASES
 from gcs.scenario import load_scenario
-from gcs.swarm import fly_sitl
+from gcs.station import fly_station
+from gcs.swarm import fly_sitl, start_vehicles
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration
@@ -273,3 +279,94 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
         assert np.abs(rows - expected).max() < 1e-6  # csv: 9 significant digits
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["own_vehicles"] == [i + 1 for i in own]
+
+
+class LossyRelay:
+    """A UDP relay on 127.0.0.1 between one vehicle's API link and the station (a thread):
+    the vehicle sends to :attr:`port`, the relay forwards to the station's port from its own
+    socket and the station's answers back to the vehicle. Once :attr:`lossy` is set it drops
+    every ``drop_every``-th datagram in each direction (counted per direction)."""
+
+    def __init__(self, station_port: int, drop_every: int = 7) -> None:
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.station_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.station_side.bind(("127.0.0.1", 0))
+        self.station = ("127.0.0.1", station_port)
+        self.port = self.vehicle_side.getsockname()[1]
+        self.drop_every = drop_every
+        self.lossy = threading.Event()
+        self.counted = {"up": 0, "down": 0}  # datagrams seen while lossy, per direction
+        self.dropped = {"up": 0, "down": 0}  # up: station -> vehicle
+        self._vehicle: tuple | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> LossyRelay:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.vehicle_side.close()
+        self.station_side.close()
+
+    def _passes(self, direction: str) -> bool:
+        if not self.lossy.is_set():
+            return True
+        self.counted[direction] += 1
+        if self.counted[direction] % self.drop_every:
+            return True
+        self.dropped[direction] += 1
+        return False
+
+    def _run(self) -> None:
+        socks = [self.vehicle_side, self.station_side]
+        while not self._stop.is_set():
+            for sock in select.select(socks, [], [], 0.05)[0]:
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except OSError:  # e.g. the station's port refused a datagram
+                    continue
+                if sock is self.vehicle_side:
+                    self._vehicle = addr
+                    if self._passes("down"):
+                        self.station_side.sendto(data, self.station)
+                elif self._vehicle is not None and self._passes("up"):
+                    self.vehicle_side.sendto(data, self._vehicle)
+
+
+def test_lockstep_run_through_a_lossy_link_equals_the_engine():
+    """Grant protocol version 2: with a relay between the station and every vehicle that
+    drops every 7th datagram in both directions during the flight (setpoint + grant one way,
+    telemetry + ACK the other), the resent grants run no tick twice and the telemetry of a
+    lost answer comes again: the trajectory is the engine's to the bit."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=6"])
+    engine = fly(res)
+    sysids = list(range(1, res.n_vehicles + 1))
+    loop = OuterLoop.from_scenario(res)
+    station_ports = free_udp_ports(len(sysids))
+    with ExitStack() as stack:
+        relays = [stack.enter_context(LossyRelay(port)) for port in station_ports]
+        start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
+                       f"udpout:127.0.0.1:{free_udp_port()}", "lockstep")
+        links = [
+            stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
+                                            rate_hz=res.scenario.outer_hz, timeout=60.0,
+                                            grant_resend_s=0.02))
+            for port, sysid in zip(station_ports, sysids, strict=True)
+        ]
+        bus = stack.enter_context(Bus(zenoh_config(), swarm="lossy", own=sysids,
+                                      time_base="sim"))
+        agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)
+                  in enumerate(zip(sysids, links, res.scenario.starts_m, strict=True))]
+        for agent in agents:
+            agent.start_mission()
+        for relay in relays:
+            relay.lossy.set()
+        sitl, clock = fly_station(res, agents, bus, sysids)
+    assert_same_as_engine(sitl, engine)
+    assert clock.ticks == len(engine.t_s) == 301
+    for relay in relays:  # every vehicle lost datagrams both ways, about one in seven
+        assert relay.dropped["up"] >= 301 // 7 and relay.dropped["down"] >= 301 // 7

@@ -64,7 +64,7 @@ def test_a_follower_holds_while_its_guide_is_stale_and_follows_when_it_is_back()
             latest = bus.latest(1)
             seen[0] = (latest.x_m, latest.y_m, latest.z_m, 0, 0, 0)
             stale = np.array([bus.is_stale(s, t, stale_after) for s in range(1, 6)])
-            setpoint = agent.act(seen, stale)
+            setpoint = agent.act(seen[:, :3].copy(), seen[:, 3:].copy(), stale)
             log.append(
                 (
                     t,

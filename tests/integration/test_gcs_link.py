@@ -12,11 +12,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import (
     CMD_LOCKSTEP_GRANT,
+    GRANT_RESEND_S,
     CommandRejectedError,
     Flavour,
     LinkError,
     LinkTimeoutError,
     VehicleLink,
+    finish_grants,
     grant_all,
 )
 from sitl import setpoints
@@ -270,12 +272,18 @@ def test_tcp_link_reads_through_pymavlink_the_same_values():
 class ScriptedVehicle:
     """A PX4-flavoured vehicle in a thread: heartbeats, ACKs every COMMAND_LONG (a grant
     ``answer_grants`` with LOCAL_POSITION_NED, ATTITUDE and the ACK in one datagram), keeps
-    every datagram received. ``sign``: its frames are signed with ``KEY``."""
+    every datagram received. ``sign``: its frames are signed with ``KEY``. Grants follow
+    protocol version 2 (an end tick T in param2/param3 caps the ticks run; a negative tick
+    count is refused); ``ignore``: the first that many datagrams with a grant are lost (not
+    answered, not run); ``stale``: the first that many grants with an end tick are answered
+    with ``result_param2`` of the tick count before them, without running them."""
 
     KEY = bytes(range(32))
 
-    def __init__(self, answer_grants: bool = True, sign: bool = False) -> None:
+    def __init__(self, answer_grants: bool = True, sign: bool = False, ignore: int = 0,
+                 stale: int = 0) -> None:
         self.port, self.answer_grants = free_udp_port(), answer_grants
+        self.ignore, self.stale = ignore, stale
         self.mav = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
         if sign:
             self.mav.signing.secret_key, self.mav.signing.sign_outgoing = self.KEY, True
@@ -325,9 +333,20 @@ class ScriptedVehicle:
                     if m.get_type() != "COMMAND_LONG":
                         continue
                     if m.command == CMD_LOCKSTEP_GRANT:
-                        if not self.answer_grants:
+                        if not self.answer_grants or self.ignore > 0:
+                            self.ignore -= 1
                             continue
-                        self.ticks += int(m.param1)
+                        if m.param1 < 0:  # a bad tick count: refused
+                            out += self._pack(mavlink.MAVLink_command_ack_message(
+                                m.command, mavlink.MAV_RESULT_DENIED, 0, 0, m.get_srcSystem(),
+                                m.get_srcComponent()))
+                            continue
+                        end = int(m.param2) + int(m.param3) * 2**24
+                        n = int(m.param1) if not end else min(int(m.param1),
+                                                              max(0, end - self.ticks))
+                        if end and self.stale > 0:
+                            self.stale, n = self.stale - 1, 0
+                        self.ticks += n
                         out += self._pack(mavlink.MAVLink_local_position_ned_message(
                             *self.lpn()))
                         out += self._pack(mavlink.MAVLink_attitude_message(
@@ -450,3 +469,73 @@ def test_a_link_with_a_key_rejects_unsigned_frames():
         link.poll(0.3)  # (a late one is read, and rejected, here)
         link.conn.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
         assert link.grant(1) == 3
+
+
+def decode_all(datagram: bytes) -> list:
+    parser = mavlink.MAVLink(None)
+    return parser.parse_buffer(datagram) or []
+
+
+def test_grant_v2_end_tick_split_and_setpoint_in_the_same_datagram():
+    """Once the link knows the vehicle's tick count every grant carries its end tick T
+    (param2 = T mod 2^24, param3 = T // 2^24); send_setpoint_and_grant puts pymavlink's
+    setpoint frame and the grant frame in one datagram."""
+    with ScriptedVehicle() as vehicle, VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
+        assert link.ticks is None
+        assert link.grant(0) == 0 and link.ticks == 0  # relative (T = 0): learns the count
+        for total in (10_000_000, 20_000_000):
+            assert link.grant(10_000_000) == total == vehicle.ticks
+            (grant,) = decode_all(wait_received(vehicle, 1)[0])
+            assert (grant.param1, grant.param2 + grant.param3 * 2**24) == (1e7, total)
+            assert grant.param2 < 2**24 and grant.param3 == total // 2**24
+        ref = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        ref.seq = link.mav.seq
+        pos, vel = (3.0, 4.0, 2.0), (0.5, -0.25, 0.0)
+        expected = reference_setpoint(link.mav, link.mav.seq, 9, 1, pos, vel, 0.3)
+        ref.seq = (link.mav.seq + 1) % 256
+        t = 20_000_010
+        expected += bytes(ref.command_long_encode(9, 1, CMD_LOCKSTEP_GRANT, 0, 10.0,
+                                                  t % 2**24, t // 2**24, 0, 0, 0, 0).pack(ref))
+        before = len(vehicle.received)
+        link.send_setpoint_and_grant(pos, vel, 0.3, 10)
+        assert link.wait_grant() == t
+        assert vehicle.received[before:] == [expected]
+        assert link._last_setpoint == (pos, vel, 0.3)
+
+
+def test_a_lost_grant_is_resent_and_a_stale_ack_ignored():
+    """A grant with an end tick that gets no answer is resent every GRANT_RESEND_S (the same
+    frames, new sequence numbers); an ACK whose result_param2 is not T does not finish it.
+    A relative grant (tick count unknown, n > 0) is never resent."""
+    with ScriptedVehicle(ignore=2, stale=1) as vehicle, \
+            VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
+        before = len(vehicle.received)
+        with pytest.raises(LinkTimeoutError):
+            link.grant(5, timeout=3 * GRANT_RESEND_S)  # lost; relative: not resent
+        assert len(vehicle.received) == before + 1 and link.ticks is None
+        t0 = time.monotonic()
+        assert link.grant(0) == 0  # lost once, resent, answered (0 ticks: safe to resend)
+        assert GRANT_RESEND_S <= time.monotonic() - t0 < 3 * GRANT_RESEND_S
+        (first,), (again,) = (decode_all(d) for d in wait_received(vehicle, 2))
+        assert first.to_dict() == again.to_dict()  # the same grant ...
+        assert again.get_seq() == (first.get_seq() + 1) % 256  # ... with a new number
+        t0 = time.monotonic()
+        assert link.grant(10) == 10 == vehicle.ticks  # a stale ACK (0) first, then resent
+        assert GRANT_RESEND_S <= time.monotonic() - t0 < 3 * GRANT_RESEND_S
+
+
+def test_finish_grants_yields_in_answer_order_and_abandons_on_error():
+    with ScriptedVehicle(ignore=1) as slow, ScriptedVehicle() as fast, \
+            VehicleLink(f"udpin:127.0.0.1:{slow.port}") as a, \
+            VehicleLink(f"udpin:127.0.0.1:{fast.port}") as b:
+        assert grant_all([b], 0) == [0]
+        b.send_grant(3)
+        a.send_grant(0)  # lost once: answered after a resend
+        assert [(link, ticks) for link, ticks in finish_grants([a, b])] == [(b, 3), (a, 0)]
+        with pytest.raises(LinkError, match="no grant"):
+            next(finish_grants([a]))
+        a.send_grant(2)  # (relative: a.ticks is known, so T = 2)
+        b.send_grant(-1)  # refused
+        with pytest.raises(CommandRejectedError):
+            dict(finish_grants([a, b]))
+        assert a.grant(0) == slow.ticks and b.grant(0) == 3  # both take new grants
