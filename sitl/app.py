@@ -70,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from sitl.clock import LockstepClock, RealtimeClock
+    from sitl.launch import warm_kernels
     from sitl.link import MavlinkServer
     from sitl.mavparams import PARAM_INDEX, ParamError, set_param
     from sitl.params import load_vehicle
@@ -94,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
             set_param(vehicle, PARAM_INDEX[name], float(raw))
         except (ValueError, ParamError) as exc:
             raise ConfigError("--param", name, str(exc)) from None
+    warm_kernels()  # load the kernels now, not at the first grant (a lockstep stall)
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
