@@ -33,7 +33,7 @@ from sitl.launch import REPO, free_udp_port
 
 GRID_SIZES = (10, 25, 50)
 GRID_SECONDS = 10.0
-REALTIME_SIZES = (10, 25, 50)
+REALTIME_SIZES = (10, 25, 50, 75)
 REALTIME_SECONDS = 10.0
 
 _FIRST_SETPOINT = """
