@@ -326,48 +326,14 @@ def agent_setpoint(
 
 
 @njit(cache=True, error_model="numpy")
-def _agent_setpoint(
-    i,
-    positions,
-    velocities,
-    phase,
-    previous_rad,
-    rotate_with_course,
-    reference_course_rad,
-    course_hold_m,
-    params,
-    obstacles,
-    rho0,
-    leader_obstacles,
-    leader_rho0,
-    guides,
-    offsets,
-    target,
-    takeoff,
-    yaw_ref,
-):
+def _agent_setpoint(i, positions, velocities, phase, previous_rad, rotate_with_course,
+                    reference_course_rad, course_hold_m, *kernel_args):
     """:func:`agent_setpoint`: :meth:`OuterLoop.course`, :meth:`OuterLoop.rotation` and
-    :func:`_vehicle_setpoint` in order."""
+    :func:`_vehicle_setpoint` (``kernel_args``: :meth:`OuterLoop.kernel_args`) in order."""
+    target = kernel_args[7]
     course = _leader_course(positions[0], target, previous_rad, course_hold_m)
     rotation = course - reference_course_rad if rotate_with_course else 0.0
-    setpoint = _vehicle_setpoint(
-        i,
-        positions,
-        velocities,
-        phase,
-        rotation,
-        params,
-        obstacles,
-        rho0,
-        leader_obstacles,
-        leader_rho0,
-        guides,
-        offsets,
-        target,
-        takeoff,
-        yaw_ref,
-    )
-    return setpoint, course
+    return _vehicle_setpoint(i, positions, velocities, phase, rotation, *kernel_args), course
 
 
 def hold_setpoint(loop: OuterLoop, position: np.ndarray) -> np.ndarray:

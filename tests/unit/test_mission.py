@@ -6,7 +6,15 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.mission import FORMATION, TAKEOFF, OuterLoop, all_setpoints, vehicle_setpoint, wire
+from gcs.mission import (
+    FORMATION,
+    TAKEOFF,
+    OuterLoop,
+    agent_setpoint,
+    all_setpoints,
+    vehicle_setpoint,
+    wire,
+)
 from gcs.scenario import load_scenario
 from sitl.control import SP_YAW
 from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
@@ -17,22 +25,39 @@ LOOPS = {
 }
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.floats(0.0, 6.3))
-def test_vehicle_setpoint_equals_the_engines_row(name, seed, course):
-    loop = LOOPS[name]
+def swarm_state(loop: OuterLoop, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random wire-rounded positions (a 50 m square anywhere in 400 m), velocities, phases."""
     rng = np.random.default_rng(seed)
     n = len(loop.guides)
     centre = rng.uniform(0, 400, 2)
     positions = wire(
         np.column_stack([centre + rng.uniform(-25, 25, (n, 2)), rng.uniform(0, 40, n)])
     )
-    velocities = wire(rng.uniform(-5, 5, (n, 3)))
-    phases = rng.choice([TAKEOFF, FORMATION], n)
+    return positions, wire(rng.uniform(-5, 5, (n, 3))), rng.choice([TAKEOFF, FORMATION], n)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.floats(0.0, 6.3))
+def test_vehicle_setpoint_equals_the_engines_row(name, seed, course):
+    loop = LOOPS[name]
+    positions, velocities, phases = swarm_state(loop, seed)
     together, _ = all_setpoints(loop, positions, velocities, phases, course)
-    for i in range(n):
+    for i in range(len(phases)):
         alone = vehicle_setpoint(loop, i, positions, velocities, phases[i], course)
         assert np.array_equal(alone, together[i]), i
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.floats(0.0, 6.3))
+def test_agent_setpoint_is_course_then_vehicle_setpoint(name, seed, previous):
+    loop = LOOPS[name]
+    positions, velocities, phases = swarm_state(loop, seed)
+    course = loop.course(positions, previous)
+    for i, phase in enumerate(phases.tolist()):
+        setpoint, got_course = agent_setpoint(loop, i, positions, velocities, phase, previous)
+        assert got_course == course
+        assert np.array_equal(setpoint, vehicle_setpoint(loop, i, positions, velocities, phase,
+                                                         course)), i
 
 
 def test_phases_of_one_vehicle_equal_the_engines():
