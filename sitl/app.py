@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
             set_param(vehicle, PARAM_INDEX[name], float(raw))
         except (ValueError, ParamError) as exc:
             raise ConfigError("--param", name, str(exc)) from None
-    warm_kernels()  # load the kernels now, not at the first grant (a lockstep stall)
+    warm_kernels(cfg)  # load the kernels now, not at the first grant (a lockstep stall)
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None

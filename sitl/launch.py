@@ -102,8 +102,9 @@ def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
             proc.stderr.close()
 
 
-def warm_kernels() -> None:
-    """Compile (or load) the numba kernels once, so child processes start fast."""
+def warm_kernels(cfg=None) -> None:
+    """Compile (or load) the numba kernels once, so child processes start fast; ``cfg`` is a
+    loaded :class:`sitl.params.VehicleConfig` (default: the default vehicle, read here)."""
     import numpy as np
 
     from sitl.dynamics import hover_state
@@ -111,7 +112,7 @@ def warm_kernels() -> None:
     from sitl.params import load_vehicle
     from sitl.simulate import advance
 
-    cfg = load_vehicle()
+    cfg = cfg or load_vehicle()
     s = hover_state()[None, :].copy()
     advance(s, np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array(),
             1e-3, 2, 1)
