@@ -10,7 +10,8 @@ Rows (the format of :mod:`gcs.bench`):
   of outer-loop ticks that missed their deadline (:mod:`gcs.station`); the realtime capacity
   is the largest N with at most 1 % missed;
 * every flight row also gives the station's CPU time (this process, Zenoh's threads included)
-  per vehicle and outer-loop tick, from the first progress report (sim second 0) to the end;
+  per vehicle and outer-loop tick, and the vehicle processes' CPU time per vehicle and tick,
+  from the first progress report (sim second 0) to the last (Linux ``/proc``);
 * ``swarm/start cold`` and ``swarm/start warm``: wall time from a fresh interpreter to the
   first setpoint sent (case I, 5 vehicles), with an empty and with a filled numba cache;
 * ``bus latency ...``: one-way state propagation over Zenoh between two processes
@@ -19,11 +20,14 @@ Rows (the format of :mod:`gcs.bench`):
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from pathlib import Path
 
 from gcs.bench_bus import bench_bus
 from gcs.bench_engine import grid_scenario
@@ -65,16 +69,16 @@ def bench_swarm() -> list[dict]:
 
 
 def _flight_row(name: str, res, clock: str = "lockstep") -> dict:
-    marks: list[tuple[float, float]] = []  # (station CPU [s], sim time [s]) each sim second
+    marks: list[tuple[float, float, float]] = []  # (station, vehicles CPU [s], sim [s])
 
     def progress(sim_s: float, _distance_m: float) -> None:
-        marks.append((time.process_time(), sim_s))
+        marks.append((time.process_time(), _children_cpu_s(), sim_s))
 
     flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
                               swarm="bench")
     sim = float(flight.t_s[-1])
-    cpu_s = time.process_time() - marks[0][0]  # from the first progress report to the end
-    ticks = (sim - marks[0][1]) * res.scenario.outer_hz
+    (station0, vehicles0, sim0), (station1, vehicles1, sim1) = marks[0], marks[-1]
+    per_tick = 1e6 / max((sim1 - sim0) * res.scenario.outer_hz, 1.0) / res.n_vehicles
     return {
         "name": name,
         "n_vehicles": res.n_vehicles,
@@ -83,8 +87,20 @@ def _flight_row(name: str, res, clock: str = "lockstep") -> dict:
         "real_time_factor": sim / flight.wall_time_s,
         "missed_pct": 100.0 * report.deadline_misses / report.ticks,
         "max_lateness_ms": 1000.0 * report.max_lateness_s,
-        "station_cpu_us_per_vehicle_tick": 1e6 * cpu_s / max(ticks, 1.0) / res.n_vehicles,
+        "station_cpu_us_per_vehicle_tick": per_tick * (station1 - station0),
+        "vehicle_cpu_us_per_tick": per_tick * (vehicles1 - vehicles0),
     }
+
+
+def _children_cpu_s() -> float:
+    """CPU time [s] (user + system) of this process's live child processes (the vehicles)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for pid in Path(f"/proc/self/task/{threading.get_native_id()}/children").read_text().split():
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])
+    return total / tick
 
 
 def _start_row(cold: bool) -> dict:

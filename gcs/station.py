@@ -103,6 +103,7 @@ def fly_station(
     record = _Record(loop, n, [agent.index for agent in agents])
     tick, reached_at, misses, max_late = 0, None, 0, 0.0
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
+    loop.warm_kernels(np.array(starts))
     wall_start = time.perf_counter()
     if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
         for link in by_link:
