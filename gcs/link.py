@@ -33,6 +33,16 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.wire import (
+    FLOATS_SIZE,
+    HAS_ACK,
+    HAS_ATTITUDE,
+    HAS_LPN,
+    INTS_SIZE,
+    OUT_SIZE,
+    frame_setpoint_and_grant,
+    scan_answer,
+)
 from sitl.endpoint import install_fast_pack
 from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from sitl.mavframes import FrameReader
@@ -212,6 +222,10 @@ class VehicleLink:
                                    fields=(_LPN, _ATTITUDE, _ACK))
         if hasattr(self.mav, "signing"):  # the connection's signing rules decide, as before
             self._reader.parser.signing = self.mav.signing
+        # The lockstep answer and the setpoint + grant, in one compiled call each (gcs.wire).
+        self._ints, self._floats = np.zeros(INTS_SIZE, np.int64), np.zeros(FLOATS_SIZE)
+        self._out = np.zeros(OUT_SIZE, np.uint8)
+        _load_wire_kernels(self._ints, self._floats, self._out)
         # Sending: message objects built once, packed by sitl.endpoint.fast_pack (pymavlink's
         # bytes; signed frames take pymavlink's path), sent by the connection's mav.send.
         self._fast_send = isinstance(self.mav, m.MAVLink)
@@ -298,10 +312,42 @@ class VehicleLink:
             return None
         if conn.first_byte:
             conn.auto_mavlink_version(data)
+        elif self.autopilot >= 0 and self._reader.parser.signing.secret_key is None:
+            found = scan_answer(np.frombuffer(data, np.uint8), self.sysid, self._ints,
+                                self._floats)
+            if found >= 0:  # only the vehicle's telemetry and ACK (else the general path)
+                return self._on_answer(found)
         n = 0
         for frame in self._reader.read(data):
             n += self._on_frame(*frame)
         return n
+
+    def _on_answer(self, found: int) -> int:
+        """Update the state from what :func:`gcs.wire.scan_answer` read (``found``: its
+        ``HAS_*`` bits); how many frames that was."""
+        ints, floats = self._ints.tolist(), self._floats.tolist()
+        n = 0
+        if found & HAS_LPN:
+            self._on_lpn((ints[0], *floats[:6]))
+            n += 1
+        if found & HAS_ATTITUDE:
+            self._yaw = yaw_ned_to_enu(floats[6])
+            n += 1
+        if found & HAS_ACK:
+            self._on_ack(tuple(ints[1:]))
+            n += 1
+        return n
+
+    def _on_lpn(self, body: tuple) -> None:
+        """LOCAL_POSITION_NED fields (time_boot_ms, x, y, z, vx, vy, vz)."""
+        self._t_ms, x, y, z, vx, vy, vz = body
+        self._pos = (y, x, -z)
+        self._vel = (vy, vx, -vz)
+
+    def _on_ack(self, body: tuple) -> None:
+        """COMMAND_ACK fields: kept if addressed to us (or to everyone)."""
+        if (body[4], body[5]) in (self.own_ids, (0, 0)):
+            self._acks.append(body)
 
     def _handle(self, msg) -> int:
         """Update the state from one pymavlink message; 1 if it came from our vehicle."""
@@ -320,14 +366,11 @@ class VehicleLink:
         if src != self.sysid or self.autopilot < 0:
             return 0
         if msg_id == _LPN:
-            self._t_ms, x, y, z, vx, vy, vz = body
-            self._pos = (y, x, -z)
-            self._vel = (vy, vx, -vz)
+            self._on_lpn(body)
         elif msg_id == _ATTITUDE:
             self._yaw = yaw_ned_to_enu(body[3])
         elif msg_id == _ACK:
-            if (body[4], body[5]) in (self.own_ids, (0, 0)):
-                self._acks.append(body)
+            self._on_ack(body)
         elif msg_id == _HEARTBEAT:
             if comp == self.compid:
                 self._armed = bool(body.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -559,7 +602,7 @@ class VehicleLink:
             msg.param1, msg.param2, msg.param3 = float(g.n_ticks), p2, p3
             if g.setpoint is None:
                 self.mav.send(msg)
-            else:
+            elif not self._send_framed(g.setpoint, float(g.n_ticks), p2, p3):
                 self._send_pair(self._fill_setpoint(g.setpoint), msg)
         else:
             if g.setpoint is not None:
@@ -568,6 +611,27 @@ class VehicleLink:
                                        float(g.n_ticks), p2, p3, 0, 0, 0, 0)
         if g.resendable:
             g.resend_at = time.monotonic() + self.grant_resend_s
+
+    def _send_framed(self, setpoint: tuple, ticks: float, end_low: float,
+                     end_high: float) -> bool:
+        """Frame the setpoint and the grant in one compiled call (:mod:`gcs.wire`) and send
+        them as one datagram, with what pymavlink's ``mav.send`` keeps per message; False
+        (nothing sent) on a signing link, with a send callback, or if a value does not fit
+        (:meth:`_send_pair` then takes them)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing or mav.send_callback is not None:
+            return False
+        mask, ned, yaw = setpoint
+        n = frame_setpoint_and_grant(self._out, mav.seq, mav.srcSystem, mav.srcComponent,
+                                     self.sysid, self.compid, mask, *ned, yaw,
+                                     CMD_LOCKSTEP_GRANT, ticks, end_low, end_high)
+        if n < 0:
+            return False
+        mav.seq = (mav.seq + 2) % 256
+        mav.file.write(self._out[:n].tobytes())
+        mav.total_packets_sent += 2
+        mav.total_bytes_sent += n
+        return True
 
     def _send_pair(self, first, second) -> None:
         """Pack two messages as consecutive frames and send them as one datagram, with what
@@ -776,3 +840,10 @@ def poll_all(links: Sequence[VehicleLink]) -> None:
             return
         for fd in readable:
             udp[fd]._read_datagram()
+
+
+def _load_wire_kernels(ints: np.ndarray, floats: np.ndarray, out: np.ndarray) -> None:
+    """Load (or compile) the :mod:`gcs.wire` kernels now, not at the first lockstep tick."""
+    scan_answer(np.zeros(0, np.uint8), 1, ints, floats)
+    frame_setpoint_and_grant(out, 0, 1, 1, 1, 1, 0, *(0.0,) * 7, CMD_LOCKSTEP_GRANT, 0.0,
+                             0.0, 0.0)

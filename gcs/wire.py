@@ -1,0 +1,162 @@
+"""The station's two lockstep datagrams in compiled code (numba), one call each.
+
+Per vehicle and outer-loop tick a lockstep station reads one datagram, the vehicle's answer
+(LOCAL_POSITION_NED, ATTITUDE and the grant's COMMAND_ACK), and sends one, the next setpoint
+and grant (SET_POSITION_TARGET_LOCAL_NED and COMMAND_LONG 31010; grant protocol v2,
+docs/gcs-link.md). :class:`gcs.link.VehicleLink` does both here when it can and takes the
+general path otherwise; the results are the same (tests/unit/test_wire.py compares them with
+:class:`sitl.mavframes.FrameReader` and pymavlink on random, special and corrupt input):
+
+* :func:`scan_answer` reads a datagram only if every frame in it is an unsigned MAVLink 2
+  frame (no incompatibility flag) of LOCAL_POSITION_NED, ATTITUDE or COMMAND_ACK (at most one
+  of each) from the vehicle's system id, with a valid CRC; anything else (a heartbeat, a
+  STATUSTEXT, garbage, a signed or bad frame) is declined whole, and the general path reads it.
+  Values are those pymavlink decodes (float32 fields as their exact float64; a MAVLink 2
+  payload cut at its trailing zeros is padded with zeros; a longer one is read to the length
+  this dialect knows).
+* :func:`frame_setpoint_and_grant` writes the two frames pymavlink packs (trailing zeros
+  stripped, CRC-16/MCRF4XX with the CRC extra), byte for byte; it declines a value beyond
+  float32 (pymavlink refuses to pack it), and the general path then raises as before.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from numba import njit
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
+
+from pymavlink.dialects.v20 import common as m
+
+from sitl.hotframes import _crc_byte
+
+LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
+                      m.MAVLINK_MSG_ID_COMMAND_ACK)
+#: :func:`scan_answer`'s result bits: which messages the datagram held.
+HAS_LPN, HAS_ATTITUDE, HAS_ACK = 1, 2, 4
+#: :func:`scan_answer`'s outputs: ``ints`` = time_boot_ms of LOCAL_POSITION_NED, then the
+#: COMMAND_ACK fields in declaration order; ``floats`` = LOCAL_POSITION_NED x .. vz, then
+#: ATTITUDE yaw.
+INTS_SIZE, FLOATS_SIZE = 7, 7
+#: The most bytes :func:`frame_setpoint_and_grant` writes (two frames with full payloads).
+OUT_SIZE = 2 * 12 + 53 + 33
+_SETPOINT, _LONG = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, m.MAVLINK_MSG_ID_COMMAND_LONG
+_EXTRA_LPN = m.MAVLink_local_position_ned_message.crc_extra
+_EXTRA_ATTITUDE = m.MAVLink_attitude_message.crc_extra
+_EXTRA_ACK = m.MAVLink_command_ack_message.crc_extra
+_EXTRA_SETPOINT = m.MAVLink_set_position_target_local_ned_message.crc_extra
+_EXTRA_LONG = m.MAVLink_command_long_message.crc_extra
+_SIZE_TELEMETRY = m.MAVLink_local_position_ned_message.unpacker.size  # (= ATTITUDE's: 28)
+_SIZE_ACK = m.MAVLink_command_ack_message.unpacker.size
+
+
+@njit(cache=True, error_model="numpy")
+def _crc(data: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """CRC-16/MCRF4XX of ``data[start:stop]`` then the CRC extra byte."""
+    crc = 0xFFFF
+    for i in range(start, stop):
+        crc = _crc_byte(crc, data[i])
+    return _crc_byte(crc, extra)
+
+
+@njit(cache=True, error_model="numpy")
+def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarray) -> int:
+    """Read a datagram of the vehicle ``sysid`` (uint8 array) into ``ints`` and ``floats``
+    (see :data:`INTS_SIZE`); the ``HAS_*`` bits of what it held, -1 if it is declined."""
+    words = np.zeros(8, np.uint32)  # one payload, zero-padded, read through views
+    raw = words.view(np.uint8)
+    size, i, found = data.size, 0, 0
+    while i < size:
+        if data[i] != 0xFD or i + 12 > size:
+            return -1
+        length, mid = data[i + 1], data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        end = i + 10 + length
+        if data[i + 2] != 0 or data[i + 5] != sysid or end + 2 > size:
+            return -1
+        if mid == LPN:
+            bit, known, extra = HAS_LPN, _SIZE_TELEMETRY, _EXTRA_LPN
+        elif mid == ATTITUDE:
+            bit, known, extra = HAS_ATTITUDE, _SIZE_TELEMETRY, _EXTRA_ATTITUDE
+        elif mid == ACK:
+            bit, known, extra = HAS_ACK, _SIZE_ACK, _EXTRA_ACK
+        else:
+            return -1
+        if found & bit or _crc(data, i + 1, end, extra) != data[end] | data[end + 1] << 8:
+            return -1
+        found |= bit
+        words[:] = 0
+        n = length if length < known else known
+        raw[:n] = data[i + 10:i + 10 + n]
+        if bit == HAS_LPN:
+            ints[0] = words[0]
+            values = words.view(np.float32)
+            for k in range(6):
+                floats[k] = values[1 + k]
+        elif bit == HAS_ATTITUDE:
+            floats[6] = words.view(np.float32)[3]
+        else:  # command uint16, result, progress, result_param2 int32, target sys, comp
+            ints[1] = words.view(np.uint16)[0]
+            ints[2], ints[3] = raw[2], raw[3]
+            ints[4] = words.view(np.int32)[1]
+            ints[5], ints[6] = raw[8], raw[9]
+        i = end + 2
+    return found
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _put_float32(raw: np.ndarray, pos: int, value: float) -> bool:
+    """``value`` as float32 little-endian at ``raw[pos:pos + 4]``; False if it does not fit."""
+    f = np.array([np.float32(value)])
+    if np.isinf(f[0]) and not np.isinf(value):
+        return False
+    raw[pos:pos + 4] = f.view(np.uint8)
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _frame(out: np.ndarray, pos: int, payload: np.ndarray, size: int, mid: int, extra: int,
+           seq: int, sysid: int, compid: int) -> int:
+    """The MAVLink 2 frame of ``payload[:size]`` (trailing zeros stripped) at ``out[pos:]``;
+    the position after it."""
+    while size > 1 and payload[size - 1] == 0:
+        size -= 1
+    out[pos], out[pos + 1], out[pos + 2], out[pos + 3] = 0xFD, size, 0, 0
+    out[pos + 4], out[pos + 5], out[pos + 6] = seq & 0xFF, sysid, compid
+    out[pos + 7], out[pos + 8], out[pos + 9] = mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16
+    out[pos + 10:pos + 10 + size] = payload[:size]
+    end = pos + 10 + size
+    crc = _crc(out, pos + 1, end, extra)
+    out[end], out[end + 1] = crc & 0xFF, crc >> 8
+    return end + 2
+
+
+@njit(cache=True, error_model="numpy")
+def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
+                             target_system: int, target_component: int, type_mask: int,
+                             x: float, y: float, z: float, vx: float, vy: float, vz: float,
+                             yaw: float, command: int, ticks: float, end_low: float,
+                             end_high: float) -> int:
+    """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED; time_boot_ms, acceleration and yaw
+    rate 0) with sequence number ``seq``, then the grant's COMMAND_LONG ``command`` (param1..3
+    = ``ticks, end_low, end_high``, the others 0; confirmation 0) with ``seq + 1``, into
+    ``out``; the bytes written, -1 if a value does not fit float32."""
+    payload = np.zeros(53, np.uint8)
+    values = (x, y, z, vx, vy, vz)
+    for k in range(6):
+        if not _put_float32(payload, 4 + 4 * k, values[k]):
+            return -1
+    if not _put_float32(payload, 40, yaw):
+        return -1
+    payload[48], payload[49] = type_mask & 0xFF, (type_mask >> 8) & 0xFF
+    payload[50], payload[51], payload[52] = target_system, target_component, m.MAV_FRAME_LOCAL_NED
+    pos = _frame(out, 0, payload, 53, _SETPOINT, _EXTRA_SETPOINT, seq, sysid, compid)
+    payload[:] = 0
+    params = (ticks, end_low, end_high)
+    for k in range(3):
+        if not _put_float32(payload, 4 * k, params[k]):
+            return -1
+    payload[28], payload[29] = command & 0xFF, command >> 8
+    payload[30], payload[31] = target_system, target_component
+    return _frame(out, pos, payload, 33, _LONG, _EXTRA_LONG, seq + 1, sysid, compid)
