@@ -167,7 +167,9 @@ class _Grant:
 
 
 class VehicleLink:
-    """MAVLink client of one vehicle; connects and requests streams on construction.
+    """MAVLink client of one vehicle; connects and requests streams on construction (or,
+    with ``wait=False``, only opens the connection: :meth:`connect` then does the rest, so a
+    launcher can bind every vehicle's port before it starts the vehicles).
 
     Parameters
     ----------
@@ -184,6 +186,8 @@ class VehicleLink:
     lean_streams : bool
         PX4 flavour: also switch off the streams the link does not read
         (:data:`UNUSED_STREAMS`; a vehicle that refuses one keeps it).
+    wait : bool
+        Connect now (:meth:`connect` with ``timeout``); False: only open the connection.
     grant_resend_s : float
         Lockstep: resend an unanswered grant after this many wall seconds.
     """
@@ -191,7 +195,7 @@ class VehicleLink:
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
                  timeout: float = 10.0, source_system: int = 245,
                  source_component: int = 190, lean_streams: bool = True,
-                 grant_resend_s: float = GRANT_RESEND_S) -> None:
+                 grant_resend_s: float = GRANT_RESEND_S, wait: bool = True) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                source_component=source_component,
                                                dialect="common")
@@ -234,11 +238,19 @@ class VehicleLink:
             0.0, 0.0))
         self._m_grant = install_fast_pack(m.MAVLink_command_long_message(
             0, 0, CMD_LOCKSTEP_GRANT, 0, 0.0, 0, 0, 0, 0, 0, 0))
+        self._rate_hz, self._lean_streams = rate_hz, lean_streams
+        if wait:
+            self.connect(timeout)
+
+    def connect(self, timeout: float = 10.0) -> None:
+        """Wait for the vehicle's heartbeat (within ``timeout`` s), request LOCAL_POSITION_NED
+        and ATTITUDE at the outer-loop rate and (``lean_streams``) switch off the unused
+        streams; on an error the connection is closed."""
         try:
             self._wait_heartbeat(timeout)
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
-                self.set_message_interval(msg_id, rate_hz, timeout=timeout)
-            if lean_streams and self.flavour == Flavour.PX4:
+                self.set_message_interval(msg_id, self._rate_hz, timeout=timeout)
+            if self._lean_streams and self.flavour == Flavour.PX4:
                 self._switch_off(UNUSED_STREAMS, timeout)
         except BaseException:
             self.conn.close()

@@ -81,29 +81,25 @@ def fly_sitl(
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
     with ExitStack() as stack:
-        reserved = reserve_udp_ports(len(sysids), exclude={gcs_port})
-        for sock in reserved:
-            stack.callback(sock.close)
-        api_ports = [sock.getsockname()[1] for sock in reserved]
+        links = []  # bound before the vehicles start: their first heartbeats wait there
+        for sysid, sock in zip(sysids, reserve_udp_ports(len(sysids), exclude={gcs_port}),
+                               strict=True):
+            port = sock.getsockname()[1]
+            sock.close()  # the link binds the port at once
+            links.append(stack.enter_context(VehicleLink(
+                f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=sc.outer_hz, wait=False)))
         procs = start_vehicles(
             stack,
             res,
-            [f"udpout:127.0.0.1:{port}" for port in api_ports],
+            [f"udpout:127.0.0.1:{link.conn.port.getsockname()[1]}" for link in links],
             f"udpout:127.0.0.1:{gcs_port}",
             clock,
             speed,
             log_dir,
         )
-        links = []
-        for port, sysid, proc, sock in zip(api_ports, sysids, procs, reserved, strict=True):
-            sock.close()  # the link binds the port at once
+        for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
-                link = VehicleLink(
-                    f"udpin:127.0.0.1:{port}",
-                    sysid=sysid,
-                    rate_hz=sc.outer_hz,
-                    timeout=CONNECT_TIMEOUT_S,
-                )
+                link.connect(CONNECT_TIMEOUT_S)
             except LinkTimeoutError:
                 if proc.poll() is None:
                     raise
@@ -112,7 +108,6 @@ def fly_sitl(
                     f"vehicle {sysid} exited with code {proc.returncode}: "
                     f"{why[-1] if why else 'no message'}"
                 ) from None
-            links.append(stack.enter_context(link))
         bus = stack.enter_context(
             Bus(
                 bus_config or zenoh_config(),
