@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"UDP port every vehicle's ground-control link sends to (default {GCS_PORT}, "
         "QGroundControl's)",
     )
+    from gcs.swarm import add_scheduling_argument
+
+    add_scheduling_argument(parser)
 
 
 def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
@@ -190,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
             gcs_port=args.gcs_port,
             swarm=args.swarm,
             bus_config=zenoh_config_from_args(args),
+            scheduling=args.vehicle_scheduling,
         )
         extra = report.as_dict()
     else:

@@ -17,6 +17,8 @@ the same way (:func:`gcs.mission.wire`).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import socket
 import subprocess
 import sys
@@ -39,6 +41,12 @@ from sitl.errors import ConfigError
 from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
 
 CONNECT_TIMEOUT_S = 60.0  #: a vehicle process must send its first heartbeat within this
+#: How the vehicle processes are scheduled (Linux): ``batch`` (SCHED_BATCH) keeps a vehicle
+#: woken by its grant from preempting the ground station that sent it (measured: without
+#: it about 1 send in 7 waited ~150-200 us for a vehicle's whole tick, and case I ran 10-20 %
+#: slower on 2 cores); ``normal`` leaves them as started. The default is ``batch`` in
+#: lockstep, where throughput counts, and ``normal`` in realtime, where wake-up latency does.
+SCHEDULING = ("batch", "normal")
 
 
 def start_vehicles(
@@ -50,9 +58,12 @@ def start_vehicles(
     speed: float = 1.0,
     log_dir: Path | None = None,
     sysids: list[int] | None = None,
+    scheduling: str | None = None,
 ) -> list[subprocess.Popen]:
     """Start one ``qswarm sitl`` process per vehicle of ``sysids`` (default all) at its
-    scenario start, entered into ``stack`` (stopped when it closes)."""
+    scenario start, entered into ``stack`` (stopped when it closes), scheduled as
+    ``scheduling`` says (:data:`SCHEDULING`; None: the clock's default)."""
+    batch = (scheduling or ("batch" if clock == "lockstep" else "normal")) == "batch"
     warm_kernels()  # children load the compiled kernels instead of compiling them N times
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
@@ -62,7 +73,16 @@ def start_vehicles(
         if log_dir:
             args += ["--log-dir", str(log_dir)]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
+        if batch:
+            _schedule_batch(procs[-1].pid)
     return procs
+
+
+def _schedule_batch(pid: int) -> None:
+    """SCHED_BATCH for process ``pid`` where the OS has it (a lower priority needs no
+    privilege); elsewhere nothing."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(pid, os.SCHED_BATCH, os.sched_param(0))
 
 
 def fly_sitl(
@@ -75,8 +95,10 @@ def fly_sitl(
     gcs_port: int = GCS_PORT,
     swarm: str = "qswarm",
     bus_config: zenoh.Config | None = None,
+    scheduling: str | None = None,
 ) -> tuple[Flight, ClockReport]:
-    """Fly the scenario through N SITL processes; always stops them."""
+    """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says:
+    :func:`start_vehicles`); always stops them."""
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
@@ -96,6 +118,7 @@ def fly_sitl(
             clock,
             speed,
             log_dir,
+            scheduling=scheduling,
         )
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
@@ -157,6 +180,18 @@ def add_vehicles_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"every vehicle's ground-control link (default udpout:127.0.0.1:{GCS_PORT})",
     )
     parser.add_argument("--log-dir", type=Path, default=None, help="tlogs and stats here")
+    add_scheduling_argument(parser)
+
+
+def add_scheduling_argument(parser: argparse.ArgumentParser) -> None:
+    """``--vehicle-scheduling`` (``run`` and ``vehicles``)."""
+    parser.add_argument(
+        "--vehicle-scheduling",
+        choices=SCHEDULING,
+        default=None,
+        help="Linux scheduling of the vehicle processes: batch (they do not preempt the "
+        "station) or normal (default: batch in lockstep, normal in realtime)",
+    )
 
 
 def resolve_host(host: str, flag: str) -> str:
@@ -200,6 +235,7 @@ def run_vehicles(args: argparse.Namespace) -> int:
             args.speed,
             args.log_dir,
             sysids,
+            args.vehicle_scheduling,
         )
         for sysid in sysids:
             print(f"vehicle {sysid}: API link {urls[sysid]}, ground control {args.gcs_url}")

@@ -370,3 +370,20 @@ def test_lockstep_run_through_a_lossy_link_equals_the_engine():
     assert clock.ticks == len(engine.t_s) == 301
     for relay in relays:  # every vehicle lost datagrams both ways, about one in seven
         assert relay.dropped["up"] >= 301 // 7 and relay.dropped["down"] >= 301 // 7
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
+@pytest.mark.parametrize(("clock", "scheduling", "policy"), [
+    ("lockstep", None, "SCHED_BATCH"),
+    ("realtime", None, "SCHED_OTHER"),
+    ("lockstep", "normal", "SCHED_OTHER"),
+    ("realtime", "batch", "SCHED_BATCH"),
+])
+def test_vehicle_processes_are_scheduled_as_the_clock_or_the_flag_says(clock, scheduling,
+                                                                       policy):
+    res = load_scenario("case1_big_obstacle")
+    urls = [f"udpout:127.0.0.1:{port}" for port in free_udp_ports(res.n_vehicles)]
+    with ExitStack() as stack:
+        procs = start_vehicles(stack, res, urls, f"udpout:127.0.0.1:{free_udp_port()}",
+                               clock, scheduling=scheduling)
+        assert {os.sched_getscheduler(p.pid) for p in procs} == {getattr(os, policy)}
