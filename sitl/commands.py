@@ -256,7 +256,7 @@ class CommandService:
             self._ack(c, mavlink.MAV_RESULT_UNSUPPORTED)
             return
         self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
-        iv = c.ep.streams.interval_us.get(mid, -1)
+        iv = c.ep.streams.interval_of(mid)
         self.server.send(c.ep, mavlink.MAVLink_message_interval_message(mid, int(iv)))
 
     def _request_message(self, c: Command) -> None:

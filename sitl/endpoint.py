@@ -266,12 +266,19 @@ class Endpoint:
         """One UDP datagram or TCP read, None if nothing is waiting: its valid frames in order
         (:data:`sitl.mavframes.Frame`; the body is None for an id outside the dialect) and,
         with a tlog, the raw bytes of each (else None). Bad frames only count in :attr:`bad`."""
+        data = self.recv()
+        return None if data is None else self.parse(data)
+
+    def recv(self) -> bytes | None:
+        """One UDP datagram or TCP read (raw bytes), None if nothing is waiting."""
         try:
             data = self._recv()
         except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
             return None
-        if not data:
-            return None
+        return data or None
+
+    def parse(self, data: bytes) -> tuple[list[Frame], list | None]:
+        """The frames of ``data`` (:meth:`recv`) as :meth:`read_one` gives them."""
         if not self.udp:
             return self._parse_stream(data)
         # One UDP datagram: whole frames only, nothing carried over to the next one.

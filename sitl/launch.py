@@ -103,19 +103,35 @@ def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
 
 
 def warm_kernels(cfg=None) -> None:
-    """Compile (or load) the numba kernels once, so child processes start fast; ``cfg`` is a
-    loaded :class:`sitl.params.VehicleConfig` (default: the default vehicle, read here)."""
+    """Compile (or load) the numba kernels once, so child processes start fast and no kernel
+    is compiled or loaded at the first grant (a lockstep stall); ``cfg`` is a loaded
+    :class:`sitl.params.VehicleConfig` (default: the default vehicle, read here). Each is
+    called with the argument types of its real calls."""
     import numpy as np
 
+    from sitl import fastpath, streams, stretch
     from sitl.dynamics import hover_state
     from sitl.hotframes import HOT_IDS, OUT_SIZE, pack_hot
     from sitl.params import load_vehicle
+    from sitl.setpoints import decode_target
     from sitl.simulate import advance
 
     cfg = cfg or load_vehicle()
     s = hover_state()[None, :].copy()
-    advance(s, np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array(),
-            1e-3, 2, 1)
+    sp, air, gains = np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array()
+    advance(s, sp, air, gains, 1e-3, 2, 1)
     ids = np.array(sorted(HOT_IDS))
     pack_hot(np.empty(OUT_SIZE, np.uint8), np.empty(len(ids), np.int64), ids, len(ids), s[0],
              0, 0, 1, 1)
+    clear = np.zeros(stretch.CLEAR_SIZE)
+    stretch.clear_ticks(s[0], 2, clear, False)
+    tables = np.zeros((2, 4, streams.CAPACITY))
+    stretch.run_stretches(s, sp, np.zeros(10), air, gains, clear,
+                          np.zeros(stretch.IP_SIZE, np.int64), np.ones(2), tables,
+                          np.empty(stretch.OUT_BYTES, np.uint8),
+                          np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64))
+    stretch.stretch_end(np.inf, 0.0, 0, 1)
+    streams.due_ids(tables[0], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
+    streams.first_due_tick(0.0, 1.0)
+    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, np.zeros(fastpath.OUT_SIZE))
+    decode_target(0, np.zeros(11), np.zeros(11))

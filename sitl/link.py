@@ -24,16 +24,20 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl import fastpath as fast
 from sitl import setpoints as sp
+from sitl import stretch
 from sitl import vehicle as vh
 from sitl.commands import CommandService
 from sitl.endpoint import Endpoint
+from sitl.fastpath import read_standard
 from sitl.hotframes import HOT_IDS
 from sitl.mavparams import ParamService
 from sitl.missions import MissionStub
-from sitl.streams import API, GCS, StreamSchedule
+from sitl.streams import API, CAPACITY, GCS, StreamSchedule
 from sitl.telemetry import Telemetry
 
 #: Sim epoch of SYSTEM_TIME and the .tlog when no wall epoch is wanted (2026-01-01T00:00Z).
@@ -77,13 +81,18 @@ class MavlinkServer:
         Write ``sitl-<sysid>-api.tlog`` and ``sitl-<sysid>-gcs.tlog`` there.
     wall_epoch : bool
         SYSTEM_TIME and tlog stamps from the wall clock at start (else :data:`SIM_EPOCH_US`).
+    fast_path : bool
+        Run the ticks of a steadily flying vehicle in compiled code
+        (:func:`sitl.stretch.run_stretches`); False: the Python loop only (the same bytes:
+        ``--no-fast-path``, tests).
     """
 
     def __init__(self, vehicle: vh.Vehicle, sysid: int, origin, api_url: str, gcs_url: str,
                  lockstep: bool = False, log_dir: Path | None = None,
-                 wall_epoch: bool = True) -> None:
+                 wall_epoch: bool = True, fast_path: bool = True) -> None:
         self.v = vehicle
         self.sysid = sysid
+        self.fast_path = fast_path
         self._for_us = (0, sysid)  # target_system values addressed to us
         self.origin = tuple(float(x) for x in origin)
         self.lockstep = lockstep
@@ -91,8 +100,12 @@ class MavlinkServer:
         if log:
             log.mkdir(parents=True, exist_ok=True)
 
+        #: both links' stream schedules in one array (sitl.stretch.run_stretches reads it)
+        self._tables = np.zeros((2, 4, CAPACITY))
+
         def link(name: str, url: str, column: int) -> Endpoint:
-            return Endpoint(name, url, sysid, StreamSchedule(column, vehicle.tick_us),
+            streams = StreamSchedule(column, vehicle.tick_us, self._tables[column])
+            return Endpoint(name, url, sysid, streams,
                             log / f"sitl-{sysid}-{name}.tlog" if log else None,
                             fields=_FIELD_IDS)
 
@@ -113,6 +126,20 @@ class MavlinkServer:
         #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link
         self._api_sent: tuple[int, list] = (-1, [])
         self.commands = CommandService(self)
+        # run_stretches: its parameters, setpoint row, frames and their records
+        self._ip = np.zeros(stretch.IP_SIZE, np.int64)
+        x, a, g = stretch, self.api.mav, self.gcs.mav
+        self._ip[x.I_PPC:] = (vehicle.physics_per_control, a.srcSystem, g.srcSystem,
+                              a.srcComponent, g.srcComponent)
+        self._fp = np.array([vehicle.physics_dt_s, vehicle.tick_us])
+        self._row = np.zeros(10)
+        self._out = np.empty(stretch.OUT_BYTES, np.uint8)
+        self._rec = np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64)
+        #: the link whose standard lockstep datagrams are read in compiled code (None: none)
+        self._fast_ep = self.api if fast_path and lockstep and self.api.udp else None
+        self._std = np.zeros(fast.OUT_SIZE)  # read_standard's values
+        self.fast_datagrams = 0  #: standard datagrams read by the fast path
+        self.fast_ticks = 0  #: ticks run by sitl.stretch.run_stretches
         #: message type -> handler(ep, msg), for the ids read as pymavlink messages
         self._handlers = {
             **self.commands.handlers(),
@@ -190,17 +217,61 @@ class MavlinkServer:
         t = v.ticks
         end = t + n
         while t < end:
-            stop = sa.next_tick if sa.next_tick < sg.next_tick else sg.next_tick
-            if stop > end:
-                stop = end
-            elif stop <= t:
-                stop = t + 1
+            if self.fast_path:
+                row = v.stretch_row()
+                if row is not None:
+                    t = self._run_stretches(end, row)
+                    if t >= end:
+                        break
+            stop = stretch.stretch_end(float(sa.next_tick), float(sg.next_tick), t, end)
             v.run(stop - t, stop_on_note=True)
             if v.messages:
                 self.flush_vehicle_messages()
             t = v.ticks
             if t >= sa.next_tick or t >= sg.next_tick:
                 self._send_due(t)
+
+    def _run_stretches(self, end: int, row: list[float]) -> int:
+        """The ticks up to ``end`` that :func:`sitl.stretch.run_stretches` can run, with the
+        telemetry that falls due in them (the vehicle is :meth:`Vehicle.stretch_row`, whose
+        ``row`` each stretch writes); returns the tick reached."""
+        v, ip, x = self.v, self._ip, stretch
+        t0 = v.ticks
+        a, g = self.api.mav, self.gcs.mav
+        ip[:x.I_PPC] = (t0, end, v.idle_end(), v.geofence_breached, len(row), a.seq, g.seq,
+                        not a.signing.sign_outgoing, not g.signing.sign_outgoing)
+        if row:
+            self._row[:] = row
+        t, n_rec, status = x.run_stretches(v.state, v.setpoint, self._row, v.air, v.gains,
+                                           v.clear_params, ip, self._fp, self._tables,
+                                           self._out, self._rec)
+        if t > t0:
+            self.fast_ticks += t - t0
+            v.stretches_ran(t)
+            self.api.streams.sync()
+            self.gcs.streams.sync()
+        if n_rec:
+            self._send_records(n_rec)
+        if status == x.SEND_DUE:
+            self._send_due(t)
+        return t
+
+    def _send_records(self, n_rec: int) -> None:
+        """Queue the frames of the first ``n_rec`` records of :func:`run_stretches`."""
+        x, tick_us, epoch = stretch, self.v.tick_us, self.epoch_us
+        recs = self._rec[:n_rec].tolist()
+        last = recs[-1]
+        data = self._out[:last[x.R_ENDS + last[x.R_COUNT] - 1] if last[x.R_COUNT]
+                         else last[x.R_START]].tobytes()
+        for r in recs:
+            start, count = r[x.R_START], r[x.R_COUNT]
+            ends = r[x.R_ENDS:x.R_ENDS + count]
+            tick = r[x.R_TICK]
+            ep = self.links[r[x.R_LINK]]
+            ep.send_framed(data[start:ends[-1]] if count else b"",
+                           [e - start for e in ends], epoch + round(tick * tick_us))
+            if ep is self.api:
+                self._api_sent = (tick, [tuple(r[x.R_IDS:x.R_IDS + count])])
 
     def _send_due(self, tick: int) -> None:
         """Send the streams that fell due at ``tick`` (the current one) on each link."""
@@ -290,10 +361,41 @@ class MavlinkServer:
     def poll_one(self, ep: Endpoint) -> int | None:
         """Read and handle one datagram (UDP) or read (TCP) waiting on ``ep``; how many
         messages it held, None if nothing was waiting."""
-        got = ep.read_one()
-        if got is None:
+        data = ep.recv()
+        if data is None:
             return None
-        return self.handle_datagram(ep, *got)
+        if (ep is self._fast_ep and ep.parser.signing.secret_key is None
+                and read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std)):
+            return self._handle_standard(ep, data)
+        return self.handle_datagram(ep, *ep.parse(data))
+
+    def _handle_standard(self, ep: Endpoint, data: bytes) -> int:
+        """The standard lockstep datagram (:func:`sitl.fastpath.read_standard` read it into
+        ``self._std``): what :meth:`handle_datagram` does with its two frames, without
+        reading them again."""
+        o = self._std.tolist()
+        split = int(o[fast.O_SPLIT])
+        self.fast_datagrams += 1
+        self.received_s = 0.0
+        ep.received += 1
+        if ep.tlog is not None:
+            ep.log(data[:split], self.stamp_us())
+        try:
+            self._apply_setpoint(sp.from_local_ned_decoded(
+                int(o[fast.O_FRAME]), sp.decoded(o), self.v.state[0], self.telemetry.yaw_ned))
+        except Exception as exc:
+            self._rejected(ep, "SET_POSITION_TARGET_LOCAL_NED", exc)
+        ep.received += 1
+        if ep.tlog is not None:
+            ep.log(data[split:], self.stamp_us())
+        try:
+            p = fast.O_PARAMS
+            self.commands.grant(ep, int(o[fast.O_GRANT_SRC]), int(o[fast.O_GRANT_COMP]),
+                                o[p], o[p + 1], o[p + 2])
+        except Exception as exc:
+            self._rejected(ep, "COMMAND_LONG", exc)
+        self.flush()
+        return 2
 
     def handle_datagram(self, ep: Endpoint, frames: list, raw: list | None,
                         received_s: float = 0.0) -> int:
@@ -305,14 +407,17 @@ class MavlinkServer:
             try:
                 self._handle(ep, frame, raw[k] if raw is not None else None)
             except Exception as exc:
-                ep.bad += 1
-                with contextlib.suppress(Exception):
-                    self.statustext(vh.SEV_WARNING,
-                                    f"Rejected {_type_name(frame)}: {type(exc).__name__}",
-                                    throttle=True)
+                self._rejected(ep, _type_name(frame), exc)
         if frames:
             self.flush()
         return len(frames)
+
+    def _rejected(self, ep: Endpoint, type_name: str, exc: Exception) -> None:
+        """A frame of ``type_name`` whose handler raised ``exc``: count it, say so."""
+        ep.bad += 1
+        with contextlib.suppress(Exception):
+            self.statustext(vh.SEV_WARNING, f"Rejected {type_name}: {type(exc).__name__}",
+                            throttle=True)
 
     def _handle(self, ep: Endpoint, frame, raw) -> None:
         """One valid frame: count it, log it, hand it to its handler if it is for us."""

@@ -15,6 +15,9 @@ import os
 from collections.abc import Callable
 from typing import NamedTuple
 
+import numpy as np
+from numba import njit
+
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -33,8 +36,6 @@ OFFSET_FRAMES = (m.MAV_FRAME_LOCAL_OFFSET_NED, m.MAV_FRAME_BODY_OFFSET_NED, m.MA
 #: SET_POSITION_TARGET_LOCAL_NED's fields in declaration order (:func:`from_local_ned_fields`).
 LOCAL_NED_FIELDS = tuple(m.MAVLink_set_position_target_local_ned_message.fieldnames)
 _LOCAL_NED_TYPES = tuple(m.MAVLink_set_position_target_local_ned_message.fieldtypes)
-_NAN3 = (math.nan, math.nan, math.nan)  # an axis triple all ignored
-_INFS = (math.inf, -math.inf)
 _IGNORE_YAW, _IGNORE_YAW_RATE = 1 << 10, 1 << 11  # type_mask bits
 
 
@@ -57,44 +58,41 @@ def alt_to_z(alt_m: float, frame: int, home_z_m: float, origin_alt_m: float) -> 
     return alt_m - origin_alt_m
 
 
-def _axes(mask: int, shift: int, a: float, b: float, c: float):
-    """``(a, b, c)`` (floats) with the ignored ones (``mask`` bits ``shift .. shift + 2``)
-    NaN; None if a used one is not finite."""
-    ignored = mask >> shift & 7
-    if not ignored:  # x - x is 0.0 exactly for a finite x (NaN for inf and NaN)
-        return (a, b, c) if a - a == 0.0 and b - b == 0.0 and c - c == 0.0 else None
-    if ignored == 7:
-        return _NAN3
-    out = []
-    for k, val in enumerate((a, b, c)):
-        if ignored >> k & 1:
-            out.append(math.nan)
-        elif val - val == 0.0:
-            out.append(val)
+@njit(cache=True, error_model="numpy")
+def decode_target(mask: int, vals: np.ndarray, out: np.ndarray) -> bool:
+    """The common part of both SET_POSITION_TARGET_* (compiled: also read straight from a
+    datagram, :mod:`sitl.fastpath`): ``vals`` = x y z, vx vy vz, afx afy afz, yaw, yaw_rate
+    (NED, floats) into ``out`` with the ignored ones (``mask`` bits) NaN; False if a used
+    position, velocity or acceleration is not finite or the yaw or yaw rate is infinite (NaN
+    yaw / yaw rate are allowed: "keep")."""
+    yaw = math.nan if mask & _IGNORE_YAW else vals[9]
+    rate = math.nan if mask & _IGNORE_YAW_RATE else vals[10]
+    if math.isinf(yaw) or math.isinf(rate):
+        return False
+    for i in range(9):
+        if mask >> i & 1:
+            out[i] = math.nan
         else:
-            return None
-    return out
+            v = vals[i]
+            if v - v != 0.0:  # x - x is 0.0 exactly for a finite x (NaN for inf and NaN)
+                return False
+            out[i] = v
+    out[9], out[10] = yaw, rate
+    return True
 
 
-def _decode(mask: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
-            ax: float, ay: float, az: float, yaw: float, yaw_rate: float):
-    """Common part of both SET_POSITION_TARGET_* (float fields as floats): (pos, vel, acc,
-    yaw, yaw_rate) masked, NED, or None if a used field is not finite (NaN yaw / yaw rate are
-    allowed: "keep")."""
-    yaw = math.nan if mask & _IGNORE_YAW else yaw
-    rate = math.nan if mask & _IGNORE_YAW_RATE else yaw_rate
-    if yaw in _INFS or rate in _INFS:
+def _decode(mask: int, *vals: float):
+    """:func:`decode_target` of the float fields ``vals``: (pos, vel, acc, yaw, yaw_rate)
+    masked, NED, or None if rejected."""
+    out = np.empty(11)
+    if not decode_target(mask, np.array(vals, np.float64), out):
         return None
-    pos = _axes(mask, 0, x, y, z)
-    if pos is None:
-        return None
-    vel = _axes(mask, 3, vx, vy, vz)
-    if vel is None:
-        return None
-    acc = _axes(mask, 6, ax, ay, az)
-    if acc is None:
-        return None
-    return pos, vel, acc, yaw, rate
+    return decoded(out.tolist())
+
+
+def decoded(out: list[float]) -> tuple:
+    """``(pos, vel, acc, yaw, yaw_rate)`` of the ``out`` of :func:`decode_target`."""
+    return out[0:3], out[3:6], out[6:9], out[9], out[10]
 
 
 def _to_enu(pos_enu, vel_ned, acc_ned, yaw_ned, rate_ned) -> Setpoint:
@@ -121,10 +119,16 @@ def from_local_ned_fields(fields: tuple, state_row,
     [rad], asked only for the body frames.
     """
     d = _decode(*fields[4:])  # type_mask, x y z, vx vy vz, afx afy afz, yaw, yaw_rate
+    return from_local_ned_decoded(fields[3], d, state_row, yaw_ned)
+
+
+def from_local_ned_decoded(frame: int, d: tuple | None, state_row,
+                           yaw_ned: Callable[[], float]) -> Setpoint | str:
+    """:func:`from_local_ned_fields` of the coordinate frame and the :func:`decoded` fields
+    (None: rejected)."""
     if d is None:
         return "NaN or inf"
     pos, vel, acc, yaw, rate = d
-    frame = fields[3]
     if frame == m.MAV_FRAME_LOCAL_NED:  # the usual one
         return _to_enu([pos[1], pos[0], -pos[2]], vel, acc, yaw, rate)
     if frame in BODY_FRAMES:

@@ -20,10 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl import stretch
 from sitl.control import SETPOINT_SIZE
 from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.params import VehicleConfig
 from sitl.simulate import advance
+from sitl.stretch import GROUND_Z_M, clear_ticks
 
 # PX4 custom_mode values (main << 16 | sub << 24), docs/mavlink-notes "Modes".
 MODE_MANUAL = 0x00010000
@@ -59,8 +61,7 @@ SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 #: Param 2 of ARM_DISARM that forces arming without checks / disarming in flight (PX4).
 FORCE_MAGIC = 21196
 
-#: On the ground: below this height [m] and vertical speed [m/s].
-GROUND_Z_M = 0.05
+#: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
 GROUND_VZ_MPS = 0.2
 #: Takeoff / RTL climb is complete within this altitude error [m].
 ALT_ACCEPT_M = 0.2
@@ -69,6 +70,7 @@ RTL_ACCEPT_M = 1.0
 RTL_ACCEPT_MPS = 0.5
 #: Height of the landing reference below the ground [m]: keeps the thrust under the weight.
 LAND_REF_BELOW_M = 1.0
+_NEVER = 1 << 62  #: a tick never reached (Vehicle.idle_end of an untimed Hold)
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,6 @@ class Vehicle:
     ) -> None:
         self.config = config
         self.control_hz = config.rates.control_hz
-        self.settings = settings or Settings()
         self.state = hover_state(*[float(v) for v in start_enu])[None, :].copy()
         self.state[0, QW] = math.cos(0.5 * yaw_enu_rad)
         self.state[0, QZ] = math.sin(0.5 * yaw_enu_rad)
@@ -167,8 +168,9 @@ class Vehicle:
         self._ob_ref_vel = [0.0, 0.0, 0.0]  # integrated velocity of acceleration-only axes
         self._ob_constant = True  # the setpoint row is the same on every tick (batchable)
         self._ob_row: list[float] | None = None  # _full_row(): all of that row, if known
-        self._home_xyz = tuple(self.home_enu.tolist())  # home as Python floats
-        self._reach_of: tuple = (None, 0.0, 0.0)  # (airframe, 2 (T/m + g), d): _reach_terms
+        #: the parameters of sitl.stretch.clear_ticks (layout sitl.stretch.C_*)
+        self.clear_params = np.zeros(stretch.CLEAR_SIZE)
+        self.settings = settings or Settings()  # (sets clear_params)
         self.last_setpoint_tick = -1
         self.setpoints_received = 0
 
@@ -184,6 +186,16 @@ class Vehicle:
         #: COM_OF_LOSS_T and COM_OF_LAND_T in ticks (:meth:`_ticks`), read every tick
         self._loss_ticks = self._ticks(settings.offboard_loss_s)
         self._loss_land_ticks = self._ticks(settings.offboard_loss_land_s)
+        self._set_clear_params()
+
+    def _set_clear_params(self) -> None:
+        """Refresh :attr:`clear_params` from the airframe, home and geofence settings."""
+        air, st, c, x = self.config.airframe, self._settings, self.clear_params, stretch
+        c[x.C_TICK_S] = self.tick_s
+        c[x.C_ACC] = 2.0 * (air.thrust_max_n / air.mass_kg + air.gravity_mps2)
+        c[x.C_DRAG] = air.drag
+        c[x.C_HX], c[x.C_HY], c[x.C_HZ] = self.home_enu
+        c[x.C_GF_R], c[x.C_GF_ALT] = st.geofence_radius_m, st.geofence_alt_m
 
     @property
     def time_s(self) -> float:
@@ -412,6 +424,7 @@ class Vehicle:
         self.config = config
         self.air[:] = config.airframe.as_array()
         self.gains[:] = config.inner_loop.as_array()
+        self._set_clear_params()
 
     def set_settings(self, settings: Settings) -> None:
         self.settings = settings
@@ -501,40 +514,45 @@ class Vehicle:
 
         * disarmed and resting on the ground: nothing moves (physics is skipped), only the
           tick counter advances;
-        * armed in Hold (failsafe-land timer not expiring) or Offboard with a constant
-          reference (every axis position-given or unused, yaw given or unused; the loss timer
-          not expiring): the setpoint row is the same on every tick, and the position stays
-          farther from the ground and from the geofence boundaries than it can move in the
-          batch. That distance is bounded from the airframe: thrust is saturated at
-          ``thrust_max``, so ``|dv/dt| <= A = 2 (thrust_max / m + g + d (|v0| + |dv|))`` (the
-          2 covers RK4 stage quaternions off the unit norm, up to body rates of ~800 rad/s;
-          batches start only below 100 rad/s), and the move in ``T`` is at most
-          ``|v0| T + A T^2 + 1 mm``.
+        * :meth:`steady` (armed in Hold or Offboard with a constant reference, airborne) up
+          to :meth:`idle_end` (the timers), and the position stays farther from the ground
+          and from the geofence boundaries than it can move in the batch
+          (:func:`sitl.stretch.clear_ticks`, which bounds that distance from the airframe).
         """
         if not self.armed:
             if self.state.item(Z) > 0.0 or self.state.item(VZ) != 0.0:
                 return 0  # falling: per-tick zero-thrust physics
             return max_ticks
-        k = min(max_ticks, self._batch_limit(max_ticks))
-        if k < 2 or self.on_ground or self._ground_ticks or not self.was_airborne:
+        k = min(max_ticks, self.idle_end() - self.ticks)
+        if k < 2 or not self.steady():
             return 0
-        return self._clear_batch(k)
+        return clear_ticks(self.state[0], k, self.clear_params, self.geofence_breached)
 
-    def _batch_limit(self, max_ticks: int) -> int:
-        """Armed: how many ticks the mode logic is provably idle for (0 if it ramps or
-        integrates a reference every tick; the offboard-loss and failsafe-land timers)."""
+    def steady(self) -> bool:
+        """Armed and airborne (not on the ground, ``was_airborne``) in Hold or Offboard with a
+        constant reference: batches of ticks can run up to :meth:`idle_end` wherever
+        :func:`sitl.stretch.clear_ticks` allows."""
+        mode = self.mode
+        return (self.armed and not self.on_ground and not self._ground_ticks
+                and self.was_airborne
+                and (mode == MODE_HOLD or (mode == MODE_OFFBOARD and self._ob_constant)))
+
+    def idle_end(self) -> int:
+        """Armed: the tick up to which (exclusive) the mode logic is provably idle; at most
+        the current one if it ramps or integrates a reference every tick (the offboard-loss
+        and failsafe-land timers end it otherwise)."""
         mode = self.mode
         if mode == MODE_OFFBOARD:
             if not self._ob_constant:
-                return 0  # velocity / acceleration only, or yaw rate: integrated each tick
-            last = self.last_setpoint_tick + self._loss_ticks
-            return last - self.ticks + 1  # tick t0 + j checks t0 + j - last_setpoint > loss
+                return self.ticks  # velocity / acceleration only, or yaw rate: each tick
+            # tick t0 + j checks t0 + j - last_setpoint > loss
+            return self.last_setpoint_tick + self._loss_ticks + 1
         if mode == MODE_HOLD:
             if self._failsafe_hold_since >= 0:
                 # tick t0 + j lands when t0 + j - since >= the land time
-                return self._failsafe_hold_since + self._loss_land_ticks - self.ticks
-            return max_ticks
-        return 0  # takeoff / land / RTL: the reference ramps each tick
+                return self._failsafe_hold_since + self._loss_land_ticks
+            return _NEVER
+        return self.ticks  # takeoff / land / RTL: the reference ramps each tick
 
     def _reference_constant(self) -> bool:
         """Offboard: every axis position-given or unused and the yaw given or unused, so the
@@ -557,49 +575,6 @@ class Vehicle:
                 0.0 if vz != vz else vz, 0.0 if ax != ax else ax, 0.0 if ay != ay else ay,
                 0.0 if az != az else az, yaw]
 
-    def _reach_terms(self) -> tuple[float, float]:
-        """``(2 (thrust_max / m + g), drag)`` of the airframe (cached per airframe object)."""
-        air = self.config.airframe
-        cached = self._reach_of
-        if cached[0] is not air:
-            cached = self._reach_of = (
-                air, 2.0 * (air.thrust_max_n / air.mass_kg + air.gravity_mps2), air.drag)
-        return cached[1], cached[2]
-
-    def _clear_batch(self, k: int) -> int:
-        """The longest of ``k, k // 2, k // 4, ...`` (>= 2) ticks in which the vehicle provably
-        stays clear of the ground and of the geofence boundaries (see :meth:`_batch_len`);
-        0 if none."""
-        x, y, z, vx, vy, vz, _, _, _, _, p, q, r = self.state.tolist()[0]  # X .. R
-        rates = max(abs(p), abs(q), abs(r))
-        if not rates <= 100.0:  # also rejects NaN
-            return 0
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        acc_thrust, drag = self._reach_terms()
-        st, (hx, hy, hz) = self.settings, self._home_xyz
-        dx, dy, dz = x - hx, y - hy, z - hz
-        r_home = math.sqrt(dx * dx + dy * dy)
-        while k >= 2:
-            t = k * self.tick_s
-            drag_t = 2.0 * drag * t
-            if not (speed < 1e6 and drag_t < 0.5):
-                return 0
-            # |dv| <= (acc_thrust + 2 d (speed + |dv|)) t, solved for the bound A = |dv| / t:
-            acc_bound = (acc_thrust + 2.0 * drag * speed) / (1.0 - drag_t)
-            reach = speed * t + acc_bound * t * t + 1e-3
-            if z - reach > 2.0 * GROUND_Z_M:
-                if self.geofence_breached:
-                    ok = ((st.geofence_radius_m > 0.0 and r_home - reach > st.geofence_radius_m)
-                          or (st.geofence_alt_m > 0.0 and dz - reach > st.geofence_alt_m))
-                else:
-                    ok = ((st.geofence_radius_m <= 0.0
-                           or r_home + reach < st.geofence_radius_m)
-                          and (st.geofence_alt_m <= 0.0 or dz + reach < st.geofence_alt_m))
-                if ok:
-                    return k
-            k //= 2
-        return 0
-
     def _run_batch(self, k: int) -> None:
         """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the
         same setpoint every tick), one kernel call, the ground update once."""
@@ -616,6 +591,25 @@ class Vehicle:
         self.ticks += k
         self._update_ground()
         self._ground_ticks = 0
+
+    def stretch_row(self) -> list[float] | None:
+        """What :func:`sitl.stretch.run_stretches` needs to run ticks now: the setpoint row
+        each stretch writes (Offboard; ``[]`` in Hold: none), None if it cannot (not
+        :attr:`batching` or not :meth:`steady`, or an Offboard reference kept axis by axis)."""
+        if not (self.batching and self.steady()):
+            return None
+        return self._ob_row if self.mode == MODE_OFFBOARD else []
+
+    def stretches_ran(self, ticks: int) -> None:
+        """:func:`sitl.stretch.run_stretches` ran batches up to tick ``ticks``: what
+        :meth:`_run_batch` does after its kernel call (the tick count, the ground, and in
+        Offboard the reference velocity :meth:`_tick_offboard` sets)."""
+        if ticks > self.ticks:
+            self.ticks = ticks
+            self._update_ground()
+            self._ground_ticks = 0
+            if self.mode == MODE_OFFBOARD:
+                self._ob_ref_vel = self._ob_row[3:6]
 
     def _update_ground(self) -> None:
         z, vz = self.state.item(Z), self.state.item(VZ)
