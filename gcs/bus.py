@@ -61,6 +61,7 @@ hangs the process at exit).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import enum
 import json
 import logging
@@ -182,6 +183,19 @@ class VehicleState:
         )
 
     @classmethod
+    def checked(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
+                vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
+                flags: int) -> VehicleState:
+        """A state of fields the caller has already checked as :meth:`__post_init__` does
+        (:meth:`Bus.publish_values`), built without checking them again."""
+        state = object.__new__(cls)
+        for set_field, value in zip(_FIELD_SETTERS, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps,
+                                                     vy_mps, vz_mps, yaw_rad, _FLAGS[flags]),
+                                    strict=True):
+            set_field(state, value)  # (the slot's own setter: the frozen class has no other)
+        return state
+
+    @classmethod
     def decode(cls, data: bytes) -> VehicleState:
         """Parse the wire form; raise :class:`DecodeError` on a wrong length or version."""
         if len(data) != STATE_SIZE:
@@ -195,6 +209,11 @@ class VehicleState:
             return cls(*fields, StateFlags(flags))
         except ValueError as exc:
             raise DecodeError(f"invalid state: {exc}") from None
+
+
+_FIELD_SETTERS = tuple(VehicleState.__dict__[f.name].__set__
+                       for f in dataclasses.fields(VehicleState))
+_FLAGS = {bits: StateFlags(bits) for bits in range(_KNOWN_FLAGS + 1) if not bits & ~_KNOWN_FLAGS}
 
 
 # --- Zenoh configuration ------------------------------------------------------------------
@@ -425,7 +444,8 @@ class Bus:
         self._last_payload[sysid] = payload  # served by the queryable
         publisher.put(payload)
         if sysid in self._subscribers:  # delivered to this bus as a remote one would be
-            self._accept(sysid, VehicleState.decode(payload))
+            self._accept(sysid, VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps,
+                                                     vy_mps, vz_mps, yaw_rad, flags))
 
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
         payload = self._last_payload.get(sysid)

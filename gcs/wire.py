@@ -30,7 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as m
 
-from sitl.hotframes import _crc_byte
+from sitl.hotframes import crc16, frame_payload
 
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
@@ -50,15 +50,6 @@ _EXTRA_SETPOINT = m.MAVLink_set_position_target_local_ned_message.crc_extra
 _EXTRA_LONG = m.MAVLink_command_long_message.crc_extra
 _SIZE_TELEMETRY = m.MAVLink_local_position_ned_message.unpacker.size  # (= ATTITUDE's: 28)
 _SIZE_ACK = m.MAVLink_command_ack_message.unpacker.size
-
-
-@njit(cache=True, error_model="numpy")
-def _crc(data: np.ndarray, start: int, stop: int, extra: int) -> int:
-    """CRC-16/MCRF4XX of ``data[start:stop]`` then the CRC extra byte."""
-    crc = 0xFFFF
-    for i in range(start, stop):
-        crc = _crc_byte(crc, data[i])
-    return _crc_byte(crc, extra)
 
 
 @njit(cache=True, error_model="numpy")
@@ -83,7 +74,7 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
             bit, known, extra = HAS_ACK, _SIZE_ACK, _EXTRA_ACK
         else:
             return -1
-        if found & bit or _crc(data, i + 1, end, extra) != data[end] | data[end + 1] << 8:
+        if found & bit or crc16(data, i + 1, end, extra) != data[end] | data[end + 1] << 8:
             return -1
         found |= bit
         words[:] = 0
@@ -116,23 +107,6 @@ def _put_float32(raw: np.ndarray, pos: int, value: float) -> bool:
 
 
 @njit(cache=True, error_model="numpy")
-def _frame(out: np.ndarray, pos: int, payload: np.ndarray, size: int, mid: int, extra: int,
-           seq: int, sysid: int, compid: int) -> int:
-    """The MAVLink 2 frame of ``payload[:size]`` (trailing zeros stripped) at ``out[pos:]``;
-    the position after it."""
-    while size > 1 and payload[size - 1] == 0:
-        size -= 1
-    out[pos], out[pos + 1], out[pos + 2], out[pos + 3] = 0xFD, size, 0, 0
-    out[pos + 4], out[pos + 5], out[pos + 6] = seq & 0xFF, sysid, compid
-    out[pos + 7], out[pos + 8], out[pos + 9] = mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16
-    out[pos + 10:pos + 10 + size] = payload[:size]
-    end = pos + 10 + size
-    crc = _crc(out, pos + 1, end, extra)
-    out[end], out[end + 1] = crc & 0xFF, crc >> 8
-    return end + 2
-
-
-@njit(cache=True, error_model="numpy")
 def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
                              target_system: int, target_component: int, type_mask: int,
                              x: float, y: float, z: float, vx: float, vy: float, vz: float,
@@ -151,7 +125,7 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
         return -1
     payload[48], payload[49] = type_mask & 0xFF, (type_mask >> 8) & 0xFF
     payload[50], payload[51], payload[52] = target_system, target_component, m.MAV_FRAME_LOCAL_NED
-    pos = _frame(out, 0, payload, 53, _SETPOINT, _EXTRA_SETPOINT, seq, sysid, compid)
+    pos = frame_payload(out, 0, payload, 53, _SETPOINT, _EXTRA_SETPOINT, seq, sysid, compid)
     payload[:] = 0
     params = (ticks, end_low, end_high)
     for k in range(3):
@@ -159,4 +133,4 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
             return -1
     payload[28], payload[29] = command & 0xFF, command >> 8
     payload[30], payload[31] = target_system, target_component
-    return _frame(out, pos, payload, 33, _LONG, _EXTRA_LONG, seq + 1, sysid, compid)
+    return frame_payload(out, pos, payload, 33, _LONG, _EXTRA_LONG, seq + 1, sysid, compid)

@@ -24,7 +24,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.hotframes import _crc_byte
+from sitl.hotframes import crc16
 from sitl.setpoints import decode_target
 
 _SP = mavlink.MAVLink_set_position_target_local_ned_message
@@ -51,11 +51,7 @@ def _frame_at(data: np.ndarray, i: int, mid: int, extra: int, pay: np.ndarray) -
     end = i + 12 + length
     if end > size or data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 != mid:
         return -1
-    crc = 0xFFFF
-    for k in range(i + 1, end - 2):
-        crc = _crc_byte(crc, data[k])
-    crc = _crc_byte(crc, extra)
-    if crc != data[end - 2] | data[end - 1] << 8:
+    if crc16(data, i + 1, end - 2, extra) != data[end - 2] | data[end - 1] << 8:
         return -1
     n = min(length, pay.shape[0])
     pay[:n] = data[i + 10:i + 10 + n]

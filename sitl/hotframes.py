@@ -49,6 +49,33 @@ def _crc_byte(crc: int, b: int) -> int:
 
 
 @njit(cache=True, error_model="numpy")
+def crc16(data: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """MAVLink's frame checksum: CRC-16/MCRF4XX of ``data[start:stop]`` (the header after the
+    magic byte and the payload), then the message's CRC extra byte."""
+    crc = 0xFFFF
+    for i in range(start, stop):
+        crc = _crc_byte(crc, data[i])
+    return _crc_byte(crc, extra)
+
+
+@njit(cache=True, error_model="numpy")
+def frame_payload(out: np.ndarray, pos: int, payload: np.ndarray, size: int, mid: int,
+                  extra: int, seq: int, sysid: int, compid: int) -> int:
+    """The unsigned MAVLink 2 frame of ``payload[:size]`` (trailing zeros stripped, as
+    pymavlink sends it) at ``out[pos:]``; the position after it."""
+    while size > 1 and payload[size - 1] == 0:
+        size -= 1
+    out[pos], out[pos + 1], out[pos + 2], out[pos + 3] = 0xFD, size, 0, 0
+    out[pos + 4], out[pos + 5], out[pos + 6] = seq & 0xFF, sysid, compid
+    out[pos + 7], out[pos + 8], out[pos + 9] = mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16
+    out[pos + 10:pos + 10 + size] = payload[:size]
+    end = pos + 10 + size
+    crc = crc16(out, pos + 1, end, extra)
+    out[end], out[end + 1] = crc & 0xFF, crc >> 8
+    return end + 2
+
+
+@njit(cache=True, error_model="numpy")
 def _frame(out: np.ndarray, pos: int, mid: int, extra: int, t_ms: int, vals: np.ndarray,
            n: int, seq: int, sysid: int, compid: int) -> int:
     """Write the frame of payload ``(uint32 t_ms, float32 vals[:n])`` at ``out[pos:]``; the
@@ -62,28 +89,7 @@ def _frame(out: np.ndarray, pos: int, mid: int, extra: int, t_ms: int, vals: np.
         if np.isinf(f) and not np.isinf(v):  # struct's "f" refuses it (OverflowError)
             return -1
         floats[1 + i] = f
-    size = 4 + 4 * n
-    while size > 1 and pay[size - 1] == 0:  # MAVLink 2 trailing-zero truncation
-        size -= 1
-    out[pos] = 0xFD
-    out[pos + 1] = size
-    out[pos + 2] = 0
-    out[pos + 3] = 0
-    out[pos + 4] = seq
-    out[pos + 5] = sysid
-    out[pos + 6] = compid
-    out[pos + 7] = mid & 0xFF
-    out[pos + 8] = (mid >> 8) & 0xFF
-    out[pos + 9] = mid >> 16
-    out[pos + 10:pos + 10 + size] = pay[:size]
-    crc = 0xFFFF
-    for i in range(pos + 1, pos + 10 + size):
-        crc = _crc_byte(crc, out[i])
-    crc = _crc_byte(crc, extra)
-    end = pos + 10 + size
-    out[end] = crc & 0xFF
-    out[end + 1] = crc >> 8
-    return end + 2
+    return frame_payload(out, pos, pay, 4 + 4 * n, mid, extra, seq, sysid, compid)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -131,3 +131,12 @@ def test_embedded_default_is_loopback_peer_without_scouting() -> None:
     assert config.get_json("listen/endpoints") == '["tcp/127.0.0.1:0"]'
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("transport/link/tx/lease") == "1000"
+
+
+@given(states(st.floats(allow_nan=False)))
+def test_a_checked_state_is_the_state_of_its_fields(state: VehicleState) -> None:
+    """What Bus.publish_values records of an own state without decoding its payload."""
+    fields = [getattr(state, f) for f in VehicleState.__slots__]
+    built = VehicleState.checked(*fields[:-1], int(state.flags))
+    assert built == state == VehicleState.decode(state.encode())
+    assert type(built.flags) is StateFlags
