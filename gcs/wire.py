@@ -30,7 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as m
 
-from sitl.hotframes import crc16, frame_payload
+from sitl.hotframes import frame_payload, put_float32, read_frame
 
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
@@ -60,12 +60,9 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
     raw = words.view(np.uint8)
     size, i, found = data.size, 0, 0
     while i < size:
-        if data[i] != 0xFD or i + 12 > size:
+        if i + 12 > size or data[i + 5] != sysid:
             return -1
-        length, mid = data[i + 1], data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        end = i + 10 + length
-        if data[i + 2] != 0 or data[i + 5] != sysid or end + 2 > size:
-            return -1
+        mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
         if mid == LPN:
             bit, known, extra = HAS_LPN, _SIZE_TELEMETRY, _EXTRA_LPN
         elif mid == ATTITUDE:
@@ -74,12 +71,10 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
             bit, known, extra = HAS_ACK, _SIZE_ACK, _EXTRA_ACK
         else:
             return -1
-        if found & bit or crc16(data, i + 1, end, extra) != data[end] | data[end + 1] << 8:
+        end = -1 if found & bit else read_frame(data, i, mid, extra, raw[:known])
+        if end < 0:
             return -1
         found |= bit
-        words[:] = 0
-        n = length if length < known else known
-        raw[:n] = data[i + 10:i + 10 + n]
         if bit == HAS_LPN:
             ints[0] = words[0]
             values = words.view(np.float32)
@@ -92,18 +87,8 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
             ints[2], ints[3] = raw[2], raw[3]
             ints[4] = words.view(np.int32)[1]
             ints[5], ints[6] = raw[8], raw[9]
-        i = end + 2
+        i = end
     return found
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _put_float32(raw: np.ndarray, pos: int, value: float) -> bool:
-    """``value`` as float32 little-endian at ``raw[pos:pos + 4]``; False if it does not fit."""
-    f = np.array([np.float32(value)])
-    if np.isinf(f[0]) and not np.isinf(value):
-        return False
-    raw[pos:pos + 4] = f.view(np.uint8)
-    return True
 
 
 @njit(cache=True, error_model="numpy")
@@ -116,12 +101,13 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
     rate 0) with sequence number ``seq``, then the grant's COMMAND_LONG ``command`` (param1..3
     = ``ticks, end_low, end_high``, the others 0; confirmation 0) with ``seq + 1``, into
     ``out``; the bytes written, -1 if a value does not fit float32."""
-    payload = np.zeros(53, np.uint8)
+    payload = np.zeros(56, np.uint8)  # 53 bytes, a whole number of float32 for the view
+    floats = payload.view(np.float32)
     values = (x, y, z, vx, vy, vz)
     for k in range(6):
-        if not _put_float32(payload, 4 + 4 * k, values[k]):
+        if not put_float32(floats, 1 + k, values[k]):
             return -1
-    if not _put_float32(payload, 40, yaw):
+    if not put_float32(floats, 10, yaw):
         return -1
     payload[48], payload[49] = type_mask & 0xFF, (type_mask >> 8) & 0xFF
     payload[50], payload[51], payload[52] = target_system, target_component, m.MAV_FRAME_LOCAL_NED
@@ -129,7 +115,7 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
     payload[:] = 0
     params = (ticks, end_low, end_high)
     for k in range(3):
-        if not _put_float32(payload, 4 * k, params[k]):
+        if not put_float32(floats, k, params[k]):
             return -1
     payload[28], payload[29] = command & 0xFF, command >> 8
     payload[30], payload[31] = target_system, target_component

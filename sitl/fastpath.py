@@ -24,7 +24,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.hotframes import crc16
+from sitl.hotframes import read_frame
 from sitl.setpoints import decode_target
 
 _SP = mavlink.MAVLink_set_position_target_local_ned_message
@@ -40,32 +40,12 @@ OUT_SIZE = 18
 
 
 @njit(cache=True, error_model="numpy")
-def _frame_at(data: np.ndarray, i: int, mid: int, extra: int, pay: np.ndarray) -> int:
-    """The end of the unsigned MAVLink 2 frame of id ``mid`` starting at ``data[i]`` with a
-    good CRC, its payload in ``pay`` (zero padded, truncated to ``pay``'s size); -1 if there
-    is no such frame."""
-    size = data.shape[0]
-    if i + 12 > size or data[i] != 0xFD or data[i + 2] != 0:  # magic, incompatibility flags
-        return -1
-    length = int(data[i + 1])
-    end = i + 12 + length
-    if end > size or data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 != mid:
-        return -1
-    if crc16(data, i + 1, end - 2, extra) != data[end - 2] | data[end - 1] << 8:
-        return -1
-    n = min(length, pay.shape[0])
-    pay[:n] = data[i + 10:i + 10 + n]
-    pay[n:] = 0
-    return end
-
-
-@njit(cache=True, error_model="numpy")
 def read_standard(data: np.ndarray, sysid: int, out: np.ndarray) -> bool:
     """Whether ``data`` is exactly the standard datagram (module docstring) for system
     ``sysid``, with an accepted setpoint; its values into ``out`` (layout ``O_*``)."""
     sp, cmd = np.empty(_SP_SIZE, np.uint8), np.empty(_CMD_SIZE, np.uint8)
-    split = _frame_at(data, 0, _SP_ID, _SP_EXTRA, sp)
-    if split < 0 or _frame_at(data, split, _CMD_ID, _CMD_EXTRA, cmd) != data.shape[0]:
+    split = read_frame(data, 0, _SP_ID, _SP_EXTRA, sp)
+    if split < 0 or read_frame(data, split, _CMD_ID, _CMD_EXTRA, cmd) != data.shape[0]:
         return False
     # SET_POSITION_TARGET_LOCAL_NED on the wire: time_boot_ms, 11 floats, type_mask,
     # target_system, target_component, coordinate_frame

@@ -11,6 +11,10 @@ libm ``atan2``/``asin`` CPython's ``math`` calls; Python's NaN rules of ``min``/
 value that would not fit its field (a float beyond float32, a time beyond uint32: pymavlink
 refuses to pack it) makes the call return -1, and the caller packs those messages one by one
 instead (dropping the one that does not fit, as before).
+
+The MAVLink 2 framing itself (:func:`crc16`, :func:`frame_payload`, :func:`read_frame`) is
+also what the vehicle's and the station's lockstep fast paths (:mod:`sitl.fastpath`,
+:mod:`gcs.wire`) frame and check their datagrams with.
 """
 
 from __future__ import annotations
@@ -59,6 +63,37 @@ def crc16(data: np.ndarray, start: int, stop: int, extra: int) -> int:
 
 
 @njit(cache=True, error_model="numpy")
+def read_frame(data: np.ndarray, i: int, mid: int, extra: int, pay: np.ndarray) -> int:
+    """The end of the unsigned MAVLink 2 frame of id ``mid`` starting at ``data[i]`` with a
+    good CRC (no incompatibility flag), its payload in ``pay`` (zero padded, truncated to
+    ``pay``'s size, as pymavlink reads it); -1 if there is no such frame."""
+    size = data.shape[0]
+    if i + 12 > size or data[i] != 0xFD or data[i + 2] != 0:  # magic, incompatibility flags
+        return -1
+    length = int(data[i + 1])
+    end = i + 12 + length
+    if end > size or data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 != mid:
+        return -1
+    if crc16(data, i + 1, end - 2, extra) != data[end - 2] | data[end - 1] << 8:
+        return -1
+    n = min(length, pay.shape[0])
+    pay[:n] = data[i + 10:i + 10 + n]
+    pay[n:] = 0
+    return end
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def put_float32(floats: np.ndarray, index: int, value: float) -> bool:
+    """``floats[index] = value`` (a float32 array); False, and nothing written, if it does not
+    fit (beyond float32, where struct's ``"f"`` raises OverflowError)."""
+    f = np.float32(value)
+    if np.isinf(f) and not np.isinf(value):
+        return False
+    floats[index] = f
+    return True
+
+
+@njit(cache=True, error_model="numpy")
 def frame_payload(out: np.ndarray, pos: int, payload: np.ndarray, size: int, mid: int,
                   extra: int, seq: int, sysid: int, compid: int) -> int:
     """The unsigned MAVLink 2 frame of ``payload[:size]`` (trailing zeros stripped, as
@@ -84,11 +119,8 @@ def _frame(out: np.ndarray, pos: int, mid: int, extra: int, t_ms: int, vals: np.
     pay.view(np.uint32)[0] = t_ms
     floats = pay.view(np.float32)
     for i in range(n):
-        v = vals[i]
-        f = np.float32(v)
-        if np.isinf(f) and not np.isinf(v):  # struct's "f" refuses it (OverflowError)
+        if not put_float32(floats, 1 + i, vals[i]):
             return -1
-        floats[1 + i] = f
     return frame_payload(out, pos, pay, 4 + 4 * n, mid, extra, seq, sysid, compid)
 
 
