@@ -33,7 +33,6 @@ from sitl import stretch
 from sitl import vehicle as vh
 from sitl.commands import CommandService
 from sitl.endpoint import Endpoint
-from sitl.fastpath import read_standard
 from sitl.hotframes import HOT_IDS
 from sitl.mavparams import ParamService
 from sitl.missions import MissionStub
@@ -365,7 +364,7 @@ class MavlinkServer:
         if data is None:
             return None
         if (ep is self._fast_ep and ep.parser.signing.secret_key is None
-                and read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std)):
+                and fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std)):
             return self._handle_standard(ep, data)
         return self.handle_datagram(ep, *ep.parse(data))
 
