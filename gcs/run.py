@@ -88,9 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"UDP port every vehicle's ground-control link sends to (default {GCS_PORT}, "
         "QGroundControl's)",
     )
-    from gcs.swarm import add_scheduling_argument
+    from gcs.swarm import add_scheduling_arguments
 
-    add_scheduling_argument(parser)
+    add_scheduling_arguments(parser)
 
 
 def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
@@ -194,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
             swarm=args.swarm,
             bus_config=zenoh_config_from_args(args),
             scheduling=args.vehicle_scheduling,
+            idle_cpus=args.idle_cpus,
         )
         extra = report.as_dict()
     else:

@@ -30,6 +30,7 @@ from pathlib import Path
 import zenoh
 
 from gcs.agent import Agent
+from gcs.awake import IDLE_CPUS, keep_awake
 from gcs.bus import Bus, zenoh_config
 from gcs.engine import Flight
 from gcs.link import LinkError, LinkTimeoutError, VehicleLink
@@ -59,11 +60,17 @@ def start_vehicles(
     log_dir: Path | None = None,
     sysids: list[int] | None = None,
     scheduling: str | None = None,
+    idle_cpus: str | None = None,
 ) -> list[subprocess.Popen]:
     """Start one ``qswarm sitl`` process per vehicle of ``sysids`` (default all) at its
     scenario start, entered into ``stack`` (stopped when it closes), scheduled as
-    ``scheduling`` says (:data:`SCHEDULING`; None: the clock's default)."""
-    batch = (scheduling or ("batch" if clock == "lockstep" else "normal")) == "batch"
+    ``scheduling`` says (:data:`SCHEDULING`; None: the clock's default); ``idle_cpus``
+    (:data:`gcs.awake.IDLE_CPUS`; None: ``spin`` in lockstep, ``halt`` in realtime):
+    ``spin`` keeps the CPUs awake while ``stack`` is open (:func:`gcs.awake.keep_awake`)."""
+    lockstep = clock == "lockstep"
+    batch = (scheduling or ("batch" if lockstep else "normal")) == "batch"
+    if (idle_cpus or ("spin" if lockstep else "halt")) == "spin":
+        keep_awake(stack)
     warm_kernels()  # children load the compiled kernels instead of compiling them N times
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
@@ -96,9 +103,10 @@ def fly_sitl(
     swarm: str = "qswarm",
     bus_config: zenoh.Config | None = None,
     scheduling: str | None = None,
+    idle_cpus: str | None = None,
 ) -> tuple[Flight, ClockReport]:
-    """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says:
-    :func:`start_vehicles`); always stops them."""
+    """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says, the CPUs
+    kept awake as ``idle_cpus`` says: :func:`start_vehicles`); always stops them."""
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
@@ -119,6 +127,7 @@ def fly_sitl(
             speed,
             log_dir,
             scheduling=scheduling,
+            idle_cpus=idle_cpus,
         )
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
@@ -180,17 +189,25 @@ def add_vehicles_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"every vehicle's ground-control link (default udpout:127.0.0.1:{GCS_PORT})",
     )
     parser.add_argument("--log-dir", type=Path, default=None, help="tlogs and stats here")
-    add_scheduling_argument(parser)
+    add_scheduling_arguments(parser)
 
 
-def add_scheduling_argument(parser: argparse.ArgumentParser) -> None:
-    """``--vehicle-scheduling`` (``run`` and ``vehicles``)."""
+def add_scheduling_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--vehicle-scheduling`` and ``--idle-cpus`` (``run`` and ``vehicles``)."""
     parser.add_argument(
         "--vehicle-scheduling",
         choices=SCHEDULING,
         default=None,
         help="Linux scheduling of the vehicle processes: batch (they do not preempt the "
         "station) or normal (default: batch in lockstep, normal in realtime)",
+    )
+    parser.add_argument(
+        "--idle-cpus",
+        choices=IDLE_CPUS,
+        default=None,
+        help="spin: an idle-priority spinner per CPU keeps the CPUs from halting between the "
+        "processes' turns (faster lockstep on VMs); halt: leave them (default: spin in "
+        "lockstep, halt in realtime)",
     )
 
 
@@ -236,6 +253,7 @@ def run_vehicles(args: argparse.Namespace) -> int:
             args.log_dir,
             sysids,
             args.vehicle_scheduling,
+            args.idle_cpus,
         )
         for sysid in sysids:
             print(f"vehicle {sysid}: API link {urls[sysid]}, ground control {args.gcs_url}")

@@ -37,6 +37,20 @@ pytestmark = pytest.mark.integration
 
 
 
+def _children() -> list[int]:
+    """Pids of this process's live child processes."""
+    return [int(pid) for task in Path("/proc/self/task").iterdir()
+            for pid in (task / "children").read_text().split()]
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is no zombie."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def processes_mentioning(*texts: str) -> list[int]:
     """Pids of live processes whose command line contains every one of ``texts``."""
     pids = []
@@ -156,6 +170,8 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         cmdlines = [Path(f"/proc/{p}/cmdline").read_bytes().decode() for p in children]
         ports = [int(m) for c in cmdlines for m in re.findall(r"udpout:127.0.0.1:(\d+)", c)]
         assert len(children) == 5 and len(ports) == 10
+        spinners = processes_mentioning("-m gcs.awake", f" {proc.pid} ")  # (gcs.awake)
+        assert len(spinners) == len(os.sched_getaffinity(0))
         proc.send_signal(signum)
         assert proc.wait(30) == code
     finally:
@@ -163,9 +179,11 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
             proc.kill()
         proc.communicate()
     deadline = time.monotonic() + 5.0
-    while processes_mentioning(str(out), "-m sitl") and time.monotonic() < deadline:
+    while (processes_mentioning(str(out), "-m sitl") or any(map(_alive, spinners))) \
+            and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not processes_mentioning(str(out))
+    assert not any(map(_alive, spinners))
     assert all(udp_port_is_free(p) for p in ports)
 
 
@@ -372,18 +390,31 @@ def test_lockstep_run_through_a_lossy_link_equals_the_engine():
         assert relay.dropped["up"] >= 301 // 7 and relay.dropped["down"] >= 301 // 7
 
 
-@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
-@pytest.mark.parametrize(("clock", "scheduling", "policy"), [
-    ("lockstep", None, "SCHED_BATCH"),
-    ("realtime", None, "SCHED_OTHER"),
-    ("lockstep", "normal", "SCHED_OTHER"),
-    ("realtime", "batch", "SCHED_BATCH"),
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling policies")
+@pytest.mark.parametrize(("clock", "scheduling", "idle_cpus", "policy", "spinners"), [
+    ("lockstep", None, None, "SCHED_BATCH", True),
+    ("realtime", None, None, "SCHED_OTHER", False),
+    ("lockstep", "normal", "halt", "SCHED_OTHER", False),
+    ("realtime", "batch", "spin", "SCHED_BATCH", True),
 ])
-def test_vehicle_processes_are_scheduled_as_the_clock_or_the_flag_says(clock, scheduling,
-                                                                       policy):
+def test_vehicles_and_spinners_are_scheduled_as_the_clock_or_the_flags_say(
+        clock, scheduling, idle_cpus, policy, spinners):
     res = load_scenario("case1_big_obstacle")
     urls = [f"udpout:127.0.0.1:{port}" for port in free_udp_ports(res.n_vehicles)]
     with ExitStack() as stack:
         procs = start_vehicles(stack, res, urls, f"udpout:127.0.0.1:{free_udp_port()}",
-                               clock, scheduling=scheduling)
+                               clock, scheduling=scheduling, idle_cpus=idle_cpus)
         assert {os.sched_getscheduler(p.pid) for p in procs} == {getattr(os, policy)}
+        others = set(_children()) - {p.pid for p in procs}
+        deadline = time.monotonic() + 10.0  # a spinner sets its own policy once it runs
+        while (spinners and time.monotonic() < deadline
+               and {os.sched_getscheduler(pid) for pid in others} != {os.SCHED_IDLE}):
+            time.sleep(0.05)
+        if spinners:  # one per CPU, pinned to it, idle priority
+            assert {os.sched_getscheduler(pid) for pid in others} == {os.SCHED_IDLE}
+            assert sorted(next(iter(os.sched_getaffinity(pid))) for pid in others) == sorted(
+                os.sched_getaffinity(0))
+            assert all(len(os.sched_getaffinity(pid)) == 1 for pid in others)
+        else:
+            assert not others
+    assert not set(_children()) & others  # the spinners stop with the vehicles
