@@ -5,8 +5,9 @@ a vehicle, its answer wakes the station). When the CPU a process wakes on has go
 virtual machine has halted that virtual CPU, and waking it goes through the host: measured on
 the 2-core VM this project is benchmarked on, a UDP ping-pong between two processes took
 14 us on one CPU and 40-170 us across the two, but 22 us across them with a spinner on each
-CPU (``qswarm bench swarm``, row ``machine/wake``). Case I in lockstep ran 27-45 % faster
-with the spinners, in 3 of 3 interleaved pairs.
+CPU (``qswarm bench swarm``, row ``machine/wake``). Case I in lockstep ran 2-46 % faster
+with the spinners in 8 of 8 interleaved pairs on a loaded host, and no faster on a quiet one
+(docs/ground-station.md).
 
 A spinner is a ``python -m gcs.awake CPU PARENT`` child pinned to its CPU under
 ``SCHED_IDLE``: it runs only when nothing else on that CPU is runnable, and any other process
