@@ -4,7 +4,9 @@ Rows (the format of :mod:`gcs.bench`):
 
 * ``swarm/lockstep case1``: real-time factor of the paper's case I, 5 SITL processes in
   lockstep, from take-off to the target (the ``qswarm run`` default); ``... halt``: the same
-  with ``--idle-cpus halt`` (no spinners, :mod:`gcs.awake`), run right after it;
+  with ``--idle-cpus halt`` (no spinners, :mod:`gcs.awake`). Each is flown
+  :data:`CASE1_RUNS` times, alternating with the other (a shared VM's speed drifts within
+  minutes): the row holds the medians and every run's factor (``real_time_factors``);
 * ``swarm/lockstep grid N``: the same for a grid of N = 10, 25, 50 vehicles flying
   :data:`GRID_SECONDS` of sim time (:func:`gcs.bench_engine.grid_scenario`);
 * ``swarm/realtime grid N``: N vehicles at speed 1 for :data:`REALTIME_SECONDS`: the share
@@ -44,6 +46,7 @@ from gcs.scenario import load_scenario
 from gcs.swarm import fly_sitl
 from sitl.launch import REPO, free_udp_port
 
+CASE1_RUNS = 3  #: flights of case I per row (median)
 GRID_SIZES = (10, 25, 50)
 GRID_SECONDS = 10.0
 REALTIME_SIZES = (10, 25, 50, 75)
@@ -69,8 +72,12 @@ def bench_swarm() -> list[dict]:
     rows = [_start_row(cold) for cold in (True, False)]
     rows.append(_wake_row())
     case1 = load_scenario("case1_big_obstacle")
-    rows.append(_flight_row("swarm/lockstep case1", case1))
-    rows.append(_flight_row("swarm/lockstep case1 halt", case1, idle_cpus="halt"))
+    runs: dict[str, list[dict]] = {"spin": [], "halt": []}
+    for _ in range(CASE1_RUNS):
+        for idle_cpus, flights in runs.items():
+            flights.append(_flight_row("", case1, idle_cpus=idle_cpus))
+    rows.append(_median_row("swarm/lockstep case1", runs["spin"]))
+    rows.append(_median_row("swarm/lockstep case1 halt", runs["halt"]))
     for n in GRID_SIZES:
         rows.append(_flight_row(f"swarm/lockstep grid {n}", grid_scenario(n, GRID_SECONDS)))
     for n in REALTIME_SIZES:
@@ -103,6 +110,17 @@ def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None =
         "vehicle_cpu_us_per_tick": per_tick * (vehicles1 - vehicles0),
         "steal_pct": 100.0 * (cpu1[1] - cpu0[1]) / max(cpu1[0] - cpu0[0], 1),
     }
+
+
+def _median_row(name: str, flights: list[dict]) -> dict:
+    """One row of the medians of ``flights`` (rows of :func:`_flight_row`), with every
+    flight's real-time factor."""
+    row: dict = {"name": name}
+    for key, value in flights[0].items():
+        if isinstance(value, int | float):
+            row[key] = statistics.median(f[key] for f in flights)
+    row["real_time_factors"] = [round(f["real_time_factor"], 1) for f in flights]
+    return row
 
 
 def _vehicles_cpu_s() -> float:
