@@ -498,7 +498,8 @@ class Bus:
             if history is None:
                 history = self._history[sysid] = [None] * HISTORY
             history[state.seq % HISTORY] = state
-            self._cond.notify_all()
+            if self._cond._waiters:  # (none, when this thread published it and waits later)
+                self._cond.notify_all()
         if self._on_state is not None:
             try:
                 self._on_state(state, received_s)
@@ -571,6 +572,10 @@ class Bus:
     def wait_seq(self, sysids: Sequence[int], seq: int, timeout_s: float) -> list[VehicleState]:
         """The states numbered ``seq`` of ``sysids`` (in that order), waiting for missing
         ones (re-queried every 0.1 s, like :meth:`wait_for`); raise TimeoutError."""
+        with self._cond:  # the usual lockstep tick: all there already
+            states = [self._numbered(s, seq) for s in sysids]
+        if None not in states:
+            return states  # type: ignore[return-value]
         wanted = {check_sysid(s) for s in sysids}
         self._check_subscribed(wanted)
 

@@ -609,13 +609,15 @@ class VehicleLink:
         """Send ``g`` (with its setpoint, in one datagram) and schedule its resend."""
         p2, p3 = float(g.end % _END_SPLIT), float(g.end // _END_SPLIT)
         if self._fast_send:
-            msg = self._m_grant
-            msg.target_system, msg.target_component = self.sysid, self.compid
-            msg.param1, msg.param2, msg.param3 = float(g.n_ticks), p2, p3
-            if g.setpoint is None:
-                self.mav.send(msg)
-            elif not self._send_framed(g.setpoint, float(g.n_ticks), p2, p3):
-                self._send_pair(self._fill_setpoint(g.setpoint), msg)
+            if g.setpoint is None or not self._send_framed(g.setpoint, float(g.n_ticks), p2,
+                                                           p3):
+                msg = self._m_grant
+                msg.target_system, msg.target_component = self.sysid, self.compid
+                msg.param1, msg.param2, msg.param3 = float(g.n_ticks), p2, p3
+                if g.setpoint is None:
+                    self.mav.send(msg)
+                else:
+                    self._send_pair(self._fill_setpoint(g.setpoint), msg)
         else:
             if g.setpoint is not None:
                 self._send_setpoint_slow(g.setpoint)
@@ -640,10 +642,24 @@ class VehicleLink:
         if n < 0:
             return False
         mav.seq = (mav.seq + 2) % 256
-        mav.file.write(self._out[:n].tobytes())
+        self._write(self._out[:n].tobytes())
         mav.total_packets_sent += 2
         mav.total_bytes_sent += n
         return True
+
+    def _write(self, data: bytes) -> None:
+        """``mav.file.write(data)``; a UDP server link with one client (the usual ``udpin``
+        of one vehicle) sends straight to it, as pymavlink's ``mavudp.write`` then does
+        (errors dropped the same way), without its per-client bookkeeping."""
+        conn = self.conn
+        if self._udp and conn.udp_server and len(conn.clients) == 1:
+            for address in conn.clients:
+                try:  # noqa: SIM105 (contextlib.suppress costs more: the per-tick path)
+                    conn.port.sendto(data, address)
+                except OSError:
+                    pass
+        else:
+            self.mav.file.write(data)
 
     def _send_pair(self, first, second) -> None:
         """Pack two messages as consecutive frames and send them as one datagram, with what
