@@ -41,7 +41,9 @@ from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
 from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
 
-CONNECT_TIMEOUT_S = 60.0  #: a vehicle process must send its first heartbeat within this
+#: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
+#: vehicle started with it (they start at once and share the CPUs: about 1-1.5 s of CPU each)
+CONNECT_TIMEOUT_S, CONNECT_PER_VEHICLE_S = 60.0, 1.0
 #: How the vehicle processes are scheduled (Linux): ``batch`` (SCHED_BATCH) keeps a vehicle
 #: woken by its grant from preempting the ground station that sent it (measured: without
 #: it about 1 send in 7 waited ~150-200 us for a vehicle's whole tick, and case I ran 10-20 %
@@ -131,7 +133,7 @@ def fly_sitl(
         )
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
-                link.connect(CONNECT_TIMEOUT_S)
+                link.connect(CONNECT_TIMEOUT_S + CONNECT_PER_VEHICLE_S * len(links))
             except LinkTimeoutError:
                 if proc.poll() is None:
                     raise
