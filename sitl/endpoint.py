@@ -84,6 +84,18 @@ def _frame_v2(seq: int, sysid: int, compid: int, mid_lo: int, mid_hi: int, crc_e
     return b"\xfd" + hb + _crc16(hb + crc_extra).to_bytes(2, "little")
 
 
+def _pack_frame(spec: tuple, values: Sequence, seq: int, sysid: int,
+                compid: int) -> bytes | None:
+    """The unsigned frame of ``values`` by ``spec`` (``(pack, mid_lo, mid_hi, crc_extra)``
+    of :func:`_frame_spec`), or None if a value does not fit its field."""
+    pack, mid_lo, mid_hi, extra = spec
+    try:
+        payload = pack(*values)
+    except Exception:
+        return None
+    return _frame_v2(seq, sysid, compid, mid_lo, mid_hi, extra, payload)
+
+
 def payload_packer(cls) -> Callable[..., bytes]:
     """A function of the field values of message class ``cls`` (declaration order, the
     arguments of its constructor, arrays as sequences) returning the payload that pymavlink's
@@ -322,8 +334,17 @@ class Endpoint:
         self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
 
     def send_values(self, cls, values: Sequence, stamp_us: int) -> None:
-        """:meth:`send` of ``cls(*values)``, packed without building the message object."""
-        self.send_batch(((cls, values),), stamp_us)
+        """:meth:`send` of ``cls(*values)``, packed without building the message object
+        (:meth:`send_batch` of one, inlined: every grant's ACK comes here)."""
+        mav = self.mav
+        spec = _SPECS.get(cls) or _frame_spec(cls)
+        if spec is None or mav.signing.sign_outgoing:
+            self.send_batch(((cls, values),), stamp_us)
+            return
+        frame = _pack_frame(spec, values, mav.seq, mav.srcSystem, mav.srcComponent)
+        if frame is not None:  # (None: a value out of range, that message only, as in send())
+            mav.seq = (mav.seq + 1) & 0xFF
+            self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
 
     def send_batch(self, batch: Iterable[tuple[type, Sequence]], stamp_us: int) -> None:
         """:meth:`send` of ``cls(*values)`` for each ``(cls, values)`` of ``batch``, in order,
@@ -348,12 +369,10 @@ class Endpoint:
                     self.send(cls(*values), stamp_us)
                     seq = mav.seq
                     continue
-                pack, mid_lo, mid_hi, extra = spec
-                try:
-                    payload = pack(*values)
-                except Exception:  # a value out of range: that message only, as in send()
+                frame = _pack_frame(spec, values, seq, sysid, compid)
+                if frame is None:  # a value out of range: that message only, as in send()
                     continue
-                frames.append(_frame_v2(seq, sysid, compid, mid_lo, mid_hi, extra, payload))
+                frames.append(frame)
                 seq = (seq + 1) & 0xFF
         finally:
             mav.seq = seq

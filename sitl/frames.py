@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 
 #: Sphere radius of the tangent-plane projection [m] (PX4 CONSTANTS_RADIUS_OF_EARTH).
 EARTH_RADIUS_M = 6371000.0
@@ -39,8 +40,9 @@ T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 T_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 
 
+@register_jitable
 def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
+    """Wrap an angle to [-pi, pi) (also compiled into kernels: :func:`sitl.setpoints.to_enu`)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
@@ -65,11 +67,13 @@ def flu_to_frd(v_flu) -> np.ndarray:
 frd_to_flu = flu_to_frd  # the map is its own inverse
 
 
+@register_jitable
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
     """Heading: ENU yaw (from east, counter-clockwise) -> NED yaw (from north, clockwise)."""
     return wrap_pi(math.pi / 2.0 - yaw_enu_rad)
 
 
+@register_jitable
 def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
     """Heading: NED yaw -> ENU yaw (the same formula: the map is an involution)."""
     return wrap_pi(math.pi / 2.0 - yaw_ned_rad)

@@ -111,9 +111,9 @@ def warm_kernels(cfg=None) -> None:
 
     from sitl import fastpath, streams, stretch
     from sitl.dynamics import hover_state
-    from sitl.hotframes import HOT_IDS, OUT_SIZE, pack_hot
+    from sitl.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
     from sitl.params import load_vehicle
-    from sitl.setpoints import decode_target
+    from sitl.setpoints import decode_target, to_enu
     from sitl.simulate import advance
 
     cfg = cfg or load_vehicle()
@@ -121,17 +121,21 @@ def warm_kernels(cfg=None) -> None:
     sp, air, gains = np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array()
     advance(s, sp, air, gains, 1e-3, 2, 1)
     ids = np.array(sorted(HOT_IDS))
+    geo = np.ones(GEO_SIZE)
     pack_hot(np.empty(OUT_SIZE, np.uint8), np.empty(len(ids), np.int64), ids, len(ids), s[0],
-             0, 0, 1, 1)
+             0, geo, 0, 0, 1, 1)
     clear = np.zeros(stretch.CLEAR_SIZE)
     stretch.clear_ticks(s[0], 2, clear, False)
     tables = np.zeros((2, 4, streams.CAPACITY))
     stretch.run_stretches(s, sp, np.zeros(10), air, gains, clear,
-                          np.zeros(stretch.IP_SIZE, np.int64), np.ones(2), tables,
+                          np.zeros(stretch.IP_SIZE, np.int64), np.ones(2), geo, tables,
                           np.empty(stretch.OUT_BYTES, np.uint8),
                           np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64))
     stretch.stretch_end(np.inf, 0.0, 0, 1)
     streams.due_ids(tables[0], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
     streams.first_due_tick(0.0, 1.0)
-    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, np.zeros(fastpath.OUT_SIZE))
+    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, np.zeros(fastpath.OUT_SIZE),
+                           np.zeros(10))
     decode_target(0, np.zeros(11), np.zeros(11))
+    to_enu(np.zeros(11))
+    stretch.offboard_row(np.zeros(11), np.zeros(10))

@@ -37,6 +37,7 @@ from sitl.hotframes import HOT_IDS
 from sitl.mavparams import ParamService
 from sitl.missions import MissionStub
 from sitl.streams import API, CAPACITY, GCS, StreamSchedule
+from sitl.stretch import ROW_FULL
 from sitl.telemetry import Telemetry
 
 #: Sim epoch of SYSTEM_TIME and the .tlog when no wall epoch is wanted (2026-01-01T00:00Z).
@@ -132,6 +133,7 @@ class MavlinkServer:
                               a.srcComponent, g.srcComponent)
         self._fp = np.array([vehicle.physics_dt_s, vehicle.tick_us])
         self._row = np.zeros(10)
+        self._row_of: list | None = None  # the row list whose values _row holds, if known
         self._out = np.empty(stretch.OUT_BYTES, np.uint8)
         self._rec = np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64)
         #: the link whose standard lockstep datagrams are read in compiled code (None: none)
@@ -239,16 +241,15 @@ class MavlinkServer:
         a, g = self.api.mav, self.gcs.mav
         ip[:x.I_PPC] = (t0, end, v.idle_end(), v.geofence_breached, len(row), a.seq, g.seq,
                         not a.signing.sign_outgoing, not g.signing.sign_outgoing)
-        if row:
+        if row and row is not self._row_of:
             self._row[:] = row
+            self._row_of = row
         t, n_rec, status = x.run_stretches(v.state, v.setpoint, self._row, v.air, v.gains,
-                                           v.clear_params, ip, self._fp, self._tables,
-                                           self._out, self._rec)
+                                           v.clear_params, ip, self._fp, self.telemetry.geo,
+                                           self._tables, self._out, self._rec)
         if t > t0:
             self.fast_ticks += t - t0
             v.stretches_ran(t)
-            self.api.streams.sync()
-            self.gcs.streams.sync()
         if n_rec:
             self._send_records(n_rec)
         if status == x.SEND_DUE:
@@ -256,21 +257,22 @@ class MavlinkServer:
         return t
 
     def _send_records(self, n_rec: int) -> None:
-        """Queue the frames of the first ``n_rec`` records of :func:`run_stretches`."""
-        x, tick_us, epoch = stretch, self.v.tick_us, self.epoch_us
+        """Queue the frames of the first ``n_rec`` records of :func:`run_stretches`, then
+        sync the stream schedules of their links (which it advanced)."""
+        x, tick_us, epoch, links = stretch, self.v.tick_us, self.epoch_us, self.links
         recs = self._rec[:n_rec].tolist()
-        last = recs[-1]
-        data = self._out[:last[x.R_ENDS + last[x.R_COUNT] - 1] if last[x.R_COUNT]
-                         else last[x.R_START]].tobytes()
+        data = self._out[:recs[-1][x.R_STOP]].tobytes()
+        sent = [False, False]
         for r in recs:
-            start, count = r[x.R_START], r[x.R_COUNT]
-            ends = r[x.R_ENDS:x.R_ENDS + count]
-            tick = r[x.R_TICK]
-            ep = self.links[r[x.R_LINK]]
-            ep.send_framed(data[start:ends[-1]] if count else b"",
-                           [e - start for e in ends], epoch + round(tick * tick_us))
-            if ep is self.api:
+            link, tick, count = r[x.R_LINK], r[x.R_TICK], r[x.R_COUNT]
+            links[link].send_framed(data[r[x.R_START]:r[x.R_STOP]],
+                                    r[x.R_ENDS:x.R_ENDS + count], epoch + round(tick * tick_us))
+            if link == API:
                 self._api_sent = (tick, [tuple(r[x.R_IDS:x.R_IDS + count])])
+            sent[link] = True
+        for link, ep in enumerate(links):
+            if sent[link]:
+                ep.streams.sync()
 
     def _send_due(self, tick: int) -> None:
         """Send the streams that fell due at ``tick`` (the current one) on each link."""
@@ -364,7 +366,8 @@ class MavlinkServer:
         if data is None:
             return None
         if (ep is self._fast_ep and ep.parser.signing.secret_key is None
-                and fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std)):
+                and fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std,
+                                       self._row)):
             return self._handle_standard(ep, data)
         return self.handle_datagram(ep, *ep.parse(data))
 
@@ -380,8 +383,17 @@ class MavlinkServer:
         if ep.tlog is not None:
             ep.log(data[:split], self.stamp_us())
         try:
-            self._apply_setpoint(sp.from_local_ned_decoded(
-                int(o[fast.O_FRAME]), sp.decoded(o), self.v.state[0], self.telemetry.yaw_ned))
+            frame = int(o[fast.O_FRAME])
+            if frame == fast.LOCAL_NED:  # converted and classified in compiled code
+                self._row_of = None  # read_standard may have written _row
+                kind = int(o[fast.O_KIND])
+                row = self._row.tolist() if kind == ROW_FULL else []
+                self._setpoint_stored(self.v.offboard_target(o[:11], kind, row))
+                if kind == ROW_FULL:
+                    self._row_of = row  # the vehicle's row now: no copy at the next stretch
+            else:
+                self._apply_setpoint(sp.from_local_ned_target(
+                    frame, self._std[:11].copy(), self.v.state[0], self.telemetry.yaw_ned))
         except Exception as exc:
             self._rejected(ep, "SET_POSITION_TARGET_LOCAL_NED", exc)
         ep.received += 1
@@ -444,7 +456,12 @@ class MavlinkServer:
     def _apply_setpoint(self, target: sp.Setpoint | str) -> None:
         if isinstance(target, str):
             self.statustext(vh.SEV_WARNING, f"Setpoint rejected: {target}", throttle=True)
-        elif self.v.offboard_setpoint(*target):
+        else:
+            self._setpoint_stored(self.v.offboard_setpoint(*target))
+
+    def _setpoint_stored(self, ok: bool) -> None:
+        """After the vehicle took (``ok``) or refused an offboard setpoint."""
+        if ok:
             if self.track_latency and not self.setpoint_wall:
                 self.setpoint_wall = self.received_s or time.perf_counter()
         else:

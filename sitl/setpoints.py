@@ -81,25 +81,38 @@ def decode_target(mask: int, vals: np.ndarray, out: np.ndarray) -> bool:
     return True
 
 
-def _decode(mask: int, *vals: float):
-    """:func:`decode_target` of the float fields ``vals``: (pos, vel, acc, yaw, yaw_rate)
-    masked, NED, or None if rejected."""
-    out = np.empty(11)
-    if not decode_target(mask, np.array(vals, np.float64), out):
+@njit(cache=True, error_model="numpy")
+def to_enu(t: np.ndarray) -> None:
+    """A target as :func:`decode_target` gives it (x y z, vx vy vz, afx afy afz, yaw, yaw_rate)
+    from NED to world ENU in place: each vector ``[east, north, -down]``, the heading to ENU
+    (NaN stays: keep it), the yaw rate negated (NED yaw rate is clockwise)."""
+    for i in range(0, 9, 3):
+        north, east, down = t[i], t[i + 1], t[i + 2]
+        t[i], t[i + 1], t[i + 2] = east, north, -down
+    yaw = t[9]
+    t[9] = frames.yaw_ned_to_enu(yaw) if yaw == yaw else math.nan
+    t[10] = -t[10]
+
+
+def _target(mask: int, *vals: float) -> np.ndarray | None:
+    """:func:`decode_target` of the float fields ``vals`` (NED), None if rejected."""
+    t = np.empty(11)
+    if not decode_target(mask, np.array(vals, np.float64), t):
         return None
-    return decoded(out.tolist())
+    return t
 
 
-def decoded(out: list[float]) -> tuple:
-    """``(pos, vel, acc, yaw, yaw_rate)`` of the ``out`` of :func:`decode_target`."""
-    return out[0:3], out[3:6], out[6:9], out[9], out[10]
+def _setpoint(t: np.ndarray) -> Setpoint:
+    """The :class:`Setpoint` of an ENU target (the layout of :func:`to_enu`)."""
+    v = t.tolist()
+    return Setpoint(v[0:3], v[3:6], v[6:9], v[9], v[10])
 
 
-def _to_enu(pos_enu, vel_ned, acc_ned, yaw_ned, rate_ned) -> Setpoint:
-    yaw = frames.yaw_ned_to_enu(yaw_ned) if yaw_ned == yaw_ned else math.nan
-    return Setpoint(pos_enu, [vel_ned[1], vel_ned[0], -vel_ned[2]],
-                    [acc_ned[1], acc_ned[0], -acc_ned[2]], yaw,
-                    -rate_ned)  # NED yaw rate is clockwise
+def _rotate(v: list[float], i: int, c: float, sn: float) -> None:
+    """Rotate the horizontal part of the vector ``v[i:i + 3]`` by the heading (cos ``c``,
+    sin ``sn``) in place."""
+    x, y = v[i], v[i + 1]
+    v[i], v[i + 1] = c * x - sn * y, sn * x + c * y
 
 
 def from_local_ned(msg, state_row, yaw_ned_rad: float) -> Setpoint | str:
@@ -118,32 +131,33 @@ def from_local_ned_fields(fields: tuple, state_row,
     ``state_row`` is the vehicle's state (position in [0:3], ENU); ``yaw_ned()`` its heading
     [rad], asked only for the body frames.
     """
-    d = _decode(*fields[4:])  # type_mask, x y z, vx vy vz, afx afy afz, yaw, yaw_rate
-    return from_local_ned_decoded(fields[3], d, state_row, yaw_ned)
-
-
-def from_local_ned_decoded(frame: int, d: tuple | None, state_row,
-                           yaw_ned: Callable[[], float]) -> Setpoint | str:
-    """:func:`from_local_ned_fields` of the coordinate frame and the :func:`decoded` fields
-    (None: rejected)."""
-    if d is None:
+    t = _target(*fields[4:])  # type_mask, x y z, vx vy vz, afx afy afz, yaw, yaw_rate
+    if t is None:
         return "NaN or inf"
-    pos, vel, acc, yaw, rate = d
-    if frame == m.MAV_FRAME_LOCAL_NED:  # the usual one
-        return _to_enu([pos[1], pos[0], -pos[2]], vel, acc, yaw, rate)
+    return from_local_ned_target(fields[3], t, state_row, yaw_ned)
+
+
+def from_local_ned_target(frame: int, t: np.ndarray, state_row,
+                          yaw_ned: Callable[[], float]) -> Setpoint | str:
+    """:func:`from_local_ned_fields` of the coordinate frame and the accepted
+    :func:`decode_target` target ``t`` (NED; overwritten). The usual frame, LOCAL_NED, is
+    :func:`to_enu` alone (the lockstep fast path does that in compiled code,
+    :mod:`sitl.fastpath`)."""
     if frame in BODY_FRAMES:
         heading = yaw_ned()
         c, sn = math.cos(heading), math.sin(heading)
-        vel = [c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2]]
-        acc = [c * acc[0] - sn * acc[1], sn * acc[0] + c * acc[1], acc[2]]
+        v = t.tolist()
+        _rotate(v, 3, c, sn)
+        _rotate(v, 6, c, sn)
         if frame != m.MAV_FRAME_BODY_NED:
-            pos = [c * pos[0] - sn * pos[1], sn * pos[0] + c * pos[1], pos[2]]
+            _rotate(v, 0, c, sn)
+        t[:] = v
     elif frame not in LOCAL_FRAMES:
         return f"frame {frame} unsupported"
-    pos_enu = [pos[1], pos[0], -pos[2]]
+    to_enu(t)
     if frame in OFFSET_FRAMES:
-        pos_enu = [pos_enu[i] + state_row[i] for i in range(3)]  # NaN stays NaN (ignored)
-    return _to_enu(pos_enu, vel, acc, yaw, rate)
+        t[0:3] += state_row[0:3]  # NaN stays NaN (ignored)
+    return _setpoint(t)
 
 
 def from_global_int(msg, origin, home_z_m: float) -> Setpoint | str:
@@ -152,15 +166,17 @@ def from_global_int(msg, origin, home_z_m: float) -> Setpoint | str:
     ``origin`` is the geodetic (lat, lon, alt) of the world ENU origin, ``home_z_m`` the
     vehicle's home height (relative-altitude frames).
     """
-    d = _decode(msg.type_mask, msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt),
+    t = _target(msg.type_mask, msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt),
                 *map(float, (msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw,
                              msg.yaw_rate)))
-    if d is None:
+    if t is None:
         return "NaN or inf"
-    pos, vel, acc, yaw, rate = d
     frame = msg.coordinate_frame
     if frame not in GLOBAL_FRAMES:
         return f"frame {frame} unsupported"
-    e = frames.global_to_local_enu(pos[0], pos[1], 0.0, *origin)
-    z = alt_to_z(pos[2], frame, home_z_m, origin[2]) if pos[2] == pos[2] else math.nan
-    return _to_enu([float(e[0]), float(e[1]), z], vel, acc, yaw, rate)
+    lat, lon, alt = t[0:3].tolist()
+    e = frames.global_to_local_enu(lat, lon, 0.0, *origin)
+    z = alt_to_z(alt, frame, home_z_m, origin[2]) if alt == alt else math.nan
+    to_enu(t)
+    t[0:3] = float(e[0]), float(e[1]), z
+    return _setpoint(t)

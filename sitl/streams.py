@@ -124,6 +124,7 @@ class StreamSchedule:
         #: compare per batch of ticks.
         self.next_tick: float = math.inf
         self._out = np.empty(CAPACITY, np.int64)
+        self._meta = self.table[META]  # (sync reads it after every stretch)
         for msg_id, hz in DEFAULT_RATES_HZ.items():
             self.set_interval(msg_id, 1e6 / hz[link] if hz[link] > 0 else -1.0, 0.0)
         self.default_interval_us = {mid: self.interval_of(mid) for mid in self.ids()}
@@ -169,7 +170,9 @@ class StreamSchedule:
     def sync(self) -> None:
         """Copy ``META`` to :attr:`next_any_us` and :attr:`next_tick` (after a kernel changed
         :attr:`table`)."""
-        self.next_any_us, k = self.table[META, NEXT_ANY_US:NEXT_TICK + 1].tolist()
+        meta = self._meta
+        self.next_any_us = meta.item(NEXT_ANY_US)
+        k = meta.item(NEXT_TICK)
         self.next_tick = int(k) if k != math.inf else math.inf
 
     def default_of(self, msg_id: int) -> float:

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from sitl.dynamics import VX, VY, VZ, P, Q, R, X, Y, Z
-from sitl.hotframes import ATT, ATTQ, LPN, pack_hot
+from sitl.hotframes import ATT, ATTQ, GPI, HUD, LPN, THROTTLE_ARMED, pack_hot
 from sitl.simulate import advance
 from sitl.streams import META, NEXT_TICK, due_ids, peek_due
 
@@ -44,17 +44,42 @@ CLEAR_SIZE = 8
 IP_SIZE = 14
 #: Float parameters (``fp``): physics step [s], control period [us].
 F_DT, F_TICK_US = 0, 1
-#: Columns of a record of frames (``rec``): link (0 API, 1 GCS), tick, first byte in ``out``,
-#: number of frames, their message ids (3), the end of each frame in ``out`` (3).
-R_LINK, R_TICK, R_START, R_COUNT, R_IDS, R_ENDS = 0, 1, 2, 3, 4, 7
-REC_SIZE = 10
+#: Columns of a record of frames (``rec``): link (0 API, 1 GCS), tick, its first and last + 1
+#: byte in ``out``, number of frames, their message ids (5), the end of each frame (5),
+#: counted from the record's first byte.
+R_LINK, R_TICK, R_START, R_STOP, R_COUNT, R_IDS, R_ENDS = 0, 1, 2, 3, 4, 5, 10
+REC_SIZE = 15
 #: Records and bytes one call may produce (it stops before it could exceed them).
 MAX_RECORDS = 64
 OUT_BYTES = MAX_RECORDS * 192
-_MAX_HOT = 180  # bytes of three hot frames, at most
+_MAX_HOT = 212  # bytes of the five hot frames, at most
 #: What :func:`run_stretches` returns besides the tick: done (or stopped before a stretch the
 #: Python loop runs), or stopped at a due tick whose messages the Python loop sends.
 DONE, SEND_DUE = 0, 1
+
+
+#: What :func:`offboard_row` finds in an offboard target.
+ROW_REJECTED, ROW_KEPT, ROW_FULL = -1, 0, 1
+
+
+@njit(cache=True, error_model="numpy")
+def offboard_row(t: np.ndarray, row: np.ndarray) -> int:
+    """The offboard rule of :meth:`sitl.vehicle.Vehicle.offboard_target` for the ENU target
+    ``t`` (x y z, vx vy vz, ax ay az, yaw, yaw rate; NaN = ignored): ROW_REJECTED if a value
+    is infinite; ROW_FULL, with the setpoint row ``Vehicle._tick_offboard`` writes on every
+    tick in ``row``, when every axis has a position and the yaw is given (velocity and
+    acceleration feed-forward 0 where not given); else ROW_KEPT (an axis or the yaw is kept
+    or integrated: the row depends on the previous one)."""
+    for i in range(11):
+        if math.isinf(t[i]):
+            return ROW_REJECTED
+    for i in (0, 1, 2, 9):
+        if t[i] != t[i]:
+            return ROW_KEPT
+    for i in range(10):
+        v = t[i]
+        row[i] = 0.0 if v != v else v
+    return ROW_FULL
 
 
 @njit(cache=True, error_model="numpy")
@@ -118,7 +143,7 @@ def stretch_end(next_api: float, next_gcs: float, t: int, end: int) -> int:
 def _all_hot(ids: np.ndarray, n: int) -> bool:
     for i in range(n):
         mid = ids[i]
-        if mid != LPN and mid != ATT and mid != ATTQ:
+        if mid != LPN and mid != ATT and mid != ATTQ and mid != GPI and mid != HUD:
             return False
     return True
 
@@ -126,16 +151,18 @@ def _all_hot(ids: np.ndarray, n: int) -> bool:
 @njit(cache=True, error_model="numpy")
 def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air: np.ndarray,
                   gains: np.ndarray, clear: np.ndarray, ip: np.ndarray, fp: np.ndarray,
-                  tables: np.ndarray, out: np.ndarray, rec: np.ndarray) -> tuple:
+                  geo: np.ndarray, tables: np.ndarray, out: np.ndarray,
+                  rec: np.ndarray) -> tuple:
     """Run the ticks ``ip[I_TICK] .. ip[I_END]`` of a steadily flying vehicle as
     :meth:`sitl.link.MavlinkServer.run_ticks` does, as far as compiled code can (module
-    docstring); ``tables[0]``, ``tables[1]``: the API and GCS stream schedules. Updates
+    docstring); ``geo``: :func:`sitl.hotframes.pack_hot`'s; ``tables[0]``, ``tables[1]``: the
+    API and GCS stream schedules. Updates
     ``state``, ``setpoint``, the tables and the sequence numbers in ``ip`` in place; returns
     ``(tick reached, records written, DONE or SEND_DUE)``."""
     t, end, idle_end = ip[I_TICK], ip[I_END], ip[I_IDLE_END]
     tick_us = fp[F_TICK_US]
     ids = np.empty((2, tables.shape[2]), np.int64)  # per link: the due ids, frame ends
-    ends = np.empty((2, 3), np.int64)
+    ends = np.empty((2, 5), np.int64)
     counts = np.zeros(2, np.int64)
     starts = np.zeros(2, np.int64)
     n_rec, pos = 0, 0
@@ -164,7 +191,8 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
                 if not (ip[I_PACK + link] and _all_hot(ids[link], c)):
                     return t, n_rec, SEND_DUE
                 size = pack_hot(out[p:], ends[link], ids[link], c, state[0], int(now) // 1000,
-                                ip[I_SEQ + link], ip[I_SYS + link], ip[I_COMP + link])
+                                geo, THROTTLE_ARMED, ip[I_SEQ + link], ip[I_SYS + link],
+                                ip[I_COMP + link])  # (steady: armed)
                 if size < 0:  # a value that does not fit: Python sends them one by one
                     return t, n_rec, SEND_DUE
                 starts[link] = p
@@ -175,8 +203,9 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
                 c = counts[link]
                 r = rec[n_rec]
                 r[R_LINK], r[R_TICK], r[R_START], r[R_COUNT] = link, t, starts[link], c
+                r[R_STOP] = starts[link] + (ends[link, c - 1] if c else 0)
                 for j in range(c):
-                    r[R_IDS + j], r[R_ENDS + j] = ids[link, j], starts[link] + ends[link, j]
+                    r[R_IDS + j], r[R_ENDS + j] = ids[link, j], ends[link, j]
                 ip[I_SEQ + link] = (ip[I_SEQ + link] + c) & 0xFF
                 n_rec += 1
         pos = p

@@ -21,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl import frames
+from sitl import hotframes as hf
 from sitl import vehicle as vh
 from sitl.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
 from sitl.hotframes import HOT_IDS, OUT_SIZE, pack_hot
@@ -83,6 +84,11 @@ class Telemetry:
         self.home_global = frames.local_enu_to_global(vehicle.home_enu, *origin)
         #: metres east per radian of longitude (sitl.frames.local_enu_to_global)
         self._m_per_rad_lon = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
+        #: the origin and home for :func:`sitl.hotframes.pack_hot` (layout ``G_*`` there)
+        self.geo = np.zeros(hf.GEO_SIZE)
+        self.geo[[hf.G_LAT0, hf.G_LON0, hf.G_ALT0]] = origin
+        self.geo[hf.G_M_PER_RAD_LON] = self._m_per_rad_lon
+        self.geo[hf.G_HOME_Z] = vehicle.home_enu[2]
         m = mavlink
         #: message id -> function returning its field values (streams and on-request messages)
         self.fill = {
@@ -155,7 +161,8 @@ class Telemetry:
             ids = self._hot_ids[key] = np.array(key, np.int64)
         v = self.v
         size = pack_hot(self._hot_out, self._hot_ends, ids, len(key), v.state[0],
-                        v.time_us // 1000, seq, sysid, compid)
+                        v.time_us // 1000, self.geo, hf.THROTTLE_ARMED if v.armed else 0, seq,
+                        sysid, compid)
         if size < 0:
             return None
         return self._hot_out[:size].tobytes(), self._hot_ends[:len(key)].tolist()
@@ -258,7 +265,8 @@ class Telemetry:
     def _hud(self) -> tuple:
         s = self._snap[1]
         gs = math.hypot(s[VX], s[VY])
-        return (gs, gs, round(math.degrees(self.yaw_ned())) % 360, 50 if self.v.armed else 0,
+        return (gs, gs, round(math.degrees(self.yaw_ned())) % 360,
+                hf.THROTTLE_ARMED if self.v.armed else 0,
                 self.origin[2] + s[Z], s[VZ])
 
     def _alt(self) -> tuple:

@@ -167,7 +167,8 @@ class Vehicle:
         self._ob_yaw_rate = math.nan
         self._ob_ref_vel = [0.0, 0.0, 0.0]  # integrated velocity of acceleration-only axes
         self._ob_constant = True  # the setpoint row is the same on every tick (batchable)
-        self._ob_row: list[float] | None = None  # _full_row(): all of that row, if known
+        self._ob_row: list[float] | None = None  # all of that row, if known (offboard_row)
+        self._row_buf = np.empty(10)  # offboard_setpoint's row
         #: the parameters of sitl.stretch.clear_ticks (layout sitl.stretch.C_*)
         self.clear_params = np.zeros(stretch.CLEAR_SIZE)
         self.settings = settings or Settings()  # (sets clear_params)
@@ -240,7 +241,7 @@ class Vehicle:
 
     def prearm_failure(self) -> str | None:
         """Why arming would be refused now (mode-independent checks), or None if armable."""
-        if not np.all(np.isfinite(self.state)):
+        if not np.isfinite(self.state).all():
             return "Preflight Fail: state estimate invalid"
         if self._outside_geofence():
             return "Preflight Fail: outside geofence"
@@ -402,17 +403,22 @@ class Vehicle:
         Infinite values are rejected (False, with a STATUSTEXT). The setpoint refreshes the
         stream (sim time of arrival) whatever the mode; it drives the vehicle in OFFBOARD.
         """
-        values = (*pos_enu, *vel_enu, *acc_enu, yaw_enu, yaw_rate_enu)
-        if any(map(math.isinf, values)):
+        t = np.array((*pos_enu, *vel_enu, *acc_enu, yaw_enu, yaw_rate_enu), np.float64)
+        row = self._row_buf
+        return self.offboard_target(t.tolist(), stretch.offboard_row(t, row), row.tolist())
+
+    def offboard_target(self, t: list[float], kind: int, row: list[float]) -> bool:
+        """:meth:`offboard_setpoint` of the ENU target ``t`` (x y z, vx vy vz, ax ay az, yaw,
+        yaw rate) that :func:`sitl.stretch.offboard_row` classified as ``kind``, with its
+        ``row`` (the lockstep fast path calls it with what it computed in compiled code)."""
+        if kind == stretch.ROW_REJECTED:
             self._note(SEV_WARNING, "Offboard setpoint rejected: not finite")
             return False
-        self._ob_pos = list(map(float, pos_enu))
-        self._ob_vel = list(map(float, vel_enu))
-        self._ob_acc = list(map(float, acc_enu))
-        self._ob_yaw = float(yaw_enu)
-        self._ob_yaw_rate = float(yaw_rate_enu)
-        self._ob_row = self._full_row()
-        self._ob_constant = self._ob_row is not None or self._reference_constant()
+        self._ob_pos, self._ob_vel, self._ob_acc = t[0:3], t[3:6], t[6:9]
+        self._ob_yaw, self._ob_yaw_rate = t[9], t[10]
+        full = kind == stretch.ROW_FULL
+        self._ob_row = row if full else None
+        self._ob_constant = full or self._reference_constant()
         self.last_setpoint_tick = self.ticks
         self.setpoints_received += 1
         return True
@@ -562,18 +568,6 @@ class Vehicle:
             if pos[i] != pos[i] and (vel[i] == vel[i] or acc[i] == acc[i]):
                 return False
         return not (self._ob_yaw != self._ob_yaw and self._ob_yaw_rate == self._ob_yaw_rate)
-
-    def _full_row(self) -> list[float] | None:
-        """The setpoint row :meth:`_tick_offboard` writes when every axis has a position and
-        the yaw is given (velocity and acceleration feed-forward 0 where not given), else None
-        (an axis or the yaw is kept or integrated: the row depends on the previous one)."""
-        (x, y, z), yaw = self._ob_pos, self._ob_yaw
-        if yaw != yaw or x != x or y != y or z != z:
-            return None
-        (vx, vy, vz), (ax, ay, az) = self._ob_vel, self._ob_acc
-        return [x, y, z, 0.0 if vx != vx else vx, 0.0 if vy != vy else vy,
-                0.0 if vz != vz else vz, 0.0 if ax != ax else ax, 0.0 if ay != ay else ay,
-                0.0 if az != az else az, yaw]
 
     def _run_batch(self, k: int) -> None:
         """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the

@@ -213,12 +213,15 @@ def test_one_process_bus_and_garbage_payloads() -> None:
         publish_own(bus, 1, 0)
         publish_own(bus, 2, 4)
         assert bus.wait_for([1, 2], timeout_s=5.0)
-        assert bus.alive() == {1, 2}
+        wait_until(lambda: bus.alive() == {1, 2}, timeout_s=5.0)  # (own tokens: asynchronous)
         with pytest.raises(ValueError, match="seq 4 after 4"):
             publish_own(bus, 2, 4)
         with pytest.raises(ValueError, match="not one of"):
             publish_own(bus, 3, 0)
         with zenoh.open(zenoh_config(listen=[], connect=[endpoint(port)])) as other:
+            # a put before the sessions have matched goes nowhere: wait for the queryable
+            wait_until(lambda: any(r.ok is not None for r in other.get(
+                state_key(SWARM, 1), timeout=0.5)), timeout_s=5.0)
             other.put(state_key(SWARM, 1), b"garbage")
             other.put(state_key(SWARM, 1), VehicleState(2, 99, *[0.0] * 8).encode())
             wait_until(lambda: bus.rejected == 2, timeout_s=5.0)

@@ -3,6 +3,7 @@
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from sitl import vehicle as vh
@@ -358,8 +359,9 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
 
 def test_hot_frames_are_pymavlinks_for_random_and_special_states():
     """sitl.hotframes (one compiled call per run of LOCAL_POSITION_NED, ATTITUDE,
-    ATTITUDE_QUATERNION) frames exactly what Telemetry.values packed by Endpoint.send_batch
-    (pymavlink's bytes) gives, or refuses (None) exactly when that drops a message."""
+    ATTITUDE_QUATERNION, GLOBAL_POSITION_INT) frames exactly what Telemetry.values packed by
+    Endpoint.send_batch (pymavlink's bytes) gives, or refuses (None) exactly when that drops a
+    message or computing one raises (Python's round of a NaN or inf)."""
     import random
 
     from sitl.endpoint import Endpoint
@@ -374,7 +376,7 @@ def test_hot_frames_are_pymavlinks_for_random_and_special_states():
     special = [0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e39, -1e39, 3.4028235e38,
                3.4028236e38, 1e-46, 5e-324, 1.0, -1.0]
     refused = 0
-    for _ in range(5000):
+    for _ in range(10000):
         row = [rng.choice(special) if rng.random() < 0.15
                else rng.gauss(0, 10 ** rng.uniform(-3, 3)) for _ in range(13)]
         if rng.random() < 0.5:  # a unit quaternion
@@ -384,11 +386,16 @@ def test_hot_frames_are_pymavlinks_for_random_and_special_states():
         v.state[0, :] = row
         v.ticks = (rng.choice([0, 1, 2**31, 2**33 + 5]) if rng.random() < 0.1
                    else rng.randrange(10**7))
-        ids, seq = rng.sample(sorted(HOT_IDS), rng.randint(1, 3)), rng.randrange(256)
+        ids, seq = rng.sample(sorted(HOT_IDS), rng.randint(1, 4)), rng.randrange(256)
         hot = tel.hot_frames(ids, seq, 7, 1)
         ep.mav.seq = seq
         for mid in ids:
-            ep.send_batch([(tel.classes[mid], tel.values(mid, refill=True))], 0)
+            try:
+                with np.errstate(all="ignore"):  # Vehicle._yaw of special states (numpy)
+                    vals = tel.values(mid, refill=True)
+            except (ValueError, OverflowError):  # round(NaN or inf): the rest is not sent
+                break
+            ep.send_batch([(tel.classes[mid], vals)], 0)
         py, ep.queued, ep._out_len = list(ep.queued), [], 0
         if hot is None:
             refused += 1
@@ -397,7 +404,7 @@ def test_hot_frames_are_pymavlinks_for_random_and_special_states():
             data, ends = hot
             assert [data[a:b] for a, b in zip([0, *ends], ends, strict=False)] == py
     ep.close()
-    assert 0 < refused < 2500  # both outcomes are exercised
+    assert 0 < refused < 7000  # both outcomes are exercised
 
 
 def test_end_tick_of_grant_params():
