@@ -83,7 +83,8 @@ def sitl_process(api_port: int, gcs_port: int, *extra: str, sysid: int = 1,
 def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
                  env: dict | None = None) -> Iterator[subprocess.Popen]:
     """Start ``python -m sitl --instance I --sysid S *args``; stopped at exit (SIGTERM, then
-    SIGKILL after 3 s), and by itself if this process dies first (``--exit-with-parent``)."""
+    SIGKILL after 3 s, then waited for), and by itself if this process dies first
+    (``--exit-with-parent``)."""
     cmd = [sys.executable, "-m", "sitl", "--instance", str(instance), "--sysid", str(sysid),
            "--exit-with-parent", *args]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env or os.environ.copy(),
@@ -97,7 +98,7 @@ def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
                 proc.wait(3.0)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.wait(3.0)
+                proc.wait()  # (SIGKILL always ends it; an overloaded machine may take > 3 s)
         if proc.stderr:
             proc.stderr.close()
 
