@@ -674,7 +674,7 @@ class VehicleLink:
             mav.seq = seq
             raise
         mav.seq = (seq + 2) % 256
-        mav.file.write(data)
+        self._write(data)
         mav.total_packets_sent += 2
         mav.total_bytes_sent += len(data)
         if mav.send_callback is not None:
