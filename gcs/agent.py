@@ -30,8 +30,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.bus import Bus, StateFlags
-from gcs.link import Flavour, Vector, VehicleLink
-from gcs.mission import FORMATION, TAKEOFF, OuterLoop, agent_setpoint, hold_setpoint, wire
+from gcs.link import Flavour, LinkGroup, Vector, VehicleLink
+from gcs.mission import (
+    FORMATION,
+    TAKEOFF,
+    OuterLoop,
+    agent_setpoint,
+    agent_setpoints,
+    hold_setpoint,
+    wire,
+)
 from sitl.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
@@ -131,3 +139,46 @@ class Agent:
             self.link.arm()
         self.link.send_setpoint(self.loop.takeoff[self.index], np.zeros(3), self.loop.yaw_ref)
         self.link.start_offboard()
+
+
+class LockstepAgents:
+    """Lockstep: the agents of one station, tick by tick, in few compiled calls.
+
+    :meth:`act` is :meth:`Agent.act` of every agent, with one kernel call for all their
+    setpoints (:func:`gcs.mission.agent_setpoints`) and one for all their datagrams
+    (:meth:`gcs.link.LinkGroup.send`): the same setpoints, courses, bytes and link state as
+    agent by agent, each still computed from the bus states only. When a guide is stale (an
+    agent that holds) or an own row differs from the bus, every agent acts on its own.
+    :meth:`observe_as_answered` collects the grants (:meth:`gcs.link.LinkGroup.finish`) and
+    lets each agent observe as soon as its vehicle has answered.
+    """
+
+    def __init__(self, agents: Sequence[Agent]) -> None:
+        self.agents = list(agents)
+        self._indices = np.array([agent.index for agent in self.agents], np.int64)
+        self._links = LinkGroup([agent.link for agent in self.agents])
+        self._by_link = {agent.link: agent for agent in self.agents}
+
+    def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
+            grant_ticks: int) -> list[np.ndarray]:
+        """:meth:`Agent.act` of every agent with ``grant_ticks``; their setpoints."""
+        agents = self.agents
+        if any(stale) or not all(positions[a.index].tolist() == [*a.position] and
+                                 velocities[a.index].tolist() == [*a.velocity]
+                                 for a in agents):
+            return [agent.act(positions, velocities, stale, grant_ticks) for agent in agents]
+        loop = agents[0].loop
+        courses = np.array([agent.course_rad for agent in agents])
+        setpoints = agent_setpoints(loop, self._indices, positions, velocities,
+                                    np.array([agent.phase for agent in agents]), courses)
+        for agent, course in zip(agents, courses.tolist(), strict=True):
+            agent.course_rad, agent.held = course, None
+        self._links.send(setpoints, loop.yaw_ref, grant_ticks)
+        return list(setpoints)
+
+    def observe_as_answered(self, seq: int, t_s: float, timeout_s: float) -> None:
+        """Collect every agent's grant; each agent observes and publishes state ``seq`` at sim
+        time ``t_s`` as soon as its vehicle has answered (the others may still be running)."""
+        by_link = self._by_link
+        for link, _ in self._links.finish(timeout_s):
+            by_link[link].observe(seq, t_s)

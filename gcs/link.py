@@ -21,6 +21,7 @@ import enum
 import math
 import os
 import select
+import socket
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -33,16 +34,22 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs import collect
+from gcs.collect import address_of, next_answer, sockaddr_in
 from gcs.wire import (
+    END_SPLIT,
     FLOATS_SIZE,
     HAS_ACK,
     HAS_ATTITUDE,
     HAS_LPN,
+    HEAD_SIZE,
     INTS_SIZE,
     OUT_SIZE,
+    frame_grant_datagrams,
     frame_setpoint_and_grant,
     scan_answer,
 )
+from sitl.control import SETPOINT_SIZE, SP_VX
 from sitl.endpoint import install_fast_pack
 from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from sitl.mavframes import FrameReader
@@ -52,7 +59,6 @@ m = mavlink
 CMD_LOCKSTEP_GRANT = 31010  #: MAV_CMD_USER_1: our SITL's lockstep grant (sitl.commands)
 MAX_GRANT_TICKS = 10_000_000  #: the largest grant the vehicle takes (sitl.commands)
 GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
-_END_SPLIT = 1 << 24  # grant end tick T = param2 + param3 * 2**24 (each exact in a float32)
 _TICKS_MASK = 0x7FFFFFFF  # COMMAND_ACK.result_param2 of a grant: the vehicle's ticks & this
 FORCE_MAGIC = 21196.0  #: ARM_DISARM param2 that forces arming / disarming in flight
 #: PX4 custom_mode (main << 16 | sub << 24) of the modes the station uses.
@@ -160,10 +166,13 @@ class _Grant:
 
     n_ticks: int
     end: int  #: T, the vehicle's tick count at the grant's end; 0 = none (a relative grant)
-    setpoint: tuple | None  #: the setpoint sent in the same datagram (its packed fields)
+    #: the setpoint sent in the same datagram: its packed fields (:func:`_setpoint_fields`;
+    #: made from :attr:`enu` when first needed)
+    setpoint: tuple | None
     resendable: bool  #: a repeat runs no tick twice (T known, or n = 0)
     resend_at: float = math.inf  #: time.monotonic() of the next resend
     ack: tuple | None = None  #: the COMMAND_ACK that finished it (fields), once read
+    enu: tuple | None = None  #: the setpoint as given: ``(pos_enu, vel_enu, yaw_enu)``
 
 
 class VehicleLink:
@@ -318,26 +327,27 @@ class VehicleLink:
         """UDP: read one datagram (pymavlink's ``recv``: one ``recvfrom``, the connection's
         peer bookkeeping kept) and handle its frames; how many were ours, None if none was
         pending."""
+        data = self.conn.recv()
+        return self._read_bytes(data) if data else None
+
+    def _read_bytes(self, data: bytes) -> int:
+        """Handle the frames of one UDP datagram; how many were ours."""
         conn = self.conn
-        data = conn.recv()
-        if not data:
-            return None
         if conn.first_byte:
             conn.auto_mavlink_version(data)
         elif self.autopilot >= 0 and self._reader.parser.signing.secret_key is None:
             found = scan_answer(np.frombuffer(data, np.uint8), self.sysid, self._ints,
                                 self._floats)
             if found >= 0:  # only the vehicle's telemetry and ACK (else the general path)
-                return self._on_answer(found)
+                return self._on_answer(found, self._ints.tolist(), self._floats.tolist())
         n = 0
         for frame in self._reader.read(data):
             n += self._on_frame(*frame)
         return n
 
-    def _on_answer(self, found: int) -> int:
-        """Update the state from what :func:`gcs.wire.scan_answer` read (``found``: its
-        ``HAS_*`` bits); how many frames that was."""
-        ints, floats = self._ints.tolist(), self._floats.tolist()
+    def _on_answer(self, found: int, ints: list[int], floats: list[float]) -> int:
+        """Update the state from what :func:`gcs.wire.scan_answer` read into ``ints`` and
+        ``floats`` (``found``: its ``HAS_*`` bits); how many frames that was."""
         n = 0
         if found & HAS_LPN:
             self._on_lpn((ints[0], *floats[:6]))
@@ -607,7 +617,9 @@ class VehicleLink:
 
     def _send_grant_datagram(self, g: _Grant) -> None:
         """Send ``g`` (with its setpoint, in one datagram) and schedule its resend."""
-        p2, p3 = float(g.end % _END_SPLIT), float(g.end // _END_SPLIT)
+        p2, p3 = float(g.end % END_SPLIT), float(g.end // END_SPLIT)
+        if g.setpoint is None and g.enu is not None:
+            g.setpoint = _setpoint_fields(*g.enu)
         if self._fast_send:
             if g.setpoint is None or not self._send_framed(g.setpoint, float(g.n_ticks), p2,
                                                            p3):
@@ -646,6 +658,28 @@ class VehicleLink:
         mav.total_packets_sent += 2
         mav.total_bytes_sent += n
         return True
+
+    def _batchable(self) -> bool:
+        """Whether :meth:`LinkGroup.send` may frame this link's next setpoint + grant: no
+        grant in flight, the tick count known, unsigned, no send callback."""
+        mav = self.mav
+        return (self._fast_send and self._grant is None and self.ticks is not None
+                and not mav.signing.sign_outgoing and mav.send_callback is None)
+
+    def _send_batched(self, data: bytes, enu: tuple, n_ticks: int, end: int,
+                      now: float) -> None:
+        """Send the setpoint + grant datagram ``data`` that :meth:`LinkGroup.send` framed
+        (setpoint ``enu``, ``n_ticks`` ending at ``end``) as :meth:`send_setpoint_and_grant`
+        does: sequence numbers, counters, the grant in flight and its resend."""
+        mav = self.mav
+        mav.seq = (mav.seq + 2) % 256
+        self._write(data)
+        mav.total_packets_sent += 2
+        mav.total_bytes_sent += len(data)
+        self._acks.clear()
+        self._texts.clear()
+        self._grant = _Grant(n_ticks, end, None, True, now + self.grant_resend_s, None, enu)
+        self._last_setpoint = enu
 
     def _write(self, data: bytes) -> None:
         """``mav.file.write(data)``; a UDP server link with one client (the usual ``udpin``
@@ -782,6 +816,146 @@ def _setpoint_fields(pos_enu: Sequence[float], vel_enu: Sequence[float] | None,
     return mask, ned, yaw_enu_to_ned(yaw_enu)
 
 
+class LinkGroup:
+    """Lockstep: the per-tick exchange with several vehicles in few compiled calls.
+
+    :meth:`send` frames every link's setpoint + grant datagram in one call
+    (:func:`gcs.wire.frame_grant_datagrams`) and sends them link by link as
+    :meth:`VehicleLink.send_setpoint_and_grant` would (the same bytes, sequence numbers,
+    counters, grant in flight and resends); a link it cannot frame (a grant still in flight,
+    its tick count unknown, signing, a send callback, a value that is not finite or does not
+    fit) gets :meth:`VehicleLink.send_setpoint_and_grant` itself, which sends or raises as
+    always. :meth:`finish` is :func:`finish_grants` with one compiled call per datagram
+    (:func:`gcs.collect.next_answer`: ``poll``, ``recvfrom`` and the scan), where every link
+    is an unsigned IPv4 UDP link with one known peer and a grant with an end tick in flight;
+    otherwise it is :func:`finish_grants` itself.
+    """
+
+    def __init__(self, links: Sequence[VehicleLink]) -> None:
+        self.links = list(links)
+        n = len(self.links)
+        self._out = np.zeros((n, OUT_SIZE), np.uint8)
+        self._sizes = np.zeros(n, np.int64)
+        self._heads = np.zeros((n, HEAD_SIZE), np.int64)
+        self._ends = np.zeros(n, np.int64)
+        self._polls = np.zeros((n, 2), np.int32)
+        self._sysids = np.zeros(n, np.int64)
+        self._peers = np.zeros((n, 16), np.uint8)
+        self._buf = np.zeros(collect.BUFFER_SIZE, np.uint8)
+        self._info = np.zeros(collect.INFO_SIZE, np.int64)
+        self._ints = np.zeros((n, INTS_SIZE), np.int64)
+        self._floats = np.zeros((n, FLOATS_SIZE))
+        self._peer_of: list[tuple | None] = [None] * n  # the address _peers[j] holds
+
+    def send(self, setpoints: np.ndarray, yaw_enu: float, n_ticks: int) -> None:
+        """Row ``j`` of ``setpoints`` (position and velocity ENU, :mod:`sitl.control`'s
+        layout) and the grant of ``n_ticks`` ticks to ``links[j]``, for every ``j``."""
+        heads, ends = self._heads, self._ends
+        whole = _whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS
+        mask, _, yaw_ned = _setpoint_fields((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw_enu)
+        for j, link in enumerate(self.links):
+            mav = link.mav
+            heads[j] = (mav.seq, mav.srcSystem, mav.srcComponent, link.sysid, link.compid)
+            ends[j] = link.ticks + int(n_ticks) if whole and link._batchable() else -1
+        frame_grant_datagrams(self._out, self._sizes, heads, setpoints, mask, yaw_ned,
+                              CMD_LOCKSTEP_GRANT, float(n_ticks), ends)
+        now = time.monotonic()
+        for link, size, end, row, data in zip(self.links, self._sizes.tolist(), ends.tolist(),
+                                              setpoints.tolist(), self._out, strict=True):
+            enu = (row[:3], row[SP_VX:SP_VX + 3], yaw_enu)
+            if size < 0:
+                link.send_setpoint_and_grant(*enu, n_ticks)
+            else:
+                link._send_batched(data[:size].tobytes(), enu, n_ticks, end, now)
+
+    def _compiled(self) -> bool:
+        """Whether :meth:`finish` can take the compiled path this tick (class docstring);
+        fills the kernel's per-link arrays."""
+        polls, peers = self._polls, self._peers
+        for j, link in enumerate(self.links):
+            g, conn = link._grant, link.conn
+            if (g is None or g.end <= 0 or not link._udp or link.autopilot < 0
+                    or conn.first_byte or not conn.udp_server or len(conn.clients) != 1
+                    or link._reader.parser.signing.secret_key is not None
+                    or conn.port.family != socket.AF_INET):
+                return False
+            peer = next(iter(conn.clients))
+            if peer != self._peer_of[j]:
+                peers[j] = sockaddr_in(peer)
+                self._peer_of[j] = peer
+            polls[j, 0] = link._fd
+            self._ends[j] = g.end
+            self._sysids[j] = link.sysid
+        return True
+
+    def finish(self, timeout: float = 10.0) -> Iterator[tuple[VehicleLink, int]]:
+        """:func:`finish_grants` of the links (class docstring)."""
+        links = self.links
+        if not links or not self._compiled():
+            yield from finish_grants(links, timeout)
+            return
+        polls, ints, floats, info = self._polls, self._ints, self._floats, self._info
+        own = links[0].own_ids
+        if any(link.own_ids != own for link in links):
+            yield from finish_grants(links, timeout)
+            return
+        pending = len(links)
+        deadline = time.monotonic() + timeout
+        wake = min(deadline, *(link._grant.resend_at for link in links))
+        try:
+            while pending:
+                now = time.monotonic()
+                if now >= wake:
+                    if now >= deadline:
+                        late = sorted(link.sysid for j, link in enumerate(links)
+                                      if polls[j, 0] >= 0)
+                        raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)}: no "
+                                               f"COMMAND_ACK from systems {late} within "
+                                               f"{timeout:g} s")
+                    wake = deadline
+                    for j, link in enumerate(links):
+                        if polls[j, 0] >= 0:
+                            wake = min(wake, link._maybe_resend(now))
+                got = next_answer(polls, self._sysids, self._ends, self._peers, *own,
+                                  max(0, math.ceil((wake - now) * 1000.0)), self._buf, info,
+                                  ints, floats)
+                if got == collect.NOTHING:
+                    continue
+                if got == collect.FAILED:  # (a signal, say): the general path from here
+                    rest = [link for j, link in enumerate(links) if polls[j, 0] >= 0]
+                    polls[:, 0] = -1
+                    yield from finish_grants(rest, max(deadline - time.monotonic(), 0.0))
+                    return
+                j, code = got >> collect.SHIFT, got & ((1 << collect.SHIFT) - 1)
+                link = links[j]
+                if code & collect.ANSWERED:
+                    link._on_answer(code & 7 & ~HAS_ACK, ints[j].tolist(), floats[j].tolist())
+                    link._grant = None
+                    link.ticks = int(self._ends[j])
+                else:
+                    data = self._buf[:info[collect.I_SIZE]].tobytes()
+                    if code == collect.FOREIGN:
+                        address = address_of(info)
+                        link.conn.clients.add(address)
+                        link.conn.clients_last_alive[address] = time.time()
+                        link._read_bytes(data)
+                    elif code:
+                        link._on_answer(code, ints[j].tolist(), floats[j].tolist())
+                    else:
+                        link._read_bytes(data)
+                    if not link._grant_answered():
+                        continue
+                    link._finish_grant()
+                polls[j, 0] = -1
+                pending -= 1
+                yield link, link.ticks
+        finally:
+            for j, link in enumerate(links):
+                if polls[j, 0] >= 0 and link._grant is not None:
+                    link._abandon_grant()
+            polls[:, 0] = -1
+
+
 def finish_grants(links: Sequence[VehicleLink],
                   timeout: float = 10.0) -> Iterator[tuple[VehicleLink, int]]:
     """Lockstep: collect the grants in flight on ``links``, yielding ``(link, ticks)`` for
@@ -875,3 +1049,10 @@ def _load_wire_kernels(ints: np.ndarray, floats: np.ndarray, out: np.ndarray) ->
     scan_answer(np.zeros(0, np.uint8), 1, ints, floats)
     frame_setpoint_and_grant(out, 0, 1, 1, 1, 1, 0, *(0.0,) * 7, CMD_LOCKSTEP_GRANT, 0.0,
                              0.0, 0.0)
+    none = np.zeros(0, np.int64)
+    frame_grant_datagrams(np.zeros((0, OUT_SIZE), np.uint8), none,
+                          np.zeros((0, HEAD_SIZE), np.int64), np.zeros((0, SETPOINT_SIZE)), 0,
+                          0.0, CMD_LOCKSTEP_GRANT, 0.0, none)
+    next_answer(np.zeros((0, 2), np.int32), none, none, np.zeros((0, 16), np.uint8), 0, 0, 0,
+                np.zeros(1, np.uint8), np.zeros(collect.INFO_SIZE, np.int64),
+                np.zeros((0, INTS_SIZE), np.int64), np.zeros((0, FLOATS_SIZE)))

@@ -127,6 +127,8 @@ class OuterLoop:
         changes."""
         velocities = np.zeros_like(positions)
         agent_setpoint(self, 0, positions, velocities, TAKEOFF, self.initial_course())
+        agent_setpoints(self, np.zeros(1, np.int64), positions, velocities,
+                        np.array([TAKEOFF]), np.array([self.initial_course()]))
         self.next_phases(positions[:1], np.array([TAKEOFF]), slice(0, 1))
         self.course(positions, self.initial_course())
 
@@ -343,6 +345,29 @@ def _agent_setpoint(i, positions, velocities, phase, previous_rad, rotate_with_c
     course = _leader_course(positions[0], target, previous_rad, course_hold_m)
     rotation = course - reference_course_rad if rotate_with_course else 0.0
     return _vehicle_setpoint(i, positions, velocities, phase, rotation, *kernel_args), course
+
+
+def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
+                    velocities: np.ndarray, phases: np.ndarray,
+                    courses_rad: np.ndarray) -> np.ndarray:
+    """:func:`agent_setpoint` of the agents of vehicles ``indices`` (with their ``phases``
+    and previous courses ``courses_rad``, updated in place) on the same bus states, in one
+    kernel call: their setpoints, (len(indices), 10)."""
+    return _agent_setpoints(indices, positions, velocities, phases, courses_rad,
+                            loop.rotate_with_course, loop.reference_course_rad,
+                            loop.course_hold_m, *loop.kernel_args())
+
+
+@njit(cache=True, error_model="numpy")
+def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate_with_course,
+                     reference_course_rad, course_hold_m, *kernel_args):
+    """:func:`agent_setpoints`: :func:`_agent_setpoint` of each agent in turn."""
+    setpoints = np.empty((indices.size, SETPOINT_SIZE))
+    for j in range(indices.size):
+        setpoints[j], courses_rad[j] = _agent_setpoint(
+            indices[j], positions, velocities, phases[j], courses_rad[j], rotate_with_course,
+            reference_course_rad, course_hold_m, *kernel_args)
+    return setpoints
 
 
 def hold_setpoint(loop: OuterLoop, position: np.ndarray) -> np.ndarray:

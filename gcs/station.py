@@ -17,10 +17,10 @@ lockstep run flies the engine's trajectory to the bit:
    flag and is within ``mission.arrive_radius_m`` of the target, or at ``max_time_s`` (that
    tick's setpoints go out without a grant);
 5. **lockstep**: the grants are collected in the order the vehicles answer
-   (:func:`gcs.link.finish_grants`) and each agent observes and publishes state ``k + 1``
-   (step 1 of the next tick) as soon as its vehicle has answered; **realtime**: the loop
-   sleeps to the tick's deadline ``start + k / (outer_hz * speed)``. A tick *misses its
-   deadline* when its work ends after the next tick's deadline.
+   (:meth:`gcs.agent.LockstepAgents.observe_as_answered`) and each agent observes and
+   publishes state ``k + 1`` (step 1 of the next tick) as soon as its vehicle has answered;
+   **realtime**: the loop sleeps to the tick's deadline ``start + k / (outer_hz * speed)``.
+   A tick *misses its deadline* when its work ends after the next tick's deadline.
 
 Before tick 0, lockstep grants every own vehicle 0 ticks (the vehicles' tick counts, the
 start of protocol v2) and publishes state 0 the same way.
@@ -42,10 +42,10 @@ from typing import Literal
 
 import numpy as np
 
-from gcs.agent import Agent
+from gcs.agent import Agent, LockstepAgents
 from gcs.bus import Bus, StateFlags, VehicleState
 from gcs.engine import Flight
-from gcs.link import VehicleLink, finish_grants, poll_all
+from gcs.link import poll_all
 from gcs.mission import FORMATION, TAKEOFF, OuterLoop
 from gcs.scenario import ResolvedScenario
 from sitl.dynamics import STATE_SIZE
@@ -97,18 +97,19 @@ def fly_station(
     lockstep = clock == "lockstep"
     ticks_per_grant = res.control_ticks_per_outer if lockstep else None
     starts = [tuple(map(float, start)) for start in sc.starts_m]
-    by_link = {agent.link: agent for agent in agents}
     fresh = [False] * n
     bus.subscribe(sysids)
     record = _Record(loop, n, [agent.index for agent in agents])
+    together = LockstepAgents(agents) if lockstep else None
+    links = [agent.link for agent in agents]
     tick, reached_at, misses, max_late = 0, None, 0, 0.0
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
     loop.warm_kernels(np.array(starts))
     wall_start = time.perf_counter()
     if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
-        for link in by_link:
-            link.send_grant(0)
-        _observe_as_answered(by_link, 0, 0.0, STARTUP_TIMEOUT_S)
+        for agent in agents:
+            agent.link.send_grant(0)
+        together.observe_as_answered(0, 0.0, STARTUP_TIMEOUT_S)
     while True:
         t_s = tick * period
         if lockstep:
@@ -117,7 +118,7 @@ def fly_station(
             stale = fresh
         else:
             max_late = max(max_late, _sleep_until(wall_start + t_s / speed))
-            poll_all(list(by_link))
+            poll_all(links)
             for agent in agents:
                 agent.observe(tick, t_s)
             states, stale = _latest(bus, sysids, speed, sc.mission.stale_after_s)
@@ -132,7 +133,11 @@ def fly_station(
                                                      sc.mission.arrive_radius_m)
         last = arrived or tick == max_ticks
         grant = None if last else ticks_per_grant  # lockstep: the next interval's grant
-        references = [agent.act(positions, velocities, stale, grant)[:3] for agent in agents]
+        if grant is None:
+            acted = [agent.act(positions, velocities, stale) for agent in agents]
+        else:
+            acted = together.act(positions, velocities, stale, grant)
+        references = [setpoint[:3] for setpoint in acted]
         record.add(t_s, seen, references, agents[0].course_rad, phases)
         if report:
             progress(t_s, float(np.linalg.norm(seen[0, :3] - loop.target)))
@@ -140,20 +145,12 @@ def fly_station(
             reached_at = t_s if arrived else None
             break
         if lockstep:
-            _observe_as_answered(by_link, tick + 1, (tick + 1) * period, timeout)
+            together.observe_as_answered(tick + 1, (tick + 1) * period, timeout)
         elif time.perf_counter() > wall_start + (t_s + period) / speed:
             misses += 1
         tick += 1
     flight = record.flight(reached_at, time.perf_counter() - wall_start)
     return flight, ClockReport(clock, speed, tick + 1, misses, max_late)
-
-
-def _observe_as_answered(by_link: dict[VehicleLink, Agent], seq: int, t_s: float,
-                         timeout_s: float) -> None:
-    """Lockstep: collect every own vehicle's grant; each agent observes and publishes state
-    ``seq`` as soon as its vehicle has answered (the others may still be running)."""
-    for link, _ in finish_grants(list(by_link), timeout_s):
-        by_link[link].observe(seq, t_s)
 
 
 def _sleep_until(deadline: float) -> float:

@@ -16,6 +16,7 @@ from gcs.link import (
     CommandRejectedError,
     Flavour,
     LinkError,
+    LinkGroup,
     LinkTimeoutError,
     VehicleLink,
     finish_grants,
@@ -276,14 +277,15 @@ class ScriptedVehicle:
     protocol version 2 (an end tick T in param2/param3 caps the ticks run; a negative tick
     count is refused); ``ignore``: the first that many datagrams with a grant are lost (not
     answered, not run); ``stale``: the first that many grants with an end tick are answered
-    with ``result_param2`` of the tick count before them, without running them."""
+    with ``result_param2`` of the tick count before them, without running them; ``deny``:
+    the first that many grants with an end tick are refused."""
 
     KEY = bytes(range(32))
 
     def __init__(self, answer_grants: bool = True, sign: bool = False, ignore: int = 0,
-                 stale: int = 0) -> None:
+                 stale: int = 0, deny: int = 0) -> None:
         self.port, self.answer_grants = free_udp_port(), answer_grants
-        self.ignore, self.stale = ignore, stale
+        self.ignore, self.stale, self.deny = ignore, stale, deny
         self.mav = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
         if sign:
             self.mav.signing.secret_key, self.mav.signing.sign_outgoing = self.KEY, True
@@ -336,12 +338,13 @@ class ScriptedVehicle:
                         if not self.answer_grants or self.ignore > 0:
                             self.ignore -= 1
                             continue
-                        if m.param1 < 0:  # a bad tick count: refused
+                        end = int(m.param2) + int(m.param3) * 2**24
+                        if m.param1 < 0 or (end and self.deny > 0):  # refused
+                            self.deny -= 1 if end else 0
                             out += self._pack(mavlink.MAVLink_command_ack_message(
                                 m.command, mavlink.MAV_RESULT_DENIED, 0, 0, m.get_srcSystem(),
                                 m.get_srcComponent()))
                             continue
-                        end = int(m.param2) + int(m.param3) * 2**24
                         n = int(m.param1) if not end else min(int(m.param1),
                                                               max(0, end - self.ticks))
                         if end and self.stale > 0:
@@ -539,3 +542,104 @@ def test_finish_grants_yields_in_answer_order_and_abandons_on_error():
         with pytest.raises(CommandRejectedError):
             dict(finish_grants([a, b]))
         assert a.grant(0) == slow.ticks and b.grant(0) == 3  # both take new grants
+
+
+def _group_setpoints() -> np.ndarray:
+    """Two setpoint rows (sitl.control layout: position, velocity ENU, ...)."""
+    rows = np.zeros((2, 10))
+    rows[0, :6] = (3.0, 4.0, 2.0, 0.5, -0.25, 0.0)
+    rows[1, :6] = (-1.0 / 3.0, 2.0, 2.5, 0.0, -0.0, 0.1)
+    return rows
+
+
+def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(monkeypatch):
+    """LinkGroup.send frames every link's setpoint + grant in one call: the bytes
+    send_setpoint_and_grant sends, the same sequence numbers; LinkGroup.finish collects the
+    answers with gcs.collect.next_answer: in answer order, a stale ACK ignored and the grant
+    resent, heartbeats (declined by the scan) and a stranger's datagram taken by the general
+    path in between; a refusal raises, a silent vehicle times out, and both abandon the rest."""
+    import gcs.link as gl
+
+    calls = []
+    next_answer = gl.next_answer
+
+    def spy(*args):
+        calls.append(1)
+        return next_answer(*args)
+
+    monkeypatch.setattr(gl, "next_answer", spy)
+    with ScriptedVehicle(stale=1) as slow, ScriptedVehicle() as fast, \
+            VehicleLink(f"udpin:127.0.0.1:{slow.port}") as a, \
+            VehicleLink(f"udpin:127.0.0.1:{fast.port}") as b, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+        calls.clear()  # (the links load the kernel when they open)
+        assert grant_all([a, b], 0) == [0, 0] and not calls  # relative: the general path
+        group, rows = LinkGroup([a, b]), _group_setpoints()
+        expected = []
+        for link, row in zip((a, b), rows.tolist(), strict=True):
+            ref = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+            ref.seq = (link.mav.seq + 1) % 256
+            expected.append(reference_setpoint(link.mav, link.mav.seq, 9, 1, row[:3], row[3:6],
+                                               0.3)
+                            + bytes(ref.command_long_encode(9, 1, CMD_LOCKSTEP_GRANT, 0, 10.0,
+                                                            10.0, 0, 0, 0, 0, 0).pack(ref)))
+        seqs = [a.mav.seq, b.mav.seq]
+        counts = [len(slow.received), len(fast.received)]
+        group.send(rows, 0.3, 10)
+        assert [a.mav.seq, b.mav.seq] == [(s + 2) % 256 for s in seqs]
+        hb = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+        stranger.bind(("127.0.0.1", 0))
+        stranger.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(hb),
+                        a.conn.port.getsockname())
+        t0 = time.monotonic()
+        assert [(link, ticks) for link, ticks in group.finish()] == [(b, 10), (a, 10)]
+        assert time.monotonic() - t0 >= GRANT_RESEND_S  # a's first answer was stale
+        assert calls and stranger.getsockname() in a.conn.clients and a.sysid == 9
+        assert slow.received[counts[0]] == expected[0]
+        assert fast.received[counts[1]] == expected[1]
+        lpn = slow.lpn()
+        np.testing.assert_array_equal(a.state().pos_enu,
+                                      np.float32([lpn[2], lpn[1], -lpn[3]]).astype(float))
+        assert b.grant(0) == 10 and a._last_setpoint[0] == rows[0, :3].tolist()
+
+    with ScriptedVehicle(deny=1) as refusing, ScriptedVehicle() as good, \
+            ScriptedVehicle(answer_grants=False) as silent, \
+            VehicleLink(f"udpin:127.0.0.1:{refusing.port}") as a, \
+            VehicleLink(f"udpin:127.0.0.1:{good.port}") as b, \
+            VehicleLink(f"udpin:127.0.0.1:{silent.port}") as c:
+        assert grant_all([a, b], 0) == [0, 0]
+        calls.clear()
+        group = LinkGroup([a, b])
+        group.send(_group_setpoints(), 0.3, 5)
+        with pytest.raises(CommandRejectedError, match="DENIED"):
+            dict(group.finish())
+        assert calls and a._grant is None and b._grant is None  # b abandoned (if unanswered)
+        assert a.ticks == 0 and a.grant(0) == 0 and b.grant(0) == 5  # both take new grants
+        c.ticks = 0  # (as if learnt: the silent vehicle never answers a grant)
+        group = LinkGroup([b, c])
+        group.send(_group_setpoints(), 0.3, 5)
+        before = len(silent.received)
+        with pytest.raises(LinkTimeoutError, match=r"systems \[9\] within 0.6 s"):
+            dict(group.finish(timeout=0.6))
+        assert c.ticks is None and c._grant is None
+        assert len(silent.received) - before >= 2  # resent while waiting
+
+
+def test_link_group_takes_the_general_path_after_a_signal():
+    """A signal during the compiled wait (poll fails with EINTR) hands the rest of the
+    collection to finish_grants: the grants still finish, the handler has run."""
+    import signal
+
+    fired = []
+    old = signal.signal(signal.SIGALRM, lambda *_: fired.append(1))
+    try:
+        with ScriptedVehicle(stale=1) as slow, \
+                VehicleLink(f"udpin:127.0.0.1:{slow.port}") as a:
+            assert a.grant(0) == 0
+            group = LinkGroup([a])
+            group.send(_group_setpoints()[:1], 0.3, 4)
+            signal.setitimer(signal.ITIMER_REAL, 0.05)
+            assert list(group.finish()) == [(a, 4)] and fired
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)

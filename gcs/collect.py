@@ -1,0 +1,106 @@
+"""Lockstep: the station's wait for its vehicles' answers, one compiled call per datagram.
+
+Once a lockstep station has sent every own vehicle its setpoint and grant, it waits for the
+answers: each vehicle's telemetry of the interval's end and the grant's COMMAND_ACK, usually
+one datagram (:mod:`gcs.wire`). :func:`next_answer` is one step of that wait: ``poll`` over
+the sockets of the links still waiting, one ``recvfrom`` of a readable one and
+:func:`gcs.wire.scan_answer` of its datagram. It says whose datagram it was, what it held and
+whether its COMMAND_ACK finishes that link's grant, so the caller
+(:meth:`gcs.link.LinkGroup.finish`) does only the bookkeeping in Python. The C library's
+``poll`` and ``recvfrom`` are called straight from the kernel (numba external functions; a
+failure, e.g. a signal, is reported and the caller takes the general path); the kernel
+releases the GIL, so the bus's Zenoh callbacks run while it waits.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+
+import numpy as np
+from numba import njit, types
+from numba.core.types import ExternalFunction
+
+from gcs.wire import HAS_ACK, scan_answer
+
+_poll = ExternalFunction("poll", types.intc(types.voidptr, types.uint64, types.intc))
+_recvfrom = ExternalFunction("recvfrom", types.intp(types.intc, types.voidptr, types.uintp,
+                                                    types.intc, types.voidptr, types.voidptr))
+_POLLIN, _MSG_DONTWAIT = select.POLLIN, socket.MSG_DONTWAIT
+_ACCEPTED, _GRANT, _TICKS_MASK = 0, 31010, 0x7FFFFFFF  # (gcs.link: MAV_RESULT, the command)
+
+#: :func:`next_answer`'s result for a datagram on link ``j`` is ``j << SHIFT | code``; the
+#: code: the ``gcs.wire.HAS_*`` bits of what :func:`gcs.wire.scan_answer` read (then in the
+#: link's rows of ``ints`` and ``floats``), plus ``ANSWERED`` if its COMMAND_ACK finishes the
+#: grant; 0 if it declined the datagram; ``FOREIGN`` if it came from another address than
+#: the link's vehicle (not scanned). The datagram is in ``buf[:info[I_SIZE]]``, its sender in
+#: ``info[I_ADDRESS:]`` (a ``sockaddr_in``, one byte per item).
+ANSWERED, FOREIGN, SHIFT = 8, 16, 5
+#: Nothing arrived within the timeout; ``poll`` or ``recvfrom`` failed.
+NOTHING, FAILED = -1, -2
+#: ``polls`` columns (a ``struct pollfd``: fd, then events and revents as one int32), the
+#: datagram buffer's size, and the layout of ``info``.
+POLL_FD, POLL_EVENTS = 0, 1
+BUFFER_SIZE = 65536
+I_SIZE, I_ADDRESS = 0, 1
+INFO_SIZE = 1 + 16
+_PEER_BYTES = 8  # of a sockaddr_in: family, port, IPv4 address (then zero padding)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")  # (other threads run while it waits)
+def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: np.ndarray,
+                own_system: int, own_component: int, timeout_ms: int, buf: np.ndarray,
+                info: np.ndarray, ints: np.ndarray, floats: np.ndarray) -> int:
+    """Wait up to ``timeout_ms`` for a datagram on the links of ``polls`` (``struct pollfd``
+    rows; a negative fd is skipped) and read one (module docstring): link ``j``'s vehicle is
+    ``sysids[j]``, sends from ``peers[j]`` (a ``sockaddr_in``'s first 8 bytes) and finishes
+    its grant with a COMMAND_ACK (31010, ACCEPTED, result_param2 = ``ends[j]`` & 0x7FFFFFFF)
+    to ``own_system``/``own_component`` (or to everyone)."""
+    n = polls.shape[0]
+    for j in range(n):
+        polls[j, POLL_EVENTS] = _POLLIN
+    ready = _poll(polls.ctypes.data, n, timeout_ms)
+    if ready == 0:
+        return NOTHING
+    if ready < 0:
+        return FAILED
+    for j in range(n):
+        if polls[j, POLL_FD] < 0 or polls[j, POLL_EVENTS] >> 16 == 0:
+            continue
+        address = np.zeros(4, np.int32)  # a sockaddr_in (16 bytes)
+        length = np.full(1, 16, np.int32)
+        size = _recvfrom(polls[j, POLL_FD], buf.ctypes.data, buf.size, _MSG_DONTWAIT,
+                         address.ctypes.data, length.ctypes.data)
+        if size < 0:
+            return FAILED
+        info[I_SIZE] = size
+        sender = address.view(np.uint8)
+        info[I_ADDRESS:] = sender
+        if (sender[:_PEER_BYTES] != peers[j, :_PEER_BYTES]).any():
+            return j << SHIFT | FOREIGN
+        found = scan_answer(buf[:size], sysids[j], ints[j], floats[j])
+        if found < 0:
+            return j << SHIFT
+        ack = ints[j]
+        if (found & HAS_ACK and ack[1] == _GRANT and ack[2] == _ACCEPTED
+                and ack[4] == ends[j] & _TICKS_MASK
+                and ((ack[5] == own_system and ack[6] == own_component)
+                     or (ack[5] == 0 and ack[6] == 0))):
+            found |= ANSWERED
+        return j << SHIFT | found
+    return NOTHING
+
+
+def sockaddr_in(address: tuple[str, int]) -> np.ndarray:
+    """An IPv4 ``(host, port)`` as the first 8 bytes of a ``sockaddr_in``, for ``peers``."""
+    raw = np.zeros(16, np.uint8)
+    raw[:2] = np.frombuffer(np.uint16(socket.AF_INET).tobytes(), np.uint8)  # host order
+    raw[2:4] = np.frombuffer(address[1].to_bytes(2, "big"), np.uint8)
+    raw[4:8] = np.frombuffer(socket.inet_aton(address[0]), np.uint8)
+    return raw
+
+
+def address_of(info: np.ndarray) -> tuple[str, int]:
+    """The sender in ``info`` (:func:`next_answer`) as an IPv4 ``(host, port)``."""
+    raw = info[I_ADDRESS:I_ADDRESS + 8].astype(np.uint8).tobytes()
+    return socket.inet_ntoa(raw[4:8]), int.from_bytes(raw[2:4], "big")
