@@ -34,8 +34,8 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import collect
-from gcs.collect import address_of, next_answer, sockaddr_in
+from gcs import exchange
+from gcs.exchange import address_of, next_answer, send_grant_datagrams, sockaddr_in
 from gcs.wire import (
     END_SPLIT,
     FLOATS_SIZE,
@@ -45,7 +45,6 @@ from gcs.wire import (
     HEAD_SIZE,
     INTS_SIZE,
     OUT_SIZE,
-    frame_grant_datagrams,
     frame_setpoint_and_grant,
     scan_answer,
 )
@@ -666,16 +665,18 @@ class VehicleLink:
         return (self._fast_send and self._grant is None and self.ticks is not None
                 and not mav.signing.sign_outgoing and mav.send_callback is None)
 
-    def _send_batched(self, data: bytes, enu: tuple, n_ticks: int, end: int,
-                      now: float) -> None:
+    def _batch_sent(self, data: bytes | None, size: int, enu: tuple, n_ticks: int, end: int,
+                    now: float) -> None:
         """Send the setpoint + grant datagram ``data`` that :meth:`LinkGroup.send` framed
-        (setpoint ``enu``, ``n_ticks`` ending at ``end``) as :meth:`send_setpoint_and_grant`
-        does: sequence numbers, counters, the grant in flight and its resend."""
+        (None: already sent; ``size`` bytes; setpoint ``enu``, ``n_ticks`` ending at ``end``)
+        and keep what :meth:`send_setpoint_and_grant` keeps: sequence numbers, counters, the
+        grant in flight and its resend."""
         mav = self.mav
         mav.seq = (mav.seq + 2) % 256
-        self._write(data)
+        if data is not None:
+            self._write(data)
         mav.total_packets_sent += 2
-        mav.total_bytes_sent += len(data)
+        mav.total_bytes_sent += size
         self._acks.clear()
         self._texts.clear()
         self._grant = _Grant(n_ticks, end, None, True, now + self.grant_resend_s, None, enu)
@@ -819,16 +820,17 @@ def _setpoint_fields(pos_enu: Sequence[float], vel_enu: Sequence[float] | None,
 class LinkGroup:
     """Lockstep: the per-tick exchange with several vehicles in few compiled calls.
 
-    :meth:`send` frames every link's setpoint + grant datagram in one call
-    (:func:`gcs.wire.frame_grant_datagrams`) and sends them link by link as
-    :meth:`VehicleLink.send_setpoint_and_grant` would (the same bytes, sequence numbers,
+    :meth:`send` frames every link's setpoint + grant datagram and sends it in one call
+    (:func:`gcs.exchange.send_grant_datagrams`; a link that is not an IPv4 UDP server link
+    with one peer sends its datagram in Python) and keeps per link what
+    :meth:`VehicleLink.send_setpoint_and_grant` keeps (the same bytes, sequence numbers,
     counters, grant in flight and resends); a link it cannot frame (a grant still in flight,
     its tick count unknown, signing, a send callback, a value that is not finite or does not
     fit) gets :meth:`VehicleLink.send_setpoint_and_grant` itself, which sends or raises as
     always. :meth:`finish` is :func:`finish_grants` with one compiled call per datagram
-    (:func:`gcs.collect.next_answer`: ``poll``, ``recvfrom`` and the scan), where every link
-    is an unsigned IPv4 UDP link with one known peer and a grant with an end tick in flight;
-    otherwise it is :func:`finish_grants` itself.
+    (:func:`gcs.exchange.next_answer`: ``poll``, ``recvfrom`` and the scan), where every link
+    is such a link with a grant with an end tick in flight; otherwise it is
+    :func:`finish_grants` itself.
     """
 
     def __init__(self, links: Sequence[VehicleLink]) -> None:
@@ -838,52 +840,67 @@ class LinkGroup:
         self._sizes = np.zeros(n, np.int64)
         self._heads = np.zeros((n, HEAD_SIZE), np.int64)
         self._ends = np.zeros(n, np.int64)
+        self._fds = np.array([link._fd for link in self.links], np.int32)
+        self._direct = np.zeros(n, np.uint8)
         self._polls = np.zeros((n, 2), np.int32)
         self._sysids = np.zeros(n, np.int64)
         self._peers = np.zeros((n, 16), np.uint8)
-        self._buf = np.zeros(collect.BUFFER_SIZE, np.uint8)
-        self._info = np.zeros(collect.INFO_SIZE, np.int64)
+        self._buf = np.zeros(exchange.BUFFER_SIZE, np.uint8)
+        self._info = np.zeros(exchange.INFO_SIZE, np.int64)
         self._ints = np.zeros((n, INTS_SIZE), np.int64)
         self._floats = np.zeros((n, FLOATS_SIZE))
+        self._ipv4 = [link._udp and link.conn.port.family == socket.AF_INET
+                      for link in self.links]
         self._peer_of: list[tuple | None] = [None] * n  # the address _peers[j] holds
+
+    def _one_peer(self, j: int, link: VehicleLink) -> bool:
+        """Whether ``link`` is an IPv4 UDP server link with exactly one peer (the vehicle),
+        whose ``sockaddr_in`` is then in ``_peers[j]``."""
+        conn = link.conn
+        if not (self._ipv4[j] and conn.udp_server and len(conn.clients) == 1):
+            return False
+        peer = next(iter(conn.clients))
+        if peer != self._peer_of[j]:
+            self._peers[j] = sockaddr_in(peer)
+            self._peer_of[j] = peer
+        return True
 
     def send(self, setpoints: np.ndarray, yaw_enu: float, n_ticks: int) -> None:
         """Row ``j`` of ``setpoints`` (position and velocity ENU, :mod:`sitl.control`'s
         layout) and the grant of ``n_ticks`` ticks to ``links[j]``, for every ``j``."""
-        heads, ends = self._heads, self._ends
+        heads, ends, direct = self._heads, self._ends, self._direct
         whole = _whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS
         mask, _, yaw_ned = _setpoint_fields((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw_enu)
         for j, link in enumerate(self.links):
             mav = link.mav
             heads[j] = (mav.seq, mav.srcSystem, mav.srcComponent, link.sysid, link.compid)
-            ends[j] = link.ticks + int(n_ticks) if whole and link._batchable() else -1
-        frame_grant_datagrams(self._out, self._sizes, heads, setpoints, mask, yaw_ned,
-                              CMD_LOCKSTEP_GRANT, float(n_ticks), ends)
+            batched = whole and link._batchable()
+            ends[j] = link.ticks + int(n_ticks) if batched else -1
+            direct[j] = batched and self._one_peer(j, link)
+        send_grant_datagrams(self._out, self._sizes, heads, setpoints, mask, yaw_ned,
+                             CMD_LOCKSTEP_GRANT, float(n_ticks), ends, self._fds, self._peers,
+                             direct)
         now = time.monotonic()
-        for link, size, end, row, data in zip(self.links, self._sizes.tolist(), ends.tolist(),
-                                              setpoints.tolist(), self._out, strict=True):
+        for link, size, end, row, data, sent in zip(
+                self.links, self._sizes.tolist(), ends.tolist(), setpoints.tolist(), self._out,
+                direct.tolist(), strict=True):
             enu = (row[:3], row[SP_VX:SP_VX + 3], yaw_enu)
             if size < 0:
                 link.send_setpoint_and_grant(*enu, n_ticks)
             else:
-                link._send_batched(data[:size].tobytes(), enu, n_ticks, end, now)
+                link._batch_sent(None if sent else data[:size].tobytes(), size, enu, n_ticks,
+                                 end, now)
 
     def _compiled(self) -> bool:
         """Whether :meth:`finish` can take the compiled path this tick (class docstring);
         fills the kernel's per-link arrays."""
-        polls, peers = self._polls, self._peers
         for j, link in enumerate(self.links):
-            g, conn = link._grant, link.conn
-            if (g is None or g.end <= 0 or not link._udp or link.autopilot < 0
-                    or conn.first_byte or not conn.udp_server or len(conn.clients) != 1
+            g = link._grant
+            if (g is None or g.end <= 0 or link.autopilot < 0 or link.conn.first_byte
                     or link._reader.parser.signing.secret_key is not None
-                    or conn.port.family != socket.AF_INET):
+                    or not self._one_peer(j, link)):
                 return False
-            peer = next(iter(conn.clients))
-            if peer != self._peer_of[j]:
-                peers[j] = sockaddr_in(peer)
-                self._peer_of[j] = peer
-            polls[j, 0] = link._fd
+            self._polls[j, 0] = link._fd
             self._ends[j] = g.end
             self._sysids[j] = link.sysid
         return True
@@ -919,22 +936,22 @@ class LinkGroup:
                 got = next_answer(polls, self._sysids, self._ends, self._peers, *own,
                                   max(0, math.ceil((wake - now) * 1000.0)), self._buf, info,
                                   ints, floats)
-                if got == collect.NOTHING:
+                if got == exchange.NOTHING:
                     continue
-                if got == collect.FAILED:  # (a signal, say): the general path from here
+                if got == exchange.FAILED:  # (a signal, say): the general path from here
                     rest = [link for j, link in enumerate(links) if polls[j, 0] >= 0]
                     polls[:, 0] = -1
                     yield from finish_grants(rest, max(deadline - time.monotonic(), 0.0))
                     return
-                j, code = got >> collect.SHIFT, got & ((1 << collect.SHIFT) - 1)
+                j, code = got >> exchange.SHIFT, got & ((1 << exchange.SHIFT) - 1)
                 link = links[j]
-                if code & collect.ANSWERED:
+                if code & exchange.ANSWERED:
                     link._on_answer(code & 7 & ~HAS_ACK, ints[j].tolist(), floats[j].tolist())
                     link._grant = None
                     link.ticks = int(self._ends[j])
                 else:
-                    data = self._buf[:info[collect.I_SIZE]].tobytes()
-                    if code == collect.FOREIGN:
+                    data = self._buf[:info[exchange.I_SIZE]].tobytes()
+                    if code == exchange.FOREIGN:
                         address = address_of(info)
                         link.conn.clients.add(address)
                         link.conn.clients_last_alive[address] = time.time()
@@ -1050,9 +1067,10 @@ def _load_wire_kernels(ints: np.ndarray, floats: np.ndarray, out: np.ndarray) ->
     frame_setpoint_and_grant(out, 0, 1, 1, 1, 1, 0, *(0.0,) * 7, CMD_LOCKSTEP_GRANT, 0.0,
                              0.0, 0.0)
     none = np.zeros(0, np.int64)
-    frame_grant_datagrams(np.zeros((0, OUT_SIZE), np.uint8), none,
-                          np.zeros((0, HEAD_SIZE), np.int64), np.zeros((0, SETPOINT_SIZE)), 0,
-                          0.0, CMD_LOCKSTEP_GRANT, 0.0, none)
+    send_grant_datagrams(np.zeros((0, OUT_SIZE), np.uint8), none,
+                         np.zeros((0, HEAD_SIZE), np.int64), np.zeros((0, SETPOINT_SIZE)), 0,
+                         0.0, CMD_LOCKSTEP_GRANT, 0.0, none, np.zeros(0, np.int32),
+                         np.zeros((0, 16), np.uint8), np.zeros(0, np.uint8))
     next_answer(np.zeros((0, 2), np.int32), none, none, np.zeros((0, 16), np.uint8), 0, 0, 0,
-                np.zeros(1, np.uint8), np.zeros(collect.INFO_SIZE, np.int64),
+                np.zeros(1, np.uint8), np.zeros(exchange.INFO_SIZE, np.int64),
                 np.zeros((0, INTS_SIZE), np.int64), np.zeros((0, FLOATS_SIZE)))

@@ -555,7 +555,7 @@ def _group_setpoints() -> np.ndarray:
 def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(monkeypatch):
     """LinkGroup.send frames every link's setpoint + grant in one call: the bytes
     send_setpoint_and_grant sends, the same sequence numbers; LinkGroup.finish collects the
-    answers with gcs.collect.next_answer: in answer order, a stale ACK ignored and the grant
+    answers with gcs.exchange.next_answer: in answer order, a stale ACK ignored and the grant
     resent, heartbeats (declined by the scan) and a stranger's datagram taken by the general
     path in between; a refusal raises, a silent vehicle times out, and both abandon the rest."""
     import gcs.link as gl

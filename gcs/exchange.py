@@ -1,15 +1,16 @@
-"""Lockstep: the station's wait for its vehicles' answers, one compiled call per datagram.
+"""Lockstep: the station's datagrams to and from its vehicles, in compiled calls (numba).
 
-Once a lockstep station has sent every own vehicle its setpoint and grant, it waits for the
+:func:`send_grant_datagrams` frames every own vehicle's setpoint + grant datagram
+(:func:`gcs.wire.frame_grant_datagrams`) and sends each at once. Then the station waits for the
 answers: each vehicle's telemetry of the interval's end and the grant's COMMAND_ACK, usually
 one datagram (:mod:`gcs.wire`). :func:`next_answer` is one step of that wait: ``poll`` over
 the sockets of the links still waiting, one ``recvfrom`` of a readable one and
 :func:`gcs.wire.scan_answer` of its datagram. It says whose datagram it was, what it held and
 whether its COMMAND_ACK finishes that link's grant, so the caller
-(:meth:`gcs.link.LinkGroup.finish`) does only the bookkeeping in Python. The C library's
-``poll`` and ``recvfrom`` are called straight from the kernel (numba external functions; a
-failure, e.g. a signal, is reported and the caller takes the general path); the kernel
-releases the GIL, so the bus's Zenoh callbacks run while it waits.
+(:class:`gcs.link.LinkGroup`) does only the bookkeeping in Python. The C library's ``poll``,
+``recvfrom`` and ``sendto`` are called straight from the kernels (numba external functions; a
+failure, e.g. a signal in ``poll``, is reported and the caller takes the general path);
+:func:`next_answer` releases the GIL, so the bus's Zenoh callbacks run while it waits.
 """
 
 from __future__ import annotations
@@ -21,11 +22,13 @@ import numpy as np
 from numba import njit, types
 from numba.core.types import ExternalFunction
 
-from gcs.wire import HAS_ACK, scan_answer
+from gcs.wire import HAS_ACK, frame_grant_datagrams, scan_answer
 
 _poll = ExternalFunction("poll", types.intc(types.voidptr, types.uint64, types.intc))
 _recvfrom = ExternalFunction("recvfrom", types.intp(types.intc, types.voidptr, types.uintp,
                                                     types.intc, types.voidptr, types.voidptr))
+_sendto = ExternalFunction("sendto", types.intp(types.intc, types.voidptr, types.uintp,
+                                                types.intc, types.voidptr, types.uint32))
 _POLLIN, _MSG_DONTWAIT = select.POLLIN, socket.MSG_DONTWAIT
 _ACCEPTED, _GRANT, _TICKS_MASK = 0, 31010, 0x7FFFFFFF  # (gcs.link: MAV_RESULT, the command)
 
@@ -104,3 +107,19 @@ def address_of(info: np.ndarray) -> tuple[str, int]:
     """The sender in ``info`` (:func:`next_answer`) as an IPv4 ``(host, port)``."""
     raw = info[I_ADDRESS:I_ADDRESS + 8].astype(np.uint8).tobytes()
     return socket.inet_ntoa(raw[4:8]), int.from_bytes(raw[2:4], "big")
+
+
+@njit(cache=True, error_model="numpy")
+def send_grant_datagrams(out: np.ndarray, sizes: np.ndarray, heads: np.ndarray,
+                         setpoints: np.ndarray, type_mask: int, yaw_ned: float, command: int,
+                         ticks: float, ends: np.ndarray, fds: np.ndarray, peers: np.ndarray,
+                         direct: np.ndarray) -> None:
+    """:func:`gcs.wire.frame_grant_datagrams`, then each datagram framed for a link with
+    ``direct[j]`` sent at once with ``sendto`` (socket ``fds[j]``, to the ``sockaddr_in``
+    ``peers[j]``), so vehicle ``j`` runs while the next one's datagram is sent; a failed send
+    is dropped, as pymavlink's UDP ``write`` drops it."""
+    frame_grant_datagrams(out, sizes, heads, setpoints, type_mask, yaw_ned, command, ticks,
+                          ends)
+    for j in range(sizes.size):
+        if sizes[j] > 0 and direct[j]:
+            _sendto(fds[j], out[j].ctypes.data, sizes[j], 0, peers[j].ctypes.data, 16)
