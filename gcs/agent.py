@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.bus import Bus, StateFlags
+from gcs.bus import Bus, StateFlags, VehicleState
 from gcs.link import Flavour, LinkGroup, Vector, VehicleLink
 from gcs.mission import (
     FORMATION,
@@ -64,6 +64,7 @@ class Agent:
     velocity: Vector = field(init=False)  #: own velocity of this tick [m/s; ENU]
     yaw: float = field(init=False)  #: own heading of this tick [rad; ENU], 0 if unknown
     held: Vector | None = None  #: position held while the guide is stale [m; ENU]
+    published: VehicleState | None = None  #: the own state last published, as the bus took it
     guide: int = field(init=False)  #: index of this vehicle's guide, -1 for the leader
 
     def __post_init__(self) -> None:
@@ -91,8 +92,8 @@ class Agent:
             flags |= _ARMED
         if link.mode_name in SETPOINT_MODES:
             flags |= _OFFBOARD
-        self.bus.publish_values(self.sysid, seq, t_s, *self.position, *self.velocity,
-                                self.yaw, flags)
+        self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
+                                                 *self.velocity, self.yaw, flags)
 
     def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
             grant_ticks: int | None = None) -> np.ndarray:
@@ -148,7 +149,8 @@ class LockstepAgents:
     setpoints (:func:`gcs.mission.agent_setpoints`) and one for all their datagrams
     (:meth:`gcs.link.LinkGroup.send`): the same setpoints, courses, bytes and link state as
     agent by agent, each still computed from the bus states only. When a guide is stale (an
-    agent that holds) or an own row differs from the bus, every agent acts on its own.
+    agent that holds) or the bus's state of an own vehicle is not the one its agent published
+    (its row could differ from the own telemetry), every agent acts on its own.
     :meth:`observe_as_answered` collects the grants (:meth:`gcs.link.LinkGroup.finish`) and
     lets each agent observe as soon as its vehicle has answered.
     """
@@ -159,13 +161,12 @@ class LockstepAgents:
         self._links = LinkGroup([agent.link for agent in self.agents])
         self._by_link = {agent.link: agent for agent in self.agents}
 
-    def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
-            grant_ticks: int) -> list[np.ndarray]:
-        """:meth:`Agent.act` of every agent with ``grant_ticks``; their setpoints."""
+    def act(self, states: Sequence[VehicleState | None], positions: np.ndarray,
+            velocities: np.ndarray, stale: Sequence[bool], grant_ticks: int) -> list[np.ndarray]:
+        """:meth:`Agent.act` of every agent with ``grant_ticks`` on the bus ``states`` (their
+        ``positions`` and ``velocities``); their setpoints."""
         agents = self.agents
-        if any(stale) or not all(positions[a.index].tolist() == [*a.position] and
-                                 velocities[a.index].tolist() == [*a.velocity]
-                                 for a in agents):
+        if any(stale) or not all(states[a.index] is a.published is not None for a in agents):
             return [agent.act(positions, velocities, stale, grant_ticks) for agent in agents]
         loop = agents[0].loop
         courses = np.array([agent.course_rad for agent in agents])

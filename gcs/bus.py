@@ -426,10 +426,11 @@ class Bus:
 
     def publish_values(self, sysid: int, seq: int, t_s: float, x_m: float, y_m: float,
                        z_m: float, vx_mps: float, vy_mps: float, vz_mps: float,
-                       yaw_rad: float, flags: int) -> None:
+                       yaw_rad: float, flags: int) -> VehicleState | None:
         """:meth:`publish` of the fields of a :class:`VehicleState` (in its order), without
-        building one: the station's per-tick path. The same checks: an own ``sysid``, ``seq``
-        above the last one, known ``flags`` bits."""
+        building one for the wire: the station's per-tick path. The same checks: an own
+        ``sysid``, ``seq`` above the last one, known ``flags`` bits. Returns the state as
+        this bus took it, if it tracks ``sysid`` (:meth:`subscribe`), else None."""
         publisher = self._publishers.get(sysid)
         if publisher is None:
             raise ValueError(f"vehicle {sysid} is not one of this bus's own {set(self.own)}")
@@ -443,9 +444,12 @@ class Bus:
         self._last_seq[sysid] = seq
         self._last_payload[sysid] = payload  # served by the queryable
         publisher.put(payload)
-        if sysid in self._subscribers:  # delivered to this bus as a remote one would be
-            self._accept(sysid, VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps,
-                                                     vy_mps, vz_mps, yaw_rad, flags))
+        if sysid not in self._subscribers:
+            return None
+        state = VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
+                                     yaw_rad, flags)
+        self._accept(sysid, state)  # delivered to this bus as a remote one would be
+        return state
 
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
         payload = self._last_payload.get(sysid)

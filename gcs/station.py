@@ -136,7 +136,7 @@ def fly_station(
         if grant is None:
             acted = [agent.act(positions, velocities, stale) for agent in agents]
         else:
-            acted = together.act(positions, velocities, stale, grant)
+            acted = together.act(states, positions, velocities, stale, grant)
         references = [setpoint[:3] for setpoint in acted]
         record.add(t_s, seen, references, agents[0].course_rad, phases)
         if report:
