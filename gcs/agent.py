@@ -142,8 +142,8 @@ class Agent:
         self.link.start_offboard()
 
 
-class LockstepAgents:
-    """Lockstep: the agents of one station, tick by tick, in few compiled calls.
+class AgentGroup:
+    """The agents of one station, tick by tick, in few compiled calls.
 
     :meth:`act` is :meth:`Agent.act` of every agent, with one kernel call for all their
     setpoints (:func:`gcs.mission.agent_setpoints`) and one for all their datagrams
@@ -151,8 +151,9 @@ class LockstepAgents:
     agent by agent, each still computed from the bus states only. When a guide is stale (an
     agent that holds) or the bus's state of an own vehicle is not the one its agent published
     (its row could differ from the own telemetry), every agent acts on its own.
-    :meth:`observe_as_answered` collects the grants (:meth:`gcs.link.LinkGroup.finish`) and
-    lets each agent observe as soon as its vehicle has answered.
+    :meth:`observe_as_answered` (lockstep) collects the grants
+    (:meth:`gcs.link.LinkGroup.finish`) and lets each agent observe as soon as its vehicle has
+    answered.
     """
 
     def __init__(self, agents: Sequence[Agent]) -> None:
@@ -162,9 +163,10 @@ class LockstepAgents:
         self._by_link = {agent.link: agent for agent in self.agents}
 
     def act(self, states: Sequence[VehicleState | None], positions: np.ndarray,
-            velocities: np.ndarray, stale: Sequence[bool], grant_ticks: int) -> list[np.ndarray]:
-        """:meth:`Agent.act` of every agent with ``grant_ticks`` on the bus ``states`` (their
-        ``positions`` and ``velocities``); their setpoints."""
+            velocities: np.ndarray, stale: Sequence[bool],
+            grant_ticks: int | None = None) -> list[np.ndarray]:
+        """:meth:`Agent.act` of every agent (with ``grant_ticks``) on the bus ``states``
+        (their ``positions`` and ``velocities``); their setpoints."""
         agents = self.agents
         if any(stale) or not all(states[a.index] is a.published is not None for a in agents):
             return [agent.act(positions, velocities, stale, grant_ticks) for agent in agents]

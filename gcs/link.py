@@ -658,29 +658,33 @@ class VehicleLink:
         mav.total_bytes_sent += n
         return True
 
-    def _batchable(self) -> bool:
-        """Whether :meth:`LinkGroup.send` may frame this link's next setpoint + grant: no
-        grant in flight, the tick count known, unsigned, no send callback."""
+    def _batchable(self, grant: bool) -> bool:
+        """Whether :meth:`LinkGroup.send` may frame this link's next setpoint (+ grant, then
+        with no grant in flight and the tick count known): unsigned, no send callback."""
         mav = self.mav
-        return (self._fast_send and self._grant is None and self.ticks is not None
-                and not mav.signing.sign_outgoing and mav.send_callback is None)
+        return (self._fast_send and not mav.signing.sign_outgoing
+                and mav.send_callback is None
+                and not (grant and (self._grant is not None or self.ticks is None)))
 
-    def _batch_sent(self, data: bytes | None, size: int, enu: tuple, n_ticks: int, end: int,
-                    now: float) -> None:
-        """Send the setpoint + grant datagram ``data`` that :meth:`LinkGroup.send` framed
-        (None: already sent; ``size`` bytes; setpoint ``enu``, ``n_ticks`` ending at ``end``)
-        and keep what :meth:`send_setpoint_and_grant` keeps: sequence numbers, counters, the
-        grant in flight and its resend."""
+    def _batch_sent(self, data: bytes | None, size: int, enu: tuple, n_ticks: int | None,
+                    end: int, now: float) -> None:
+        """Send the datagram ``data`` that :meth:`LinkGroup.send` framed (None: already sent;
+        ``size`` bytes; setpoint ``enu``, and ``n_ticks`` ending at ``end`` or None) and keep
+        what :meth:`send_setpoint_and_grant` (:meth:`send_setpoint`) keeps: sequence numbers,
+        counters, the grant in flight and its resend."""
         mav = self.mav
-        mav.seq = (mav.seq + 2) % 256
+        frames = 1 if n_ticks is None else 2
+        mav.seq = (mav.seq + frames) % 256
         if data is not None:
             self._write(data)
-        mav.total_packets_sent += 2
+        mav.total_packets_sent += frames
         mav.total_bytes_sent += size
+        self._last_setpoint = enu
+        if n_ticks is None:
+            return
         self._acks.clear()
         self._texts.clear()
         self._grant = _Grant(n_ticks, end, None, True, now + self.grant_resend_s, None, enu)
-        self._last_setpoint = enu
 
     def _write(self, data: bytes) -> None:
         """``mav.file.write(data)``; a UDP server link with one client (the usual ``udpin``
@@ -865,31 +869,35 @@ class LinkGroup:
             self._peer_of[j] = peer
         return True
 
-    def send(self, setpoints: np.ndarray, yaw_enu: float, n_ticks: int) -> None:
+    def send(self, setpoints: np.ndarray, yaw_enu: float, n_ticks: int | None) -> None:
         """Row ``j`` of ``setpoints`` (position and velocity ENU, :mod:`sitl.control`'s
-        layout) and the grant of ``n_ticks`` ticks to ``links[j]``, for every ``j``."""
+        layout) and the grant of ``n_ticks`` ticks (None: no grant, the setpoint alone as
+        :meth:`VehicleLink.send_setpoint` sends it) to ``links[j]``, for every ``j``."""
         heads, ends, direct = self._heads, self._ends, self._direct
-        whole = _whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS
+        grant = n_ticks is not None
+        whole = not grant or (_whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS)
         mask, _, yaw_ned = _setpoint_fields((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw_enu)
         for j, link in enumerate(self.links):
             mav = link.mav
             heads[j] = (mav.seq, mav.srcSystem, mav.srcComponent, link.sysid, link.compid)
-            batched = whole and link._batchable()
-            ends[j] = link.ticks + int(n_ticks) if batched else -1
+            batched = whole and link._batchable(grant)
+            ends[j] = (link.ticks + int(n_ticks) if grant else 0) if batched else -1
             direct[j] = batched and self._one_peer(j, link)
         send_grant_datagrams(self._out, self._sizes, heads, setpoints, mask, yaw_ned,
-                             CMD_LOCKSTEP_GRANT, float(n_ticks), ends, self._fds, self._peers,
-                             direct)
+                             CMD_LOCKSTEP_GRANT, float(n_ticks) if grant else -1.0, ends,
+                             self._fds, self._peers, direct)
         now = time.monotonic()
         for link, size, end, row, data, sent in zip(
                 self.links, self._sizes.tolist(), ends.tolist(), setpoints.tolist(), self._out,
                 direct.tolist(), strict=True):
             enu = (row[:3], row[SP_VX:SP_VX + 3], yaw_enu)
-            if size < 0:
-                link.send_setpoint_and_grant(*enu, n_ticks)
-            else:
+            if size >= 0:
                 link._batch_sent(None if sent else data[:size].tobytes(), size, enu, n_ticks,
                                  end, now)
+            elif grant:
+                link.send_setpoint_and_grant(*enu, n_ticks)
+            else:
+                link.send_setpoint(*enu)
 
     def _compiled(self) -> bool:
         """Whether :meth:`finish` can take the compiled path this tick (class docstring);

@@ -17,7 +17,7 @@ lockstep run flies the engine's trajectory to the bit:
    flag and is within ``mission.arrive_radius_m`` of the target, or at ``max_time_s`` (that
    tick's setpoints go out without a grant);
 5. **lockstep**: the grants are collected in the order the vehicles answer
-   (:meth:`gcs.agent.LockstepAgents.observe_as_answered`) and each agent observes and
+   (:meth:`gcs.agent.AgentGroup.observe_as_answered`) and each agent observes and
    publishes state ``k + 1`` (step 1 of the next tick) as soon as its vehicle has answered;
    **realtime**: the loop sleeps to the tick's deadline ``start + k / (outer_hz * speed)``.
    A tick *misses its deadline* when its work ends after the next tick's deadline.
@@ -42,7 +42,7 @@ from typing import Literal
 
 import numpy as np
 
-from gcs.agent import Agent, LockstepAgents
+from gcs.agent import Agent, AgentGroup
 from gcs.bus import Bus, StateFlags, VehicleState
 from gcs.engine import Flight
 from gcs.link import poll_all
@@ -100,7 +100,7 @@ def fly_station(
     fresh = [False] * n
     bus.subscribe(sysids)
     record = _Record(loop, n, [agent.index for agent in agents])
-    together = LockstepAgents(agents) if lockstep else None
+    together = AgentGroup(agents)
     links = [agent.link for agent in agents]
     tick, reached_at, misses, max_late = 0, None, 0, 0.0
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
@@ -133,10 +133,7 @@ def fly_station(
                                                      sc.mission.arrive_radius_m)
         last = arrived or tick == max_ticks
         grant = None if last else ticks_per_grant  # lockstep: the next interval's grant
-        if grant is None:
-            acted = [agent.act(positions, velocities, stale) for agent in agents]
-        else:
-            acted = together.act(states, positions, velocities, stale, grant)
+        acted = together.act(states, positions, velocities, stale, grant)
         references = [setpoint[:3] for setpoint in acted]
         record.add(t_s, seen, references, agents[0].course_rad, phases)
         if report:

@@ -17,6 +17,8 @@ general path otherwise; the results are the same (tests/unit/test_wire.py compar
 * :func:`frame_setpoint_and_grant` writes the two frames pymavlink packs (trailing zeros
   stripped, CRC-16/MCRF4XX with the CRC extra), byte for byte; it declines a value beyond
   float32 (pymavlink refuses to pack it), and the general path then raises as before.
+  :func:`frame_setpoint` writes the first alone (a realtime station's datagram), and
+  :func:`frame_grant_datagrams` either for several vehicles at once.
 """
 
 from __future__ import annotations
@@ -93,15 +95,12 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
 
 
 @njit(cache=True, error_model="numpy")
-def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
-                             target_system: int, target_component: int, type_mask: int,
-                             x: float, y: float, z: float, vx: float, vy: float, vz: float,
-                             yaw: float, command: int, ticks: float, end_low: float,
-                             end_high: float) -> int:
+def frame_setpoint(out: np.ndarray, seq: int, sysid: int, compid: int, target_system: int,
+                   target_component: int, type_mask: int, x: float, y: float, z: float,
+                   vx: float, vy: float, vz: float, yaw: float) -> int:
     """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED; time_boot_ms, acceleration and yaw
-    rate 0) with sequence number ``seq``, then the grant's COMMAND_LONG ``command`` (param1..3
-    = ``ticks, end_low, end_high``, the others 0; confirmation 0) with ``seq + 1``, into
-    ``out``; the bytes written, -1 if a value does not fit float32."""
+    rate 0) with sequence number ``seq`` into ``out``; the bytes written, -1 if a value does
+    not fit float32."""
     payload = np.zeros(56, np.uint8)  # 53 bytes, a whole number of float32 for the view
     floats = payload.view(np.float32)
     values = (x, y, z, vx, vy, vz)
@@ -112,8 +111,24 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
         return -1
     payload[48], payload[49] = type_mask & 0xFF, (type_mask >> 8) & 0xFF
     payload[50], payload[51], payload[52] = target_system, target_component, m.MAV_FRAME_LOCAL_NED
-    pos = frame_payload(out, 0, payload, 53, _SETPOINT, _EXTRA_SETPOINT, seq, sysid, compid)
-    payload[:] = 0
+    return frame_payload(out, 0, payload, 53, _SETPOINT, _EXTRA_SETPOINT, seq, sysid, compid)
+
+
+@njit(cache=True, error_model="numpy")
+def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
+                             target_system: int, target_component: int, type_mask: int,
+                             x: float, y: float, z: float, vx: float, vy: float, vz: float,
+                             yaw: float, command: int, ticks: float, end_low: float,
+                             end_high: float) -> int:
+    """:func:`frame_setpoint`, then the grant's COMMAND_LONG ``command`` (param1..3 =
+    ``ticks, end_low, end_high``, the others 0; confirmation 0) with ``seq + 1``, into
+    ``out``; the bytes written, -1 if a value does not fit float32."""
+    pos = frame_setpoint(out, seq, sysid, compid, target_system, target_component, type_mask,
+                         x, y, z, vx, vy, vz, yaw)
+    if pos < 0:
+        return -1
+    payload = np.zeros(36, np.uint8)  # 33 bytes, a whole number of float32 for the view
+    floats = payload.view(np.float32)
     params = (ticks, end_low, end_high)
     for k in range(3):
         if not put_float32(floats, k, params[k]):
@@ -134,18 +149,25 @@ END_SPLIT = 1 << 24  #: grant end tick T = param2 + param3 * 2**24 (each exact i
 def frame_grant_datagrams(out: np.ndarray, sizes: np.ndarray, heads: np.ndarray,
                           setpoints: np.ndarray, type_mask: int, yaw_ned: float, command: int,
                           ticks: float, ends: np.ndarray) -> None:
-    """Lockstep: one :func:`frame_setpoint_and_grant` datagram per row ``j`` of ``setpoints``
-    (ENU position and velocity, :mod:`sitl.control`'s setpoint layout) into ``out[j]``, with
-    ``heads[j]`` (``H_*``) and the grant of ``ticks`` ending at tick ``ends[j]``; its size into
-    ``sizes[j]``, -1 if ``ends[j] < 0`` (none wanted), a value is not finite or one does not
-    fit (then that one is sent the general way,
-    :meth:`gcs.link.VehicleLink.send_setpoint_and_grant`, which says why)."""
+    """One :func:`frame_setpoint_and_grant` datagram per row ``j`` of ``setpoints`` (ENU
+    position and velocity, :mod:`sitl.control`'s setpoint layout) into ``out[j]``, with
+    ``heads[j]`` (``H_*``) and the grant of ``ticks`` ending at tick ``ends[j]`` (``ticks <
+    0``: no grant, the setpoint alone, :func:`frame_setpoint`); its size into ``sizes[j]``, -1
+    if ``ends[j] < 0`` (none wanted), a value is not finite or one does not fit (then that
+    one is sent the general way, :meth:`gcs.link.VehicleLink.send_setpoint_and_grant` or
+    :meth:`~gcs.link.VehicleLink.send_setpoint`, which says why)."""
     for j in range(setpoints.shape[0]):
         sp, head = setpoints[j], heads[j]
         ned = (sp[1], sp[0], -sp[2], sp[4], sp[3], -sp[5])  # ENU -> NED (exact)
         sizes[j] = -1
         end = ends[j]
-        if end >= 0 and math.isfinite(ned[0] + ned[1] + ned[2] + ned[3] + ned[4] + ned[5]):
+        if end < 0 or not math.isfinite(ned[0] + ned[1] + ned[2] + ned[3] + ned[4] + ned[5]):
+            continue
+        if ticks < 0:
+            sizes[j] = frame_setpoint(out[j], head[H_SEQ], head[H_SYS], head[H_COMP],
+                                      head[H_TARGET_SYS], head[H_TARGET_COMP], type_mask,
+                                      *ned, yaw_ned)
+        else:
             sizes[j] = frame_setpoint_and_grant(
                 out[j], head[H_SEQ], head[H_SYS], head[H_COMP], head[H_TARGET_SYS],
                 head[H_TARGET_COMP], type_mask, *ned, yaw_ned, command, ticks,

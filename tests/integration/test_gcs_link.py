@@ -601,6 +601,12 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
         np.testing.assert_array_equal(a.state().pos_enu,
                                       np.float32([lpn[2], lpn[1], -lpn[3]]).astype(float))
         assert b.grant(0) == 10 and a._last_setpoint[0] == rows[0, :3].tolist()
+        seq = b.mav.seq  # without a grant: the setpoint alone, as send_setpoint sends it
+        expected = reference_setpoint(b.mav, seq, 9, 1, rows[1, :3], rows[1, 3:6], 0.3)
+        count = len(fast.received)
+        group.send(rows, 0.3, None)
+        assert wait_received(fast, count + 1)[-1] == expected
+        assert b.mav.seq == (seq + 1) % 256 and b._grant is None
 
     with ScriptedVehicle(deny=1) as refusing, ScriptedVehicle() as good, \
             ScriptedVehicle(answer_grants=False) as silent, \
