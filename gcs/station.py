@@ -174,8 +174,8 @@ def _latest(bus: Bus, sysids: Sequence[int], speed: float,
 def _within(position: np.ndarray, target: np.ndarray, radius: float) -> bool:
     """Whether ``position`` is within ``radius`` of ``target`` by numpy's norm (the
     engine's arrival test), decided by plain floats when it is not near the radius."""
-    squared = sum((p - t) ** 2 for p, t in zip(position.tolist(), target.tolist(), strict=True))
-    if math.sqrt(squared) > radius * (1.0 + 1e-9):
+    (x, y, z), (tx, ty, tz) = position.tolist(), target.tolist()
+    if math.sqrt((x - tx) ** 2 + (y - ty) ** 2 + (z - tz) ** 2) > radius * (1.0 + 1e-9):
         return False
     return float(np.linalg.norm(position - target)) <= radius
 
