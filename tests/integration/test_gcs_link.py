@@ -597,6 +597,9 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
         assert calls and stranger.getsockname() in a.conn.clients and a.sysid == 9
         assert slow.received[counts[0]] == expected[0]
         assert fast.received[counts[1]] == expected[1]
+        first, again = (decode_all(d) for d in slow.received[counts[0]:counts[0] + 2])
+        assert [m.to_dict() for m in first] == [m.to_dict() for m in again]  # the resend ...
+        assert again[0].get_seq() == (first[1].get_seq() + 1) % 256  # ... newly numbered
         lpn = slow.lpn()
         np.testing.assert_array_equal(a.state().pos_enu,
                                       np.float32([lpn[2], lpn[1], -lpn[3]]).astype(float))
