@@ -1,7 +1,7 @@
 """Lockstep: the station's datagrams to and from its vehicles, in compiled calls (numba).
 
 :func:`send_grant_datagrams` frames every own vehicle's setpoint + grant datagram
-(:func:`gcs.wire.frame_grant_datagrams`) and sends each at once. Then the station waits for the
+(:func:`gcs.wire.frame_grant_datagram`) and sends each at once. Then the station waits for the
 answers: each vehicle's telemetry of the interval's end and the grant's COMMAND_ACK, usually
 one datagram (:mod:`gcs.wire`). :func:`next_answer` is one step of that wait: ``poll`` over
 the sockets of the links still waiting, one ``recvfrom`` of a readable one and
@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit, types
 from numba.core.types import ExternalFunction
 
-from gcs.wire import HAS_ACK, frame_grant_datagrams, scan_answer
+from gcs.wire import HAS_ACK, frame_grant_datagram, scan_answer
 
 _poll = ExternalFunction("poll", types.intc(types.voidptr, types.uint64, types.intc))
 _recvfrom = ExternalFunction("recvfrom", types.intp(types.intc, types.voidptr, types.uintp,
@@ -114,12 +114,14 @@ def send_grant_datagrams(out: np.ndarray, sizes: np.ndarray, heads: np.ndarray,
                          setpoints: np.ndarray, type_mask: int, yaw_ned: float, command: int,
                          ticks: float, ends: np.ndarray, fds: np.ndarray, peers: np.ndarray,
                          direct: np.ndarray) -> None:
-    """:func:`gcs.wire.frame_grant_datagrams`, then each datagram framed for a link with
+    """For each row ``j`` of ``setpoints``: its :func:`gcs.wire.frame_grant_datagram` (with
+    ``heads[j]``, ending at ``ends[j]``) into ``out[j]``, its size into ``sizes[j]``; with
     ``direct[j]`` sent at once with ``sendto`` (socket ``fds[j]``, to the ``sockaddr_in``
-    ``peers[j]``), so vehicle ``j`` runs while the next one's datagram is sent; a failed send
-    is dropped, as pymavlink's UDP ``write`` drops it."""
-    frame_grant_datagrams(out, sizes, heads, setpoints, type_mask, yaw_ned, command, ticks,
-                          ends)
+    ``peers[j]``), so vehicle ``j`` runs while the next datagram is framed. A failed send is
+    dropped, as pymavlink's UDP ``write`` drops it."""
     for j in range(sizes.size):
-        if sizes[j] > 0 and direct[j]:
-            _sendto(fds[j], out[j].ctypes.data, sizes[j], 0, peers[j].ctypes.data, 16)
+        size = frame_grant_datagram(out[j], heads[j], setpoints[j], type_mask, yaw_ned,
+                                    command, ticks, ends[j])
+        sizes[j] = size
+        if size > 0 and direct[j]:
+            _sendto(fds[j], out[j].ctypes.data, size, 0, peers[j].ctypes.data, 16)

@@ -18,7 +18,7 @@ general path otherwise; the results are the same (tests/unit/test_wire.py compar
   stripped, CRC-16/MCRF4XX with the CRC extra), byte for byte; it declines a value beyond
   float32 (pymavlink refuses to pack it), and the general path then raises as before.
   :func:`frame_setpoint` writes the first alone (a realtime station's datagram), and
-  :func:`frame_grant_datagrams` either for several vehicles at once.
+  :func:`frame_grant_datagram` either from a setpoint row (:mod:`gcs.exchange`).
 """
 
 from __future__ import annotations
@@ -138,37 +138,32 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
     return frame_payload(out, pos, payload, 33, _LONG, _EXTRA_LONG, seq + 1, sysid, compid)
 
 
-#: :func:`frame_grant_datagrams`' ``heads`` columns, per datagram: the sequence number, the
-#: station's system and component ids, the vehicle's system and component ids.
+#: :func:`frame_grant_datagram`'s ``head`` items: the sequence number, the station's system
+#: and component ids, the vehicle's system and component ids.
 H_SEQ, H_SYS, H_COMP, H_TARGET_SYS, H_TARGET_COMP = range(5)
 HEAD_SIZE = 5
 END_SPLIT = 1 << 24  #: grant end tick T = param2 + param3 * 2**24 (each exact in a float32)
 
 
 @njit(cache=True, error_model="numpy")
-def frame_grant_datagrams(out: np.ndarray, sizes: np.ndarray, heads: np.ndarray,
-                          setpoints: np.ndarray, type_mask: int, yaw_ned: float, command: int,
-                          ticks: float, ends: np.ndarray) -> None:
-    """One :func:`frame_setpoint_and_grant` datagram per row ``j`` of ``setpoints`` (ENU
-    position and velocity, :mod:`sitl.control`'s setpoint layout) into ``out[j]``, with
-    ``heads[j]`` (``H_*``) and the grant of ``ticks`` ending at tick ``ends[j]`` (``ticks <
-    0``: no grant, the setpoint alone, :func:`frame_setpoint`); its size into ``sizes[j]``, -1
-    if ``ends[j] < 0`` (none wanted), a value is not finite or one does not fit (then that
-    one is sent the general way, :meth:`gcs.link.VehicleLink.send_setpoint_and_grant` or
+def frame_grant_datagram(out: np.ndarray, head: np.ndarray, setpoint: np.ndarray,
+                         type_mask: int, yaw_ned: float, command: int, ticks: float,
+                         end: int) -> int:
+    """The :func:`frame_setpoint_and_grant` datagram of ``setpoint`` (ENU position and
+    velocity, :mod:`sitl.control`'s setpoint layout) with ``head`` (``H_*``) and the grant of
+    ``ticks`` ending at tick ``end`` (``ticks < 0``: no grant, the setpoint alone,
+    :func:`frame_setpoint`) into ``out``; its size, -1 if ``end < 0`` (none wanted), a value
+    is not finite or one does not fit (then it is sent the general way,
+    :meth:`gcs.link.VehicleLink.send_setpoint_and_grant` or
     :meth:`~gcs.link.VehicleLink.send_setpoint`, which says why)."""
-    for j in range(setpoints.shape[0]):
-        sp, head = setpoints[j], heads[j]
-        ned = (sp[1], sp[0], -sp[2], sp[4], sp[3], -sp[5])  # ENU -> NED (exact)
-        sizes[j] = -1
-        end = ends[j]
-        if end < 0 or not math.isfinite(ned[0] + ned[1] + ned[2] + ned[3] + ned[4] + ned[5]):
-            continue
-        if ticks < 0:
-            sizes[j] = frame_setpoint(out[j], head[H_SEQ], head[H_SYS], head[H_COMP],
-                                      head[H_TARGET_SYS], head[H_TARGET_COMP], type_mask,
-                                      *ned, yaw_ned)
-        else:
-            sizes[j] = frame_setpoint_and_grant(
-                out[j], head[H_SEQ], head[H_SYS], head[H_COMP], head[H_TARGET_SYS],
-                head[H_TARGET_COMP], type_mask, *ned, yaw_ned, command, ticks,
-                float(end % END_SPLIT), float(end // END_SPLIT))
+    sp = setpoint
+    ned = (sp[1], sp[0], -sp[2], sp[4], sp[3], -sp[5])  # ENU -> NED (exact)
+    if end < 0 or not math.isfinite(ned[0] + ned[1] + ned[2] + ned[3] + ned[4] + ned[5]):
+        return -1
+    if ticks < 0:
+        return frame_setpoint(out, head[H_SEQ], head[H_SYS], head[H_COMP], head[H_TARGET_SYS],
+                              head[H_TARGET_COMP], type_mask, *ned, yaw_ned)
+    return frame_setpoint_and_grant(out, head[H_SEQ], head[H_SYS], head[H_COMP],
+                                    head[H_TARGET_SYS], head[H_TARGET_COMP], type_mask, *ned,
+                                    yaw_ned, command, ticks, float(end % END_SPLIT),
+                                    float(end // END_SPLIT))
