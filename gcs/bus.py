@@ -61,7 +61,6 @@ hangs the process at exit).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import enum
 import json
 import logging
@@ -70,8 +69,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import zenoh
 
@@ -140,10 +138,7 @@ def alive_key(swarm: str, sysid: int) -> str:
     return f"qswarm/{check_swarm(swarm)}/vehicle/{check_sysid(sysid)}/alive"
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleState:
-    """One vehicle's state as shared on the bus (local ENU frame, SI units)."""
-
+class _StateFields(NamedTuple):
     sysid: int  #: MAVLink system id, 1..255
     seq: int  #: publisher's sequence number, 0..2**32-1, strictly increasing
     t_s: float  #: sim time [s]
@@ -156,44 +151,39 @@ class VehicleState:
     yaw_rad: float  #: heading, 0 = East, counter-clockwise positive [rad]
     flags: StateFlags = StateFlags.NONE  #: armed / in air / offboard
 
-    def __post_init__(self) -> None:
-        check_sysid(self.sysid)
-        if isinstance(self.seq, bool) or not isinstance(self.seq, int):
-            raise ValueError(f"seq is an integer, got {self.seq!r}")
-        if not 0 <= self.seq < 2**32:
-            raise ValueError(f"seq is 0..2**32-1, got {self.seq}")
-        if int(self.flags) & ~_KNOWN_FLAGS:
-            raise ValueError(f"unknown flag bits {int(self.flags):#x}")
+
+class VehicleState(_StateFields):
+    """One vehicle's state as shared on the bus (local ENU frame, SI units): an immutable
+    named tuple of the fields above, checked when built (a tuple, so that the station's
+    per-tick path builds and reads it cheaply: :meth:`checked`, :data:`KINEMATICS`)."""
+
+    __slots__ = ()
+
+    def __new__(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
+                vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
+                flags: StateFlags = StateFlags.NONE) -> VehicleState:
+        check_sysid(sysid)
+        if isinstance(seq, bool) or not isinstance(seq, int):
+            raise ValueError(f"seq is an integer, got {seq!r}")
+        if not 0 <= seq < 2**32:
+            raise ValueError(f"seq is 0..2**32-1, got {seq}")
+        if int(flags) & ~_KNOWN_FLAGS:
+            raise ValueError(f"unknown flag bits {int(flags):#x}")
+        return tuple.__new__(cls, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
+                                   yaw_rad, flags))
 
     def encode(self) -> bytes:
         """The 72-byte wire form (see the module docstring)."""
-        return _WIRE.pack(
-            PROTOCOL_VERSION,
-            self.sysid,
-            self.seq,
-            self.t_s,
-            self.x_m,
-            self.y_m,
-            self.z_m,
-            self.vx_mps,
-            self.vy_mps,
-            self.vz_mps,
-            self.yaw_rad,
-            self.flags,
-        )
+        return _WIRE.pack(PROTOCOL_VERSION, *self)
 
     @classmethod
     def checked(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
                 vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
                 flags: int) -> VehicleState:
-        """A state of fields the caller has already checked as :meth:`__post_init__` does
+        """A state of fields the caller has already checked as the constructor does
         (:meth:`Bus.publish_values`), built without checking them again."""
-        state = object.__new__(cls)
-        for set_field, value in zip(_FIELD_SETTERS, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps,
-                                                     vy_mps, vz_mps, yaw_rad, _FLAGS[flags]),
-                                    strict=True):
-            set_field(state, value)  # (the slot's own setter: the frozen class has no other)
-        return state
+        return tuple.__new__(cls, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
+                                   yaw_rad, _FLAGS[flags]))
 
     @classmethod
     def decode(cls, data: bytes) -> VehicleState:
@@ -211,8 +201,8 @@ class VehicleState:
             raise DecodeError(f"invalid state: {exc}") from None
 
 
-_FIELD_SETTERS = tuple(VehicleState.__dict__[f.name].__set__
-                       for f in dataclasses.fields(VehicleState))
+#: The slice of a :class:`VehicleState` that holds position, velocity and heading.
+KINEMATICS = slice(3, 10)
 _FLAGS = {bits: StateFlags(bits) for bits in range(_KNOWN_FLAGS + 1) if not bits & ~_KNOWN_FLAGS}
 
 

@@ -43,7 +43,7 @@ from typing import Literal
 import numpy as np
 
 from gcs.agent import Agent, AgentGroup
-from gcs.bus import Bus, StateFlags, VehicleState
+from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.engine import Flight
 from gcs.link import poll_all
 from gcs.mission import FORMATION, TAKEOFF, OuterLoop
@@ -184,8 +184,7 @@ def _seen(states: Sequence[VehicleState | None], starts: Sequence[tuple]) -> np.
     """(N, 7) position, velocity and heading of every vehicle as the bus gave them; a vehicle
     never heard of is assumed at rest at its start."""
     return np.array([
-        (*starts[i], 0.0, 0.0, 0.0, 0.0) if st is None else
-        (st.x_m, st.y_m, st.z_m, st.vx_mps, st.vy_mps, st.vz_mps, st.yaw_rad)
+        (*starts[i], 0.0, 0.0, 0.0, 0.0) if st is None else st[KINEMATICS]
         for i, st in enumerate(states)
     ])
 

@@ -136,7 +136,9 @@ def test_embedded_default_is_loopback_peer_without_scouting() -> None:
 @given(states(st.floats(allow_nan=False)))
 def test_a_checked_state_is_the_state_of_its_fields(state: VehicleState) -> None:
     """What Bus.publish_values records of an own state without decoding its payload."""
-    fields = [getattr(state, f) for f in VehicleState.__slots__]
+    fields = [getattr(state, f) for f in VehicleState._fields]
     built = VehicleState.checked(*fields[:-1], int(state.flags))
     assert built == state == VehicleState.decode(state.encode())
-    assert type(built.flags) is StateFlags
+    assert type(built.flags) is StateFlags and type(built) is VehicleState
+    with pytest.raises(AttributeError):  # immutable
+        built.x_m = 0.0  # type: ignore[misc]
