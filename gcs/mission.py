@@ -278,14 +278,34 @@ def _vehicle_setpoint(
     takeoff,
     yaw_ref,
 ):
-    """:func:`vehicle_setpoint` in one kernel call (an agent's hot path)."""
+    """:func:`vehicle_setpoint` in one kernel call (an agent's hot path): the guidance points
+    and APF scales of the formation (:func:`_formation_terms`), then :func:`_setpoint`."""
+    guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation, params)
+    return _setpoint(i, positions, velocities, phase, guidance, scales, params, obstacles,
+                     rho0, leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref)
+
+
+@njit(cache=True, error_model="numpy")
+def _formation_terms(phase, positions, guides, offsets, rotation, params):
+    """Past take-off: every vehicle's guidance point (eq. 21-24) and APF scale (eq. 31) for
+    the formation turned by ``rotation``; none (empty arrays) in take-off."""
+    if phase == TAKEOFF:
+        return np.empty((0, 3)), np.empty(0)
+    guidance = guidance_points(positions, guides, offsets, rotation)
+    return guidance, apf.xy_scales(positions, guidance, params)
+
+
+@njit(cache=True, error_model="numpy")
+def _setpoint(i, positions, velocities, phase, guidance, scales, params, obstacles, rho0,
+              leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref):
+    """Vehicle ``i``'s setpoint from the formation's guidance points and APF scales
+    (:func:`_formation_terms`)."""
     setpoint = np.zeros(SETPOINT_SIZE)
     if phase == TAKEOFF:
         for k in range(3):
             setpoint[k] = takeoff[i, k]
     else:
-        guidance = guidance_points(positions, guides, offsets, rotation)
-        scale = apf.xy_scales(positions, guidance, params)[i]
+        scale = scales[i]
         n = positions.shape[0]
         others = np.empty((n - 1, 3))  # the other vehicles, in ascending index
         row = 0
@@ -360,13 +380,27 @@ def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
 
 @njit(cache=True, error_model="numpy")
 def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate_with_course,
-                     reference_course_rad, course_hold_m, *kernel_args):
-    """:func:`agent_setpoints`: :func:`_agent_setpoint` of each agent in turn."""
+                     reference_course_rad, course_hold_m, params, obstacles, rho0,
+                     leader_obstacles, leader_rho0, guides, offsets, target, takeoff, yaw_ref):
+    """:func:`agent_setpoints`: :func:`_agent_setpoint` of each agent in turn; agents whose
+    formation is turned by the same rotation (to the bit) share its guidance points and APF
+    scales (the same function of the same inputs)."""
     setpoints = np.empty((indices.size, SETPOINT_SIZE))
+    guidance, scales = np.empty((0, 3)), np.empty(0)
+    shared = math.nan  # the rotation the terms were computed for (NaN: none yet)
     for j in range(indices.size):
-        setpoints[j], courses_rad[j] = _agent_setpoint(
-            indices[j], positions, velocities, phases[j], courses_rad[j], rotate_with_course,
-            reference_course_rad, course_hold_m, *kernel_args)
+        course = _leader_course(positions[0], target, courses_rad[j], course_hold_m)
+        courses_rad[j] = course
+        rotation = course - reference_course_rad if rotate_with_course else 0.0
+        phase = phases[j]
+        if phase != TAKEOFF and not (rotation == shared and math.copysign(1.0, rotation)
+                                     == math.copysign(1.0, shared)):
+            guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation,
+                                                params)
+            shared = rotation
+        setpoints[j] = _setpoint(indices[j], positions, velocities, phase, guidance, scales,
+                                 params, obstacles, rho0, leader_obstacles, leader_rho0,
+                                 guides, target, takeoff, yaw_ref)
     return setpoints
 
 

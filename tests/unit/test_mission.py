@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,6 +13,7 @@ from gcs.mission import (
     TAKEOFF,
     OuterLoop,
     agent_setpoint,
+    agent_setpoints,
     all_setpoints,
     vehicle_setpoint,
     wire,
@@ -58,6 +61,26 @@ def test_agent_setpoint_is_course_then_vehicle_setpoint(name, seed, previous):
         assert got_course == course
         assert np.array_equal(setpoint, vehicle_setpoint(loop, i, positions, velocities, phase,
                                                          course)), i
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.booleans(),
+       st.lists(st.floats(0.0, 6.3), min_size=1, max_size=3), st.booleans())
+def test_agent_setpoints_are_each_agents_setpoint(name, seed, rotate, previous, at_target):
+    """One call for several agents (which share the formation's terms where their rotations
+    agree to the bit) gives each agent's own agent_setpoint and course."""
+    loop = dataclasses.replace(LOOPS[name], rotate_with_course=rotate)
+    positions, velocities, phases = swarm_state(loop, seed)
+    if at_target:  # the course is held: every agent keeps its own previous one
+        positions[0, :2] = loop.target[:2]
+    n = len(phases)
+    indices = np.random.default_rng(seed).permutation(n)[: max(1, n - 1)]
+    courses = np.array([previous[k % len(previous)] for k in range(indices.size)])
+    expected = [agent_setpoint(loop, int(i), positions, velocities, int(phases[i]), c)
+                for i, c in zip(indices, courses.tolist(), strict=True)]
+    got = agent_setpoints(loop, indices, positions, velocities, phases[indices], courses)
+    for k, (setpoint, course) in enumerate(expected):
+        assert np.array_equal(got[k], setpoint) and courses[k] == course, k
 
 
 def test_phases_of_one_vehicle_equal_the_engines():
