@@ -139,18 +139,23 @@ def _loop(server, clock, stop: list, parent: int | None = None) -> None:
 
 def _lockstep_loop(server, clock, stop: list, parent: int | None) -> None:
     """Lockstep over UDP links: wait (``poll``, at most :data:`SELECT_MAX_S`) for a datagram
-    on either socket and handle it; the grants in them run the ticks. One ``poll`` and one
-    ``recv`` per datagram, nothing else on the way of a grant; once per wake-up the
-    housekeeping of :func:`_housekeeping` (presence heartbeat, parent check)."""
+    on either socket and handle it; the grants in them run the ticks. The steady grants of
+    the API link are served in compiled code (:meth:`MavlinkServer.serve_lockstep`: poll,
+    recv, the grant, sendto, datagram after datagram); it returns here for anything else, a
+    signal (EINTR) and the housekeeping of :func:`_housekeeping` (presence heartbeat, parent
+    check) at least every :data:`HOUSEKEEPING_S`."""
     by_fd = {ep.fileno(): ep for ep in server.links}
     poller = select.poll()
     for fd in by_fd:
         poller.register(fd, select.POLLIN)
     wait, poll_one, wait_ms = poller.poll, server.poll_one, SELECT_MAX_S * 1000.0
+    serve = server.serve_lockstep
     house = _Housekeeping(server, clock, parent)
     while not stop:
         if time.perf_counter() >= house.next_s and not house.run():
             return
+        if serve(house.next_s, wait_ms):
+            continue
         for fd, _ in wait(wait_ms):
             poll_one(by_fd[fd])
 

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
+import numpy as np
+from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl import frames
@@ -56,16 +58,35 @@ class Command:
     frame: int  #: MAV_FRAME
 
 
-def end_tick(param2: float, param3: float) -> int | None:
-    """A grant's end tick ``T`` from its param2 (``T mod 2^24``) and param3 (``T // 2^24``):
-    0 = none (a relative grant); None if either is not a whole number >= 0 or param2 is not
-    below 2^24."""
-    if not (0.0 <= param2 < END_TICK_SPLIT and 0.0 <= param3 < math.inf):  # NaN fails too
-        return None
-    lo, hi = int(param2), int(param3)
-    if lo != param2 or hi != param3:
-        return None
-    return hi * END_TICK_SPLIT + lo
+#: What :func:`grant_ticks` returns besides a tick count: a bad param1, a bad end tick, no
+#: ticks to run because the vehicle is at the end tick (a repeated grant).
+BAD_COUNT, BAD_END, AT_END = -1, -2, -3
+_FAR_HI = float(1 << 38)  # param3 from here on: T >= 2^62, beyond any tick count + grant
+
+
+@njit(cache=True, error_model="numpy")
+def grant_ticks(n: float, param2: float, param3: float, ticks: int) -> int:
+    """The ticks ``k`` a grant of ``n`` ticks (param1) with end tick ``T`` (param2 =
+    ``T mod 2^24``, param3 = ``T // 2^24``; 0: none) runs at tick count ``ticks``: ``n``
+    without an end tick, else ``min(n, max(0, T - ticks))``; :data:`AT_END` instead of 0 when
+    ``T == ticks``. :data:`BAD_COUNT` unless ``n`` is a whole number in 0 ..
+    :data:`MAX_GRANT_TICKS`; :data:`BAD_END` unless param2 and param3 are whole numbers >= 0
+    and param2 < 2^24 (NaN fails every test). The lockstep fast path
+    (:func:`sitl.fastpath.serve_standard`) and :meth:`CommandService.grant` both use it."""
+    if not (0.0 <= n <= MAX_GRANT_TICKS and n == np.floor(n)):
+        return BAD_COUNT
+    if not (0.0 <= param2 < END_TICK_SPLIT and 0.0 <= param3 < math.inf):
+        return BAD_END
+    if param2 != np.floor(param2) or param3 != np.floor(param3):
+        return BAD_END
+    if param2 == 0.0 and param3 == 0.0:
+        return int(n)
+    if param3 >= _FAR_HI:
+        return int(n)
+    left = int(param3) * END_TICK_SPLIT + int(param2) - ticks
+    if left == 0:
+        return AT_END
+    return min(int(n), max(0, left))
 
 
 class CommandService:
@@ -160,28 +181,31 @@ class CommandService:
         ``T`` (a repeated grant runs none and re-sends the API link's telemetry of tick
         ``T``); then the ACK."""
         srv = self.server
-        end = end_tick(param2, param3)
+        k = grant_ticks(n, param2, param3, srv.v.ticks)
         if not srv.lockstep or ep is not srv.api:
             why = "not lockstep API link"
-        elif not (0.0 <= n <= MAX_GRANT_TICKS and n == int(n)):  # NaN fails too
+        elif k == BAD_COUNT:
             why = "bad tick count"
-        elif end is None:
+        elif k == BAD_END:
             why = "bad end tick"
         else:
-            v = srv.v
-            k = int(n) if not end else min(int(n), max(0, end - v.ticks))
-            if k:
+            if k > 0:
                 srv.run_ticks(k)
-            elif end and end == v.ticks:
+            elif k == AT_END:
                 srv.resend_api_telemetry()
-            srv.grants += 1
-            srv.last_grant_wall = time.perf_counter()
-            srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_ACCEPTED, 0,
-                                       v.ticks & 0x7FFFFFFF, src, comp))
+            self.granted(ep, src, comp)
             return
         srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_DENIED, 0, 0, src,
                                    comp))
         srv.statustext(vh.SEV_WARNING, f"Time grant refused: {why}", throttle=True)
+
+    def granted(self, ep: Endpoint, src: int, comp: int) -> None:
+        """A grant's ticks ran: count it, ACK it (ACCEPTED, result_param2 = the tick count)."""
+        srv = self.server
+        srv.grants += 1
+        srv.last_grant_wall = time.perf_counter()
+        srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_ACCEPTED, 0,
+                                   srv.v.ticks & 0x7FFFFFFF, src, comp))
 
     def _arm_disarm(self, c: Command) -> None:
         v, force = self.server.v, c.p[1] == vh.FORCE_MAGIC

@@ -221,6 +221,7 @@ class Endpoint:
             with contextlib.suppress(OSError):  # unresolvable now: pymavlink's write retries
                 self._dest = (socket.gethostbyname(host), port)
         self._sendto = self.conn.port.sendto if self.udp else None
+        self._direct = self._dest is not None and sys.platform.startswith("linux")
         self.parser = mavlink.MAVLink(None)  # decoder of the reader; TCP: the stream parser
         self.parser.robust_parsing = True
         fields = tuple(fields)
@@ -260,6 +261,7 @@ class Endpoint:
             return data
 
         self._recv = recv
+        self._direct = False
         return True
 
     def fileno(self) -> int:
@@ -288,6 +290,32 @@ class Endpoint:
         except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
             return None
         return data or None
+
+    @property
+    def direct(self) -> bool:
+        """Whether this link sends and receives straight on its socket (udpout without
+        broadcast, arrivals not stamped): compiled code may too (:meth:`sockaddr`,
+        :meth:`sent_elsewhere`)."""
+        return self._direct
+
+    def sockaddr(self) -> bytes:
+        """The ``struct sockaddr_in`` (Linux) of where a :attr:`direct` link sends."""
+        host, port = self._dest
+        return (struct.pack("<H", socket.AF_INET) + struct.pack(">H", port)
+                + socket.inet_aton(host) + bytes(8))
+
+    def sent_elsewhere(self, frames: int, size: int, log) -> None:
+        """Count ``frames`` whole frames of ``size`` bytes that compiled code sent on this
+        link's socket (their sequence numbers already counted) and append their tlog records
+        ``log`` (bytes-like, :meth:`log`'s format) if logging, as queueing them and
+        :meth:`flush` do."""
+        mav = self.mav
+        mav.total_packets_sent += frames
+        mav.total_bytes_sent += size
+        tlog = self.tlog
+        if tlog is not None:
+            tlog.buf += log
+            tlog.drain()
 
     def parse(self, data: bytes) -> tuple[list[Frame], list | None]:
         """The frames of ``data`` (:meth:`recv`) as :meth:`read_one` gives them."""

@@ -111,6 +111,7 @@ def warm_kernels(cfg=None) -> None:
     import numpy as np
 
     from sitl import fastpath, streams, stretch
+    from sitl.commands import grant_ticks
     from sitl.dynamics import hover_state
     from sitl.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
     from sitl.params import load_vehicle
@@ -135,8 +136,25 @@ def warm_kernels(cfg=None) -> None:
     stretch.stretch_end(np.inf, 0.0, 0, 1)
     streams.due_ids(tables[0], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
     streams.first_due_tick(0.0, 1.0)
-    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, np.zeros(fastpath.OUT_SIZE),
-                           np.zeros(10))
+    data = np.zeros(12, np.uint8)
+    std = np.zeros(fastpath.OUT_SIZE)
+    fastpath.read_standard(data, 1, std)
+    ob = np.zeros(stretch.OB_SIZE)
+    kp = np.zeros(fastpath.LOOP_KP_SIZE, np.int64)
+    kp[fastpath.I_API_FD] = -1  # (no socket: it returns at once)
+    fastpath.serve_loop(data, kp, np.zeros(4, np.int32), np.zeros((2, 16), np.uint8), std, ob,
+                        s, sp, air, gains, clear, np.zeros(stretch.IP_SIZE, np.int64),
+                        np.ones(2), geo, tables, np.empty(stretch.OUT_BYTES, np.uint8),
+                        np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64),
+                        np.zeros((2, fastpath.WIRE_BYTES), np.uint8),
+                        np.zeros((2, fastpath.TLOG_BYTES), np.uint8),
+                        np.zeros(stretch.REC_SIZE, np.int64),
+                        np.zeros(fastpath.LOOP_RES_SIZE, np.int64),
+                        np.zeros(fastpath.ACC_SIZE, np.int64), np.zeros((2, 0), np.uint8),
+                        np.zeros(fastpath.LATENCIES))
     decode_target(0, np.zeros(11), np.zeros(11))
     to_enu(np.zeros(11))
     stretch.offboard_row(np.zeros(11), np.zeros(10))
+    stretch.store_offboard(ob, np.zeros(11))
+    stretch.row_ref_vel(ob)
+    grant_ticks(0.0, 0.0, 0.0, 0)

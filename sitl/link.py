@@ -26,6 +26,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.mavutil import UDP_MAX_PACKET_LEN
 
 from sitl import fastpath as fast
 from sitl import setpoints as sp
@@ -37,7 +38,6 @@ from sitl.hotframes import HOT_IDS
 from sitl.mavparams import ParamService
 from sitl.missions import MissionStub
 from sitl.streams import API, CAPACITY, GCS, StreamSchedule
-from sitl.stretch import ROW_FULL
 from sitl.telemetry import Telemetry
 
 #: Sim epoch of SYSTEM_TIME and the .tlog when no wall epoch is wanted (2026-01-01T00:00Z).
@@ -123,8 +123,10 @@ class MavlinkServer:
         self.setpoint_wall = 0.0  # perf_counter() of the first unapplied setpoint, 0 if none
         self.latencies_s: list[float] = []
         self.received_s = 0.0  # perf_counter() arrival of the datagram being handled, 0: now
-        #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link
-        self._api_sent: tuple[int, list] = (-1, [])
+        #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link; None:
+        #: the record in _api_last (the steady-grant kernel sent it)
+        self._api_sent: tuple[int, list] | None = (-1, [])
+        self._api_last = np.zeros(stretch.REC_SIZE, np.int64)
         self.commands = CommandService(self)
         # run_stretches: its parameters, setpoint row, frames and their records
         self._ip = np.zeros(stretch.IP_SIZE, np.int64)
@@ -132,13 +134,14 @@ class MavlinkServer:
         self._ip[x.I_PPC:] = (vehicle.physics_per_control, a.srcSystem, g.srcSystem,
                               a.srcComponent, g.srcComponent)
         self._fp = np.array([vehicle.physics_dt_s, vehicle.tick_us])
-        self._row = np.zeros(10)
-        self._row_of: list | None = None  # the row list whose values _row holds, if known
         self._out = np.empty(stretch.OUT_BYTES, np.uint8)
         self._rec = np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64)
         #: the link whose standard lockstep datagrams are read in compiled code (None: none)
         self._fast_ep = self.api if fast_path and lockstep and self.api.udp else None
         self._std = np.zeros(fast.OUT_SIZE)  # read_standard's values
+        #: the API link's datagrams go through the steady-grant kernel (sitl.fastpath.serve_loop)
+        self.serves_steady = fast_path and lockstep and self.api.direct and self.gcs.direct
+        self._init_steady(log is not None)
         self.fast_datagrams = 0  #: standard datagrams read by the fast path
         self.fast_ticks = 0  #: ticks run by sitl.stretch.run_stretches
         #: message type -> handler(ep, msg), for the ids read as pymavlink messages
@@ -157,6 +160,27 @@ class MavlinkServer:
                 (mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, self._on_sp_local),
             )
         }
+
+    def _init_steady(self, logging: bool) -> None:
+        """The arrays of :func:`sitl.fastpath.serve_loop` (the received datagram, parameters,
+        both links' sockets and datagrams, results, what the served datagrams changed)."""
+        x = fast
+        self._buf = np.zeros(UDP_MAX_PACKET_LEN, np.uint8)
+        self._kp = np.zeros(x.LOOP_KP_SIZE, np.int64)
+        self._kp[[x.I_SYSID, x.I_LOG, x.I_EPOCH, x.I_LATENCY]] = (
+            self.sysid, logging, self.epoch_us, self.track_latency)
+        self._pollfd = np.zeros(4, np.int32)  # struct pollfd of each link
+        self._addr = np.zeros((2, 16), np.uint8)
+        if self.serves_steady:
+            for k, ep in enumerate(self.links):
+                self._kp[x.I_API_FD + k] = self._pollfd[2 * k] = ep.fileno()
+                self._addr[k] = np.frombuffer(ep.sockaddr(), np.uint8)
+        self._res = np.zeros(x.LOOP_RES_SIZE, np.int64)
+        self._wire = np.zeros((2, x.WIRE_BYTES), np.uint8)
+        self._tl = np.zeros((2, x.TLOG_BYTES), np.uint8)
+        self._acc = np.zeros(x.ACC_SIZE, np.int64)
+        self._logs = np.zeros((2, x.LOG_BYTES if logging else 0), np.uint8)
+        self._lats = np.zeros(x.LATENCIES)
 
     # ------------------------------------------------------------------ output
     def stamp_us(self) -> int:
@@ -204,12 +228,14 @@ class MavlinkServer:
         self.send_all(self.telemetry.message(mavlink.MAVLINK_MSG_ID_HEARTBEAT))
 
     # ------------------------------------------------------------------ time
-    def run_ticks(self, n: int) -> None:
+    def run_ticks(self, n: int, ran: tuple[int, int, int] | None = None) -> None:
         """Advance ``n`` control ticks; after each, send the streams that fell due.
 
         Ticks run in stretches up to the next tick at which a stream falls due (or a vehicle
         note is queued), which :meth:`Vehicle.run` may run as one kernel call; the messages,
-        their order and their sim-time stamps are those of ticking one by one.
+        their order and their sim-time stamps are those of ticking one by one. ``ran``: the
+        steady-grant kernel already ran the first of them (:meth:`_resume`): ``(tick reached,
+        records, status)`` of its :func:`sitl.stretch.run_stretches`.
         """
         if self.setpoint_wall:
             self.latencies_s.append(time.perf_counter() - self.setpoint_wall)
@@ -217,11 +243,13 @@ class MavlinkServer:
         v, sa, sg = self.v, self.api.streams, self.gcs.streams
         t = v.ticks
         end = t + n
+        if ran is not None:
+            t = self._stretches_ran(t, *ran)
         while t < end:
             if self.fast_path:
-                row = v.stretch_row()
-                if row is not None:
-                    t = self._run_stretches(end, row)
+                write_row = v.stretch_row()
+                if write_row is not None:
+                    t = self._run_stretches(end, write_row)
                     if t >= end:
                         break
             stop = stretch.stretch_end(float(sa.next_tick), float(sg.next_tick), t, end)
@@ -232,27 +260,31 @@ class MavlinkServer:
             if t >= sa.next_tick or t >= sg.next_tick:
                 self._send_due(t)
 
-    def _run_stretches(self, end: int, row: list[float]) -> int:
+    def _run_stretches(self, end: int, write_row: bool) -> int:
         """The ticks up to ``end`` that :func:`sitl.stretch.run_stretches` can run, with the
-        telemetry that falls due in them (the vehicle is :meth:`Vehicle.stretch_row`, whose
-        ``row`` each stretch writes); returns the tick reached."""
+        telemetry that falls due in them (the vehicle is :meth:`Vehicle.stretch_row`:
+        ``write_row``, the row of ``Vehicle.ob`` each stretch writes); returns the tick
+        reached."""
         v, ip, x = self.v, self._ip, stretch
         t0 = v.ticks
         a, g = self.api.mav, self.gcs.mav
-        ip[:x.I_PPC] = (t0, end, v.idle_end(), v.geofence_breached, len(row), a.seq, g.seq,
+        ip[:x.I_PPC] = (t0, end, v.idle_end(), v.geofence_breached, write_row, a.seq, g.seq,
                         not a.signing.sign_outgoing, not g.signing.sign_outgoing)
-        if row and row is not self._row_of:
-            self._row[:] = row
-            self._row_of = row
-        t, n_rec, status = x.run_stretches(v.state, v.setpoint, self._row, v.air, v.gains,
-                                           v.clear_params, ip, self._fp, self.telemetry.geo,
-                                           self._tables, self._out, self._rec)
+        t, n_rec, status = x.run_stretches(v.state, v.setpoint, v.ob[x.OB_ROW:x.OB_REF_VEL],
+                                           v.air, v.gains, v.clear_params, ip, self._fp,
+                                           self.telemetry.geo, self._tables, self._out,
+                                           self._rec)
+        return self._stretches_ran(t0, t, n_rec, status)
+
+    def _stretches_ran(self, t0: int, t: int, n_rec: int, status: int) -> int:
+        """After :func:`sitl.stretch.run_stretches` ran from tick ``t0`` to ``t`` and wrote
+        ``n_rec`` records: the vehicle's and the links' part; returns ``t``."""
         if t > t0:
             self.fast_ticks += t - t0
-            v.stretches_ran(t)
+            self.v.stretches_ran(t)
         if n_rec:
             self._send_records(n_rec)
-        if status == x.SEND_DUE:
+        if status == stretch.SEND_DUE:
             self._send_due(t)
         return t
 
@@ -335,6 +367,10 @@ class MavlinkServer:
     def resend_api_telemetry(self) -> None:
         """Send again, on the API link, the telemetry that fell due there at the current tick
         (same values and stamps, new sequence numbers): a repeated lockstep grant."""
+        if self._api_sent is None:  # the steady-grant kernel's record
+            r = self._api_last.tolist()
+            x = stretch
+            self._api_sent = (r[x.R_TICK], [tuple(r[x.R_IDS:x.R_IDS + r[x.R_COUNT]])])
         tick, runs = self._api_sent
         if tick == self.v.ticks:
             self._send_runs(self.api, runs, self.stamp_us())
@@ -362,14 +398,122 @@ class MavlinkServer:
     def poll_one(self, ep: Endpoint) -> int | None:
         """Read and handle one datagram (UDP) or read (TCP) waiting on ``ep``; how many
         messages it held, None if nothing was waiting."""
+        if ep is self._fast_ep and ep.parser.signing.secret_key is None:
+            if self.serves_steady:
+                return self._after_serve(self._serve_steady(0, 0.0))
+            data = ep.recv()
+            if data is None:
+                return None
+            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std):
+                return self._handle_standard(ep, data)
+            return self.handle_datagram(ep, *ep.parse(data))
         data = ep.recv()
         if data is None:
             return None
-        if (ep is self._fast_ep and ep.parser.signing.secret_key is None
-                and fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std,
-                                       self._row)):
+        return self.handle_datagram(ep, *ep.parse(data))
+
+    def serve_lockstep(self, until_s: float, wait_ms: float) -> bool:
+        """Lockstep: wait for datagrams (at most ``wait_ms`` at a time, until ``perf_counter()``
+        time ``until_s``) and handle them; the API link's in the compiled loop of the
+        steady-grant kernel (:func:`sitl.fastpath.serve_loop`) as long as it serves them, the
+        rest here. False (nothing done) where the loop cannot read the API link (not
+        :attr:`serves_steady`, an incoming signing key)."""
+        if not self.serves_steady or self.api.parser.signing.secret_key is not None:
+            return False
+        status = self._serve_steady(max(1, round(wait_ms)), until_s)
+        if status == fast.GCS_READY:
+            self.poll_one(self.gcs)
+        else:
+            self._after_serve(status)
+        return True
+
+    def _serve_steady(self, wait_ms: int, until_s: float) -> int:
+        """:func:`sitl.fastpath.serve_loop` (``wait_ms`` 0: one datagram waiting on the API
+        link, no wait), then the Python state of what it served (:meth:`_sync_served`);
+        returns its status."""
+        v, ip, kp, x = self.v, self._ip, self._kp, stretch
+        a, g = self.api.mav, self.gcs.mav
+        idle_end = v.grant_idle_end()
+        if a.signing.sign_outgoing or g.signing.sign_outgoing or self.api.queued or self.gcs.queued:
+            idle_end = -1  # (not steady: declined)
+        offboard = v.mode == vh.MODE_OFFBOARD
+        ip[:x.I_PPC] = (v.ticks, 0, idle_end, v.geofence_breached, offboard, a.seq, g.seq, 1, 1)
+        kp[fast.I_WAIT_MS], kp[fast.I_UNTIL_NS] = wait_ms, int(until_s * 1e9)
+        kp[fast.I_LOSS] = idle_end - v.ticks if offboard and idle_end >= 0 else -1
+        status = fast.serve_loop(self._buf, kp, self._pollfd, self._addr, self._std, v.ob,
+                                 v.state, v.setpoint, v.air, v.gains, v.clear_params, ip,
+                                 self._fp, self.telemetry.geo, self._tables, self._out,
+                                 self._rec, self._wire, self._tl, self._api_last, self._res,
+                                 self._acc, self._logs, self._lats)
+        if self._acc.item(fast.A_SERVED):
+            self._sync_served()
+        return status
+
+    def _sync_served(self) -> None:
+        """After :func:`sitl.fastpath.serve_loop` served datagrams: the Python state they
+        changed that the kernels do not keep (the tick count, the setpoint bookkeeping, the
+        counters, sequence numbers, tlog records, stream schedules, the resend record,
+        latencies), from its sums ``self._acc``; zeroes them."""
+        x = fast
+        acc = self._acc.tolist()
+        self._acc[:] = 0
+        n, v = acc[x.A_SERVED], self.v
+        v.ticks = acc[x.A_TICK]  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
+        v.took_whole_row(acc[x.A_T0], n)
+        self.fast_datagrams += n
+        self.fast_ticks += acc[x.A_TICKS]
+        self.grants += n
+        self.last_grant_wall = 1e-9 * acc[x.A_WALL_NS]
+        self.api.received += 2 * n
+        for k, ep in enumerate(self.links):
+            ep.mav.seq = acc[x.A_SEQ + k]
+            ep.sent_elsewhere(acc[x.A_FRAMES + k], acc[x.A_BYTES + k],
+                              self._logs[k, :acc[x.A_LOGGED + k]].data)
+            if acc[x.A_STREAMED + k]:
+                ep.streams.sync()
+        if acc[x.A_STREAMED]:
+            self._api_sent = None
+        if self.track_latency:
+            self.latencies_s += self._lats[:acc[x.A_LATENCIES]].tolist()
+            self.setpoint_wall = 0.0
+
+    def _after_serve(self, status: int) -> int | None:
+        """What :meth:`poll_one` returns after :func:`sitl.fastpath.serve_loop` returned
+        ``status``: the API link's datagram it stopped at handled here (None: none)."""
+        x = fast
+        if status == x.SERVED:
+            return 2
+        if status not in (x.NOT_STANDARD, x.DECLINED, x.PARTIAL):
+            return None
+        ep = self.api
+        if status == x.PARTIAL:
+            return self._resume(ep)
+        data = self._buf[:self._res.item(x.S_SIZE)].tobytes()
+        if status == x.DECLINED:
             return self._handle_standard(ep, data)
         return self.handle_datagram(ep, *ep.parse(data))
+
+    def _resume(self, ep: Endpoint) -> int:
+        """The steady-grant kernel stored the setpoint of a standard datagram, logged both
+        frames and ran the grant's ticks in stretches up to where it stopped (``self._res``):
+        what :meth:`_handle_standard` does from there."""
+        t0, t, end, n_rec, status, *_ = self._res.tolist()
+        tl = self._res.item(fast.S_TLOG)
+        self.v.took_whole_row(t0)
+        self.fast_datagrams += 1
+        self.received_s = 0.0
+        ep.received += 2
+        if ep.tlog is not None:
+            ep.tlog.buf += self._tl[0, :tl].data
+        self._setpoint_stored(True)
+        std = self._std
+        try:
+            self.run_ticks(end - t0, (t, n_rec, status))
+            self.commands.granted(ep, int(std[fast.O_GRANT_SRC]), int(std[fast.O_GRANT_COMP]))
+        except Exception as exc:
+            self._rejected(ep, "COMMAND_LONG", exc)
+        self.flush()
+        return 2
 
     def _handle_standard(self, ep: Endpoint, data: bytes) -> int:
         """The standard lockstep datagram (:func:`sitl.fastpath.read_standard` read it into
@@ -384,13 +528,8 @@ class MavlinkServer:
             ep.log(data[:split], self.stamp_us())
         try:
             frame = int(o[fast.O_FRAME])
-            if frame == fast.LOCAL_NED:  # converted and classified in compiled code
-                self._row_of = None  # read_standard may have written _row
-                kind = int(o[fast.O_KIND])
-                row = self._row.tolist() if kind == ROW_FULL else []
-                self._setpoint_stored(self.v.offboard_target(o[:11], kind, row))
-                if kind == ROW_FULL:
-                    self._row_of = row  # the vehicle's row now: no copy at the next stretch
+            if frame == fast.LOCAL_NED:  # converted in compiled code
+                self._setpoint_stored(self.v.offboard_target(self._std[:11]))
             else:
                 self._apply_setpoint(sp.from_local_ned_target(
                     frame, self._std[:11].copy(), self.v.state[0], self.telemetry.yaw_ned))

@@ -60,6 +60,10 @@ DONE, SEND_DUE = 0, 1
 
 #: What :func:`offboard_row` finds in an offboard target.
 ROW_REJECTED, ROW_KEPT, ROW_FULL = -1, 0, 1
+#: Layout of ``Vehicle.ob``: the offboard target (11 values, ENU, NaN = ignored), the setpoint
+#: row of a whole target (10), the velocity reference of acceleration-only axes (3).
+OB_TARGET, OB_ROW, OB_REF_VEL = 0, 11, 21
+OB_SIZE = 24
 
 
 @njit(cache=True, error_model="numpy")
@@ -80,6 +84,23 @@ def offboard_row(t: np.ndarray, row: np.ndarray) -> int:
         v = t[i]
         row[i] = 0.0 if v != v else v
     return ROW_FULL
+
+
+@njit(cache=True, error_model="numpy")
+def store_offboard(ob: np.ndarray, t: np.ndarray) -> int:
+    """Keep the offboard target ``t`` in ``ob`` (layout ``OB_*``; its row too if it is whole,
+    :func:`offboard_row`) unless it is rejected; its :func:`offboard_row` kind."""
+    kind = offboard_row(t, ob[OB_ROW:OB_REF_VEL])
+    if kind != ROW_REJECTED:
+        ob[OB_TARGET:OB_ROW] = t
+    return kind
+
+
+@njit(cache=True, error_model="numpy")
+def row_ref_vel(ob: np.ndarray) -> None:
+    """A tick written from the whole row of ``ob``: its velocity is the reference velocity
+    (``Vehicle._tick_offboard``)."""
+    ob[OB_REF_VEL:OB_SIZE] = ob[OB_ROW + 3:OB_ROW + 6]
 
 
 @njit(cache=True, error_model="numpy")

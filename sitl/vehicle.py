@@ -159,16 +159,14 @@ class Vehicle:
         self._rtl_phase = ""
         self._failsafe_hold_since = -1  # tick the loss-of-offboard Hold began, -1 if none
         self._ground_ticks = 0
-        # Offboard: the latest setpoint in ENU, NaN = ignored (type_mask), and the tick it came.
-        self._ob_pos = [math.nan] * 3
-        self._ob_vel = [math.nan] * 3
-        self._ob_acc = [math.nan] * 3
-        self._ob_yaw = math.nan
-        self._ob_yaw_rate = math.nan
-        self._ob_ref_vel = [0.0, 0.0, 0.0]  # integrated velocity of acceleration-only axes
+        #: Offboard (layout ``sitl.stretch.OB_*``): the latest setpoint in ENU (NaN = ignored,
+        #: type_mask), the setpoint row it gives when it is whole (:attr:`_ob_full`), the
+        #: integrated velocity reference of acceleration-only axes. One array, so that the
+        #: steady-grant kernel (:func:`sitl.fastpath.serve_standard`) keeps it too.
+        self.ob = np.full(stretch.OB_SIZE, math.nan)
+        self.ob[stretch.OB_REF_VEL:] = 0.0
         self._ob_constant = True  # the setpoint row is the same on every tick (batchable)
-        self._ob_row: list[float] | None = None  # all of that row, if known (offboard_row)
-        self._row_buf = np.empty(10)  # offboard_setpoint's row
+        self._ob_full = False  # the row in ob is the whole setpoint row (offboard_row)
         #: the parameters of sitl.stretch.clear_ticks (layout sitl.stretch.C_*)
         self.clear_params = np.zeros(stretch.CLEAR_SIZE)
         self.settings = settings or Settings()  # (sets clear_params)
@@ -404,24 +402,30 @@ class Vehicle:
         stream (sim time of arrival) whatever the mode; it drives the vehicle in OFFBOARD.
         """
         t = np.array((*pos_enu, *vel_enu, *acc_enu, yaw_enu, yaw_rate_enu), np.float64)
-        row = self._row_buf
-        return self.offboard_target(t.tolist(), stretch.offboard_row(t, row), row.tolist())
+        return self.offboard_target(t)
 
-    def offboard_target(self, t: list[float], kind: int, row: list[float]) -> bool:
+    def offboard_target(self, t: np.ndarray) -> bool:
         """:meth:`offboard_setpoint` of the ENU target ``t`` (x y z, vx vy vz, ax ay az, yaw,
-        yaw rate) that :func:`sitl.stretch.offboard_row` classified as ``kind``, with its
-        ``row`` (the lockstep fast path calls it with what it computed in compiled code)."""
+        yaw rate; :func:`sitl.stretch.store_offboard` keeps it in :attr:`ob`). The steady-grant
+        kernel does the same in compiled code and then :meth:`took_whole_row`."""
+        kind = stretch.store_offboard(self.ob, t)
         if kind == stretch.ROW_REJECTED:
             self._note(SEV_WARNING, "Offboard setpoint rejected: not finite")
             return False
-        self._ob_pos, self._ob_vel, self._ob_acc = t[0:3], t[3:6], t[6:9]
-        self._ob_yaw, self._ob_yaw_rate = t[9], t[10]
         full = kind == stretch.ROW_FULL
-        self._ob_row = row if full else None
+        self._ob_full = full
         self._ob_constant = full or self._reference_constant()
         self.last_setpoint_tick = self.ticks
         self.setpoints_received += 1
         return True
+
+    def took_whole_row(self, tick: int, count: int = 1) -> None:
+        """What :meth:`offboard_target` does besides :func:`sitl.stretch.store_offboard` for
+        ``count`` whole-row targets, the latest received at ``tick`` (the steady-grant kernel
+        stored them)."""
+        self._ob_full = self._ob_constant = True
+        self.last_setpoint_tick = tick
+        self.setpoints_received += count
 
     def set_config(self, config: VehicleConfig) -> None:
         """Change airframe / inner-loop values in flight (rates may not change)."""
@@ -563,11 +567,11 @@ class Vehicle:
     def _reference_constant(self) -> bool:
         """Offboard: every axis position-given or unused and the yaw given or unused, so the
         setpoint row :meth:`_tick_offboard` writes is the same on every tick."""
-        pos, vel, acc = self._ob_pos, self._ob_vel, self._ob_acc
+        t = self.ob[:stretch.OB_ROW].tolist()
         for i in range(3):
-            if pos[i] != pos[i] and (vel[i] == vel[i] or acc[i] == acc[i]):
+            if t[i] != t[i] and (t[3 + i] == t[3 + i] or t[6 + i] == t[6 + i]):
                 return False
-        return not (self._ob_yaw != self._ob_yaw and self._ob_yaw_rate == self._ob_yaw_rate)
+        return not (t[9] != t[9] and t[10] == t[10])
 
     def _run_batch(self, k: int) -> None:
         """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the
@@ -586,13 +590,28 @@ class Vehicle:
         self._update_ground()
         self._ground_ticks = 0
 
-    def stretch_row(self) -> list[float] | None:
-        """What :func:`sitl.stretch.run_stretches` needs to run ticks now: the setpoint row
-        each stretch writes (Offboard; ``[]`` in Hold: none), None if it cannot (not
-        :attr:`batching` or not :meth:`steady`, or an Offboard reference kept axis by axis)."""
+    def stretch_row(self) -> bool | None:
+        """Whether :func:`sitl.stretch.run_stretches` writes the row of :attr:`ob` into the
+        setpoint at each stretch (Offboard; False in Hold), None if it cannot run ticks now
+        (not :attr:`batching` or not :meth:`steady`, or an Offboard reference kept axis by
+        axis)."""
         if not (self.batching and self.steady()):
             return None
-        return self._ob_row if self.mode == MODE_OFFBOARD else []
+        if self.mode == MODE_OFFBOARD:
+            return True if self._ob_full else None
+        return False
+
+    def grant_idle_end(self) -> int:
+        """The steady-grant kernel's precondition: the :meth:`idle_end` that a grant's ticks
+        have right after a whole-row offboard setpoint (:meth:`took_whole_row`) arrives now,
+        -1 if they would not run in :func:`sitl.stretch.run_stretches`."""
+        mode = self.mode
+        if not (self.batching and self.armed and not self.on_ground and not self._ground_ticks
+                and self.was_airborne):
+            return -1
+        if mode == MODE_OFFBOARD:
+            return self.ticks + self._loss_ticks + 1
+        return self.idle_end() if mode == MODE_HOLD else -1
 
     def stretches_ran(self, ticks: int) -> None:
         """:func:`sitl.stretch.run_stretches` ran batches up to tick ``ticks``: what
@@ -603,7 +622,7 @@ class Vehicle:
             self._update_ground()
             self._ground_ticks = 0
             if self.mode == MODE_OFFBOARD:
-                self._ob_ref_vel = self._ob_row[3:6]
+                stretch.row_ref_vel(self.ob)
 
     def _update_ground(self) -> None:
         z, vz = self.state.item(Z), self.state.item(VZ)
@@ -696,7 +715,7 @@ class Vehicle:
         sp[:3] = s[:3]
         sp[3:9] = 0.0
         sp[9] = self._yaw()
-        self._ob_ref_vel = [s[VX], s[VY], s[VZ]]
+        self.ob[stretch.OB_REF_VEL:] = s[VX:VZ + 1]
 
     def _tick_offboard(self) -> None:
         if self.ticks - self.last_setpoint_tick > self._loss_ticks:
@@ -704,15 +723,15 @@ class Vehicle:
             self.hold()
             self._failsafe_hold_since = self.ticks
             return
-        row = self._ob_row
-        if row is not None:  # every axis position-given and the yaw given: the whole row
-            self.setpoint[0, :10] = row
-            self._ob_ref_vel = row[3:6]
+        ob, x = self.ob, stretch
+        if self._ob_full:  # every axis position-given and the yaw given: the whole row
+            self.setpoint[0, :10] = ob[x.OB_ROW:x.OB_REF_VEL]
+            x.row_ref_vel(ob)
             return
         sp, dt = self.setpoint[0], self.tick_s
-        pos, vel, acc, ref_v = self._ob_pos, self._ob_vel, self._ob_acc, self._ob_ref_vel
+        t, ref_v = ob[:x.OB_ROW].tolist(), ob[x.OB_REF_VEL:].tolist()
         for i in range(3):
-            p, v, a = pos[i], vel[i], acc[i]
+            p, v, a = t[i], t[3 + i], t[6 + i]
             a_ff = 0.0 if a != a else a
             if p == p:  # position given (NaN != NaN)
                 sp[i], sp[3 + i], sp[6 + i] = p, (0.0 if v != v else v), a_ff
@@ -726,10 +745,12 @@ class Vehicle:
                 sp[i] += ref_v[i] * dt
                 sp[3 + i], sp[6 + i] = ref_v[i], a
             # nothing given on this axis: keep its reference
-        if self._ob_yaw == self._ob_yaw:
-            sp[9] = self._ob_yaw
-        elif self._ob_yaw_rate == self._ob_yaw_rate:
-            sp[9] = (sp[9] + self._ob_yaw_rate * dt + math.pi) % (2.0 * math.pi) - math.pi
+        ob[x.OB_REF_VEL:] = ref_v
+        yaw, yaw_rate = t[9], t[10]
+        if yaw == yaw:
+            sp[9] = yaw
+        elif yaw_rate == yaw_rate:
+            sp[9] = (sp[9] + yaw_rate * dt + math.pi) % (2.0 * math.pi) - math.pi
 
     # ----------------------------------------------------------------------- geofence
     def _outside_geofence(self, pos=None) -> bool:

@@ -4,15 +4,20 @@ byte they send on both links, and their tlogs, must be the same."""
 
 from __future__ import annotations
 
+import collections
 import math
 import os
+import select
 import socket
+import struct
+import time
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl import fastpath as fast
 from sitl import vehicle as vh
 from sitl.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
 from sitl.launch import warm_kernels
@@ -60,6 +65,19 @@ class Rig:
             pass
         self.drain()
 
+    def send_batch(self, batch: list[bytes], loop: bool) -> None:
+        """Send all of ``batch``, then handle it: in the lockstep loop's compiled loop
+        (``loop``: :meth:`MavlinkServer.serve_lockstep`) or datagram by datagram."""
+        for data in batch:
+            self.socks[0].sendto(data, self.addr)
+        fd = self.srv.api.fileno()
+        while select.select([fd], [], [], 0.05)[0]:
+            if loop:
+                assert self.srv.serve_lockstep(time.perf_counter() + 0.002, 1.0)
+            else:
+                self.srv.poll_one(self.srv.api)
+        self.drain()
+
     def close(self) -> None:
         self.srv.close()
         for s in self.socks:
@@ -82,6 +100,11 @@ class Station:
     def grant(self, n: int, end: int = 0, target: int = 1) -> bytes:
         return self.command(CMD_LOCKSTEP_GRANT, float(n), float(end % END_TICK_SPLIT),
                             float(end // END_TICK_SPLIT), target=target)
+
+    def param(self, name: str, value: float, kind: int = mavlink.MAV_PARAM_TYPE_REAL32) -> bytes:
+        if kind == mavlink.MAV_PARAM_TYPE_INT32:  # bytewise encoding (PX4)
+            value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return self.pack(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, kind))
 
     def setpoint(self, n: float, e: float, d: float, yaw: float = 0.5, mask: int = _SP_MASK,
                  vel=(0.0, 0.0, 0.0), target: int = 1,
@@ -129,6 +152,117 @@ def _script(st: Station):
             yield st.command(511, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 4e4)
         if k == 300:
             yield st.command(511, mavlink.MAVLINK_MSG_ID_HEARTBEAT, -1)
+
+
+def _steady_exits(st: Station):
+    """Datagrams that take each way out of the steady-grant kernel
+    (:func:`sitl.fastpath.serve_loop`) besides serving: standard datagrams of a vehicle
+    that is not steady (taking off; Hold, a failsafe Hold, a geofence breach are steady), of
+    another frame, with a target that is not a whole row or is rejected, with a grant that is
+    refused, runs no ticks or re-sends; stops in the ticks (a due message that is not hot, the
+    end of the offboard idle time, a stretch that is not clear of the geofence) and a reply too
+    large for one datagram."""
+    yield st.command(400, 1.0)  # arm
+    yield st.command(22, *[NAN] * 7)  # take off to 2.5 m
+    for _ in range(3):
+        yield st.setpoint(-2.0, 1.0, -2.5) + st.grant(100)  # taking off: not steady
+    for _ in range(22):
+        yield st.grant(100)
+    for k in range(20):
+        yield st.setpoint(-2.0, 1.0, -2.5) + st.grant(20 + k)  # Hold: steady
+    yield st.command(176, 1, 6, 0)  # OFFBOARD
+    yield st.param("GF_ACTION", 1, mavlink.MAV_PARAM_TYPE_INT32)  # a breach only warns
+    yield st.param("GF_MAX_HOR_DIST", 5.0)
+    for k in range(120):
+        yield st.setpoint(-2.0 + 0.08 * k, 1.0, -2.5) + st.grant(10)  # out of the fence
+    yield st.setpoint(-2.0, 1.0, -2.5, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED) + st.grant(10)
+    yield st.setpoint(math.inf, 1.0, -2.5) + st.grant(10)  # rejected
+    yield st.setpoint(8.0, 1.0, -2.5) + st.grant(1.5)  # refused: bad tick count
+    yield st.setpoint(8.0, 1.0, -2.5) + st.command(CMD_LOCKSTEP_GRANT, 10.0, 0.5)  # bad end
+    yield st.setpoint(8.0, 1.0, -2.5) + st.grant(0)
+    for mid in (mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_ALTITUDE):
+        yield st.command(511, mid, -1)  # (the API link's non-hot streams at 2 and 10 Hz)
+    for _ in range(5):
+        yield st.setpoint(8.0, 1.0, -2.5) + st.grant(150)  # more than a datagram of telemetry
+    for _ in range(3):
+        yield st.setpoint(8.0, 1.0, -2.5) + st.grant(10)
+    yield st.setpoint(8.0, 1.0, -2.5) + st.grant(700)  # past COM_OF_LOSS_T: failsafe Hold
+    for _ in range(30):
+        yield st.setpoint(8.0, 1.0, -2.5) + st.grant(100)  # failsafe Hold, then Land
+
+
+def _partial_reason(res) -> str:
+    """Why :func:`sitl.fastpath.serve_standard` stopped (PARTIAL; its ``res``)."""
+    if res[fast.S_STATUS] != 0:
+        return "due"
+    return "stopped" if res[fast.S_TICK] < res[fast.S_END] else "size"
+
+
+def _run(tmp_path, tlog: bool, script, monkeypatch,
+         batch: int = 0) -> tuple[Rig, Rig, collections.Counter]:
+    """Both rigs through ``script``: (fast, general, the kernel's outcomes); ``batch``: in
+    batches of that many datagrams, the fast rig in the compiled loop."""
+    warm_kernels()
+    seen: collections.Counter = collections.Counter()
+    serve = fast.serve_loop
+
+    def spy(*args):
+        status = serve(*args)
+        seen[status] += 1
+        if status == fast.PARTIAL:
+            seen[_partial_reason(args[-4])] += 1  # (its res)
+        return status
+
+    monkeypatch.setattr(fast, "serve_loop", spy)
+    rigs = [Rig(f, tmp_path / str(f) if tlog else None) for f in (True, False)]
+    try:
+        datagrams = list(script(Station()))
+        for k in range(0, len(datagrams), batch or 1):
+            for rig in rigs:
+                if batch:
+                    rig.send_batch(datagrams[k:k + batch], rig.srv.fast_path)
+                else:
+                    rig.send(datagrams[k])
+        fast_rig, general = rigs
+        for link in (0, 1):
+            assert len(fast_rig.got[link]) == len(general.got[link]) > 100
+            assert fast_rig.got[link] == general.got[link]
+        assert (fast_rig.v.state == general.v.state).all()
+        assert fast_rig.v.ticks == general.v.ticks
+        assert fast_rig.v.ob.tobytes() == general.v.ob.tobytes()
+        for srv in (fast_rig.srv, general.srv):
+            srv.close()
+            srv.stats = (srv.grants, srv.v.setpoints_received, srv.v.last_setpoint_tick,
+                         [ep.received for ep in srv.links], [ep.bad for ep in srv.links],
+                         len(srv.latencies_s))
+        assert fast_rig.srv.stats == general.srv.stats
+    finally:
+        for rig in rigs:
+            rig.close()
+    if tlog:
+        for name in ("api", "gcs"):
+            a, b = ((tmp_path / str(f) / f"sitl-1-{name}.tlog").read_bytes()
+                    for f in (True, False))
+            assert a == b and len(a) > 10000
+    return fast_rig, general, seen
+
+
+@pytest.mark.parametrize("tlog", [False, True])
+def test_steady_grant_kernel_exits(tmp_path, tlog, monkeypatch):
+    fast_rig, _, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch)
+    assert fast_rig.v.mode == vh.MODE_LAND and fast_rig.v.geofence_breached
+    for outcome in (fast.SERVED, fast.PARTIAL, fast.DECLINED, fast.NOT_STANDARD, "due",
+                    "stopped", "size"):
+        assert seen[outcome] > 0, (outcome, seen)
+    assert seen[fast.SERVED] > 100, seen
+
+
+@pytest.mark.parametrize("tlog", [False, True])
+def test_steady_grant_loop_serves_datagram_after_datagram(tmp_path, tlog, monkeypatch):
+    """The compiled loop (several datagrams waiting) sends what the Python path sends."""
+    fast_rig, _, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch, batch=4)
+    assert fast_rig.srv.fast_datagrams > 150 and seen[fast.SERVED] == 0, seen
+    assert seen[fast.PARTIAL] > 0 and seen[fast.DECLINED] > 0, seen
 
 
 @pytest.mark.parametrize("tlog", [False, True])

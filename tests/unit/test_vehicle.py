@@ -291,12 +291,12 @@ def test_offboard_whole_row_equals_axis_by_axis(v, vel, acc):
     assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.ACCEPTED
     w = vh.Vehicle(load_vehicle(), (1.0, 2.0, 0.0))
     w.__dict__.update({k: (x.copy() if hasattr(x, "copy") else x) for k, x in v.__dict__.items()})
-    assert v._ob_row is not None
-    w._ob_row = None  # the per-axis rules
+    assert v._ob_full
+    w._ob_full = False  # the per-axis rules
     v._tick_offboard()
     w._tick_offboard()
     assert v.setpoint.tobytes() == w.setpoint.tobytes()
-    assert [float(x) for x in v._ob_ref_vel] == [float(x) for x in w._ob_ref_vel]
+    assert v.ob.tobytes() == w.ob.tobytes()  # the target, the row, the velocity reference
 
 
 def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
@@ -408,14 +408,22 @@ def test_hot_frames_are_pymavlinks_for_random_and_special_states():
 
 
 def test_end_tick_of_grant_params():
-    from sitl.commands import END_TICK_SPLIT, end_tick
+    from sitl.commands import AT_END, BAD_COUNT, BAD_END, END_TICK_SPLIT, grant_ticks
 
-    assert end_tick(0.0, 0.0) == end_tick(-0.0, 0.0) == 0
-    assert end_tick(5.0, 0.0) == 5 and end_tick(5.0, 2.0) == 5 + 2 * END_TICK_SPLIT
-    assert end_tick(END_TICK_SPLIT - 1.0, 0.0) == END_TICK_SPLIT - 1
+    big = 10_000_000.0
+    assert grant_ticks(7.0, 0.0, 0.0, 3) == grant_ticks(7.0, -0.0, 0.0, 3) == 7  # no end tick
+    assert grant_ticks(big, 5.0, 0.0, 0) == 5
+    assert grant_ticks(big, 5.0, 2.0, 1) == big  # T = 5 + 2 * 2^24: n is the limit
+    assert grant_ticks(big, 5.0, 2.0, 2 * END_TICK_SPLIT) == 5
+    assert grant_ticks(big, END_TICK_SPLIT - 1.0, 0.0, END_TICK_SPLIT - 8) == 7
+    assert grant_ticks(3.0, 5.0, 2.0, 1) == 3 and grant_ticks(3.0, 0.0, 1e30, 9) == 3
+    assert grant_ticks(3.0, 5.0, 0.0, 5) == grant_ticks(0.0, 5.0, 0.0, 5) == AT_END
+    assert grant_ticks(3.0, 5.0, 0.0, 6) == grant_ticks(0.0, 5.0, 0.0, 4) == 0
     for bad in [(END_TICK_SPLIT, 0.0), (1.5, 0.0), (-1.0, 0.0), (math.nan, 0.0), (math.inf, 0.0),
                 (0.0, -1.0), (0.0, 2.5), (0.0, math.nan), (0.0, math.inf)]:
-        assert end_tick(*bad) is None, bad
+        assert grant_ticks(1.0, *bad, 0) == BAD_END, bad
+    for bad in (-1.0, 0.5, big + 1.0, math.nan, math.inf):
+        assert grant_ticks(bad, 0.0, 0.0, 0) == grant_ticks(bad, 1.5, 0.0, 0) == BAD_COUNT, bad
 
 
 def test_stream_schedule_next_tick_is_the_first_due_tick():
