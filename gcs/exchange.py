@@ -15,21 +15,14 @@ failure, e.g. a signal in ``poll``, is reported and the caller takes the general
 
 from __future__ import annotations
 
-import select
 import socket
 
 import numpy as np
-from numba import njit, types
-from numba.core.types import ExternalFunction
+from numba import njit
 
 from gcs.wire import HAS_ACK, frame_grant_datagram, scan_answer
+from sitl import libc
 
-_poll = ExternalFunction("poll", types.intc(types.voidptr, types.uint64, types.intc))
-_recvfrom = ExternalFunction("recvfrom", types.intp(types.intc, types.voidptr, types.uintp,
-                                                    types.intc, types.voidptr, types.voidptr))
-_sendto = ExternalFunction("sendto", types.intp(types.intc, types.voidptr, types.uintp,
-                                                types.intc, types.voidptr, types.uint32))
-_POLLIN, _MSG_DONTWAIT = select.POLLIN, socket.MSG_DONTWAIT
 _ACCEPTED, _GRANT, _TICKS_MASK = 0, 31010, 0x7FFFFFFF  # (gcs.link: MAV_RESULT, the command)
 
 #: :func:`next_answer`'s result for a datagram on link ``j`` is ``j << SHIFT | code``; the
@@ -61,8 +54,8 @@ def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: 
     to ``own_system``/``own_component`` (or to everyone)."""
     n = polls.shape[0]
     for j in range(n):
-        polls[j, POLL_EVENTS] = _POLLIN
-    ready = _poll(polls.ctypes.data, n, timeout_ms)
+        polls[j, POLL_EVENTS] = libc.POLLIN
+    ready = libc.poll(polls.ctypes.data, n, timeout_ms)
     if ready == 0:
         return NOTHING
     if ready < 0:
@@ -72,7 +65,7 @@ def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: 
             continue
         address = np.zeros(4, np.int32)  # a sockaddr_in (16 bytes)
         length = np.full(1, 16, np.int32)
-        size = _recvfrom(polls[j, POLL_FD], buf.ctypes.data, buf.size, _MSG_DONTWAIT,
+        size = libc.recvfrom(polls[j, POLL_FD], buf.ctypes.data, buf.size, libc.MSG_DONTWAIT,
                          address.ctypes.data, length.ctypes.data)
         if size < 0:
             return FAILED
@@ -95,12 +88,8 @@ def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: 
 
 
 def sockaddr_in(address: tuple[str, int]) -> np.ndarray:
-    """An IPv4 ``(host, port)`` as the first 8 bytes of a ``sockaddr_in``, for ``peers``."""
-    raw = np.zeros(16, np.uint8)
-    raw[:2] = np.frombuffer(np.uint16(socket.AF_INET).tobytes(), np.uint8)  # host order
-    raw[2:4] = np.frombuffer(address[1].to_bytes(2, "big"), np.uint8)
-    raw[4:8] = np.frombuffer(socket.inet_aton(address[0]), np.uint8)
-    return raw
+    """An IPv4 ``(host, port)`` as a ``sockaddr_in``, one byte per item (for ``peers``)."""
+    return np.frombuffer(libc.sockaddr_in(*address), np.uint8)
 
 
 def address_of(info: np.ndarray) -> tuple[str, int]:
@@ -124,4 +113,5 @@ def send_grant_datagrams(out: np.ndarray, sizes: np.ndarray, heads: np.ndarray,
                                     command, ticks, ends[j])
         sizes[j] = size
         if size > 0 and direct[j]:
-            _sendto(fds[j], out[j].ctypes.data, size, 0, peers[j].ctypes.data, 16)
+            libc.sendto(fds[j], out[j].ctypes.data, size, 0, peers[j].ctypes.data,
+                        libc.SOCKADDR_IN_SIZE)

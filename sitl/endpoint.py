@@ -36,6 +36,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl import libc
 from sitl.mavframes import Frame, FrameReader
 from sitl.streams import StreamSchedule
 
@@ -300,9 +301,7 @@ class Endpoint:
 
     def sockaddr(self) -> bytes:
         """The ``struct sockaddr_in`` (Linux) of where a :attr:`direct` link sends."""
-        host, port = self._dest
-        return (struct.pack("<H", socket.AF_INET) + struct.pack(">H", port)
-                + socket.inet_aton(host) + bytes(8))
+        return libc.sockaddr_in(*self._dest)
 
     def sent_elsewhere(self, frames: int, size: int, log) -> None:
         """Count ``frames`` whole frames of ``size`` bytes that compiled code sent on this

@@ -27,13 +27,13 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from numba import njit, types
-from numba.core.types import ExternalFunction
+from numba import njit
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl import libc
 from sitl.commands import grant_ticks
 from sitl.hotframes import frame_payload, read_frame
 from sitl.setpoints import decode_target, to_enu
@@ -245,15 +245,6 @@ def serve_standard(data: np.ndarray, kp: np.ndarray, std: np.ndarray, ob: np.nda
 
 assert REC_SIZE == 15 and _ACK_SIZE == 10  # api_last is a record; the ACK payload layout
 
-# libc, called from compiled code (errno is not visible: a failure is "let Python see to it")
-_poll = ExternalFunction("poll", types.intc(types.voidptr, types.uint64, types.intc))
-_recv = ExternalFunction("recv", types.intp(types.intc, types.voidptr, types.uintp, types.intc))
-_sendto = ExternalFunction("sendto", types.intp(types.intc, types.voidptr, types.uintp,
-                                                 types.intc, types.voidptr, types.uint32))
-_clock_gettime = ExternalFunction("clock_gettime", types.intc(types.intc, types.voidptr))
-_CLOCK_MONOTONIC = 1  # time.perf_counter's clock on Linux
-_MSG_DONTWAIT = 0x40
-_POLLIN = 1
 #: What :func:`serve_loop` returns besides the statuses of :func:`serve_standard` of the
 #: datagram it stopped at (in ``buf``, ``res[S_SIZE]`` bytes): every datagram served and
 #: nothing waiting, or the time is up (``kp[I_UNTIL_NS]``); the GCS link has a datagram;
@@ -282,7 +273,7 @@ LOOP_RES_SIZE = RES_SIZE + 1
 @njit(cache=True, error_model="numpy")
 def _now_ns(ts: np.ndarray) -> int:
     """``time.perf_counter()`` [ns] (``ts``: a 2-element int64 scratch: struct timespec)."""
-    _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
+    libc.clock_gettime(libc.CLOCK_MONOTONIC, ts.ctypes.data)
     return ts[0] * 1_000_000_000 + ts[1]
 
 
@@ -317,16 +308,16 @@ def serve_loop(buf: np.ndarray, kp: np.ndarray, pollfd: np.ndarray, addr: np.nda
             if now >= until:
                 return IDLE
             timeout = min(wait_ms, (until - now) // 1_000_000 + 1)
-            pollfd[1] = _POLLIN
-            pollfd[3] = _POLLIN
-            ready = _poll(pollfd.ctypes.data, 2, timeout)
+            pollfd[1] = libc.POLLIN
+            pollfd[3] = libc.POLLIN
+            ready = libc.poll(pollfd.ctypes.data, 2, timeout)
             if ready < 0:
                 return INTERRUPTED
             if ready == 0:
                 continue
             if pollfd[3] >> 16:  # revents of the GCS link
                 return GCS_READY
-        n = _recv(kp[I_API_FD], buf.ctypes.data, buf.shape[0], _MSG_DONTWAIT)
+        n = libc.recv(kp[I_API_FD], buf.ctypes.data, buf.shape[0], libc.MSG_DONTWAIT)
         if n < 0 or (n == 0 and wait_ms == 0):
             return IDLE  # nothing waiting (or a refused earlier send: Python's recv skips it)
         if n == 0:
@@ -348,7 +339,7 @@ def serve_loop(buf: np.ndarray, kp: np.ndarray, pollfd: np.ndarray, addr: np.nda
         for link in range(2):
             size = res[S_WIRE + link]
             if size:
-                _sendto(kp[I_API_FD + link], wire[link].ctypes.data, size, 0,
+                libc.sendto(kp[I_API_FD + link], wire[link].ctypes.data, size, 0,
                         addr[link].ctypes.data, 16)  # (a failure: a lost datagram)
                 acc[A_FRAMES + link] += res[S_FRAMES + link]
                 acc[A_BYTES + link] += size

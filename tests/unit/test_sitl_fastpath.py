@@ -266,26 +266,8 @@ def test_steady_grant_loop_serves_datagram_after_datagram(tmp_path, tlog, monkey
 
 
 @pytest.mark.parametrize("tlog", [False, True])
-def test_fast_path_sends_the_bytes_of_the_general_path(tmp_path, tlog):
-    warm_kernels()
-    rigs = [Rig(fast, tmp_path / str(fast) if tlog else None) for fast in (True, False)]
-    try:
-        for data in _script(Station()):
-            for rig in rigs:
-                rig.send(data)
-        fast, general = rigs
-        assert fast.v.mode == vh.MODE_OFFBOARD and fast.v.state[0, 2] > 2.0
-        for link in (0, 1):
-            assert len(fast.got[link]) == len(general.got[link]) > 100
-            assert fast.got[link] == general.got[link]
-        assert (fast.v.state == general.v.state).all() and fast.v.ticks == general.v.ticks
-        assert fast.srv.fast_datagrams > 250 and fast.srv.fast_ticks > 10000
-        assert general.srv.fast_datagrams == general.srv.fast_ticks == 0
-    finally:
-        for rig in rigs:
-            rig.close()
-    if tlog:
-        for name in ("api", "gcs"):
-            a, b = ((tmp_path / str(f) / f"sitl-1-{name}.tlog").read_bytes()
-                    for f in (True, False))
-            assert a == b and len(a) > 10000
+def test_fast_path_sends_the_bytes_of_the_general_path(tmp_path, tlog, monkeypatch):
+    fast_rig, general, _ = _run(tmp_path, tlog, _script, monkeypatch)
+    assert fast_rig.v.mode == vh.MODE_OFFBOARD and fast_rig.v.state[0, 2] > 2.0
+    assert fast_rig.srv.fast_datagrams > 250 and fast_rig.srv.fast_ticks > 10000
+    assert general.srv.fast_datagrams == general.srv.fast_ticks == 0
