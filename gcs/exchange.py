@@ -20,10 +20,15 @@ import socket
 import numpy as np
 from numba import njit
 
-from gcs.wire import HAS_ACK, frame_grant_datagram, scan_answer
+from gcs.wire import (
+    ACCEPTED,
+    CMD_LOCKSTEP_GRANT,
+    HAS_ACK,
+    TICKS_MASK,
+    frame_grant_datagram,
+    scan_answer,
+)
 from sitl import libc
-
-_ACCEPTED, _GRANT, _TICKS_MASK = 0, 31010, 0x7FFFFFFF  # (gcs.link: MAV_RESULT, the command)
 
 #: :func:`next_answer`'s result for a datagram on link ``j`` is ``j << SHIFT | code``; the
 #: code: the ``gcs.wire.HAS_*`` bits of what :func:`gcs.wire.scan_answer` read (then in the
@@ -39,7 +44,7 @@ NOTHING, FAILED = -1, -2
 POLL_FD, POLL_EVENTS = 0, 1
 BUFFER_SIZE = 65536
 I_SIZE, I_ADDRESS = 0, 1
-INFO_SIZE = 1 + 16
+INFO_SIZE = 1 + libc.SOCKADDR_IN_SIZE
 _PEER_BYTES = 8  # of a sockaddr_in: family, port, IPv4 address (then zero padding)
 
 
@@ -78,8 +83,8 @@ def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: 
         if found < 0:
             return j << SHIFT
         ack = ints[j]
-        if (found & HAS_ACK and ack[1] == _GRANT and ack[2] == _ACCEPTED
-                and ack[4] == ends[j] & _TICKS_MASK
+        if (found & HAS_ACK and ack[1] == CMD_LOCKSTEP_GRANT and ack[2] == ACCEPTED
+                and ack[4] == ends[j] & TICKS_MASK
                 and ((ack[5] == own_system and ack[6] == own_component)
                      or (ack[5] == 0 and ack[6] == 0))):
             found |= ANSWERED

@@ -37,6 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs import exchange
 from gcs.exchange import address_of, next_answer, send_grant_datagrams, sockaddr_in
 from gcs.wire import (
+    CMD_LOCKSTEP_GRANT,
     END_SPLIT,
     FLOATS_SIZE,
     HAS_ACK,
@@ -45,9 +46,11 @@ from gcs.wire import (
     HEAD_SIZE,
     INTS_SIZE,
     OUT_SIZE,
+    TICKS_MASK,
     frame_setpoint_and_grant,
     scan_answer,
 )
+from sitl import libc
 from sitl.control import SETPOINT_SIZE, SP_VX
 from sitl.endpoint import install_fast_pack
 from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
@@ -55,10 +58,8 @@ from sitl.mavframes import FrameReader
 from sitl.streams import API, DEFAULT_RATES_HZ
 
 m = mavlink
-CMD_LOCKSTEP_GRANT = 31010  #: MAV_CMD_USER_1: our SITL's lockstep grant (sitl.commands)
 MAX_GRANT_TICKS = 10_000_000  #: the largest grant the vehicle takes (sitl.commands)
 GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
-_TICKS_MASK = 0x7FFFFFFF  # COMMAND_ACK.result_param2 of a grant: the vehicle's ticks & this
 FORCE_MAGIC = 21196.0  #: ARM_DISARM param2 that forces arming / disarming in flight
 #: PX4 custom_mode (main << 16 | sub << 24) of the modes the station uses.
 PX4_OFFBOARD = 0x00060000
@@ -738,7 +739,7 @@ class VehicleLink:
         for ack in acks:
             if ack[0] != CMD_LOCKSTEP_GRANT or ack[1] == m.MAV_RESULT_IN_PROGRESS:
                 continue
-            if ack[1] != m.MAV_RESULT_ACCEPTED or not g.end or ack[3] == g.end & _TICKS_MASK:
+            if ack[1] != m.MAV_RESULT_ACCEPTED or not g.end or ack[3] == g.end & TICKS_MASK:
                 g.ack = ack
                 break
         acks.clear()
@@ -848,7 +849,7 @@ class LinkGroup:
         self._direct = np.zeros(n, np.uint8)
         self._polls = np.zeros((n, 2), np.int32)
         self._sysids = np.zeros(n, np.int64)
-        self._peers = np.zeros((n, 16), np.uint8)
+        self._peers = np.zeros((n, libc.SOCKADDR_IN_SIZE), np.uint8)
         self._buf = np.zeros(exchange.BUFFER_SIZE, np.uint8)
         self._info = np.zeros(exchange.INFO_SIZE, np.int64)
         self._ints = np.zeros((n, INTS_SIZE), np.int64)
@@ -1078,7 +1079,8 @@ def _load_wire_kernels(ints: np.ndarray, floats: np.ndarray, out: np.ndarray) ->
     send_grant_datagrams(np.zeros((0, OUT_SIZE), np.uint8), none,
                          np.zeros((0, HEAD_SIZE), np.int64), np.zeros((0, SETPOINT_SIZE)), 0,
                          0.0, CMD_LOCKSTEP_GRANT, 0.0, none, np.zeros(0, np.int32),
-                         np.zeros((0, 16), np.uint8), np.zeros(0, np.uint8))
-    next_answer(np.zeros((0, 2), np.int32), none, none, np.zeros((0, 16), np.uint8), 0, 0, 0,
+                         np.zeros((0, libc.SOCKADDR_IN_SIZE), np.uint8), np.zeros(0, np.uint8))
+    next_answer(np.zeros((0, 2), np.int32), none, none,
+                np.zeros((0, libc.SOCKADDR_IN_SIZE), np.uint8), 0, 0, 0,
                 np.zeros(1, np.uint8), np.zeros(exchange.INFO_SIZE, np.int64),
                 np.zeros((0, INTS_SIZE), np.int64), np.zeros((0, FLOATS_SIZE)))

@@ -127,8 +127,6 @@ class OuterLoop:
         changes."""
         velocities = np.zeros_like(positions)
         agent_setpoint(self, 0, positions, velocities, TAKEOFF, self.initial_course())
-        agent_setpoints(self, np.zeros(1, np.int64), positions, velocities,
-                        np.array([TAKEOFF]), np.array([self.initial_course()]))
         self.next_phases(positions[:1], np.array([TAKEOFF]), slice(0, 1))
         self.course(positions, self.initial_course())
 
@@ -340,31 +338,13 @@ def agent_setpoint(
     phase: int,
     previous_course_rad: float,
 ) -> tuple[np.ndarray, float]:
-    """One ground-station agent's tick in one kernel call: the leader's course
-    (:meth:`OuterLoop.course`) and, with it, vehicle ``i``'s setpoint
-    (:func:`vehicle_setpoint`); returns ``(setpoint, course)``."""
-    return _agent_setpoint(
-        i,
-        positions,
-        velocities,
-        phase,
-        previous_course_rad,
-        loop.rotate_with_course,
-        loop.reference_course_rad,
-        loop.course_hold_m,
-        *loop.kernel_args(),
-    )
-
-
-@njit(cache=True, error_model="numpy")
-def _agent_setpoint(i, positions, velocities, phase, previous_rad, rotate_with_course,
-                    reference_course_rad, course_hold_m, *kernel_args):
-    """:func:`agent_setpoint`: :meth:`OuterLoop.course`, :meth:`OuterLoop.rotation` and
-    :func:`_vehicle_setpoint` (``kernel_args``: :meth:`OuterLoop.kernel_args`) in order."""
-    target = kernel_args[7]
-    course = _leader_course(positions[0], target, previous_rad, course_hold_m)
-    rotation = course - reference_course_rad if rotate_with_course else 0.0
-    return _vehicle_setpoint(i, positions, velocities, phase, rotation, *kernel_args), course
+    """One ground-station agent's tick in one kernel call (:func:`agent_setpoints` of that
+    agent alone): the leader's course (:meth:`OuterLoop.course`) and, with it, vehicle
+    ``i``'s setpoint (:func:`vehicle_setpoint`); returns ``(setpoint, course)``."""
+    courses = np.array([previous_course_rad], np.float64)
+    setpoints = agent_setpoints(loop, np.array([i], np.int64), positions, velocities,
+                                np.array([phase], np.int64), courses)
+    return setpoints[0], courses.item(0)
 
 
 def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
@@ -382,9 +362,10 @@ def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
 def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate_with_course,
                      reference_course_rad, course_hold_m, params, obstacles, rho0,
                      leader_obstacles, leader_rho0, guides, offsets, target, takeoff, yaw_ref):
-    """:func:`agent_setpoints`: :func:`_agent_setpoint` of each agent in turn; agents whose
-    formation is turned by the same rotation (to the bit) share its guidance points and APF
-    scales (the same function of the same inputs)."""
+    """:func:`agent_setpoints`: per agent in turn the leader's course (:meth:`OuterLoop.course`),
+    the formation's rotation (:meth:`OuterLoop.rotation`) and :func:`_vehicle_setpoint`'s two
+    steps; agents whose formation is turned by the same rotation (to the bit) share its
+    guidance points and APF scales (the same function of the same inputs)."""
     setpoints = np.empty((indices.size, SETPOINT_SIZE))
     guidance, scales = np.empty((0, 3)), np.empty(0)
     shared = math.nan  # the rotation the terms were computed for (NaN: none yet)

@@ -35,6 +35,9 @@ from pymavlink.dialects.v20 import common as m
 
 from sitl.hotframes import frame_payload, put_float32, read_frame
 
+CMD_LOCKSTEP_GRANT = m.MAV_CMD_USER_1  #: 31010: our SITL's lockstep grant (sitl.commands)
+TICKS_MASK = 0x7FFFFFFF  #: COMMAND_ACK.result_param2 of a grant: the vehicle's ticks & this
+ACCEPTED = m.MAV_RESULT_ACCEPTED
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
 #: :func:`scan_answer`'s result bits: which messages the datagram held.

@@ -340,7 +340,7 @@ def serve_loop(buf: np.ndarray, kp: np.ndarray, pollfd: np.ndarray, addr: np.nda
             size = res[S_WIRE + link]
             if size:
                 libc.sendto(kp[I_API_FD + link], wire[link].ctypes.data, size, 0,
-                        addr[link].ctypes.data, 16)  # (a failure: a lost datagram)
+                            addr[link].ctypes.data, libc.SOCKADDR_IN_SIZE)  # (fails: lost)
                 acc[A_FRAMES + link] += res[S_FRAMES + link]
                 acc[A_BYTES + link] += size
             if log:

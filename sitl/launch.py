@@ -110,7 +110,7 @@ def warm_kernels(cfg=None) -> None:
     called with the argument types of its real calls."""
     import numpy as np
 
-    from sitl import fastpath, streams, stretch
+    from sitl import fastpath, libc, streams, stretch
     from sitl.commands import grant_ticks
     from sitl.dynamics import hover_state
     from sitl.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
@@ -142,7 +142,8 @@ def warm_kernels(cfg=None) -> None:
     ob = np.zeros(stretch.OB_SIZE)
     kp = np.zeros(fastpath.LOOP_KP_SIZE, np.int64)
     kp[fastpath.I_API_FD] = -1  # (no socket: it returns at once)
-    fastpath.serve_loop(data, kp, np.zeros(4, np.int32), np.zeros((2, 16), np.uint8), std, ob,
+    fastpath.serve_loop(data, kp, np.zeros(4, np.int32),
+                        np.zeros((2, libc.SOCKADDR_IN_SIZE), np.uint8), std, ob,
                         s, sp, air, gains, clear, np.zeros(stretch.IP_SIZE, np.int64),
                         np.ones(2), geo, tables, np.empty(stretch.OUT_BYTES, np.uint8),
                         np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64),

@@ -29,8 +29,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.mavutil import UDP_MAX_PACKET_LEN
 
 from sitl import fastpath as fast
+from sitl import libc, stretch
 from sitl import setpoints as sp
-from sitl import stretch
 from sitl import vehicle as vh
 from sitl.commands import CommandService
 from sitl.endpoint import Endpoint
@@ -170,7 +170,7 @@ class MavlinkServer:
         self._kp[[x.I_SYSID, x.I_LOG, x.I_EPOCH, x.I_LATENCY]] = (
             self.sysid, logging, self.epoch_us, self.track_latency)
         self._pollfd = np.zeros(4, np.int32)  # struct pollfd of each link
-        self._addr = np.zeros((2, 16), np.uint8)
+        self._addr = np.zeros((2, libc.SOCKADDR_IN_SIZE), np.uint8)
         if self.serves_steady:
             for k, ep in enumerate(self.links):
                 self._kp[x.I_API_FD + k] = self._pollfd[2 * k] = ep.fileno()

@@ -543,9 +543,14 @@ class Vehicle:
         constant reference: batches of ticks can run up to :meth:`idle_end` wherever
         :func:`sitl.stretch.clear_ticks` allows."""
         mode = self.mode
+        return self._airborne() and (mode == MODE_HOLD
+                                     or (mode == MODE_OFFBOARD and self._ob_constant))
+
+    def _airborne(self) -> bool:
+        """Armed, off the ground and past take-off (``was_airborne``): the part of
+        :meth:`steady` that does not depend on the mode."""
         return (self.armed and not self.on_ground and not self._ground_ticks
-                and self.was_airborne
-                and (mode == MODE_HOLD or (mode == MODE_OFFBOARD and self._ob_constant)))
+                and self.was_airborne)
 
     def idle_end(self) -> int:
         """Armed: the tick up to which (exclusive) the mode logic is provably idle; at most
@@ -606,8 +611,7 @@ class Vehicle:
         have right after a whole-row offboard setpoint (:meth:`took_whole_row`) arrives now,
         -1 if they would not run in :func:`sitl.stretch.run_stretches`."""
         mode = self.mode
-        if not (self.batching and self.armed and not self.on_ground and not self._ground_ticks
-                and self.was_airborne):
+        if not (self.batching and self._airborne()):
             return -1
         if mode == MODE_OFFBOARD:
             return self.ticks + self._loss_ticks + 1
