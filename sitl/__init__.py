@@ -14,14 +14,18 @@ import hashlib
 import os
 from pathlib import Path
 
+#: MAVLink 2 framing for pymavlink, set before anything imports it (every module of both
+#: packages comes after this one: ``gcs`` imports ``sitl`` first).
+os.environ.setdefault("MAVLINK20", "1")
+
 
 def _kernel_cache_dir() -> str:
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
-    for path in sorted([*here.glob("*.py"), *(here.parent / "gcs").glob("*.py")]):
+    for path in sorted([*here.rglob("*.py"), *(here.parent / "gcs").rglob("*.py")]):
         source = path.read_bytes()
-        if b"from numba import" in source:
-            digest.update(path.name.encode())
+        if b"numba" in source:
+            digest.update(path.relative_to(here.parent).as_posix().encode())
             digest.update(source)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     return str(base / "qswarm" / "numba" / digest.hexdigest()[:16])

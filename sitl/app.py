@@ -72,12 +72,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.clock import LockstepClock, RealtimeClock
     from sitl.launch import warm_kernels
-    from sitl.link import MavlinkServer
-    from sitl.mavparams import PARAM_INDEX, ParamError, set_param
-    from sitl.params import load_vehicle
-    from sitl.vehicle import Vehicle
+    from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
+    from sitl.mavlink.server import MavlinkServer
+    from sitl.model.params import load_vehicle
+    from sitl.vehicle.clock import LockstepClock, RealtimeClock
+    from sitl.vehicle.vehicle import Vehicle
 
     if not 0 <= args.instance < 10000:
         raise ConfigError("--instance", str(args.instance), "must be in 0..9999")

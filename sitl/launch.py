@@ -106,17 +106,18 @@ def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
 def warm_kernels(cfg=None) -> None:
     """Compile (or load) the numba kernels once, so child processes start fast and no kernel
     is compiled or loaded at the first grant (a lockstep stall); ``cfg`` is a loaded
-    :class:`sitl.params.VehicleConfig` (default: the default vehicle, read here). Each is
+    :class:`sitl.model.params.VehicleConfig` (default: the default vehicle, read here). Each is
     called with the argument types of its real calls."""
     import numpy as np
 
-    from sitl import fastpath, libc, streams, stretch
-    from sitl.commands import grant_ticks
-    from sitl.dynamics import hover_state
-    from sitl.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
-    from sitl.params import load_vehicle
-    from sitl.setpoints import decode_target, to_enu
-    from sitl.simulate import advance
+    from sitl.mavlink import fastpath, libc, streams, stretches
+    from sitl.mavlink.commands import grant_ticks
+    from sitl.mavlink.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
+    from sitl.mavlink.setpoints import decode_target, to_enu
+    from sitl.model.dynamics import hover_state
+    from sitl.model.params import load_vehicle
+    from sitl.model.stepping import advance
+    from sitl.vehicle import kernels
 
     cfg = cfg or load_vehicle()
     s = hover_state()[None, :].copy()
@@ -126,36 +127,36 @@ def warm_kernels(cfg=None) -> None:
     geo = np.ones(GEO_SIZE)
     pack_hot(np.empty(OUT_SIZE, np.uint8), np.empty(len(ids), np.int64), ids, len(ids), s[0],
              0, geo, 0, 0, 1, 1)
-    clear = np.zeros(stretch.CLEAR_SIZE)
-    stretch.clear_ticks(s[0], 2, clear, False)
+    clear = np.zeros(kernels.CLEAR_SIZE)
+    kernels.clear_ticks(s[0], 2, clear, False)
     tables = np.zeros((2, 4, streams.CAPACITY))
-    stretch.run_stretches(s, sp, np.zeros(10), air, gains, clear,
-                          np.zeros(stretch.IP_SIZE, np.int64), np.ones(2), geo, tables,
-                          np.empty(stretch.OUT_BYTES, np.uint8),
-                          np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64))
-    stretch.stretch_end(np.inf, 0.0, 0, 1)
+    stretches.run_stretches(s, sp, np.zeros(10), air, gains, clear,
+                          np.zeros(stretches.IP_SIZE, np.int64), np.ones(2), geo, tables,
+                          np.empty(stretches.OUT_BYTES, np.uint8),
+                          np.zeros((stretches.MAX_RECORDS, stretches.REC_SIZE), np.int64))
+    stretches.stretch_end(np.inf, 0.0, 0, 1)
     streams.due_ids(tables[0], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
     streams.first_due_tick(0.0, 1.0)
     data = np.zeros(12, np.uint8)
     std = np.zeros(fastpath.OUT_SIZE)
     fastpath.read_standard(data, 1, std)
-    ob = np.zeros(stretch.OB_SIZE)
+    ob = np.zeros(kernels.OB_SIZE)
     kp = np.zeros(fastpath.LOOP_KP_SIZE, np.int64)
     kp[fastpath.I_API_FD] = -1  # (no socket: it returns at once)
     fastpath.serve_loop(data, kp, np.zeros(4, np.int32),
                         np.zeros((2, libc.SOCKADDR_IN_SIZE), np.uint8), std, ob,
-                        s, sp, air, gains, clear, np.zeros(stretch.IP_SIZE, np.int64),
-                        np.ones(2), geo, tables, np.empty(stretch.OUT_BYTES, np.uint8),
-                        np.zeros((stretch.MAX_RECORDS, stretch.REC_SIZE), np.int64),
+                        s, sp, air, gains, clear, np.zeros(stretches.IP_SIZE, np.int64),
+                        np.ones(2), geo, tables, np.empty(stretches.OUT_BYTES, np.uint8),
+                        np.zeros((stretches.MAX_RECORDS, stretches.REC_SIZE), np.int64),
                         np.zeros((2, fastpath.WIRE_BYTES), np.uint8),
                         np.zeros((2, fastpath.TLOG_BYTES), np.uint8),
-                        np.zeros(stretch.REC_SIZE, np.int64),
+                        np.zeros(stretches.REC_SIZE, np.int64),
                         np.zeros(fastpath.LOOP_RES_SIZE, np.int64),
                         np.zeros(fastpath.ACC_SIZE, np.int64), np.zeros((2, 0), np.uint8),
                         np.zeros(fastpath.LATENCIES))
     decode_target(0, np.zeros(11), np.zeros(11))
     to_enu(np.zeros(11))
-    stretch.offboard_row(np.zeros(11), np.zeros(10))
-    stretch.store_offboard(ob, np.zeros(11))
-    stretch.row_ref_vel(ob)
+    kernels.offboard_row(np.zeros(11), np.zeros(10))
+    kernels.store_offboard(ob, np.zeros(11))
+    kernels.row_ref_vel(ob)
     grant_ticks(0.0, 0.0, 0.0, 0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl.params import VehicleConfig, load_vehicle
+from sitl.model.params import VehicleConfig, load_vehicle
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,5 @@
 # Line abreast of 5 across the paper's 45 degree route, 8 m apart (leader in the middle;
-# each arm is a chain). Same as gcs.formation.line(5, 8.0).
+# each arm is a chain). Same as gcs.guidance.formation.line(5, 8.0).
 rotate_with_course: false   # false = the paper's world-frame offsets
 reference_course_deg: 45.0  # course the offsets are written for [deg, ENU from east]
 course_hold_m: 5.0          # keep the previous course this close to the target [m]

@@ -1,6 +1,6 @@
 # Wedge of 7 trailing the leader on the paper's 45 degree route: arms at 60 deg from the
 # backward track, 8 m between a vehicle and its guide. Same as
-# gcs.formation.wedge(7, 8.0, math.radians(60.0)).
+# gcs.guidance.formation.wedge(7, 8.0, math.radians(60.0)).
 rotate_with_course: false   # false = the paper's world-frame offsets
 reference_course_deg: 45.0  # course the offsets are written for [deg, ENU from east]
 course_hold_m: 5.0          # keep the previous course this close to the target [m]

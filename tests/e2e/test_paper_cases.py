@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from gcs.engine import fly
-from gcs.report import flight_metrics
-from gcs.scenario import PAPER_RUNS as CASES
-from gcs.scenario import load_scenario
+from gcs.sim.engine import fly
+from gcs.sim.run_folder import flight_metrics
+from gcs.sim.scenario import PAPER_RUNS as CASES
+from gcs.sim.scenario import load_scenario
 
 _flights: dict = {}
 

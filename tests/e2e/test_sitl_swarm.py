@@ -21,16 +21,16 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs.agent import Agent
-from gcs.bus import Bus, zenoh_config
-from gcs.engine import fly
-from gcs.link import VehicleLink
-from gcs.mission import OuterLoop, wire
-from gcs.report import flight_metrics, write_trajectory
-from gcs.scenario import PAPER_RUNS as CASES
-from gcs.scenario import load_scenario
-from gcs.station import fly_station
-from gcs.swarm import fly_sitl, start_vehicles
+from gcs.bus.bus import Bus, zenoh_config
+from gcs.guidance.outer_loop import OuterLoop, wire
+from gcs.mavlink.client import VehicleLink
+from gcs.sim.engine import fly
+from gcs.sim.run_folder import flight_metrics, write_trajectory
+from gcs.sim.scenario import PAPER_RUNS as CASES
+from gcs.sim.scenario import load_scenario
+from gcs.station.agent import Agent
+from gcs.station.launcher import fly_sitl, start_vehicles
+from gcs.station.loop import fly_station
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration
@@ -170,7 +170,7 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         cmdlines = [Path(f"/proc/{p}/cmdline").read_bytes().decode() for p in children]
         ports = [int(m) for c in cmdlines for m in re.findall(r"udpout:127.0.0.1:(\d+)", c)]
         assert len(children) == 5 and len(ports) == 10
-        spinners = processes_mentioning("-m gcs.awake", f" {proc.pid} ")  # (gcs.awake)
+        spinners = processes_mentioning("-m gcs.station.scheduling", f" {proc.pid} ")
         assert len(spinners) == len(os.sched_getaffinity(0))
         proc.send_signal(signum)
         assert proc.wait(30) == code

@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.agent import Agent
-from gcs.bus import Bus, StateFlags, VehicleState, zenoh_config
-from gcs.link import VehicleLink
-from gcs.mission import FORMATION, OuterLoop, wire
-from gcs.scenario import load_scenario
+from gcs.bus.bus import Bus, StateFlags, VehicleState, zenoh_config
+from gcs.guidance.outer_loop import FORMATION, OuterLoop, wire
+from gcs.mavlink.client import VehicleLink
+from gcs.sim.scenario import load_scenario
+from gcs.station.agent import Agent
 from sitl.launch import free_tcp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration

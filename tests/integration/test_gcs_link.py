@@ -1,4 +1,5 @@
-"""gcs.link.VehicleLink against real `qswarm sitl` processes (lockstep) and scripted vehicles."""
+"""gcs.mavlink.client.VehicleLink against real `qswarm sitl` processes (lockstep) and scripted
+vehicles."""
 
 import contextlib
 import math
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import (
+from gcs.mavlink.client import (
     CMD_LOCKSTEP_GRANT,
     GRANT_RESEND_S,
     CommandRejectedError,
@@ -22,10 +23,10 @@ from gcs.link import (
     finish_grants,
     grant_all,
 )
-from sitl import setpoints
-from sitl import vehicle as vh
 from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
-from sitl.params import load_vehicle
+from sitl.mavlink import setpoints
+from sitl.model.params import load_vehicle
+from sitl.vehicle import vehicle as vh
 
 pytestmark = pytest.mark.integration
 OUTER = 10  #: control ticks per 50 Hz outer-loop tick (500 Hz control)
@@ -368,7 +369,7 @@ class ScriptedVehicle:
 def reference_setpoint(mav, seq: int, sysid: int, compid: int, pos, vel, yaw) -> bytes:
     """The frame pymavlink builds for a setpoint, computed as VehicleLink always did
     (np.nan_to_num), with pymavlink's own message and packing."""
-    from sitl.frames import yaw_enu_to_ned
+    from sitl.model.frames import yaw_enu_to_ned
 
     pos_ned = [pos[1], pos[0], -pos[2]]
     vel_ned = [math.nan] * 3 if vel is None else [vel[1], vel[0], -vel[2]]
@@ -431,7 +432,7 @@ def test_setpoint_and_grant_bytes_are_pymavlinks():
 
 def test_signed_frames_both_ways():
     """A signing vehicle's frames are decoded through pymavlink; a link set up to sign
-    sends signed setpoints and grants (sitl.endpoint.fast_pack falls back to pymavlink)."""
+    sends signed setpoints and grants (sitl.mavlink.endpoint.fast_pack falls back to pymavlink)."""
     with ScriptedVehicle(sign=True) as vehicle, \
             VehicleLink(f"udpin:127.0.0.1:{vehicle.port}") as link:
         assert link.grant(10) == 10 and link.state().time_boot_ms == 20
@@ -545,7 +546,7 @@ def test_finish_grants_yields_in_answer_order_and_abandons_on_error():
 
 
 def _group_setpoints() -> np.ndarray:
-    """Two setpoint rows (sitl.control layout: position, velocity ENU, ...)."""
+    """Two setpoint rows (sitl.model.control layout: position, velocity ENU, ...)."""
     rows = np.zeros((2, 10))
     rows[0, :6] = (3.0, 4.0, 2.0, 0.5, -0.25, 0.0)
     rows[1, :6] = (-1.0 / 3.0, 2.0, 2.5, 0.0, -0.0, 0.1)
@@ -555,10 +556,11 @@ def _group_setpoints() -> np.ndarray:
 def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(monkeypatch):
     """LinkGroup.send frames every link's setpoint + grant in one call: the bytes
     send_setpoint_and_grant sends, the same sequence numbers; LinkGroup.finish collects the
-    answers with gcs.exchange.next_answer: in answer order, a stale ACK ignored and the grant
+    answers with gcs.mavlink.exchange.next_answer: in answer order, a stale ACK ignored and the
+    grant
     resent, heartbeats (declined by the scan) and a stranger's datagram taken by the general
     path in between; a refusal raises, a silent vehicle times out, and both abandon the rest."""
-    import gcs.link as gl
+    import gcs.mavlink.client as gl
 
     calls = []
     next_answer = gl.next_answer

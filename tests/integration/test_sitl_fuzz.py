@@ -1,16 +1,13 @@
 """100k random and mutated frames: the vehicle stays up, answers, and nothing changes."""
 
-import os
 import random
 import time
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.client import Client
 from sitl.launch import sitl_process, warm_kernels
+from sitl.probe import Client
 
 pytestmark = pytest.mark.integration
 N_FRAMES = 100_000

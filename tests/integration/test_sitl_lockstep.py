@@ -2,16 +2,13 @@
 ``qswarm sitl --clock lockstep`` process, with pymavlink on real UDP sockets."""
 
 import math
-import os
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.client import Client
-from sitl.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
 from sitl.launch import sitl_process, warm_kernels
+from sitl.mavlink.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
+from sitl.probe import Client
 
 pytestmark = pytest.mark.integration
 REFUSED = "Time grant refused: bad end tick"
@@ -139,4 +136,4 @@ def test_legacy_grants_are_relative(api):
     t0 = ticks_now(st)
     for k in (1, 2):
         assert st.exchange(st.grant_frame(7))[1].result_param2 == t0 + 7 * k
-    assert api.grant(5).result_param2 == t0 + 19  # sitl.client's grant: COMMAND_LONG, p2 = 0
+    assert api.grant(5).result_param2 == t0 + 19  # sitl.probe's grant: COMMAND_LONG, p2 = 0

@@ -22,13 +22,11 @@ import time
 from pathlib import Path
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from sitl import vehicle as vh
-from sitl.client import Client
 from sitl.launch import free_udp_port, sitl_process, warm_kernels
+from sitl.probe import Client
+from sitl.vehicle import vehicle as vh
 
 pytestmark = [pytest.mark.integration, pytest.mark.mavproxy]
 

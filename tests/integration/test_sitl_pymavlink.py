@@ -2,26 +2,23 @@
 
 import itertools
 import math
-import os
 import signal
 import struct
 import time
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import vehicle as vh
-from sitl.client import Client
 from sitl.launch import sitl_process, warm_kernels
+from sitl.probe import Client
+from sitl.vehicle import vehicle as vh
 
 pytestmark = pytest.mark.integration
 NAN = math.nan
 HZ = 500
 POS_ONLY = 0x9F8  # MAVSDK's position + yaw mask
-#: NED yaw of ENU heading 0. The inner loop (sitl/control.py) assumes psi ~ 0 (paper): other
+#: NED yaw of ENU heading 0. The inner loop (sitl/model/control.py) assumes psi ~ 0 (paper): other
 #: headings are not flown here.
 YAW_EAST = math.pi / 2
 
@@ -400,7 +397,7 @@ def test_lockstep_telemetry_same_for_1_and_10_tick_grants():
 def test_batched_ticks_equal_single_ticks():
     """In process: the vehicle's kernel batching (Vehicle.run) gives bit for bit the states,
     setpoints, modes and notes of ticking one by one, through takeoff, offboard, loss, land."""
-    from sitl.params import load_vehicle
+    from sitl.model.params import load_vehicle
 
     def fly(batching: bool) -> list:
         v = vh.Vehicle(load_vehicle(), (3.0, 4.0, 0.0))

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from gcs.apf import (
+from gcs.guidance.apf import (
     APF_GOAL_FLOOR,
     APF_K_REP,
     APF_N,
@@ -31,10 +31,10 @@ from gcs.apf import (
     xy_scale,
     xy_scales,
 )
-from gcs.formation import formation_extent, leader_to_first_follower_distance, v_formation
+from gcs.guidance.formation import formation_extent, leader_to_first_follower_distance, v_formation
 from sitl import config
 from sitl.errors import ConfigError
-from sitl.params import VehicleConfig
+from sitl.model.params import VehicleConfig
 
 HALF_HEIGHT = VehicleConfig().airframe.half_height_m
 PARAMS = ApfConfig().as_array(HALF_HEIGHT)
@@ -338,7 +338,7 @@ def test_all_vehicles_equal_one_vehicle_bit_for_bit(swarm) -> None:
 
 
 def test_the_kernels_constant_tuple_holds_every_parameter() -> None:
-    from gcs import apf
+    from gcs.guidance import apf
 
     assert apf._constants(PARAMS) == tuple(PARAMS)
 

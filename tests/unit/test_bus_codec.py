@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gcs.bus import (
+from gcs.bus.bus import (
     PROTOCOL_VERSION,
     STATE_SIZE,
     DecodeError,

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.control import (
+from sitl.model.control import (
     SETPOINT_SIZE,
     _mod_two_pi,
     attitude_inputs,
@@ -19,9 +19,9 @@ from sitl.control import (
     heading_error,
     inner_loop,
 )
-from sitl.dynamics import VX, VY, Z, attitude_terms, hover_state, rk4_step
-from sitl.params import InnerLoop, Rates, VehicleConfig
-from sitl.simulate import advance, advance_parallel
+from sitl.model.dynamics import VX, VY, Z, attitude_terms, hover_state, rk4_step
+from sitl.model.params import InnerLoop, Rates, VehicleConfig
+from sitl.model.stepping import advance, advance_parallel
 
 DT = 1e-3
 TWO_PI = 2.0 * math.pi
@@ -324,7 +324,7 @@ def test_heading_error_wraps_psi_ref_minus_psi(qz, qw, yaw_ref):
 
 
 def test_the_kernels_constant_tuples_hold_every_parameter(air, gains):
-    from sitl import simulate
+    from sitl.model import stepping as simulate
 
     assert simulate._air(air) == tuple(air)
     assert simulate._gains(gains) == tuple(gains)
@@ -332,7 +332,7 @@ def test_the_kernels_constant_tuples_hold_every_parameter(air, gains):
 
 def test_kernel_layouts_match_the_dataclasses():
     """Every index constant picks its own field out of ``as_array`` (unique values)."""
-    from sitl import params as layout
+    from sitl.model import params as layout
 
     names = {
         "K1": "k1",

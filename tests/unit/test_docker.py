@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcs.cli import SUBCOMMANDS, _entry_points
+from gcs.cli.main import SUBCOMMANDS, _entry_points
 
 DOCKER = Path(__file__).resolve().parents[2] / "docker"
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl.dynamics import (
+from sitl.model.dynamics import (
     QW,
     STATE_SIZE,
     VX,
@@ -20,7 +20,7 @@ from sitl.dynamics import (
     hover_state,
     rk4_step,
 )
-from sitl.params import Airframe
+from sitl.model.params import Airframe
 
 
 def integrate(s: np.ndarray, u: np.ndarray, air: np.ndarray, dt: float, steps: int) -> np.ndarray:

@@ -7,16 +7,16 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gcs.engine import PARALLEL_FROM, fly
-from gcs.mission import FORMATION, TAKEOFF, OuterLoop, all_setpoints, wire
-from gcs.scenario import ResolvedScenario, load_scenario
-from sitl.dynamics import STATE_SIZE, hover_state
-from sitl.simulate import advance, advance_parallel
+from gcs.guidance.outer_loop import FORMATION, TAKEOFF, OuterLoop, all_setpoints, wire
+from gcs.sim.engine import PARALLEL_FROM, fly
+from gcs.sim.scenario import ResolvedScenario, load_scenario
+from sitl.model.dynamics import STATE_SIZE, hover_state
+from sitl.model.stepping import advance, advance_parallel
 
 
 def tick_by_tick(res: ResolvedScenario) -> dict:
     """The in-process engine written out per outer-loop tick with the functions an agent and
-    the SITL call (what :func:`gcs.engine.fly` did before its ticks moved into one kernel)."""
+    the SITL call (what :func:`gcs.sim.engine.fly` did before its ticks moved into one kernel)."""
     sc, veh = res.scenario, res.vehicle
     n = res.n_vehicles
     loop = OuterLoop.from_scenario(res)

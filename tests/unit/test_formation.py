@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.formation import (
+from gcs.guidance.formation import (
     FormationConfig,
     formation_extent,
     formation_rotation_rad,

@@ -1,10 +1,7 @@
-"""sitl.mavframes.FrameReader: the frames pymavlink's robust parser finds, garbage never fatal."""
+"""sitl.mavlink.reader.FrameReader: the frames pymavlink's robust parser finds, garbage never
+fatal."""
 
 from __future__ import annotations
-
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
 
 import pytest
 from fastcrc.crc16 import mcrf4xx
@@ -12,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavframes import FrameReader
+from sitl.mavlink.reader import FrameReader
 
 LPN, ATT = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE
 HB, ACK, TEXT = (mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.formation import guidance_points, ideal_positions, v_formation
-from gcs.metrics import compute_metrics, formation_index, separations
+from gcs.guidance.formation import guidance_points, ideal_positions, v_formation
+from gcs.sim.metrics import compute_metrics, formation_index, separations
 
 HALF = 0.075
 NO_OBSTACLES = np.zeros((0, 4))

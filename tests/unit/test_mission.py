@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.mission import (
+from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,
     OuterLoop,
@@ -18,9 +18,9 @@ from gcs.mission import (
     vehicle_setpoint,
     wire,
 )
-from gcs.scenario import load_scenario
-from sitl.control import SP_YAW
-from sitl.frames import yaw_enu_to_ned, yaw_ned_to_enu
+from gcs.sim.scenario import load_scenario
+from sitl.model.control import SP_YAW
+from sitl.model.frames import yaw_enu_to_ned, yaw_ned_to_enu
 
 LOOPS = {
     name: OuterLoop.from_scenario(load_scenario(name))

@@ -10,7 +10,7 @@ import yaml
 
 from sitl.config import CONFIG_ROOT
 from sitl.errors import ConfigError
-from sitl.params import Airframe, InnerLoop, load_vehicle
+from sitl.model.params import Airframe, InnerLoop, load_vehicle
 
 
 def test_default_file_is_the_paper():

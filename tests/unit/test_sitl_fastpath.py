@@ -1,4 +1,4 @@
-"""The compiled lockstep fast path (sitl.fastpath, sitl.stretch) against the general path:
+"""The compiled lockstep fast path (sitl.mavlink.fastpath, sitl.stretch) against the general path:
 the same datagrams to two vehicles on real UDP sockets, one with ``fast_path=False``; every
 byte they send on both links, and their tlogs, must be the same."""
 
@@ -6,23 +6,20 @@ from __future__ import annotations
 
 import collections
 import math
-import os
 import select
 import socket
 import struct
 import time
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import fastpath as fast
-from sitl import vehicle as vh
-from sitl.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
 from sitl.launch import warm_kernels
-from sitl.link import MavlinkServer
-from sitl.params import load_vehicle
+from sitl.mavlink import fastpath as fast
+from sitl.mavlink.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
+from sitl.mavlink.server import MavlinkServer
+from sitl.model.params import load_vehicle
+from sitl.vehicle import vehicle as vh
 
 NAN = math.nan
 _SP_MASK = 0x9F8  # position and yaw
@@ -156,7 +153,7 @@ def _script(st: Station):
 
 def _steady_exits(st: Station):
     """Datagrams that take each way out of the steady-grant kernel
-    (:func:`sitl.fastpath.serve_loop`) besides serving: standard datagrams of a vehicle
+    (:func:`sitl.mavlink.fastpath.serve_loop`) besides serving: standard datagrams of a vehicle
     that is not steady (taking off; Hold, a failsafe Hold, a geofence breach are steady), of
     another frame, with a target that is not a whole row or is rejected, with a grant that is
     refused, runs no ticks or re-sends; stops in the ticks (a due message that is not hot, the
@@ -192,7 +189,7 @@ def _steady_exits(st: Station):
 
 
 def _partial_reason(res) -> str:
-    """Why :func:`sitl.fastpath.serve_standard` stopped (PARTIAL; its ``res``)."""
+    """Why :func:`sitl.mavlink.fastpath.serve_standard` stopped (PARTIAL; its ``res``)."""
     if res[fast.S_STATUS] != 0:
         return "due"
     return "stopped" if res[fast.S_TICK] < res[fast.S_END] else "size"

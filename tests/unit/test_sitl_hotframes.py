@@ -1,11 +1,11 @@
-"""sitl.hotframes' own math against CPython's: VFR_HUD's ground speed (math.hypot)."""
+"""sitl.mavlink.hotframes' own math against CPython's: VFR_HUD's ground speed (math.hypot)."""
 
 import math
 
 import numpy as np
 from numba import njit
 
-from sitl.hotframes import _hypot32
+from sitl.mavlink.hotframes import _hypot32
 
 
 @njit(cache=False)

@@ -1,4 +1,5 @@
-"""sitl.vehicle state machine, no sockets: modes, arming, takeoff/land, offboard, failsafes."""
+"""The vehicle state machine (sitl.vehicle.vehicle), no sockets: modes, arming, takeoff/land,
+offboard, failsafes."""
 
 import dataclasses
 import math
@@ -6,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl import vehicle as vh
-from sitl.params import load_vehicle
+from sitl.model.params import load_vehicle
+from sitl.vehicle import vehicle as vh
 
 NAN3 = [math.nan] * 3
 HZ = 500  # control ticks per second of the default config
@@ -185,7 +186,8 @@ def test_deterministic():
 
 
 # ----------------------------------------------------------------------------------------------
-# The vehicle's MAVLink fast paths (sitl.endpoint, sitl.telemetry, sitl.link): pymavlink's bytes.
+# The vehicle's MAVLink fast paths (sitl.mavlink.endpoint, sitl.mavlink.telemetry,
+# sitl.mavlink.server): pymavlink's bytes.
 
 def _random_values(cls, rng):
     """Constructor arguments of message class ``cls`` (numeric fields) drawn at random."""
@@ -220,7 +222,7 @@ def test_payload_packer_matches_pymavlink_for_every_numeric_message():
 
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.endpoint import payload_packer
+    from sitl.mavlink.endpoint import payload_packer
 
     rng, mav, n = random.Random(5), mavlink.MAVLink(None), 0
     for cls in mavlink.mavlink_map.values():
@@ -241,9 +243,9 @@ def test_send_values_queues_and_logs_pymavlinks_frames(tmp_path):
 
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.endpoint import Endpoint
-    from sitl.streams import API, StreamSchedule
-    from sitl.telemetry import Telemetry
+    from sitl.mavlink.endpoint import Endpoint
+    from sitl.mavlink.streams import API, StreamSchedule
+    from sitl.mavlink.telemetry import Telemetry
 
     ep = Endpoint("api", "udpout:127.0.0.1:9", 7, StreamSchedule(API, 2000.0), tmp_path / "t.tlog")
     ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
@@ -270,8 +272,8 @@ def test_send_values_queues_and_logs_pymavlinks_frames(tmp_path):
 def test_scalar_global_position_is_frames_bit_for_bit():
     import random
 
-    from sitl import frames
-    from sitl.telemetry import Telemetry
+    from sitl.mavlink.telemetry import Telemetry
+    from sitl.model import frames
 
     rng = random.Random(3)
     for _ in range(2000):
@@ -308,7 +310,7 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
 
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.link import MavlinkServer
+    from sitl.mavlink.server import MavlinkServer
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -358,16 +360,16 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
 
 
 def test_hot_frames_are_pymavlinks_for_random_and_special_states():
-    """sitl.hotframes (one compiled call per run of LOCAL_POSITION_NED, ATTITUDE,
+    """sitl.mavlink.hotframes (one compiled call per run of LOCAL_POSITION_NED, ATTITUDE,
     ATTITUDE_QUATERNION, GLOBAL_POSITION_INT) frames exactly what Telemetry.values packed by
     Endpoint.send_batch (pymavlink's bytes) gives, or refuses (None) exactly when that drops a
     message or computing one raises (Python's round of a NaN or inf)."""
     import random
 
-    from sitl.endpoint import Endpoint
-    from sitl.hotframes import HOT_IDS
-    from sitl.streams import API, StreamSchedule
-    from sitl.telemetry import Telemetry
+    from sitl.mavlink.endpoint import Endpoint
+    from sitl.mavlink.hotframes import HOT_IDS
+    from sitl.mavlink.streams import API, StreamSchedule
+    from sitl.mavlink.telemetry import Telemetry
 
     v = vh.Vehicle(load_vehicle(), (1.0, 2.0, 3.0))
     tel = Telemetry(v, 7, (47.0, 8.0, 400.0), 0)
@@ -408,7 +410,7 @@ def test_hot_frames_are_pymavlinks_for_random_and_special_states():
 
 
 def test_end_tick_of_grant_params():
-    from sitl.commands import AT_END, BAD_COUNT, BAD_END, END_TICK_SPLIT, grant_ticks
+    from sitl.mavlink.commands import AT_END, BAD_COUNT, BAD_END, END_TICK_SPLIT, grant_ticks
 
     big = 10_000_000.0
     assert grant_ticks(7.0, 0.0, 0.0, 3) == grant_ticks(7.0, -0.0, 0.0, 3) == 7  # no end tick
@@ -427,7 +429,7 @@ def test_end_tick_of_grant_params():
 
 
 def test_stream_schedule_next_tick_is_the_first_due_tick():
-    from sitl.streams import API, StreamSchedule
+    from sitl.mavlink.streams import API, StreamSchedule
 
     for hz in (500.0, 333.0, 250.0, 1000.0, 700.0):
         tick_us = 1e6 / hz

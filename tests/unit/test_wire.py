@@ -1,7 +1,8 @@
-"""gcs.wire: the station's compiled lockstep datagrams equal the general path's, to the byte.
+"""gcs.mavlink.wire: the station's compiled lockstep datagrams equal the general path's, to the
+byte.
 
 frame_setpoint_and_grant against pymavlink's packing; scan_answer against
-sitl.mavframes.FrameReader on well-formed, mixed, foreign and corrupt datagrams.
+sitl.mavlink.reader.FrameReader on well-formed, mixed, foreign and corrupt datagrams.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
-from gcs.link import CMD_LOCKSTEP_GRANT
-from gcs.wire import (
+from gcs.mavlink.client import CMD_LOCKSTEP_GRANT
+from gcs.mavlink.wire import (
     FLOATS_SIZE,
     HAS_ACK,
     HAS_ATTITUDE,
@@ -26,7 +27,7 @@ from gcs.wire import (
     frame_setpoint_and_grant,
     scan_answer,
 )
-from sitl.mavframes import FrameReader
+from sitl.mavlink.reader import FrameReader
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 floats32 = st.floats(width=32)  # every float32 value, NaN and infinities included

@@ -1,0 +1,621 @@
+"""The neighbour-state bus: vehicle states and swarm membership over Eclipse Zenoh.
+
+Every agent publishes its own vehicle's state and subscribes to its guide's and
+neighbours' states here, never calling another agent directly, so the same code runs with
+all agents in one process, one per process, or one per machine (see ``docs/bus.md``).
+
+Key layout (``<swarm>`` matches ``[A-Za-z0-9_-]{1,64}``, ``<sysid>`` is the MAVLink system
+id 1..255 in decimal without leading zeros)::
+
+    qswarm/<swarm>/vehicle/<sysid>/state   put: one encoded VehicleState (72 bytes);
+                                           a queryable on the same key serves the last one
+    qswarm/<swarm>/vehicle/<sysid>/alive   liveliness token, held while the vehicle's
+                                           publishing session lives
+
+Encoding (``struct``, little-endian, no padding, 72 bytes, version 1)::
+
+    offset  type     field    unit / meaning
+    0       uint8    version  PROTOCOL_VERSION (1)
+    1       uint8    sysid    MAVLink system id, 1..255
+    2       uint32   seq      publisher's sequence number, strictly increasing
+    6       float64  t_s      sim time of the state [s]
+    14      3xf64    x,y,z    position, local ENU [m]
+    38      3xf64    vx,vy,vz velocity, local ENU [m/s]
+    62      float64  yaw      heading, ENU (0 = East, counter-clockwise positive) [rad]
+    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation)
+
+Float64 throughout so that a multi-process run feeds the outer loop bit-identical inputs to
+the in-process engine.
+
+Semantics:
+
+* **Latest state.** A subscriber keeps only the newest state per vehicle, by ``seq``; an
+  older or repeated one is dropped. When a vehicle's liveliness token disappears, its next
+  state is accepted whatever its ``seq`` (a restarted publisher counts from 0 again). The
+  last state of a vanished vehicle is kept (its last known position still matters). The
+  last :data:`HISTORY` accepted states per vehicle are also kept by ``seq``, so a lockstep
+  station can ask for exactly tick ``k`` (:meth:`Bus.wait_seq`) even when a faster
+  neighbour has already published ``k + 1``.
+* **Staleness** is measured on one of two time bases, chosen per bus: ``"sim"`` (lockstep):
+  age = caller's sim time - the state's ``t_s``; ``"wall"`` (realtime): age =
+  ``time.monotonic()`` given by the caller - the monotonic time the state was received.
+* **Liveliness.** Each own vehicle holds a token; :meth:`Bus.alive` is the set of vehicles
+  whose token is seen. A killed process's token vanishes in milliseconds (its socket
+  closes); a hung one's after the link lease, set to :data:`LEASE_MS` (about 1 s).
+* **No state is lost at start.** Zenoh keeps no history (a put before the subscriber is
+  matched is dropped), so each own vehicle also serves its last state on a queryable; a
+  new subscription queries it, and :meth:`Bus.wait_for` re-queries missing vehicles every
+  0.1 s.
+
+Concurrency: Zenoh's default (indirect) callbacks on Zenoh's threads, a lock around the
+tables; no asyncio. Publishers are *express* (sent at once, not batched with later puts) and
+reach other sessions only (on the ``"sim"`` time base, i.e. lockstep, with congestion
+control BLOCK: a full queue delays a put instead of dropping a state that a lockstep station
+waits for; on ``"wall"`` DROP, the next state supersedes it); a bus that also subscribes to
+its own vehicles records their states in :meth:`Bus.publish` itself, decoded from the same
+payload, so a station waiting for its own agents' states never waits on a thread hop. The
+session is always closed by :meth:`Bus.close` / ``with`` (an unclosed session with callbacks
+hangs the process at exit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import json
+import logging
+import re
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Literal, NamedTuple
+
+import zenoh
+
+from sitl.errors import ConfigError
+
+logger = logging.getLogger(__name__)
+
+PROTOCOL_VERSION = 1
+_WIRE = struct.Struct("<BBIddddddddH")
+#: Size of one encoded state [bytes].
+STATE_SIZE = _WIRE.size
+#: Link lease [ms]: a hung session (and its liveliness tokens) is dropped after about this.
+LEASE_MS = 1000
+#: Default listen endpoint: loopback, port chosen by the OS.
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+_REQUERY_S = 0.1
+_QUERY_TIMEOUT_S = 1.0
+_SWARM_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_ENDPOINT_RE = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^?#]+)(?P<rest>[?#].*)?")
+_HOSTPORT_RE = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[^:\[\]]+):(?P<port>[0-9]{1,5})")
+_HOSTPORT_PROTOS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+
+
+class StateFlags(enum.IntFlag):
+    """Status bits of a vehicle state."""
+
+    NONE = 0
+    ARMED = 1
+    IN_AIR = 2
+    OFFBOARD = 4
+    FORMATION = 8  #: the vehicle's outer loop is past take-off (gcs.guidance.outer_loop.FORMATION)
+
+
+_KNOWN_FLAGS = int(
+    StateFlags.ARMED | StateFlags.IN_AIR | StateFlags.OFFBOARD | StateFlags.FORMATION
+)
+#: States kept per vehicle by sequence number, for :meth:`Bus.wait_seq` (lockstep).
+HISTORY = 16
+
+
+class DecodeError(ValueError):
+    """A payload is not a valid encoded :class:`VehicleState`."""
+
+
+def check_sysid(sysid: int) -> int:
+    """Return ``sysid`` if it is a MAVLink system id (1..255), else raise ValueError."""
+    if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
+        raise ValueError(f"a system id is an integer 1..255, got {sysid!r}")
+    return sysid
+
+
+def check_swarm(swarm: str) -> str:
+    """Return ``swarm`` if it is a valid swarm id (``[A-Za-z0-9_-]{1,64}``), else ValueError."""
+    if not isinstance(swarm, str) or not _SWARM_RE.fullmatch(swarm):
+        raise ValueError(f"a swarm id is 1-64 characters of A-Z a-z 0-9 _ -, got {swarm!r}")
+    return swarm
+
+
+def state_key(swarm: str, sysid: int) -> str:
+    """Key expression of vehicle ``sysid``'s state."""
+    return f"qswarm/{check_swarm(swarm)}/vehicle/{check_sysid(sysid)}/state"
+
+
+def alive_key(swarm: str, sysid: int) -> str:
+    """Key expression of vehicle ``sysid``'s liveliness token."""
+    return f"qswarm/{check_swarm(swarm)}/vehicle/{check_sysid(sysid)}/alive"
+
+
+class _StateFields(NamedTuple):
+    sysid: int  #: MAVLink system id, 1..255
+    seq: int  #: publisher's sequence number, 0..2**32-1, strictly increasing
+    t_s: float  #: sim time [s]
+    x_m: float  #: position East [m]
+    y_m: float  #: position North [m]
+    z_m: float  #: position Up [m]
+    vx_mps: float  #: velocity East [m/s]
+    vy_mps: float  #: velocity North [m/s]
+    vz_mps: float  #: velocity Up [m/s]
+    yaw_rad: float  #: heading, 0 = East, counter-clockwise positive [rad]
+    flags: StateFlags = StateFlags.NONE  #: armed / in air / offboard
+
+
+class VehicleState(_StateFields):
+    """One vehicle's state as shared on the bus (local ENU frame, SI units): an immutable
+    named tuple of the fields above, checked when built (a tuple, so that the station's
+    per-tick path builds and reads it cheaply: :meth:`checked`, :data:`KINEMATICS`)."""
+
+    __slots__ = ()
+
+    def __new__(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
+                vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
+                flags: StateFlags = StateFlags.NONE) -> VehicleState:
+        check_sysid(sysid)
+        if isinstance(seq, bool) or not isinstance(seq, int):
+            raise ValueError(f"seq is an integer, got {seq!r}")
+        if not 0 <= seq < 2**32:
+            raise ValueError(f"seq is 0..2**32-1, got {seq}")
+        if int(flags) & ~_KNOWN_FLAGS:
+            raise ValueError(f"unknown flag bits {int(flags):#x}")
+        return tuple.__new__(cls, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
+                                   yaw_rad, flags))
+
+    def encode(self) -> bytes:
+        """The 72-byte wire form (see the module docstring)."""
+        return _WIRE.pack(PROTOCOL_VERSION, *self)
+
+    @classmethod
+    def checked(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
+                vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
+                flags: int) -> VehicleState:
+        """A state of fields the caller has already checked as the constructor does
+        (:meth:`Bus.publish_values`), built without checking them again."""
+        return tuple.__new__(cls, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
+                                   yaw_rad, _FLAGS[flags]))
+
+    @classmethod
+    def decode(cls, data: bytes) -> VehicleState:
+        """Parse the wire form; raise :class:`DecodeError` on a wrong length or version."""
+        if len(data) != STATE_SIZE:
+            raise DecodeError(f"state payload is {STATE_SIZE} bytes, got {len(data)}")
+        version, *fields, flags = _WIRE.unpack(data)
+        if version != PROTOCOL_VERSION:
+            raise DecodeError(
+                f"state encoding version {version} (this build reads {PROTOCOL_VERSION})"
+            )
+        try:
+            return cls(*fields, StateFlags(flags))
+        except ValueError as exc:
+            raise DecodeError(f"invalid state: {exc}") from None
+
+
+#: The slice of a :class:`VehicleState` that holds position, velocity and heading.
+KINEMATICS = slice(3, 10)
+_FLAGS = {bits: StateFlags(bits) for bits in range(_KNOWN_FLAGS + 1) if not bits & ~_KNOWN_FLAGS}
+
+
+# --- Zenoh configuration ------------------------------------------------------------------
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Return ``endpoint`` if it reads ``<proto>/<host>:<port>``; raise ConfigError if not."""
+    match = _ENDPOINT_RE.fullmatch(endpoint)
+    if match is None:
+        raise ConfigError(
+            "zenoh endpoint", endpoint, "expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+        )
+    if match["proto"] in _HOSTPORT_PROTOS:
+        hostport = _HOSTPORT_RE.fullmatch(match["addr"])
+        if hostport is None or int(hostport["port"]) > 65535:
+            raise ConfigError(
+                "zenoh endpoint",
+                endpoint,
+                f"{match['proto']} needs <host>:<port> with port 0..65535",
+            )
+    return endpoint
+
+
+def zenoh_config(
+    *,
+    mode: Literal["peer", "client", "router"] | None = None,
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    file: str | None = None,
+) -> zenoh.Config:
+    """Build a Zenoh configuration.
+
+    Without ``file``: the embedded default, ``mode`` (default peer), listen on ``listen``
+    (default :data:`DEFAULT_LISTEN` for peers and routers, none for clients), connect to
+    ``connect``, multicast scouting off, link lease :data:`LEASE_MS`. With ``file`` (json5):
+    the file as written, with ``mode``, ``listen`` and ``connect`` replaced when given.
+    A bad file or endpoint raises :class:`ConfigError`.
+    """
+    if file is not None:
+        try:
+            config = zenoh.Config.from_file(file)
+        except zenoh.ZError as exc:
+            raise ConfigError(file, "(file)", zenoh_message(exc)) from None
+    else:
+        config = zenoh.Config()
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        mode = mode or "peer"
+        if listen is None and mode != "client":
+            listen = [DEFAULT_LISTEN]
+        connect = connect or []
+    source = file or "zenoh config"
+    for key, value in (
+        ("mode", mode),
+        ("listen/endpoints", listen),
+        ("connect/endpoints", connect),
+    ):
+        if value is None:
+            continue
+        if key != "mode":
+            value = [check_endpoint(e) for e in value]
+        try:
+            config.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ConfigError(source, key, zenoh_message(exc)) from None
+    return config
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``--zenoh-*`` options shared by every subcommand that opens a bus."""
+    group = parser.add_argument_group("zenoh (default: peer on loopback, no scouting)")
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="json5 Zenoh configuration file (flags below override it)",
+    )
+    group.add_argument(
+        "--zenoh-mode",
+        choices=("peer", "client"),
+        help="session mode (default peer; client needs a router)",
+    )
+    group.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"listen endpoint, repeatable (default {DEFAULT_LISTEN})",
+    )
+    group.add_argument(
+        "--zenoh-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="peer or router to connect to, repeatable, e.g. tcp/10.0.0.1:7447",
+    )
+
+
+def zenoh_config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The configuration chosen by :func:`add_zenoh_arguments`' options."""
+    return zenoh_config(
+        mode=args.zenoh_mode,
+        listen=args.zenoh_listen,
+        connect=args.zenoh_connect,
+        file=args.zenoh_config,
+    )
+
+
+def zenoh_message(exc: Exception) -> str:
+    """A Zenoh error as one line, without the Rust source location."""
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(exc))
+    return " ".join(text.split())
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    """Open a session; a failure (e.g. a client finds no router) raises ConfigError."""
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise ConfigError("zenoh", "(session)", zenoh_message(exc)) from None
+
+
+# --- The bus ------------------------------------------------------------------------------
+
+
+class Bus:
+    """Publish own vehicles' states and track neighbours' latest states and liveliness.
+
+    ``own``: the sysids this process publishes (each gets a publisher, a queryable serving
+    its last state and a liveliness token). ``time_base``: ``"wall"`` or ``"sim"``, how
+    :meth:`age_s` and :meth:`is_stale` measure age (module docstring). ``on_state``: called
+    as ``on_state(state, received_s)`` for every accepted newer state, on a Zenoh thread
+    (an own vehicle's state: in :meth:`publish`'s thread) (keep it quick). Use as a context
+    manager; the session is always closed.
+    """
+
+    def __init__(
+        self,
+        config: zenoh.Config,
+        *,
+        swarm: str = "default",
+        own: Iterable[int] = (),
+        time_base: Literal["wall", "sim"] = "wall",
+        on_state: Callable[[VehicleState, float], None] | None = None,
+    ) -> None:
+        if time_base not in ("wall", "sim"):
+            raise ValueError(f"time_base is 'wall' or 'sim', got {time_base!r}")
+        self.swarm = check_swarm(swarm)
+        self.own = frozenset(check_sysid(s) for s in own)
+        self.time_base = time_base
+        self._congestion = (zenoh.CongestionControl.BLOCK if time_base == "sim"
+                            else zenoh.CongestionControl.DROP)
+        self.rejected = 0  #: received payloads that did not decode (logged, then dropped)
+        self._on_state = on_state
+        self._cond = threading.Condition()
+        self._latest: dict[int, tuple[VehicleState, float]] = {}
+        #: per vehicle, the last HISTORY accepted states, state k in slot k % HISTORY
+        self._history: dict[int, list[VehicleState | None]] = {}
+        self._alive: set[int] = set()
+        self._restarted: set[int] = set()
+        self._last_payload: dict[int, bytes] = {}
+        self._last_seq: dict[int, int] = {}
+        self._subscribers: dict[int, zenoh.Subscriber] = {}
+        self._session = open_session(config)
+        try:
+            self._declare()
+        except BaseException:
+            self._session.close()
+            raise
+
+    def _declare(self) -> None:
+        liveliness = self._session.liveliness()
+        self._alive_sub = liveliness.declare_subscriber(
+            f"qswarm/{self.swarm}/vehicle/*/alive", self._on_alive, history=True
+        )
+        self._publishers = {}
+        self._entities: list[object] = []  # held so that they stay declared
+        for sysid in sorted(self.own):
+            key = state_key(self.swarm, sysid)
+            # express: sent at once, not batched; REMOTE: this session's own subscribers get
+            # the state from publish_values directly (no hop through Zenoh's callback thread);
+            # sim time (lockstep): BLOCK, a put waits for queue space rather than dropping a
+            # state every lockstep station waits for; wall time: DROP, the next state wins
+            self._publishers[sysid] = self._session.declare_publisher(
+                key, express=True, allowed_destination=zenoh.Locality.REMOTE,
+                congestion_control=self._congestion,
+            )
+            self._entities.append(
+                self._session.declare_queryable(
+                    key, lambda query, sysid=sysid: self._on_query(sysid, query)
+                )
+            )
+            self._entities.append(liveliness.declare_token(alive_key(self.swarm, sysid)))
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the session (undeclares everything); safe to call twice."""
+        if not self._session.is_closed():
+            self._session.close()
+
+    # -- publishing
+
+    def publish(self, state: VehicleState) -> None:
+        """Put one own vehicle's state; ``seq`` must exceed the last one published."""
+        self.publish_values(state.sysid, state.seq, state.t_s, state.x_m, state.y_m, state.z_m,
+                            state.vx_mps, state.vy_mps, state.vz_mps, state.yaw_rad,
+                            int(state.flags))
+
+    def publish_values(self, sysid: int, seq: int, t_s: float, x_m: float, y_m: float,
+                       z_m: float, vx_mps: float, vy_mps: float, vz_mps: float,
+                       yaw_rad: float, flags: int) -> VehicleState | None:
+        """:meth:`publish` of the fields of a :class:`VehicleState` (in its order), without
+        building one for the wire: the station's per-tick path. The same checks: an own
+        ``sysid``, ``seq`` above the last one, known ``flags`` bits. Returns the state as
+        this bus took it, if it tracks ``sysid`` (:meth:`subscribe`), else None."""
+        publisher = self._publishers.get(sysid)
+        if publisher is None:
+            raise ValueError(f"vehicle {sysid} is not one of this bus's own {set(self.own)}")
+        last = self._last_seq.get(sysid, -1)
+        if not last < seq < 2**32:
+            raise ValueError(f"vehicle {sysid}: seq {seq} after {last}")
+        if flags & ~_KNOWN_FLAGS:
+            raise ValueError(f"unknown flag bits {flags:#x}")
+        payload = _WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
+                             vz_mps, yaw_rad, flags)
+        self._last_seq[sysid] = seq
+        self._last_payload[sysid] = payload  # served by the queryable
+        publisher.put(payload)
+        if sysid not in self._subscribers:
+            return None
+        state = VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
+                                     yaw_rad, flags)
+        self._accept(sysid, state)  # delivered to this bus as a remote one would be
+        return state
+
+    def _on_query(self, sysid: int, query: zenoh.Query) -> None:
+        payload = self._last_payload.get(sysid)
+        if payload is not None:
+            query.reply(state_key(self.swarm, sysid), payload)
+
+    # -- subscribing
+
+    def subscribe(self, sysids: Iterable[int]) -> None:
+        """Track the latest states of ``sysids`` (own ones included: delivered locally)."""
+        for sysid in sorted({check_sysid(s) for s in sysids} - self._subscribers.keys()):
+            key = state_key(self.swarm, sysid)
+            self._subscribers[sysid] = self._session.declare_subscriber(
+                key, lambda sample, sysid=sysid: self._on_sample(sysid, sample)
+            )
+            self._query(sysid)
+
+    def _query(self, sysid: int) -> None:
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                self._on_sample(sysid, reply.ok)
+
+        self._session.get(state_key(self.swarm, sysid), on_reply, timeout=_QUERY_TIMEOUT_S)
+
+    def _on_sample(self, sysid: int, sample: zenoh.Sample) -> None:
+        try:
+            state = VehicleState.decode(sample.payload.to_bytes())
+            if state.sysid != sysid:
+                raise DecodeError(f"state of vehicle {state.sysid} on vehicle {sysid}'s key")
+        except DecodeError as exc:
+            with self._cond:
+                self.rejected += 1
+                rejected = self.rejected
+            if rejected == 1 or rejected % 1000 == 0:
+                logger.warning("%s: %s (%d rejected so far)", sample.key_expr, exc, rejected)
+            return
+        self._accept(sysid, state)
+
+    def _accept(self, sysid: int, state: VehicleState) -> None:
+        """Record a decoded state of ``sysid`` if it is newer (or follows a restart)."""
+        received_s = time.monotonic()
+        with self._cond:
+            previous = self._latest.get(sysid)
+            stale = previous is not None and state.seq <= previous[0].seq
+            if stale and sysid not in self._restarted:
+                return
+            self._restarted.discard(sysid)
+            self._latest[sysid] = (state, received_s)
+            history = self._history.get(sysid)
+            if history is None:
+                history = self._history[sysid] = [None] * HISTORY
+            history[state.seq % HISTORY] = state
+            if self._cond._waiters:  # (none, when this thread published it and waits later)
+                self._cond.notify_all()
+        if self._on_state is not None:
+            try:
+                self._on_state(state, received_s)
+            except Exception:
+                logger.exception("on_state callback failed for vehicle %d", sysid)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            sysid = check_sysid(int(str(sample.key_expr).split("/")[3]))
+        except ValueError:
+            logger.warning("ignoring liveliness token %s", sample.key_expr)
+            return
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(sysid)
+            else:
+                self._alive.discard(sysid)
+                self._restarted.add(sysid)
+            self._cond.notify_all()
+
+    # -- queries
+
+    def latest(self, sysid: int) -> VehicleState | None:
+        """The newest state received from ``sysid``, or None if none yet."""
+        with self._cond:
+            entry = self._latest.get(sysid)
+        return None if entry is None else entry[0]
+
+    def age_s(self, sysid: int, now_s: float) -> float | None:
+        """Age of ``sysid``'s latest state [s], None if none; ``now_s`` on the time base.
+
+        ``time_base="sim"``: ``now_s`` is the caller's sim time, age = now_s - state.t_s.
+        ``time_base="wall"``: ``now_s`` is ``time.monotonic()``, age = now_s - receive time.
+        """
+        with self._cond:
+            entry = self._latest.get(sysid)
+        if entry is None:
+            return None
+        state, received_s = entry
+        return now_s - (state.t_s if self.time_base == "sim" else received_s)
+
+    def is_stale(self, sysid: int, now_s: float, max_age_s: float) -> bool:
+        """True if ``sysid`` has no state or its latest is older than ``max_age_s``."""
+        age = self.age_s(sysid, now_s)
+        return age is None or age > max_age_s
+
+    def alive(self) -> set[int]:
+        """The sysids whose liveliness token is currently seen (own ones included)."""
+        with self._cond:
+            return set(self._alive)
+
+    def wait_for(
+        self,
+        sysids: Iterable[int],
+        timeout_s: float,
+        *,
+        need: Literal["state", "alive"] = "state",
+    ) -> bool:
+        """Block until every one of ``sysids`` has a state (or is alive); False on timeout.
+
+        For states the sysids must be subscribed; missing ones are re-queried every 0.1 s,
+        so a state put before this bus's subscription was matched is still obtained.
+        """
+        wanted = {check_sysid(s) for s in sysids}
+        if need == "alive":
+            return self._wait(lambda: wanted - self._alive, timeout_s)
+        self._check_subscribed(wanted)
+        return self._wait(lambda: wanted - self._latest.keys(), timeout_s, query=True)
+
+    def wait_seq(self, sysids: Sequence[int], seq: int, timeout_s: float) -> list[VehicleState]:
+        """The states numbered ``seq`` of ``sysids`` (in that order), waiting for missing
+        ones (re-queried every 0.1 s, like :meth:`wait_for`); raise TimeoutError."""
+        with self._cond:  # the usual lockstep tick: all there already
+            states = [self._numbered(s, seq) for s in sysids]
+        if None not in states:
+            return states  # type: ignore[return-value]
+        wanted = {check_sysid(s) for s in sysids}
+        self._check_subscribed(wanted)
+
+        def missing() -> set[int]:
+            return {s for s in wanted if self._numbered(s, seq) is None}
+
+        if not self._wait(missing, timeout_s, query=True):
+            with self._cond:
+                late = sorted(missing())
+            raise TimeoutError(
+                f"neighbour bus: no state {seq} of vehicles {late} within {timeout_s:g} s"
+            )
+        with self._cond:
+            states = [self._numbered(s, seq) for s in sysids]
+        if None in states:  # pushed out of the history by HISTORY newer ones meanwhile
+            raise TimeoutError(f"neighbour bus: state {seq} is no longer in the history")
+        return states  # type: ignore[return-value]
+
+    def _numbered(self, sysid: int, seq: int) -> VehicleState | None:
+        """State ``seq`` of ``sysid`` if it is still in the history (call under the lock)."""
+        history = self._history.get(sysid)
+        state = None if history is None else history[seq % HISTORY]
+        return state if state is not None and state.seq == seq else None
+
+    def _check_subscribed(self, wanted: set[int]) -> None:
+        if not wanted <= self._subscribers.keys():
+            raise ValueError(
+                f"waiting for states of unsubscribed vehicles "
+                f"{sorted(wanted - self._subscribers.keys())}"
+            )
+
+    def _wait(
+        self, missing: Callable[[], set[int]], timeout_s: float, *, query: bool = False
+    ) -> bool:
+        """Wait until ``missing()`` (evaluated under the lock) is empty, re-querying the
+        missing vehicles' states every 0.1 s when ``query``; False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        next_query = time.monotonic() + _REQUERY_S
+        while True:
+            with self._cond:
+                left = missing()
+                now = time.monotonic()
+                if not left or now >= deadline:
+                    return not left
+                self._cond.wait(min(deadline, next_query) - now)
+            if query and time.monotonic() >= next_query:
+                for sysid in left:
+                    self._query(sysid)
+                next_query = time.monotonic() + _REQUERY_S

@@ -1,0 +1,78 @@
+"""The ``qswarm`` command line: one subcommand per module, loaded on demand.
+
+Each entry of :data:`SUBCOMMANDS` names a module that defines ``add_arguments(parser)`` and
+``run(args) -> int``. Importing lazily keeps ``qswarm --help`` fast and lets ``qswarm sitl``
+start without loading the ground station.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+
+from sitl.errors import ConfigError
+
+#: subcommand -> (module, one-line help); the module's ``add_arguments`` and ``run`` are used,
+#: or ``add_<name>_arguments`` and ``run_<name>`` where one module serves several subcommands.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "bench": ("gcs.bench.suites", "print performance benchmarks (model, engine, sitl, swarm)"),
+    "sitl": ("sitl.app", "run one simulated Qdrone as a MAVLink 2 SITL vehicle"),
+    "run": ("gcs.cli.run", "fly a scenario (default: the paper's case I) and write a run folder"),
+    "gcs": ("gcs.cli.run", "run the ground-station agents of some vehicles (others elsewhere)"),
+    "vehicles": ("gcs.station.launcher",
+                 "start a scenario's vehicles as SITL processes, until Ctrl-C"),
+    "compare": ("gcs.sim.studies", "fly every strategy on a scenario: the paper's Table XI"),
+    "sweep": ("gcs.sim.studies", "fly a grid of scenario values in parallel: the paper's Table X"),
+    "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qswarm", description="SITL MAVLink bridge for Qdrone swarms (Sahal et al.)"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (_, help_text) in SUBCOMMANDS.items():
+        _entry_points(name)[0](sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def _entry_points(name: str):
+    """``(add_arguments, run)`` of a subcommand."""
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    if hasattr(module, f"run_{name}"):
+        return getattr(module, f"add_{name}_arguments"), getattr(module, f"run_{name}")
+    return module.add_arguments, module.run
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    # Load only the chosen subcommand's module when one is named (fast start for `sitl`).
+    if argv and argv[0] in SUBCOMMANDS:
+        parser = argparse.ArgumentParser(
+            prog=f"qswarm {argv[0]}", description=SUBCOMMANDS[argv[0]][1]
+        )
+        add, runner = _entry_points(argv[0])
+        add(parser)
+        args = parser.parse_args(argv[1:])
+    else:
+        args = build_parser().parse_args(argv)
+        runner = _entry_points(args.command)[1]
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # clean-up (children, logs) runs too
+    try:
+        return int(runner(args) or 0)
+    except ConfigError as exc:
+        print(f"qswarm: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

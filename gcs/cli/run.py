@@ -1,0 +1,303 @@
+"""``qswarm run SCENARIO`` and ``qswarm gcs SCENARIO``: fly a scenario, show progress, print
+and write the results.
+
+``run`` flies every vehicle: by default through one ``qswarm sitl`` process per vehicle and a
+ground station in this process (``--engine sitl``), or all in this process
+(``--engine inprocess``). ``gcs`` runs only the ground-station agents of ``--vehicles``, for
+vehicles that run elsewhere (our SITL, PX4 or ArduPilot, simulated or real), sharing states
+with the other agents over Zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from contextlib import ExitStack
+from datetime import datetime
+from pathlib import Path
+
+from gcs.bus.bus import add_zenoh_arguments, zenoh_config_from_args
+from gcs.sim.scenario import ResolvedScenario, load_scenario
+from sitl.app import API_BASE_PORT, GCS_PORT
+from sitl.errors import ConfigError
+
+STRATEGIES = ("total", "minimal", "combined")
+
+
+def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:
+    """The scenario name and its ``--set`` overrides."""
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        default="case1_big_obstacle",
+        help="configs/scenarios/NAME.yaml or a path (default: case I)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a scenario value (repeatable)",
+    )
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    """The scenario flags shared by ``run``, ``gcs``, ``compare`` and ``sweep``."""
+    add_scenario_overrides(parser)
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/...)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--clock``, ``--speed``, ``--swarm`` and the Zenoh options (``run`` and ``gcs``)."""
+    parser.add_argument("--strategy", choices=STRATEGIES, help="override the scenario's strategy")
+    parser.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep: deterministic, as fast as the machine allows (default); realtime: "
+        "for watching live in QGroundControl",
+    )
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="realtime speed factor (default 1)"
+    )
+    parser.add_argument(
+        "--swarm", default="qswarm", help="swarm id: the bus key prefix (default qswarm)"
+    )
+    add_zenoh_arguments(parser)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(parser)
+    add_clock_arguments(parser)
+    parser.add_argument(
+        "--engine",
+        choices=("sitl", "inprocess"),
+        default="sitl",
+        help="sitl: one qswarm sitl process per vehicle, agents sharing states over Zenoh "
+        "(default); inprocess: every vehicle in this process (the reference; lockstep only)",
+    )
+    parser.add_argument(
+        "--gcs-port",
+        type=int,
+        default=GCS_PORT,
+        help=f"UDP port every vehicle's ground-control link sends to (default {GCS_PORT}, "
+        "QGroundControl's)",
+    )
+    from gcs.station.launcher import add_scheduling_arguments
+
+    add_scheduling_arguments(parser)
+
+
+def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(parser)
+    add_clock_arguments(parser)
+    parser.add_argument(
+        "--vehicles",
+        type=sysid_list,
+        default=None,
+        metavar="1,2,3",
+        help="system ids of the vehicles this station flies (default: all)",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="SYSID=URL",
+        help="pymavlink connection string of a vehicle, repeatable (default: the scenario's "
+        "connections, else udpin:0.0.0.0:14540+SYSID-1, PX4's SITL convention)",
+    )
+
+
+def sysid_list(text: str) -> list[int]:
+    try:
+        ids = [int(x) for x in text.split(",")]
+    except ValueError:
+        ids = []
+    if not ids or not all(1 <= i <= 255 for i in ids) or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError("a comma-separated list of distinct system ids 1..255")
+    return ids
+
+
+def resolve(args: argparse.Namespace, strategy: str | None = None) -> ResolvedScenario:
+    overrides = list(args.overrides)
+    if strategy:
+        overrides.append(f"apf.strategy={strategy}")
+    return load_scenario(args.scenario, overrides)
+
+
+def default_folder(res: ResolvedScenario, label: str | None = None) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{stamp}-{res.scenario.name}-{label or res.scenario.apf.strategy}"
+
+
+class Progress:
+    """Sim time, leader distance to target and ETA on stderr: a refreshing line on a terminal
+    (at most 5 per second), a plain line every 10 s of wall time otherwise."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.start = time.perf_counter()
+        self.last_print = -1e9
+        self.first: tuple[float, float] | None = None
+
+    def __call__(self, sim_s: float, distance_m: float) -> None:
+        wall = time.perf_counter() - self.start
+        if self.first is None:
+            self.first = (wall, distance_m)
+        if self.quiet or wall - self.last_print < (0.2 if self.tty else 10.0):
+            return
+        self.last_print = wall
+        gone = self.first[1] - distance_m
+        eta = f"{(wall - self.first[0]) / gone * distance_m:5.1f} s" if gone > 1.0 else "    ?"
+        line = f"  sim {sim_s:7.1f} s   leader to target {distance_m:7.1f} m   ETA {eta}"
+        print(
+            f"\r{line} " if self.tty else line,
+            end="" if self.tty else "\n",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def done(self) -> None:
+        if self.tty and not self.quiet:
+            print(file=sys.stderr)
+
+
+def _check_clock(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise ConfigError("--speed", str(args.speed), "must be > 0")
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs.sim.engine import fly
+
+    res = resolve(args, args.strategy)
+    _check_clock(args)
+    folder = args.out or default_folder(res)
+    progress = Progress(args.quiet)
+    extra: dict = {}
+    if args.engine == "sitl":
+        from gcs.station.launcher import fly_sitl
+
+        flight, report = fly_sitl(
+            res,
+            progress,
+            log_dir=folder,
+            clock=args.clock,
+            speed=args.speed,
+            gcs_port=args.gcs_port,
+            swarm=args.swarm,
+            bus_config=zenoh_config_from_args(args),
+            scheduling=args.vehicle_scheduling,
+            idle_cpus=args.idle_cpus,
+        )
+        extra = report.as_dict()
+    else:
+        if args.clock != "lockstep":
+            raise ConfigError("--clock", args.clock, "the in-process engine runs lockstep only")
+        flight = fly(res, progress)
+    return _finish(folder, res, flight, args, args.engine, extra, progress)
+
+
+def run_gcs(args: argparse.Namespace) -> int:
+    from gcs.bus.bus import Bus
+    from gcs.guidance.outer_loop import OuterLoop
+    from gcs.mavlink.client import VehicleLink
+    from gcs.station.agent import Agent
+    from gcs.station.loop import fly_station
+
+    res = resolve(args, args.strategy)
+    _check_clock(args)
+    sc = res.scenario
+    sysids = list(range(1, res.n_vehicles + 1))
+    own = args.vehicles or sysids
+    if not set(own) <= set(sysids):
+        raise ConfigError("--vehicles", ",".join(map(str, own)), f"scenario has {sysids}")
+    urls = vehicle_urls(res, args.connect)
+    folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
+    loop = OuterLoop.from_scenario(res)
+    progress = Progress(args.quiet)
+    with ExitStack() as stack:
+        bus = stack.enter_context(
+            Bus(
+                zenoh_config_from_args(args),
+                swarm=args.swarm,
+                own=own,
+                time_base="sim" if args.clock == "lockstep" else "wall",
+            )
+        )
+        agents = []
+        for sysid in own:
+            print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
+            link = stack.enter_context(
+                VehicleLink(urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0)
+            )
+            agents.append(Agent(loop, sysid - 1, sysid, link, bus, sc.starts_m[sysid - 1]))
+        for agent in agents:
+            agent.start_mission()
+        flight, report = fly_station(
+            res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress
+        )
+    extra = report.as_dict() | {"own_vehicles": own}
+    return _finish(folder, res, flight, args, "gcs", extra, progress)
+
+
+def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
+    """Connection string per system id: ``--connect SYSID=URL``, else the scenario's
+    ``connections`` (one per vehicle, in order), else PX4's SITL port convention."""
+    sysids = range(1, res.n_vehicles + 1)
+    urls = {s: f"udpin:0.0.0.0:{API_BASE_PORT + s - 1}" for s in sysids}
+    urls |= dict(enumerate(res.scenario.connections, start=1))
+    return urls | parse_sysid_urls(connect, "--connect", sysids)
+
+
+def parse_sysid_urls(items: list[str], flag: str, sysids) -> dict[int, str]:
+    """``SYSID=URL`` items of a repeatable flag; a bad one raises ConfigError."""
+    urls = {}
+    for item in items:
+        sysid, _, url = item.partition("=")
+        if not sysid.isdigit() or int(sysid) not in sysids or not url:
+            raise ConfigError(flag, item, f"expected SYSID=URL with SYSID one of {list(sysids)}")
+        urls[int(sysid)] = url
+    return urls
+
+
+def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:
+    from gcs.sim.run_folder import write_run
+
+    progress.done()
+    result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+    print_summary(result)
+    print(f"run folder: {folder}")
+    return 0 if result["reached_target"] and result["collisions"] == 0 else 1
+
+
+def print_summary(s: dict) -> None:
+    def num(v, fmt=".3f"):
+        return "-" if v is None else format(v, fmt)
+
+    rows = [
+        ("scenario / strategy / engine", f"{s['scenario']} / {s['strategy']} / {s['engine']}"),
+        ("reached target", f"{s['reached_target']} (t = {num(s['time_to_target_s'], '.1f')} s)"),
+        (
+            "sim / wall time",
+            f"{s['sim_time_s']:.1f} s / {s['wall_time_s']:.2f} s "
+            f"({num(s['real_time_factor'], '.0f')}x real time)",
+        ),
+        (
+            "formation index (eq. 33) mean / |mean|",
+            f"{s['performance_index_mean']:.4f} / {s['performance_index_abs_mean']:.4f} m",
+        ),
+        ("min obstacle clearance", f"{num(s['min_obstacle_clearance_m'])} m"),
+        ("min separation", f"{num(s['min_separation_m'])} m"),
+        ("collisions", str(s["collisions"])),
+        ("path length per vehicle", " ".join(f"{p:.1f}" for p in s["path_length_m"]) + " m"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k.ljust(width)}  {v}")

@@ -1,0 +1,256 @@
+"""The in-process engine: every vehicle and its outer loop in one process (issue 3).
+
+It is the reference a lockstep multi-process run must match and the tool for fast sweeps. Per
+outer-loop tick (``scenario.outer_hz``), top to bottom:
+
+1. observe every vehicle's state as it crosses MAVLink (float32,
+:func:`gcs.guidance.outer_loop.wire`);
+2. each vehicle's phase, then every setpoint with :func:`gcs.guidance.outer_loop.all_setpoints`
+(guidance
+   route, eq. 21-24, and optimal APF, eq. 25-32: the functions a ground-station agent calls);
+3. step all vehicles ``control_hz / outer_hz`` inner-loop ticks with the one stepping kernel.
+
+The ticks run in one kernel (:func:`_fly_ticks`), one second of sim time per call, so no
+Python runs per tick; it calls the same kernels as the functions above. The mission, from the
+ground: every vehicle climbs to its takeoff point, then the outer loop forms up, flies and
+avoids until the leader is within ``arrive_radius_m`` of the target. Deterministic: no
+clocks, no randomness, fixed summation orders.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numba import njit
+
+from gcs.guidance.outer_loop import (
+    FORMATION,
+    TAKEOFF,
+    OuterLoop,
+    _all_setpoints,
+    _leader_course,
+    _update_phases,
+    wire,
+)
+from gcs.sim.scenario import ResolvedScenario
+from sitl.model.control import SETPOINT_SIZE
+from sitl.model.dynamics import STATE_SIZE, hover_state
+from sitl.model.stepping import advance, advance_parallel
+
+#: from this many vehicles on, the kernel's threaded variant is used (same results)
+PARALLEL_FROM = 64
+#: :func:`_fly_ticks` stopped because: it ran its ticks, the leader may have arrived (the
+#: caller decides), or the last tick (``max_time_s``) is recorded
+RAN, MAY_HAVE_ARRIVED, LAST_TICK = 0, 1, 2
+
+
+@dataclass
+class Flight:
+    """What one run recorded, one row per outer-loop tick (tick 0 = the start)."""
+
+    t_s: np.ndarray  #: (T,) sim time [s]
+    states: np.ndarray  #: (T, N, 13) vehicle states (layout of sitl.model.dynamics)
+    references: np.ndarray  #: (T, N, 3) position references sent [m; ENU]
+    guidance: np.ndarray  #: (T, N, 3) guidance points (leader: its own position) [m; ENU]
+    phases: np.ndarray  #: (T, N) mission phase of each vehicle (outer_loop.PHASE_NAMES)
+    rho0_m: np.ndarray  #: (M,) influence distance per obstacle of the chosen strategy
+    reached_target: bool
+    time_to_target_s: float | None
+    wall_time_s: float
+
+
+def _leader_distance(states: np.ndarray, target: np.ndarray) -> float:
+    """The leader's distance to the target as observed over the wire [m] (the arrival test)."""
+    return float(np.linalg.norm(wire(states[0, :3]) - target))
+
+
+def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None = None) -> Flight:
+    """Fly the scenario; ``progress(sim_time_s, leader_distance_m)`` is called now and then."""
+    sc, veh = res.scenario, res.vehicle
+    n = res.n_vehicles
+    loop = OuterLoop.from_scenario(res)
+    dt_outer = 1.0 / sc.outer_hz
+    per_second = max(1, round(sc.outer_hz))
+    max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
+    states = np.array([hover_state(*start) for start in sc.starts_m]).reshape(n, STATE_SIZE)
+    phases = np.full(n, TAKEOFF)
+    setpoints = np.zeros((n, SETPOINT_SIZE))
+    course = loop.initial_course()
+    args = (
+        loop.params,
+        loop.obstacles,
+        loop.rho0,
+        loop.leader_obstacles,
+        loop.leader_rho0,
+        loop.guides,
+        loop.offsets,
+        loop.target,
+        loop.takeoff,
+        loop.takeoff_tolerance_m,
+        loop.yaw_ref,
+        loop.rotate_with_course,
+        loop.reference_course_rad,
+        loop.course_hold_m,
+        veh.airframe.as_array(),
+        veh.inner_loop.as_array(),
+        veh.rates.physics_dt_s,
+        veh.rates.physics_per_control,
+        res.control_ticks_per_outer,
+        n >= PARALLEL_FROM,
+        dt_outer,
+        max_ticks,
+        sc.mission.arrive_radius_m,
+    )
+    # Start numba's thread pool: _fly_ticks calls the threaded kernel, and loaded from the cache
+    # it does not start the pool itself (only advance_parallel's own dispatcher does).
+    numba.get_num_threads()
+    chunks: list[tuple[np.ndarray, ...]] = []
+    tick, reached_at, step_first = 0, None, False
+    wall_start = time.perf_counter()
+    while True:
+        length = per_second - tick % per_second  # up to the next whole second of sim time
+        record = (
+            np.empty(length),
+            np.empty((length, n, STATE_SIZE)),
+            np.empty((length, n, 3)),
+            np.empty((length, n, 3)),
+            np.empty((length, n), dtype=phases.dtype),
+        )
+        rows, status, course = _fly_ticks(
+            states, phases, setpoints, course, tick, length, step_first, *record, *args
+        )
+        chunks.append(tuple(a[:rows] for a in record))
+        if progress is not None and tick % per_second == 0:
+            progress(tick * dt_outer, _leader_distance(record[1][0], loop.target))
+        last = tick + rows - 1  # the last tick recorded
+        if status == LAST_TICK:
+            break
+        if status == MAY_HAVE_ARRIVED:
+            if _leader_distance(record[1][rows - 1], loop.target) <= sc.mission.arrive_radius_m:
+                reached_at = last * dt_outer
+                break
+            if last == max_ticks:
+                break
+        tick, step_first = last + 1, status == MAY_HAVE_ARRIVED
+    t_s, rec_states, references, guidance, rec_phases = (
+        np.concatenate([c[k] for c in chunks]) for k in range(5)
+    )
+    return Flight(
+        t_s=t_s,
+        states=rec_states,
+        references=references,
+        guidance=guidance,
+        phases=rec_phases,
+        rho0_m=loop.rho0,
+        reached_target=reached_at is not None,
+        time_to_target_s=reached_at,
+        wall_time_s=time.perf_counter() - wall_start,
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _fly_ticks(
+    states: np.ndarray,
+    phases: np.ndarray,
+    setpoints: np.ndarray,
+    course: float,
+    tick: int,
+    n_rows: int,
+    step_first: bool,
+    rec_t: np.ndarray,
+    rec_states: np.ndarray,
+    rec_references: np.ndarray,
+    rec_guidance: np.ndarray,
+    rec_phases: np.ndarray,
+    params: np.ndarray,
+    obstacles: np.ndarray,
+    rho0: np.ndarray,
+    leader_obstacles: np.ndarray,
+    leader_rho0: np.ndarray,
+    guides: np.ndarray,
+    offsets: np.ndarray,
+    target: np.ndarray,
+    takeoff: np.ndarray,
+    takeoff_tolerance_m: float,
+    yaw_ref: float,
+    rotate_with_course: bool,
+    reference_course_rad: float,
+    course_hold_m: float,
+    air: np.ndarray,
+    gains: np.ndarray,
+    dt_s: float,
+    physics_per_control: int,
+    n_control: int,
+    parallel: bool,
+    dt_outer: float,
+    max_ticks: int,
+    arrive_radius_m: float,
+):
+    """Ticks ``tick, tick + 1, ...`` of :func:`fly`: one recorded row each (``rec_*[row]``).
+
+    ``states``, ``phases``, ``setpoints`` (the last sent) are updated in place. With
+    ``step_first`` the vehicles first finish the previous tick (step with ``setpoints``).
+    Returns ``(rows, status, course)``: after ``n_rows`` rows (``RAN``, the vehicles stepped
+    past the last), or at a row where the leader may have arrived (``MAY_HAVE_ARRIVED``: within
+    a hair of the radius by this sum of squares; :func:`fly` decides with numpy's norm, as
+    the agents' station does) or at ``max_ticks`` (``LAST_TICK``), both before stepping.
+    """
+    n = states.shape[0]
+    positions, velocities = np.empty((n, 3)), np.empty((n, 3))
+    step = (air, gains, dt_s, physics_per_control, n_control)
+    if step_first:
+        _step(states, setpoints, step, parallel)
+    for row in range(n_rows):
+        for i in range(n):
+            for k in range(3):  # the wire (float32)
+                positions[i, k] = np.float64(np.float32(states[i, k]))
+                velocities[i, k] = np.float64(np.float32(states[i, 3 + k]))
+        _update_phases(positions, phases, takeoff, takeoff_tolerance_m)
+        if rotate_with_course:
+            course = _leader_course(positions[0], target, course, course_hold_m)
+        rotation = course - reference_course_rad if rotate_with_course else 0.0
+        sent, guidance = _all_setpoints(
+            positions,
+            velocities,
+            phases,
+            rotation,
+            params,
+            obstacles,
+            rho0,
+            leader_obstacles,
+            leader_rho0,
+            guides,
+            offsets,
+            target,
+            takeoff,
+            yaw_ref,
+        )
+        setpoints[:] = sent
+        rec_t[row] = (tick + row) * dt_outer
+        rec_states[row] = states
+        rec_references[row] = sent[:, :3]
+        rec_guidance[row] = guidance
+        rec_phases[row] = phases
+        squared = 0.0
+        for k in range(3):
+            squared += (positions[0, k] - target[k]) ** 2
+        if phases[0] == FORMATION and math.sqrt(squared) <= arrive_radius_m * (1.0 + 1e-9):
+            return row + 1, MAY_HAVE_ARRIVED, course
+        if tick + row == max_ticks:
+            return row + 1, LAST_TICK, course
+        _step(states, setpoints, step, parallel)
+    return n_rows, RAN, course
+
+
+@njit(cache=True, error_model="numpy")
+def _step(states: np.ndarray, setpoints: np.ndarray, step: tuple, parallel: bool) -> None:
+    """One outer-loop tick of the stepping kernel (threaded from ``PARALLEL_FROM`` vehicles)."""
+    if parallel:
+        advance_parallel(states, setpoints, *step)
+    else:
+        advance(states, setpoints, *step)

@@ -1,0 +1,197 @@
+"""The run folder: ``summary.json``, ``trajectory.csv``, the resolved config and PNG plots.
+
+``summary.json`` schema (``schema_version`` 1) is documented in the README. ``trajectory.csv``
+is long format, one row per vehicle per outer-loop tick, ordered by time then vehicle, in the
+scenario's ENU frame.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from gcs.guidance.outer_loop import PHASE_NAMES
+from gcs.sim.engine import Flight
+from gcs.sim.metrics import FlightMetrics, compute_metrics, formation_index
+from gcs.sim.scenario import ResolvedScenario
+from sitl import config
+
+SCHEMA_VERSION = 1
+
+TRAJECTORY_COLUMNS = (
+    "t_s",
+    "vehicle",
+    "phase",
+    "x_m",
+    "y_m",
+    "z_m",
+    "vx_mps",
+    "vy_mps",
+    "vz_mps",
+    "roll_rad",
+    "pitch_rad",
+    "yaw_rad",
+    "x_ref_m",
+    "y_ref_m",
+    "z_ref_m",
+    "x_guide_m",
+    "y_guide_m",
+    "z_guide_m",
+)
+
+
+def flight_metrics(res: ResolvedScenario, flight: Flight) -> FlightMetrics:
+    sc = res.scenario
+    return compute_metrics(
+        flight.t_s,
+        flight.states[:, :, :3],
+        flight.guidance,
+        sc.obstacle_array(),
+        np.array(sc.mission.target_m),
+        res.vehicle.airframe.half_height_m,
+        target_radius_m=sc.mission.arrive_radius_m,
+    )
+
+
+def summary(res: ResolvedScenario, flight: Flight, metrics: FlightMetrics, engine: str) -> dict:
+    sim_time = float(flight.t_s[-1]) if len(flight.t_s) else 0.0
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "scenario": res.scenario.name,
+        "strategy": res.scenario.apf.strategy,
+        "engine": engine,
+        "vehicles": res.n_vehicles,
+        "reached_target": flight.reached_target,
+        "time_to_target_s": flight.time_to_target_s,
+        "sim_time_s": sim_time,
+        "wall_time_s": flight.wall_time_s,
+        "real_time_factor": sim_time / flight.wall_time_s if flight.wall_time_s > 0 else None,
+        "performance_index_mean": metrics.formation_index_mean,
+        "performance_index_abs_mean": metrics.formation_index_abs_mean,
+        "rms_guidance_error_m": metrics.rms_guidance_error_m,
+        "min_obstacle_clearance_m": metrics.min_clearance_m,
+        "min_obstacle_clearance_per_obstacle_m": metrics.min_clearance_per_obstacle_m,
+        "min_separation_m": metrics.min_separation_m,
+        "collisions": metrics.collisions,
+        "path_length_m": metrics.path_length_m,
+        "rho0_m": [float(r) for r in flight.rho0_m],
+    }
+
+
+def euler_angles(quats: np.ndarray) -> np.ndarray:
+    """ZYX (roll, pitch, yaw) [rad] of ``(..., 4)`` quaternions [w, x, y, z]."""
+    w, x, y, z = (quats[..., i] for i in range(4))
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def write_trajectory(path: Path, flight: Flight) -> None:
+    t_count, n = flight.states.shape[:2]
+    numeric = np.concatenate(
+        [
+            flight.states[:, :, :6],
+            euler_angles(flight.states[:, :, 6:10]),
+            flight.references,
+            flight.guidance,
+        ],
+        axis=2,
+    ).reshape(t_count * n, -1)
+    times = np.repeat(flight.t_s, n)
+    vehicles = np.tile(np.arange(1, n + 1), t_count)
+    phases = np.array(PHASE_NAMES)[flight.phases.reshape(-1)]
+    with path.open("w") as f:
+        f.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        for t, v, ph, row in zip(times, vehicles, phases, numeric, strict=True):
+            f.write(f"{t:.3f},{v},{ph}," + ",".join(f"{x:.9g}" for x in row) + "\n")
+
+
+def write_run(
+    folder: Path,
+    res: ResolvedScenario,
+    flight: Flight,
+    engine: str,
+    plots: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write the whole run folder; returns the summary (``extra``: engine-specific keys)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    metrics = flight_metrics(res, flight)
+    result = summary(res, flight, metrics, engine) | (extra or {})
+    (folder / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_trajectory(folder / "trajectory.csv", flight)
+    resolved = {
+        "scenario": res.raw,
+        "vehicle": config.to_dict(res.vehicle),
+        "formation": config.to_dict(res.formation),
+    }
+    (folder / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    if plots:
+        write_plots(folder, res, flight)
+    return result
+
+
+def write_plots(folder: Path, res: ResolvedScenario, flight: Flight) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pos = flight.states[:, :, :3]
+    obstacles = res.scenario.obstacle_array()
+    target = res.scenario.mission.target_m
+    n = pos.shape[1]
+    title = f"{res.scenario.name} ({res.scenario.apf.strategy})"
+
+    fig = plt.figure(figsize=(8, 7))
+    ax = fig.add_subplot(projection="3d")
+    for i in range(n):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], pos[:, i, 2], label=f"Q{i + 1}")
+    for x, y, h, r in obstacles:
+        a, z = np.meshgrid(np.linspace(0, 2 * math.pi, 40), np.linspace(0, h, 2))
+        ax.plot_surface(x + r * np.cos(a), y + r * np.sin(a), z, color="grey", alpha=0.4)
+    ax.scatter(*target, color="red", marker="*", s=80)
+    ax.set(xlabel="X east [m]", ylabel="Y north [m]", zlabel="Z [m]", title=title)
+    ax.legend()
+    fig.savefig(folder / "paths_3d.png", dpi=90)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for i in range(n):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], label=f"Q{i + 1}")
+    for (x, y, _, r), rho0 in zip(obstacles, flight.rho0_m, strict=True):
+        ax.add_patch(plt.Circle((x, y), r, color="grey", alpha=0.6))
+        ax.add_patch(plt.Circle((x, y), r + rho0, fill=False, ls="--", color="grey"))
+    ax.plot(*target[:2], "r*", ms=12)
+    ax.set(xlabel="X east [m]", ylabel="Y north [m]", title=f"top view - {title}", aspect="equal")
+    ax.legend()
+    fig.savefig(folder / "top_view.png", dpi=90)
+    plt.close(fig)
+
+    t = flight.t_s
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    for i in range(1, n):
+        axes[0].plot(t, np.linalg.norm(pos[:, 0] - pos[:, i], axis=1), label=f"Q1-Q{i + 1}")
+    for i in range(1, n):
+        for j in range(i + 1, n):
+            axes[1].plot(
+                t, np.linalg.norm(pos[:, i] - pos[:, j], axis=1), label=f"Q{i + 1}-Q{j + 1}"
+            )
+    axes[0].set(ylabel="leader-follower [m]", title=f"distances (Fig. 9-11) - {title}")
+    axes[1].set(ylabel="follower-follower [m]", xlabel="t [s]")
+    for a in axes:
+        a.legend(fontsize=7, ncol=3)
+    fig.savefig(folder / "distances.png", dpi=90)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(t, formation_index(pos, flight.guidance))
+    ax.set(xlabel="t [s]", ylabel="I(t) [m]", title=f"formation index, eq. 33 (Fig. 12) - {title}")
+    fig.savefig(folder / "index.png", dpi=90)
+    plt.close(fig)

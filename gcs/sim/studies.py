@@ -1,0 +1,174 @@
+"""``qswarm compare`` (every strategy, the paper's Table XI) and ``qswarm sweep`` (gain grids,
+the paper's Table X), run in parallel worker processes (spawn, never fork)."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import multiprocessing
+import os
+from pathlib import Path
+
+import numpy as np
+
+from gcs.cli.run import STRATEGIES, add_scenario_arguments, default_folder, resolve
+
+PAPER_TABLE_X = (
+    "k_att, k_rep: (1, 40) 1.0009 / 4.4143; (1, 10) 1.0009 / 1.0009; "
+    "(1, 1) 0.9714 / 0.9714; (0.01, 0.4) 0.8616 / 0.8616 (total / minimal)"
+)
+
+
+def _fly_one(job: tuple[str, list[str], str | None, bool]) -> dict:
+    """Worker: fly one scenario variant; return its summary (and keep the run folder)."""
+    scenario, overrides, folder, plots = job
+    from gcs.sim.engine import fly
+    from gcs.sim.run_folder import flight_metrics, summary, write_run
+    from gcs.sim.scenario import load_scenario
+
+    res = load_scenario(scenario, overrides)
+    flight = fly(res)
+    if folder is None:
+        return summary(res, flight, flight_metrics(res, flight), "inprocess")
+    out = write_run(Path(folder), res, flight, "inprocess", plots=plots)
+    out["leader_xy"] = flight.states[:, 0, :2].tolist()
+    return out
+
+
+def _pool_map(jobs: list, workers: int | None) -> list[dict]:
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [_fly_one(j) for j in jobs]
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        return pool.map(_fly_one, jobs)
+
+
+def add_compare_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(parser)
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    base = resolve(args)
+    folder = args.out or default_folder(base, "compare")
+    jobs = [
+        (args.scenario, [*args.overrides, f"apf.strategy={s}"], str(folder / s), not args.no_plots)
+        for s in STRATEGIES
+    ]
+    results = _pool_map(jobs, args.workers)
+    print(f"Table XI for {base.scenario.name} (our runs)")
+    print(f"{'criterion':34}" + "".join(f"{s:>12}" for s in STRATEGIES))
+    rows = [
+        ("path length, mean per vehicle [m]", lambda r: np.mean(r["path_length_m"])),
+        ("formation RMS error, mean [m]", lambda r: np.mean(r["rms_guidance_error_m"])),
+        ("index mean, eq. 33 [m]", lambda r: r["performance_index_mean"]),
+        ("index |mean| [m]", lambda r: r["performance_index_abs_mean"]),
+        ("time to target [s]", lambda r: r["time_to_target_s"] or float("nan")),
+        ("collisions", lambda r: r["collisions"]),
+    ]
+    for name, get in rows:
+        print(f"{name:34}" + "".join(f"{get(r):12.4g}" for r in results))
+    if not args.no_plots:
+        _overlay(folder / "overlay.png", base, results)
+        print(f"overlay plot: {folder / 'overlay.png'}")
+    return 0
+
+
+def _overlay(path: Path, base, results: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for strategy, r in zip(STRATEGIES, results, strict=True):
+        xy = np.array(r["leader_xy"])
+        ax.plot(xy[:, 0], xy[:, 1], label=f"leader, {strategy}")
+    for o in base.scenario.obstacles:
+        ax.add_patch(plt.Circle((o.x_m, o.y_m), o.radius_m, color="grey", alpha=0.6))
+    ax.set(
+        xlabel="X east [m]",
+        ylabel="Y north [m]",
+        aspect="equal",
+        title=f"{base.scenario.name}: strategies compared",
+    )
+    ax.legend()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    add_compare_arguments(parser)
+    parser.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="values of one scenario key (repeatable)",
+    )
+    parser.add_argument(
+        "--zip",
+        action="store_true",
+        help="pair the grids element by element instead of all combinations",
+    )
+    parser.add_argument("--strategies", default="total,minimal", help="comma-separated")
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    from sitl.errors import ConfigError
+
+    keys, values = [], []
+    for item in args.grid:
+        key, sep, raw = item.partition("=")
+        if not sep or not raw:
+            raise ConfigError("--grid", item, "a grid is written KEY=V1,V2,...")
+        keys.append(key)
+        values.append(raw.split(","))
+    if not keys:
+        raise ConfigError("--grid", "(none)", "give at least one --grid KEY=V1,V2,...")
+    if args.zip and len({len(v) for v in values}) != 1:
+        raise ConfigError("--grid", ",".join(keys), "--zip needs grids of equal length")
+    points = list(zip(*values, strict=True)) if args.zip else list(itertools.product(*values))
+    strategies = args.strategies.split(",")
+    resolve(args)  # validate the scenario and overrides before starting workers
+    jobs = [
+        (
+            args.scenario,
+            [
+                *args.overrides,
+                *(f"{k}={v}" for k, v in zip(keys, p, strict=True)),
+                f"apf.strategy={s}",
+            ],
+            None,
+            False,
+        )
+        for p in points
+        for s in strategies
+    ]
+    results = iter(_pool_map(jobs, args.workers))
+    rows = []
+    print(
+        "".join(f"{k:>14}" for k in keys)
+        + "".join(f"{s + ' index':>16}" for s in strategies)
+        + "   reached / collisions"
+    )
+    for p in points:
+        got = [next(results) for _ in strategies]
+        rows.append(
+            {
+                "point": dict(zip(keys, p, strict=True)),
+                **{s: g for s, g in zip(strategies, got, strict=True)},
+            }
+        )
+        flags = " ".join(f"{g['reached_target']!s:5}/{g['collisions']}" for g in got)
+        print(
+            "".join(f"{v:>14}" for v in p)
+            + "".join(f"{g['performance_index_mean']:16.4f}" for g in got)
+            + f"   {flags}"
+        )
+    print(f"paper (Table X): {PAPER_TABLE_X}")
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
+    return 0

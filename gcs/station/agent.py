@@ -1,0 +1,192 @@
+"""One vehicle's outer loop in the ground station (issue 5).
+
+An :class:`Agent` owns one vehicle: it reads that vehicle's state from MAVLink only
+(:class:`gcs.mavlink.client.VehicleLink`) and publishes it on the neighbour bus
+(:class:`gcs.bus.bus.Bus`);
+it takes its guide's and neighbours' states from the bus only, never from another agent, so
+agents can share a process or live on different machines. Each tick:
+
+1. :meth:`Agent.observe`: own state -> own phase
+(:meth:`gcs.guidance.outer_loop.OuterLoop.next_phases`)
+   -> published with the ``FORMATION`` flag set once past take-off;
+2. :meth:`Agent.act`: the outer loop of the paper (guidance route eq. 21-24, optimal APF
+   eq. 25-32, :func:`gcs.guidance.outer_loop.vehicle_setpoint` with the leader's course, in one
+   kernel
+   call: :func:`gcs.guidance.outer_loop.agent_setpoint`) on the bus states -> one setpoint sent
+   (in lockstep with the next grant, in one datagram).
+
+The per-tick path works on plain floats and tuples (no per-tick dataclasses or small arrays
+besides the setpoint kernel's).
+
+**Stale guide -> hold.** A follower whose guide's state is stale (older than
+``mission.stale_after_s``, or never seen) stops following: it holds the position it had when
+the guide went stale (zero velocity) until the guide is fresh again. The leader has no guide
+and flies on (its neighbours' last states still repel it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.bus.bus import Bus, StateFlags, VehicleState
+from gcs.guidance.outer_loop import (
+    FORMATION,
+    TAKEOFF,
+    OuterLoop,
+    agent_setpoint,
+    agent_setpoints,
+    hold_setpoint,
+    wire,
+)
+from gcs.mavlink.client import Flavour, LinkGroup, Vector, VehicleLink
+from sitl.model.control import SP_VX
+
+#: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
+SETPOINT_MODES = frozenset({"OFFBOARD", "GUIDED"})
+_ARMED, _OFFBOARD, _FORMATION = (int(StateFlags.ARMED), int(StateFlags.OFFBOARD),
+                                 int(StateFlags.FORMATION))
+
+
+@dataclass
+class Agent:
+    """The outer loop of vehicle ``index`` (0 = leader) of the scenario."""
+
+    loop: OuterLoop
+    index: int
+    sysid: int
+    link: VehicleLink
+    bus: Bus
+    start: np.ndarray  #: (3,) start position [m; ENU], assumed until the first telemetry
+    phase: int = TAKEOFF
+    course_rad: float = field(init=False)
+    position: Vector = field(init=False)  #: own position of this tick [m; ENU]
+    velocity: Vector = field(init=False)  #: own velocity of this tick [m/s; ENU]
+    yaw: float = field(init=False)  #: own heading of this tick [rad; ENU], 0 if unknown
+    held: Vector | None = None  #: position held while the guide is stale [m; ENU]
+    published: VehicleState | None = None  #: the own state last published, as the bus took it
+    guide: int = field(init=False)  #: index of this vehicle's guide, -1 for the leader
+
+    def __post_init__(self) -> None:
+        self.course_rad = self.loop.initial_course()
+        self.start = wire(self.start)
+        self.position, self.velocity, self.yaw = tuple(self.start.tolist()), (0.0,) * 3, 0.0
+        self.guide = int(self.loop.guides[self.index])
+
+    def observe(self, seq: int, t_s: float) -> None:
+        """Read the own state (telemetry received so far), update the phase, publish it as
+        state ``seq`` at sim time ``t_s``."""
+        link = self.link
+        pos, vel, yaw = link.kinematics()
+        self.yaw = 0.0
+        if math.isfinite(sum(pos) + sum(vel)):  # (NaN before the first LOCAL_POSITION_NED)
+            self.position, self.velocity = pos, vel
+            if math.isfinite(yaw):
+                self.yaw = yaw
+        if self.phase == TAKEOFF:  # (the phase never goes back)
+            i = self.index
+            self.phase = int(self.loop.next_phases(
+                np.array([self.position]), np.array([TAKEOFF]), slice(i, i + 1))[0])
+        flags = _FORMATION if self.phase == FORMATION else 0
+        if link.armed:
+            flags |= _ARMED
+        if link.mode_name in SETPOINT_MODES:
+            flags |= _OFFBOARD
+        self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
+                                                 *self.velocity, self.yaw, flags)
+
+    def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
+            grant_ticks: int | None = None) -> np.ndarray:
+        """Compute and send this tick's setpoint (10,); returns it.
+
+        ``positions``/``velocities`` (N, 3): every vehicle's as taken from the bus (the own
+        row is taken from the own telemetry if it differs); ``stale`` (N,): whose state is
+        stale. ``grant_ticks``: lockstep, send the grant of the next interval with the
+        setpoint (:meth:`gcs.mavlink.client.VehicleLink.send_setpoint_and_grant`).
+        """
+        i = self.index
+        if (positions[i].tolist() != [*self.position]
+                or velocities[i].tolist() != [*self.velocity]):
+            positions, velocities = positions.copy(), velocities.copy()
+            positions[i], velocities[i] = self.position, self.velocity
+        if self.phase == FORMATION and self.guide >= 0 and stale[self.guide]:
+            self.course_rad = self.loop.course(positions, self.course_rad)
+            if self.held is None:
+                self.held = self.position
+            setpoint = hold_setpoint(self.loop, np.array(self.held))
+        else:
+            self.held = None
+            setpoint, self.course_rad = agent_setpoint(
+                self.loop, i, positions, velocities, self.phase, self.course_rad
+            )
+        sp = setpoint.tolist()
+        pos, vel = sp[:3], sp[SP_VX : SP_VX + 3]
+        if grant_ticks is None:
+            self.link.send_setpoint(pos, vel, self.loop.yaw_ref)
+        else:
+            self.link.send_setpoint_and_grant(pos, vel, self.loop.yaw_ref, grant_ticks)
+        return setpoint
+
+    def start_mission(self) -> None:
+        """Arm and hand the vehicle to the setpoint stream, aimed at the takeoff point.
+
+        Ours and PX4 take off from the ground in OFFBOARD; ArduPilot Copter ignores position
+        targets on the ground, so it first takes off by command (GUIDED, arm, NAV_TAKEOFF).
+        """
+        if self.link.flavour == Flavour.ARDUPILOT:
+            climb = self.loop.takeoff[self.index, 2] - self.start[2]
+            self.link.takeoff(float(climb))
+        else:
+            self.link.arm()
+        self.link.send_setpoint(self.loop.takeoff[self.index], np.zeros(3), self.loop.yaw_ref)
+        self.link.start_offboard()
+
+
+class AgentGroup:
+    """The agents of one station, tick by tick, in few compiled calls.
+
+    :meth:`act` is :meth:`Agent.act` of every agent, with one kernel call for all their
+    setpoints (:func:`gcs.guidance.outer_loop.agent_setpoints`) and one for all their datagrams
+    (:meth:`gcs.mavlink.client.LinkGroup.send`): the same setpoints, courses, bytes and link state
+    as
+    agent by agent, each still computed from the bus states only. When a guide is stale (an
+    agent that holds) or the bus's state of an own vehicle is not the one its agent published
+    (its row could differ from the own telemetry), every agent acts on its own.
+    :meth:`observe_as_answered` (lockstep) collects the grants
+    (:meth:`gcs.mavlink.client.LinkGroup.finish`) and lets each agent observe as soon as its
+    vehicle has
+    answered.
+    """
+
+    def __init__(self, agents: Sequence[Agent]) -> None:
+        self.agents = list(agents)
+        self._indices = np.array([agent.index for agent in self.agents], np.int64)
+        self._links = LinkGroup([agent.link for agent in self.agents])
+        self._by_link = {agent.link: agent for agent in self.agents}
+
+    def act(self, states: Sequence[VehicleState | None], positions: np.ndarray,
+            velocities: np.ndarray, stale: Sequence[bool],
+            grant_ticks: int | None = None) -> list[np.ndarray]:
+        """:meth:`Agent.act` of every agent (with ``grant_ticks``) on the bus ``states``
+        (their ``positions`` and ``velocities``); their setpoints."""
+        agents = self.agents
+        if any(stale) or not all(states[a.index] is a.published is not None for a in agents):
+            return [agent.act(positions, velocities, stale, grant_ticks) for agent in agents]
+        loop = agents[0].loop
+        courses = np.array([agent.course_rad for agent in agents])
+        setpoints = agent_setpoints(loop, self._indices, positions, velocities,
+                                    np.array([agent.phase for agent in agents]), courses)
+        for agent, course in zip(agents, courses.tolist(), strict=True):
+            agent.course_rad, agent.held = course, None
+        self._links.send(setpoints, loop.yaw_ref, grant_ticks)
+        return list(setpoints)
+
+    def observe_as_answered(self, seq: int, t_s: float, timeout_s: float) -> None:
+        """Collect every agent's grant; each agent observes and publishes state ``seq`` at sim
+        time ``t_s`` as soon as its vehicle has answered (the others may still be running)."""
+        by_link = self._by_link
+        for link, _ in self._links.finish(timeout_s):
+            by_link[link].observe(seq, t_s)

@@ -1,0 +1,474 @@
+"""One MAVLink link of the vehicle: a pymavlink connection, a frame reader and a ``.tlog``.
+
+Any ``mavutil.mavlink_connection`` string works (``udpout:``, ``udpin:``, ``tcp:``). Sending
+uses pymavlink's sender state (sequence numbers, system/component id); payloads are packed by
+pymavlink's generated code (message objects, :meth:`Endpoint.send`) or straight from the field
+values with the message's own ``struct`` (:meth:`Endpoint.send_batch`: telemetry, ACKs;
+:func:`payload_packer`); the MAVLink 2 framing (header, trailing-zero truncation, CRC) is done
+here, byte for byte what pymavlink builds but in a fraction of the time (:func:`fast_pack`,
+tested against pymavlink for every numeric message of the dialect). Frames
+are queued and leave in as few datagrams as possible (:meth:`Endpoint.flush`, at most
+:data:`MAX_DATAGRAM` bytes each, whole frames only): the caller flushes after each received
+datagram and after each batch of ticks. Receiving: each UDP datagram is split into frames by
+the shared frame stepper (:class:`sitl.mavlink.reader.FrameReader`, the one the ground station
+uses) with every message id of the dialect wanted, so every frame is CRC-checked exactly as
+pymavlink's robust parser checks it; the ids given as ``fields`` (the hot ones: setpoints,
+grants) come as tuples of field values, the others as pymavlink messages. A malformed datagram
+costs only itself. TCP links keep pymavlink's streaming parser.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import operator
+import socket
+import struct
+import sys
+import time
+import types
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.mavlink import libc
+from sitl.mavlink.reader import Frame, FrameReader
+from sitl.mavlink.streams import StreamSchedule
+
+try:  # pymavlink's own fast CRC backend (an optional dependency of pymavlink)
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - pymavlink then uses its pure-Python CRC; so do we
+    _crc16 = None
+
+#: Largest datagram we build from queued frames [bytes]: a 1500-byte MTU minus IP/UDP headers.
+MAX_DATAGRAM = 1472
+#: The .tlog is written in chunks of about this many bytes [bytes].
+TLOG_CHUNK = 1 << 16
+_V2_HEADER = struct.Struct("<BBBBBBHB").pack  # the MAVLink 2 header after the magic byte
+_TIMESPEC = struct.Struct("@ql")  # struct timespec: seconds, nanoseconds
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; Python's socket module does not name it)
+_SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
+_CRC_EXTRA = tuple(bytes((i,)) for i in range(256))
+_generic_pack = mavlink.MAVLink_message._pack
+
+
+def fast_pack(msg, mav, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+    """Drop-in for pymavlink's ``MAVLink_message._pack`` (unsigned MAVLink 2): the same bytes.
+
+    pymavlink's generated ``msg.pack(mav)`` computes the payload and hands it to ``_pack``;
+    bound to a message as its ``_pack`` (see :func:`install_fast_pack`) this frames it without
+    pymavlink's per-frame header object and bytearray copies. Signed or MAVLink 1 frames take
+    pymavlink's own path. Unlike pymavlink it does not rewrite ``msg._header`` (nothing in the
+    vehicle reads the header of a message it sends).
+    """
+    if force_mavlink1 or _crc16 is None or mav.signing.sign_outgoing:
+        return _generic_pack(msg, mav, crc_extra, payload, force_mavlink1)
+    mid = msg._header.msgId
+    frame = _frame_v2(mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16,
+                      _CRC_EXTRA[crc_extra], payload)
+    msg._msgbuf = frame
+    return frame
+
+
+def _frame_v2(seq: int, sysid: int, compid: int, mid_lo: int, mid_hi: int, crc_extra: bytes,
+              payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame of ``payload`` (message id ``mid_hi << 16 | mid_lo``):
+    trailing zeros stripped (at least one byte kept), CRC-16/MCRF4XX over the header after
+    the magic, the body and the CRC extra byte."""
+    body = payload.rstrip(b"\0") or payload[:1]
+    hb = _V2_HEADER(len(body), 0, 0, seq, sysid, compid, mid_lo, mid_hi) + body
+    return b"\xfd" + hb + _crc16(hb + crc_extra).to_bytes(2, "little")
+
+
+def _pack_frame(spec: tuple, values: Sequence, seq: int, sysid: int,
+                compid: int) -> bytes | None:
+    """The unsigned frame of ``values`` by ``spec`` (``(pack, mid_lo, mid_hi, crc_extra)``
+    of :func:`_frame_spec`), or None if a value does not fit its field."""
+    pack, mid_lo, mid_hi, extra = spec
+    try:
+        payload = pack(*values)
+    except Exception:
+        return None
+    return _frame_v2(seq, sysid, compid, mid_lo, mid_hi, extra, payload)
+
+
+def payload_packer(cls) -> Callable[..., bytes]:
+    """A function of the field values of message class ``cls`` (declaration order, the
+    arguments of its constructor, arrays as sequences) returning the payload that pymavlink's
+    generated ``pack`` builds of them. Numeric fields only: ValueError for char fields."""
+    if "char" in cls.fieldtypes:
+        raise ValueError(f"{cls.msgname}: char fields are packed by pymavlink only")
+    upk = cls.unpacker.pack
+    wire = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
+    lengths = list(cls.array_lengths)  # wire order, 0 for a scalar
+    if not any(lengths):
+        if wire == list(range(len(wire))):
+            return upk  # declaration order is the wire order
+        get = operator.itemgetter(*wire)
+        return lambda *vals: upk(*get(vals))
+
+    last = lengths[-1]
+    if wire == list(range(len(wire))) and last and not any(lengths[:-1]):
+        return lambda *vals: upk(*vals[:-1], *vals[-1][:last])  # one trailing array
+    fields = list(zip(wire, lengths, strict=True))
+
+    def pack(*vals) -> bytes:
+        flat: list = []
+        for i, n in fields:
+            if n:
+                flat += [vals[i][k] for k in range(n)]  # as pymavlink: exactly n items
+            else:
+                flat.append(vals[i])
+        return upk(*flat)
+
+    return pack
+
+
+def _frame_spec(cls) -> tuple | None:
+    """``(payload packer, id & 0xFFFF, id >> 16, CRC extra byte)`` of message class ``cls``,
+    None if it has to be framed by pymavlink (char fields, no fast CRC); cached."""
+    if cls in _SPECS:
+        return _SPECS[cls]
+    spec = None
+    if _crc16 is not None and "char" not in cls.fieldtypes:
+        spec = (payload_packer(cls), cls.id & 0xFFFF, cls.id >> 16, _CRC_EXTRA[cls.crc_extra])
+    _SPECS[cls] = spec
+    return spec
+
+
+_SPECS: dict[type, tuple | None] = {}  # message class -> _frame_spec
+
+
+def install_fast_pack(msg):
+    """Make ``msg.pack()`` use :func:`fast_pack` (once per message object); returns ``msg``."""
+    if "_pack" not in msg.__dict__:
+        msg._pack = types.MethodType(fast_pack, msg)
+    return msg
+
+
+class Tlog:
+    """pymavlink ``.tlog``: per frame an 8-byte big-endian microsecond stamp + raw bytes.
+
+    Records collect in :attr:`buf` and go to the file once it holds :data:`TLOG_CHUNK`
+    bytes (:meth:`drain`, called by the endpoint when it sends a datagram) and at
+    :meth:`close`.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.file = open(path, "wb", buffering=0)  # noqa: SIM115 (closed in close())
+        self.buf = bytearray()  #: records not yet written
+        self.stamp = struct.Struct(">Q").pack  #: the 8-byte stamp of a time [us]
+
+    def write(self, stamp_us: int, frame: bytes) -> None:
+        """Append one frame stamped ``stamp_us`` [us since the Unix epoch]."""
+        buf = self.buf
+        buf += self.stamp(stamp_us)
+        buf += frame
+
+    def drain(self, at_least: int = TLOG_CHUNK) -> None:
+        """Write the collected records if there are ``at_least`` bytes of them."""
+        if len(self.buf) >= at_least:
+            self.file.write(self.buf)
+            self.buf.clear()
+
+    def close(self) -> None:
+        self.drain(1)
+        self.file.close()
+
+
+class Endpoint:
+    """One link: a pymavlink connection, a private parser, a stream schedule, a tlog.
+
+    Parameters
+    ----------
+    name : str
+        ``"api"`` or ``"gcs"`` (stats, logs).
+    url : str
+        pymavlink connection string.
+    sysid : int
+        Our system id (component 1).
+    streams : StreamSchedule
+        The telemetry schedule of this link.
+    tlog_path : Path or None
+        Write everything sent and every valid frame received there.
+    fields : iterable of int
+        Message ids (scalar fields only) that :meth:`read` gives as tuples of field values
+        (:class:`sitl.mavlink.reader.FrameReader`); every other id comes as a pymavlink message.
+    """
+
+    def __init__(self, name: str, url: str, sysid: int, streams: StreamSchedule,
+                 tlog_path: Path | None = None, fields: Iterable[int] = ()) -> None:
+        self.name = name
+        self.url = url
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=sysid, source_component=1, dialect="common", autoreconnect=True
+        )
+        self.mav = self.conn.mav  # sender: sequence numbers, sysid/compid
+        self.udp = isinstance(self.conn, mavutil.mavudp)
+        #: receive one datagram (b"" if none): pymavlink's ``recv``, or straight from the socket
+        #: where pymavlink keeps no per-peer state (udpout without broadcast)
+        self._recv = self.conn.recv
+        #: where :meth:`flush` sends straight from the socket (udpout without broadcast), else
+        #: None (pymavlink's ``write``)
+        self._dest: tuple[str, int] | None = None
+        if self.udp and not self.conn.udp_server and not self.conn.broadcast:
+            self._recv = functools.partial(self.conn.port.recv, mavutil.UDP_MAX_PACKET_LEN)
+            host, port = self.conn.destination_addr
+            with contextlib.suppress(OSError):  # unresolvable now: pymavlink's write retries
+                self._dest = (socket.gethostbyname(host), port)
+        self._sendto = self.conn.port.sendto if self.udp else None
+        self._direct = self._dest is not None and sys.platform.startswith("linux")
+        self.parser = mavlink.MAVLink(None)  # decoder of the reader; TCP: the stream parser
+        self.parser.robust_parsing = True
+        fields = tuple(fields)
+        self.reader = FrameReader(messages=[i for i in mavlink.mavlink_map if i not in fields],
+                                  fields=fields, parser=self.parser)
+        self.streams = streams
+        self.tlog = Tlog(tlog_path) if tlog_path else None
+        self.received = 0  #: valid frames received
+        self.bad = 0  #: datagrams or frames that could not be parsed or handled
+        self.queued: list[bytes] = []  #: frames waiting for the next datagram (:meth:`flush`)
+        self.arrival_s = 0.0  #: kernel arrival time of the latest datagram (stamp_arrivals)
+        self._out_len = 0
+
+    def stamp_arrivals(self) -> bool:
+        """From now on record each datagram's kernel arrival time, :attr:`arrival_s` (epoch
+        seconds) of the latest one read (its read time if the kernel gave none); False
+        (nothing changes) where that is not possible: links that do not read their socket
+        directly (only udpout does), or not Linux (``SO_TIMESTAMPNS``)."""
+        if self._dest is None or _SO_TIMESTAMPNS is None:
+            return False
+        sock = self.conn.port
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError:
+            return False
+        size, anc_size = mavutil.UDP_MAX_PACKET_LEN, socket.CMSG_SPACE(_TIMESPEC.size)
+
+        def recv() -> bytes:
+            data, anc, _, _ = sock.recvmsg(size, anc_size)
+            for level, kind, cdata in anc:
+                if (level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS
+                        and len(cdata) == _TIMESPEC.size):
+                    sec, ns = _TIMESPEC.unpack(cdata)
+                    self.arrival_s = sec + 1e-9 * ns
+                    return data
+            self.arrival_s = time.time()
+            return data
+
+        self._recv = recv
+        self._direct = False
+        return True
+
+    def fileno(self) -> int:
+        """The socket to select on (-1 while a TCP link has none)."""
+        return self.conn.fd if self.conn.fd is not None else -1
+
+    def reset_parser(self) -> None:
+        """Forget any partial frame (one UDP datagram carries whole frames only)."""
+        p = self.parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+
+    def read_one(self) -> tuple[list[Frame], list | None] | None:
+        """One UDP datagram or TCP read, None if nothing is waiting: its valid frames in order
+        (:data:`sitl.mavlink.reader.Frame`; the body is None for an id outside the dialect) and,
+        with a tlog, the raw bytes of each (else None). Bad frames only count in :attr:`bad`."""
+        data = self.recv()
+        return None if data is None else self.parse(data)
+
+    def recv(self) -> bytes | None:
+        """One UDP datagram or TCP read (raw bytes), None if nothing is waiting."""
+        try:
+            data = self._recv()
+        except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
+            return None
+        return data or None
+
+    @property
+    def direct(self) -> bool:
+        """Whether this link sends and receives straight on its socket (udpout without
+        broadcast, arrivals not stamped): compiled code may too (:meth:`sockaddr`,
+        :meth:`sent_elsewhere`)."""
+        return self._direct
+
+    def sockaddr(self) -> bytes:
+        """The ``struct sockaddr_in`` (Linux) of where a :attr:`direct` link sends."""
+        return libc.sockaddr_in(*self._dest)
+
+    def sent_elsewhere(self, frames: int, size: int, log) -> None:
+        """Count ``frames`` whole frames of ``size`` bytes that compiled code sent on this
+        link's socket (their sequence numbers already counted) and append their tlog records
+        ``log`` (bytes-like, :meth:`log`'s format) if logging, as queueing them and
+        :meth:`flush` do."""
+        mav = self.mav
+        mav.total_packets_sent += frames
+        mav.total_bytes_sent += size
+        tlog = self.tlog
+        if tlog is not None:
+            tlog.buf += log
+            tlog.drain()
+
+    def parse(self, data: bytes) -> tuple[list[Frame], list | None]:
+        """The frames of ``data`` (:meth:`recv`) as :meth:`read_one` gives them."""
+        if not self.udp:
+            return self._parse_stream(data)
+        # One UDP datagram: whole frames only, nothing carried over to the next one.
+        raw = None if self.tlog is None else []
+        reader = self.reader
+        frames = reader.read(data, raw)
+        if reader.bad:
+            self.bad += reader.bad
+            reader.bad = 0
+        return frames, raw
+
+    def _parse_stream(self, data: bytes) -> tuple[list[Frame], list | None]:
+        """A TCP read: pymavlink's parser, which keeps a partial frame for the next read."""
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception:
+            self.reset_parser()
+            self.bad += 1
+            return [], None
+        frames, raw = [], []
+        for msg in msgs:
+            frame = self.reader.from_message(msg)
+            if frame is None:  # BAD_DATA
+                self.bad += 1
+            else:
+                frames.append(frame)
+                raw.append(msg.get_msgbuf())
+        return frames, raw
+
+    def send(self, msg, stamp_us: int) -> None:
+        """Queue ``msg`` for the next datagram (a packing error costs that message only) and
+        log it; it leaves at the next :meth:`flush` (or earlier, once a datagram is full)."""
+        mav = self.mav
+        try:
+            if "_pack" not in msg.__dict__:
+                install_fast_pack(msg)
+            frame = msg.pack(mav)
+        except Exception:
+            return
+        mav.seq = (mav.seq + 1) & 0xFF
+        self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
+
+    def send_values(self, cls, values: Sequence, stamp_us: int) -> None:
+        """:meth:`send` of ``cls(*values)``, packed without building the message object
+        (:meth:`send_batch` of one, inlined: every grant's ACK comes here)."""
+        mav = self.mav
+        spec = _SPECS.get(cls) or _frame_spec(cls)
+        if spec is None or mav.signing.sign_outgoing:
+            self.send_batch(((cls, values),), stamp_us)
+            return
+        frame = _pack_frame(spec, values, mav.seq, mav.srcSystem, mav.srcComponent)
+        if frame is not None:  # (None: a value out of range, that message only, as in send())
+            mav.seq = (mav.seq + 1) & 0xFF
+            self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
+
+    def send_batch(self, batch: Iterable[tuple[type, Sequence]], stamp_us: int) -> None:
+        """:meth:`send` of ``cls(*values)`` for each ``(cls, values)`` of ``batch``, in order,
+        all at ``stamp_us``, packed straight from the values: the same bytes as pymavlink's
+        (signed links and messages with char fields take pymavlink's path). If taking an
+        item from ``batch`` raises, the messages before it are sent."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            for cls, values in batch:
+                self.send(cls(*values), stamp_us)
+            return
+        stamp = self.tlog.stamp(stamp_us) if self.tlog is not None else b""
+        seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+        frames: list[bytes] = []
+        try:
+            for cls, values in batch:
+                spec = _SPECS.get(cls) or _frame_spec(cls)
+                if spec is None:  # char fields: pymavlink packs it, after the ones before
+                    mav.seq = seq
+                    self._queue(frames, stamp)
+                    frames = []
+                    self.send(cls(*values), stamp_us)
+                    seq = mav.seq
+                    continue
+                frame = _pack_frame(spec, values, seq, sysid, compid)
+                if frame is None:  # a value out of range: that message only, as in send()
+                    continue
+                frames.append(frame)
+                seq = (seq + 1) & 0xFF
+        finally:
+            mav.seq = seq
+            self._queue(frames, stamp)
+
+    def send_framed(self, data: bytes, ends: list[int], stamp_us: int) -> None:
+        """Queue (and log) whole unsigned frames built elsewhere with the next sequence
+        numbers (:meth:`sitl.mavlink.telemetry.Telemetry.hot_frames`): ``data`` holds them back to
+        back, frame ``k`` ending at ``ends[k]``; as :meth:`send_batch` would."""
+        mav = self.mav
+        mav.seq = (mav.seq + len(ends)) & 0xFF
+        if self.tlog is None and self._out_len + len(data) <= MAX_DATAGRAM:
+            self.queued.append(data)  # whole frames: one item of the datagram
+            self._out_len += len(data)
+            mav.total_packets_sent += len(ends)
+            mav.total_bytes_sent += len(data)
+            return
+        starts = [0, *ends]
+        self._queue([data[a:b] for a, b in zip(starts, ends, strict=False)],
+                    self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
+
+    def _queue(self, frames: Sequence[bytes], stamp: bytes) -> None:
+        """Queue ``frames`` (their sequence numbers already counted) and log them with
+        ``stamp`` (:attr:`Tlog.stamp` bytes); a full datagram leaves first."""
+        total = sum(map(len, frames))
+        mav = self.mav  # pymavlink's sender statistics
+        mav.total_packets_sent += len(frames)
+        mav.total_bytes_sent += total
+        if self._out_len + total <= MAX_DATAGRAM:  # the usual case: they all fit
+            self.queued += frames
+            self._out_len += total
+            if self.tlog is not None and frames:  # Tlog.write of each, inlined
+                self.tlog.buf += stamp + stamp.join(frames)
+            return
+        for frame in frames:
+            n = len(frame)
+            if self._out_len + n > MAX_DATAGRAM:
+                self.flush()
+            self.queued.append(frame)
+            self._out_len += n
+            if self.tlog is not None:
+                self.tlog.buf += stamp + frame
+
+    def flush(self) -> None:
+        """Send the queued frames as one datagram (a socket error costs that datagram)."""
+        out = self.queued
+        if not out:
+            return
+        tlog = self.tlog
+        if tlog is not None and len(tlog.buf) >= TLOG_CHUNK:
+            tlog.drain()
+        data = out[0] if len(out) == 1 else b"".join(out)
+        out.clear()
+        self._out_len = 0
+        try:
+            if self._dest is not None:
+                self._sendto(data, self._dest)
+            else:
+                self.conn.write(data)
+        except Exception:  # a lost datagram, as UDP may lose one anyway
+            pass
+
+    def log(self, raw: bytes, stamp_us: int) -> None:
+        """Append a received frame's raw bytes to the tlog (if any)."""
+        if self.tlog is not None:
+            self.tlog.write(stamp_us, raw)  # (drained at the next flush)
+
+    def close(self) -> None:
+        """Send what is queued, flush the tlog and close the connection (idempotent)."""
+        self.flush()
+        if self.tlog:
+            self.tlog.close()
+            self.tlog = None
+        with contextlib.suppress(OSError):
+            self.conn.close()

@@ -1,0 +1,287 @@
+"""Telemetry messages of the vehicle: their field values from the vehicle state (world ENU
+inside, NED on the wire, :mod:`sitl.model.frames`).
+
+:meth:`Telemetry.values` computes a message's fields for the current tick (at most once per
+tick, however many links send it); the links pack them straight into frames, and
+:meth:`Telemetry.message` makes the pymavlink message of them where one is wanted.
+LOCAL_POSITION_NED carries exactly ``float32(state)`` (docs/sitl.md), so the in-process engine
+can reproduce it. The state row is read as Python floats (the same IEEE doubles as numpy's,
+without numpy's per-element cost).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.mavlink import hotframes as hf
+from sitl.mavlink.hotframes import HOT_IDS, OUT_SIZE, pack_hot
+from sitl.model import frames
+from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
+from sitl.vehicle import vehicle as vh
+
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink.MAV_SYS_STATUS_GEOFENCE
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+#: PX4-style version word: 1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL.
+FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
+BATTERY_MV = 12150  # a constant 3S pack: the model has no battery (docs/sitl.md)
+
+
+class Telemetry:
+    """The vehicle's telemetry, as the field values of each message for the current tick.
+
+    :meth:`values` gives a message's field values in declaration order (the arguments of its
+    pymavlink constructor), computed once per tick however many links send it;
+    :meth:`message` builds the pymavlink message of them. Links pack the values straight into
+    frames (:meth:`sitl.mavlink.endpoint.Endpoint.send_values`).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    sysid : int
+        Our system id (AUTOPILOT_VERSION uid).
+    origin : (lat_deg, lon_deg, alt_m)
+        Geodetic position of the world ENU origin.
+    epoch_us : int
+        SYSTEM_TIME's ``time_unix_usec`` = ``epoch_us`` + sim time [us].
+    """
+
+    def __init__(self, vehicle: vh.Vehicle, sysid: int, origin: tuple[float, float, float],
+                 epoch_us: int) -> None:
+        self.v = vehicle
+        self.sysid = sysid
+        self.origin = origin
+        self.epoch_us = epoch_us
+        self.home_global = frames.local_enu_to_global(vehicle.home_enu, *origin)
+        #: metres east per radian of longitude (sitl.model.frames.local_enu_to_global)
+        self._m_per_rad_lon = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
+        #: the origin and home for :func:`sitl.mavlink.hotframes.pack_hot` (layout ``G_*`` there)
+        self.geo = np.zeros(hf.GEO_SIZE)
+        self.geo[[hf.G_LAT0, hf.G_LON0, hf.G_ALT0]] = origin
+        self.geo[hf.G_M_PER_RAD_LON] = self._m_per_rad_lon
+        self.geo[hf.G_HOME_Z] = vehicle.home_enu[2]
+        m = mavlink
+        #: message id -> function returning its field values (streams and on-request messages)
+        self.fill = {
+            m.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
+            m.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._ext_state,
+            m.MAVLINK_MSG_ID_HOME_POSITION: self._home,
+            m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._gpi,
+            m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._lpn,
+            m.MAVLINK_MSG_ID_ATTITUDE: self._att,
+            m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attq,
+            m.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps,
+            m.MAVLINK_MSG_ID_BATTERY_STATUS: self._batt,
+            m.MAVLINK_MSG_ID_VFR_HUD: self._hud,
+            m.MAVLINK_MSG_ID_ALTITUDE: self._alt,
+            m.MAVLINK_MSG_ID_SYSTEM_TIME: self._time,
+            m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._version,
+            m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._origin,
+        }
+        #: message id -> its pymavlink class
+        self.classes = {msg_id: m.mavlink_map[msg_id] for msg_id in self.fill}
+        self._cache: dict[int, tuple[int, tuple]] = {}  # msg id -> (tick, field values)
+        self._snap: tuple = (-1, [], 0, 0)  # _snapshot() of the tick of the latest fill
+        # hot_frames: scratch of the frames and their ends; message ids -> their array
+        self._hot_out = np.empty(OUT_SIZE, np.uint8)
+        self._hot_ends = np.empty(len(HOT_IDS), np.int64)
+        self._hot_ids: dict[tuple, np.ndarray] = {}
+
+    def values(self, msg_id: int, refill: bool = False) -> tuple:
+        """The field values of ``msg_id`` for the current tick, in declaration order (computed
+        once per tick unless ``refill``)."""
+        t = self.v.ticks
+        if not refill:
+            hit = self._cache.get(msg_id)
+            if hit is not None and hit[0] == t:
+                return hit[1]
+        if refill or self._snap[0] != t:
+            self._snap = self._snapshot()
+        vals = self.fill[msg_id]()
+        self._cache[msg_id] = (t, vals)
+        return vals
+
+    def collect(self, msg_ids: list[int], out: list) -> None:
+        """Append ``(class, values)`` of each of ``msg_ids`` for the current tick to ``out``,
+        in order (:meth:`values` of each, inlined: the streams of every tick come here). If
+        computing one fails, the ones before it are in ``out`` and the error propagates."""
+        t = self.v.ticks
+        cache, classes = self._cache, self.classes
+        for msg_id in msg_ids:
+            hit = cache.get(msg_id)
+            if hit is not None and hit[0] == t:
+                out.append((classes[msg_id], hit[1]))
+                continue
+            if self._snap[0] != t:
+                self._snap = self._snapshot()
+            vals = self.fill[msg_id]()
+            cache[msg_id] = (t, vals)
+            out.append((classes[msg_id], vals))
+
+    def hot_frames(self, msg_ids, seq: int, sysid: int, compid: int) -> tuple | None:
+        """The MAVLink 2 frames of ``msg_ids`` (distinct, each in :data:`HOT_IDS`) for the
+        current tick, sequence numbers from ``seq``, packed by one compiled call
+        (:func:`sitl.mavlink.hotframes.pack_hot`: the bytes :meth:`values` packed by
+        :meth:`sitl.mavlink.endpoint.Endpoint.send_batch` give): ``(bytes, ends)``, the frames back
+        to
+        back and the end of each; None if a value does not fit its field (pack those through
+        :meth:`values`)."""
+        key = tuple(msg_ids)
+        ids = self._hot_ids.get(key)
+        if ids is None:
+            ids = self._hot_ids[key] = np.array(key, np.int64)
+        v = self.v
+        size = pack_hot(self._hot_out, self._hot_ends, ids, len(key), v.state[0],
+                        v.time_us // 1000, self.geo, hf.THROTTLE_ARMED if v.armed else 0, seq,
+                        sysid, compid)
+        if size < 0:
+            return None
+        return self._hot_out[:size].tobytes(), self._hot_ends[:len(key)].tolist()
+
+    def message(self, msg_id: int, refill: bool = False):
+        """The pymavlink message ``msg_id`` of :meth:`values`."""
+        return self.classes[msg_id](*self.values(msg_id, refill))
+
+    def yaw_ned(self) -> float:
+        """The vehicle's heading, NED [rad]."""
+        return frames.yaw_enu_to_ned(self.v._yaw())
+
+    def _snapshot(self) -> tuple[int, list[float], int, int]:
+        """``(tick, state row, time_boot_ms, time_usec)`` now, the row as Python floats (the
+        same doubles as numpy's). :meth:`values` takes it once per tick (the state changes
+        only with the tick count) for the fills to read as ``self._snap``."""
+        v = self.v
+        t_us = v.time_us
+        return (v.ticks, v.state[0].tolist(), t_us // 1000, t_us)
+
+    def _global(self, s: list[float]) -> tuple[float, float, float]:
+        """:func:`sitl.model.frames.local_enu_to_global` of the position, in scalar form: the same
+        operations on the same doubles, so the same bits (tests/unit/test_vehicle.py)."""
+        lat0, lon0, alt0 = self.origin
+        return (lat0 + math.degrees(s[Y] / frames.EARTH_RADIUS_M),
+                lon0 + math.degrees(s[X] / self._m_per_rad_lon), alt0 + s[Z])
+
+    def _heartbeat(self) -> tuple:
+        v = self.v
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if v.mode in vh.SUPPORTED_MODES:
+            base |= (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+                     | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
+        if v.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if v._failsafe_hold_since >= 0 or v.geofence_breached:
+            status = mavlink.MAV_STATE_CRITICAL
+        else:
+            status = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
+        return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, v.mode, status, 3)
+
+    def _sys_status(self) -> tuple:
+        v = self.v
+        health = SENSORS
+        if v.geofence_breached:
+            health &= ~mavlink.MAV_SYS_STATUS_GEOFENCE
+        if not v.is_armable:
+            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        return (SENSORS, SENSORS, health, 100, BATTERY_MV, -1, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def _ext_state(self) -> tuple:
+        return (0, self.v.landed_state)
+
+    def _home(self) -> tuple:
+        h, e = self.home_global, self.v.home_enu
+        return (round(h[0] * 1e7), round(h[1] * 1e7), round(h[2] * 1000.0), e[1], e[0], -e[2],
+                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.v.time_us)
+
+    def _gpi(self) -> tuple:
+        _, s, t_ms, _ = self._snap
+        g = self._global(s)
+        return (t_ms, round(g[0] * 1e7), round(g[1] * 1e7), round(g[2] * 1000.0),
+                round((s[Z] - self.v.home_enu[2]) * 1000.0),
+                _i16(s[VY] * 100.0), _i16(s[VX] * 100.0), _i16(-s[VZ] * 100.0),
+                round(math.degrees(self.yaw_ned()) * 100.0) % 36000)
+
+    def _lpn(self) -> tuple:
+        # Exactly float32(state) on the wire: north = y, east = x, down = -z (docs/sitl.md).
+        _, s, t_ms, _ = self._snap
+        return (t_ms, s[Y], s[X], -s[Z], s[VY], s[VX], -s[VZ])
+
+    def _att(self) -> tuple:
+        _, s, t_ms, _ = self._snap
+        w, x, y, z = frames.quat_enu_flu_to_ned_frd_fast(s[QW], s[QX], s[QY], s[QZ])
+        return (t_ms,
+                math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+                math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z)))),
+                math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+                s[P], -s[Q], -s[R])
+
+    def _attq(self) -> tuple:
+        _, s, t_ms, _ = self._snap
+        return (t_ms,
+                *frames.quat_enu_flu_to_ned_frd_fast(s[QW], s[QX], s[QY], s[QZ]),
+                s[P], -s[Q], -s[R], [0.0, 0.0, 0.0, 0.0])
+
+    def _gps(self) -> tuple:
+        _, s, _, t_us = self._snap
+        lat, lon, alt = self._global(s)
+        alt_mm = round(alt * 1000.0)
+        vel = min(65534, round(math.hypot(s[VX], s[VY]) * 100.0))
+        cog = math.degrees(math.atan2(s[VX], s[VY])) % 360.0  # NED course over ground
+        return (t_us, 3, round(lat * 1e7), round(lon * 1e7), alt_mm, 80, 120, vel,
+                round(cog * 100.0) % 36000, 14, alt_mm, 500, 800, 100, 0, 0)
+
+    def _batt(self) -> tuple:
+        return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+                [4050, 4050, 4050] + [65535] * 7, -1, -1, -1, 100, 0, 1, [0, 0, 0, 0], 0, 0)
+
+    def _hud(self) -> tuple:
+        s = self._snap[1]
+        gs = math.hypot(s[VX], s[VY])
+        return (gs, gs, round(math.degrees(self.yaw_ned())) % 360,
+                hf.THROTTLE_ARMED if self.v.armed else 0,
+                self.origin[2] + s[Z], s[VZ])
+
+    def _alt(self) -> tuple:
+        _, s, _, t_us = self._snap
+        amsl = self.origin[2] + s[Z]
+        return (t_us, amsl, amsl, s[Z], s[Z] - self.v.home_enu[2], math.nan, s[Z])
+
+    def _time(self) -> tuple:
+        return (self.epoch_us + self.v.time_us, self.v.time_boot_ms)
+
+    def _version(self) -> tuple:
+        return (CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                0x5153_0000_0000_0000 + self.sysid, [0] * 18)
+
+    def _origin(self) -> tuple:
+        lat, lon, alt = self.origin
+        return (round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0), self.v.time_us)
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))

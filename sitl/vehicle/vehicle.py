@@ -1,0 +1,788 @@
+"""One simulated Qdrone's behaviour: modes, arming, takeoff/land/RTL, offboard, failsafes.
+
+No sockets and no wall clock: :class:`Vehicle` owns the state row ``(1, 13)`` and the
+setpoint row ``(1, 10)`` (layouts in :mod:`sitl.model.dynamics` and :mod:`sitl.model.control`,
+world ENU)
+and advances them with :func:`sitl.model.stepping.advance` in whole control ticks. Every timeout is
+counted in ticks, i.e. in sim time, so a faster-than-real-time or lockstep run behaves exactly
+like a real-time one. :mod:`sitl.mavlink.commands` and :mod:`sitl.mavlink.setpoints` convert
+MAVLink (NED)
+to the ENU calls below.
+
+Modes use PX4's ``custom_mode`` encoding (``main << 16 | sub << 24``): AUTO.LOITER ("Hold",
+also the mode on the ground), AUTO.TAKEOFF, OFFBOARD, AUTO.LAND, AUTO.RTL. docs/sitl.md lists
+every behaviour and default value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.model.control import SETPOINT_SIZE
+from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
+from sitl.model.params import VehicleConfig
+from sitl.model.stepping import advance
+from sitl.vehicle import kernels
+from sitl.vehicle.kernels import GROUND_Z_M, clear_ticks
+
+# PX4 custom_mode values (main << 16 | sub << 24), docs/mavlink-notes "Modes".
+MODE_MANUAL = 0x00010000
+MODE_ALTCTL = 0x00020000
+MODE_POSCTL = 0x00030000
+MODE_OFFBOARD = 0x00060000
+MODE_STABILIZED = 0x00070000
+MODE_TAKEOFF = 0x02040000
+MODE_HOLD = 0x03040000
+MODE_MISSION = 0x04040000
+MODE_RTL = 0x05040000
+MODE_LAND = 0x06040000
+MODE_NAMES = {
+    MODE_MANUAL: "MANUAL",
+    MODE_ALTCTL: "ALTCTL",
+    MODE_POSCTL: "POSCTL",
+    MODE_OFFBOARD: "OFFBOARD",
+    MODE_STABILIZED: "STABILIZED",
+    MODE_TAKEOFF: "AUTO.TAKEOFF",
+    MODE_HOLD: "AUTO.LOITER",
+    MODE_MISSION: "AUTO.MISSION",
+    MODE_RTL: "AUTO.RTL",
+    MODE_LAND: "AUTO.LAND",
+}
+SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL)
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+#: Param 2 of ARM_DISARM that forces arming without checks / disarming in flight (PX4).
+FORCE_MAGIC = 21196
+
+#: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
+GROUND_VZ_MPS = 0.2
+#: Takeoff / RTL climb is complete within this altitude error [m].
+ALT_ACCEPT_M = 0.2
+#: RTL starts its descent within this horizontal distance [m] and speed [m/s] of home.
+RTL_ACCEPT_M = 1.0
+RTL_ACCEPT_MPS = 0.5
+#: Height of the landing reference below the ground [m]: keeps the thrust under the weight.
+LAND_REF_BELOW_M = 1.0
+_NEVER = 1 << 62  #: a tick never reached (Vehicle.idle_end of an untimed Hold)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """SITL behaviour; each field is a PX4-named parameter (docs/sitl.md), sim seconds."""
+
+    takeoff_alt_m: float = 2.5  #: MIS_TAKEOFF_ALT, above home (PX4 default 2.5)
+    takeoff_speed_mps: float = 1.5  #: MPC_TKO_SPEED, reference climb rate
+    land_speed_mps: float = 0.7  #: MPC_LAND_SPEED, reference descent rate
+    offboard_loss_s: float = 1.0  #: COM_OF_LOSS_T: no setpoint this long -> Hold
+    offboard_loss_land_s: float = 5.0  #: COM_OFLD_T: then Hold this long -> Land
+    disarm_land_s: float = 2.0  #: COM_DISARM_LAND: on the ground after a flight -> disarm
+    disarm_preflight_s: float = 10.0  #: COM_DISARM_PRFLT: armed on the ground, no takeoff
+    geofence_radius_m: float = 2000.0  #: GF_MAX_HOR_DIST from home (0 = off)
+    geofence_alt_m: float = 150.0  #: GF_MAX_VER_DIST above home (0 = off)
+    geofence_action: int = 2  #: GF_ACTION: 0 none, 1 warn, 2 hold, 3 RTL, 5 land
+    rtl_alt_m: float = 30.0  #: RTL_RETURN_ALT above home
+    arm_deny: int = 0  #: QS_ARM_DENY: 1 simulates a failing pre-arm check (tests, GCS drills)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{f.name} must be finite and >= 0, got {v}")
+        for name in ("takeoff_speed_mps", "land_speed_mps", "offboard_loss_s"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be > 0")
+        if self.arm_deny not in (0, 1):
+            raise ValueError("arm_deny must be 0 or 1")
+        if self.geofence_action not in (0, 1, 2, 3, 5):
+            raise ValueError("geofence_action must be one of 0, 1, 2, 3, 5")
+
+
+class Vehicle:
+    """The vehicle state machine around the physics kernel. All positions world ENU [m].
+
+    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`); the class
+    attribute :attr:`batching` = False forces one tick at a time (same results: tests).
+
+    Parameters
+    ----------
+    config : VehicleConfig
+        Airframe, inner loop and rates.
+    start_enu : sequence of 3 floats
+        Initial position [m]; also home (HOME_POSITION, RTL, geofence centre).
+    settings : Settings
+        Mode, failsafe and geofence behaviour.
+    yaw_enu_rad : float
+        Initial heading.
+    """
+
+    batching = True  #: run provably silent ticks as one kernel call (see :meth:`run`)
+
+    def __init__(
+        self,
+        config: VehicleConfig,
+        start_enu=(0.0, 0.0, 0.0),
+        settings: Settings | None = None,
+        yaw_enu_rad: float = 0.0,
+    ) -> None:
+        self.config = config
+        self.control_hz = config.rates.control_hz
+        self.state = hover_state(*[float(v) for v in start_enu])[None, :].copy()
+        self.state[0, QW] = math.cos(0.5 * yaw_enu_rad)
+        self.state[0, QZ] = math.sin(0.5 * yaw_enu_rad)
+        self.setpoint = np.zeros((1, SETPOINT_SIZE))
+        self.setpoint[0, :3] = self.state[0, :3]
+        self.setpoint[0, 9] = yaw_enu_rad
+        self.air = config.airframe.as_array()
+        self.gains = config.inner_loop.as_array()
+        self.tick_s = 1.0 / self.control_hz
+        self.tick_us = 1e6 / self.control_hz
+        self.physics_dt_s = config.rates.physics_dt_s
+        self.physics_per_control = config.rates.physics_per_control
+        self._zero_u = np.zeros(4)
+        self.home_enu = self.state[0, :3].copy()
+        self.ticks = 0
+        self.armed = False
+        self.mode = MODE_HOLD
+        self.was_airborne = False
+        self.on_ground = self.state[0, Z] <= GROUND_Z_M
+        self.messages: list[tuple[int, str]] = []  #: (MAV_SEVERITY, text) for STATUSTEXT
+        self.geofence_breached = False
+        # Mode internals.
+        self._takeoff_target_z = math.nan
+        self._rtl_phase = ""
+        self._failsafe_hold_since = -1  # tick the loss-of-offboard Hold began, -1 if none
+        self._ground_ticks = 0
+        #: Offboard (layout ``sitl.mavlink.stretches.OB_*``): the latest setpoint in ENU (NaN =
+        #: ignored,
+        #: type_mask), the setpoint row it gives when it is whole (:attr:`_ob_full`), the
+        #: integrated velocity reference of acceleration-only axes. One array, so that the
+        #: steady-grant kernel (:func:`sitl.mavlink.fastpath.serve_standard`) keeps it too.
+        self.ob = np.full(kernels.OB_SIZE, math.nan)
+        self.ob[kernels.OB_REF_VEL:] = 0.0
+        self._ob_constant = True  # the setpoint row is the same on every tick (batchable)
+        self._ob_full = False  # the row in ob is the whole setpoint row (offboard_row)
+        #: the parameters of sitl.vehicle.kernels.clear_ticks (layout sitl.mavlink.stretches.C_*)
+        self.clear_params = np.zeros(kernels.CLEAR_SIZE)
+        self.settings = settings or Settings()  # (sets clear_params)
+        self.last_setpoint_tick = -1
+        self.setpoints_received = 0
+
+    # ----------------------------------------------------------------------- properties
+    @property
+    def settings(self) -> Settings:
+        """Mode, failsafe and geofence behaviour (:class:`Settings`)."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: Settings) -> None:
+        self._settings = settings
+        #: COM_OF_LOSS_T and COM_OF_LAND_T in ticks (:meth:`_ticks`), read every tick
+        self._loss_ticks = self._ticks(settings.offboard_loss_s)
+        self._loss_land_ticks = self._ticks(settings.offboard_loss_land_s)
+        self._set_clear_params()
+
+    def _set_clear_params(self) -> None:
+        """Refresh :attr:`clear_params` from the airframe, home and geofence settings."""
+        air, st, c, x = self.config.airframe, self._settings, self.clear_params, kernels
+        c[x.C_TICK_S] = self.tick_s
+        c[x.C_ACC] = 2.0 * (air.thrust_max_n / air.mass_kg + air.gravity_mps2)
+        c[x.C_DRAG] = air.drag
+        c[x.C_HX], c[x.C_HY], c[x.C_HZ] = self.home_enu
+        c[x.C_GF_R], c[x.C_GF_ALT] = st.geofence_radius_m, st.geofence_alt_m
+
+    @property
+    def time_s(self) -> float:
+        """Sim time since boot [s]."""
+        return self.ticks * self.tick_s
+
+    @property
+    def time_us(self) -> int:
+        """Sim time since boot [us] (time_usec on the wire)."""
+        return round(self.ticks * self.tick_us)
+
+    @property
+    def time_boot_ms(self) -> int:
+        """Sim time since boot [ms], truncated (time_boot_ms on the wire)."""
+        return round(self.ticks * self.tick_us) // 1000
+
+    @property
+    def position_enu(self) -> np.ndarray:
+        return self.state[0, X : Z + 1]
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
+        if self.on_ground and self.mode != MODE_TAKEOFF:
+            return LANDED_ON_GROUND
+        if not self.armed:
+            return LANDED_ON_GROUND if self.on_ground else LANDED_IN_AIR
+        if self.mode == MODE_TAKEOFF:
+            return LANDED_TAKEOFF
+        if self.mode == MODE_LAND or (self.mode == MODE_RTL and self._rtl_phase == "land"):
+            return LANDED_LANDING
+        return LANDED_ON_GROUND if self.on_ground else LANDED_IN_AIR
+
+    def _ticks(self, seconds: float) -> int:
+        return math.ceil(seconds * self.control_hz - 1e-9)
+
+    def offboard_fresh(self) -> bool:
+        """A setpoint arrived within COM_OF_LOSS_T (sim time)."""
+        return self.last_setpoint_tick >= 0 and (
+            self.ticks - self.last_setpoint_tick <= self._loss_ticks
+        )
+
+    def prearm_failure(self) -> str | None:
+        """Why arming would be refused now (mode-independent checks), or None if armable."""
+        if not np.isfinite(self.state).all():
+            return "Preflight Fail: state estimate invalid"
+        if self._outside_geofence():
+            return "Preflight Fail: outside geofence"
+        if self.settings.arm_deny:
+            return "Preflight Fail: QS_ARM_DENY is set"
+        if not self.armed and not self.on_ground:
+            return "Preflight Fail: not landed"
+        return None
+
+    @property
+    def is_armable(self) -> bool:
+        return self.prearm_failure() is None
+
+    def _note(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text[:50]))
+
+    # ----------------------------------------------------------------------- commands
+    def arm(self, force: bool = False) -> tuple[int, str]:
+        """ARM_DISARM p1 = 1. Returns (MAV_RESULT, reason)."""
+        if self.armed:
+            return ACCEPTED, ""
+        if not force:
+            why = self.prearm_failure()
+            if why is None and self.mode in (MODE_LAND, MODE_RTL):
+                why = f"Arming denied: not in {MODE_NAMES[self.mode]}"
+            if why is None and self.mode == MODE_OFFBOARD and not self.offboard_fresh():
+                why = "Arming denied: no offboard setpoints"
+            if why is not None:
+                self._note(SEV_CRITICAL, why)
+                return DENIED, why
+        self.armed = True
+        self._ground_ticks = 0
+        self.was_airborne = not self.on_ground
+        if self.mode == MODE_TAKEOFF:
+            self._start_takeoff(self._takeoff_target_z)
+        elif self.mode == MODE_HOLD:
+            self._hold_here()
+        elif self.mode == MODE_OFFBOARD:
+            self._enter_offboard()
+        self._note(SEV_INFO, "Armed")
+        return ACCEPTED, ""
+
+    def disarm(self, force: bool = False) -> tuple[int, str]:
+        """ARM_DISARM p1 = 0: on the ground, or anywhere with p2 = 21196."""
+        if not self.armed:
+            return ACCEPTED, ""
+        if not (self.on_ground or force):
+            why = "Disarming denied: not landed"
+            self._note(SEV_CRITICAL, why)
+            return DENIED, why
+        self._disarm("Disarmed")
+        return ACCEPTED, ""
+
+    def takeoff(self, target_z_enu_m: float = math.nan) -> tuple[int, str]:
+        """NAV_TAKEOFF: climb to ``target_z`` (NaN: home + MIS_TAKEOFF_ALT), then Hold.
+
+        Accepted while disarmed (the climb starts when armed), as PX4 does.
+        """
+        if not math.isfinite(target_z_enu_m):
+            target_z_enu_m = self.home_enu[2] + self.settings.takeoff_alt_m
+        fence = self.settings.geofence_alt_m
+        if fence > 0.0 and target_z_enu_m - self.home_enu[2] > fence:
+            why = "Takeoff denied: above geofence"
+            self._note(SEV_CRITICAL, why)
+            return DENIED, why
+        if target_z_enu_m <= self.home_enu[2] + GROUND_Z_M:
+            why = "Takeoff denied: altitude below home"
+            self._note(SEV_CRITICAL, why)
+            return DENIED, why
+        self._set_mode(MODE_TAKEOFF)
+        self._takeoff_target_z = target_z_enu_m
+        if self.armed:
+            self._start_takeoff(target_z_enu_m)
+        return ACCEPTED, ""
+
+    def land(self) -> tuple[int, str]:
+        """NAV_LAND: descend at MPC_LAND_SPEED where we are, disarm after touchdown."""
+        if not self.armed:
+            why = "Land denied: not armed"
+            self._note(SEV_WARNING, why)
+            return DENIED, why
+        self._set_mode(MODE_LAND)
+        self._start_land()
+        return ACCEPTED, ""
+
+    def rtl(self) -> tuple[int, str]:
+        """NAV_RETURN_TO_LAUNCH: climb to RTL_RETURN_ALT, fly home, land."""
+        if not self.armed or self.on_ground:
+            why = "RTL denied: not flying"
+            self._note(SEV_WARNING, why)
+            return DENIED, why
+        self._set_mode(MODE_RTL)
+        self._rtl_phase = "climb"
+        sp = self.setpoint[0]
+        sp[:3] = self.state[0, :3]
+        sp[3:9] = 0.0
+        self._takeoff_target_z = max(
+            self.state[0, Z], self.home_enu[2] + self.settings.rtl_alt_m
+        )
+        return ACCEPTED, ""
+
+    def hold(self) -> tuple[int, str]:
+        """AUTO.LOITER: stay where we are (idle thrust on the ground)."""
+        self._set_mode(MODE_HOLD)
+        self._hold_here()
+        return ACCEPTED, ""
+
+    def reposition(self, target_enu, yaw_enu_rad: float = math.nan) -> tuple[int, str]:
+        """DO_REPOSITION: Hold at ``target_enu`` (NaN components: keep the current one)."""
+        if not self.armed or self.on_ground:
+            why = "Reposition denied: not flying"
+            self._note(SEV_WARNING, why)
+            return DENIED, why
+        tgt = [float(v) for v in target_enu]
+        if not all(math.isfinite(v) or math.isnan(v) for v in tgt) or math.isinf(yaw_enu_rad):
+            return DENIED, "Reposition denied: invalid target"
+        cur = self.state[0, :3]
+        tgt = [cur[i] if math.isnan(v) else v for i, v in enumerate(tgt)]
+        if self._outside_geofence(tgt):
+            why = "Reposition denied: outside geofence"
+            self._note(SEV_CRITICAL, why)
+            return DENIED, why
+        self._set_mode(MODE_HOLD)
+        sp = self.setpoint[0]
+        sp[:3] = tgt
+        sp[3:9] = 0.0
+        if math.isfinite(yaw_enu_rad):
+            sp[9] = yaw_enu_rad
+        return ACCEPTED, ""
+
+    def set_mode(self, custom_mode: int) -> tuple[int, str]:
+        """DO_SET_MODE / SET_MODE with a PX4 custom_mode."""
+        if custom_mode == self.mode:
+            return ACCEPTED, ""
+        if custom_mode == MODE_HOLD:
+            return self.hold()
+        if custom_mode == MODE_TAKEOFF:
+            return self.takeoff()
+        if custom_mode == MODE_LAND:
+            return self.land()
+        if custom_mode == MODE_RTL:
+            return self.rtl()
+        if custom_mode == MODE_OFFBOARD:
+            if not self.offboard_fresh():
+                why = "Offboard denied: no setpoint stream"
+                self._note(SEV_WARNING, why)
+                return TEMPORARILY_REJECTED, why
+            self._set_mode(MODE_OFFBOARD)
+            self._enter_offboard()
+            return ACCEPTED, ""
+        name = MODE_NAMES.get(custom_mode, hex(custom_mode))
+        why = f"Mode {name} not available"
+        self._note(SEV_WARNING, why)
+        return DENIED, why
+
+    def offboard_setpoint(self, pos_enu, vel_enu, acc_enu, yaw_enu: float, yaw_rate_enu: float):
+        """Store an offboard setpoint; ENU components set to NaN are ignored (type_mask).
+
+        Infinite values are rejected (False, with a STATUSTEXT). The setpoint refreshes the
+        stream (sim time of arrival) whatever the mode; it drives the vehicle in OFFBOARD.
+        """
+        t = np.array((*pos_enu, *vel_enu, *acc_enu, yaw_enu, yaw_rate_enu), np.float64)
+        return self.offboard_target(t)
+
+    def offboard_target(self, t: np.ndarray) -> bool:
+        """:meth:`offboard_setpoint` of the ENU target ``t`` (x y z, vx vy vz, ax ay az, yaw,
+        yaw rate; :func:`sitl.vehicle.kernels.store_offboard` keeps it in :attr:`ob`). The
+        steady-grant
+        kernel does the same in compiled code and then :meth:`took_whole_row`."""
+        kind = kernels.store_offboard(self.ob, t)
+        if kind == kernels.ROW_REJECTED:
+            self._note(SEV_WARNING, "Offboard setpoint rejected: not finite")
+            return False
+        full = kind == kernels.ROW_FULL
+        self._ob_full = full
+        self._ob_constant = full or self._reference_constant()
+        self.last_setpoint_tick = self.ticks
+        self.setpoints_received += 1
+        return True
+
+    def took_whole_row(self, tick: int, count: int = 1) -> None:
+        """What :meth:`offboard_target` does besides :func:`sitl.vehicle.kernels.store_offboard` for
+        ``count`` whole-row targets, the latest received at ``tick`` (the steady-grant kernel
+        stored them)."""
+        self._ob_full = self._ob_constant = True
+        self.last_setpoint_tick = tick
+        self.setpoints_received += count
+
+    def set_config(self, config: VehicleConfig) -> None:
+        """Change airframe / inner-loop values in flight (rates may not change)."""
+        if config.rates != self.config.rates:
+            raise ValueError("rates cannot change while running")
+        self.config = config
+        self.air[:] = config.airframe.as_array()
+        self.gains[:] = config.inner_loop.as_array()
+        self._set_clear_params()
+
+    def set_settings(self, settings: Settings) -> None:
+        self.settings = settings
+
+    # ----------------------------------------------------------------------- stepping
+    def step(self, n_ticks: int = 1) -> None:
+        """Advance ``n_ticks`` control ticks (mode logic, then one kernel tick, each)."""
+        done = 0
+        while done < n_ticks:
+            done += self.run(n_ticks - done)
+
+    def run(self, max_ticks: int, stop_on_note: bool = False) -> int:
+        """Advance up to ``max_ticks`` (>= 1) control ticks; returns how many ran.
+
+        The result is exactly that of as many single ticks (:meth:`_tick`): ticks whose
+        per-tick logic provably does nothing run as one kernel call (:meth:`_batch_len`),
+        the others one by one. With ``stop_on_note`` it returns after the first tick that
+        queued a note (STATUSTEXT), so the caller can send it at that tick's sim time.
+        """
+        k = self._batch_len(max_ticks) if max_ticks > 1 and self.batching else 0
+        if k > 1:
+            self._run_batch(k)
+            return k
+        done = 0
+        while done < max_ticks:
+            self._tick()
+            done += 1
+            if stop_on_note and self.messages:
+                break
+        return done
+
+    def _tick(self) -> None:
+        s = self.state[0]
+        if not self.armed:
+            if s[Z] > 0.0 or s[VZ] != 0.0:  # forced disarm in flight: zero thrust, falls
+                for _ in range(self.physics_per_control):
+                    rk4_step(s, self._zero_u, self.air, self.physics_dt_s)
+            self.ticks += 1
+            self._update_ground()
+            return
+        mode = self.mode
+        if mode == MODE_OFFBOARD:
+            self._tick_offboard()
+        elif mode == MODE_TAKEOFF:
+            self._tick_takeoff()
+        elif mode == MODE_LAND:
+            self._tick_land()
+        elif mode == MODE_RTL:
+            self._tick_rtl()
+        elif (
+            mode == MODE_HOLD
+            and self._failsafe_hold_since >= 0
+            and self.ticks - self._failsafe_hold_since >= self._loss_land_ticks
+        ):
+            self._note(SEV_CRITICAL, "Failsafe: offboard lost, landing")
+            self._set_mode(MODE_LAND)
+            self._start_land()
+        if self.geofence_breached != self._outside_geofence():
+            self._geofence_changed()
+        advance(
+            self.state, self.setpoint, self.air, self.gains, self.physics_dt_s,
+            self.physics_per_control, 1,
+        )
+        self.ticks += 1
+        self._update_ground()
+        if self.armed and self.on_ground:
+            self._ground_ticks += 1
+            limit = (
+                self.settings.disarm_land_s if self.was_airborne
+                else self.settings.disarm_preflight_s
+            )
+            if self.mode != MODE_TAKEOFF and self._ground_ticks >= self._ticks(limit):
+                self._disarm("Landing detected, disarmed" if self.was_airborne
+                             else "Disarmed: no takeoff")
+        else:
+            self._ground_ticks = 0
+
+    # ----------------------------------------------------------------------- batching
+    def _batch_len(self, max_ticks: int) -> int:
+        """How many of the next ticks (<= ``max_ticks``) can run as one kernel call with the
+        same result as one by one; 0 or 1 if the next tick must run alone.
+
+        A tick's Python part is needed only when it can change something: the mode logic
+        (takeoff/land/RTL ramps, offboard integration, the offboard-loss and failsafe-land
+        timers), a geofence transition, ground contact (auto-disarm, ``was_airborne``). A
+        batch is taken only where none of these can happen:
+
+        * disarmed and resting on the ground: nothing moves (physics is skipped), only the
+          tick counter advances;
+        * :meth:`steady` (armed in Hold or Offboard with a constant reference, airborne) up
+          to :meth:`idle_end` (the timers), and the position stays farther from the ground
+          and from the geofence boundaries than it can move in the batch
+          (:func:`sitl.vehicle.kernels.clear_ticks`, which bounds that distance from the airframe).
+        """
+        if not self.armed:
+            if self.state.item(Z) > 0.0 or self.state.item(VZ) != 0.0:
+                return 0  # falling: per-tick zero-thrust physics
+            return max_ticks
+        k = min(max_ticks, self.idle_end() - self.ticks)
+        if k < 2 or not self.steady():
+            return 0
+        return clear_ticks(self.state[0], k, self.clear_params, self.geofence_breached)
+
+    def steady(self) -> bool:
+        """Armed and airborne (not on the ground, ``was_airborne``) in Hold or Offboard with a
+        constant reference: batches of ticks can run up to :meth:`idle_end` wherever
+        :func:`sitl.vehicle.kernels.clear_ticks` allows."""
+        mode = self.mode
+        return self._airborne() and (mode == MODE_HOLD
+                                     or (mode == MODE_OFFBOARD and self._ob_constant))
+
+    def _airborne(self) -> bool:
+        """Armed, off the ground and past take-off (``was_airborne``): the part of
+        :meth:`steady` that does not depend on the mode."""
+        return (self.armed and not self.on_ground and not self._ground_ticks
+                and self.was_airborne)
+
+    def idle_end(self) -> int:
+        """Armed: the tick up to which (exclusive) the mode logic is provably idle; at most
+        the current one if it ramps or integrates a reference every tick (the offboard-loss
+        and failsafe-land timers end it otherwise)."""
+        mode = self.mode
+        if mode == MODE_OFFBOARD:
+            if not self._ob_constant:
+                return self.ticks  # velocity / acceleration only, or yaw rate: each tick
+            # tick t0 + j checks t0 + j - last_setpoint > loss
+            return self.last_setpoint_tick + self._loss_ticks + 1
+        if mode == MODE_HOLD:
+            if self._failsafe_hold_since >= 0:
+                # tick t0 + j lands when t0 + j - since >= the land time
+                return self._failsafe_hold_since + self._loss_land_ticks
+            return _NEVER
+        return self.ticks  # takeoff / land / RTL: the reference ramps each tick
+
+    def _reference_constant(self) -> bool:
+        """Offboard: every axis position-given or unused and the yaw given or unused, so the
+        setpoint row :meth:`_tick_offboard` writes is the same on every tick."""
+        t = self.ob[:kernels.OB_ROW].tolist()
+        for i in range(3):
+            if t[i] != t[i] and (t[3 + i] == t[3 + i] or t[6 + i] == t[6 + i]):
+                return False
+        return not (t[9] != t[9] and t[10] == t[10])
+
+    def _run_batch(self, k: int) -> None:
+        """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the
+        same setpoint every tick), one kernel call, the ground update once."""
+        if not self.armed:  # resting on the ground: nothing moves
+            self.ticks += k
+            self._update_ground()
+            return
+        if self.mode == MODE_OFFBOARD:
+            self._tick_offboard()
+        advance(
+            self.state, self.setpoint, self.air, self.gains, self.physics_dt_s,
+            self.physics_per_control, k,
+        )
+        self.ticks += k
+        self._update_ground()
+        self._ground_ticks = 0
+
+    def stretch_row(self) -> bool | None:
+        """Whether :func:`sitl.mavlink.stretches.run_stretches` writes the row of :attr:`ob` into
+        the
+        setpoint at each stretch (Offboard; False in Hold), None if it cannot run ticks now
+        (not :attr:`batching` or not :meth:`steady`, or an Offboard reference kept axis by
+        axis)."""
+        if not (self.batching and self.steady()):
+            return None
+        if self.mode == MODE_OFFBOARD:
+            return True if self._ob_full else None
+        return False
+
+    def grant_idle_end(self) -> int:
+        """The steady-grant kernel's precondition: the :meth:`idle_end` that a grant's ticks
+        have right after a whole-row offboard setpoint (:meth:`took_whole_row`) arrives now,
+        -1 if they would not run in :func:`sitl.mavlink.stretches.run_stretches`."""
+        mode = self.mode
+        if not (self.batching and self._airborne()):
+            return -1
+        if mode == MODE_OFFBOARD:
+            return self.ticks + self._loss_ticks + 1
+        return self.idle_end() if mode == MODE_HOLD else -1
+
+    def stretches_ran(self, ticks: int) -> None:
+        """:func:`sitl.mavlink.stretches.run_stretches` ran batches up to tick ``ticks``: what
+        :meth:`_run_batch` does after its kernel call (the tick count, the ground, and in
+        Offboard the reference velocity :meth:`_tick_offboard` sets)."""
+        if ticks > self.ticks:
+            self.ticks = ticks
+            self._update_ground()
+            self._ground_ticks = 0
+            if self.mode == MODE_OFFBOARD:
+                kernels.row_ref_vel(self.ob)
+
+    def _update_ground(self) -> None:
+        z, vz = self.state.item(Z), self.state.item(VZ)
+        self.on_ground = z <= GROUND_Z_M and abs(vz) <= GROUND_VZ_MPS
+        if not self.on_ground and z > 2.0 * GROUND_Z_M:
+            self.was_airborne = self.was_airborne or self.armed
+
+    # ----------------------------------------------------------------------- modes
+    def _set_mode(self, mode: int) -> None:
+        if mode != self.mode:
+            self.mode = mode
+            self._note(SEV_INFO, f"Mode {MODE_NAMES.get(mode, hex(mode))}")
+        self._failsafe_hold_since = -1
+        if mode != MODE_RTL:
+            self._rtl_phase = ""
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self.was_airborne = False
+        self._ground_ticks = 0
+        self._set_mode(MODE_HOLD)
+        self._hold_here()
+        self._note(SEV_INFO, text)
+
+    def _hold_here(self) -> None:
+        s, sp = self.state[0], self.setpoint[0]
+        sp[:3] = s[:3]
+        sp[3:9] = 0.0
+        sp[9] = self._yaw()
+        if self.on_ground:
+            sp[2] = s[Z] - LAND_REF_BELOW_M  # idle: thrust below the weight
+
+    def _yaw(self) -> float:
+        s = self.state[0]
+        return math.atan2(
+            2.0 * (s[QW] * s[QZ] + s[QX] * s[QY]), 1.0 - 2.0 * (s[QY] ** 2 + s[QZ] ** 2)
+        )
+
+    def _start_takeoff(self, target_z: float) -> None:
+        sp = self.setpoint[0]
+        sp[:3] = self.state[0, :3]
+        sp[3:9] = 0.0
+        sp[9] = self._yaw()
+        self._takeoff_target_z = target_z
+
+    def _ramp_z(self, target_z: float, speed: float) -> bool:
+        """Move the altitude reference toward ``target_z``; True once it is there."""
+        sp = self.setpoint[0]
+        step = speed * self.tick_s
+        err = target_z - sp[2]
+        if abs(err) <= step:
+            sp[2], sp[5] = target_z, 0.0
+            return True
+        sp[2] += math.copysign(step, err)
+        sp[5] = math.copysign(speed, err)
+        return False
+
+    def _tick_takeoff(self) -> None:
+        target = self._takeoff_target_z
+        self._ramp_z(target, self.settings.takeoff_speed_mps)
+        if abs(self.state[0, Z] - target) < ALT_ACCEPT_M:
+            self._set_mode(MODE_HOLD)
+            self.setpoint[0, 5] = 0.0
+            self._note(SEV_INFO, "Takeoff complete")
+
+    def _start_land(self) -> None:
+        sp = self.setpoint[0]
+        sp[:3] = self.state[0, :3]
+        sp[3:9] = 0.0
+
+    def _tick_land(self) -> None:
+        self._ramp_z(-LAND_REF_BELOW_M, self.settings.land_speed_mps)  # the ground is Z = 0
+
+    def _tick_rtl(self) -> None:
+        s, sp = self.state[0], self.setpoint[0]
+        if self._rtl_phase == "climb":
+            self._ramp_z(self._takeoff_target_z, self.settings.takeoff_speed_mps)
+            if abs(s[Z] - self._takeoff_target_z) < ALT_ACCEPT_M:
+                self._rtl_phase = "return"
+                sp[0], sp[1] = self.home_enu[0], self.home_enu[1]
+        elif self._rtl_phase == "return":
+            dist = math.hypot(s[X] - self.home_enu[0], s[Y] - self.home_enu[1])
+            if dist < RTL_ACCEPT_M and math.hypot(s[VX], s[VY]) < RTL_ACCEPT_MPS:
+                self._rtl_phase = "land"
+        else:
+            self._tick_land()
+
+    def _enter_offboard(self) -> None:
+        s, sp = self.state[0], self.setpoint[0]
+        sp[:3] = s[:3]
+        sp[3:9] = 0.0
+        sp[9] = self._yaw()
+        self.ob[kernels.OB_REF_VEL:] = s[VX:VZ + 1]
+
+    def _tick_offboard(self) -> None:
+        if self.ticks - self.last_setpoint_tick > self._loss_ticks:
+            self._note(SEV_CRITICAL, "Failsafe: offboard lost, holding")
+            self.hold()
+            self._failsafe_hold_since = self.ticks
+            return
+        ob, x = self.ob, kernels
+        if self._ob_full:  # every axis position-given and the yaw given: the whole row
+            self.setpoint[0, :10] = ob[x.OB_ROW:x.OB_REF_VEL]
+            x.row_ref_vel(ob)
+            return
+        sp, dt = self.setpoint[0], self.tick_s
+        t, ref_v = ob[:x.OB_ROW].tolist(), ob[x.OB_REF_VEL:].tolist()
+        for i in range(3):
+            p, v, a = t[i], t[3 + i], t[6 + i]
+            a_ff = 0.0 if a != a else a
+            if p == p:  # position given (NaN != NaN)
+                sp[i], sp[3 + i], sp[6 + i] = p, (0.0 if v != v else v), a_ff
+                ref_v[i] = sp[3 + i]
+            elif v == v:  # velocity only: integrate a moving position reference
+                sp[i] += v * dt
+                sp[3 + i], sp[6 + i] = v, a_ff
+                ref_v[i] = v
+            elif a == a:  # acceleration only: integrate velocity and position references
+                ref_v[i] += a * dt
+                sp[i] += ref_v[i] * dt
+                sp[3 + i], sp[6 + i] = ref_v[i], a
+            # nothing given on this axis: keep its reference
+        ob[x.OB_REF_VEL:] = ref_v
+        yaw, yaw_rate = t[9], t[10]
+        if yaw == yaw:
+            sp[9] = yaw
+        elif yaw_rate == yaw_rate:
+            sp[9] = (sp[9] + yaw_rate * dt + math.pi) % (2.0 * math.pi) - math.pi
+
+    # ----------------------------------------------------------------------- geofence
+    def _outside_geofence(self, pos=None) -> bool:
+        p = self.state[0] if pos is None else pos
+        st = self.settings
+        h = self.home_enu
+        if st.geofence_radius_m > 0.0 and (
+            (p[0] - h[0]) ** 2 + (p[1] - h[1]) ** 2 > st.geofence_radius_m**2
+        ):
+            return True
+        return st.geofence_alt_m > 0.0 and p[2] - h[2] > st.geofence_alt_m
+
+    def _geofence_changed(self) -> None:
+        self.geofence_breached = not self.geofence_breached
+        if not self.geofence_breached:
+            self._note(SEV_NOTICE, "Geofence: back inside")
+            return
+        action = self.settings.geofence_action
+        self._note(SEV_CRITICAL, "Geofence breached")
+        if action == 2 and self.mode != MODE_LAND:
+            self.hold()
+        elif action == 3 and self.mode not in (MODE_RTL, MODE_LAND):
+            self.rtl()
+        elif action == 5 and self.mode != MODE_LAND:
+            self._set_mode(MODE_LAND)
+            self._start_land()
