@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.bus.bus import Bus, VehicleState, zenoh_config
+from gcs.bus import Bus, VehicleState, zenoh_config
 
 #: (vehicles, rate [Hz]) of each case.
 CASES = ((5, 50.0), (50, 50.0))

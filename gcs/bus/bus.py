@@ -4,28 +4,8 @@ Every agent publishes its own vehicle's state and subscribes to its guide's and
 neighbours' states here, never calling another agent directly, so the same code runs with
 all agents in one process, one per process, or one per machine (see ``docs/bus.md``).
 
-Key layout (``<swarm>`` matches ``[A-Za-z0-9_-]{1,64}``, ``<sysid>`` is the MAVLink system
-id 1..255 in decimal without leading zeros)::
-
-    qswarm/<swarm>/vehicle/<sysid>/state   put: one encoded VehicleState (72 bytes);
-                                           a queryable on the same key serves the last one
-    qswarm/<swarm>/vehicle/<sysid>/alive   liveliness token, held while the vehicle's
-                                           publishing session lives
-
-Encoding (``struct``, little-endian, no padding, 72 bytes, version 1)::
-
-    offset  type     field    unit / meaning
-    0       uint8    version  PROTOCOL_VERSION (1)
-    1       uint8    sysid    MAVLink system id, 1..255
-    2       uint32   seq      publisher's sequence number, strictly increasing
-    6       float64  t_s      sim time of the state [s]
-    14      3xf64    x,y,z    position, local ENU [m]
-    38      3xf64    vx,vy,vz velocity, local ENU [m/s]
-    62      float64  yaw      heading, ENU (0 = East, counter-clockwise positive) [rad]
-    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation)
-
-Float64 throughout so that a multi-process run feeds the outer loop bit-identical inputs to
-the in-process engine.
+The keys and the 72-byte record are in :mod:`gcs.bus.codec`, the Zenoh configuration in
+:mod:`gcs.bus.config`.
 
 Semantics:
 
@@ -60,270 +40,33 @@ hangs the process at exit).
 
 from __future__ import annotations
 
-import argparse
-import enum
-import json
 import logging
-import re
-import struct
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from typing import Literal, NamedTuple
+from typing import Literal
 
 import zenoh
 
-from sitl.errors import ConfigError
+from gcs.bus.codec import (
+    KNOWN_FLAGS,
+    PROTOCOL_VERSION,
+    WIRE,
+    DecodeError,
+    VehicleState,
+    alive_key,
+    check_swarm,
+    check_sysid,
+    state_key,
+)
+from gcs.bus.config import open_session
 
 logger = logging.getLogger(__name__)
 
-PROTOCOL_VERSION = 1
-_WIRE = struct.Struct("<BBIddddddddH")
-#: Size of one encoded state [bytes].
-STATE_SIZE = _WIRE.size
-#: Link lease [ms]: a hung session (and its liveliness tokens) is dropped after about this.
-LEASE_MS = 1000
-#: Default listen endpoint: loopback, port chosen by the OS.
-DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 _REQUERY_S = 0.1
 _QUERY_TIMEOUT_S = 1.0
-_SWARM_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
-_ENDPOINT_RE = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^?#]+)(?P<rest>[?#].*)?")
-_HOSTPORT_RE = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[^:\[\]]+):(?P<port>[0-9]{1,5})")
-_HOSTPORT_PROTOS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
-
-
-class StateFlags(enum.IntFlag):
-    """Status bits of a vehicle state."""
-
-    NONE = 0
-    ARMED = 1
-    IN_AIR = 2
-    OFFBOARD = 4
-    FORMATION = 8  #: the vehicle's outer loop is past take-off (gcs.guidance.outer_loop.FORMATION)
-
-
-_KNOWN_FLAGS = int(
-    StateFlags.ARMED | StateFlags.IN_AIR | StateFlags.OFFBOARD | StateFlags.FORMATION
-)
 #: States kept per vehicle by sequence number, for :meth:`Bus.wait_seq` (lockstep).
 HISTORY = 16
-
-
-class DecodeError(ValueError):
-    """A payload is not a valid encoded :class:`VehicleState`."""
-
-
-def check_sysid(sysid: int) -> int:
-    """Return ``sysid`` if it is a MAVLink system id (1..255), else raise ValueError."""
-    if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
-        raise ValueError(f"a system id is an integer 1..255, got {sysid!r}")
-    return sysid
-
-
-def check_swarm(swarm: str) -> str:
-    """Return ``swarm`` if it is a valid swarm id (``[A-Za-z0-9_-]{1,64}``), else ValueError."""
-    if not isinstance(swarm, str) or not _SWARM_RE.fullmatch(swarm):
-        raise ValueError(f"a swarm id is 1-64 characters of A-Z a-z 0-9 _ -, got {swarm!r}")
-    return swarm
-
-
-def state_key(swarm: str, sysid: int) -> str:
-    """Key expression of vehicle ``sysid``'s state."""
-    return f"qswarm/{check_swarm(swarm)}/vehicle/{check_sysid(sysid)}/state"
-
-
-def alive_key(swarm: str, sysid: int) -> str:
-    """Key expression of vehicle ``sysid``'s liveliness token."""
-    return f"qswarm/{check_swarm(swarm)}/vehicle/{check_sysid(sysid)}/alive"
-
-
-class _StateFields(NamedTuple):
-    sysid: int  #: MAVLink system id, 1..255
-    seq: int  #: publisher's sequence number, 0..2**32-1, strictly increasing
-    t_s: float  #: sim time [s]
-    x_m: float  #: position East [m]
-    y_m: float  #: position North [m]
-    z_m: float  #: position Up [m]
-    vx_mps: float  #: velocity East [m/s]
-    vy_mps: float  #: velocity North [m/s]
-    vz_mps: float  #: velocity Up [m/s]
-    yaw_rad: float  #: heading, 0 = East, counter-clockwise positive [rad]
-    flags: StateFlags = StateFlags.NONE  #: armed / in air / offboard
-
-
-class VehicleState(_StateFields):
-    """One vehicle's state as shared on the bus (local ENU frame, SI units): an immutable
-    named tuple of the fields above, checked when built (a tuple, so that the station's
-    per-tick path builds and reads it cheaply: :meth:`checked`, :data:`KINEMATICS`)."""
-
-    __slots__ = ()
-
-    def __new__(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
-                vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
-                flags: StateFlags = StateFlags.NONE) -> VehicleState:
-        check_sysid(sysid)
-        if isinstance(seq, bool) or not isinstance(seq, int):
-            raise ValueError(f"seq is an integer, got {seq!r}")
-        if not 0 <= seq < 2**32:
-            raise ValueError(f"seq is 0..2**32-1, got {seq}")
-        if int(flags) & ~_KNOWN_FLAGS:
-            raise ValueError(f"unknown flag bits {int(flags):#x}")
-        return tuple.__new__(cls, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
-                                   yaw_rad, flags))
-
-    def encode(self) -> bytes:
-        """The 72-byte wire form (see the module docstring)."""
-        return _WIRE.pack(PROTOCOL_VERSION, *self)
-
-    @classmethod
-    def checked(cls, sysid: int, seq: int, t_s: float, x_m: float, y_m: float, z_m: float,
-                vx_mps: float, vy_mps: float, vz_mps: float, yaw_rad: float,
-                flags: int) -> VehicleState:
-        """A state of fields the caller has already checked as the constructor does
-        (:meth:`Bus.publish_values`), built without checking them again."""
-        return tuple.__new__(cls, (sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
-                                   yaw_rad, _FLAGS[flags]))
-
-    @classmethod
-    def decode(cls, data: bytes) -> VehicleState:
-        """Parse the wire form; raise :class:`DecodeError` on a wrong length or version."""
-        if len(data) != STATE_SIZE:
-            raise DecodeError(f"state payload is {STATE_SIZE} bytes, got {len(data)}")
-        version, *fields, flags = _WIRE.unpack(data)
-        if version != PROTOCOL_VERSION:
-            raise DecodeError(
-                f"state encoding version {version} (this build reads {PROTOCOL_VERSION})"
-            )
-        try:
-            return cls(*fields, StateFlags(flags))
-        except ValueError as exc:
-            raise DecodeError(f"invalid state: {exc}") from None
-
-
-#: The slice of a :class:`VehicleState` that holds position, velocity and heading.
-KINEMATICS = slice(3, 10)
-_FLAGS = {bits: StateFlags(bits) for bits in range(_KNOWN_FLAGS + 1) if not bits & ~_KNOWN_FLAGS}
-
-
-# --- Zenoh configuration ------------------------------------------------------------------
-
-
-def check_endpoint(endpoint: str) -> str:
-    """Return ``endpoint`` if it reads ``<proto>/<host>:<port>``; raise ConfigError if not."""
-    match = _ENDPOINT_RE.fullmatch(endpoint)
-    if match is None:
-        raise ConfigError(
-            "zenoh endpoint", endpoint, "expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
-        )
-    if match["proto"] in _HOSTPORT_PROTOS:
-        hostport = _HOSTPORT_RE.fullmatch(match["addr"])
-        if hostport is None or int(hostport["port"]) > 65535:
-            raise ConfigError(
-                "zenoh endpoint",
-                endpoint,
-                f"{match['proto']} needs <host>:<port> with port 0..65535",
-            )
-    return endpoint
-
-
-def zenoh_config(
-    *,
-    mode: Literal["peer", "client", "router"] | None = None,
-    listen: Sequence[str] | None = None,
-    connect: Sequence[str] | None = None,
-    file: str | None = None,
-) -> zenoh.Config:
-    """Build a Zenoh configuration.
-
-    Without ``file``: the embedded default, ``mode`` (default peer), listen on ``listen``
-    (default :data:`DEFAULT_LISTEN` for peers and routers, none for clients), connect to
-    ``connect``, multicast scouting off, link lease :data:`LEASE_MS`. With ``file`` (json5):
-    the file as written, with ``mode``, ``listen`` and ``connect`` replaced when given.
-    A bad file or endpoint raises :class:`ConfigError`.
-    """
-    if file is not None:
-        try:
-            config = zenoh.Config.from_file(file)
-        except zenoh.ZError as exc:
-            raise ConfigError(file, "(file)", zenoh_message(exc)) from None
-    else:
-        config = zenoh.Config()
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-        mode = mode or "peer"
-        if listen is None and mode != "client":
-            listen = [DEFAULT_LISTEN]
-        connect = connect or []
-    source = file or "zenoh config"
-    for key, value in (
-        ("mode", mode),
-        ("listen/endpoints", listen),
-        ("connect/endpoints", connect),
-    ):
-        if value is None:
-            continue
-        if key != "mode":
-            value = [check_endpoint(e) for e in value]
-        try:
-            config.insert_json5(key, json.dumps(value))
-        except zenoh.ZError as exc:
-            raise ConfigError(source, key, zenoh_message(exc)) from None
-    return config
-
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``--zenoh-*`` options shared by every subcommand that opens a bus."""
-    group = parser.add_argument_group("zenoh (default: peer on loopback, no scouting)")
-    group.add_argument(
-        "--zenoh-config",
-        metavar="FILE",
-        help="json5 Zenoh configuration file (flags below override it)",
-    )
-    group.add_argument(
-        "--zenoh-mode",
-        choices=("peer", "client"),
-        help="session mode (default peer; client needs a router)",
-    )
-    group.add_argument(
-        "--zenoh-listen",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"listen endpoint, repeatable (default {DEFAULT_LISTEN})",
-    )
-    group.add_argument(
-        "--zenoh-connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="peer or router to connect to, repeatable, e.g. tcp/10.0.0.1:7447",
-    )
-
-
-def zenoh_config_from_args(args: argparse.Namespace) -> zenoh.Config:
-    """The configuration chosen by :func:`add_zenoh_arguments`' options."""
-    return zenoh_config(
-        mode=args.zenoh_mode,
-        listen=args.zenoh_listen,
-        connect=args.zenoh_connect,
-        file=args.zenoh_config,
-    )
-
-
-def zenoh_message(exc: Exception) -> str:
-    """A Zenoh error as one line, without the Rust source location."""
-    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(exc))
-    return " ".join(text.split())
-
-
-def open_session(config: zenoh.Config) -> zenoh.Session:
-    """Open a session; a failure (e.g. a client finds no router) raises ConfigError."""
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        raise ConfigError("zenoh", "(session)", zenoh_message(exc)) from None
-
-
-# --- The bus ------------------------------------------------------------------------------
 
 
 class Bus:
@@ -427,9 +170,9 @@ class Bus:
         last = self._last_seq.get(sysid, -1)
         if not last < seq < 2**32:
             raise ValueError(f"vehicle {sysid}: seq {seq} after {last}")
-        if flags & ~_KNOWN_FLAGS:
+        if flags & ~KNOWN_FLAGS:
             raise ValueError(f"unknown flag bits {flags:#x}")
-        payload = _WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
+        payload = WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
                              vz_mps, yaw_rad, flags)
         self._last_seq[sysid] = seq
         self._last_payload[sysid] = payload  # served by the queryable

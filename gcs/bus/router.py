@@ -16,7 +16,7 @@ import threading
 
 import zenoh
 
-from gcs.bus.bus import open_session, zenoh_config, zenoh_message
+from gcs.bus.config import open_session, zenoh_config, zenoh_message
 from sitl.errors import ConfigError
 
 #: Zenoh's conventional router endpoint (every interface, port 7447).

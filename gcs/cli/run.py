@@ -18,7 +18,7 @@ from contextlib import ExitStack
 from datetime import datetime
 from pathlib import Path
 
-from gcs.bus.bus import add_zenoh_arguments, zenoh_config_from_args
+from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
 from gcs.sim.scenario import ResolvedScenario, load_scenario
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_gcs(args: argparse.Namespace) -> int:
-    from gcs.bus.bus import Bus
+    from gcs.bus import Bus
     from gcs.guidance.outer_loop import OuterLoop
     from gcs.mavlink.client import VehicleLink
     from gcs.station.agent import Agent

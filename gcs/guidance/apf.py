@@ -91,58 +91,6 @@ class ApfConfig:
         )
 
 
-def uses_total(
-    strategy: str, radii: np.ndarray, leader_follower2_dist: float, cfg: ApfConfig
-) -> np.ndarray:
-    """(M,) bool: which obstacles the strategy avoids totally (paper-notes 7): all for total,
-    none for minimal; combined: those with ``r >= combined_fraction * leader_follower2_dist``
-    (2.24 m for the V)."""
-    radii = np.asarray(radii, dtype=np.float64)
-    if strategy == "total":
-        return np.ones(radii.shape, dtype=bool)
-    if strategy == "minimal":
-        return np.zeros(radii.shape, dtype=bool)
-    if strategy == "combined":
-        return radii >= cfg.combined_fraction * leader_follower2_dist
-    raise ValueError(f"unknown strategy {strategy!r} (total, minimal, combined)")
-
-
-def rho0_for_obstacles(
-    strategy: str,
-    radii: np.ndarray,
-    extent: float,
-    leader_follower2_dist: float,
-    cfg: ApfConfig,
-) -> np.ndarray:
-    """Influence distance ``rho0`` per obstacle (paper-notes 7) -> (M,) [m].
-
-    total: formation extent + margin (20 m for the V); minimal: ``a * r``, but at least
-    ``minimal_floor_m`` (a vehicle at cruise speed needs about 4 m to turn away: with the
-    paper's 2 r = 3 m for r = 1.5 it reaches the obstacle before the field has turned it);
-    combined: per obstacle as :func:`uses_total`.
-    """
-    radii = np.asarray(radii, dtype=np.float64)
-    total = uses_total(strategy, radii, leader_follower2_dist, cfg)
-    minimal = np.maximum(cfg.minimal_factor * radii, cfg.minimal_floor_m)
-    return np.where(total, extent + cfg.total_margin_m, minimal)
-
-
-def leader_obstacles(obstacles: np.ndarray, rho0: np.ndarray, total: np.ndarray, extent: float):
-    """The leader's view of the obstacles avoided totally: the formation is one body.
-
-    Section II.D: "the formation will be treated as one body ... so that the formation will
-    avoid a safe distance for all quadcopters". The leader carries the formation (radius =
-    its extent), so for it each such obstacle is inflated by the extent: ``rho`` becomes the
-    distance from the formation's outline to the surface and ``rho0`` shrinks by the same
-    amount (the margin), which keeps the influence region ``rho <= rho0`` of the strategy.
-    Returns ``(obstacles', rho0')``; followers use the obstacles as they are.
-    """
-    inflated = np.array(obstacles, dtype=np.float64).reshape(-1, 4)
-    body = np.where(total, extent, 0.0)
-    inflated[:, OB_R] += body
-    return inflated, np.asarray(rho0, dtype=np.float64) - body
-
-
 @njit(cache=True, error_model="numpy")
 def xy_scale(is_leader: bool, error_m: float, params: np.ndarray) -> float:
     """Formation keeping (section II.D): factor on the X and Y components of ``F_total``.
@@ -164,7 +112,7 @@ def xy_scales(positions: np.ndarray, guidance: np.ndarray, params: np.ndarray) -
     n = positions.shape[0]
     errors = np.empty(n)
     for i in range(n):
-        dx, dy, dz = _minus(_row(positions, i), _row(guidance, i))
+        dx, dy, dz = _minus(row3(positions, i), row3(guidance, i))
         errors[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
     out = np.empty(n)
     for i in range(n):
@@ -179,7 +127,7 @@ def _xyz(v):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _constants(params: np.ndarray) -> tuple:
+def constants(params: np.ndarray) -> tuple:
     """The ``APF_*`` array as a tuple: the inner kernels then touch no array (no refcounts)."""
     return (
         params[0], params[1], params[2], params[3], params[4], params[5],
@@ -188,7 +136,7 @@ def _constants(params: np.ndarray) -> tuple:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _row(a: np.ndarray, i: int):
+def row3(a: np.ndarray, i: int):
     """Row ``i`` of an (N, 3) array as a 3-tuple (no array view: views cost refcounting)."""
     return a[i, 0], a[i, 1], a[i, 2]
 
@@ -228,7 +176,7 @@ def attractive_force(x: np.ndarray, target: np.ndarray, params: np.ndarray) -> n
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _goal_terms(x, target, params: np.ndarray | tuple):
+def goal_terms(x, target, params: np.ndarray | tuple):
     """``(G^n, d(G^n)/dg / (n g))`` with ``G = max(g, goal_floor)``, ``g = ||X - X_target||``.
 
     The floor keeps the goal-aware repulsion alive near a vehicle's own target: a follower's
@@ -248,7 +196,7 @@ def _goal_terms(x, target, params: np.ndarray | tuple):
 def _repulsion(rho: float, rho0: float, ux: float, uy: float, uz: float, x, target, goal, params):
     """``-grad`` of ``1/2 k_rep (1/rho - 1/rho0)^2 ||X - X_target||^n`` as a 3-tuple.
 
-    ``(ux, uy, uz) = d rho / dX``; ``goal = _goal_terms(x, target)``. The first term is eq. 31
+    ``(ux, uy, uz) = d rho / dX``; ``goal = goal_terms(x, target)``. The first term is eq. 31
     (away from the obstacle), the second eq. 32 (toward the goal;
     ``||g||^(n-1) dg/dX = ||g||^(n-2) (X - X_target)``).
     """
@@ -283,7 +231,7 @@ def obstacle_potential(
 ) -> float:
     """Eq. 26 summed over the obstacles: 0 outside ``rho0`` or above the obstacle."""
     total = 0.0
-    gn = _goal_terms(x, target, params)[0]
+    gn = goal_terms(x, target, params)[0]
     for m in range(obstacles.shape[0]):
         active, rho, _, _ = _obstacle_rho(x, obstacles, m, rho0[m], params)
         if active:
@@ -309,13 +257,13 @@ def obstacle_force(
     x: np.ndarray, target: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray, params: np.ndarray
 ) -> np.ndarray:
     """Eq. 30-32: ``F_rep = F_rep1 + F_rep2`` summed over the obstacles (in row order)."""
-    goal = _goal_terms(x, target, params)
+    goal = goal_terms(x, target, params)
     return _array(_obstacle_force(x, target, obstacles, rho0, goal, params))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _escape_force(x, target, obstacles: np.ndarray, rho0: np.ndarray, goal, params):
-    """:func:`escape_force` as a 3-tuple (``goal = _goal_terms(x, target)``)."""
+    """:func:`escape_force` as a 3-tuple (``goal = goal_terms(x, target)``)."""
     gain = params[APF_ESCAPE_GAIN]
     if gain == 0.0:
         return 0.0, 0.0, 0.0
@@ -350,7 +298,7 @@ def escape_force(
     the potential field holds it. It is not the gradient of a potential; ``escape_gain: 0``
     gives the paper's field alone.
     """
-    goal = _goal_terms(x, target, params)
+    goal = goal_terms(x, target, params)
     return _array(_escape_force(x, target, obstacles, rho0, goal, params))
 
 
@@ -366,7 +314,7 @@ def _pair_rho(x, other, params: np.ndarray | tuple):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _add_pair_force(x, target, other, goal, params: np.ndarray | tuple, f):
+def add_pair_force(x, target, other, goal, params: np.ndarray | tuple, f):
     """The one pairwise term of eq. 27: ``f`` plus the repulsion of vehicle ``other``."""
     active, rho, ux, uy, uz = _pair_rho(x, other, params)
     if not active:
@@ -381,7 +329,7 @@ def vehicle_potential(
 ) -> float:
     """Eq. 27 with ``rho_uav`` in place of ``rho0`` (continuous at ``rho_uav``)."""
     total = 0.0
-    gn = _goal_terms(x, target, params)[0]
+    gn = goal_terms(x, target, params)[0]
     for j in range(neighbours.shape[0]):
         active, rho, _, _, _ = _pair_rho(x, neighbours[j], params)
         if active:
@@ -395,7 +343,7 @@ def _vehicle_force(x, target, neighbours: np.ndarray, goal, params: np.ndarray |
     """:func:`vehicle_force` as a 3-tuple."""
     f = (0.0, 0.0, 0.0)
     for j in range(neighbours.shape[0]):
-        f = _add_pair_force(x, target, _row(neighbours, j), goal, params, f)
+        f = add_pair_force(x, target, row3(neighbours, j), goal, params, f)
     return f
 
 
@@ -405,12 +353,12 @@ def vehicle_force(
 ) -> np.ndarray:
     """``F_quad = -grad U_quad`` from ``neighbours`` (K, 3), summed in the given row order
     (callers pass ascending vehicle index, as :func:`position_references` does)."""
-    goal = _goal_terms(x, target, params)
+    goal = goal_terms(x, target, params)
     return _array(_vehicle_force(x, target, neighbours, goal, params))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _reference(
+def reference(
     x,
     target,
     obstacles: np.ndarray,
@@ -446,119 +394,7 @@ def position_reference(
     ``neighbour_positions`` (K, 3): the other vehicles, in ascending vehicle index;
     ``scale_xy`` from :func:`xy_scale`; ``params`` from :meth:`ApfConfig.as_array`.
     """
-    x, target, c = _xyz(x), _xyz(target), _constants(params)
-    goal = _goal_terms(x, target, c)
+    x, target, c = _xyz(x), _xyz(target), constants(params)
+    goal = goal_terms(x, target, c)
     f_quad = _vehicle_force(x, target, neighbour_positions, goal, c)
-    return _array(_reference(x, target, obstacles, rho0, f_quad, scale_xy, goal, c))
-
-
-@njit(cache=True, error_model="numpy")
-def _cell_keys(positions: np.ndarray, cell: float):
-    """Integer cell coordinates ``(N, 3)``, their lower corner and the grid's shape."""
-    cells = np.floor(positions / cell).astype(np.int64)
-    lo = np.empty(3, dtype=np.int64)
-    shape = np.empty(3, dtype=np.int64)
-    for a in range(3):
-        lo[a] = cells[:, a].min()
-        shape[a] = cells[:, a].max() - lo[a] + 1
-    keys = ((cells[:, 0] - lo[0]) * shape[1] + (cells[:, 1] - lo[1])) * shape[2] + (
-        cells[:, 2] - lo[2]
-    )
-    return cells - lo, shape, keys
-
-
-@njit(cache=True, error_model="numpy")
-def _grid_neighbours(
-    i: int,
-    cells: np.ndarray,
-    shape: np.ndarray,
-    order: np.ndarray,
-    sorted_keys: np.ndarray,
-    out: np.ndarray,
-) -> int:
-    """The vehicles other than ``i`` in the 27 cells around it, ascending, into ``out`` ->
-    their count. For a given x and y cell the z cells are consecutive keys: one range."""
-    count = 0
-    z_lo, z_hi = max(cells[i, 2] - 1, 0), min(cells[i, 2] + 1, shape[2] - 1)
-    for ox in range(max(cells[i, 0] - 1, 0), min(cells[i, 0] + 2, shape[0])):
-        for oy in range(max(cells[i, 1] - 1, 0), min(cells[i, 1] + 2, shape[1])):
-            column = (ox * shape[1] + oy) * shape[2]
-            lo = np.searchsorted(sorted_keys, column + z_lo, side="left")
-            hi = np.searchsorted(sorted_keys, column + z_hi, side="right")
-            for k in range(lo, hi):
-                j = order[k]
-                if j == i:
-                    continue
-                at = count  # insertion sort: a handful of candidates
-                while at > 0 and out[at - 1] > j:
-                    out[at] = out[at - 1]
-                    at -= 1
-                out[at] = j
-                count += 1
-    return count
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _reference_of(
-    i: int,
-    positions: np.ndarray,
-    targets: np.ndarray,
-    obstacles: np.ndarray,
-    rho0: np.ndarray,
-    scales: np.ndarray,
-    params: np.ndarray | tuple,
-    others: np.ndarray,
-    count: int,
-    out: np.ndarray,
-) -> None:
-    """Row ``i`` of :func:`position_references` with the neighbours ``others[:count]``."""
-    x, target = _row(positions, i), _row(targets, i)
-    goal = _goal_terms(x, target, params)
-    f_quad = (0.0, 0.0, 0.0)
-    for k in range(count):
-        f_quad = _add_pair_force(x, target, _row(positions, others[k]), goal, params, f_quad)
-    ref = _reference(x, target, obstacles, rho0, f_quad, scales[i], goal, params)
-    out[i, 0], out[i, 1], out[i, 2] = ref
-
-
-#: up to this many vehicles, every other vehicle is a candidate (cheaper than the cell grid)
-ALL_PAIRS_UP_TO = 16
-
-
-@njit(cache=True, error_model="numpy")
-def position_references(
-    positions: np.ndarray,
-    targets: np.ndarray,
-    obstacles: np.ndarray,
-    rho0: np.ndarray,
-    scales: np.ndarray,
-    params: np.ndarray,
-    first: int = 0,
-) -> np.ndarray:
-    """:func:`position_reference` for all N vehicles at once -> (N, 3), bit-identical to it
-    (rows from ``first`` on; the rows before are left unset).
-
-    Vehicle-vehicle repulsion uses a uniform grid of cells of size ``rho_uav`` (sorted cell
-    keys, binary search): a vehicle's neighbours within ``rho_uav`` lie in the 27 cells around
-    it, so the cost is about N when the density is bounded. The candidates are summed in
-    ascending vehicle index, as the one-vehicle path does (up to ``ALL_PAIRS_UP_TO`` vehicles
-    the candidates are simply all the others: the same pairs pass eq. 27's distance test).
-    """
-    n = positions.shape[0]
-    out = np.empty((n, 3))
-    others = np.empty(n, dtype=np.int64)
-    c = _constants(params)
-    if n <= ALL_PAIRS_UP_TO:
-        for i in range(first, n):
-            for j in range(n - 1):
-                others[j] = j if j < i else j + 1
-            _reference_of(i, positions, targets, obstacles, rho0, scales, c, others, n - 1, out)
-        return out
-    # a hair larger than rho_uav, so that rounding never puts a pair within rho_uav two cells apart
-    cells, shape, keys = _cell_keys(positions, params[APF_RHO_UAV] * (1.0 + 1e-9))
-    order = np.argsort(keys, kind="mergesort")
-    sorted_keys = keys[order]
-    for i in range(first, n):
-        count = _grid_neighbours(i, cells, shape, order, sorted_keys, others)
-        _reference_of(i, positions, targets, obstacles, rho0, scales, c, others, count, out)
-    return out
+    return _array(reference(x, target, obstacles, rho0, f_quad, scale_xy, goal, c))

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs.guidance import apf
+from gcs.guidance import apf, neighbours, strategies
 from gcs.guidance.formation import (
     formation_extent,
     guidance_points,
@@ -69,9 +69,9 @@ class OuterLoop:
         obstacles = sc.obstacle_array()
         extent = formation_extent(form)
         lf2 = leader_to_first_follower_distance(form)
-        total = apf.uses_total(sc.apf.strategy, obstacles[:, 3], lf2, sc.apf)
-        rho0 = apf.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3], extent, lf2, sc.apf)
-        leader_obstacles, leader_rho0 = apf.leader_obstacles(obstacles, rho0, total, extent)
+        total = strategies.uses_total(sc.apf.strategy, obstacles[:, 3], lf2, sc.apf)
+        rho0 = strategies.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3], extent, lf2, sc.apf)
+        leader_obstacles, leader_rho0 = strategies.leader_obstacles(obstacles, rho0, total, extent)
         takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
         takeoff[:, 2] = np.maximum(takeoff[:, 2], sc.mission.takeoff_alt_m)
         return cls(
@@ -215,7 +215,7 @@ def _all_setpoints(
     targets = guidance.copy()
     targets[0] = target
     scales = apf.xy_scales(positions, guidance, params)
-    refs = apf.position_references(positions, targets, obstacles, rho0, scales, params, 1)
+    refs = neighbours.position_references(positions, targets, obstacles, rho0, scales, params, 1)
     refs[0] = apf.position_reference(
         positions[0], target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
     )

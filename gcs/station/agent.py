@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.bus.bus import Bus, StateFlags, VehicleState
+from gcs.bus import Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import zenoh
 
-from gcs.bus.bus import Bus, zenoh_config
+from gcs.bus import Bus, zenoh_config
 from gcs.guidance.outer_loop import OuterLoop
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
 from gcs.sim.engine import Flight

@@ -42,7 +42,7 @@ from typing import Literal
 
 import numpy as np
 
-from gcs.bus.bus import KINEMATICS, Bus, StateFlags, VehicleState
+from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, OuterLoop
 from gcs.mavlink.client import poll_all
 from gcs.sim.engine import Flight

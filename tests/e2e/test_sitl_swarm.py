@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs.bus.bus import Bus, zenoh_config
+from gcs.bus import Bus, zenoh_config
 from gcs.guidance.outer_loop import OuterLoop, wire
 from gcs.mavlink.client import VehicleLink
 from gcs.sim.engine import fly

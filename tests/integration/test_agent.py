@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.bus.bus import Bus, StateFlags, VehicleState, zenoh_config
+from gcs.bus import Bus, StateFlags, VehicleState, zenoh_config
 from gcs.guidance.outer_loop import FORMATION, OuterLoop, wire
 from gcs.mavlink.client import VehicleLink
 from gcs.sim.scenario import load_scenario

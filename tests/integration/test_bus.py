@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from gcs.bus.bus import Bus, StateFlags, VehicleState, state_key, zenoh_config
+from gcs.bus import Bus, StateFlags, VehicleState, state_key, zenoh_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -31,7 +31,7 @@ SWARM = "test"
 #: has a state of sysid argv[4]; exits by itself after 30 s so it can never be orphaned long.
 CHILD = """
 import sys, time
-from gcs.bus.bus import Bus, StateFlags, VehicleState, zenoh_config
+from gcs.bus import Bus, StateFlags, VehicleState, zenoh_config
 mode, endpoint, own, other = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 config = zenoh_config(mode=mode, connect=[endpoint], listen=[] if mode == "client" else None)
 with Bus(config, swarm="test", own=[own]) as bus:

@@ -23,15 +23,14 @@ from gcs.guidance.apf import (
     obstacle_force,
     obstacle_potential,
     position_reference,
-    position_references,
-    rho0_for_obstacles,
-    uses_total,
     vehicle_force,
     vehicle_potential,
     xy_scale,
     xy_scales,
 )
 from gcs.guidance.formation import formation_extent, leader_to_first_follower_distance, v_formation
+from gcs.guidance.neighbours import position_references
+from gcs.guidance.strategies import rho0_for_obstacles, uses_total
 from sitl import config
 from sitl.errors import ConfigError
 from sitl.model.params import VehicleConfig
@@ -340,7 +339,7 @@ def test_all_vehicles_equal_one_vehicle_bit_for_bit(swarm) -> None:
 def test_the_kernels_constant_tuple_holds_every_parameter() -> None:
     from gcs.guidance import apf
 
-    assert apf._constants(PARAMS) == tuple(PARAMS)
+    assert apf.constants(PARAMS) == tuple(PARAMS)
 
 
 def brute_force_quad(positions: np.ndarray, targets: np.ndarray, params: np.ndarray):
