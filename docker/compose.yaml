@@ -25,26 +25,26 @@ services:
     <<: *qswarm
     depends_on: [gcs-a]  # its API links go to gcs-a: the name must resolve
     command: ["vehicles", "case1_big_obstacle", "--vehicles", "1,2,3",
-              "--clock", "${CLOCK:-lockstep}", "--api-host", "gcs-a",
+              "--clock", "${CLOCK:-lockstep}", "--speed", "${SPEED:-1}", "--api-host", "gcs-a",
               "--gcs-url", "udpout:host.docker.internal:14550", "--log-dir", "runs/vehicles-a"]
 
   vehicles-b:
     <<: *qswarm
     depends_on: [gcs-b]
     command: ["vehicles", "case1_big_obstacle", "--vehicles", "4,5",
-              "--clock", "${CLOCK:-lockstep}", "--api-host", "gcs-b",
+              "--clock", "${CLOCK:-lockstep}", "--speed", "${SPEED:-1}", "--api-host", "gcs-b",
               "--gcs-url", "udpout:host.docker.internal:14550", "--log-dir", "runs/vehicles-b"]
 
   gcs-a:
     <<: *qswarm
     depends_on: [router]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "1,2,3", "--clock", "${CLOCK:-lockstep}",
-              "--zenoh-mode", "client", "--zenoh-connect", "tcp/router:7447",
+              "--speed", "${SPEED:-1}", "--zenoh-mode", "client", "--zenoh-connect", "tcp/router:7447",
               "--out", "runs/compose-gcs-a", "--no-plots"]
 
   gcs-b:
     <<: *qswarm
     depends_on: [router]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "4,5", "--clock", "${CLOCK:-lockstep}",
-              "--zenoh-mode", "client", "--zenoh-connect", "tcp/router:7447",
+              "--speed", "${SPEED:-1}", "--zenoh-mode", "client", "--zenoh-connect", "tcp/router:7447",
               "--out", "runs/compose-gcs-b", "--no-plots"]
