@@ -1,4 +1,5 @@
-"""``qswarm bench SUITE``: performance figures printed as a table or JSON lines.
+"""The benchmark suites of ``qswarm bench SUITE`` (:mod:`gcs.cli.bench`): performance figures
+printed as a table or JSON lines.
 
 Benchmarks measure, they never assert: targets are in the issues and the README, the numbers
 are printed with the machine they were taken on. Each row is one JSON object with ``name``
@@ -7,9 +8,7 @@ and the measured values, plus ``machine`` (cores, CPU model, Python, numba).
 
 from __future__ import annotations
 
-import argparse
 import importlib
-import json
 import os
 import platform
 import subprocess
@@ -21,39 +20,21 @@ from importlib.metadata import version
 
 import numpy as np
 
-from sitl.model.params import VehicleConfig, load_vehicle
+from sitl.model.params import VehicleConfig
 
 SUITES = ("model", "engine", "sitl", "swarm")
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=SUITES, help="what to measure")
-    parser.add_argument("--json", action="store_true", help="one JSON object per line")
-    parser.add_argument("--vehicle", default="qdrone", help="vehicle config (name or path)")
-    parser.add_argument(
-        "--cases", default="1,5,100,1000", help="model: comma-separated vehicle counts"
-    )
-    parser.add_argument("--seconds", type=float, default=2.0, help="model: sim seconds per case")
-
-
-def run(args: argparse.Namespace) -> int:
-    vehicle = load_vehicle(args.vehicle)
+def run_suite(suite: str, vehicle: VehicleConfig, cases: list[int], seconds: float) -> list[dict]:
+    """The rows of one suite of :data:`SUITES` (``cases`` and ``seconds``: the model suite's
+    vehicle counts and sim seconds per case)."""
     suites: dict[str, Callable[[], list[dict]]] = {
-        "model": lambda: bench_model(
-            vehicle, [int(n) for n in args.cases.split(",")], args.seconds
-        ),
+        "model": lambda: bench_model(vehicle, cases, seconds),
         "engine": lambda: importlib.import_module("gcs.bench.engine").bench_engine(),
         "sitl": lambda: importlib.import_module("gcs.bench.sitl").bench_sitl(),
         "swarm": lambda: importlib.import_module("gcs.bench.swarm").bench_swarm(),
     }
-    rows = suites[args.suite]()
-    machine = machine_info()
-    if args.json:
-        for row in rows:
-            print(json.dumps({**row, "machine": machine}))
-    else:
-        print_table(rows, machine)
-    return 0
+    return suites[suite]()
 
 
 def machine_info() -> dict:

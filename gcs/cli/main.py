@@ -17,11 +17,11 @@ from sitl.errors import ConfigError
 #: subcommand -> (module, one-line help); the module's ``add_arguments`` and ``run`` are used,
 #: or ``add_<name>_arguments`` and ``run_<name>`` where one module serves several subcommands.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "bench": ("gcs.bench.suites", "print performance benchmarks (model, engine, sitl, swarm)"),
+    "bench": ("gcs.cli.bench", "print performance benchmarks (model, engine, sitl, swarm)"),
     "sitl": ("sitl.app", "run one simulated Qdrone as a MAVLink 2 SITL vehicle"),
     "run": ("gcs.cli.run", "fly a scenario (default: the paper's case I) and write a run folder"),
     "gcs": ("gcs.cli.run", "run the ground-station agents of some vehicles (others elsewhere)"),
-    "vehicles": ("gcs.station.launcher",
+    "vehicles": ("gcs.cli.vehicles",
                  "start a scenario's vehicles as SITL processes, until Ctrl-C"),
     "compare": ("gcs.sim.studies", "fly every strategy on a scenario: the paper's Table XI"),
     "sweep": ("gcs.sim.studies", "fly a grid of scenario values in parallel: the paper's Table X"),
@@ -57,17 +57,40 @@ def main(argv: list[str] | None = None) -> int:
         add, runner = _entry_points(argv[0])
         add(parser)
         args = parser.parse_args(argv[1:])
+        args.command = argv[0]
     else:
         args = build_parser().parse_args(argv)
         runner = _entry_points(args.command)[1]
     signal.signal(signal.SIGTERM, _exit_on_sigterm)  # clean-up (children, logs) runs too
     try:
+        _compile_first(args)
         return int(runner(args) or 0)
     except ConfigError as exc:
         print(f"qswarm: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def _compile_first(args: argparse.Namespace) -> None:
+    """The kernels of subcommands whose own modules do not compile them up front (``run``,
+    ``gcs`` and ``vehicles`` do), with the first-run progress line: ``sitl`` (the vehicle's),
+    ``compare`` and ``sweep`` (the in-process engine's, once here rather than in every worker
+    process)."""
+    from sitl.jit import compile_kernels
+
+    if args.command == "sitl":
+        from sitl.launch import warm_kernels
+
+        compile_kernels({"vehicle": warm_kernels})
+    elif args.command in ("compare", "sweep"):
+        import functools
+
+        from gcs.cli.args import resolve
+        from gcs.cli.warm import warm_engine
+
+        short = resolve(args, None, ["mission.max_time_s=0"])
+        compile_kernels({"engine": functools.partial(warm_engine, short)})
 
 
 def _exit_on_sigterm(signum: int, _frame: object) -> None:

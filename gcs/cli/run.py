@@ -11,45 +11,26 @@ with the other agents over Zenoh.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
 from contextlib import ExitStack
-from datetime import datetime
-from pathlib import Path
 
 from gcs.bus.bus import add_zenoh_arguments, zenoh_config_from_args
-from gcs.sim.scenario import ResolvedScenario, load_scenario
+from gcs.cli.args import (
+    STRATEGIES,
+    add_scenario_arguments,
+    add_scheduling_arguments,
+    default_folder,
+    parse_sysid_urls,
+    resolve,
+    sysid_list,
+)
+from gcs.sim.scenario import ResolvedScenario
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
-
-STRATEGIES = ("total", "minimal", "combined")
-
-
-def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:
-    """The scenario name and its ``--set`` overrides."""
-    parser.add_argument(
-        "scenario",
-        nargs="?",
-        default="case1_big_obstacle",
-        help="configs/scenarios/NAME.yaml or a path (default: case I)",
-    )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY.PATH=VALUE",
-        help="override a scenario value (repeatable)",
-    )
-
-
-def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
-    """The scenario flags shared by ``run``, ``gcs``, ``compare`` and ``sweep``."""
-    add_scenario_overrides(parser)
-    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/...)")
-    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    parser.add_argument("--quiet", action="store_true", help="no progress line")
+from sitl.jit import compile_kernels
 
 
 def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
@@ -88,8 +69,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"UDP port every vehicle's ground-control link sends to (default {GCS_PORT}, "
         "QGroundControl's)",
     )
-    from gcs.station.launcher import add_scheduling_arguments
-
     add_scheduling_arguments(parser)
 
 
@@ -111,28 +90,6 @@ def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
         help="pymavlink connection string of a vehicle, repeatable (default: the scenario's "
         "connections, else udpin:0.0.0.0:14540+SYSID-1, PX4's SITL convention)",
     )
-
-
-def sysid_list(text: str) -> list[int]:
-    try:
-        ids = [int(x) for x in text.split(",")]
-    except ValueError:
-        ids = []
-    if not ids or not all(1 <= i <= 255 for i in ids) or len(set(ids)) != len(ids):
-        raise argparse.ArgumentTypeError("a comma-separated list of distinct system ids 1..255")
-    return ids
-
-
-def resolve(args: argparse.Namespace, strategy: str | None = None) -> ResolvedScenario:
-    overrides = list(args.overrides)
-    if strategy:
-        overrides.append(f"apf.strategy={strategy}")
-    return load_scenario(args.scenario, overrides)
-
-
-def default_folder(res: ResolvedScenario, label: str | None = None) -> Path:
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{stamp}-{res.scenario.name}-{label or res.scenario.apf.strategy}"
 
 
 class Progress:
@@ -173,12 +130,29 @@ def _check_clock(args: argparse.Namespace) -> None:
         raise ConfigError("--speed", str(args.speed), "must be > 0")
 
 
-def run(args: argparse.Namespace) -> int:
-    from gcs.sim.engine import fly
+def describe(res: ResolvedScenario, engine: str, clock: str, folder) -> str:
+    """``qswarm run``'s first line: what it flies, how, and where the results go."""
+    how = (f"{res.n_vehicles} SITL vehicles in {clock}" if engine == "sitl"
+           else f"{res.n_vehicles} vehicles in this process (in-process engine)")
+    return (f"qswarm run: {res.scenario.name}, {res.scenario.apf.strategy} avoidance, {how}; "
+            f"run folder {folder}")
 
+
+def run(args: argparse.Namespace) -> int:
     res = resolve(args, args.strategy)
     _check_clock(args)
     folder = args.out or default_folder(res)
+    print(describe(res, args.engine, args.clock, folder), file=sys.stderr, flush=True)
+    from gcs.cli import warm
+
+    if args.engine == "sitl":  # the vehicles' kernels in a child, the station's here
+        compile_kernels({"station": functools.partial(warm.warm_station, res)},
+                        {"vehicle": warm.VEHICLE})
+    elif args.clock == "lockstep":
+        short = resolve(args, args.strategy, ["mission.max_time_s=0"])
+        compile_kernels({"engine": functools.partial(warm.warm_engine, short)})
+    from gcs.sim.engine import fly
+
     progress = Progress(args.quiet)
     extra: dict = {}
     if args.engine == "sitl":
@@ -206,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
 
 def run_gcs(args: argparse.Namespace) -> int:
     from gcs.bus.bus import Bus
+    from gcs.cli import warm
     from gcs.guidance.outer_loop import OuterLoop
     from gcs.mavlink.client import VehicleLink
     from gcs.station.agent import Agent
@@ -213,6 +188,7 @@ def run_gcs(args: argparse.Namespace) -> int:
 
     res = resolve(args, args.strategy)
     _check_clock(args)
+    compile_kernels({"station": functools.partial(warm.warm_station, res)})
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     own = args.vehicles or sysids
@@ -254,17 +230,6 @@ def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
     urls = {s: f"udpin:0.0.0.0:{API_BASE_PORT + s - 1}" for s in sysids}
     urls |= dict(enumerate(res.scenario.connections, start=1))
     return urls | parse_sysid_urls(connect, "--connect", sysids)
-
-
-def parse_sysid_urls(items: list[str], flag: str, sysids) -> dict[int, str]:
-    """``SYSID=URL`` items of a repeatable flag; a bad one raises ConfigError."""
-    urls = {}
-    for item in items:
-        sysid, _, url = item.partition("=")
-        if not sysid.isdigit() or int(sysid) not in sysids or not url:
-            raise ConfigError(flag, item, f"expected SYSID=URL with SYSID one of {list(sysids)}")
-        urls[int(sysid)] = url
-    return urls
 
 
 def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:

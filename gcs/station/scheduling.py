@@ -1,34 +1,65 @@
-"""Keep the CPUs awake during a lockstep run: one idle-priority spinner per CPU (Linux).
+"""How a run's processes are scheduled (Linux): the vehicles' policy and what idle CPUs do.
 
-A lockstep tick passes the turn between processes a dozen times (the station's datagram wakes
-a vehicle, its answer wakes the station). When the CPU a process wakes on has gone idle, a
-virtual machine has halted that virtual CPU, and waking it goes through the host: measured on
-the 2-core VM this project is benchmarked on, a UDP ping-pong between two processes took
-14 us on one CPU and 40-170 us across the two, but 22 us across them with a spinner on each
-CPU (``qswarm bench swarm``, row ``machine/wake``). Case I in lockstep ran 2-46 % faster
-with the spinners in 8 of 8 interleaved pairs on a loaded host, and no faster on a quiet one
-(docs/ground-station.md).
+**Vehicles** (``--vehicle-scheduling``, :data:`VEHICLE_SCHEDULING`): ``batch`` runs each
+vehicle process as ``SCHED_BATCH``, so a vehicle woken by its grant does not preempt the
+ground station that sent it; ``normal`` leaves them as started. :func:`vehicle_policy` gives
+the default of a clock (:data:`BATCH_IN_LOCKSTEP`); a lower priority needs no privilege, and
+where the OS has no such policy nothing changes.
 
-A spinner is a ``python -m gcs.station.scheduling CPU PARENT`` child pinned to its CPU under
-``SCHED_IDLE``: it runs only when nothing else on that CPU is runnable, and any other process
-that wakes there preempts it at once, so it takes no CPU time from the run or from anything
-else on the machine; it only keeps the CPU from halting. The price is power (and host CPU
-time on a shared host), so it is for lockstep, where a run occupies the machine anyway:
-``--idle-cpus spin`` (the default in lockstep) or ``halt`` (the default in realtime, where a
-tick's work is small and the CPUs idle most of the time). Where there is no ``SCHED_IDLE``
-(not Linux), ``spin`` starts nothing.
+**Idle CPUs** (``--idle-cpus``, :data:`IDLE_CPUS`): ``halt`` (the default everywhere) leaves
+them to the OS. ``spin`` starts one spinner per CPU while the run lasts: a
+``python -m gcs.station.scheduling CPU PARENT`` child pinned to its CPU under ``SCHED_IDLE``.
+It runs only when nothing else on that CPU is runnable and any other process that wakes there
+preempts it at once, so it takes no CPU time from the run; it only keeps the CPU from halting.
+On a virtual machine a halted virtual CPU is woken through the host, and a lockstep tick
+hands the turn between processes a dozen times (``qswarm bench swarm``, row ``machine/wake``:
+a ping-pong between two CPUs with and without spinners). The price is that every core shows
+100 % busy, burns power and, on a shared host, takes host CPU time from other machines, so it
+is an option for a dedicated VM, never the default (docs/ground-station.md has the measured
+effect). Where there is no ``SCHED_IDLE`` (not Linux), ``spin`` starts nothing.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from contextlib import ExitStack
 
-IDLE_CPUS = ("spin", "halt")  #: ``--idle-cpus``: what the CPUs do when the run leaves them idle
+VEHICLE_SCHEDULING = ("batch", "normal")  #: ``--vehicle-scheduling``
+IDLE_CPUS = ("halt", "spin")  #: ``--idle-cpus``: what the CPUs do when the run leaves them idle
+#: the vehicles' default policy in lockstep (in realtime: ``normal``, where each vehicle's own
+#: wake-up latency counts)
+BATCH_IN_LOCKSTEP = True
 _PARENT_CHECK_LOOPS = 200_000  #: a spinner checks its parent every this many loops (~5 ms)
+
+
+def vehicle_policy(clock: str, scheduling: str | None = None) -> str:
+    """``scheduling`` if given, else the clock's default (:data:`BATCH_IN_LOCKSTEP`)."""
+    if scheduling is not None:
+        return scheduling
+    return "batch" if clock == "lockstep" and BATCH_IN_LOCKSTEP else "normal"
+
+
+def schedule_run(stack: ExitStack, clock: str, scheduling: str | None = None,
+                 idle_cpus: str | None = None) -> Callable[[int], None]:
+    """Start what ``idle_cpus`` asks for (default ``halt``: nothing; ``spin``:
+    :func:`keep_awake` until ``stack`` closes); return the function that schedules one
+    vehicle process (by pid) as ``scheduling`` says (:func:`vehicle_policy`)."""
+    if (idle_cpus or "halt") == "spin":
+        keep_awake(stack)
+    if vehicle_policy(clock, scheduling) == "batch":
+        return schedule_batch
+    return lambda pid: None
+
+
+def schedule_batch(pid: int) -> None:
+    """SCHED_BATCH for process ``pid`` where the OS has it; elsewhere nothing."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(pid, os.SCHED_BATCH, os.sched_param(0))
 
 
 def keep_awake(stack: ExitStack) -> list[subprocess.Popen]:

@@ -1,4 +1,4 @@
-"""The docs' equation table points at the lines that implement each equation."""
+"""The docs' equation table names, for each equation, a file whose code carries its marker."""
 
 from __future__ import annotations
 
@@ -10,11 +10,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_model_md_references_carry_their_equation():
     rows = re.findall(
-        r"^\| (eq\. \d+|Table III) \|.*`([\w/]+\.py):(\d+)`",
+        r"^\| (eq\. \d+|Table III) \|.*`([\w/]+\.py)`",
         (ROOT / "docs/model.md").read_text(),
         flags=re.M,
     )
     assert len(rows) >= 15
-    for marker, path, line in rows:
-        text = (ROOT / path).read_text().splitlines()[int(line) - 1]
-        assert re.search(re.escape(f"# {marker}") + r"(?!\d)", text), (marker, path, line, text)
+    for marker, path in rows:
+        marked = re.compile(re.escape(f"# {marker}") + r"(?!\d)")
+        lines = (ROOT / path).read_text().splitlines()
+        assert any(marked.search(line) for line in lines), (marker, path)

@@ -1,0 +1,110 @@
+"""``qswarm vehicles SCENARIO``: a scenario's vehicles as ``qswarm sitl`` processes, until
+Ctrl-C (or SIGTERM) or until one of them exits; their ground stations run elsewhere
+(``qswarm gcs``)."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+from gcs.cli.args import (
+    add_scenario_overrides,
+    add_scheduling_arguments,
+    parse_sysid_urls,
+    resolve,
+    sysid_list,
+)
+from sitl.app import API_BASE_PORT, GCS_PORT
+from sitl.errors import ConfigError
+from sitl.jit import compile_kernels
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scenario_overrides(parser)
+    parser.add_argument(
+        "--vehicles",
+        type=sysid_list,
+        default=None,
+        metavar="1,2,3",
+        help="system ids to start (default: all of the scenario)",
+    )
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
+    parser.add_argument(
+        "--api-host",
+        default="127.0.0.1",
+        help="where the ground station runs: vehicle I sends its API link to "
+        "udpout:HOST:14540+I (default 127.0.0.1)",
+    )
+    parser.add_argument(
+        "--api-url",
+        action="append",
+        default=[],
+        metavar="SYSID=URL",
+        help="one vehicle's API link instead, repeatable",
+    )
+    parser.add_argument(
+        "--gcs-url",
+        default=f"udpout:127.0.0.1:{GCS_PORT}",
+        help=f"every vehicle's ground-control link (default udpout:127.0.0.1:{GCS_PORT})",
+    )
+    parser.add_argument("--log-dir", type=Path, default=None, help="tlogs and stats here")
+    add_scheduling_arguments(parser)
+
+
+def resolve_host(host: str, flag: str) -> str:
+    """A host name as an IP address, looked up once (a UDP send to a name would look it up on
+    every datagram); ConfigError if it does not resolve."""
+    try:
+        return socket.gethostbyname(host)
+    except OSError as exc:
+        raise ConfigError(flag, host, f"does not resolve ({exc})") from None
+
+
+def resolve_url_host(url: str, flag: str) -> str:
+    """``udpout:HOST:PORT`` / ``udpin:`` / ``tcp:`` with HOST resolved (:func:`resolve_host`);
+    other connection strings unchanged."""
+    kind, sep, rest = url.partition(":")
+    host, sep2, port = rest.rpartition(":")
+    if kind in ("udpout", "udpin", "udp", "tcp") and sep and sep2 and host:
+        return f"{kind}:{resolve_host(host, flag)}:{port}"
+    return url
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs.station.launcher import start_vehicles
+    from sitl.launch import warm_kernels
+
+    res = resolve(args)
+    sysids = args.vehicles or list(range(1, res.n_vehicles + 1))
+    host = resolve_host(args.api_host, "--api-host")
+    urls = {s: f"udpout:{host}:{API_BASE_PORT + s - 1}" for s in sysids}
+    urls |= parse_sysid_urls(args.api_url, "--api-url", sysids)
+    urls = {s: resolve_url_host(url, "--api-url") for s, url in urls.items()}
+    args.gcs_url = resolve_url_host(args.gcs_url, "--gcs-url")
+    compile_kernels({"vehicle": warm_kernels})
+    with ExitStack() as stack:
+        procs = start_vehicles(
+            stack,
+            res,
+            [urls[s] for s in sysids],
+            args.gcs_url,
+            args.clock,
+            args.speed,
+            args.log_dir,
+            sysids,
+            args.vehicle_scheduling,
+            args.idle_cpus,
+        )
+        for sysid in sysids:
+            print(f"vehicle {sysid}: API link {urls[sysid]}, ground control {args.gcs_url}")
+        sys.stdout.flush()
+        while all(p.poll() is None for p in procs):
+            time.sleep(0.2)
+        gone = [s for s, p in zip(sysids, procs, strict=True) if p.poll() is not None]
+        print(f"vehicles {gone} exited; stopping the others", file=sys.stderr)
+    return 1

@@ -1,0 +1,58 @@
+"""What each command compiles before it starts (:func:`sitl.jit.compile_kernels`).
+
+A role is the set of kernels one kind of process calls: ``vehicle`` (a ``qswarm sitl``
+process: :func:`sitl.launch.warm_kernels`, run in a child process by ``qswarm run`` while this
+one compiles the station's), ``station`` (the ground station's links, agents and the run
+folder's metrics: :func:`warm_station`) and ``engine`` (the in-process engine:
+:func:`warm_engine`). Each warm-up calls the kernels with the argument types of their real
+calls, so the flight itself compiles nothing (a test checks it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs.sim.scenario import ResolvedScenario
+
+VEHICLE = "sitl.launch:warm_kernels"  #: the ``vehicle`` role's warm-up (``module:function``)
+
+
+def warm_station(res: ResolvedScenario) -> None:
+    """The kernels a ground station flying ``res`` calls: its links', its agents' (one by
+    one and all together) and the run folder's metrics."""
+    from gcs.guidance.outer_loop import OuterLoop, agent_setpoints
+    from gcs.mavlink import client, wire
+
+    ints, floats = np.zeros(wire.INTS_SIZE, np.int64), np.zeros(wire.FLOATS_SIZE)
+    client._load_wire_kernels(ints, floats, np.zeros(wire.OUT_SIZE, np.uint8))
+    wire.scan_answer(np.frombuffer(b"", np.uint8), 1, ints, floats)  # (a received datagram)
+    loop = OuterLoop.from_scenario(res)
+    starts = np.array(res.scenario.starts_m, np.float64).reshape(res.n_vehicles, 3)
+    loop.warm_kernels(starts)
+    n = res.n_vehicles
+    agent_setpoints(loop, np.arange(n, dtype=np.int64), starts, np.zeros_like(starts),
+                    np.zeros(n, np.int64), np.full(n, loop.initial_course()))
+    warm_metrics(res)
+
+
+def warm_engine(res: ResolvedScenario) -> None:
+    """The in-process engine's kernels (``res`` flown as it is: give it no sim time) and the
+    run folder's metrics."""
+    from gcs.sim.engine import fly
+
+    fly(res)
+    warm_metrics(res)
+
+
+def warm_metrics(res: ResolvedScenario) -> None:
+    """The run folder's metrics on a two-tick flight of ``res``'s vehicles."""
+    from gcs.sim.engine import Flight
+    from gcs.sim.run_folder import flight_metrics
+    from sitl.model.dynamics import STATE_SIZE
+
+    n, ticks = res.n_vehicles, 2
+    flight = Flight(t_s=np.zeros(ticks), states=np.zeros((ticks, n, STATE_SIZE)),
+                    references=np.zeros((ticks, n, 3)), guidance=np.zeros((ticks, n, 3)),
+                    phases=np.zeros((ticks, n), np.int64), rho0_m=np.zeros(0),
+                    reached_target=False, time_to_target_s=None, wall_time_s=0.0)
+    flight_metrics(res, flight)
