@@ -1,6 +1,12 @@
-"""Shared fixtures: the default Qdrone as kernel arrays."""
+"""Shared fixtures (the default Qdrone as kernel arrays) and the rule of the test tiers: a
+test that binds or connects a socket or starts a process is marked ``integration``
+(``pytest -m "not integration and not e2e"`` is the fast tier, which must never need one);
+elsewhere those calls fail the test."""
 
 from __future__ import annotations
+
+import socket
+import subprocess
 
 import numpy as np
 import pytest
@@ -21,3 +27,18 @@ def air(qdrone: VehicleConfig) -> np.ndarray:
 @pytest.fixture(scope="session")
 def gains(qdrone: VehicleConfig) -> np.ndarray:
     return qdrone.inner_loop.as_array()
+
+
+@pytest.fixture(autouse=True)
+def _sockets_and_processes_need_the_integration_marker(request, monkeypatch):
+    if request.node.get_closest_marker("integration") is not None:
+        return
+
+    def refuse(what: str):
+        def refused(*_args, **_kwargs):
+            raise AssertionError(f"{request.node.nodeid} {what}: mark it integration")
+        return refused
+
+    for call in ("bind", "connect", "connect_ex", "sendto"):
+        monkeypatch.setattr(socket.socket, call, refuse(f"calls socket.{call}"))
+    monkeypatch.setattr(subprocess.Popen, "__init__", refuse("starts a process"))

@@ -1,4 +1,4 @@
-"""The paper's four cases flown by the in-process engine (issue 3): safety and behaviour."""
+"""The paper's four cases flown by the in-process engine: safety and behaviour."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ from gcs.sim.engine import fly
 from gcs.sim.run_folder import flight_metrics
 from gcs.sim.scenario import PAPER_RUNS as CASES
 from gcs.sim.scenario import load_scenario
+
+pytestmark = pytest.mark.e2e
 
 _flights: dict = {}
 
@@ -55,6 +57,7 @@ def test_case2_minimal_splits_and_total_keeps_one_side():
     assert len(sides_of_obstacle("case2_small_obstacle", "total")) == 1
 
 
+@pytest.mark.integration
 def test_engine_is_deterministic(tmp_path):
     args = [sys.executable, "-m", "gcs", "run", "case2_small_obstacle", "--no-plots", "--quiet"]
     args += ["--engine", "inprocess"]
@@ -89,6 +92,7 @@ def test_engine_is_deterministic(tmp_path):
     assert header[:6] == ["t_s", "vehicle", "phase", "x_m", "y_m", "z_m"]
 
 
+@pytest.mark.integration
 def test_run_writes_plots_and_config(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
@@ -124,6 +128,7 @@ def test_run_writes_plots_and_config(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(
     ("override", "key"),
     [

@@ -60,6 +60,7 @@ def test_bad_config_names_file_and_key(tmp_path, mutate, key, problem):
     assert problem in info.value.problem
 
 
+@pytest.mark.integration
 def test_cli_reports_a_bad_vehicle_config_without_traceback(tmp_path):
     path = _write(tmp_path, lambda d: d["airframe"].update(arm_m="long"))
     proc = subprocess.run(

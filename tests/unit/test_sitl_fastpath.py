@@ -21,6 +21,8 @@ from sitl.mavlink.server import MavlinkServer
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
 
+pytestmark = pytest.mark.integration  # (real UDP sockets)
+
 NAN = math.nan
 _SP_MASK = 0x9F8  # position and yaw
 _SP_VEL_MASK = 0x1C0 | 0x800  # position, velocity and yaw

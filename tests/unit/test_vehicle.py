@@ -276,9 +276,10 @@ def test_scalar_global_position_is_frames_bit_for_bit():
     from sitl.model import frames
 
     rng = random.Random(3)
+    cfg = load_vehicle()
     for _ in range(2000):
         origin = (rng.uniform(-89, 89), rng.uniform(-180, 180), rng.uniform(-100, 3000))
-        tel = Telemetry(vh.Vehicle(load_vehicle()), 1, origin, 0)
+        tel = Telemetry(vh.Vehicle(cfg), 1, origin, 0)
         pos = [rng.gauss(0, 10 ** rng.uniform(-3, 4)) for _ in range(3)]
         row = pos + [0.0] * 10
         assert tel._global(row) == tuple(frames.local_enu_to_global(pos, *origin).tolist())
@@ -301,6 +302,7 @@ def test_offboard_whole_row_equals_axis_by_axis(v, vel, acc):
     assert v.ob.tobytes() == w.ob.tobytes()  # the target, the row, the velocity reference
 
 
+@pytest.mark.integration
 def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
     """Every valid frame pymavlink's robust parser finds in a datagram (unknown ids, signed and
     MAVLink 1 frames too) is counted and logged, in order; bad frames are not."""

@@ -1,0 +1,93 @@
+"""The numba cache is keyed on content: a second copy of the sources at another path (new
+mtimes) loads every kernel the first compiled; after ``qswarm run``'s warm-ups the flight
+compiles nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.launch import REPO
+
+pytestmark = pytest.mark.integration
+
+_SMALL = """
+import json, os
+import numpy as np
+from sitl.jit import counting_compiles
+from sitl.model.dynamics import derivative, hover_state
+from sitl.model.params import load_vehicle
+from gcs.guidance.formation import guidance_points
+with counting_compiles() as n:
+    derivative(hover_state(), np.zeros(4), load_vehicle().airframe.as_array(), np.zeros(13))
+    guidance_points(np.zeros((2, 3)), np.array([-1, 0]), np.zeros((2, 3)), 0.0)
+print(json.dumps({"compiled": n[0], "cache": os.environ["NUMBA_CACHE_DIR"]}))
+"""
+
+
+def _copy_sources(to: Path) -> Path:
+    """``sitl``, ``gcs`` and ``configs`` copied without their metadata (new mtimes) and
+    without bytecode."""
+    for tree in ("sitl", "gcs", "configs"):
+        shutil.copytree(REPO / tree, to / tree, copy_function=shutil.copy,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    return to
+
+
+def _env(cache_home: Path, path: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    return env | {"XDG_CACHE_HOME": str(cache_home), "PYTHONPATH": str(path)}
+
+
+def test_a_copy_at_another_path_loads_what_the_first_compiled(tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        clone = _copy_sources(tmp_path / name)
+        out = subprocess.run([sys.executable, "-c", _SMALL], cwd=clone, check=True,
+                             capture_output=True, text=True, timeout=600,
+                             env=_env(tmp_path / "cache", clone)).stdout
+        runs.append(json.loads(out.splitlines()[-1]))
+    assert runs[0]["compiled"] > 0
+    assert runs[1] == {"compiled": 0, "cache": runs[0]["cache"]}
+    assert Path(runs[0]["cache"]).parent == tmp_path / "cache" / "qswarm" / "numba"
+
+
+_RUN = """
+import contextlib, json, sys
+from gcs.cli import run as cli_run
+from gcs.cli.main import main
+from sitl.jit import counting_compiles
+
+counts, stack = [], contextlib.ExitStack()
+compile_kernels = cli_run.compile_kernels
+
+def compile_then_count(*args, **kwargs):
+    compile_kernels(*args, **kwargs)
+    counts.append(stack.enter_context(counting_compiles()))
+
+cli_run.compile_kernels = compile_then_count
+code = main(sys.argv[1:])
+print(json.dumps({"code": code, "after_warm_ups": counts[0][0]}))
+"""
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(900)
+def test_after_the_warm_ups_a_run_compiles_nothing(tmp_path):
+    """A fresh cache: ``qswarm run`` compiles the vehicles' and the station's kernels up front
+    (with the progress line), then flies and writes the run folder without compiling."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _RUN, "run", "--set", "mission.max_time_s=5", "--no-plots",
+         "--quiet", "--out", str(tmp_path / "run")],
+        cwd=REPO, capture_output=True, text=True, timeout=900,
+        env=_env(tmp_path / "cache", REPO))
+    result = json.loads(proc.stdout.splitlines()[-1])
+    assert result["after_warm_ups"] == 0, proc.stderr
+    assert "compiling kernels for this version (first run only" in proc.stderr
+    print(proc.stderr)
