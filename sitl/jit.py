@@ -228,16 +228,20 @@ def _prefer_plain_types(dispatcher_type: type, unliteral, numba_error: type) -> 
 
 
 @contextlib.contextmanager
-def counting_compiles(on_compile: Callable[[int], None] | None = None) -> Iterator[list[int]]:
+def counting_compiles(on_compile: Callable[[int], None] | None = None,
+                      on_start: Callable[[], None] | None = None) -> Iterator[list[int]]:
     """Count the kernels of :data:`PACKAGES` numba compiles (not loads) while the context is
-    open: yields a one-item list holding the count; ``on_compile(count)`` after each."""
+    open: yields a one-item list holding the count; ``on_compile(count)`` after each,
+    ``on_start()`` as each starts."""
     from numba.core import event
 
     count = [0]
 
     class _Counter(event.Listener):
         def on_start(self, ev) -> None:
-            pass
+            dispatcher = (ev.data or {}).get("dispatcher")
+            if on_start and dispatcher is not None and _ours(dispatcher.py_func):
+                on_start()
 
         def on_end(self, ev) -> None:
             dispatcher = (ev.data or {}).get("dispatcher")
@@ -353,7 +357,9 @@ def compile_kernels(here: dict[str, Callable[[], object]],
     ``module:function``) each in a child process (:func:`main`), ``here`` (role -> function)
     in this process meanwhile; with :class:`CompileProgress` over all of them. Nothing is shown
     when every role is compiled. A warm-up that fails is left to the command itself (it
-    compiles what it needs when it needs it and reports its own errors)."""
+    compiles what it needs when it needs it and reports its own errors). The line shows at
+    once when this version's cache is empty, else only when a kernel starts compiling (the
+    cache held them all but the role was not recorded: nothing to say)."""
     children = {r: t for r, t in (children or {}).items() if not is_compiled(r)}
     here = {r: f for r, f in here.items() if not is_compiled(r)}
     if not (children or here):
@@ -361,25 +367,36 @@ def compile_kernels(here: dict[str, Callable[[], object]],
     estimates = {r: estimate(r) for r in [*children, *here]}
     total = sum(n for n, _ in estimates.values())
     seconds = max(sum(estimates[r][1] for r in children), sum(estimates[r][1] for r in here))
-    progress = CompileProgress(total, seconds, stream)
     counts = dict.fromkeys(estimates, 0)
+    lock = threading.Lock()
+    shown: list[CompileProgress] = []
+
+    def started() -> None:  # the line at once for a new version, else at the first compile
+        with lock:
+            if not shown:
+                shown.append(CompileProgress(total, seconds, stream))
 
     def show(role: str, n: int) -> None:
+        started()
         counts[role] = n
-        progress.update(sum(counts.values()))
+        shown[0].update(sum(counts.values()))
+
+    if not any(cache_dir().glob("*/*.nbi")):
+        started()
 
     procs = []
     for role, target in children.items():
         proc = subprocess.Popen([sys.executable, "-c", _CHILD, role, target],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                 stdin=subprocess.DEVNULL)
-        reader = threading.Thread(target=_read_counts, args=(proc, role, show), daemon=True)
+        reader = threading.Thread(target=_read_counts, args=(proc, role, show, started),
+                                  daemon=True)
         reader.start()
         procs.append((proc, reader))
     try:
         for role, warm in here.items():
             start = time.perf_counter()
-            with counting_compiles(functools.partial(show, role)) as n:
+            with counting_compiles(functools.partial(show, role), started) as n:
                 ok = _try(warm)
             if ok:
                 mark_compiled(role, n[0], time.perf_counter() - start)
@@ -392,11 +409,15 @@ def compile_kernels(here: dict[str, Callable[[], object]],
                 proc.kill()
                 proc.wait()
             proc.stdout.close()
-        progress.done()
+        if shown:
+            shown[0].done()
 
 
-def _read_counts(proc: subprocess.Popen, role: str, show: Callable[[str, int], None]) -> None:
+def _read_counts(proc: subprocess.Popen, role: str, show: Callable[[str, int], None],
+                 started: Callable[[], None]) -> None:
     for line in proc.stdout:
+        if line.strip() == "start":
+            started()
         with contextlib.suppress(ValueError):
             show(role, int(line))
 
@@ -418,11 +439,19 @@ _CHILD = "import sys; from sitl.jit import main; sys.exit(main(sys.argv[1:]))"
 
 
 def main(argv: list[str]) -> int:
-    """A warm-up child's ``ROLE MODULE:FUNCTION``: call the warm-up, print the count of
-    compiled kernels after each compile, record the role as compiled."""
+    """A warm-up child's ``ROLE MODULE:FUNCTION``: call the warm-up, print ``start`` when the
+    first kernel starts compiling and the count of compiled kernels after each, record the
+    role as compiled."""
     role, target = argv
     start = time.perf_counter()
-    with counting_compiles(lambda n: print(n, flush=True)) as n:
+    first = []
+
+    def started() -> None:
+        if not first:
+            first.append(True)
+            print("start", flush=True)
+
+    with counting_compiles(lambda n: print(n, flush=True), started) as n:
         _resolve(target)()
     mark_compiled(role, n[0], time.perf_counter() - start)
     return 0

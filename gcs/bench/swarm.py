@@ -3,10 +3,11 @@
 Rows (the format of :mod:`gcs.bench.suites`):
 
 * ``swarm/lockstep case1``: real-time factor of the paper's case I, 5 SITL processes in
-  lockstep, from take-off to the target (the ``qswarm run`` default); ``... halt``: the same
-  with ``--idle-cpus halt`` (no spinners, :mod:`gcs.station.scheduling`). Each is flown
-  :data:`CASE1_RUNS` times, alternating with the other (a shared VM's speed drifts within
-  minutes): the row holds the medians and every run's factor (``real_time_factors``);
+  lockstep, from take-off to the target (the ``qswarm run`` default, idle CPUs left to
+  halt); ``... spin``: the same with ``--idle-cpus spin`` (a spinner per CPU,
+  :mod:`gcs.station.scheduling`). Each is flown :data:`CASE1_RUNS` times, alternating with
+  the other (a shared VM's speed drifts within minutes): the row holds the medians and every
+  run's factor (``real_time_factors``);
 * ``swarm/lockstep grid N``: the same for a grid of N = 10, 25, 50 vehicles flying
   :data:`GRID_SECONDS` of sim time (:func:`gcs.bench.engine.grid_scenario`);
 * ``swarm/realtime grid N``: N vehicles at speed 1 for :data:`REALTIME_SECONDS`: the share
@@ -73,12 +74,12 @@ def bench_swarm() -> list[dict]:
     rows = [_start_row(cold) for cold in (True, False)]
     rows.append(_wake_row())
     case1 = load_scenario("case1_big_obstacle")
-    runs: dict[str, list[dict]] = {"spin": [], "halt": []}
+    runs: dict[str, list[dict]] = {"halt": [], "spin": []}
     for _ in range(CASE1_RUNS):
         for idle_cpus, flights in runs.items():
             flights.append(_flight_row("", case1, idle_cpus=idle_cpus))
-    rows.append(_median_row("swarm/lockstep case1", runs["spin"]))
-    rows.append(_median_row("swarm/lockstep case1 halt", runs["halt"]))
+    rows.append(_median_row("swarm/lockstep case1", runs["halt"]))
+    rows.append(_median_row("swarm/lockstep case1 spin", runs["spin"]))
     for n in GRID_SIZES:
         rows.append(_flight_row(f"swarm/lockstep grid {n}", grid_scenario(n, GRID_SECONDS)))
     for n in REALTIME_SIZES:

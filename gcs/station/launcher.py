@@ -33,6 +33,7 @@ from gcs.station.agent import Agent
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
 from sitl.app import GCS_PORT
+from sitl.jit import compile_kernels
 from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
@@ -57,7 +58,9 @@ def start_vehicles(
     ``idle_cpus`` as :func:`gcs.station.scheduling.schedule_run` takes them (None: the
     defaults)."""
     schedule = schedule_run(stack, clock, scheduling, idle_cpus)
-    warm_kernels()  # children load the compiled kernels instead of compiling them N times
+    # Children load the compiled kernels instead of compiling them N times; once this version's
+    # cache holds them (sitl.jit), this process need not load them itself.
+    compile_kernels({"vehicle": warm_kernels})
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
