@@ -46,8 +46,9 @@ def add_scheduling_arguments(parser: argparse.ArgumentParser) -> None:
         "--vehicle-scheduling",
         choices=VEHICLE_SCHEDULING,
         default=None,
-        help="Linux scheduling of the vehicle processes: batch (they do not preempt the "
-        "station) or normal (default: batch in lockstep, normal in realtime)",
+        help="Linux scheduling of the vehicle processes: normal (default) or batch "
+        "(SCHED_BATCH: a vehicle woken by its grant does not preempt the station; "
+        "docs/ground-station.md)",
     )
     parser.add_argument(
         "--idle-cpus",

@@ -2,9 +2,10 @@
 
 **Vehicles** (``--vehicle-scheduling``, :data:`VEHICLE_SCHEDULING`): ``batch`` runs each
 vehicle process as ``SCHED_BATCH``, so a vehicle woken by its grant does not preempt the
-ground station that sent it; ``normal`` leaves them as started. :func:`vehicle_policy` gives
-the default of a clock (:data:`BATCH_IN_LOCKSTEP`); a lower priority needs no privilege, and
-where the OS has no such policy nothing changes.
+ground station that sent it; ``normal`` (the default) leaves them as started. On a 2-core
+machine shared with other jobs, batch vehicles also wait behind those jobs after every grant
+and lockstep ran slower with them (docs/ground-station.md), so :data:`BATCH_IN_LOCKSTEP` is
+off. A lower priority needs no privilege; where the OS has no such policy nothing changes.
 
 **Idle CPUs** (``--idle-cpus``, :data:`IDLE_CPUS`): ``halt`` (the default everywhere) leaves
 them to the OS. ``spin`` starts one spinner per CPU while the run lasts: a
@@ -31,9 +32,9 @@ from contextlib import ExitStack
 
 VEHICLE_SCHEDULING = ("batch", "normal")  #: ``--vehicle-scheduling``
 IDLE_CPUS = ("halt", "spin")  #: ``--idle-cpus``: what the CPUs do when the run leaves them idle
-#: the vehicles' default policy in lockstep (in realtime: ``normal``, where each vehicle's own
-#: wake-up latency counts)
-BATCH_IN_LOCKSTEP = True
+#: whether lockstep vehicles default to ``batch`` (realtime ones are always ``normal`` by
+#: default: there each vehicle's own wake-up latency counts)
+BATCH_IN_LOCKSTEP = False
 _PARENT_CHECK_LOOPS = 200_000  #: a spinner checks its parent every this many loops (~5 ms)
 
 

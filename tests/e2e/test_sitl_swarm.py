@@ -393,10 +393,10 @@ def test_lockstep_run_through_a_lossy_link_equals_the_engine():
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling policies")
 @pytest.mark.parametrize(("clock", "scheduling", "idle_cpus", "policy", "spinners"), [
-    ("lockstep", None, None, "SCHED_BATCH", False),
+    ("lockstep", None, None, "SCHED_OTHER", False),
     ("realtime", None, None, "SCHED_OTHER", False),
-    ("lockstep", "normal", "halt", "SCHED_OTHER", False),
-    ("lockstep", None, "spin", "SCHED_BATCH", True),
+    ("lockstep", "batch", "halt", "SCHED_BATCH", False),
+    ("lockstep", None, "spin", "SCHED_OTHER", True),
     ("realtime", "batch", "spin", "SCHED_BATCH", True),
 ])
 def test_vehicles_and_spinners_are_scheduled_as_the_clock_or_the_flags_say(
