@@ -47,12 +47,13 @@ from pathlib import Path
 #: packages whose kernels use the content-keyed cache and the plain-typed calls
 PACKAGES = ("sitl", "gcs")
 
-#: compile events and seconds of a role on a 2-core machine with an empty cache: the estimate
-#: shown before a role's first compile on a machine that has compiled none
+#: compile events and seconds of a role with an empty cache on one core of the 2-core
+#: development machine (CPU time: vehicle 25 s, station 20 s): the estimate shown before a
+#: role's first compile on a machine that has compiled none (then its own last figure)
 DEFAULT_ESTIMATES: dict[str, tuple[int, float]] = {
-    "vehicle": (40, 35.0),
-    "station": (30, 30.0),
-    "engine": (30, 35.0),
+    "vehicle": (35, 30.0),
+    "station": (25, 25.0),
+    "engine": (25, 40.0),
 }
 
 
@@ -261,6 +262,11 @@ def cache_dir() -> Path:
     return Path(os.environ["NUMBA_CACHE_DIR"])
 
 
+def _estimates_dir() -> Path:
+    """Where the last compile of each role is recorded: beside the versions' folders."""
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "qswarm"
+
+
 def _marker(role: str) -> Path:
     return cache_dir() / f"compiled-{role}.json"
 
@@ -286,7 +292,7 @@ def is_compiled(role: str) -> bool:
 
 def mark_compiled(role: str, compiles: int, seconds: float) -> None:
     """Record that ``role``'s kernels are in this version's cache, and how many compiled in
-    how long (the estimate for the next version: a copy beside the versions' folders)."""
+    how long (the estimate for the next version: a copy in ``~/.cache/qswarm``)."""
     if compiles == 0 and is_compiled(role):
         return
     mark = {"role": role, "compiles": compiles, "seconds": round(seconds, 1),
@@ -294,14 +300,15 @@ def mark_compiled(role: str, compiles: int, seconds: float) -> None:
     with contextlib.suppress(OSError):
         _marker(role).write_text(json.dumps(mark))
         if compiles:
-            (cache_dir().parent / f"last-{role}.json").write_text(json.dumps(mark))
+            _estimates_dir().mkdir(parents=True, exist_ok=True)
+            (_estimates_dir() / f"last-compile-{role}.json").write_text(json.dumps(mark))
 
 
 def estimate(role: str) -> tuple[int, float]:
     """(compile events, seconds) ``role`` took the last time it compiled on this machine, else
     :data:`DEFAULT_ESTIMATES`."""
     try:
-        last = json.loads((cache_dir().parent / f"last-{role}.json").read_text())
+        last = json.loads((_estimates_dir() / f"last-compile-{role}.json").read_text())
         return int(last["compiles"]), float(last["seconds"])
     except (OSError, ValueError, KeyError, TypeError):
         return DEFAULT_ESTIMATES.get(role, (30, 30.0))

@@ -1,4 +1,4 @@
-"""Issue 5: the paper's missions flown by N ``qswarm sitl`` processes and a ground station
+"""The paper's missions flown by N ``qswarm sitl`` processes and a ground station
 whose agents share states over Zenoh: equal to the in-process engine, deterministic, live in
 real time, spread over several station processes, and always cleaned up."""
 
@@ -149,12 +149,12 @@ def test_run_cli_defaults_to_sitl_and_leaves_nothing_behind(tmp_path):
     [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)],
 )
 def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, code, tmp_path):
-    """Ctrl-C and SIGTERM: the run stops its vehicles; SIGKILL (no clean-up possible): the
-    vehicles notice their parent is gone and stop by themselves."""
+    """Ctrl-C and SIGTERM: the run stops its vehicles and spinners; SIGKILL (no clean-up
+    possible): they notice their parent is gone and stop by themselves."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
         qswarm("run", "case1_big_obstacle", "--quiet", "--no-plots", "--out", str(out),
-               "--gcs-port", str(free_udp_port())),
+               "--gcs-port", str(free_udp_port()), "--idle-cpus", "spin"),
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
