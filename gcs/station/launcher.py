@@ -70,7 +70,15 @@ def start_vehicles(
             args += ["--log-dir", str(log_dir)]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
         schedule(procs[-1].pid)
-    return procs
+    stack.callback(_terminate, procs)  # (runs first: every vehicle stops at once, each
+    return procs  # sitl_command then waits for its own)
+
+
+def _terminate(procs: list[subprocess.Popen]) -> None:
+    """SIGTERM to every vehicle still running."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
 
 
 def fly_sitl(
