@@ -48,12 +48,13 @@ from pathlib import Path
 PACKAGES = ("sitl", "gcs")
 
 #: compile events and seconds of a role with an empty cache on one core of the 2-core
-#: development machine (CPU time: vehicle 25 s, station 20 s): the estimate shown before a
-#: role's first compile on a machine that has compiled none (then its own last figure)
+#: development machine: the estimate shown before a role's first compile on a machine that
+#: has compiled none (then its own last figure)
 DEFAULT_ESTIMATES: dict[str, tuple[int, float]] = {
-    "vehicle": (35, 30.0),
-    "station": (25, 25.0),
-    "engine": (25, 40.0),
+    "vehicle": (35, 25.0),
+    "station": (21, 16.0),
+    "metrics": (4, 5.0),
+    "engine": (18, 30.0),
 }
 
 

@@ -87,10 +87,10 @@ def _compile_first(args: argparse.Namespace) -> None:
         import functools
 
         from gcs.cli.args import resolve
-        from gcs.cli.warm import warm_engine
+        from gcs.cli.warm import METRICS, warm_engine
 
         short = resolve(args, None, ["mission.max_time_s=0"])
-        compile_kernels({"engine": functools.partial(warm_engine, short)})
+        compile_kernels({"engine": functools.partial(warm_engine, short)}, {"metrics": METRICS})
 
 
 def _exit_on_sigterm(signum: int, _frame: object) -> None:

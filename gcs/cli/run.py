@@ -146,11 +146,13 @@ def run(args: argparse.Namespace) -> int:
     from gcs.cli import warm
 
     if args.engine == "sitl":  # the vehicles' kernels in a child, the station's here
-        compile_kernels({"station": functools.partial(warm.warm_station, res)},
+        compile_kernels({"station": functools.partial(warm.warm_station, res),
+                         "metrics": functools.partial(warm.warm_metrics, res)},
                         {"vehicle": warm.VEHICLE})
-    elif args.clock == "lockstep":
+    elif args.clock == "lockstep":  # the engine's here, the metrics' in a child
         short = resolve(args, args.strategy, ["mission.max_time_s=0"])
-        compile_kernels({"engine": functools.partial(warm.warm_engine, short)})
+        compile_kernels({"engine": functools.partial(warm.warm_engine, short)},
+                        {"metrics": warm.METRICS})
     from gcs.sim.engine import fly
 
     progress = Progress(args.quiet)
@@ -188,7 +190,8 @@ def run_gcs(args: argparse.Namespace) -> int:
 
     res = resolve(args, args.strategy)
     _check_clock(args)
-    compile_kernels({"station": functools.partial(warm.warm_station, res)})
+    compile_kernels({"station": functools.partial(warm.warm_station, res),
+                     "metrics": functools.partial(warm.warm_metrics, res)})
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     own = args.vehicles or sysids

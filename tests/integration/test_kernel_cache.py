@@ -79,12 +79,14 @@ print(json.dumps({"code": code, "after_warm_ups": counts[0][0]}))
 
 @pytest.mark.e2e
 @pytest.mark.timeout(900)
-def test_after_the_warm_ups_a_run_compiles_nothing(tmp_path):
-    """A fresh cache: ``qswarm run`` compiles the vehicles' and the station's kernels up front
-    (with the progress line), then flies and writes the run folder without compiling."""
+@pytest.mark.parametrize("engine", ["sitl", "inprocess"])
+def test_after_the_warm_ups_a_run_compiles_nothing(engine, tmp_path):
+    """A fresh cache: ``qswarm run`` compiles the kernels it needs up front (the vehicles'
+    and the station's, or the in-process engine's; with the progress line), then flies and
+    writes the run folder without compiling."""
     proc = subprocess.run(
-        [sys.executable, "-c", _RUN, "run", "--set", "mission.max_time_s=5", "--no-plots",
-         "--quiet", "--out", str(tmp_path / "run")],
+        [sys.executable, "-c", _RUN, "run", "--engine", engine, "--set",
+         "mission.max_time_s=5", "--no-plots", "--quiet", "--out", str(tmp_path / "run")],
         cwd=REPO, capture_output=True, text=True, timeout=900,
         env=_env(tmp_path / "cache", REPO))
     result = json.loads(proc.stdout.splitlines()[-1])
