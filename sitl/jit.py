@@ -14,17 +14,19 @@ caches as it always does.
 
 **Fewer specialisations.** A kernel called from another kernel with a constant argument
 (``read_frame(data, 0, ...)``) is compiled by numba for that literal value, once per distinct
-constant: the hot-frame packer was compiled nine times for nine constants. For kernels of
+constant: a case I run compiled the frame packer ``sitl.mavlink.hotframes.frame_payload`` nine
+times and 81 kernels in all. For kernels of
 ``sitl`` and ``gcs`` the dispatcher first types such a call with the constants' plain types
-(``int64``), and uses the literal only if that does not type. The kernel's code is the same
-for every value; LLVM still sees the constant where it inlines the call.
+(``int64``), and uses the literal only if that does not type (60 kernels in all). The
+kernel's code is the same for every value; LLVM still sees the constant where it inlines the
+call.
 
 **Reporting.** :class:`CompileProgress` tells the user what is compiling and about how long it
 takes (one refreshing line on a terminal, plain lines otherwise), counting numba's
 ``numba:compile`` events; :func:`compile_kernels` runs the warm-ups a command needs, some in
-child processes (:func:`main`) so the cores compile in
-parallel, and records in the cache folder which roles are compiled (with how many kernels and
-how long it took: the next version's estimate).
+child processes (:func:`main`) so the cores compile in parallel, and records in the cache
+folder which roles are compiled (and in ``~/.cache/qswarm`` how many kernels each took and
+how long: the next version's estimate).
 """
 
 from __future__ import annotations
@@ -118,9 +120,12 @@ def _register(caching) -> bool:
         return False
     if any(getattr(cls, "_qswarm", False) for cls in locators):
         return True
-    locators.insert(0, _content_locator(base, config))
-    _lock_index_writes(index_file)
-    _prefer_plain_types(dispatcher_type, unliteral, numba_error)
+    try:
+        locators.insert(0, _content_locator(base, config))
+        _lock_index_writes(index_file)
+        _prefer_plain_types(dispatcher_type, unliteral, numba_error)
+    except Exception:  # (another numba: whatever did not apply, numba does as it always does)
+        return False
     return True
 
 
@@ -169,7 +174,6 @@ def _content_locator(base: type, config) -> type:
                 return None
             return self
 
-    globals()["ContentLocator"] = ContentLocator
     return ContentLocator
 
 

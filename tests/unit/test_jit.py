@@ -60,3 +60,12 @@ def test_progress_counts_up_to_the_total_and_says_how_long():
     lines = out.getvalue().splitlines()
     assert lines[0] == "compiling kernels for this version (first run only, about 40 s): 0/31"
     assert lines[-1].startswith("compiled 12 kernels in ")
+
+
+def test_another_numbas_caching_module_is_left_as_it_is():
+    import types
+
+    assert jit._register(types.SimpleNamespace()) is False  # (no locator list to join)
+    caching = types.SimpleNamespace(CacheImpl=types.SimpleNamespace(_locator_classes=()),
+                                    IndexDataCacheFile=object, _CacheLocator=object)
+    assert jit._register(caching) is False  # (a tuple: nothing to insert into)
