@@ -30,7 +30,7 @@ import sys
 from collections.abc import Callable
 from contextlib import ExitStack
 
-VEHICLE_SCHEDULING = ("batch", "normal")  #: ``--vehicle-scheduling``
+VEHICLE_SCHEDULING = ("normal", "batch")  #: ``--vehicle-scheduling``
 IDLE_CPUS = ("halt", "spin")  #: ``--idle-cpus``: what the CPUs do when the run leaves them idle
 #: whether lockstep vehicles default to ``batch`` (realtime ones are always ``normal`` by
 #: default: there each vehicle's own wake-up latency counts)
