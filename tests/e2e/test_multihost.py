@@ -18,7 +18,6 @@ from gcs.sim.scenario import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 
-WHY = unavailable()
 HOSTS = ("router", "vehicles-a", "vehicles-b", "gcs-a", "gcs-b")
 STATIONS = ("gcs-a", "gcs-b")
 
@@ -69,8 +68,10 @@ def _fly_layout(tmp_path: Path, env: dict[str, str], *, timeout_s: float,
     return out
 
 
-@pytest.mark.skipif(WHY is not None, reason=f"no network namespaces: {WHY}")
 def test_case1_lockstep_over_five_hosts_equals_the_engine(tmp_path):
+    why = unavailable()
+    if why is not None:
+        pytest.skip(f"no network namespaces: {why}")
     summaries = _fly_layout(tmp_path, {"CLOCK": "lockstep"}, timeout_s=240.0)
     engine = fly(load_scenario("case1_big_obstacle"))
     expected = wire(engine.states[:, :, :3]).astype(np.float32)
