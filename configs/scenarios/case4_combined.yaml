@@ -17,3 +17,5 @@ apf:
   strategy: combined # total | minimal | combined
 mission:
   target_m: [500.0, 500.0, 30.0]
+index:
+  duration_s: 180.0  # the `fixed` window: the first 180 s, the same span for every strategy

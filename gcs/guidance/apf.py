@@ -1,14 +1,15 @@
-"""Optimal artificial potential field (section II.D, eq. 25-32) and the avoidance strategies.
+"""Optimal artificial potential field (section II.D, eq. 25-32).
 
 Each vehicle has its own target (the mission target for the leader, its guidance point for a
 follower) and its position reference is ``X_ref = X + F_total`` (eq. 28), with the X and Y
-components of ``F_total`` scaled by the formation-keeping rule (:func:`xy_scale`).
+components of ``F_total`` scaled by the formation-keeping rule
+(:func:`gcs.guidance.keeping.xy_scale`).
 
 Obstacles are vertical cylinders standing on the ground, rows ``(centre x, centre y, height
 h, radius r)`` [m; ENU]. ``rho`` is the horizontal distance to the cylinder surface and
 repulsion acts only if ``rho <= rho0`` and ``z - half_height <= h``. The goal-aware
 repulsion ``1/2 k_rep (1/rho - 1/rho0)^2 ||X - X_target||^n`` (Ge & Cui) is written once
-(:func:`_add_repulsion`) and used for obstacles (eq. 26) and for other vehicles (eq. 27).
+(:func:`_repulsion`) and used for obstacles (eq. 26) and for other vehicles (eq. 27).
 The kernels take the scalar configuration as the float64 array of :meth:`ApfConfig.as_array`
 (``APF_*`` layout). docs/outer-loop.md maps every equation and lists the designer's choices.
 """
@@ -29,40 +30,42 @@ OB_X, OB_Y, OB_H, OB_R = range(4)  #: obstacle row layout (M, 4)
     APF_N,
     APF_RHO_UAV,
     APF_RHO_MIN,
-    APF_TOO_FAR,
-    APF_LEADER_SLOWDOWN,
-    APF_FOLLOWER_SPEEDUP,
     APF_HALF_HEIGHT,
     APF_GOAL_FLOOR,
     APF_ESCAPE_GAIN,
-) = range(11)
+    APF_ESCAPE_TURN,
+) = range(9)
 
 
 @dataclass(frozen=True)
 class ApfConfig:
-    """Gains (section III), strategies (paper-notes 6-7) and the designer's choices."""
+    """Scenario key ``apf``: the gains (section III), the strategies (section II.D) and the
+    designer's choices that change the paper's field (each with the paper's setting; the
+    ``paper`` profile sets them all, docs/outer-loop.md)."""
 
     k_att: float = 0.3  #: attractive gain (eq. 25) [-] (F is added to X: metres)
     k_rep: float = 0.04  #: repulsive gain (eq. 26-27)
     n: float = 2.0  #: goal-distance exponent (eq. 26-27)
-    rho_uav_m: float = 4.0  #: vehicle-vehicle influence distance (eq. 27) [m], choice
+    rho_uav_m: float = 4.0  #: vehicle-vehicle influence distance (eq. 27) [m], not given
     rho_min_m: float = 0.01  #: rho is floored here (inside an obstacle or a collision) [m]
-    too_far_m: float = 5.0  #: "too far" from a guidance point [m], choice
-    leader_slowdown: float = 100.0  #: leader's X, Y force divided by this
-    follower_speedup: float = 1.5  #: lagging follower's X, Y force multiplied by this
     minimal_factor: float = 2.0  #: a in rho0 = a * radius (minimal avoidance)
-    minimal_floor_m: float = 6.0  #: minimal rho0 is at least this: reaction distance [m], choice
+    #: minimal rho0 is at least this: the reaction distance [m], choice (paper: 0)
+    minimal_floor_m: float = 6.0
     total_margin_m: float = 20.0 - 8.0 * math.sqrt(5.0)  #: extent + this = 20 m for the V
     combined_fraction: float = 0.25  #: combined: minimal if r < this * leader-follower dist
     strategy: Literal["total", "minimal", "combined"] = "total"
-    goal_floor_m: float = 100.0  #: ||X - X_target|| is floored here in eq. 26-27 [m], choice
-    escape_gain: float = 1.0  #: tangential escape around obstacles, x |F_rep1| (0 = off), choice
+    #: the leader turns at rho0: it sees each obstacle grown by rho0 - total_margin_m,
+    #: choice (paper: false, eq. 26 as written for every vehicle)
+    leader_turns_at_rho0: bool = True
+    #: ||X - X_target|| is floored here in eq. 26-27 [m], choice (paper: 0)
+    goal_floor_m: float = 100.0
+    #: tangential escape around obstacles, x |F_rep1|, choice (paper: 0)
+    escape_gain: float = 1.0
+    #: which way the escape turns a vehicle whose goal is dead ahead (a tie of the field)
+    escape_tie_turn: Literal["left", "right"] = "left"
 
     def __post_init__(self) -> None:
-        for name in ("k_att", "k_rep", "n", "rho_uav_m", "rho_min_m", "too_far_m"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("leader_slowdown", "follower_speedup", "minimal_factor"):
+        for name in ("k_att", "k_rep", "n", "rho_uav_m", "rho_min_m", "minimal_factor"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("total_margin_m", "combined_fraction", "goal_floor_m", "escape_gain",
@@ -80,44 +83,13 @@ class ApfConfig:
                 self.n,
                 self.rho_uav_m,
                 self.rho_min_m,
-                self.too_far_m,
-                self.leader_slowdown,
-                self.follower_speedup,
                 half_height_m,
                 self.goal_floor_m,
                 self.escape_gain,
+                1.0 if self.escape_tie_turn == "right" else -1.0,
             ],
             dtype=np.float64,
         )
-
-
-@njit(cache=True, error_model="numpy")
-def xy_scale(is_leader: bool, error_m: float, params: np.ndarray) -> float:
-    """Formation keeping (section II.D): factor on the X and Y components of ``F_total``.
-
-    ``error_m``: for the leader, the largest distance of any follower to its guidance point;
-    for a follower, its own distance to its guidance point [m]. Beyond ``too_far`` the leader
-    gets ``1 / leader_slowdown`` and a follower ``follower_speedup``; otherwise 1.
-    """
-    if error_m <= params[APF_TOO_FAR]:
-        return 1.0
-    if is_leader:
-        return 1.0 / params[APF_LEADER_SLOWDOWN]
-    return params[APF_FOLLOWER_SPEEDUP]
-
-
-@njit(cache=True, error_model="numpy")
-def xy_scales(positions: np.ndarray, guidance: np.ndarray, params: np.ndarray) -> np.ndarray:
-    """:func:`xy_scale` for every vehicle (vehicle 0 is the leader) -> (N,)."""
-    n = positions.shape[0]
-    errors = np.empty(n)
-    for i in range(n):
-        dx, dy, dz = _minus(row3(positions, i), row3(guidance, i))
-        errors[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
-    out = np.empty(n)
-    for i in range(n):
-        out[i] = xy_scale(i == 0, np.max(errors[1:]) if i == 0 and n > 1 else errors[i], params)
-    return out
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -131,7 +103,7 @@ def constants(params: np.ndarray) -> tuple:
     """The ``APF_*`` array as a tuple: the inner kernels then touch no array (no refcounts)."""
     return (
         params[0], params[1], params[2], params[3], params[4], params[5],
-        params[6], params[7], params[8], params[9], params[10],
+        params[6], params[7], params[8],
     )  # fmt: skip
 
 
@@ -273,7 +245,8 @@ def _escape_force(x, target, obstacles: np.ndarray, rho0: np.ndarray, goal, para
         active, rho, ux, uy = _obstacle_rho(x, obstacles, m, rho0[m], params)
         if not active:
             continue
-        tx, ty = -uy, ux  # counter-clockwise tangent
+        turn = params[APF_ESCAPE_TURN]  # +1: counter-clockwise tangent (a right turn), -1: left
+        tx, ty = -turn * uy, turn * ux
         gx, gy = target[0] - x[0], target[1] - x[1]
         g = math.sqrt(gx * gx + gy * gy)
         side = 1.0 if g == 0.0 or (tx * gx + ty * gy) >= -0.05 * g else -1.0
@@ -293,9 +266,9 @@ def escape_force(
     Eq. 31 pushes straight away from the axis, so a vehicle flying head-on at an obstacle
     (the paper's cases I and II lie on the route) stalls where repulsion and attraction
     cancel: a saddle of the field. This adds ``escape_gain * |F_rep1|`` along the horizontal
-    tangent of the cylinder on the side of the goal (counter-clockwise when the goal is dead
-    ahead, within 3 degrees), so the vehicle slides around the obstacle at the distance where
-    the potential field holds it. It is not the gradient of a potential; ``escape_gain: 0``
+    tangent of the cylinder on the side of the goal (when the goal is dead ahead, within 3
+    degrees, the side of ``escape_tie_turn``), so the vehicle slides around the obstacle at the
+    distance where the potential field holds it. It is not the gradient of a potential; ``escape_gain: 0``
     gives the paper's field alone.
     """
     goal = goal_terms(x, target, params)
@@ -392,7 +365,7 @@ def position_reference(
     """One vehicle's outer loop: ``X_ref = X + F_total`` (eq. 28) -> (3,) [m; ENU].
 
     ``neighbour_positions`` (K, 3): the other vehicles, in ascending vehicle index;
-    ``scale_xy`` from :func:`xy_scale`; ``params`` from :meth:`ApfConfig.as_array`.
+    ``scale_xy`` from :func:`gcs.guidance.keeping.xy_scale`; ``params`` from :meth:`ApfConfig.as_array`.
     """
     x, target, c = _xyz(x), _xyz(target), constants(params)
     goal = goal_terms(x, target, c)

@@ -5,8 +5,9 @@ takeoff point, ``mission.takeoff_alt_m`` above its start) until it is within
 ``takeoff_tolerance_m`` of that point on every axis, then ``FORMATION``: the guidance route
 (eq. 21-24) gives followers their guidance points, the optimal APF (eq. 25-32) gives every
 vehicle ``X_ref = X + F_total``, and a follower's reference velocity is its guide's velocity
-(its guidance point moves with the guide; the fuzzy controller's velocity input is relative
-to it). The leader's reference velocity is 0 (its target is fixed).
+and :mod:`gcs.guidance.keeping` turns that into the position and velocity setpoint (the
+leader cruises along the field below the followers' speed limit; a follower's reference
+velocity is its guide's plus a feed-forward toward its guidance point).
 
 Inputs and outputs cross the MAVLink boundary in both the in-process engine and a
 multi-process run, so both round them the same way (:func:`wire`): positions, velocities and
@@ -23,10 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs.guidance import apf, neighbours, strategies
+from gcs.guidance import apf, keeping, neighbours, strategies
 from gcs.guidance.formation import (
     formation_extent,
     guidance_points,
+    ideal_positions,
     leader_to_first_follower_distance,
 )
 from gcs.sim.scenario import ResolvedScenario
@@ -47,9 +49,11 @@ class OuterLoop:
     """Everything the outer loop needs that does not change during a run."""
 
     params: np.ndarray  #: APF kernel parameters (ApfConfig.as_array)
+    keeping: np.ndarray  #: formation-keeping parameters (KeepingConfig.as_array)
+    formation_distances: np.ndarray  #: (N,) leader-vehicle distances of the ideal formation
     obstacles: np.ndarray  #: (M, 4) as the followers see them
     rho0: np.ndarray  #: (M,) influence distances of the strategy [m]
-    leader_obstacles: np.ndarray  #: (M, 4) the leader's view (total: one body)
+    leader_obstacles: np.ndarray  #: (M, 4) the leader's view (strategies.leader_obstacles)
     leader_rho0: np.ndarray  #: (M,)
     guides: np.ndarray  #: (N,) guide index per vehicle, -1 for the leader
     offsets: np.ndarray  #: (N, 3) offset from the guide [m; ENU]
@@ -69,13 +73,15 @@ class OuterLoop:
         obstacles = sc.obstacle_array()
         extent = formation_extent(form)
         lf2 = leader_to_first_follower_distance(form)
-        total = strategies.uses_total(sc.apf.strategy, obstacles[:, 3], lf2, sc.apf)
         rho0 = strategies.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3], extent, lf2, sc.apf)
-        leader_obstacles, leader_rho0 = strategies.leader_obstacles(obstacles, rho0, total, extent)
+        leader_obstacles, leader_rho0 = strategies.leader_obstacles(obstacles, rho0, sc.apf)
         takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
         takeoff[:, 2] = np.maximum(takeoff[:, 2], sc.mission.takeoff_alt_m)
         return cls(
             params=sc.apf.as_array(res.vehicle.airframe.half_height_m),
+            keeping=sc.keeping.as_array(res.vehicle.inner_loop.cruise_speed_mps,
+                                        1.0 / sc.outer_hz, sc.apf.k_att),
+            formation_distances=np.linalg.norm(ideal_positions(form), axis=1),
             obstacles=obstacles,
             rho0=rho0,
             leader_obstacles=leader_obstacles,
@@ -95,6 +101,8 @@ class OuterLoop:
         """The constant arguments of the setpoint kernels, in their order."""
         return (
             self.params,
+            self.keeping,
+            self.formation_distances,
             self.obstacles,
             self.rho0,
             self.leader_obstacles,
@@ -199,6 +207,8 @@ def _all_setpoints(
     phases,
     rotation,
     params,
+    keeping_params,
+    formation_distances,
     obstacles,
     rho0,
     leader_obstacles,
@@ -214,20 +224,23 @@ def _all_setpoints(
     guidance = guidance_points(positions, guides, offsets, rotation)
     targets = guidance.copy()
     targets[0] = target
-    scales = apf.xy_scales(positions, guidance, params)
+    scales = keeping.xy_scales(positions, guidance, formation_distances, keeping_params)
     refs = neighbours.position_references(positions, targets, obstacles, rho0, scales, params, 1)
     refs[0] = apf.position_reference(
         positions[0], target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
     )
     setpoints = np.zeros((n, SETPOINT_SIZE))
     for i in range(n):
-        for k in range(3):  # element by element: no array views (they cost refcounting)
-            if phases[i] == TAKEOFF:
+        if phases[i] == TAKEOFF:
+            for k in range(3):
                 setpoints[i, k] = takeoff[i, k]
-            else:
-                setpoints[i, k] = refs[i, k]
-                if i > 0:
-                    setpoints[i, SP_VX + k] = velocities[guides[i], k]
+        else:
+            g = max(guides[i], 0)  # (the leader's guide velocity is not used)
+            pos, vel = keeping.setpoint_of(i, apf.row3(positions, i), apf.row3(refs, i),
+                                           apf.row3(velocities, g), keeping_params)
+            for k in range(3):  # element by element: no array views (they cost refcounting)
+                setpoints[i, k] = pos[k]
+                setpoints[i, SP_VX + k] = vel[k]
         for k in range(SETPOINT_SIZE):
             setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))  # the wire (float32)
         setpoints[i, SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
@@ -266,6 +279,8 @@ def _vehicle_setpoint(
     phase,
     rotation,
     params,
+    keeping_params,
+    formation_distances,
     obstacles,
     rho0,
     leader_obstacles,
@@ -278,26 +293,30 @@ def _vehicle_setpoint(
 ):
     """:func:`vehicle_setpoint` in one kernel call (an agent's hot path): the guidance points
     and APF scales of the formation (:func:`_formation_terms`), then :func:`_setpoint`."""
-    guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation, params)
-    return _setpoint(i, positions, velocities, phase, guidance, scales, params, obstacles,
-                     rho0, leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref)
+    guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation,
+                                        formation_distances, keeping_params)
+    return _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping_params,
+                     obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff,
+                     yaw_ref)
 
 
 @njit(cache=True, error_model="numpy")
-def _formation_terms(phase, positions, guides, offsets, rotation, params):
-    """Past take-off: every vehicle's guidance point (eq. 21-24) and APF scale (eq. 31) for
-    the formation turned by ``rotation``; none (empty arrays) in take-off."""
+def _formation_terms(phase, positions, guides, offsets, rotation, formation_distances,
+                     keeping_params):
+    """Past take-off: every vehicle's guidance point (eq. 21-24) and formation-keeping scale
+    (section II.D) for the formation turned by ``rotation``; none (empty arrays) in take-off."""
     if phase == TAKEOFF:
         return np.empty((0, 3)), np.empty(0)
     guidance = guidance_points(positions, guides, offsets, rotation)
-    return guidance, apf.xy_scales(positions, guidance, params)
+    return guidance, keeping.xy_scales(positions, guidance, formation_distances, keeping_params)
 
 
 @njit(cache=True, error_model="numpy")
-def _setpoint(i, positions, velocities, phase, guidance, scales, params, obstacles, rho0,
-              leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref):
-    """Vehicle ``i``'s setpoint from the formation's guidance points and APF scales
-    (:func:`_formation_terms`)."""
+def _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping_params,
+              obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref):
+    """Vehicle ``i``'s setpoint from the formation's guidance points and scales
+    (:func:`_formation_terms`): the APF reference, shaped by
+    :func:`gcs.guidance.keeping.setpoint_of` (the same code as :func:`_all_setpoints`)."""
     setpoint = np.zeros(SETPOINT_SIZE)
     if phase == TAKEOFF:
         for k in range(3):
@@ -320,10 +339,12 @@ def _setpoint(i, positions, velocities, phase, guidance, scales, params, obstacl
             ref = apf.position_reference(
                 positions[i], guidance[i], obstacles, rho0, others, params, scale
             )
-            for k in range(3):
-                setpoint[SP_VX + k] = velocities[guides[i], k]
+        g = max(guides[i], 0)  # (the leader's guide velocity is not used)
+        pos, vel = keeping.setpoint_of(i, apf.row3(positions, i), (ref[0], ref[1], ref[2]),
+                                       apf.row3(velocities, g), keeping_params)
         for k in range(3):
-            setpoint[k] = ref[k]
+            setpoint[k] = pos[k]
+            setpoint[SP_VX + k] = vel[k]
     for k in range(SETPOINT_SIZE):
         setpoint[k] = np.float64(np.float32(setpoint[k]))  # the wire (float32)
     setpoint[SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
@@ -360,8 +381,9 @@ def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
 
 @njit(cache=True, error_model="numpy")
 def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate_with_course,
-                     reference_course_rad, course_hold_m, params, obstacles, rho0,
-                     leader_obstacles, leader_rho0, guides, offsets, target, takeoff, yaw_ref):
+                     reference_course_rad, course_hold_m, params, keeping_params,
+                     formation_distances, obstacles, rho0, leader_obstacles, leader_rho0,
+                     guides, offsets, target, takeoff, yaw_ref):
     """:func:`agent_setpoints`: per agent in turn the leader's course (:meth:`OuterLoop.course`),
     the formation's rotation (:meth:`OuterLoop.rotation`) and :func:`_vehicle_setpoint`'s two
     steps; agents whose formation is turned by the same rotation (to the bit) share its
@@ -377,11 +399,11 @@ def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate
         if phase != TAKEOFF and not (rotation == shared and math.copysign(1.0, rotation)
                                      == math.copysign(1.0, shared)):
             guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation,
-                                                params)
+                                                formation_distances, keeping_params)
             shared = rotation
         setpoints[j] = _setpoint(indices[j], positions, velocities, phase, guidance, scales,
-                                 params, obstacles, rho0, leader_obstacles, leader_rho0,
-                                 guides, target, takeoff, yaw_ref)
+                                 params, keeping_params, obstacles, rho0, leader_obstacles,
+                                 leader_rho0, guides, target, takeoff, yaw_ref)
     return setpoints
 
 

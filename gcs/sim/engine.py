@@ -83,6 +83,8 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
     course = loop.initial_course()
     args = (
         loop.params,
+        loop.keeping,
+        loop.formation_distances,
         loop.obstacles,
         loop.rho0,
         loop.leader_obstacles,
@@ -168,6 +170,8 @@ def _fly_ticks(
     rec_guidance: np.ndarray,
     rec_phases: np.ndarray,
     params: np.ndarray,
+    keeping: np.ndarray,
+    formation_distances: np.ndarray,
     obstacles: np.ndarray,
     rho0: np.ndarray,
     leader_obstacles: np.ndarray,
@@ -220,6 +224,8 @@ def _fly_ticks(
             phases,
             rotation,
             params,
+            keeping,
+            formation_distances,
             obstacles,
             rho0,
             leader_obstacles,

@@ -1,6 +1,6 @@
 """The run folder: ``summary.json``, ``trajectory.csv``, the resolved config and PNG plots.
 
-``summary.json`` schema (``schema_version`` 1) is documented in the README. ``trajectory.csv``
+``summary.json`` schema (``schema_version`` 2) is documented in the README. ``trajectory.csv``
 is long format, one row per vehicle per outer-loop tick, ordered by time then vehicle, in the
 scenario's ENU frame.
 """
@@ -15,13 +15,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from gcs.guidance.outer_loop import PHASE_NAMES
+from gcs.guidance.outer_loop import FORMATION, PHASE_NAMES
 from gcs.sim.engine import Flight
 from gcs.sim.metrics import FlightMetrics, compute_metrics, formation_index
 from gcs.sim.scenario import ResolvedScenario
+from gcs.sim.windows import index_windows
 from sitl import config
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 TRAJECTORY_COLUMNS = (
     "t_s",
@@ -58,12 +59,32 @@ def flight_metrics(res: ResolvedScenario, flight: Flight) -> FlightMetrics:
     )
 
 
+def flight_windows(res: ResolvedScenario, flight: Flight) -> dict[str, Any]:
+    """Eq. 33 over the named windows and the obstacle passes (:mod:`gcs.sim.windows`)."""
+    sc = res.scenario
+    positions = flight.states[:, :, :3]
+    return index_windows(
+        formation_index(positions, flight.guidance),
+        flight.t_s,
+        positions,
+        flight.guidance,
+        np.all(flight.phases == FORMATION, axis=1),
+        sc.obstacle_array(),
+        flight.rho0_m,
+        np.array(sc.mission.target_m),
+        res.vehicle.airframe.half_height_m,
+        sc.index,
+    )
+
+
 def summary(res: ResolvedScenario, flight: Flight, metrics: FlightMetrics, engine: str) -> dict:
     sim_time = float(flight.t_s[-1]) if len(flight.t_s) else 0.0
+    windows = flight_windows(res, flight)
     return {
         "schema_version": SCHEMA_VERSION,
         "scenario": res.scenario.name,
         "strategy": res.scenario.apf.strategy,
+        "profile": res.scenario.profile or None,
         "engine": engine,
         "vehicles": res.n_vehicles,
         "reached_target": flight.reached_target,
@@ -73,6 +94,8 @@ def summary(res: ResolvedScenario, flight: Flight, metrics: FlightMetrics, engin
         "real_time_factor": sim_time / flight.wall_time_s if flight.wall_time_s > 0 else None,
         "performance_index_mean": metrics.formation_index_mean,
         "performance_index_abs_mean": metrics.formation_index_abs_mean,
+        "index_windows": {k: v for k, v in windows.items() if k != "passes"},
+        "obstacle_passes": windows["passes"],
         "rms_guidance_error_m": metrics.rms_guidance_error_m,
         "min_obstacle_clearance_m": metrics.min_clearance_m,
         "min_obstacle_clearance_per_obstacle_m": metrics.min_clearance_per_obstacle_m,

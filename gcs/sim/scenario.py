@@ -3,18 +3,22 @@
 One frozen dataclass tree mirrors the YAML key for key and is validated on load
 (:mod:`sitl.config`): a wrong key or type names the file and the key, and the command line
 exits with code 2. ``--set key.path=value`` overrides are applied to the raw YAML before
-validation, so they are checked the same way.
+validation, so they are checked the same way. A ``profile`` (``configs/profiles/NAME.yaml``,
+e.g. ``paper``: the paper's literal method) fills in every key the scenario and the
+overrides leave unset.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gcs.guidance.apf import ApfConfig
 from gcs.guidance.formation import FormationConfig, load_formation
+from gcs.guidance.keeping import KeepingConfig
 from sitl import config
 from sitl.errors import ConfigError
 from sitl.model.params import VehicleConfig, load_vehicle
@@ -47,7 +51,7 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Mission:
-    """What the ground station asks of the swarm (paper-notes 8)."""
+    """What the ground station asks of the swarm: take off, form up, fly, arrive."""
 
     target_m: tuple[float, float, float] = (500.0, 500.0, 30.0)  #: the leader's goal [m; ENU]
     arrive_radius_m: float = 2.0  #: arrived when the leader is this close to the target [m]
@@ -56,6 +60,29 @@ class Mission:
     max_time_s: float = 900.0  #: give up after this much sim time [s]
     #: a neighbour's state older than this is stale; a follower with a stale guide holds [s]
     stale_after_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class IndexWindows:
+    """Scenario key ``index``: the windows over which summary.json averages eq. 33 and the
+    thresholds that define them (:func:`gcs.sim.windows.index_windows`)."""
+
+    #: formed up: every vehicle past take-off and every follower this close to its
+    #: guidance point [m]; the ``after_form_up`` window starts there
+    formed_within_m: float = 0.3
+    #: the ``fixed`` window: the first this many seconds of the run (the paper averages over
+    #: a fixed number of iterations; its time base is not given); none: no such window
+    duration_s: float | None = None
+    settle_s: float = 20.0  #: time allowed to re-form after an obstacle [s]
+    recovered_m: float = 0.5  #: re-formed: |I(t)| within this [m]
+    approach_m: float = 20.0  #: cruise ends when the leader is this close to the target [m]
+
+    def __post_init__(self) -> None:
+        for name in ("formed_within_m", "settle_s", "recovered_m", "approach_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.duration_s is not None and not self.duration_s > 0.0:
+            raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
 
 
 @dataclass(frozen=True)
@@ -69,6 +96,11 @@ class Scenario:
     formation: str = "v5"  #: configs/formations/NAME.yaml
     obstacles: tuple[Obstacle, ...] = ()
     apf: ApfConfig = field(default_factory=ApfConfig)
+    keeping: KeepingConfig = field(default_factory=KeepingConfig)
+    index: IndexWindows = field(default_factory=IndexWindows)
+    #: configs/profiles/NAME.yaml fills in the keys left unset ("": none; ``paper``: the
+    #: paper's literal method)
+    profile: str = ""
     mission: Mission = field(default_factory=Mission)
     outer_hz: float = 50.0  #: outer-loop (guidance route + APF) rate [Hz]
     #: ``qswarm gcs``: pymavlink connection string per vehicle, in order (empty: PX4's SITL
@@ -101,10 +133,14 @@ class ResolvedScenario:
 
 
 def load_scenario(name: str | Path, overrides: list[str] | None = None) -> ResolvedScenario:
-    """Load ``configs/scenarios/NAME.yaml`` (or a path), apply ``key.path=value`` overrides."""
+    """Load ``configs/scenarios/NAME.yaml`` (or a path), apply ``key.path=value`` overrides,
+    then the profile (:func:`with_profile`)."""
     path = config.resolve_config_path(name, "scenarios")
     source = str(path)
-    raw = config.with_overrides(config.read_yaml(path), overrides or [], source)
+    raw = config.read_yaml(path)
+    for section in _SECTIONS:  # every section's keys can be overridden
+        raw.setdefault(section, {})
+    raw = with_profile(config.with_overrides(raw, overrides or [], source), source)
     scenario = config.build(Scenario, raw, source)
     vehicle = load_vehicle(scenario.vehicle)
     formation = load_formation(scenario.formation)
@@ -123,3 +159,32 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
             f"must divide the vehicle's control_hz ({vehicle.rates.control_hz} Hz)",
         )
     return ResolvedScenario(scenario, vehicle, formation, source, raw)
+
+
+#: the scenario's sections (mappings): present in the raw YAML, so overrides can name their keys
+_SECTIONS = ("apf", "keeping", "index", "mission")
+
+
+def _under(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``top`` with every key it lacks taken from ``base`` (mappings merged key by key)."""
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            out[key] = _under(base[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def with_profile(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    """``raw`` with its ``profile`` (``configs/profiles/NAME.yaml``) filled in under it: the
+    scenario's and the overrides' keys win."""
+    name = raw.get("profile") or ""
+    if not name:
+        return raw
+    if not isinstance(name, str):
+        raise ConfigError(source, "profile", f"expected a profile name, got {name!r}")
+    profile = config.read_yaml(config.resolve_config_path(name, "profiles"))
+    if "profile" in profile:
+        raise ConfigError(name, "profile", "a profile cannot name another profile")
+    return _under(profile, raw)
