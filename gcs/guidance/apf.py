@@ -267,9 +267,9 @@ def escape_force(
     (the paper's cases I and II lie on the route) stalls where repulsion and attraction
     cancel: a saddle of the field. This adds ``escape_gain * |F_rep1|`` along the horizontal
     tangent of the cylinder on the side of the goal (when the goal is dead ahead, within 3
-    degrees, the side of ``escape_tie_turn``), so the vehicle slides around the obstacle at the
-    distance where the potential field holds it. It is not the gradient of a potential; ``escape_gain: 0``
-    gives the paper's field alone.
+    degrees, the side of ``escape_tie_turn``), so the vehicle slides around the obstacle at
+    the distance where the potential field holds it. It is not the gradient of a potential;
+    ``escape_gain: 0`` gives the paper's field alone.
     """
     goal = goal_terms(x, target, params)
     return _array(_escape_force(x, target, obstacles, rho0, goal, params))
@@ -365,7 +365,8 @@ def position_reference(
     """One vehicle's outer loop: ``X_ref = X + F_total`` (eq. 28) -> (3,) [m; ENU].
 
     ``neighbour_positions`` (K, 3): the other vehicles, in ascending vehicle index;
-    ``scale_xy`` from :func:`gcs.guidance.keeping.xy_scale`; ``params`` from :meth:`ApfConfig.as_array`.
+    ``scale_xy`` from :func:`gcs.guidance.keeping.xy_scale`; ``params`` from
+    :meth:`ApfConfig.as_array`.
     """
     x, target, c = _xyz(x), _xyz(target), constants(params)
     goal = goal_terms(x, target, c)

@@ -1,5 +1,7 @@
-"""``qswarm compare`` (every strategy, the paper's Table XI) and ``qswarm sweep`` (gain grids,
-the paper's Table X), run in parallel worker processes (spawn, never fork)."""
+"""``qswarm compare`` (every strategy, the paper's Table XI), ``qswarm sweep`` (gain grids,
+the paper's Table X) and the departure study (``python -m gcs.sim.studies departures``: each
+designer's choice switched to the paper's setting alone, on the paper's seven runs), run in
+parallel worker processes (spawn, never fork)."""
 
 from __future__ import annotations
 
@@ -8,9 +10,11 @@ import itertools
 import json
 import multiprocessing
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from gcs.cli.run import STRATEGIES, add_scenario_arguments, default_folder, resolve
 
@@ -30,7 +34,8 @@ def _fly_one(job: tuple[str, list[str], str | None, bool]) -> dict:
     res = load_scenario(scenario, overrides)
     flight = fly(res)
     if folder is None:
-        return summary(res, flight, flight_metrics(res, flight), "inprocess")
+        return summary(res, flight, flight_metrics(res, flight), "inprocess") | {
+            "scenario_arg": scenario, "overrides": overrides}
     out = write_run(Path(folder), res, flight, "inprocess", plots=plots)
     out["leader_xy"] = flight.states[:, 0, :2].tolist()
     return out
@@ -172,3 +177,89 @@ def run_sweep(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
     return 0
+
+
+def window_figures(result: dict) -> dict:
+    """The figures of one run a study prints: arrival, collisions, eq. 33 per window."""
+    w = result["index_windows"]
+
+    def get(window: str, key: str):
+        return (w.get(window) or {}).get(key)
+
+    return {
+        "reached": result["reached_target"],
+        "time_to_target_s": result["time_to_target_s"],
+        "collisions": result["collisions"],
+        "whole": get("whole", "mean"),
+        "after_form_up": get("after_form_up", "mean"),
+        "fixed": get("fixed", "mean"),
+        "cruise_max_abs": get("cruise", "max_abs"),
+        "reformed": w["reformed_within_settle"],
+    }
+
+
+def profile_settings(name: str) -> list[str]:
+    """The ``key.path=value`` overrides of ``configs/profiles/NAME.yaml``, in file order."""
+    from sitl import config
+
+    data = config.read_yaml(config.resolve_config_path(name, "profiles"))
+    out = []
+    for section, values in data.items():
+        for key, value in values.items():
+            out.append(f"{section}.{key}={yaml.safe_dump(value).splitlines()[0]}")
+    return out
+
+
+def departure_rows(workers: int | None = None, extra: list[str] | None = None) -> list[dict]:
+    """The designer's choices one at a time: for the default, each setting of the ``paper``
+    profile alone, and the whole profile, the seven paper runs' :func:`window_figures`."""
+    from gcs.sim.scenario import PAPER_RUNS
+
+    variants = [("designer (default)", []), *((o, [o]) for o in profile_settings("paper")),
+                ("profile=paper", ["profile=paper"])]
+    jobs = [(case, [*(extra or []), f"apf.strategy={strategy}", *overrides], None, False)
+            for _, overrides in variants for case, strategy in PAPER_RUNS]
+    results = iter(_pool_map(jobs, workers))
+    return [{"variant": name,
+             "runs": [window_figures(next(results)) for _ in PAPER_RUNS]}
+            for name, _ in variants]
+
+
+def _cell(r: dict) -> str:
+    if not r["reached"]:
+        arrival = "no"
+    else:
+        arrival = f"{r['time_to_target_s']:.0f}"
+    after = "-" if r["after_form_up"] is None else f"{r['after_form_up']:.3f}"
+    return f"{r['collisions']} / {arrival} / {r['whole']:.3f} / {after}"
+
+
+def departures_markdown(rows: list[dict]) -> str:
+    """One line per variant: per run ``collisions / arrival [s] / index whole / index after
+    form-up`` (``no``: not arrived; ``-``: never formed up)."""
+    from gcs.sim.scenario import PAPER_RUNS
+
+    head = "| variant | " + " | ".join(f"{c.split('_')[0]} {s}" for c, s in PAPER_RUNS) + " |"
+    lines = [head, "|---" * (len(PAPER_RUNS) + 1) + "|"]
+    for row in rows:
+        lines.append(f"| `{row['variant']}` | " + " | ".join(_cell(r) for r in row["runs"])
+                     + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m gcs.sim.studies")
+    parser.add_argument("study", choices=("departures",))
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = parser.parse_args(argv)
+    rows = departure_rows(args.workers, args.overrides)
+    print(departures_markdown(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

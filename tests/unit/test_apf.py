@@ -25,12 +25,10 @@ from gcs.guidance.apf import (
     position_reference,
     vehicle_force,
     vehicle_potential,
-    xy_scale,
-    xy_scales,
 )
 from gcs.guidance.formation import formation_extent, leader_to_first_follower_distance, v_formation
 from gcs.guidance.neighbours import position_references
-from gcs.guidance.strategies import rho0_for_obstacles, uses_total
+from gcs.guidance.strategies import leader_obstacles, rho0_for_obstacles, uses_total
 from sitl import config
 from sitl.errors import ConfigError
 from sitl.model.params import VehicleConfig
@@ -222,22 +220,26 @@ def test_total_force_is_minus_the_gradient_and_the_reference_adds_it(case, other
 # --- the tangential escape (beyond the paper) --------------------------------------------------
 
 
-@pytest.mark.parametrize(("goal_y", "side"), [(0.0, 1.0), (30.0, -1.0), (-30.0, 1.0)])
-def test_escape_is_tangential_on_the_goal_side(goal_y: float, side: float) -> None:
-    """Head-on (goal dead ahead behind the obstacle) it turns counter-clockwise; otherwise
-    toward the side of the goal. Its size is escape_gain times the radial eq. 31 term."""
-    x = np.array([-30.0, 0.0, 10.0])
+@pytest.mark.parametrize(
+    ("goal_y", "tie", "north"),
+    [(0.0, "left", 1.0), (0.0, "right", -1.0), (30.0, "right", 1.0), (-30.0, "left", -1.0)],
+)
+def test_escape_is_tangential_on_the_goal_side(goal_y: float, tie: str, north: float) -> None:
+    """Head-on (goal dead ahead behind the obstacle) it turns to ``escape_tie_turn``'s side;
+    otherwise toward the side of the goal. Its size is escape_gain times the radial eq. 31
+    term."""
+    x = np.array([-30.0, 0.0, 10.0])  # flying east, north is its left
     target = np.array([100.0, goal_y, 10.0])
     obstacle = np.array([[0.0, 0.0, 50.0, 20.0]])  # surface 10 m ahead, rho0 = 20
     rho0 = np.array([20.0])
-    params = params_with(escape_gain=0.7)
+    params = dataclasses.replace(ApfConfig(), escape_gain=0.7,
+                                 escape_tie_turn=tie).as_array(HALF_HEIGHT)
     escape = escape_force(x, target, obstacle, rho0, params)
     radial = obstacle_force(x, target, obstacle, rho0, params_with(n=2.0, escape_gain=0.7))
     g2 = float(np.sum((x - target) ** 2))
     f_rep1 = 0.04 * (1 / 10 - 1 / 20) / 10**2 * g2  # eq. 31 with n = 2
     assert escape[0] == 0.0 and escape[2] == 0.0  # perpendicular to d rho / dX = (-1, 0, 0)
-    # counter-clockwise around the axis from (-1, 0) is (0, -1)
-    assert escape[1] == pytest.approx(-side * 0.7 * f_rep1, rel=1e-12)
+    assert escape[1] == pytest.approx(north * 0.7 * f_rep1, rel=1e-12)
     assert radial[0] < 0.0
     assert np.all(escape_force(x, target, obstacle, rho0, params_with(escape_gain=0.0)) == 0.0)
     far = np.array([[0.0, 0.0, 50.0, 5.0]])  # surface 25 m away: outside rho0
@@ -279,6 +281,22 @@ def test_strategies_for_the_v() -> None:
         rho0_for_obstacles("partial", radii, extent, lf, cfg)
 
 
+def test_the_leader_turns_at_rho0() -> None:
+    """The leader's obstacle grows by rho0 - margin and its rho0 becomes the margin (the
+    influence region stays r + rho0); off, it sees the obstacles as they are. For the V's
+    total rho0 (20 m) the growth is the formation's extent."""
+    v, obstacles = v_formation(), np.array([[0.0, 0.0, 50.0, 10.0], [9.0, 9.0, 50.0, 1.5]])
+    cfg = ApfConfig()
+    rho0 = np.array([20.0, 1.0])  # the second smaller than the margin: no growth
+    grown, leader_rho0 = leader_obstacles(obstacles, rho0, cfg)
+    np.testing.assert_allclose(grown[:, 3], [10.0 + formation_extent(v), 1.5])
+    np.testing.assert_allclose(leader_rho0, [cfg.total_margin_m, 1.0])
+    np.testing.assert_allclose(grown[:, 3] + leader_rho0, obstacles[:, 3] + rho0)
+    same, same_rho0 = leader_obstacles(obstacles, rho0, ApfConfig(leader_turns_at_rho0=False))
+    np.testing.assert_array_equal(same, obstacles)
+    np.testing.assert_array_equal(same_rho0, rho0)
+
+
 def test_apf_config_loads_through_the_project_loader() -> None:
     cfg = config.build(ApfConfig, {"strategy": "combined", "rho_uav_m": 3.0}, "apf.yaml")
     assert cfg.strategy == "combined" and cfg.as_array(HALF_HEIGHT)[APF_RHO_UAV] == 3.0
@@ -286,16 +304,6 @@ def test_apf_config_loads_through_the_project_loader() -> None:
         config.build(ApfConfig, {"strategy": "partial"}, "apf.yaml")
     with pytest.raises(ConfigError, match="rho_uav_m must be > 0"):
         config.build(ApfConfig, {"rho_uav_m": 0.0}, "apf.yaml")
-
-
-def test_formation_keeping_scales() -> None:
-    assert xy_scale(True, 5.1, PARAMS) == 1 / 100
-    assert xy_scale(True, 4.9, PARAMS) == 1.0
-    assert xy_scale(False, 5.1, PARAMS) == 1.5
-    assert xy_scale(False, 4.9, PARAMS) == 1.0
-    positions = np.zeros((3, 3))
-    guidance = np.array([[9.0, 9.0, 9.0], [6.0, 0.0, 0.0], [0.0, 3.0, 4.0]])  # errors -, 6, 5
-    np.testing.assert_array_equal(xy_scales(positions, guidance, PARAMS), [0.01, 1.5, 1.0])
 
 
 # --- all vehicles at once ----------------------------------------------------------------------

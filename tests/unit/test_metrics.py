@@ -136,3 +136,42 @@ def test_metrics_are_translation_invariant(n, steps, data, shift) -> None:
     moved = obstacles + np.array([d[0], d[1], d[2], 0.0])  # the tops move with the ground
     after = compute_metrics(t, positions + d, guidance + d, moved, target + d, **args)
     assert after == before
+
+
+def test_index_windows_and_the_reforming_after_an_obstacle() -> None:
+    """Leader along x at 1 m/s toward (110, 0, 30), its follower 10 m to its right and I(t)
+    metres farther: 2 m until t = 10 s, then 0.1 m, 1 m from the pass (t = 50 s) to 57 s.
+    The obstacle (axis at (50, 1), r 0.5, rho0 1) is in range of the leader at t = 49-51 s;
+    its axis is no longer ahead from t = 50 s: passed there, re-formed at 58 s."""
+    from gcs.sim.scenario import IndexWindows
+    from gcs.sim.windows import index_windows
+
+    t = np.arange(100.0)
+    error = np.where(t < 10, 2.0, 0.1)
+    error[(t >= 50) & (t < 58)] = 1.0
+    leader = np.stack([t, np.zeros_like(t), np.full_like(t, 30.0)], axis=1)
+    guidance = np.stack([leader, leader - [0.0, 10.0, 0.0]], axis=1)
+    positions = guidance.copy()
+    positions[:, 1, 1] -= error
+    obstacles = np.array([[50.0, 1.0, 50.0, 0.5]])
+    index = formation_index(positions, guidance)
+    np.testing.assert_allclose(index, error)
+    w = index_windows(index, t, positions, guidance, np.ones(100, bool), obstacles,
+                      np.array([1.0]), np.array([110.0, 0.0, 30.0]), HALF,
+                      IndexWindows(duration_s=30.0))
+    assert w["form_up_s"] == 10.0
+    assert w["whole"]["mean"] == pytest.approx(error.mean())
+    assert w["after_form_up"]["start_s"] == 10.0
+    assert w["fixed"]["mean"] == pytest.approx(error[:31].mean()) and w["fixed"]["complete"]
+    assert w["approach"]["start_s"] == 90.0  # the leader within 20 m of the target
+    cruise = w["cruise"]  # 10-48 s and, 20 s after the obstacle was last in range, 71-89 s
+    assert (cruise["start_s"], cruise["end_s"], cruise["seconds"]) == (10.0, 89.0, 39.0 + 19.0)
+    assert cruise["max_abs"] == pytest.approx(0.1)
+    assert w["passes"] == [{"obstacle": 0, "pass_s": 50.0, "clear_s": 39.0,
+                            "reformed_after_s": 8.0}]
+    assert w["reformed_within_settle"]
+    late = index_windows(index, t, positions, guidance, np.ones(100, bool), obstacles,
+                         np.array([1.0]), np.array([110.0, 0.0, 30.0]), HALF,
+                         IndexWindows(settle_s=5.0, formed_within_m=0.05))
+    assert late["form_up_s"] is None and late["after_form_up"]["mean"] is None
+    assert "fixed" not in late and not late["reformed_within_settle"]  # 8 s > 5 s
