@@ -153,11 +153,9 @@ def run_sweep(args: argparse.Namespace) -> int:
     ]
     results = iter(_pool_map(jobs, args.workers))
     rows = []
-    print(
-        "".join(f"{k:>14}" for k in keys)
-        + "".join(f"{s + ' index':>16}" for s in strategies)
-        + "   reached / collisions"
-    )
+    print("".join(f"{k:>14}" for k in keys) + "".join(f"{s:>40}" for s in strategies))
+    print(" " * 14 * len(keys) + "".join(f"{'whole / form-up / fixed, reached/coll.':>40}"
+                                         for _ in strategies))
     for p in points:
         got = [next(results) for _ in strategies]
         rows.append(
@@ -166,12 +164,11 @@ def run_sweep(args: argparse.Namespace) -> int:
                 **{s: g for s, g in zip(strategies, got, strict=True)},
             }
         )
-        flags = " ".join(f"{g['reached_target']!s:5}/{g['collisions']}" for g in got)
-        print(
-            "".join(f"{v:>14}" for v in p)
-            + "".join(f"{g['performance_index_mean']:16.4f}" for g in got)
-            + f"   {flags}"
-        )
+        cells = []
+        for g in map(window_figures, got):
+            index = " / ".join(_number(g[k], 3) for k in ("whole", "after_form_up", "fixed"))
+            cells.append(f"{index}, {g['reached']!s:.1}/{g['collisions']}")
+        print("".join(f"{v:>14}" for v in p) + "".join(f"{c:>40}" for c in cells))
     print(f"paper (Table X): {PAPER_TABLE_X}")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -190,6 +187,8 @@ def window_figures(result: dict) -> dict:
         "reached": result["reached_target"],
         "time_to_target_s": result["time_to_target_s"],
         "collisions": result["collisions"],
+        "min_clearance_m": result["min_obstacle_clearance_m"],
+        "min_separation_m": result["min_separation_m"],
         "whole": get("whole", "mean"),
         "after_form_up": get("after_form_up", "mean"),
         "fixed": get("fixed", "mean"),
@@ -225,18 +224,19 @@ def departure_rows(workers: int | None = None, extra: list[str] | None = None) -
             for name, _ in variants]
 
 
+def _number(value, digits: int) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
 def _cell(r: dict) -> str:
-    if not r["reached"]:
-        arrival = "no"
-    else:
-        arrival = f"{r['time_to_target_s']:.0f}"
-    after = "-" if r["after_form_up"] is None else f"{r['after_form_up']:.3f}"
-    return f"{r['collisions']} / {arrival} / {r['whole']:.3f} / {after}"
+    arrival = f"{r['time_to_target_s']:.0f}" if r["reached"] else "no"
+    return (f"{r['collisions']} / {arrival} / {_number(r['min_clearance_m'], 1)} / "
+            f"{_number(r['whole'], 2)} / {_number(r['after_form_up'], 3)}")
 
 
 def departures_markdown(rows: list[dict]) -> str:
-    """One line per variant: per run ``collisions / arrival [s] / index whole / index after
-    form-up`` (``no``: not arrived; ``-``: never formed up)."""
+    """One line per variant: per run ``collisions / arrival [s] / min clearance [m] / index
+    whole / index after form-up`` (``no``: not arrived; ``-``: never formed up)."""
     from gcs.sim.scenario import PAPER_RUNS
 
     head = "| variant | " + " | ".join(f"{c.split('_')[0]} {s}" for c, s in PAPER_RUNS) + " |"
