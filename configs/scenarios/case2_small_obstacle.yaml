@@ -1,5 +1,5 @@
 # Case II (Table VII): one small obstacle. Table VII repeats r = 20 (a typo: the text says it is
-# smaller than the formation); r = 1.5 as the discussion (paper-notes 8). Paper: 0.2164 / 0.2033.
+# smaller than the formation); r = 1.5 as the discussion (docs/outer-loop.md). Paper: 0.2164 / 0.2033.
 name: case2_small_obstacle
 description: "Case II - small obstacle (Table VII, r = 1.5)"
 starts_m:            # Table V [m; ENU], on the ground

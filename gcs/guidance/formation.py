@@ -5,7 +5,7 @@ every other vehicle ``i`` has a guide ``g`` and an offset, and its guidance poin
 **current** position plus the offset (eq. 21-24): each follower needs only its guide's state.
 Offsets are world frame (ENU, metres) as in the paper; with ``rotate_with_course`` they are
 rotated about the vertical by ``leader course - reference_course_deg``, so a formation written
-for the paper's 45 degree route turns with the leader (paper-notes 5). docs/outer-loop.md maps
+for the paper's 45 degree route turns with the leader. docs/outer-loop.md maps
 every equation to its function and lists the designer's choices.
 """
 
@@ -85,7 +85,7 @@ def _from_offsets(guides: list[int], offsets: list[tuple[float, float, float]]) 
 def v_formation(
     l_m: float = 2.0, v_rad: float = math.pi / 4, c_near: float = 2.0, c_far: float = 6.0
 ) -> FormationConfig:
-    """The paper's V, eq. 21-24 (paper-notes 5: v = pi/4 reproduces Table IV).
+    """The paper's V, eq. 21-24 (v = pi/4 reproduces Table IV; the printed pi/2 gives a line).
 
     With ``l = l_m``, ``v = v_rad``: follower 1 (the paper's 2) = leader + (c_near l sin v,
     -c_far l cos v, 0), follower 2 (the paper's 3) = leader + (-c_far l sin v, c_near l cos v,

@@ -1,4 +1,4 @@
-"""The in-process engine: every vehicle and its outer loop in one process (issue 3).
+"""The in-process engine: every vehicle and its outer loop in one process.
 
 It is the reference a lockstep multi-process run must match and the tool for fast sweeps. Per
 outer-loop tick (``scenario.outer_hz``), top to bottom:

@@ -65,7 +65,7 @@ def test_table_iv_from_the_equations_by_hand() -> None:
 
 
 def test_v_with_the_printed_angle_is_a_line() -> None:
-    """paper-notes 5: v = pi/2 gives leader distances 4, 12, 8, 24 (not Table IV)."""
+    """The printed v = pi/2 gives leader distances 4, 12, 8, 24 (not Table IV)."""
     d = distances(ideal_positions(v_formation(v_rad=math.pi / 2)))[0]
     np.testing.assert_allclose(d[1:], [4.0, 12.0, 8.0, 24.0], atol=1e-12)
 
