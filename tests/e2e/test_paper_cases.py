@@ -4,7 +4,6 @@ paper's qualitative claims, and what each designer's choice does when switched o
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 
@@ -258,7 +257,7 @@ def test_without_the_leader_speed_margin_followers_trail_their_points():
     """Off, the leader flies X + F at the vehicles' speed limit, as fast as its followers:
     a follower that fell behind cannot catch up (the formation forms up only as the leader
     brakes at the end) and |I(t)| averages metres."""
-    res, f = flight(*STRAIGHT, "keeping.leader_speed_fraction=0")
+    _, f = flight(*STRAIGHT, "keeping.leader_speed_fraction=0")
     index = np.abs(formation_index(f.states[:, :, :3], f.guidance))[f.t_s >= 30.0]
     assert index.mean() > 1.0
     _, on = flight(*STRAIGHT)

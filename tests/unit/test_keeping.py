@@ -65,7 +65,7 @@ def test_the_leader_flies_the_field_at_its_cruise_speed_one_tick_ahead() -> None
 def test_the_leader_brakes_toward_its_goal(distance: float) -> None:
     """Near the goal F = k_att d: the speed is min(cruise, sqrt(2 b d), gain k_att d)."""
     f = K_ATT * distance
-    pos, vel = setpoint_of(0, X, (X[0] + f, X[1], X[2]), (0.0, 0.0, 0.0), PARAMS)
+    _, vel = setpoint_of(0, X, (X[0] + f, X[1], X[2]), (0.0, 0.0, 0.0), PARAMS)
     expected = min(4.0, math.sqrt(2 * 0.1 * distance), 1.0 * f)
     assert vel[0] == pytest.approx(expected, rel=1e-12) and vel[1] == 0.0
     unbraked = setpoint_of(0, X, (X[0] + f, X[1], X[2]), (0.0, 0.0, 0.0),
