@@ -4,10 +4,10 @@ Per outer-loop tick each vehicle is in one phase: ``TAKEOFF`` (climb straight up
 takeoff point, ``mission.takeoff_alt_m`` above its start) until it is within
 ``takeoff_tolerance_m`` of that point on every axis, then ``FORMATION``: the guidance route
 (eq. 21-24) gives followers their guidance points, the optimal APF (eq. 25-32) gives every
-vehicle ``X_ref = X + F_total``, and a follower's reference velocity is its guide's velocity
-and :mod:`gcs.guidance.keeping` turns that into the position and velocity setpoint (the
-leader cruises along the field below the followers' speed limit; a follower's reference
-velocity is its guide's plus a feed-forward toward its guidance point).
+vehicle ``X_ref = X + F_total``, and :mod:`gcs.guidance.keeping` turns that into the
+position and velocity setpoint (the leader cruises along the field below the followers'
+speed limit; a follower's reference velocity is its guide's plus a feed-forward toward its
+guidance point).
 
 Inputs and outputs cross the MAVLink boundary in both the in-process engine and a
 multi-process run, so both round them the same way (:func:`wire`): positions, velocities and
