@@ -49,6 +49,10 @@ def _pool_map(jobs: list, workers: int | None) -> list[dict]:
         return pool.map(_fly_one, jobs)
 
 
+def _nan(value: float | None) -> float:
+    return float("nan") if value is None else value
+
+
 def add_compare_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
@@ -69,6 +73,9 @@ def run_compare(args: argparse.Namespace) -> int:
         ("formation RMS error, mean [m]", lambda r: np.mean(r["rms_guidance_error_m"])),
         ("index mean, eq. 33 [m]", lambda r: r["performance_index_mean"]),
         ("index |mean| [m]", lambda r: r["performance_index_abs_mean"]),
+        ("index after form-up [m]", lambda r: _nan(window_figures(r)["after_form_up"])),
+        ("index, fixed window [m]", lambda r: _nan(window_figures(r)["fixed"])),
+        ("index in cruise, max |I| [m]", lambda r: _nan(window_figures(r)["cruise_max_abs"])),
         ("time to target [s]", lambda r: r["time_to_target_s"] or float("nan")),
         ("collisions", lambda r: r["collisions"]),
     ]
