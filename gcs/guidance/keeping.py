@@ -48,7 +48,8 @@ from numba import njit
     KP_GUIDE_VELOCITY,
     KP_SPEED_LIMIT,
     KP_LOOKAHEAD,
-) = range(11)
+    KP_ANTICIPATION,
+) = range(12)
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,8 @@ class KeepingConfig:
     #: the leader brakes toward its goal at most this hard: its speed is at most
     #: sqrt(2 b |F| / k_att) [m/s^2] (0: no limit)
     leader_braking_mps2: float = 0.1
+    #: the leader's field is evaluated this far ahead along its own velocity [s] (0: at X)
+    leader_anticipation_s: float = 0.5
     follower_gain_per_s: float = 1.0  #: a follower's velocity adds this x its F [1/s] (0: off)
     follower_guide_velocity: bool = True  #: a follower's reference velocity includes its guide's
 
@@ -80,7 +83,7 @@ class KeepingConfig:
         if not 0.0 <= self.leader_speed_fraction <= 1.0:
             raise ValueError(f"leader_speed_fraction must be in [0, 1], got "
                              f"{self.leader_speed_fraction}")
-        for name in ("follower_gain_per_s", "leader_braking_mps2"):
+        for name in ("follower_gain_per_s", "leader_braking_mps2", "leader_anticipation_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -102,6 +105,7 @@ class KeepingConfig:
                 1.0 if self.follower_guide_velocity else 0.0,
                 cruise_speed_mps,
                 outer_dt_s,
+                self.leader_anticipation_s,
             ],
             dtype=np.float64,
         )
@@ -161,11 +165,27 @@ def _capped(vx: float, vy: float, limit: float):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def setpoint_of(i: int, x, ref, guide_velocity, keeping: np.ndarray):
+def leader_probe(x, velocity, keeping: np.ndarray):
+    """Where the leader's field is evaluated: ``X`` plus ``leader_anticipation_s`` times its
+    horizontal velocity when it cruises (``leader_speed_fraction > 0``), else ``X``.
+
+    The leader follows the field's direction through an inner loop that lags about 0.5 s;
+    near an obstacle the field turns within a metre (repulsion ~ 1/rho^3), so a leader
+    steering by the field where it is overshoots and bounces along the obstacle. Steering by
+    the field where it will be damps that.
+    """
+    ahead = keeping[KP_ANTICIPATION] if keeping[KP_LEADER_SPEED] > 0.0 else 0.0
+    return x[0] + ahead * velocity[0], x[1] + ahead * velocity[1], x[2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def setpoint_of(i: int, x, probe, ref, guide_velocity, keeping: np.ndarray):
     """Vehicle ``i``'s ``(position, velocity)`` setpoint (two 3-tuples) from its position
-    ``x``, its APF reference ``ref = X + F`` (eq. 28 with the II.D scales) and its guide's
-    velocity (a follower; ignored for the leader), as the module docstring describes."""
-    fx, fy = ref[0] - x[0], ref[1] - x[1]
+    ``x``, the point its field was evaluated at (``probe``: :func:`leader_probe` for the
+    leader, ``x`` for a follower), the APF reference there (``ref = probe + F``, eq. 28 with
+    the II.D scales) and its guide's velocity (a follower; ignored for the leader), as the
+    module docstring describes."""
+    fx, fy = ref[0] - probe[0], ref[1] - probe[1]
     if i == 0:
         leader_speed = keeping[KP_LEADER_SPEED]
         if leader_speed <= 0.0:
@@ -175,8 +195,8 @@ def setpoint_of(i: int, x, ref, guide_velocity, keeping: np.ndarray):
         if braking > 0.0:  # v <= sqrt(2 b d) with d = |F| / k_att
             leader_speed = min(leader_speed, math.sqrt(braking * math.sqrt(fx * fx + fy * fy)))
         vx, vy = _capped(gain * fx, gain * fy, leader_speed)
-        ahead = keeping[KP_LOOKAHEAD]
-        return (x[0] + vx * ahead, x[1] + vy * ahead, ref[2]), (vx, vy, 0.0)
+        step = keeping[KP_LOOKAHEAD]
+        return (x[0] + vx * step, x[1] + vy * step, ref[2]), (vx, vy, 0.0)
     follow = keeping[KP_GUIDE_VELOCITY]
     gain = keeping[KP_FOLLOWER_GAIN]
     vx = follow * guide_velocity[0] + gain * fx

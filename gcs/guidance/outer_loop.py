@@ -226,8 +226,9 @@ def _all_setpoints(
     targets[0] = target
     scales = keeping.xy_scales(positions, guidance, formation_distances, keeping_params)
     refs = neighbours.position_references(positions, targets, obstacles, rho0, scales, params, 1)
+    probe = keeping.leader_probe(apf.row3(positions, 0), apf.row3(velocities, 0), keeping_params)
     refs[0] = apf.position_reference(
-        positions[0], target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
+        _vector(probe), target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
     )
     setpoints = np.zeros((n, SETPOINT_SIZE))
     for i in range(n):
@@ -236,7 +237,8 @@ def _all_setpoints(
                 setpoints[i, k] = takeoff[i, k]
         else:
             g = max(guides[i], 0)  # (the leader's guide velocity is not used)
-            pos, vel = keeping.setpoint_of(i, apf.row3(positions, i), apf.row3(refs, i),
+            x = apf.row3(positions, i)
+            pos, vel = keeping.setpoint_of(i, x, probe if i == 0 else x, apf.row3(refs, i),
                                            apf.row3(velocities, g), keeping_params)
             for k in range(3):  # element by element: no array views (they cost refcounting)
                 setpoints[i, k] = pos[k]
@@ -245,6 +247,14 @@ def _all_setpoints(
             setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))  # the wire (float32)
         setpoints[i, SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
     return setpoints, guidance
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _vector(v) -> np.ndarray:
+    """A 3-tuple as a (3,) array."""
+    out = np.empty(3)
+    out[0], out[1], out[2] = v[0], v[1], v[2]
+    return out
 
 
 def vehicle_setpoint(
@@ -331,16 +341,19 @@ def _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping
                 for k in range(3):
                     others[row, k] = positions[j, k]
                 row += 1
+        x = apf.row3(positions, i)
         if i == 0:
+            probe = keeping.leader_probe(x, apf.row3(velocities, 0), keeping_params)
             ref = apf.position_reference(
-                positions[0], target, leader_obstacles, leader_rho0, others, params, scale
+                _vector(probe), target, leader_obstacles, leader_rho0, others, params, scale
             )
         else:
+            probe = x
             ref = apf.position_reference(
                 positions[i], guidance[i], obstacles, rho0, others, params, scale
             )
         g = max(guides[i], 0)  # (the leader's guide velocity is not used)
-        pos, vel = keeping.setpoint_of(i, apf.row3(positions, i), (ref[0], ref[1], ref[2]),
+        pos, vel = keeping.setpoint_of(i, x, probe, (ref[0], ref[1], ref[2]),
                                        apf.row3(velocities, g), keeping_params)
         for k in range(3):
             setpoint[k] = pos[k]

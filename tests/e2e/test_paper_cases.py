@@ -31,10 +31,10 @@ def windows(case: str, strategy: str, *overrides: str) -> dict:
     return flight_windows(*flight(case, strategy, *overrides))
 
 
-def clearances(case: str, strategy: str, *overrides: str) -> np.ndarray:
-    """(N,) each vehicle's smallest horizontal clearance to obstacle 0's surface [m]."""
+def clearances(case: str, strategy: str, *overrides: str, m: int = 0) -> np.ndarray:
+    """(N,) each vehicle's smallest horizontal clearance to obstacle ``m``'s surface [m]."""
     res, f = flight(case, strategy, *overrides)
-    ob = res.scenario.obstacles[0]
+    ob = res.scenario.obstacles[m]
     d = np.hypot(f.states[:, :, 0] - ob.x_m, f.states[:, :, 1] - ob.y_m) - ob.radius_m
     return d.min(axis=0)
 
@@ -221,32 +221,34 @@ def collisions(case: str, strategy: str, *overrides: str) -> int:
 
 def test_without_leader_turns_at_rho0_the_leader_skims_the_obstacle_and_followers_hit():
     """Off, the leader sees eq. 26 as written and turns a few metres from the surface
-    instead of at rho0 (20 m for total); followers then meet the obstacles (cases III, IV)."""
+    instead of at rho0 (20 m for total); its followers then meet the obstacle (case IV)."""
     off = "apf.leader_turns_at_rho0=false"
     assert clearances("case1_big_obstacle", "total")[0] > 15.0
     assert clearances("case1_big_obstacle", "total", off)[0] < 8.0
-    assert collisions("case3_various_obstacles", "total") == 0
-    assert collisions("case3_various_obstacles", "total", off) >= 1
+    assert collisions("case4_combined", "combined") == 0
+    assert collisions("case4_combined", "combined", off) >= 1
 
 
 def test_without_the_goal_floor_a_follower_flies_into_an_obstacle():
-    """Off, a follower's repulsion vanishes near its own guidance point: case IV collides."""
-    assert collisions("case4_combined", "combined") == 0
-    assert collisions("case4_combined", "combined", "apf.goal_floor_m=0") >= 1
+    """Off, a follower's repulsion vanishes near its own guidance point: it flies into the
+    small obstacle (cases II minimal, IV)."""
+    assert collisions("case2_small_obstacle", "minimal") == 0
+    assert collisions("case2_small_obstacle", "minimal", "apf.goal_floor_m=0") >= 1
 
 
 def test_without_the_minimal_floor_vehicles_pass_closer_to_the_small_obstacle():
-    """Off, rho0 = 2 r = 3 m for r = 1.5: the vehicles react later and pass closer."""
-    on = clearances("case2_small_obstacle", "minimal").min()
-    off = clearances("case2_small_obstacle", "minimal", "apf.minimal_floor_m=0").min()
+    """Off, rho0 = 2 r = 3 m for r = 1.5: the vehicles react later and pass closer (case
+    IV's small obstacle)."""
+    on = clearances("case4_combined", "combined", m=1).min()
+    off = clearances("case4_combined", "combined", "apf.minimal_floor_m=0", m=1).min()
     assert off < on - 1.0
 
 
 def test_without_the_escape_the_leader_stalls_in_front_of_an_obstacle_on_its_route():
     """Off, eq. 31 pushes straight back against the attraction (a saddle of the field): the
     leader waits until rounding lets it slide off, and arrives more than a minute later."""
-    _, on = flight("case2_small_obstacle", "total")
-    _, off = flight("case2_small_obstacle", "total", "apf.escape_gain=0")
+    _, on = flight("case1_big_obstacle", "total")
+    _, off = flight("case1_big_obstacle", "total", "apf.escape_gain=0")
     assert off.time_to_target_s > on.time_to_target_s + 60.0
 
 
