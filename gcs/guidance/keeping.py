@@ -7,9 +7,11 @@ components to keep the formation (:func:`xy_scale`: the leader's are divided by
 then turns ``(X, F)`` into the position and velocity setpoint a vehicle accepts over
 SET_POSITION_TARGET_LOCAL_NED (:func:`setpoint_of`):
 
-* **leader, cruise speed** (``leader_speed_fraction > 0``): the horizontal ``F`` read as a
+* **leader, cruise speed** (``leader_speed_fraction > 0``): the horizontal ``F`` (evaluated
+  ``leader_anticipation_s`` ahead along its velocity, :func:`leader_probe`) read as a
   velocity, ``v = leader_gain * F``, capped at ``leader_speed_fraction`` of the vehicles'
-  cruise limit, sent with the position one outer-loop tick ahead along it (``X + v dt``).
+  cruise limit and by the braking limit ``sqrt(2 b |F| / k_att)``, sent with the position
+  one outer-loop tick ahead along it (``X + v dt``).
   The leader flies the field's direction at a speed its followers can exceed: a follower
   behind its guidance point has speed left to close the gap. ``0`` gives the paper's
   ``X + F`` with no reference velocity (the far rule of the fuzzy controller then flies the
