@@ -1,5 +1,5 @@
 # Case II (Table VII): one small obstacle. Table VII repeats r = 20 (a typo: the text says it is
-# smaller than the formation); r = 1.5 as the discussion (paper-notes 8). Paper: 0.2164 / 0.2033.
+# smaller than the formation); r = 1.5 as the discussion (docs/outer-loop.md). Paper: 0.2164 / 0.2033.
 name: case2_small_obstacle
 description: "Case II - small obstacle (Table VII, r = 1.5)"
 starts_m:            # Table V [m; ENU], on the ground
@@ -15,3 +15,5 @@ apf:
   strategy: minimal  # total | minimal | combined
 mission:
   target_m: [500.0, 500.0, 30.0]
+index:
+  duration_s: 180.0  # the `fixed` window: the first 180 s, the same span for every strategy
