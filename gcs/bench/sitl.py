@@ -36,7 +36,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.launch import sitl_process, warm_kernels
-from sitl.mavlink.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink.endpoint import install_fast_pack
 from sitl.mavlink.reader import FrameReader
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
@@ -149,10 +149,10 @@ class _Station:
         end = self.ticks + ticks
         m, g = self.m_sp, self.m_grant
         m.x, m.y, m.z = n, e, d
-        g.param1, g.param2, g.param3 = float(ticks), float(end % END_TICK_SPLIT), float(
-            end // END_TICK_SPLIT)
+        g.param1, g.param2, g.param3 = float(ticks), float(end % END_SPLIT), float(
+            end // END_SPLIT)
         self.sock.sendto(self._frame(m) + self._frame(g), self.addr)
-        self._wait_ack(end & 0x7FFFFFFF, timeout)
+        self._wait_ack(end & TICKS_MASK, timeout)
         self.ticks = end
 
     def _wait_ack(self, ticks: int | None, timeout: float):

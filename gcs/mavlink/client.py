@@ -34,8 +34,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.mavlink import exchange
 from gcs.mavlink.exchange import address_of, next_answer, send_grant_datagrams, sockaddr_in
 from gcs.mavlink.wire import (
-    CMD_LOCKSTEP_GRANT,
-    END_SPLIT,
     FLOATS_SIZE,
     HAS_ACK,
     HAS_ATTITUDE,
@@ -43,11 +41,22 @@ from gcs.mavlink.wire import (
     HEAD_SIZE,
     INTS_SIZE,
     OUT_SIZE,
-    TICKS_MASK,
     frame_setpoint_and_grant,
     scan_answer,
 )
 from sitl.mavlink import libc
+from sitl.mavlink.constants import (
+    APM_GUIDED,
+    APM_LAND,
+    APM_NAMES,
+    CMD_LOCKSTEP_GRANT,
+    END_SPLIT,
+    FORCE_MAGIC,
+    MAX_GRANT_TICKS,
+    PX4_NAMES,
+    PX4_OFFBOARD,
+    TICKS_MASK,
+)
 from sitl.mavlink.endpoint import install_fast_pack
 from sitl.mavlink.reader import FrameReader
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
@@ -55,18 +64,7 @@ from sitl.model.control import SETPOINT_SIZE, SP_VX
 from sitl.model.frames import yaw_enu_to_ned, yaw_ned_to_enu
 
 m = mavlink
-MAX_GRANT_TICKS = 10_000_000  #: the largest grant the vehicle takes (sitl.mavlink.commands)
 GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
-FORCE_MAGIC = 21196.0  #: ARM_DISARM param2 that forces arming / disarming in flight
-#: PX4 custom_mode (main << 16 | sub << 24) of the modes the station uses.
-PX4_OFFBOARD = 0x00060000
-PX4_NAMES = {0x10000: "MANUAL", 0x20000: "ALTCTL", 0x30000: "POSCTL", 0x60000: "OFFBOARD",
-             0x70000: "STABILIZED", 0x02040000: "AUTO.TAKEOFF", 0x03040000: "AUTO.LOITER",
-             0x04040000: "AUTO.MISSION", 0x05040000: "AUTO.RTL", 0x06040000: "AUTO.LAND"}
-#: ArduPilot Copter mode numbers.
-APM_GUIDED, APM_LAND = 4, 9
-APM_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
-             17: "BRAKE"}
 #: SET_POSITION_TARGET type_mask bits (set = ignore).
 IGNORE_ACC = 0x1C0
 IGNORE_YAW = 0x400

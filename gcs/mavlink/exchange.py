@@ -22,16 +22,11 @@ import socket
 
 import numpy as np
 from numba import njit
+from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED
 
-from gcs.mavlink.wire import (
-    ACCEPTED,
-    CMD_LOCKSTEP_GRANT,
-    HAS_ACK,
-    TICKS_MASK,
-    frame_grant_datagram,
-    scan_answer,
-)
+from gcs.mavlink.wire import HAS_ACK, frame_grant_datagram, scan_answer
 from sitl.mavlink import libc
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
 
 #: :func:`next_answer`'s result for a datagram on link ``j`` is ``j << SHIFT | code``; the
 #: code: the ``gcs.mavlink.wire.HAS_*`` bits of what :func:`gcs.mavlink.wire.scan_answer` read
@@ -87,7 +82,7 @@ def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: 
         if found < 0:
             return j << SHIFT
         ack = ints[j]
-        if (found & HAS_ACK and ack[1] == CMD_LOCKSTEP_GRANT and ack[2] == ACCEPTED
+        if (found & HAS_ACK and ack[1] == CMD_LOCKSTEP_GRANT and ack[2] == MAV_RESULT_ACCEPTED
                 and ack[4] == ends[j] & TICKS_MASK
                 and ((ack[5] == own_system and ack[6] == own_component)
                      or (ack[5] == 0 and ack[6] == 0))):

@@ -29,11 +29,9 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as m
 
+from sitl.mavlink.constants import END_SPLIT
 from sitl.mavlink.hotframes import frame_payload, put_float32, read_frame
 
-CMD_LOCKSTEP_GRANT = m.MAV_CMD_USER_1  #: 31010: our SITL's lockstep grant (sitl.mavlink.commands)
-TICKS_MASK = 0x7FFFFFFF  #: COMMAND_ACK.result_param2 of a grant: the vehicle's ticks & this
-ACCEPTED = m.MAV_RESULT_ACCEPTED
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
 #: :func:`scan_answer`'s result bits: which messages the datagram held.
@@ -141,7 +139,6 @@ def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
 #: and component ids, the vehicle's system and component ids.
 H_SEQ, H_SYS, H_COMP, H_TARGET_SYS, H_TARGET_COMP = range(5)
 HEAD_SIZE = 5
-END_SPLIT = 1 << 24  #: grant end tick T = param2 + param3 * 2**24 (each exact in a float32)
 
 
 @njit(cache=True, error_model="numpy")

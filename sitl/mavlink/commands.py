@@ -17,6 +17,13 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.mavlink.constants import (
+    CMD_LOCKSTEP_GRANT,
+    END_SPLIT,
+    FORCE_MAGIC,
+    MAX_GRANT_TICKS,
+    TICKS_MASK,
+)
 from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
 from sitl.mavlink.setpoints import alt_to_z
 from sitl.model import frames
@@ -26,13 +33,6 @@ if TYPE_CHECKING:
     from sitl.mavlink.endpoint import Endpoint
     from sitl.mavlink.server import MavlinkServer
 
-#: Lockstep time grant (docs/sitl.md "Lockstep protocol"): param1 = control ticks to advance,
-#: param2 + param3 * END_TICK_SPLIT = the tick count at which the grant ends (0: none).
-CMD_LOCKSTEP_GRANT = mavlink.MAV_CMD_USER_1
-#: Largest grant [ticks]: a whole number in a float32 stays exact far above this.
-MAX_GRANT_TICKS = 10_000_000
-#: A grant's end tick T travels as param2 = T mod 2^24, param3 = T // 2^24 (exact in float32).
-END_TICK_SPLIT = 1 << 24
 #: Messages that are sent on request only, never streamed.
 ON_REQUEST_ONLY = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
@@ -72,7 +72,7 @@ def grant_ticks(n: float, param2: float, param3: float, ticks: int) -> int:
     (:func:`sitl.mavlink.fastpath.serve_standard`) and :meth:`CommandService.grant` both use it."""
     if not (0.0 <= n <= MAX_GRANT_TICKS and n == np.floor(n)):
         return BAD_COUNT
-    if not (0.0 <= param2 < END_TICK_SPLIT and 0.0 <= param3 < math.inf):
+    if not (0.0 <= param2 < END_SPLIT and 0.0 <= param3 < math.inf):
         return BAD_END
     if param2 != np.floor(param2) or param3 != np.floor(param3):
         return BAD_END
@@ -80,7 +80,7 @@ def grant_ticks(n: float, param2: float, param3: float, ticks: int) -> int:
         return int(n)
     if param3 >= _FAR_HI:
         return int(n)
-    left = int(param3) * END_TICK_SPLIT + int(param2) - ticks
+    left = int(param3) * END_SPLIT + int(param2) - ticks
     if left == 0:
         return AT_END
     return min(int(n), max(0, left))
@@ -202,10 +202,10 @@ class CommandService:
         srv.grants += 1
         srv.last_grant_wall = time.perf_counter()
         srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_ACCEPTED, 0,
-                                   srv.v.ticks & 0x7FFFFFFF, src, comp))
+                                   srv.v.ticks & TICKS_MASK, src, comp))
 
     def _arm_disarm(self, c: Command) -> None:
-        v, force = self.server.v, c.p[1] == vh.FORCE_MAGIC
+        v, force = self.server.v, c.p[1] == FORCE_MAGIC
         if c.p[0] == 1.0:
             self._reply(c, v.arm(force))
         elif c.p[0] == 0.0:

@@ -34,6 +34,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mavlink import libc
+from sitl.mavlink.constants import MAX_DATAGRAM
 from sitl.mavlink.reader import Frame, FrameReader
 from sitl.mavlink.streams import StreamSchedule
 
@@ -42,8 +43,6 @@ try:  # pymavlink's own fast CRC backend (an optional dependency of pymavlink)
 except ImportError:  # pragma: no cover - pymavlink then uses its pure-Python CRC; so do we
     _crc16 = None
 
-#: Largest datagram we build from queued frames [bytes]: a 1500-byte MTU minus IP/UDP headers.
-MAX_DATAGRAM = 1472
 #: The .tlog is written in chunks of about this many bytes [bytes].
 TLOG_CHUNK = 1 << 16
 _V2_HEADER = struct.Struct("<BBBBBBHB").pack  # the MAVLink 2 header after the magic byte

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mavlink import libc
 from sitl.mavlink.commands import grant_ticks
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_DATAGRAM, TICKS_MASK
 from sitl.mavlink.hotframes import frame_payload, read_frame
 from sitl.mavlink.setpoints import decode_target, to_enu
 from sitl.mavlink.stretches import (
@@ -67,7 +68,6 @@ _SP = mavlink.MAVLink_set_position_target_local_ned_message
 _CMD = mavlink.MAVLink_command_long_message
 _SP_ID, _SP_EXTRA, _SP_SIZE = _SP.id, _SP.crc_extra, _SP.unpacker.size
 _CMD_ID, _CMD_EXTRA, _CMD_SIZE = _CMD.id, _CMD.crc_extra, _CMD.unpacker.size
-_GRANT = mavlink.MAV_CMD_USER_1
 LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 _ACK = mavlink.MAVLink_command_ack_message
 _ACK_ID, _ACK_EXTRA, _ACK_SIZE = _ACK.id, _ACK.crc_extra, _ACK.unpacker.size
@@ -91,7 +91,7 @@ NOT_STANDARD, DECLINED, PARTIAL, SERVED = 0, 1, 2, 3
 RES_SIZE = 12
 #: The largest datagram a link sends (sitl.mavlink.endpoint.MAX_DATAGRAM), and the bytes of a link's
 #: tlog records of one call (stamps, received frames, sent frames).
-WIRE_BYTES = 1472
+WIRE_BYTES = MAX_DATAGRAM
 TLOG_BYTES = 4096
 #: ``ip`` entries :func:`serve_standard` reads beyond
 #: :func:`sitl.mavlink.stretches.run_stretches`'s:
@@ -113,7 +113,7 @@ def read_standard(data: np.ndarray, sysid: int, out: np.ndarray) -> bool:
     if not (sp[50] == 0 or sp[50] == sysid) or sp[51] > 1:
         return False
     # COMMAND_LONG: param1 .. param7, command, target_system, target_component, confirmation
-    if (cmd[28] | cmd[29] << 8) != _GRANT or not (cmd[30] == 0 or cmd[30] == sysid) \
+    if (cmd[28] | cmd[29] << 8) != CMD_LOCKSTEP_GRANT or not (cmd[30] == 0 or cmd[30] == sysid) \
             or cmd[31] > 1:
         return False
     vals = sp[4:48].copy().view(np.float32).astype(np.float64)
@@ -230,8 +230,8 @@ def serve_standard(data: np.ndarray, kp: np.ndarray, std: np.ndarray, ob: np.nda
             api_last[:] = r
             res[S_API_SENT] = 1
     ack = np.zeros(_ACK_SIZE, np.uint8)  # command, result, progress, result_param2, target
-    ack[0], ack[1], ack[2] = _GRANT & 0xFF, _GRANT >> 8, _ACCEPTED
-    p2 = end & 0x7FFFFFFF
+    ack[0], ack[1], ack[2] = CMD_LOCKSTEP_GRANT & 0xFF, CMD_LOCKSTEP_GRANT >> 8, _ACCEPTED
+    p2 = end & TICKS_MASK
     for j in range(4):
         ack[4 + j] = (p2 >> (8 * j)) & 0xFF
     ack[8], ack[9] = int(std[O_GRANT_SRC]), int(std[O_GRANT_COMP])

@@ -21,7 +21,26 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_IN_AIR as LANDED_IN_AIR
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_LANDING as LANDED_LANDING
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_ON_GROUND as LANDED_ON_GROUND
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_TAKEOFF as LANDED_TAKEOFF
+from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED as ACCEPTED
+from pymavlink.dialects.v20.common import MAV_RESULT_DENIED as DENIED
+from pymavlink.dialects.v20.common import MAV_RESULT_TEMPORARILY_REJECTED as TEMPORARILY_REJECTED
+from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
+from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
+from pymavlink.dialects.v20.common import MAV_SEVERITY_NOTICE as SEV_NOTICE
+from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
+from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
+from sitl.mavlink.constants import PX4_LAND as MODE_LAND
+from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION  # noqa: F401
+from sitl.mavlink.constants import PX4_NAMES as MODE_NAMES
+from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
+from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401
+from sitl.mavlink.constants import PX4_RTL as MODE_RTL
+from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 from sitl.model.control import SETPOINT_SIZE
 from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.model.params import VehicleConfig
@@ -29,39 +48,7 @@ from sitl.model.stepping import advance
 from sitl.vehicle import kernels
 from sitl.vehicle.kernels import GROUND_Z_M, clear_ticks
 
-# PX4 custom_mode values (main << 16 | sub << 24), docs/mavlink-notes "Modes".
-MODE_MANUAL = 0x00010000
-MODE_ALTCTL = 0x00020000
-MODE_POSCTL = 0x00030000
-MODE_OFFBOARD = 0x00060000
-MODE_STABILIZED = 0x00070000
-MODE_TAKEOFF = 0x02040000
-MODE_HOLD = 0x03040000
-MODE_MISSION = 0x04040000
-MODE_RTL = 0x05040000
-MODE_LAND = 0x06040000
-MODE_NAMES = {
-    MODE_MANUAL: "MANUAL",
-    MODE_ALTCTL: "ALTCTL",
-    MODE_POSCTL: "POSCTL",
-    MODE_OFFBOARD: "OFFBOARD",
-    MODE_STABILIZED: "STABILIZED",
-    MODE_TAKEOFF: "AUTO.TAKEOFF",
-    MODE_HOLD: "AUTO.LOITER",
-    MODE_MISSION: "AUTO.MISSION",
-    MODE_RTL: "AUTO.RTL",
-    MODE_LAND: "AUTO.LAND",
-}
 SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL)
-
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_LANDED_STATE
-LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
-#: Param 2 of ARM_DISARM that forces arming without checks / disarming in flight (PX4).
-FORCE_MAGIC = 21196
 
 #: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
 GROUND_VZ_MPS = 0.2
