@@ -64,9 +64,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--log-dir", default=None, help="write .tlog files and a stats JSON here")
     a("--exit-with-parent", action="store_true",
       help="stop when the process that started this one dies (launchers use it)")
-    a("--no-fast-path", action="store_true",
-      help="lockstep: read and run everything in Python, never in the compiled fast path "
-           "(the same bytes; tests compare both)")
     a("--param", action="append", default=[], metavar="NAME=VALUE",
       help="set a vehicle parameter at start (e.g. COM_OF_LOSS_T=0.5); repeatable")
 
@@ -103,8 +100,7 @@ def run(args: argparse.Namespace) -> int:
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
     server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
-                           lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep,
-                           fast_path=not args.no_fast_path)
+                           lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
              else RealtimeClock(vehicle.tick_s, args.speed, min_wake_s=args.min_wake_ms / 1e3))
     stop = []

@@ -110,7 +110,9 @@ def warm_kernels(cfg=None) -> None:
     called with the argument types of its real calls."""
     import numpy as np
 
-    from sitl.mavlink import fastpath, libc, streams, stretches
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.mavlink import fastpath, framing, libc, scan, streams, stretches
     from sitl.mavlink.commands import grant_ticks
     from sitl.mavlink.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
     from sitl.mavlink.setpoints import decode_target, to_enu
@@ -160,3 +162,9 @@ def warm_kernels(cfg=None) -> None:
     kernels.store_offboard(ob, np.zeros(11))
     kernels.row_ref_vel(ob)
     grant_ticks(0.0, 0.0, 0.0, 0)
+    framing.install_fast_pack(mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3)).pack(
+        mavlink.MAVLink(None))
+    framing.frame_ack(np.zeros(framing.MAX_FRAME, np.uint8), 0, 0, 0, 0, 0, 0, 0, 1, 1)
+    frames = scan.frames_for(0)
+    for datagram in (data, np.frombuffer(bytes(12), np.uint8)):  # (writable, read-only)
+        scan.scan(datagram, scan.table(()), frames)

@@ -30,7 +30,8 @@ from numba import njit
 from pymavlink.dialects.v20 import common as m
 
 from sitl.mavlink.constants import END_SPLIT
-from sitl.mavlink.hotframes import frame_payload, put_float32, read_frame
+from sitl.mavlink.framing import frame_payload, put_float32
+from sitl.mavlink.scan import FRAME, OK, payload, scan, table
 
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
@@ -43,9 +44,8 @@ INTS_SIZE, FLOATS_SIZE = 7, 7
 #: The most bytes :func:`frame_setpoint_and_grant` writes (two frames with full payloads).
 OUT_SIZE = 2 * 12 + 53 + 33
 _SETPOINT, _LONG = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, m.MAVLINK_MSG_ID_COMMAND_LONG
-_EXTRA_LPN = m.MAVLink_local_position_ned_message.crc_extra
-_EXTRA_ATTITUDE = m.MAVLink_attitude_message.crc_extra
-_EXTRA_ACK = m.MAVLink_command_ack_message.crc_extra
+#: The ids :func:`scan_answer` reads (:func:`sitl.mavlink.scan.scan`'s table).
+ANSWER = table((LPN, ATTITUDE, ACK))
 _EXTRA_SETPOINT = m.MAVLink_set_position_target_local_ned_message.crc_extra
 _EXTRA_LONG = m.MAVLink_command_long_message.crc_extra
 _SIZE_TELEMETRY = m.MAVLink_local_position_ned_message.unpacker.size  # (= ATTITUDE's: 28)
@@ -56,30 +56,32 @@ _SIZE_ACK = m.MAVLink_command_ack_message.unpacker.size
 def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarray) -> int:
     """Read a datagram of the vehicle ``sysid`` (uint8 array) into ``ints`` and ``floats``
     (see :data:`INTS_SIZE`); the ``HAS_*`` bits of what it held, -1 if it is declined."""
+    frames = np.empty(4, FRAME)
+    n = scan(data, ANSWER, frames)
+    if n < 0:
+        return -1
     words = np.zeros(8, np.uint32)  # one payload, zero-padded, read through views
     raw = words.view(np.uint8)
-    size, i, found = data.size, 0, 0
-    while i < size:
-        if i + 12 > size or data[i + 5] != sysid:
+    found = 0
+    for k in range(n):
+        f = frames[k]
+        if f.status != OK or f.src != sysid:
             return -1
-        mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        if mid == LPN:
-            bit, known, extra = HAS_LPN, _SIZE_TELEMETRY, _EXTRA_LPN
-        elif mid == ATTITUDE:
-            bit, known, extra = HAS_ATTITUDE, _SIZE_TELEMETRY, _EXTRA_ATTITUDE
-        elif mid == ACK:
-            bit, known, extra = HAS_ACK, _SIZE_ACK, _EXTRA_ACK
+        if f.id == LPN:
+            bit, known = HAS_LPN, _SIZE_TELEMETRY
+        elif f.id == ATTITUDE:
+            bit, known = HAS_ATTITUDE, _SIZE_TELEMETRY
         else:
-            return -1
-        end = -1 if found & bit else read_frame(data, i, mid, extra, raw[:known])
-        if end < 0:
+            bit, known = HAS_ACK, _SIZE_ACK
+        if found & bit:
             return -1
         found |= bit
+        payload(data, f, raw[:known])
         if bit == HAS_LPN:
             ints[0] = words[0]
             values = words.view(np.float32)
-            for k in range(6):
-                floats[k] = values[1 + k]
+            for j in range(6):
+                floats[j] = values[1 + j]
         elif bit == HAS_ATTITUDE:
             floats[6] = words.view(np.float32)[3]
         else:  # command uint16, result, progress, result_param2 int32, target sys, comp
@@ -87,7 +89,6 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
             ints[2], ints[3] = raw[2], raw[3]
             ints[4] = words.view(np.int32)[1]
             ints[5], ints[6] = raw[8], raw[9]
-        i = end
     return found
 
 

@@ -37,7 +37,6 @@ if TYPE_CHECKING:
 ON_REQUEST_ONLY = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 _INT32_MAX = 2**31 - 1
-_ACK = mavlink.MAVLink_command_ack_message
 
 
 @dataclass(slots=True)
@@ -155,7 +154,7 @@ class CommandService:
 
     # ------------------------------------------------------------------ replies
     def _ack(self, c: Command, result: int, param2: int = 0) -> None:
-        self.server.send_values(c.ep, _ACK, (c.id, result, 0, param2, c.src, c.comp))
+        self.server.send_ack(c.ep, c.id, result, param2, c.src, c.comp)
 
     def _reply(self, c: Command, result_reason: tuple[int, str]) -> None:
         """ACK a vehicle call's result, then its STATUSTEXTs."""
@@ -164,7 +163,7 @@ class CommandService:
 
     def _accept_and_send(self, c: Command, msg_id: int) -> None:
         self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
-        self.server.send(c.ep, self.server.telemetry.message(msg_id, refill=True))
+        self.server.send_telemetry(c.ep, msg_id)
 
     def _z(self, c: Command) -> float:
         srv = self.server
@@ -192,8 +191,7 @@ class CommandService:
                 srv.resend_api_telemetry()
             self.granted(ep, src, comp)
             return
-        srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_DENIED, 0, 0, src,
-                                   comp))
+        srv.send_ack(ep, CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_DENIED, 0, src, comp)
         srv.statustext(vh.SEV_WARNING, f"Time grant refused: {why}", throttle=True)
 
     def granted(self, ep: Endpoint, src: int, comp: int) -> None:
@@ -201,8 +199,8 @@ class CommandService:
         srv = self.server
         srv.grants += 1
         srv.last_grant_wall = time.perf_counter()
-        srv.send_values(ep, _ACK, (CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_ACCEPTED, 0,
-                                   srv.v.ticks & TICKS_MASK, src, comp))
+        srv.send_ack(ep, CMD_LOCKSTEP_GRANT, mavlink.MAV_RESULT_ACCEPTED,
+                     srv.v.ticks & TICKS_MASK, src, comp)
 
     def _arm_disarm(self, c: Command) -> None:
         v, force = self.server.v, c.p[1] == FORCE_MAGIC
@@ -253,7 +251,7 @@ class CommandService:
     # ------------------------------------------------------------------ streams
     def _known(self, msg_id: float) -> int | None:
         """``msg_id`` as an int if we can send that message, else None."""
-        if not math.isfinite(msg_id) or int(msg_id) not in self.server.telemetry.fill:
+        if not math.isfinite(msg_id) or int(msg_id) not in self.server.telemetry.ids:
             return None
         return int(msg_id)
 

@@ -1,33 +1,29 @@
 """One MAVLink link of the vehicle: a pymavlink connection, a frame reader and a ``.tlog``.
 
 Any ``mavutil.mavlink_connection`` string works (``udpout:``, ``udpin:``, ``tcp:``). Sending
-uses pymavlink's sender state (sequence numbers, system/component id); payloads are packed by
-pymavlink's generated code (message objects, :meth:`Endpoint.send`) or straight from the field
-values with the message's own ``struct`` (:meth:`Endpoint.send_batch`: telemetry, ACKs;
-:func:`payload_packer`); the MAVLink 2 framing (header, trailing-zero truncation, CRC) is done
-here, byte for byte what pymavlink builds but in a fraction of the time (:func:`fast_pack`,
-tested against pymavlink for every numeric message of the dialect). Frames
-are queued and leave in as few datagrams as possible (:meth:`Endpoint.flush`, at most
-:data:`MAX_DATAGRAM` bytes each, whole frames only): the caller flushes after each received
-datagram and after each batch of ticks. Receiving: each UDP datagram is split into frames by
-the shared frame stepper (:class:`sitl.mavlink.reader.FrameReader`, the one the ground station
-uses) with every message id of the dialect wanted, so every frame is CRC-checked exactly as
-pymavlink's robust parser checks it; the ids given as ``fields`` (the hot ones: setpoints,
-grants) come as tuples of field values, the others as pymavlink messages. A malformed datagram
-costs only itself. TCP links keep pymavlink's streaming parser.
+uses pymavlink's sender state (sequence numbers, system/component id): a pymavlink message is
+packed by pymavlink's generated code and framed by the project's framer
+(:func:`sitl.mavlink.framing.fast_pack`, :meth:`Endpoint.send`); frames built in compiled code
+(the hot telemetry, the ACKs) are queued as they are (:meth:`Endpoint.send_framed`), on a
+signing link re-packed by pymavlink, which signs. Frames are queued and leave in as few
+datagrams as possible (:meth:`Endpoint.flush`, at most :data:`MAX_DATAGRAM` bytes each, whole
+frames only): the caller flushes after each received datagram and after each batch of ticks.
+Receiving: each UDP datagram is split into frames by :class:`sitl.mavlink.reader.FrameReader`
+(the compiled scanner, then pymavlink's ``decode``) with every message id of the dialect
+wanted; the ids given as ``fields`` (the hot ones: setpoints, grants) come as tuples of field
+values, the others as pymavlink messages. A malformed datagram costs only itself. TCP links
+keep pymavlink's streaming parser.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-import operator
 import socket
 import struct
 import sys
 import time
-import types
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from pymavlink import mavutil
@@ -35,116 +31,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mavlink import libc
 from sitl.mavlink.constants import MAX_DATAGRAM
+from sitl.mavlink.framing import install_fast_pack
 from sitl.mavlink.reader import Frame, FrameReader
 from sitl.mavlink.streams import StreamSchedule
 
-try:  # pymavlink's own fast CRC backend (an optional dependency of pymavlink)
-    from fastcrc.crc16 import mcrf4xx as _crc16
-except ImportError:  # pragma: no cover - pymavlink then uses its pure-Python CRC; so do we
-    _crc16 = None
-
 #: The .tlog is written in chunks of about this many bytes [bytes].
 TLOG_CHUNK = 1 << 16
-_V2_HEADER = struct.Struct("<BBBBBBHB").pack  # the MAVLink 2 header after the magic byte
 _TIMESPEC = struct.Struct("@ql")  # struct timespec: seconds, nanoseconds
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; Python's socket module does not name it)
 _SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
-_CRC_EXTRA = tuple(bytes((i,)) for i in range(256))
-_generic_pack = mavlink.MAVLink_message._pack
-
-
-def fast_pack(msg, mav, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
-    """Drop-in for pymavlink's ``MAVLink_message._pack`` (unsigned MAVLink 2): the same bytes.
-
-    pymavlink's generated ``msg.pack(mav)`` computes the payload and hands it to ``_pack``;
-    bound to a message as its ``_pack`` (see :func:`install_fast_pack`) this frames it without
-    pymavlink's per-frame header object and bytearray copies. Signed or MAVLink 1 frames take
-    pymavlink's own path. Unlike pymavlink it does not rewrite ``msg._header`` (nothing in the
-    vehicle reads the header of a message it sends).
-    """
-    if force_mavlink1 or _crc16 is None or mav.signing.sign_outgoing:
-        return _generic_pack(msg, mav, crc_extra, payload, force_mavlink1)
-    mid = msg._header.msgId
-    frame = _frame_v2(mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16,
-                      _CRC_EXTRA[crc_extra], payload)
-    msg._msgbuf = frame
-    return frame
-
-
-def _frame_v2(seq: int, sysid: int, compid: int, mid_lo: int, mid_hi: int, crc_extra: bytes,
-              payload: bytes) -> bytes:
-    """An unsigned MAVLink 2 frame of ``payload`` (message id ``mid_hi << 16 | mid_lo``):
-    trailing zeros stripped (at least one byte kept), CRC-16/MCRF4XX over the header after
-    the magic, the body and the CRC extra byte."""
-    body = payload.rstrip(b"\0") or payload[:1]
-    hb = _V2_HEADER(len(body), 0, 0, seq, sysid, compid, mid_lo, mid_hi) + body
-    return b"\xfd" + hb + _crc16(hb + crc_extra).to_bytes(2, "little")
-
-
-def _pack_frame(spec: tuple, values: Sequence, seq: int, sysid: int,
-                compid: int) -> bytes | None:
-    """The unsigned frame of ``values`` by ``spec`` (``(pack, mid_lo, mid_hi, crc_extra)``
-    of :func:`_frame_spec`), or None if a value does not fit its field."""
-    pack, mid_lo, mid_hi, extra = spec
-    try:
-        payload = pack(*values)
-    except Exception:
-        return None
-    return _frame_v2(seq, sysid, compid, mid_lo, mid_hi, extra, payload)
-
-
-def payload_packer(cls) -> Callable[..., bytes]:
-    """A function of the field values of message class ``cls`` (declaration order, the
-    arguments of its constructor, arrays as sequences) returning the payload that pymavlink's
-    generated ``pack`` builds of them. Numeric fields only: ValueError for char fields."""
-    if "char" in cls.fieldtypes:
-        raise ValueError(f"{cls.msgname}: char fields are packed by pymavlink only")
-    upk = cls.unpacker.pack
-    wire = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
-    lengths = list(cls.array_lengths)  # wire order, 0 for a scalar
-    if not any(lengths):
-        if wire == list(range(len(wire))):
-            return upk  # declaration order is the wire order
-        get = operator.itemgetter(*wire)
-        return lambda *vals: upk(*get(vals))
-
-    last = lengths[-1]
-    if wire == list(range(len(wire))) and last and not any(lengths[:-1]):
-        return lambda *vals: upk(*vals[:-1], *vals[-1][:last])  # one trailing array
-    fields = list(zip(wire, lengths, strict=True))
-
-    def pack(*vals) -> bytes:
-        flat: list = []
-        for i, n in fields:
-            if n:
-                flat += [vals[i][k] for k in range(n)]  # as pymavlink: exactly n items
-            else:
-                flat.append(vals[i])
-        return upk(*flat)
-
-    return pack
-
-
-def _frame_spec(cls) -> tuple | None:
-    """``(payload packer, id & 0xFFFF, id >> 16, CRC extra byte)`` of message class ``cls``,
-    None if it has to be framed by pymavlink (char fields, no fast CRC); cached."""
-    if cls in _SPECS:
-        return _SPECS[cls]
-    spec = None
-    if _crc16 is not None and "char" not in cls.fieldtypes:
-        spec = (payload_packer(cls), cls.id & 0xFFFF, cls.id >> 16, _CRC_EXTRA[cls.crc_extra])
-    _SPECS[cls] = spec
-    return spec
-
-
-_SPECS: dict[type, tuple | None] = {}  # message class -> _frame_spec
-
-
-def install_fast_pack(msg):
-    """Make ``msg.pack()`` use :func:`fast_pack` (once per message object); returns ``msg``."""
-    if "_pack" not in msg.__dict__:
-        msg._pack = types.MethodType(fast_pack, msg)
-    return msg
+_UNSIGNED = mavlink.MAVLink(None)  # decodes our own unsigned frames for a signing link
 
 
 class Tlog:
@@ -356,56 +252,18 @@ class Endpoint:
         mav.seq = (mav.seq + 1) & 0xFF
         self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
 
-    def send_values(self, cls, values: Sequence, stamp_us: int) -> None:
-        """:meth:`send` of ``cls(*values)``, packed without building the message object
-        (:meth:`send_batch` of one, inlined: every grant's ACK comes here)."""
-        mav = self.mav
-        spec = _SPECS.get(cls) or _frame_spec(cls)
-        if spec is None or mav.signing.sign_outgoing:
-            self.send_batch(((cls, values),), stamp_us)
-            return
-        frame = _pack_frame(spec, values, mav.seq, mav.srcSystem, mav.srcComponent)
-        if frame is not None:  # (None: a value out of range, that message only, as in send())
-            mav.seq = (mav.seq + 1) & 0xFF
-            self._queue((frame,), self.tlog.stamp(stamp_us) if self.tlog is not None else b"")
-
-    def send_batch(self, batch: Iterable[tuple[type, Sequence]], stamp_us: int) -> None:
-        """:meth:`send` of ``cls(*values)`` for each ``(cls, values)`` of ``batch``, in order,
-        all at ``stamp_us``, packed straight from the values: the same bytes as pymavlink's
-        (signed links and messages with char fields take pymavlink's path). If taking an
-        item from ``batch`` raises, the messages before it are sent."""
+    def send_framed(self, data: bytes, ends: list[int], stamp_us: int) -> None:
+        """Queue (and log) whole unsigned frames built in compiled code with the next sequence
+        numbers (:meth:`sitl.mavlink.telemetry.Telemetry.hot_frames`, the ACKs): ``data`` holds
+        them back to back, frame ``k`` ending at ``ends[k]``. A signing link sends their
+        messages, decoded, through :meth:`send` (pymavlink signs)."""
         mav = self.mav
         if mav.signing.sign_outgoing:
-            for cls, values in batch:
-                self.send(cls(*values), stamp_us)
+            start = 0
+            for end in ends:
+                self.send(_UNSIGNED.decode(bytearray(data[start:end])), stamp_us)
+                start = end
             return
-        stamp = self.tlog.stamp(stamp_us) if self.tlog is not None else b""
-        seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
-        frames: list[bytes] = []
-        try:
-            for cls, values in batch:
-                spec = _SPECS.get(cls) or _frame_spec(cls)
-                if spec is None:  # char fields: pymavlink packs it, after the ones before
-                    mav.seq = seq
-                    self._queue(frames, stamp)
-                    frames = []
-                    self.send(cls(*values), stamp_us)
-                    seq = mav.seq
-                    continue
-                frame = _pack_frame(spec, values, seq, sysid, compid)
-                if frame is None:  # a value out of range: that message only, as in send()
-                    continue
-                frames.append(frame)
-                seq = (seq + 1) & 0xFF
-        finally:
-            mav.seq = seq
-            self._queue(frames, stamp)
-
-    def send_framed(self, data: bytes, ends: list[int], stamp_us: int) -> None:
-        """Queue (and log) whole unsigned frames built elsewhere with the next sequence
-        numbers (:meth:`sitl.mavlink.telemetry.Telemetry.hot_frames`): ``data`` holds them back to
-        back, frame ``k`` ending at ``ends[k]``; as :meth:`send_batch` would."""
-        mav = self.mav
         mav.seq = (mav.seq + len(ends)) & 0xFF
         if self.tlog is None and self._out_len + len(data) <= MAX_DATAGRAM:
             self.queued.append(data)  # whole frames: one item of the datagram

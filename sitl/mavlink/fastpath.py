@@ -35,7 +35,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.mavlink import libc
 from sitl.mavlink.commands import grant_ticks
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_DATAGRAM, TICKS_MASK
-from sitl.mavlink.hotframes import frame_payload, read_frame
+from sitl.mavlink.framing import ACK_SIZE, CRC_SIZE, HEADER_SIZE, frame_ack
+from sitl.mavlink.scan import FRAME, OK, payload, scan, table
 from sitl.mavlink.setpoints import decode_target, to_enu
 from sitl.mavlink.stretches import (
     DONE,
@@ -69,9 +70,8 @@ _CMD = mavlink.MAVLink_command_long_message
 _SP_ID, _SP_EXTRA, _SP_SIZE = _SP.id, _SP.crc_extra, _SP.unpacker.size
 _CMD_ID, _CMD_EXTRA, _CMD_SIZE = _CMD.id, _CMD.crc_extra, _CMD.unpacker.size
 LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
-_ACK = mavlink.MAVLink_command_ack_message
-_ACK_ID, _ACK_EXTRA, _ACK_SIZE = _ACK.id, _ACK.crc_extra, _ACK.unpacker.size
 _ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+_ACK_FRAME = HEADER_SIZE + ACK_SIZE + CRC_SIZE  # bytes of a COMMAND_ACK frame, at most
 #: Layout of ``out``: the decoded setpoint (:func:`sitl.mavlink.setpoints.decode_target`; ENU in
 #: frame
 #: LOCAL_NED, else NED), its coordinate frame, the grant's param1 .. param3, the sender
@@ -100,14 +100,23 @@ I_SYSID, I_LOG, I_EPOCH = 0, 1, 2
 KP_SIZE = 3
 
 
+#: The ids :func:`read_standard` decodes: :func:`sitl.mavlink.scan.scan`'s table.
+STANDARD = table((_SP_ID, _CMD_ID))
+
+
 @njit(cache=True, error_model="numpy")
 def read_standard(data: np.ndarray, sysid: int, out: np.ndarray) -> bool:
     """Whether ``data`` is exactly the standard datagram (module docstring) for system
     ``sysid``, with an accepted setpoint; its values into ``out`` (layout ``O_*``)."""
-    sp, cmd = np.empty(_SP_SIZE, np.uint8), np.empty(_CMD_SIZE, np.uint8)
-    split = read_frame(data, 0, _SP_ID, _SP_EXTRA, sp)
-    if split < 0 or read_frame(data, split, _CMD_ID, _CMD_EXTRA, cmd) != data.shape[0]:
+    frames = np.empty(3, FRAME)
+    if scan(data, STANDARD, frames) != 2:
         return False
+    f_sp, f_cmd = frames[0], frames[1]
+    if f_sp.status != OK or f_sp.id != _SP_ID or f_cmd.status != OK or f_cmd.id != _CMD_ID:
+        return False
+    sp, cmd = np.empty(_SP_SIZE, np.uint8), np.empty(_CMD_SIZE, np.uint8)
+    payload(data, f_sp, sp)
+    payload(data, f_cmd, cmd)
     # SET_POSITION_TARGET_LOCAL_NED on the wire: time_boot_ms, 11 floats, type_mask,
     # target_system, target_component, coordinate_frame
     if not (sp[50] == 0 or sp[50] == sysid) or sp[51] > 1:
@@ -123,8 +132,8 @@ def read_standard(data: np.ndarray, sysid: int, out: np.ndarray) -> bool:
     if sp[52] == LOCAL_NED:
         to_enu(out[O_TARGET:O_TARGET + 11])
     out[O_PARAMS:O_PARAMS + 3] = cmd[0:12].copy().view(np.float32).astype(np.float64)
-    out[O_GRANT_SRC], out[O_GRANT_COMP] = data[split + 5], data[split + 6]
-    out[O_SPLIT] = split
+    out[O_GRANT_SRC], out[O_GRANT_COMP] = f_cmd.src, f_cmd.comp
+    out[O_SPLIT] = f_cmd.start
     return True
 
 
@@ -145,7 +154,7 @@ def _fits(rec: np.ndarray, n_rec: int, tlog_used: int) -> bool:
     datagram per link (:data:`WIRE_BYTES`), and their tlog records :data:`TLOG_BYTES`."""
     size = np.zeros(2, np.int64)
     logged = np.zeros(2, np.int64)
-    size[0], logged[0] = 12 + _ACK_SIZE, tlog_used + 20 + _ACK_SIZE
+    size[0], logged[0] = _ACK_FRAME, tlog_used + 8 + _ACK_FRAME
     for i in range(n_rec):
         r = rec[i]
         size[r[R_LINK]] += r[R_STOP] - r[R_START]
@@ -229,15 +238,10 @@ def serve_standard(data: np.ndarray, kp: np.ndarray, std: np.ndarray, ob: np.nda
         if link == 0:
             api_last[:] = r
             res[S_API_SENT] = 1
-    ack = np.zeros(_ACK_SIZE, np.uint8)  # command, result, progress, result_param2, target
-    ack[0], ack[1], ack[2] = CMD_LOCKSTEP_GRANT & 0xFF, CMD_LOCKSTEP_GRANT >> 8, _ACCEPTED
-    p2 = end & TICKS_MASK
-    for j in range(4):
-        ack[4 + j] = (p2 >> (8 * j)) & 0xFF
-    ack[8], ack[9] = int(std[O_GRANT_SRC]), int(std[O_GRANT_COMP])
     a = pos[0]
-    pos[0] = frame_payload(wire[0], a, ack, _ACK_SIZE, _ACK_ID, _ACK_EXTRA, ip[I_SEQ],
-                           ip[I_SYS], ip[I_COMP])
+    pos[0] = frame_ack(wire[0], a, CMD_LOCKSTEP_GRANT, _ACCEPTED, end & TICKS_MASK,
+                       int(std[O_GRANT_SRC]), int(std[O_GRANT_COMP]), ip[I_SEQ], ip[I_SYS],
+                       ip[I_COMP])
     ip[I_SEQ] = (ip[I_SEQ] + 1) & 0xFF
     frames[0] += 1
     if log:
@@ -249,7 +253,7 @@ def serve_standard(data: np.ndarray, kp: np.ndarray, std: np.ndarray, ob: np.nda
     return SERVED
 
 
-assert REC_SIZE == 15 and _ACK_SIZE == 10  # api_last is a record; the ACK payload layout
+assert REC_SIZE == 15  # api_last is a record
 
 #: What :func:`serve_loop` returns besides the statuses of :func:`serve_standard` of the
 #: datagram it stopped at (in ``buf``, ``res[S_SIZE]`` bytes): every datagram served and

@@ -32,6 +32,7 @@ from sitl.mavlink import libc, stretches
 from sitl.mavlink import setpoints as sp
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.endpoint import Endpoint
+from sitl.mavlink.framing import MAX_FRAME, frame_ack
 from sitl.mavlink.hotframes import HOT_IDS
 from sitl.mavlink.missions import MissionStub
 from sitl.mavlink.parameters import ParamService
@@ -81,18 +82,13 @@ class MavlinkServer:
         Write ``sitl-<sysid>-api.tlog`` and ``sitl-<sysid>-gcs.tlog`` there.
     wall_epoch : bool
         SYSTEM_TIME and tlog stamps from the wall clock at start (else :data:`SIM_EPOCH_US`).
-    fast_path : bool
-        Run the ticks of a steadily flying vehicle in compiled code
-        (:func:`sitl.mavlink.stretches.run_stretches`); False: the Python loop only (the same bytes:
-        ``--no-fast-path``, tests).
     """
 
     def __init__(self, vehicle: vh.Vehicle, sysid: int, origin, api_url: str, gcs_url: str,
                  lockstep: bool = False, log_dir: Path | None = None,
-                 wall_epoch: bool = True, fast_path: bool = True) -> None:
+                 wall_epoch: bool = True) -> None:
         self.v = vehicle
         self.sysid = sysid
-        self.fast_path = fast_path
         self._for_us = (0, sysid)  # target_system values addressed to us
         self.origin = tuple(float(x) for x in origin)
         self.lockstep = lockstep
@@ -128,6 +124,7 @@ class MavlinkServer:
         self._api_sent: tuple[int, list] | None = (-1, [])
         self._api_last = np.zeros(stretches.REC_SIZE, np.int64)
         self.commands = CommandService(self)
+        self._ack = np.zeros(MAX_FRAME, np.uint8)  # send_ack's frame
         # run_stretches: its parameters, setpoint row, frames and their records
         self._ip = np.zeros(stretches.IP_SIZE, np.int64)
         x, a, g = stretches, self.api.mav, self.gcs.mav
@@ -137,11 +134,11 @@ class MavlinkServer:
         self._out = np.empty(stretches.OUT_BYTES, np.uint8)
         self._rec = np.zeros((stretches.MAX_RECORDS, stretches.REC_SIZE), np.int64)
         #: the link whose standard lockstep datagrams are read in compiled code (None: none)
-        self._fast_ep = self.api if fast_path and lockstep and self.api.udp else None
+        self._fast_ep = self.api if lockstep and self.api.udp else None
         self._std = np.zeros(fast.OUT_SIZE)  # read_standard's values
         #: the API link's datagrams go through the steady-grant kernel
         #: (sitl.mavlink.fastpath.serve_loop)
-        self.serves_steady = fast_path and lockstep and self.api.direct and self.gcs.direct
+        self.serves_steady = lockstep and self.api.direct and self.gcs.direct
         self._init_steady(log is not None)
         self.fast_datagrams = 0  #: standard datagrams read by the fast path
         self.fast_ticks = 0  #: ticks run by sitl.mavlink.stretches.run_stretches
@@ -192,9 +189,14 @@ class MavlinkServer:
     def send(self, ep: Endpoint, msg) -> None:
         ep.send(msg, self.stamp_us())
 
-    def send_values(self, ep: Endpoint, cls, values) -> None:
-        """Send ``cls(*values)`` on ``ep`` (:meth:`Endpoint.send_values`)."""
-        ep.send_values(cls, values, self.epoch_us + self.v.time_us)
+    def send_ack(self, ep: Endpoint, command: int, result: int, param2: int, src: int,
+                 comp: int) -> None:
+        """COMMAND_ACK of ``command`` to ``src``/``comp`` on ``ep``
+        (:func:`sitl.mavlink.framing.frame_ack`)."""
+        mav = ep.mav
+        end = frame_ack(self._ack, 0, command, result, param2, src, comp, mav.seq,
+                        mav.srcSystem, mav.srcComponent)
+        ep.send_framed(self._ack[:end].tobytes(), [end], self.stamp_us())
 
     def send_all(self, msg) -> None:
         for ep in self.links:
@@ -248,12 +250,11 @@ class MavlinkServer:
         if ran is not None:
             t = self._stretches_ran(t, *ran)
         while t < end:
-            if self.fast_path:
-                write_row = v.stretch_row()
-                if write_row is not None:
-                    t = self._run_stretches(end, write_row)
-                    if t >= end:
-                        break
+            write_row = v.stretch_row()
+            if write_row is not None:
+                t = self._run_stretches(end, write_row)
+                if t >= end:
+                    break
             stop = stretches.stretch_end(float(sa.next_tick), float(sg.next_tick), t, end)
             v.run(stop - t, stop_on_note=True)
             if v.messages:
@@ -323,52 +324,47 @@ class MavlinkServer:
 
     def _send_streams(self, ep: Endpoint, msg_ids: list[int], stamp_us: int) -> list:
         """Send the telemetry messages ``msg_ids`` of this tick on ``ep``, in order; returns
-        how, for :meth:`_send_runs`: per run of messages either a tuple of hot ids
-        (:data:`sitl.mavlink.hotframes.HOT_IDS`, framed in one compiled call from the state; not on
-        a
-        signing link) or a list of ``(class, values)`` (:meth:`Telemetry.values`). If
-        computing one's values fails, the ones before it are sent and the error propagates."""
-        signed = ep.mav.signing.sign_outgoing
-        if not signed and HOT_IDS.issuperset(msg_ids):
-            self._send_hot(ep, msg_ids, stamp_us)  # the usual case: one run of hot ids
+        them as runs (:meth:`_send_runs`): tuples of hot ids (framed in one compiled call,
+        :meth:`send_hot`) and lists of the other ids (pymavlink messages of
+        :meth:`Telemetry.values`). If computing one's values fails, the ones before it are
+        sent and the error propagates."""
+        if HOT_IDS.issuperset(msg_ids):
+            self.send_hot(ep, msg_ids, stamp_us)  # the usual case: one run of hot ids
             return [tuple(msg_ids)]
         runs: list = []
-        try:
-            for msg_id in msg_ids:
-                if msg_id in HOT_IDS and not signed:
-                    if runs and runs[-1].__class__ is tuple:
-                        runs[-1] += (msg_id,)
-                    else:
-                        runs.append((msg_id,))
-                else:
-                    if not runs or runs[-1].__class__ is tuple:
-                        runs.append([])
-                    self.telemetry.collect((msg_id,), runs[-1])
-        finally:
-            self._send_runs(ep, runs, stamp_us)
+        for msg_id in msg_ids:
+            hot = msg_id in HOT_IDS
+            if runs and (runs[-1].__class__ is tuple) == hot:
+                runs[-1] += (msg_id,) if hot else [msg_id]
+            else:
+                runs.append((msg_id,) if hot else [msg_id])
+        self._send_runs(ep, runs, stamp_us)
         return runs
 
-    def _send_hot(self, ep: Endpoint, msg_ids, stamp_us: int) -> None:
-        """Send the hot messages ``msg_ids`` of this tick, framed in one compiled call (or
-        one by one if a value does not fit its field)."""
+    def send_hot(self, ep: Endpoint, msg_ids, stamp_us: int) -> None:
+        """Send the hot messages ``msg_ids`` of this tick, produced in one compiled call."""
         mav = ep.mav
-        framed = self.telemetry.hot_frames(msg_ids, mav.seq, mav.srcSystem, mav.srcComponent)
-        if framed is None:
-            items: list = []
-            try:
-                self.telemetry.collect(msg_ids, items)
-            finally:
-                ep.send_batch(items, stamp_us)
-        else:
-            ep.send_framed(*framed, stamp_us)
+        data, ends, _ = self.telemetry.hot_frames(msg_ids, mav.seq, mav.srcSystem,
+                                                  mav.srcComponent)
+        if ends:
+            ep.send_framed(data, ends, stamp_us)
 
     def _send_runs(self, ep: Endpoint, runs: list, stamp_us: int) -> None:
         """Send the telemetry of ``runs`` (:meth:`_send_streams`) of this tick on ``ep``."""
+        message = self.telemetry.message
         for run in runs:
             if run.__class__ is tuple:
-                self._send_hot(ep, run, stamp_us)
+                self.send_hot(ep, run, stamp_us)
             else:
-                ep.send_batch(run, stamp_us)
+                for msg_id in run:
+                    ep.send(message(msg_id), stamp_us)
+
+    def send_telemetry(self, ep: Endpoint, msg_id: int) -> None:
+        """Send the message ``msg_id`` of now on ``ep`` (a request: its values computed anew)."""
+        if msg_id in HOT_IDS:
+            self.send_hot(ep, (msg_id,), self.stamp_us())
+        else:
+            self.send(ep, self.telemetry.message(msg_id, refill=True))
 
     def resend_api_telemetry(self) -> None:
         """Send again, on the API link, the telemetry that fell due there at the current tick

@@ -121,8 +121,8 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
                 size = pack_hot(out[p:], ends[link], ids[link], c, state[0], int(now) // 1000,
                                 geo, THROTTLE_ARMED, ip[I_SEQ + link], ip[I_SYS + link],
                                 ip[I_COMP + link])  # (steady: armed)
-                if size < 0:  # a value that does not fit: Python sends them one by one
-                    return t, n_rec, SEND_DUE
+                if c and ends[link, :c].min() < 0:  # a value that does not fit: Python
+                    return t, n_rec, SEND_DUE  # drops that message and counts it
                 starts[link] = p
                 p += size
         for link in range(2):

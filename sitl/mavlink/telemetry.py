@@ -2,11 +2,11 @@
 inside, NED on the wire, :mod:`sitl.model.frames`).
 
 :meth:`Telemetry.values` computes a message's fields for the current tick (at most once per
-tick, however many links send it); the links pack them straight into frames, and
-:meth:`Telemetry.message` makes the pymavlink message of them where one is wanted.
-LOCAL_POSITION_NED carries exactly ``float32(state)`` (docs/sitl.md), so the in-process engine
-can reproduce it. The state row is read as Python floats (the same IEEE doubles as numpy's,
-without numpy's per-element cost).
+tick, however many links send it) and :meth:`Telemetry.message` makes the pymavlink message of
+them, which pymavlink packs. The hot messages (:data:`sitl.mavlink.hotframes.HOT_IDS`:
+LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD) have one
+producer, the compiled one (:meth:`Telemetry.hot_frames`). The state row is read as Python
+floats (the same IEEE doubles as numpy's, without numpy's per-element cost).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.mavlink import hotframes as hf
 from sitl.mavlink.hotframes import HOT_IDS, OUT_SIZE, pack_hot
 from sitl.model import frames
-from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
+from sitl.model.dynamics import VX, VY, X, Y, Z
 from sitl.vehicle import vehicle as vh
 
 SENSORS = (
@@ -57,8 +57,8 @@ class Telemetry:
 
     :meth:`values` gives a message's field values in declaration order (the arguments of its
     pymavlink constructor), computed once per tick however many links send it;
-    :meth:`message` builds the pymavlink message of them. Links pack the values straight into
-    frames (:meth:`sitl.mavlink.endpoint.Endpoint.send_values`).
+    :meth:`message` builds the pymavlink message of them; :meth:`hot_frames` frames the hot
+    ones.
 
     Parameters
     ----------
@@ -92,20 +92,18 @@ class Telemetry:
             m.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
             m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._ext_state,
             m.MAVLINK_MSG_ID_HOME_POSITION: self._home,
-            m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._gpi,
-            m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._lpn,
-            m.MAVLINK_MSG_ID_ATTITUDE: self._att,
-            m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attq,
             m.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps,
             m.MAVLINK_MSG_ID_BATTERY_STATUS: self._batt,
-            m.MAVLINK_MSG_ID_VFR_HUD: self._hud,
             m.MAVLINK_MSG_ID_ALTITUDE: self._alt,
             m.MAVLINK_MSG_ID_SYSTEM_TIME: self._time,
             m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._version,
             m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._origin,
         }
+        #: every message it sends: the ones of :attr:`fill` and the compiled ones (HOT_IDS)
+        self.ids = frozenset(self.fill) | HOT_IDS
         #: message id -> its pymavlink class
-        self.classes = {msg_id: m.mavlink_map[msg_id] for msg_id in self.fill}
+        self.classes = {msg_id: m.mavlink_map[msg_id] for msg_id in self.ids}
+        self.dropped = 0  #: hot messages not sent: a value did not fit its field
         self._cache: dict[int, tuple[int, tuple]] = {}  # msg id -> (tick, field values)
         self._snap: tuple = (-1, [], 0, 0)  # _snapshot() of the tick of the latest fill
         # hot_frames: scratch of the frames and their ends; message ids -> their array
@@ -127,45 +125,29 @@ class Telemetry:
         self._cache[msg_id] = (t, vals)
         return vals
 
-    def collect(self, msg_ids: list[int], out: list) -> None:
-        """Append ``(class, values)`` of each of ``msg_ids`` for the current tick to ``out``,
-        in order (:meth:`values` of each, inlined: the streams of every tick come here). If
-        computing one fails, the ones before it are in ``out`` and the error propagates."""
-        t = self.v.ticks
-        cache, classes = self._cache, self.classes
-        for msg_id in msg_ids:
-            hit = cache.get(msg_id)
-            if hit is not None and hit[0] == t:
-                out.append((classes[msg_id], hit[1]))
-                continue
-            if self._snap[0] != t:
-                self._snap = self._snapshot()
-            vals = self.fill[msg_id]()
-            cache[msg_id] = (t, vals)
-            out.append((classes[msg_id], vals))
-
-    def hot_frames(self, msg_ids, seq: int, sysid: int, compid: int) -> tuple | None:
+    def hot_frames(self, msg_ids, seq: int, sysid: int, compid: int) -> tuple:
         """The MAVLink 2 frames of ``msg_ids`` (distinct, each in :data:`HOT_IDS`) for the
-        current tick, sequence numbers from ``seq``, packed by one compiled call
-        (:func:`sitl.mavlink.hotframes.pack_hot`: the bytes :meth:`values` packed by
-        :meth:`sitl.mavlink.endpoint.Endpoint.send_batch` give): ``(bytes, ends)``, the frames back
-        to
-        back and the end of each; None if a value does not fit its field (pack those through
-        :meth:`values`)."""
+        current tick, sequence numbers from ``seq``, produced by one compiled call
+        (:func:`sitl.mavlink.hotframes.pack_hot`): ``(bytes, ends, ids)``, the frames back to
+        back, the end of each and the ids sent; a message with a value that does not fit its
+        field is dropped and counted in :attr:`dropped`."""
         key = tuple(msg_ids)
         ids = self._hot_ids.get(key)
         if ids is None:
             ids = self._hot_ids[key] = np.array(key, np.int64)
-        v = self.v
-        size = pack_hot(self._hot_out, self._hot_ends, ids, len(key), v.state[0],
-                        v.time_us // 1000, self.geo, hf.THROTTLE_ARMED if v.armed else 0, seq,
-                        sysid, compid)
-        if size < 0:
-            return None
-        return self._hot_out[:size].tobytes(), self._hot_ends[:len(key)].tolist()
+        v, ends = self.v, self._hot_ends
+        size = pack_hot(self._hot_out, ends, ids, len(key), v.state[0], v.time_us // 1000,
+                        self.geo, hf.THROTTLE_ARMED if v.armed else 0, seq, sysid, compid)
+        data = self._hot_out[:size].tobytes()
+        ends = ends[:len(key)].tolist()
+        if min(ends) >= 0:
+            return data, ends, key
+        self.dropped += ends.count(-1)
+        sent = [k for k, end in enumerate(ends) if end >= 0]
+        return data, [ends[k] for k in sent], tuple(key[k] for k in sent)
 
     def message(self, msg_id: int, refill: bool = False):
-        """The pymavlink message ``msg_id`` of :meth:`values`."""
+        """The pymavlink message ``msg_id`` of :meth:`values` (not one of :data:`HOT_IDS`)."""
         return self.classes[msg_id](*self.values(msg_id, refill))
 
     def yaw_ned(self) -> float:
@@ -181,8 +163,7 @@ class Telemetry:
         return (v.ticks, v.state[0].tolist(), t_us // 1000, t_us)
 
     def _global(self, s: list[float]) -> tuple[float, float, float]:
-        """:func:`sitl.model.frames.local_enu_to_global` of the position, in scalar form: the same
-        operations on the same doubles, so the same bits (tests/unit/test_vehicle.py)."""
+        """:func:`sitl.model.frames.local_enu_to_global` of the position, in scalar form."""
         lat0, lon0, alt0 = self.origin
         return (lat0 + math.degrees(s[Y] / frames.EARTH_RADIUS_M),
                 lon0 + math.degrees(s[X] / self._m_per_rad_lon), alt0 + s[Z])
@@ -218,34 +199,6 @@ class Telemetry:
         return (round(h[0] * 1e7), round(h[1] * 1e7), round(h[2] * 1000.0), e[1], e[0], -e[2],
                 [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.v.time_us)
 
-    def _gpi(self) -> tuple:
-        _, s, t_ms, _ = self._snap
-        g = self._global(s)
-        return (t_ms, round(g[0] * 1e7), round(g[1] * 1e7), round(g[2] * 1000.0),
-                round((s[Z] - self.v.home_enu[2]) * 1000.0),
-                _i16(s[VY] * 100.0), _i16(s[VX] * 100.0), _i16(-s[VZ] * 100.0),
-                round(math.degrees(self.yaw_ned()) * 100.0) % 36000)
-
-    def _lpn(self) -> tuple:
-        # Exactly float32(state) on the wire: north = y, east = x, down = -z (docs/sitl.md).
-        _, s, t_ms, _ = self._snap
-        return (t_ms, s[Y], s[X], -s[Z], s[VY], s[VX], -s[VZ])
-
-    def _att(self) -> tuple:
-        _, s, t_ms, _ = self._snap
-        w, x, y, z = frames.quat_enu_flu_to_ned_frd_fast(s[QW], s[QX], s[QY], s[QZ])
-        return (t_ms,
-                math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
-                math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z)))),
-                math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
-                s[P], -s[Q], -s[R])
-
-    def _attq(self) -> tuple:
-        _, s, t_ms, _ = self._snap
-        return (t_ms,
-                *frames.quat_enu_flu_to_ned_frd_fast(s[QW], s[QX], s[QY], s[QZ]),
-                s[P], -s[Q], -s[R], [0.0, 0.0, 0.0, 0.0])
-
     def _gps(self) -> tuple:
         _, s, _, t_us = self._snap
         lat, lon, alt = self._global(s)
@@ -258,13 +211,6 @@ class Telemetry:
     def _batt(self) -> tuple:
         return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
                 [4050, 4050, 4050] + [65535] * 7, -1, -1, -1, 100, 0, 1, [0, 0, 0, 0], 0, 0)
-
-    def _hud(self) -> tuple:
-        s = self._snap[1]
-        gs = math.hypot(s[VX], s[VY])
-        return (gs, gs, round(math.degrees(self.yaw_ned())) % 360,
-                hf.THROTTLE_ARMED if self.v.armed else 0,
-                self.origin[2] + s[Z], s[VZ])
 
     def _alt(self) -> tuple:
         _, s, _, t_us = self._snap

@@ -96,8 +96,7 @@ class Settings:
 class Vehicle:
     """The vehicle state machine around the physics kernel. All positions world ENU [m].
 
-    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`); the class
-    attribute :attr:`batching` = False forces one tick at a time (same results: tests).
+    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`).
 
     Parameters
     ----------
@@ -110,8 +109,6 @@ class Vehicle:
     yaw_enu_rad : float
         Initial heading.
     """
-
-    batching = True  #: run provably silent ticks as one kernel call (see :meth:`run`)
 
     def __init__(
         self,
@@ -445,7 +442,7 @@ class Vehicle:
         the others one by one. With ``stop_on_note`` it returns after the first tick that
         queued a note (STATUSTEXT), so the caller can send it at that tick's sim time.
         """
-        k = self._batch_len(max_ticks) if max_ticks > 1 and self.batching else 0
+        k = self._batch_len(max_ticks) if max_ticks > 1 else 0
         if k > 1:
             self._run_batch(k)
             return k
@@ -587,12 +584,10 @@ class Vehicle:
         self._ground_ticks = 0
 
     def stretch_row(self) -> bool | None:
-        """Whether :func:`sitl.mavlink.stretches.run_stretches` writes the row of :attr:`ob` into
-        the
-        setpoint at each stretch (Offboard; False in Hold), None if it cannot run ticks now
-        (not :attr:`batching` or not :meth:`steady`, or an Offboard reference kept axis by
-        axis)."""
-        if not (self.batching and self.steady()):
+        """Whether :func:`sitl.mavlink.stretches.run_stretches` writes the row of :attr:`ob`
+        into the setpoint at each stretch (Offboard; False in Hold), None if it cannot run
+        ticks now (not :meth:`steady`, or an Offboard reference kept axis by axis)."""
+        if not self.steady():
             return None
         if self.mode == MODE_OFFBOARD:
             return True if self._ob_full else None
@@ -603,7 +598,7 @@ class Vehicle:
         have right after a whole-row offboard setpoint (:meth:`took_whole_row`) arrives now,
         -1 if they would not run in :func:`sitl.mavlink.stretches.run_stretches`."""
         mode = self.mode
-        if not (self.batching and self._airborne()):
+        if not self._airborne():
             return -1
         if mode == MODE_OFFBOARD:
             return self.ticks + self._loss_ticks + 1

@@ -1,10 +1,13 @@
-"""The compiled lockstep fast path (sitl.mavlink.fastpath, sitl.stretch) against the general path:
-the same datagrams to two vehicles on real UDP sockets, one with ``fast_path=False``; every
-byte they send on both links, and their tlogs, must be the same."""
+"""The lockstep vehicle on real UDP sockets, its compiled paths (sitl.mavlink.fastpath,
+sitl.mavlink.stretches) included: scripted flights whose every datagram pymavlink decodes to
+the protocol's answers (ACKs of the right tick counts, telemetry at the right sim times, one
+sequence number per frame), whose tlogs pymavlink reads back, taking every exit of the
+steady-grant kernel."""
 
 from __future__ import annotations
 
 import collections
+import itertools
 import math
 import select
 import socket
@@ -12,11 +15,13 @@ import struct
 import time
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.launch import warm_kernels
 from sitl.mavlink import fastpath as fast
-from sitl.mavlink.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
+from sitl.mavlink.commands import AT_END, grant_ticks
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink.server import MavlinkServer
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
@@ -29,7 +34,7 @@ _SP_VEL_MASK = 0x1C0 | 0x800  # position, velocity and yaw
 class Rig:
     """A lockstep MavlinkServer and the station's two sockets (API, GCS)."""
 
-    def __init__(self, fast_path: bool, log_dir) -> None:
+    def __init__(self, log_dir) -> None:
         self.socks = []
         for _ in range(2):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -39,7 +44,7 @@ class Rig:
         api, gcs = (f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in self.socks)
         self.v = vh.Vehicle(load_vehicle(), (1.0, -2.0, 0.0))
         self.srv = MavlinkServer(self.v, 1, (47.4, 8.5, 488.0), api, gcs, lockstep=True,
-                                 log_dir=log_dir, wall_epoch=False, fast_path=fast_path)
+                                 log_dir=log_dir, wall_epoch=False)
         self.srv.presence_heartbeat()  # binds the vehicle's sockets
         self.srv.flush()
         self.addr = ("127.0.0.1", self.srv.api.conn.port.getsockname()[1])
@@ -95,8 +100,8 @@ class Station:
         return self.pack(mavlink.MAVLink_command_long_message(target, 1, cmd, 0, *p))
 
     def grant(self, n: int, end: int = 0, target: int = 1) -> bytes:
-        return self.command(CMD_LOCKSTEP_GRANT, float(n), float(end % END_TICK_SPLIT),
-                            float(end // END_TICK_SPLIT), target=target)
+        return self.command(CMD_LOCKSTEP_GRANT, float(n), float(end % END_SPLIT),
+                            float(end // END_SPLIT), target=target)
 
     def param(self, name: str, value: float, kind: int = mavlink.MAV_PARAM_TYPE_REAL32) -> bytes:
         if kind == mavlink.MAV_PARAM_TYPE_INT32:  # bytewise encoding (PX4)
@@ -195,10 +200,51 @@ def _partial_reason(res) -> str:
     return "stopped" if res[fast.S_TICK] < res[fast.S_END] else "size"
 
 
-def _run(tmp_path, tlog: bool, script, monkeypatch,
-         batch: int = 0) -> tuple[Rig, Rig, collections.Counter]:
-    """Both rigs through ``script``: (fast, general, the kernel's outcomes); ``batch``: in
-    batches of that many datagrams, the fast rig in the compiled loop."""
+def _decode(datagrams: list[bytes]) -> list:
+    """Every message of ``datagrams`` (pymavlink's robust parser), in order."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    msgs = []
+    for data in datagrams:
+        msgs += [m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+    return msgs
+
+
+def _expected_acks(datagrams: list[bytes], sysid: int = 1) -> list[tuple[int, int]]:
+    """(result, result_param2) of the grant ACKs the protocol asks for (docs/sitl.md): the
+    grants addressed to us in the datagrams that pymavlink decodes whole, run by the rule of
+    :func:`sitl.mavlink.commands.grant_ticks` from tick 0."""
+    ticks, acks = 0, []
+    for msgs in map(lambda d: _decode([d]), datagrams):
+        for m in msgs:
+            if (m.get_type() != "COMMAND_LONG" or m.command != CMD_LOCKSTEP_GRANT
+                    or m.target_system not in (0, sysid)):
+                continue
+            k = grant_ticks(m.param1, m.param2, m.param3, ticks)
+            if k < 0 and k != AT_END:
+                acks.append((mavlink.MAV_RESULT_DENIED, 0))
+                continue
+            ticks += max(k, 0)
+            acks.append((mavlink.MAV_RESULT_ACCEPTED, ticks & TICKS_MASK))
+    return acks
+
+
+def _check_link(msgs: list, period_ms: int, repeats: bool) -> None:
+    """One sequence number per frame; LOCAL_POSITION_NED every ``period_ms`` of sim time
+    from the first tick on (``repeats``: a repeated grant may send the one of its tick
+    again)."""
+    seqs = [m.get_seq() for m in msgs]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
+    stamps = [m.time_boot_ms for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
+    assert stamps[0] == 2  # (the first tick: 2 ms at 500 Hz)
+    steps = {b - a for a, b in itertools.pairwise(stamps[1:])}
+    assert stamps[1] == period_ms and steps <= ({period_ms, 0} if repeats else {period_ms})
+
+
+def _run(tmp_path, tlog: bool, script, monkeypatch, batch: int = 0,
+         repeats: bool = False) -> tuple[Rig, collections.Counter]:
+    """A rig through ``script`` (``batch``: in batches of that many datagrams, through the
+    compiled loop) and its checks; (the rig, the kernel's outcomes)."""
     warm_kernels()
     seen: collections.Counter = collections.Counter()
     serve = fast.serve_loop
@@ -211,43 +257,51 @@ def _run(tmp_path, tlog: bool, script, monkeypatch,
         return status
 
     monkeypatch.setattr(fast, "serve_loop", spy)
-    rigs = [Rig(f, tmp_path / str(f) if tlog else None) for f in (True, False)]
+    rig = Rig(tmp_path if tlog else None)
     try:
         datagrams = list(script(Station()))
         for k in range(0, len(datagrams), batch or 1):
-            for rig in rigs:
-                if batch:
-                    rig.send_batch(datagrams[k:k + batch], rig.srv.fast_path)
-                else:
-                    rig.send(datagrams[k])
-        fast_rig, general = rigs
-        for link in (0, 1):
-            assert len(fast_rig.got[link]) == len(general.got[link]) > 100
-            assert fast_rig.got[link] == general.got[link]
-        assert (fast_rig.v.state == general.v.state).all()
-        assert fast_rig.v.ticks == general.v.ticks
-        assert fast_rig.v.ob.tobytes() == general.v.ob.tobytes()
-        for srv in (fast_rig.srv, general.srv):
-            srv.close()
-            srv.stats = (srv.grants, srv.v.setpoints_received, srv.v.last_setpoint_tick,
-                         [ep.received for ep in srv.links], [ep.bad for ep in srv.links],
-                         len(srv.latencies_s))
-        assert fast_rig.srv.stats == general.srv.stats
+            if batch:
+                rig.send_batch(datagrams[k:k + batch], True)
+            else:
+                rig.send(datagrams[k])
+        api, gcs = (_decode(got) for got in rig.got)
+        assert len(api) > 1000 and len(gcs) > 300
+        acks = [(m.result, m.result_param2) for m in api
+                if m.get_type() == "COMMAND_ACK" and m.command == CMD_LOCKSTEP_GRANT]
+        assert acks == _expected_acks(datagrams)
+        assert all((m.target_system, m.target_component) == (255, 190) for m in api
+                   if m.get_type() == "COMMAND_ACK")
+        _check_link(api, 20, repeats)  # LOCAL_POSITION_NED 50 Hz on the API link, 10 on GCS
+        _check_link(gcs, 100, False)
+        last = [m for m in api if m.get_type() == "LOCAL_POSITION_NED"][-1]
+        assert rig.v.ticks % 10 == 0 and last.time_boot_ms == rig.v.ticks * 2
+        s = rig.v.state[0]
+        assert (last.x, last.y, last.z) == tuple(float(v) for v in
+                                                 (s[1].astype("f4"), s[0].astype("f4"),
+                                                  (-s[2]).astype("f4")))
+        rig.srv.close()
+        if tlog:
+            for name, sent in (("api", api), ("gcs", gcs)):
+                log = mavutil.mavlink_connection(str(tmp_path / f"sitl-1-{name}.tlog"))
+                logged = []
+                while (m := log.recv_msg()) is not None:
+                    if m.get_type() != "BAD_DATA":
+                        logged.append(m)
+                log.close()
+                ours = [m.get_msgbuf() for m in logged if m.get_srcSystem() == 1]
+                assert ours == [m.get_msgbuf() for m in sent]  # every frame sent, in order
+                if name == "api":  # and every valid frame received
+                    assert len(logged) - len(ours) == rig.srv.api.received > 300
     finally:
-        for rig in rigs:
-            rig.close()
-    if tlog:
-        for name in ("api", "gcs"):
-            a, b = ((tmp_path / str(f) / f"sitl-1-{name}.tlog").read_bytes()
-                    for f in (True, False))
-            assert a == b and len(a) > 10000
-    return fast_rig, general, seen
+        rig.close()
+    return rig, seen
 
 
 @pytest.mark.parametrize("tlog", [False, True])
 def test_steady_grant_kernel_exits(tmp_path, tlog, monkeypatch):
-    fast_rig, _, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch)
-    assert fast_rig.v.mode == vh.MODE_LAND and fast_rig.v.geofence_breached
+    rig, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch)
+    assert rig.v.mode == vh.MODE_LAND and rig.v.geofence_breached
     for outcome in (fast.SERVED, fast.PARTIAL, fast.DECLINED, fast.NOT_STANDARD, "due",
                     "stopped", "size"):
         assert seen[outcome] > 0, (outcome, seen)
@@ -256,15 +310,18 @@ def test_steady_grant_kernel_exits(tmp_path, tlog, monkeypatch):
 
 @pytest.mark.parametrize("tlog", [False, True])
 def test_steady_grant_loop_serves_datagram_after_datagram(tmp_path, tlog, monkeypatch):
-    """The compiled loop (several datagrams waiting) sends what the Python path sends."""
-    fast_rig, _, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch, batch=4)
-    assert fast_rig.srv.fast_datagrams > 150 and seen[fast.SERVED] == 0, seen
+    """The compiled loop (several datagrams waiting) answers each as the protocol says."""
+    rig, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch, batch=4)
+    assert rig.srv.fast_datagrams > 150 and seen[fast.SERVED] == 0, seen
     assert seen[fast.PARTIAL] > 0 and seen[fast.DECLINED] > 0, seen
 
 
 @pytest.mark.parametrize("tlog", [False, True])
-def test_fast_path_sends_the_bytes_of_the_general_path(tmp_path, tlog, monkeypatch):
-    fast_rig, general, _ = _run(tmp_path, tlog, _script, monkeypatch)
-    assert fast_rig.v.mode == vh.MODE_OFFBOARD and fast_rig.v.state[0, 2] > 2.0
-    assert fast_rig.srv.fast_datagrams > 250 and fast_rig.srv.fast_ticks > 10000
-    assert general.srv.fast_datagrams == general.srv.fast_ticks == 0
+def test_lockstep_flight_answers_every_grant(tmp_path, tlog, monkeypatch):
+    """End-tick grants, repeats (the telemetry of tick T again, then its ACK), a bad CRC
+    and a grant for another vehicle (no answer, the bad frame counted), a rejected
+    setpoint (a STATUSTEXT), trailing garbage (counted)."""
+    rig, _ = _run(tmp_path, tlog, _script, monkeypatch, repeats=True)
+    assert rig.v.mode == vh.MODE_OFFBOARD and rig.v.state[0, 2] > 2.0
+    assert rig.srv.fast_datagrams > 250 and rig.srv.fast_ticks > 10000
+    assert rig.srv.api.bad >= 400 // 17 + 400 // 29

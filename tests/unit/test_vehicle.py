@@ -186,11 +186,11 @@ def test_deterministic():
 
 
 # ----------------------------------------------------------------------------------------------
-# The vehicle's MAVLink fast paths (sitl.mavlink.endpoint, sitl.mavlink.telemetry,
-# sitl.mavlink.server): pymavlink's bytes.
+# The vehicle's frames (sitl.mavlink.framing, sitl.mavlink.hotframes, sitl.mavlink.endpoint)
+# against pymavlink.
 
 def _random_values(cls, rng):
-    """Constructor arguments of message class ``cls`` (numeric fields) drawn at random."""
+    """Constructor arguments of message class ``cls`` drawn at random."""
     ints = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767),
             "uint16_t": (0, 65535), "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1),
             "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1),
@@ -205,68 +205,83 @@ def _random_values(cls, rng):
     vals = []
     for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
         n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
-        vals.append([one(ftype) for _ in range(n)] if n else one(ftype))
+        if ftype == "char":  # a string of at most n characters
+            vals.append(bytes(rng.choice(b"abcXYZ019_") for _ in range(rng.randint(0, n or 1))))
+        else:
+            vals.append([one(ftype) for _ in range(n)] if n else one(ftype))
     return vals
 
 
-def _pymavlink_payload(msg, mav) -> bytes:
-    """The payload pymavlink's generated ``pack`` hands to ``_pack``."""
-    seen = []
-    msg._pack = lambda _mav, _extra, payload, force_mavlink1=False: seen.append(payload) or b""
-    msg.pack(mav)
-    return seen[0]
-
-
-def test_payload_packer_matches_pymavlink_for_every_numeric_message():
+def test_fast_pack_frames_what_pymavlink_frames_for_every_message():
+    """pymavlink's payload framed by sitl.mavlink.framing: pymavlink's own frame, which
+    pymavlink decodes to the values, for every message of the dialect; signed: pymavlink's."""
     import random
 
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.mavlink.endpoint import payload_packer
+    from sitl.mavlink.framing import install_fast_pack
 
-    rng, mav, n = random.Random(5), mavlink.MAVLink(None), 0
+    rng, n = random.Random(5), 0
+    mav, ref = mavlink.MAVLink(None, 7, 1), mavlink.MAVLink(None, 7, 1)
     for cls in mavlink.mavlink_map.values():
-        if "char" in cls.fieldtypes:
-            with pytest.raises(ValueError):
-                payload_packer(cls)
-            continue
-        pack = payload_packer(cls)
         for _ in range(5):
+            mav.seq = ref.seq = rng.randrange(256)
             vals = _random_values(cls, rng)
-            assert pack(*vals) == _pymavlink_payload(cls(*vals), mav), cls.msgname
-        n += 1
-    assert n > 150
+            ours = install_fast_pack(cls(*vals)).pack(mav)
+            assert ours == bytes(cls(*vals).pack(ref)), cls.msgname
+            msg = mavlink.MAVLink(None).decode(bytearray(ours))  # (CRC checked)
+            assert msg.get_msgId() == cls.id and msg.get_seq() == mav.seq
+            n += 1
+    assert n > 1000
+    mav.signing.secret_key, mav.signing.sign_outgoing = bytes(range(32)), True
+    frame = install_fast_pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)).pack(mav)
+    assert frame[2] & 1 and len(frame) == 12 + frame[1] + 13  # signed by pymavlink
 
 
-def test_send_values_queues_and_logs_pymavlinks_frames(tmp_path):
+def test_sent_frames_are_queued_and_logged_as_pymavlink_reads_them(tmp_path):
+    """Endpoint.send (pymavlink messages) and send_framed (our ACK frames) queue frames that
+    pymavlink decodes to the values sent, one sequence number each; the tlog pymavlink reads
+    holds each with its stamp."""
     import random
 
+    from pymavlink import mavutil
     from pymavlink.dialects.v20 import common as mavlink
 
     from sitl.mavlink.endpoint import Endpoint
+    from sitl.mavlink.framing import frame_ack
     from sitl.mavlink.streams import API, StreamSchedule
     from sitl.mavlink.telemetry import Telemetry
 
     ep = Endpoint("api", "udpout:127.0.0.1:9", 7, StreamSchedule(API, 2000.0), tmp_path / "t.tlog")
-    ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
-    ref.seq = ep.mav.seq = 250  # wraps
+    ep.mav.seq = 250  # wraps
     tel = Telemetry(vh.Vehicle(load_vehicle(), (1.0, 2.0, 3.0)), 7, (47.0, 8.0, 400.0), 0)
-    rng, expected = random.Random(1), []
+    rng, expected, out, queued = random.Random(1), [], np.zeros(64, np.uint8), b""
+    ref = mavlink.MAVLink(None, 7, 1)
+
+    def decoded(msg) -> str:  # what pymavlink decodes of its own frame of msg
+        return repr(mavlink.MAVLink(None).decode(bytearray(msg.pack(ref))).to_dict())
+
     for step in range(40):
-        ids = rng.sample(sorted(tel.fill), 4)
-        batch = [(tel.classes[i], tel.values(i, refill=True)) for i in ids]
-        batch.append((mavlink.MAVLink_command_ack_message, (31010, 0, 0, step, 245, 190)))
-        ep.send_batch(batch, 1000 * step)
-        for cls, vals in batch:
-            frame = bytes(cls(*vals).pack(ref))
-            ref.seq = (ref.seq + 1) % 256
-            expected.append((1000 * step, frame))
-        assert b"".join(ep.queued) == b"".join(f for _, f in expected[-len(ep.queued):])
+        for mid in rng.sample(sorted(tel.fill), 4):
+            msg = tel.message(mid, refill=True)
+            expected.append((1000 * step, decoded(msg)))
+            ep.send(msg, 1000 * step)
+        end = frame_ack(out, 0, 31010, 0, step - 20, 245, 190, ep.mav.seq, 7, 1)
+        ep.send_framed(out[:end].tobytes(), [end], 1000 * step)
+        expected.append((1000 * step, decoded(mavlink.MAVLink_command_ack_message(
+            31010, 0, 0, step - 20, 245, 190))))
+        queued += b"".join(ep.queued)  # (one step's frames fit one datagram)
         ep.queued.clear()
         ep._out_len = 0
     ep.close()
-    data = (tmp_path / "t.tlog").read_bytes()
-    assert data == b"".join(s.to_bytes(8, "big") + f for s, f in expected)
+    parser = mavlink.MAVLink(None)
+    msgs = parser.parse_buffer(queued)
+    assert [repr(m.to_dict()) for m in msgs] == [d for _, d in expected]
+    assert [m.get_seq() for m in msgs] == [(250 + k) % 256 for k in range(len(expected))]
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    logged = [(round(log.timestamp * 1e6), repr(m.to_dict()))
+              for m in iter(log.recv_msg, None)]
+    assert logged == expected
 
 
 def test_scalar_global_position_is_frames_bit_for_bit():
@@ -359,25 +374,79 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
     assert all(p.decode(bytearray(f)) for f in out)
 
 
-def test_hot_frames_are_pymavlinks_for_random_and_special_states():
-    """sitl.mavlink.hotframes (one compiled call per run of LOCAL_POSITION_NED, ATTITUDE,
-    ATTITUDE_QUATERNION, GLOBAL_POSITION_INT) frames exactly what Telemetry.values packed by
-    Endpoint.send_batch (pymavlink's bytes) gives, or refuses (None) exactly when that drops a
-    message or computing one raises (Python's round of a NaN or inf)."""
+def _hot_reference(mid: int, s: list, t_ms: int, origin, home_z: float, armed: bool):
+    """The fields of hot message ``mid`` of state row ``s`` (the MAVLink definitions, NED and
+    FRD on the wire), None where one does not fit its field."""
+    from sitl.model import frames
+
+    f32 = np.float32
+    w, x, y, z = frames.quat_enu_flu_to_ned_frd_fast(*s[6:10])
+    yaw_ned = frames.yaw_enu_to_ned(math.atan2(2 * (s[6] * s[9] + s[7] * s[8]),
+                                               1 - 2 * (s[8] ** 2 + s[9] ** 2)))
+    rates = (s[10], -s[11], -s[12])
+    if mid == 32:  # LOCAL_POSITION_NED: exactly float32 of the state
+        vals = [t_ms, s[1], s[0], -s[2], s[4], s[3], -s[5]]
+    elif mid == 30:  # ATTITUDE
+        vals = [t_ms, math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                math.asin(min(1.0, max(-1.0, 2 * (w * y - x * z)))),
+                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)), *rates]
+    elif mid == 31:  # ATTITUDE_QUATERNION
+        vals = [t_ms, w, x, y, z, *rates]
+    elif mid == 33:  # GLOBAL_POSITION_INT
+        lat, lon, alt = frames.local_enu_to_global(s[:3], *origin)
+        ints = [lat * 1e7, lon * 1e7, alt * 1e3, (s[2] - home_z) * 1e3]
+        shorts = [s[4] * 100, s[3] * 100, -s[5] * 100]
+        hdg = math.degrees(yaw_ned) * 100
+        if not (0 <= t_ms < 2**32 and all(math.isfinite(v) for v in [*ints, *shorts, hdg])):
+            return None
+        ints = [round(v) for v in ints]
+        if not all(-(2**31) <= v < 2**31 for v in ints):
+            return None
+        return [t_ms, *ints, *[max(-32768, min(32767, round(v))) for v in shorts],
+                round(hdg) % 36000]
+    else:  # VFR_HUD
+        gs = math.hypot(s[3], s[4])
+        hdg = math.degrees(yaw_ned)
+        if not math.isfinite(hdg):
+            return None
+        vals = [gs, gs, origin[2] + s[2], s[5]]
+        if any(math.isinf(f32(v)) and not math.isinf(v) for v in vals):
+            return None
+        return [*vals[:2], round(hdg) % 360, 50 if armed else 0, *vals[2:]]
+    if not 0 <= t_ms < 2**32 or any(math.isinf(f32(v)) and not math.isinf(v)
+                                    for v in vals[1:]):
+        return None
+    return vals
+
+
+def _close(a, b) -> bool:
+    """Equal as float32 to a few units in the last place of max(1, |a|, |b|) (libm; a
+    quaternion computed another way), or both NaN."""
+    if isinstance(a, int):
+        return a == b or abs(a - b) <= 1  # (an integer rounded from a last-bit difference)
+    a32, b32 = float(np.float32(a)), float(np.float32(b))
+    return (a32 == b32 or (math.isnan(a32) and math.isnan(b32))
+            or abs(a32 - b32) <= 4e-7 * max(abs(a32), abs(b32), 1.0))
+
+
+def test_hot_frames_decode_in_pymavlink_to_the_state_for_random_and_special_states():
+    """sitl.mavlink.hotframes (one compiled call per run of hot messages) frames what
+    pymavlink decodes to the message definitions of the state (LOCAL_POSITION_NED exactly
+    float32 of it); a message with a value that does not fit is dropped, and counted."""
     import random
 
-    from sitl.mavlink.endpoint import Endpoint
+    from pymavlink.dialects.v20 import common as mavlink
+
     from sitl.mavlink.hotframes import HOT_IDS
-    from sitl.mavlink.streams import API, StreamSchedule
     from sitl.mavlink.telemetry import Telemetry
 
     v = vh.Vehicle(load_vehicle(), (1.0, 2.0, 3.0))
-    tel = Telemetry(v, 7, (47.0, 8.0, 400.0), 0)
-    ep = Endpoint("api", "udpout:127.0.0.1:9", 7, StreamSchedule(API, 2000.0))
+    origin = (47.0, 8.0, 400.0)
+    tel = Telemetry(v, 7, origin, 0)
     rng = random.Random(2)
     special = [0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e39, -1e39, 3.4028235e38,
                3.4028236e38, 1e-46, 5e-324, 1.0, -1.0]
-    refused = 0
+    dropped = 0
     for _ in range(10000):
         row = [rng.choice(special) if rng.random() < 0.15
                else rng.gauss(0, 10 ** rng.uniform(-3, 3)) for _ in range(13)]
@@ -389,28 +458,31 @@ def test_hot_frames_are_pymavlinks_for_random_and_special_states():
         v.ticks = (rng.choice([0, 1, 2**31, 2**33 + 5]) if rng.random() < 0.1
                    else rng.randrange(10**7))
         ids, seq = rng.sample(sorted(HOT_IDS), rng.randint(1, 4)), rng.randrange(256)
-        hot = tel.hot_frames(ids, seq, 7, 1)
-        ep.mav.seq = seq
-        for mid in ids:
-            try:
-                with np.errstate(all="ignore"):  # Vehicle._yaw of special states (numpy)
-                    vals = tel.values(mid, refill=True)
-            except (ValueError, OverflowError):  # round(NaN or inf): the rest is not sent
-                break
-            ep.send_batch([(tel.classes[mid], vals)], 0)
-        py, ep.queued, ep._out_len = list(ep.queued), [], 0
-        if hot is None:
-            refused += 1
-            assert len(py) < len(ids)  # pymavlink refuses one of them too
-        else:
-            data, ends = hot
-            assert [data[a:b] for a, b in zip([0, *ends], ends, strict=False)] == py
-    ep.close()
-    assert 0 < refused < 7000  # both outcomes are exercised
+        before = tel.dropped
+        data, ends, sent = tel.hot_frames(ids, seq, 7, 1)
+        with np.errstate(all="ignore"):
+            ref = {mid: _hot_reference(mid, row, v.time_us // 1000, origin, 3.0, v.armed)
+                   for mid in ids}
+        assert list(sent) == [mid for mid in ids if ref[mid] is not None]
+        assert tel.dropped - before == len(ids) - len(sent)
+        dropped += len(ids) - len(sent)
+        msgs = mavlink.MAVLink(None).parse_buffer(data) or []
+        assert [m.get_msgId() for m in msgs] == list(sent)
+        assert [m.get_seq() for m in msgs] == [(seq + k) % 256 for k in range(len(sent))]
+        assert ends == [len(data[:e]) for e in ends] and (not ends or ends[-1] == len(data))
+        for m in msgs:
+            got = [getattr(m, f) for f in m.fieldnames][:len(ref[m.get_msgId()])]
+            if m.get_msgId() == 32:  # exact
+                assert got[1:] == [float(np.float32(x)) for x in ref[32][1:]] or any(
+                    math.isnan(x) for x in got)
+            assert all(_close(a, b) for a, b in zip(got, ref[m.get_msgId()], strict=True)), \
+                (m, ref[m.get_msgId()])
+    assert 0 < dropped < 10000  # both outcomes are exercised
 
 
 def test_end_tick_of_grant_params():
-    from sitl.mavlink.commands import AT_END, BAD_COUNT, BAD_END, END_TICK_SPLIT, grant_ticks
+    from sitl.mavlink.commands import AT_END, BAD_COUNT, BAD_END, grant_ticks
+    from sitl.mavlink.constants import END_SPLIT as END_TICK_SPLIT
 
     big = 10_000_000.0
     assert grant_ticks(7.0, 0.0, 0.0, 3) == grant_ticks(7.0, -0.0, 0.0, 3) == 7  # no end tick

@@ -1,8 +1,7 @@
-"""gcs.mavlink.wire: the station's compiled lockstep datagrams equal the general path's, to the
-byte.
+"""gcs.mavlink.wire: the station's compiled lockstep datagrams against pymavlink.
 
-frame_setpoint_and_grant against pymavlink's packing; scan_answer against
-sitl.mavlink.reader.FrameReader on well-formed, mixed, foreign and corrupt datagrams.
+frame_setpoint_and_grant against pymavlink's packing; scan_answer against what pymavlink's
+robust parser decodes of well-formed, mixed, foreign and corrupt datagrams.
 """
 
 from __future__ import annotations
@@ -16,7 +15,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
-from gcs.mavlink.client import CMD_LOCKSTEP_GRANT
 from gcs.mavlink.wire import (
     FLOATS_SIZE,
     HAS_ACK,
@@ -27,7 +25,7 @@ from gcs.mavlink.wire import (
     frame_setpoint_and_grant,
     scan_answer,
 )
-from sitl.mavlink.reader import FrameReader
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 floats32 = st.floats(width=32)  # every float32 value, NaN and infinities included
@@ -94,9 +92,14 @@ def _telemetry(src: int, kind: str, values: list[float], t_ms: int, acks: tuple)
 
 
 def _general(data: bytes) -> tuple[list, int]:
-    reader = FrameReader(fields=(m.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                                 m.MAVLINK_MSG_ID_ATTITUDE, m.MAVLINK_MSG_ID_COMMAND_ACK))
-    return reader.read(data), reader.bad
+    """pymavlink's robust parser: (mid, src, comp, field values) of each frame, bad frames."""
+    parser = m.MAVLink(None)
+    parser.robust_parsing = True
+    msgs = parser.parse_buffer(data) or []
+    frames = [(msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent(),
+               tuple(getattr(msg, f) for f in msg.fieldnames))
+              for msg in msgs if msg.get_type() != "BAD_DATA"]
+    return frames, len(msgs) - len(frames)
 
 
 def _scan(data: bytes):
@@ -108,8 +111,8 @@ def _same(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
-def _check_against_general(data: bytes) -> int:
-    """scan_answer's reading of ``data`` is the FrameReader's (or it declines); its result."""
+def _check_against_pymavlink(data: bytes) -> int:
+    """scan_answer's reading of ``data`` is pymavlink's (or it declines); its result."""
     found, ints, floats = _scan(data)
     if found < 0:
         return found
@@ -143,10 +146,10 @@ frames = st.tuples(st.sampled_from(["lpn", "att", "ack", "heartbeat"]),
 
 @settings(max_examples=400, deadline=None)
 @given(st.lists(frames, min_size=0, max_size=4), st.integers(0, 400), byte)
-def test_scan_reads_what_the_frame_reader_reads(parts, flip_at, flip):
+def test_scan_reads_what_pymavlink_reads(parts, flip_at, flip):
     data = b"".join(_telemetry(src, kind, values, t_ms, ack)
                     for kind, values, t_ms, ack, src in parts)
-    clean = _check_against_general(data)
+    clean = _check_against_pymavlink(data)
     kinds = [kind for kind, *_, src in parts if src == SYSID]
     if all(src == SYSID for *_, src in parts) and "heartbeat" not in kinds and len(
             set(kinds)) == len(kinds):
@@ -154,16 +157,16 @@ def test_scan_reads_what_the_frame_reader_reads(parts, flip_at, flip):
     if data:
         corrupt = bytearray(data)
         corrupt[flip_at % len(data)] ^= flip or 1
-        _check_against_general(bytes(corrupt))
-        _check_against_general(data[: flip_at % len(data)])  # truncated
+        _check_against_pymavlink(bytes(corrupt))
+        _check_against_pymavlink(data[: flip_at % len(data)])  # truncated
 
 
 def test_the_answer_of_a_tick_is_read_and_others_are_declined():
     lpn = _telemetry(SYSID, "lpn", [1.5, -2.25, 3.0, 0.1, 0.0, -0.5], 1234, ())
     att = _telemetry(SYSID, "att", [0.1, 0.2, 1.3, 0.0, 0.0, 0.0], 1234, ())
     ack = _telemetry(SYSID, "ack", [], 0, (CMD_LOCKSTEP_GRANT, 0, 0, 4567, 245, 190))
-    assert _check_against_general(lpn + att + ack) == HAS_LPN | HAS_ATTITUDE | HAS_ACK
-    assert _check_against_general(ack) == HAS_ACK
+    assert _check_against_pymavlink(lpn + att + ack) == HAS_LPN | HAS_ATTITUDE | HAS_ACK
+    assert _check_against_pymavlink(ack) == HAS_ACK
     for declined in (lpn + lpn, lpn + _telemetry(SYSID, "heartbeat", [], 0, ()),
                      _telemetry(3, "lpn", [0.0] * 6, 0, ()), b"\x00" + lpn, lpn[:-1]):
         assert _scan(declined)[0] == -1
@@ -182,4 +185,4 @@ def test_short_and_long_payloads_read_like_pymavlink(length):
     crc = m.x25crc(header[1:] + body)
     crc.accumulate(bytes([msg.crc_extra]))
     frame = header + body + struct.pack("<H", crc.crc)
-    assert _check_against_general(frame) == HAS_LPN
+    assert _check_against_pymavlink(frame) == HAS_LPN
