@@ -109,7 +109,6 @@ def warm_kernels(cfg=None) -> None:
     :class:`sitl.model.params.VehicleConfig` (default: the default vehicle, read here). Each is
     called with the argument types of its real calls."""
     import numpy as np
-
     from pymavlink.dialects.v20 import common as mavlink
 
     from sitl.mavlink import fastpath, framing, libc, scan, streams, stretches

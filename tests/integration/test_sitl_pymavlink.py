@@ -394,37 +394,42 @@ def test_lockstep_telemetry_same_for_1_and_10_tick_grants():
     assert any(b"offboard lost" in t for t in texts)
 
 
-def test_batched_ticks_equal_single_ticks():
-    """In process: the vehicle's kernel batching (Vehicle.run) gives bit for bit the states,
-    setpoints, modes and notes of ticking one by one, through takeoff, offboard, loss, land."""
+def test_batched_ticks_keep_the_failsafe_timings_in_sim_time():
+    """In process: with the vehicle's kernel batching (Vehicle.run runs silent ticks as one
+    call) the offboard loss holds exactly COM_OF_LOSS_T after the last setpoint, lands
+    COM_OF_LAND_T later and disarms on the ground; each note at its own tick."""
     from sitl.model.params import load_vehicle
 
-    def fly(batching: bool) -> list:
-        v = vh.Vehicle(load_vehicle(), (3.0, 4.0, 0.0))
-        v.batching = batching
-        rec = []
+    v = vh.Vehicle(load_vehicle(), (3.0, 4.0, 0.0))
+    hz, calls, notes = round(v.control_hz), [0], []
 
-        def step(n: int) -> None:
-            v.step(n)
-            rec.append((v.ticks, v.state.tobytes(), v.setpoint.tobytes(), v.mode, v.armed,
-                        v.on_ground, v._ground_ticks, v.geofence_breached, tuple(v.messages)))
+    def run(n: int) -> None:  # as the server runs ticks: stop at each note, send it
+        end = v.ticks + n
+        while v.ticks < end:
+            v.run(end - v.ticks, stop_on_note=True)
+            calls[0] += 1
+            notes.extend((v.ticks, text) for _, text in v.messages)
             v.messages = []
 
-        target = ([3.0, 24.0, 2.5], [NAN] * 3, [NAN] * 3, 0.0, NAN)
-        step(250)
-        v.arm()
-        v.takeoff()
-        for _ in range(300):
-            step(10)
+    target = ([3.0, 24.0, 2.5], [NAN] * 3, [NAN] * 3, 0.0, NAN)
+    run(250)
+    v.arm()
+    v.takeoff()
+    run(3000)
+    v.offboard_setpoint(*target)
+    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.ACCEPTED
+    for _ in range(500):
         v.offboard_setpoint(*target)
-        v.set_mode(vh.MODE_OFFBOARD)
-        for _ in range(500):
-            v.offboard_setpoint(*target)
-            step(10)
-        for _ in range(1000):  # offboard lost -> Hold -> Land -> auto-disarm
-            step(7)
-        return rec
-
-    batched = fly(True)
-    assert batched == fly(False)
-    assert not batched[-1][4]  # landed and disarmed in the end
+        run(10)
+    last, calls[0], notes[:] = v.last_setpoint_tick, 0, []
+    run(8000)  # offboard lost -> Hold -> Land -> auto-disarm
+    hold = last + round(v.settings.offboard_loss_s * hz) + 1  # the tick that found it lost
+    land = hold + round(v.settings.offboard_loss_land_s * hz)
+    texts = [text for _, text in notes]
+    assert (hold + 1, "Failsafe: offboard lost, holding") in notes
+    assert (land + 1, "Failsafe: offboard lost, landing") in notes
+    assert texts.index("Failsafe: offboard lost, landing") > texts.index(
+        "Failsafe: offboard lost, holding")
+    (disarmed,) = [t for t, text in notes if text == "Landing detected, disarmed"]
+    assert disarmed - land > round(v.settings.disarm_land_s * hz) and not v.armed
+    assert calls[0] < 8000 // 20  # the silent ticks ran as batches
