@@ -7,7 +7,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.launch import sitl_process, warm_kernels
-from sitl.mavlink.commands import CMD_LOCKSTEP_GRANT, END_TICK_SPLIT
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
+from sitl.mavlink.constants import END_SPLIT as END_TICK_SPLIT
 from sitl.probe import Client
 
 pytestmark = pytest.mark.integration
