@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.launch import sitl_process, warm_kernels
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
-from sitl.mavlink.endpoint import install_fast_pack
+from sitl.mavlink.framing import install_fast_pack
 from sitl.mavlink.reader import FrameReader
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 from sitl.probe import Client

@@ -1,19 +1,16 @@
-"""Lockstep: the station's datagrams to and from its vehicles, in compiled calls (numba).
+"""The station's per-tick exchange with its vehicles in compiled calls (numba): one send, one
+collect step, over the buffers of one factory.
 
-:func:`send_grant_datagrams` frames every own vehicle's setpoint + grant datagram
-(:func:`gcs.mavlink.wire.frame_grant_datagram`) and sends each at once. Then the station waits for
-the
-answers: each vehicle's telemetry of the interval's end and the grant's COMMAND_ACK, usually
-one datagram (:mod:`gcs.mavlink.wire`). :func:`next_answer` is one step of that wait: ``poll`` over
-the sockets of the links still waiting, one ``recvfrom`` of a readable one and
-:func:`gcs.mavlink.wire.scan_answer` of its datagram. It says whose datagram it was, what it held
-and
-whether its COMMAND_ACK finishes that link's grant, so the caller
-(:class:`gcs.mavlink.client.LinkGroup`) does only the bookkeeping in Python. The C library's
-``poll``,
-``recvfrom`` and ``sendto`` are called straight from the kernels (numba external functions; a
-failure, e.g. a signal in ``poll``, is reported and the caller takes the general path);
-:func:`next_answer` releases the GIL, so the bus's Zenoh callbacks run while it waits.
+:func:`send_datagrams` frames every link's datagram (setpoint and/or grant,
+:func:`gcs.mavlink.wire.frame_datagram`) and sends each at once with the C library's
+``sendto``, so vehicle ``j`` runs while datagram ``j + 1`` is framed. :func:`next_answer` is
+one step of the wait for the answers: ``poll`` over the links still waiting, then for a
+readable link either one ``recvfrom`` and :func:`gcs.mavlink.wire.scan_answer` of its datagram
+(with the check that its COMMAND_ACK finishes the link's grant) or, for a link the compiled
+reader cannot read (a stream connection, a signing key, no single peer), only the news that
+it is readable, for the link's own reader. It releases the GIL, so the bus's Zenoh callbacks
+run while it waits. The buffers: one :data:`LINK` row per link, the ``struct pollfd`` array and
+one :data:`IO` record, all made by :func:`buffers` (the group, the warm-up).
 """
 
 from __future__ import annotations
@@ -24,98 +21,146 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED
 
-from gcs.mavlink.wire import HAS_ACK, frame_grant_datagram, scan_answer
+from gcs.mavlink.wire import (
+    FLOATS_SIZE,
+    HAS_ACK,
+    INTS_SIZE,
+    OUT_SIZE,
+    frame_datagram,
+    scan_answer,
+    setpoint_ned,
+)
 from sitl.mavlink import libc
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
 
-#: :func:`next_answer`'s result for a datagram on link ``j`` is ``j << SHIFT | code``; the
-#: code: the ``gcs.mavlink.wire.HAS_*`` bits of what :func:`gcs.mavlink.wire.scan_answer` read
-#: (then in the
-#: link's rows of ``ints`` and ``floats``), plus ``ANSWERED`` if its COMMAND_ACK finishes the
-#: grant; 0 if it declined the datagram; ``FOREIGN`` if it came from another address than
-#: the link's vehicle (not scanned). The datagram is in ``buf[:info[I_SIZE]]``, its sender in
-#: ``info[I_ADDRESS:]`` (a ``sockaddr_in``, one byte per item).
-ANSWERED, FOREIGN, SHIFT = 8, 16, 5
-#: Nothing arrived within the timeout; ``poll`` or ``recvfrom`` failed.
-NOTHING, FAILED = -1, -2
-#: ``polls`` columns (a ``struct pollfd``: fd, then events and revents as one int32), the
-#: datagram buffer's size, and the layout of ``info``.
-POLL_FD, POLL_EVENTS = 0, 1
+#: One link of the exchange: the socket; where its vehicle sends from (a ``sockaddr_in``);
+#: whether the compiled send may ``sendto`` it (``direct``), frame its datagrams at all
+#: (``framed``) and read its answers (``scanned``); the station's own ids, the vehicle's, the
+#: next sequence number; the grant's end tick (0: relative) and whether one is waiting for
+#: its ACK; whether this datagram carries a setpoint and a grant; the datagram framed and its
+#: size; the
+#: answer read (ints and floats of :func:`gcs.mavlink.wire.scan_answer`).
+LINK = np.dtype([
+    ("fd", np.int64), ("peer", np.uint8, libc.SOCKADDR_IN_SIZE), ("direct", np.int64),
+    ("framed", np.int64), ("scanned", np.int64), ("own_system", np.int64),
+    ("own_component", np.int64), ("sysid", np.int64), ("compid", np.int64), ("seq", np.int64),
+    ("end", np.int64), ("waiting", np.int64), ("setpoint", np.int64), ("grant", np.int64),
+    ("size", np.int64),
+    ("out", np.uint8, OUT_SIZE), ("ints", np.int64, INTS_SIZE),
+    ("floats", np.float64, FLOATS_SIZE),
+])
+#: The datagram read (:func:`next_answer`): its bytes, size and sender (a ``sockaddr_in``).
 BUFFER_SIZE = 65536
-I_SIZE, I_ADDRESS = 0, 1
-INFO_SIZE = 1 + libc.SOCKADDR_IN_SIZE
+IO = np.dtype([("buf", np.uint8, BUFFER_SIZE), ("size", np.int64),
+               ("sender", np.uint8, libc.SOCKADDR_IN_SIZE)])
+#: :func:`next_answer`'s result for link ``j`` is ``j << SHIFT | code``; the code: the
+#: ``gcs.mavlink.wire.HAS_*`` bits of what the scan read (then in the link's ``ints`` and
+#: ``floats``), plus ``ANSWERED`` if its COMMAND_ACK finishes the grant; 0 if the scan declined
+#: the datagram; ``FOREIGN`` if it came from another address than the link's vehicle (not
+#: scanned); ``READABLE`` for a link that is not ``scanned`` (nothing read). The datagram read
+#: is in ``io.buf[:io.size]``, its sender in ``io.sender``.
+ANSWERED, FOREIGN, READABLE, SHIFT = 8, 16, 32, 6
+CODE = (1 << SHIFT) - 1
+#: Nothing arrived within the timeout; ``poll`` or ``recvfrom`` failed (e.g. a signal).
+NOTHING, FAILED = -1, -2
 _PEER_BYTES = 8  # of a sockaddr_in: family, port, IPv4 address (then zero padding)
 
 
+def buffers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exchange's buffers for ``n`` links: the :data:`LINK` rows, the ``struct pollfd``
+    rows (fd, events | revents << 16; fd -1: not waited for) and the :data:`IO` record."""
+    links = np.zeros(n, LINK)
+    polls = np.full((n, 2), -1, np.int32)
+    return links, polls, np.zeros(1, IO)
+
+
+def sockaddr_in(address: tuple[str, int]) -> np.ndarray:
+    """An IPv4 ``(host, port)`` as a ``sockaddr_in``, one byte per item (for ``peer``)."""
+    return np.frombuffer(libc.sockaddr_in(*address), np.uint8)
+
+
+def address_of(io: np.ndarray) -> tuple[str, int]:
+    """The sender of the datagram in ``io`` (:func:`next_answer`) as an IPv4 ``(host, port)``."""
+    raw = io[0]["sender"].tobytes()
+    return socket.inet_ntoa(raw[4:8]), int.from_bytes(raw[2:4], "big")
+
+
+@njit(cache=True, error_model="numpy")
+def send_datagrams(links: np.ndarray, rows: np.ndarray, yaw_ned: np.ndarray,
+                   ticks: float) -> None:
+    """For each ``framed`` link ``j``: :func:`gcs.mavlink.wire.frame_datagram` of setpoint
+    ``rows[j]`` with heading ``yaw_ned[j]`` and the grant of ``ticks`` into its
+    ``out`` and ``size`` (-1: not framed); a ``direct`` link's datagram is sent at once with
+    ``sendto`` to its ``peer`` (a failed send is dropped, as pymavlink's UDP ``write`` drops
+    it)."""
+    for j in range(links.shape[0]):
+        link = links[j]
+        if not link.framed:
+            link.size = -1
+            continue
+        size = link.size = frame_datagram(link, rows[j], yaw_ned[j], ticks)
+        if size > 0 and link.direct:
+            libc.sendto(link.fd, link.out.ctypes.data, size, 0, link.peer.ctypes.data,
+                        libc.SOCKADDR_IN_SIZE)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")  # (other threads run while it waits)
-def next_answer(polls: np.ndarray, sysids: np.ndarray, ends: np.ndarray, peers: np.ndarray,
-                own_system: int, own_component: int, timeout_ms: int, buf: np.ndarray,
-                info: np.ndarray, ints: np.ndarray, floats: np.ndarray) -> int:
-    """Wait up to ``timeout_ms`` for a datagram on the links of ``polls`` (``struct pollfd``
-    rows; a negative fd is skipped) and read one (module docstring): link ``j``'s vehicle is
-    ``sysids[j]``, sends from ``peers[j]`` (a ``sockaddr_in``'s first 8 bytes) and finishes
-    its grant with a COMMAND_ACK (31010, ACCEPTED, result_param2 = ``ends[j]`` & 0x7FFFFFFF)
-    to ``own_system``/``own_component`` (or to everyone)."""
+def next_answer(links: np.ndarray, polls: np.ndarray, io: np.ndarray, timeout_ms: int) -> int:
+    """Wait up to ``timeout_ms`` for the links of ``polls`` (fd -1: skipped) and take one
+    readable link's datagram (module docstring): a ``scanned`` link's is read and scanned, its
+    ACK checked against the link's grant if one is ``waiting`` (31010, ACCEPTED, result_param2
+    = ``end`` & 0x7FFFFFFF or any for a relative grant, to the station or to everyone)."""
     n = polls.shape[0]
     for j in range(n):
-        polls[j, POLL_EVENTS] = libc.POLLIN
+        polls[j, 1] = libc.POLLIN
     ready = libc.poll(polls.ctypes.data, n, timeout_ms)
     if ready == 0:
         return NOTHING
     if ready < 0:
         return FAILED
+    rec = io[0]
     for j in range(n):
-        if polls[j, POLL_FD] < 0 or polls[j, POLL_EVENTS] >> 16 == 0:
+        if polls[j, 0] < 0 or polls[j, 1] >> 16 == 0:
             continue
-        address = np.zeros(4, np.int32)  # a sockaddr_in (16 bytes)
-        length = np.full(1, 16, np.int32)
-        size = libc.recvfrom(polls[j, POLL_FD], buf.ctypes.data, buf.size, libc.MSG_DONTWAIT,
-                         address.ctypes.data, length.ctypes.data)
+        link = links[j]
+        if not link.scanned:
+            return j << SHIFT | READABLE
+        address = rec.sender.view(np.int32)
+        length = np.full(1, libc.SOCKADDR_IN_SIZE, np.int32)
+        size = libc.recvfrom(link.fd, rec.buf.ctypes.data, BUFFER_SIZE, libc.MSG_DONTWAIT,
+                             address.ctypes.data, length.ctypes.data)
         if size < 0:
             return FAILED
-        info[I_SIZE] = size
-        sender = address.view(np.uint8)
-        info[I_ADDRESS:] = sender
-        if (sender[:_PEER_BYTES] != peers[j, :_PEER_BYTES]).any():
+        rec.size = size
+        if (rec.sender[:_PEER_BYTES] != link.peer[:_PEER_BYTES]).any():
             return j << SHIFT | FOREIGN
-        found = scan_answer(buf[:size], sysids[j], ints[j], floats[j])
+        found = scan_answer(rec.buf[:size], link.sysid, link.ints, link.floats)
         if found < 0:
             return j << SHIFT
-        ack = ints[j]
-        if (found & HAS_ACK and ack[1] == CMD_LOCKSTEP_GRANT and ack[2] == MAV_RESULT_ACCEPTED
-                and ack[4] == ends[j] & TICKS_MASK
-                and ((ack[5] == own_system and ack[6] == own_component)
+        ack = link.ints
+        if (found & HAS_ACK and link.waiting and ack[1] == CMD_LOCKSTEP_GRANT
+                and ack[2] == MAV_RESULT_ACCEPTED
+                and (link.end == 0 or ack[4] == link.end & TICKS_MASK)
+                and ((ack[5] == link.own_system and ack[6] == link.own_component)
                      or (ack[5] == 0 and ack[6] == 0))):
             found |= ANSWERED
         return j << SHIFT | found
     return NOTHING
 
 
-def sockaddr_in(address: tuple[str, int]) -> np.ndarray:
-    """An IPv4 ``(host, port)`` as a ``sockaddr_in``, one byte per item (for ``peers``)."""
-    return np.frombuffer(libc.sockaddr_in(*address), np.uint8)
+_warm = []
 
 
-def address_of(info: np.ndarray) -> tuple[str, int]:
-    """The sender in ``info`` (:func:`next_answer`) as an IPv4 ``(host, port)``."""
-    raw = info[I_ADDRESS:I_ADDRESS + 8].astype(np.uint8).tobytes()
-    return socket.inet_ntoa(raw[4:8]), int.from_bytes(raw[2:4], "big")
-
-
-@njit(cache=True, error_model="numpy")
-def send_grant_datagrams(out: np.ndarray, sizes: np.ndarray, heads: np.ndarray,
-                         setpoints: np.ndarray, type_mask: int, yaw_ned: float, command: int,
-                         ticks: float, ends: np.ndarray, fds: np.ndarray, peers: np.ndarray,
-                         direct: np.ndarray) -> None:
-    """For each row ``j`` of ``setpoints``: its :func:`gcs.mavlink.wire.frame_grant_datagram` (with
-    ``heads[j]``, ending at ``ends[j]``) into ``out[j]``, its size into ``sizes[j]``; with
-    ``direct[j]`` sent at once with ``sendto`` (socket ``fds[j]``, to the ``sockaddr_in``
-    ``peers[j]``), so vehicle ``j`` runs while the next datagram is framed. A failed send is
-    dropped, as pymavlink's UDP ``write`` drops it."""
-    for j in range(sizes.size):
-        size = frame_grant_datagram(out[j], heads[j], setpoints[j], type_mask, yaw_ned,
-                                    command, ticks, ends[j])
-        sizes[j] = size
-        if size > 0 and direct[j]:
-            libc.sendto(fds[j], out[j].ctypes.data, size, 0, peers[j].ctypes.data,
-                        libc.SOCKADDR_IN_SIZE)
+def warm() -> None:
+    """Load (or compile) the station's kernels now, not at the first lockstep tick (once per
+    process): the exchange's and the ones the links call from Python."""
+    if _warm:
+        return
+    links, polls, io = buffers(1)
+    links[0]["framed"] = links[0]["setpoint"] = links[0]["grant"] = 1
+    send_datagrams(links, np.zeros((1, 6)), np.zeros(1), 0.0)
+    next_answer(links[:0], polls[:0], io, 0)
+    setpoint_ned(np.zeros(6), 0.0, np.zeros(7))
+    for data in (np.zeros(0, np.uint8), np.frombuffer(b"", np.uint8)):  # (writable, read-only)
+        scan_answer(data, 1, np.zeros(INTS_SIZE, np.int64), np.zeros(FLOATS_SIZE))
+    _warm.append(True)

@@ -1,24 +1,23 @@
-"""The station's two lockstep datagrams in compiled code (numba), one call each.
+"""The station's lockstep datagrams in compiled code (numba): the setpoint and grant it sends,
+the answer it reads.
 
-Per vehicle and outer-loop tick a lockstep station reads one datagram, the vehicle's answer
-(LOCAL_POSITION_NED, ATTITUDE and the grant's COMMAND_ACK), and sends one, the next setpoint
-and grant (SET_POSITION_TARGET_LOCAL_NED and COMMAND_LONG 31010; grant protocol v2,
-docs/gcs-link.md). :class:`gcs.mavlink.client.VehicleLink` does both here when it can and takes the
-general path otherwise; the results are the same (tests/unit/test_wire.py compares them with
-:class:`sitl.mavlink.reader.FrameReader` and pymavlink on random, special and corrupt input):
+Per vehicle and outer-loop tick a lockstep station sends one datagram, the setpoint and the
+grant (SET_POSITION_TARGET_LOCAL_NED and COMMAND_LONG 31010; grant protocol v2,
+docs/gcs-link.md), and reads one, the vehicle's answer (LOCAL_POSITION_NED, ATTITUDE and the
+grant's COMMAND_ACK):
 
+* :func:`setpoint_ned` turns a setpoint (position and velocity NED, :func:`ned_row`; NaN = not
+  given) into the SET_POSITION_TARGET_LOCAL_NED fields and the type_mask (a NaN component sets its
+  ignore bit and goes out as 0; acceleration and yaw rate always ignored; a NaN heading keeps
+  it). Every setpoint the station sends, compiled or through pymavlink, is converted here.
+* :func:`frame_datagram` frames a link's datagram (the setpoint, the grant, or both; frames of
+  :func:`sitl.mavlink.framing.frame_payload`) into its :data:`gcs.mavlink.exchange.LINK` row.
 * :func:`scan_answer` reads a datagram only if every frame in it is an unsigned MAVLink 2
-  frame (no incompatibility flag) of LOCAL_POSITION_NED, ATTITUDE or COMMAND_ACK (at most one
-  of each) from the vehicle's system id, with a valid CRC; anything else (a heartbeat, a
-  STATUSTEXT, garbage, a signed or bad frame) is declined whole, and the general path reads it.
-  Values are those pymavlink decodes (float32 fields as their exact float64; a MAVLink 2
-  payload cut at its trailing zeros is padded with zeros; a longer one is read to the length
-  this dialect knows).
-* :func:`frame_setpoint_and_grant` writes the two frames pymavlink packs (trailing zeros
-  stripped, CRC-16/MCRF4XX with the CRC extra), byte for byte; it declines a value beyond
-  float32 (pymavlink refuses to pack it), and the general path then raises as before.
-  :func:`frame_setpoint` writes the first alone (a realtime station's datagram), and
-  :func:`frame_grant_datagram` either from a setpoint row (:mod:`gcs.mavlink.exchange`).
+  frame of LOCAL_POSITION_NED, ATTITUDE or COMMAND_ACK (at most one of each) from the vehicle,
+  with a valid CRC (:func:`sitl.mavlink.scan.scan`); anything else (a heartbeat, a STATUSTEXT,
+  garbage, a signed or bad frame) is declined whole, for the general reader. Values are those
+  pymavlink decodes (float32 fields as their exact float64, short payloads padded, long ones
+  truncated).
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as m
 
-from sitl.mavlink.constants import END_SPLIT
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT
 from sitl.mavlink.framing import frame_payload, put_float32
 from sitl.mavlink.scan import FRAME, OK, payload, scan, table
 
@@ -41,7 +40,7 @@ HAS_LPN, HAS_ATTITUDE, HAS_ACK = 1, 2, 4
 #: COMMAND_ACK fields in declaration order; ``floats`` = LOCAL_POSITION_NED x .. vz, then
 #: ATTITUDE yaw.
 INTS_SIZE, FLOATS_SIZE = 7, 7
-#: The most bytes :func:`frame_setpoint_and_grant` writes (two frames with full payloads).
+#: The most bytes :func:`frame_datagram` writes (two frames with full payloads).
 OUT_SIZE = 2 * 12 + 53 + 33
 _SETPOINT, _LONG = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, m.MAVLINK_MSG_ID_COMMAND_LONG
 #: The ids :func:`scan_answer` reads (:func:`sitl.mavlink.scan.scan`'s table).
@@ -92,75 +91,94 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
     return found
 
 
+#: SET_POSITION_TARGET type_mask bits (set = ignore).
+IGNORE_ACC = 0x1C0
+IGNORE_YAW = 0x400
+IGNORE_YAW_RATE = 0x800
+_SETPOINT_SIZE = m.MAVLink_set_position_target_local_ned_message.unpacker.size
+_LONG_SIZE = m.MAVLink_command_long_message.unpacker.size
+
+
 @njit(cache=True, error_model="numpy")
-def frame_setpoint(out: np.ndarray, seq: int, sysid: int, compid: int, target_system: int,
-                   target_component: int, type_mask: int, x: float, y: float, z: float,
-                   vx: float, vy: float, vz: float, yaw: float) -> int:
+def setpoint_ned(row: np.ndarray, yaw_ned: float, ned: np.ndarray) -> int:
+    """The fields ``x, y, z, vx, vy, vz, yaw`` of the setpoint ``row`` (position and velocity
+    NED, NaN = not given; :func:`ned_row`) and heading ``yaw_ned`` (NaN: keep it) into
+    ``ned``; its type_mask, -1 if a component is infinite (it cannot go out as float32)."""
+    mask = IGNORE_ACC | IGNORE_YAW_RATE
+    for k in range(6):
+        v = row[k]
+        if math.isnan(v):
+            mask |= 1 << k
+            v = 0.0
+        elif math.isinf(v):
+            return -1
+        ned[k] = v
+    if math.isnan(yaw_ned):
+        mask |= IGNORE_YAW
+        yaw_ned = 0.0
+    ned[6] = yaw_ned
+    return mask
+
+
+def ned_row(pos_enu, vel_enu) -> list[float]:
+    """A setpoint's position and velocity ENU (``vel_enu`` None: not given) as the NED row of
+    :func:`setpoint_ned` (only the axes permuted and z negated)."""
+    row = [float(pos_enu[1]), float(pos_enu[0]), float(-pos_enu[2])]
+    if vel_enu is None:
+        return [*row, math.nan, math.nan, math.nan]
+    return [*row, float(vel_enu[1]), float(vel_enu[0]), float(-vel_enu[2])]
+
+
+@njit(cache=True, error_model="numpy")
+def _frame_setpoint(out: np.ndarray, pos: int, link, ned: np.ndarray, mask: int,
+                    seq: int) -> int:
     """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED; time_boot_ms, acceleration and yaw
-    rate 0) with sequence number ``seq`` into ``out``; the bytes written, -1 if a value does
-    not fit float32."""
+    rate 0) of ``ned`` (:func:`setpoint_ned`) from ``link`` (a LINK row) at ``out[pos:]``; the
+    position after it, -1 if a value does not fit float32."""
     payload = np.zeros(56, np.uint8)  # 53 bytes, a whole number of float32 for the view
     floats = payload.view(np.float32)
-    values = (x, y, z, vx, vy, vz)
     for k in range(6):
-        if not put_float32(floats, 1 + k, values[k]):
+        if not put_float32(floats, 1 + k, ned[k]):
             return -1
-    if not put_float32(floats, 10, yaw):
+    if not put_float32(floats, 10, ned[6]):
         return -1
-    payload[48], payload[49] = type_mask & 0xFF, (type_mask >> 8) & 0xFF
-    payload[50], payload[51], payload[52] = target_system, target_component, m.MAV_FRAME_LOCAL_NED
-    return frame_payload(out, 0, payload, 53, _SETPOINT, _EXTRA_SETPOINT, seq, sysid, compid)
+    payload[48], payload[49] = mask & 0xFF, (mask >> 8) & 0xFF
+    payload[50], payload[51], payload[52] = link.sysid, link.compid, m.MAV_FRAME_LOCAL_NED
+    return frame_payload(out, pos, payload, _SETPOINT_SIZE, _SETPOINT, _EXTRA_SETPOINT, seq,
+                         link.own_system, link.own_component)
 
 
 @njit(cache=True, error_model="numpy")
-def frame_setpoint_and_grant(out: np.ndarray, seq: int, sysid: int, compid: int,
-                             target_system: int, target_component: int, type_mask: int,
-                             x: float, y: float, z: float, vx: float, vy: float, vz: float,
-                             yaw: float, command: int, ticks: float, end_low: float,
-                             end_high: float) -> int:
-    """:func:`frame_setpoint`, then the grant's COMMAND_LONG ``command`` (param1..3 =
-    ``ticks, end_low, end_high``, the others 0; confirmation 0) with ``seq + 1``, into
-    ``out``; the bytes written, -1 if a value does not fit float32."""
-    pos = frame_setpoint(out, seq, sysid, compid, target_system, target_component, type_mask,
-                         x, y, z, vx, vy, vz, yaw)
-    if pos < 0:
-        return -1
+def _frame_grant(out: np.ndarray, pos: int, link, ticks: float, seq: int) -> int:
+    """The grant's COMMAND_LONG (31010, param1 = ``ticks``, param2 + param3 * 2^24 = the end
+    tick ``link.end``, confirmation 0) at ``out[pos:]``; the position after it, -1 if
+    ``ticks`` does not fit float32."""
     payload = np.zeros(36, np.uint8)  # 33 bytes, a whole number of float32 for the view
     floats = payload.view(np.float32)
-    params = (ticks, end_low, end_high)
-    for k in range(3):
-        if not put_float32(floats, k, params[k]):
-            return -1
-    payload[28], payload[29] = command & 0xFF, command >> 8
-    payload[30], payload[31] = target_system, target_component
-    return frame_payload(out, pos, payload, 33, _LONG, _EXTRA_LONG, seq + 1, sysid, compid)
-
-
-#: :func:`frame_grant_datagram`'s ``head`` items: the sequence number, the station's system
-#: and component ids, the vehicle's system and component ids.
-H_SEQ, H_SYS, H_COMP, H_TARGET_SYS, H_TARGET_COMP = range(5)
-HEAD_SIZE = 5
+    if not put_float32(floats, 0, ticks):
+        return -1
+    floats[1], floats[2] = link.end % END_SPLIT, link.end // END_SPLIT
+    payload[28], payload[29] = CMD_LOCKSTEP_GRANT & 0xFF, CMD_LOCKSTEP_GRANT >> 8
+    payload[30], payload[31] = link.sysid, link.compid
+    return frame_payload(out, pos, payload, _LONG_SIZE, _LONG, _EXTRA_LONG, seq,
+                         link.own_system, link.own_component)
 
 
 @njit(cache=True, error_model="numpy")
-def frame_grant_datagram(out: np.ndarray, head: np.ndarray, setpoint: np.ndarray,
-                         type_mask: int, yaw_ned: float, command: int, ticks: float,
-                         end: int) -> int:
-    """The :func:`frame_setpoint_and_grant` datagram of ``setpoint`` (ENU position and
-    velocity, :mod:`sitl.model.control`'s setpoint layout) with ``head`` (``H_*``) and the grant of
-    ``ticks`` ending at tick ``end`` (``ticks < 0``: no grant, the setpoint alone,
-    :func:`frame_setpoint`) into ``out``; its size, -1 if ``end < 0`` (none wanted), a value
-    is not finite or one does not fit (then it is sent the general way,
-    :meth:`gcs.mavlink.client.VehicleLink.send_setpoint_and_grant` or
-    :meth:`~gcs.mavlink.client.VehicleLink.send_setpoint`, which says why)."""
-    sp = setpoint
-    ned = (sp[1], sp[0], -sp[2], sp[4], sp[3], -sp[5])  # ENU -> NED (exact)
-    if end < 0 or not math.isfinite(ned[0] + ned[1] + ned[2] + ned[3] + ned[4] + ned[5]):
-        return -1
-    if ticks < 0:
-        return frame_setpoint(out, head[H_SEQ], head[H_SYS], head[H_COMP], head[H_TARGET_SYS],
-                              head[H_TARGET_COMP], type_mask, *ned, yaw_ned)
-    return frame_setpoint_and_grant(out, head[H_SEQ], head[H_SYS], head[H_COMP],
-                                    head[H_TARGET_SYS], head[H_TARGET_COMP], type_mask, *ned,
-                                    yaw_ned, command, ticks, float(end % END_SPLIT),
-                                    float(end // END_SPLIT))
+def frame_datagram(link, row: np.ndarray, yaw_ned: float, ticks: float) -> int:
+    """``link``'s datagram (a :data:`gcs.mavlink.exchange.LINK` row, sequence numbers from
+    ``link.seq``) into ``link.out``: the setpoint ``row`` (:func:`setpoint_ned`; none if
+    ``link.setpoint`` is 0), then the grant of ``ticks`` ending at ``link.end`` (none if
+    ``link.grant`` is 0); its size, -1 if a value is infinite or does not fit (the general route
+    then packs it with pymavlink, which says why)."""
+    pos, seq, out = 0, link.seq, link.out
+    if link.setpoint:
+        ned = np.empty(7)
+        mask = setpoint_ned(row, yaw_ned, ned)
+        if mask < 0:
+            return -1
+        pos = _frame_setpoint(out, 0, link, ned, mask, seq)
+        seq += 1
+    if pos >= 0 and link.grant:
+        pos = _frame_grant(out, pos, link, ticks, seq)
+    return pos

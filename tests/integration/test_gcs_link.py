@@ -264,7 +264,7 @@ def test_grants_in_flight_on_three_vehicles_at_once():
 def test_tcp_link_reads_through_pymavlink_the_same_values():
     """Non-UDP connections keep pymavlink's own reader: the same bit-exact state."""
     with lockstep_link(tcp=True) as link:
-        assert not link._udp
+        assert not link.udp
         rep = Replica(link)
         (target,) = take_off([link], [rep])
         for _ in range(100):
@@ -421,7 +421,7 @@ def test_setpoint_and_grant_bytes_are_pymavlinks():
         seq = link.mav.seq
         with pytest.raises(OverflowError):
             link.send_setpoint((math.inf, 0.0, 0.0), None)
-        assert link.mav.seq == seq and link._last_setpoint[0] == cases[-1][0]
+        assert link.mav.seq == seq and link.last_setpoint[0] == cases[-1][0]
         # The received values are pymavlink's float32 decode, bit for bit.
         st = link.state()
         _t, x, y, z, vx, vy, vz = (float(np.float32(v)) for v in vehicle.lpn())
@@ -504,7 +504,7 @@ def test_grant_v2_end_tick_split_and_setpoint_in_the_same_datagram():
         link.send_setpoint_and_grant(pos, vel, 0.3, 10)
         assert link.wait_grant() == t
         assert vehicle.received[before:] == [expected]
-        assert link._last_setpoint == (pos, vel, 0.3)
+        assert link.last_setpoint == (pos, vel, 0.3)
 
 
 def test_a_lost_grant_is_resent_and_a_stale_ack_ignored():
@@ -560,7 +560,7 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
     grant
     resent, heartbeats (declined by the scan) and a stranger's datagram taken by the general
     path in between; a refusal raises, a silent vehicle times out, and both abandon the rest."""
-    import gcs.mavlink.client as gl
+    import gcs.mavlink.exchange as gl
 
     calls = []
     next_answer = gl.next_answer
@@ -575,7 +575,7 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
             VehicleLink(f"udpin:127.0.0.1:{fast.port}") as b, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
         calls.clear()  # (the links load the kernel when they open)
-        assert grant_all([a, b], 0) == [0, 0] and not calls  # relative: the general path
+        assert grant_all([a, b], 0) == [0, 0] and calls  # relative: the same collector
         group, rows = LinkGroup([a, b]), _group_setpoints()
         expected = []
         for link, row in zip((a, b), rows.tolist(), strict=True):
@@ -605,13 +605,13 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
         lpn = slow.lpn()
         np.testing.assert_array_equal(a.state().pos_enu,
                                       np.float32([lpn[2], lpn[1], -lpn[3]]).astype(float))
-        assert b.grant(0) == 10 and a._last_setpoint[0] == rows[0, :3].tolist()
+        assert b.grant(0) == 10 and a.last_setpoint[0] == rows[0, :3].tolist()
         seq = b.mav.seq  # without a grant: the setpoint alone, as send_setpoint sends it
         expected = reference_setpoint(b.mav, seq, 9, 1, rows[1, :3], rows[1, 3:6], 0.3)
         count = len(fast.received)
         group.send(rows, 0.3, None)
         assert wait_received(fast, count + 1)[-1] == expected
-        assert b.mav.seq == (seq + 1) % 256 and b._grant is None
+        assert b.mav.seq == (seq + 1) % 256 and b.pending is None
 
     with ScriptedVehicle(deny=1) as refusing, ScriptedVehicle() as good, \
             ScriptedVehicle(answer_grants=False) as silent, \
@@ -624,7 +624,7 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
         group.send(_group_setpoints(), 0.3, 5)
         with pytest.raises(CommandRejectedError, match="DENIED"):
             dict(group.finish())
-        assert calls and a._grant is None and b._grant is None  # b abandoned (if unanswered)
+        assert calls and a.pending is None and b.pending is None  # b abandoned (if unanswered)
         assert a.ticks == 0 and a.grant(0) == 0 and b.grant(0) == 5  # both take new grants
         c.ticks = 0  # (as if learnt: the silent vehicle never answers a grant)
         group = LinkGroup([b, c])
@@ -632,7 +632,7 @@ def test_link_group_sends_the_bytes_of_each_link_and_collects_in_compiled_calls(
         before = len(silent.received)
         with pytest.raises(LinkTimeoutError, match=r"systems \[9\] within 0.6 s"):
             dict(group.finish(timeout=0.6))
-        assert c.ticks is None and c._grant is None
+        assert c.ticks is None and c.pending is None
         assert len(silent.received) - before >= 2  # resent while waiting
 
 

@@ -1,7 +1,7 @@
 """gcs.mavlink.wire: the station's compiled lockstep datagrams against pymavlink.
 
-frame_setpoint_and_grant against pymavlink's packing; scan_answer against what pymavlink's
-robust parser decodes of well-formed, mixed, foreign and corrupt datagrams.
+frame_datagram (setpoint and grant) against pymavlink's packing; scan_answer against what
+pymavlink's robust parser decodes of well-formed, mixed, foreign and corrupt datagrams.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
+from gcs.mavlink.exchange import buffers
 from gcs.mavlink.wire import (
     FLOATS_SIZE,
     HAS_ACK,
     HAS_ATTITUDE,
     HAS_LPN,
     INTS_SIZE,
-    OUT_SIZE,
-    frame_setpoint_and_grant,
+    frame_datagram,
     scan_answer,
 )
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
@@ -34,32 +34,41 @@ byte = st.integers(0, 255)
 SYSID = 7
 
 
-def _pymavlink_pair(seq, sysid, compid, tsys, tcomp, mask, ned, yaw, ticks, low, high):
+def _pymavlink_pair(seq, sysid, compid, tsys, tcomp, ned, yaw, ticks, low, high):
+    """pymavlink's frames of the setpoint (NaN components ignored, sent as 0) and the grant."""
     mav = m.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.seq = seq
+    mask = 0x1C0 | 0x800 | sum(1 << k for k, v in enumerate(ned) if math.isnan(v))
+    mask |= 0x400 if math.isnan(yaw) else 0
+    values = [0.0 if math.isnan(v) else v for v in ned]
     first = m.MAVLink_set_position_target_local_ned_message(
-        0, tsys, tcomp, m.MAV_FRAME_LOCAL_NED, mask, *ned, 0.0, 0.0, 0.0, yaw, 0.0).pack(mav)
+        0, tsys, tcomp, m.MAV_FRAME_LOCAL_NED, mask, *values, 0.0, 0.0, 0.0,
+        0.0 if math.isnan(yaw) else yaw, 0.0).pack(mav)
     mav.seq = (seq + 1) % 256
     second = m.MAVLink_command_long_message(
         tsys, tcomp, CMD_LOCKSTEP_GRANT, 0, ticks, low, high, 0, 0, 0, 0).pack(mav)
     return first + second
 
 
-def _framed(*args) -> bytes | None:
-    out = np.zeros(OUT_SIZE, np.uint8)
-    seq, sysid, compid, tsys, tcomp, mask, ned, yaw, ticks, low, high = args
-    n = frame_setpoint_and_grant(out, seq, sysid, compid, tsys, tcomp, mask, *ned, yaw,
-                                 CMD_LOCKSTEP_GRANT, ticks, low, high)
-    return None if n < 0 else out[:n].tobytes()
+def _framed(seq, sysid, compid, tsys, tcomp, ned, yaw, ticks, low, high) -> bytes | None:
+    links, _, _ = buffers(1)
+    link = links[0]
+    link["seq"], link["own_system"], link["own_component"] = seq, sysid, compid
+    link["sysid"], link["compid"], link["end"] = tsys, tcomp, int(low) + int(high) * 2**24
+    link["setpoint"] = link["grant"] = 1
+    n = frame_datagram(link, np.array(ned, float), yaw, ticks)
+    return None if n < 0 else link["out"][:n].tobytes()
 
 
 @settings(max_examples=400, deadline=None)
-@given(byte, byte, byte, byte, byte, st.integers(0, 0xFFFF), st.lists(anything, min_size=6,
-       max_size=6), anything, floats32, st.integers(0, (1 << 24) - 1).map(float),
-       st.integers(0, 255).map(float))
-def test_setpoint_and_grant_are_pymavlinks_bytes(seq, sysid, compid, tsys, tcomp, mask, ned,
-                                                 yaw, ticks, low, high):
-    args = (seq, sysid, compid, tsys, tcomp, mask, ned, yaw, ticks, low, high)
+@given(byte, byte, byte, byte, byte, st.lists(anything, min_size=6, max_size=6), anything,
+       floats32, st.integers(0, (1 << 24) - 1).map(float), st.integers(0, 255).map(float))
+def test_setpoint_and_grant_are_pymavlinks_bytes(seq, sysid, compid, tsys, tcomp, ned, yaw,
+                                                 ticks, low, high):
+    args = (seq, sysid, compid, tsys, tcomp, ned, yaw, ticks, low, high)
+    if any(math.isinf(v) for v in ned):  # an infinite position or velocity is refused
+        assert _framed(*args) is None
+        return
     try:
         expected = _pymavlink_pair(*args)
     except (struct.error, OverflowError):  # a value beyond float32: pymavlink refuses it
@@ -70,12 +79,12 @@ def test_setpoint_and_grant_are_pymavlinks_bytes(seq, sysid, compid, tsys, tcomp
 
 def test_values_beyond_float32_are_declined():
     ned = [1.0, 2.0, 3.0, 0.0, 0.0, 0.0]
-    assert _framed(0, 1, 1, 1, 1, 0, ned, 0.0, 10.0, 0.0, 0.0) is not None
+    assert _framed(0, 1, 1, 1, 1, ned, 0.0, 10.0, 0.0, 0.0) is not None
     for k in range(6):
         big = list(ned)
         big[k] = FLOAT32_MAX * 2.0
-        assert _framed(0, 1, 1, 1, 1, 0, big, 0.0, 10.0, 0.0, 0.0) is None
-    assert _framed(0, 1, 1, 1, 1, 0, ned, -1e300, 10.0, 0.0, 0.0) is None
+        assert _framed(0, 1, 1, 1, 1, big, 0.0, 10.0, 0.0, 0.0) is None
+    assert _framed(0, 1, 1, 1, 1, ned, -1e300, 10.0, 0.0, 0.0) is None
 
 
 # --- scan_answer -----------------------------------------------------------------------------

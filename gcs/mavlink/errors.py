@@ -1,0 +1,34 @@
+"""What can go wrong talking to a vehicle, and the names that say so."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
+
+RESULT_NAMES = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
+
+
+class LinkError(RuntimeError):
+    """Something went wrong talking to the vehicle."""
+
+
+class LinkTimeoutError(LinkError, TimeoutError):
+    """The vehicle did not answer within the timeout."""
+
+
+class CommandRejectedError(LinkError):
+    """The vehicle answered a command with a result other than ACCEPTED."""
+
+    def __init__(self, command: int, result: int, text: str = "") -> None:
+        self.command, self.result, self.text = command, result, text
+        why = f": {text}" if text else ""
+        super().__init__(f"{command_name(command)} {RESULT_NAMES.get(result, result)}{why}")
+
+
+def command_name(command: int) -> str:
+    """``MAV_CMD_...`` name of a command id (or the lockstep grant / the number)."""
+    if command == CMD_LOCKSTEP_GRANT:
+        return "LOCKSTEP_GRANT(31010)"
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return f"{entry.name}({command})" if entry else f"command {command}"

@@ -1,0 +1,313 @@
+"""The station's per-tick exchange with its vehicles: :class:`LinkGroup`.
+
+A lockstep station sends every vehicle its setpoint and grant before it waits for any answer,
+so the vehicle processes run in parallel; a single link is a group of one
+(:meth:`gcs.mavlink.client.VehicleLink.grant`). :meth:`LinkGroup.send` is the one send route:
+the compiled one (:func:`gcs.mavlink.exchange.send_datagrams`: frame and ``sendto``) for every
+link it can frame, pymavlink's packing (signing, a send callback, a value that is not finite or
+does not fit float32) for the rest, both datagrams in one write. :meth:`LinkGroup.finish` is the
+one collector: :func:`gcs.mavlink.exchange.next_answer` over every link still waiting, the
+compiled reader for the lockstep answers, the link's own reader for whatever the scan declines
+or cannot read (a heartbeat, a STATUSTEXT, another sender, a signing key, a stream connection),
+unanswered grants resent. The group uses only the links' public surface (:class:`Exchanged`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from gcs.mavlink import exchange
+from gcs.mavlink.errors import LinkError, LinkTimeoutError, command_name
+from gcs.mavlink.wire import HAS_ACK, ned_row
+from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_GRANT_TICKS
+from sitl.model.control import SP_VX
+from sitl.model.frames import yaw_enu_to_ned
+
+GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
+
+
+@dataclass(slots=True)
+class Grant:
+    """A lockstep grant in flight on a link."""
+
+    n_ticks: int
+    end: int  #: T, the vehicle's tick count at the grant's end; 0 = none (a relative grant)
+    row: tuple | None  #: the setpoint sent with it (position, velocity ENU), None: none
+    yaw_ned: float  #: its heading (NaN: kept)
+    enu: tuple | None  #: the setpoint as given: ``(pos_enu, vel_enu, yaw_enu)``
+    resendable: bool  #: a repeat runs no tick twice (T known, or n = 0)
+    resend_at: float = math.inf  #: time.monotonic() of the next resend
+    ack: tuple | None = None  #: the COMMAND_ACK that finished it (fields), once read
+
+
+class Exchanged(Protocol):
+    """What a link shows the group (:class:`gcs.mavlink.client.VehicleLink`)."""
+
+    mav: object
+    sysid: int
+    compid: int
+    own_ids: tuple[int, int]
+    ticks: int | None
+    pending: Grant | None
+    last_setpoint: tuple | None
+    grant_resend_s: float
+
+    def fileno(self) -> int: ...
+    def peer(self) -> tuple[str, int] | None: ...
+    def framed(self) -> bool: ...
+    def scanned(self) -> bool: ...
+    def counted(self, frames: int, size: int, data: bytes | None) -> None: ...
+    def send_packed(self, row, yaw_ned: float, grant: Grant | None) -> None: ...
+    def take_answer(self, found: int, ints: list[int], floats: list[float]) -> int: ...
+    def read_bytes(self, data: bytes, sender: tuple[str, int] | None = None) -> int: ...
+    def read_once(self) -> int | None: ...
+    def grant_answered(self) -> bool: ...
+    def finish_grant(self) -> int: ...
+    def abandon_grant(self) -> None: ...
+
+
+def whole(x) -> bool:
+    """Whether ``x`` is a finite whole number."""
+    if x.__class__ is int:
+        return True
+    try:
+        return float(x).is_integer()
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
+def heading_ned(yaw_enu: float) -> float:
+    """The NED heading of ``yaw_enu`` (NaN stays NaN: keep the heading)."""
+    return math.nan if math.isnan(yaw_enu) else yaw_enu_to_ned(yaw_enu)
+
+
+class LinkGroup:
+    """The lockstep exchange with ``links`` (module docstring)."""
+
+    def __init__(self, links: Sequence[Exchanged]) -> None:
+        self.links = list(links)
+        n = len(self.links)
+        self._rows, self._yaws = np.zeros((n, 6)), np.zeros(n)
+        self._links, self._polls, self._io = exchange.buffers(n)
+        self._peer_of: list[tuple | None] = [None] * n  # the address _links[j].peer holds
+
+    # ------------------------------------------------------------------ sending
+    def send(self, setpoints: np.ndarray | None, yaw_enu: float, n_ticks: int | None) -> None:
+        """Row ``j`` of ``setpoints`` (position and velocity ENU, :mod:`sitl.model.control`'s
+        layout; None: no setpoint) and the grant of ``n_ticks`` ticks (None: no grant) to
+        ``links[j]``, for every ``j``; one datagram each. Raises :class:`LinkError` if a grant
+        is still in flight on a link (nothing sent then)."""
+        if setpoints is not None:  # ENU -> NED (only the axes permuted and z negated)
+            rows = self._rows
+            rows[:, 0], rows[:, 1], rows[:, 2] = setpoints[:, 1], setpoints[:, 0], -setpoints[:, 2]
+            rows[:, 3], rows[:, 4] = setpoints[:, SP_VX + 1], setpoints[:, SP_VX]
+            rows[:, 5] = -setpoints[:, SP_VX + 2]
+            enu = [(row[:3], row[SP_VX:SP_VX + 3], yaw_enu) for row in setpoints.tolist()]
+        self._yaws[:] = heading_ned(yaw_enu)
+        self._send(range(len(self.links)), setpoints is not None, n_ticks,
+                   enu if setpoints is not None else None)
+
+    def send_one(self, j: int, enu: tuple | None, n_ticks: int | None) -> None:
+        """:meth:`send` to ``links[j]`` alone: the setpoint ``enu`` = ``(pos_enu, vel_enu,
+        yaw_enu)`` (``vel_enu`` None: not given; None: no setpoint) and the grant."""
+        if enu is not None:
+            pos, vel, yaw = enu
+            self._rows[j] = ned_row(pos, vel)
+            self._yaws[j] = heading_ned(float(yaw))
+        self._send((j,), enu is not None, n_ticks, None if enu is None else {j: enu})
+
+    def _send(self, which, with_setpoint: bool, n_ticks: int | None, enu,
+              again: Grant | None = None) -> None:
+        """Frame and send the datagrams of ``links[j]`` for ``j`` in ``which`` (``again``: the
+        resend of that grant, whose setpoint is in the rows)."""
+        links, rows = self._links, self._rows
+        grant = n_ticks is not None
+        good = grant and whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS
+        links["framed"] = 0
+        for j in which:
+            link, row = self.links[j], links[j]
+            if grant and again is None and link.pending is not None:
+                raise LinkError(f"send_grant: the grant of {link.pending.n_ticks} ticks to "
+                                f"system {link.sysid} is still in flight (wait_grant first)")
+            mav = link.mav
+            row["seq"], row["sysid"], row["compid"] = mav.seq, link.sysid, link.compid
+            row["own_system"], row["own_component"] = link.own_ids
+            if again is not None:
+                row["end"] = again.end
+            else:  # relative (0) while the tick count is unknown or n is bad (then refused)
+                row["end"] = link.ticks + int(n_ticks) if good and link.ticks is not None else 0
+            row["setpoint"], row["grant"] = with_setpoint, grant
+            row["framed"] = link.framed()
+            row["direct"] = row["framed"] and self._one_peer(j, link)
+            row["fd"] = link.fileno()
+        exchange.send_datagrams(links, rows, self._yaws, float(n_ticks) if grant else 0.0)
+        now = time.monotonic()
+        for j in which:
+            link, row = self.links[j], links[j]
+            g = again
+            if grant and g is None:
+                end = int(row["end"])
+                g = Grant(n_ticks, end, tuple(rows[j].tolist()) if with_setpoint else None,
+                          float(self._yaws[j]), None if enu is None else enu[j],
+                          resendable=end > 0 or n_ticks == 0)
+            size = int(row["size"])
+            if size >= 0:
+                link.counted(int(with_setpoint) + int(grant), size,
+                             None if row["direct"] else row["out"][:size].tobytes())
+            else:  # (raises, before anything is sent, what pymavlink cannot pack)
+                link.send_packed(rows[j] if with_setpoint else None, float(self._yaws[j]), g)
+            if enu is not None:
+                link.last_setpoint = enu[j]
+            if g is not None:
+                if g.resendable:
+                    g.resend_at = now + link.grant_resend_s
+                link.pending = g
+
+    def _resend(self, j: int, now: float) -> float:
+        """Resend ``links[j]``'s grant if its resend time has come (the very same setpoint and
+        grant, new sequence numbers); when to look again."""
+        g = self.links[j].pending
+        if g is None or not g.resendable:
+            return math.inf
+        if now >= g.resend_at:
+            if g.row is not None:
+                self._rows[j], self._yaws[j] = g.row, g.yaw_ned
+            self._send((j,), g.row is not None, g.n_ticks, None, again=g)
+        return g.resend_at
+
+    def _one_peer(self, j: int, link: Exchanged) -> bool:
+        """Whether ``link`` has exactly one IPv4 peer (the vehicle), whose ``sockaddr_in`` is
+        then in its row's ``peer``."""
+        peer = link.peer()
+        if peer is None:
+            return False
+        if peer != self._peer_of[j]:
+            self._links[j]["peer"] = exchange.sockaddr_in(peer)
+            self._peer_of[j] = peer
+        return True
+
+    # ------------------------------------------------------------------ collecting
+    def finish(self, timeout: float = 10.0) -> Iterator[tuple[Exchanged, int]]:
+        """Collect the grants in flight on the links, yielding ``(link, ticks)`` for each as
+        soon as its ACK is read (in arrival order). Unanswered grants are resent as
+        :meth:`gcs.mavlink.client.VehicleLink.send_grant` says. Raises
+        :class:`gcs.mavlink.errors.CommandRejectedError` for a refused grant and
+        :class:`LinkTimeoutError` if they are not all answered within ``timeout`` s; whatever
+        ends the iteration early abandons the grants still in flight."""
+        links, polls = self.links, self._polls
+        for link in links:
+            if link.pending is None:
+                raise LinkError(f"finish_grants: no grant to system {link.sysid} in flight")
+        deadline = time.monotonic() + timeout
+        try:
+            for j, link in enumerate(links):
+                self._watch(j, link)
+            for j, link in enumerate(links):
+                if link.grant_answered():  # (its ACK was read before: by another link's wait)
+                    polls[j, 0] = -1
+                    yield link, link.finish_grant()
+            wake = min([deadline] + [link.pending.resend_at for j, link in enumerate(links)
+                                     if polls[j, 0] >= 0])
+            while (polls[:, 0] >= 0).any():
+                now = time.monotonic()
+                if now >= wake:
+                    if now >= deadline:
+                        late = sorted(link.sysid for j, link in enumerate(links)
+                                      if polls[j, 0] >= 0)
+                        raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)}: no "
+                                               f"COMMAND_ACK from systems {late} within "
+                                               f"{timeout:g} s")
+                    wake = deadline
+                    for j in np.flatnonzero(polls[:, 0] >= 0).tolist():
+                        wake = min(wake, self._resend(j, now))
+                j, answered = self._next(max(0, math.ceil((wake - now) * 1000.0)))
+                if j < 0 or not (answered or links[j].grant_answered()):
+                    continue
+                polls[j, 0] = -1
+                yield links[j], links[j].finish_grant()
+        finally:
+            for j, link in enumerate(links):
+                if polls[j, 0] >= 0 and link.pending is not None:
+                    link.abandon_grant()
+            polls[:, 0] = -1
+
+    def poll(self) -> None:
+        """Read what has arrived on every link, without waiting (one datagram per readable
+        link per round, until none is readable)."""
+        for j, link in enumerate(self.links):
+            self._watch(j, link)
+        try:
+            while self._next(0)[0] != exchange.NOTHING:
+                pass
+        finally:
+            self._polls[:, 0] = -1
+
+    def _watch(self, j: int, link: Exchanged) -> None:
+        """Wait for ``link`` in :meth:`_next` (its row: socket, how to read it, its grant)."""
+        row, g = self._links[j], link.pending
+        row["fd"] = self._polls[j, 0] = link.fileno()
+        row["scanned"] = link.scanned() and self._one_peer(j, link)
+        row["waiting"], row["end"] = g is not None, g.end if g is not None else 0
+        row["sysid"] = link.sysid
+        row["own_system"], row["own_component"] = link.own_ids
+
+    def _next(self, timeout_ms: int) -> tuple[int, bool]:
+        """One step of the wait (:func:`gcs.mavlink.exchange.next_answer`): the index of the
+        link that read something (-1 if none, :data:`gcs.mavlink.exchange.NOTHING` if nothing
+        arrived) and whether that was the ACK that finishes its grant."""
+        got = exchange.next_answer(self._links, self._polls, self._io, timeout_ms)
+        if got == exchange.NOTHING:
+            return got, False
+        if got == exchange.FAILED:  # (a signal, say: its handler has run; wait again)
+            return -1, False
+        j, code = got >> exchange.SHIFT, got & exchange.CODE
+        link, row = self.links[j], self._links[j]
+        if code & exchange.READABLE:
+            link.read_once()
+        elif code & exchange.ANSWERED:
+            ints = row["ints"].tolist()
+            link.take_answer(code & ~HAS_ACK, ints, row["floats"].tolist())
+            link.pending.ack = tuple(ints[1:])
+            return j, True
+        elif code == exchange.FOREIGN or not code:
+            io = self._io[0]
+            data = io["buf"][:int(io["size"])].tobytes()
+            link.read_bytes(data, exchange.address_of(self._io) if code else None)
+        else:
+            link.take_answer(code, row["ints"].tolist(), row["floats"].tolist())
+        return j, False
+
+
+def finish_grants(links: Sequence[Exchanged],
+                  timeout: float = 10.0) -> Iterator[tuple[Exchanged, int]]:
+    """Lockstep: :meth:`LinkGroup.finish` of ``links``."""
+    yield from LinkGroup(links).finish(timeout)
+
+
+def grant_all(links: Sequence[Exchanged], n_ticks: int, timeout: float = 10.0) -> list[int]:
+    """Lockstep: grant ``n_ticks`` to every vehicle at once (:meth:`LinkGroup.send`, then
+    :meth:`LinkGroup.finish`); their total tick counts. If the send or the wait raises, the
+    grants still in flight are abandoned and the error propagates."""
+    group = LinkGroup(links)
+    try:
+        group.send(None, math.nan, n_ticks)
+    except BaseException:
+        for link in links:
+            if link.pending is not None:
+                link.abandon_grant()
+        raise
+    totals = dict(group.finish(timeout))
+    return [totals[link] for link in links]
+
+
+def poll_all(links: Sequence[Exchanged]) -> None:
+    """Read what has arrived on every link, without waiting (:meth:`LinkGroup.poll`)."""
+    LinkGroup(links).poll()
+
+
