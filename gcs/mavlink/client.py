@@ -118,6 +118,9 @@ class VehicleLink(LinkReader):
         self._m_grant = install_fast_pack(m.MAVLink_command_long_message(
             0, 0, CMD_LOCKSTEP_GRANT, 0, 0.0, 0, 0, 0, 0, 0, 0))
         self._ned = np.zeros(7)  # setpoint_ned's fields
+        conn = self.conn  # an IPv4 UDP server link: its peers (peer())
+        self._clients = (conn.clients if self.udp and conn.udp_server
+                         and conn.port.family == socket.AF_INET else None)
         exchange.warm()
         self._rate_hz, self._lean_streams = rate_hz, lean_streams
         if wait:
@@ -365,11 +368,12 @@ class VehicleLink(LinkReader):
     def peer(self) -> tuple[str, int] | None:
         """The vehicle's address if this is an IPv4 UDP server link with exactly one peer
         (the compiled exchange then sends to it and reads from it), else None."""
-        conn = self.conn
-        if not (self.udp and conn.udp_server and len(conn.clients) == 1
-                and conn.port.family == socket.AF_INET):
+        clients = self._clients
+        if clients is None or len(clients) != 1:
             return None
-        return next(iter(conn.clients))
+        for address in clients:
+            return address
+        return None
 
     def framed(self) -> bool:
         """Whether the compiled exchange may frame this link's datagrams: MAVLink 2, not

@@ -38,7 +38,7 @@ class Grant:
 
     n_ticks: int
     end: int  #: T, the vehicle's tick count at the grant's end; 0 = none (a relative grant)
-    row: tuple | None  #: the setpoint sent with it (position, velocity ENU), None: none
+    row: tuple | None  #: the setpoint sent with it (position, velocity NED), None: none
     yaw_ned: float  #: its heading (NaN: kept)
     enu: tuple | None  #: the setpoint as given: ``(pos_enu, vel_enu, yaw_enu)``
     resendable: bool  #: a repeat runs no tick twice (T known, or n = 0)
@@ -95,7 +95,11 @@ class LinkGroup:
         n = len(self.links)
         self._rows, self._yaws = np.zeros((n, 6)), np.zeros(n)
         self._links, self._polls, self._io = exchange.buffers(n)
+        links = self._links  # (views of its columns)
+        self._ints, self._floats, self._size = links["ints"], links["floats"], links["size"]
+        self._direct = links["direct"]
         self._peer_of: list[tuple | None] = [None] * n  # the address _links[j].peer holds
+        self._ids: list[tuple | None] = [None] * n  # the ids _identify wrote
 
     # ------------------------------------------------------------------ sending
     def send(self, setpoints: np.ndarray | None, yaw_enu: float, n_ticks: int | None) -> None:
@@ -126,40 +130,44 @@ class LinkGroup:
               again: Grant | None = None) -> None:
         """Frame and send the datagrams of ``links[j]`` for ``j`` in ``which`` (``again``: the
         resend of that grant, whose setpoint is in the rows)."""
-        links, rows = self._links, self._rows
+        links, rows, group = self._links, self._rows, self.links
         grant = n_ticks is not None
-        good = grant and whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS
+        chosen = [group[j] for j in which]
+        if grant and again is None:
+            for link in chosen:
+                if link.pending is not None:
+                    raise LinkError(f"send_grant: the grant of {link.pending.n_ticks} ticks to "
+                                    f"system {link.sysid} is still in flight (wait_grant "
+                                    "first)")
+        if again is not None:
+            ends = [again.end]
+        elif grant and whole(n_ticks) and 0 <= n_ticks <= MAX_GRANT_TICKS:
+            n = int(n_ticks)  # (relative, 0, while the tick count is unknown)
+            ends = [0 if link.ticks is None else link.ticks + n for link in chosen]
+        else:  # a bad count: relative (the vehicle refuses it)
+            ends = [0] * len(chosen)
+        framed = [link.framed() for link in chosen]
+        self._identify(which, chosen)
+        sel = list(which) if len(which) < len(group) else slice(None)
         links["framed"] = 0
-        for j in which:
-            link, row = self.links[j], links[j]
-            if grant and again is None and link.pending is not None:
-                raise LinkError(f"send_grant: the grant of {link.pending.n_ticks} ticks to "
-                                f"system {link.sysid} is still in flight (wait_grant first)")
-            mav = link.mav
-            row["seq"], row["sysid"], row["compid"] = mav.seq, link.sysid, link.compid
-            row["own_system"], row["own_component"] = link.own_ids
-            if again is not None:
-                row["end"] = again.end
-            else:  # relative (0) while the tick count is unknown or n is bad (then refused)
-                row["end"] = link.ticks + int(n_ticks) if good and link.ticks is not None else 0
-            row["setpoint"], row["grant"] = with_setpoint, grant
-            row["framed"] = link.framed()
-            row["direct"] = row["framed"] and self._one_peer(j, link)
-            row["fd"] = link.fileno()
+        links["framed"][sel] = framed
+        links["direct"][sel] = [f and self._one_peer(j, link)
+                                for j, link, f in zip(which, chosen, framed, strict=True)]
+        links["seq"][sel] = [link.mav.seq for link in chosen]
+        links["end"][sel] = ends
+        links["setpoint"], links["grant"] = with_setpoint, grant
         exchange.send_datagrams(links, rows, self._yaws, float(n_ticks) if grant else 0.0)
         now = time.monotonic()
-        for j in which:
-            link, row = self.links[j], links[j]
+        frames = int(with_setpoint) + int(grant)
+        for j, link, end, size, direct in zip(which, chosen, ends, self._size[sel].tolist(),
+                                              self._direct[sel].tolist(), strict=True):
             g = again
             if grant and g is None:
-                end = int(row["end"])
                 g = Grant(n_ticks, end, tuple(rows[j].tolist()) if with_setpoint else None,
                           float(self._yaws[j]), None if enu is None else enu[j],
                           resendable=end > 0 or n_ticks == 0)
-            size = int(row["size"])
             if size >= 0:
-                link.counted(int(with_setpoint) + int(grant), size,
-                             None if row["direct"] else row["out"][:size].tobytes())
+                link.counted(frames, size, None if direct else links[j]["out"][:size].tobytes())
             else:  # (raises, before anything is sent, what pymavlink cannot pack)
                 link.send_packed(rows[j] if with_setpoint else None, float(self._yaws[j]), g)
             if enu is not None:
@@ -168,6 +176,17 @@ class LinkGroup:
                 if g.resendable:
                     g.resend_at = now + link.grant_resend_s
                 link.pending = g
+
+    def _identify(self, which, chosen: list) -> None:
+        """The rows' ids and sockets of the links ``chosen`` (indices ``which``): they change
+        when a link learns its vehicle."""
+        ids = [(link.fileno(), link.sysid, link.compid, *link.own_ids) for link in chosen]
+        if ids != [self._ids[j] for j in which]:
+            links = self._links
+            for j, key in zip(which, ids, strict=True):
+                (links["fd"][j], links["sysid"][j], links["compid"][j], links["own_system"][j],
+                 links["own_component"][j]) = key
+                self._ids[j] = key
 
     def _resend(self, j: int, now: float) -> float:
         """Resend ``links[j]``'s grant if its resend time has come (the very same setpoint and
@@ -205,57 +224,59 @@ class LinkGroup:
             if link.pending is None:
                 raise LinkError(f"finish_grants: no grant to system {link.sysid} in flight")
         deadline = time.monotonic() + timeout
+        waiting = set(range(len(links)))
         try:
-            for j, link in enumerate(links):
-                self._watch(j, link)
+            self._watch()
             for j, link in enumerate(links):
                 if link.grant_answered():  # (its ACK was read before: by another link's wait)
                     polls[j, 0] = -1
+                    waiting.discard(j)
                     yield link, link.finish_grant()
-            wake = min([deadline] + [link.pending.resend_at for j, link in enumerate(links)
-                                     if polls[j, 0] >= 0])
-            while (polls[:, 0] >= 0).any():
+            wake = min([deadline] + [links[j].pending.resend_at for j in waiting])
+            while waiting:
                 now = time.monotonic()
                 if now >= wake:
                     if now >= deadline:
-                        late = sorted(link.sysid for j, link in enumerate(links)
-                                      if polls[j, 0] >= 0)
+                        late = sorted(links[j].sysid for j in waiting)
                         raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)}: no "
                                                f"COMMAND_ACK from systems {late} within "
                                                f"{timeout:g} s")
                     wake = deadline
-                    for j in np.flatnonzero(polls[:, 0] >= 0).tolist():
+                    for j in sorted(waiting):
                         wake = min(wake, self._resend(j, now))
                 j, answered = self._next(max(0, math.ceil((wake - now) * 1000.0)))
                 if j < 0 or not (answered or links[j].grant_answered()):
                     continue
                 polls[j, 0] = -1
+                waiting.discard(j)
                 yield links[j], links[j].finish_grant()
         finally:
-            for j, link in enumerate(links):
-                if polls[j, 0] >= 0 and link.pending is not None:
-                    link.abandon_grant()
+            for j in waiting:
+                if links[j].pending is not None:
+                    links[j].abandon_grant()
             polls[:, 0] = -1
 
     def poll(self) -> None:
         """Read what has arrived on every link, without waiting (one datagram per readable
         link per round, until none is readable)."""
-        for j, link in enumerate(self.links):
-            self._watch(j, link)
+        self._watch()
         try:
             while self._next(0)[0] != exchange.NOTHING:
                 pass
         finally:
             self._polls[:, 0] = -1
 
-    def _watch(self, j: int, link: Exchanged) -> None:
-        """Wait for ``link`` in :meth:`_next` (its row: socket, how to read it, its grant)."""
-        row, g = self._links[j], link.pending
-        row["fd"] = self._polls[j, 0] = link.fileno()
-        row["scanned"] = link.scanned() and self._one_peer(j, link)
-        row["waiting"], row["end"] = g is not None, g.end if g is not None else 0
-        row["sysid"] = link.sysid
-        row["own_system"], row["own_component"] = link.own_ids
+    def _watch(self) -> None:
+        """Wait for every link in :meth:`_next` (the rows: socket, how to read it, its grant)."""
+        links, group = self._links, self.links
+        everyone = range(len(group))
+        self._identify(everyone, group)
+        self._polls[:, 0] = links["fd"]
+        links["scanned"] = [link.scanned() and self._one_peer(j, link)
+                            for j, link in enumerate(group)]
+        pending = [link.pending for link in group]
+        links["waiting"] = [g is not None for g in pending]
+        links["end"] = [0 if g is None else g.end for g in pending]
 
     def _next(self, timeout_ms: int) -> tuple[int, bool]:
         """One step of the wait (:func:`gcs.mavlink.exchange.next_answer`): the index of the
@@ -267,12 +288,12 @@ class LinkGroup:
         if got == exchange.FAILED:  # (a signal, say: its handler has run; wait again)
             return -1, False
         j, code = got >> exchange.SHIFT, got & exchange.CODE
-        link, row = self.links[j], self._links[j]
+        link = self.links[j]
         if code & exchange.READABLE:
             link.read_once()
         elif code & exchange.ANSWERED:
-            ints = row["ints"].tolist()
-            link.take_answer(code & ~HAS_ACK, ints, row["floats"].tolist())
+            ints = self._ints[j].tolist()
+            link.take_answer(code & ~HAS_ACK, ints, self._floats[j].tolist())
             link.pending.ack = tuple(ints[1:])
             return j, True
         elif code == exchange.FOREIGN or not code:
@@ -280,7 +301,7 @@ class LinkGroup:
             data = io["buf"][:int(io["size"])].tobytes()
             link.read_bytes(data, exchange.address_of(self._io) if code else None)
         else:
-            link.take_answer(code, row["ints"].tolist(), row["floats"].tolist())
+            link.take_answer(code, self._ints[j].tolist(), self._floats[j].tolist())
         return j, False
 
 
