@@ -31,7 +31,7 @@ from sitl.vehicle import vehicle as vh
 
 if TYPE_CHECKING:
     from sitl.mavlink.endpoint import Endpoint
-    from sitl.mavlink.server import MavlinkServer
+    from sitl.mavlink.services import Server
 
 #: Messages that are sent on request only, never streamed.
 ON_REQUEST_ONLY = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
@@ -86,9 +86,9 @@ def grant_ticks(n: float, param2: float, param3: float, ticks: int) -> int:
 
 
 class CommandService:
-    """Command handlers for a :class:`MavlinkServer`."""
+    """Command handlers for a server (:class:`sitl.mavlink.services.Server`)."""
 
-    def __init__(self, server: MavlinkServer) -> None:
+    def __init__(self, server: Server) -> None:
         self.server = server
         m = mavlink
         v = server.v

@@ -2,7 +2,7 @@
 
 Downloads report zero items; uploads are requested item by item (MISSION_REQUEST_INT) and
 acknowledged, but not stored; MISSION_CLEAR_ALL is acknowledged. Enough for QGroundControl's
-connect sequence and MAVSDK's mission plugin (docs/mavlink-notes.md).
+connect sequence and MAVSDK's mission plugin.
 """
 
 from __future__ import annotations
@@ -13,13 +13,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 if TYPE_CHECKING:
     from sitl.mavlink.endpoint import Endpoint
-    from sitl.mavlink.server import MavlinkServer
+    from sitl.mavlink.services import Server
 
 
 class MissionStub:
-    """Mission handlers for a :class:`MavlinkServer`; one upload in progress per link."""
+    """Mission handlers for a server (:class:`sitl.mavlink.services.Server`); one upload in
+    progress per link."""
 
-    def __init__(self, server: MavlinkServer) -> None:
+    def __init__(self, server: Server) -> None:
         self.server = server
         #: id(link) -> (item count, next expected seq, mission type)
         self._upload: dict[int, tuple[int, int, int]] = {}

@@ -1,7 +1,7 @@
 """The vehicle's MAVLink parameters: the table, PX4 bytewise encoding, get/set, the protocol.
 
 Every parameter maps to one field of the config dataclasses (:mod:`sitl.model.params`) or of
-:class:`sitl.vehicle.vehicle.Settings`; PARAM_SET validates through them and rebuilds the kernel
+:class:`sitl.vehicle.settings.Settings`; PARAM_SET validates through them and rebuilds the kernel
 arrays
 in place. Integers are INT32 encoded bytewise, as PX4 does (MAVSDK picks the encoding from
 the autopilot type). Names follow PX4 where PX4 has the concept (docs/sitl.md).
@@ -20,7 +20,7 @@ from sitl.vehicle import vehicle as vh
 
 if TYPE_CHECKING:
     from sitl.mavlink.endpoint import Endpoint
-    from sitl.mavlink.server import MavlinkServer
+    from sitl.mavlink.services import Server
 
 INT_TYPES = (1, 2, 3, 4, 5, 6)  # MAV_PARAM_TYPE_UINT8 .. INT32
 T_REAL32, T_INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
@@ -145,9 +145,10 @@ def set_param(v: vh.Vehicle, index: int, value: float) -> None:
 
 
 class ParamService:
-    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET for a :class:`MavlinkServer`."""
+    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET for a server
+    (:class:`sitl.mavlink.services.Server`)."""
 
-    def __init__(self, server: MavlinkServer) -> None:
+    def __init__(self, server: Server) -> None:
         self.server = server
 
     def handlers(self) -> dict:

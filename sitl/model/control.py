@@ -155,7 +155,7 @@ def _limit_along(ax: float, ay: float, ux: float, uy: float, allowed: float):
 def cruise_governor(
     ax: float, ay: float, vx: float, vy: float, g: float, gains: np.ndarray | tuple
 ):
-    """Keep the horizontal ground speed below ``cruise_speed`` (paper-notes 4).
+    """Keep the horizontal ground speed below ``cruise_speed`` (docs/model.md).
 
     The commanded acceleration along the velocity may not exceed
     ``g * cruise_gain * (cruise_speed - |v|)``; turning and braking are never limited. Without
@@ -276,7 +276,7 @@ def attitude_inputs(
     air: np.ndarray | tuple,
     gains: np.ndarray | tuple,
 ) -> tuple[float, float, float]:
-    """Attitude (eq. 13-20, paper-notes 3) and heading (eq. 10-12) control -> ``(U2, U3, U4)``.
+    """Attitude (eq. 13-20, docs/model.md) and heading (eq. 10-12) control -> ``(U2, U3, U4)``.
 
     The angular acceleration follows ``K (s_ref - s) - L s_dot`` (``s_ref_dot = s_ref_ddot =
     0``, docs/model.md): s7 = cos phi sin theta depends on pitch, so it drives U3 (eq. 5);

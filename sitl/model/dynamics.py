@@ -176,7 +176,7 @@ def on_floor(s) -> bool:
 
 @njit(cache=True, error_model="numpy")
 def apply_ground(s):
-    """The ground is a floor at Z = 0 (paper-notes 2): the state (13-tuple) after it.
+    """The ground is a floor at Z = 0 (docs/model.md): the state (13-tuple) after it.
 
     A vehicle that reaches it while descending rests: Z = 0, no velocity, no body rates, level
     attitude with its heading kept (friction and the landing gear hold it). Nothing happens

@@ -18,7 +18,7 @@ from sitl import config
 
 @dataclass(frozen=True)
 class Airframe:
-    """Quanser Qdrone, Table I, plus actuator limits (paper-notes 2)."""
+    """Quanser Qdrone, Table I, plus actuator limits (docs/model.md)."""
 
     mass_kg: float = 1.0  #: m
     gravity_mps2: float = 9.81  #: g
@@ -92,14 +92,14 @@ class InnerLoop:
 
     k1: float = 16.0  #: altitude position gain (eq. 8) [1/s^2]
     l1: float = 9.0  #: altitude velocity gain (eq. 8) [1/s]
-    k2: float = 100.0  #: attitude gain of s7 (pitch, eq. 15 read per paper-notes 3) [1/s^2]
+    k2: float = 100.0  #: attitude gain of s7 (pitch, eq. 15 as docs/model.md reads it) [1/s^2]
     l2: float = 21.0  #: attitude damping of s7 [1/s]
     k3: float = 100.0  #: attitude gain of s8 (roll, eq. 19) [1/s^2]
     l3: float = 21.0  #: attitude damping of s8 [1/s]
     k4: float = 0.09  #: heading gain (eq. 10) [1/s^2]
     l4: float = 0.61  #: heading damping (eq. 10) [1/s]
     tilt_ref_max: float = 0.5  #: |s_ref| limit (Table III output, 30 deg)
-    cruise_speed_mps: float = 5.0  #: horizontal ground-speed limit (paper-notes 4)
+    cruise_speed_mps: float = 5.0  #: horizontal ground-speed limit (docs/model.md)
     cruise_gain: float = 0.1  #: s reduction per m/s of approach to a speed limit [s/m]
     lateral_damping: float = 0.2  #: s per m/s of velocity across the error direction [s/m]
     cancel_gyroscopic: bool = True  #: cancel the (J - J) q r terms of eq. 14/16 exactly
@@ -121,7 +121,7 @@ class InnerLoop:
 
 @dataclass(frozen=True)
 class Rates:
-    """Fixed steps of the vehicle (paper-notes 2-3; docs/model.md justifies the defaults)."""
+    """Fixed steps of the vehicle (docs/model.md justifies the defaults)."""
 
     physics_hz: float = 1000.0  #: RK4 integration rate
     control_hz: float = 500.0  #: inner-loop rate (U held between updates); divides physics_hz

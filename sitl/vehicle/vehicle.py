@@ -16,9 +16,7 @@ every behaviour and default value.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20.common import MAV_LANDED_STATE_IN_AIR as LANDED_IN_AIR
@@ -35,10 +33,10 @@ from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
 from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
 from sitl.mavlink.constants import PX4_LAND as MODE_LAND
-from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION  # noqa: F401
+from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION  # noqa: F401 (vh.MODE_MISSION)
 from sitl.mavlink.constants import PX4_NAMES as MODE_NAMES
 from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
-from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401
+from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.MODE_POSCTL)
 from sitl.mavlink.constants import PX4_RTL as MODE_RTL
 from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 from sitl.model.control import SETPOINT_SIZE
@@ -46,54 +44,19 @@ from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state
 from sitl.model.params import VehicleConfig
 from sitl.model.stepping import advance
 from sitl.vehicle import kernels
-from sitl.vehicle.kernels import GROUND_Z_M, clear_ticks
-
-SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL)
-
-#: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
-GROUND_VZ_MPS = 0.2
-#: Takeoff / RTL climb is complete within this altitude error [m].
-ALT_ACCEPT_M = 0.2
-#: RTL starts its descent within this horizontal distance [m] and speed [m/s] of home.
-RTL_ACCEPT_M = 1.0
-RTL_ACCEPT_MPS = 0.5
-#: Height of the landing reference below the ground [m]: keeps the thrust under the weight.
-LAND_REF_BELOW_M = 1.0
-_NEVER = 1 << 62  #: a tick never reached (Vehicle.idle_end of an untimed Hold)
+from sitl.vehicle.batching import Batching
+from sitl.vehicle.kernels import GROUND_Z_M
+from sitl.vehicle.settings import (
+    ALT_ACCEPT_M,
+    GROUND_VZ_MPS,
+    LAND_REF_BELOW_M,
+    RTL_ACCEPT_M,
+    RTL_ACCEPT_MPS,
+    Settings,
+)
 
 
-@dataclass(frozen=True)
-class Settings:
-    """SITL behaviour; each field is a PX4-named parameter (docs/sitl.md), sim seconds."""
-
-    takeoff_alt_m: float = 2.5  #: MIS_TAKEOFF_ALT, above home (PX4 default 2.5)
-    takeoff_speed_mps: float = 1.5  #: MPC_TKO_SPEED, reference climb rate
-    land_speed_mps: float = 0.7  #: MPC_LAND_SPEED, reference descent rate
-    offboard_loss_s: float = 1.0  #: COM_OF_LOSS_T: no setpoint this long -> Hold
-    offboard_loss_land_s: float = 5.0  #: COM_OFLD_T: then Hold this long -> Land
-    disarm_land_s: float = 2.0  #: COM_DISARM_LAND: on the ground after a flight -> disarm
-    disarm_preflight_s: float = 10.0  #: COM_DISARM_PRFLT: armed on the ground, no takeoff
-    geofence_radius_m: float = 2000.0  #: GF_MAX_HOR_DIST from home (0 = off)
-    geofence_alt_m: float = 150.0  #: GF_MAX_VER_DIST above home (0 = off)
-    geofence_action: int = 2  #: GF_ACTION: 0 none, 1 warn, 2 hold, 3 RTL, 5 land
-    rtl_alt_m: float = 30.0  #: RTL_RETURN_ALT above home
-    arm_deny: int = 0  #: QS_ARM_DENY: 1 simulates a failing pre-arm check (tests, GCS drills)
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{f.name} must be finite and >= 0, got {v}")
-        for name in ("takeoff_speed_mps", "land_speed_mps", "offboard_loss_s"):
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f"{name} must be > 0")
-        if self.arm_deny not in (0, 1):
-            raise ValueError("arm_deny must be 0 or 1")
-        if self.geofence_action not in (0, 1, 2, 3, 5):
-            raise ValueError("geofence_action must be one of 0, 1, 2, 3, 5")
-
-
-class Vehicle:
+class Vehicle(Batching):
     """The vehicle state machine around the physics kernel. All positions world ENU [m].
 
     Stepping runs silent stretches of ticks as one kernel call (:meth:`run`).
@@ -499,121 +462,6 @@ class Vehicle:
                              else "Disarmed: no takeoff")
         else:
             self._ground_ticks = 0
-
-    # ----------------------------------------------------------------------- batching
-    def _batch_len(self, max_ticks: int) -> int:
-        """How many of the next ticks (<= ``max_ticks``) can run as one kernel call with the
-        same result as one by one; 0 or 1 if the next tick must run alone.
-
-        A tick's Python part is needed only when it can change something: the mode logic
-        (takeoff/land/RTL ramps, offboard integration, the offboard-loss and failsafe-land
-        timers), a geofence transition, ground contact (auto-disarm, ``was_airborne``). A
-        batch is taken only where none of these can happen:
-
-        * disarmed and resting on the ground: nothing moves (physics is skipped), only the
-          tick counter advances;
-        * :meth:`steady` (armed in Hold or Offboard with a constant reference, airborne) up
-          to :meth:`idle_end` (the timers), and the position stays farther from the ground
-          and from the geofence boundaries than it can move in the batch
-          (:func:`sitl.vehicle.kernels.clear_ticks`, which bounds that distance from the airframe).
-        """
-        if not self.armed:
-            if self.state.item(Z) > 0.0 or self.state.item(VZ) != 0.0:
-                return 0  # falling: per-tick zero-thrust physics
-            return max_ticks
-        k = min(max_ticks, self.idle_end() - self.ticks)
-        if k < 2 or not self.steady():
-            return 0
-        return clear_ticks(self.state[0], k, self.clear_params, self.geofence_breached)
-
-    def steady(self) -> bool:
-        """Armed and airborne (not on the ground, ``was_airborne``) in Hold or Offboard with a
-        constant reference: batches of ticks can run up to :meth:`idle_end` wherever
-        :func:`sitl.vehicle.kernels.clear_ticks` allows."""
-        mode = self.mode
-        return self._airborne() and (mode == MODE_HOLD
-                                     or (mode == MODE_OFFBOARD and self._ob_constant))
-
-    def _airborne(self) -> bool:
-        """Armed, off the ground and past take-off (``was_airborne``): the part of
-        :meth:`steady` that does not depend on the mode."""
-        return (self.armed and not self.on_ground and not self._ground_ticks
-                and self.was_airborne)
-
-    def idle_end(self) -> int:
-        """Armed: the tick up to which (exclusive) the mode logic is provably idle; at most
-        the current one if it ramps or integrates a reference every tick (the offboard-loss
-        and failsafe-land timers end it otherwise)."""
-        mode = self.mode
-        if mode == MODE_OFFBOARD:
-            if not self._ob_constant:
-                return self.ticks  # velocity / acceleration only, or yaw rate: each tick
-            # tick t0 + j checks t0 + j - last_setpoint > loss
-            return self.last_setpoint_tick + self._loss_ticks + 1
-        if mode == MODE_HOLD:
-            if self._failsafe_hold_since >= 0:
-                # tick t0 + j lands when t0 + j - since >= the land time
-                return self._failsafe_hold_since + self._loss_land_ticks
-            return _NEVER
-        return self.ticks  # takeoff / land / RTL: the reference ramps each tick
-
-    def _reference_constant(self) -> bool:
-        """Offboard: every axis position-given or unused and the yaw given or unused, so the
-        setpoint row :meth:`_tick_offboard` writes is the same on every tick."""
-        t = self.ob[:kernels.OB_ROW].tolist()
-        for i in range(3):
-            if t[i] != t[i] and (t[3 + i] == t[3 + i] or t[6 + i] == t[6 + i]):
-                return False
-        return not (t[9] != t[9] and t[10] == t[10])
-
-    def _run_batch(self, k: int) -> None:
-        """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the
-        same setpoint every tick), one kernel call, the ground update once."""
-        if not self.armed:  # resting on the ground: nothing moves
-            self.ticks += k
-            self._update_ground()
-            return
-        if self.mode == MODE_OFFBOARD:
-            self._tick_offboard()
-        advance(
-            self.state, self.setpoint, self.air, self.gains, self.physics_dt_s,
-            self.physics_per_control, k,
-        )
-        self.ticks += k
-        self._update_ground()
-        self._ground_ticks = 0
-
-    def stretch_row(self) -> bool | None:
-        """Whether :func:`sitl.mavlink.stretches.run_stretches` writes the row of :attr:`ob`
-        into the setpoint at each stretch (Offboard; False in Hold), None if it cannot run
-        ticks now (not :meth:`steady`, or an Offboard reference kept axis by axis)."""
-        if not self.steady():
-            return None
-        if self.mode == MODE_OFFBOARD:
-            return True if self._ob_full else None
-        return False
-
-    def grant_idle_end(self) -> int:
-        """The steady-grant kernel's precondition: the :meth:`idle_end` that a grant's ticks
-        have right after a whole-row offboard setpoint (:meth:`took_whole_row`) arrives now,
-        -1 if they would not run in :func:`sitl.mavlink.stretches.run_stretches`."""
-        mode = self.mode
-        if not self._airborne():
-            return -1
-        if mode == MODE_OFFBOARD:
-            return self.ticks + self._loss_ticks + 1
-        return self.idle_end() if mode == MODE_HOLD else -1
-
-    def stretches_ran(self, ticks: int) -> None:
-        """:func:`sitl.mavlink.stretches.run_stretches` ran batches up to tick ``ticks``: what
-        :meth:`_run_batch` does after its kernel call (the tick count, the ground, and in
-        Offboard the reference velocity :meth:`_tick_offboard` sets)."""
-        if ticks > self.ticks:
-            self.ticks = ticks
-            self._update_ground()
-            self._ground_ticks = 0
-            if self.mode == MODE_OFFBOARD:
-                kernels.row_ref_vel(self.ob)
 
     def _update_ground(self) -> None:
         z, vz = self.state.item(Z), self.state.item(VZ)
