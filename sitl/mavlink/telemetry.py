@@ -21,6 +21,7 @@ from sitl.mavlink.hotframes import HOT_IDS, OUT_SIZE, pack_hot
 from sitl.model import frames
 from sitl.model.dynamics import VX, VY, X, Y, Z
 from sitl.vehicle import vehicle as vh
+from sitl.vehicle.settings import SUPPORTED_MODES
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -171,7 +172,7 @@ class Telemetry:
     def _heartbeat(self) -> tuple:
         v = self.v
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if v.mode in vh.SUPPORTED_MODES:
+        if v.mode in SUPPORTED_MODES:
             base |= (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
                      | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
         if v.armed:
