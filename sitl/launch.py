@@ -111,7 +111,7 @@ def warm_kernels(cfg=None) -> None:
     import numpy as np
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.mavlink import fastpath, framing, libc, scan, streams, stretches
+    from sitl.mavlink import fastpath, framing, scan, streams, stretches
     from sitl.mavlink.commands import grant_ticks
     from sitl.mavlink.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
     from sitl.mavlink.setpoints import decode_target, to_enu
@@ -131,30 +131,17 @@ def warm_kernels(cfg=None) -> None:
     clear = np.zeros(kernels.CLEAR_SIZE)
     kernels.clear_ticks(s[0], 2, clear, False)
     tables = np.zeros((2, 4, streams.CAPACITY))
-    stretches.run_stretches(s, sp, np.zeros(10), air, gains, clear,
-                          np.zeros(stretches.IP_SIZE, np.int64), np.ones(2), geo, tables,
-                          np.empty(stretches.OUT_BYTES, np.uint8),
-                          np.zeros((stretches.MAX_RECORDS, stretches.REC_SIZE), np.int64))
+    serve, run, rec, out, api_last = fastpath.buffers()
+    stretches.run_stretches(s, sp, np.zeros(10), air, gains, clear, run, geo, tables, out, rec)
     stretches.stretch_end(np.inf, 0.0, 0, 1)
     streams.due_ids(tables[0], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
     streams.first_due_tick(0.0, 1.0)
     data = np.zeros(12, np.uint8)
-    std = np.zeros(fastpath.OUT_SIZE)
-    fastpath.read_standard(data, 1, std)
+    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, serve)  # (a read-only one)
     ob = np.zeros(kernels.OB_SIZE)
-    kp = np.zeros(fastpath.LOOP_KP_SIZE, np.int64)
-    kp[fastpath.I_API_FD] = -1  # (no socket: it returns at once)
-    fastpath.serve_loop(data, kp, np.zeros(4, np.int32),
-                        np.zeros((2, libc.SOCKADDR_IN_SIZE), np.uint8), std, ob,
-                        s, sp, air, gains, clear, np.zeros(stretches.IP_SIZE, np.int64),
-                        np.ones(2), geo, tables, np.empty(stretches.OUT_BYTES, np.uint8),
-                        np.zeros((stretches.MAX_RECORDS, stretches.REC_SIZE), np.int64),
-                        np.zeros((2, fastpath.WIRE_BYTES), np.uint8),
-                        np.zeros((2, fastpath.TLOG_BYTES), np.uint8),
-                        np.zeros(stretches.REC_SIZE, np.int64),
-                        np.zeros(fastpath.LOOP_RES_SIZE, np.int64),
-                        np.zeros(fastpath.ACC_SIZE, np.int64), np.zeros((2, 0), np.uint8),
-                        np.zeros(fastpath.LATENCIES))
+    serve[0]["fd"] = -1  # (no socket: it returns at once)
+    fastpath.serve_loop(serve, run, rec, out, api_last, ob, s, sp, air, gains, clear, geo,
+                        tables)
     decode_target(0, np.zeros(11), np.zeros(11))
     to_enu(np.zeros(11))
     kernels.offboard_row(np.zeros(11), np.zeros(10))

@@ -30,7 +30,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink import setpoints as sp
-from sitl.mavlink import stretches
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.endpoint import Endpoint
 from sitl.mavlink.framing import MAX_FRAME
@@ -123,20 +122,17 @@ class MavlinkServer(SteadyServing, TickRunner):
         #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link; None:
         #: the record in _api_last (the steady-grant kernel sent it)
         self._api_sent: tuple[int, list] | None = (-1, [])
-        self._api_last = np.zeros(stretches.REC_SIZE, np.int64)
         self.commands = CommandService(self)
         self._ack = np.zeros(MAX_FRAME, np.uint8)  # send_ack's frame
-        # run_stretches: its parameters, setpoint row, frames and their records
-        self._ip = np.zeros(stretches.IP_SIZE, np.int64)
-        x, a, g = stretches, self.api.mav, self.gcs.mav
-        self._ip[x.I_PPC:] = (vehicle.physics_per_control, a.srcSystem, g.srcSystem,
-                              a.srcComponent, g.srcComponent)
-        self._fp = np.array([vehicle.physics_dt_s, vehicle.tick_us])
-        self._out = np.empty(stretches.OUT_BYTES, np.uint8)
-        self._rec = np.zeros((stretches.MAX_RECORDS, stretches.REC_SIZE), np.int64)
+        # the compiled runners' buffers: the serving record, the stretch runner's parameters,
+        # frame records and frames, the record of the latest API telemetry
+        self._serve, self._run, self._rec, self._out, self._api_last = fast.buffers()
+        run, a, g = self._run[0], self.api.mav, self.gcs.mav
+        run["ppc"], run["dt"], run["tick_us"] = (vehicle.physics_per_control,
+                                                 vehicle.physics_dt_s, vehicle.tick_us)
+        run["sys"], run["comp"] = (a.srcSystem, g.srcSystem), (a.srcComponent, g.srcComponent)
         #: the link whose standard lockstep datagrams are read in compiled code (None: none)
         self._fast_ep = self.api if lockstep and self.api.udp else None
-        self._std = np.zeros(fast.OUT_SIZE)  # read_standard's values
         #: the API link's datagrams go through the steady-grant kernel
         #: (sitl.mavlink.fastpath.serve_loop)
         self.serves_steady = lockstep and self.api.direct and self.gcs.direct
@@ -181,7 +177,7 @@ class MavlinkServer(SteadyServing, TickRunner):
             data = ep.recv()
             if data is None:
                 return None
-            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._std):
+            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._serve):
                 return self._handle_standard(ep, data)
             return self.handle_datagram(ep, *ep.parse(data))
         data = ep.recv()

@@ -11,10 +11,8 @@ in part (:meth:`SteadyServing._resume`) or not the standard datagram (the genera
 from __future__ import annotations
 
 import numpy as np
-from pymavlink.mavutil import UDP_MAX_PACKET_LEN
 
 from sitl.mavlink import fastpath as fast
-from sitl.mavlink import libc, stretches
 from sitl.mavlink import setpoints as sp
 from sitl.mavlink.endpoint import Endpoint
 from sitl.vehicle import vehicle as vh
@@ -24,26 +22,15 @@ class SteadyServing:
     """Compiled serving for a :class:`sitl.mavlink.server.MavlinkServer`."""
 
     def _init_steady(self, logging: bool) -> None:
-        """The arrays of :func:`sitl.mavlink.fastpath.serve_loop` (the received datagram,
-        parameters,
-        both links' sockets and datagrams, results, what the served datagrams changed)."""
-        x = fast
-        self._buf = np.zeros(UDP_MAX_PACKET_LEN, np.uint8)
-        self._kp = np.zeros(x.LOOP_KP_SIZE, np.int64)
-        self._kp[[x.I_SYSID, x.I_LOG, x.I_EPOCH, x.I_LATENCY]] = (
-            self.sysid, logging, self.epoch_us, self.track_latency)
-        self._pollfd = np.zeros(4, np.int32)  # struct pollfd of each link
-        self._addr = np.zeros((2, libc.SOCKADDR_IN_SIZE), np.uint8)
+        """The serving record's parameters (:data:`sitl.mavlink.fastpath.SERVE`): our ids,
+        logging, both links' sockets and addresses."""
+        sv = self._serve[0]
+        sv["sysid"], sv["log"], sv["epoch"] = self.sysid, logging, self.epoch_us
+        sv["latency"] = self.track_latency
         if self.serves_steady:
             for k, ep in enumerate(self.links):
-                self._kp[x.I_API_FD + k] = self._pollfd[2 * k] = ep.fileno()
-                self._addr[k] = np.frombuffer(ep.sockaddr(), np.uint8)
-        self._res = np.zeros(x.LOOP_RES_SIZE, np.int64)
-        self._wire = np.zeros((2, x.WIRE_BYTES), np.uint8)
-        self._tl = np.zeros((2, x.TLOG_BYTES), np.uint8)
-        self._acc = np.zeros(x.ACC_SIZE, np.int64)
-        self._logs = np.zeros((2, x.LOG_BYTES if logging else 0), np.uint8)
-        self._lats = np.zeros(x.LATENCIES)
+                sv["fd"][k] = sv["pollfd"][2 * k] = ep.fileno()
+                sv["addr"][k] = np.frombuffer(ep.sockaddr(), np.uint8)
 
     def serve_lockstep(self, until_s: float, wait_ms: float) -> bool:
         """Lockstep: wait for datagrams (at most ``wait_ms`` at a time, until ``perf_counter()``
@@ -62,24 +49,24 @@ class SteadyServing:
         return True
 
     def _serve_steady(self, wait_ms: int, until_s: float) -> int:
-        """:func:`sitl.mavlink.fastpath.serve_loop` (``wait_ms`` 0: one datagram waiting on the API
-        link, no wait), then the Python state of what it served (:meth:`_sync_served`);
+        """:func:`sitl.mavlink.fastpath.serve_loop` (``wait_ms`` 0: one datagram waiting on the
+        API link, no wait), then the Python state of what it served (:meth:`_sync_served`);
         returns its status."""
-        v, ip, kp, x = self.v, self._ip, self._kp, stretches
+        v, run, sv = self.v, self._run[0], self._serve[0]
         a, g = self.api.mav, self.gcs.mav
         idle_end = v.grant_idle_end()
         if a.signing.sign_outgoing or g.signing.sign_outgoing or self.api.queued or self.gcs.queued:
             idle_end = -1  # (not steady: declined)
         offboard = v.mode == vh.MODE_OFFBOARD
-        ip[:x.I_PPC] = (v.ticks, 0, idle_end, v.geofence_breached, offboard, a.seq, g.seq, 1, 1)
-        kp[fast.I_WAIT_MS], kp[fast.I_UNTIL_NS] = wait_ms, int(until_s * 1e9)
-        kp[fast.I_LOSS] = idle_end - v.ticks if offboard and idle_end >= 0 else -1
-        status = fast.serve_loop(self._buf, kp, self._pollfd, self._addr, self._std, v.ob,
-                                 v.state, v.setpoint, v.air, v.gains, v.clear_params, ip,
-                                 self._fp, self.telemetry.geo, self._tables, self._out,
-                                 self._rec, self._wire, self._tl, self._api_last, self._res,
-                                 self._acc, self._logs, self._lats)
-        if self._acc.item(fast.A_SERVED):
+        run["tick"], run["end"], run["idle_end"] = v.ticks, 0, idle_end
+        run["breached"], run["write_row"] = v.geofence_breached, offboard
+        run["seq"], run["pack"] = (a.seq, g.seq), (1, 1)
+        sv["wait_ms"], sv["until_ns"] = wait_ms, int(until_s * 1e9)
+        sv["loss"] = idle_end - v.ticks if offboard and idle_end >= 0 else -1
+        status = fast.serve_loop(self._serve, self._run, self._rec, self._out, self._api_last,
+                                 v.ob, v.state, v.setpoint, v.air, v.gains, v.clear_params,
+                                 self.telemetry.geo, self._tables)
+        if sv["served"]:
             self._sync_served()
         return status
 
@@ -87,28 +74,29 @@ class SteadyServing:
         """After :func:`sitl.mavlink.fastpath.serve_loop` served datagrams: the Python state they
         changed that the kernels do not keep (the tick count, the setpoint bookkeeping, the
         counters, sequence numbers, tlog records, stream schedules, the resend record,
-        latencies), from its sums ``self._acc``; zeroes them."""
-        x = fast
-        acc = self._acc.tolist()
-        self._acc[:] = 0
-        n, v = acc[x.A_SERVED], self.v
-        v.ticks = acc[x.A_TICK]  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
-        v.took_whole_row(acc[x.A_T0], n)
+        latencies), from its sums (:data:`sitl.mavlink.fastpath.SUMS`); zeroes them."""
+        sv = self._serve[0]
+        s = {name: sv[name].tolist() for name in fast.SUMS}
+        for name in fast.SUMS:
+            sv[name] = 0
+        n, v = s["served"], self.v
+        v.ticks = s["last_tick"]  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
+        v.took_whole_row(s["last_t0"], n)
         self.fast_datagrams += n
-        self.fast_ticks += acc[x.A_TICKS]
+        self.fast_ticks += s["ran"]
         self.grants += n
-        self.last_grant_wall = 1e-9 * acc[x.A_WALL_NS]
+        self.last_grant_wall = 1e-9 * s["wall_ns"]
         self.api.received += 2 * n
         for k, ep in enumerate(self.links):
-            ep.mav.seq = acc[x.A_SEQ + k]
-            ep.sent_elsewhere(acc[x.A_FRAMES + k], acc[x.A_BYTES + k],
-                              self._logs[k, :acc[x.A_LOGGED + k]].data)
-            if acc[x.A_STREAMED + k]:
+            ep.mav.seq = s["next_seq"][k]
+            ep.sent_elsewhere(s["sent_frames"][k], s["sent_bytes"][k],
+                              sv["logs"][k, :s["logged"][k]].data)
+            if s["streamed"][k]:
                 ep.streams.sync()
-        if acc[x.A_STREAMED]:
+        if s["streamed"][0]:
             self._api_sent = None
         if self.track_latency:
-            self.latencies_s += self._lats[:acc[x.A_LATENCIES]].tolist()
+            self.latencies_s += sv["lats"][:s["latencies"]].tolist()
             self.setpoint_wall = 0.0
 
     def _after_serve(self, status: int) -> int | None:
@@ -122,60 +110,61 @@ class SteadyServing:
         ep = self.api
         if status == x.PARTIAL:
             return self._resume(ep)
-        data = self._buf[:self._res.item(x.S_SIZE)].tobytes()
+        sv = self._serve[0]
+        data = sv["buf"][:int(sv["size"])].tobytes()
         if status == x.DECLINED:
             return self._handle_standard(ep, data)
         return self.handle_datagram(ep, *ep.parse(data))
 
     def _resume(self, ep: Endpoint) -> int:
         """The steady-grant kernel stored the setpoint of a standard datagram, logged both
-        frames and ran the grant's ticks in stretches up to where it stopped (``self._res``):
-        what :meth:`_handle_standard` does from there."""
-        t0, t, end, n_rec, status, *_ = self._res.tolist()
-        tl = self._res.item(fast.S_TLOG)
+        frames and ran the grant's ticks in stretches up to where it stopped (the serving
+        record): what :meth:`_handle_standard` does from there."""
+        sv = self._serve[0]
+        t0, t, end, n_rec, status = (int(sv[name]) for name in
+                                     ("t0", "reached", "end", "records", "status"))
+        tl = int(sv["tlog_size"][0])
         self.v.took_whole_row(t0)
         self.fast_datagrams += 1
         self.received_s = 0.0
         ep.received += 2
         if ep.tlog is not None:
-            ep.tlog.buf += self._tl[0, :tl].data
+            ep.tlog.buf += sv["tlog"][0, :tl].data
         self._setpoint_stored(True)
-        std = self._std
         try:
             self.run_ticks(end - t0, (t, n_rec, status))
-            self.commands.granted(ep, int(std[fast.O_GRANT_SRC]), int(std[fast.O_GRANT_COMP]))
+            self.commands.granted(ep, int(sv["grant_src"]), int(sv["grant_comp"]))
         except Exception as exc:
             self._rejected(ep, "COMMAND_LONG", exc)
         self.flush()
         return 2
 
     def _handle_standard(self, ep: Endpoint, data: bytes) -> int:
-        """The standard lockstep datagram (:func:`sitl.mavlink.fastpath.read_standard` read it into
-        ``self._std``): what :meth:`handle_datagram` does with its two frames, without
-        reading them again."""
-        o = self._std.tolist()
-        split = int(o[fast.O_SPLIT])
+        """The standard lockstep datagram (:func:`sitl.mavlink.fastpath.read_standard` read it
+        into the serving record): what :meth:`handle_datagram` does with its two frames,
+        without reading them again."""
+        sv = self._serve[0]
+        split, target = int(sv["split"]), sv["target"]
         self.fast_datagrams += 1
         self.received_s = 0.0
         ep.received += 1
         if ep.tlog is not None:
             ep.log(data[:split], self.stamp_us())
         try:
-            frame = int(o[fast.O_FRAME])
+            frame = int(sv["frame"])
             if frame == fast.LOCAL_NED:  # converted in compiled code
-                self._setpoint_stored(self.v.offboard_target(self._std[:11]))
+                self._setpoint_stored(self.v.offboard_target(target.copy()))
             else:
                 self._apply_setpoint(sp.from_local_ned_target(
-                    frame, self._std[:11].copy(), self.v.state[0], self.telemetry.yaw_ned))
+                    frame, target.copy(), self.v.state[0], self.telemetry.yaw_ned))
         except Exception as exc:
             self._rejected(ep, "SET_POSITION_TARGET_LOCAL_NED", exc)
         ep.received += 1
         if ep.tlog is not None:
             ep.log(data[split:], self.stamp_us())
         try:
-            p = fast.O_PARAMS
-            self.commands.grant(ep, int(o[fast.O_GRANT_SRC]), int(o[fast.O_GRANT_COMP]),
-                                o[p], o[p + 1], o[p + 2])
+            self.commands.grant(ep, int(sv["grant_src"]), int(sv["grant_comp"]),
+                                *sv["params"].tolist())
         except Exception as exc:
             self._rejected(ep, "COMMAND_LONG", exc)
         self.flush()

@@ -29,21 +29,22 @@ from sitl.mavlink.streams import META, NEXT_TICK, due_ids, peek_due
 from sitl.model.stepping import advance
 from sitl.vehicle.kernels import clear_ticks
 
-#: Integer parameters of :func:`run_stretches` (``ip``): current tick, end tick, the tick up
-#: to which the mode logic is idle (exclusive), geofence breached, write ``row`` into the
-#: setpoint at each stretch (Offboard), per link (API, GCS) its next sequence number and
+#: The parameters of :func:`run_stretches` (one record): the current tick, the end tick, the
+#: tick up to which the mode logic is idle (exclusive), geofence breached, write ``row`` into
+#: the setpoint at each stretch (Offboard), per link (API, GCS) its next sequence number and
 #: whether hot frames may be packed (0 on a signing link); then the ones that do not change:
-#: physics steps per tick, per link its system id and component id.
-(I_TICK, I_END, I_IDLE_END, I_BREACHED, I_WRITE_ROW, I_SEQ, I_PACK, I_PPC, I_SYS,
- I_COMP) = 0, 1, 2, 3, 4, 5, 7, 9, 10, 12
-IP_SIZE = 14
-#: Float parameters (``fp``): physics step [s], control period [us].
-F_DT, F_TICK_US = 0, 1
-#: Columns of a record of frames (``rec``): link (0 API, 1 GCS), tick, its first and last + 1
-#: byte in ``out``, number of frames, their message ids (5), the end of each frame (5),
-#: counted from the record's first byte.
-R_LINK, R_TICK, R_START, R_STOP, R_COUNT, R_IDS, R_ENDS = 0, 1, 2, 3, 4, 5, 10
-REC_SIZE = 15
+#: physics steps per tick, per link its system and component id, the physics step [s], the
+#: control period [us].
+RUN = np.dtype([("tick", np.int64), ("end", np.int64), ("idle_end", np.int64),
+                ("breached", np.int64), ("write_row", np.int64), ("seq", np.int64, 2),
+                ("pack", np.int64, 2), ("ppc", np.int64), ("sys", np.int64, 2),
+                ("comp", np.int64, 2), ("dt", np.float64), ("tick_us", np.float64)])
+#: A record of the frames of one link and tick (``rec`` rows): the link (0 API, 1 GCS), the
+#: tick, its first and last + 1 byte in ``out``, the number of frames, their message ids and
+#: the end of each, counted from the record's first byte.
+FRAMES = np.dtype([("link", np.int64), ("tick", np.int64), ("start", np.int64),
+                   ("stop", np.int64), ("count", np.int64), ("ids", np.int64, 5),
+                   ("ends", np.int64, 5)])
 #: Records and bytes one call may produce (it stops before it could exceed them).
 MAX_RECORDS = 64
 OUT_BYTES = MAX_RECORDS * 192
@@ -77,18 +78,17 @@ def _all_hot(ids: np.ndarray, n: int) -> bool:
 
 @njit(cache=True, error_model="numpy")
 def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air: np.ndarray,
-                  gains: np.ndarray, clear: np.ndarray, ip: np.ndarray, fp: np.ndarray,
-                  geo: np.ndarray, tables: np.ndarray, out: np.ndarray,
-                  rec: np.ndarray) -> tuple:
-    """Run the ticks ``ip[I_TICK] .. ip[I_END]`` of a steadily flying vehicle as
-    :meth:`sitl.mavlink.server.MavlinkServer.run_ticks` does, as far as compiled code can (module
-    docstring); ``geo``: :func:`sitl.mavlink.hotframes.pack_hot`'s; ``tables[0]``, ``tables[1]``:
-    the
-    API and GCS stream schedules. Updates
-    ``state``, ``setpoint``, the tables and the sequence numbers in ``ip`` in place; returns
-    ``(tick reached, records written, DONE or SEND_DUE)``."""
-    t, end, idle_end = ip[I_TICK], ip[I_END], ip[I_IDLE_END]
-    tick_us = fp[F_TICK_US]
+                  gains: np.ndarray, clear: np.ndarray, run: np.ndarray, geo: np.ndarray,
+                  tables: np.ndarray, out: np.ndarray, rec: np.ndarray) -> tuple:
+    """Run the ticks ``run.tick .. run.end`` (``run``: a :data:`RUN` record array of one) of a
+    steadily flying vehicle as :meth:`sitl.mavlink.ticks.TickRunner.run_ticks` does, as far as
+    compiled code can (module docstring); ``geo``: :func:`sitl.mavlink.hotframes.pack_hot`'s;
+    ``tables[0]``, ``tables[1]``: the API and GCS stream schedules; the frames into ``out``,
+    their :data:`FRAMES` records into ``rec``. Updates ``state``, ``setpoint``, the tables and
+    the sequence numbers in ``run`` in place; returns ``(tick reached, records written, DONE
+    or SEND_DUE)``."""
+    p = run[0]
+    t, end, idle_end, tick_us = p.tick, p.end, p.idle_end, p.tick_us
     ids = np.empty((2, tables.shape[2]), np.int64)  # per link: the due ids, frame ends
     ends = np.empty((2, 5), np.int64)
     counts = np.zeros(2, np.int64)
@@ -101,40 +101,40 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
         k = min(stretch_end(na, ng, t, end) - t, idle_end - t)  # Vehicle._batch_len of it
         if k < 2:
             return t, n_rec, DONE
-        k = clear_ticks(state[0], k, clear, ip[I_BREACHED] != 0)
+        k = clear_ticks(state[0], k, clear, p.breached != 0)
         if k < 2:
             return t, n_rec, DONE
-        if ip[I_WRITE_ROW]:  # Vehicle._tick_offboard of a whole row
+        if p.write_row:  # Vehicle._tick_offboard of a whole row
             setpoint[0, :10] = row
-        advance(state, setpoint, air, gains, fp[F_DT], ip[I_PPC], k)
+        advance(state, setpoint, air, gains, p.dt, p.ppc, k)
         t += k
         if t < na and t < ng:
             continue
         now = np.rint(t * tick_us)  # Vehicle.time_us
         due = (t >= na, t >= ng)
-        p = pos
-        for link in range(2):  # MavlinkServer._send_due: API first; nothing sent unless all
+        q = pos
+        for link in range(2):  # TickRunner._send_due: API first; nothing sent unless all
             if due[link]:
                 c = counts[link] = peek_due(tables[link], now, ids[link])
-                if not (ip[I_PACK + link] and _all_hot(ids[link], c)):
+                if not (p.pack[link] and _all_hot(ids[link], c)):
                     return t, n_rec, SEND_DUE
-                size = pack_hot(out[p:], ends[link], ids[link], c, state[0], int(now) // 1000,
-                                geo, THROTTLE_ARMED, ip[I_SEQ + link], ip[I_SYS + link],
-                                ip[I_COMP + link])  # (steady: armed)
+                size = pack_hot(out[q:], ends[link], ids[link], c, state[0], int(now) // 1000,
+                                geo, THROTTLE_ARMED, p.seq[link], p.sys[link],
+                                p.comp[link])  # (steady: armed)
                 if c and ends[link, :c].min() < 0:  # a value that does not fit: Python
                     return t, n_rec, SEND_DUE  # drops that message and counts it
-                starts[link] = p
-                p += size
+                starts[link] = q
+                q += size
         for link in range(2):
             if due[link]:
                 due_ids(tables[link], now, tick_us, ids[link])
                 c = counts[link]
                 r = rec[n_rec]
-                r[R_LINK], r[R_TICK], r[R_START], r[R_COUNT] = link, t, starts[link], c
-                r[R_STOP] = starts[link] + (ends[link, c - 1] if c else 0)
-                for j in range(c):
-                    r[R_IDS + j], r[R_ENDS + j] = ids[link, j], ends[link, j]
-                ip[I_SEQ + link] = (ip[I_SEQ + link] + c) & 0xFF
+                r.link, r.tick, r.start, r.count = link, t, starts[link], c
+                r.stop = starts[link] + (ends[link, c - 1] if c else 0)
+                r.ids[:c] = ids[link, :c]
+                r.ends[:c] = ends[link, :c]
+                p.seq[link] = (p.seq[link] + c) & 0xFF
                 n_rec += 1
-        pos = p
+        pos = q
     return t, n_rec, DONE

@@ -116,16 +116,18 @@ class TickRunner:
         telemetry that falls due in them (the vehicle is :meth:`Vehicle.stretch_row`:
         ``write_row``, the row of ``Vehicle.ob`` each stretch writes); returns the tick
         reached."""
-        v, ip, x = self.v, self._ip, stretches
+        v, run = self.v, self._run[0]
         t0 = v.ticks
         a, g = self.api.mav, self.gcs.mav
-        ip[:x.I_PPC] = (t0, end, v.idle_end(), v.geofence_breached, write_row, a.seq, g.seq,
-                        not a.signing.sign_outgoing, not g.signing.sign_outgoing)
+        run["tick"], run["end"], run["idle_end"] = t0, end, v.idle_end()
+        run["breached"], run["write_row"] = v.geofence_breached, write_row
+        run["seq"] = a.seq, g.seq
+        run["pack"] = not a.signing.sign_outgoing, not g.signing.sign_outgoing
         row = v.ob[kernels.OB_ROW:kernels.OB_REF_VEL]
-        t, n_rec, status = x.run_stretches(v.state, v.setpoint, row,
-                                           v.air, v.gains, v.clear_params, ip, self._fp,
-                                           self.telemetry.geo, self._tables, self._out,
-                                           self._rec)
+        t, n_rec, status = stretches.run_stretches(v.state, v.setpoint, row, v.air, v.gains,
+                                                   v.clear_params, self._run,
+                                                   self.telemetry.geo, self._tables, self._out,
+                                                   self._rec)
         return self._stretches_ran(t0, t, n_rec, status)
 
     def _stretches_ran(self, t0: int, t: int, n_rec: int, status: int) -> int:
@@ -144,16 +146,16 @@ class TickRunner:
     def _send_records(self, n_rec: int) -> None:
         """Queue the frames of the first ``n_rec`` records of :func:`run_stretches`, then
         sync the stream schedules of their links (which it advanced)."""
-        x, tick_us, epoch, links = stretches, self.v.tick_us, self.epoch_us, self.links
-        recs = self._rec[:n_rec].tolist()
-        data = self._out[:recs[-1][x.R_STOP]].tobytes()
+        tick_us, epoch, links = self.v.tick_us, self.epoch_us, self.links
+        recs = self._rec[:n_rec]
+        data = self._out[:int(recs[-1]["stop"])].tobytes()
         sent = [False, False]
         for r in recs:
-            link, tick, count = r[x.R_LINK], r[x.R_TICK], r[x.R_COUNT]
-            links[link].send_framed(data[r[x.R_START]:r[x.R_STOP]],
-                                    r[x.R_ENDS:x.R_ENDS + count], epoch + round(tick * tick_us))
+            link, tick, start, stop, count, ids, ends = r.tolist()
+            links[link].send_framed(data[start:stop], ends[:count].tolist(),
+                                    epoch + round(tick * tick_us))
             if link == API:
-                self._api_sent = (tick, [tuple(r[x.R_IDS:x.R_IDS + count])])
+                self._api_sent = (tick, [tuple(ids[:count].tolist())])
             sent[link] = True
         for link, ep in enumerate(links):
             if sent[link]:
@@ -217,9 +219,8 @@ class TickRunner:
         """Send again, on the API link, the telemetry that fell due there at the current tick
         (same values and stamps, new sequence numbers): a repeated lockstep grant."""
         if self._api_sent is None:  # the steady-grant kernel's record
-            r = self._api_last.tolist()
-            x = stretches
-            self._api_sent = (r[x.R_TICK], [tuple(r[x.R_IDS:x.R_IDS + r[x.R_COUNT]])])
+            _, tick, _, _, count, ids, _ = self._api_last[0].tolist()
+            self._api_sent = (tick, [tuple(ids[:count].tolist())])
         tick, runs = self._api_sent
         if tick == self.v.ticks:
             self._send_runs(self.api, runs, self.stamp_us())

@@ -193,11 +193,12 @@ def _steady_exits(st: Station):
         yield st.setpoint(8.0, 1.0, -2.5) + st.grant(100)  # failsafe Hold, then Land
 
 
-def _partial_reason(res) -> str:
-    """Why :func:`sitl.mavlink.fastpath.serve_standard` stopped (PARTIAL; its ``res``)."""
-    if res[fast.S_STATUS] != 0:
+def _partial_reason(serve) -> str:
+    """Why :func:`sitl.mavlink.fastpath.serve_standard` stopped (PARTIAL; its record)."""
+    sv = serve[0]
+    if sv["status"] != 0:
         return "due"
-    return "stopped" if res[fast.S_TICK] < res[fast.S_END] else "size"
+    return "stopped" if sv["reached"] < sv["end"] else "size"
 
 
 def _decode(datagrams: list[bytes]) -> list:
@@ -253,7 +254,7 @@ def _run(tmp_path, tlog: bool, script, monkeypatch, batch: int = 0,
         status = serve(*args)
         seen[status] += 1
         if status == fast.PARTIAL:
-            seen[_partial_reason(args[-4])] += 1  # (its res)
+            seen[_partial_reason(args[0])] += 1  # (its record)
         return status
 
     monkeypatch.setattr(fast, "serve_loop", spy)
