@@ -113,7 +113,7 @@ def warm_kernels(cfg=None) -> None:
 
     from sitl.mavlink import fastpath, framing, scan, streams, stretches
     from sitl.mavlink.commands import grant_ticks
-    from sitl.mavlink.hotframes import GEO_SIZE, HOT_IDS, OUT_SIZE, pack_hot
+    from sitl.mavlink.hotframes import GEO, HOT_IDS, OUT_SIZE, pack_hot
     from sitl.mavlink.setpoints import decode_target, to_enu
     from sitl.model.dynamics import hover_state
     from sitl.model.params import load_vehicle
@@ -125,16 +125,16 @@ def warm_kernels(cfg=None) -> None:
     sp, air, gains = np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array()
     advance(s, sp, air, gains, 1e-3, 2, 1)
     ids = np.array(sorted(HOT_IDS))
-    geo = np.ones(GEO_SIZE)
+    geo = np.ones(1, GEO)
     pack_hot(np.empty(OUT_SIZE, np.uint8), np.empty(len(ids), np.int64), ids, len(ids), s[0],
              0, geo, 0, 0, 1, 1)
     clear = np.zeros(kernels.CLEAR_SIZE)
     kernels.clear_ticks(s[0], 2, clear, False)
-    tables = np.zeros((2, 4, streams.CAPACITY))
+    tables = np.zeros(2, streams.SCHEDULE)
     serve, run, rec, out, api_last = fastpath.buffers()
     stretches.run_stretches(s, sp, np.zeros(10), air, gains, clear, run, geo, tables, out, rec)
     stretches.stretch_end(np.inf, 0.0, 0, 1)
-    streams.due_ids(tables[0], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
+    streams.due_ids(tables[:1], 0.0, 1.0, np.empty(streams.CAPACITY, np.int64))
     streams.first_due_tick(0.0, 1.0)
     data = np.zeros(12, np.uint8)
     fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, serve)  # (a read-only one)

@@ -22,9 +22,8 @@ from numba import njit
 from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED
 
 from gcs.mavlink.wire import (
-    FLOATS_SIZE,
+    ANSWER,
     HAS_ACK,
-    INTS_SIZE,
     OUT_SIZE,
     frame_datagram,
     scan_answer,
@@ -38,25 +37,24 @@ from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
 #: (``framed``) and read its answers (``scanned``); the station's own ids, the vehicle's, the
 #: next sequence number; the grant's end tick (0: relative) and whether one is waiting for
 #: its ACK; whether this datagram carries a setpoint and a grant; the datagram framed and its
-#: size; the
-#: answer read (ints and floats of :func:`gcs.mavlink.wire.scan_answer`).
+#: size. What the link's vehicle answered is its row of the :data:`gcs.mavlink.wire.ANSWER`
+#: rows.
 LINK = np.dtype([
     ("fd", np.int64), ("peer", np.uint8, libc.SOCKADDR_IN_SIZE), ("direct", np.int64),
     ("framed", np.int64), ("scanned", np.int64), ("own_system", np.int64),
     ("own_component", np.int64), ("sysid", np.int64), ("compid", np.int64), ("seq", np.int64),
     ("end", np.int64), ("waiting", np.int64), ("setpoint", np.int64), ("grant", np.int64),
     ("size", np.int64),
-    ("out", np.uint8, OUT_SIZE), ("ints", np.int64, INTS_SIZE),
-    ("floats", np.float64, FLOATS_SIZE),
+    ("out", np.uint8, OUT_SIZE),
 ])
 #: The datagram read (:func:`next_answer`): its bytes, size and sender (a ``sockaddr_in``).
 BUFFER_SIZE = 65536
 IO = np.dtype([("buf", np.uint8, BUFFER_SIZE), ("size", np.int64),
                ("sender", np.uint8, libc.SOCKADDR_IN_SIZE)])
 #: :func:`next_answer`'s result for link ``j`` is ``j << SHIFT | code``; the code: the
-#: ``gcs.mavlink.wire.HAS_*`` bits of what the scan read (then in the link's ``ints`` and
-#: ``floats``), plus ``ANSWERED`` if its COMMAND_ACK finishes the grant; 0 if the scan declined
-#: the datagram; ``FOREIGN`` if it came from another address than the link's vehicle (not
+#: ``gcs.mavlink.wire.HAS_*`` bits of what the scan read (then in the link's answer row),
+#: plus ``ANSWERED`` if its COMMAND_ACK finishes the grant; 0 if the scan declined the
+#: datagram; ``FOREIGN`` if it came from another address than the link's vehicle (not
 #: scanned); ``READABLE`` for a link that is not ``scanned`` (nothing read). The datagram read
 #: is in ``io.buf[:io.size]``, its sender in ``io.sender``.
 ANSWERED, FOREIGN, READABLE, SHIFT = 8, 16, 32, 6
@@ -66,12 +64,12 @@ NOTHING, FAILED = -1, -2
 _PEER_BYTES = 8  # of a sockaddr_in: family, port, IPv4 address (then zero padding)
 
 
-def buffers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The exchange's buffers for ``n`` links: the :data:`LINK` rows, the ``struct pollfd``
-    rows (fd, events | revents << 16; fd -1: not waited for) and the :data:`IO` record."""
-    links = np.zeros(n, LINK)
+def buffers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The exchange's buffers for ``n`` links: the :data:`LINK` rows, the
+    :data:`gcs.mavlink.wire.ANSWER` rows, the ``struct pollfd`` rows (fd, events | revents <<
+    16; fd -1: not waited for) and the :data:`IO` record."""
     polls = np.full((n, 2), -1, np.int32)
-    return links, polls, np.zeros(1, IO)
+    return np.zeros(n, LINK), np.zeros(n, ANSWER), polls, np.zeros(1, IO)
 
 
 def sockaddr_in(address: tuple[str, int]) -> np.ndarray:
@@ -105,7 +103,8 @@ def send_datagrams(links: np.ndarray, rows: np.ndarray, yaw_ned: np.ndarray,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")  # (other threads run while it waits)
-def next_answer(links: np.ndarray, polls: np.ndarray, io: np.ndarray, timeout_ms: int) -> int:
+def next_answer(links: np.ndarray, answers: np.ndarray, polls: np.ndarray, io: np.ndarray,
+                timeout_ms: int) -> int:
     """Wait up to ``timeout_ms`` for the links of ``polls`` (fd -1: skipped) and take one
     readable link's datagram (module docstring): a ``scanned`` link's is read and scanned, its
     ACK checked against the link's grant if one is ``waiting`` (31010, ACCEPTED, result_param2
@@ -134,15 +133,16 @@ def next_answer(links: np.ndarray, polls: np.ndarray, io: np.ndarray, timeout_ms
         rec.size = size
         if (rec.sender[:_PEER_BYTES] != link.peer[:_PEER_BYTES]).any():
             return j << SHIFT | FOREIGN
-        found = scan_answer(rec.buf[:size], link.sysid, link.ints, link.floats)
+        found = scan_answer(rec.buf[:size], link.sysid, answers, j)
         if found < 0:
             return j << SHIFT
-        ack = link.ints
-        if (found & HAS_ACK and link.waiting and ack[1] == CMD_LOCKSTEP_GRANT
-                and ack[2] == MAV_RESULT_ACCEPTED
-                and (link.end == 0 or ack[4] == link.end & TICKS_MASK)
-                and ((ack[5] == link.own_system and ack[6] == link.own_component)
-                     or (ack[5] == 0 and ack[6] == 0))):
+        ack = answers[j]
+        ts, tc = ack.target_system, ack.target_component
+        if (found & HAS_ACK and link.waiting and ack.command == CMD_LOCKSTEP_GRANT
+                and ack.result == MAV_RESULT_ACCEPTED
+                and (link.end == 0 or ack.result_param2 == link.end & TICKS_MASK)
+                and ((ts == link.own_system and tc == link.own_component)
+                     or (ts == 0 and tc == 0))):
             found |= ANSWERED
         return j << SHIFT | found
     return NOTHING
@@ -156,11 +156,11 @@ def warm() -> None:
     process): the exchange's and the ones the links call from Python."""
     if _warm:
         return
-    links, polls, io = buffers(1)
+    links, answers, polls, io = buffers(1)
     links[0]["framed"] = links[0]["setpoint"] = links[0]["grant"] = 1
     send_datagrams(links, np.zeros((1, 6)), np.zeros(1), 0.0)
-    next_answer(links[:0], polls[:0], io, 0)
+    next_answer(links[:0], answers[:0], polls[:0], io, 0)
     setpoint_ned(np.zeros(6), 0.0, np.zeros(7))
     for data in (np.zeros(0, np.uint8), np.frombuffer(b"", np.uint8)):  # (writable, read-only)
-        scan_answer(data, 1, np.zeros(INTS_SIZE, np.int64), np.zeros(FLOATS_SIZE))
+        scan_answer(data, 1, answers, 0)
     _warm.append(True)

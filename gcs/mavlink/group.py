@@ -24,7 +24,7 @@ import numpy as np
 
 from gcs.mavlink import exchange
 from gcs.mavlink.errors import LinkError, LinkTimeoutError, command_name
-from gcs.mavlink.wire import HAS_ACK, ned_row
+from gcs.mavlink.wire import ACK_FIELDS, HAS_ACK, ned_row
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_GRANT_TICKS
 from sitl.model.control import SP_VX
 from sitl.model.frames import yaw_enu_to_ned
@@ -64,7 +64,7 @@ class Exchanged(Protocol):
     def scanned(self) -> bool: ...
     def counted(self, frames: int, size: int, data: bytes | None) -> None: ...
     def send_packed(self, row, yaw_ned: float, grant: Grant | None) -> None: ...
-    def take_answer(self, found: int, ints: list[int], floats: list[float]) -> int: ...
+    def take_answer(self, found: int, answer: tuple) -> int: ...
     def read_bytes(self, data: bytes, sender: tuple[str, int] | None = None) -> int: ...
     def read_once(self) -> int | None: ...
     def grant_answered(self) -> bool: ...
@@ -94,10 +94,9 @@ class LinkGroup:
         self.links = list(links)
         n = len(self.links)
         self._rows, self._yaws = np.zeros((n, 6)), np.zeros(n)
-        self._links, self._polls, self._io = exchange.buffers(n)
+        self._links, self._answers, self._polls, self._io = exchange.buffers(n)
         links = self._links  # (views of its columns)
-        self._ints, self._floats, self._size = links["ints"], links["floats"], links["size"]
-        self._direct = links["direct"]
+        self._size, self._direct = links["size"], links["direct"]
         self._peer_of: list[tuple | None] = [None] * n  # the address _links[j].peer holds
         self._ids: list[tuple | None] = [None] * n  # the ids _identify wrote
 
@@ -282,7 +281,8 @@ class LinkGroup:
         """One step of the wait (:func:`gcs.mavlink.exchange.next_answer`): the index of the
         link that read something (-1 if none, :data:`gcs.mavlink.exchange.NOTHING` if nothing
         arrived) and whether that was the ACK that finishes its grant."""
-        got = exchange.next_answer(self._links, self._polls, self._io, timeout_ms)
+        got = exchange.next_answer(self._links, self._answers, self._polls, self._io,
+                                   timeout_ms)
         if got == exchange.NOTHING:
             return got, False
         if got == exchange.FAILED:  # (a signal, say: its handler has run; wait again)
@@ -292,16 +292,16 @@ class LinkGroup:
         if code & exchange.READABLE:
             link.read_once()
         elif code & exchange.ANSWERED:
-            ints = self._ints[j].tolist()
-            link.take_answer(code & ~HAS_ACK, ints, self._floats[j].tolist())
-            link.pending.ack = tuple(ints[1:])
+            answer = self._answers[j].tolist()
+            link.take_answer(code & ~HAS_ACK, answer)
+            link.pending.ack = answer[ACK_FIELDS:]
             return j, True
         elif code == exchange.FOREIGN or not code:
             io = self._io[0]
             data = io["buf"][:int(io["size"])].tobytes()
             link.read_bytes(data, exchange.address_of(self._io) if code else None)
         else:
-            link.take_answer(code, self._ints[j].tolist(), self._floats[j].tolist())
+            link.take_answer(code, self._answers[j].tolist())
         return j, False
 
 

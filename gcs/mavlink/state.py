@@ -21,7 +21,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m
 
-from gcs.mavlink.wire import FLOATS_SIZE, HAS_ACK, HAS_ATTITUDE, HAS_LPN, INTS_SIZE, scan_answer
+from gcs.mavlink.wire import ACK_FIELDS, ANSWER, HAS_ACK, HAS_ATTITUDE, HAS_LPN, scan_answer
 from sitl.mavlink.constants import APM_NAMES, PX4_NAMES
 from sitl.mavlink.reader import FrameReader
 from sitl.model.frames import yaw_ned_to_enu
@@ -110,7 +110,7 @@ class LinkReader:
                                    fields=(_LPN, _ATTITUDE, _ACK))
         if hasattr(self.mav, "signing"):  # the connection's signing rules decide
             self._reader.parser.signing = self.mav.signing
-        self._ints, self._floats = np.zeros(INTS_SIZE, np.int64), np.zeros(FLOATS_SIZE)
+        self._answer = np.zeros(1, ANSWER)
 
     def fileno(self) -> int:
         """The connection's socket (-1 if it has none)."""
@@ -168,27 +168,27 @@ class LinkReader:
         if conn.first_byte:
             conn.auto_mavlink_version(data)
         elif self.autopilot >= 0 and self._reader.parser.signing.secret_key is None:
-            found = scan_answer(np.frombuffer(data, np.uint8), self.sysid, self._ints,
-                                self._floats)
+            found = scan_answer(np.frombuffer(data, np.uint8), self.sysid, self._answer, 0)
             if found >= 0:  # only the vehicle's telemetry and ACK (else the general reader)
-                return self.take_answer(found, self._ints.tolist(), self._floats.tolist())
+                return self.take_answer(found, self._answer[0].tolist())
         n = 0
         for frame in self._reader.read(data):
             n += self._on_frame(*frame)
         return n
 
-    def take_answer(self, found: int, ints: list[int], floats: list[float]) -> int:
-        """Update the state from what :func:`gcs.mavlink.wire.scan_answer` read into ``ints``
-        and ``floats`` (``found``: its ``HAS_*`` bits); how many frames that was."""
+    def take_answer(self, found: int, answer: tuple) -> int:
+        """Update the state from what :func:`gcs.mavlink.wire.scan_answer` read (``answer``:
+        the values of its :data:`gcs.mavlink.wire.ANSWER` row; ``found``: its ``HAS_*`` bits);
+        how many frames that was."""
         n = 0
         if found & HAS_LPN:
-            self._on_lpn((ints[0], *floats[:6]))
+            self._on_lpn(answer[:7])
             n += 1
         if found & HAS_ATTITUDE:
-            self._yaw = yaw_ned_to_enu(floats[6])
+            self._yaw = yaw_ned_to_enu(answer[7])
             n += 1
         if found & HAS_ACK:
-            self._on_ack(tuple(ints[1:]))
+            self._on_ack(answer[ACK_FIELDS:])
             n += 1
         return n
 

@@ -36,15 +36,19 @@ LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTI
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
 #: :func:`scan_answer`'s result bits: which messages the datagram held.
 HAS_LPN, HAS_ATTITUDE, HAS_ACK = 1, 2, 4
-#: :func:`scan_answer`'s outputs: ``ints`` = time_boot_ms of LOCAL_POSITION_NED, then the
-#: COMMAND_ACK fields in declaration order; ``floats`` = LOCAL_POSITION_NED x .. vz, then
-#: ATTITUDE yaw.
-INTS_SIZE, FLOATS_SIZE = 7, 7
+#: :func:`scan_answer`'s output (one row per link): LOCAL_POSITION_NED's time_boot_ms and x ..
+#: vz, ATTITUDE's yaw, the COMMAND_ACK's fields in declaration order.
+ANSWER = np.dtype([("time_boot_ms", np.int64), ("x", np.float64), ("y", np.float64),
+                   ("z", np.float64), ("vx", np.float64), ("vy", np.float64),
+                   ("vz", np.float64), ("yaw", np.float64), ("command", np.int64),
+                   ("result", np.int64), ("progress", np.int64), ("result_param2", np.int64),
+                   ("target_system", np.int64), ("target_component", np.int64)])
+ACK_FIELDS = ANSWER.names.index("command")  #: where the COMMAND_ACK's fields start
 #: The most bytes :func:`frame_datagram` writes (two frames with full payloads).
 OUT_SIZE = 2 * 12 + 53 + 33
 _SETPOINT, _LONG = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, m.MAVLINK_MSG_ID_COMMAND_LONG
 #: The ids :func:`scan_answer` reads (:func:`sitl.mavlink.scan.scan`'s table).
-ANSWER = table((LPN, ATTITUDE, ACK))
+ANSWERED_IDS = table((LPN, ATTITUDE, ACK))
 _EXTRA_SETPOINT = m.MAVLink_set_position_target_local_ned_message.crc_extra
 _EXTRA_LONG = m.MAVLink_command_long_message.crc_extra
 _SIZE_TELEMETRY = m.MAVLink_local_position_ned_message.unpacker.size  # (= ATTITUDE's: 28)
@@ -52,15 +56,16 @@ _SIZE_ACK = m.MAVLink_command_ack_message.unpacker.size
 
 
 @njit(cache=True, error_model="numpy")
-def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarray) -> int:
-    """Read a datagram of the vehicle ``sysid`` (uint8 array) into ``ints`` and ``floats``
-    (see :data:`INTS_SIZE`); the ``HAS_*`` bits of what it held, -1 if it is declined."""
+def scan_answer(data: np.ndarray, sysid: int, answers: np.ndarray, j: int) -> int:
+    """Read a datagram of the vehicle ``sysid`` (uint8 array) into ``answers[j]``
+    (:data:`ANSWER`); the ``HAS_*`` bits of what it held, -1 if it is declined."""
     frames = np.empty(4, FRAME)
-    n = scan(data, ANSWER, frames)
+    n = scan(data, ANSWERED_IDS, frames)
     if n < 0:
         return -1
     words = np.zeros(8, np.uint32)  # one payload, zero-padded, read through views
     raw = words.view(np.uint8)
+    a = answers[j]
     found = 0
     for k in range(n):
         f = frames[k]
@@ -77,17 +82,15 @@ def scan_answer(data: np.ndarray, sysid: int, ints: np.ndarray, floats: np.ndarr
         found |= bit
         payload(data, f, raw[:known])
         if bit == HAS_LPN:
-            ints[0] = words[0]
-            values = words.view(np.float32)
-            for j in range(6):
-                floats[j] = values[1 + j]
+            v = words.view(np.float32)
+            a.time_boot_ms = words[0]
+            a.x, a.y, a.z, a.vx, a.vy, a.vz = v[1], v[2], v[3], v[4], v[5], v[6]
         elif bit == HAS_ATTITUDE:
-            floats[6] = words.view(np.float32)[3]
+            a.yaw = words.view(np.float32)[3]
         else:  # command uint16, result, progress, result_param2 int32, target sys, comp
-            ints[1] = words.view(np.uint16)[0]
-            ints[2], ints[3] = raw[2], raw[3]
-            ints[4] = words.view(np.int32)[1]
-            ints[5], ints[6] = raw[8], raw[9]
+            a.command, a.result, a.progress = words.view(np.uint16)[0], raw[2], raw[3]
+            a.result_param2 = words.view(np.int32)[1]
+            a.target_system, a.target_component = raw[8], raw[9]
     return found
 
 

@@ -2,7 +2,7 @@
 ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and VFR_HUD, straight from the state row (numba).
 
 They stream at up to 50 Hz on both links and are functions of the state row alone (and, for
-GLOBAL_POSITION_INT and VFR_HUD, of the fixed origin and home, :data:`GEO_SIZE`, and the
+GLOBAL_POSITION_INT and VFR_HUD, of the fixed origin and home, :data:`GEO`, and the
 throttle), so :func:`pack_hot` computes their field values, packs the payloads and frames
 them (:func:`sitl.mavlink.framing.frame_payload`) in one call, message by message. A value
 that does not fit its field (a float beyond float32, a time beyond uint32, an integer field
@@ -31,10 +31,11 @@ HUD = mavlink.MAVLINK_MSG_ID_VFR_HUD
 HOT_IDS = frozenset((LPN, ATT, ATTQ, GPI, HUD))
 #: VFR_HUD's throttle [%] of an armed vehicle (0 disarmed: the model has no throttle).
 THROTTLE_ARMED = 50
-#: ``geo`` of :func:`pack_hot`: the origin's latitude, longitude [deg] and altitude [m], metres
-#: east per radian of longitude there, home's height z [m] (sitl.mavlink.telemetry.Telemetry.geo).
-G_LAT0, G_LON0, G_ALT0, G_M_PER_RAD_LON, G_HOME_Z = range(5)
-GEO_SIZE = 5
+#: ``geo`` of :func:`pack_hot` (an array of one record): the origin's latitude, longitude [deg]
+#: and altitude [m], metres east per radian of longitude there, home's height z [m]
+#: (:attr:`sitl.mavlink.telemetry.Telemetry.geo`).
+GEO = np.dtype([("lat0", np.float64), ("lon0", np.float64), ("alt0", np.float64),
+                ("m_per_rad_lon", np.float64), ("home_z", np.float64)])
 _GPI_EXTRA = mavlink.MAVLink_global_position_int_message.crc_extra
 _HUD_EXTRA = mavlink.MAVLink_vfr_hud_message.crc_extra
 _RAD_TO_DEG = 180.0 / math.pi  # math.degrees(x) is x * this
@@ -114,12 +115,11 @@ def _gpi(out: np.ndarray, pos: int, s: np.ndarray, t_ms: int, geo: np.ndarray, s
     """The GLOBAL_POSITION_INT frame at ``out[pos:]`` (position on the equirectangular tangent
     plane of :func:`sitl.model.frames.local_enu_to_global`, relative altitude above home,
     velocity NED [cm/s], heading [cdeg]); the position after it, -1 if a value does not fit."""
-    pay = np.zeros(28, np.uint8)
+    pay, g = np.zeros(28, np.uint8), geo[0]
     put_int(pay, 0, t_ms, 4)
-    lat = geo[G_LAT0] + s[Y] / EARTH_RADIUS_M * _RAD_TO_DEG
-    lon = geo[G_LON0] + s[X] / geo[G_M_PER_RAD_LON] * _RAD_TO_DEG
-    ints = (lat * 1e7, lon * 1e7, (geo[G_ALT0] + s[Z]) * 1000.0,
-            (s[Z] - geo[G_HOME_Z]) * 1000.0)
+    lat = g.lat0 + s[Y] / EARTH_RADIUS_M * _RAD_TO_DEG
+    lon = g.lon0 + s[X] / g.m_per_rad_lon * _RAD_TO_DEG
+    ints = (lat * 1e7, lon * 1e7, (g.alt0 + s[Z]) * 1000.0, (s[Z] - g.home_z) * 1000.0)
     for k in range(4):
         value, ok = _round_i32(ints[k])
         if not ok:
@@ -146,7 +146,7 @@ def _hud(out: np.ndarray, pos: int, s: np.ndarray, geo: np.ndarray, throttle: in
     pay = np.zeros(20, np.uint8)
     floats = pay[:16].view(np.float32)
     gs = math.hypot(s[VX], s[VY])
-    for k, value in enumerate((gs, gs, geo[G_ALT0] + s[Z], s[VZ])):
+    for k, value in enumerate((gs, gs, geo[0].alt0 + s[Z], s[VZ])):
         if not put_float32(floats, k, value):
             return -1
     hdg = np.rint(yaw_enu_to_ned(_yaw_enu(s)) * _RAD_TO_DEG)
@@ -162,7 +162,7 @@ def pack_hot(out: np.ndarray, ends: np.ndarray, ids: np.ndarray, n_ids: int, s: 
              t_ms: int, geo: np.ndarray, throttle: int, seq: int, sysid: int,
              compid: int) -> int:
     """Frame the messages ``ids[:n_ids]`` (each in :data:`HOT_IDS`) of state row ``s`` at
-    ``time_boot_ms = t_ms`` (``geo``: layout ``G_*``; ``throttle``: VFR_HUD's) into ``out``
+    ``time_boot_ms = t_ms`` (``geo``: :data:`GEO`; ``throttle``: VFR_HUD's) into ``out``
     back to back, sequence numbers from ``seq``; returns the bytes written. ``ends[k]`` is
     the end of message ``k``'s frame, -1 if a value of it did not fit (the message dropped,
     no sequence number spent)."""

@@ -36,7 +36,7 @@ from sitl.mavlink.framing import MAX_FRAME
 from sitl.mavlink.missions import MissionStub
 from sitl.mavlink.parameters import ParamService
 from sitl.mavlink.serving import SteadyServing
-from sitl.mavlink.streams import API, CAPACITY, GCS, StreamSchedule
+from sitl.mavlink.streams import API, GCS, SCHEDULE, StreamSchedule
 from sitl.mavlink.telemetry import Telemetry
 from sitl.mavlink.ticks import TickRunner
 from sitl.vehicle import vehicle as vh
@@ -97,10 +97,11 @@ class MavlinkServer(SteadyServing, TickRunner):
             log.mkdir(parents=True, exist_ok=True)
 
         #: both links' stream schedules in one array (sitl.mavlink.stretches.run_stretches reads it)
-        self._tables = np.zeros((2, 4, CAPACITY))
+        self._tables = np.zeros(2, SCHEDULE)
 
         def link(name: str, url: str, column: int) -> Endpoint:
-            streams = StreamSchedule(column, vehicle.tick_us, self._tables[column])
+            streams = StreamSchedule(column, vehicle.tick_us,
+                                     self._tables[column:column + 1])
             return Endpoint(name, url, sysid, streams,
                             log / f"sitl-{sysid}-{name}.tlog" if log else None,
                             fields=_FIELD_IDS)

@@ -32,13 +32,15 @@ DEFAULT_RATES_HZ: dict[int, tuple[float, float]] = {
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: (1.0, 1.0),
 }
 API, GCS = 0, 1  #: column of DEFAULT_RATES_HZ
-#: Rows of :attr:`StreamSchedule.table`: message ids (in schedule order), intervals [us],
-#: next due times [us], and in ``META`` the count of streams, the earliest due time [us]
-#: and the first tick at or after it (both inf if nothing streams).
-IDS, INTERVAL, NEXT_DUE, META = 0, 1, 2, 3
-N_STREAMS, NEXT_ANY_US, NEXT_TICK = 0, 1, 2
 #: Streams a schedule can hold (every message the vehicle can send).
 CAPACITY = 32
+#: One link's schedule (a record; :attr:`StreamSchedule.table` is an array of one): the
+#: message ids in schedule order, their intervals [us] and next due times [us], how many
+#: stream, the earliest due time [us] and the first tick at or after it (both inf if nothing
+#: streams).
+SCHEDULE = np.dtype([("ids", np.int64, CAPACITY), ("interval", np.float64, CAPACITY),
+                     ("next_due", np.float64, CAPACITY), ("count", np.int64),
+                     ("next_any_us", np.float64), ("next_tick", np.float64)])
 
 
 @njit(cache=True, error_model="numpy")
@@ -55,24 +57,27 @@ def first_due_tick(next_any_us: float, tick_us: float) -> float:
 
 @njit(cache=True, error_model="numpy")
 def set_next(table: np.ndarray, tick_us: float) -> None:
-    """Refresh ``META``: the earliest next due time and its tick."""
+    """Refresh the earliest next due time and its tick of the schedule ``table[0]``."""
+    t = table[0]
     nxt = math.inf
-    for i in range(int(table[META, N_STREAMS])):
-        if table[NEXT_DUE, i] < nxt:
-            nxt = table[NEXT_DUE, i]
-    table[META, NEXT_ANY_US] = nxt
-    table[META, NEXT_TICK] = first_due_tick(nxt, tick_us)
+    for i in range(t.count):
+        if t.next_due[i] < nxt:
+            nxt = t.next_due[i]
+    t.next_any_us = nxt
+    t.next_tick = first_due_tick(nxt, tick_us)
 
 
 @njit(cache=True, error_model="numpy")
 def peek_due(table: np.ndarray, now_us: float, out: np.ndarray) -> int:
-    """The ids due at ``now_us`` into ``out`` (schedule order); how many. Changes nothing."""
-    if now_us < table[META, NEXT_ANY_US]:
+    """The ids of the schedule ``table[0]`` due at ``now_us`` into ``out`` (schedule order);
+    how many. Changes nothing."""
+    t = table[0]
+    if now_us < t.next_any_us:
         return 0
     c = 0
-    for i in range(int(table[META, N_STREAMS])):
-        if now_us >= table[NEXT_DUE, i]:
-            out[c] = int(table[IDS, i])
+    for i in range(t.count):
+        if now_us >= t.next_due[i]:
+            out[c] = t.ids[i]
             c += 1
     return c
 
@@ -84,12 +89,13 @@ def due_ids(table: np.ndarray, now_us: float, tick_us: float, out: np.ndarray) -
     c = peek_due(table, now_us, out)
     if c == 0:
         return 0
-    for i in range(int(table[META, N_STREAMS])):
-        due = table[NEXT_DUE, i]
+    t = table[0]
+    for i in range(t.count):
+        due = t.next_due[i]
         if now_us >= due:
-            iv = table[INTERVAL, i]
+            iv = t.interval[i]
             nxt = due + iv
-            table[NEXT_DUE, i] = nxt if nxt > now_us else now_us + iv
+            t.next_due[i] = nxt if nxt > now_us else now_us + iv
     set_next(table, tick_us)
     return c
 
@@ -103,31 +109,32 @@ class StreamSchedule:
         :data:`API` or :data:`GCS`: the column of :data:`DEFAULT_RATES_HZ` to start from.
     tick_us : float
         The control period [us]: no stream is faster than one message per tick.
-    table : array (4, CAPACITY) or None
-        Where to keep the schedule (e.g. a row of an array of both links' schedules, for
+    table : array of one :data:`SCHEDULE` record, or None
+        Where to keep the schedule (e.g. a slice of an array of both links' schedules, for
         :func:`sitl.mavlink.stretches.run_stretches`); None: an array of its own.
     """
 
     def __init__(self, link: int, tick_us: float, table: np.ndarray | None = None) -> None:
         self.tick_us = tick_us
-        #: the schedule (rows :data:`IDS`, :data:`INTERVAL`, :data:`NEXT_DUE`, :data:`META`)
-        self.table = np.zeros((4, CAPACITY)) if table is None else table
-        self.table[:] = 0.0
-        self.table[META, NEXT_ANY_US] = self.table[META, NEXT_TICK] = math.inf
+        #: the schedule (:data:`SCHEDULE`, an array of one)
+        self.table = np.zeros(1, SCHEDULE) if table is None else table
+        self._t = t = self.table[0]  # (a view)
+        for name in ("ids", "interval", "next_due", "count"):
+            t[name] = 0
+        t["next_any_us"] = t["next_tick"] = math.inf
         #: The earliest due time (inf if nothing streams).
         self.next_any_us = math.inf
         #: The first tick whose sim time is >= ``next_any_us`` (inf if nothing streams): one
         #: compare per batch of ticks.
         self.next_tick: float = math.inf
         self._out = np.empty(CAPACITY, np.int64)
-        self._meta = self.table[META]  # (sync reads it after every stretch)
         for msg_id, hz in DEFAULT_RATES_HZ.items():
             self.set_interval(msg_id, 1e6 / hz[link] if hz[link] > 0 else -1.0, 0.0)
         self.default_interval_us = {mid: self.interval_of(mid) for mid in self.ids()}
 
     def ids(self) -> list[int]:
         """The streamed message ids, in schedule order."""
-        return [int(x) for x in self.table[IDS, :int(self.table[META, N_STREAMS])]]
+        return self._t["ids"][:int(self._t["count"])].tolist()
 
     def _index(self, msg_id: int) -> int:
         """Column of ``msg_id`` in :attr:`table`, -1 if it does not stream."""
@@ -137,38 +144,39 @@ class StreamSchedule:
     def interval_of(self, msg_id: int) -> float:
         """The interval of ``msg_id`` [us], -1 if it does not stream."""
         i = self._index(msg_id)
-        return float(self.table[INTERVAL, i]) if i >= 0 else -1.0
+        return float(self._t["interval"][i]) if i >= 0 else -1.0
 
     def set_interval(self, msg_id: int, interval_us: float, now_us: float) -> None:
         """Stream ``msg_id`` every ``interval_us`` from ``now_us`` (<= 0: off); 0 is not
         special here (see :meth:`default_of`). A new stream goes last in the schedule order
         (the order of the messages of one tick), a changed one keeps its place."""
-        t, i = self.table, self._index(msg_id)
-        n = int(t[META, N_STREAMS])
+        t, i = self._t, self._index(msg_id)
+        n = int(t["count"])
+        ids, interval, next_due = t["ids"], t["interval"], t["next_due"]
         if interval_us > 0:
             if i < 0:
-                i, t[META, N_STREAMS] = n, n + 1
-            t[IDS, i], t[INTERVAL, i] = msg_id, max(interval_us, self.tick_us)
-            t[NEXT_DUE, i] = now_us
+                i, t["count"] = n, n + 1
+            ids[i], interval[i] = msg_id, max(interval_us, self.tick_us)
+            next_due[i] = now_us
         elif i >= 0:  # off: the later ones move up
-            t[:META, i:n - 1] = t[:META, i + 1:n].copy()
-            t[META, N_STREAMS] = n - 1
-        n = int(t[META, N_STREAMS])
-        self._set_next(float(t[NEXT_DUE, :n].min()) if n else math.inf)
+            for column in (ids, interval, next_due):
+                column[i:n - 1] = column[i + 1:n].copy()
+            t["count"] = n - 1
+        n = int(t["count"])
+        self._set_next(float(next_due[:n].min()) if n else math.inf)
 
     def _set_next(self, next_any_us: float) -> None:
         """Set the earliest due time to ``next_any_us`` and its tick (:func:`first_due_tick`)."""
-        meta = self.table[META]
-        meta[NEXT_ANY_US] = next_any_us
-        meta[NEXT_TICK] = first_due_tick(next_any_us, self.tick_us)
+        self._t["next_any_us"] = next_any_us
+        self._t["next_tick"] = first_due_tick(next_any_us, self.tick_us)
         self.sync()
 
     def sync(self) -> None:
-        """Copy ``META`` to :attr:`next_any_us` and :attr:`next_tick` (after a kernel changed
-        :attr:`table`)."""
-        meta = self._meta
-        self.next_any_us = meta.item(NEXT_ANY_US)
-        k = meta.item(NEXT_TICK)
+        """Copy the schedule's earliest due time and tick to :attr:`next_any_us` and
+        :attr:`next_tick` (after a kernel changed :attr:`table`)."""
+        t = self._t
+        self.next_any_us = float(t["next_any_us"])
+        k = float(t["next_tick"])
         self.next_tick = int(k) if k != math.inf else math.inf
 
     def default_of(self, msg_id: int) -> float:

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from sitl.mavlink.hotframes import ATT, ATTQ, GPI, HUD, LPN, THROTTLE_ARMED, pack_hot
-from sitl.mavlink.streams import META, NEXT_TICK, due_ids, peek_due
+from sitl.mavlink.streams import due_ids, peek_due
 from sitl.model.stepping import advance
 from sitl.vehicle.kernels import clear_ticks
 
@@ -83,13 +83,14 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
     """Run the ticks ``run.tick .. run.end`` (``run``: a :data:`RUN` record array of one) of a
     steadily flying vehicle as :meth:`sitl.mavlink.ticks.TickRunner.run_ticks` does, as far as
     compiled code can (module docstring); ``geo``: :func:`sitl.mavlink.hotframes.pack_hot`'s;
-    ``tables[0]``, ``tables[1]``: the API and GCS stream schedules; the frames into ``out``,
+    ``tables[0]``, ``tables[1]``: the API and GCS stream schedules
+    (:data:`sitl.mavlink.streams.SCHEDULE`); the frames into ``out``,
     their :data:`FRAMES` records into ``rec``. Updates ``state``, ``setpoint``, the tables and
     the sequence numbers in ``run`` in place; returns ``(tick reached, records written, DONE
     or SEND_DUE)``."""
     p = run[0]
     t, end, idle_end, tick_us = p.tick, p.end, p.idle_end, p.tick_us
-    ids = np.empty((2, tables.shape[2]), np.int64)  # per link: the due ids, frame ends
+    ids = np.empty((2, tables[0].ids.shape[0]), np.int64)  # per link: the due ids, frame ends
     ends = np.empty((2, 5), np.int64)
     counts = np.zeros(2, np.int64)
     starts = np.zeros(2, np.int64)
@@ -97,7 +98,7 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
     while t < end:
         if n_rec + 2 > MAX_RECORDS or pos + 2 * _MAX_HOT > out.shape[0]:
             return t, n_rec, DONE
-        na, ng = tables[0, META, NEXT_TICK], tables[1, META, NEXT_TICK]
+        na, ng = tables[0].next_tick, tables[1].next_tick
         k = min(stretch_end(na, ng, t, end) - t, idle_end - t)  # Vehicle._batch_len of it
         if k < 2:
             return t, n_rec, DONE
@@ -115,7 +116,7 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
         q = pos
         for link in range(2):  # TickRunner._send_due: API first; nothing sent unless all
             if due[link]:
-                c = counts[link] = peek_due(tables[link], now, ids[link])
+                c = counts[link] = peek_due(tables[link:link + 1], now, ids[link])
                 if not (p.pack[link] and _all_hot(ids[link], c)):
                     return t, n_rec, SEND_DUE
                 size = pack_hot(out[q:], ends[link], ids[link], c, state[0], int(now) // 1000,
@@ -127,7 +128,7 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
                 q += size
         for link in range(2):
             if due[link]:
-                due_ids(tables[link], now, tick_us, ids[link])
+                due_ids(tables[link:link + 1], now, tick_us, ids[link])
                 c = counts[link]
                 r = rec[n_rec]
                 r.link, r.tick, r.start, r.count = link, t, starts[link], c

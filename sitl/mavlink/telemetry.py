@@ -81,11 +81,11 @@ class Telemetry:
         self.home_global = frames.local_enu_to_global(vehicle.home_enu, *origin)
         #: metres east per radian of longitude (sitl.model.frames.local_enu_to_global)
         self._m_per_rad_lon = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
-        #: the origin and home for :func:`sitl.mavlink.hotframes.pack_hot` (layout ``G_*`` there)
-        self.geo = np.zeros(hf.GEO_SIZE)
-        self.geo[[hf.G_LAT0, hf.G_LON0, hf.G_ALT0]] = origin
-        self.geo[hf.G_M_PER_RAD_LON] = self._m_per_rad_lon
-        self.geo[hf.G_HOME_Z] = vehicle.home_enu[2]
+        #: the origin and home for :func:`sitl.mavlink.hotframes.pack_hot` (:data:`hf.GEO`)
+        self.geo = np.zeros(1, hf.GEO)
+        g = self.geo[0]
+        g["lat0"], g["lon0"], g["alt0"] = origin
+        g["m_per_rad_lon"], g["home_z"] = self._m_per_rad_lon, vehicle.home_enu[2]
         m = mavlink
         #: message id -> function returning its field values (streams and on-request messages)
         self.fill = {

@@ -17,11 +17,10 @@ from pymavlink.dialects.v20 import common as m
 
 from gcs.mavlink.exchange import buffers
 from gcs.mavlink.wire import (
-    FLOATS_SIZE,
+    ANSWER,
     HAS_ACK,
     HAS_ATTITUDE,
     HAS_LPN,
-    INTS_SIZE,
     frame_datagram,
     scan_answer,
 )
@@ -51,7 +50,7 @@ def _pymavlink_pair(seq, sysid, compid, tsys, tcomp, ned, yaw, ticks, low, high)
 
 
 def _framed(seq, sysid, compid, tsys, tcomp, ned, yaw, ticks, low, high) -> bytes | None:
-    links, _, _ = buffers(1)
+    links = buffers(1)[0]
     link = links[0]
     link["seq"], link["own_system"], link["own_component"] = seq, sysid, compid
     link["sysid"], link["compid"], link["end"] = tsys, tcomp, int(low) + int(high) * 2**24
@@ -112,8 +111,10 @@ def _general(data: bytes) -> tuple[list, int]:
 
 
 def _scan(data: bytes):
-    ints, floats = np.zeros(INTS_SIZE, np.int64), np.zeros(FLOATS_SIZE)
-    return scan_answer(np.frombuffer(data, np.uint8), SYSID, ints, floats), ints, floats
+    answer = np.zeros(1, ANSWER)
+    found = scan_answer(np.frombuffer(data, np.uint8), SYSID, answer, 0)
+    a = answer[0].tolist()
+    return found, np.array([a[0], *a[8:]], np.int64), np.array(a[1:8])
 
 
 def _same(a: float, b: float) -> bool:
