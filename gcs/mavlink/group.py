@@ -24,7 +24,7 @@ import numpy as np
 
 from gcs.mavlink import exchange
 from gcs.mavlink.errors import LinkError, LinkTimeoutError, command_name
-from gcs.mavlink.wire import ACK_FIELDS, HAS_ACK, ned_row
+from gcs.mavlink.wire import ACK_FIELDS, HAS_ACK, ned_row, ned_rows
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_GRANT_TICKS
 from sitl.model.control import SP_VX
 from sitl.model.frames import yaw_enu_to_ned
@@ -96,7 +96,7 @@ class LinkGroup:
         self._rows, self._yaws = np.zeros((n, 6)), np.zeros(n)
         self._links, self._answers, self._polls, self._io = exchange.buffers(n)
         links = self._links  # (views of its columns)
-        self._size, self._direct = links["size"], links["direct"]
+        self._size, self._direct, self._fds = links["size"], links["direct"], links["fd"]
         self._peer_of: list[tuple | None] = [None] * n  # the address _links[j].peer holds
         self._ids: list[tuple | None] = [None] * n  # the ids _identify wrote
 
@@ -106,11 +106,8 @@ class LinkGroup:
         layout; None: no setpoint) and the grant of ``n_ticks`` ticks (None: no grant) to
         ``links[j]``, for every ``j``; one datagram each. Raises :class:`LinkError` if a grant
         is still in flight on a link (nothing sent then)."""
-        if setpoints is not None:  # ENU -> NED (only the axes permuted and z negated)
-            rows = self._rows
-            rows[:, 0], rows[:, 1], rows[:, 2] = setpoints[:, 1], setpoints[:, 0], -setpoints[:, 2]
-            rows[:, 3], rows[:, 4] = setpoints[:, SP_VX + 1], setpoints[:, SP_VX]
-            rows[:, 5] = -setpoints[:, SP_VX + 2]
+        if setpoints is not None:
+            ned_rows(setpoints, self._rows)
             enu = [(row[:3], row[SP_VX:SP_VX + 3], yaw_enu) for row in setpoints.tolist()]
         self._yaws[:] = heading_ned(yaw_enu)
         self._send(range(len(self.links)), setpoints is not None, n_ticks,
@@ -268,9 +265,8 @@ class LinkGroup:
     def _watch(self) -> None:
         """Wait for every link in :meth:`_next` (the rows: socket, how to read it, its grant)."""
         links, group = self._links, self.links
-        everyone = range(len(group))
-        self._identify(everyone, group)
-        self._polls[:, 0] = links["fd"]
+        self._identify(range(len(group)), group)
+        self._polls[:, 0] = self._fds
         links["scanned"] = [link.scanned() and self._one_peer(j, link)
                             for j, link in enumerate(group)]
         pending = [link.pending for link in group]

@@ -106,6 +106,7 @@ class LinkReader:
         self._acks: list[tuple] = []  # COMMAND_ACK fields addressed to us, not yet consumed
         self._texts: list[str] = []  # STATUSTEXTs since the last command was sent
         self.udp = isinstance(self.conn, mavutil.mavudp)  #: reads datagrams itself
+        self._fd = self.conn.port.fileno() if self.udp else None  # (a UDP socket stays)
         self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT),
                                    fields=(_LPN, _ATTITUDE, _ACK))
         if hasattr(self.mav, "signing"):  # the connection's signing rules decide
@@ -114,7 +115,9 @@ class LinkReader:
 
     def fileno(self) -> int:
         """The connection's socket (-1 if it has none)."""
-        fd = self.conn.port.fileno() if self.udp else self.conn.fd
+        if self._fd is not None:
+            return self._fd
+        fd = self.conn.fd
         return -1 if fd is None else fd
 
     def close(self) -> None:

@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as m
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT
 from sitl.mavlink.framing import frame_payload, put_float32
 from sitl.mavlink.scan import FRAME, OK, payload, scan, table
+from sitl.model.control import SP_VX, SP_VY, SP_VZ, SP_X, SP_Y, SP_Z
 
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
@@ -121,6 +122,16 @@ def setpoint_ned(row: np.ndarray, yaw_ned: float, ned: np.ndarray) -> int:
         yaw_ned = 0.0
     ned[6] = yaw_ned
     return mask
+
+
+@njit(cache=True, error_model="numpy")
+def ned_rows(setpoints: np.ndarray, rows: np.ndarray) -> None:
+    """Position and velocity ENU of each row of ``setpoints`` (:mod:`sitl.model.control`'s
+    setpoint layout) as the NED rows of :func:`setpoint_ned` in ``rows``."""
+    for j in range(setpoints.shape[0]):
+        sp, r = setpoints[j], rows[j]
+        r[0], r[1], r[2] = sp[SP_Y], sp[SP_X], -sp[SP_Z]
+        r[3], r[4], r[5] = sp[SP_VY], sp[SP_VX], -sp[SP_VZ]
 
 
 def ned_row(pos_enu, vel_enu) -> list[float]:

@@ -128,10 +128,11 @@ class MavlinkServer(SteadyServing, TickRunner):
         # the compiled runners' buffers: the serving record, the stretch runner's parameters,
         # frame records and frames, the record of the latest API telemetry
         self._serve, self._run, self._rec, self._out, self._api_last = fast.buffers()
-        run, a, g = self._run[0], self.api.mav, self.gcs.mav
-        run["ppc"], run["dt"], run["tick_us"] = (vehicle.physics_per_control,
-                                                 vehicle.physics_dt_s, vehicle.tick_us)
-        run["sys"], run["comp"] = (a.srcSystem, g.srcSystem), (a.srcComponent, g.srcComponent)
+        a, g = self.api.mav, self.gcs.mav
+        #: the fields of the RUN record that do not change (:meth:`TickRunner.set_run`)
+        self._run_fixed = (vehicle.physics_per_control, (a.srcSystem, g.srcSystem),
+                           (a.srcComponent, g.srcComponent), vehicle.physics_dt_s,
+                           vehicle.tick_us)
         #: the link whose standard lockstep datagrams are read in compiled code (None: none)
         self._fast_ep = self.api if lockstep and self.api.udp else None
         #: the API link's datagrams go through the steady-grant kernel

@@ -25,6 +25,7 @@ class SteadyServing:
         """The serving record's parameters (:data:`sitl.mavlink.fastpath.SERVE`): our ids,
         logging, both links' sockets and addresses."""
         sv = self._serve[0]
+        self._sums = self._serve[list(fast.SUMS)]  # (a view)
         sv["sysid"], sv["log"], sv["epoch"] = self.sysid, logging, self.epoch_us
         sv["latency"] = self.track_latency
         if self.serves_steady:
@@ -52,15 +53,13 @@ class SteadyServing:
         """:func:`sitl.mavlink.fastpath.serve_loop` (``wait_ms`` 0: one datagram waiting on the
         API link, no wait), then the Python state of what it served (:meth:`_sync_served`);
         returns its status."""
-        v, run, sv = self.v, self._run[0], self._serve[0]
+        v, sv = self.v, self._serve[0]
         a, g = self.api.mav, self.gcs.mav
         idle_end = v.grant_idle_end()
         if a.signing.sign_outgoing or g.signing.sign_outgoing or self.api.queued or self.gcs.queued:
             idle_end = -1  # (not steady: declined)
         offboard = v.mode == vh.MODE_OFFBOARD
-        run["tick"], run["end"], run["idle_end"] = v.ticks, 0, idle_end
-        run["breached"], run["write_row"] = v.geofence_breached, offboard
-        run["seq"], run["pack"] = (a.seq, g.seq), (1, 1)
+        self.set_run(v.ticks, 0, idle_end, offboard, (1, 1))
         sv["wait_ms"], sv["until_ns"] = wait_ms, int(until_s * 1e9)
         sv["loss"] = idle_end - v.ticks if offboard and idle_end >= 0 else -1
         status = fast.serve_loop(self._serve, self._run, self._rec, self._out, self._api_last,
@@ -75,28 +74,30 @@ class SteadyServing:
         changed that the kernels do not keep (the tick count, the setpoint bookkeeping, the
         counters, sequence numbers, tlog records, stream schedules, the resend record,
         latencies), from its sums (:data:`sitl.mavlink.fastpath.SUMS`); zeroes them."""
-        sv = self._serve[0]
-        s = {name: sv[name].tolist() for name in fast.SUMS}
-        for name in fast.SUMS:
-            sv[name] = 0
-        n, v = s["served"], self.v
-        v.ticks = s["last_tick"]  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
-        v.took_whole_row(s["last_t0"], n)
+        sums = self._sums  # (a view of the SUMS fields of the serving record)
+        n, ran, last_tick, last_t0, wall_ns, frames, sizes, logged, streamed, seqs, lats = \
+            sums[0].tolist()
+        sums[0] = 0
+        v = self.v
+        v.ticks = last_tick  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
+        v.took_whole_row(last_t0, n)
         self.fast_datagrams += n
-        self.fast_ticks += s["ran"]
+        self.fast_ticks += ran
         self.grants += n
-        self.last_grant_wall = 1e-9 * s["wall_ns"]
+        self.last_grant_wall = 1e-9 * wall_ns
         self.api.received += 2 * n
-        for k, ep in enumerate(self.links):
-            ep.mav.seq = s["next_seq"][k]
-            ep.sent_elsewhere(s["sent_frames"][k], s["sent_bytes"][k],
-                              sv["logs"][k, :s["logged"][k]].data)
-            if s["streamed"][k]:
+        logs = self._serve[0]["logs"] if self.api.tlog is not None else None
+        for k, ep, seq, count, size, used, changed in zip(
+                (0, 1), self.links, seqs.tolist(), frames.tolist(), sizes.tolist(),
+                logged.tolist(), streamed.tolist(), strict=True):
+            ep.mav.seq = seq
+            ep.sent_elsewhere(count, size, b"" if logs is None else logs[k, :used].data)
+            if changed:
                 ep.streams.sync()
-        if s["streamed"][0]:
+        if streamed[0]:
             self._api_sent = None
         if self.track_latency:
-            self.latencies_s += sv["lats"][:s["latencies"]].tolist()
+            self.latencies_s += self._serve[0]["lats"][:lats].tolist()
             self.setpoint_wall = 0.0
 
     def _after_serve(self, status: int) -> int | None:

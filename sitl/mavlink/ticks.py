@@ -116,19 +116,24 @@ class TickRunner:
         telemetry that falls due in them (the vehicle is :meth:`Vehicle.stretch_row`:
         ``write_row``, the row of ``Vehicle.ob`` each stretch writes); returns the tick
         reached."""
-        v, run = self.v, self._run[0]
+        v = self.v
         t0 = v.ticks
         a, g = self.api.mav, self.gcs.mav
-        run["tick"], run["end"], run["idle_end"] = t0, end, v.idle_end()
-        run["breached"], run["write_row"] = v.geofence_breached, write_row
-        run["seq"] = a.seq, g.seq
-        run["pack"] = not a.signing.sign_outgoing, not g.signing.sign_outgoing
+        self.set_run(t0, end, v.idle_end(), write_row,
+                     (not a.signing.sign_outgoing, not g.signing.sign_outgoing))
         row = v.ob[kernels.OB_ROW:kernels.OB_REF_VEL]
         t, n_rec, status = stretches.run_stretches(v.state, v.setpoint, row, v.air, v.gains,
                                                    v.clear_params, self._run,
                                                    self.telemetry.geo, self._tables, self._out,
                                                    self._rec)
         return self._stretches_ran(t0, t, n_rec, status)
+
+    def set_run(self, tick: int, end: int, idle_end: int, write_row: bool, pack: tuple) -> None:
+        """The :data:`sitl.mavlink.stretches.RUN` record of the next compiled ticks (from
+        ``tick`` to ``end``, idle up to ``idle_end``, ``write_row`` in Offboard, ``pack`` per
+        link: hot frames may be packed), in one write."""
+        self._run[0] = (tick, end, idle_end, self.v.geofence_breached, write_row,
+                        (self.api.mav.seq, self.gcs.mav.seq), pack, *self._run_fixed)
 
     def _stretches_ran(self, t0: int, t: int, n_rec: int, status: int) -> int:
         """After :func:`sitl.mavlink.stretches.run_stretches` ran from tick ``t0`` to ``t`` and
