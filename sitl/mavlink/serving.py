@@ -75,8 +75,8 @@ class SteadyServing:
         counters, sequence numbers, tlog records, stream schedules, the resend record,
         latencies), from its sums (:data:`sitl.mavlink.fastpath.SUMS`); zeroes them."""
         sums = self._sums  # (a view of the SUMS fields of the serving record)
-        n, ran, last_tick, last_t0, wall_ns, frames, sizes, logged, streamed, seqs, lats = \
-            sums[0].tolist()
+        n, ran, last_tick, last_t0, wall_ns, *pairs, lats = sums[0].tolist()
+        frames, sizes, logged, streamed, seqs = (x.tolist() for x in pairs)  # (views: copy first)
         sums[0] = 0
         v = self.v
         v.ticks = last_tick  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
@@ -88,8 +88,7 @@ class SteadyServing:
         self.api.received += 2 * n
         logs = self._serve[0]["logs"] if self.api.tlog is not None else None
         for k, ep, seq, count, size, used, changed in zip(
-                (0, 1), self.links, seqs.tolist(), frames.tolist(), sizes.tolist(),
-                logged.tolist(), streamed.tolist(), strict=True):
+                (0, 1), self.links, seqs, frames, sizes, logged, streamed, strict=True):
             ep.mav.seq = seq
             ep.sent_elsewhere(count, size, b"" if logs is None else logs[k, :used].data)
             if changed:
