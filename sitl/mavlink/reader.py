@@ -74,6 +74,8 @@ class FrameReader:
         self._fields = {mid: mavlink.mavlink_map[mid].fieldnames for mid in fields}
         self._table = scan.table(fields)  #: the ids the scanner CRC-checks
         self._frames = scan.frames_for(UDP_MAX_PACKET_LEN)
+        #: the same rows as plain integers (FRAME's fields in order; a quicker ``tolist``)
+        self._rows = self._frames.view(np.int64).reshape(len(self._frames), len(scan.FRAME))
 
     def read(self, data: bytes, raw: list[bytes] | None = None) -> list[Frame]:
         """The frames of one datagram (``bytes``), in order (bad frames and garbage left out).
@@ -81,23 +83,24 @@ class FrameReader:
         ``raw``, if given, gets the bytes of each returned frame (e.g. for a ``.tlog``).
         """
         n = scan.scan(np.frombuffer(data, np.uint8), self._table, self._frames)
-        return self.decode(data, self._frames[:n].tolist(), raw)
+        return self.decode(data, self._rows[:n].tolist(), raw)
 
     def decode(self, data: bytes, rows: list, raw: list[bytes] | None = None) -> list[Frame]:
         """The frames of ``data`` that :func:`sitl.mavlink.scan.scan` found (``rows``: its
-        rows as tuples, with this reader's table), as :meth:`read` gives them."""
+        rows' values in :data:`sitl.mavlink.scan.FRAME`'s order, with this reader's table), as
+        :meth:`read` gives them."""
         out: list[Frame] = []
-        kinds = self._kind
+        kinds, bad, ok = self._kind, scan.BAD, scan.OK
         # With a signing key, pymavlink decides what an unsigned frame is worth: let it decode.
         checked = self.parser.signing.secret_key is None
         for start, end, mid, src, comp, status in rows:
-            if status >= scan.BAD:
+            if status >= bad:
                 self.bad += 1
                 continue
             kind = kinds.get(mid, _ABSENT)
             if kind is _ABSENT:
                 out.append((mid, src, comp, None))
-            elif status == scan.OK and checked:  # a ``fields`` id: unpack, declaration order
+            elif status == ok and checked:  # a ``fields`` id: unpack, declaration order
                 unpack, csize, orders = kind
                 length = end - start - 12
                 if length >= csize:  # longer than we know (newer dialect): truncate

@@ -281,6 +281,7 @@ def test_sent_frames_are_queued_and_logged_as_pymavlink_reads_them(tmp_path):
     log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
     logged = [(round(log.timestamp * 1e6), repr(m.to_dict()))
               for m in iter(log.recv_msg, None)]
+    log.close()
     assert logged == expected
 
 
