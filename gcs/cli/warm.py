@@ -23,11 +23,9 @@ def warm_station(res: ResolvedScenario) -> None:
     """The kernels a ground station flying ``res`` calls: its links' and its agents' (one by
     one and all together)."""
     from gcs.guidance.outer_loop import OuterLoop, agent_setpoints
-    from gcs.mavlink import client, wire
+    from gcs.mavlink import exchange
 
-    ints, floats = np.zeros(wire.INTS_SIZE, np.int64), np.zeros(wire.FLOATS_SIZE)
-    client._load_wire_kernels(ints, floats, np.zeros(wire.OUT_SIZE, np.uint8))
-    wire.scan_answer(np.frombuffer(b"", np.uint8), 1, ints, floats)  # (a received datagram)
+    exchange.warm()
     loop = OuterLoop.from_scenario(res)
     starts = np.array(res.scenario.starts_m, np.float64).reshape(res.n_vehicles, 3)
     loop.warm_kernels(starts)
