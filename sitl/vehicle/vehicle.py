@@ -16,101 +16,47 @@ every behaviour and default value.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_IN_AIR as LANDED_IN_AIR
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_LANDING as LANDED_LANDING
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_ON_GROUND as LANDED_ON_GROUND
+from pymavlink.dialects.v20.common import MAV_LANDED_STATE_TAKEOFF as LANDED_TAKEOFF
+from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED as ACCEPTED
+from pymavlink.dialects.v20.common import MAV_RESULT_DENIED as DENIED
+from pymavlink.dialects.v20.common import MAV_RESULT_TEMPORARILY_REJECTED as TEMPORARILY_REJECTED
+from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
+from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
+from pymavlink.dialects.v20.common import MAV_SEVERITY_NOTICE as SEV_NOTICE
+from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
+from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
+from sitl.mavlink.constants import PX4_LAND as MODE_LAND
+from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION  # noqa: F401 (vh.MODE_MISSION)
+from sitl.mavlink.constants import PX4_NAMES as MODE_NAMES
+from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
+from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.MODE_POSCTL)
+from sitl.mavlink.constants import PX4_RTL as MODE_RTL
+from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 from sitl.model.control import SETPOINT_SIZE
-from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z, hover_state, rk4_step
+from sitl.model.dynamics import QW, QZ, VZ, X, Z, hover_state, rk4_step
 from sitl.model.params import VehicleConfig
 from sitl.model.stepping import advance
 from sitl.vehicle import kernels
-from sitl.vehicle.kernels import GROUND_Z_M, clear_ticks
-
-# PX4 custom_mode values (main << 16 | sub << 24), docs/mavlink-notes "Modes".
-MODE_MANUAL = 0x00010000
-MODE_ALTCTL = 0x00020000
-MODE_POSCTL = 0x00030000
-MODE_OFFBOARD = 0x00060000
-MODE_STABILIZED = 0x00070000
-MODE_TAKEOFF = 0x02040000
-MODE_HOLD = 0x03040000
-MODE_MISSION = 0x04040000
-MODE_RTL = 0x05040000
-MODE_LAND = 0x06040000
-MODE_NAMES = {
-    MODE_MANUAL: "MANUAL",
-    MODE_ALTCTL: "ALTCTL",
-    MODE_POSCTL: "POSCTL",
-    MODE_OFFBOARD: "OFFBOARD",
-    MODE_STABILIZED: "STABILIZED",
-    MODE_TAKEOFF: "AUTO.TAKEOFF",
-    MODE_HOLD: "AUTO.LOITER",
-    MODE_MISSION: "AUTO.MISSION",
-    MODE_RTL: "AUTO.RTL",
-    MODE_LAND: "AUTO.LAND",
-}
-SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL)
-
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_LANDED_STATE
-LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
-#: Param 2 of ARM_DISARM that forces arming without checks / disarming in flight (PX4).
-FORCE_MAGIC = 21196
-
-#: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
-GROUND_VZ_MPS = 0.2
-#: Takeoff / RTL climb is complete within this altitude error [m].
-ALT_ACCEPT_M = 0.2
-#: RTL starts its descent within this horizontal distance [m] and speed [m/s] of home.
-RTL_ACCEPT_M = 1.0
-RTL_ACCEPT_MPS = 0.5
-#: Height of the landing reference below the ground [m]: keeps the thrust under the weight.
-LAND_REF_BELOW_M = 1.0
-_NEVER = 1 << 62  #: a tick never reached (Vehicle.idle_end of an untimed Hold)
+from sitl.vehicle.batching import Batching
+from sitl.vehicle.kernels import GROUND_Z_M
+from sitl.vehicle.modes import ModeLogic
+from sitl.vehicle.settings import (
+    GROUND_VZ_MPS,
+    Settings,
+)
 
 
-@dataclass(frozen=True)
-class Settings:
-    """SITL behaviour; each field is a PX4-named parameter (docs/sitl.md), sim seconds."""
-
-    takeoff_alt_m: float = 2.5  #: MIS_TAKEOFF_ALT, above home (PX4 default 2.5)
-    takeoff_speed_mps: float = 1.5  #: MPC_TKO_SPEED, reference climb rate
-    land_speed_mps: float = 0.7  #: MPC_LAND_SPEED, reference descent rate
-    offboard_loss_s: float = 1.0  #: COM_OF_LOSS_T: no setpoint this long -> Hold
-    offboard_loss_land_s: float = 5.0  #: COM_OFLD_T: then Hold this long -> Land
-    disarm_land_s: float = 2.0  #: COM_DISARM_LAND: on the ground after a flight -> disarm
-    disarm_preflight_s: float = 10.0  #: COM_DISARM_PRFLT: armed on the ground, no takeoff
-    geofence_radius_m: float = 2000.0  #: GF_MAX_HOR_DIST from home (0 = off)
-    geofence_alt_m: float = 150.0  #: GF_MAX_VER_DIST above home (0 = off)
-    geofence_action: int = 2  #: GF_ACTION: 0 none, 1 warn, 2 hold, 3 RTL, 5 land
-    rtl_alt_m: float = 30.0  #: RTL_RETURN_ALT above home
-    arm_deny: int = 0  #: QS_ARM_DENY: 1 simulates a failing pre-arm check (tests, GCS drills)
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{f.name} must be finite and >= 0, got {v}")
-        for name in ("takeoff_speed_mps", "land_speed_mps", "offboard_loss_s"):
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f"{name} must be > 0")
-        if self.arm_deny not in (0, 1):
-            raise ValueError("arm_deny must be 0 or 1")
-        if self.geofence_action not in (0, 1, 2, 3, 5):
-            raise ValueError("geofence_action must be one of 0, 1, 2, 3, 5")
-
-
-class Vehicle:
+class Vehicle(Batching, ModeLogic):
     """The vehicle state machine around the physics kernel. All positions world ENU [m].
 
-    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`); the class
-    attribute :attr:`batching` = False forces one tick at a time (same results: tests).
+    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`).
 
     Parameters
     ----------
@@ -123,8 +69,6 @@ class Vehicle:
     yaw_enu_rad : float
         Initial heading.
     """
-
-    batching = True  #: run provably silent ticks as one kernel call (see :meth:`run`)
 
     def __init__(
         self,
@@ -458,7 +402,7 @@ class Vehicle:
         the others one by one. With ``stop_on_note`` it returns after the first tick that
         queued a note (STATUSTEXT), so the caller can send it at that tick's sim time.
         """
-        k = self._batch_len(max_ticks) if max_ticks > 1 and self.batching else 0
+        k = self._batch_len(max_ticks) if max_ticks > 1 else 0
         if k > 1:
             self._run_batch(k)
             return k
@@ -516,250 +460,11 @@ class Vehicle:
         else:
             self._ground_ticks = 0
 
-    # ----------------------------------------------------------------------- batching
-    def _batch_len(self, max_ticks: int) -> int:
-        """How many of the next ticks (<= ``max_ticks``) can run as one kernel call with the
-        same result as one by one; 0 or 1 if the next tick must run alone.
-
-        A tick's Python part is needed only when it can change something: the mode logic
-        (takeoff/land/RTL ramps, offboard integration, the offboard-loss and failsafe-land
-        timers), a geofence transition, ground contact (auto-disarm, ``was_airborne``). A
-        batch is taken only where none of these can happen:
-
-        * disarmed and resting on the ground: nothing moves (physics is skipped), only the
-          tick counter advances;
-        * :meth:`steady` (armed in Hold or Offboard with a constant reference, airborne) up
-          to :meth:`idle_end` (the timers), and the position stays farther from the ground
-          and from the geofence boundaries than it can move in the batch
-          (:func:`sitl.vehicle.kernels.clear_ticks`, which bounds that distance from the airframe).
-        """
-        if not self.armed:
-            if self.state.item(Z) > 0.0 or self.state.item(VZ) != 0.0:
-                return 0  # falling: per-tick zero-thrust physics
-            return max_ticks
-        k = min(max_ticks, self.idle_end() - self.ticks)
-        if k < 2 or not self.steady():
-            return 0
-        return clear_ticks(self.state[0], k, self.clear_params, self.geofence_breached)
-
-    def steady(self) -> bool:
-        """Armed and airborne (not on the ground, ``was_airborne``) in Hold or Offboard with a
-        constant reference: batches of ticks can run up to :meth:`idle_end` wherever
-        :func:`sitl.vehicle.kernels.clear_ticks` allows."""
-        mode = self.mode
-        return self._airborne() and (mode == MODE_HOLD
-                                     or (mode == MODE_OFFBOARD and self._ob_constant))
-
-    def _airborne(self) -> bool:
-        """Armed, off the ground and past take-off (``was_airborne``): the part of
-        :meth:`steady` that does not depend on the mode."""
-        return (self.armed and not self.on_ground and not self._ground_ticks
-                and self.was_airborne)
-
-    def idle_end(self) -> int:
-        """Armed: the tick up to which (exclusive) the mode logic is provably idle; at most
-        the current one if it ramps or integrates a reference every tick (the offboard-loss
-        and failsafe-land timers end it otherwise)."""
-        mode = self.mode
-        if mode == MODE_OFFBOARD:
-            if not self._ob_constant:
-                return self.ticks  # velocity / acceleration only, or yaw rate: each tick
-            # tick t0 + j checks t0 + j - last_setpoint > loss
-            return self.last_setpoint_tick + self._loss_ticks + 1
-        if mode == MODE_HOLD:
-            if self._failsafe_hold_since >= 0:
-                # tick t0 + j lands when t0 + j - since >= the land time
-                return self._failsafe_hold_since + self._loss_land_ticks
-            return _NEVER
-        return self.ticks  # takeoff / land / RTL: the reference ramps each tick
-
-    def _reference_constant(self) -> bool:
-        """Offboard: every axis position-given or unused and the yaw given or unused, so the
-        setpoint row :meth:`_tick_offboard` writes is the same on every tick."""
-        t = self.ob[:kernels.OB_ROW].tolist()
-        for i in range(3):
-            if t[i] != t[i] and (t[3 + i] == t[3 + i] or t[6 + i] == t[6 + i]):
-                return False
-        return not (t[9] != t[9] and t[10] == t[10])
-
-    def _run_batch(self, k: int) -> None:
-        """``k`` ticks that :meth:`_batch_len` accepted: the mode logic once (it writes the
-        same setpoint every tick), one kernel call, the ground update once."""
-        if not self.armed:  # resting on the ground: nothing moves
-            self.ticks += k
-            self._update_ground()
-            return
-        if self.mode == MODE_OFFBOARD:
-            self._tick_offboard()
-        advance(
-            self.state, self.setpoint, self.air, self.gains, self.physics_dt_s,
-            self.physics_per_control, k,
-        )
-        self.ticks += k
-        self._update_ground()
-        self._ground_ticks = 0
-
-    def stretch_row(self) -> bool | None:
-        """Whether :func:`sitl.mavlink.stretches.run_stretches` writes the row of :attr:`ob` into
-        the
-        setpoint at each stretch (Offboard; False in Hold), None if it cannot run ticks now
-        (not :attr:`batching` or not :meth:`steady`, or an Offboard reference kept axis by
-        axis)."""
-        if not (self.batching and self.steady()):
-            return None
-        if self.mode == MODE_OFFBOARD:
-            return True if self._ob_full else None
-        return False
-
-    def grant_idle_end(self) -> int:
-        """The steady-grant kernel's precondition: the :meth:`idle_end` that a grant's ticks
-        have right after a whole-row offboard setpoint (:meth:`took_whole_row`) arrives now,
-        -1 if they would not run in :func:`sitl.mavlink.stretches.run_stretches`."""
-        mode = self.mode
-        if not (self.batching and self._airborne()):
-            return -1
-        if mode == MODE_OFFBOARD:
-            return self.ticks + self._loss_ticks + 1
-        return self.idle_end() if mode == MODE_HOLD else -1
-
-    def stretches_ran(self, ticks: int) -> None:
-        """:func:`sitl.mavlink.stretches.run_stretches` ran batches up to tick ``ticks``: what
-        :meth:`_run_batch` does after its kernel call (the tick count, the ground, and in
-        Offboard the reference velocity :meth:`_tick_offboard` sets)."""
-        if ticks > self.ticks:
-            self.ticks = ticks
-            self._update_ground()
-            self._ground_ticks = 0
-            if self.mode == MODE_OFFBOARD:
-                kernels.row_ref_vel(self.ob)
-
     def _update_ground(self) -> None:
         z, vz = self.state.item(Z), self.state.item(VZ)
         self.on_ground = z <= GROUND_Z_M and abs(vz) <= GROUND_VZ_MPS
         if not self.on_ground and z > 2.0 * GROUND_Z_M:
             self.was_airborne = self.was_airborne or self.armed
-
-    # ----------------------------------------------------------------------- modes
-    def _set_mode(self, mode: int) -> None:
-        if mode != self.mode:
-            self.mode = mode
-            self._note(SEV_INFO, f"Mode {MODE_NAMES.get(mode, hex(mode))}")
-        self._failsafe_hold_since = -1
-        if mode != MODE_RTL:
-            self._rtl_phase = ""
-
-    def _disarm(self, text: str) -> None:
-        self.armed = False
-        self.was_airborne = False
-        self._ground_ticks = 0
-        self._set_mode(MODE_HOLD)
-        self._hold_here()
-        self._note(SEV_INFO, text)
-
-    def _hold_here(self) -> None:
-        s, sp = self.state[0], self.setpoint[0]
-        sp[:3] = s[:3]
-        sp[3:9] = 0.0
-        sp[9] = self._yaw()
-        if self.on_ground:
-            sp[2] = s[Z] - LAND_REF_BELOW_M  # idle: thrust below the weight
-
-    def _yaw(self) -> float:
-        s = self.state[0]
-        return math.atan2(
-            2.0 * (s[QW] * s[QZ] + s[QX] * s[QY]), 1.0 - 2.0 * (s[QY] ** 2 + s[QZ] ** 2)
-        )
-
-    def _start_takeoff(self, target_z: float) -> None:
-        sp = self.setpoint[0]
-        sp[:3] = self.state[0, :3]
-        sp[3:9] = 0.0
-        sp[9] = self._yaw()
-        self._takeoff_target_z = target_z
-
-    def _ramp_z(self, target_z: float, speed: float) -> bool:
-        """Move the altitude reference toward ``target_z``; True once it is there."""
-        sp = self.setpoint[0]
-        step = speed * self.tick_s
-        err = target_z - sp[2]
-        if abs(err) <= step:
-            sp[2], sp[5] = target_z, 0.0
-            return True
-        sp[2] += math.copysign(step, err)
-        sp[5] = math.copysign(speed, err)
-        return False
-
-    def _tick_takeoff(self) -> None:
-        target = self._takeoff_target_z
-        self._ramp_z(target, self.settings.takeoff_speed_mps)
-        if abs(self.state[0, Z] - target) < ALT_ACCEPT_M:
-            self._set_mode(MODE_HOLD)
-            self.setpoint[0, 5] = 0.0
-            self._note(SEV_INFO, "Takeoff complete")
-
-    def _start_land(self) -> None:
-        sp = self.setpoint[0]
-        sp[:3] = self.state[0, :3]
-        sp[3:9] = 0.0
-
-    def _tick_land(self) -> None:
-        self._ramp_z(-LAND_REF_BELOW_M, self.settings.land_speed_mps)  # the ground is Z = 0
-
-    def _tick_rtl(self) -> None:
-        s, sp = self.state[0], self.setpoint[0]
-        if self._rtl_phase == "climb":
-            self._ramp_z(self._takeoff_target_z, self.settings.takeoff_speed_mps)
-            if abs(s[Z] - self._takeoff_target_z) < ALT_ACCEPT_M:
-                self._rtl_phase = "return"
-                sp[0], sp[1] = self.home_enu[0], self.home_enu[1]
-        elif self._rtl_phase == "return":
-            dist = math.hypot(s[X] - self.home_enu[0], s[Y] - self.home_enu[1])
-            if dist < RTL_ACCEPT_M and math.hypot(s[VX], s[VY]) < RTL_ACCEPT_MPS:
-                self._rtl_phase = "land"
-        else:
-            self._tick_land()
-
-    def _enter_offboard(self) -> None:
-        s, sp = self.state[0], self.setpoint[0]
-        sp[:3] = s[:3]
-        sp[3:9] = 0.0
-        sp[9] = self._yaw()
-        self.ob[kernels.OB_REF_VEL:] = s[VX:VZ + 1]
-
-    def _tick_offboard(self) -> None:
-        if self.ticks - self.last_setpoint_tick > self._loss_ticks:
-            self._note(SEV_CRITICAL, "Failsafe: offboard lost, holding")
-            self.hold()
-            self._failsafe_hold_since = self.ticks
-            return
-        ob, x = self.ob, kernels
-        if self._ob_full:  # every axis position-given and the yaw given: the whole row
-            self.setpoint[0, :10] = ob[x.OB_ROW:x.OB_REF_VEL]
-            x.row_ref_vel(ob)
-            return
-        sp, dt = self.setpoint[0], self.tick_s
-        t, ref_v = ob[:x.OB_ROW].tolist(), ob[x.OB_REF_VEL:].tolist()
-        for i in range(3):
-            p, v, a = t[i], t[3 + i], t[6 + i]
-            a_ff = 0.0 if a != a else a
-            if p == p:  # position given (NaN != NaN)
-                sp[i], sp[3 + i], sp[6 + i] = p, (0.0 if v != v else v), a_ff
-                ref_v[i] = sp[3 + i]
-            elif v == v:  # velocity only: integrate a moving position reference
-                sp[i] += v * dt
-                sp[3 + i], sp[6 + i] = v, a_ff
-                ref_v[i] = v
-            elif a == a:  # acceleration only: integrate velocity and position references
-                ref_v[i] += a * dt
-                sp[i] += ref_v[i] * dt
-                sp[3 + i], sp[6 + i] = ref_v[i], a
-            # nothing given on this axis: keep its reference
-        ob[x.OB_REF_VEL:] = ref_v
-        yaw, yaw_rate = t[9], t[10]
-        if yaw == yaw:
-            sp[9] = yaw
-        elif yaw_rate == yaw_rate:
-            sp[9] = (sp[9] + yaw_rate * dt + math.pi) % (2.0 * math.pi) - math.pi
 
     # ----------------------------------------------------------------------- geofence
     def _outside_geofence(self, pos=None) -> bool:
