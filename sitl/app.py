@@ -66,6 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="stop when the process that started this one dies (launchers use it)")
     a("--param", action="append", default=[], metavar="NAME=VALUE",
       help="set a vehicle parameter at start (e.g. COM_OF_LOSS_T=0.5); repeatable")
+    a("--obstacle", action="append", default=[], metavar="X,Y,HEIGHT,RADIUS",
+      type=lambda s: _floats(s, 4, "--obstacle"),
+      help="a scenario obstacle (world ENU [m]), offered as a geofence exclusion circle for "
+           "ground-control tools to show, not enforced; repeatable")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else None
     server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
                            lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
+    server.missions.show_obstacles(args.obstacle)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
              else RealtimeClock(vehicle.tick_s, args.speed, min_wake_s=args.min_wake_ms / 1e3))
     stop = []
@@ -174,6 +179,7 @@ class _Housekeeping:
                 return False
             self._last_parent_check = now
         clock, server = self.clock, self.server
+        server.missions.check_timeouts(now)
         if clock.lockstep and now - self._last_presence >= clock.idle_s:
             if now - server.last_grant_wall >= clock.idle_s:
                 server.presence_heartbeat()
@@ -204,6 +210,7 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
     ready = select.poll()  # which stamped links have datagrams waiting
     for ep in stamped:
         ready.register(ep.fileno(), select.POLLIN)
+    stamped_fds = [ep.fileno() for ep in stamped]
     waking = [ep for ep in server.links if ep not in stamped]
     fixed_fds = all(ep.udp for ep in waking)  # a TCP link's socket changes on reconnects
     fds = [ep.fileno() for ep in waking]
@@ -216,6 +223,8 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
             n = clock.due(vehicle.ticks)
             if n:
                 server.run_ticks(n)
+            if server.setpoint_new and not clock.ahead(vehicle.ticks):
+                server.run_ticks(1)  # the tick that first uses it, now (at most 1 tick early)
         if time.perf_counter() >= house.next_s and not house.run():
             return
         server.flush()
@@ -225,7 +234,8 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
         if not fixed_fds:
             fds = [ep.fileno() for ep in waking]
         try:
-            readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
+            readable, _, _ = select.select([f for f in fds if f >= 0] + stamped_fds, [], [],
+                                           timeout)
         except (InterruptedError, ValueError, OSError):
             readable = []
         woke = time.perf_counter()

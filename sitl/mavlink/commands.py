@@ -24,7 +24,6 @@ from sitl.mavlink.constants import (
     MAX_GRANT_TICKS,
     TICKS_MASK,
 )
-from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
 from sitl.mavlink.setpoints import alt_to_z
 from sitl.model import frames
 from sitl.vehicle import vehicle as vh
@@ -37,6 +36,7 @@ if TYPE_CHECKING:
 ON_REQUEST_ONLY = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 _INT32_MAX = 2**31 - 1
+_CHANGE_MODE = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 
 
 @dataclass(slots=True)
@@ -102,6 +102,8 @@ class CommandService:
             m.MAV_CMD_DO_REPOSITION: self._reposition,
             m.MAV_CMD_DO_SET_MODE: self._set_mode,
             m.MAV_CMD_DO_CHANGE_SPEED: self._change_speed,
+            m.MAV_CMD_MISSION_START: self._mission_start,
+            m.MAV_CMD_DO_SET_MISSION_CURRENT: self._set_mission_current,
             m.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_interval,
             m.MAV_CMD_GET_MESSAGE_INTERVAL: self._get_interval,
             m.MAV_CMD_REQUEST_MESSAGE: self._request_message,
@@ -224,7 +226,10 @@ class CommandService:
         self._reply(c, self.server.v.set_mode(custom))
 
     def _reposition(self, c: Command) -> None:
-        srv = self.server
+        """DO_REPOSITION: p1 ground speed (-1 or NaN: unchanged), p2 flags
+        (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: switch to Hold and go; without it only a vehicle
+        in Hold goes), p4 yaw (NaN: keep), lat/lon/alt (NaN: keep)."""
+        srv, v = self.server, self.server.v
         z = self._z(c)
         x = y = math.nan
         lat, lon = c.lat_deg, c.lon_deg
@@ -234,19 +239,52 @@ class CommandService:
                 return
             e = frames.global_to_local_enu(lat, lon, 0.0, *srv.origin)
             x, y = float(e[0]), float(e[1])
+        speed, flags = c.p[0], c.p[1]
+        if not (math.isnan(speed) or speed == -1.0 or (math.isfinite(speed) and speed > 0.0)):
+            self._ack(c, mavlink.MAV_RESULT_DENIED)
+            return
+        change_mode = math.isfinite(flags) and int(flags) & _CHANGE_MODE
+        if not change_mode and v.mode != vh.MODE_HOLD:  # PX4: only Hold takes it then
+            self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
+            return
         yaw = frames.yaw_ned_to_enu(c.p[3]) if math.isfinite(c.p[3]) else math.nan
-        self._reply(c, srv.v.reposition((x, y, z), yaw))
+        result = v.reposition((x, y, z), yaw)
+        if result[0] == mavlink.MAV_RESULT_ACCEPTED and speed > 0.0:
+            v.set_cruise(speed)
+        self._reply(c, result)
 
     def _change_speed(self, c: Command) -> None:
-        speed = c.p[1]
-        if speed != -1.0:  # -1: no change
-            try:
-                set_param(self.server.v, PARAM_INDEX["MPC_XY_CRUISE"], float(speed))
-            except ParamError as exc:
-                self.server.statustext(vh.SEV_WARNING, str(exc))
-                self._ack(c, mavlink.MAV_RESULT_DENIED)
-                return
+        """DO_CHANGE_SPEED: p1 speed type (0 airspeed, 1 ground speed: both set the
+        horizontal cruise speed), p2 the speed (-1: unchanged, -2: MPC_XY_CRUISE again)."""
+        kind, speed = c.p[0], c.p[1]
+        if kind not in (0.0, 1.0):
+            self._ack(c, mavlink.MAV_RESULT_UNSUPPORTED)
+            return
+        if not (speed in (-1.0, -2.0) or (math.isfinite(speed) and speed > 0.0)):
+            self.server.statustext(vh.SEV_WARNING, "Speed change denied: invalid speed")
+            self._ack(c, mavlink.MAV_RESULT_DENIED)
+            return
+        if speed != -1.0:
+            self.server.v.set_cruise(float(speed))
         self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
+
+    def _mission_start(self, c: Command) -> None:
+        """MISSION_START: p1 the first item (NaN or 0 ... : from there), p2 the last (all)."""
+        first = c.p[0]
+        start = int(first) if math.isfinite(first) and first >= 0 else None
+        self._reply(c, self.server.v.start_mission(start))
+
+    def _set_mission_current(self, c: Command) -> None:
+        """DO_SET_MISSION_CURRENT: p1 the item (-1: unchanged), p2 = 1 resets the mission to
+        its start (not flown yet)."""
+        v, seq, reset = self.server.v, c.p[0], c.p[1]
+        if reset == 1.0:
+            seq = 0.0
+        ok = seq == -1.0 or (math.isfinite(seq) and v.set_mission_current(int(seq)))
+        if ok and reset == 1.0:
+            v.mission_started = False
+        self._ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
+        self.server.flush_vehicle_messages()
 
     # ------------------------------------------------------------------ streams
     def _known(self, msg_id: float) -> int | None:

@@ -86,6 +86,7 @@ PARAM_TABLE: list[tuple[str, str, str, int]] = [
     ("GF_MAX_VER_DIST", "settings", "geofence_alt_m", T_REAL32),
     ("GF_ACTION", "settings", "geofence_action", T_INT32),
     ("RTL_RETURN_ALT", "settings", "rtl_alt_m", T_REAL32),
+    ("NAV_ACC_RAD", "settings", "acceptance_radius_m", T_REAL32),
     ("QS_ARM_DENY", "settings", "arm_deny", T_INT32),
     ("MAV_SYS_ID", "sysid", "sysid", T_INT32),
 ]

@@ -5,7 +5,8 @@
 answers
 like a PX4 SITL vehicle (docs/sitl.md). It dispatches what arrives to the parts that each do
 one job: :mod:`sitl.mavlink.commands`, :mod:`sitl.mavlink.setpoints`,
-:mod:`sitl.mavlink.parameters`, :mod:`sitl.mavlink.missions` (which see it through
+:mod:`sitl.mavlink.parameters`, :mod:`sitl.mavlink.missions`, :mod:`sitl.mavlink.ftp` (which see it
+through
 :class:`sitl.mavlink.services.Server`); it sends and runs ticks as :class:`TickRunner`
 (:mod:`sitl.mavlink.ticks`: :mod:`sitl.mavlink.telemetry` messages on the
 :mod:`sitl.mavlink.streams` schedule) and serves the lockstep API link in compiled code as
@@ -33,7 +34,8 @@ from sitl.mavlink import setpoints as sp
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.endpoint import Endpoint
 from sitl.mavlink.framing import MAX_FRAME
-from sitl.mavlink.missions import MissionStub
+from sitl.mavlink.ftp import FtpService
+from sitl.mavlink.missions import MissionService
 from sitl.mavlink.parameters import ParamService
 from sitl.mavlink.serving import SteadyServing
 from sitl.mavlink.streams import API, GCS, SCHEDULE, StreamSchedule
@@ -118,12 +120,17 @@ class MavlinkServer(SteadyServing, TickRunner):
         #: keep :attr:`latencies_s` (setpoint received -> start of the tick that uses it)
         self.track_latency = log is not None
         self.setpoint_wall = 0.0  # perf_counter() of the first unapplied setpoint, 0 if none
+        self.setpoint_new = False  #: a setpoint was stored that no tick has used yet
         self.latencies_s: list[float] = []
         self.received_s = 0.0  # perf_counter() arrival of the datagram being handled, 0: now
         #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link; None:
         #: the record in _api_last (the steady-grant kernel sent it)
         self._api_sent: tuple[int, list] | None = (-1, [])
         self.commands = CommandService(self)
+        self.missions = MissionService(self)
+        tm, mc = self.telemetry, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT  # it streams too
+        tm.fill[mc], tm.classes[mc], tm.ids = self.missions.current, mavlink.mavlink_map[mc], (
+            tm.ids | {mc})
         self._ack = np.zeros(MAX_FRAME, np.uint8)  # send_ack's frame
         # the compiled runners' buffers: the serving record, the stretch runner's parameters,
         # frame records and frames, the record of the latest API telemetry
@@ -146,8 +153,10 @@ class MavlinkServer(SteadyServing, TickRunner):
             **self.commands.handlers(),
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_sp_global,
             **ParamService(self).handlers(),
-            **MissionStub(self).handlers(),
+            **self.missions.handlers(),
+            **FtpService(self).handlers(),
             "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
         }
         #: message id -> (handler(ep, src, comp, fields), index of target_system, of
         #: target_component in the fields), for the ids read as field tuples (_FIELD_IDS)
@@ -241,6 +250,7 @@ class MavlinkServer(SteadyServing, TickRunner):
     def _setpoint_stored(self, ok: bool) -> None:
         """After the vehicle took (``ok``) or refused an offboard setpoint."""
         if ok:
+            self.setpoint_new = True
             if self.track_latency and not self.setpoint_wall:
                 self.setpoint_wall = self.received_s or time.perf_counter()
         else:
@@ -256,6 +266,12 @@ class MavlinkServer(SteadyServing, TickRunner):
     def _on_timesync(self, ep: Endpoint, msg) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) time in ns, echo ts1
             self.send(ep, mavlink.MAVLink_timesync_message(self.v.time_us * 1000, msg.ts1))
+
+    def _on_ping(self, ep: Endpoint, msg) -> None:
+        if msg.target_system == 0 and msg.target_component == 0:  # a request: answer it
+            self.send(ep, mavlink.MAVLink_ping_message(msg.time_usec, msg.seq,
+                                                       msg.get_srcSystem(),
+                                                       msg.get_srcComponent()))
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:

@@ -1,5 +1,6 @@
 """What the vehicle's message services (:mod:`sitl.mavlink.commands`,
-:mod:`sitl.mavlink.parameters`, :mod:`sitl.mavlink.missions`) need of the server: replies on a
+:mod:`sitl.mavlink.parameters`, :mod:`sitl.mavlink.missions`, :mod:`sitl.mavlink.ftp`) need of
+the server: replies on a
 link, the vehicle, its ticks. :class:`sitl.mavlink.server.MavlinkServer` provides it; the
 services know only this interface.
 """
@@ -42,7 +43,10 @@ class Server(Protocol):
         """A STATUSTEXT on every link."""
 
     def flush_vehicle_messages(self) -> None:
-        """The vehicle's pending notes as STATUSTEXT."""
+        """The vehicle's pending notes as STATUSTEXT, its mission events as messages."""
+
+    def flush(self) -> None:
+        """Send what the links have queued."""
 
     def run_ticks(self, n: int) -> None:
         """Run ``n`` control ticks with their telemetry."""

@@ -30,6 +30,7 @@ DEFAULT_RATES_HZ: dict[int, tuple[float, float]] = {
     mavlink.MAVLINK_MSG_ID_VFR_HUD: (4.0, 4.0),
     mavlink.MAVLINK_MSG_ID_ALTITUDE: (10.0, 1.0),
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: (1.0, 1.0),
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: (1.0, 1.0),
 }
 API, GCS = 0, 1  #: column of DEFAULT_RATES_HZ
 #: Streams a schedule can hold (every message the vehicle can send).

@@ -60,12 +60,17 @@ class TickRunner:
         self.send_all(msg)
 
     def flush_vehicle_messages(self) -> None:
-        """Send the vehicle's pending notes as STATUSTEXT."""
-        msgs = self.v.messages
+        """Send the vehicle's pending notes as STATUSTEXT and its mission events
+        (:meth:`sitl.mavlink.missions.MissionService.vehicle_events`)."""
+        v = self.v
+        msgs = v.messages
         if msgs:
-            self.v.messages = []
+            v.messages = []
             for severity, text in msgs:
                 self.statustext(severity, text)
+        if v.events:
+            events, v.events = v.events, []
+            self.missions.vehicle_events(events)
 
     def flush(self) -> None:
         """Send what both links have queued (one datagram each, if it fits)."""
@@ -88,6 +93,7 @@ class TickRunner:
         steady-grant kernel already ran the first of them (:meth:`_resume`): ``(tick reached,
         records, status)`` of its :func:`sitl.mavlink.stretches.run_stretches`.
         """
+        self.setpoint_new = False
         if self.setpoint_wall:
             self.latencies_s.append(time.perf_counter() - self.setpoint_wall)
             self.setpoint_wall = 0.0
@@ -104,7 +110,7 @@ class TickRunner:
                     break
             stop = stretches.stretch_end(float(sa.next_tick), float(sg.next_tick), t, end)
             v.run(stop - t, stop_on_note=True)
-            if v.messages:
+            if v.messages or v.events:
                 self.flush_vehicle_messages()
             t = v.ticks
             if t >= sa.next_tick or t >= sg.next_tick:

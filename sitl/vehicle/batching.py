@@ -53,10 +53,11 @@ class Batching:
                                      or (mode == MODE_OFFBOARD and self._ob_constant))
 
     def _airborne(self) -> bool:
-        """Armed, off the ground and past take-off (``was_airborne``): the part of
-        :meth:`steady` that does not depend on the mode."""
+        """Armed, off the ground and past take-off (``was_airborne``), no uploaded geofence
+        zones (checked every tick): the part of :meth:`steady` that does not depend on the
+        mode."""
         return (self.armed and not self.on_ground and not self._ground_ticks
-                and self.was_airborne)
+                and self.was_airborne and not self.fence)
 
     def idle_end(self) -> int:
         """Armed: the tick up to which (exclusive) the mode logic is provably idle; at most

@@ -56,6 +56,12 @@ class RealtimeClock:
         tick``) is due; 0 if it already is."""
         return max(0.0, self.wall_of(tick) - time.perf_counter())
 
+    def ahead(self, ticks_done: int) -> bool:
+        """Whether tick ``ticks_done`` (the latest one run) is not due yet: the vehicle ran
+        ahead of the wall clock (by at most one tick: :func:`sitl.app._select_loop` runs the
+        tick that first uses a setpoint at once)."""
+        return self.wall_of(ticks_done) > time.perf_counter()
+
 
 class LockstepClock:
     """Time advances only by grants; the loop just waits for packets."""

@@ -34,6 +34,7 @@ class ModeLogic:
         self._ground_ticks = 0
         self._set_mode(MODE_HOLD)
         self._hold_here()
+        self.set_cruise(-2.0)  # a DO_CHANGE_SPEED lasts until the disarm
         self._note(SEV_INFO, text)
 
     def _hold_here(self) -> None:
@@ -91,9 +92,9 @@ class ModeLogic:
             self._ramp_z(self._takeoff_target_z, self.settings.takeoff_speed_mps)
             if abs(s[Z] - self._takeoff_target_z) < ALT_ACCEPT_M:
                 self._rtl_phase = "return"
-                sp[0], sp[1] = self.home_enu[0], self.home_enu[1]
+                sp[0], sp[1] = self._rtl_xy
         elif self._rtl_phase == "return":
-            dist = math.hypot(s[X] - self.home_enu[0], s[Y] - self.home_enu[1])
+            dist = math.hypot(s[X] - self._rtl_xy[0], s[Y] - self._rtl_xy[1])
             if dist < RTL_ACCEPT_M and math.hypot(s[VX], s[VY]) < RTL_ACCEPT_MPS:
                 self._rtl_phase = "land"
         else:

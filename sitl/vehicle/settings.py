@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
 from sitl.mavlink.constants import PX4_LAND as MODE_LAND
+from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
 from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
 from sitl.mavlink.constants import PX4_RTL as MODE_RTL
 from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 
-SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL)
+SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL, MODE_MISSION)
 
 #: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
 GROUND_VZ_MPS = 0.2
@@ -46,6 +47,9 @@ class Settings:
     geofence_alt_m: float = 150.0  #: GF_MAX_VER_DIST above home (0 = off)
     geofence_action: int = 2  #: GF_ACTION: 0 none, 1 warn, 2 hold, 3 RTL, 5 land
     rtl_alt_m: float = 30.0  #: RTL_RETURN_ALT above home
+    #: NAV_ACC_RAD: a mission waypoint is reached this close [m] (PX4's default is 10 m,
+    #: meant for outdoor flight; the Qdrone flies in arenas of tens of metres)
+    acceptance_radius_m: float = 2.0
     arm_deny: int = 0  #: QS_ARM_DENY: 1 simulates a failing pre-arm check (tests, GCS drills)
 
     def __post_init__(self) -> None:
@@ -53,7 +57,8 @@ class Settings:
             v = getattr(self, f.name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{f.name} must be finite and >= 0, got {v}")
-        for name in ("takeoff_speed_mps", "land_speed_mps", "offboard_loss_s"):
+        for name in ("takeoff_speed_mps", "land_speed_mps", "offboard_loss_s",
+                     "acceptance_radius_m"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0")
         if self.arm_deny not in (0, 1):

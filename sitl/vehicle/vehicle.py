@@ -28,12 +28,11 @@ from pymavlink.dialects.v20.common import MAV_RESULT_DENIED as DENIED
 from pymavlink.dialects.v20.common import MAV_RESULT_TEMPORARILY_REJECTED as TEMPORARILY_REJECTED
 from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
 from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
-from pymavlink.dialects.v20.common import MAV_SEVERITY_NOTICE as SEV_NOTICE
 from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
 from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
 from sitl.mavlink.constants import PX4_LAND as MODE_LAND
-from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION  # noqa: F401 (vh.MODE_MISSION)
+from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
 from sitl.mavlink.constants import PX4_NAMES as MODE_NAMES
 from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
 from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.MODE_POSCTL)
@@ -45,7 +44,9 @@ from sitl.model.params import VehicleConfig
 from sitl.model.stepping import advance
 from sitl.vehicle import kernels
 from sitl.vehicle.batching import Batching
+from sitl.vehicle.fence import GeofenceLogic, Zones
 from sitl.vehicle.kernels import GROUND_Z_M
+from sitl.vehicle.mission import MissionLogic
 from sitl.vehicle.modes import ModeLogic
 from sitl.vehicle.settings import (
     GROUND_VZ_MPS,
@@ -53,7 +54,7 @@ from sitl.vehicle.settings import (
 )
 
 
-class Vehicle(Batching, ModeLogic):
+class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
     """The vehicle state machine around the physics kernel. All positions world ENU [m].
 
     Stepping runs silent stretches of ticks as one kernel call (:meth:`run`).
@@ -100,6 +101,10 @@ class Vehicle(Batching, ModeLogic):
         self.on_ground = self.state[0, Z] <= GROUND_Z_M
         self.messages: list[tuple[int, str]] = []  #: (MAV_SEVERITY, text) for STATUSTEXT
         self.geofence_breached = False
+        #: the uploaded geofence zones, enforced with GF_ACTION (empty: none)
+        self.fence = Zones()
+        self._init_mission()
+        self._rtl_xy = (float(self.home_enu[0]), float(self.home_enu[1]))  # RTL lands here
         # Mode internals.
         self._takeoff_target_z = math.nan
         self._rtl_phase = ""
@@ -173,6 +178,8 @@ class Vehicle(Batching, ModeLogic):
             return LANDED_TAKEOFF
         if self.mode == MODE_LAND or (self.mode == MODE_RTL and self._rtl_phase == "land"):
             return LANDED_LANDING
+        if self.mode == MODE_MISSION and self._m_phase in ("climb", "land"):
+            return LANDED_TAKEOFF if self._m_phase == "climb" else LANDED_LANDING
         return LANDED_ON_GROUND if self.on_ground else LANDED_IN_AIR
 
     def _ticks(self, seconds: float) -> int:
@@ -226,6 +233,8 @@ class Vehicle(Batching, ModeLogic):
             self._hold_here()
         elif self.mode == MODE_OFFBOARD:
             self._enter_offboard()
+        elif self.mode == MODE_MISSION:
+            self._start_step()
         self._note(SEV_INFO, "Armed")
         return ACCEPTED, ""
 
@@ -280,6 +289,7 @@ class Vehicle(Batching, ModeLogic):
             return DENIED, why
         self._set_mode(MODE_RTL)
         self._rtl_phase = "climb"
+        self._rtl_xy = self.rtl_destination()
         sp = self.setpoint[0]
         sp[:3] = self.state[0, :3]
         sp[3:9] = 0.0
@@ -329,6 +339,8 @@ class Vehicle(Batching, ModeLogic):
             return self.land()
         if custom_mode == MODE_RTL:
             return self.rtl()
+        if custom_mode == MODE_MISSION:
+            return self.start_mission()
         if custom_mode == MODE_OFFBOARD:
             if not self.offboard_fresh():
                 why = "Offboard denied: no setpoint stream"
@@ -410,7 +422,7 @@ class Vehicle(Batching, ModeLogic):
         while done < max_ticks:
             self._tick()
             done += 1
-            if stop_on_note and self.messages:
+            if stop_on_note and (self.messages or self.events):
                 break
         return done
 
@@ -432,6 +444,8 @@ class Vehicle(Batching, ModeLogic):
             self._tick_land()
         elif mode == MODE_RTL:
             self._tick_rtl()
+        elif mode == MODE_MISSION:
+            self._tick_mission()
         elif (
             mode == MODE_HOLD
             and self._failsafe_hold_since >= 0
@@ -465,29 +479,3 @@ class Vehicle(Batching, ModeLogic):
         self.on_ground = z <= GROUND_Z_M and abs(vz) <= GROUND_VZ_MPS
         if not self.on_ground and z > 2.0 * GROUND_Z_M:
             self.was_airborne = self.was_airborne or self.armed
-
-    # ----------------------------------------------------------------------- geofence
-    def _outside_geofence(self, pos=None) -> bool:
-        p = self.state[0] if pos is None else pos
-        st = self.settings
-        h = self.home_enu
-        if st.geofence_radius_m > 0.0 and (
-            (p[0] - h[0]) ** 2 + (p[1] - h[1]) ** 2 > st.geofence_radius_m**2
-        ):
-            return True
-        return st.geofence_alt_m > 0.0 and p[2] - h[2] > st.geofence_alt_m
-
-    def _geofence_changed(self) -> None:
-        self.geofence_breached = not self.geofence_breached
-        if not self.geofence_breached:
-            self._note(SEV_NOTICE, "Geofence: back inside")
-            return
-        action = self.settings.geofence_action
-        self._note(SEV_CRITICAL, "Geofence breached")
-        if action == 2 and self.mode != MODE_LAND:
-            self.hold()
-        elif action == 3 and self.mode not in (MODE_RTL, MODE_LAND):
-            self.rtl()
-        elif action == 5 and self.mode != MODE_LAND:
-            self._set_mode(MODE_LAND)
-            self._start_land()

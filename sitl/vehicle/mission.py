@@ -1,0 +1,239 @@
+"""AUTO.MISSION: the mission executor of :class:`sitl.vehicle.vehicle.Vehicle`, in sim time.
+
+A mission is a tuple of :class:`Step` (world ENU, converted from MAVLink items by
+:mod:`sitl.mavlink.plans`). The executor flies the current step, reports each step reached
+and each change of the current step as :attr:`MissionLogic.events` (the server sends them as
+MISSION_ITEM_REACHED and MISSION_CURRENT), and goes on with the next one, as PX4 does:
+
+* TAKEOFF: climb vertically at MPC_TKO_SPEED to the step's altitude (within 0.2 m);
+* WAYPOINT: fly there (the inner loop limits the ground speed to the cruise speed; the
+  altitude reference moves at MPC_TKO_SPEED up, MPC_LAND_SPEED down), reached within the
+  step's acceptance radius (NAV_ACC_RAD if 0) and NAV_MC_ALT_RAD, then hold ``hold_s``;
+* LOITER_TIME / LOITER_UNLIM: a waypoint held ``hold_s`` / forever;
+* LAND: fly above the point (if given), descend at MPC_LAND_SPEED, reached on touchdown (the
+  vehicle then disarms after COM_DISARM_LAND);
+* RTL: reached at once, then AUTO.RTL (to the nearest rally point or home);
+* SPEED (DO_CHANGE_SPEED): the cruise speed from now on, reached at once.
+
+Armed on the ground with a current step that is not a take-off, it first climbs to the
+step's altitude (at least MIS_TAKEOFF_ALT), as PX4 does without a take-off item. Hold
+pauses the mission; AUTO.MISSION (or MAV_CMD_MISSION_START) resumes the current step from
+where the vehicle is. After the last step the vehicle holds there (mission complete).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED as ACCEPTED
+from pymavlink.dialects.v20.common import MAV_RESULT_DENIED as DENIED
+from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
+from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
+
+from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
+from sitl.model.control import GAIN_CRUISE
+from sitl.model.dynamics import X, Y, Z
+from sitl.vehicle.settings import ALT_ACCEPT_M, NEVER
+
+TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM, LAND, RTL, SPEED = range(7)
+#: Altitude acceptance of a waypoint [m] (PX4's NAV_MC_ALT_RAD default).
+ALT_RADIUS_M = 0.8
+#: What :attr:`MissionLogic.events` holds: (REACHED, seq) and (CURRENT, seq).
+REACHED, CURRENT = "reached", "current"
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    """One mission step, world ENU; NaN coordinates: the vehicle's own (keep)."""
+
+    kind: int  #: TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM, LAND, RTL or SPEED
+    x: float = math.nan
+    y: float = math.nan
+    z: float = math.nan
+    radius_m: float = 0.0  #: acceptance radius [m] (0: NAV_ACC_RAD)
+    hold_s: float = 0.0  #: hold time after reaching it [sim s]
+    speed_mps: float = -1.0  #: SPEED: the new cruise speed (-1: unchanged, -2: the default)
+
+
+class MissionLogic:
+    """The mission part of :class:`sitl.vehicle.vehicle.Vehicle` (its state, settings, notes)."""
+
+    def _init_mission(self) -> None:
+        self.mission: tuple[Step, ...] = ()
+        self.mission_seq = 0  #: the current step
+        self.mission_done = False  #: past the last step
+        self.mission_started = False  #: flown since it was loaded or restarted
+        #: (REACHED | CURRENT, seq) for the server, in order
+        self.events: list[tuple[str, int]] = []
+        self.rally: tuple[tuple[float, float, float], ...] = ()  #: RTL destinations [m; ENU]
+        self._m_phase = ""  # "", "climb", "go", "hold", "land", "done"
+        self._m_target = (0.0, 0.0, 0.0)
+        self._m_hold_end = NEVER
+
+    # ------------------------------------------------------------------ loading, current
+    def load_mission(self, steps, current: int = 0) -> None:
+        """A new mission replaces the old one; in AUTO.MISSION the vehicle flies its step
+        ``current`` at once (an empty mission: Hold)."""
+        self.mission = tuple(steps)
+        self.mission_seq = current if 0 <= current < len(self.mission) else 0
+        self.mission_done = self.mission_started = False
+        self._m_phase = ""
+        self.events.append((CURRENT, self.mission_seq))
+        if self.mode == MODE_MISSION:
+            if self.mission:
+                self._start_step()
+            else:
+                self.hold()
+
+    def set_mission_current(self, seq: int) -> bool:
+        """MISSION_SET_CURRENT: fly step ``seq`` next (at once in AUTO.MISSION); False if
+        there is no such step."""
+        if not 0 <= seq < len(self.mission):
+            self._note(SEV_WARNING, f"Mission item {seq} does not exist")
+            return False
+        self.mission_seq, self.mission_done, self._m_phase = seq, False, ""
+        self.events.append((CURRENT, seq))
+        if self.mode == MODE_MISSION and self.armed:
+            self._start_step()
+        return True
+
+    def start_mission(self, first: int | None = None) -> tuple[int, str]:
+        """AUTO.MISSION (MAV_CMD_MISSION_START: from step ``first``): fly the current step
+        (a finished mission: from the start)."""
+        if not self.mission:
+            why = "Mission denied: no mission"
+            self._note(SEV_WARNING, why)
+            return DENIED, why
+        if first is None and self.mission_done:
+            first = 0
+        if first is not None and not self.set_mission_current(first):
+            return DENIED, "Mission denied: no such item"
+        self._set_mode(MODE_MISSION)
+        self._m_phase = ""
+        if self.armed:
+            self._start_step()
+        return ACCEPTED, ""
+
+    # ------------------------------------------------------------------ speed, RTL target
+    def set_cruise(self, speed_mps: float) -> None:
+        """The horizontal cruise speed from now on [m/s] (DO_CHANGE_SPEED; -2: MPC_XY_CRUISE
+        again); the parameter keeps its value, a PARAM_SET of it or a disarm ends this."""
+        self.gains[GAIN_CRUISE] = (self.config.inner_loop.cruise_speed_mps
+                                   if speed_mps == -2.0 else speed_mps)
+
+    def rtl_destination(self) -> tuple[float, float]:
+        """Where AUTO.RTL lands: the nearest rally point, or home if it is nearer."""
+        s, h = self.state[0], self.home_enu
+        best, dist = (float(h[0]), float(h[1])), math.hypot(s[X] - h[0], s[Y] - h[1])
+        for x, y, _ in self.rally:
+            d = math.hypot(s[X] - x, s[Y] - y)
+            if d < dist:
+                best, dist = (x, y), d
+        return best
+
+    # ------------------------------------------------------------------ state for telemetry
+    @property
+    def mission_phase(self) -> str:
+        """The current step's phase ("climb", "go", "hold", "land", "done"; "" before)."""
+        return self._m_phase
+
+    # ------------------------------------------------------------------ per tick
+    def _start_step(self) -> None:
+        """Begin the current step from where the vehicle is."""
+        if self.mission_done:
+            self._m_phase = "done"
+            return
+        self.mission_started = True
+        step = self.mission[self.mission_seq]
+        s, sp = self.state[0], self.setpoint[0]
+        kind = step.kind
+        if kind == SPEED:
+            if step.speed_mps != -1.0:
+                self.set_cruise(step.speed_mps)
+            self._step_reached()
+            return
+        if kind == RTL:
+            self._step_reached()
+            self.rtl()
+            return
+        x = s[X] if math.isnan(step.x) or kind == TAKEOFF else step.x
+        y = s[Y] if math.isnan(step.y) or kind == TAKEOFF else step.y
+        z = s[Z] if math.isnan(step.z) or kind == LAND else step.z
+        self._m_target = (x, y, z)
+        sp[3:9] = 0.0
+        if kind == TAKEOFF or not self._m_airborne():
+            sp[:3] = s[:3]
+            sp[9] = self._yaw()
+            if kind != TAKEOFF and kind != LAND:  # no take-off item: climb first
+                z = max(z, self.home_enu[2] + self.settings.takeoff_alt_m)
+                self._m_target = (x, y, z)
+            self._m_phase = "land" if kind == LAND and self.on_ground else "climb"
+            return
+        sp[0], sp[1] = x, y
+        self._m_phase = "go"
+
+    def _m_airborne(self) -> bool:
+        return not self.on_ground and self.was_airborne
+
+    def _tick_mission(self) -> None:
+        phase = self._m_phase
+        if phase == "" :
+            self._start_step()
+            phase = self._m_phase
+        if phase == "done":
+            return
+        s, sp, st = self.state[0], self.setpoint[0], self.settings
+        step = self.mission[self.mission_seq]
+        x, y, z = self._m_target
+        if phase == "climb":
+            self._ramp_z(z, st.takeoff_speed_mps)
+            if abs(s[Z] - z) < ALT_ACCEPT_M:
+                if step.kind == TAKEOFF:
+                    sp[5] = 0.0
+                    self._step_reached()
+                else:
+                    sp[0], sp[1] = x, y
+                    self._m_phase = "go"
+        elif phase == "go":
+            speed = st.takeoff_speed_mps if z > sp[2] else st.land_speed_mps
+            at_z = self._ramp_z(z, speed)
+            radius = step.radius_m if step.radius_m > 0.0 else st.acceptance_radius_m
+            if (at_z and math.hypot(s[X] - x, s[Y] - y) <= radius
+                    and abs(s[Z] - z) <= ALT_RADIUS_M):
+                self._waypoint_reached(step)
+        elif phase == "hold":
+            if self.ticks >= self._m_hold_end:
+                self._step_reached()
+        elif phase == "land":
+            if self.on_ground:
+                self._step_reached()
+            else:
+                self._tick_land()
+
+    def _waypoint_reached(self, step: Step) -> None:
+        """At the step's position: land, hold or go on."""
+        if step.kind == LAND:
+            self._m_phase = "land"
+            self._start_land()
+        elif step.kind == LOITER_UNLIM:
+            self._m_phase, self._m_hold_end = "hold", NEVER
+        elif step.hold_s > 0.0:
+            self._m_phase, self._m_hold_end = "hold", self.ticks + self._ticks(step.hold_s)
+        else:
+            self._step_reached()
+
+    def _step_reached(self) -> None:
+        """The current step is done: report it, then the next one (or the end)."""
+        seq = self.mission_seq
+        self.events.append((REACHED, seq))
+        if seq + 1 < len(self.mission):
+            self.mission_seq = seq + 1
+            self.events.append((CURRENT, seq + 1))
+            self._m_phase = ""
+            if self.mode == MODE_MISSION:
+                self._start_step()
+        else:
+            self.mission_done = True
+            self._m_phase = "done"
+            self._note(SEV_INFO, "Mission finished")
