@@ -236,4 +236,5 @@ class MissionLogic:
         else:
             self.mission_done = True
             self._m_phase = "done"
+            self.events.append((CURRENT, seq))  # (its state: complete)
             self._note(SEV_INFO, "Mission finished")
