@@ -32,12 +32,6 @@ CAPACITY = {MISSION: 1000, FENCE: 256, RALLY: 32}
 GLOBAL_FRAMES = frozenset((m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                            m.MAV_FRAME_GLOBAL_INT, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                            m.MAV_FRAME_GLOBAL_TERRAIN_ALT, m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT))
-#: Frames of MISSION_ITEM (float x, y: degrees) and their MISSION_ITEM_INT twins
-#: (degrees * 1e7), for replying in the kind of message that was asked for.
-TO_INT_FRAME = {m.MAV_FRAME_GLOBAL: m.MAV_FRAME_GLOBAL_INT,
-                m.MAV_FRAME_GLOBAL_RELATIVE_ALT: m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                m.MAV_FRAME_GLOBAL_TERRAIN_ALT: m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
-TO_FLOAT_FRAME = {v: k for k, v in TO_INT_FRAME.items()}
 #: Commands each type accepts: command -> whether it needs a position (a global frame).
 COMMANDS = {
     MISSION: {m.MAV_CMD_NAV_WAYPOINT: True, m.MAV_CMD_NAV_LOITER_UNLIM: True,
@@ -86,13 +80,12 @@ class Item:
 
     def message(self, seq: int, mission_type: int, target: tuple[int, int], current: bool,
                 as_int: bool = True):
-        """This item as MISSION_ITEM_INT (``as_int``) or MISSION_ITEM to ``target``."""
+        """This item as MISSION_ITEM_INT (``as_int``) or MISSION_ITEM (x, y in degrees in a
+        global frame) to ``target``, in the frame it came in."""
         frame, x, y = self.frame, self.x, self.y
         if as_int:
-            frame = TO_INT_FRAME.get(frame, frame)
             cls = mavlink.MAVLink_mission_item_int_message
         else:
-            frame = TO_FLOAT_FRAME.get(frame, frame)
             if frame in GLOBAL_FRAMES:
                 x, y = x / 1e7, y / 1e7
             cls = mavlink.MAVLink_mission_item_message

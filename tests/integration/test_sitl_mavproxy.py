@@ -161,14 +161,82 @@ def test_mavproxy_sees_vehicle_mode_and_parameters(tmp_path):
             mp.expect(rf"\bMode {mode}\b", 10.0)
             mp.expect(rf"\b{mode}> ", 10.0)  # its prompt names the mode too
             # (3) The complete parameter list. MAVProxy tries MAVLink FTP first; the vehicle
-            # has none, so that times out (about 12 s) before PARAM_REQUEST_LIST.
+            # answers with a NAK at once, so it falls back to PARAM_REQUEST_LIST without
+            # waiting out its FTP timeouts.
+            t0 = time.monotonic()
             got = mp.expect(r"Received (\d+) parameters", 60.0)
+            print(f"parameters {time.monotonic() - t0:.1f} s after the mode")
             assert int(got.group(1)) == len(params)
             for name in ("MIS_TAKEOFF_ALT", "QD_K1"):
                 start = mp.send(f"param show {name}")
                 shown = mp.expect(rf"\b{name}\s+(\S+)", 10.0, start)
                 assert float(shown.group(1)) == pytest.approx(params[name].param_value)
             assert params["MIS_TAKEOFF_ALT"].param_value == pytest.approx(2.5)
+            assert mp.proc.poll() is None, mp.output
+    finally:
+        mp.close()
+        api.close()
+    assert "Traceback" not in mp.output, mp.output
+
+
+MISSION_TXT = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488.000000\t1
+1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t5.000000\t1
+2\t0\t3\t16\t2\t0\t0\t0\t47.397832\t8.545594\t5.000000\t1
+3\t0\t3\t16\t0\t1.5\t0\t0\t47.397832\t8.545727\t7.500000\t1
+4\t0\t3\t19\t4\t0\t0\t0\t47.397742\t8.545727\t5.000000\t1
+5\t0\t2\t20\t0\t0\t0\t0\t0\t0\t0\t1
+"""
+_ITEM_LINE = (r"^(\d+) (\d+) (-?[\d.]+) (-?[\d.]+) (-?[\d.]+) p1=(-?[\d.]+) p2=(-?[\d.]+) "
+              r"p3=(-?[\d.]+) p4=(-?[\d.]+) cur=\d auto=(\d)$")
+
+
+def _listed(mp: MavProxy, start: int, count: int) -> list[tuple]:
+    """The ``count`` items MAVProxy printed after offset ``start`` (its ``wp list`` / ``fence
+    list`` lines) as (command, frame, x, y, z, p1, p2, p3, p4, autocontinue)."""
+    mp.expect(rf"Requesting {count} ", 20.0, start)
+    rows = []
+    end = time.monotonic() + 20.0
+    while len(rows) < count and time.monotonic() < end:
+        rows = re.findall(_ITEM_LINE, mp.output[start:], re.MULTILINE)
+        time.sleep(0.1)
+    assert len(rows) == count, mp.output[start:]
+    return [(int(r[0]), int(r[1]), *map(float, r[2:9]), int(r[9])) for r in rows]
+
+
+@needs_mavproxy
+@pytest.mark.timeout(150)
+def test_mavproxy_wp_load_list_round_trip_and_fence_list(tmp_path):
+    """``wp load`` uploads a QGC WPL file, ``wp list`` reads the same items back, and ``fence
+    list`` shows the scenario's obstacles as exclusion circles."""
+    gcs_port = free_udp_port()
+    api = Client()
+    (tmp_path / "mission.txt").write_text(MISSION_TXT)
+    mp = MavProxy(gcs_port, tmp_path)
+    try:
+        with sitl_process(api.port, gcs_port, "--obstacle=20,0,10,3", "--obstacle=-5,12.5,4,1.5"):
+            api.wait("HEARTBEAT", 30.0)
+            mp.expect(r"Detected vehicle 1:1 on link 0", 30.0)
+            mp.expect(r"Received \d+ parameters", 60.0)
+            start = mp.send("wp load mission.txt")
+            mp.expect(r"Sent all 6 waypoints", 20.0, start)
+            start = mp.send("wp list")
+            listed = _listed(mp, start, 6)
+            sent = [line.split("\t") for line in MISSION_TXT.splitlines()[1:]]
+            want = [(int(c[3]), int(c[2]), *map(float, c[8:11]), *map(float, c[4:8]), int(c[11]))
+                    for c in sent]
+            for got, exp in zip(listed, want, strict=True):
+                assert got[:2] == exp[:2] and got[-1] == exp[-1]
+                assert got[2:] == pytest.approx(exp[2:], abs=1e-6)
+            # The vehicle has it too (API link).
+            api.mav.mission_request_list_send(1, 1, 0)
+            assert api.wait("MISSION_COUNT", 10.0).count == 6
+            start = mp.send("fence list")
+            circles = _listed(mp, start, 2)
+            assert [c[0] for c in circles] == [5004, 5004]  # MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+            assert [c[5] for c in circles] == [3.0, 1.5]  # radius
+            assert circles[0][2] == pytest.approx(47.397742, abs=1e-6)  # 20 m east of the origin
+            assert circles[0][3] == pytest.approx(8.545594 + 20.0 / 75_320.0, abs=2e-6)
             assert mp.proc.poll() is None, mp.output
     finally:
         mp.close()

@@ -67,3 +67,54 @@ def test_mavsdk_connect_takeoff_offboard_land():
     with sitl_process(udp_port, gcs_port, "--speed", SPEED) as proc:
         asyncio.run(asyncio.wait_for(_fly(udp_port, grpc_port), 90))
         assert proc.poll() is None
+
+
+def _mission_items(home_lat: float, home_lon: float):
+    """Four waypoints of a 12 m square at 6 m, the second one at 3 m/s."""
+    from mavsdk_grpc.mission import MissionItem
+
+    def at(north_m: float, east_m: float, speed: float = math.nan):
+        lat = home_lat + math.degrees(north_m / 6371000.0)
+        lon = home_lon + math.degrees(east_m / (6371000.0 * math.cos(math.radians(home_lat))))
+        return MissionItem(lat, lon, 6.0, speed, True, math.nan, math.nan,
+                           MissionItem.CameraAction.NONE, math.nan, math.nan, 1.0, math.nan,
+                           math.nan, MissionItem.VehicleAction.NONE)
+
+    return [at(12.0, 0.0), at(12.0, 12.0, 3.0), at(0.0, 12.0), at(0.0, 0.0)]
+
+
+async def _fly_mission(udp_port: int, grpc_port: int) -> None:
+    from mavsdk_grpc.mission import MissionPlan
+
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await _first(drone.core.connection_state(), lambda s: s.is_connected, 20)
+        await _first(drone.telemetry.health_all_ok(), bool, 20)
+        home = await _first(drone.telemetry.home(), lambda h: True, 10)
+        items = _mission_items(home.latitude_deg, home.longitude_deg)
+        await drone.mission.set_return_to_launch_after_mission(True)
+        await drone.mission.upload_mission(MissionPlan(items))
+        back = (await drone.mission.download_mission()).mission_items
+        assert [(round(i.latitude_deg, 6), round(i.longitude_deg, 6)) for i in back] == [
+            (round(i.latitude_deg, 6), round(i.longitude_deg, 6)) for i in items]
+        await drone.action.arm()
+        await drone.mission.start_mission()
+        done = await _first(drone.mission.mission_progress(),
+                            lambda p: p.current == p.total and p.total > 0, 60)
+        assert done.total >= len(items)
+        assert await drone.mission.is_mission_finished()
+        await _first(drone.telemetry.in_air(), lambda a: not a, 60)  # RTL lands at home
+        await _first(drone.telemetry.armed(), lambda a: not a, 10)
+        pos = await _first(drone.telemetry.position_velocity_ned(), lambda p: True, 5)
+        assert math.hypot(pos.position.north_m, pos.position.east_m) < 1.5
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_mission_upload_download_fly():
+    warm_kernels()
+    udp_port, gcs_port, grpc_port = free_udp_port(), free_udp_port(), free_tcp_port()
+    with sitl_process(udp_port, gcs_port, "--speed", SPEED, "--param", "RTL_RETURN_ALT=8") as p:
+        asyncio.run(asyncio.wait_for(_fly_mission(udp_port, grpc_port), 120))
+        assert p.poll() is None
