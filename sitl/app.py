@@ -269,8 +269,7 @@ def _read_stamped(server, clock, links: list, ready: select.poll) -> None:
         received = arrival_s + to_perf
         n = clock.due_at(server.v.ticks, received)
         if n:
-            server.run_ticks(n)
-            server.flush()
+            server.run_ticks(n)  # (its telemetry leaves with the datagram's replies)
         server.handle_datagram(ep, frames, raw, received)
 
 

@@ -216,6 +216,7 @@ class MissionLogic:
         if step.kind == LAND:
             self._m_phase = "land"
             self._start_land()
+            self.setpoint[0, 0], self.setpoint[0, 1] = self._m_target[:2]  # down at the point
         elif step.kind == LOITER_UNLIM:
             self._m_phase, self._m_hold_end = "hold", NEVER
         elif step.hold_s > 0.0:
