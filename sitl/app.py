@@ -194,15 +194,17 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
     something, handle packets.
 
     Realtime: ticks without output are run in a batch when the next output (a stream, see
-    :meth:`MavlinkServer.next_event_tick`) falls due, but the loop wakes at most every
+    :meth:`MavlinkServer.next_event_tick`) falls due, but the loop wakes for that at most every
     :attr:`RealtimeClock.min_wake_s` of wall time (``--min-wake-ms``, 20 ms): then it sends
     what fell due meanwhile, each message with its own sim time and values; about 50 wake-ups
-    per second at default rates, whatever the stream rates and the speed. UDP links that read
-    their socket directly (udpout) do not wake it: their datagrams are read at the next
-    wake-up with their kernel arrival times, each handled after the ticks due before it
-    arrived (the tick that first uses a setpoint is the first one due after its arrival, as
-    if it had been handled at once; only replies wait for the wake-up). Packets on the other
-    links wake it at once: it runs the ticks due by then, then handles them.
+    per second at default rates, whatever the stream rates and the speed. A datagram on any
+    link wakes it at once (whichever comes first, the datagram or the deadline). UDP links
+    that read their socket directly (udpout) stamp their datagrams with the kernel arrival
+    time: each is handled after the ticks due before it arrived. A stored setpoint is used by
+    the next tick, run at once if none fell due since (the vehicle then runs up to one tick
+    ahead of the wall clock), or, if it already runs ahead, as soon as it no longer does.
+    Packets on the other links: the ticks due by then run first, then the packets are
+    handled.
     """
     vehicle = server.v
     ticking = not clock.lockstep  # lockstep: nothing is ever due by itself (clock.due is 0)
@@ -229,7 +231,9 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
             return
         server.flush()
         timeout = min(clock.wait_s(server.next_event_tick()), SELECT_MAX_S)
-        if stamped:
+        if server.setpoint_new:  # one tick ahead: the next one uses it when that is over
+            timeout = min(timeout, clock.wait_s(vehicle.ticks))
+        elif stamped:
             timeout = max(timeout, woke + clock.min_wake_s - time.perf_counter())
         if not fixed_fds:
             fds = [ep.fileno() for ep in waking]
