@@ -5,13 +5,12 @@ import math
 import time
 
 import pytest
+import test_sitl_pymavlink as pymavlink_tests
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.app import DEFAULT_HOME
-from sitl.launch import sitl_process, warm_kernels
 from sitl.mavlink import ftp
 from sitl.model import frames
-from sitl.probe import Client
 from sitl.vehicle import vehicle as vh
 
 pytestmark = pytest.mark.integration
@@ -20,25 +19,8 @@ NAN = math.nan
 HZ = 500
 REL = m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 FENCE, RALLY = m.MAV_MISSION_TYPE_FENCE, m.MAV_MISSION_TYPE_RALLY
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _warm():
-    warm_kernels()
-
-
-@pytest.fixture()
-def lockstep(request):
-    """(api client, gcs client) of a lockstep vehicle; stopped afterwards."""
-    extra = getattr(request, "param", ())
-    api, gcs = Client(), Client()
-    with sitl_process(api.port, gcs.port, "--clock", "lockstep", *extra):
-        api.wait("HEARTBEAT", 30.0)
-        gcs.wait("HEARTBEAT", 5.0)
-        api.log.clear()
-        yield api, gcs
-    api.close()
-    gcs.close()
+#: the fixtures: kernels loaded once; (api client, gcs client, process) of a lockstep vehicle
+_warm, lockstep = pymavlink_tests._warm, pymavlink_tests.lockstep
 
 
 def latlon(east: float, north: float) -> tuple[int, int]:
@@ -146,7 +128,7 @@ MISSION = [
 
 @pytest.mark.parametrize("lockstep", [("--param", "RTL_RETURN_ALT=6")], indirect=True)
 def test_mission_upload_read_back_fly_pause_resume_rtl_land(lockstep):
-    api, gcs = lockstep
+    api, gcs, _ = lockstep
     ack = upload(api, MISSION)
     assert ack.type == m.MAV_MISSION_ACCEPTED and (ack.target_system, ack.target_component) == (
         245, 190)
@@ -184,7 +166,7 @@ def test_mission_upload_read_back_fly_pause_resume_rtl_land(lockstep):
 
 
 def test_malformed_uploads_get_the_right_mission_ack(lockstep):
-    api, _ = lockstep
+    api, _, _ = lockstep
     wp = item(0, m.MAV_CMD_NAV_WAYPOINT, 5.0, 5.0, 5.0)
     # Unsupported command, unsupported frame, invalid parameter: that error, nothing stored.
     for bad, result in (
@@ -235,7 +217,7 @@ def test_malformed_uploads_get_the_right_mission_ack(lockstep):
 
 
 def test_partial_lists_clear_and_set_current(lockstep):
-    api, _ = lockstep
+    api, _, _ = lockstep
     wps = [item(k, m.MAV_CMD_NAV_WAYPOINT, 2.0 * k, 0.0, 5.0) for k in range(4)]
     assert upload(api, wps).type == m.MAV_MISSION_ACCEPTED
     # Partial download of items 1..2, and a bad range.
@@ -275,7 +257,7 @@ def test_partial_lists_clear_and_set_current(lockstep):
 
 
 def test_mission_start_command_and_upload_in_flight_replaces(lockstep):
-    api, _ = lockstep
+    api, _, _ = lockstep
     take_off(api)
     assert upload(api, [item(0, m.MAV_CMD_NAV_WAYPOINT, 30.0, 0.0, 5.0)]).type == 0
     assert api.command(m.MAV_CMD_MISSION_START, 0, 0).result == 0
@@ -290,7 +272,7 @@ def test_mission_start_command_and_upload_in_flight_replaces(lockstep):
 
 
 def test_reposition_goes_to_the_point_within_1_m(lockstep):
-    api, _ = lockstep
+    api, _, _ = lockstep
     take_off(api)
     lat, lon = latlon(6.0, -4.0)  # 6 m east, 4 m south, 8 m above home
     api.mav.command_int_send(1, 1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_DO_REPOSITION,
@@ -320,7 +302,7 @@ def test_reposition_goes_to_the_point_within_1_m(lockstep):
 
 
 def test_ping_and_ftp_answered(lockstep):
-    api, _ = lockstep
+    api, _, _ = lockstep
     api.mav.ping_send(123456789, 42, 0, 0)
     pong = api.wait("PING", 3.0)
     assert (pong.time_usec, pong.seq) == (123456789, 42)
@@ -344,7 +326,7 @@ def test_ping_and_ftp_answered(lockstep):
 @pytest.mark.parametrize("lockstep", [("--obstacle=20,0,10,3", "--obstacle=-5,12.5,4,1.5")],
                          indirect=True)
 def test_obstacles_are_fence_circles_and_an_uploaded_fence_is_enforced(lockstep):
-    api, gcs = lockstep
+    api, gcs, _ = lockstep
     circles = download(gcs, FENCE)
     assert [x.command for x in circles] == [m.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION] * 2
     assert [(x.x, x.y) for x in circles] == [latlon(20.0, 0.0), latlon(-5.0, 12.5)]
@@ -372,7 +354,7 @@ def test_obstacles_are_fence_circles_and_an_uploaded_fence_is_enforced(lockstep)
 
 @pytest.mark.parametrize("lockstep", [("--param", "RTL_RETURN_ALT=6")], indirect=True)
 def test_rtl_lands_at_the_nearest_rally_point(lockstep):
-    api, _ = lockstep
+    api, _, _ = lockstep
     rally = [item(0, m.MAV_CMD_NAV_RALLY_POINT, 30.0, 0.0, 5.0, mtype=RALLY),
              item(1, m.MAV_CMD_NAV_RALLY_POINT, -8.0, 12.0, 5.0, mtype=RALLY)]
     assert upload(api, rally, RALLY).type == m.MAV_MISSION_ACCEPTED
