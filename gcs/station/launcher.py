@@ -68,6 +68,9 @@ def start_vehicles(
         args = [*clock_args, f"--start={start}", "--api-url", api_url, "--gcs-url", gcs_url]
         if log_dir:
             args += ["--log-dir", str(log_dir)]
+        # the scenario's obstacles, shown as fence exclusion circles (not enforced)
+        args += ["--obstacle=" + ",".join(repr(float(v)) for v in o)
+                 for o in res.scenario.obstacle_array()]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
         schedule(procs[-1].pid)
     stack.callback(_terminate, procs)  # (runs first: every vehicle stops at once, each

@@ -369,3 +369,31 @@ def test_rtl_lands_at_the_nearest_rally_point(lockstep):
                                         for x in log))
     pos = last(api.log, "LOCAL_POSITION_NED")
     assert math.hypot(pos.x - 12.0, pos.y + 8.0) < 1.0
+
+
+def test_launched_vehicles_offer_the_scenarios_obstacles_as_fence_circles():
+    """``qswarm run --engine sitl`` starts its vehicles with the scenario's obstacles."""
+    from contextlib import ExitStack
+
+    from gcs.sim.scenario import load_scenario
+    from gcs.station.launcher import start_vehicles
+    from sitl.launch import free_udp_port
+    from sitl.probe import Client
+
+    res = load_scenario("case3_various_obstacles")
+    obstacles = res.scenario.obstacle_array()
+    api = Client()
+    with ExitStack() as stack:
+        start_vehicles(stack, res, [f"udpout:127.0.0.1:{api.port}"],
+                       f"udpout:127.0.0.1:{free_udp_port()}", "lockstep", sysids=[1])
+        api.wait("HEARTBEAT", 30.0)
+        circles = download(api, FENCE)
+    api.close()
+    assert [x.command for x in circles] == [m.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION] * len(obstacles)
+    assert [(x.param1, x.z) for x in circles] == [(r, h) for _, _, h, r in obstacles]
+    # Where they are (the frame's origin aside): their offsets from the first one.
+    ref = circles[0]
+    for x, (e, n, _, _) in zip(circles, obstacles, strict=True):
+        east, north, _ = frames.global_to_local_enu(x.x * 1e-7, x.y * 1e-7, 0.0, ref.x * 1e-7,
+                                                    ref.y * 1e-7, 0.0)
+        assert math.hypot(east - (e - obstacles[0][0]), north - (n - obstacles[0][1])) < 0.05
