@@ -66,6 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="stop when the process that started this one dies (launchers use it)")
     a("--param", action="append", default=[], metavar="NAME=VALUE",
       help="set a vehicle parameter at start (e.g. COM_OF_LOSS_T=0.5); repeatable")
+    a("--obstacle", action="append", default=[], metavar="X,Y,HEIGHT,RADIUS",
+      type=lambda s: _floats(s, 4, "--obstacle"),
+      help="a scenario obstacle (world ENU [m]), offered as a geofence exclusion circle for "
+           "ground-control tools to show, not enforced; repeatable")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else None
     server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
                            lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
+    server.missions.show_obstacles(args.obstacle)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
              else RealtimeClock(vehicle.tick_s, args.speed, min_wake_s=args.min_wake_ms / 1e3))
     stop = []
@@ -174,6 +179,7 @@ class _Housekeeping:
                 return False
             self._last_parent_check = now
         clock, server = self.clock, self.server
+        server.missions.check_timeouts(now)
         if clock.lockstep and now - self._last_presence >= clock.idle_s:
             if now - server.last_grant_wall >= clock.idle_s:
                 server.presence_heartbeat()
@@ -188,15 +194,17 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
     something, handle packets.
 
     Realtime: ticks without output are run in a batch when the next output (a stream, see
-    :meth:`MavlinkServer.next_event_tick`) falls due, but the loop wakes at most every
+    :meth:`MavlinkServer.next_event_tick`) falls due, but the loop wakes for that at most every
     :attr:`RealtimeClock.min_wake_s` of wall time (``--min-wake-ms``, 20 ms): then it sends
     what fell due meanwhile, each message with its own sim time and values; about 50 wake-ups
-    per second at default rates, whatever the stream rates and the speed. UDP links that read
-    their socket directly (udpout) do not wake it: their datagrams are read at the next
-    wake-up with their kernel arrival times, each handled after the ticks due before it
-    arrived (the tick that first uses a setpoint is the first one due after its arrival, as
-    if it had been handled at once; only replies wait for the wake-up). Packets on the other
-    links wake it at once: it runs the ticks due by then, then handles them.
+    per second at default rates, whatever the stream rates and the speed. A datagram on any
+    link wakes it at once (whichever comes first, the datagram or the deadline). UDP links
+    that read their socket directly (udpout) stamp their datagrams with the kernel arrival
+    time: each is handled after the ticks due before it arrived. A stored setpoint is used by
+    the next tick, run at once if none fell due since (the vehicle then runs up to one tick
+    ahead of the wall clock), or, if it already runs ahead, as soon as it no longer does.
+    Packets on the other links: the ticks due by then run first, then the packets are
+    handled.
     """
     vehicle = server.v
     ticking = not clock.lockstep  # lockstep: nothing is ever due by itself (clock.due is 0)
@@ -204,6 +212,7 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
     ready = select.poll()  # which stamped links have datagrams waiting
     for ep in stamped:
         ready.register(ep.fileno(), select.POLLIN)
+    stamped_fds = [ep.fileno() for ep in stamped]
     waking = [ep for ep in server.links if ep not in stamped]
     fixed_fds = all(ep.udp for ep in waking)  # a TCP link's socket changes on reconnects
     fds = [ep.fileno() for ep in waking]
@@ -216,16 +225,21 @@ def _select_loop(server, clock, stop: list, parent: int | None) -> None:
             n = clock.due(vehicle.ticks)
             if n:
                 server.run_ticks(n)
+            if server.setpoint_new and not clock.ahead(vehicle.ticks):
+                server.run_ticks(1)  # the tick that first uses it, now (at most 1 tick early)
         if time.perf_counter() >= house.next_s and not house.run():
             return
         server.flush()
         timeout = min(clock.wait_s(server.next_event_tick()), SELECT_MAX_S)
-        if stamped:
+        if server.setpoint_new:  # one tick ahead: the next one uses it when that is over
+            timeout = min(timeout, clock.wait_s(vehicle.ticks))
+        elif stamped:
             timeout = max(timeout, woke + clock.min_wake_s - time.perf_counter())
         if not fixed_fds:
             fds = [ep.fileno() for ep in waking]
         try:
-            readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
+            readable, _, _ = select.select([f for f in fds if f >= 0] + stamped_fds, [], [],
+                                           timeout)
         except (InterruptedError, ValueError, OSError):
             readable = []
         woke = time.perf_counter()
@@ -259,8 +273,7 @@ def _read_stamped(server, clock, links: list, ready: select.poll) -> None:
         received = arrival_s + to_perf
         n = clock.due_at(server.v.ticks, received)
         if n:
-            server.run_ticks(n)
-            server.flush()
+            server.run_ticks(n)  # (its telemetry leaves with the datagram's replies)
         server.handle_datagram(ep, frames, raw, received)
 
 
