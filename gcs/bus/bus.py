@@ -10,8 +10,12 @@ The keys and the 72-byte record are in :mod:`gcs.bus.codec`, the Zenoh configura
 Semantics:
 
 * **Latest state.** A subscriber keeps only the newest state per vehicle, by ``seq``; an
-  older or repeated one is dropped. When a vehicle's liveliness token disappears, its next
-  state is accepted whatever its ``seq`` (a restarted publisher counts from 0 again). The
+  older or repeated one is dropped. Every received state passes :class:`gcs.bus.guard.StateGuard`
+  first: it must come from the session that owns the vehicle (the first liveliness token
+  seen; with a bus key, signed), follow the last one in sequence (at most
+  :data:`gcs.bus.guard.MAX_SEQ_JUMP` ahead) and be physically possible; drops are counted in
+  :attr:`Bus.dropped`. When the owner changes (its token went: a restarted publisher counts
+  from 0 again), the next state is accepted whatever its ``seq``. The
   last state of a vanished vehicle is kept (its last known position still matters). The
   last :data:`HISTORY` accepted states per vehicle are also kept by ``seq``, so a lockstep
   station can ask for exactly tick ``k`` (:meth:`Bus.wait_seq`) even when a faster
@@ -48,6 +52,7 @@ from typing import Literal
 
 import zenoh
 
+from gcs.bus import guard
 from gcs.bus.codec import (
     KNOWN_FLAGS,
     PROTOCOL_VERSION,
@@ -77,7 +82,9 @@ class Bus:
     :meth:`age_s` and :meth:`is_stale` measure age (module docstring). ``on_state``: called
     as ``on_state(state, received_s)`` for every accepted newer state, on a Zenoh thread
     (an own vehicle's state: in :meth:`publish`'s thread) (keep it quick). Use as a context
-    manager; the session is always closed.
+    manager; the session is always closed. ``key``: the swarm's signing key (bytes): states
+    are signed and only signed ones accepted (:mod:`gcs.bus.guard`); ``max_speed_mps``: the
+    physical bound a received state must keep.
     """
 
     def __init__(
@@ -88,6 +95,8 @@ class Bus:
         own: Iterable[int] = (),
         time_base: Literal["wall", "sim"] = "wall",
         on_state: Callable[[VehicleState, float], None] | None = None,
+        key: bytes | None = None,
+        max_speed_mps: float = guard.MAX_SPEED_MPS,
     ) -> None:
         if time_base not in ("wall", "sim"):
             raise ValueError(f"time_base is 'wall' or 'sim', got {time_base!r}")
@@ -97,17 +106,19 @@ class Bus:
         self._congestion = (zenoh.CongestionControl.BLOCK if time_base == "sim"
                             else zenoh.CongestionControl.DROP)
         self.rejected = 0  #: received payloads that did not decode (logged, then dropped)
+        self._key = None if key is None else guard.bus_key(key)
+        self._guard = guard.StateGuard(self._key, max_speed_mps)
         self._on_state = on_state
         self._cond = threading.Condition()
         self._latest: dict[int, tuple[VehicleState, float]] = {}
         #: per vehicle, the last HISTORY accepted states, state k in slot k % HISTORY
         self._history: dict[int, list[VehicleState | None]] = {}
-        self._alive: set[int] = set()
-        self._restarted: set[int] = set()
         self._last_payload: dict[int, bytes] = {}
         self._last_seq: dict[int, int] = {}
         self._subscribers: dict[int, zenoh.Subscriber] = {}
         self._session = open_session(config)
+        self.zid = str(self._session.zid())  #: this session's id (owner of its vehicles)
+        self._owner = guard.zid_bytes(self.zid)
         try:
             self._declare()
         except BaseException:
@@ -117,7 +128,7 @@ class Bus:
     def _declare(self) -> None:
         liveliness = self._session.liveliness()
         self._alive_sub = liveliness.declare_subscriber(
-            f"qswarm/{self.swarm}/vehicle/*/alive", self._on_alive, history=True
+            f"qswarm/{self.swarm}/vehicle/*/alive/*", self._on_alive, history=True
         )
         self._publishers = {}
         self._entities: list[object] = []  # held so that they stay declared
@@ -136,7 +147,8 @@ class Bus:
                     key, lambda query, sysid=sysid: self._on_query(sysid, query)
                 )
             )
-            self._entities.append(liveliness.declare_token(alive_key(self.swarm, sysid)))
+            self._entities.append(liveliness.declare_token(
+                guard.token_key(alive_key(self.swarm, sysid), self.zid)))
 
     def __enter__(self) -> Bus:
         return self
@@ -175,19 +187,22 @@ class Bus:
         payload = WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
                              vz_mps, yaw_rad, flags)
         self._last_seq[sysid] = seq
-        self._last_payload[sysid] = payload  # served by the queryable
-        publisher.put(payload)
+        attached = (self._owner if self._key is None else
+                    guard.attachment(state_key(self.swarm, sysid), payload, self._owner,
+                                     self._key))
+        self._last_payload[sysid] = (payload, attached)  # served by the queryable
+        publisher.put(payload, attachment=attached)
         if sysid not in self._subscribers:
             return None
         state = VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
                                      yaw_rad, flags)
-        self._accept(sysid, state)  # delivered to this bus as a remote one would be
+        self._accept(sysid, state, own=True)  # delivered to this bus as a remote one would be
         return state
 
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
-        payload = self._last_payload.get(sysid)
-        if payload is not None:
-            query.reply(state_key(self.swarm, sysid), payload)
+        last = self._last_payload.get(sysid)
+        if last is not None:
+            query.reply(state_key(self.swarm, sysid), last[0], attachment=last[1])
 
     # -- subscribing
 
@@ -208,8 +223,9 @@ class Bus:
         self._session.get(state_key(self.swarm, sysid), on_reply, timeout=_QUERY_TIMEOUT_S)
 
     def _on_sample(self, sysid: int, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            state = VehicleState.decode(sample.payload.to_bytes())
+            state = VehicleState.decode(payload)
             if state.sysid != sysid:
                 raise DecodeError(f"state of vehicle {state.sysid} on vehicle {sysid}'s key")
         except DecodeError as exc:
@@ -219,17 +235,24 @@ class Bus:
             if rejected == 1 or rejected % 1000 == 0:
                 logger.warning("%s: %s (%d rejected so far)", sample.key_expr, exc, rejected)
             return
-        self._accept(sysid, state)
+        attached = sample.attachment
+        self._accept(sysid, state, payload=payload, key_expr=str(sample.key_expr),
+                     attached=None if attached is None else attached.to_bytes())
 
-    def _accept(self, sysid: int, state: VehicleState) -> None:
-        """Record a decoded state of ``sysid`` if it is newer (or follows a restart)."""
+    def _accept(self, sysid: int, state: VehicleState, *, own: bool = False,
+                payload: bytes = b"", key_expr: str = "", attached: bytes | None = None) -> None:
+        """Record a decoded state of ``sysid`` if the guard lets it in (``own``: this bus
+        published it)."""
         received_s = time.monotonic()
         with self._cond:
-            previous = self._latest.get(sysid)
-            stale = previous is not None and state.seq <= previous[0].seq
-            if stale and sysid not in self._restarted:
+            if own:
+                self._guard.accepted(state, received_s)
+            elif not self._guard.check(state, key_expr, payload, attached, received_s):
+                dropped = sum(self._guard.dropped.values())
+                if dropped == 1 or dropped % 1000 == 0:
+                    logger.warning("vehicle %d: state %d dropped (%s so far)", sysid, state.seq,
+                                   self.dropped)
                 return
-            self._restarted.discard(sysid)
             self._latest[sysid] = (state, received_s)
             history = self._history.get(sysid)
             if history is None:
@@ -244,18 +267,21 @@ class Bus:
                 logger.exception("on_state callback failed for vehicle %d", sysid)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
         try:
-            sysid = check_sysid(int(str(sample.key_expr).split("/")[3]))
-        except ValueError:
+            sysid = check_sysid(int(parts[3]))
+            zid = guard.zid_bytes(parts[5])
+        except (ValueError, IndexError):
             logger.warning("ignoring liveliness token %s", sample.key_expr)
             return
+        present = sample.kind == zenoh.SampleKind.PUT
         with self._cond:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._alive.add(sysid)
-            else:
-                self._alive.discard(sysid)
-                self._restarted.add(sysid)
+            self._guard.token(sysid, zid, present)
+            claimants = self._guard.claimants(sysid)
             self._cond.notify_all()
+        if present and claimants > 1:
+            logger.warning("vehicle %d: %d sessions claim it; the first one's states count",
+                           sysid, claimants)
 
     # -- queries
 
@@ -286,7 +312,22 @@ class Bus:
     def alive(self) -> set[int]:
         """The sysids whose liveliness token is currently seen (own ones included)."""
         with self._cond:
-            return set(self._alive)
+            return self._alive_now()
+
+    def _alive_now(self) -> set[int]:
+        return self._guard.owned()
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Received states the guard dropped, by reason (:data:`gcs.bus.guard.REASONS`)."""
+        with self._cond:
+            return dict(self._guard.dropped)
+
+    def owner(self, sysid: int) -> str | None:
+        """The session id that owns ``sysid`` now (its first liveliness token), or None."""
+        with self._cond:
+            zid = self._guard.owner(sysid)
+        return None if zid is None else zid.hex()
 
     def wait_for(
         self,
@@ -302,7 +343,7 @@ class Bus:
         """
         wanted = {check_sysid(s) for s in sysids}
         if need == "alive":
-            return self._wait(lambda: wanted - self._alive, timeout_s)
+            return self._wait(lambda: wanted - self._alive_now(), timeout_s)
         self._check_subscribed(wanted)
         return self._wait(lambda: wanted - self._latest.keys(), timeout_s, query=True)
 

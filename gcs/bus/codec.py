@@ -18,7 +18,7 @@ Encoding (``struct``, little-endian, no padding, 72 bytes, version 1)::
     14      3xf64    x,y,z    position, local ENU [m]
     38      3xf64    vx,vy,vz velocity, local ENU [m/s]
     62      float64  yaw      heading, ENU (0 = East, counter-clockwise positive) [rad]
-    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation)
+    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation, lost)
 
 Float64 throughout so that a multi-process run feeds the outer loop bit-identical inputs to
 the in-process engine.
@@ -46,10 +46,13 @@ class StateFlags(enum.IntFlag):
     IN_AIR = 2
     OFFBOARD = 4
     FORMATION = 8  #: the vehicle's outer loop is past take-off (gcs.guidance.outer_loop.FORMATION)
+    #: the owner declares the vehicle lost from this state's tick on (its last known state)
+    LOST = 16
 
 
 KNOWN_FLAGS = int(
     StateFlags.ARMED | StateFlags.IN_AIR | StateFlags.OFFBOARD | StateFlags.FORMATION
+    | StateFlags.LOST
 )
 
 
