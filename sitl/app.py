@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+from sitl.claim import claim_link
 from sitl.errors import ConfigError
 
 API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 convention)
@@ -66,6 +67,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="stop when the process that started this one dies (launchers use it)")
     a("--param", action="append", default=[], metavar="NAME=VALUE",
       help="set a vehicle parameter at start (e.g. COM_OF_LOSS_T=0.5); repeatable")
+    a("--station", default=None, metavar="SYSID:COMPID",
+      help="take commands only from this ground station (and --allow-commands-from); "
+      "default: from everyone")
+    a("--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
+      help="with --station: another sender allowed to command (e.g. 255 for QGroundControl)")
+    a("--signing-key", default=None, metavar="FILE",
+      help="MAVLink 2 signing on both links with this key (32 bytes or 64 hex digits)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--speed", str(args.speed), "must be > 0")
     if not 0.0 <= args.min_wake_ms <= 1000.0:
         raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
+    admission, key = _security(args)
+    api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
+    claim = claim_link(api_url)  # (held open while the vehicle runs)
     cfg = load_vehicle(args.vehicle)
     vehicle = Vehicle(cfg, args.start, yaw_enu_rad=math.radians(args.yaw_deg))
     for item in args.param:
@@ -96,11 +107,11 @@ def run(args: argparse.Namespace) -> int:
         except (ValueError, ParamError) as exc:
             raise ConfigError("--param", name, str(exc)) from None
     warm_kernels(cfg)  # load the kernels now, not at the first grant (a lockstep stall)
-    api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
     server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
-                           lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
+                           lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep,
+                           admission=admission, signing_key=key)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
              else RealtimeClock(vehicle.tick_s, args.speed, min_wake_s=args.min_wake_ms / 1e3))
     stop = []
@@ -121,7 +132,23 @@ def run(args: argparse.Namespace) -> int:
             _write_stats(log_dir / f"sitl-{sysid}-stats.json", server, clock,
                          time.process_time() - cpu0, time.perf_counter() - wall0)
         server.close()
+        if claim is not None:
+            claim.close()
     return 0
+
+
+def _security(args: argparse.Namespace):
+    """The :class:`sitl.mavlink.admission.Admission` and signing key the flags ask for."""
+    from sitl.mavlink.admission import Admission, parse_sender
+    from sitl.mavlink.signing import read_key_file
+
+    try:
+        station = None if args.station is None else parse_sender(args.station)
+        allowed = [parse_sender(x) for x in args.allow_commands_from]
+    except ValueError as exc:
+        raise ConfigError("--station/--allow-commands-from", "", str(exc)) from None
+    key = None if args.signing_key is None else read_key_file(args.signing_key)
+    return Admission(station, allowed), key
 
 
 def _loop(server, clock, stop: list, parent: int | None = None) -> None:
@@ -265,6 +292,8 @@ def _read_stamped(server, clock, links: list, ready: select.poll) -> None:
 
 
 def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None:
+    from sitl.mavlink.signing import signing_counts
+
     lat = sorted(server.latencies_s)
 
     def pct(p: float) -> float | None:
@@ -282,6 +311,8 @@ def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None
         "received": {ep.name: ep.received for ep in server.links},
         "bad": {ep.name: ep.bad for ep in server.links},
         "setpoint_latency_s": {"n": len(lat), "p50": pct(0.5), "p99": pct(0.99)},
+        "refused_commands": server.admission.refused,
+        "signing": {ep.name: signing_counts(ep.mav) for ep in server.links},
     }
     with contextlib.suppress(OSError):
         path.write_text(json.dumps(stats, indent=1))

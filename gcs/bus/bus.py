@@ -372,6 +372,11 @@ class Bus:
             raise TimeoutError(f"neighbour bus: state {seq} is no longer in the history")
         return states  # type: ignore[return-value]
 
+    def numbered(self, sysid: int, seq: int) -> VehicleState | None:
+        """State ``seq`` of ``sysid`` if the bus holds it (its last :data:`HISTORY`)."""
+        with self._cond:
+            return self._numbered(sysid, seq)
+
     def _numbered(self, sysid: int, seq: int) -> VehicleState | None:
         """State ``seq`` of ``sysid`` if it is still in the history (call under the lock)."""
         history = self._history.get(sysid)

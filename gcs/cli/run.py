@@ -6,11 +6,16 @@ ground station in this process (``--engine sitl``), or all in this process
 (``--engine inprocess``). ``gcs`` runs only the ground-station agents of ``--vehicles``, for
 vehicles that run elsewhere (our SITL, PX4 or ArduPilot, simulated or real), sharing states
 with the other agents over Zenoh.
+
+Both check ``--out`` before they fly, and whatever ends a flight early (Ctrl-C, SIGTERM, a
+failed link) still writes the run folder of what was flown, with ``completed: false`` and the
+reason (:func:`gcs.sim.run_folder.write_partial`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import math
 import sys
@@ -50,6 +55,26 @@ def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
         "--swarm", default="qswarm", help="swarm id: the bus key prefix (default qswarm)"
     )
     add_zenoh_arguments(parser)
+    add_station_arguments(parser)
+
+
+def add_station_arguments(parser: argparse.ArgumentParser) -> None:
+    """Lost vehicles, taking over and signing (``run`` and ``gcs``)."""
+    from gcs.station.membership import LEADER_POLICIES
+    from gcs.station.watch import LOST_AFTER_S
+
+    parser.add_argument(
+        "--on-leader-lost", choices=LEADER_POLICIES, default="continue",
+        help="when the leader is lost: continue (the next vehicle of the tree leads; "
+        "default), hold (everyone holds where it is) or land (everyone lands)")
+    parser.add_argument(
+        "--lost-after", type=float, default=LOST_AFTER_S, metavar="S",
+        help=f"a vehicle whose link is silent this long [wall s] is lost (default "
+        f"{LOST_AFTER_S:g})")
+    parser.add_argument(
+        "--signing-key", metavar="FILE", default=None,
+        help="MAVLink 2 signing on every link and signed bus states, with the swarm's key "
+        "(a file of 32 bytes, or 64 hex digits; README 'Security')")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,6 +95,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "QGroundControl's)",
     )
     add_scheduling_arguments(parser)
+    parser.add_argument(
+        "--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
+        help="the vehicles also take commands from this sender (e.g. 255 for QGroundControl; "
+        "default: from this station only)")
 
 
 def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,6 +119,10 @@ def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
         help="pymavlink connection string of a vehicle, repeatable (default: the scenario's "
         "connections, else udpin:0.0.0.0:14540+SYSID-1, PX4's SITL convention)",
     )
+    parser.add_argument(
+        "--rearm", action="store_true",
+        help="arm and fly vehicles found landed away from their starts (a mission flown "
+        "before) without asking")
 
 
 class Progress:
@@ -128,6 +161,17 @@ class Progress:
 def _check_clock(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ConfigError("--speed", str(args.speed), "must be > 0")
+    if not (math.isfinite(args.lost_after) and args.lost_after > 0):
+        raise ConfigError("--lost-after", str(args.lost_after), "must be > 0")
+
+
+def _check_out(folder) -> None:
+    """``--out`` (or the default folder) must be writable before anything flies."""
+    from gcs.sim.run_folder import check_folder
+
+    why = check_folder(folder)
+    if why is not None:
+        raise ConfigError("--out", str(folder), f"cannot write the run folder there: {why}")
 
 
 def describe(res: ResolvedScenario, engine: str, clock: str, folder) -> str:
@@ -142,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
     res = resolve(args, args.strategy)
     _check_clock(args)
     folder = args.out or default_folder(res)
+    _check_out(folder)
     print(describe(res, args.engine, args.clock, folder), file=sys.stderr, flush=True)
     from gcs.cli import warm
 
@@ -160,18 +205,23 @@ def run(args: argparse.Namespace) -> int:
     if args.engine == "sitl":
         from gcs.station.launcher import fly_sitl
 
-        flight, report = fly_sitl(
-            res,
-            progress,
-            log_dir=folder,
-            clock=args.clock,
-            speed=args.speed,
-            gcs_port=args.gcs_port,
-            swarm=args.swarm,
-            bus_config=zenoh_config_from_args(args),
-            scheduling=args.vehicle_scheduling,
-            idle_cpus=args.idle_cpus,
-        )
+        with _partial_on_exit(folder, res, args, "sitl", progress):
+            flight, report = fly_sitl(
+                res,
+                progress,
+                log_dir=folder,
+                clock=args.clock,
+                speed=args.speed,
+                gcs_port=args.gcs_port,
+                swarm=args.swarm,
+                bus_config=zenoh_config_from_args(args),
+                scheduling=args.vehicle_scheduling,
+                idle_cpus=args.idle_cpus,
+                leader_policy=args.on_leader_lost,
+                lost_after_s=args.lost_after,
+                signing_key=args.signing_key,
+                allow_commands_from=args.allow_commands_from,
+            )
         extra = report.as_dict()
     else:
         if args.clock != "lockstep":
@@ -199,28 +249,40 @@ def run_gcs(args: argparse.Namespace) -> int:
         raise ConfigError("--vehicles", ",".join(map(str, own)), f"scenario has {sysids}")
     urls = vehicle_urls(res, args.connect)
     folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
-    loop = OuterLoop.from_scenario(res)
+    _check_out(folder)
+    key = read_key(args.signing_key)
     progress = Progress(args.quiet)
-    with ExitStack() as stack:
+    with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
+                                                {"own_vehicles": own}):
         bus = stack.enter_context(
             Bus(
                 zenoh_config_from_args(args),
                 swarm=args.swarm,
                 own=own,
                 time_base="sim" if args.clock == "lockstep" else "wall",
+                key=key,
             )
         )
-        agents = []
+        links = {}
         for sysid in own:
             print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
-            link = stack.enter_context(
-                VehicleLink(urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0)
+            links[sysid] = stack.enter_context(
+                VehicleLink(urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0,
+                            signing_key=key)
             )
-            agents.append(Agent(loop, sysid - 1, sysid, link, bus, sc.starts_m[sysid - 1]))
+        res = survey(res, links, args.clock, args.rearm)
+        loop = OuterLoop.from_scenario(res)
+        agents = [Agent(loop, sysid - 1, sysid, links[sysid], bus, res.scenario.starts_m[sysid - 1])
+                  for sysid in own]
         for agent in agents:
             agent.start_mission()
+        taken = [agent.sysid for agent in agents if agent.taken_over]
+        if taken:
+            print(f"qswarm: taking over airborne vehicles {taken} where they are",
+                  file=sys.stderr, flush=True)
         flight, report = fly_station(
-            res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress
+            res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
+            leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
         )
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress)
@@ -233,6 +295,48 @@ def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
     urls = {s: f"udpin:0.0.0.0:{API_BASE_PORT + s - 1}" for s in sysids}
     urls |= dict(enumerate(res.scenario.connections, start=1))
     return urls | parse_sysid_urls(connect, "--connect", sysids)
+
+
+@contextlib.contextmanager
+def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
+                     extra: dict | None = None):
+    """Whatever ends the flight early: the run folder of what was flown (``completed:
+    false``, the reason), one line, then the exit code it calls for."""
+    from gcs.sim.run_folder import write_partial
+    from gcs.station.loop import FlightInterruptedError
+
+    try:
+        yield
+    except FlightInterruptedError as exc:
+        progress.done()
+        write_partial(folder, res, exc.flight, engine, exc.reason,
+                      exc.report.as_dict() | exc.extra | (extra or {}))
+        print(f"qswarm: flight ended early ({exc.reason}); partial run folder: {folder}",
+              file=sys.stderr, flush=True)
+        raise SystemExit(exc.exit_code) from None
+    except (KeyboardInterrupt, SystemExit) as exc:  # before the first tick
+        code = 130 if isinstance(exc, KeyboardInterrupt) else exc.code
+        reason = "interrupted (SIGINT)" if code == 130 else "terminated (SIGTERM)" \
+            if code == 143 else f"exit {code}"
+        write_partial(folder, res, None, engine, f"{reason} before the flight", extra)
+        raise
+
+
+def read_key(path: str | None) -> bytes | None:
+    """The swarm's signing key from ``--signing-key FILE`` (None without the flag)."""
+    if path is None:
+        return None
+    from sitl.mavlink.signing import read_key_file
+
+    return read_key_file(path)
+
+
+def survey(res: ResolvedScenario, links: dict, clock: str, rearm: bool) -> ResolvedScenario:
+    """What the own vehicles are doing before the station flies them
+    (:func:`gcs.station.takeover.survey`): the scenario with the starts the flight uses."""
+    from gcs.station.takeover import survey as survey_vehicles
+
+    return survey_vehicles(res, links, clock == "lockstep", rearm)
 
 
 def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:

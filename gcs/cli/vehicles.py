@@ -54,6 +54,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--log-dir", type=Path, default=None, help="tlogs and stats here")
     add_scheduling_arguments(parser)
+    parser.add_argument(
+        "--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
+        help="the vehicles also take commands from this sender (e.g. 255 for QGroundControl; "
+        "default: from the ground station's 245:190 only)")
+    parser.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="MAVLink 2 signing on every link with this key (README 'Security')")
 
 
 def resolve_host(host: str, flag: str) -> str:
@@ -76,8 +82,9 @@ def resolve_url_host(url: str, flag: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.station.launcher import start_vehicles
+    from gcs.station.launcher import start_vehicles, vehicle_security
     from sitl.launch import warm_kernels
+    from sitl.mavlink.signing import read_key_file
 
     res = resolve(args)
     sysids = args.vehicles or list(range(1, res.n_vehicles + 1))
@@ -86,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     urls |= parse_sysid_urls(args.api_url, "--api-url", sysids)
     urls = {s: resolve_url_host(url, "--api-url") for s, url in urls.items()}
     args.gcs_url = resolve_url_host(args.gcs_url, "--gcs-url")
+    if args.signing_key is not None:
+        read_key_file(args.signing_key)  # (a bad file: one line, before anything starts)
     compile_kernels({"vehicle": warm_kernels})
     with ExitStack() as stack:
         procs = start_vehicles(
@@ -99,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
             sysids,
             args.vehicle_scheduling,
             args.idle_cpus,
+            vehicle_security(args.signing_key, args.allow_commands_from),
         )
         for sysid in sysids:
             print(f"vehicle {sysid}: API link {urls[sysid]}, ground control {args.gcs_url}")

@@ -213,3 +213,85 @@ def leader_to_first_follower_distance(cfg: FormationConfig) -> float:
     follower 2 or 3: 8.9443 for the V); 0 for a formation of one."""
     direct = [np.linalg.norm(m.offset_m) for m in cfg.vehicles[1:] if m.guide == 0]
     return float(min(direct)) if direct else 0.0
+
+
+@dataclass(frozen=True)
+class Survivors:
+    """The formation left after some vehicles are lost (:func:`reparent`).
+
+    ``rows[r]`` is the original index of the vehicle in row ``r``; row 0 is the (new) leader.
+    ``guides`` and ``offsets`` are the tree of the rows (guide -1 for row 0), ``distances``
+    each row's distance from the leader in the ideal formation.
+    """
+
+    rows: tuple[int, ...]
+    guides: np.ndarray  #: (R,) int64 row of each row's guide, -1 for the leader
+    offsets: np.ndarray  #: (R, 3) offset from the guide [m; ENU at the reference course]
+    distances: np.ndarray  #: (R,) distance from the leader in the ideal formation [m]
+
+    def row_of(self, index: int) -> int:
+        """The row of original vehicle ``index`` (ValueError if it is lost)."""
+        return self.rows.index(index)
+
+
+def next_leader(guides: np.ndarray, lost: frozenset[int] | set[int]) -> int:
+    """Who leads when the leader (0) and ``lost`` are gone: the first surviving vehicle in the
+    tree's breadth-first order (children by index), or -1 if none survives."""
+    return next((i for i in _tree_order(guides) if i not in lost), -1)
+
+
+def reparent(guides: np.ndarray, offsets: np.ndarray, lost: frozenset[int] | set[int]
+             ) -> Survivors:
+    """The tree of the vehicles not in ``lost`` (original indices; the leader is 0).
+
+    Each survivor takes as guide its nearest surviving ancestor, with the composed offset
+    (the sum along the chain, eq. 21-24 applied through the lost vehicles), so it keeps its
+    place in the formation. If the leader is lost, :func:`next_leader` leads and every
+    survivor without a surviving ancestor follows it at its ideal place relative to it. Only
+    the tree and the lost set decide, so every station that sees the same losses builds the
+    same tree. Raises ValueError if nobody survives.
+    """
+    n = len(guides)
+    leader = 0 if 0 not in lost else next_leader(guides, lost)
+    if leader < 0:
+        raise ValueError("every vehicle of the formation is lost")
+    ideal = np.zeros((n, 3))  # positions relative to the leader 0 (no rotation)
+    for i in _tree_order(guides):
+        if guides[i] >= 0:
+            ideal[i] = ideal[guides[i]] + offsets[i]
+    rows = (leader, *[i for i in range(n) if i != leader and i not in lost])
+    row_of = {i: r for r, i in enumerate(rows)}
+    new_guides = np.full(len(rows), -1, np.int64)
+    new_offsets = np.zeros((len(rows), 3))
+    for r, i in enumerate(rows[1:], start=1):
+        a = guides[i]
+        while a >= 0 and a in lost:
+            a = guides[a]
+        if a >= 0:  # the chain's offsets, as eq. 21-24 places it through the lost ones
+            new_offsets[r] = _chain_offset(guides, offsets, i, a)
+        else:  # its chain ended at the lost leader: its ideal place from the new one
+            a = leader
+            new_offsets[r] = ideal[i] - ideal[leader]
+        new_guides[r] = row_of[a]
+    distances = np.linalg.norm(ideal[list(rows)] - ideal[leader], axis=1)
+    return Survivors(rows, new_guides, new_offsets, distances)
+
+
+def _tree_order(guides: np.ndarray) -> list[int]:
+    """Indices with every guide before the vehicles it guides."""
+    order, k = [0], 0
+    while k < len(order):
+        order += [j for j in range(len(guides)) if guides[j] == order[k]]
+        k += 1
+    return order
+
+
+def _chain_offset(guides: np.ndarray, offsets: np.ndarray, i: int, ancestor: int) -> np.ndarray:
+    """The sum of the offsets from ``ancestor`` down to ``i`` (``i``'s own first: the same
+    sum in any order, written out so an unchanged tree keeps its offsets to the bit)."""
+    total = offsets[i].copy()
+    j = guides[i]
+    while j != ancestor:
+        total = total + offsets[j]
+        j = guides[j]
+    return total

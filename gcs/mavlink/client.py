@@ -58,6 +58,7 @@ from sitl.mavlink.constants import (
     TICKS_MASK,
 )
 from sitl.mavlink.framing import install_fast_pack
+from sitl.mavlink.signing import sign_link
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 
 m = mavlink
@@ -95,13 +96,19 @@ class VehicleLink(LinkReader):
         Connect now (:meth:`connect` with ``timeout``); False: only open the connection.
     grant_resend_s : float
         Lockstep: resend an unanswered grant after this many wall seconds.
+    signing_key : bytes or None
+        MAVLink 2 signing with this key (:mod:`sitl.mavlink.signing`): everything sent is
+        signed, only signed frames are read.
     """
 
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
                  timeout: float = 10.0, source_system: int = 245,
                  source_component: int = 190, lean_streams: bool = True,
-                 grant_resend_s: float = GRANT_RESEND_S, wait: bool = True) -> None:
+                 grant_resend_s: float = GRANT_RESEND_S, wait: bool = True,
+                 signing_key: bytes | None = None) -> None:
         super().__init__(url, sysid, source_system, source_component)
+        if signing_key is not None:
+            sign_link(self.conn, self._reader.parser, signing_key, link_id=0)
         #: lockstep: the vehicle's total tick count as last acknowledged; None = unknown
         #: (before the first grant's ACK, and after a grant that timed out)
         self.ticks: int | None = None

@@ -10,13 +10,22 @@ one collector: :func:`gcs.mavlink.exchange.next_answer` over every link still wa
 compiled reader for the lockstep answers, the link's own reader for whatever the scan declines
 or cannot read (a heartbeat, a STATUSTEXT, another sender, a signing key, a stream connection),
 unanswered grants resent. The group uses only the links' public surface (:class:`Exchanged`).
+
+Resends: a grant with an end tick is resent after ``link.grant_resend_s``; an ``adaptive``
+group (the station's) resends sooner, after :data:`RESEND_FACTOR` times its typical answer
+time (a running mean of the grants answered at the first try), at least
+:data:`RESEND_MIN_S`, so a lost datagram costs milliseconds, not a quarter second. A repeat
+runs no tick twice, so resending early changes nothing but the wall time. :meth:`LinkGroup.finish`
+can give up on a link (``give_up``: e.g. its process died or it has not answered for a second):
+that link's grant is abandoned and the link listed in :attr:`LinkGroup.given_up`, the others
+are collected as usual.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -30,6 +39,9 @@ from sitl.model.control import SP_VX
 from sitl.model.frames import yaw_enu_to_ned
 
 GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
+RESEND_MIN_S = 0.004  #: adaptive resends: never sooner than this [wall s]
+RESEND_FACTOR = 4.0  #: adaptive resends: after this many typical answer times
+GIVE_UP_CHECK_S = 0.05  #: finish(give_up=...): how often the callback is asked [wall s]
 
 
 @dataclass(slots=True)
@@ -44,6 +56,8 @@ class Grant:
     resendable: bool  #: a repeat runs no tick twice (T known, or n = 0)
     resend_at: float = math.inf  #: time.monotonic() of the next resend
     ack: tuple | None = None  #: the COMMAND_ACK that finished it (fields), once read
+    sent_at: float = 0.0  #: time.monotonic() of its first send
+    resent: int = 0  #: how many times it was resent
 
 
 class Exchanged(Protocol):
@@ -90,8 +104,12 @@ def heading_ned(yaw_enu: float) -> float:
 class LinkGroup:
     """The lockstep exchange with ``links`` (module docstring)."""
 
-    def __init__(self, links: Sequence[Exchanged]) -> None:
+    def __init__(self, links: Sequence[Exchanged], adaptive: bool = False) -> None:
         self.links = list(links)
+        self.adaptive = adaptive
+        self.typical_s = math.nan  #: adaptive: running mean of first-try answer times [s]
+        self.resends = 0  #: grants resent
+        self.given_up: list[Exchanged] = []  #: links the last finish() gave up on
         n = len(self.links)
         self._rows, self._yaws = np.zeros((n, 6)), np.zeros(n)
         self._links, self._answers, self._polls, self._io = exchange.buffers(n)
@@ -170,8 +188,24 @@ class LinkGroup:
                 link.last_setpoint = enu[j]
             if g is not None:
                 if g.resendable:
-                    g.resend_at = now + link.grant_resend_s
+                    g.resend_at = now + self._resend_after(link)
+                if again is None:
+                    g.sent_at = now
                 link.pending = g
+
+    def _resend_after(self, link: Exchanged) -> float:
+        """How long to wait for an answer before resending [s]."""
+        typical = self.typical_s
+        if not self.adaptive or typical != typical:  # (NaN: no answer timed yet)
+            return link.grant_resend_s
+        return min(link.grant_resend_s, max(RESEND_MIN_S, RESEND_FACTOR * typical))
+
+    def _answered(self, g: Grant | None, now: float) -> None:
+        """Time a grant answered at the first try (adaptive resends)."""
+        if self.adaptive and g is not None and not g.resent:
+            dt = now - g.sent_at
+            typical = self.typical_s
+            self.typical_s = dt if typical != typical else typical + 0.05 * (dt - typical)
 
     def _identify(self, which, chosen: list) -> None:
         """The rows' ids and sockets of the links ``chosen`` (indices ``which``): they change
@@ -193,6 +227,8 @@ class LinkGroup:
         if now >= g.resend_at:
             if g.row is not None:
                 self._rows[j], self._yaws[j] = g.row, g.yaw_ned
+            g.resent += 1
+            self.resends += 1
             self._send((j,), g.row is not None, g.n_ticks, None, again=g)
         return g.resend_at
 
@@ -208,18 +244,25 @@ class LinkGroup:
         return True
 
     # ------------------------------------------------------------------ collecting
-    def finish(self, timeout: float = 10.0) -> Iterator[tuple[Exchanged, int]]:
+    def finish(self, timeout: float = 10.0,
+               give_up: Callable[[Exchanged, float], bool] | None = None,
+               ) -> Iterator[tuple[Exchanged, int]]:
         """Collect the grants in flight on the links, yielding ``(link, ticks)`` for each as
         soon as its ACK is read (in arrival order). Unanswered grants are resent as
         :meth:`gcs.mavlink.client.VehicleLink.send_grant` says. Raises
         :class:`gcs.mavlink.errors.CommandRejectedError` for a refused grant and
         :class:`LinkTimeoutError` if they are not all answered within ``timeout`` s; whatever
-        ends the iteration early abandons the grants still in flight."""
+        ends the iteration early abandons the grants still in flight. ``give_up(link,
+        waited_s)``, asked every :data:`GIVE_UP_CHECK_S` for each link still waiting: True
+        abandons that link's grant and lists it in :attr:`given_up` instead."""
         links, polls = self.links, self._polls
         for link in links:
             if link.pending is None:
                 raise LinkError(f"finish_grants: no grant to system {link.sysid} in flight")
-        deadline = time.monotonic() + timeout
+        started = time.monotonic()
+        deadline = started + timeout
+        check_at = started + GIVE_UP_CHECK_S if give_up is not None else math.inf
+        self.given_up = []
         waiting = set(range(len(links)))
         try:
             self._watch()
@@ -228,16 +271,26 @@ class LinkGroup:
                     polls[j, 0] = -1
                     waiting.discard(j)
                     yield link, link.finish_grant()
-            wake = min([deadline] + [links[j].pending.resend_at for j in waiting])
+            wake = min([deadline, check_at] + [links[j].pending.resend_at for j in waiting])
             while waiting:
                 now = time.monotonic()
                 if now >= wake:
+                    if now >= check_at:
+                        for j in sorted(waiting):
+                            if give_up(links[j], now - started):
+                                links[j].abandon_grant()
+                                polls[j, 0] = -1
+                                waiting.discard(j)
+                                self.given_up.append(links[j])
+                        check_at = now + GIVE_UP_CHECK_S
+                        if not waiting:
+                            break
                     if now >= deadline:
                         late = sorted(links[j].sysid for j in waiting)
                         raise LinkTimeoutError(f"{command_name(CMD_LOCKSTEP_GRANT)}: no "
                                                f"COMMAND_ACK from systems {late} within "
                                                f"{timeout:g} s")
-                    wake = deadline
+                    wake = min(deadline, check_at)
                     for j in sorted(waiting):
                         wake = min(wake, self._resend(j, now))
                 j, answered = self._next(max(0, math.ceil((wake - now) * 1000.0)))
@@ -245,6 +298,7 @@ class LinkGroup:
                     continue
                 polls[j, 0] = -1
                 waiting.discard(j)
+                self._answered(links[j].pending, time.monotonic())
                 yield links[j], links[j].finish_grant()
         finally:
             for j in waiting:

@@ -3,12 +3,22 @@
 ``summary.json`` schema (``schema_version`` 2) is documented in the README. ``trajectory.csv``
 is long format, one row per vehicle per outer-loop tick, ordered by time then vehicle, in the
 scenario's ENU frame.
+
+A run that ended early (:func:`write_partial`: Ctrl-C, SIGTERM, a failed link) gets the same
+files for what was flown, with ``completed: false`` and the ``reason``; one interrupted before
+its first tick gets a summary of what was asked and why it stopped. A vehicle lost in flight
+has NaN states from its loss on; the metrics count it until then (:func:`metric_positions`).
+
+:func:`check_folder` tells before a flight whether the run folder can be written.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -46,28 +56,72 @@ TRAJECTORY_COLUMNS = (
 )
 
 
+#: where a lost vehicle is put for the metrics (far from everything, apart from the others) [m]
+_PARKED_M = 1e7
+
+
+def check_folder(folder: Path) -> str | None:
+    """Why ``folder`` cannot hold a run folder (None: it can): it is created if missing and a
+    file is written and removed in it."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".qswarm-check-"):
+            pass
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
+def metric_positions(positions: np.ndarray, guidance: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and guidance points for the metrics: a vehicle's unknown (NaN) rows, once it
+    is lost, parked far away (apart from the others, above every obstacle) with its guidance
+    point on it, so it counts for nothing (no error, no contact) from then on."""
+    gone = np.isnan(positions).any(axis=2)
+    if not gone.any():
+        return positions, guidance
+    positions, guidance = positions.copy(), guidance.copy()
+    for i in range(positions.shape[1]):
+        park = (_PARKED_M * (i + 1), _PARKED_M, _PARKED_M)
+        positions[gone[:, i], i] = park
+        guidance[gone[:, i], i] = park
+    guidance[np.isnan(guidance)] = positions[np.isnan(guidance)]
+    return positions, guidance
+
+
 def flight_metrics(res: ResolvedScenario, flight: Flight) -> FlightMetrics:
     sc = res.scenario
-    return compute_metrics(
+    positions, guidance = metric_positions(flight.states[:, :, :3], flight.guidance)
+    metrics = compute_metrics(
         flight.t_s,
-        flight.states[:, :, :3],
-        flight.guidance,
+        positions,
+        guidance,
         sc.obstacle_array(),
         np.array(sc.mission.target_m),
         res.vehicle.airframe.half_height_m,
         target_radius_m=sc.mission.arrive_radius_m,
     )
+    if positions is flight.states[:, :, :3]:
+        return metrics
+    known = flight.states[:, :, :3]
+    steps = np.linalg.norm(np.diff(known, axis=0), axis=2)
+    errors = np.linalg.norm(known[:, 1:] - flight.guidance[:, 1:], axis=2)
+    with np.errstate(invalid="ignore"):
+        rms = np.sqrt(np.nanmean(errors**2, axis=0))
+    return dataclasses.replace(
+        metrics, path_length_m=np.nansum(steps, axis=0).tolist(),
+        rms_guidance_error_m=[float(x) for x in rms])
 
 
 def flight_windows(res: ResolvedScenario, flight: Flight) -> dict[str, Any]:
     """Eq. 33 over the named windows and the obstacle passes (:mod:`gcs.sim.windows`)."""
     sc = res.scenario
-    positions = flight.states[:, :, :3]
+    positions, guidance = metric_positions(flight.states[:, :, :3], flight.guidance)
     return index_windows(
-        formation_index(positions, flight.guidance),
+        formation_index(positions, guidance),
         flight.t_s,
         positions,
-        flight.guidance,
+        guidance,
         np.all(flight.phases == FORMATION, axis=1),
         sc.obstacle_array(),
         flight.rho0_m,
@@ -143,11 +197,12 @@ def write_run(
     plots: bool = True,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write the whole run folder; returns the summary (``extra``: engine-specific keys)."""
+    """Write the whole run folder; returns the summary (``extra``: engine-specific keys, e.g.
+    ``completed: false`` and the ``reason`` of a partial run)."""
     folder.mkdir(parents=True, exist_ok=True)
     metrics = flight_metrics(res, flight)
-    result = summary(res, flight, metrics, engine) | (extra or {})
-    (folder / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    result = summary(res, flight, metrics, engine) | {"completed": True} | (extra or {})
+    _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")
     write_trajectory(folder / "trajectory.csv", flight)
     resolved = {
         "scenario": res.raw,
@@ -158,6 +213,37 @@ def write_run(
     if plots:
         write_plots(folder, res, flight)
     return result
+
+
+def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, engine: str,
+                  reason: str, extra: dict[str, Any] | None = None,
+                  plots: bool = False) -> dict[str, Any]:
+    """The run folder of a run that ended early (module docstring): ``completed: false`` and
+    ``reason``; without a flown tick, only ``summary.json`` with what was asked."""
+    marks = {"completed": False, "reason": reason} | (extra or {})
+    if flight is not None and len(flight.t_s):
+        return write_run(folder, res, flight, engine, plots=plots, extra=marks)
+    folder.mkdir(parents=True, exist_ok=True)
+    result = {
+        "schema_version": SCHEMA_VERSION,
+        "scenario": res.scenario.name,
+        "strategy": res.scenario.apf.strategy,
+        "profile": res.scenario.profile or None,
+        "engine": engine,
+        "vehicles": res.n_vehicles,
+        "reached_target": False,
+        "time_to_target_s": None,
+        "sim_time_s": 0.0,
+    } | marks
+    _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all (a temporary file renamed over it)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def write_plots(folder: Path, res: ResolvedScenario, flight: Flight) -> None:

@@ -1,4 +1,4 @@
-"""One vehicle's outer loop in the ground station (issue 5).
+"""One vehicle's outer loop in the ground station.
 
 An :class:`Agent` owns one vehicle: it reads that vehicle's state from MAVLink only
 (:class:`gcs.mavlink.client.VehicleLink`) and publishes it on the neighbour bus
@@ -22,12 +22,20 @@ besides the setpoint kernel's).
 ``mission.stale_after_s``, or never seen) stops following: it holds the position it had when
 the guide went stale (zero velocity) until the guide is fresh again. The leader has no guide
 and flies on (its neighbours' last states still repel it).
+
+**Lost vehicles.** When vehicles are lost the station hands every agent the survivors' outer
+loop and its row in it (:meth:`Agent.regroup`, :mod:`gcs.station.membership`); an agent whose
+own vehicle is lost announces it on the bus (:meth:`Agent.declare_lost`) and stops.
+
+**Taking over.** :meth:`Agent.start_mission` takes over a vehicle that is already airborne
+and armed (a station restarted mid-flight) where it is: no arming, no take-off, its last
+position held until the outer loop's first setpoint.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,6 +57,9 @@ from sitl.model.control import SP_VX
 SETPOINT_MODES = frozenset({"OFFBOARD", "GUIDED"})
 _ARMED, _OFFBOARD, _FORMATION = (int(StateFlags.ARMED), int(StateFlags.OFFBOARD),
                                  int(StateFlags.FORMATION))
+_LOST = int(StateFlags.LOST)
+#: a vehicle armed and this far above its start is airborne (taken over, not launched) [m]
+AIRBORNE_ABOVE_M = 0.5
 
 
 @dataclass
@@ -68,9 +79,11 @@ class Agent:
     yaw: float = field(init=False)  #: own heading of this tick [rad; ENU], 0 if unknown
     held: Vector | None = None  #: position held while the guide is stale [m; ENU]
     published: VehicleState | None = None  #: the own state last published, as the bus took it
-    guide: int = field(init=False)  #: index of this vehicle's guide, -1 for the leader
+    guide: int = field(init=False)  #: row of this vehicle's guide, -1 for the leader
+    taken_over: bool = False  #: the vehicle was airborne when the station started
 
     def __post_init__(self) -> None:
+        self.vehicle = self.index  #: original index of the vehicle in the scenario
         self.course_rad = self.loop.initial_course()
         self.start = wire(self.start)
         self.position, self.velocity, self.yaw = tuple(self.start.tolist()), (0.0,) * 3, 0.0
@@ -97,6 +110,21 @@ class Agent:
             flags |= _OFFBOARD
         self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
                                                  *self.velocity, self.yaw, flags)
+
+    def regroup(self, loop: OuterLoop, row: int) -> None:
+        """Fly on in the survivors' formation ``loop`` as its row ``row``."""
+        self.loop, self.index = loop, row
+        self.guide = int(loop.guides[row])
+        self.held = None
+
+    def declare_lost(self, seq: int, t_s: float) -> VehicleState | None:
+        """Publish the vehicle's last state as state ``seq`` at ``t_s`` with the ``LOST``
+        flag: every station takes the vehicle out of the formation at that tick."""
+        last = self.published
+        flags = (int(last.flags) if last is not None else 0) | _LOST
+        self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
+                                                 *self.velocity, self.yaw, flags)
+        return self.published
 
     def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
             grant_ticks: int | None = None) -> np.ndarray:
@@ -130,12 +158,25 @@ class Agent:
             self.link.send_setpoint_and_grant(pos, vel, self.loop.yaw_ref, grant_ticks)
         return setpoint
 
+    def airborne(self) -> bool:
+        """Whether the vehicle is armed and above its start (telemetry read so far)."""
+        pos = self.link.kinematics()[0]
+        return (self.link.armed and math.isfinite(pos[2])
+                and pos[2] > float(self.start[2]) + AIRBORNE_ABOVE_M)
+
     def start_mission(self) -> None:
-        """Arm and hand the vehicle to the setpoint stream, aimed at the takeoff point.
+        """Arm and hand the vehicle to the setpoint stream, aimed at the takeoff point; or,
+        when it is airborne already (:meth:`airborne`), take it over where it is.
 
         Ours and PX4 take off from the ground in OFFBOARD; ArduPilot Copter ignores position
         targets on the ground, so it first takes off by command (GUIDED, arm, NAV_TAKEOFF).
         """
+        if self.airborne():
+            pos, _, _ = self.link.kinematics()
+            self.position, self.phase, self.taken_over = pos, FORMATION, True
+            self.link.send_setpoint(pos, np.zeros(3), self.loop.yaw_ref)
+            self.link.start_offboard()
+            return
         if self.link.flavour == Flavour.ARDUPILOT:
             climb = self.loop.takeoff[self.index, 2] - self.start[2]
             self.link.takeoff(float(climb))
@@ -164,8 +205,30 @@ class AgentGroup:
     def __init__(self, agents: Sequence[Agent]) -> None:
         self.agents = list(agents)
         self._indices = np.array([agent.index for agent in self.agents], np.int64)
-        self._links = LinkGroup([agent.link for agent in self.agents])
+        self._links = LinkGroup([agent.link for agent in self.agents], adaptive=True)
         self._by_link = {agent.link: agent for agent in self.agents}
+
+    def regroup(self, loop: OuterLoop, rows: Sequence[int], lost: set[int]) -> None:
+        """Keep the agents whose vehicles are not in ``lost`` (sysids), each in its row of the
+        survivors' ``loop`` (``rows``: original index of each row)."""
+        keep = [agent for agent in self.agents if agent.sysid not in lost]
+        for agent in keep:
+            agent.regroup(loop, list(rows).index(agent.vehicle))
+        old = self._links
+        self.agents = keep
+        self._indices = np.array([agent.index for agent in keep], np.int64)
+        self._links = LinkGroup([agent.link for agent in keep], adaptive=True)
+        self._links.typical_s, self._links.resends = old.typical_s, old.resends
+        self._by_link = {agent.link: agent for agent in keep}
+
+    @property
+    def resends(self) -> int:
+        """Grants resent so far (lost datagrams, or answers later than the resend time)."""
+        return self._links.resends
+
+    def grant_only(self, grant_ticks: int) -> None:
+        """Lockstep: grant every agent's vehicle ``grant_ticks`` ticks with no setpoint."""
+        self._links.send(None, math.nan, grant_ticks)
 
     def act(self, states: Sequence[VehicleState | None], positions: np.ndarray,
             velocities: np.ndarray, stale: Sequence[bool],
@@ -184,9 +247,28 @@ class AgentGroup:
         self._links.send(setpoints, loop.yaw_ref, grant_ticks)
         return list(setpoints)
 
-    def observe_as_answered(self, seq: int, t_s: float, timeout_s: float) -> None:
+    def observe_as_answered(self, seq: int, t_s: float, timeout_s: float,
+                            lost: Callable[[Agent, float], str | None] | None = None,
+                            ) -> list[tuple[Agent, str]]:
         """Collect every agent's grant; each agent observes and publishes state ``seq`` at sim
-        time ``t_s`` as soon as its vehicle has answered (the others may still be running)."""
+        time ``t_s`` as soon as its vehicle has answered (the others may still be running).
+        ``lost(agent, waited_s)``: the cause if that agent's vehicle, still unanswered, is lost
+        (then it declares so as state ``seq``, :meth:`Agent.declare_lost`); returns those."""
         by_link = self._by_link
-        for link, _ in self._links.finish(timeout_s):
+        causes: dict[object, str] = {}
+
+        def give_up(link, waited_s: float) -> bool:
+            cause = lost(by_link[link], waited_s)
+            if cause is not None:
+                causes[link] = cause
+            return cause is not None
+
+        group = self._links
+        for link, _ in group.finish(timeout_s, None if lost is None else give_up):
             by_link[link].observe(seq, t_s)
+        out = []
+        for link in group.given_up:
+            agent = by_link[link]
+            agent.declare_lost(seq, t_s)
+            out.append((agent, causes[link]))
+        return out

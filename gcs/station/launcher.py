@@ -32,13 +32,17 @@ from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
+from gcs.station.watch import LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
 from sitl.jit import compile_kernels
 from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
+from sitl.mavlink.signing import read_key_file
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
 #: vehicle started with it (they start at once and share the CPUs: about 1-1.5 s of CPU each)
 CONNECT_TIMEOUT_S, CONNECT_PER_VEHICLE_S = 60.0, 1.0
+#: the station's MAVLink ids (VehicleLink's defaults), as ``qswarm sitl --station`` takes them
+STATION_IDS = "245:190"
 
 
 def start_vehicles(
@@ -52,11 +56,13 @@ def start_vehicles(
     sysids: list[int] | None = None,
     scheduling: str | None = None,
     idle_cpus: str | None = None,
+    security: list[str] | None = None,
 ) -> list[subprocess.Popen]:
     """Start one ``qswarm sitl`` process per vehicle of ``sysids`` (default all) at its
     scenario start, entered into ``stack`` (stopped when it closes); ``scheduling`` and
     ``idle_cpus`` as :func:`gcs.station.scheduling.schedule_run` takes them (None: the
-    defaults)."""
+    defaults); ``security``: the vehicles' admission and signing flags (default: commands from
+    the station's 245:190 only, :func:`vehicle_security`)."""
     schedule = schedule_run(stack, clock, scheduling, idle_cpus)
     # Children load the compiled kernels instead of compiling them N times; once this version's
     # cache holds them (sitl.jit), this process need not load them itself.
@@ -65,13 +71,26 @@ def start_vehicles(
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
         start = ",".join(map(str, res.scenario.starts_m[sysid - 1]))
-        args = [*clock_args, f"--start={start}", "--api-url", api_url, "--gcs-url", gcs_url]
+        args = [*clock_args, f"--start={start}", "--api-url", api_url, "--gcs-url", gcs_url,
+                *(vehicle_security() if security is None else security)]
         if log_dir:
             args += ["--log-dir", str(log_dir)]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
         schedule(procs[-1].pid)
     stack.callback(_terminate, procs)  # (runs first: every vehicle stops at once, each
     return procs  # sitl_command then waits for its own)
+
+
+def vehicle_security(key_file: str | None = None, allow: list[str] = ()) -> list[str]:
+    """The ``qswarm sitl`` flags of a launched vehicle: commands from the station (its
+    VehicleLink's ids, 245:190) and the ``allow`` senders only, signed with ``key_file``'s key
+    if given (:mod:`sitl.mavlink.admission`, :mod:`sitl.mavlink.signing`)."""
+    out = ["--station", STATION_IDS]
+    for sender in allow:
+        out += ["--allow-commands-from", sender]
+    if key_file is not None:
+        out += ["--signing-key", str(key_file)]
+    return out
 
 
 def _terminate(procs: list[subprocess.Popen]) -> None:
@@ -93,9 +112,19 @@ def fly_sitl(
     bus_config: zenoh.Config | None = None,
     scheduling: str | None = None,
     idle_cpus: str | None = None,
+    leader_policy: str = "continue",
+    lost_after_s: float = LOST_AFTER_S,
+    signing_key: str | None = None,
+    allow_commands_from: list[str] = (),
 ) -> tuple[Flight, ClockReport]:
     """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says, the CPUs
-    kept awake as ``idle_cpus`` says: :func:`start_vehicles`); always stops them."""
+    kept awake as ``idle_cpus`` says: :func:`start_vehicles`); always stops them. A vehicle
+    whose process exits mid-flight is lost (:mod:`gcs.station.membership`: the others fly on,
+    ``leader_policy`` if it led); an interrupted flight raises
+    :class:`gcs.station.loop.FlightInterruptedError` with what was flown. ``signing_key``: the
+    key file every link and the bus sign with; ``allow_commands_from``: senders besides the
+    station the vehicles take commands from (:func:`vehicle_security`)."""
+    key = None if signing_key is None else read_key_file(signing_key)
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
@@ -106,7 +135,8 @@ def fly_sitl(
             port = sock.getsockname()[1]
             sock.close()  # the link binds the port at once
             links.append(stack.enter_context(VehicleLink(
-                f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=sc.outer_hz, wait=False)))
+                f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=sc.outer_hz, wait=False,
+                signing_key=key)))
         procs = start_vehicles(
             stack,
             res,
@@ -117,6 +147,7 @@ def fly_sitl(
             log_dir,
             scheduling=scheduling,
             idle_cpus=idle_cpus,
+            security=vehicle_security(signing_key, list(allow_commands_from)),
         )
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
@@ -135,6 +166,7 @@ def fly_sitl(
                 swarm=swarm,
                 own=sysids,
                 time_base="sim" if clock == "lockstep" else "wall",
+                key=key,
             )
         )
         agents = [
@@ -143,4 +175,8 @@ def fly_sitl(
         ]
         for agent in agents:
             agent.start_mission()
-        return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress)
+        watches = {sysid: LinkWatch(link, proc, lost_after_s)
+                   for sysid, link, proc in zip(sysids, links, procs, strict=True)}
+        return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
+                           watches=watches, leader_policy=leader_policy,
+                           lost_after_s=lost_after_s)

@@ -1,4 +1,4 @@
-"""The ground-station loop: agents flown tick by tick, in lockstep or in real time (issue 5).
+"""The ground-station loop: agents flown tick by tick, in lockstep or in real time.
 
 One loop serves ``qswarm run --engine sitl`` (every agent in one station) and ``qswarm gcs
 --vehicles ...`` (a subset of agents; the others in other processes or on other machines).
@@ -30,32 +30,49 @@ heading (a yaw-only attitude); setpoints of vehicles flown by other stations are
 tick it keeps the bus states, its own references, the phases and the leader's course; the
 state rows and the guidance points are computed from them once, after the flight (the same
 functions on the same values: the same numbers as per tick).
+
+**Lost vehicles** (:mod:`gcs.station.membership`, :mod:`gcs.station.watch`). An own vehicle
+whose process exited or whose link is silent for ``lost_after_s`` (lockstep: its grant
+unanswered that long) is declared lost on the bus at the tick it was found; a remote one is
+lost when its state carries the ``LOST`` flag or its owner's liveliness is gone (lockstep: while
+the station waits for its state; realtime: for ``lost_after_s``). The station says so in one
+line, re-parents the survivors and flies on with them; lockstep waits only for the survivors'
+states from then on. A lost leader: ``leader_policy`` (continue / hold / land).
+
+**Nothing lost on the way out.** Whatever ends the flight early (Ctrl-C, SIGTERM, a link or
+bus error) is raised as :class:`FlightInterruptedError`, which carries the flight so far, the
+schedule report and the reason, for a partial run folder.
 """
+
 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
-from gcs.guidance.outer_loop import FORMATION, TAKEOFF, OuterLoop
+from gcs.guidance.outer_loop import FORMATION, TAKEOFF, hold_setpoint
 from gcs.mavlink.client import poll_all
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
-from sitl.model.dynamics import STATE_SIZE
+from gcs.station.membership import Loss, Membership
+from gcs.station.record import Record
+from gcs.station.watch import LOST_AFTER_S, LinkWatch
 
 Clock = Literal["lockstep", "realtime"]
 #: lockstep: wait this long for every vehicle's first state and first interval (the vehicles
 #: may load their kernels then)
 STARTUP_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0  #: lockstep: then this long per tick
-_FORMATION = int(StateFlags.FORMATION)
+_FORMATION, _LOST = int(StateFlags.FORMATION), int(StateFlags.LOST)
+_WAIT_SLICE_S = 0.1  #: lockstep: a missing state is looked into this often [wall s]
 
 
 @dataclass(frozen=True)
@@ -67,15 +84,35 @@ class ClockReport:
     ticks: int  #: outer-loop ticks flown
     deadline_misses: int  #: realtime: ticks whose work ended after the next deadline
     max_lateness_s: float  #: realtime: latest start of a tick after its deadline [s]
+    grant_resends: int = 0  #: lockstep: grants resent (lost datagrams, late answers)
+    #: summary keys of what happened to the formation (``lost_vehicles``, ...)
+    formation: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
-        return {
+        return self.formation | {
             "clock": self.clock,
             "speed": self.speed,
             "outer_ticks": self.ticks,
             "deadline_misses": self.deadline_misses,
             "max_lateness_s": self.max_lateness_s,
+            "grant_resends": self.grant_resends,
         }
+
+
+class FlightInterruptedError(Exception):
+    """The flight ended early; :attr:`flight` and :attr:`report` hold what was flown."""
+
+    def __init__(self, reason: str, flight: Flight, report: ClockReport, extra: dict,
+                 exit_code: int) -> None:
+        super().__init__(reason)
+        self.reason, self.flight, self.report = reason, flight, report
+        self.extra = extra  #: summary keys (lost vehicles)
+        self.exit_code = exit_code  #: what the command should exit with
+
+
+def say(text: str) -> None:
+    """A station event on stderr, one line."""
+    print(f"qswarm: {text}", file=sys.stderr, flush=True)
 
 
 def fly_station(
@@ -87,67 +124,293 @@ def fly_station(
     clock: Clock = "lockstep",
     speed: float = 1.0,
     progress: Callable[[float, float], None] | None = None,
+    watches: dict[int, LinkWatch] | None = None,
+    leader_policy: str = "continue",
+    lost_after_s: float = LOST_AFTER_S,
+    events: Callable[[str], None] = say,
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
-    mission; ``sysids`` are all N vehicles' system ids in scenario order."""
-    sc, n = res.scenario, res.n_vehicles
-    loop = agents[0].loop
-    period = 1.0 / sc.outer_hz
-    per_second = round(sc.outer_hz)
-    lockstep = clock == "lockstep"
-    ticks_per_grant = res.control_ticks_per_outer if lockstep else None
-    starts = [tuple(map(float, start)) for start in sc.starts_m]
-    fresh = [False] * n
-    bus.subscribe(sysids)
-    record = _Record(loop, n, [agent.index for agent in agents])
-    together = AgentGroup(agents)
-    links = [agent.link for agent in agents]
-    tick, reached_at, misses, max_late = 0, None, 0, 0.0
-    max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
-    loop.warm_kernels(np.array(starts))
-    wall_start = time.perf_counter()
-    if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
-        for agent in agents:
-            agent.link.send_grant(0)
-        together.observe_as_answered(0, 0.0, STARTUP_TIMEOUT_S)
-    while True:
-        t_s = tick * period
-        if lockstep:
-            timeout = STARTUP_TIMEOUT_S if tick == 0 else TICK_TIMEOUT_S
-            states: Sequence[VehicleState | None] = bus.wait_seq(sysids, tick, timeout)
-            stale = fresh
+    mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
+    own sysid, how its loss is seen (default: its link alone). Returns the flight and the
+    schedule report (with the losses, ``lost_vehicles``); raises :class:`FlightInterruptedError`
+    when it ends early."""
+    station = _Station(res, agents, bus, list(sysids), clock, speed, progress,
+                       watches or {}, leader_policy, lost_after_s, events)
+    try:
+        return station.fly()
+    except BaseException as exc:
+        raise station.interrupted(exc) from exc
+
+
+class _Station:
+    """One flight of :func:`fly_station`."""
+
+    def __init__(self, res, agents, bus, sysids, clock, speed, progress, watches,
+                 leader_policy, lost_after_s, events) -> None:
+        sc = res.scenario
+        self.res, self.bus, self.sysids, self.clock, self.speed = res, bus, sysids, clock, speed
+        self.progress, self.events = progress, events
+        self.agents = list(agents)
+        self.loop = agents[0].loop
+        self.members = Membership(self.loop, sysids, leader_policy)
+        self.watches = {a.sysid: watches.get(a.sysid) or LinkWatch(a.link, None, lost_after_s)
+                        for a in agents}
+        self.lost_after_s = lost_after_s
+        self.own = {a.sysid for a in agents}
+        self.period = 1.0 / sc.outer_hz
+        self.starts = [tuple(map(float, start)) for start in sc.starts_m]
+        self.record = Record(self.loop, res.n_vehicles)
+        self.together = AgentGroup(agents)
+        self.tick, self.misses, self.max_late = 0, 0, 0.0
+        self.wall_start = time.perf_counter()
+        self.gone_since: dict[int, float] = {}  # realtime: remote sysid -> monotonic, no token
+        self.ending: str | None = None  # why the mission ends early (a leader policy)
+        self.causes: dict[int, str] = {}  # own sysid -> why it was declared lost
+
+    # ------------------------------------------------------------------ the loop
+    def fly(self) -> tuple[Flight, ClockReport]:
+        res, sc, bus = self.res, self.res.scenario, self.bus
+        n, loop, period = res.n_vehicles, self.loop, self.period
+        per_second = round(sc.outer_hz)
+        lockstep = self.clock == "lockstep"
+        ticks_per_grant = res.control_ticks_per_outer if lockstep else None
+        bus.subscribe(self.sysids)
+        reached_at = None
+        max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
+        loop.warm_kernels(np.array(self.starts))
+        self.wall_start = time.perf_counter()
+        together, members = self.together, self.members
+        if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
+            for agent in self.agents:
+                agent.link.send_grant(0)
+            self._collect(0, 0.0, STARTUP_TIMEOUT_S, startup=True)
+        while True:
+            tick = self.tick
+            t_s = tick * period
+            if lockstep:
+                timeout = STARTUP_TIMEOUT_S if tick == 0 else TICK_TIMEOUT_S
+                full, stale = self._lockstep_states(tick, t_s, timeout)
+            else:
+                self.max_late = max(self.max_late, _sleep_until(self.wall_start + t_s / self.speed))
+                full, stale = self._realtime_states(tick, t_s)
+            if not together.agents:
+                self.ending = "every own vehicle is lost"
+                break
+            rows = members.rows
+            seen = _seen(full, self.starts)
+            if len(rows) == n:
+                states, positions, velocities = full, seen[:, :3].copy(), seen[:, 3:6].copy()
+            else:
+                states = [full[i] for i in rows]
+                stale = [stale[i] for i in rows]
+                positions = np.ascontiguousarray(seen[list(rows), :3])
+                velocities = np.ascontiguousarray(seen[list(rows), 3:6])
+                seen[[i for i in range(n) if i not in rows]] = np.nan
+            phases = [FORMATION if st is not None and st.flags.value & _FORMATION else TAKEOFF
+                      for st in full]
+            if len(rows) < n:  # (a lost vehicle is out of the formation: not held in take-off)
+                for i in set(range(n)) - set(rows):
+                    phases[i] = FORMATION
+            leader = rows[0]
+            arrived = (phases[leader] == FORMATION and self.ending is None
+                       and _within(seen[leader, :3], members.loop().target,
+                                   sc.mission.arrive_radius_m))
+            last = arrived or tick == max_ticks or (self.ending is not None and not self._holding())
+            grant = None if last else ticks_per_grant
+            references = np.full((n, 3), np.nan)
+            if self._holding():
+                acted = self._hold(positions, grant)
+            else:
+                acted = together.act(states, positions, velocities, stale, grant)
+            for agent, setpoint in zip(together.agents, acted, strict=True):
+                references[agent.vehicle] = setpoint[:3]
+            self.record.add(t_s, seen, references, together.agents[0].course_rad, phases)
+            if self.progress is not None and tick % per_second == 0:
+                self.progress(t_s, float(np.linalg.norm(seen[leader, :3] - loop.target)))
+            if last:
+                reached_at = t_s if arrived else None
+                break
+            if lockstep:
+                self._collect(tick + 1, (tick + 1) * period, timeout)
+            elif time.perf_counter() > self.wall_start + (t_s + period) / self.speed:
+                self.misses += 1
+            self.tick += 1
+        flight = self.record.flight(reached_at, time.perf_counter() - self.wall_start)
+        return flight, self.report(self.tick + 1)
+
+    def report(self, ticks: int) -> ClockReport:
+        return ClockReport(self.clock, self.speed, ticks, self.misses, self.max_late,
+                           self.together.resends, self.summary())
+
+    def summary(self) -> dict:
+        out = self.members.summary()
+        if self.ending is not None:
+            out["ended_early"] = self.ending
+        return out
+
+    def interrupted(self, exc: BaseException) -> FlightInterruptedError:
+        """The flight so far, for an exception that ended it."""
+        if isinstance(exc, KeyboardInterrupt):
+            reason, code = "interrupted (SIGINT)", 130
+        elif isinstance(exc, SystemExit):
+            code = exc.code if isinstance(exc.code, int) else 1
+            reason = "terminated (SIGTERM)" if code == 143 else f"exit {code}"
         else:
-            max_late = max(max_late, _sleep_until(wall_start + t_s / speed))
-            poll_all(links)
-            for agent in agents:
+            reason, code = f"{type(exc).__name__}: {exc}", 1
+        flight = self.record.flight(None, time.perf_counter() - self.wall_start)
+        return FlightInterruptedError(reason, flight, self.report(len(self.record.t)),
+                                 self.summary(), code)
+
+    # ------------------------------------------------------------------ states and losses
+    def _lockstep_states(self, tick: int, t_s: float, timeout: float
+                         ) -> tuple[list[VehicleState | None], list[bool]]:
+        """Lockstep: state ``tick`` of every survivor (waiting for it); a survivor whose
+        owner's liveliness is gone while its state is missing is lost at this tick."""
+        bus, members = self.bus, self.members
+        want = members.row_sysids
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                got = bus.wait_seq(want, tick, min(_WAIT_SLICE_S, max(0.0, deadline
+                                                                      - time.monotonic())))
+                break
+            except TimeoutError:
+                missing = [s for s in want if bus.numbered(s, tick) is None]
+                alive = bus.alive()
+                gone = [s for s in missing if s not in self.own and s not in alive]
+                if gone:
+                    self._lose([Loss(s, t_s, "bus liveliness lost") for s in gone])
+                    want = members.row_sysids
+                    if not want:
+                        raise
+                elif time.monotonic() >= deadline:
+                    raise
+        full: list[VehicleState | None] = [None] * len(self.sysids)
+        for sysid, state in zip(want, got, strict=True):
+            full[self.members.index(sysid)] = state
+        announced = [Loss(st.sysid, t_s, self._cause(st.sysid)) for st in got
+                     if st.flags.value & _LOST]
+        if announced:
+            self._lose(announced)
+            for loss in announced:
+                full[self.members.index(loss.sysid)] = None
+        return full, [False] * len(self.sysids)
+
+    def _realtime_states(self, tick: int, t_s: float
+                         ) -> tuple[list[VehicleState | None], list[bool]]:
+        """Realtime: read the own links, find own and remote losses, take the latest states."""
+        together, bus = self.together, self.bus
+        poll_all([agent.link for agent in together.agents])
+        now = time.monotonic()
+        for agent in list(together.agents):
+            cause = self.watches[agent.sysid].realtime(now)
+            if cause is None:
                 agent.observe(tick, t_s)
-            states, stale = _latest(bus, sysids, speed, sc.mission.stale_after_s)
-        seen = _seen(states, starts)
-        positions, velocities = seen[:, :3].copy(), seen[:, 3:6].copy()
-        phases = [
-            FORMATION if st is not None and st.flags.value & _FORMATION else TAKEOFF
-            for st in states
-        ]
-        report = progress is not None and tick % per_second == 0
-        arrived = phases[0] == FORMATION and _within(seen[0, :3], loop.target,
-                                                     sc.mission.arrive_radius_m)
-        last = arrived or tick == max_ticks
-        grant = None if last else ticks_per_grant  # lockstep: the next interval's grant
-        acted = together.act(states, positions, velocities, stale, grant)
-        references = [setpoint[:3] for setpoint in acted]
-        record.add(t_s, seen, references, agents[0].course_rad, phases)
-        if report:
-            progress(t_s, float(np.linalg.norm(seen[0, :3] - loop.target)))
-        if last:
-            reached_at = t_s if arrived else None
-            break
-        if lockstep:
-            together.observe_as_answered(tick + 1, (tick + 1) * period, timeout)
-        elif time.perf_counter() > wall_start + (t_s + period) / speed:
-            misses += 1
-        tick += 1
-    flight = record.flight(reached_at, time.perf_counter() - wall_start)
-    return flight, ClockReport(clock, speed, tick + 1, misses, max_late)
+            else:
+                agent.declare_lost(tick, t_s)
+                self.causes[agent.sysid] = cause
+        alive = bus.alive()
+        losses = []
+        full: list[VehicleState | None] = []
+        stale: list[bool] = []
+        for sysid in self.sysids:
+            state = bus.latest(sysid)
+            age = bus.age_s(sysid, now)
+            if sysid in self.members.lost:
+                state = None
+            elif state is not None and state.flags.value & _LOST:
+                losses.append(Loss(sysid, t_s, self._cause(sysid)))
+                state = None
+            elif sysid not in self.own and sysid not in alive and state is not None:
+                since = self.gone_since.setdefault(sysid, now)
+                if now - since >= self.lost_after_s and age is not None \
+                        and age >= self.lost_after_s:
+                    losses.append(Loss(sysid, t_s, "bus liveliness lost"))
+                    state = None
+            else:
+                self.gone_since.pop(sysid, None)
+            full.append(state)
+            stale.append(sysid not in alive or age is None
+                         or age * self.speed > self.res.scenario.mission.stale_after_s)
+        if losses:
+            self._lose(losses)
+        return full, stale
+
+    def _cause(self, sysid: int) -> str:
+        """Why ``sysid`` was declared lost: the own watch's cause, else its owner's word."""
+        return self.causes.pop(sysid, "declared lost by its station")
+
+    def _collect(self, seq: int, t_s: float, timeout: float, startup: bool = False) -> None:
+        """Lockstep: collect the grants; own vehicles lost meanwhile are declared as state
+        ``seq`` (the loss takes effect at that tick on every station)."""
+        watches = self.watches
+
+        def lost(agent: Agent, waited_s: float) -> str | None:
+            watch = watches[agent.sysid]
+            return watch.exited() if startup else watch.lockstep(waited_s)
+
+        for agent, cause in self.together.observe_as_answered(seq, t_s, timeout, lost):
+            self.causes[agent.sysid] = cause
+
+    def _lose(self, losses: list[Loss]) -> None:
+        """Take ``losses`` out of the formation: one line each, the survivors re-parented."""
+        members = self.members
+        try:
+            new = members.lose(losses)
+        except ValueError:
+            self.ending = "every vehicle is lost"
+            raise
+        if not new:
+            return
+        loop, rows = members.loop(), members.rows
+        lost = members.lost
+        self.together.regroup(loop, rows, set(lost))
+        self.record.regroup(loop, rows)
+        sysids = self.sysids
+        tree = ", ".join(f"{sysids[i]}->{sysids[rows[g]]}" for i, g in
+                         zip(rows[1:], loop.guides[1:].tolist(), strict=True))
+        for loss in new:
+            self.events(f"vehicle {loss.sysid} lost at sim {loss.t_s:.2f} s ({loss.cause}); "
+                        f"formation now led by {sysids[rows[0]]}: {tree or 'alone'}")
+        if members.leader_lost and members.policy != "continue" and self.ending is None:
+            self.ending = f"leader lost: {members.policy}"
+            self.events(f"leader lost: every remaining vehicle "
+                        f"{'holds' if members.policy == 'hold' else 'lands'}")
+            if members.policy == "land":
+                for agent in self.together.agents:
+                    agent.link.land()
+
+    # ------------------------------------------------------------------ leader policies
+    def _holding(self) -> bool:
+        """Whether the survivors hold or land (a leader policy) instead of flying on."""
+        return self.ending is not None and self.members.policy in ("hold", "land") \
+            and self.members.leader_lost and not self._landed()
+
+    def _landed(self) -> bool:
+        """Policy ``land``: every own survivor has landed (disarmed); ``hold``: never."""
+        if self.members.policy != "land":
+            return False
+        return all(not agent.link.armed for agent in self.together.agents)
+
+    def _hold(self, positions: np.ndarray, grant: int | None) -> list[np.ndarray]:
+        """Every own survivor holds where it was when the policy began (``land``: grants
+        only, the vehicles land by themselves)."""
+        out = []
+        for agent in self.together.agents:
+            if agent.held is None:
+                agent.held = agent.position
+            out.append(hold_setpoint(agent.loop, np.array(agent.held)))
+        if self.members.policy == "land":
+            if grant is not None:
+                self.together.grant_only(grant)
+            return out
+        for agent, setpoint in zip(self.together.agents, out, strict=True):
+            sp = setpoint.tolist()
+            if grant is None:
+                agent.link.send_setpoint(sp[:3], sp[3:6], agent.loop.yaw_ref)
+            else:
+                agent.link.send_setpoint_and_grant(sp[:3], sp[3:6], agent.loop.yaw_ref, grant)
+        return out
 
 
 def _sleep_until(deadline: float) -> float:
@@ -156,19 +419,6 @@ def _sleep_until(deadline: float) -> float:
     if late < 0:
         time.sleep(-late)
     return late
-
-
-def _latest(bus: Bus, sysids: Sequence[int], speed: float,
-            stale_after_s: float) -> tuple[list[VehicleState | None], list[bool]]:
-    """Realtime: every vehicle's latest state on the bus and whether it is stale (older
-    than ``stale_after_s`` sim seconds, never seen, or its liveliness token gone)."""
-    now, alive = time.monotonic(), bus.alive()
-    states = [bus.latest(s) for s in sysids]
-    stale = []
-    for sysid in sysids:
-        age = bus.age_s(sysid, now)
-        stale.append(sysid not in alive or age is None or age * speed > stale_after_s)
-    return states, stale
 
 
 def _within(position: np.ndarray, target: np.ndarray, radius: float) -> bool:
@@ -187,55 +437,3 @@ def _seen(states: Sequence[VehicleState | None], starts: Sequence[tuple]) -> np.
         (*starts[i], 0.0, 0.0, 0.0, 0.0) if st is None else st[KINEMATICS]
         for i, st in enumerate(states)
     ])
-
-
-class _Record:
-    """The rows of a :class:`gcs.sim.engine.Flight`, one per tick; what can be derived from the
-    states (the state rows' attitude, the guidance points) is derived once at the end."""
-
-    def __init__(self, loop: OuterLoop, n: int, own: list[int]) -> None:
-        self.loop, self.n, self.own = loop, n, own
-        self.t: list[float] = []
-        self.seen: list[np.ndarray] = []
-        self.references: list[list[np.ndarray]] = []
-        self.courses: list[float] = []
-        self.phases: list[list[int]] = []
-
-    def add(self, t_s: float, seen: np.ndarray, references: list[np.ndarray],
-            course_rad: float, phases: list[int]) -> None:
-        """One tick: the bus states ``seen`` (N, 7), the own agents' position references,
-        the leader's course as the first own agent saw it and every vehicle's phase."""
-        self.t.append(t_s)
-        self.seen.append(seen)
-        self.references.append(references)
-        self.courses.append(course_rad)
-        self.phases.append(phases)
-
-    def flight(self, reached_at: float | None, wall_time_s: float) -> Flight:
-        seen = np.array(self.seen)
-        references = np.full((len(self.t), self.n, 3), np.nan)
-        references[:, self.own] = np.array(self.references)
-        guidance = np.array([self.loop.guidance(np.ascontiguousarray(row[:, :3]), course)
-                             for row, course in zip(seen, self.courses, strict=True)])
-        return Flight(
-            t_s=np.array(self.t),
-            states=_state_rows(seen),
-            references=references,
-            guidance=guidance,
-            phases=np.array(self.phases),
-            rho0_m=self.loop.rho0,
-            reached_target=reached_at is not None,
-            time_to_target_s=reached_at,
-            wall_time_s=wall_time_s,
-        )
-
-
-def _state_rows(seen: np.ndarray) -> np.ndarray:
-    """State rows (layout of sitl.model.dynamics) from what the station sees, (..., 7) -> (...,
-    STATE_SIZE): position, velocity and the heading (a yaw-only attitude quaternion); body
-    rates unknown (0)."""
-    out = np.zeros((*seen.shape[:-1], STATE_SIZE))
-    out[..., :6] = seen[..., :6]
-    out[..., 6] = np.cos(0.5 * seen[..., 6])
-    out[..., 9] = np.sin(0.5 * seen[..., 6])
-    return out

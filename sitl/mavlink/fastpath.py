@@ -103,6 +103,7 @@ SERVE = np.dtype([
     ("addr", np.uint8, (2, libc.SOCKADDR_IN_SIZE)), ("wire", np.uint8, (2, WIRE_BYTES)),
     ("tlog", np.uint8, (2, TLOG_BYTES)), ("logs", np.uint8, (2, LOG_BYTES)),
     ("lats", np.float64, LATENCIES),
+    ("station", np.int64, 2),  # the only sender served (sysid, compid; -1: any), else declined
 ])
 #: The sums of :data:`SERVE` that :func:`serve_loop` adds to (zeroed by the caller).
 SUMS = ("served", "ran", "last_tick", "last_t0", "wall_ns", "sent_frames", "sent_bytes",
@@ -132,6 +133,10 @@ def read_standard(data: np.ndarray, sysid: int, serve: np.ndarray) -> bool:
     f_sp, f_cmd = frames[0], frames[1]
     if f_sp.status != OK or f_sp.id != _SP_ID or f_cmd.status != OK or f_cmd.id != _CMD_ID:
         return False
+    station = sv.station
+    if station[0] >= 0 and not (f_sp.src == f_cmd.src == station[0]
+                                and (station[1] < 0 or f_sp.comp == f_cmd.comp == station[1])):
+        return False  # another sender: the general path decides (sitl.mavlink.admission)
     sp, cmd = np.empty(_SP_SIZE, np.uint8), np.empty(_CMD_SIZE, np.uint8)
     payload(data, f_sp, sp)
     payload(data, f_cmd, cmd)

@@ -17,6 +17,11 @@ it to run due ticks (:meth:`run_ticks`); :meth:`next_event_tick` says when it ne
 something to send, so the loop can sleep until then. Every received datagram is handled
 inside ``try``: a malformed frame, a field out of range or a bug in one handler costs that
 datagram, never the process.
+
+Who may command it is :class:`sitl.mavlink.admission.Admission`'s to say (refused senders are
+counted, commands answered DENIED); with a signing key (:mod:`sitl.mavlink.signing`) both links
+sign and accept only signed frames, which the compiled paths leave to the general one (its
+reader verifies them), and SETUP_SIGNING changes the key of both links.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink import setpoints as sp
+from sitl.mavlink import signing
+from sitl.mavlink.admission import COMMANDING, Admission
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.endpoint import Endpoint
 from sitl.mavlink.framing import MAX_FRAME
@@ -82,11 +89,16 @@ class MavlinkServer(SteadyServing, TickRunner):
         Write ``sitl-<sysid>-api.tlog`` and ``sitl-<sysid>-gcs.tlog`` there.
     wall_epoch : bool
         SYSTEM_TIME and tlog stamps from the wall clock at start (else :data:`SIM_EPOCH_US`).
+    admission : Admission or None
+        Who may command the vehicle (None: everyone).
+    signing_key : bytes or None
+        Sign both links with this key and accept only signed frames.
     """
 
     def __init__(self, vehicle: vh.Vehicle, sysid: int, origin, api_url: str, gcs_url: str,
                  lockstep: bool = False, log_dir: Path | None = None,
-                 wall_epoch: bool = True) -> None:
+                 wall_epoch: bool = True, admission: Admission | None = None,
+                 signing_key: bytes | None = None) -> None:
         self.v = vehicle
         self.sysid = sysid
         self._for_us = (0, sysid)  # target_system values addressed to us
@@ -109,6 +121,8 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.api = link("api", api_url, API)
         self.gcs = link("gcs", gcs_url, GCS)
         self.links = (self.api, self.gcs)
+        self.admission = admission or Admission()
+        self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
         self.epoch_us = int(time.time() * 1e6) if wall_epoch else SIM_EPOCH_US
         self.telemetry = Telemetry(vehicle, sysid, self.origin, self.epoch_us)
@@ -148,6 +162,7 @@ class MavlinkServer(SteadyServing, TickRunner):
             **ParamService(self).handlers(),
             **MissionStub(self).handlers(),
             "TIMESYNC": self._on_timesync,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
         #: message id -> (handler(ep, src, comp, fields), index of target_system, of
         #: target_component in the fields), for the ids read as field tuples (_FIELD_IDS)
@@ -217,7 +232,8 @@ class MavlinkServer(SteadyServing, TickRunner):
             ep.log(raw, self.epoch_us + self.v.time_us)
         if body.__class__ is tuple:
             handler, i_sys, i_comp = self._field_handlers[mid]
-            if body[i_sys] in self._for_us and body[i_comp] in (0, 1):
+            if body[i_sys] in self._for_us and body[i_comp] in (0, 1) and (
+                    self.admission.everyone or self._admitted(ep, mid, src, comp, body)):
                 handler(ep, src, comp, body)
             return
         if body is None:  # an id outside the dialect: logged, nothing to do
@@ -229,7 +245,46 @@ class MavlinkServer(SteadyServing, TickRunner):
         tc = getattr(body, "target_component", 0)
         if ts not in (0, self.sysid) or tc not in (0, 1):
             return  # addressed to another vehicle or component
+        if not self.admission.everyone and not self._admitted(ep, mid, src, comp, body):
+            return
         handler(ep, body)
+
+    # ------------------------------------------------------------------ who may command
+    def _admitted(self, ep: Endpoint, mid: int, src: int, comp: int, body) -> bool:
+        """Whether ``src``:``comp`` may send this message (a field tuple or a pymavlink
+        message); a refusal is counted, a command answered DENIED."""
+        adm = self.admission
+        if adm.allows(src, comp):
+            return True
+        if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+            command = body[2]
+        elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_INT:
+            command = body.command
+        elif body.__class__ is tuple or body.get_type() in COMMANDING:
+            command = None
+        else:
+            return True  # reads and requests: served to everyone
+        if command is not None and adm.command_is_read_only(command):
+            return True
+        adm.refuse(src, comp)
+        if command is not None:
+            self.send_ack(ep, command, mavlink.MAV_RESULT_DENIED, 0, src, comp)
+        self.statustext(vh.SEV_WARNING, f"Refused commands from {src}:{comp}", throttle=True)
+        return False
+
+    # ------------------------------------------------------------------ signing
+    def set_signing(self, key: bytes | None, initial_timestamp: int | None = None) -> None:
+        """Sign both links with ``key`` (None: no signing) from ``initial_timestamp``."""
+        for link_id, ep in enumerate(self.links):
+            signing.sign_link(ep.conn, ep.parser, key, link_id, initial_timestamp)
+        self.signing_key = key
+
+    def _on_setup_signing(self, ep: Endpoint, msg) -> None:
+        """SETUP_SIGNING (:mod:`sitl.mavlink.signing`): the admission check has passed; while
+        signing, pymavlink has verified the frame's signature with the current key."""
+        key, stamp = signing.setup_signing_message(msg)
+        self.set_signing(key, stamp)
+        self.statustext(vh.SEV_WARNING, "Signing on" if key is not None else "Signing off")
 
     # ------------------------------------------------------------------ setpoints, time sync
     def _apply_setpoint(self, target: sp.Setpoint | str) -> None:

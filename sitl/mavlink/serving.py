@@ -28,6 +28,8 @@ class SteadyServing:
         self._sums = self._serve[list(fast.SUMS)]  # (a view)
         sv["sysid"], sv["log"], sv["epoch"] = self.sysid, logging, self.epoch_us
         sv["latency"] = self.track_latency
+        adm = self.admission  # the compiled paths serve the station alone (or anyone)
+        sv["station"] = (-1, -1) if adm.everyone else adm.station
         if self.serves_steady:
             for k, ep in enumerate(self.links):
                 sv["fd"][k] = sv["pollfd"][2 * k] = ep.fileno()

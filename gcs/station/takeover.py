@@ -1,0 +1,85 @@
+"""What a station finds its vehicles doing when it starts, and what it does about it.
+
+A station may start while its vehicles fly (the previous one died: they hold, then land) or
+after they landed somewhere. :func:`survey` reads each own vehicle's telemetry (lockstep: a
+0-tick grant brings it) and sorts it:
+
+* **on the ground at its start**: a fresh mission, flown as usual;
+* **airborne and armed**: taken over where it is (:meth:`gcs.station.agent.Agent.start_mission`
+  holds its position, no arming, no take-off, no return to the start);
+* **on the ground away from its start** (more than :data:`AWAY_M` horizontally): a mission was
+  flown before. Re-arming it needs ``--rearm`` or a yes on the terminal; it then takes off
+  straight up where it stands (its start is moved there for this flight), never flying back.
+
+The scenario returned has each own vehicle's start where the flight begins from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+from gcs.sim.scenario import ResolvedScenario
+from sitl.errors import ConfigError
+
+#: a vehicle on the ground farther than this from its start has flown before [m]
+AWAY_M = 1.0
+#: wait this long for a vehicle's first position [s]
+POSITION_TIMEOUT_S = 5.0
+
+
+def position(link, lockstep: bool, timeout_s: float = POSITION_TIMEOUT_S) -> tuple | None:
+    """The vehicle's position from its telemetry (ENU), None if none came within
+    ``timeout_s`` (lockstep: after a 0-tick grant, which every lockstep vehicle answers with
+    its telemetry)."""
+    if lockstep:
+        link.grant(0, timeout=timeout_s)
+    end = time.monotonic() + timeout_s
+    while True:
+        pos = link.kinematics()[0]
+        if all(math.isfinite(c) for c in pos):
+            return pos
+        if time.monotonic() >= end:
+            return None
+        link.poll(min(0.05, end - time.monotonic()))
+
+
+def survey(res: ResolvedScenario, links: dict, lockstep: bool, rearm: bool,
+           ask=None) -> ResolvedScenario:
+    """Sort the own vehicles (``links``: sysid -> link) as the module docstring says; the
+    scenario with the starts this flight begins from. A landed vehicle away from its start
+    without ``rearm``: asked on a terminal (``ask``: the question -> yes; default
+    :func:`input` when stdin is a terminal), else a :class:`ConfigError`."""
+    starts = [tuple(map(float, s)) for s in res.scenario.starts_m]
+    moved = False
+    for sysid, link in sorted(links.items()):
+        pos = position(link, lockstep)
+        if pos is None:
+            continue
+        start = starts[sysid - 1]
+        away = math.hypot(pos[0] - start[0], pos[1] - start[1])
+        if link.armed or away <= AWAY_M:
+            continue  # airborne (taken over by its agent) or at its start
+        question = (f"vehicle {sysid} is on the ground {away:.0f} m from its start: arm it and "
+                    "fly the mission from there?")
+        if not rearm and not _yes(question, ask):
+            raise ConfigError("--rearm", f"vehicle {sysid}",
+                              f"landed {away:.0f} m from its start (a mission flown before); "
+                              "pass --rearm to arm it and fly from where it is")
+        starts[sysid - 1] = (pos[0], pos[1], start[2])
+        moved = True
+    if not moved:
+        return res
+    scenario = dataclasses.replace(res.scenario, starts_m=tuple(starts))
+    return dataclasses.replace(res, scenario=scenario)
+
+
+def _yes(question: str, ask) -> bool:
+    if ask is None:
+        if not sys.stdin.isatty():
+            return False
+        ask = input
+    answer = ask(f"qswarm: {question} [y/N] ")
+    return answer.strip().lower() in ("y", "yes")
