@@ -158,7 +158,21 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
             "outer_hz",
             f"must divide the vehicle's control_hz ({vehicle.rates.control_hz} Hz)",
         )
+    check_obstacles(scenario, source)
     return ResolvedScenario(scenario, vehicle, formation, source, raw)
+
+
+def check_obstacles(scenario: Scenario, source: str) -> None:
+    """A start point or the mission target inside an obstacle (within its radius, below its
+    top) is a :class:`ConfigError` naming the key."""
+    points = [(f"starts_m[{i}]", start) for i, start in enumerate(scenario.starts_m)]
+    points.append(("mission.target_m", scenario.mission.target_m))
+    for key, (x, y, z) in points:
+        for k, ob in enumerate(scenario.obstacles):
+            if (x - ob.x_m) ** 2 + (y - ob.y_m) ** 2 <= ob.radius_m**2 and z <= ob.height_m:
+                raise ConfigError(source, key, f"({x:g}, {y:g}, {z:g}) is inside obstacles[{k}] "
+                                  f"(centre {ob.x_m:g}, {ob.y_m:g}, radius {ob.radius_m:g} m, "
+                                  f"height {ob.height_m:g} m)")
 
 
 #: the scenario's sections (mappings): present in the raw YAML, so overrides can name their keys

@@ -116,6 +116,7 @@ def fly_sitl(
     lost_after_s: float = LOST_AFTER_S,
     signing_key: str | None = None,
     allow_commands_from: list[str] = (),
+    events: Callable[[str], None] | None = None,
 ) -> tuple[Flight, ClockReport]:
     """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says, the CPUs
     kept awake as ``idle_cpus`` says: :func:`start_vehicles`); always stops them. A vehicle
@@ -179,4 +180,4 @@ def fly_sitl(
                    for sysid, link, proc in zip(sysids, links, procs, strict=True)}
         return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
                            watches=watches, leader_policy=leader_policy,
-                           lost_after_s=lost_after_s)
+                           lost_after_s=lost_after_s, **({"events": events} if events else {}))

@@ -243,7 +243,7 @@ class _Station:
                            self.together.resends, self.summary())
 
     def summary(self) -> dict:
-        out = self.members.summary()
+        out = self.members.summary() | {"bus_dropped": self.bus.dropped}
         if self.ending is not None:
             out["ended_early"] = self.ending
         return out

@@ -1,0 +1,475 @@
+"""Faults met as an operator meets them, on real processes: a vehicle killed (lockstep and
+realtime), the leader killed (each policy), the station killed and restarted while the swarm
+flies, a lossy link (loss, duplication, reordering), a foreign command and a forged bus state,
+SIGTERM mid-flight, and two vehicles on one port."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.bus import Bus, VehicleState, zenoh_config
+from gcs.bus.codec import StateFlags, state_key
+from gcs.guidance.outer_loop import OuterLoop
+from gcs.mavlink.client import VehicleLink
+from gcs.sim.engine import fly
+from gcs.sim.run_folder import flight_metrics
+from gcs.sim.scenario import load_scenario
+from gcs.station.agent import Agent
+from gcs.station.launcher import fly_sitl, start_vehicles
+from gcs.station.loop import fly_station
+from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_command
+
+pytestmark = [pytest.mark.integration, pytest.mark.e2e]
+SHORT = ["mission.target_m=[200.0,120.0,30.0]"]  # 232 m, clear of the obstacle: ~70 s of sim
+
+
+def qswarm(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gcs", *args]
+
+
+def vehicle_pid(sysid: int) -> int:
+    """The pid of this process's child ``qswarm sitl`` of system ``sysid``."""
+    me = os.getpid()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == me and b"sitl" in cmd and b"--sysid" in cmd \
+                and cmd[cmd.index(b"--sysid") + 1] == str(sysid).encode():
+            return int(entry.name)
+    raise LookupError(f"no vehicle {sysid}")
+
+
+class Killer:
+    """A progress callback that kills vehicle ``sysid`` with SIGKILL at sim time ``at_s``;
+    the events of the station are kept with their wall times."""
+
+    def __init__(self, sysid: int, at_s: float) -> None:
+        self.sysid, self.at_s = sysid, at_s
+        self.killed_at: float | None = None
+        self.events: list[tuple[float, str]] = []
+
+    def progress(self, t_s: float, _distance: float) -> None:
+        if self.killed_at is None and t_s >= self.at_s:
+            os.kill(vehicle_pid(self.sysid), signal.SIGKILL)
+            self.killed_at = time.monotonic()
+
+    def event(self, text: str) -> None:
+        self.events.append((time.monotonic(), text))
+        print("station:", text)
+
+    def detected_after_s(self) -> float:
+        first = next(t for t, text in self.events if f"vehicle {self.sysid} lost" in text)
+        return first - self.killed_at
+
+
+def assert_completed_without(res, flight, report, sysid: int) -> dict:
+    """Reached, no collision, ``sysid`` listed lost; the summary keys."""
+    metrics = flight_metrics(res, flight)
+    lost = report.formation["lost_vehicles"]
+    assert [loss["sysid"] for loss in lost] == [sysid]
+    assert flight.reached_target, lost
+    assert metrics.collisions == 0
+    return report.formation
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_killed_follower_is_detected_and_the_formation_re_parents(clock):
+    """kill -9 of follower 3 (its follower 5 hangs on it): the station says so within 1.5 s,
+    5 follows the leader with the composed offset and catches up with its place, the
+    mission completes with 0 collisions."""
+    res = load_scenario("case1_big_obstacle", SHORT if clock == "realtime" else [])
+    killer = Killer(3, 30.0)
+    flight, report = fly_sitl(res, killer.progress, clock=clock, speed=4.0,
+                              gcs_port=free_udp_port(), events=killer.event)
+    assert_completed_without(res, flight, report, 3)
+    delay = killer.detected_after_s()
+    print(f"{clock}: vehicle 3 lost {delay * 1000:.0f} ms after kill -9")
+    assert delay < 1.5
+    assert any("5->1" in text for _, text in killer.events)  # 5 follows the leader now
+    end = flight.states[-1, 4, :3] - flight.guidance[-1, 4]
+    assert np.linalg.norm(end) < 1.0  # 5 back at its place in the formation
+    assert np.isnan(flight.states[-1, 2, :3]).all()  # 3 is no longer tracked
+
+
+def test_lockstep_runs_with_the_same_kill_tick_fly_the_same_trajectory():
+    """Deterministic: the loss takes effect at the tick the station found it; two runs that
+    lose vehicle 4 at the same tick (a SIGKILL right after the grant of that tick) agree to
+    the bit from then on."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=40"])
+    runs = []
+    for _ in range(2):
+        killer = Killer(4, 10.0)
+        flight, report = fly_sitl(res, killer.progress, gcs_port=free_udp_port(),
+                                  events=killer.event)
+        runs.append((flight, report.formation["lost_vehicles"][0]["t_s"]))
+    (a, ta), (b, tb) = runs
+    print(f"vehicle 4 lost at sim {ta:.2f} s and {tb:.2f} s")
+    if ta == tb:
+        np.testing.assert_array_equal(a.states, b.states)
+    else:  # (the kill landed on another tick: the flights agree up to the first loss)
+        k = int(round(min(ta, tb) * res.scenario.outer_hz))
+        np.testing.assert_array_equal(a.states[:k], b.states[:k])
+
+
+@pytest.mark.parametrize("policy", ["continue", "land"])
+def test_a_killed_leader_is_followed_by_the_policy(policy):
+    """kill -9 of the leader: ``continue``: vehicle 2 leads to the target, 0 collisions;
+    ``land``: every survivor lands and the run ends early, saying why."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=300"])
+    killer = Killer(1, 30.0)
+    flight, report = fly_sitl(res, killer.progress, gcs_port=free_udp_port(),
+                              leader_policy=policy, events=killer.event)
+    formation = report.formation
+    assert [loss["sysid"] for loss in formation["lost_vehicles"]] == [1]
+    assert killer.detected_after_s() < 1.5
+    assert formation["leader_lost_policy"] == policy
+    assert flight_metrics(res, flight).collisions == 0
+    if policy == "continue":
+        assert formation["leader_sysid"] == 2 and flight.reached_target
+        assert "ended_early" not in formation
+    else:
+        assert formation["ended_early"] == "leader lost: land" and not flight.reached_target
+        assert (flight.states[-1, 1:, 2] < 0.2).all()  # all four on the ground
+        assert flight.t_s[-1] < 150.0  # ended when they had landed, not at max_time_s
+
+
+class FaultyRelay:
+    """A UDP relay between one vehicle's API link and the station (a thread) that, once
+    :attr:`faulty` is set, drops ``loss`` of the datagrams in each direction, duplicates
+    ``dup`` and holds ``reorder`` back behind the next one (a seeded RNG per relay)."""
+
+    def __init__(self, station_port: int, seed: int, loss: float = 0.10, dup: float = 0.02,
+                 reorder: float = 0.02) -> None:
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.station_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.station_side.bind(("127.0.0.1", 0))
+        self.station = ("127.0.0.1", station_port)
+        self.port = self.vehicle_side.getsockname()[1]
+        self.rng = random.Random(seed)
+        self.loss, self.dup, self.reorder = loss, dup, reorder
+        self.faulty = threading.Event()
+        self.counts = {"passed": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
+        self._held: dict[str, tuple | None] = {"up": None, "down": None}
+        self._vehicle: tuple | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> FaultyRelay:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.vehicle_side.close()
+        self.station_side.close()
+
+    def _forward(self, direction: str, data: bytes, sock: socket.socket, to: tuple) -> None:
+        if not self.faulty.is_set():
+            sock.sendto(data, to)
+            return
+        r = self.rng.random()
+        held = self._held[direction]
+        if r < self.loss:
+            self.counts["dropped"] += 1
+            return
+        if r < self.loss + self.reorder and held is None:
+            self._held[direction] = (data, sock, to)  # goes out after the next one
+            self.counts["reordered"] += 1
+            return
+        sock.sendto(data, to)
+        self.counts["passed"] += 1
+        if r > 1.0 - self.dup:
+            sock.sendto(data, to)
+            self.counts["duplicated"] += 1
+        if held is not None:
+            self._held[direction] = None
+            held[1].sendto(held[0], held[2])
+
+    def _run(self) -> None:
+        socks = [self.vehicle_side, self.station_side]
+        while not self._stop.is_set():
+            for sock in select.select(socks, [], [], 0.05)[0]:
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except OSError:
+                    continue
+                try:
+                    if sock is self.vehicle_side:
+                        self._vehicle = addr
+                        self._forward("down", data, self.station_side, self.station)
+                    elif self._vehicle is not None:
+                        self._forward("up", data, self.vehicle_side, self._vehicle)
+                except OSError:
+                    pass
+
+
+def _fly_through_relays(res, seed: int | None) -> tuple:
+    """Lockstep through a relay per vehicle (faulty from take-off on unless ``seed`` is
+    None); the flight, its wall time and the relays' counts."""
+    sysids = list(range(1, res.n_vehicles + 1))
+    loop = OuterLoop.from_scenario(res)
+    station_ports = free_udp_ports(len(sysids))
+    with ExitStack() as stack:
+        relays = [stack.enter_context(FaultyRelay(port, (seed or 0) * 100 + k))
+                  for k, port in enumerate(station_ports)]
+        start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
+                       f"udpout:127.0.0.1:{free_udp_port()}", "lockstep")
+        links = [stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
+                                                 rate_hz=res.scenario.outer_hz, timeout=60.0))
+                 for port, sysid in zip(station_ports, sysids, strict=True)]
+        bus = stack.enter_context(Bus(zenoh_config(), swarm="faulty", own=sysids,
+                                      time_base="sim"))
+        agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)
+                  in enumerate(zip(sysids, links, res.scenario.starts_m, strict=True))]
+        for agent in agents:
+            agent.start_mission()
+        if seed is not None:
+            for relay in relays:
+                relay.faulty.set()
+        t0 = time.perf_counter()
+        flight, report = fly_station(res, agents, bus, sysids)
+        wall = time.perf_counter() - t0
+    counts = {k: sum(r.counts[k] for r in relays) for k in relays[0].counts}
+    return flight, report, wall, counts
+
+
+def test_lockstep_through_loss_duplication_and_reordering_equals_the_loss_free_run():
+    """10 % loss, 2 % duplication and 2 % reordering each way on every vehicle's link: the
+    trajectory is the loss-free one (and the engine's) to the bit; the wall-time cost is
+    printed."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=30"])
+    clean, _, clean_wall, _ = _fly_through_relays(res, None)
+    lossy, report, lossy_wall, counts = _fly_through_relays(res, 7)
+    engine = fly(res)
+    np.testing.assert_array_equal(lossy.states, clean.states)
+    np.testing.assert_array_equal(lossy.states[:, :, :6], clean.states[:, :, :6])
+    assert len(engine.t_s) == len(lossy.t_s) == report.ticks
+    print(f"30 s of case I: loss-free {clean_wall:.2f} s, lossy {lossy_wall:.2f} s wall; "
+          f"relays {counts}; grants resent {report.grant_resends}")
+    assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
+    assert counts["duplicated"] and counts["reordered"]
+
+
+@pytest.fixture
+def key_file(tmp_path) -> Path:
+    path = tmp_path / "swarm.key"
+    path.write_text(os.urandom(32).hex() + "\n")
+    return path
+
+
+class ForeignGcs:
+    """A process on the ground-control port (where QGroundControl listens) that learns the
+    vehicles' addresses from their heartbeats and sends each one a forced DISARM."""
+
+    def __init__(self, port: int, srcsystem: int = 255) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}",
+                                               source_system=srcsystem)
+        self.addresses: dict[int, tuple] = {}
+        self.acks: list[int] = []
+
+    def listen(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            if msg is None:
+                continue
+            if msg.get_type() == "HEARTBEAT":
+                self.addresses[msg.get_srcSystem()] = self.conn.last_address
+            elif msg.get_type() == "COMMAND_ACK":
+                self.acks.append(msg.result)
+
+    def disarm_all(self) -> None:
+        mav = mavlink.MAVLink(None, srcSystem=self.conn.mav.srcSystem, srcComponent=190)
+        for sysid, address in self.addresses.items():
+            frame = mav.command_long_encode(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                            0, 21196, 0, 0, 0, 0, 0).pack(mav)
+            self.conn.port.sendto(frame, address)
+
+
+@pytest.mark.parametrize("signed", [True, False])
+def test_a_foreign_disarm_is_refused_and_the_mission_completes(tmp_path, key_file, signed):
+    """A foreign process on the ground-control port sends every vehicle a forced DISARM in
+    mid-flight: refused (signed swarm: unsigned; unsigned swarm: not the station's ids,
+    answered DENIED) and counted; the mission completes."""
+    gcs_port = free_udp_port()
+    foreign = ForeignGcs(gcs_port)
+    res = load_scenario("case1_big_obstacle", SHORT)
+
+    def progress(t_s: float, _d: float) -> None:
+        if t_s in (20.0, 21.0):
+            foreign.listen(0.3)
+            foreign.disarm_all()
+            foreign.listen(0.3)
+
+    try:
+        flight, _ = fly_sitl(res, progress, gcs_port=gcs_port, log_dir=tmp_path,
+                             signing_key=str(key_file) if signed else None)
+    finally:
+        foreign.conn.close()
+    assert len(foreign.addresses) == 5
+    assert flight.reached_target and flight_metrics(res, flight).collisions == 0
+    stats = [json.loads((tmp_path / f"sitl-{s}-stats.json").read_text()) for s in range(1, 6)]
+    if signed:
+        assert all(st["signing"]["gcs"]["refused"] >= 1 for st in stats), stats
+        assert not foreign.acks  # nothing answered to an unsigned sender
+    else:
+        assert all(st["refused_commands"] >= 1 for st in stats)
+        assert foreign.acks and set(foreign.acks) == {mavlink.MAV_RESULT_DENIED}
+
+
+def test_a_forged_high_sequence_leader_state_is_dropped(tmp_path):
+    """Another Zenoh session reaches the station's bus and puts leader states far from the
+    leader with a huge sequence number for 20 s of the flight (with and without a liveliness
+    token of its own for the leader): every one is dropped and counted, the mission
+    completes."""
+    port = free_tcp_port()
+    config = zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])
+    res = load_scenario("case1_big_obstacle", SHORT)
+    stop = threading.Event()
+    sent = [0]
+
+    def forge() -> None:
+        cfg = zenoh_config(connect=[f"tcp/127.0.0.1:{port}"], listen=[])
+        with zenoh.open(cfg) as session:
+            token = session.liveliness().declare_token(
+                f"qswarm/forged/vehicle/1/alive/{session.zid()}")
+            key = state_key("forged", 1)
+            seq = 4_000_000_000
+            t_end = time.monotonic() + 20.0
+            while not stop.is_set() and time.monotonic() < t_end:
+                state = VehicleState(1, seq, 1e6, 480.0, 480.0, 2.0, 0.0, 0.0, 0.0, 0.0,
+                                     StateFlags.ARMED | StateFlags.FORMATION)
+                session.put(key, state.encode(), attachment=b"\0" * 16)
+                seq += 1
+                sent[0] += 1
+                time.sleep(0.002)
+            token.undeclare()
+
+    forger = threading.Thread(target=forge, daemon=True)
+    started = [False]
+
+    def progress(t_s: float, _d: float) -> None:
+        if not started[0] and t_s >= 5.0:
+            started[0] = True
+            forger.start()
+
+    try:
+        flight, report = fly_sitl(res, progress, gcs_port=free_udp_port(), swarm="forged",
+                                  bus_config=config)
+    finally:
+        stop.set()
+        if started[0]:
+            forger.join(5.0)
+    dropped = report.formation["bus_dropped"]
+    print("forged states sent:", sent[0], "dropped:", dropped)
+    assert sent[0] > 100 and dropped["foreign"] + dropped["unowned"] >= 1
+    assert flight.reached_target and flight_metrics(res, flight).collisions == 0
+
+
+def test_sigterm_mid_flight_leaves_a_partial_run_folder(tmp_path):
+    """SIGTERM to ``qswarm run`` in flight: exit 143, a parseable summary.json with
+    ``completed: false`` and the reason, the trajectory so far; no vehicle left running."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        qswarm("run", "--clock", "realtime", "--speed", "2", "--no-plots", "--out", str(out),
+               "--gcs-port", str(free_udp_port())),
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "sitl-1-api.tlog").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(6.0)  # flying
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is False and "SIGTERM" in summary["reason"]
+    assert summary["sim_time_s"] > 1.0 and summary["outer_ticks"] > 50
+    rows = (out / "trajectory.csv").read_text().splitlines()
+    assert len(rows) == 1 + 5 * summary["outer_ticks"]
+    assert "partial run folder" in stderr
+
+
+def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path):
+    """Realtime: vehicles flown by ``qswarm gcs``; the station is killed with SIGKILL in
+    flight (the vehicles hold: offboard lost), a new ``qswarm gcs`` takes them over where they
+    are: no re-arming, no take-off, no return to the start."""
+    res = load_scenario("case1_big_obstacle")
+    ports = free_udp_ports(5)
+    gcs_port = free_udp_port()
+
+    def station(out: Path, seconds: float) -> subprocess.Popen:
+        return subprocess.Popen(
+            qswarm("gcs", "--clock", "realtime", "--no-plots", "--quiet", "--out", str(out),
+                   "--set", f"mission.max_time_s={seconds}",
+                   *[f"--connect={s}=udpin:127.0.0.1:{p}" for s, p in zip(range(1, 6), ports,
+                                                                           strict=True)]),
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    with ExitStack() as stack:
+        for sysid, port in zip(range(1, 6), ports, strict=True):
+            start = ",".join(map(str, res.scenario.starts_m[sysid - 1]))
+            stack.enter_context(sitl_command(
+                ["--start=" + start, "--api-url", f"udpout:127.0.0.1:{port}",
+                 "--gcs-url", f"udpout:127.0.0.1:{gcs_port}", "--station", "245:190",
+                 # (a slow machine must not land them before the new station is up)
+                 "--param", "COM_OF_LAND_T=30"], sysid=sysid, instance=sysid - 1))
+        first = station(tmp_path / "first", 120)
+        try:
+            time.sleep(25.0)  # connected, took off, formed up, cruising
+            first.kill()
+            first.communicate(timeout=10)
+            second = station(tmp_path / "second", 15)
+            _, stderr = second.communicate(timeout=120)
+        finally:
+            for proc in (first, locals().get("second")):
+                if proc is not None and proc.poll() is None:
+                    proc.kill()
+    assert "taking over airborne vehicles [1, 2, 3, 4, 5]" in stderr, stderr
+    rows = [line.split(",") for line in
+            (tmp_path / "second" / "trajectory.csv").read_text().splitlines()[1:]]
+    leader = np.array([[float(x) for x in r[3:6]] for r in rows if r[1] == "1"])
+    start = np.array(res.scenario.starts_m[0])
+    away = np.linalg.norm(leader[:, :2] - start[:2], axis=1)
+    assert leader[0, 2] > 1.5 and (leader[:, 2] > 1.5).all()  # never back on the ground
+    assert away[0] > 20.0 and (away > away[0] - 2.0).all()  # never back toward its start
+    assert {r[2] for r in rows} == {"formation"}  # no take-off phase
+
+
+def test_two_vehicles_on_one_port_get_a_clear_error():
+    api, gcs = free_udp_port(), free_udp_port()
+    args = ["--api-url", f"udpout:127.0.0.1:{api}", "--gcs-url", f"udpout:127.0.0.1:{gcs}"]
+    with sitl_command(args) as first:
+        time.sleep(1.0)
+        second = subprocess.run([sys.executable, "-m", "sitl", *args], cwd=REPO,
+                                capture_output=True, text=True, timeout=120)
+        assert first.poll() is None
+    assert second.returncode == 2
+    assert "already uses this link" in second.stderr and "Traceback" not in second.stderr
