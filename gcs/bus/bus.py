@@ -317,6 +317,14 @@ class Bus:
     def _alive_now(self) -> set[int]:
         return self._guard.owned()
 
+    def connected(self) -> bool:
+        """Whether this session has a link to some router or peer. While it has none (a
+        restarted router, a cut cable) every remote token is gone because this end is cut
+        off, not because the vehicles went; a client session reconnects by itself, its
+        vehicles' tokens come back and their states go on in sequence."""
+        info = self._session.info
+        return bool(list(info.routers_zid()) or list(info.peers_zid()))
+
     @property
     def dropped(self) -> dict[str, int]:
         """Received states the guard dropped, by reason (:data:`gcs.bus.guard.REASONS`)."""

@@ -39,7 +39,7 @@ from sitl.model.control import SP_VX
 from sitl.model.frames import yaw_enu_to_ned
 
 GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
-RESEND_MIN_S = 0.004  #: adaptive resends: never sooner than this [wall s]
+RESEND_MIN_S = 0.002  #: adaptive resends: never sooner than this [wall s]
 RESEND_FACTOR = 4.0  #: adaptive resends: after this many typical answer times
 GIVE_UP_CHECK_S = 0.05  #: finish(give_up=...): how often the callback is asked [wall s]
 

@@ -131,9 +131,8 @@ def flight_windows(res: ResolvedScenario, flight: Flight) -> dict[str, Any]:
     )
 
 
-def summary(res: ResolvedScenario, flight: Flight, metrics: FlightMetrics, engine: str) -> dict:
-    sim_time = float(flight.t_s[-1]) if len(flight.t_s) else 0.0
-    windows = flight_windows(res, flight)
+def _heading(res: ResolvedScenario, engine: str) -> dict:
+    """The first keys of every ``summary.json``: what was flown, by which engine."""
     return {
         "schema_version": SCHEMA_VERSION,
         "scenario": res.scenario.name,
@@ -141,6 +140,13 @@ def summary(res: ResolvedScenario, flight: Flight, metrics: FlightMetrics, engin
         "profile": res.scenario.profile or None,
         "engine": engine,
         "vehicles": res.n_vehicles,
+    }
+
+
+def summary(res: ResolvedScenario, flight: Flight, metrics: FlightMetrics, engine: str) -> dict:
+    sim_time = float(flight.t_s[-1]) if len(flight.t_s) else 0.0
+    windows = flight_windows(res, flight)
+    return _heading(res, engine) | {
         "reached_target": flight.reached_target,
         "time_to_target_s": flight.time_to_target_s,
         "sim_time_s": sim_time,
@@ -224,13 +230,7 @@ def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, en
     if flight is not None and len(flight.t_s):
         return write_run(folder, res, flight, engine, plots=plots, extra=marks)
     folder.mkdir(parents=True, exist_ok=True)
-    result = {
-        "schema_version": SCHEMA_VERSION,
-        "scenario": res.scenario.name,
-        "strategy": res.scenario.apf.strategy,
-        "profile": res.scenario.profile or None,
-        "engine": engine,
-        "vehicles": res.n_vehicles,
+    result = _heading(res, engine) | {
         "reached_target": False,
         "time_to_target_s": None,
         "sim_time_s": 0.0,

@@ -34,8 +34,9 @@ functions on the same values: the same numbers as per tick).
 **Lost vehicles** (:mod:`gcs.station.membership`, :mod:`gcs.station.watch`). An own vehicle
 whose process exited or whose link is silent for ``lost_after_s`` (lockstep: its grant
 unanswered that long) is declared lost on the bus at the tick it was found; a remote one is
-lost when its state carries the ``LOST`` flag or its owner's liveliness is gone (lockstep: while
-the station waits for its state; realtime: for ``lost_after_s``). The station says so in one
+lost when its state carries the ``LOST`` flag or its owner's liveliness has been gone for
+``lost_after_s`` while the station's bus is connected (lockstep: while the station waits for
+its state); a bus cut off from every router and peer loses nobody. The station says so in one
 line, re-parents the survivors and flies on with them; lockstep waits only for the survivors'
 states from then on. A lost leader: ``leader_policy`` (continue / hold / land).
 
@@ -163,7 +164,8 @@ class _Station:
         self.together = AgentGroup(agents)
         self.tick, self.misses, self.max_late = 0, 0, 0.0
         self.wall_start = time.perf_counter()
-        self.gone_since: dict[int, float] = {}  # realtime: remote sysid -> monotonic, no token
+        self.gone_since: dict[int, float] = {}  # remote sysid -> monotonic, no token since
+        self.cut_off = False  # the bus has no router or peer (said once)
         self.ending: str | None = None  # why the mission ends early (a leader policy)
         self.causes: dict[int, str] = {}  # own sysid -> why it was declared lost
 
@@ -276,8 +278,8 @@ class _Station:
                 break
             except TimeoutError:
                 missing = [s for s in want if bus.numbered(s, tick) is None]
-                alive = bus.alive()
-                gone = [s for s in missing if s not in self.own and s not in alive]
+                alive, now = bus.alive(), time.monotonic()
+                gone = [s for s in missing if self._token_gone(s, s in alive, now)]
                 if gone:
                     self._lose([Loss(s, t_s, "bus liveliness lost") for s in gone])
                     want = members.row_sysids
@@ -321,20 +323,34 @@ class _Station:
             elif state is not None and state.flags.value & _LOST:
                 losses.append(Loss(sysid, t_s, self._cause(sysid)))
                 state = None
-            elif sysid not in self.own and sysid not in alive and state is not None:
-                since = self.gone_since.setdefault(sysid, now)
-                if now - since >= self.lost_after_s and age is not None \
-                        and age >= self.lost_after_s:
-                    losses.append(Loss(sysid, t_s, "bus liveliness lost"))
-                    state = None
-            else:
-                self.gone_since.pop(sysid, None)
+            elif state is not None and self._token_gone(sysid, sysid in alive, now) \
+                    and age is not None and age >= self.lost_after_s:
+                losses.append(Loss(sysid, t_s, "bus liveliness lost"))
+                state = None
             full.append(state)
             stale.append(sysid not in alive or age is None
                          or age * self.speed > self.res.scenario.mission.stale_after_s)
         if losses:
             self._lose(losses)
         return full, stale
+
+    def _token_gone(self, sysid: int, alive: bool, now: float) -> bool:
+        """Whether remote ``sysid``'s liveliness token has been gone for ``lost_after_s``
+        while this station's bus was connected (a bus cut off from every router and peer,
+        e.g. a restarted router, loses nobody: its vehicles come back with it)."""
+        if sysid in self.own or alive:
+            self.gone_since.pop(sysid, None)
+            return False
+        if not self.bus.connected():
+            if not self.cut_off:
+                self.events("bus: no router or peer reachable; remote vehicles held as stale")
+            self.cut_off = True
+            self.gone_since.pop(sysid, None)
+            return False
+        if self.cut_off:
+            self.events("bus: reconnected")
+            self.cut_off = False
+        return now - self.gone_since.setdefault(sysid, now) >= self.lost_after_s
 
     def _cause(self, sysid: int) -> str:
         """Why ``sysid`` was declared lost: the own watch's cause, else its owner's word."""

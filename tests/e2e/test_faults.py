@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.bus import Bus, VehicleState, zenoh_config
@@ -35,6 +34,7 @@ from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_command
+from tests.e2e.test_sitl_swarm import LossyRelay
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 SHORT = ["mission.target_m=[200.0,120.0,30.0]"]  # 232 m, clear of the obstacle: ~70 s of sim
@@ -129,7 +129,7 @@ def test_lockstep_runs_with_the_same_kill_tick_fly_the_same_trajectory():
     if ta == tb:
         np.testing.assert_array_equal(a.states, b.states)
     else:  # (the kill landed on another tick: the flights agree up to the first loss)
-        k = int(round(min(ta, tb) * res.scenario.outer_hz))
+        k = round(min(ta, tb) * res.scenario.outer_hz)
         np.testing.assert_array_equal(a.states[:k], b.states[:k])
 
 
@@ -155,37 +155,19 @@ def test_a_killed_leader_is_followed_by_the_policy(policy):
         assert flight.t_s[-1] < 150.0  # ended when they had landed, not at max_time_s
 
 
-class FaultyRelay:
-    """A UDP relay between one vehicle's API link and the station (a thread) that, once
-    :attr:`faulty` is set, drops ``loss`` of the datagrams in each direction, duplicates
-    ``dup`` and holds ``reorder`` back behind the next one (a seeded RNG per relay)."""
+class FaultyRelay(LossyRelay):
+    """The UDP relay of :class:`LossyRelay` that, once :attr:`faulty` is set, drops ``loss``
+    of the datagrams in each direction, duplicates ``dup`` and holds ``reorder`` back behind
+    the next one (a seeded RNG per relay)."""
 
     def __init__(self, station_port: int, seed: int, loss: float = 0.10, dup: float = 0.02,
                  reorder: float = 0.02) -> None:
-        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.vehicle_side.bind(("127.0.0.1", 0))
-        self.station_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.station_side.bind(("127.0.0.1", 0))
-        self.station = ("127.0.0.1", station_port)
-        self.port = self.vehicle_side.getsockname()[1]
+        super().__init__(station_port)
+        self.faulty = self.lossy
         self.rng = random.Random(seed)
         self.loss, self.dup, self.reorder = loss, dup, reorder
-        self.faulty = threading.Event()
         self.counts = {"passed": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
         self._held: dict[str, tuple | None] = {"up": None, "down": None}
-        self._vehicle: tuple | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self) -> FaultyRelay:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.vehicle_side.close()
-        self.station_side.close()
 
     def _forward(self, direction: str, data: bytes, sock: socket.socket, to: tuple) -> None:
         if not self.faulty.is_set():
@@ -210,15 +192,12 @@ class FaultyRelay:
             held[1].sendto(held[0], held[2])
 
     def _run(self) -> None:
-        socks = [self.vehicle_side, self.station_side]
+        ends = {self.vehicle_side: "down", self.station_side: "up"}
         while not self._stop.is_set():
-            for sock in select.select(socks, [], [], 0.05)[0]:
+            for sock in select.select(list(ends), [], [], 0.05)[0]:
                 try:
                     data, addr = sock.recvfrom(65535)
-                except OSError:
-                    continue
-                try:
-                    if sock is self.vehicle_side:
+                    if ends[sock] == "down":
                         self._vehicle = addr
                         self._forward("down", data, self.station_side, self.station)
                     elif self._vehicle is not None:
@@ -262,14 +241,15 @@ def test_lockstep_through_loss_duplication_and_reordering_equals_the_loss_free_r
     trajectory is the loss-free one (and the engine's) to the bit; the wall-time cost is
     printed."""
     res = load_scenario("case1_big_obstacle", ["mission.max_time_s=30"])
-    clean, _, clean_wall, _ = _fly_through_relays(res, None)
+    clean, clean_report, clean_wall, _ = _fly_through_relays(res, None)
     lossy, report, lossy_wall, counts = _fly_through_relays(res, 7)
     engine = fly(res)
     np.testing.assert_array_equal(lossy.states, clean.states)
     np.testing.assert_array_equal(lossy.states[:, :, :6], clean.states[:, :, :6])
     assert len(engine.t_s) == len(lossy.t_s) == report.ticks
     print(f"30 s of case I: loss-free {clean_wall:.2f} s, lossy {lossy_wall:.2f} s wall; "
-          f"relays {counts}; grants resent {report.grant_resends}")
+          f"relays {counts}; grants resent {report.grant_resends} (loss-free: "
+          f"{clean_report.grant_resends})")
     assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
     assert counts["duplicated"] and counts["reordered"]
 
@@ -286,28 +266,33 @@ class ForeignGcs:
     vehicles' addresses from their heartbeats and sends each one a forced DISARM."""
 
     def __init__(self, port: int, srcsystem: int = 255) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}",
-                                               source_system=srcsystem)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.mav = mavlink.MAVLink(None, srcSystem=srcsystem, srcComponent=190)
+        self.mav.robust_parsing = True
         self.addresses: dict[int, tuple] = {}
         self.acks: list[int] = []
 
     def listen(self, seconds: float) -> None:
         end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            msg = self.conn.recv_match(blocking=True, timeout=0.05)
-            if msg is None:
+        while (left := end - time.monotonic()) > 0:
+            if not select.select([self.sock], [], [], min(left, 0.05))[0]:
                 continue
-            if msg.get_type() == "HEARTBEAT":
-                self.addresses[msg.get_srcSystem()] = self.conn.last_address
-            elif msg.get_type() == "COMMAND_ACK":
-                self.acks.append(msg.result)
+            data, address = self.sock.recvfrom(65535)
+            for msg in self.mav.parse_buffer(data) or []:
+                if msg.get_type() == "HEARTBEAT":
+                    self.addresses[msg.get_srcSystem()] = address
+                elif msg.get_type() == "COMMAND_ACK":
+                    self.acks.append(msg.result)
 
     def disarm_all(self) -> None:
-        mav = mavlink.MAVLink(None, srcSystem=self.conn.mav.srcSystem, srcComponent=190)
         for sysid, address in self.addresses.items():
-            frame = mav.command_long_encode(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                            0, 21196, 0, 0, 0, 0, 0).pack(mav)
-            self.conn.port.sendto(frame, address)
+            frame = self.mav.command_long_encode(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                 0, 0, 21196, 0, 0, 0, 0, 0).pack(self.mav)
+            self.sock.sendto(frame, address)
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 @pytest.mark.parametrize("signed", [True, False])
@@ -329,7 +314,7 @@ def test_a_foreign_disarm_is_refused_and_the_mission_completes(tmp_path, key_fil
         flight, _ = fly_sitl(res, progress, gcs_port=gcs_port, log_dir=tmp_path,
                              signing_key=str(key_file) if signed else None)
     finally:
-        foreign.conn.close()
+        foreign.close()
     assert len(foreign.addresses) == 5
     assert flight.reached_target and flight_metrics(res, flight).collisions == 0
     stats = [json.loads((tmp_path / f"sitl-{s}-stats.json").read_text()) for s in range(1, 6)]
