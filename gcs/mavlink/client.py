@@ -67,6 +67,8 @@ m = mavlink
 #: ATTITUDE the link reads (HOME_POSITION is requested when needed).
 UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items() if hz[API] > 0 and mid not in (
     m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE))
+#: A command unanswered this long is sent again, whatever its timeout [wall s].
+COMMAND_ATTEMPT_S = 0.5
 __all__ = ["GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError", "Flavour",
            "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink", "VehicleState",
            "command_name", "finish_grants", "grant_all", "poll_all"]
@@ -177,22 +179,25 @@ class VehicleLink(LinkReader):
                 retries: int = 3) -> Ack:
         """COMMAND_LONG to the vehicle; returns its ACCEPTED COMMAND_ACK.
 
-        Sent up to ``1 + retries`` times, evenly spread over ``timeout`` s (an IN_PROGRESS ACK
-        is skipped, it extends nothing). Raises :class:`CommandRejectedError` on any other
-        result, :class:`LinkTimeoutError` when no final ACK arrived within ``timeout``.
+        Sent at least ``1 + retries`` times, evenly spread over ``timeout`` s and at least
+        every :data:`COMMAND_ATTEMPT_S` (a lost command or ACK costs one attempt, not a long
+        timeout; an IN_PROGRESS ACK is skipped, it extends nothing). Raises
+        :class:`CommandRejectedError` on any other result, :class:`LinkTimeoutError` when no
+        final ACK arrived within ``timeout``.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         end = time.monotonic() + timeout
-        step = timeout / (retries + 1)
+        attempts = max(retries + 1, math.ceil(timeout / COMMAND_ATTEMPT_S))
+        step = timeout / attempts
         self._acks.clear()
         self._texts.clear()
-        for attempt in range(retries + 1):
-            self.mav.command_long_send(self.sysid, self.compid, command, attempt, *p)
+        for attempt in range(attempts):
+            self.mav.command_long_send(self.sysid, self.compid, command, min(attempt, 255), *p)
             ack = self._wait_ack(command, min(end, time.monotonic() + step))
             if ack is not None:
                 return ack
         raise LinkTimeoutError(f"{command_name(command)}: no COMMAND_ACK from system {self.sysid} "
-                          f"within {timeout:g} s ({retries + 1} attempts)")
+                          f"within {timeout:g} s ({attempts} attempts)")
 
     def _wait_ack(self, command: int, deadline: float) -> Ack | None:
         """The final ACK of ``command`` before ``deadline`` (None if none), raising if bad."""
