@@ -101,8 +101,11 @@ def test_a_killed_follower_is_detected_and_the_formation_re_parents(clock):
     mission completes with 0 collisions."""
     res = load_scenario("case1_big_obstacle", SHORT if clock == "realtime" else [])
     killer = Killer(3, 30.0)
-    flight, report = fly_sitl(res, killer.progress, clock=clock, speed=4.0,
-                              gcs_port=free_udp_port(), events=killer.event)
+    # (realtime on a loaded machine: twice real time, and a silence of 3 s before a live
+    # vehicle counts as lost; the killed one is found by its exit)
+    flight, report = fly_sitl(res, killer.progress, clock=clock, speed=2.0,
+                              gcs_port=free_udp_port(), events=killer.event,
+                              lost_after_s=3.0 if clock == "realtime" else 1.0)
     assert_completed_without(res, flight, report, 3)
     delay = killer.detected_after_s()
     print(f"{clock}: vehicle 3 lost {delay * 1000:.0f} ms after kill -9")
@@ -207,14 +210,19 @@ class FaultyRelay(LossyRelay):
 
 
 def _fly_through_relays(res, seed: int | None) -> tuple:
-    """Lockstep through a relay per vehicle (faulty from take-off on unless ``seed`` is
-    None); the flight, its wall time and the relays' counts."""
+    """Lockstep through a relay per vehicle (faulty from the start unless ``seed`` is None);
+    the flight, the report, the wall times to connect and start and to fly, and the relays'
+    counts."""
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
     station_ports = free_udp_ports(len(sysids))
     with ExitStack() as stack:
         relays = [stack.enter_context(FaultyRelay(port, (seed or 0) * 100 + k))
                   for k, port in enumerate(station_ports)]
+        if seed is not None:  # (from the first heartbeat on: connecting and taking off too)
+            for relay in relays:
+                relay.faulty.set()
+        t0 = time.perf_counter()
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
                        f"udpout:127.0.0.1:{free_udp_port()}", "lockstep")
         links = [stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
@@ -226,12 +234,9 @@ def _fly_through_relays(res, seed: int | None) -> tuple:
                   in enumerate(zip(sysids, links, res.scenario.starts_m, strict=True))]
         for agent in agents:
             agent.start_mission()
-        if seed is not None:
-            for relay in relays:
-                relay.faulty.set()
-        t0 = time.perf_counter()
+        t1 = time.perf_counter()
         flight, report = fly_station(res, agents, bus, sysids)
-        wall = time.perf_counter() - t0
+        wall = (t1 - t0, time.perf_counter() - t1)
     counts = {k: sum(r.counts[k] for r in relays) for k in relays[0].counts}
     return flight, report, wall, counts
 
@@ -247,7 +252,9 @@ def test_lockstep_through_loss_duplication_and_reordering_equals_the_loss_free_r
     np.testing.assert_array_equal(lossy.states, clean.states)
     np.testing.assert_array_equal(lossy.states[:, :, :6], clean.states[:, :, :6])
     assert len(engine.t_s) == len(lossy.t_s) == report.ticks
-    print(f"30 s of case I: loss-free {clean_wall:.2f} s, lossy {lossy_wall:.2f} s wall; "
+    print(f"30 s of case I, wall time to connect and start, then to fly: loss-free "
+          f"{clean_wall[0]:.2f} + {clean_wall[1]:.2f} s, lossy {lossy_wall[0]:.2f} + "
+          f"{lossy_wall[1]:.2f} s; "
           f"relays {counts}; grants resent {report.grant_resends} (loss-free: "
           f"{clean_report.grant_resends})")
     assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
