@@ -209,8 +209,9 @@ class FaultyRelay(LossyRelay):
                     pass
 
 
-def _fly_through_relays(res, seed: int | None) -> tuple:
-    """Lockstep through a relay per vehicle (faulty from the start unless ``seed`` is None);
+def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
+                        speed: float = 1.0) -> tuple:
+    """A flight through a relay per vehicle (faulty from the start unless ``seed`` is None);
     the flight, the report, the wall times to connect and start and to fly, and the relays'
     counts."""
     sysids = list(range(1, res.n_vehicles + 1))
@@ -219,23 +220,27 @@ def _fly_through_relays(res, seed: int | None) -> tuple:
     with ExitStack() as stack:
         relays = [stack.enter_context(FaultyRelay(port, (seed or 0) * 100 + k))
                   for k, port in enumerate(station_ports)]
-        if seed is not None:  # (from the first heartbeat on: connecting and taking off too)
+        if seed is not None and clock == "lockstep":  # (from the first heartbeat on)
             for relay in relays:
                 relay.faulty.set()
         t0 = time.perf_counter()
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
-                       f"udpout:127.0.0.1:{free_udp_port()}", "lockstep")
+                       f"udpout:127.0.0.1:{free_udp_port()}", clock, speed)
         links = [stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
                                                  rate_hz=res.scenario.outer_hz, timeout=60.0))
                  for port, sysid in zip(station_ports, sysids, strict=True)]
         bus = stack.enter_context(Bus(zenoh_config(), swarm="faulty", own=sysids,
-                                      time_base="sim"))
+                                      time_base="sim" if clock == "lockstep" else "wall"))
         agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)
                   in enumerate(zip(sysids, links, res.scenario.starts_m, strict=True))]
         for agent in agents:
             agent.start_mission()
+        if seed is not None:  # (realtime: once flying; OFFBOARD needs its setpoint stream)
+            for relay in relays:
+                relay.faulty.set()
         t1 = time.perf_counter()
-        flight, report = fly_station(res, agents, bus, sysids)
+        flight, report = fly_station(res, agents, bus, sysids, clock=clock, speed=speed,
+                                     lost_after_s=3.0)
         wall = (t1 - t0, time.perf_counter() - t1)
     counts = {k: sum(r.counts[k] for r in relays) for k in relays[0].counts}
     return flight, report, wall, counts
@@ -259,6 +264,19 @@ def test_lockstep_through_loss_duplication_and_reordering_equals_the_loss_free_r
           f"{clean_report.grant_resends})")
     assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
     assert counts["duplicated"] and counts["reordered"]
+
+
+def test_realtime_through_loss_duplication_and_reordering_reaches_the_target():
+    """The same faulty links in real time (twice real time): the mission completes with
+    0 collisions and nobody lost; the wall time is printed."""
+    res = load_scenario("case1_big_obstacle", [*SHORT, "mission.max_time_s=150"])
+    flight, report, wall, counts = _fly_through_relays(res, 11, "realtime", 2.0)
+    print(f"realtime x2 through faulty relays: {wall[0]:.2f} s to connect and start, "
+          f"{wall[1]:.2f} s to fly {flight.t_s[-1]:.1f} s; relays {counts}; "
+          f"deadlines missed {report.deadline_misses}")
+    assert flight.reached_target and flight_metrics(res, flight).collisions == 0
+    assert report.formation["lost_vehicles"] == []
+    assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
 
 
 @pytest.fixture
