@@ -74,7 +74,7 @@ def add_station_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--signing-key", metavar="FILE", default=None,
         help="MAVLink 2 signing on every link and signed bus states, with the swarm's key "
-        "(a file of 32 bytes, or 64 hex digits; README 'Security')")
+        "(a file of 32 bytes, or 64 hex digits; docs/safety.md)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the vehicles also take commands from this sender (e.g. 255 for QGroundControl; "
         "default: from the ground station's 245:190 only)")
     parser.add_argument("--signing-key", metavar="FILE", default=None,
-                        help="MAVLink 2 signing on every link with this key (README 'Security')")
+                        help="MAVLink 2 signing on every link with this key (docs/safety.md)")
 
 
 def resolve_host(host: str, flag: str) -> str:
