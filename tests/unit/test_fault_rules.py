@@ -1,0 +1,124 @@
+"""The rules behind the fault handling, without processes: which bus states the guard lets
+in, the re-parented formation, the members of a run and the scenario's obstacle check."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from gcs.bus.codec import VehicleState
+from gcs.bus.guard import MAX_SEQ_JUMP, RESYNC_AFTER, StateGuard, attachment, bus_key, zid_bytes
+from gcs.guidance.formation import reparent
+from gcs.guidance.outer_loop import OuterLoop
+from gcs.sim.scenario import load_scenario
+from gcs.station.membership import Loss, Membership
+from sitl.errors import ConfigError
+
+KEY = "qswarm/t/vehicle/1/state"
+OWNER, OTHER = zid_bytes("ab12"), zid_bytes("cd34")
+GUIDES = np.array([-1, 0, 0, 1, 2])  # the V: 2, 3 follow 1; 4 follows 2; 5 follows 3
+OFFSETS = np.array([[0, 0, 0], [-4, -8, 0], [-8, -4, 0], [-4, -8, 0], [-8, -4, 0]], float)
+
+
+def state(seq: int, x: float = 0.0, t: float | None = None, vx: float = 0.0) -> VehicleState:
+    return VehicleState(1, seq, seq * 0.1 if t is None else t, x, 0.0, 2.0, vx, 0.0, 0.0, 0.0)
+
+
+def offer(guard: StateGuard, st: VehicleState, now: float, sender: bytes = OWNER,
+          key: bytes | None = None) -> bool:
+    payload = st.encode()
+    return guard.check(st, KEY, payload, attachment(KEY, payload, sender, key), now)
+
+
+def test_the_guard_takes_states_only_from_the_owner_in_sequence_and_possible():
+    guard = StateGuard()
+    assert not offer(guard, state(1), 0.0)  # no token seen: unowned
+    guard.token(1, OWNER, True)
+    guard.token(1, OTHER, True)  # a second claimant does not own it
+    assert offer(guard, state(1), 0.0)
+    assert not offer(guard, state(2, x=0.1), 0.1, sender=OTHER)  # foreign
+    assert not offer(guard, state(1), 0.1)  # old
+    assert not offer(guard, state(2 + MAX_SEQ_JUMP, x=0.1), 0.1)  # seq_jump
+    assert not offer(guard, state(2, x=500.0), 0.1)  # a 500 m jump in 0.1 s: physics
+    assert not offer(guard, state(2, x=math.nan), 0.1)  # NaN: physics
+    assert not offer(guard, state(2, vx=90.0), 0.1)  # faster than the bound: physics
+    assert offer(guard, state(2, x=0.5), 0.1)
+    assert guard.dropped == {"unowned": 1, "foreign": 1, "signature": 0, "old": 1,
+                             "seq_jump": 1, "physics": 3, "resync": 0}
+
+
+def test_a_new_owner_starts_again_from_any_sequence_number():
+    guard = StateGuard()
+    guard.token(1, OWNER, True)
+    assert offer(guard, state(1000), 0.0)
+    assert guard.token(1, OWNER, False) is True  # the owner's token went
+    assert guard.token(1, OTHER, True) is True  # a restarted station holds it now
+    assert offer(guard, state(0, t=100.0), 0.5, sender=OTHER)
+    assert guard.owner(1) == OTHER
+
+
+def test_a_consistent_run_of_dropped_states_resynchronises_and_forgeries_never_do():
+    guard = StateGuard()
+    guard.token(1, OWNER, True)
+    assert offer(guard, state(1000, t=0.0), 0.0)
+    # the owner's publisher restarted its count without its token changing: old, but
+    # consistent among themselves; accepted after RESYNC_AFTER of them
+    accepted = [offer(guard, state(k, t=1.0 + k * 0.1), 1.0 + k * 0.1) for k in range(1, 40)]
+    assert accepted.index(True) == RESYNC_AFTER - 1 and guard.dropped["resync"] == 1
+    forged = [offer(guard, state(10**6 + k), 5.0, sender=OTHER) for k in range(100)]
+    assert not any(forged) and guard.dropped["foreign"] == 100
+
+
+def test_a_signed_guard_drops_a_bad_or_missing_tag():
+    key = bus_key(b"k" * 32)
+    guard = StateGuard(key)
+    guard.token(1, OWNER, True)
+    assert not offer(guard, state(1), 0.0)  # no tag
+    assert not offer(guard, state(1), 0.0, key=bus_key(b"x" * 32))  # another key
+    assert offer(guard, state(1), 0.0, key=key)
+    assert guard.dropped["signature"] == 2
+
+
+def test_a_lost_vehicles_followers_take_its_guide_and_keep_their_places():
+    survivors = reparent(GUIDES, OFFSETS, {2})  # vehicle 3 lost
+    assert survivors.rows == (0, 1, 3, 4)
+    assert survivors.guides.tolist() == [-1, 0, 1, 0]  # 5 follows the leader now
+    np.testing.assert_array_equal(survivors.offsets[3], OFFSETS[4] + OFFSETS[2])
+    np.testing.assert_array_equal(survivors.offsets[2], OFFSETS[3])  # 4 unchanged
+
+
+def test_a_lost_leader_is_replaced_by_the_next_vehicle_of_the_tree():
+    survivors = reparent(GUIDES, OFFSETS, {0})
+    assert survivors.rows[0] == 1
+    ideal = np.array([[0, 0, 0], [-4, -8, 0], [-8, -4, 0], [-8, -16, 0], [-16, -8, 0]], float)
+    for r, i in enumerate(survivors.rows[1:], start=1):  # every survivor at its ideal place
+        guide = survivors.rows[survivors.guides[r]]
+        np.testing.assert_allclose(ideal[guide] + survivors.offsets[r], ideal[i])
+    with pytest.raises(ValueError, match="every vehicle"):
+        reparent(GUIDES, OFFSETS, set(range(5)))
+
+
+def test_membership_re_parents_and_records_the_leader_policy():
+    res = load_scenario("case1_big_obstacle")
+    members = Membership(OuterLoop.from_scenario(res), [1, 2, 3, 4, 5], "land")
+    assert members.lose([Loss(3, 30.0, "process exited (code -9)")])[0].sysid == 3
+    assert members.lose([Loss(3, 31.0, "again")]) == []  # once only
+    assert members.row_sysids == [1, 2, 4, 5] and not members.leader_lost
+    members.lose([Loss(1, 40.0, "bus liveliness lost")])
+    summary = members.summary()
+    assert summary["leader_lost_policy"] == "land" and summary["leader_sysid"] == 2
+    assert [loss["sysid"] for loss in summary["lost_vehicles"]] == [3, 1]
+    with pytest.raises(ValueError, match="leader policy"):
+        Membership(OuterLoop.from_scenario(res), [1, 2, 3, 4, 5], "panic")
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("obstacles=[{x_m: 1.0, y_m: 1.0, height_m: 50.0, radius_m: 5.0}]", "starts_m[0]"),
+    ("mission.target_m=[200.0, 200.0, 30.0]", "mission.target_m"),
+])
+def test_a_start_or_target_inside_an_obstacle_is_a_config_error_naming_the_key(override, key):
+    with pytest.raises(ConfigError, match=re.escape(key)):
+        load_scenario("case1_big_obstacle", [override])
