@@ -13,10 +13,10 @@ Semantics:
   older or repeated one is dropped. Every received state passes :class:`gcs.bus.guard.StateGuard`
   first: it must come from the session that owns the vehicle (the first liveliness token
   seen; with a bus key, signed), follow the last one in sequence (at most
-  :data:`gcs.bus.guard.MAX_SEQ_JUMP` ahead) and be physically possible; drops are counted in
-  :attr:`Bus.dropped`. When the owner changes (its token went: a restarted publisher counts
-  from 0 again), the next state is accepted whatever its ``seq``. The
-  last state of a vanished vehicle is kept (its last known position still matters). The
+  :data:`gcs.bus.guard.MAX_SEQ_JUMP` ahead, more after a silence) and be physically
+  possible; drops are counted in :attr:`Bus.dropped`. When the owner changes (its token
+  went: a restarted publisher counts from 0 again), the next state is accepted whatever its
+  ``seq``. The last state of a vanished vehicle is kept (its last known position still matters). The
   last :data:`HISTORY` accepted states per vehicle are also kept by ``seq``, so a lockstep
   station can ask for exactly tick ``k`` (:meth:`Bus.wait_seq`) even when a faster
   neighbour has already published ``k + 1``.

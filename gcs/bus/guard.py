@@ -12,8 +12,10 @@ swarm, and counts what it drops (:attr:`StateGuard.dropped`, by reason):
   of the key expression, the payload and the owner id; a state without a valid tag is dropped
   (``signature``) whoever sends it.
 * **sequence**: a state must be newer than the last accepted one and at most
-  :data:`MAX_SEQ_JUMP` ahead of it (``old``, ``seq_jump``); after the owner changes any
-  sequence number starts again.
+  :data:`MAX_SEQ_JUMP` + :data:`MAX_SEQ_RATE_HZ` x the wall time since that one arrived ahead
+  of it (``old``, ``seq_jump``: a publisher silent for a while comes back with its count
+  moved on, a forged count is far beyond); after the owner changes any sequence number starts
+  again.
 * **physics**: finite fields, ``t_s >= 0``, speed at most ``max_speed_mps``, and a position at
   most ``max_speed_mps`` x the elapsed time (the larger of the states' sim times and their
   arrival times) + :data:`JUMP_MARGIN_M` from the last accepted one (``physics``).
@@ -33,8 +35,12 @@ from dataclasses import dataclass, field
 
 from gcs.bus.codec import VehicleState
 
-#: A state more than this many sequence numbers ahead of the last accepted one is dropped.
+#: A state more than this many sequence numbers ahead of the last accepted one (plus
+#: :data:`MAX_SEQ_RATE_HZ` per wall second since it arrived) is dropped.
 MAX_SEQ_JUMP = 500
+#: Sequence numbers a publisher may use per wall second (a lockstep station runs ticks many
+#: times faster than real time) [1/s].
+MAX_SEQ_RATE_HZ = 2000.0
 #: Slack added to the reachable distance between two states [m] (telemetry noise, rounding).
 JUMP_MARGIN_M = 2.0
 #: Default bound on a vehicle's speed [m/s] (a Qdrone cruises at 5 m/s).
@@ -189,7 +195,7 @@ class StateGuard:
         if not restarted:
             if state.seq <= last.seq:
                 return "old"
-            if state.seq - last.seq > MAX_SEQ_JUMP:
+            if state.seq - last.seq > MAX_SEQ_JUMP + MAX_SEQ_RATE_HZ * max(now_s - last_s, 0.0):
                 return "seq_jump"
         elapsed = max(state.t_s - last.t_s, now_s - last_s, 0.0)
         dx, dy, dz = state.x_m - last.x_m, state.y_m - last.y_m, state.z_m - last.z_m

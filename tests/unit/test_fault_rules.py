@@ -41,11 +41,12 @@ def test_the_guard_takes_states_only_from_the_owner_in_sequence_and_possible():
     assert offer(guard, state(1), 0.0)
     assert not offer(guard, state(2, x=0.1), 0.1, sender=OTHER)  # foreign
     assert not offer(guard, state(1), 0.1)  # old
-    assert not offer(guard, state(2 + MAX_SEQ_JUMP, x=0.1), 0.1)  # seq_jump
+    assert not offer(guard, state(2 + 10 * MAX_SEQ_JUMP, x=0.1), 0.1)  # seq_jump
     assert not offer(guard, state(2, x=500.0), 0.1)  # a 500 m jump in 0.1 s: physics
     assert not offer(guard, state(2, x=math.nan), 0.1)  # NaN: physics
     assert not offer(guard, state(2, vx=90.0), 0.1)  # faster than the bound: physics
     assert offer(guard, state(2, x=0.5), 0.1)
+    assert offer(guard, state(3 + MAX_SEQ_JUMP, x=0.5), 1.1)  # back after a silent second
     assert guard.dropped == {"unowned": 1, "foreign": 1, "signature": 0, "old": 1,
                              "seq_jump": 1, "physics": 3, "resync": 0}
 
