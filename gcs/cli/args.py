@@ -10,8 +10,6 @@ from gcs.sim.scenario import ResolvedScenario, load_scenario
 from gcs.station.scheduling import IDLE_CPUS, VEHICLE_SCHEDULING
 from sitl.errors import ConfigError
 
-STRATEGIES = ("total", "minimal", "combined")
-
 
 def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:
     """The scenario name and its ``--set`` overrides."""

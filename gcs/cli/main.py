@@ -23,8 +23,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "gcs": ("gcs.cli.run", "run the ground-station agents of some vehicles (others elsewhere)"),
     "vehicles": ("gcs.cli.vehicles",
                  "start a scenario's vehicles as SITL processes, until Ctrl-C"),
-    "compare": ("gcs.sim.studies", "fly every strategy on a scenario: the paper's Table XI"),
-    "sweep": ("gcs.sim.studies", "fly a grid of scenario values in parallel: the paper's Table X"),
+    "compare": ("gcs.cli.studies", "fly every strategy on a scenario: the paper's Table XI"),
+    "sweep": ("gcs.cli.studies", "fly a grid of scenario values in parallel: the paper's Table X"),
+    "study": ("gcs.cli.studies",
+              "Monte-Carlo study: random obstacles and starts, every point on Dask"),
+    "departures": ("gcs.cli.studies",
+                   "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
 }
 
@@ -75,21 +79,22 @@ def main(argv: list[str] | None = None) -> int:
 def _compile_first(args: argparse.Namespace) -> None:
     """The kernels of subcommands whose own modules do not compile them up front (``run``,
     ``gcs`` and ``vehicles`` do), with the first-run progress line: ``sitl`` (the vehicle's),
-    ``compare`` and ``sweep`` (the in-process engine's, once here rather than in every worker
-    process)."""
+    ``compare``, ``sweep``, ``study`` and ``departures`` (the in-process engine's, once here
+    rather than in every worker process: the workers load them from the cache)."""
     from sitl.jit import compile_kernels
 
     if args.command == "sitl":
         from sitl.launch import warm_kernels
 
         compile_kernels({"vehicle": warm_kernels})
-    elif args.command in ("compare", "sweep"):
+    elif args.command in ("compare", "sweep", "study", "departures"):
         import functools
 
-        from gcs.cli.args import resolve
         from gcs.cli.warm import METRICS, warm_engine
+        from gcs.sim.scenario import load_scenario
 
-        short = resolve(args, None, ["mission.max_time_s=0"])
+        short = load_scenario(getattr(args, "scenario", "case1_big_obstacle"),
+                              [*args.overrides, "mission.max_time_s=0"])
         compile_kernels({"engine": functools.partial(warm_engine, short)}, {"metrics": METRICS})
 
 

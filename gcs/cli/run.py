@@ -19,7 +19,6 @@ from contextlib import ExitStack
 
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
 from gcs.cli.args import (
-    STRATEGIES,
     add_scenario_arguments,
     add_scheduling_arguments,
     default_folder,
@@ -28,6 +27,7 @@ from gcs.cli.args import (
     sysid_list,
 )
 from gcs.sim.scenario import ResolvedScenario
+from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
 from sitl.jit import compile_kernels
