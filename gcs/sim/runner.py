@@ -122,6 +122,15 @@ def read_results(path: Path | None, points: Sequence[Point]) -> dict[int, dict]:
     return done
 
 
+def _end_line(path: Path) -> None:
+    """End a last line a kill cut short, so the next record starts on a line of its own."""
+    if path.is_file() and path.stat().st_size:
+        with path.open("rb+") as f:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                f.write(b"\n")
+
+
 def append_result(path: Path | None, rec: dict) -> None:
     """Append one record as one line, in one write (a kill leaves whole lines behind)."""
     if path is None:
@@ -147,6 +156,7 @@ def run_points(points: Sequence[Point], *, results: Path | None = None,
     records found in ``results``) and after each point."""
     if results is not None:
         results.parent.mkdir(parents=True, exist_ok=True)
+        _end_line(results)
     done = read_results(results, points)
     if retry_failed:
         done = {i: r for i, r in done.items() if r["error"] is None}

@@ -1,25 +1,39 @@
 """The swarm over five hosts: the compose layout (a Zenoh router, two vehicle hosts, two ground
-stations) run with its own commands in network namespaces on one bridge, real addresses."""
+stations) run with its own commands (``qswarm router``, ``qswarm vehicles``, ``qswarm gcs``) in
+network namespaces on one bridge, real addresses (:mod:`gcs.bench.layout`).
+
+* lockstep: case I completes and each station's view equals the in-process engine, every
+  vehicle, every tick;
+* realtime (speed 3): case I completes with no collision although the router is stopped
+  mid-flight and started again 1 s later.
+"""
 
 from __future__ import annotations
 
 import csv
-import json
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gcs.bench.hosts import VirtualHosts, compose_commands, stop, unavailable
+from gcs.bench.hosts import compose_commands, unavailable
+from gcs.bench.layout import STATIONS, fly_layout
 from gcs.guidance.outer_loop import wire
 from gcs.sim.engine import fly
 from gcs.sim.scenario import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 
-HOSTS = ("router", "vehicles-a", "vehicles-b", "gcs-a", "gcs-b")
-STATIONS = ("gcs-a", "gcs-b")
+#: realtime speed of the router-restart run: at 4 on 2 loaded cores a station stalled past
+#: the vehicles' offboard-loss time (1 s of sim time = 0.25 s of wall time) now and then
+REALTIME_SPEED = "3"
+
+
+@pytest.fixture(autouse=True)
+def _namespaces():
+    why = unavailable()
+    if why is not None:
+        pytest.skip(f"no network namespaces: {why}")
 
 
 def _positions(path: Path) -> np.ndarray:
@@ -31,53 +45,36 @@ def _positions(path: Path) -> np.ndarray:
     return xyz.reshape(-1, n, 3).astype(np.float32)
 
 
-def _fly_layout(tmp_path: Path, env: dict[str, str], *, timeout_s: float,
-                kill_router_at_s: float | None = None) -> dict[str, dict]:
-    """Start every compose service in its own namespace (cwd ``tmp_path``: the run folders
-    land there), wait for both stations; their summaries by station."""
-    commands = compose_commands(env)
-    logs = {}
-    with VirtualHosts(HOSTS) as hosts:
-        procs = {}
-        for name in HOSTS:  # the router first, the stations before their vehicles
-            logs[name] = (tmp_path / f"{name}.log").open("w")
-            procs[name] = hosts.qswarm(name, commands[name], cwd=tmp_path, stdout=logs[name],
-                                       stderr=logs[name])
-        deadline = time.monotonic() + timeout_s
-        started = time.monotonic()
-        killed = False
-        while any(procs[s].poll() is None for s in STATIONS) and time.monotonic() < deadline:
-            if (kill_router_at_s is not None and not killed
-                    and time.monotonic() - started > kill_router_at_s):
-                stop(procs["router"])
-                time.sleep(1.0)
-                procs["router"] = hosts.qswarm("router", commands["router"], cwd=tmp_path,
-                                               stdout=logs["router"], stderr=logs["router"])
-                killed = True
-            time.sleep(0.2)
-        codes = {s: procs[s].poll() for s in STATIONS}
-    for log in logs.values():
-        log.close()
-    text = {name: (tmp_path / f"{name}.log").read_text()[-2000:] for name in HOSTS}
-    assert all(c is not None for c in codes.values()), f"stations still running: {text}"
-    out = {}
-    for station in STATIONS:
-        summary = tmp_path / "runs" / f"compose-{station}" / "summary.json"
-        assert summary.is_file(), text[station]
-        out[station] = json.loads(summary.read_text()) | {"exit": codes[station]}
-    return out
+def _landed(path: Path) -> list[int]:
+    """The vehicles a station last saw on the ground while their reference was in the air
+    (a vehicle that left OFFBOARD: its failsafe landed it)."""
+    xyz = _positions(path)
+    with path.open() as f:
+        rows = list(csv.DictReader(f))[-xyz.shape[1]:]
+    return [int(r["vehicle"]) for r in rows
+            if float(r["z_m"]) < 0.5 and float(r["z_ref_m"] or "nan") > 1.0]
 
 
 def test_case1_lockstep_over_five_hosts_equals_the_engine(tmp_path):
-    why = unavailable()
-    if why is not None:
-        pytest.skip(f"no network namespaces: {why}")
-    summaries = _fly_layout(tmp_path, {"CLOCK": "lockstep"}, timeout_s=240.0)
+    run = fly_layout(tmp_path, compose_commands({"CLOCK": "lockstep"}), timeout_s=240.0)
+    assert run.failure() is None, run.failure()
     engine = fly(load_scenario("case1_big_obstacle"))
     expected = wire(engine.states[:, :, :3]).astype(np.float32)
-    for station, summary in summaries.items():
-        assert summary["exit"] == 0, summary
-        assert summary["reached_target"] and summary["collisions"] == 0
+    for station in STATIONS:
         seen = _positions(tmp_path / "runs" / f"compose-{station}" / "trajectory.csv")
         assert seen.shape == expected.shape
         assert np.abs(seen - expected).max() == 0.0, station  # every vehicle, every tick
+
+
+def test_case1_realtime_survives_a_router_restart(tmp_path):
+    commands = compose_commands({"CLOCK": "realtime", "SPEED": REALTIME_SPEED})
+    run = fly_layout(tmp_path, commands, timeout_s=300.0, kill_router_after_sim_s=60.0)
+    assert run.router_starts == 2, run.logs["gcs-a"]
+    assert run.logs["router"].count("ready") == 2, run.logs["router"]
+    landed = {s: _landed(tmp_path / "runs" / f"compose-{s}" / "trajectory.csv")
+              for s in STATIONS if (tmp_path / "runs" / f"compose-{s}").is_dir()}
+    assert run.failure() is None, f"{run.failure()}; vehicles landed by failsafe: {landed}"
+    for station in STATIONS:
+        summary = run.summaries[station]
+        assert summary["reached_target"] and summary["collisions"] == 0, summary
+        assert summary["sim_time_s"] < 400.0  # flown, not timed out

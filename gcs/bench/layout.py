@@ -1,0 +1,212 @@
+"""The compose layout flown over network namespaces: ``docker/compose.yaml``'s five services
+(a Zenoh router, two vehicle hosts, two ground stations), each in its own namespace
+(:class:`gcs.bench.hosts.VirtualHosts`), started with the compose file's own commands.
+
+:func:`scaled_commands` keeps that structure for any number of vehicles and any scenario
+file: the first half of the vehicles on ``vehicles-a``/``gcs-a``, the rest on
+``vehicles-b``/``gcs-b``. :func:`fly_layout` starts the services, optionally kills the router
+mid-flight and starts it again, waits for both stations and returns what they wrote and what
+each host's processes cost (CPU time during the flight, from ``/proc``). The multi-host test
+(``tests/e2e/test_multihost.py``) and ``qswarm bench swarm``'s multi-host rows use it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gcs.bench.hosts import VirtualHosts, compose_commands, stop
+
+SERVICES = ("router", "vehicles-a", "vehicles-b", "gcs-a", "gcs-b")
+STATIONS = ("gcs-a", "gcs-b")
+VEHICLE_HOSTS = ("vehicles-a", "vehicles-b")
+#: a station's progress line (``qswarm gcs``, not on a terminal)
+_PROGRESS = re.compile(r"^\s+sim\s+([0-9.]+) s", re.M)
+
+
+def scaled_commands(scenario: str, n: int, env: Mapping[str, str] | None = None,
+                    extra: tuple[str, ...] = ()) -> dict[str, list[str]]:
+    """The compose services' commands with ``scenario`` (a name or a path) in place of the
+    compose file's, ``n`` vehicles split over the two vehicle hosts and their stations (as
+    compose splits its five: the first host's share first), and ``extra`` arguments for every
+    vehicle host and station (e.g. ``--set`` overrides)."""
+    commands = compose_commands(env)
+    lists = sorted({argv[argv.index("--vehicles") + 1] for argv in commands.values()
+                    if "--vehicles" in argv}, key=lambda text: int(text.split(",")[0]))
+    first = -(-n // len(lists)) if len(lists) > 1 else n
+    shares = [range(1, first + 1), range(first + 1, n + 1)][:len(lists)]
+    new = {old: ",".join(map(str, share)) for old, share in zip(lists, shares, strict=True)}
+    out = {}
+    for name, argv in commands.items():
+        argv = list(argv)
+        if "--vehicles" in argv:
+            at = argv.index("--vehicles") + 1
+            argv[at] = new[argv[at]]
+            argv[1] = scenario
+            argv += list(extra)
+        out[name] = argv
+    return out
+
+
+@dataclass
+class LayoutRun:
+    """What one flight of the layout left: each station's summary (with its exit code),
+    each service's log tail, the router's starts and the CPU time [s] each host's
+    processes used from the flight's first progress line to the last sample."""
+
+    summaries: dict[str, dict] = field(default_factory=dict)
+    logs: dict[str, str] = field(default_factory=dict)
+    router_starts: int = 0
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    flight_wall_s: float = 0.0
+    vehicle_rss_mb: float = 0.0  #: memory of the vehicle processes, summed, at the flight start
+
+    def failure(self) -> str | None:
+        """Why the run is not a completed flight of both stations (None: it is)."""
+        for station in STATIONS:
+            s = self.summaries.get(station)
+            if s is None:
+                return f"{station} wrote no summary: {self.logs.get(station, '')[-1500:]}"
+            if s["exit"] != 0 or not s["reached_target"] or s["collisions"]:
+                return (f"{station}: exit {s['exit']}, reached {s['reached_target']}, "
+                        f"collisions {s['collisions']}")
+        return None
+
+
+def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: float,
+               kill_router_after_sim_s: float | None = None,
+               quiet_before_stations_s: float = 0.0) -> LayoutRun:
+    """Run every service of ``commands`` in its own namespace, cwd ``folder`` (the run
+    folders and ``SERVICE.log`` land there), until both stations exit or ``timeout_s``.
+
+    ``kill_router_after_sim_s``: once ``gcs-a`` reports this sim time, the router is stopped
+    and started again 1 s later. ``quiet_before_stations_s``: start the stations only when
+    the vehicle hosts have printed their links and the CPUs have been idle half the time for
+    1 s (at most this long): many vehicle processes starting at once load the machine for a
+    while."""
+    folder.mkdir(parents=True, exist_ok=True)
+    run = LayoutRun()
+    logs = {name: (folder / f"{name}.log").open("w") for name in commands}
+    try:
+        with VirtualHosts(list(commands)) as hosts:
+            def start(name: str):
+                return hosts.qswarm(name, commands[name], cwd=folder, stdout=logs[name],
+                                    stderr=logs[name])
+
+            procs = {name: start(name) for name in commands if name not in STATIONS}
+            run.router_starts = 1
+            if quiet_before_stations_s > 0:
+                _wait_quiet(folder, procs, quiet_before_stations_s)
+            procs |= {name: start(name) for name in STATIONS}
+            deadline = time.monotonic() + timeout_s
+            cpu_at_start: dict[str, float] | None = None
+            cpu_last: dict[str, float] = {}
+            flight_start = 0.0
+            killed = kill_router_after_sim_s is None
+            while (any(procs[s].poll() is None for s in STATIONS)
+                   and time.monotonic() < deadline):
+                cpu_last = {name: _tree_cpu_s(p.pid) for name, p in procs.items()}
+                if cpu_at_start is None and all(_sim_seconds(folder, s) is not None
+                                                for s in STATIONS):
+                    cpu_at_start, flight_start = dict(cpu_last), time.monotonic()
+                    run.vehicle_rss_mb = sum(_tree_rss_mb(procs[h].pid) for h in VEHICLE_HOSTS
+                                             if h in procs)
+                if not killed and (_sim_seconds(folder, "gcs-a") or 0.0) >= \
+                        kill_router_after_sim_s:
+                    stop(procs["router"])
+                    time.sleep(1.0)
+                    procs["router"] = start("router")
+                    run.router_starts += 1
+                    killed = True
+                time.sleep(0.5)
+            run.flight_wall_s = time.monotonic() - flight_start if flight_start else 0.0
+            if cpu_at_start is not None:
+                run.cpu_s = {name: cpu_last.get(name, 0.0) - cpu_at_start.get(name, 0.0)
+                             for name in cpu_last}
+            codes = {s: procs[s].poll() for s in STATIONS}
+    finally:
+        for log in logs.values():
+            log.close()
+    run.logs = {name: (folder / f"{name}.log").read_text()[-4000:] for name in commands}
+    for station in STATIONS:
+        summary = _station_folder(folder, commands[station]) / "summary.json"
+        if summary.is_file() and codes[station] is not None:
+            run.summaries[station] = json.loads(summary.read_text()) | {"exit": codes[station]}
+    return run
+
+
+def _station_folder(folder: Path, argv: list[str]) -> Path:
+    return folder / argv[argv.index("--out") + 1]
+
+
+def _sim_seconds(folder: Path, station: str) -> float | None:
+    """The last sim time ``station`` reported in its log (None: none yet)."""
+    with contextlib.suppress(OSError):
+        found = _PROGRESS.findall((folder / f"{station}.log").read_text())
+        if found:
+            return float(found[-1])
+    return None
+
+
+def _wait_quiet(folder: Path, procs: dict, limit_s: float) -> None:
+    deadline = time.monotonic() + limit_s
+
+    def started(host: str) -> bool:
+        with contextlib.suppress(OSError):
+            return "API link" in (folder / f"{host}.log").read_text()
+        return False
+
+    while time.monotonic() < deadline:
+        if all(started(h) for h in VEHICLE_HOSTS if h in procs):
+            break
+        time.sleep(0.5)
+    while time.monotonic() < deadline:
+        busy0, all0 = _cpu_ticks()
+        time.sleep(1.0)
+        busy1, all1 = _cpu_ticks()
+        if (busy1 - busy0) <= 0.5 * max(all1 - all0, 1):
+            return
+
+
+def _cpu_ticks() -> tuple[int, int]:
+    """The machine's (busy, all) CPU time so far [clock ticks]."""
+    fields = [int(f) for f in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
+    return sum(fields) - fields[3] - fields[4], sum(fields)
+
+
+def _descendants(pid: int) -> list[int]:
+    """``pid`` and every live process below it."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{p}/task"):
+                todo += [int(c) for c in
+                         Path(f"/proc/{p}/task/{task}/children").read_text().split()]
+    return out
+
+
+def _tree_cpu_s(pid: int) -> float:
+    """CPU time [s] (user + system) of ``pid``'s live process tree."""
+    ticks = 0
+    for p in _descendants(pid):
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            ticks += int(fields[11]) + int(fields[12])
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def _tree_rss_mb(pid: int) -> float:
+    """Resident memory [MB] of ``pid``'s live process tree."""
+    pages = 0
+    for p in _descendants(pid):
+        with contextlib.suppress(OSError, IndexError):
+            pages += int(Path(f"/proc/{p}/statm").read_text().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
