@@ -1,7 +1,9 @@
 """docker/: no Docker engine runs here, so check what can be checked without one: every
 service's command parses with the real ``qswarm`` command line, the vehicle hosts send their
-API links to the station that flies those vehicles, every vehicle is flown exactly once, and
-the Dockerfile copies what exists."""
+API links to the station that flies those vehicles, every vehicle is flown exactly once, the
+namespace layout (:mod:`gcs.bench.layout`) is the compose file's, the ``zenohd`` override
+replaces only the router and keeps its endpoint and lease, and the Dockerfile copies what
+exists."""
 
 from __future__ import annotations
 
@@ -12,15 +14,29 @@ from pathlib import Path
 import pytest
 import yaml
 
+from gcs.bench.hosts import compose_commands
+from gcs.bench.layout import SERVICES, STATIONS, VEHICLE_HOSTS, scaled_commands
+from gcs.bus.config import LEASE_MS
 from gcs.cli.main import SUBCOMMANDS, _entry_points
 
 DOCKER = Path(__file__).resolve().parents[2] / "docker"
 
 
-def services() -> dict:
-    text = (DOCKER / "compose.yaml").read_text()
+class _ComposeLoader(yaml.SafeLoader):
+    """YAML with compose's ``!reset`` tag (an override that clears a merged value)."""
+
+
+_ComposeLoader.add_constructor("!reset", lambda loader, node: "!reset")
+
+
+def _load(name: str) -> dict:
+    text = (DOCKER / name).read_text()
     text = re.sub(r"\$\{(\w+):-([^}]*)\}", r"\2", text)  # compose's default substitution
-    return yaml.safe_load(text)["services"]
+    return yaml.load(text, Loader=_ComposeLoader)["services"]
+
+
+def services() -> dict:
+    return _load("compose.yaml")
 
 
 def parse(command: list[str]) -> argparse.Namespace:
@@ -53,6 +69,48 @@ def test_vehicles_go_to_the_station_that_flies_them():
                 sent[sysid] = args.api_host
             assert args.api_host in svc["depends_on"]
     assert flown == sent and sorted(flown) == [1, 2, 3, 4, 5]
+
+
+def test_the_namespace_layout_is_the_compose_layout():
+    commands = compose_commands({"CLOCK": "lockstep"})
+    assert tuple(commands) == SERVICES  # the harness starts the compose services ...
+    assert set(STATIONS) | set(VEHICLE_HOSTS) | {"router"} == set(commands)
+    # ... and its scaled layout of compose's own scenario and count is compose's
+    assert scaled_commands("case1_big_obstacle", 5, {"CLOCK": "lockstep"}) == commands
+
+
+def test_a_scaled_layout_splits_the_vehicles_like_compose():
+    extra = ("--set", "mission.max_time_s=10")
+    commands = scaled_commands("grid.yaml", 25, {"CLOCK": "realtime"}, extra)
+    ids = {name: parse(argv).vehicles for name, argv in commands.items()
+           if "--vehicles" in argv}
+    assert ids["vehicles-a"] == ids["gcs-a"] == list(range(1, 14))
+    assert ids["vehicles-b"] == ids["gcs-b"] == list(range(14, 26))
+    for name in (*STATIONS, *VEHICLE_HOSTS):
+        assert commands[name][1] == "grid.yaml" and commands[name][-2:] == list(extra)
+        assert parse(commands[name]).clock == "realtime"
+    assert commands["router"] == compose_commands()["router"]
+
+
+def test_the_zenohd_override_replaces_only_the_router():
+    base, override = services(), _load("compose.zenohd.yaml")
+    assert set(override) == {"router"}
+    router = override["router"]
+    assert router["image"].startswith("eclipse/zenoh:")
+    assert router["build"] == "!reset"  # not built from our Dockerfile
+    args = router["command"]
+    listen = args[args.index("--listen") + 1]
+    assert listen == base["router"]["command"][base["router"]["command"].index("--listen") + 1]
+    port = listen.rsplit(":", 1)[1]
+    for svc in base.values():
+        if svc["command"][0] == "gcs":
+            assert parse(svc["command"]).zenoh_connect == [f"tcp/router:{port}"]
+    assert f"transport/link/tx/lease:{LEASE_MS}" in args
+    assert "--no-multicast-scouting" in args
+    # zenohd's own flags only (its command line: -c, -l, -e, --cfg, ...)
+    known = {"--listen", "--connect", "--config", "--cfg", "--no-multicast-scouting",
+             "--rest-http-port", "--no-timestamp", "--adminspace-permissions", "--id"}
+    assert {a for a in args if a.startswith("--")} <= known
 
 
 def test_dockerfile_copies_what_exists():
