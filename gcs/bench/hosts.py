@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import ipaddress
+import itertools
 import os
 import re
 import shutil
@@ -29,6 +30,7 @@ REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "docker" / "compose.yaml"
 #: The compose file's name for the Docker host (QGroundControl's machine).
 DOCKER_HOST = "host.docker.internal"
+_INSTANCES = itertools.count()
 _VARIABLE = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
 
 
@@ -67,14 +69,17 @@ class VirtualHosts:
     the others by name. Use as a context manager: namespaces, bridge, their ``/etc/netns``
     files and every process started with :meth:`start` are removed on exit."""
 
-    def __init__(self, hosts: Sequence[str], subnet: str = "10.213.0.0/24") -> None:
+    def __init__(self, hosts: Sequence[str], subnet: str | None = None) -> None:
         self.names = list(hosts)
-        net = ipaddress.ip_network(subnet)
+        instance = next(_INSTANCES)
+        # names and subnet of their own: one after the other in a process (a deleted
+        # namespace's links may linger a moment) and beside another process's hosts
+        tag = (os.getpid() * 8 + instance) % 100000
+        net = ipaddress.ip_network(subnet or f"10.213.{tag % 250}.0/24")
         addresses = [str(a) for a in net.hosts()]
         self.prefix = net.prefixlen
         self.bridge_address = addresses[0]
         self.addresses = dict(zip(self.names, addresses[1:], strict=False))
-        tag = os.getpid() % 100000
         self._bridge = f"qsb{tag}"
         self._ns = {name: f"qs{tag}-{i}" for i, name in enumerate(self.names)}
         self._procs: list[subprocess.Popen] = []
@@ -100,6 +105,7 @@ class VirtualHosts:
                 if len(outside) > 15:  # interface names are at most 15 characters
                     inside, outside = f"qv{i}x{ns[2:7]}", f"qw{i}x{ns[2:7]}"
                 self._ip("link", "add", inside, "type", "veth", "peer", "name", outside)
+                self._made.append(["ip", "link", "del", outside])  # (both ends, at once)
                 self._ip("link", "set", inside, "netns", ns)
                 self._ip("link", "set", outside, "master", self._bridge)
                 self._ip("link", "set", outside, "up")

@@ -6,7 +6,7 @@
 file: the first half of the vehicles on ``vehicles-a``/``gcs-a``, the rest on
 ``vehicles-b``/``gcs-b``. :func:`fly_layout` starts the services, optionally kills the router
 mid-flight and starts it again, waits for both stations and returns what they wrote and what
-each host's processes cost (CPU time during the flight, from ``/proc``). The multi-host test
+each host's processes cost (CPU time sampled from ``/proc``). The multi-host test
 (``tests/e2e/test_multihost.py``) and ``qswarm bench swarm``'s multi-host rows use it.
 """
 
@@ -20,6 +20,8 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from gcs.bench.hosts import VirtualHosts, compose_commands, stop
 
@@ -57,15 +59,15 @@ def scaled_commands(scenario: str, n: int, env: Mapping[str, str] | None = None,
 @dataclass
 class LayoutRun:
     """What one flight of the layout left: each station's summary (with its exit code),
-    each service's log tail, the router's starts and the CPU time [s] each host's
-    processes used from the flight's first progress line to the last sample."""
+    each service's log tail, the router's starts, and CPU samples of each host's processes."""
 
     summaries: dict[str, dict] = field(default_factory=dict)
     logs: dict[str, str] = field(default_factory=dict)
     router_starts: int = 0
-    cpu_s: dict[str, float] = field(default_factory=dict)
-    flight_wall_s: float = 0.0
-    vehicle_rss_mb: float = 0.0  #: memory of the vehicle processes, summed, at the flight start
+    #: (seconds since the stations started, {service: CPU time [s] of its processes so far})
+    cpu_samples: list[tuple[float, dict[str, float]]] = field(default_factory=list)
+    flight_start_s: float | None = None  #: when both stations had reported sim time 0
+    vehicle_pss_mb: float = 0.0  #: the vehicle processes' memory (PSS), at the flight start
 
     def failure(self) -> str | None:
         """Why the run is not a completed flight of both stations (None: it is)."""
@@ -77,6 +79,20 @@ class LayoutRun:
                 return (f"{station}: exit {s['exit']}, reached {s['reached_target']}, "
                         f"collisions {s['collisions']}")
         return None
+
+    def cpu_between(self, t0: float, t1: float) -> dict[str, float]:
+        """CPU time [s] of each service's processes from ``t0`` to ``t1`` (interpolated
+        between the samples, :data:`SAMPLE_S` apart)."""
+        def at(t: float, name: str) -> float:
+            times = [ts for ts, _ in self.cpu_samples]
+            values = [cpu.get(name, 0.0) for _, cpu in self.cpu_samples]
+            return float(np.interp(t, times, values))
+
+        names = self.cpu_samples[-1][1] if self.cpu_samples else {}
+        return {name: at(t1, name) - at(t0, name) for name in names}
+
+
+SAMPLE_S = 0.2  #: CPU sampling interval of :func:`fly_layout` [s]
 
 
 def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: float,
@@ -104,18 +120,24 @@ def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: fl
             if quiet_before_stations_s > 0:
                 _wait_quiet(folder, procs, quiet_before_stations_s)
             procs |= {name: start(name) for name in STATIONS}
-            deadline = time.monotonic() + timeout_s
-            cpu_at_start: dict[str, float] | None = None
-            cpu_last: dict[str, float] = {}
-            flight_start = 0.0
+            began = time.monotonic()
+            deadline = began + timeout_s
+            seen: dict[tuple[str, int], float] = {}  # (service, pid) -> CPU time so far
             killed = kill_router_after_sim_s is None
             while (any(procs[s].poll() is None for s in STATIONS)
                    and time.monotonic() < deadline):
-                cpu_last = {name: _tree_cpu_s(p.pid) for name, p in procs.items()}
-                if cpu_at_start is None and all(_sim_seconds(folder, s) is not None
-                                                for s in STATIONS):
-                    cpu_at_start, flight_start = dict(cpu_last), time.monotonic()
-                    run.vehicle_rss_mb = sum(_tree_rss_mb(procs[h].pid) for h in VEHICLE_HOSTS
+                now = time.monotonic() - began
+                for name, proc in procs.items():
+                    for pid, cpu in _tree_cpu_s(proc.pid).items():
+                        seen[name, pid] = max(cpu, seen.get((name, pid), 0.0))
+                totals = dict.fromkeys(procs, 0.0)
+                for (name, _), cpu in seen.items():
+                    totals[name] += cpu
+                run.cpu_samples.append((now, totals))
+                if run.flight_start_s is None and all(_sim_seconds(folder, s) is not None
+                                                      for s in STATIONS):
+                    run.flight_start_s = now
+                    run.vehicle_pss_mb = sum(_tree_pss_mb(procs[h].pid) for h in VEHICLE_HOSTS
                                              if h in procs)
                 if not killed and (_sim_seconds(folder, "gcs-a") or 0.0) >= \
                         kill_router_after_sim_s:
@@ -124,11 +146,7 @@ def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: fl
                     procs["router"] = start("router")
                     run.router_starts += 1
                     killed = True
-                time.sleep(0.5)
-            run.flight_wall_s = time.monotonic() - flight_start if flight_start else 0.0
-            if cpu_at_start is not None:
-                run.cpu_s = {name: cpu_last.get(name, 0.0) - cpu_at_start.get(name, 0.0)
-                             for name in cpu_last}
+                time.sleep(SAMPLE_S)
             codes = {s: procs[s].poll() for s in STATIONS}
     finally:
         for log in logs.values():
@@ -193,20 +211,23 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
-def _tree_cpu_s(pid: int) -> float:
-    """CPU time [s] (user + system) of ``pid``'s live process tree."""
-    ticks = 0
+def _tree_cpu_s(pid: int) -> dict[int, float]:
+    """CPU time [s] (user + system) of each live process of ``pid``'s tree."""
+    out = {}
+    tick = os.sysconf("SC_CLK_TCK")
     for p in _descendants(pid):
         with contextlib.suppress(OSError):
             fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
-            ticks += int(fields[11]) + int(fields[12])
-    return ticks / os.sysconf("SC_CLK_TCK")
+            out[p] = (int(fields[11]) + int(fields[12])) / tick
+    return out
 
 
-def _tree_rss_mb(pid: int) -> float:
-    """Resident memory [MB] of ``pid``'s live process tree."""
-    pages = 0
+def _tree_pss_mb(pid: int) -> float:
+    """Proportional set size [MB] of ``pid``'s live process tree: its memory, the pages it
+    shares with other processes counted in shares (``/proc/PID/smaps_rollup``)."""
+    kb = 0
     for p in _descendants(pid):
-        with contextlib.suppress(OSError, IndexError):
-            pages += int(Path(f"/proc/{p}/statm").read_text().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+        with contextlib.suppress(OSError, StopIteration, ValueError):
+            lines = Path(f"/proc/{p}/smaps_rollup").read_text().splitlines()
+            kb += int(next(line for line in lines if line.startswith("Pss:")).split()[1])
+    return kb / 1e3

@@ -22,7 +22,7 @@ import numpy as np
 
 from sitl.model.params import VehicleConfig
 
-SUITES = ("model", "engine", "sitl", "swarm")
+SUITES = ("model", "engine", "sitl", "swarm", "multihost")
 
 
 def run_suite(suite: str, vehicle: VehicleConfig, cases: list[int], seconds: float) -> list[dict]:
@@ -33,6 +33,7 @@ def run_suite(suite: str, vehicle: VehicleConfig, cases: list[int], seconds: flo
         "engine": lambda: importlib.import_module("gcs.bench.engine").bench_engine(),
         "sitl": lambda: importlib.import_module("gcs.bench.sitl").bench_sitl(),
         "swarm": lambda: importlib.import_module("gcs.bench.swarm").bench_swarm(),
+        "multihost": lambda: importlib.import_module("gcs.bench.multihost").bench_multihost(),
     }
     return suites[suite]()
 

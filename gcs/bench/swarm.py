@@ -25,7 +25,10 @@ Rows (the format of :mod:`gcs.bench.suites`):
 * ``swarm/start cold`` and ``swarm/start warm``: wall time from a fresh interpreter to the
   first setpoint sent (case I, 5 vehicles), with an empty and with a filled numba cache;
 * ``bus latency ...``: one-way state propagation over Zenoh between two processes
-  (:mod:`gcs.bench.bus`).
+  (:mod:`gcs.bench.bus`);
+* ``multihost/...``: the compose layout scaled to 25, 50 and 100 vehicles over network
+  namespaces, lockstep and realtime, and the propagation between hosts through the router
+  (:mod:`gcs.bench.multihost`; also alone as ``qswarm bench multihost``).
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from pathlib import Path
 
 from gcs.bench.bus import bench_bus
 from gcs.bench.engine import grid_scenario
+from gcs.bench.multihost import bench_multihost
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
 from gcs.station.scheduling import keep_awake
@@ -86,6 +90,7 @@ def bench_swarm() -> list[dict]:
         res = grid_scenario(n, REALTIME_SECONDS)
         rows.append(_flight_row(f"swarm/realtime grid {n}", res, clock="realtime"))
     rows.extend(bench_bus())
+    rows.extend(bench_multihost())
     return rows
 
 
