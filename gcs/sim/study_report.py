@@ -87,12 +87,15 @@ def write_plots(folder: Path, records: Sequence[dict], title: str,
     rates.bar(x + 0.2, [r["collision_pct"] for r in rows], 0.4, label="collision")
     rates.set(xticks=x, xticklabels=names, ylabel="share of flown points [%]", ylim=(0, 100))
     rates.legend()
-    for name in names:
-        values = [index_of(r["summary"]) for r in records
-                  if r["error"] is None and r["params"].get("strategy", "-") == name]
-        values = [v for v in values if v is not None]
-        if values:
-            dist.hist(values, bins=30, alpha=0.5, label=name)
+    values = {name: [v for r in records
+                     if r["error"] is None and r["params"].get("strategy", "-") == name
+                     and (v := index_of(r["summary"])) is not None] for name in names}
+    everything = [v for vs in values.values() for v in vs]
+    if everything:
+        edges = np.histogram_bin_edges(everything, bins=40)
+        for name, vs in values.items():
+            if vs:
+                dist.hist(vs, bins=edges, alpha=0.5, label=name)
     dist.set(xlabel=f"formation index, eq. 33, {INDEX_WINDOW} [m]", ylabel="points")
     dist.legend()
     fig.suptitle(title)
