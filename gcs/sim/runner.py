@@ -28,8 +28,8 @@ import os
 import platform
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from sitl.errors import ConfigError
@@ -225,7 +225,3 @@ def comparable(rec: dict) -> dict:
         out["summary"] = {k: v for k, v in out["summary"].items() if k not in TIMING_KEYS}
     return out
 
-
-def points_as_dicts(points: Iterable[Point]) -> list[dict]:
-    """The points as plain dicts (for a study's description file)."""
-    return [asdict(p) | {"key": p.key} for p in points]

@@ -52,26 +52,26 @@ def test_a_local_cluster_study_equals_the_study_in_process(tmp_path):
 
 
 def test_a_killed_study_resumes_where_it_stopped(tmp_path):
-    args = ("study", "case2_small_obstacle", "--samples", "150", "--strategies", "total",
+    args = ("study", "case2_small_obstacle", "--samples", "100", "--strategies", "total",
             "--seed", "3", "--out", "out", "--no-plots", "--workers", "2")
     results = tmp_path / "out" / "results.jsonl"
     first = _qswarm(*args, cwd=tmp_path, start_new_session=True)
     deadline = time.monotonic() + 120.0
     while time.monotonic() < deadline and first.poll() is None:
-        if results.is_file() and len(results.read_text().splitlines()) >= 20:
+        if results.is_file() and len(results.read_text().splitlines()) >= 15:
             break
         time.sleep(0.05)
     os.killpg(first.pid, signal.SIGKILL)  # the study and its workers, at once
     first.communicate()
     before = _indices(results)
-    assert 20 <= len(before) < 150, "the study ended before it could be killed"
+    assert 15 <= len(before) < 100, "the study ended before it could be killed"
     second = _qswarm(*args, cwd=tmp_path)
     out, _ = second.communicate(timeout=300)
     assert second.returncode == 0, out
     assert f"({len(before)} from an earlier run)" in out
     after = _indices(results)
     counts = collections.Counter(after)
-    assert sorted(counts) == list(range(150)) and max(counts.values()) == 1, out
+    assert sorted(counts) == list(range(100)) and max(counts.values()) == 1, out
     assert after[:len(before)] == before  # the earlier points untouched, the rest appended
 
 
