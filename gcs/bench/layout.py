@@ -93,6 +93,9 @@ class LayoutRun:
 
 
 SAMPLE_S = 0.2  #: CPU sampling interval of :func:`fly_layout` [s]
+#: :attr:`LayoutRun.cpu_samples` keys beside the services: the whole machine's busy, all and
+#: stolen CPU time (every process's, this layout's or not)
+MACHINE, MACHINE_ALL, STEAL = "(machine busy)", "(machine all)", "(machine steal)"
 
 
 def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: float,
@@ -133,6 +136,10 @@ def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: fl
                 totals = dict.fromkeys(procs, 0.0)
                 for (name, _), cpu in seen.items():
                     totals[name] += cpu
+                busy, everything, steal = _cpu_ticks()
+                tick = os.sysconf("SC_CLK_TCK")
+                totals |= {MACHINE: busy / tick, MACHINE_ALL: everything / tick,
+                           STEAL: steal / tick}
                 run.cpu_samples.append((now, totals))
                 if run.flight_start_s is None and all(_sim_seconds(folder, s) is not None
                                                       for s in STATIONS):
@@ -185,17 +192,18 @@ def _wait_quiet(folder: Path, procs: dict, limit_s: float) -> None:
             break
         time.sleep(0.5)
     while time.monotonic() < deadline:
-        busy0, all0 = _cpu_ticks()
+        busy0, all0, _ = _cpu_ticks()
         time.sleep(1.0)
-        busy1, all1 = _cpu_ticks()
+        busy1, all1, _ = _cpu_ticks()
         if (busy1 - busy0) <= 0.5 * max(all1 - all0, 1):
             return
 
 
-def _cpu_ticks() -> tuple[int, int]:
-    """The machine's (busy, all) CPU time so far [clock ticks]."""
-    fields = [int(f) for f in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
-    return sum(fields) - fields[3] - fields[4], sum(fields)
+def _cpu_ticks() -> tuple[int, int, int]:
+    """The machine's (busy, all, stolen) CPU time so far [clock ticks]: every process's,
+    this layout's or not (``/proc/stat``)."""
+    fields = [int(f) for f in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    return sum(fields) - fields[3] - fields[4], sum(fields), fields[7]
 
 
 def _descendants(pid: int) -> list[int]:

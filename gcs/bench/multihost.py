@@ -12,8 +12,10 @@ Rows (the format of :mod:`gcs.bench.suites`), for N in :data:`SIZES`:
   of outer-loop ticks that missed their deadline (the worse station) and the latest tick;
 * each flight row also says where the time goes: the CPU time each host's processes used
   during the flight as a share of the machine's (``cpu_pct_*``: both stations, both vehicle
-  hosts, the router; the rest is idle), the stations' and the vehicles' CPU time per vehicle
-  and outer tick [us], and the vehicle processes' memory (PSS: shared pages in shares);
+  hosts, the router; ``cpu_pct_machine``: every process's, this layout's or not, and
+  ``steal_pct``: the hypervisor's share for others), the stations' and the vehicles' CPU
+  time per vehicle and outer tick [us], and the vehicle processes' memory (PSS: shared
+  pages in shares);
 * ``bus latency ... 2 hosts via the router``: one-way state propagation of N vehicles at
   50 Hz from a publisher in one namespace to this process, both clients of the router in a
   third (:func:`gcs.bench.bus.measure`).
@@ -35,7 +37,15 @@ import yaml
 from gcs.bench.bus import measure
 from gcs.bench.engine import grid_scenario
 from gcs.bench.hosts import VirtualHosts, compose_commands, unavailable
-from gcs.bench.layout import STATIONS, VEHICLE_HOSTS, fly_layout, scaled_commands
+from gcs.bench.layout import (
+    MACHINE,
+    MACHINE_ALL,
+    STATIONS,
+    STEAL,
+    VEHICLE_HOSTS,
+    fly_layout,
+    scaled_commands,
+)
 from gcs.bus import zenoh_config
 from sitl import config
 
@@ -118,8 +128,11 @@ def _where_the_time_goes(run, n: int, summaries: list[dict]) -> dict:
     vehicles = sum(cpu.get(h, 0.0) for h in VEHICLE_HOSTS)
     router = cpu.get("router", 0.0)
     share = 100.0 / (wall * cores)
+    everything = max(cpu.get(MACHINE_ALL, 0.0), 1e-9)
     return {
         "flight_wall_s": wall,
+        "cpu_pct_machine": 100.0 * cpu.get(MACHINE, 0.0) / everything,
+        "steal_pct": 100.0 * cpu.get(STEAL, 0.0) / everything,
         "cpu_pct_stations": stations * share,
         "cpu_pct_vehicles": vehicles * share,
         "cpu_pct_router": router * share,
