@@ -1,6 +1,7 @@
 """Studies on ``dask.distributed``: a LocalCluster study equals the same study flown in this
 process, point for point; a study killed half-way resumes without flying a point twice; a
-failing point is reported and the study goes on."""
+failing point is reported and the study goes on; a running scheduler's workers fly the same
+records."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from gcs.sim.runner import comparable, run_points
-from gcs.sim.studies import study_points
+from gcs.sim.studies import grid_points, study_points
 
 pytestmark = pytest.mark.integration
 
@@ -86,3 +87,42 @@ def test_a_failing_point_is_reported_and_the_sweep_goes_on(tmp_path):
     assert records[0]["error"] is None and records[2]["error"] is None
     assert "k_att" in records[1]["error"] and records[1]["summary"] is None
     assert "failed" in out and "point 1" in out
+
+
+def test_a_sweep_on_a_running_scheduler(tmp_path):
+    """``--scheduler tcp://HOST:PORT``: a scheduler and a worker started as a cluster's
+    would be (on loopback), the same records as in this process."""
+    env = os.environ | {"PYTHONPATH": str(REPO)}
+    log = tmp_path / "scheduler.log"
+    with log.open("w") as sink:  # a file, not a pipe: the scheduler never blocks on its log
+        scheduler = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+             "--port", "0", "--no-dashboard"], env=env, stderr=sink)
+    worker = None
+    try:
+        address = None
+        deadline = time.monotonic() + 120.0
+        while address is None and time.monotonic() < deadline and scheduler.poll() is None:
+            for line in log.read_text().splitlines():
+                if "Scheduler at:" in line:
+                    address = line.split("Scheduler at:")[1].strip()
+            time.sleep(0.1)
+        assert address and address.startswith("tcp://127.0.0.1:"), log.read_text()
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+             "--nworkers", "1", "--no-dashboard"], env=env, stderr=subprocess.DEVNULL)
+        proc = _qswarm("sweep", "case2_small_obstacle", "--grid", "apf.k_rep=40,1",
+                       "--strategies", "total,minimal", "--out", "out", "--no-plots",
+                       "--scheduler", address, cwd=tmp_path)
+        out, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, out
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                p.terminate()
+                p.wait(30)
+    points = grid_points("case2_small_obstacle", [], {"apf.k_rep": ["40", "1"]}, False,
+                         ["total", "minimal"])
+    here = run_points(points, scheduler="inprocess")
+    there = sorted(_records(tmp_path / "out" / "results.jsonl"), key=lambda r: r["index"])
+    assert [comparable(r) for r in there] == [comparable(r) for r in here]
