@@ -17,7 +17,7 @@ from sitl.errors import ConfigError
 #: subcommand -> (module, one-line help); the module's ``add_arguments`` and ``run`` are used,
 #: or ``add_<name>_arguments`` and ``run_<name>`` where one module serves several subcommands.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "bench": ("gcs.cli.bench", "print performance benchmarks (model, engine, sitl, swarm)"),
+    "bench": ("gcs.cli.bench", "print performance benchmarks (model, engine, sitl, swarm, multihost)"),
     "sitl": ("sitl.app", "run one simulated Qdrone as a MAVLink 2 SITL vehicle"),
     "run": ("gcs.cli.run", "fly a scenario (default: the paper's case I) and write a run folder"),
     "gcs": ("gcs.cli.run", "run the ground-station agents of some vehicles (others elsewhere)"),
