@@ -51,9 +51,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--sysid", type=int, default=None, help="MAVLink system id (default: instance + 1)")
     a("--vehicle", default="qdrone", help="vehicle config name or path (configs/vehicle/)")
     a("--home", type=lambda s: _floats(s, 3, "--home"), default=DEFAULT_HOME,
-      metavar="LAT,LON,ALT", help="geodetic origin of the world ENU frame (deg, deg, m AMSL)")
+      metavar="LAT,LON,ALT", help="geodetic origin of the ENU frame of --start (deg, deg, "
+      "m AMSL)")
     a("--start", type=lambda s: _floats(s, 3, "--start"), default=(0.0, 0.0, 0.0),
-      metavar="X,Y,Z", help="start position in the world ENU frame [m] (also home)")
+      metavar="X,Y,Z", help="start position in the --home ENU frame [m] (also home)")
+    a("--local-origin", choices=("start", "home"), default="start",
+      help="where LOCAL_POSITION_NED is measured from: start (default), the vehicle's own "
+      "start, like a real autopilot's EKF origin (reported as GPS_GLOBAL_ORIGIN); home, "
+      "the --home point shared by every vehicle started with it")
     a("--yaw-deg", type=float, default=0.0, help="initial ENU heading [deg]")
     a("--gcs-url", default=f"udpout:127.0.0.1:{GCS_PORT}", help="ground-control link")
     a("--api-url", default=None, help="API link (default udpout:127.0.0.1:14540+I)")
@@ -86,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.min_wake_ms <= 1000.0:
         raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
     cfg = load_vehicle(args.vehicle)
-    vehicle = Vehicle(cfg, args.start, yaw_enu_rad=math.radians(args.yaw_deg))
+    origin, start = local_frame(args.home, args.start, args.local_origin)
+    vehicle = Vehicle(cfg, start, yaw_enu_rad=math.radians(args.yaw_deg))
     for item in args.param:
         name, _, raw = item.partition("=")
         if name not in PARAM_INDEX:
@@ -99,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
-    server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
+    server = MavlinkServer(vehicle, sysid, origin, api_url, args.gcs_url,
                            lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep)
     clock = (LockstepClock(vehicle.tick_s) if lockstep
              else RealtimeClock(vehicle.tick_s, args.speed, min_wake_s=args.min_wake_ms / 1e3))
@@ -122,6 +128,22 @@ def run(args: argparse.Namespace) -> int:
                          time.process_time() - cpu0, time.perf_counter() - wall0)
         server.close()
     return 0
+
+
+def local_frame(home, start, local_origin: str = "start") -> tuple[tuple, tuple]:
+    """The geodetic origin of the vehicle's local frame and its start in that frame.
+
+    ``start``: the vehicle's origin is the geodetic point of ``start`` in the frame of
+    ``home``, quantised as GPS_GLOBAL_ORIGIN carries it (:func:`sitl.model.origin.vehicle_origin`),
+    and its start is ``start`` minus that origin's offset (a few millimetres at most);
+    ``home``: the frame of ``home`` itself."""
+    if local_origin == "home":
+        return tuple(home), tuple(start)
+    from sitl.model.origin import origin_offset, origin_point, vehicle_origin
+
+    ints = vehicle_origin(home, start)
+    offset = origin_offset(ints, home).tolist()
+    return origin_point(ints), tuple(s - o for s, o in zip(start, offset, strict=True))
 
 
 def _loop(server, clock, stop: list, parent: int | None = None) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from gcs.guidance import apf, keeping, neighbours, strategies
+from gcs.guidance.envelope import CLAMP_KINDS, bounded_setpoint, bounded_step, envelope_array
 from gcs.guidance.formation import (
     formation_extent,
     guidance_points,
@@ -66,6 +67,10 @@ class OuterLoop:
     rotate_with_course: bool
     reference_course_rad: float
     course_hold_m: float
+    #: the safety envelope's bounds (:func:`gcs.guidance.envelope.envelope_array`)
+    envelope: np.ndarray
+    #: (N, len(CLAMP_KINDS)) clamps counted by the setpoint kernels (updated in place)
+    clamps: np.ndarray
 
     @classmethod
     def from_scenario(cls, res: ResolvedScenario) -> OuterLoop:
@@ -77,6 +82,10 @@ class OuterLoop:
         leader_obstacles, leader_rho0 = strategies.leader_obstacles(obstacles, rho0, sc.apf)
         takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
         takeoff[:, 2] = np.maximum(takeoff[:, 2], sc.mission.takeoff_alt_m)
+        target = np.array(sc.mission.target_m, dtype=np.float64)
+        points = np.vstack([np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3), takeoff,
+                            target[None]])
+        top = max(float(takeoff[:, 2].max()), float(target[2]))
         return cls(
             params=sc.apf.as_array(res.vehicle.airframe.half_height_m),
             keeping=sc.keeping.as_array(res.vehicle.inner_loop.cruise_speed_mps,
@@ -95,6 +104,8 @@ class OuterLoop:
             rotate_with_course=form.rotate_with_course,
             reference_course_rad=math.radians(form.reference_course_deg),
             course_hold_m=form.course_hold_m,
+            envelope=envelope_array(sc.envelope, points, obstacles, top),
+            clamps=np.zeros((len(sc.starts_m), len(CLAMP_KINDS)), np.int64),
         )
 
     def kernel_args(self) -> tuple:
@@ -112,6 +123,8 @@ class OuterLoop:
             self.target,
             self.takeoff,
             self.yaw_ref,
+            self.envelope,
+            self.clamps,
         )
 
     def rotation(self, course_rad: float) -> float:
@@ -134,7 +147,9 @@ class OuterLoop:
         (e.g. the starts), so the first tick of a flight does not pay for them; no state
         changes."""
         velocities = np.zeros_like(positions)
+        counted = self.clamps.copy()
         agent_setpoint(self, 0, positions, velocities, TAKEOFF, self.initial_course())
+        self.clamps[:] = counted
         self.next_phases(positions[:1], np.array([TAKEOFF]), slice(0, 1))
         self.course(positions, self.initial_course())
 
@@ -218,6 +233,8 @@ def _all_setpoints(
     target,
     takeoff,
     yaw_ref,
+    envelope,
+    clamps,
 ):
     """:func:`all_setpoints` in one kernel call (no per-tick Python in the engine)."""
     n = positions.shape[0]
@@ -232,21 +249,32 @@ def _all_setpoints(
     )
     setpoints = np.zeros((n, SETPOINT_SIZE))
     for i in range(n):
+        x = apf.row3(positions, i)
         if phases[i] == TAKEOFF:
-            for k in range(3):
-                setpoints[i, k] = takeoff[i, k]
+            pos, vel = apf.row3(takeoff, i), (0.0, 0.0, 0.0)
         else:
             g = max(guides[i], 0)  # (the leader's guide velocity is not used)
-            x = apf.row3(positions, i)
-            pos, vel = keeping.setpoint_of(i, x, probe if i == 0 else x, apf.row3(refs, i),
-                                           apf.row3(velocities, g), keeping_params)
-            for k in range(3):  # element by element: no array views (they cost refcounting)
-                setpoints[i, k] = pos[k]
-                setpoints[i, SP_VX + k] = vel[k]
-        for k in range(SETPOINT_SIZE):
-            setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))  # the wire (float32)
-        setpoints[i, SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
+            at = probe if i == 0 else x
+            ref = bounded_step(i, at, apf.row3(refs, i), envelope, clamps)
+            pos, vel = keeping.setpoint_of(i, x, at, ref, apf.row3(velocities, g),
+                                           keeping_params)
+        pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
+        _put(setpoints, i, pos, vel, yaw_ref)
     return setpoints, guidance
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _put(setpoints, i, pos, vel, yaw_ref) -> None:
+    """Row ``i`` of ``setpoints``: the position (scenario frame, float64: each link or the
+    engine rounds it in the vehicle's own frame, :func:`to_local`), the velocity as float32
+    (the wire) and the heading ``yaw_ref`` (already as the vehicle decodes it, see
+    :class:`OuterLoop`); element by element (no array views: they cost refcounting)."""
+    for k in range(3):
+        setpoints[i, k] = pos[k]
+        setpoints[i, SP_VX + k] = np.float64(np.float32(vel[k]))
+    for k in range(SP_VX + 3, SETPOINT_SIZE):
+        setpoints[i, k] = np.float64(np.float32(setpoints[i, k]))
+    setpoints[i, SP_YAW] = yaw_ref
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -300,6 +328,8 @@ def _vehicle_setpoint(
     target,
     takeoff,
     yaw_ref,
+    envelope,
+    clamps,
 ):
     """:func:`vehicle_setpoint` in one kernel call (an agent's hot path): the guidance points
     and APF scales of the formation (:func:`_formation_terms`), then :func:`_setpoint`."""
@@ -307,7 +337,7 @@ def _vehicle_setpoint(
                                         formation_distances, keeping_params)
     return _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping_params,
                      obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff,
-                     yaw_ref)
+                     yaw_ref, envelope, clamps)
 
 
 @njit(cache=True, error_model="numpy")
@@ -323,14 +353,16 @@ def _formation_terms(phase, positions, guides, offsets, rotation, formation_dist
 
 @njit(cache=True, error_model="numpy")
 def _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping_params,
-              obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref):
+              obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref,
+              envelope, clamps):
     """Vehicle ``i``'s setpoint from the formation's guidance points and scales
-    (:func:`_formation_terms`): the APF reference, shaped by
-    :func:`gcs.guidance.keeping.setpoint_of` (the same code as :func:`_all_setpoints`)."""
-    setpoint = np.zeros(SETPOINT_SIZE)
+    (:func:`_formation_terms`): the APF reference, bounded and shaped by
+    :func:`gcs.guidance.keeping.setpoint_of`, bounded again (the envelope,
+    :mod:`gcs.guidance.envelope`; the same code as :func:`_all_setpoints`)."""
+    setpoints = np.zeros((1, SETPOINT_SIZE))
+    x = apf.row3(positions, i)
     if phase == TAKEOFF:
-        for k in range(3):
-            setpoint[k] = takeoff[i, k]
+        pos, vel = apf.row3(takeoff, i), (0.0, 0.0, 0.0)
     else:
         scale = scales[i]
         n = positions.shape[0]
@@ -341,7 +373,6 @@ def _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping
                 for k in range(3):
                     others[row, k] = positions[j, k]
                 row += 1
-        x = apf.row3(positions, i)
         if i == 0:
             probe = keeping.leader_probe(x, apf.row3(velocities, 0), keeping_params)
             ref = apf.position_reference(
@@ -353,15 +384,12 @@ def _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping
                 positions[i], guidance[i], obstacles, rho0, others, params, scale
             )
         g = max(guides[i], 0)  # (the leader's guide velocity is not used)
-        pos, vel = keeping.setpoint_of(i, x, probe, (ref[0], ref[1], ref[2]),
-                                       apf.row3(velocities, g), keeping_params)
-        for k in range(3):
-            setpoint[k] = pos[k]
-            setpoint[SP_VX + k] = vel[k]
-    for k in range(SETPOINT_SIZE):
-        setpoint[k] = np.float64(np.float32(setpoint[k]))  # the wire (float32)
-    setpoint[SP_YAW] = yaw_ref  # already as the vehicle decodes it (see OuterLoop)
-    return setpoint
+        bounded = bounded_step(i, probe, (ref[0], ref[1], ref[2]), envelope, clamps)
+        pos, vel = keeping.setpoint_of(i, x, probe, bounded, apf.row3(velocities, g),
+                                       keeping_params)
+    pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
+    _put(setpoints, 0, pos, vel, yaw_ref)
+    return setpoints[0]
 
 
 def agent_setpoint(
@@ -396,7 +424,7 @@ def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
 def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate_with_course,
                      reference_course_rad, course_hold_m, params, keeping_params,
                      formation_distances, obstacles, rho0, leader_obstacles, leader_rho0,
-                     guides, offsets, target, takeoff, yaw_ref):
+                     guides, offsets, target, takeoff, yaw_ref, envelope, clamps):
     """:func:`agent_setpoints`: per agent in turn the leader's course (:meth:`OuterLoop.course`),
     the formation's rotation (:meth:`OuterLoop.rotation`) and :func:`_vehicle_setpoint`'s two
     steps; agents whose formation is turned by the same rotation (to the bit) share its
@@ -416,7 +444,8 @@ def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate
             shared = rotation
         setpoints[j] = _setpoint(indices[j], positions, velocities, phase, guidance, scales,
                                  params, keeping_params, obstacles, rho0, leader_obstacles,
-                                 leader_rho0, guides, target, takeoff, yaw_ref)
+                                 leader_rho0, guides, target, takeoff, yaw_ref, envelope,
+                                 clamps)
     return setpoints
 
 

@@ -3,12 +3,16 @@
 It is the reference a lockstep multi-process run must match and the tool for fast sweeps. Per
 outer-loop tick (``scenario.outer_hz``), top to bottom:
 
-1. observe every vehicle's state as it crosses MAVLink (float32,
-:func:`gcs.guidance.outer_loop.wire`);
+1. observe every vehicle's state as it crosses MAVLink: each vehicle flies in its own local
+   frame, whose origin is the geodetic point of its start (:mod:`sitl.model.origin`, as a
+   ``qswarm sitl`` vehicle or a real autopilot has it), its position goes out as float32 in
+   that frame and the station adds the origin's offset in the scenario frame (float64);
 2. each vehicle's phase, then every setpoint with :func:`gcs.guidance.outer_loop.all_setpoints`
 (guidance
    route, eq. 21-24, and optimal APF, eq. 25-32: the functions a ground-station agent calls);
-3. step all vehicles ``control_hz / outer_hz`` inner-loop ticks with the one stepping kernel.
+3. every position setpoint goes out as float32 in the vehicle's own frame (the scenario's
+   minus the origin's offset), as a station's link sends it; step all vehicles
+   ``control_hz / outer_hz`` inner-loop ticks with the one stepping kernel.
 
 The ticks run in one kernel (:func:`_fly_ticks`), one second of sim time per call, so no
 Python runs per tick; it calls the same kernels as the functions above. The mission, from the
@@ -35,10 +39,10 @@ from gcs.guidance.outer_loop import (
     _all_setpoints,
     _leader_course,
     _update_phases,
-    wire,
 )
 from gcs.sim.scenario import ResolvedScenario
 from sitl.model.control import SETPOINT_SIZE
+from sitl.model.origin import origin_offset, vehicle_origin
 from sitl.model.dynamics import STATE_SIZE, hover_state
 from sitl.model.stepping import advance, advance_parallel
 
@@ -62,11 +66,25 @@ class Flight:
     reached_target: bool
     time_to_target_s: float | None
     wall_time_s: float
+    #: (N, len(gcs.guidance.envelope.CLAMP_KINDS)) setpoints clamped by the safety envelope
+    clamps: np.ndarray | None = None
+    #: (T, N, 6) position and velocity as the station observes them (the engine: the float32
+    #: telemetry of each vehicle's own frame mapped into the scenario's; None: ``states``)
+    observed: np.ndarray | None = None
 
 
-def _leader_distance(states: np.ndarray, target: np.ndarray) -> float:
+def _leader_distance(observed: np.ndarray, target: np.ndarray) -> float:
     """The leader's distance to the target as observed over the wire [m] (the arrival test)."""
-    return float(np.linalg.norm(wire(states[0, :3]) - target))
+    return float(np.linalg.norm(observed[0, :3] - target))
+
+
+def vehicle_origins(res: ResolvedScenario) -> np.ndarray:
+    """(N, 3) the offsets [m; ENU] of every vehicle's own local origin in the scenario frame:
+    the origin of a vehicle is the geodetic point of its start (:mod:`sitl.model.origin`),
+    as ``qswarm sitl`` places it and a station reads it back from GPS_GLOBAL_ORIGIN."""
+    origin = res.scenario.origin
+    return np.array([origin_offset(vehicle_origin(origin, start), origin)
+                     for start in res.scenario.starts_m]).reshape(-1, 3)
 
 
 def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None = None) -> Flight:
@@ -77,7 +95,9 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
     dt_outer = 1.0 / sc.outer_hz
     per_second = max(1, round(sc.outer_hz))
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
-    states = np.array([hover_state(*start) for start in sc.starts_m]).reshape(n, STATE_SIZE)
+    origins = vehicle_origins(res)
+    starts = np.array(sc.starts_m, dtype=np.float64).reshape(n, 3) - origins  # own frames
+    states = np.array([hover_state(*start) for start in starts]).reshape(n, STATE_SIZE)
     phases = np.full(n, TAKEOFF)
     setpoints = np.zeros((n, SETPOINT_SIZE))
     course = loop.initial_course()
@@ -95,6 +115,9 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
         loop.takeoff,
         loop.takeoff_tolerance_m,
         loop.yaw_ref,
+        loop.envelope,
+        loop.clamps,
+        origins,
         loop.rotate_with_course,
         loop.reference_course_rad,
         loop.course_hold_m,
@@ -119,6 +142,7 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
         record = (
             np.empty(length),
             np.empty((length, n, STATE_SIZE)),
+            np.empty((length, n, 6)),
             np.empty((length, n, 3)),
             np.empty((length, n, 3)),
             np.empty((length, n), dtype=phases.dtype),
@@ -128,19 +152,19 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
         )
         chunks.append(tuple(a[:rows] for a in record))
         if progress is not None and tick % per_second == 0:
-            progress(tick * dt_outer, _leader_distance(record[1][0], loop.target))
+            progress(tick * dt_outer, _leader_distance(record[2][0], loop.target))
         last = tick + rows - 1  # the last tick recorded
         if status == LAST_TICK:
             break
         if status == MAY_HAVE_ARRIVED:
-            if _leader_distance(record[1][rows - 1], loop.target) <= sc.mission.arrive_radius_m:
+            if _leader_distance(record[2][rows - 1], loop.target) <= sc.mission.arrive_radius_m:
                 reached_at = last * dt_outer
                 break
             if last == max_ticks:
                 break
         tick, step_first = last + 1, status == MAY_HAVE_ARRIVED
-    t_s, rec_states, references, guidance, rec_phases = (
-        np.concatenate([c[k] for c in chunks]) for k in range(5)
+    t_s, rec_states, observed, references, guidance, rec_phases = (
+        np.concatenate([c[k] for c in chunks]) for k in range(6)
     )
     return Flight(
         t_s=t_s,
@@ -152,6 +176,8 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
         reached_target=reached_at is not None,
         time_to_target_s=reached_at,
         wall_time_s=time.perf_counter() - wall_start,
+        clamps=loop.clamps.copy(),
+        observed=observed,
     )
 
 
@@ -166,6 +192,7 @@ def _fly_ticks(
     step_first: bool,
     rec_t: np.ndarray,
     rec_states: np.ndarray,
+    rec_observed: np.ndarray,
     rec_references: np.ndarray,
     rec_guidance: np.ndarray,
     rec_phases: np.ndarray,
@@ -182,6 +209,9 @@ def _fly_ticks(
     takeoff: np.ndarray,
     takeoff_tolerance_m: float,
     yaw_ref: float,
+    envelope: np.ndarray,
+    clamps: np.ndarray,
+    origins: np.ndarray,
     rotate_with_course: bool,
     reference_course_rad: float,
     course_hold_m: float,
@@ -197,7 +227,9 @@ def _fly_ticks(
 ):
     """Ticks ``tick, tick + 1, ...`` of :func:`fly`: one recorded row each (``rec_*[row]``).
 
-    ``states``, ``phases``, ``setpoints`` (the last sent) are updated in place. With
+    ``states`` (each vehicle in its own frame, whose origin is ``origins[i]`` in the
+    scenario's), ``phases``, ``setpoints`` (the last sent, in the vehicles' frames) are
+    updated in place; the rows record the states in the scenario frame. With
     ``step_first`` the vehicles first finish the previous tick (step with ``setpoints``).
     Returns ``(rows, status, course)``: after ``n_rows`` rows (``RAN``, the vehicles stepped
     past the last), or at a row where the leader may have arrived (``MAY_HAVE_ARRIVED``: within
@@ -211,8 +243,8 @@ def _fly_ticks(
         _step(states, setpoints, step, parallel)
     for row in range(n_rows):
         for i in range(n):
-            for k in range(3):  # the wire (float32)
-                positions[i, k] = np.float64(np.float32(states[i, k]))
+            for k in range(3):  # the wire (float32, the vehicle's frame), then the station
+                positions[i, k] = np.float64(np.float32(states[i, k])) + origins[i, k]
                 velocities[i, k] = np.float64(np.float32(states[i, 3 + k]))
         _update_phases(positions, phases, takeoff, takeoff_tolerance_m)
         if rotate_with_course:
@@ -235,10 +267,20 @@ def _fly_ticks(
             target,
             takeoff,
             yaw_ref,
+            envelope,
+            clamps,
         )
         setpoints[:] = sent
+        for i in range(n):
+            for k in range(3):  # the wire: float32 in the vehicle's own frame
+                setpoints[i, k] = np.float64(np.float32(sent[i, k] - origins[i, k]))
         rec_t[row] = (tick + row) * dt_outer
         rec_states[row] = states
+        for i in range(n):
+            for k in range(3):
+                rec_states[row, i, k] = states[i, k] + origins[i, k]
+                rec_observed[row, i, k] = positions[i, k]
+                rec_observed[row, i, 3 + k] = velocities[i, k]
         rec_references[row] = sent[:, :3]
         rec_guidance[row] = guidance
         rec_phases[row] = phases

@@ -17,11 +17,16 @@ from typing import Any
 import numpy as np
 
 from gcs.guidance.apf import ApfConfig
+from gcs.guidance.envelope import EnvelopeConfig
 from gcs.guidance.formation import FormationConfig, load_formation
 from gcs.guidance.keeping import KeepingConfig
 from sitl import config
 from sitl.errors import ConfigError
 from sitl.model.params import VehicleConfig, load_vehicle
+
+#: The geodetic origin of a scenario's ENU frame when it names none: latitude, longitude [deg],
+#: altitude above mean sea level [m] (PX4's SITL home, which ``qswarm sitl`` also defaults to).
+DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 
 #: The paper's runs (scenario, strategy): cases I-III with total and minimal, IV combined.
 PAPER_RUNS = (
@@ -97,15 +102,29 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     apf: ApfConfig = field(default_factory=ApfConfig)
     keeping: KeepingConfig = field(default_factory=KeepingConfig)
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     index: IndexWindows = field(default_factory=IndexWindows)
     #: configs/profiles/NAME.yaml fills in the keys left unset ("": none; ``paper``: the
     #: paper's literal method)
     profile: str = ""
     mission: Mission = field(default_factory=Mission)
     outer_hz: float = 50.0  #: outer-loop (guidance route + APF) rate [Hz]
+    #: the geodetic point of the ENU frame's origin: latitude, longitude [deg], altitude
+    #: AMSL [m]; every vehicle's telemetry is mapped into this frame from its own origin
+    origin: tuple[float, float, float] = DEFAULT_ORIGIN
+    #: a vehicle must stand within this of its start (``starts_m``) before it is armed [m]
+    start_tolerance_m: float = 3.0
     #: ``qswarm gcs``: pymavlink connection string per vehicle, in order (empty: PX4's SITL
     #: convention, ``udpin:0.0.0.0:14540+I`` for vehicle I = 0..N-1)
     connections: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        lat, lon, alt = self.origin
+        if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and -1000.0 < alt < 1e5):
+            raise ValueError(f"origin must be [latitude, longitude, altitude AMSL] in degrees "
+                             f"and metres, got {list(self.origin)}")
+        if not self.start_tolerance_m > 0.0:
+            raise ValueError(f"start_tolerance_m must be > 0, got {self.start_tolerance_m}")
 
     def obstacle_array(self) -> np.ndarray:
         """``(M, 4)`` rows ``(x, y, height, radius)``, the APF kernels' layout."""
@@ -162,7 +181,7 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
 
 
 #: the scenario's sections (mappings): present in the raw YAML, so overrides can name their keys
-_SECTIONS = ("apf", "keeping", "index", "mission")
+_SECTIONS = ("apf", "keeping", "envelope", "index", "mission")
 
 
 def _under(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
