@@ -3,12 +3,17 @@
 :class:`VehicleLink` talks to one vehicle over any pymavlink connection string
 (``udpin:127.0.0.1:14540``, ``tcp:...``, a serial port). It is single-threaded and blocking
 with timeouts: every call reads what has arrived (updating :meth:`VehicleLink.state`,
-:class:`gcs.mavlink.state.LinkReader`) while it waits. Commands wait for their COMMAND_ACK,
-are resent within their timeout and raise :class:`CommandRejectedError` or
-:class:`LinkTimeoutError` naming the command. ``grant`` (or ``send_grant`` /
-``send_setpoint_and_grant`` to every vehicle, then :func:`finish_grants`) drives a lockstep
-``qswarm sitl`` with grant protocol version 2 (end tick T, resent until answered;
-docs/gcs-link.md) through the station's exchange, :class:`gcs.mavlink.group.LinkGroup`, of
+:class:`gcs.mavlink.state.LinkReader`) while it waits. Commands wait for their COMMAND_ACK
+per attempt (at most :data:`ACK_WAIT_S`, so a lost ACK costs one attempt, not the whole
+timeout), are resent a bounded number of times and raise :class:`CommandRejectedError` or
+:class:`LinkTimeoutError` naming the command. With the scenario's geodetic origin
+(``frame_origin``) positions are read and setpoints sent in the scenario frame, each mapped
+from or into the vehicle's own frame (:mod:`gcs.mavlink.state`). The start-up of real
+vehicles (waiting until they can arm, take-off per flavour) and leaving them safe are
+:mod:`gcs.mavlink.startup`; :meth:`VehicleLink.make_safe` is the exit path's call.
+``grant`` (or ``send_grant`` / ``send_setpoint_and_grant`` to every vehicle, then
+:func:`finish_grants`) drives a lockstep ``qswarm sitl`` with grant protocol version 2
+(end tick T, resent until answered; docs/gcs-link.md) through the station's exchange, :class:`gcs.mavlink.group.LinkGroup`, of
 which a single link is a group of one. See docs/gcs-link.md.
 """
 
@@ -18,7 +23,7 @@ import contextlib
 import math
 import socket
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -66,9 +71,11 @@ m = mavlink
 #: ATTITUDE the link reads (HOME_POSITION is requested when needed).
 UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items() if hz[API] > 0 and mid not in (
     m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE))
-__all__ = ["GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError", "Flavour",
-           "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink", "VehicleState",
-           "command_name", "finish_grants", "grant_all", "poll_all"]
+#: a command's ACK is waited for at most this long per attempt [s]
+ACK_WAIT_S = 1.0
+__all__ = ["ACK_WAIT_S", "GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError",
+           "Flavour", "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink",
+           "VehicleState", "command_name", "finish_grants", "grant_all", "poll_all"]
 
 
 class VehicleLink(LinkReader):
@@ -95,13 +102,17 @@ class VehicleLink(LinkReader):
         Connect now (:meth:`connect` with ``timeout``); False: only open the connection.
     grant_resend_s : float
         Lockstep: resend an unanswered grant after this many wall seconds.
+    frame_origin : (lat, lon, alt) or None
+        The scenario's geodetic origin: positions and setpoints in its frame (module
+        docstring); None: in the vehicle's own frame.
     """
 
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
                  timeout: float = 10.0, source_system: int = 245,
                  source_component: int = 190, lean_streams: bool = True,
-                 grant_resend_s: float = GRANT_RESEND_S, wait: bool = True) -> None:
-        super().__init__(url, sysid, source_system, source_component)
+                 grant_resend_s: float = GRANT_RESEND_S, wait: bool = True,
+                 frame_origin=None) -> None:
+        super().__init__(url, sysid, source_system, source_component, frame_origin)
         #: lockstep: the vehicle's total tick count as last acknowledged; None = unknown
         #: (before the first grant's ACK, and after a grant that timed out)
         self.ticks: int | None = None
@@ -123,19 +134,25 @@ class VehicleLink(LinkReader):
                          and conn.port.family == socket.AF_INET else None)
         exchange.warm()
         self._rate_hz, self._lean_streams = rate_hz, lean_streams
+        #: called about every 0.1 s while a command waits for its ACK (e.g. to keep other
+        #: vehicles' setpoint streams alive during a start-up)
+        self.on_wait: Callable[[], None] | None = None
         if wait:
             self.connect(timeout)
 
     def connect(self, timeout: float = 10.0) -> None:
         """Wait for the vehicle's heartbeat (within ``timeout`` s), request LOCAL_POSITION_NED
-        and ATTITUDE at the outer-loop rate and (``lean_streams``) switch off the unused
-        streams; on an error the connection is closed."""
+        and ATTITUDE at the outer-loop rate, (``lean_streams``) switch off the unused streams
+        and, with a ``frame_origin``, ask for the vehicle's origin (GPS_GLOBAL_ORIGIN, the
+        answer read as it comes); on an error the connection is closed."""
         try:
             self._wait_heartbeat(timeout)
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
-                self.set_message_interval(msg_id, self._rate_hz, timeout=timeout)
+                self.set_message_interval(msg_id, self._rate_hz)
             if self._lean_streams and self.flavour == Flavour.PX4:
-                self._switch_off(UNUSED_STREAMS, timeout)
+                self._switch_off(UNUSED_STREAMS)
+            if self.frame_origin is not None:
+                self.request(m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         except BaseException:
             self.conn.close()
             raise
@@ -152,40 +169,52 @@ class VehicleLink(LinkReader):
         while self.autopilot < 0:
             if not self.poll(end - time.monotonic()) and time.monotonic() >= end:
                 who = f"system {self.sysid}" if self.sysid else "any vehicle"
+                heard = ""
+                if self.others:
+                    ids = ", ".join(map(str, sorted(self.others)))
+                    heard = (f"; heard system {ids} there instead (set the vehicle's system "
+                             f"id: MAV_SYSID on ArduPilot, MAV_SYS_ID on PX4)")
                 raise LinkTimeoutError(f"no heartbeat from {who} on {self.conn.address} "
-                                  f"within {timeout:g} s")
+                                       f"within {timeout:g} s{heard}")
         if self.autopilot not in FLAVOURS:
             raise LinkError(f"system {self.sysid}: autopilot {self.autopilot} is not supported "
                             "(PX4 = 12 or ArduPilot = 3)")
         self.flavour = FLAVOURS[self.autopilot]
 
-    def _switch_off(self, msg_ids: Sequence[int], timeout: float) -> None:
+    def _switch_off(self, msg_ids: Sequence[int]) -> None:
         """Stop streaming ``msg_ids`` on this link; a refusal leaves that stream as it was."""
         for msg_id in msg_ids:
             with contextlib.suppress(CommandRejectedError):
-                self.set_message_interval(msg_id, 0.0, timeout=timeout)
+                self.set_message_interval(msg_id, 0.0)
 
     # ---------------------------------------------------------------- commands
     def command(self, command: int, *params: float, timeout: float = 3.0,
                 retries: int = 3) -> Ack:
         """COMMAND_LONG to the vehicle; returns its ACCEPTED COMMAND_ACK.
 
-        Sent up to ``1 + retries`` times, evenly spread over ``timeout`` s (an IN_PROGRESS ACK
-        is skipped, it extends nothing). Raises :class:`CommandRejectedError` on any other
-        result, :class:`LinkTimeoutError` when no final ACK arrived within ``timeout``.
+        Sent up to ``1 + retries`` times; each attempt waits ``timeout / (retries + 1)`` s but
+        at most :data:`ACK_WAIT_S` for the final ACK (an IN_PROGRESS ACK is skipped, it
+        extends nothing), so a lost ACK costs one attempt. Raises
+        :class:`CommandRejectedError` on any other result, :class:`LinkTimeoutError` when no
+        attempt got a final ACK.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        end = time.monotonic() + timeout
-        step = timeout / (retries + 1)
+        step = min(timeout / (retries + 1), ACK_WAIT_S)
         self._acks.clear()
         self._texts.clear()
         for attempt in range(retries + 1):
             self.mav.command_long_send(self.sysid, self.compid, command, attempt, *p)
-            ack = self._wait_ack(command, min(end, time.monotonic() + step))
+            ack = self._wait_ack(command, time.monotonic() + step)
             if ack is not None:
                 return ack
         raise LinkTimeoutError(f"{command_name(command)}: no COMMAND_ACK from system {self.sysid} "
-                          f"within {timeout:g} s ({retries + 1} attempts)")
+                               f"in {retries + 1} attempts of {step:g} s")
+
+    def request(self, msg_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE ``msg_id`` without waiting for anything (the message and
+        the ACK are read whenever they come; the ACK is dropped)."""
+        self.mav.command_long_send(self.sysid, self.compid, m.MAV_CMD_REQUEST_MESSAGE, 0,
+                                   float(msg_id), 0, 0, 0, 0, 0, 0)
 
     def _wait_ack(self, command: int, deadline: float) -> Ack | None:
         """The final ACK of ``command`` before ``deadline`` (None if none), raising if bad."""
@@ -200,7 +229,9 @@ class VehicleLink(LinkReader):
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            self.poll(left)
+            self.poll(min(left, 0.1))
+            if self.on_wait is not None:
+                self.on_wait()
 
     def _check_result(self, command: int, result: int) -> None:
         """Raise :class:`CommandRejectedError` (with the STATUSTEXTs that explain it, which
@@ -274,6 +305,13 @@ class VehicleLink(LinkReader):
             self.send_setpoint(*self.last_setpoint)
         self.set_mode(PX4_OFFBOARD, timeout)
 
+    def make_safe(self, mode: str = "hold", timeout: float = 2.0) -> str:
+        """Leave the vehicle in a safe mode if it is armed: ``hold``, ``loiter`` or ``land``
+        (:func:`gcs.mavlink.startup.make_safe`); what was done, in words; never raises."""
+        from gcs.mavlink.startup import make_safe
+
+        return make_safe(self, mode, timeout)
+
     def land(self, timeout: float = 3.0) -> None:
         """Land where the vehicle is (PX4: NAV_LAND; ArduPilot: LAND mode)."""
         if self.flavour == Flavour.ARDUPILOT:
@@ -293,7 +331,7 @@ class VehicleLink(LinkReader):
         always ignored (:func:`gcs.mavlink.wire.setpoint_ned`). The wire carries float32
         values. No ACK: setpoints are a stream.
         """
-        row = np.array(ned_row(pos_enu, vel_enu))
+        row = np.array(ned_row(pos_enu, vel_enu, self.offset))
         self.mav.send(self._setpoint_message(row, heading_ned(float(yaw_enu))))
         self.last_setpoint = (pos_enu, vel_enu, yaw_enu)
 

@@ -162,7 +162,7 @@ def warm() -> None:
     send_datagrams(links, np.zeros((1, 6)), np.zeros(1), 0.0)
     next_answer(links[:0], answers[:0], polls[:0], io, 0)
     setpoint_ned(np.zeros(6), 0.0, np.zeros(7))
-    ned_rows(np.zeros((1, 10)), np.zeros((1, 6)))
+    ned_rows(np.zeros((1, 10)), np.zeros((1, 3)), np.zeros((1, 6)))
     for data in (np.zeros(0, np.uint8), np.frombuffer(b"", np.uint8)):  # (writable, read-only)
         scan_answer(data, 1, answers, 0)
     _warm.append(True)

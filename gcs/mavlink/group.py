@@ -57,6 +57,7 @@ class Exchanged(Protocol):
     pending: Grant | None
     last_setpoint: tuple | None
     grant_resend_s: float
+    offset: tuple[float, float, float]  #: the vehicle's origin in the scenario frame
 
     def fileno(self) -> int: ...
     def peer(self) -> tuple[str, int] | None: ...
@@ -94,6 +95,7 @@ class LinkGroup:
         self.links = list(links)
         n = len(self.links)
         self._rows, self._yaws = np.zeros((n, 6)), np.zeros(n)
+        self._offsets = np.zeros((n, 3))  # each link's offset (the vehicle's own frame)
         self._links, self._answers, self._polls, self._io = exchange.buffers(n)
         links = self._links  # (views of its columns)
         self._size, self._direct, self._fds = links["size"], links["direct"], links["fd"]
@@ -107,7 +109,8 @@ class LinkGroup:
         ``links[j]``, for every ``j``; one datagram each. Raises :class:`LinkError` if a grant
         is still in flight on a link (nothing sent then)."""
         if setpoints is not None:
-            ned_rows(setpoints, self._rows)
+            self._offsets[:] = [link.offset for link in self.links]
+            ned_rows(setpoints, self._offsets, self._rows)
             enu = [(row[:3], row[SP_VX:SP_VX + 3], yaw_enu) for row in setpoints.tolist()]
         self._yaws[:] = heading_ned(yaw_enu)
         self._send(range(len(self.links)), setpoints is not None, n_ticks,
@@ -118,7 +121,7 @@ class LinkGroup:
         yaw_enu)`` (``vel_enu`` None: not given; None: no setpoint) and the grant."""
         if enu is not None:
             pos, vel, yaw = enu
-            self._rows[j] = ned_row(pos, vel)
+            self._rows[j] = ned_row(pos, vel, self.links[j].offset)
             self._yaws[j] = heading_ned(float(yaw))
         self._send((j,), enu is not None, n_ticks, None if enu is None else {j: enu})
 

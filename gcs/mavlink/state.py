@@ -7,6 +7,18 @@ decoded by :class:`sitl.mavlink.reader.FrameReader` (the compiled scanner, then 
 ``decode`` for the messages wanted as objects and for signed and MAVLink 1 frames); other
 connections through pymavlink's ``recv_msg``. Positions are world ENU inside, NED on the wire
 (:mod:`sitl.model.frames`); values are the float64 of the float32 wire values.
+
+**Frames.** A vehicle reports LOCAL_POSITION_NED in its own frame, from its own origin
+(GPS_GLOBAL_ORIGIN; a real autopilot's EKF origin, a ``qswarm sitl`` vehicle's start). Given
+the scenario's geodetic origin (``frame_origin``), the reader maps every position into the
+scenario frame: ``position = offset + local``, with ``offset``
+(:func:`sitl.model.origin.origin_offset`) from GPS_GLOBAL_ORIGIN, or else from HOME_POSITION
+(:meth:`LinkReader.use_home_origin`); setpoints go the other way
+(:mod:`gcs.mavlink.client`). Without ``frame_origin`` positions stay in the vehicle's frame.
+
+The reader also keeps what says whether the vehicle can arm (:mod:`gcs.mavlink.readiness`),
+the system ids heard that are not its vehicle's, and, once the mission runs, the in-flight
+watch (:mod:`gcs.mavlink.watch`: disarm, foreign mode change, lost telemetry, reset link).
 """
 
 from __future__ import annotations
@@ -19,19 +31,26 @@ from typing import NamedTuple
 
 import numpy as np
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as m
 
+from gcs.mavlink.readiness import Readiness
+from gcs.mavlink.watch import RESET, LinkEvent, Watch
 from gcs.mavlink.wire import ACK_FIELDS, ANSWER, HAS_ACK, HAS_ATTITUDE, HAS_LPN, scan_answer
 from sitl.mavlink.constants import APM_NAMES, PX4_NAMES
 from sitl.mavlink.reader import FrameReader
 from sitl.model.frames import yaw_ned_to_enu
+from sitl.model.origin import home_origin_offset, origin_offset
 
 _HEARTBEAT, _LPN, _ATTITUDE = (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                m.MAVLINK_MSG_ID_ATTITUDE)
 _HOME, _TEXT, _ACK = (m.MAVLINK_MSG_ID_HOME_POSITION, m.MAVLINK_MSG_ID_STATUSTEXT,
                       m.MAVLINK_MSG_ID_COMMAND_ACK)
+_ORIGIN, _SYS, _GPS = (m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, m.MAVLINK_MSG_ID_SYS_STATUS,
+                       m.MAVLINK_MSG_ID_GPS_RAW_INT)
+_EKF = ardupilotmega.MAVLINK_MSG_ID_EKF_STATUS_REPORT  # (ArduPilot's dialect)
 #: The messages the link reads: the rest is stepped over.
-READ_IDS = (_HEARTBEAT, _LPN, _ATTITUDE, _HOME, _TEXT, _ACK)
+READ_IDS = (_HEARTBEAT, _LPN, _ATTITUDE, _HOME, _TEXT, _ACK, _ORIGIN, _SYS, _GPS, _EKF)
 
 Vector = tuple[float, float, float]  #: x, y, z [ENU]
 
@@ -88,7 +107,7 @@ class LinkReader:
     """
 
     def __init__(self, url: str, sysid: int | None, source_system: int,
-                 source_component: int) -> None:
+                 source_component: int, frame_origin=None) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                source_component=source_component,
                                                dialect="common")
@@ -98,6 +117,21 @@ class LinkReader:
         self.autopilot = -1
         self.flavour = Flavour.PX4
         self.home_alt_m = math.nan  #: home altitude AMSL (HOME_POSITION) [m]
+        #: the scenario's geodetic origin (lat, lon, alt AMSL); None: positions stay local
+        self.frame_origin = None if frame_origin is None else tuple(map(float, frame_origin))
+        #: the vehicle's origin as GPS_GLOBAL_ORIGIN gave it (1e-7 deg, mm), None: not yet
+        self.origin: tuple[int, int, int] | None = None
+        #: HOME_POSITION: (lat, lon [1e-7 deg], alt [mm]) and its local position ENU
+        self.home: tuple[tuple[int, int, int], tuple[float, float, float]] | None = None
+        #: where the vehicle's origin lies in the scenario frame [m; ENU] (0 until known)
+        self.offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.offset_known = frame_origin is None
+        self.readiness = Readiness()
+        self.watch_state = Watch()
+        #: system ids of other autopilots heard on this link (a misconfigured MAV_SYSID)
+        self.others: set[int] = set()
+        self.last_heard = -math.inf  #: ``time.monotonic()`` of the vehicle's latest message
+        self.dead = False  #: the connection failed (reset): nothing is read any more
         nan3 = (math.nan, math.nan, math.nan)
         self._pos: Vector = nan3  # ENU, from LOCAL_POSITION_NED
         self._vel: Vector = nan3
@@ -107,14 +141,19 @@ class LinkReader:
         self._texts: list[str] = []  # STATUSTEXTs since the last command was sent
         self.udp = isinstance(self.conn, mavutil.mavudp)  #: reads datagrams itself
         self._fd = self.conn.port.fileno() if self.udp else None  # (a UDP socket stays)
-        self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT),
-                                   fields=(_LPN, _ATTITUDE, _ACK))
+        parser = ardupilotmega.MAVLink(None)  # (a superset of common: EKF_STATUS_REPORT)
+        parser.robust_parsing = True
+        self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT, _ORIGIN, _SYS, _GPS,
+                                             _EKF),
+                                   fields=(_LPN, _ATTITUDE, _ACK), parser=parser)
         if hasattr(self.mav, "signing"):  # the connection's signing rules decide
             self._reader.parser.signing = self.mav.signing
         self._answer = np.zeros(1, ANSWER)
 
     def fileno(self) -> int:
-        """The connection's socket (-1 if it has none)."""
+        """The connection's socket (-1 if it has none or failed)."""
+        if self.dead:
+            return -1
         if self._fd is not None:
             return self._fd
         fd = self.conn.fd
@@ -133,12 +172,13 @@ class LinkReader:
         """
         end = time.monotonic() + max(timeout, 0.0)
         n = 0
-        while True:
+        while not self.dead:
             n += self._drain()
             left = end - time.monotonic()
             if n or left <= 0:
                 return n
             self.conn.select(min(left, 0.05))
+        return n
 
     def _drain(self) -> int:
         """Read everything pending; how many messages were ours."""
@@ -152,13 +192,29 @@ class LinkReader:
         connection's peer bookkeeping) or one message (other connections) and handle it; how
         many messages were ours, None if nothing was pending."""
         if not self.udp:
-            msg = self.conn.recv_msg()
+            try:
+                msg = self.conn.recv_msg()
+            except OSError as exc:  # (a TCP link reset, a serial port gone)
+                self._reset(exc)
+                return None
             if msg is None:
                 return None
             frame = self._reader.from_message(msg)
             return 0 if frame is None else self._on_frame(*frame)
-        data = self.conn.recv()
+        try:
+            data = self.conn.recv()
+        except OSError as exc:
+            self._reset(exc)
+            return None
         return self.read_bytes(data) if data else None
+
+    def _reset(self, exc: OSError) -> None:
+        """The connection failed: an event (once), and the link reads nothing more."""
+        if self.watch_state.health != RESET:
+            self.watch_state.add(RESET, self.sysid, f"connection lost ({exc.__class__.__name__}: "
+                                 f"{exc})")
+            self.watch_state.health = RESET
+        self.dead = True
 
     def read_bytes(self, data: bytes, sender: tuple[str, int] | None = None) -> int:
         """Handle the frames of one UDP datagram (``sender``: read elsewhere from that address,
@@ -184,6 +240,7 @@ class LinkReader:
         the values of its :data:`gcs.mavlink.wire.ANSWER` row; ``found``: its ``HAS_*`` bits);
         how many frames that was."""
         n = 0
+        self.last_heard = time.monotonic()
         if found & HAS_LPN:
             self._on_lpn(answer[:7])
             n += 1
@@ -198,7 +255,8 @@ class LinkReader:
     def _on_lpn(self, body: tuple) -> None:
         """LOCAL_POSITION_NED fields (time_boot_ms, x, y, z, vx, vy, vz)."""
         self._t_ms, x, y, z, vx, vy, vz = body
-        self._pos = (y, x, -z)
+        ox, oy, oz = self.offset
+        self._pos = (y + ox, x + oy, -z + oz)
         self._vel = (vy, vx, -vz)
 
     def _on_ack(self, body: tuple) -> None:
@@ -212,11 +270,14 @@ class LinkReader:
         other ids used, None for the rest); 1 if it came from our vehicle."""
         if body is None:
             return int(src == self.sysid and self.autopilot >= 0)
-        if (msg_id == _HEARTBEAT and self.autopilot < 0 and self.sysid in (0, src)
-                and body.autopilot != m.MAV_AUTOPILOT_INVALID):
-            self.sysid, self.compid, self.autopilot = src, comp, body.autopilot
+        if msg_id == _HEARTBEAT and body.autopilot != m.MAV_AUTOPILOT_INVALID:
+            if self.autopilot < 0 and self.sysid in (0, src):
+                self.sysid, self.compid, self.autopilot = src, comp, body.autopilot
+            elif src != self.sysid:
+                self.others.add(src)
         if src != self.sysid or self.autopilot < 0:
             return 0
+        self.last_heard = time.monotonic()
         if msg_id == _LPN:
             self._on_lpn(body)
         elif msg_id == _ATTITUDE:
@@ -225,13 +286,70 @@ class LinkReader:
             self._on_ack(body)
         elif msg_id == _HEARTBEAT:
             if comp == self.compid:
+                was = self._armed
                 self._armed = bool(body.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
                 self._mode = body.custom_mode
-        elif msg_id == _HOME:
+                self.watch_state.on_heartbeat(src, self._armed, was, self._mode, self.mode_name)
+        else:
+            self._on_other(msg_id, body)
+        return 1
+
+    def _on_other(self, msg_id: int, body) -> None:
+        """The low-rate messages: home, origin, the self-report, texts."""
+        if msg_id == _HOME:
             self.home_alt_m = body.altitude / 1000.0
+            self.home = ((body.latitude, body.longitude, body.altitude),
+                         (float(body.y), float(body.x), -float(body.z)))
+        elif msg_id == _ORIGIN:
+            self._on_origin((body.latitude, body.longitude, body.altitude))
         elif msg_id == _TEXT:
             self._texts.append(body.text)
-        return 1
+            self.readiness.on_text(body.severity, body.text)
+        elif msg_id == _SYS:
+            self.readiness.on_sys_status(body)
+        elif msg_id == _GPS:
+            self.readiness.on_gps(body)
+        elif msg_id == _EKF:
+            self.readiness.on_ekf(body)
+
+    def _on_origin(self, origin: tuple[int, int, int]) -> None:
+        """GPS_GLOBAL_ORIGIN: the offset of the vehicle's frame, once (a later, different
+        origin is an event: the vehicle's positions jump)."""
+        if self.origin is not None:
+            if origin != self.origin:
+                self.watch_state.add("origin", self.sysid, f"origin moved from {self.origin} "
+                                     f"to {origin} (positions kept in the first one)")
+                self.origin = origin
+            return
+        self.origin = origin
+        if self.frame_origin is not None:
+            self.offset = tuple(origin_offset(origin, self.frame_origin).tolist())
+            self.offset_known = True
+
+    def use_home_origin(self) -> bool:
+        """Take the vehicle's origin from HOME_POSITION (for a vehicle that sends no
+        GPS_GLOBAL_ORIGIN); whether it could."""
+        if self.offset_known or self.home is None or self.frame_origin is None:
+            return self.offset_known
+        home, local = self.home
+        self.offset = tuple(home_origin_offset(home, local, self.frame_origin).tolist())
+        self.offset_known = True
+        return True
+
+    # ---------------------------------------------------------------- in flight
+    def watch(self, lost_after_s: float | None) -> None:
+        """Watch the vehicle from now on (:mod:`gcs.mavlink.watch`): the mode it is in now is
+        the one the station set; ``lost_after_s`` None: no telemetry timing (lockstep)."""
+        self.watch_state.start(self._mode, lost_after_s)
+
+    def events(self) -> list[LinkEvent]:
+        """The in-flight events since the last call (:class:`gcs.mavlink.watch.LinkEvent`)."""
+        return self.watch_state.take(self.sysid, self.last_heard)
+
+    @property
+    def health(self) -> str:
+        """``"ok"`` or the kind of the first event (:mod:`gcs.mavlink.watch`)."""
+        return self.watch_state.health
 
     # ---------------------------------------------------------------- the state
     def state(self) -> VehicleState:

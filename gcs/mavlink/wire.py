@@ -125,19 +125,23 @@ def setpoint_ned(row: np.ndarray, yaw_ned: float, ned: np.ndarray) -> int:
 
 
 @njit(cache=True, error_model="numpy")
-def ned_rows(setpoints: np.ndarray, rows: np.ndarray) -> None:
+def ned_rows(setpoints: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -> None:
     """Position and velocity ENU of each row of ``setpoints`` (:mod:`sitl.model.control`'s
-    setpoint layout) as the NED rows of :func:`setpoint_ned` in ``rows``."""
+    setpoint layout) as the NED rows of :func:`setpoint_ned` in ``rows``, the position in the
+    vehicle's own frame: minus ``offsets[j]``, where that frame's origin lies (float64, then
+    float32 on the wire: what :mod:`gcs.sim.engine` models)."""
     for j in range(setpoints.shape[0]):
-        sp, r = setpoints[j], rows[j]
-        r[0], r[1], r[2] = sp[SP_Y], sp[SP_X], -sp[SP_Z]
+        sp, r, o = setpoints[j], rows[j], offsets[j]
+        r[0], r[1], r[2] = sp[SP_Y] - o[1], sp[SP_X] - o[0], -(sp[SP_Z] - o[2])
         r[3], r[4], r[5] = sp[SP_VY], sp[SP_VX], -sp[SP_VZ]
 
 
-def ned_row(pos_enu, vel_enu) -> list[float]:
+def ned_row(pos_enu, vel_enu, offset=(0.0, 0.0, 0.0)) -> list[float]:
     """A setpoint's position and velocity ENU (``vel_enu`` None: not given) as the NED row of
-    :func:`setpoint_ned` (only the axes permuted and z negated)."""
-    row = [float(pos_enu[1]), float(pos_enu[0]), float(-pos_enu[2])]
+    :func:`setpoint_ned`: the position minus ``offset`` (the vehicle's own frame, as
+    :func:`ned_rows`), the axes permuted and z negated."""
+    ox, oy, oz = offset
+    row = [float(pos_enu[1]) - oy, float(pos_enu[0]) - ox, -(float(pos_enu[2]) - oz)]
     if vel_enu is None:
         return [*row, math.nan, math.nan, math.nan]
     return [*row, float(vel_enu[1]), float(vel_enu[0]), float(-vel_enu[2])]

@@ -42,8 +42,8 @@ from gcs.guidance.outer_loop import (
 )
 from gcs.sim.scenario import ResolvedScenario
 from sitl.model.control import SETPOINT_SIZE
-from sitl.model.origin import origin_offset, vehicle_origin
 from sitl.model.dynamics import STATE_SIZE, hover_state
+from sitl.model.origin import origin_offset, vehicle_origin
 from sitl.model.stepping import advance, advance_parallel
 
 #: from this many vehicles on, the kernel's threaded variant is used (same results)
@@ -71,6 +71,8 @@ class Flight:
     #: (T, N, 6) position and velocity as the station observes them (the engine: the float32
     #: telemetry of each vehicle's own frame mapped into the scenario's; None: ``states``)
     observed: np.ndarray | None = None
+    #: a station's in-flight link events (gcs.mavlink.watch.LinkEvent.as_dict), None: none kept
+    events: list | None = None
 
 
 def _leader_distance(observed: np.ndarray, target: np.ndarray) -> float:

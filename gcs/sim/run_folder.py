@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from gcs.guidance.envelope import clamp_counts
 from gcs.guidance.outer_loop import FORMATION, PHASE_NAMES
 from gcs.sim.engine import Flight
 from gcs.sim.metrics import FlightMetrics, compute_metrics, formation_index
@@ -135,6 +136,18 @@ def write_trajectory(path: Path, flight: Flight) -> None:
             f.write(f"{t:.3f},{v},{ph}," + ",".join(f"{x:.9g}" for x in row) + "\n")
 
 
+def safety(flight: Flight) -> dict[str, Any]:
+    """summary.json's safety keys: ``envelope_clamps`` (setpoints the safety envelope clamped,
+    per kind, :mod:`gcs.guidance.envelope`) and ``link_events`` (a station's in-flight events,
+    :mod:`gcs.mavlink.watch`), where the flight kept them."""
+    out: dict[str, Any] = {}
+    if flight.clamps is not None:
+        out["envelope_clamps"] = clamp_counts(flight.clamps)
+    if flight.events is not None:
+        out["link_events"] = flight.events
+    return out
+
+
 def write_run(
     folder: Path,
     res: ResolvedScenario,
@@ -146,7 +159,7 @@ def write_run(
     """Write the whole run folder; returns the summary (``extra``: engine-specific keys)."""
     folder.mkdir(parents=True, exist_ok=True)
     metrics = flight_metrics(res, flight)
-    result = summary(res, flight, metrics, engine) | (extra or {})
+    result = summary(res, flight, metrics, engine) | safety(flight) | (extra or {})
     (folder / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
     write_trajectory(folder / "trajectory.csv", flight)
     resolved = {

@@ -42,7 +42,8 @@ from gcs.guidance.outer_loop import (
     hold_setpoint,
     wire,
 )
-from gcs.mavlink.client import Flavour, LinkGroup, Vector, VehicleLink
+from gcs.mavlink.client import LinkGroup, Vector, VehicleLink
+from gcs.mavlink.startup import start_vehicle
 from sitl.model.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
@@ -134,15 +135,12 @@ class Agent:
         """Arm and hand the vehicle to the setpoint stream, aimed at the takeoff point.
 
         Ours and PX4 take off from the ground in OFFBOARD; ArduPilot Copter ignores position
-        targets on the ground, so it first takes off by command (GUIDED, arm, NAV_TAKEOFF).
+        targets on the ground, so it first takes off by command and climbs before the first
+        position target (:func:`gcs.mavlink.startup.start_vehicle`; arming is retried while
+        the autopilot refuses).
         """
-        if self.link.flavour == Flavour.ARDUPILOT:
-            climb = self.loop.takeoff[self.index, 2] - self.start[2]
-            self.link.takeoff(float(climb))
-        else:
-            self.link.arm()
-        self.link.send_setpoint(self.loop.takeoff[self.index], np.zeros(3), self.loop.yaw_ref)
-        self.link.start_offboard()
+        climb = float(self.loop.takeoff[self.index, 2] - self.start[2])
+        start_vehicle(self.link, self.loop.takeoff[self.index], climb, self.loop.yaw_ref)
 
 
 class AgentGroup:

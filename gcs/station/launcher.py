@@ -27,6 +27,7 @@ import zenoh
 from gcs.bus import Bus, zenoh_config
 from gcs.guidance.outer_loop import OuterLoop
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
+from gcs.mavlink.startup import check_starts, wait_ready
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent
@@ -64,14 +65,20 @@ def start_vehicles(
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
-        start = ",".join(map(str, res.scenario.starts_m[sysid - 1]))
-        args = [*clock_args, f"--start={start}", "--api-url", api_url, "--gcs-url", gcs_url]
+        start = ",".join(map(repr, res.scenario.starts_m[sysid - 1]))
+        home = ",".join(map(repr, res.scenario.origin))  # (its own origin: its start there)
+        args = [*clock_args, f"--start={start}", f"--home={home}", "--api-url", api_url,
+                "--gcs-url", gcs_url]
         if log_dir:
             args += ["--log-dir", str(log_dir)]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
         schedule(procs[-1].pid)
     stack.callback(_terminate, procs)  # (runs first: every vehicle stops at once, each
     return procs  # sitl_command then waits for its own)
+
+
+def _quiet(_line: str) -> None:
+    """Our own vehicles come up armable: their start-up lines are not shown."""
 
 
 def _terminate(procs: list[subprocess.Popen]) -> None:
@@ -106,7 +113,8 @@ def fly_sitl(
             port = sock.getsockname()[1]
             sock.close()  # the link binds the port at once
             links.append(stack.enter_context(VehicleLink(
-                f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=sc.outer_hz, wait=False)))
+                f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=sc.outer_hz, wait=False,
+                frame_origin=sc.origin)))
         procs = start_vehicles(
             stack,
             res,
@@ -129,6 +137,8 @@ def fly_sitl(
                     f"vehicle {sysid} exited with code {proc.returncode}: "
                     f"{why[-1] if why else 'no message'}"
                 ) from None
+        wait_ready(links, lockstep=clock == "lockstep", say=_quiet)  # (ours: at once)
+        check_starts(links, sc.starts_m, sc.start_tolerance_m)
         bus = stack.enter_context(
             Bus(
                 bus_config or zenoh_config(),

@@ -35,6 +35,7 @@ functions on the same values: the same numbers as per tick).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -45,6 +46,8 @@ import numpy as np
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, OuterLoop
 from gcs.mavlink.client import poll_all
+from gcs.mavlink.startup import leave_safe
+from gcs.mavlink.watch import LOST_AFTER_S
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
@@ -87,9 +90,25 @@ def fly_station(
     clock: Clock = "lockstep",
     speed: float = 1.0,
     progress: Callable[[float, float], None] | None = None,
+    safe_mode: str = "hold",
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
-    mission; ``sysids`` are all N vehicles' system ids in scenario order."""
+    mission; ``sysids`` are all N vehicles' system ids in scenario order. The links are
+    watched in flight (:meth:`gcs.mavlink.client.VehicleLink.events`): an event (a disarm,
+    a foreign mode change, lost telemetry, a reset link) is said, recorded in
+    ``Flight.events`` and ends the flight. However it ends, every vehicle is then left in
+    ``safe_mode`` (:func:`gcs.mavlink.startup.leave_safe`)."""
+    links = [agent.link for agent in agents]
+    for link in links:
+        link.watch(None if clock == "lockstep" else LOST_AFTER_S)
+    try:
+        return _fly_station(res, agents, bus, sysids, clock, speed, progress)
+    finally:
+        leave_safe(links, safe_mode)
+
+
+def _fly_station(res, agents, bus, sysids, clock, speed, progress):
+    """:func:`fly_station`'s flight."""
     sc, n = res.scenario, res.n_vehicles
     loop = agents[0].loop
     period = 1.0 / sc.outer_hz
@@ -103,6 +122,7 @@ def fly_station(
     together = AgentGroup(agents)
     links = [agent.link for agent in agents]
     tick, reached_at, misses, max_late = 0, None, 0, 0.0
+    events: list = []  # the links' in-flight events (gcs.mavlink.watch)
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
     loop.warm_kernels(np.array(starts))
     wall_start = time.perf_counter()
@@ -131,7 +151,7 @@ def fly_station(
         report = progress is not None and tick % per_second == 0
         arrived = phases[0] == FORMATION and _within(seen[0, :3], loop.target,
                                                      sc.mission.arrive_radius_m)
-        last = arrived or tick == max_ticks
+        last = arrived or tick == max_ticks or _link_events(links, events)
         grant = None if last else ticks_per_grant  # lockstep: the next interval's grant
         acted = together.act(states, positions, velocities, stale, grant)
         references = [setpoint[:3] for setpoint in acted]
@@ -147,7 +167,19 @@ def fly_station(
             misses += 1
         tick += 1
     flight = record.flight(reached_at, time.perf_counter() - wall_start)
+    flight.clamps = loop.clamps.copy()
+    flight.events = [event.as_dict(wall_start) for event in events]
     return flight, ClockReport(clock, speed, tick + 1, misses, max_late)
+
+
+def _link_events(links, events: list) -> bool:
+    """Take the links' in-flight events into ``events``, each said in one line; whether
+    there was one (the flight then ends: every vehicle holds, :func:`fly_station`)."""
+    new = [event for link in links for event in link.events()]
+    for event in new:
+        print(f"qswarm: {event.line()}; ending the flight", file=sys.stderr, flush=True)
+    events += new
+    return bool(new)
 
 
 def _sleep_until(deadline: float) -> float:

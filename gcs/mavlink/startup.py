@@ -1,0 +1,233 @@
+"""Bringing real vehicles up, and leaving them safe: what happens around the mission.
+
+* :func:`wait_ready`: every vehicle reports that it can arm (:mod:`gcs.mavlink.readiness`:
+  pre-arm checks, GPS fix, ArduPilot's EKF, its origin and position known), with one
+  progress line per vehicle when its state changes (at most every :data:`SAY_EVERY_S`), and
+  a one-line :class:`gcs.mavlink.errors.LinkError` naming the vehicle and the autopilot's own
+  reason when it gives up;
+* :func:`check_starts`: every vehicle stands where the scenario says, within a tolerance,
+  in the scenario frame (its own origin mapped, :mod:`gcs.mavlink.state`);
+* :func:`start_vehicle`: arm (retried while the autopilot refuses: its reasons said) and hand
+  the vehicle to the setpoint stream, per flavour. ArduPilot: GUIDED, arm, NAV_TAKEOFF and
+  wait for the climb (a position target sent earlier cancels the take-off); PX4 and ours:
+  the first setpoints, arm, OFFBOARD (they take off from the ground in OFFBOARD);
+* :func:`make_safe`: on any exit, a vehicle that flew is left in a safe mode: ``hold``
+  (PX4 AUTO.LOITER, ArduPilot BRAKE), ``loiter`` (PX4 AUTO.LOITER, ArduPilot LOITER) or
+  ``land`` (PX4 NAV_LAND, ArduPilot LAND); it never raises, it says what it did.
+
+The functions use a link's public surface (:class:`gcs.mavlink.client.VehicleLink`).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import common as m
+
+from gcs.mavlink.errors import CommandRejectedError, LinkError, LinkTimeoutError
+from gcs.mavlink.state import Flavour
+from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD
+
+READY_TIMEOUT_S = 180.0  #: give up waiting for a vehicle that cannot arm after this [s]
+ARM_TIMEOUT_S = 60.0  #: keep retrying a refused arm this long [s]
+TAKEOFF_TIMEOUT_S = 60.0  #: ArduPilot: the take-off climb must end within this [s]
+REQUEST_EVERY_S = 1.0  #: ask again for the self-report this often [s]
+SAY_EVERY_S = 5.0  #: a waiting vehicle's progress line at most this often when unchanged [s]
+HOME_FALLBACK_S = 3.0  #: no GPS_GLOBAL_ORIGIN this long after HOME_POSITION: use home's [s]
+SAFE_MODES = ("hold", "loiter", "land")
+#: the messages a waiting vehicle is asked for (ArduPilot also: EKF_STATUS_REPORT, 193)
+_ASKED = (m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT)
+_EKF_STATUS = 193
+
+Say = Callable[[str], None]
+
+
+def say_stderr(line: str) -> None:
+    """The default progress output: one line on stderr."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def name(link) -> str:
+    """``vehicle N (flavour)`` for the lines said about ``link``."""
+    return f"vehicle {link.sysid} ({link.flavour.value})"
+
+
+def _position_known(link) -> bool:
+    return all(math.isfinite(v) for v in link.kinematics()[0])
+
+
+def _ask(link) -> None:
+    """Ask for the messages that say whether the vehicle can arm (no ACK waited for)."""
+    for msg_id in _ASKED:
+        link.request(msg_id)
+    if link.flavour == Flavour.ARDUPILOT:
+        link.request(_EKF_STATUS)
+    if not link.offset_known:
+        link.request(m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        link.request(m.MAVLINK_MSG_ID_HOME_POSITION)
+
+
+def blockers(link) -> list[str]:
+    """What keeps ``link``'s vehicle from arming now (empty: nothing)."""
+    return link.readiness.blockers(origin_known=link.offset_known,
+                                   position_known=_position_known(link),
+                                   ardupilot=link.flavour == Flavour.ARDUPILOT)
+
+
+def wait_ready(links: Sequence, timeout: float = READY_TIMEOUT_S, say: Say = say_stderr,
+               lockstep: bool = False) -> None:
+    """Wait until every vehicle of ``links`` can arm (module docstring). ``lockstep``: the
+    vehicles run only when granted, so each gets a 0-tick grant first (its telemetry of
+    now). Raises :class:`LinkError` naming the first vehicle still not ready at ``timeout``."""
+    if lockstep:
+        from gcs.mavlink.group import grant_all
+
+        grant_all(links, 0)
+    start = time.monotonic()
+    waiting = list(links)
+    said: dict[int, tuple[str, float]] = {}
+    asked = dict.fromkeys(range(len(links)), -math.inf)
+    first_home: dict[int, float] = {}
+    while waiting:
+        now = time.monotonic()
+        for link in list(waiting):
+            k = links.index(link)
+            if now - asked[k] >= REQUEST_EVERY_S:
+                _ask(link)
+                asked[k] = now
+            if not link.offset_known and link.home is not None:
+                first_home.setdefault(k, now)
+                if now - first_home[k] >= HOME_FALLBACK_S:
+                    link.use_home_origin()
+            why = blockers(link)
+            if not why:
+                say(f"{name(link)}: ready to arm after {now - start:.1f} s")
+                waiting.remove(link)
+                continue
+            reason = link.readiness.reason()
+            line = ", ".join(why) + (f"; it says: {reason}" if reason else "")
+            last = said.get(k)
+            if last is None or last[0] != line or now - last[1] >= SAY_EVERY_S:
+                say(f"{name(link)}: waiting ({now - start:.0f} s): {line}")
+                said[k] = (line, now)
+            if now - start >= timeout:
+                raise LinkError(f"{name(link)} not ready to arm after {timeout:g} s: "
+                                f"{reason or ', '.join(why)}")
+        for link in waiting:
+            link.poll(0.05 / max(1, len(waiting)))
+
+
+def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
+    """Raise :class:`LinkError` naming every vehicle farther than ``tolerance_m`` from its
+    start ``starts[k]`` [m; scenario ENU], with where it stands."""
+    wrong = []
+    for link, start in zip(links, starts, strict=True):
+        pos = np.array(link.kinematics()[0])
+        miss = float(np.linalg.norm(pos - np.asarray(start, np.float64)))
+        if not miss <= tolerance_m:
+            at = ", ".join(f"{v:.1f}" for v in pos.tolist())
+            want = ", ".join(f"{v:g}" for v in start)
+            wrong.append(f"vehicle {link.sysid} stands at ({at}), {miss:.1f} m from its start "
+                         f"({want})")
+    if wrong:
+        raise LinkError("; ".join(wrong) + f" in the scenario frame (tolerance "
+                        f"{tolerance_m:g} m): check each vehicle's home/origin")
+
+
+def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr) -> None:
+    """Arm, retrying once a second while the autopilot refuses (its reason said once per
+    change); :class:`LinkError` with the last reason after ``timeout``."""
+    end = time.monotonic() + timeout
+    last = None
+    while True:
+        try:
+            link.arm()
+            return
+        except CommandRejectedError as exc:
+            reason = exc.text or link.readiness.reason() or str(exc)
+        except LinkTimeoutError as exc:
+            reason = str(exc)
+        if time.monotonic() >= end:
+            raise LinkError(f"{name(link)} could not arm within {timeout:g} s: {reason}")
+        if reason != last:
+            say(f"{name(link)}: arming refused ({reason}); retrying")
+            last = reason
+        link.poll(1.0)
+
+
+def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
+                       say: Say = say_stderr) -> None:
+    """ArduPilot Copter: GUIDED, arm, NAV_TAKEOFF to ``climb_m`` above home, then wait until
+    it is within 10 % (at most 0.3 m) of that height; :class:`LinkError` if it disarms or does
+    not get there within ``timeout``."""
+    link.set_mode(APM_GUIDED)
+    if not link.armed:
+        arm(link, say=say)
+    nan = math.nan
+    link.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, climb_m)
+    ground = link.kinematics()[0][2]
+    need = climb_m - min(0.3, 0.1 * climb_m)
+    end = time.monotonic() + timeout
+    while True:
+        height = link.kinematics()[0][2] - ground
+        if height >= need:
+            return
+        if not link.armed:
+            raise LinkError(f"{name(link)}: take-off failed, it disarmed "
+                            f"({link.readiness.reason() or 'no reason given'})")
+        if time.monotonic() >= end:
+            raise LinkError(f"{name(link)}: take-off did not reach {climb_m:g} m within "
+                            f"{timeout:g} s (at {height:.1f} m)")
+        link.poll(0.1)
+
+
+def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
+                  say: Say = say_stderr) -> None:
+    """Arm ``link``'s vehicle and hand it to the setpoint stream aimed at its take-off point
+    ``takeoff_enu`` [m; scenario ENU], ``climb_m`` above its start (module docstring)."""
+    if link.flavour == Flavour.ARDUPILOT:
+        take_off_ardupilot(link, climb_m, say=say)
+        link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
+        link.start_offboard()
+        return
+    link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
+    arm(link, say=say)
+    link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
+    link.start_offboard()
+
+
+def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:
+    """Leave ``link``'s vehicle in the safe ``mode`` (:data:`SAFE_MODES`) if it is armed;
+    returns what was done, in words (never raises)."""
+    link.watch_state.stop()  # (the station's own mode change is no foreign one)
+    if mode not in SAFE_MODES:
+        return f"unknown safe mode {mode!r}: left as it is"
+    if link.dead:
+        return "connection lost: left to its own failsafe"
+    if not link.armed:
+        return "disarmed: nothing to do"
+    ardupilot = link.flavour == Flavour.ARDUPILOT
+    try:
+        if mode == "land":
+            link.land(timeout=timeout)
+        elif ardupilot:
+            link.set_mode(APM_BRAKE if mode == "hold" else APM_LOITER, timeout=timeout)
+        else:
+            link.set_mode(PX4_HOLD, timeout=timeout)
+    except LinkError as exc:
+        return f"could not switch it to {mode}: {exc}"
+    return f"left in {mode} ({link.mode_name})"
+
+
+def leave_safe(links: Sequence, mode: str = "hold", say: Say = say_stderr) -> dict[int, str]:
+    """:func:`make_safe` of every link, one line said each; ``{sysid: what was done}``."""
+    done = {}
+    for link in links:
+        done[link.sysid] = make_safe(link, mode)
+        say(f"{name(link)}: {done[link.sysid]}")
+    return done
+
