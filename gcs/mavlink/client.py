@@ -253,6 +253,7 @@ class VehicleLink(LinkReader):
             main, sub = custom_mode, 0
         self.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
                      timeout=timeout)
+        self.commanded_mode = custom_mode
 
     def arm(self, force: bool = False, timeout: float = 3.0) -> None:
         """Arm (``force``: skip the pre-arm checks)."""

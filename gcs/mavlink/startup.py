@@ -69,6 +69,8 @@ def _ask(link) -> None:
     if not link.offset_known:
         link.request(m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         link.request(m.MAVLINK_MSG_ID_HOME_POSITION)
+    if not _position_known(link):  # (a lockstep vehicle sends it only when asked or granted)
+        link.request(m.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
 
 
 def blockers(link) -> list[str]:
@@ -78,15 +80,10 @@ def blockers(link) -> list[str]:
                                    ardupilot=link.flavour == Flavour.ARDUPILOT)
 
 
-def wait_ready(links: Sequence, timeout: float = READY_TIMEOUT_S, say: Say = say_stderr,
-               lockstep: bool = False) -> None:
-    """Wait until every vehicle of ``links`` can arm (module docstring). ``lockstep``: the
-    vehicles run only when granted, so each gets a 0-tick grant first (its telemetry of
-    now). Raises :class:`LinkError` naming the first vehicle still not ready at ``timeout``."""
-    if lockstep:
-        from gcs.mavlink.group import grant_all
-
-        grant_all(links, 0)
+def wait_ready(links: Sequence, timeout: float = READY_TIMEOUT_S,
+               say: Say = say_stderr) -> None:
+    """Wait until every vehicle of ``links`` can arm (module docstring). Raises
+    :class:`LinkError` naming the first vehicle still not ready at ``timeout``."""
     start = time.monotonic()
     waiting = list(links)
     said: dict[int, tuple[str, float]] = {}
@@ -220,7 +217,7 @@ def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:
             link.set_mode(PX4_HOLD, timeout=timeout)
     except LinkError as exc:
         return f"could not switch it to {mode}: {exc}"
-    return f"left in {mode} ({link.mode_name})"
+    return f"left in {mode} ({link.mode_name_of(link.commanded_mode)})"
 
 
 def leave_safe(links: Sequence, mode: str = "hold", say: Say = say_stderr) -> dict[int, str]:

@@ -132,6 +132,7 @@ class LinkReader:
         self.others: set[int] = set()
         self.last_heard = -math.inf  #: ``time.monotonic()`` of the vehicle's latest message
         self.dead = False  #: the connection failed (reset): nothing is read any more
+        self.commanded_mode = -1  #: the mode the station last set (HEARTBEAT custom_mode)
         nan3 = (math.nan, math.nan, math.nan)
         self._pos: Vector = nan3  # ENU, from LOCAL_POSITION_NED
         self._vel: Vector = nan3
@@ -338,9 +339,16 @@ class LinkReader:
 
     # ---------------------------------------------------------------- in flight
     def watch(self, lost_after_s: float | None) -> None:
-        """Watch the vehicle from now on (:mod:`gcs.mavlink.watch`): the mode it is in now is
-        the one the station set; ``lost_after_s`` None: no telemetry timing (lockstep)."""
-        self.watch_state.start(self._mode, lost_after_s)
+        """Watch the vehicle from now on (:mod:`gcs.mavlink.watch`) in the mode the station
+        last set (else the one it is in); ``lost_after_s`` None: no telemetry timing
+        (lockstep)."""
+        mode = self.commanded_mode if self.commanded_mode >= 0 else self._mode
+        self.watch_state.start(mode, lost_after_s)
+
+    def mode_name_of(self, mode: int) -> str:
+        """The name of flight mode ``mode`` in the vehicle's flavour."""
+        names = PX4_NAMES if self.flavour == Flavour.PX4 else APM_NAMES
+        return names.get(mode, str(mode))
 
     def events(self) -> list[LinkEvent]:
         """The in-flight events since the last call (:class:`gcs.mavlink.watch.LinkEvent`)."""

@@ -137,7 +137,7 @@ def fly_sitl(
                     f"vehicle {sysid} exited with code {proc.returncode}: "
                     f"{why[-1] if why else 'no message'}"
                 ) from None
-        wait_ready(links, lockstep=clock == "lockstep", say=_quiet)  # (ours: at once)
+        wait_ready(links, say=_quiet)  # (ours are ready at once)
         check_starts(links, sc.starts_m, sc.start_tolerance_m)
         bus = stack.enter_context(
             Bus(
