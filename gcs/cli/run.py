@@ -184,15 +184,13 @@ def run_gcs(args: argparse.Namespace) -> int:
     from gcs.bus import Bus
     from gcs.cli import warm
     from gcs.guidance.outer_loop import OuterLoop
-    from gcs.mavlink.client import VehicleLink
-    from gcs.station.agent import Agent
+    from gcs.mavlink.errors import LinkError
     from gcs.station.loop import fly_station
 
     res = resolve(args, args.strategy)
     _check_clock(args)
     compile_kernels({"station": functools.partial(warm.warm_station, res),
                      "metrics": functools.partial(warm.warm_metrics, res)})
-    sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     own = args.vehicles or sysids
     if not set(own) <= set(sysids):
@@ -210,20 +208,40 @@ def run_gcs(args: argparse.Namespace) -> int:
                 time_base="sim" if args.clock == "lockstep" else "wall",
             )
         )
-        agents = []
-        for sysid in own:
-            print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
-            link = stack.enter_context(
-                VehicleLink(urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0)
+        try:
+            agents = _bring_up(stack, res, own, urls, loop, bus, args.clock)
+            flight, report = fly_station(
+                res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress
             )
-            agents.append(Agent(loop, sysid - 1, sysid, link, bus, sc.starts_m[sysid - 1]))
-        for agent in agents:
-            agent.start_mission()
-        flight, report = fly_station(
-            res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress
-        )
+        except LinkError as exc:  # (a vehicle that cannot fly: one line, no traceback)
+            print(f"qswarm: {exc}", file=sys.stderr, flush=True)
+            return 3
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress)
+
+
+def _bring_up(stack, res: ResolvedScenario, own, urls, loop, bus, clock: str) -> list:
+    """Connect every vehicle of ``own`` (its positions mapped into the scenario frame from its
+    own origin), wait until each can arm, check that each stands at its start, arm them and
+    take off (:mod:`gcs.mavlink.startup`); the started agents."""
+    from gcs.mavlink.client import VehicleLink
+    from gcs.mavlink.startup import check_starts, wait_ready
+    from gcs.station.agent import Agent
+
+    sc = res.scenario
+    links = []
+    for sysid in own:
+        print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
+        links.append(stack.enter_context(VehicleLink(
+            urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0,
+            frame_origin=sc.origin, heartbeat_s=None if clock == "lockstep" else 1.0)))
+    wait_ready(links)
+    check_starts(links, [sc.starts_m[s - 1] for s in own], sc.start_tolerance_m)
+    agents = [Agent(loop, s - 1, s, link, bus, sc.starts_m[s - 1])
+              for s, link in zip(own, links, strict=True)]
+    for agent in agents:
+        agent.start_mission()
+    return agents
 
 
 def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:

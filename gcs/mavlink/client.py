@@ -13,8 +13,9 @@ vehicles (waiting until they can arm, take-off per flavour) and leaving them saf
 :mod:`gcs.mavlink.startup`; :meth:`VehicleLink.make_safe` is the exit path's call.
 ``grant`` (or ``send_grant`` / ``send_setpoint_and_grant`` to every vehicle, then
 :func:`finish_grants`) drives a lockstep ``qswarm sitl`` with grant protocol version 2
-(end tick T, resent until answered; docs/gcs-link.md) through the station's exchange, :class:`gcs.mavlink.group.LinkGroup`, of
-which a single link is a group of one. See docs/gcs-link.md.
+(end tick T, resent until answered) through the station's exchange,
+:class:`gcs.mavlink.group.LinkGroup`, of which a single link is a group of one. See
+docs/gcs-link.md.
 """
 
 from __future__ import annotations
@@ -105,14 +106,18 @@ class VehicleLink(LinkReader):
     frame_origin : (lat, lon, alt) or None
         The scenario's geodetic origin: positions and setpoints in its frame (module
         docstring); None: in the vehicle's own frame.
+    heartbeat_s : float or None
+        Send the station's HEARTBEAT this often while reading [s]
+        (:meth:`gcs.mavlink.state.LinkReader.beat`); None: never.
     """
 
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
                  timeout: float = 10.0, source_system: int = 245,
                  source_component: int = 190, lean_streams: bool = True,
                  grant_resend_s: float = GRANT_RESEND_S, wait: bool = True,
-                 frame_origin=None) -> None:
+                 frame_origin=None, heartbeat_s: float | None = None) -> None:
         super().__init__(url, sysid, source_system, source_component, frame_origin)
+        self.heartbeat_s = heartbeat_s
         #: lockstep: the vehicle's total tick count as last acknowledged; None = unknown
         #: (before the first grant's ACK, and after a grant that timed out)
         self.ticks: int | None = None

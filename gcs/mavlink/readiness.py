@@ -36,7 +36,11 @@ class Readiness:
         self.texts: collections.deque[str] = collections.deque(maxlen=KEPT_TEXTS)
 
     def on_sys_status(self, msg) -> None:
-        self.sys_status = (msg.onboard_control_sensors_present, msg.onboard_control_sensors_health)
+        """SYS_STATUS: the sensor bits present or enabled (PX4 sets the pre-arm bit only in
+        ``enabled``), and their health."""
+        self.sys_status = (msg.onboard_control_sensors_present
+                           | msg.onboard_control_sensors_enabled,
+                           msg.onboard_control_sensors_health)
 
     def on_gps(self, msg) -> None:
         self.gps_fix = msg.fix_type

@@ -35,6 +35,7 @@ from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD
 READY_TIMEOUT_S = 180.0  #: give up waiting for a vehicle that cannot arm after this [s]
 ARM_TIMEOUT_S = 60.0  #: keep retrying a refused arm this long [s]
 TAKEOFF_TIMEOUT_S = 60.0  #: ArduPilot: the take-off climb must end within this [s]
+ARMED_WITHIN_S = 3.0  #: an accepted arm shows in the heartbeat within this [s]
 REQUEST_EVERY_S = 1.0  #: ask again for the self-report this often [s]
 SAY_EVERY_S = 5.0  #: a waiting vehicle's progress line at most this often when unchanged [s]
 HOME_FALLBACK_S = 3.0  #: no GPS_GLOBAL_ORIGIN this long after HOME_POSITION: use home's [s]
@@ -135,15 +136,20 @@ def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
                         f"{tolerance_m:g} m): check each vehicle's home/origin")
 
 
-def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr) -> None:
+def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr,
+        confirm: bool = False) -> None:
     """Arm, retrying once a second while the autopilot refuses (its reason said once per
-    change); :class:`LinkError` with the last reason after ``timeout``."""
+    change); :class:`LinkError` with the last reason after ``timeout``. ``confirm``: also
+    wait until its heartbeat says armed (what follows reads :attr:`armed`; a lockstep
+    vehicle sends no heartbeat between grants, so ours are not asked to)."""
     end = time.monotonic() + timeout
     last = None
     while True:
         try:
             link.arm()
-            return
+            if not confirm or _until(link, lambda: link.armed, ARMED_WITHIN_S):
+                return
+            reason = link.readiness.reason() or "accepted, but its heartbeat says disarmed"
         except CommandRejectedError as exc:
             reason = exc.text or link.readiness.reason() or str(exc)
         except LinkTimeoutError as exc:
@@ -156,6 +162,16 @@ def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr) -> None:
         link.poll(1.0)
 
 
+def _until(link, done, timeout: float) -> bool:
+    """Read ``link`` until ``done()`` or ``timeout`` s; ``done()``."""
+    end = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() >= end:
+            return False
+        link.poll(0.05)
+    return True
+
+
 def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
                        say: Say = say_stderr) -> None:
     """ArduPilot Copter: GUIDED, arm, NAV_TAKEOFF to ``climb_m`` above home, then wait until
@@ -163,7 +179,7 @@ def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
     not get there within ``timeout``."""
     link.set_mode(APM_GUIDED)
     if not link.armed:
-        arm(link, say=say)
+        arm(link, say=say, confirm=True)
     nan = math.nan
     link.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, climb_m)
     ground = link.kinematics()[0][2]
@@ -217,6 +233,8 @@ def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:
             link.set_mode(PX4_HOLD, timeout=timeout)
     except LinkError as exc:
         return f"could not switch it to {mode}: {exc}"
+    if mode == "land":
+        return "landing"
     return f"left in {mode} ({link.mode_name_of(link.commanded_mode)})"
 
 

@@ -133,6 +133,10 @@ class LinkReader:
         self.last_heard = -math.inf  #: ``time.monotonic()`` of the vehicle's latest message
         self.dead = False  #: the connection failed (reset): nothing is read any more
         self.commanded_mode = -1  #: the mode the station last set (HEARTBEAT custom_mode)
+        #: send the station's own HEARTBEAT this often while reading [s] (a real autopilot's
+        #: link-loss failsafe and its STATUSTEXTs want one); None: never (a lockstep vehicle)
+        self.heartbeat_s: float | None = None
+        self._beat_at = -math.inf
         nan3 = (math.nan, math.nan, math.nan)
         self._pos: Vector = nan3  # ENU, from LOCAL_POSITION_NED
         self._vel: Vector = nan3
@@ -173,6 +177,7 @@ class LinkReader:
         """
         end = time.monotonic() + max(timeout, 0.0)
         n = 0
+        self.beat()
         while not self.dead:
             n += self._drain()
             left = end - time.monotonic()
@@ -180,6 +185,20 @@ class LinkReader:
                 return n
             self.conn.select(min(left, 0.05))
         return n
+
+    def beat(self) -> None:
+        """Send the station's HEARTBEAT (a ground station's) if one is due
+        (:attr:`heartbeat_s`)."""
+        if self.heartbeat_s is None or self.dead:
+            return
+        now = time.monotonic()
+        if now - self._beat_at >= self.heartbeat_s:
+            self._beat_at = now
+            try:
+                self.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
+                                        m.MAV_STATE_ACTIVE)
+            except OSError as exc:
+                self._reset(exc)
 
     def _drain(self) -> int:
         """Read everything pending; how many messages were ours."""
@@ -351,7 +370,10 @@ class LinkReader:
         return names.get(mode, str(mode))
 
     def events(self) -> list[LinkEvent]:
-        """The in-flight events since the last call (:class:`gcs.mavlink.watch.LinkEvent`)."""
+        """The in-flight events since the last call (:class:`gcs.mavlink.watch.LinkEvent`);
+        also sends the station's heartbeat when due (:meth:`beat`: the flight loop calls this
+        every tick)."""
+        self.beat()
         return self.watch_state.take(self.sysid, self.last_heard)
 
     @property

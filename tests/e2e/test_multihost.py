@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from gcs.bench.hosts import VirtualHosts, compose_commands, stop, unavailable
-from gcs.guidance.outer_loop import wire
 from gcs.sim.engine import fly
 from gcs.sim.scenario import load_scenario
 
@@ -23,12 +22,12 @@ STATIONS = ("gcs-a", "gcs-b")
 
 
 def _positions(path: Path) -> np.ndarray:
-    """(T, N, 3) positions of ``trajectory.csv`` (float32: 9 digits give each back exactly)."""
+    """(T, N, 3) positions of ``trajectory.csv`` (9 significant digits)."""
     with path.open() as f:
         rows = list(csv.DictReader(f))
     n = 1 + max(int(r["vehicle"]) for r in rows) - min(int(r["vehicle"]) for r in rows)
     xyz = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in rows])
-    return xyz.reshape(-1, n, 3).astype(np.float32)
+    return xyz.reshape(-1, n, 3)
 
 
 def _fly_layout(tmp_path: Path, env: dict[str, str], *, timeout_s: float,
@@ -74,10 +73,10 @@ def test_case1_lockstep_over_five_hosts_equals_the_engine(tmp_path):
         pytest.skip(f"no network namespaces: {why}")
     summaries = _fly_layout(tmp_path, {"CLOCK": "lockstep"}, timeout_s=240.0)
     engine = fly(load_scenario("case1_big_obstacle"))
-    expected = wire(engine.states[:, :, :3]).astype(np.float32)
+    expected = engine.observed[:, :, :3]  # what a station observes
     for station, summary in summaries.items():
         assert summary["exit"] == 0, summary
         assert summary["reached_target"] and summary["collisions"] == 0
         seen = _positions(tmp_path / "runs" / f"compose-{station}" / "trajectory.csv")
         assert seen.shape == expected.shape
-        assert np.abs(seen - expected).max() == 0.0, station  # every vehicle, every tick
+        assert np.abs(seen - expected).max() < 1e-5, station  # every vehicle, every tick

@@ -22,8 +22,9 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.bus import Bus, zenoh_config
-from gcs.guidance.outer_loop import OuterLoop, wire
+from gcs.guidance.outer_loop import OuterLoop
 from gcs.mavlink.client import VehicleLink
+from gcs.mavlink.startup import wait_ready
 from gcs.sim.engine import fly
 from gcs.sim.run_folder import flight_metrics, write_trajectory
 from gcs.sim.scenario import PAPER_RUNS as CASES
@@ -81,10 +82,11 @@ def qswarm(*args: str) -> list[str]:
 
 
 def assert_same_as_engine(sitl, engine) -> None:
-    """Every position and velocity the station saw equals the engine's state as the wire
-    rounds it (float32), at every tick; same setpoints, same phases, same end."""
+    """Every position and velocity the station saw equals what the engine observes (each
+    vehicle's own frame as the wire rounds it, float32, mapped into the scenario frame by
+    its origin's offset), at every tick; same setpoints, same phases, same end."""
     assert sitl.t_s.shape == engine.t_s.shape
-    assert np.abs(sitl.states[:, :, :6] - wire(engine.states[:, :, :6])).max() == 0.0
+    assert np.abs(sitl.states[:, :, :6] - engine.observed).max() == 0.0
     assert np.array_equal(sitl.references, engine.references)
     assert np.array_equal(sitl.phases, engine.phases)
     assert sitl.time_to_target_s == engine.time_to_target_s
@@ -290,7 +292,7 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
                     s.kill()
     for s, (_, err) in zip(stations, results, strict=True):
         assert s.returncode == 1, err  # 25 s: not arrived, reported
-    expected = wire(engine.states[:, :, :6])
+    expected = engine.observed
     for name, own in (("a", [0, 1, 2]), ("b", [3, 4])):
         rows = np.loadtxt(
             tmp_path / name / "trajectory.csv", delimiter=",", skiprows=1, usecols=range(3, 9)
@@ -373,9 +375,11 @@ def test_lockstep_run_through_a_lossy_link_equals_the_engine():
         links = [
             stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
                                             rate_hz=res.scenario.outer_hz, timeout=60.0,
-                                            grant_resend_s=0.02))
+                                            grant_resend_s=0.02,
+                                            frame_origin=res.scenario.origin))
             for port, sysid in zip(station_ports, sysids, strict=True)
         ]
+        wait_ready(links, say=lambda _line: None)  # (each vehicle's origin read)
         bus = stack.enter_context(Bus(zenoh_config(), swarm="lossy", own=sysids,
                                       time_base="sim"))
         agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, OuterLoop, all_setpoints, wire
-from gcs.sim.engine import PARALLEL_FROM, fly
+from gcs.sim.engine import PARALLEL_FROM, fly, vehicle_origins
 from gcs.sim.scenario import ResolvedScenario, load_scenario
 from sitl.model.dynamics import STATE_SIZE, hover_state
 from sitl.model.stepping import advance, advance_parallel
@@ -28,19 +28,23 @@ def tick_by_tick(res: ResolvedScenario) -> dict:
         veh.rates.physics_per_control,
         res.control_ticks_per_outer,
     )
-    states = np.array([hover_state(*start) for start in sc.starts_m]).reshape(n, STATE_SIZE)
+    origins = vehicle_origins(res)  # each vehicle flies in its own frame (sitl.model.origin)
+    starts = np.array(sc.starts_m).reshape(n, 3) - origins
+    states = np.array([hover_state(*start) for start in starts]).reshape(n, STATE_SIZE)
     phases, course = np.full(n, TAKEOFF), loop.initial_course()
     rows: dict[str, list] = {k: [] for k in ("t_s", "states", "references", "guidance", "phases")}
     reached_at, dt = None, 1.0 / sc.outer_hz
     max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
     for tick in range(max_ticks + 1):
         observed = wire(states[:, :6])
-        positions, velocities = observed[:, :3], observed[:, 3:]
+        positions, velocities = observed[:, :3] + origins, observed[:, 3:]
         phases = loop.next_phases(positions, phases)
         course = loop.course(positions, course)
         setpoints, guidance = all_setpoints(loop, positions, velocities, phases, course)
+        scenario_states = states.copy()
+        scenario_states[:, :3] += origins
         for key, value in zip(
-            rows, (tick * dt, states.copy(), setpoints[:, :3], guidance, phases), strict=True
+            rows, (tick * dt, scenario_states, setpoints[:, :3], guidance, phases), strict=True
         ):
             rows[key].append(value)
         distance = float(np.linalg.norm(positions[0] - loop.target))
@@ -48,7 +52,9 @@ def tick_by_tick(res: ResolvedScenario) -> dict:
             reached_at = tick * dt
             break
         if tick < max_ticks:
-            kernel(states, setpoints, *step)
+            local = setpoints.copy()  # the wire: float32 in each vehicle's own frame
+            local[:, :3] = wire(setpoints[:, :3] - origins)
+            kernel(states, local, *step)
     return {**{key: np.array(value) for key, value in rows.items()}, "reached_at": reached_at}
 
 
@@ -90,5 +96,5 @@ def test_progress_is_called_every_sim_second_with_the_observed_distance():
     assert [t for t, _ in calls] == [float(flight.t_s[k]) for k in seconds]
     target = np.array(res.scenario.mission.target_m)
     for (_, distance), k in zip(calls, seconds, strict=True):
-        assert distance == float(np.linalg.norm(wire(flight.states[k, 0, :3]) - target))
+        assert distance == float(np.linalg.norm(flight.observed[k, 0, :3] - target))
     assert np.array_equal(fly(res).states, flight.states)  # the callback changes nothing

@@ -112,7 +112,9 @@ def test_setpoints_are_what_the_wire_carries():
     setpoints, _ = all_setpoints(
         loop, positions, np.zeros((5, 3)), np.full(5, FORMATION), loop.initial_course()
     )
-    values = np.delete(setpoints, SP_YAW, axis=1)
+    # positions stay float64 in the scenario frame (each link rounds them in its vehicle's
+    # own frame); the rest is float32, as the wire carries it
+    values = np.delete(setpoints, SP_YAW, axis=1)[:, 3:]
     assert np.array_equal(values, values.astype(np.float32).astype(np.float64))
     # the heading as the vehicle decodes it: float32 NED on the wire, turned into ENU in float64
     decoded = yaw_ned_to_enu(float(np.float32(yaw_enu_to_ned(loop.yaw_ref))))

@@ -1,0 +1,160 @@
+"""Real autopilots for the tests: ArduCopter SITL and PX4 SIH instances on free ports.
+
+The binaries are test partners, not part of qswarm: ``ARDUPILOT_SITL`` names ArduCopter's
+SITL binary (its ``copter.parm`` beside it, or ``ARDUPILOT_PARM``), ``PX4_SITL_BUNDLE`` the
+PX4 SIH bundle (``px4_sitl_sih.tar.gz``, unpacked into a temporary folder); their defaults are
+the shared tools folder beside the repository. A test that needs one skips, saying which
+variable to set, where it is absent.
+
+Every instance gets its own working folder and only OS-chosen free ports: ArduCopter's
+SERIAL0 is a UDP client of the station's port (SERIAL1/2 to free ports nobody reads; its
+instance number ``-I`` is chosen so that its RC input port 5501 + 10 I is free); PX4's
+start-up script for MAVLink is rewritten in the unpacked copy so that the instance opens its
+API link alone, on ports given by the test, with the system id given by the test.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import random
+import signal
+import socket
+import subprocess
+import tarfile
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from sitl.launch import REPO, free_udp_port, free_udp_ports
+
+ARDUPILOT = Path(os.environ.get("ARDUPILOT_SITL", REPO / "../shared/tools/ardupilot/arducopter"))
+ARDUPILOT_PARM = Path(os.environ.get("ARDUPILOT_PARM", ARDUPILOT.parent / "copter.parm"))
+PX4_BUNDLE = Path(os.environ.get("PX4_SITL_BUNDLE",
+                                 REPO / "../shared/tools/px4/px4_sitl_sih.tar.gz"))
+
+needs_ardupilot = pytest.mark.skipif(
+    not (ARDUPILOT.is_file() and ARDUPILOT_PARM.is_file()),
+    reason=f"ArduCopter SITL not found at {ARDUPILOT} (set ARDUPILOT_SITL to its arducopter "
+    "binary, with copter.parm beside it or ARDUPILOT_PARM)")
+needs_px4 = pytest.mark.skipif(
+    not PX4_BUNDLE.is_file(),
+    reason=f"PX4 SIH bundle not found at {PX4_BUNDLE} (set PX4_SITL_BUNDLE to "
+    "px4_sitl_sih.tar.gz)")
+
+#: PX4's MAVLink start-up (etc/init.d-posix/px4-rc.mavlink) in the tests' copy: the API link
+#: alone, on the ports the test gives (environment variables); the system id is set before
+#: the commander starts (``PX4_PARAM_MAV_SYS_ID``: a later change leaves the commander deaf to
+#: commands addressed to the new id)
+PX4_RC_MAVLINK = """#!/bin/sh
+# qswarm tests: one API link on the ports the test chose.
+mavlink start -x -u $QSWARM_PX4_PORT_LOCAL -r 4000000 -f -m onboard -o $QSWARM_PX4_PORT_REMOTE
+"""
+
+
+def ardupilot_instance_number() -> int:
+    """An instance number ``-I`` whose RC input port (5501 + 10 I) is free now."""
+    for _ in range(200):
+        i = random.randrange(10, 400)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s, \
+                contextlib.suppress(OSError):
+            s.bind(("0.0.0.0", 5501 + 10 * i))
+            return i
+    raise RuntimeError("no free ArduCopter instance number")
+
+
+def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, wait_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)
+        try:
+            proc.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@contextlib.contextmanager
+def arducopter(workdir: Path, sysid: int, home: tuple, port: int,
+               speedup: float = 1.0) -> Iterator[subprocess.Popen]:
+    """One ArduCopter SITL quad with system id ``sysid`` standing at ``home`` (lat, lon, alt
+    AMSL, heading), its MAVLink on SERIAL0 sent to UDP ``127.0.0.1:port``; stopped at exit."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    (workdir / "id.parm").write_text(f"MAV_SYSID {sysid}\n")
+    spare = free_udp_ports(2)
+    cmd = [str(ARDUPILOT), "--model", "quad", "--speedup", f"{speedup:g}", "-I",
+           str(ardupilot_instance_number()), "-w",
+           "--defaults", f"{ARDUPILOT_PARM},{workdir / 'id.parm'}",
+           "--home", ",".join(f"{v:.9f}" if k < 2 else f"{v:g}" for k, v in enumerate(home)),
+           "--serial0", f"udpclient:127.0.0.1:{port}",
+           "--serial1", f"udpclient:127.0.0.1:{spare[0]}",
+           "--serial2", f"udpclient:127.0.0.1:{spare[1]}"]
+    log = open(workdir / "arducopter.log", "wb")  # noqa: SIM115 (closed below)
+    proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+    try:
+        yield proc
+    finally:
+        _stop(proc)
+        log.close()
+
+
+@contextlib.contextmanager
+def px4_bundle() -> Iterator[Path]:
+    """The PX4 SIH bundle unpacked into a temporary folder, its MAVLink start-up rewritten
+    (:data:`PX4_RC_MAVLINK`); the folder of ``run_sih.sh``."""
+    with tempfile.TemporaryDirectory(prefix="qswarm-px4-") as tmp, \
+            tarfile.open(PX4_BUNDLE) as tar:
+        tar.extractall(tmp, filter="tar")
+        root = Path(tmp) / "px4_sitl_sih"
+        (root / "etc/init.d-posix/px4-rc.mavlink").write_text(PX4_RC_MAVLINK)
+        yield root
+
+
+def px4_instance_number() -> int:
+    """A PX4 instance number whose lock socket (``px4-sock-N`` in the temp folder) is free."""
+    for _ in range(200):
+        i = random.randrange(100, 1000)
+        if not (Path(tempfile.gettempdir()) / f"px4-sock-{i}").exists():
+            return i
+    raise RuntimeError("no free PX4 instance number")
+
+
+@contextlib.contextmanager
+def px4(root: Path, workdir: Path, sysid: int, home: tuple, port: int,
+        speed: float = 1.0) -> Iterator[subprocess.Popen]:
+    """One PX4 SIH quad (``root``: :func:`px4_bundle`) with system id ``sysid`` at ``home``
+    (lat, lon, alt AMSL), its API link sending to UDP ``127.0.0.1:port``; stopped at exit
+    (SIGINT, its socket removed)."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    instance = px4_instance_number()
+    env = os.environ | {
+        "PX4_HOME_LAT": f"{home[0]:.9f}", "PX4_HOME_LON": f"{home[1]:.9f}",
+        "PX4_HOME_ALT": f"{home[2]:g}", "PX4_SIM_SPEED_FACTOR": f"{speed:g}",
+        "PX4_PARAM_MAV_SYS_ID": str(sysid), "QSWARM_PX4_PORT_LOCAL": str(free_udp_port()),
+        "QSWARM_PX4_PORT_REMOTE": str(port)}
+    log = open(workdir / "px4.log", "wb")  # noqa: SIM115 (closed below)
+    proc = subprocess.Popen([str(root / "run_sih.sh"), str(instance), str(workdir)], env=env,
+                            cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        _stop(proc, signal.SIGINT, 10.0)
+        log.close()
+        with contextlib.suppress(OSError):
+            (Path(tempfile.gettempdir()) / f"px4-sock-{instance}").unlink()
+
+
+def wait_for(predicate, timeout: float, step: float = 0.05) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout`` s passed; its last value."""
+    end = time.monotonic() + timeout
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= end:
+            return False
+        time.sleep(step)
