@@ -27,28 +27,46 @@ pytestmark = [pytest.mark.integration, pytest.mark.e2e, pytest.mark.timeout(900)
 CASE = "case1_big_obstacle"
 
 
-def _fly_case1(tmp_path: Path, flavour: str, speed: float) -> dict:
+def _fly_case1(tmp_path: Path, flavour: str, speed: float,
+               kill: tuple[int, float] | None = None) -> dict:
     """Start five ``flavour`` autopilots at case I's starts, fly ``qswarm gcs`` against them;
-    its summary.json with its exit code, stderr and wall time."""
+    its summary.json with its exit code, stderr and wall time. ``kill`` ``(sysid, s)``: kill
+    that vehicle's process ``s`` wall seconds after every vehicle was ready to arm."""
     sc = load_scenario(CASE).scenario
     ports = free_udp_ports(len(sc.starts_m))
     began = time.monotonic()
+    out, log = tmp_path / "run", tmp_path / "station.log"
     with ExitStack() as stack:
         root = stack.enter_context(px4_bundle()) if flavour == "px4" else None
+        procs = []
         for i, (port, start) in enumerate(zip(ports, sc.starts_m, strict=True)):
             home = origin_point(vehicle_origin(sc.origin, start))
             workdir = tmp_path / f"vehicle{i + 1}"
-            stack.enter_context(
+            procs.append(stack.enter_context(
                 px4(root, workdir, i + 1, home, port, speed) if flavour == "px4"
-                else arducopter(workdir, i + 1, (*home, 0.0), port, speed))
-        out = tmp_path / "run"
+                else arducopter(workdir, i + 1, (*home, 0.0), port, speed)))
         cmd = [sys.executable, "-m", "gcs", "gcs", CASE, "--clock", "realtime", "--speed",
                f"{speed:g}", "--no-plots", "--quiet", "--out", str(out), "--swarm",
                f"autopilots-{flavour}", "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
                *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(ports)]]
-        station = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=800)
+        with log.open("w") as err:
+            station = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err)
+        try:
+            ready_at = None
+            while station.poll() is None and time.monotonic() - began < 800:
+                time.sleep(0.2)
+                if ready_at is None and log.read_text().count("ready to arm") == len(ports):
+                    ready_at = time.monotonic()
+                if kill and ready_at and time.monotonic() - ready_at > kill[1]:
+                    procs[kill[0] - 1].kill()
+                    kill = None
+        finally:
+            if station.poll() is None:
+                station.kill()
+            station.wait()
     wall = time.monotonic() - began
-    assert (out / "summary.json").is_file(), station.stderr[-3000:]
+    stderr = log.read_text()[-3000:]
+    assert (out / "summary.json").is_file(), stderr
     summary = json.loads((out / "summary.json").read_text())
     print(f"{flavour} x5 case I at speed {speed:g}: exit {station.returncode}, arrival "
           f"{summary['time_to_target_s']} s, index {summary['performance_index_abs_mean']:.3f}"
@@ -56,7 +74,7 @@ def _fly_case1(tmp_path: Path, flavour: str, speed: float) -> dict:
           f"{summary['min_separation_m']:.2f} m, paths "
           f"{[round(p) for p in summary['path_length_m']]} m, wall {wall:.0f} s "
           f"(flight {summary['wall_time_s']:.0f} s)")
-    return summary | {"exit": station.returncode, "stderr": station.stderr[-3000:]}
+    return summary | {"exit": station.returncode, "stderr": stderr}
 
 
 def _assert_flew_case1(summary: dict) -> None:
@@ -75,3 +93,13 @@ def test_five_arducopters_fly_case1(tmp_path: Path):
 @needs_px4
 def test_five_px4_vehicles_fly_case1(tmp_path: Path):
     _assert_flew_case1(_fly_case1(tmp_path, "px4", speed=2.0))
+
+
+@needs_ardupilot
+def test_an_arducopter_lost_mid_flight_is_detected_and_the_rest_hold(tmp_path: Path):
+    summary = _fly_case1(tmp_path, "ardupilot", speed=3.0, kill=(3, 16.0))
+    assert summary["exit"] != 0 and not summary["reached_target"]
+    assert [(e["kind"], e["sysid"]) for e in summary["link_events"]] == [("lost", 3)]
+    assert "vehicle 3: lost: nothing heard for" in summary["stderr"]
+    for sysid in (1, 2, 4, 5):
+        assert f"vehicle {sysid} (ardupilot): left in hold (BRAKE)" in summary["stderr"]
