@@ -343,8 +343,14 @@ class LinkReader:
             return
         self.origin = origin
         if self.frame_origin is not None:
-            self.offset = tuple(origin_offset(origin, self.frame_origin).tolist())
-            self.offset_known = True
+            self._set_offset(origin_offset(origin, self.frame_origin))
+
+    def _set_offset(self, offset: np.ndarray) -> None:
+        """The vehicle's origin is known: ``offset`` from now on, and the position read before
+        (in the vehicle's own frame) mapped too."""
+        old, self.offset = self.offset, tuple(offset.tolist())
+        self._pos = tuple(p - o + n for p, o, n in zip(self._pos, old, self.offset, strict=True))
+        self.offset_known = True
 
     def use_home_origin(self) -> bool:
         """Take the vehicle's origin from HOME_POSITION (for a vehicle that sends no
@@ -352,8 +358,7 @@ class LinkReader:
         if self.offset_known or self.home is None or self.frame_origin is None:
             return self.offset_known
         home, local = self.home
-        self.offset = tuple(home_origin_offset(home, local, self.frame_origin).tolist())
-        self.offset_known = True
+        self._set_offset(home_origin_offset(home, local, self.frame_origin))
         return True
 
     # ---------------------------------------------------------------- in flight
