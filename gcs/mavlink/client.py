@@ -10,7 +10,7 @@ timeout), are resent a bounded number of times and raise :class:`CommandRejected
 (``frame_origin``) positions are read and setpoints sent in the scenario frame, each mapped
 from or into the vehicle's own frame (:mod:`gcs.mavlink.state`). The start-up of real
 vehicles (waiting until they can arm, take-off per flavour) and leaving them safe are
-:mod:`gcs.mavlink.startup`; :meth:`VehicleLink.make_safe` is the exit path's call.
+:mod:`gcs.mavlink.startup`.
 ``grant`` (or ``send_grant`` / ``send_setpoint_and_grant`` to every vehicle, then
 :func:`finish_grants`) drives a lockstep ``qswarm sitl`` with grant protocol version 2
 (end tick T, resent until answered) through the station's exchange,
@@ -153,9 +153,9 @@ class VehicleLink(LinkReader):
         try:
             self._wait_heartbeat(timeout)
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
-                self.set_message_interval(msg_id, self._rate_hz)
+                self.set_message_interval(msg_id, self._rate_hz, timeout=timeout)
             if self._lean_streams and self.flavour == Flavour.PX4:
-                self._switch_off(UNUSED_STREAMS)
+                self._switch_off(UNUSED_STREAMS, timeout)
             if self.frame_origin is not None:
                 self.request(m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         except BaseException:
@@ -186,11 +186,11 @@ class VehicleLink(LinkReader):
                             "(PX4 = 12 or ArduPilot = 3)")
         self.flavour = FLAVOURS[self.autopilot]
 
-    def _switch_off(self, msg_ids: Sequence[int]) -> None:
+    def _switch_off(self, msg_ids: Sequence[int], timeout: float) -> None:
         """Stop streaming ``msg_ids`` on this link; a refusal leaves that stream as it was."""
         for msg_id in msg_ids:
             with contextlib.suppress(CommandRejectedError):
-                self.set_message_interval(msg_id, 0.0)
+                self.set_message_interval(msg_id, 0.0, timeout=timeout)
 
     # ---------------------------------------------------------------- commands
     def command(self, command: int, *params: float, timeout: float = 3.0,
@@ -213,7 +213,8 @@ class VehicleLink(LinkReader):
             if ack is not None:
                 return ack
         raise LinkTimeoutError(f"{command_name(command)}: no COMMAND_ACK from system {self.sysid} "
-                               f"in {retries + 1} attempts of {step:g} s")
+                               f"within {(retries + 1) * step:g} s ({retries + 1} attempts of "
+                               f"{step:g} s)")
 
     def request(self, msg_id: int) -> None:
         """MAV_CMD_REQUEST_MESSAGE ``msg_id`` without waiting for anything (the message and
@@ -274,14 +275,14 @@ class VehicleLink(LinkReader):
         """Take off to ``alt_m`` above home.
 
         PX4: NAV_TAKEOFF with the AMSL altitude (HOME_POSITION requested if not yet known).
-        ArduPilot: GUIDED, arm if disarmed, then NAV_TAKEOFF with the relative altitude.
+        ArduPilot: :func:`gcs.mavlink.startup.take_off_ardupilot` (GUIDED, arm, NAV_TAKEOFF
+        with the relative altitude, then it waits for the climb).
         """
         nan = math.nan
         if self.flavour == Flavour.ARDUPILOT:
-            self.set_mode(APM_GUIDED, timeout)
-            if not self._armed:
-                self.arm(timeout=timeout)
-            self.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, alt_m, timeout=timeout)
+            from gcs.mavlink.startup import take_off_ardupilot
+
+            take_off_ardupilot(self, alt_m)
             return
         if not math.isfinite(self.home_alt_m):
             self.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_HOME_POSITION,
@@ -310,13 +311,6 @@ class VehicleLink(LinkReader):
         for _ in range(primes):
             self.send_setpoint(*self.last_setpoint)
         self.set_mode(PX4_OFFBOARD, timeout)
-
-    def make_safe(self, mode: str = "hold", timeout: float = 2.0) -> str:
-        """Leave the vehicle in a safe mode if it is armed: ``hold``, ``loiter`` or ``land``
-        (:func:`gcs.mavlink.startup.make_safe`); what was done, in words; never raises."""
-        from gcs.mavlink.startup import make_safe
-
-        return make_safe(self, mode, timeout)
 
     def land(self, timeout: float = 3.0) -> None:
         """Land where the vehicle is (PX4: NAV_LAND; ArduPilot: LAND mode)."""

@@ -139,9 +139,13 @@ def ned_rows(setpoints: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -> No
 def ned_row(pos_enu, vel_enu, offset=(0.0, 0.0, 0.0)) -> list[float]:
     """A setpoint's position and velocity ENU (``vel_enu`` None: not given) as the NED row of
     :func:`setpoint_ned`: the position minus ``offset`` (the vehicle's own frame, as
-    :func:`ned_rows`), the axes permuted and z negated."""
+    :func:`ned_rows`), the axes permuted and z negated (no offset: as given, an integer 0
+    going out as +0.0)."""
     ox, oy, oz = offset
-    row = [float(pos_enu[1]) - oy, float(pos_enu[0]) - ox, -(float(pos_enu[2]) - oz)]
+    if ox == oy == oz == 0.0:
+        row = [float(pos_enu[1]), float(pos_enu[0]), float(-pos_enu[2])]
+    else:
+        row = [float(pos_enu[1]) - oy, float(pos_enu[0]) - ox, -(float(pos_enu[2]) - oz)]
     if vel_enu is None:
         return [*row, math.nan, math.nan, math.nan]
     return [*row, float(vel_enu[1]), float(vel_enu[0]), float(-vel_enu[2])]

@@ -44,7 +44,8 @@ def lockstep_link(*extra: str, sysid: int = 1, start=START, tcp: bool = False):
     """A VehicleLink to a fresh lockstep vehicle started at ``start`` (UDP, or TCP)."""
     api, gcs_sock = free_udp_port(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))  # somewhere for the GCS link to send
-    args = ("--clock", "lockstep", "--start", ",".join(map(str, start)), *extra)
+    args = ("--clock", "lockstep", "--start", ",".join(map(str, start)), "--local-origin",
+            "home", *extra)  # (positions in the shared frame: the link maps nothing)
     url = f"udpin:127.0.0.1:{api}"
     if tcp:  # the vehicle listens, the station connects (pymavlink's TCP path)
         port = free_tcp_port()
