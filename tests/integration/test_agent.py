@@ -37,6 +37,8 @@ def test_a_follower_holds_while_its_guide_is_stale_and_follows_when_it_is_back()
             "lockstep",
             "--start",
             ",".join(map(str, start)),
+            "--local-origin",
+            "home",  # (its positions in the scenario frame: the link maps nothing)
             sysid=2,
             instance=1,
         ),
