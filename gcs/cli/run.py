@@ -185,6 +185,7 @@ def run_gcs(args: argparse.Namespace) -> int:
     from gcs.cli import warm
     from gcs.guidance.outer_loop import OuterLoop
     from gcs.mavlink.errors import LinkError
+    from gcs.mavlink.startup import leave_safe
     from gcs.station.loop import fly_station
 
     res = resolve(args, args.strategy)
@@ -208,28 +209,31 @@ def run_gcs(args: argparse.Namespace) -> int:
                 time_base="sim" if args.clock == "lockstep" else "wall",
             )
         )
+        links: list = []
         try:
-            agents = _bring_up(stack, res, own, urls, loop, bus, args.clock)
+            agents = _bring_up(stack, res, own, urls, loop, bus, args.clock, links)
             flight, report = fly_station(
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress
             )
         except LinkError as exc:  # (a vehicle that cannot fly: one line, no traceback)
             print(f"qswarm: {exc}", file=sys.stderr, flush=True)
+            leave_safe(links)  # (any that took off: left holding; fly_station's already are)
             return 3
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress)
 
 
-def _bring_up(stack, res: ResolvedScenario, own, urls, loop, bus, clock: str) -> list:
+def _bring_up(stack, res: ResolvedScenario, own, urls, loop, bus, clock: str,
+              links: list) -> list:
     """Connect every vehicle of ``own`` (its positions mapped into the scenario frame from its
-    own origin), wait until each can arm, check that each stands at its start, arm them and
-    take off (:mod:`gcs.mavlink.startup`); the started agents."""
+    own origin; each link appended to ``links``), wait until each can arm, check that each
+    stands at its start, arm them and take off (:mod:`gcs.mavlink.startup`); the started
+    agents."""
     from gcs.mavlink.client import VehicleLink
     from gcs.mavlink.startup import check_starts, wait_ready
     from gcs.station.agent import Agent
 
     sc = res.scenario
-    links = []
     for sysid in own:
         print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
         links.append(stack.enter_context(VehicleLink(

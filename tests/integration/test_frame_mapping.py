@@ -1,7 +1,11 @@
 """A link maps its vehicle's own frame into the scenario's: a position read before the
-vehicle's origin is known is mapped too once it is (the start check reads it at once)."""
+vehicle's origin is known is mapped too once it is (the start check reads it at once); the
+start check names a vehicle that stands elsewhere."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -9,6 +13,7 @@ from pymavlink.dialects.v20 import common as m
 
 from gcs.mavlink.state import LinkReader
 from gcs.sim.scenario import DEFAULT_ORIGIN
+from sitl.launch import REPO, free_tcp_port, free_udp_ports, sitl_process
 from sitl.model.origin import origin_offset, vehicle_origin
 
 pytestmark = pytest.mark.integration  # (the link binds a UDP port)
@@ -41,3 +46,21 @@ def test_positions_are_mapped_from_the_vehicles_origin_whenever_it_arrives(origi
         assert np.abs(pos - (21.0, 27.0, 3.0)).max() < 0.01
     finally:
         link.close()
+
+
+def test_gcs_names_a_vehicle_that_is_not_at_its_start_in_one_line(tmp_path):
+    """``qswarm gcs`` against a ``qswarm sitl`` vehicle in its own frame, standing 40 m from
+    where the scenario says: one line naming it and where it stands, exit code 3."""
+    api, gcs = free_udp_ports(2)
+    with sitl_process(api, gcs, "--clock", "lockstep", "--start", "41,1,0", sysid=1,
+                      instance=0):
+        done = subprocess.run(
+            [sys.executable, "-m", "gcs", "gcs", "case1_big_obstacle", "--vehicles", "1",
+             f"--connect=1=udpin:127.0.0.1:{api}", "--quiet", "--no-plots", "--out",
+             str(tmp_path / "run"), "--swarm", "startcheck", "--zenoh-listen",
+             f"tcp/127.0.0.1:{free_tcp_port()}"],
+            cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 3, done.stderr
+    assert "Traceback" not in done.stderr
+    (line,) = [s for s in done.stderr.splitlines() if s.startswith("qswarm: ")]
+    assert "vehicle 1 stands at (41.0, 1.0, 0.0), 40.0 m from its start (1, 1, 0)" in line
