@@ -52,9 +52,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--sysid", type=int, default=None, help="MAVLink system id (default: instance + 1)")
     a("--vehicle", default="qdrone", help="vehicle config name or path (configs/vehicle/)")
     a("--home", type=lambda s: _floats(s, 3, "--home"), default=DEFAULT_HOME,
-      metavar="LAT,LON,ALT", help="geodetic origin of the world ENU frame (deg, deg, m AMSL)")
+      metavar="LAT,LON,ALT", help="geodetic origin of the ENU frame of --start (deg, deg, "
+      "m AMSL)")
     a("--start", type=lambda s: _floats(s, 3, "--start"), default=(0.0, 0.0, 0.0),
-      metavar="X,Y,Z", help="start position in the world ENU frame [m] (also home)")
+      metavar="X,Y,Z", help="start position in the --home ENU frame [m] (also home)")
+    a("--local-origin", choices=("start", "home"), default="start",
+      help="where LOCAL_POSITION_NED is measured from: start (default), the vehicle's own "
+      "start, like a real autopilot's EKF origin (reported as GPS_GLOBAL_ORIGIN); home, "
+      "the --home point shared by every vehicle started with it")
     a("--yaw-deg", type=float, default=0.0, help="initial ENU heading [deg]")
     a("--gcs-url", default=f"udpout:127.0.0.1:{GCS_PORT}", help="ground-control link")
     a("--api-url", default=None, help="API link (default udpout:127.0.0.1:14540+I)")
@@ -101,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     claim = claim_link(api_url)  # (held open while the vehicle runs)
     cfg = load_vehicle(args.vehicle)
-    vehicle = Vehicle(cfg, args.start, yaw_enu_rad=math.radians(args.yaw_deg))
+    origin, start = local_frame(args.home, args.start, args.local_origin)
+    vehicle = Vehicle(cfg, start, yaw_enu_rad=math.radians(args.yaw_deg))
     for item in args.param:
         name, _, raw = item.partition("=")
         if name not in PARAM_INDEX:
@@ -113,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     warm_kernels(cfg)  # load the kernels now, not at the first grant (a lockstep stall)
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
-    server = MavlinkServer(vehicle, sysid, args.home, api_url, args.gcs_url,
+    server = MavlinkServer(vehicle, sysid, origin, api_url, args.gcs_url,
                            lockstep=lockstep, log_dir=log_dir, wall_epoch=not lockstep,
                            admission=admission, signing_key=key)
     server.missions.show_obstacles(args.obstacle)
@@ -154,6 +160,22 @@ def _security(args: argparse.Namespace):
         raise ConfigError("--station/--allow-commands-from", "", str(exc)) from None
     key = None if args.signing_key is None else read_key_file(args.signing_key)
     return Admission(station, allowed), key
+
+
+def local_frame(home, start, local_origin: str = "start") -> tuple[tuple, tuple]:
+    """The geodetic origin of the vehicle's local frame and its start in that frame.
+
+    ``start``: the vehicle's origin is the geodetic point of ``start`` in the frame of
+    ``home``, quantised as GPS_GLOBAL_ORIGIN carries it (:func:`sitl.model.origin.vehicle_origin`),
+    and its start is ``start`` minus that origin's offset (a few millimetres at most);
+    ``home``: the frame of ``home`` itself."""
+    if local_origin == "home":
+        return tuple(home), tuple(start)
+    from sitl.model.origin import origin_offset, origin_point, vehicle_origin
+
+    ints = vehicle_origin(home, start)
+    offset = origin_offset(ints, home).tolist()
+    return origin_point(ints), tuple(s - o for s, o in zip(start, offset, strict=True))
 
 
 def _loop(server, clock, stop: list, parent: int | None = None) -> None:

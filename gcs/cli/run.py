@@ -233,16 +233,14 @@ def run(args: argparse.Namespace) -> int:
 def run_gcs(args: argparse.Namespace) -> int:
     from gcs.bus import Bus
     from gcs.cli import warm
-    from gcs.guidance.outer_loop import OuterLoop
-    from gcs.mavlink.client import VehicleLink
-    from gcs.station.agent import Agent
+    from gcs.mavlink.errors import LinkError
+    from gcs.mavlink.startup import leave_safe
     from gcs.station.loop import fly_station
 
     res = resolve(args, args.strategy)
     _check_clock(args)
     compile_kernels({"station": functools.partial(warm.warm_station, res),
                      "metrics": functools.partial(warm.warm_metrics, res)})
-    sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     own = args.vehicles or sysids
     if not set(own) <= set(sysids):
@@ -263,29 +261,55 @@ def run_gcs(args: argparse.Namespace) -> int:
                 key=key,
             )
         )
-        links = {}
-        for sysid in own:
-            print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
-            links[sysid] = stack.enter_context(
-                VehicleLink(urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0,
-                            signing_key=key)
+        links: dict = {}
+        try:
+            res, agents = _bring_up(stack, res, own, urls, bus, args, links, key)
+            flight, report = fly_station(
+                res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
+                leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
             )
-        res = survey(res, links, args.clock, args.rearm)
-        loop = OuterLoop.from_scenario(res)
-        agents = [Agent(loop, sysid - 1, sysid, links[sysid], bus, res.scenario.starts_m[sysid - 1])
-                  for sysid in own]
-        for agent in agents:
-            agent.start_mission()
-        taken = [agent.sysid for agent in agents if agent.taken_over]
-        if taken:
-            print(f"qswarm: taking over airborne vehicles {taken} where they are",
-                  file=sys.stderr, flush=True)
-        flight, report = fly_station(
-            res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
-            leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
-        )
+        except LinkError as exc:  # (a vehicle that cannot fly: one line, no traceback)
+            print(f"qswarm: {exc}", file=sys.stderr, flush=True)
+            leave_safe(list(links.values()))  # (any that took off: left holding)
+            return 3
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress)
+
+
+def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, key):
+    """Connect every vehicle of ``own`` (its positions mapped into the scenario frame from its
+    own origin; each link put in ``links`` by sysid), wait until each can arm, sort what each
+    is doing (:func:`gcs.station.takeover.survey`: airborne ones are taken over where they
+    are), check that each vehicle on the ground stands at its start, arm them and take off
+    (:mod:`gcs.mavlink.startup`). Returns the scenario with the starts this flight begins from
+    and the started agents."""
+    from gcs.guidance.outer_loop import OuterLoop
+    from gcs.mavlink.client import VehicleLink
+    from gcs.mavlink.startup import check_starts, wait_ready
+    from gcs.station.agent import Agent
+    from gcs.station.takeover import survey
+
+    sc = res.scenario
+    for sysid in own:
+        print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
+        links[sysid] = stack.enter_context(VehicleLink(
+            urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0, signing_key=key,
+            frame_origin=sc.origin, heartbeat_s=None if args.clock == "lockstep" else 1.0))
+    wait_ready(list(links.values()))
+    res = survey(res, links, args.clock == "lockstep", args.rearm)
+    sc = res.scenario
+    grounded = [s for s in own if not links[s].armed]
+    check_starts([links[s] for s in grounded], [sc.starts_m[s - 1] for s in grounded],
+                 sc.start_tolerance_m)
+    loop = OuterLoop.from_scenario(res)
+    agents = [Agent(loop, s - 1, s, links[s], bus, sc.starts_m[s - 1]) for s in own]
+    for agent in agents:
+        agent.start_mission()
+    taken = [agent.sysid for agent in agents if agent.taken_over]
+    if taken:
+        print(f"qswarm: taking over airborne vehicles {taken} where they are",
+              file=sys.stderr, flush=True)
+    return res, agents
 
 
 def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
@@ -329,14 +353,6 @@ def read_key(path: str | None) -> bytes | None:
     from sitl.mavlink.signing import read_key_file
 
     return read_key_file(path)
-
-
-def survey(res: ResolvedScenario, links: dict, clock: str, rearm: bool) -> ResolvedScenario:
-    """What the own vehicles are doing before the station flies them
-    (:func:`gcs.station.takeover.survey`): the scenario with the starts the flight uses."""
-    from gcs.station.takeover import survey as survey_vehicles
-
-    return survey_vehicles(res, links, clock == "lockstep", rearm)
 
 
 def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:

@@ -3,13 +3,19 @@
 :class:`VehicleLink` talks to one vehicle over any pymavlink connection string
 (``udpin:127.0.0.1:14540``, ``tcp:...``, a serial port). It is single-threaded and blocking
 with timeouts: every call reads what has arrived (updating :meth:`VehicleLink.state`,
-:class:`gcs.mavlink.state.LinkReader`) while it waits. Commands wait for their COMMAND_ACK,
-are resent within their timeout and raise :class:`CommandRejectedError` or
-:class:`LinkTimeoutError` naming the command. ``grant`` (or ``send_grant`` /
-``send_setpoint_and_grant`` to every vehicle, then :func:`finish_grants`) drives a lockstep
-``qswarm sitl`` with grant protocol version 2 (end tick T, resent until answered;
-docs/gcs-link.md) through the station's exchange, :class:`gcs.mavlink.group.LinkGroup`, of
-which a single link is a group of one. See docs/gcs-link.md.
+:class:`gcs.mavlink.state.LinkReader`) while it waits. Commands wait for their COMMAND_ACK
+and are sent again at least every :data:`COMMAND_ATTEMPT_S` within their timeout (a lost
+command or ACK costs one attempt, not the whole timeout) and raise :class:`CommandRejectedError` or
+:class:`LinkTimeoutError` naming the command. With the scenario's geodetic origin
+(``frame_origin``) positions are read and setpoints sent in the scenario frame, each mapped
+from or into the vehicle's own frame (:mod:`gcs.mavlink.state`). The start-up of real
+vehicles (waiting until they can arm, take-off per flavour) and leaving them safe are
+:mod:`gcs.mavlink.startup`.
+``grant`` (or ``send_grant`` / ``send_setpoint_and_grant`` to every vehicle, then
+:func:`finish_grants`) drives a lockstep ``qswarm sitl`` with grant protocol version 2
+(end tick T, resent until answered) through the station's exchange,
+:class:`gcs.mavlink.group.LinkGroup`, of which a single link is a group of one. See
+docs/gcs-link.md.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import contextlib
 import math
 import socket
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -69,9 +75,10 @@ UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items() if hz[API] > 
     m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE))
 #: A command unanswered this long is sent again, whatever its timeout [wall s].
 COMMAND_ATTEMPT_S = 0.5
-__all__ = ["GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError", "Flavour",
-           "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink", "VehicleState",
-           "command_name", "finish_grants", "grant_all", "poll_all"]
+__all__ = ["COMMAND_ATTEMPT_S", "GRANT_RESEND_S", "UNUSED_STREAMS", "Ack",
+           "CommandRejectedError", "Flavour", "LinkError", "LinkGroup", "LinkTimeoutError",
+           "Vector", "VehicleLink", "VehicleState", "command_name", "finish_grants", "grant_all",
+           "poll_all"]
 
 
 class VehicleLink(LinkReader):
@@ -101,14 +108,22 @@ class VehicleLink(LinkReader):
     signing_key : bytes or None
         MAVLink 2 signing with this key (:mod:`sitl.mavlink.signing`): everything sent is
         signed, only signed frames are read.
+    frame_origin : (lat, lon, alt) or None
+        The scenario's geodetic origin: positions and setpoints in its frame (module
+        docstring); None: in the vehicle's own frame.
+    heartbeat_s : float or None
+        Send the station's HEARTBEAT this often while reading [s]
+        (:meth:`gcs.mavlink.state.LinkReader.beat`); None: never.
     """
 
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,
                  timeout: float = 10.0, source_system: int = 245,
                  source_component: int = 190, lean_streams: bool = True,
                  grant_resend_s: float = GRANT_RESEND_S, wait: bool = True,
-                 signing_key: bytes | None = None) -> None:
-        super().__init__(url, sysid, source_system, source_component)
+                 signing_key: bytes | None = None, frame_origin=None,
+                 heartbeat_s: float | None = None) -> None:
+        super().__init__(url, sysid, source_system, source_component, frame_origin)
+        self.heartbeat_s = heartbeat_s
         if signing_key is not None:
             sign_link(self.conn, self._reader.parser, signing_key, link_id=0)
         #: lockstep: the vehicle's total tick count as last acknowledged; None = unknown
@@ -132,19 +147,25 @@ class VehicleLink(LinkReader):
                          and conn.port.family == socket.AF_INET else None)
         exchange.warm()
         self._rate_hz, self._lean_streams = rate_hz, lean_streams
+        #: called about every 0.1 s while a command waits for its ACK (e.g. to keep other
+        #: vehicles' setpoint streams alive during a start-up)
+        self.on_wait: Callable[[], None] | None = None
         if wait:
             self.connect(timeout)
 
     def connect(self, timeout: float = 10.0) -> None:
         """Wait for the vehicle's heartbeat (within ``timeout`` s), request LOCAL_POSITION_NED
-        and ATTITUDE at the outer-loop rate and (``lean_streams``) switch off the unused
-        streams; on an error the connection is closed."""
+        and ATTITUDE at the outer-loop rate, (``lean_streams``) switch off the unused streams
+        and, with a ``frame_origin``, ask for the vehicle's origin (GPS_GLOBAL_ORIGIN, the
+        answer read as it comes); on an error the connection is closed."""
         try:
             self._wait_heartbeat(timeout)
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
                 self.set_message_interval(msg_id, self._rate_hz, timeout=timeout)
             if self._lean_streams and self.flavour == Flavour.PX4:
                 self._switch_off(UNUSED_STREAMS, timeout)
+            if self.frame_origin is not None:
+                self.request(m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         except BaseException:
             self.conn.close()
             raise
@@ -161,8 +182,13 @@ class VehicleLink(LinkReader):
         while self.autopilot < 0:
             if not self.poll(end - time.monotonic()) and time.monotonic() >= end:
                 who = f"system {self.sysid}" if self.sysid else "any vehicle"
+                heard = ""
+                if self.others:
+                    ids = ", ".join(map(str, sorted(self.others)))
+                    heard = (f"; heard system {ids} there instead (set the vehicle's system "
+                             f"id: MAV_SYSID on ArduPilot, MAV_SYS_ID on PX4)")
                 raise LinkTimeoutError(f"no heartbeat from {who} on {self.conn.address} "
-                                  f"within {timeout:g} s")
+                                       f"within {timeout:g} s{heard}")
         if self.autopilot not in FLAVOURS:
             raise LinkError(f"system {self.sysid}: autopilot {self.autopilot} is not supported "
                             "(PX4 = 12 or ArduPilot = 3)")
@@ -199,6 +225,12 @@ class VehicleLink(LinkReader):
         raise LinkTimeoutError(f"{command_name(command)}: no COMMAND_ACK from system {self.sysid} "
                           f"within {timeout:g} s ({attempts} attempts)")
 
+    def request(self, msg_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE ``msg_id`` without waiting for anything (the message and
+        the ACK are read whenever they come; the ACK is dropped)."""
+        self.mav.command_long_send(self.sysid, self.compid, m.MAV_CMD_REQUEST_MESSAGE, 0,
+                                   float(msg_id), 0, 0, 0, 0, 0, 0)
+
     def _wait_ack(self, command: int, deadline: float) -> Ack | None:
         """The final ACK of ``command`` before ``deadline`` (None if none), raising if bad."""
         while True:
@@ -212,7 +244,9 @@ class VehicleLink(LinkReader):
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            self.poll(left)
+            self.poll(min(left, 0.1))
+            if self.on_wait is not None:
+                self.on_wait()
 
     def _check_result(self, command: int, result: int) -> None:
         """Raise :class:`CommandRejectedError` (with the STATUSTEXTs that explain it, which
@@ -234,6 +268,8 @@ class VehicleLink(LinkReader):
             main, sub = custom_mode, 0
         self.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
                      timeout=timeout)
+        self.commanded_mode = custom_mode
+        self.watch_state.mode = custom_mode  # (the station's own change is no event)
 
     def arm(self, force: bool = False, timeout: float = 3.0) -> None:
         """Arm (``force``: skip the pre-arm checks)."""
@@ -249,14 +285,14 @@ class VehicleLink(LinkReader):
         """Take off to ``alt_m`` above home.
 
         PX4: NAV_TAKEOFF with the AMSL altitude (HOME_POSITION requested if not yet known).
-        ArduPilot: GUIDED, arm if disarmed, then NAV_TAKEOFF with the relative altitude.
+        ArduPilot: :func:`gcs.mavlink.startup.take_off_ardupilot` (GUIDED, arm, NAV_TAKEOFF
+        with the relative altitude, then it waits for the climb).
         """
         nan = math.nan
         if self.flavour == Flavour.ARDUPILOT:
-            self.set_mode(APM_GUIDED, timeout)
-            if not self._armed:
-                self.arm(timeout=timeout)
-            self.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, alt_m, timeout=timeout)
+            from gcs.mavlink.startup import take_off_ardupilot
+
+            take_off_ardupilot(self, alt_m)
             return
         if not math.isfinite(self.home_alt_m):
             self.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_HOME_POSITION,
@@ -287,7 +323,9 @@ class VehicleLink(LinkReader):
         self.set_mode(PX4_OFFBOARD, timeout)
 
     def land(self, timeout: float = 3.0) -> None:
-        """Land where the vehicle is (PX4: NAV_LAND; ArduPilot: LAND mode)."""
+        """Land where the vehicle is (PX4: NAV_LAND; ArduPilot: LAND mode). The in-flight
+        watch stops: the landing ends in a disarm and PX4 changes its mode by itself."""
+        self.watch_state.stop()
         if self.flavour == Flavour.ARDUPILOT:
             self.set_mode(APM_LAND, timeout)
             return
@@ -305,7 +343,7 @@ class VehicleLink(LinkReader):
         always ignored (:func:`gcs.mavlink.wire.setpoint_ned`). The wire carries float32
         values. No ACK: setpoints are a stream.
         """
-        row = np.array(ned_row(pos_enu, vel_enu))
+        row = np.array(ned_row(pos_enu, vel_enu, self.offset))
         self.mav.send(self._setpoint_message(row, heading_ned(float(yaw_enu))))
         self.last_setpoint = (pos_enu, vel_enu, yaw_enu)
 

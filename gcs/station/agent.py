@@ -50,7 +50,8 @@ from gcs.guidance.outer_loop import (
     hold_setpoint,
     wire,
 )
-from gcs.mavlink.client import Flavour, LinkGroup, Vector, VehicleLink
+from gcs.mavlink.client import LinkGroup, Vector, VehicleLink
+from gcs.mavlink.startup import start_vehicle
 from sitl.model.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
@@ -169,7 +170,9 @@ class Agent:
         when it is airborne already (:meth:`airborne`), take it over where it is.
 
         Ours and PX4 take off from the ground in OFFBOARD; ArduPilot Copter ignores position
-        targets on the ground, so it first takes off by command (GUIDED, arm, NAV_TAKEOFF).
+        targets on the ground, so it first takes off by command and climbs before the first
+        position target (:func:`gcs.mavlink.startup.start_vehicle`; arming is retried while
+        the autopilot refuses).
         """
         if self.airborne():
             pos, _, _ = self.link.kinematics()
@@ -177,13 +180,8 @@ class Agent:
             self.link.send_setpoint(pos, np.zeros(3), self.loop.yaw_ref)
             self.link.start_offboard()
             return
-        if self.link.flavour == Flavour.ARDUPILOT:
-            climb = self.loop.takeoff[self.index, 2] - self.start[2]
-            self.link.takeoff(float(climb))
-        else:
-            self.link.arm()
-        self.link.send_setpoint(self.loop.takeoff[self.index], np.zeros(3), self.loop.yaw_ref)
-        self.link.start_offboard()
+        climb = float(self.loop.takeoff[self.index, 2] - self.start[2])
+        start_vehicle(self.link, self.loop.takeoff[self.index], climb, self.loop.yaw_ref)
 
 
 class AgentGroup:

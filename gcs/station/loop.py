@@ -32,13 +32,15 @@ state rows and the guidance points are computed from them once, after the flight
 functions on the same values: the same numbers as per tick).
 
 **Lost vehicles** (:mod:`gcs.station.membership`, :mod:`gcs.station.watch`). An own vehicle
-whose process exited or whose link is silent for ``lost_after_s`` (lockstep: its grant
-unanswered that long) is declared lost on the bus at the tick it was found; a remote one is
-lost when its state carries the ``LOST`` flag or its owner's liveliness has been gone for
-``lost_after_s`` while the station's bus is connected (lockstep: while the station waits for
-its state); a bus cut off from every router and peer loses nobody. The station says so in one
-line, re-parents the survivors and flies on with them; lockstep waits only for the survivors'
-states from then on. A lost leader: ``leader_policy`` (continue / hold / land).
+whose process exited, whose link is silent for ``lost_after_s`` (lockstep: its grant
+unanswered that long) or, realtime, that was disarmed or switched to a mode the station did
+not set, or whose connection was reset, is declared lost on the bus at the tick it was found.
+A remote one is lost when its state carries the ``LOST`` flag or its owner's liveliness has
+been gone for ``lost_after_s`` while the station's bus is connected (lockstep: while the
+station waits for its state); a bus cut off from every router and peer loses nobody. The
+station says so in one line, re-parents the survivors and flies on with them; lockstep waits
+only for the survivors' states from then on. A lost leader: ``leader_policy`` (continue /
+hold / land).
 
 **Nothing lost on the way out.** Whatever ends the flight early (Ctrl-C, SIGTERM, a link or
 bus error) is raised as :class:`FlightInterruptedError`, which carries the flight so far, the
@@ -60,6 +62,7 @@ import numpy as np
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, hold_setpoint
 from gcs.mavlink.client import poll_all
+from gcs.mavlink.startup import leave_safe
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
@@ -129,18 +132,26 @@ def fly_station(
     leader_policy: str = "continue",
     lost_after_s: float = LOST_AFTER_S,
     events: Callable[[str], None] = say,
+    safe_mode: str = "hold",
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
     mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
-    own sysid, how its loss is seen (default: its link alone). Returns the flight and the
+    own sysid, how its loss is seen (default: its link alone; realtime, the link's in-flight
+    events, :mod:`gcs.station.watch`). Returns the flight (with the links' events) and the
     schedule report (with the losses, ``lost_vehicles``); raises :class:`FlightInterruptedError`
-    when it ends early."""
+    when it ends early. However it ends, every own vehicle is then left in ``safe_mode``
+    (:func:`gcs.mavlink.startup.leave_safe`)."""
+    links = [agent.link for agent in agents]
+    for link in links:
+        link.watch(None if clock == "lockstep" else lost_after_s)
     station = _Station(res, agents, bus, list(sysids), clock, speed, progress,
                        watches or {}, leader_policy, lost_after_s, events)
     try:
         return station.fly()
     except BaseException as exc:
         raise station.interrupted(exc) from exc
+    finally:
+        leave_safe(links, safe_mode)
 
 
 class _Station:
@@ -164,6 +175,7 @@ class _Station:
         self.together = AgentGroup(agents)
         self.tick, self.misses, self.max_late = 0, 0, 0.0
         self.wall_start = time.perf_counter()
+        self.wall_start_monotonic = time.monotonic()
         self.gone_since: dict[int, float] = {}  # remote sysid -> monotonic, no token since
         self.cut_off = False  # the bus has no router or peer (said once)
         self.ending: str | None = None  # why the mission ends early (a leader policy)
@@ -181,6 +193,7 @@ class _Station:
         max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
         loop.warm_kernels(np.array(self.starts))
         self.wall_start = time.perf_counter()
+        self.wall_start_monotonic = time.monotonic()
         together, members = self.together, self.members
         if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
             for agent in self.agents:
@@ -237,8 +250,17 @@ class _Station:
             elif time.perf_counter() > self.wall_start + (t_s + period) / self.speed:
                 self.misses += 1
             self.tick += 1
-        flight = self.record.flight(reached_at, time.perf_counter() - self.wall_start)
+        flight = self._flight(reached_at)
         return flight, self.report(self.tick + 1)
+
+    def _flight(self, reached_at: float | None) -> Flight:
+        """The flight so far, with the setpoints the envelope clamped and the links' events."""
+        flight = self.record.flight(reached_at, time.perf_counter() - self.wall_start)
+        flight.clamps = self.loop.clamps.copy()
+        events = sorted((e for w in self.watches.values() for e in w.events),
+                        key=lambda e: e.wall_s)
+        flight.events = [e.as_dict(self.wall_start_monotonic) for e in events]
+        return flight
 
     def report(self, ticks: int) -> ClockReport:
         return ClockReport(self.clock, self.speed, ticks, self.misses, self.max_late,
@@ -259,7 +281,7 @@ class _Station:
             reason = "terminated (SIGTERM)" if code == 143 else f"exit {code}"
         else:
             reason, code = f"{type(exc).__name__}: {exc}", 1
-        flight = self.record.flight(None, time.perf_counter() - self.wall_start)
+        flight = self._flight(None)
         return FlightInterruptedError(reason, flight, self.report(len(self.record.t)),
                                  self.summary(), code)
 
@@ -305,7 +327,7 @@ class _Station:
         poll_all([agent.link for agent in together.agents])
         now = time.monotonic()
         for agent in list(together.agents):
-            cause = self.watches[agent.sysid].realtime(now)
+            cause = self.watches[agent.sysid].realtime()
             if cause is None:
                 agent.observe(tick, t_s)
             else:
@@ -427,6 +449,16 @@ class _Station:
             else:
                 agent.link.send_setpoint_and_grant(sp[:3], sp[3:6], agent.loop.yaw_ref, grant)
         return out
+
+
+def _link_events(links, events: list) -> bool:
+    """Take the links' in-flight events into ``events``, each said in one line; whether
+    there was one (the flight then ends: every vehicle holds, :func:`fly_station`)."""
+    new = [event for link in links for event in link.events()]
+    for event in new:
+        print(f"qswarm: {event.line()}; ending the flight", file=sys.stderr, flush=True)
+    events += new
+    return bool(new)
 
 
 def _sleep_until(deadline: float) -> float:

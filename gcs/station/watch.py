@@ -1,23 +1,22 @@
-"""Whether a station's own vehicle is still there: its process and its link.
+"""Whether a station's own vehicle is still there and flying for it: its process and its link.
 
 :class:`LinkWatch` looks at one own vehicle: where the station started the process itself
-(``qswarm run``) a process that exited is lost at once; otherwise, and besides, a link that
-has been silent for ``lost_after_s`` of wall time is lost. Realtime: silent means no new
-telemetry (LOCAL_POSITION_NED streams at the outer-loop rate, the heartbeat at 1 Hz); lockstep:
-no answer to the tick's grant (resent meanwhile) for that long. A lockstep vehicle whose
-process the station owns and sees running is given :data:`OWNED_SILENT_S` instead: on a busy
-machine a live vehicle can take longer than a second over a tick (its first ticks load
-kernels), and losing a live vehicle would change a deterministic run. The cause is one short
-text for the station's line and ``summary.json``.
+(``qswarm run``) a process that exited is lost at once. Realtime: the link's in-flight events
+(:mod:`gcs.mavlink.watch`: nothing heard for ``lost_after_s`` of wall time, a disarm, a mode
+the station did not set, a reset connection) each make the vehicle lost, with the event's
+text as the cause; every event is kept (:attr:`LinkWatch.events`) for ``summary.json``.
+Lockstep: no answer to the tick's grant (resent meanwhile) for ``lost_after_s``. A lockstep
+vehicle whose process the station owns and sees running is given :data:`OWNED_SILENT_S`
+instead: on a busy machine a live vehicle can take longer than a second over a tick (its first
+ticks load kernels), and losing a live vehicle would change a deterministic run.
 """
 
 from __future__ import annotations
 
 import subprocess
-import time
 
-#: A vehicle whose link is silent this long (wall time) is lost [s].
-LOST_AFTER_S = 1.0
+from gcs.mavlink.watch import LOST_AFTER_S, LinkEvent
+
 #: Lockstep, a running process the station owns: lost after this long without an answer [s].
 OWNED_SILENT_S = 10.0
 
@@ -28,8 +27,7 @@ class LinkWatch:
     def __init__(self, link, proc: subprocess.Popen | None = None,
                  lost_after_s: float = LOST_AFTER_S) -> None:
         self.link, self.proc, self.lost_after_s = link, proc, lost_after_s
-        self._seen = None  # the kinematics tuple last seen (a new one per telemetry message)
-        self._heard_s = time.monotonic()
+        self.events: list[LinkEvent] = []  #: the link's in-flight events so far
 
     def exited(self) -> str | None:
         """The cause if the vehicle's process (if this station owns it) has exited."""
@@ -37,18 +35,15 @@ class LinkWatch:
             return f"process exited (code {self.proc.returncode})"
         return None
 
-    def realtime(self, now_s: float) -> str | None:
+    def realtime(self) -> str | None:
         """Realtime, once per tick after the links were read: the cause if the vehicle is
-        lost now, else None."""
+        lost now (its process exited, or the first of the link's new events), else None."""
         cause = self.exited()
+        new = self.link.events()  # (also sends the station's heartbeat when due)
+        self.events += new
         if cause is not None:
             return cause
-        pos = self.link.kinematics()[0]
-        if pos is not self._seen:
-            self._seen, self._heard_s = pos, now_s
-        elif now_s - self._heard_s >= self.lost_after_s:
-            return f"no telemetry for {now_s - self._heard_s:.1f} s"
-        return None
+        return new[0].text if new else None
 
     def lockstep(self, waited_s: float) -> str | None:
         """Lockstep, while the tick's grant is unanswered for ``waited_s``: the cause if the

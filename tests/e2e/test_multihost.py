@@ -18,7 +18,6 @@ import pytest
 
 from gcs.bench.hosts import compose_commands, unavailable
 from gcs.bench.layout import STATIONS, fly_layout
-from gcs.guidance.outer_loop import wire
 from gcs.sim.engine import fly
 from gcs.sim.scenario import load_scenario
 
@@ -37,12 +36,12 @@ def _namespaces():
 
 
 def _positions(path: Path) -> np.ndarray:
-    """(T, N, 3) positions of ``trajectory.csv`` (float32: 9 digits give each back exactly)."""
+    """(T, N, 3) positions of ``trajectory.csv`` (9 significant digits)."""
     with path.open() as f:
         rows = list(csv.DictReader(f))
     n = 1 + max(int(r["vehicle"]) for r in rows) - min(int(r["vehicle"]) for r in rows)
     xyz = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in rows])
-    return xyz.reshape(-1, n, 3).astype(np.float32)
+    return xyz.reshape(-1, n, 3)
 
 
 def _landed(path: Path) -> list[int]:
@@ -59,11 +58,11 @@ def test_case1_lockstep_over_five_hosts_equals_the_engine(tmp_path):
     run = fly_layout(tmp_path, compose_commands({"CLOCK": "lockstep"}), timeout_s=240.0)
     assert run.failure() is None, run.failure()
     engine = fly(load_scenario("case1_big_obstacle"))
-    expected = wire(engine.states[:, :, :3]).astype(np.float32)
+    expected = engine.observed[:, :, :3]  # what a station observes
     for station in STATIONS:
         seen = _positions(tmp_path / "runs" / f"compose-{station}" / "trajectory.csv")
         assert seen.shape == expected.shape
-        assert np.abs(seen - expected).max() == 0.0, station  # every vehicle, every tick
+        assert np.abs(seen - expected).max() < 1e-6, station  # every vehicle, tick (csv 9 digits)
 
 
 def test_case1_realtime_survives_a_router_restart(tmp_path):
