@@ -279,8 +279,9 @@ def run_gcs(args: argparse.Namespace) -> int:
 def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, key):
     """Connect every vehicle of ``own`` (its positions mapped into the scenario frame from its
     own origin; each link put in ``links`` by sysid), wait until each can arm, sort what each
-    is doing (:func:`gcs.station.takeover.survey`: airborne ones are taken over where they
-    are), check that each vehicle on the ground stands at its start, arm them and take off
+    is doing (each vehicle on the ground must stand at its start, unless ``--rearm``; then
+    :func:`gcs.station.takeover.survey`: airborne ones are taken over where they are), arm
+    them and take off
     (:mod:`gcs.mavlink.startup`). Returns the scenario with the starts this flight begins from
     and the started agents."""
     from gcs.guidance.outer_loop import OuterLoop
@@ -296,11 +297,12 @@ def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, k
             urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0, signing_key=key,
             frame_origin=sc.origin, heartbeat_s=None if args.clock == "lockstep" else 1.0))
     wait_ready(list(links.values()))
+    grounded = [s for s in own if not links[s].armed]
+    if not args.rearm:  # (with --rearm a landed vehicle flies from where it stands)
+        check_starts([links[s] for s in grounded], [sc.starts_m[s - 1] for s in grounded],
+                     sc.start_tolerance_m)
     res = survey(res, links, args.clock == "lockstep", args.rearm)
     sc = res.scenario
-    grounded = [s for s in own if not links[s].armed]
-    check_starts([links[s] for s in grounded], [sc.starts_m[s - 1] for s in grounded],
-                 sc.start_tolerance_m)
     loop = OuterLoop.from_scenario(res)
     agents = [Agent(loop, s - 1, s, links[s], bus, sc.starts_m[s - 1]) for s in own]
     for agent in agents:

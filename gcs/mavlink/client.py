@@ -1,21 +1,14 @@
 """The ground station's MAVLink client of one vehicle (ours, PX4 or ArduPilot Copter).
 
-:class:`VehicleLink` talks to one vehicle over any pymavlink connection string
-(``udpin:127.0.0.1:14540``, ``tcp:...``, a serial port). It is single-threaded and blocking
-with timeouts: every call reads what has arrived (updating :meth:`VehicleLink.state`,
-:class:`gcs.mavlink.state.LinkReader`) while it waits. Commands wait for their COMMAND_ACK
-and are sent again at least every :data:`COMMAND_ATTEMPT_S` within their timeout (a lost
-command or ACK costs one attempt, not the whole timeout) and raise :class:`CommandRejectedError` or
-:class:`LinkTimeoutError` naming the command. With the scenario's geodetic origin
-(``frame_origin``) positions are read and setpoints sent in the scenario frame, each mapped
-from or into the vehicle's own frame (:mod:`gcs.mavlink.state`). The start-up of real
-vehicles (waiting until they can arm, take-off per flavour) and leaving them safe are
-:mod:`gcs.mavlink.startup`.
-``grant`` (or ``send_grant`` / ``send_setpoint_and_grant`` to every vehicle, then
-:func:`finish_grants`) drives a lockstep ``qswarm sitl`` with grant protocol version 2
-(end tick T, resent until answered) through the station's exchange,
-:class:`gcs.mavlink.group.LinkGroup`, of which a single link is a group of one. See
-docs/gcs-link.md.
+:class:`VehicleLink` talks to one vehicle over any pymavlink connection string; single-threaded
+and blocking with timeouts, every call reads what has arrived (:class:`gcs.mavlink.state.
+LinkReader`). Commands are sent again at least every :data:`COMMAND_ATTEMPT_S` within their
+timeout and raise :class:`CommandRejectedError` or :class:`LinkTimeoutError` naming the command.
+With the scenario's geodetic origin (``frame_origin``) positions and setpoints are in the
+scenario frame, mapped from and into the vehicle's own. Start-up of real vehicles and leaving
+them safe: :mod:`gcs.mavlink.startup`. Lockstep grants (protocol v2) go through the station's
+exchange, :class:`gcs.mavlink.group.LinkGroup`, of which one link is a group of one
+(docs/gcs-link.md).
 """
 
 from __future__ import annotations
@@ -106,14 +99,11 @@ class VehicleLink(LinkReader):
     grant_resend_s : float
         Lockstep: resend an unanswered grant after this many wall seconds.
     signing_key : bytes or None
-        MAVLink 2 signing with this key (:mod:`sitl.mavlink.signing`): everything sent is
-        signed, only signed frames are read.
+        MAVLink 2 signing (:mod:`sitl.mavlink.signing`): all sent signed, only signed read.
     frame_origin : (lat, lon, alt) or None
-        The scenario's geodetic origin: positions and setpoints in its frame (module
-        docstring); None: in the vehicle's own frame.
+        The scenario's geodetic origin (module docstring); None: the vehicle's own frame.
     heartbeat_s : float or None
-        Send the station's HEARTBEAT this often while reading [s]
-        (:meth:`gcs.mavlink.state.LinkReader.beat`); None: never.
+        Send the station's HEARTBEAT this often while reading [s]; None: never.
     """
 
     def __init__(self, url: str, *, sysid: int | None = None, rate_hz: float = 50.0,

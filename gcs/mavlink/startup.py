@@ -133,7 +133,8 @@ def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
                          f"({want})")
     if wrong:
         raise LinkError("; ".join(wrong) + f" in the scenario frame (tolerance "
-                        f"{tolerance_m:g} m): check each vehicle's home/origin")
+                        f"{tolerance_m:g} m): check each vehicle's home/origin (one that "
+                        "landed there after a mission flies from where it stands with --rearm)")
 
 
 def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr,

@@ -28,10 +28,11 @@ CASE = "case1_big_obstacle"
 
 
 def _fly_case1(tmp_path: Path, flavour: str, speed: float,
-               kill: tuple[int, float] | None = None) -> dict:
+               kill: tuple[int, float] | None = None, extra: tuple[str, ...] = ()) -> dict:
     """Start five ``flavour`` autopilots at case I's starts, fly ``qswarm gcs`` against them;
     its summary.json with its exit code, stderr and wall time. ``kill`` ``(sysid, s)``: kill
-    that vehicle's process ``s`` wall seconds after every vehicle was ready to arm."""
+    that vehicle's process ``s`` wall seconds after every vehicle was ready to arm; ``extra``:
+    more ``qswarm gcs`` arguments."""
     sc = load_scenario(CASE).scenario
     ports = free_udp_ports(len(sc.starts_m))
     began = time.monotonic()
@@ -48,7 +49,7 @@ def _fly_case1(tmp_path: Path, flavour: str, speed: float,
         cmd = [sys.executable, "-m", "gcs", "gcs", CASE, "--clock", "realtime", "--speed",
                f"{speed:g}", "--no-plots", "--quiet", "--out", str(out), "--swarm",
                f"autopilots-{flavour}", "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
-               *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(ports)]]
+               *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(ports)], *extra]
         with log.open("w") as err:
             station = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err)
         try:
@@ -96,10 +97,18 @@ def test_five_px4_vehicles_fly_case1(tmp_path: Path):
 
 
 @needs_ardupilot
-def test_an_arducopter_lost_mid_flight_is_detected_and_the_rest_hold(tmp_path: Path):
-    summary = _fly_case1(tmp_path, "ardupilot", speed=3.0, kill=(3, 16.0))
-    assert summary["exit"] != 0 and not summary["reached_target"]
+def test_an_arducopter_lost_mid_flight_is_detected_and_the_rest_fly_on(tmp_path: Path):
+    """Vehicle 3 (a follower) killed in flight: said and recorded as lost (silence), the
+    others re-parented fly on (the run is cut at 90 s of sim time) and are left holding."""
+    summary = _fly_case1(tmp_path, "ardupilot", speed=3.0, kill=(3, 16.0),
+                         extra=("--set", "mission.max_time_s=90"))
     assert [(e["kind"], e["sysid"]) for e in summary["link_events"]] == [("lost", 3)]
-    assert "vehicle 3: lost: nothing heard for" in summary["stderr"]
+    lost = summary["lost_vehicles"]
+    assert [x["sysid"] for x in lost] == [3], lost
+    assert "nothing heard for" in lost[0]["cause"], lost
+    assert "vehicle 3 lost at sim" in summary["stderr"]
+    assert "ended_early" not in summary, summary  # (the others flew on)
+    assert summary["collisions"] == 0
+    assert summary["sim_time_s"] >= 89.0, summary["sim_time_s"]
     for sysid in (1, 2, 4, 5):
         assert f"vehicle {sysid} (ardupilot): left in hold (BRAKE)" in summary["stderr"]

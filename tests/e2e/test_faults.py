@@ -27,6 +27,7 @@ from gcs.bus import Bus, VehicleState, zenoh_config
 from gcs.bus.codec import StateFlags, state_key
 from gcs.guidance.outer_loop import OuterLoop
 from gcs.mavlink.client import VehicleLink
+from gcs.mavlink.startup import wait_ready
 from gcs.sim.engine import fly
 from gcs.sim.run_folder import flight_metrics
 from gcs.sim.scenario import load_scenario
@@ -227,8 +228,10 @@ def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
                        f"udpout:127.0.0.1:{free_udp_port()}", clock, speed)
         links = [stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
-                                                 rate_hz=res.scenario.outer_hz, timeout=60.0))
+                                                 rate_hz=res.scenario.outer_hz, timeout=60.0,
+                                                 frame_origin=res.scenario.origin))
                  for port, sysid in zip(station_ports, sysids, strict=True)]
+        wait_ready(links, say=lambda _line: None)  # (each vehicle's origin read)
         bus = stack.enter_context(Bus(zenoh_config(), swarm="faulty", own=sysids,
                                       time_base="sim" if clock == "lockstep" else "wall"))
         agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)

@@ -1,4 +1,4 @@
-"""Issue 5: one ground-station agent flying a real lockstep SITL vehicle from bus states only.
+"""One ground-station agent flying a real lockstep SITL vehicle from bus states only.
 
 A follower (vehicle 2) is flown by its agent while the test publishes its guide's (the
 leader's) state on a second Zenoh session; when the leader's states stop, the follower holds
