@@ -287,7 +287,7 @@ def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, k
     from gcs.guidance.outer_loop import OuterLoop
     from gcs.mavlink.client import VehicleLink
     from gcs.mavlink.startup import check_starts, wait_ready
-    from gcs.station.agent import Agent
+    from gcs.station.agent import Agent, start_all
     from gcs.station.takeover import survey
 
     sc = res.scenario
@@ -305,8 +305,7 @@ def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, k
     sc = res.scenario
     loop = OuterLoop.from_scenario(res)
     agents = [Agent(loop, s - 1, s, links[s], bus, sc.starts_m[s - 1]) for s in own]
-    for agent in agents:
-        agent.start_mission()
+    start_all(agents)
     taken = [agent.sysid for agent in agents if agent.taken_over]
     if taken:
         print(f"qswarm: taking over airborne vehicles {taken} where they are",

@@ -45,6 +45,7 @@ _ASKED = (m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT)
 _EKF_STATUS = 193
 
 Say = Callable[[str], None]
+KeepAlive = Callable[[], None] | None  #: called while a start-up step waits
 
 
 def say_stderr(line: str) -> None:
@@ -138,17 +139,18 @@ def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
 
 
 def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr,
-        confirm: bool = False) -> None:
+        confirm: bool = False, keep_alive: KeepAlive = None) -> None:
     """Arm, retrying once a second while the autopilot refuses (its reason said once per
     change); :class:`LinkError` with the last reason after ``timeout``. ``confirm``: also
     wait until its heartbeat says armed (what follows reads :attr:`armed`; a lockstep
-    vehicle sends no heartbeat between grants, so ours are not asked to)."""
+    vehicle sends no heartbeat between grants, so ours are not asked to). ``keep_alive``:
+    called at least every 0.1 s while it waits (other vehicles' setpoint streams)."""
     end = time.monotonic() + timeout
     last = None
     while True:
         try:
             link.arm()
-            if not confirm or _until(link, lambda: link.armed, ARMED_WITHIN_S):
+            if not confirm or _until(link, lambda: link.armed, ARMED_WITHIN_S, keep_alive):
                 return
             reason = link.readiness.reason() or "accepted, but its heartbeat says disarmed"
         except CommandRejectedError as exc:
@@ -160,27 +162,30 @@ def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr,
         if reason != last:
             say(f"{name(link)}: arming refused ({reason}); retrying")
             last = reason
-        link.poll(1.0)
+        _until(link, lambda: False, 1.0, keep_alive)
 
 
-def _until(link, done, timeout: float) -> bool:
-    """Read ``link`` until ``done()`` or ``timeout`` s; ``done()``."""
+def _until(link, done, timeout: float, keep_alive: KeepAlive = None) -> bool:
+    """Read ``link`` until ``done()`` or ``timeout`` s (calling ``keep_alive`` between
+    reads); ``done()``."""
     end = time.monotonic() + timeout
     while not done():
         if time.monotonic() >= end:
             return False
-        link.poll(0.05)
+        link.poll(min(0.05, max(0.0, end - time.monotonic())))
+        if keep_alive is not None:
+            keep_alive()
     return True
 
 
 def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
-                       say: Say = say_stderr) -> None:
+                       say: Say = say_stderr, keep_alive: KeepAlive = None) -> None:
     """ArduPilot Copter: GUIDED, arm, NAV_TAKEOFF to ``climb_m`` above home, then wait until
     it is within 10 % (at most 0.3 m) of that height; :class:`LinkError` if it disarms or does
     not get there within ``timeout``."""
     link.set_mode(APM_GUIDED)
     if not link.armed:
-        arm(link, say=say, confirm=True)
+        arm(link, say=say, confirm=True, keep_alive=keep_alive)
     nan = math.nan
     link.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, climb_m)
     ground = link.kinematics()[0][2]
@@ -197,19 +202,22 @@ def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
             raise LinkError(f"{name(link)}: take-off did not reach {climb_m:g} m within "
                             f"{timeout:g} s (at {height:.1f} m)")
         link.poll(0.1)
+        if keep_alive is not None:
+            keep_alive()
 
 
 def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
-                  say: Say = say_stderr) -> None:
+                  say: Say = say_stderr, keep_alive: KeepAlive = None) -> None:
     """Arm ``link``'s vehicle and hand it to the setpoint stream aimed at its take-off point
-    ``takeoff_enu`` [m; scenario ENU], ``climb_m`` above its start (module docstring)."""
+    ``takeoff_enu`` [m; scenario ENU], ``climb_m`` above its start (module docstring);
+    ``keep_alive`` is called while it waits."""
     if link.flavour == Flavour.ARDUPILOT:
-        take_off_ardupilot(link, climb_m, say=say)
+        take_off_ardupilot(link, climb_m, say=say, keep_alive=keep_alive)
         link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
         link.start_offboard()
         return
     link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
-    arm(link, say=say)
+    arm(link, say=say, keep_alive=keep_alive)
     link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
     link.start_offboard()
 

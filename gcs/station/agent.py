@@ -165,9 +165,10 @@ class Agent:
         return (self.link.armed and math.isfinite(pos[2])
                 and pos[2] > float(self.start[2]) + AIRBORNE_ABOVE_M)
 
-    def start_mission(self) -> None:
+    def start_mission(self, keep_alive: Callable[[], None] | None = None) -> None:
         """Arm and hand the vehicle to the setpoint stream, aimed at the takeoff point; or,
         when it is airborne already (:meth:`airborne`), take it over where it is.
+        ``keep_alive`` is called while the start-up waits (:func:`start_all`).
 
         Ours and PX4 take off from the ground in OFFBOARD; ArduPilot Copter ignores position
         targets on the ground, so it first takes off by command and climbs before the first
@@ -181,7 +182,25 @@ class Agent:
             self.link.start_offboard()
             return
         climb = float(self.loop.takeoff[self.index, 2] - self.start[2])
-        start_vehicle(self.link, self.loop.takeoff[self.index], climb, self.loop.yaw_ref)
+        start_vehicle(self.link, self.loop.takeoff[self.index], climb, self.loop.yaw_ref,
+                      keep_alive=keep_alive)
+
+
+def start_all(agents: Sequence[Agent]) -> None:
+    """:meth:`Agent.start_mission` of each agent in turn; while one waits (an arm the
+    autopilot refuses for a while, ArduPilot's climb), the vehicles already started keep
+    receiving their last setpoint, so none drops out of OFFBOARD (PX4 leaves it after
+    ``COM_OF_LOSS_T``, 1 s of its time, without setpoints)."""
+    started: list[Agent] = []
+
+    def keep_alive() -> None:
+        for agent in started:
+            if agent.link.last_setpoint is not None:
+                agent.link.send_setpoint(*agent.link.last_setpoint)
+
+    for agent in agents:
+        agent.start_mission(keep_alive)
+        started.append(agent)
 
 
 class AgentGroup:

@@ -30,7 +30,7 @@ from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
 from gcs.mavlink.startup import check_starts, wait_ready
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
-from gcs.station.agent import Agent
+from gcs.station.agent import Agent, start_all
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
 from gcs.station.watch import LOST_AFTER_S, LinkWatch
@@ -186,8 +186,7 @@ def fly_sitl(
             Agent(loop, i, sysid, link, bus, start)
             for i, (sysid, link, start) in enumerate(zip(sysids, links, sc.starts_m, strict=True))
         ]
-        for agent in agents:
-            agent.start_mission()
+        start_all(agents)
         watches = {sysid: LinkWatch(link, proc, lost_after_s)
                    for sysid, link, proc in zip(sysids, links, procs, strict=True)}
         return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
