@@ -361,6 +361,9 @@ def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progr
 
     progress.done()
     result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+    if not result["completed"]:  # (no tick flown)
+        print(f"qswarm: {result['reason']}; partial run folder: {folder}", file=sys.stderr)
+        return 1
     print_summary(result)
     print(f"run folder: {folder}")
     return 0 if result["reached_target"] and result["collisions"] == 0 else 1

@@ -217,7 +217,10 @@ def write_run(
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write the whole run folder; returns the summary (``extra``: engine-specific keys, e.g.
-    ``completed: false`` and the ``reason`` of a partial run)."""
+    ``completed: false`` and the ``reason`` of a partial run). A flight without a single
+    tick (every own vehicle lost before the first) writes :func:`write_partial`'s summary."""
+    if not len(flight.t_s):
+        return write_partial(folder, res, None, engine, "no tick flown", extra)
     folder.mkdir(parents=True, exist_ok=True)
     metrics = flight_metrics(res, flight)
     result = (summary(res, flight, metrics, engine) | safety(flight) | {"completed": True}

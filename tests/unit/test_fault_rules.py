@@ -123,3 +123,25 @@ def test_membership_re_parents_and_records_the_leader_policy():
 def test_a_start_or_target_inside_an_obstacle_is_a_config_error_naming_the_key(override, key):
     with pytest.raises(ConfigError, match=re.escape(key)):
         load_scenario("case1_big_obstacle", [override])
+
+
+def test_a_flight_without_a_tick_still_leaves_a_summary(tmp_path) -> None:
+    """Every own vehicle lost before the first tick: summary.json says so (completed false,
+    a reason) instead of the metrics failing on an empty trajectory."""
+    import json
+
+    import numpy as np
+
+    from gcs.sim.engine import Flight
+    from gcs.sim.run_folder import write_run
+    from gcs.sim.scenario import load_scenario
+
+    res = load_scenario("case1_big_obstacle")
+    n = res.n_vehicles
+    empty = Flight(np.zeros(0), np.zeros((0, n, 13)), np.zeros((0, n, 3)), np.zeros((0, n, 3)),
+                   np.zeros((0, n), np.int64), np.zeros(1), False, None, 1.0)
+    result = write_run(tmp_path / "run", res, empty, "gcs", plots=False)
+    written = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert written == result
+    assert written["completed"] is False and written["reason"] == "no tick flown"
+    assert written["sim_time_s"] == 0.0 and written["reached_target"] is False
