@@ -61,23 +61,21 @@ from sitl.mavlink.signing import sign_link
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 
 m = mavlink
-#: Streams switched off on a PX4-flavoured link (``lean_streams``): what our SITL streams on
-#: its API link by default (sitl.mavlink.streams) besides the HEARTBEAT, LOCAL_POSITION_NED and
-#: ATTITUDE the link reads (HOME_POSITION is requested when needed).
+#: Streams switched off on a PX4-flavoured link (``lean_streams``): our SITL's default API
+#: streams besides the HEARTBEAT, LOCAL_POSITION_NED and ATTITUDE the link reads.
 UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items() if hz[API] > 0 and mid not in (
     m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE))
 #: A command unanswered this long is sent again, whatever its timeout [wall s].
 COMMAND_ATTEMPT_S = 0.5
-__all__ = ["COMMAND_ATTEMPT_S", "GRANT_RESEND_S", "UNUSED_STREAMS", "Ack",
-           "CommandRejectedError", "Flavour", "LinkError", "LinkGroup", "LinkTimeoutError",
-           "Vector", "VehicleLink", "VehicleState", "command_name", "finish_grants", "grant_all",
-           "poll_all"]
+__all__ = ["COMMAND_ATTEMPT_S", "GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError",
+           "Flavour", "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink",
+           "VehicleState", "command_name", "finish_grants", "grant_all", "poll_all"]
 
 
 class VehicleLink(LinkReader):
-    """MAVLink client of one vehicle; connects and requests streams on construction (or,
-    with ``wait=False``, only opens the connection: :meth:`connect` then does the rest, so a
-    launcher can bind every vehicle's port before it starts the vehicles).
+    """MAVLink client of one vehicle; connects and requests streams on construction (with
+    ``wait=False`` it only opens the connection, :meth:`connect` does the rest: a launcher
+    binds every vehicle's port before it starts them).
 
     Parameters
     ----------
@@ -172,11 +170,9 @@ class VehicleLink(LinkReader):
         while self.autopilot < 0:
             if not self.poll(end - time.monotonic()) and time.monotonic() >= end:
                 who = f"system {self.sysid}" if self.sysid else "any vehicle"
-                heard = ""
-                if self.others:
-                    ids = ", ".join(map(str, sorted(self.others)))
-                    heard = (f"; heard system {ids} there instead (set the vehicle's system "
-                             f"id: MAV_SYSID on ArduPilot, MAV_SYS_ID on PX4)")
+                ids = ", ".join(map(str, sorted(self.others)))
+                heard = (f"; heard system {ids} there instead (set the vehicle's system id: "
+                         "MAV_SYSID on ArduPilot, MAV_SYS_ID on PX4)") if self.others else ""
                 raise LinkTimeoutError(f"no heartbeat from {who} on {self.conn.address} "
                                        f"within {timeout:g} s{heard}")
         if self.autopilot not in FLAVOURS:
@@ -409,11 +405,7 @@ class VehicleLink(LinkReader):
         """The vehicle's address if this is an IPv4 UDP server link with exactly one peer
         (the compiled exchange then sends to it and reads from it), else None."""
         clients = self._clients
-        if clients is None or len(clients) != 1:
-            return None
-        for address in clients:
-            return address
-        return None
+        return next(iter(clients)) if clients is not None and len(clients) == 1 else None
 
     def framed(self) -> bool:
         """Whether the compiled exchange may frame this link's datagrams: MAVLink 2, not
@@ -428,9 +420,8 @@ class VehicleLink(LinkReader):
                 and self._reader.parser.signing.secret_key is None)
 
     def counted(self, frames: int, size: int, data: bytes | None) -> None:
-        """``frames`` frames of ``size`` bytes framed by the compiled exchange: what
-        pymavlink's ``mav.send`` keeps (sequence numbers, counters); ``data``: still to be
-        written (None: sent already)."""
+        """``frames`` frames of ``size`` bytes framed by the compiled exchange: what ``mav.send``
+        keeps (sequence, counters); ``data``: still to be written (None: sent already)."""
         mav = self.mav
         mav.seq = (mav.seq + frames) % 256
         if data is not None:
