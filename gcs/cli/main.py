@@ -73,6 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"qswarm: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:
+        from gcs.mavlink.errors import LinkError  # (imported only here: a quick first line)
+
+        if not isinstance(exc, LinkError):
+            raise
+        print(f"qswarm: {exc}", file=sys.stderr)  # a vehicle that cannot be flown: one line
+        return 3
     except KeyboardInterrupt:
         return 130
 

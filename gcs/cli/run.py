@@ -271,6 +271,9 @@ def run_gcs(args: argparse.Namespace) -> int:
         except LinkError as exc:  # (a vehicle that cannot fly: one line, no traceback)
             print(f"qswarm: {exc}", file=sys.stderr, flush=True)
             leave_safe(list(links.values()))  # (any that took off: left holding)
+            from gcs.sim.run_folder import write_partial
+
+            write_partial(folder, res, None, "gcs", f"start-up: {exc}", {"own_vehicles": own})
             return 3
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress)
@@ -327,6 +330,7 @@ def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
                      extra: dict | None = None):
     """Whatever ends the flight early: the run folder of what was flown (``completed:
     false``, the reason), one line, then the exit code it calls for."""
+    from gcs.mavlink.errors import LinkError
     from gcs.sim.run_folder import write_partial
     from gcs.station.loop import FlightInterruptedError
 
@@ -339,6 +343,10 @@ def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
         print(f"qswarm: flight ended early ({exc.reason}); partial run folder: {folder}",
               file=sys.stderr, flush=True)
         raise SystemExit(exc.exit_code) from None
+    except LinkError as exc:  # a vehicle that cannot start: one line (gcs.cli.main), exit 3
+        progress.done()
+        write_partial(folder, res, None, engine, f"start-up: {exc}", extra)
+        raise
     except (KeyboardInterrupt, SystemExit) as exc:  # before the first tick
         code = 130 if isinstance(exc, KeyboardInterrupt) else exc.code
         reason = "interrupted (SIGINT)" if code == 130 else "terminated (SIGTERM)" \

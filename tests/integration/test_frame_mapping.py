@@ -4,6 +4,7 @@ start check names a vehicle that stands elsewhere."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -64,3 +65,5 @@ def test_gcs_names_a_vehicle_that_is_not_at_its_start_in_one_line(tmp_path):
     assert "Traceback" not in done.stderr
     (line,) = [s for s in done.stderr.splitlines() if s.startswith("qswarm: ")]
     assert "vehicle 1 stands at (41.0, 1.0, 0.0), 40.0 m from its start (1, 1, 0)" in line
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())  # (nothing lost)
+    assert summary["completed"] is False and "40.0 m from its start" in summary["reason"]
