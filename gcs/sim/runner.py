@@ -6,7 +6,8 @@ the tables) and a seed. :func:`run_points` flies the points that are not finishe
 
 * where: ``scheduler="local"`` (default) a :class:`distributed.LocalCluster` of ``workers``
   processes (default: the cores) with one thread each, started by *spawn* (never forked from
-  a process that may hold a Zenoh session) and no dashboard; ``"tcp://HOST:8786"`` the
+  a process that may hold a Zenoh session), no dashboard (the scheduler's HTTP server, which
+  it always starts, on a free loopback port, never Dask's 8787); ``"tcp://HOST:8786"`` the
   workers of a running Dask scheduler (they need this package installed);
   ``"inprocess"``: one after the other in this process (no Dask);
 * every finished point is appended at once to ``results`` (JSON lines, one per point:
@@ -193,7 +194,8 @@ def _run_on_dask(points: Sequence[Point], scheduler: str, workers: int | None,
         if scheduler == "local":
             cluster = LocalCluster(n_workers=min(len(points), workers or os.cpu_count() or 1),
                                    threads_per_worker=1, processes=True,
-                                   dashboard_address=None, scheduler_port=0,
+                                   dashboard_address="127.0.0.1:0", scheduler_port=0,
+                                   scheduler_kwargs={"dashboard": False},
                                    host="127.0.0.1")
         elif scheduler.startswith(("tcp://", "tls://", "ws://", "wss://", "inproc://")):
             cluster = None

@@ -97,7 +97,8 @@ def test_a_sweep_on_a_running_scheduler(tmp_path):
     with log.open("w") as sink:  # a file, not a pipe: the scheduler never blocks on its log
         scheduler = subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-             "--port", "0", "--no-dashboard"], env=env, stderr=sink)
+             "--port", "0", "--no-dashboard", "--dashboard-address", "127.0.0.1:0"],
+            env=env, stderr=sink)
     worker = None
     try:
         address = None
