@@ -122,7 +122,9 @@ def test_a_vehicle_session_goes_on_in_sequence_across_a_restarted_router(
     """A station and a vehicle, both clients of ``qswarm router``; the router is killed and
     started again on its port: the station's bus says it is cut off meanwhile (so no vehicle is
     lost for it), both sessions reconnect by themselves, the vehicle's session still owns it
-    and its states go on in sequence with nothing dropped."""
+    and its states go on in sequence: none dropped as foreign, forged, old, out of sequence or
+    implausible. (A state that overtakes its session's liveliness token, at the start or on
+    the reconnection, is not accepted until the token is seen: counted ``unowned``.)"""
     port = free_port()
 
     def router():
@@ -142,11 +144,13 @@ def test_a_vehicle_session_goes_on_in_sequence_across_a_restarted_router(
         assert station.connected()
         first.stop()
         assert wait_until(lambda: not station.connected(), 5.0)
-        assert 1 not in station.alive()
+        assert wait_until(lambda: 1 not in station.alive(), 5.0)  # the token goes after the link
         cut_s = time.monotonic()
         router()
         assert wait_until(lambda: seq(station) > before + 50, 30.0)
         print(f"states flow again {time.monotonic() - cut_s:.1f} s after the router came back")
         assert station.connected() and 1 in station.alive() and station.owner(1) == owner
-        assert not any(station.dropped.values()), station.dropped
+        dropped = station.dropped
+        print(f"states ahead of their token: {dropped['unowned']}")
+        assert not any(n for reason, n in dropped.items() if reason != "unowned"), dropped
 
