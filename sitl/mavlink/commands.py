@@ -55,7 +55,7 @@ class Command:
 
 
 #: What :func:`grant_ticks` returns besides a tick count: a bad param1, a bad end tick, no
-#: ticks to run because the vehicle is at the end tick (a repeated grant).
+#: ticks to run because the vehicle is at or past the end tick (a repeated or delayed grant).
 BAD_COUNT, BAD_END, AT_END = -1, -2, -3
 _FAR_HI = float(1 << 38)  # param3 from here on: T >= 2^62, beyond any tick count + grant
 
@@ -64,8 +64,8 @@ _FAR_HI = float(1 << 38)  # param3 from here on: T >= 2^62, beyond any tick coun
 def grant_ticks(n: float, param2: float, param3: float, ticks: int) -> int:
     """The ticks ``k`` a grant of ``n`` ticks (param1) with end tick ``T`` (param2 =
     ``T mod 2^24``, param3 = ``T // 2^24``; 0: none) runs at tick count ``ticks``: ``n``
-    without an end tick, else ``min(n, max(0, T - ticks))``; :data:`AT_END` instead of 0 when
-    ``T == ticks``. :data:`BAD_COUNT` unless ``n`` is a whole number in 0 ..
+    without an end tick, else ``min(n, T - ticks)``; :data:`AT_END` instead when
+    ``T <= ticks``. :data:`BAD_COUNT` unless ``n`` is a whole number in 0 ..
     :data:`MAX_GRANT_TICKS`; :data:`BAD_END` unless param2 and param3 are whole numbers >= 0
     and param2 < 2^24 (NaN fails every test). The lockstep fast path
     (:func:`sitl.mavlink.fastpath.serve_standard`) and :meth:`CommandService.grant` both use it."""
@@ -80,9 +80,9 @@ def grant_ticks(n: float, param2: float, param3: float, ticks: int) -> int:
     if param3 >= _FAR_HI:
         return int(n)
     left = int(param3) * END_SPLIT + int(param2) - ticks
-    if left == 0:
+    if left <= 0:
         return AT_END
-    return min(int(n), max(0, left))
+    return min(int(n), left)
 
 
 class CommandService:
@@ -176,8 +176,8 @@ class CommandService:
               param3: float) -> None:
         """The lockstep time grant from ``src``/``comp`` on ``ep``, protocol version 2
         (docs/sitl.md "Lockstep protocol"): ``n`` ticks, or with an end tick ``T`` only up to
-        ``T`` (a repeated grant runs none and re-sends the API link's telemetry of tick
-        ``T``); then the ACK."""
+        ``T`` (a repeated or delayed grant runs none and re-sends the API link's telemetry of
+        the current tick); then the ACK."""
         srv = self.server
         k = grant_ticks(n, param2, param3, srv.v.ticks)
         if not srv.lockstep or ep is not srv.api:

@@ -108,14 +108,21 @@ def test_repeated_grant_runs_nothing_and_resends_the_telemetry_of_its_tick(api):
     assert of_tick(again) == of_tick(first)[-len(of_tick(again)):]
 
 
-def test_grant_ending_before_the_current_tick_runs_nothing(api):
+def test_a_delayed_grant_runs_nothing_and_its_ack_comes_with_the_current_telemetry(api):
+    """A copy of an earlier grant that arrives after later ones (the network delayed it):
+    no tick runs, and its ACK, which carries the current tick count, comes after the
+    telemetry of the current tick, so a station that takes it for the answer to its grant
+    ending there reads the right state."""
     st = Station(api)
     t0 = ticks_now(st)
-    st.exchange(st.grant_frame(20, *split(t0 + 20)))
-    before, ack = st.exchange(st.grant_frame(10, *split(t0 + 5)))
-    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.result_param2 == t0 + 20
-    assert not [m for m in before if m.get_type() == "LOCAL_POSITION_NED"]  # no resend
-    assert ticks_now(st) == t0 + 20
+    end = t0 + 20 - t0 % 10  # a tick at which the 50 Hz streams fall due on the API link
+    first, _ = st.exchange(st.grant_frame(end - t0, *split(end)))
+    late, ack = st.exchange(st.grant_frame(10, *split(end - 10)))
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.result_param2 == end
+    lpn = [m for m in first if m.get_type() == "LOCAL_POSITION_NED"]
+    assert [m.to_dict() for m in late if m.get_type() == "LOCAL_POSITION_NED"] == [
+        lpn[-1].to_dict()]  # tick `end`'s, sent again
+    assert ticks_now(st) == end
 
 
 @pytest.mark.parametrize("param2, param3", [

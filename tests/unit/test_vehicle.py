@@ -495,7 +495,8 @@ def test_end_tick_of_grant_params():
     assert grant_ticks(big, END_TICK_SPLIT - 1.0, 0.0, END_TICK_SPLIT - 8) == 7
     assert grant_ticks(3.0, 5.0, 2.0, 1) == 3 and grant_ticks(3.0, 0.0, 1e30, 9) == 3
     assert grant_ticks(3.0, 5.0, 0.0, 5) == grant_ticks(0.0, 5.0, 0.0, 5) == AT_END
-    assert grant_ticks(3.0, 5.0, 0.0, 6) == grant_ticks(0.0, 5.0, 0.0, 4) == 0
+    assert grant_ticks(3.0, 5.0, 0.0, 6) == AT_END  # a delayed copy: past its end tick
+    assert grant_ticks(0.0, 5.0, 0.0, 4) == 0
     for bad in [(END_TICK_SPLIT, 0.0), (1.5, 0.0), (-1.0, 0.0), (math.nan, 0.0), (math.inf, 0.0),
                 (0.0, -1.0), (0.0, 2.5), (0.0, math.nan), (0.0, math.inf)]:
         assert grant_ticks(1.0, *bad, 0) == BAD_END, bad
