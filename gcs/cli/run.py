@@ -236,6 +236,7 @@ def run_gcs(args: argparse.Namespace) -> int:
     from gcs.mavlink.errors import LinkError
     from gcs.mavlink.startup import leave_safe
     from gcs.station.loop import fly_station
+    from gcs.station.takeover import bring_up
 
     res = resolve(args, args.strategy)
     _check_clock(args)
@@ -263,7 +264,9 @@ def run_gcs(args: argparse.Namespace) -> int:
         )
         links: dict = {}
         try:
-            res, agents = _bring_up(stack, res, own, urls, bus, args, links, key)
+            _connect(stack, res, own, urls, args, links, key)
+            res, agents = bring_up(res, links, bus, lockstep=args.clock == "lockstep",
+                                   rearm=args.rearm)
             flight, report = fly_station(
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
                 leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
@@ -279,19 +282,10 @@ def run_gcs(args: argparse.Namespace) -> int:
     return _finish(folder, res, flight, args, "gcs", extra, progress)
 
 
-def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, key):
+def _connect(stack, res: ResolvedScenario, own, urls, args, links: dict, key) -> None:
     """Connect every vehicle of ``own`` (its positions mapped into the scenario frame from its
-    own origin; each link put in ``links`` by sysid), wait until each can arm, sort what each
-    is doing (each vehicle on the ground must stand at its start, unless ``--rearm``; then
-    :func:`gcs.station.takeover.survey`: airborne ones are taken over where they are), arm
-    them and take off
-    (:mod:`gcs.mavlink.startup`). Returns the scenario with the starts this flight begins from
-    and the started agents."""
-    from gcs.guidance.outer_loop import OuterLoop
+    own origin), each link put in ``links`` by sysid."""
     from gcs.mavlink.client import VehicleLink
-    from gcs.mavlink.startup import check_starts, wait_ready
-    from gcs.station.agent import Agent, start_all
-    from gcs.station.takeover import survey
 
     sc = res.scenario
     for sysid in own:
@@ -299,21 +293,6 @@ def _bring_up(stack, res: ResolvedScenario, own, urls, bus, args, links: dict, k
         links[sysid] = stack.enter_context(VehicleLink(
             urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0, signing_key=key,
             frame_origin=sc.origin, heartbeat_s=None if args.clock == "lockstep" else 1.0))
-    wait_ready(list(links.values()))
-    grounded = [s for s in own if not links[s].armed]
-    if not args.rearm:  # (with --rearm a landed vehicle flies from where it stands)
-        check_starts([links[s] for s in grounded], [sc.starts_m[s - 1] for s in grounded],
-                     sc.start_tolerance_m)
-    res = survey(res, links, args.clock == "lockstep", args.rearm)
-    sc = res.scenario
-    loop = OuterLoop.from_scenario(res)
-    agents = [Agent(loop, s - 1, s, links[s], bus, sc.starts_m[s - 1]) for s in own]
-    start_all(agents)
-    taken = [agent.sysid for agent in agents if agent.taken_over]
-    if taken:
-        print(f"qswarm: taking over airborne vehicles {taken} where they are",
-              file=sys.stderr, flush=True)
-    return res, agents
 
 
 def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:

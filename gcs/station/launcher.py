@@ -25,14 +25,12 @@ from pathlib import Path
 import zenoh
 
 from gcs.bus import Bus, zenoh_config
-from gcs.guidance.outer_loop import OuterLoop
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
-from gcs.mavlink.startup import check_starts, wait_ready
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
-from gcs.station.agent import Agent, start_all
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
+from gcs.station.takeover import bring_up
 from gcs.station.watch import LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
 from sitl.jit import compile_kernels
@@ -134,11 +132,11 @@ def fly_sitl(
     ``leader_policy`` if it led); an interrupted flight raises
     :class:`gcs.station.loop.FlightInterruptedError` with what was flown. ``signing_key``: the
     key file every link and the bus sign with; ``allow_commands_from``: senders besides the
-    station the vehicles take commands from (:func:`vehicle_security`)."""
+    station the vehicles take commands from (:func:`vehicle_security`). The vehicles are not
+    switched to a safe mode at the end: their processes are stopped."""
     key = None if signing_key is None else read_key_file(signing_key)
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
-    loop = OuterLoop.from_scenario(res)
     with ExitStack() as stack:
         links = []  # bound before the vehicles start: their first heartbeats wait there
         for sysid, sock in zip(sysids, reserve_udp_ports(len(sysids), exclude={gcs_port}),
@@ -171,8 +169,6 @@ def fly_sitl(
                     f"vehicle {sysid} exited with code {proc.returncode}: "
                     f"{why[-1] if why else 'no message'}"
                 ) from None
-        wait_ready(links, say=_quiet)  # (ours are ready at once)
-        check_starts(links, sc.starts_m, sc.start_tolerance_m)
         bus = stack.enter_context(
             Bus(
                 bus_config or zenoh_config(),
@@ -182,13 +178,11 @@ def fly_sitl(
                 key=key,
             )
         )
-        agents = [
-            Agent(loop, i, sysid, link, bus, start)
-            for i, (sysid, link, start) in enumerate(zip(sysids, links, sc.starts_m, strict=True))
-        ]
-        start_all(agents)
+        res, agents = bring_up(res, dict(zip(sysids, links, strict=True)), bus,
+                               lockstep=clock == "lockstep", say=_quiet)
         watches = {sysid: LinkWatch(link, proc, lost_after_s)
                    for sysid, link, proc in zip(sysids, links, procs, strict=True)}
         return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
                            watches=watches, leader_policy=leader_policy,
-                           lost_after_s=lost_after_s, **({"events": events} if events else {}))
+                           lost_after_s=lost_after_s, safe_mode=None,
+                           **({"events": events} if events else {}))

@@ -132,7 +132,7 @@ def fly_station(
     leader_policy: str = "continue",
     lost_after_s: float = LOST_AFTER_S,
     events: Callable[[str], None] = say,
-    safe_mode: str = "hold",
+    safe_mode: str | None = "hold",
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
     mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
@@ -140,7 +140,7 @@ def fly_station(
     events, :mod:`gcs.station.watch`). Returns the flight (with the links' events) and the
     schedule report (with the losses, ``lost_vehicles``); raises :class:`FlightInterruptedError`
     when it ends early. However it ends, every own vehicle is then left in ``safe_mode``
-    (:func:`gcs.mavlink.startup.leave_safe`)."""
+    (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops the vehicles itself)."""
     links = [agent.link for agent in agents]
     for link in links:
         link.watch(None if clock == "lockstep" else lost_after_s)
@@ -151,7 +151,8 @@ def fly_station(
     except BaseException as exc:
         raise station.interrupted(exc) from exc
     finally:
-        leave_safe(links, safe_mode)
+        if safe_mode is not None:
+            leave_safe(links, safe_mode)
 
 
 class _Station:

@@ -12,6 +12,8 @@ after they landed somewhere. :func:`survey` reads each own vehicle's telemetry (
   straight up where it stands (its start is moved there for this flight), never flying back.
 
 The scenario returned has each own vehicle's start where the flight begins from.
+:func:`bring_up` is a station's whole start-up once its links are connected: readiness, the
+starts, the survey, the agents and their take-off.
 """
 
 from __future__ import annotations
@@ -21,7 +23,10 @@ import math
 import sys
 import time
 
+from gcs.guidance.outer_loop import OuterLoop
+from gcs.mavlink.startup import Say, check_starts, say_stderr, wait_ready
 from gcs.sim.scenario import ResolvedScenario
+from gcs.station.agent import Agent, start_all
 from sitl.errors import ConfigError
 
 #: a vehicle on the ground farther than this from its start has flown before [m]
@@ -74,6 +79,30 @@ def survey(res: ResolvedScenario, links: dict, lockstep: bool, rearm: bool,
         return res
     scenario = dataclasses.replace(res.scenario, starts_m=tuple(starts))
     return dataclasses.replace(res, scenario=scenario)
+
+
+def bring_up(res: ResolvedScenario, links: dict, bus, *, lockstep: bool, rearm: bool = False,
+             say: Say = say_stderr) -> tuple[ResolvedScenario, list[Agent]]:
+    """Start the own vehicles (``links``: sysid -> connected link): wait until each can arm
+    (:func:`gcs.mavlink.startup.wait_ready`), check that each one on the ground stands at its
+    start (unless ``rearm``: a landed vehicle then flies from where it stands), :func:`survey`
+    them, and arm and take off one agent per vehicle (:func:`gcs.station.agent.start_all`).
+    Returns the scenario with the starts this flight begins from and the started agents."""
+    wait_ready(list(links.values()), say=say)
+    if not rearm:
+        grounded = [s for s in sorted(links) if not links[s].armed]
+        check_starts([links[s] for s in grounded],
+                     [res.scenario.starts_m[s - 1] for s in grounded],
+                     res.scenario.start_tolerance_m)
+    res = survey(res, links, lockstep, rearm)
+    loop = OuterLoop.from_scenario(res)
+    agents = [Agent(loop, s - 1, s, link, bus, res.scenario.starts_m[s - 1])
+              for s, link in sorted(links.items())]
+    start_all(agents)
+    taken = [agent.sysid for agent in agents if agent.taken_over]
+    if taken:
+        say(f"qswarm: taking over airborne vehicles {taken} where they are")
+    return res, agents
 
 
 def _yes(question: str, ask) -> bool:
