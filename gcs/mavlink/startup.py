@@ -20,10 +20,11 @@ The functions use a link's public surface (:class:`gcs.mavlink.client.VehicleLin
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import common as m
@@ -206,20 +207,34 @@ def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
             keep_alive()
 
 
+@contextlib.contextmanager
+def keeping_alive(link, keep_alive: KeepAlive) -> Iterator[None]:
+    """While inside, ``keep_alive`` is also called while ``link`` waits for a command's ACK
+    (at least every 0.1 s): a lost command or ACK costs an attempt of 0.5 s, longer than
+    PX4's offboard loss time at a few times real time."""
+    before = link.on_wait
+    link.on_wait = keep_alive
+    try:
+        yield
+    finally:
+        link.on_wait = before
+
+
 def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
                   say: Say = say_stderr, keep_alive: KeepAlive = None) -> None:
     """Arm ``link``'s vehicle and hand it to the setpoint stream aimed at its take-off point
     ``takeoff_enu`` [m; scenario ENU], ``climb_m`` above its start (module docstring);
-    ``keep_alive`` is called while it waits."""
-    if link.flavour == Flavour.ARDUPILOT:
-        take_off_ardupilot(link, climb_m, say=say, keep_alive=keep_alive)
+    ``keep_alive`` is called while it waits, for its commands' ACKs too."""
+    with keeping_alive(link, keep_alive):
+        if link.flavour == Flavour.ARDUPILOT:
+            take_off_ardupilot(link, climb_m, say=say, keep_alive=keep_alive)
+            link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
+            link.start_offboard()
+            return
+        link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
+        arm(link, say=say, keep_alive=keep_alive)
         link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
         link.start_offboard()
-        return
-    link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
-    arm(link, say=say, keep_alive=keep_alive)
-    link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
-    link.start_offboard()
 
 
 def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:

@@ -51,7 +51,7 @@ from gcs.guidance.outer_loop import (
     wire,
 )
 from gcs.mavlink.client import LinkGroup, Vector, VehicleLink
-from gcs.mavlink.startup import start_vehicle
+from gcs.mavlink.startup import keeping_alive, start_vehicle
 from sitl.model.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
@@ -179,7 +179,8 @@ class Agent:
             pos, _, _ = self.link.kinematics()
             self.position, self.phase, self.taken_over = pos, FORMATION, True
             self.link.send_setpoint(pos, np.zeros(3), self.loop.yaw_ref)
-            self.link.start_offboard()
+            with keeping_alive(self.link, keep_alive):
+                self.link.start_offboard()
             return
         climb = float(self.loop.takeoff[self.index, 2] - self.start[2])
         start_vehicle(self.link, self.loop.takeoff[self.index], climb, self.loop.yaw_ref,
@@ -187,10 +188,12 @@ class Agent:
 
 
 def start_all(agents: Sequence[Agent]) -> None:
-    """:meth:`Agent.start_mission` of each agent in turn; while one waits (an arm the
-    autopilot refuses for a while, ArduPilot's climb), the vehicles already started keep
-    receiving their last setpoint, so none drops out of OFFBOARD (PX4 leaves it after
-    ``COM_OF_LOSS_T``, 1 s of its time, without setpoints)."""
+    """:meth:`Agent.start_mission` of each agent in turn; while one waits (for an ACK, an arm
+    the autopilot refuses for a while, ArduPilot's climb), the vehicles already started and
+    the one starting keep receiving their last setpoint, so none drops out of OFFBOARD (PX4
+    leaves it after ``COM_OF_LOSS_T``, 1 s of its time, without setpoints; a lost ACK of the
+    mode change costs half a second). An ArduPilot vehicle has no setpoint until it has
+    climbed, so its take-off is not cancelled by one."""
     started: list[Agent] = []
 
     def keep_alive() -> None:
@@ -199,8 +202,8 @@ def start_all(agents: Sequence[Agent]) -> None:
                 agent.link.send_setpoint(*agent.link.last_setpoint)
 
     for agent in agents:
-        agent.start_mission(keep_alive)
         started.append(agent)
+        agent.start_mission(keep_alive)
 
 
 class AgentGroup:

@@ -31,7 +31,7 @@ from gcs.mavlink.startup import wait_ready
 from gcs.sim.engine import fly
 from gcs.sim.run_folder import flight_metrics
 from gcs.sim.scenario import load_scenario
-from gcs.station.agent import Agent
+from gcs.station.agent import Agent, start_all
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_command
@@ -212,7 +212,8 @@ class FaultyRelay(LossyRelay):
 
 def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
                         speed: float = 1.0) -> tuple:
-    """A flight through a relay per vehicle (faulty from the start unless ``seed`` is None);
+    """A flight through a relay per vehicle (faulty from the first heartbeat on, start-up
+    included, unless ``seed`` is None);
     the flight, the report, the wall times to connect and start and to fly, and the relays'
     counts."""
     sysids = list(range(1, res.n_vehicles + 1))
@@ -221,7 +222,7 @@ def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
     with ExitStack() as stack:
         relays = [stack.enter_context(FaultyRelay(port, (seed or 0) * 100 + k))
                   for k, port in enumerate(station_ports)]
-        if seed is not None and clock == "lockstep":  # (from the first heartbeat on)
+        if seed is not None:  # (from the first heartbeat on)
             for relay in relays:
                 relay.faulty.set()
         t0 = time.perf_counter()
@@ -236,11 +237,7 @@ def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
                                       time_base="sim" if clock == "lockstep" else "wall"))
         agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)
                   in enumerate(zip(sysids, links, res.scenario.starts_m, strict=True))]
-        for agent in agents:
-            agent.start_mission()
-        if seed is not None:  # (realtime: once flying; OFFBOARD needs its setpoint stream)
-            for relay in relays:
-                relay.faulty.set()
+        start_all(agents)  # (the station's start-up: setpoints kept alive while others start)
         t1 = time.perf_counter()
         flight, report = fly_station(res, agents, bus, sysids, clock=clock, speed=speed,
                                      lost_after_s=3.0)
@@ -270,8 +267,9 @@ def test_lockstep_through_loss_duplication_and_reordering_equals_the_loss_free_r
 
 
 def test_realtime_through_loss_duplication_and_reordering_reaches_the_target():
-    """The same faulty links in real time (twice real time): the mission completes with
-    0 collisions and nobody lost; the wall time is printed."""
+    """The same faulty links in real time (twice real time), from the first heartbeat on:
+    the start-up completes (no vehicle drops out of OFFBOARD while the others arm), the
+    mission completes with 0 collisions and nobody lost; the wall time is printed."""
     res = load_scenario("case1_big_obstacle", [*SHORT, "mission.max_time_s=150"])
     flight, report, wall, counts = _fly_through_relays(res, 11, "realtime", 2.0)
     print(f"realtime x2 through faulty relays: {wall[0]:.2f} s to connect and start, "
