@@ -271,13 +271,9 @@ def run_gcs(args: argparse.Namespace) -> int:
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
                 leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
             )
-        except LinkError as exc:  # (a vehicle that cannot fly: one line, no traceback)
-            print(f"qswarm: {exc}", file=sys.stderr, flush=True)
-            leave_safe(list(links.values()))  # (any that took off: left holding)
-            from gcs.sim.run_folder import write_partial
-
-            write_partial(folder, res, None, "gcs", f"start-up: {exc}", {"own_vehicles": own})
-            return 3
+        except LinkError:  # a vehicle that cannot start: any that took off is left holding;
+            leave_safe(list(links.values()))  # then the partial run folder and one line, exit 3
+            raise
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress)
 

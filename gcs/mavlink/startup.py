@@ -140,18 +140,17 @@ def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
 
 
 def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr,
-        confirm: bool = False, keep_alive: KeepAlive = None) -> None:
+        confirm: bool = False) -> None:
     """Arm, retrying once a second while the autopilot refuses (its reason said once per
     change); :class:`LinkError` with the last reason after ``timeout``. ``confirm``: also
     wait until its heartbeat says armed (what follows reads :attr:`armed`; a lockstep
-    vehicle sends no heartbeat between grants, so ours are not asked to). ``keep_alive``:
-    called at least every 0.1 s while it waits (other vehicles' setpoint streams)."""
+    vehicle sends no heartbeat between grants, so ours are not asked to)."""
     end = time.monotonic() + timeout
     last = None
     while True:
         try:
             link.arm()
-            if not confirm or _until(link, lambda: link.armed, ARMED_WITHIN_S, keep_alive):
+            if not confirm or _until(link, lambda: link.armed, ARMED_WITHIN_S):
                 return
             reason = link.readiness.reason() or "accepted, but its heartbeat says disarmed"
         except CommandRejectedError as exc:
@@ -163,30 +162,30 @@ def arm(link, timeout: float = ARM_TIMEOUT_S, say: Say = say_stderr,
         if reason != last:
             say(f"{name(link)}: arming refused ({reason}); retrying")
             last = reason
-        _until(link, lambda: False, 1.0, keep_alive)
+        _until(link, lambda: False, 1.0)
 
 
-def _until(link, done, timeout: float, keep_alive: KeepAlive = None) -> bool:
-    """Read ``link`` until ``done()`` or ``timeout`` s (calling ``keep_alive`` between
-    reads); ``done()``."""
+def _until(link, done, timeout: float) -> bool:
+    """Read ``link`` until ``done()`` or ``timeout`` s (its ``on_wait`` called between
+    reads, :func:`keeping_alive`); ``done()``."""
     end = time.monotonic() + timeout
     while not done():
         if time.monotonic() >= end:
             return False
         link.poll(min(0.05, max(0.0, end - time.monotonic())))
-        if keep_alive is not None:
-            keep_alive()
+        if link.on_wait is not None:
+            link.on_wait()
     return True
 
 
 def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
-                       say: Say = say_stderr, keep_alive: KeepAlive = None) -> None:
+                       say: Say = say_stderr) -> None:
     """ArduPilot Copter: GUIDED, arm, NAV_TAKEOFF to ``climb_m`` above home, then wait until
     it is within 10 % (at most 0.3 m) of that height; :class:`LinkError` if it disarms or does
     not get there within ``timeout``."""
     link.set_mode(APM_GUIDED)
     if not link.armed:
-        arm(link, say=say, confirm=True, keep_alive=keep_alive)
+        arm(link, say=say, confirm=True)
     nan = math.nan
     link.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, climb_m)
     ground = link.kinematics()[0][2]
@@ -202,16 +201,15 @@ def take_off_ardupilot(link, climb_m: float, timeout: float = TAKEOFF_TIMEOUT_S,
         if time.monotonic() >= end:
             raise LinkError(f"{name(link)}: take-off did not reach {climb_m:g} m within "
                             f"{timeout:g} s (at {height:.1f} m)")
-        link.poll(0.1)
-        if keep_alive is not None:
-            keep_alive()
+        _until(link, lambda: False, 0.1)
 
 
 @contextlib.contextmanager
 def keeping_alive(link, keep_alive: KeepAlive) -> Iterator[None]:
-    """While inside, ``keep_alive`` is also called while ``link`` waits for a command's ACK
-    (at least every 0.1 s): a lost command or ACK costs an attempt of 0.5 s, longer than
-    PX4's offboard loss time at a few times real time."""
+    """While inside, every wait on ``link`` calls ``keep_alive`` at least every 0.1 s (it is
+    the link's ``on_wait``: the waits for a command's ACK, an arm, a climb). A lost command or
+    ACK costs an attempt of 0.5 s, longer than PX4's offboard loss time at a few times real
+    time."""
     before = link.on_wait
     link.on_wait = keep_alive
     try:
@@ -224,15 +222,13 @@ def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
                   say: Say = say_stderr, keep_alive: KeepAlive = None) -> None:
     """Arm ``link``'s vehicle and hand it to the setpoint stream aimed at its take-off point
     ``takeoff_enu`` [m; scenario ENU], ``climb_m`` above its start (module docstring);
-    ``keep_alive`` is called while it waits, for its commands' ACKs too."""
+    ``keep_alive`` is called while it waits (:func:`keeping_alive`)."""
     with keeping_alive(link, keep_alive):
         if link.flavour == Flavour.ARDUPILOT:
-            take_off_ardupilot(link, climb_m, say=say, keep_alive=keep_alive)
+            take_off_ardupilot(link, climb_m, say=say)
+        else:
             link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
-            link.start_offboard()
-            return
-        link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
-        arm(link, say=say, keep_alive=keep_alive)
+            arm(link, say=say)
         link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
         link.start_offboard()
 
