@@ -29,6 +29,16 @@ def gains(qdrone: VehicleConfig) -> np.ndarray:
     return qdrone.inner_loop.as_array()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _font_cache() -> None:
+    """Matplotlib builds its font cache on first use by running ``fc-list``: done once here,
+    before the rule below, so a unit test that plots on a fresh machine starts no process."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.font_manager  # (builds or loads the cache)
+
+
 @pytest.fixture(autouse=True)
 def _sockets_and_processes_need_the_integration_marker(request, monkeypatch):
     if request.node.get_closest_marker("integration") is not None:

@@ -24,7 +24,7 @@ def grid_scenario(n: int, seconds: float, spacing_m: float = 8.0) -> ResolvedSce
         starts_m=tuple(tuple(float(c) for c in row) for row in starts),
         mission=Mission(target_m=(5000.0, 5000.0, 30.0), max_time_s=seconds),
     )
-    return ResolvedScenario(scenario, load_vehicle(scenario.vehicle), formation, "bench", {})
+    return ResolvedScenario(scenario, load_vehicle(scenario.vehicle), formation, "bench")
 
 
 def bench_engine() -> list[dict]:

@@ -17,7 +17,7 @@ def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:
         "scenario",
         nargs="?",
         default="case1_big_obstacle",
-        help="configs/scenarios/NAME.yaml or a path (default: case I)",
+        help="configs/scenarios/NAME.yaml, a path, or a run folder to repeat (default: case I)",
     )
     parser.add_argument(
         "--set",

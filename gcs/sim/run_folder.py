@@ -29,9 +29,8 @@ from gcs.guidance.envelope import clamp_counts
 from gcs.guidance.outer_loop import FORMATION, PHASE_NAMES
 from gcs.sim.engine import Flight
 from gcs.sim.metrics import FlightMetrics, compute_metrics, formation_index
-from gcs.sim.scenario import ResolvedScenario
+from gcs.sim.scenario import RECORD_NAME, ResolvedScenario, resolved_record
 from gcs.sim.windows import index_windows
-from sitl import config
 
 SCHEMA_VERSION = 2
 
@@ -225,17 +224,17 @@ def write_run(
     metrics = flight_metrics(res, flight)
     result = (summary(res, flight, metrics, engine) | safety(flight) | {"completed": True}
               | (extra or {}))
-    _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")
     write_trajectory(folder / "trajectory.csv", flight)
-    resolved = {
-        "scenario": res.raw,
-        "vehicle": config.to_dict(res.vehicle),
-        "formation": config.to_dict(res.formation),
-    }
-    (folder / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    write_record(folder, res)
     if plots:
         write_plots(folder, res, flight)
+    _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")  # last
     return result
+
+
+def write_record(folder: Path, res: ResolvedScenario) -> None:
+    """``config.yaml``: every resolved value of the run (:func:`resolved_record`)."""
+    _write_text(folder / RECORD_NAME, yaml.safe_dump(resolved_record(res), sort_keys=False))
 
 
 def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, engine: str,
@@ -247,6 +246,7 @@ def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, en
     if flight is not None and len(flight.t_s):
         return write_run(folder, res, flight, engine, plots=plots, extra=marks)
     folder.mkdir(parents=True, exist_ok=True)
+    write_record(folder, res)
     result = _heading(res, engine) | {
         "reached_target": False,
         "time_to_target_s": None,

@@ -140,7 +140,6 @@ class ResolvedScenario:
     vehicle: VehicleConfig
     formation: FormationConfig
     source: str
-    raw: dict  #: the validated YAML (with overrides), written to the run folder
 
     @property
     def n_vehicles(self) -> int:
@@ -153,16 +152,28 @@ class ResolvedScenario:
 
 def load_scenario(name: str | Path, overrides: list[str] | None = None) -> ResolvedScenario:
     """Load ``configs/scenarios/NAME.yaml`` (or a path), apply ``key.path=value`` overrides,
-    then the profile (:func:`with_profile`)."""
-    path = config.resolve_config_path(name, "scenarios")
+    then the profile (:func:`with_profile`). A run folder's ``config.yaml`` (or the folder)
+    is a resolved record (:func:`resolved_record`): its scenario, vehicle and formation are
+    taken as written, so the run repeats exactly whatever the defaults are today."""
+    path = Path(name)
+    if path.is_dir() and (path / RECORD_NAME).is_file():
+        path = path / RECORD_NAME
+    path = config.resolve_config_path(path, "scenarios")
     source = str(path)
     raw = config.read_yaml(path)
+    record = set(raw) == set(_RECORD_KEYS)
+    if record:
+        raw, vehicle_raw, formation_raw = (raw[key] for key in _RECORD_KEYS)
     for section in _SECTIONS:  # every section's keys can be overridden
         raw.setdefault(section, {})
     raw = with_profile(config.with_overrides(raw, overrides or [], source), source)
     scenario = config.build(Scenario, raw, source)
-    vehicle = load_vehicle(scenario.vehicle)
-    formation = load_formation(scenario.formation)
+    if record:
+        vehicle = config.build(VehicleConfig, vehicle_raw, source, "vehicle")
+        formation = config.build(FormationConfig, formation_raw, source, "formation")
+    else:
+        vehicle = load_vehicle(scenario.vehicle)
+        formation = load_formation(scenario.formation)
     if formation.size != len(scenario.starts_m):
         raise ConfigError(
             source,
@@ -178,7 +189,19 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
             f"must divide the vehicle's control_hz ({vehicle.rates.control_hz} Hz)",
         )
     check_obstacles(scenario, source)
-    return ResolvedScenario(scenario, vehicle, formation, source, raw)
+    return ResolvedScenario(scenario, vehicle, formation, source)
+
+
+#: a run folder's record of what it flew, and its sections
+RECORD_NAME = "config.yaml"
+_RECORD_KEYS = ("scenario", "vehicle", "formation")
+
+
+def resolved_record(res: ResolvedScenario) -> dict[str, Any]:
+    """Every resolved value of ``res`` (defaults, the profile and overrides included) as plain
+    data: a run folder's ``config.yaml``, which :func:`load_scenario` reads back."""
+    return {"scenario": config.to_dict(res.scenario), "vehicle": config.to_dict(res.vehicle),
+            "formation": config.to_dict(res.formation)}
 
 
 def check_obstacles(scenario: Scenario, source: str) -> None:

@@ -52,3 +52,28 @@ def test_explicit_keys_win_over_the_profile_and_sections_need_no_yaml_entry():
 def test_an_unknown_profile_names_the_folder():
     with pytest.raises(ConfigError, match="profiles"):
         load_scenario("case1_big_obstacle", ["profile=nonesuch"])
+
+
+def test_the_run_folders_config_holds_every_resolved_value_and_repeats_the_run(tmp_path):
+    import numpy as np
+    import yaml
+
+    from gcs.sim.engine import fly
+    from gcs.sim.run_folder import write_run
+    from gcs.sim.scenario import DEFAULT_ORIGIN
+
+    overrides = ["mission.target_m=[60.0, 40.0, 12.0]", "apf.k_att=1.5"]
+    res = load_scenario("case2_small_obstacle", overrides)
+    flight = fly(res)
+    write_run(tmp_path / "a", res, flight, "inprocess", plots=False)
+    record = yaml.safe_load((tmp_path / "a" / "config.yaml").read_text())
+    # values the scenario file leaves to the defaults are written too
+    assert record["scenario"]["origin"] == list(DEFAULT_ORIGIN)
+    assert record["scenario"]["start_tolerance_m"] == 3.0
+    assert record["scenario"]["mission"]["target_m"] == [60.0, 40.0, 12.0]
+    assert record["scenario"]["apf"]["k_att"] == 1.5
+    again = load_scenario(tmp_path / "a")  # the folder, or its config.yaml
+    assert again.scenario == res.scenario
+    assert again.vehicle == res.vehicle and again.formation == res.formation
+    repeat = fly(again)
+    np.testing.assert_array_equal(repeat.states, flight.states)
