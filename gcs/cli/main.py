@@ -66,7 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         args = build_parser().parse_args(argv)
         runner = _entry_points(args.command)[1]
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # clean-up (children, logs) runs too
+    stop = _Stop()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, stop)
     try:
         _compile_first(args)
         return int(runner(args) or 0)
@@ -106,8 +108,27 @@ def _compile_first(args: argparse.Namespace) -> None:
         compile_kernels({"engine": functools.partial(warm_engine, short)}, {"metrics": METRICS})
 
 
-def _exit_on_sigterm(signum: int, _frame: object) -> None:
-    raise SystemExit(128 + signum)
+class _Stop:
+    """SIGINT and SIGTERM: the first ends the command (KeyboardInterrupt, or SystemExit(143)
+    for SIGTERM), so its clean-up runs (vehicles stopped, the partial run folder written);
+    every later one is held until the process exits: a second Ctrl-C cannot cut the flight
+    record short (SIGKILL still can)."""
+
+    def __init__(self) -> None:
+        self.first: int | None = None
+        self.told = False
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        if self.first is not None:
+            if not self.told:
+                print("qswarm: stopping: the run folder is being written, the signal is "
+                      "held until it is", file=sys.stderr, flush=True)
+                self.told = True
+            return
+        self.first = signum
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,57 @@
+"""The flight record survives the way a run ends: repeated Ctrl-Cs or SIGTERMs while the run
+folder is being written are held until it is written."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from sitl.launch import REPO, free_udp_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.e2e]
+
+
+def _flying(out, min_bytes: int) -> bool:
+    """Every vehicle's API tlog holds at least ``min_bytes`` (it has flown for a while)."""
+    logs = list(out.glob("sitl-*-api.tlog"))
+    return len(logs) == 5 and all(p.stat().st_size >= min_bytes for p in logs)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("gap_s", [0.05, 0.5])
+def test_a_second_signal_while_stopping_keeps_the_flight_record(signum, gap_s, tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
+         "--out", str(out), "--gcs-port", str(free_udp_port())],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not _flying(out, 400_000):  # about 20 s of sim time each
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the vehicles never flew"
+            time.sleep(0.05)
+        proc.send_signal(signum)
+        time.sleep(gap_s)  # the second signal lands while the first is being handled
+        proc.send_signal(signum)
+        code = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _, err = proc.communicate()
+    assert code == 128 + signum, err
+    summary = json.loads((out / "summary.json").read_text())
+    reason = "interrupted (SIGINT)" if signum == signal.SIGINT else "terminated (SIGTERM)"
+    assert summary["completed"] is False and summary["reason"] == reason, summary
+    assert summary["sim_time_s"] > 10.0, summary
+    assert "partial run folder" in err
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[-1]["t_s"]) == pytest.approx(summary["sim_time_s"], abs=0.05)
+    assert len(rows) % 5 == 0 and (out / "config.yaml").is_file()
