@@ -38,10 +38,34 @@ def resolve_config_path(name: str | Path, folder: str) -> Path:
     )
 
 
+#: the largest config file read [bytes]: every config of the project is a few kB
+MAX_CONFIG_BYTES = 1 << 20
+
+
+class _PlainLoader(yaml.SafeLoader):
+    """YAML's safe loader without aliases (``*name``): a config is plain data, and an alias
+    can expand a few bytes into gigabytes."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            raise yaml.composer.ComposerError(
+                None, None, "aliases (*name) are not allowed in a config",
+                self.peek_event().start_mark)
+        return super().compose_node(parent, index)
+
+
+def parse_yaml(text: str) -> Any:
+    """One YAML document as plain data, without aliases (:class:`_PlainLoader`)."""
+    return yaml.load(text, Loader=_PlainLoader)
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
     """Read one YAML mapping; a syntax error names the file and line."""
     try:
-        data = yaml.safe_load(path.read_text())
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(str(path), "(file)", f"larger than the {MAX_CONFIG_BYTES >> 20} "
+                              "MiB a config may be")
+        data = parse_yaml(path.read_text())
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "(syntax)"
@@ -124,8 +148,8 @@ def _convert(hint: Any, value: Any, source: str, key: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(source, key, f"expected a number, got {value!r}")
-        if math.isnan(value):
-            raise ConfigError(source, key, "NaN is not a valid value")
+        if not math.isfinite(value):
+            raise ConfigError(source, key, f"must be a finite number, got {value!r}")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -174,5 +198,9 @@ def with_overrides(data: dict[str, Any], overrides: list[str], source: str) -> d
             node = node[part]
         if not isinstance(node, dict):
             raise ConfigError(source, path, "override path does not lead to a mapping key")
-        node[parts[-1]] = yaml.safe_load(raw)
+        try:
+            node[parts[-1]] = parse_yaml(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(source, path, f"invalid YAML value {raw!r}: "
+                              f"{getattr(exc, 'problem', exc)}") from None
     return out

@@ -69,7 +69,7 @@ from sitl.launch import free_udp_port
 def first(sim_s, distance_m):
     print(time.perf_counter() - t0, flush=True)
 
-fly_sitl(load_scenario("case1_big_obstacle", ["mission.max_time_s=0"]), first,
+fly_sitl(load_scenario("case1_big_obstacle", ["mission.max_time_s=0.001"]), first,
          gcs_port=free_udp_port(), swarm="benchstart")
 """
 

@@ -104,7 +104,7 @@ def _compile_first(args: argparse.Namespace) -> None:
         from gcs.sim.scenario import load_scenario
 
         short = load_scenario(getattr(args, "scenario", "case1_big_obstacle"),
-                              [*args.overrides, "mission.max_time_s=0"])
+                              [*args.overrides, "mission.max_time_s=0.001"])
         compile_kernels({"engine": functools.partial(warm_engine, short)}, {"metrics": METRICS})
 
 

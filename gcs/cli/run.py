@@ -195,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
                          "metrics": functools.partial(warm.warm_metrics, res)},
                         {"vehicle": warm.VEHICLE})
     elif args.clock == "lockstep":  # the engine's here, the metrics' in a child
-        short = resolve(args, args.strategy, ["mission.max_time_s=0"])
+        short = resolve(args, args.strategy, ["mission.max_time_s=0.001"])
         compile_kernels({"engine": functools.partial(warm.warm_engine, short)},
                         {"metrics": warm.METRICS})
     from gcs.sim.engine import fly

@@ -28,6 +28,11 @@ from sitl.model.params import VehicleConfig, load_vehicle
 #: altitude above mean sea level [m] (PX4's SITL home, which ``qswarm sitl`` also defaults to).
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 
+#: Bounds that keep a run's memory bounded whatever the scenario says: vehicles (their system
+#: ids 1..MAX_VEHICLES), obstacles (each costs every vehicle's APF term every tick), and
+#: vehicles x outer ticks recorded (about 200 bytes each in memory)
+MAX_VEHICLES, MAX_OBSTACLES, MAX_VEHICLE_TICKS = 244, 1000, 10_000_000
+
 #: The paper's runs (scenario, strategy): cases I-III with total and minimal, IV combined.
 PAPER_RUNS = (
     ("case1_big_obstacle", "total"),
@@ -65,6 +70,12 @@ class Mission:
     max_time_s: float = 900.0  #: give up after this much sim time [s]
     #: a neighbour's state older than this is stale; a follower with a stale guide holds [s]
     stale_after_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("arrive_radius_m", "takeoff_alt_m", "takeoff_tolerance_m", "max_time_s",
+                     "stale_after_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -125,6 +136,18 @@ class Scenario:
                              f"and metres, got {list(self.origin)}")
         if not self.start_tolerance_m > 0.0:
             raise ValueError(f"start_tolerance_m must be > 0, got {self.start_tolerance_m}")
+        if not 1 <= len(self.starts_m) <= MAX_VEHICLES:
+            raise ValueError(f"starts_m: 1 to {MAX_VEHICLES} vehicles (MAVLink system ids "
+                             f"1-{MAX_VEHICLES}; {MAX_VEHICLES + 1} is the station's), "
+                             f"got {len(self.starts_m)}")
+        if len(self.obstacles) > MAX_OBSTACLES:
+            raise ValueError(f"obstacles: at most {MAX_OBSTACLES}, got {len(self.obstacles)}")
+        ticks = len(self.starts_m) * self.mission.max_time_s * self.outer_hz
+        if ticks > MAX_VEHICLE_TICKS:
+            raise ValueError(f"mission.max_time_s: {len(self.starts_m)} vehicles for "
+                             f"{self.mission.max_time_s:g} s at {self.outer_hz:g} Hz would "
+                             f"record {ticks:.3g} vehicle-ticks, more than a run keeps "
+                             f"({MAX_VEHICLE_TICKS:.0e}, about 2 GB)")
 
     def obstacle_array(self) -> np.ndarray:
         """``(M, 4)`` rows ``(x, y, height, radius)``, the APF kernels' layout."""

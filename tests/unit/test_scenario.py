@@ -10,6 +10,7 @@ from gcs.guidance.apf import ApfConfig
 from gcs.guidance.keeping import KeepingConfig
 from gcs.sim.scenario import load_scenario
 from gcs.sim.studies import profile_settings
+from sitl.config import CONFIG_ROOT
 from sitl.errors import ConfigError
 
 #: every designer's choice that changes the paper's method, with the paper's setting
@@ -77,3 +78,58 @@ def test_the_run_folders_config_holds_every_resolved_value_and_repeats_the_run(t
     assert again.vehicle == res.vehicle and again.formation == res.formation
     repeat = fly(again)
     np.testing.assert_array_equal(repeat.states, flight.states)
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("mission.target_m=[.inf, 0.0, 10.0]", "mission.target_m[0]"),
+    ("mission.max_time_s=.inf", "mission.max_time_s"),
+    ("mission.max_time_s=0", "mission"),
+    ("mission.max_time_s=-5", "mission"),
+    ("mission.arrive_radius_m=0", "mission"),
+    ("outer_hz=.nan", "outer_hz"),
+])
+def test_a_number_out_of_range_names_its_key(override, key):
+    with pytest.raises(ConfigError) as err:
+        load_scenario("case1_big_obstacle", [override])
+    assert err.value.key == key
+
+
+def _scenario_file(tmp_path, extra: str):
+    text = (CONFIG_ROOT / "scenarios" / "case1_big_obstacle.yaml").read_text()
+    path = tmp_path / "s.yaml"
+    path.write_text(text + extra)
+    return path
+
+
+def test_a_yaml_alias_bomb_is_refused_at_once_in_one_short_line(tmp_path):
+    bomb = "\n".join(["bomb0: &a0 [x, x, x, x, x, x, x, x, x]"] + [
+        f"bomb{i}: &a{i} [*a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}]"
+        for i in range(1, 12)])
+    with pytest.raises(ConfigError) as err:
+        load_scenario(_scenario_file(tmp_path, "\n" + bomb + "\n"))
+    assert "aliases" in str(err.value) and len(str(err.value)) < 500
+
+
+def test_too_large_a_file_and_too_many_obstacles_are_refused(tmp_path):
+    huge = _scenario_file(tmp_path, "\n# " + "x" * (2 << 20) + "\n")
+    with pytest.raises(ConfigError, match="MiB a config may be"):
+        load_scenario(huge)
+    many = "\n".join(f"  - {{x_m: {1000 + i}.0, y_m: -900.0, height_m: 5.0, radius_m: 1.0}}"
+                     for i in range(1001))
+    text = (CONFIG_ROOT / "scenarios" / "case1_big_obstacle.yaml").read_text()
+    head, _, _ = text.partition("\nobstacles:")
+    path = tmp_path / "many.yaml"
+    path.write_text(head + "\nobstacles:\n" + many + "\n")
+    with pytest.raises(ConfigError, match="at most 1000"):
+        load_scenario(path)
+
+
+def test_a_run_that_would_record_gigabytes_is_refused():
+    with pytest.raises(ConfigError, match="vehicle-ticks"):
+        load_scenario("case1_big_obstacle", ["mission.max_time_s=1000000.0"])
+
+
+def test_an_error_line_quoting_a_huge_value_is_cut():
+    with pytest.raises(ConfigError) as err:
+        load_scenario("case1_big_obstacle", ["mission.takeoff_alt_m=[" + "1, " * 10000 + "1]"])
+    assert len(str(err.value)) < 500
