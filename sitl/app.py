@@ -348,6 +348,7 @@ def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None
         "setpoint_latency_s": {"n": len(lat), "p50": pct(0.5), "p99": pct(0.99)},
         "refused_commands": server.admission.refused,
         "signing": {ep.name: signing_counts(ep.mav) for ep in server.links},
+        "tlog_lost_bytes": {ep.name: ep.tlog.lost_bytes for ep in server.links if ep.tlog},
     }
     with contextlib.suppress(OSError):
         path.write_text(json.dumps(stats, indent=1))

@@ -77,11 +77,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except Exception as exc:
         from gcs.mavlink.errors import LinkError  # (imported only here: a quick first line)
+        from gcs.sim.run_folder import RunFolderError
 
-        if not isinstance(exc, LinkError):
+        if not isinstance(exc, LinkError | RunFolderError):
             raise
-        print(f"qswarm: {exc}", file=sys.stderr)  # a vehicle that cannot be flown: one line
-        return 3
+        print(f"qswarm: {exc}", file=sys.stderr)  # one line: a vehicle that cannot be flown
+        return 3 if isinstance(exc, LinkError) else 4  # (3), a run folder not written (4)
     except KeyboardInterrupt:
         return 130
 

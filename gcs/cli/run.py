@@ -340,10 +340,15 @@ def read_key(path: str | None) -> bytes | None:
 
 
 def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:
-    from gcs.sim.run_folder import write_run
+    from gcs.sim.run_folder import RunFolderError, flight_metrics, summary, write_run
 
     progress.done()
-    result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+    try:
+        result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+    except RunFolderError:  # what was flown is still shown (one line follows, exit 4)
+        if len(flight.t_s):
+            print_summary(summary(res, flight, flight_metrics(res, flight), engine))
+        raise
     if not result["completed"]:  # (no tick flown)
         print(f"qswarm: {result['reason']}; partial run folder: {folder}", file=sys.stderr)
         return 1

@@ -14,13 +14,15 @@ has NaN states from its loss on; the metrics count it until then (:func:`metric_
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import yaml
@@ -62,8 +64,11 @@ _PARKED_M = 1e7
 
 def check_folder(folder: Path) -> str | None:
     """Why ``folder`` cannot hold a run folder (None: it can): it is created if missing and a
-    file is written and removed in it."""
+    file is written and removed in it; one that holds files already is refused (a run folder
+    is one run's, whole: never a new summary beside an older run's trajectory)."""
     try:
+        if folder.is_dir() and any(folder.iterdir()):
+            return "it is not empty (give a new folder, or remove this one)"
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".qswarm-check-"):
             pass
@@ -189,7 +194,7 @@ def write_trajectory(path: Path, flight: Flight) -> None:
     times = np.repeat(flight.t_s, n)
     vehicles = np.tile(np.arange(1, n + 1), t_count)
     phases = np.array(PHASE_NAMES)[flight.phases.reshape(-1)]
-    with path.open("w") as f:
+    with _whole(path) as f:
         f.write(",".join(TRAJECTORY_COLUMNS) + "\n")
         for t, v, ph, row in zip(times, vehicles, phases, numeric, strict=True):
             f.write(f"{t:.3f},{v},{ph}," + ",".join(f"{x:.9g}" for x in row) + "\n")
@@ -220,16 +225,33 @@ def write_run(
     tick (every own vehicle lost before the first) writes :func:`write_partial`'s summary."""
     if not len(flight.t_s):
         return write_partial(folder, res, None, engine, "no tick flown", extra)
-    folder.mkdir(parents=True, exist_ok=True)
     metrics = flight_metrics(res, flight)
     result = (summary(res, flight, metrics, engine) | safety(flight) | {"completed": True}
               | (extra or {}))
-    write_trajectory(folder / "trajectory.csv", flight)
-    write_record(folder, res)
-    if plots:
-        write_plots(folder, res, flight)
-    _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")  # last
+    with _writing(folder):
+        write_trajectory(folder / "trajectory.csv", flight)
+        write_record(folder, res)
+        if plots:
+            write_plots(folder, res, flight)
+        _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")  # last
     return result
+
+
+class RunFolderError(Exception):
+    """The run folder could not be written (a full disk, a removed folder): the message
+    names the folder and the reason; ``summary.json`` was not written."""
+
+
+@contextlib.contextmanager
+def _writing(folder: Path) -> Iterator[None]:
+    """Creates ``folder``; an OSError while writing it is a :class:`RunFolderError`."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        yield
+    except OSError as exc:
+        where = Path(exc.filename).name if exc.filename else "a file"
+        raise RunFolderError(f"the run folder {folder} could not be written ({where}: "
+                             f"{exc.strerror or exc})") from None
 
 
 def write_record(folder: Path, res: ResolvedScenario) -> None:
@@ -245,22 +267,37 @@ def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, en
     marks = {"completed": False, "reason": reason} | (extra or {})
     if flight is not None and len(flight.t_s):
         return write_run(folder, res, flight, engine, plots=plots, extra=marks)
-    folder.mkdir(parents=True, exist_ok=True)
-    write_record(folder, res)
     result = _heading(res, engine) | {
         "reached_target": False,
         "time_to_target_s": None,
         "sim_time_s": 0.0,
     } | marks
-    _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")
+    with _writing(folder):
+        write_record(folder, res)
+        _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")
     return result
 
 
 def _write_text(path: Path, text: str) -> None:
-    """Write ``path`` whole or not at all (a temporary file renamed over it)."""
+    """Write ``path`` whole or not at all (:func:`_whole`)."""
+    with _whole(path) as f:
+        f.write(text)
+
+
+@contextlib.contextmanager
+def _whole(path: Path) -> Iterator[TextIO]:
+    """A text file written whole or not at all: a temporary file beside it, renamed over it
+    when the block ends, removed if it fails (a full disk leaves no truncated file)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    try:
+        with tmp.open("w") as f:
+            yield f
+        tmp.replace(path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None  # (names the file)
+        raise
 
 
 def write_plots(folder: Path, res: ResolvedScenario, flight: Flight) -> None:

@@ -52,9 +52,13 @@ class Tlog:
     """
 
     def __init__(self, path: Path) -> None:
+        self.path = path
         self.file = open(path, "wb", buffering=0)  # noqa: SIM115 (closed in close())
         self.buf = bytearray()  #: records not yet written
         self.stamp = struct.Struct(">Q").pack  #: the 8-byte stamp of a time [us]
+        #: bytes of records not written because the file could not be (a full disk): the
+        #: vehicle flies on without its log, says so once and counts them
+        self.lost_bytes = 0
 
     def write(self, stamp_us: int, frame: bytes) -> None:
         """Append one frame stamped ``stamp_us`` [us since the Unix epoch]."""
@@ -65,12 +69,21 @@ class Tlog:
     def drain(self, at_least: int = TLOG_CHUNK) -> None:
         """Write the collected records if there are ``at_least`` bytes of them."""
         if len(self.buf) >= at_least:
-            self.file.write(self.buf)
+            if not self.lost_bytes:
+                try:
+                    self.file.write(self.buf)
+                except OSError as exc:
+                    print(f"sitl: {self.path}: {exc.strerror or exc}; the vehicle flies on "
+                          "without this log", file=sys.stderr, flush=True)
+                    self.lost_bytes = len(self.buf)
+            else:
+                self.lost_bytes += len(self.buf)
             self.buf.clear()
 
     def close(self) -> None:
         self.drain(1)
-        self.file.close()
+        with contextlib.suppress(OSError):  # (a full disk: the records were counted lost)
+            self.file.close()
 
 
 class Endpoint:

@@ -55,3 +55,51 @@ def test_a_second_signal_while_stopping_keeps_the_flight_record(signum, gap_s, t
         rows = list(csv.DictReader(f))
     assert float(rows[-1]["t_s"]) == pytest.approx(summary["sim_time_s"], abs=0.05)
     assert len(rows) % 5 == 0 and (out / "config.yaml").is_file()
+
+
+def test_an_out_folder_that_holds_files_is_refused_before_anything_flies(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "trajectory.csv").write_text("t_s\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs", "run", "case2_small_obstacle", "--engine", "inprocess",
+         "--no-plots", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--out" in lines[0] and "not empty" in lines[0], lines
+    assert sorted(p.name for p in out.iterdir()) == ["trajectory.csv"]
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 6 MiB tmpfs (root only): it fills with the vehicles' tlogs early in a case I flight."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=6m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({made.stderr.strip() or 'not root'})")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_a_disk_that_fills_in_flight_is_one_line_and_leaves_no_false_record(small_disk):
+    out = small_disk / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
+         "--out", str(out), "--gcs-port", str(free_udp_port())],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+    err = proc.stderr
+    assert proc.returncode == 4, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith(f"qswarm: the run folder {out} could not")
+    # every vehicle flew on without its log (none was lost), the flight was shown
+    assert " lost " not in err, err
+    assert "reached target" in proc.stdout and "True" in proc.stdout, proc.stdout
+    # nothing claims a record it does not have: no summary, no truncated or temporary file
+    names = {p.name for p in out.iterdir()}
+    assert "summary.json" not in names and "trajectory.csv" not in names, names
+    assert not [n for n in names if n.endswith(".tmp")], names
