@@ -23,13 +23,13 @@ import socket
 import subprocess
 import tarfile
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from sitl.launch import REPO, free_udp_port, free_udp_ports
+from tests.waiting import wait_for  # noqa: F401 (the autopilot tests poll with it)
 
 ARDUPILOT = Path(os.environ.get("ARDUPILOT_SITL", REPO / "../shared/tools/ardupilot/arducopter"))
 ARDUPILOT_PARM = Path(os.environ.get("ARDUPILOT_PARM", ARDUPILOT.parent / "copter.parm"))
@@ -147,14 +147,3 @@ def px4(root: Path, workdir: Path, sysid: int, home: tuple, port: int,
         log.close()
         with contextlib.suppress(OSError):
             (Path(tempfile.gettempdir()) / f"px4-sock-{instance}").unlink()
-
-
-def wait_for(predicate, timeout: float, step: float = 0.05) -> bool:
-    """Poll ``predicate`` until it is true or ``timeout`` s passed; its last value."""
-    end = time.monotonic() + timeout
-    while True:
-        if predicate():
-            return True
-        if time.monotonic() >= end:
-            return False
-        time.sleep(step)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import select
 import signal
 import socket
@@ -16,6 +17,7 @@ import sys
 import threading
 import time
 from contextlib import ExitStack
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +37,8 @@ from gcs.station.agent import Agent, start_all
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_command
-from tests.e2e.test_sitl_swarm import LossyRelay
+from tests.e2e.test_sitl_swarm import LossyRelay, processes_mentioning
+from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 SHORT = ["mission.target_m=[200.0,120.0,30.0]"]  # 232 m, clear of the obstacle: ~70 s of sim
@@ -43,6 +46,14 @@ SHORT = ["mission.target_m=[200.0,120.0,30.0]"]  # 232 m, clear of the obstacle:
 
 def qswarm(*args: str) -> list[str]:
     return [sys.executable, "-m", "gcs", *args]
+
+
+def progress_lines(path: Path) -> list[tuple[float, float]]:
+    """(sim time, leader distance to the target) of every progress line ``qswarm run`` /
+    ``qswarm gcs`` wrote to the stderr file ``path`` so far."""
+    text = path.read_text() if path.exists() else ""
+    return [(float(t), float(d)) for t, d in
+            re.findall(r"sim\s+([\d.]+) s\s+leader to target\s+([\d.]+) m", text)]
 
 
 def vehicle_pid(sysid: int) -> int:
@@ -118,23 +129,29 @@ def test_a_killed_follower_is_detected_and_the_formation_re_parents(clock):
 
 
 def test_lockstep_runs_with_the_same_kill_tick_fly_the_same_trajectory():
-    """Deterministic: the loss takes effect at the tick the station found it; two runs that
-    lose vehicle 4 at the same tick (a SIGKILL right after the grant of that tick) agree to
-    the bit from then on."""
-    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=40"])
+    """Deterministic: the loss takes effect at the tick the station found it. Vehicle 4 is
+    killed (SIGKILL) right after the grant of tick 500 went out: the station finds it at tick
+    501 (it died before answering that grant) or 502 (after), so of three runs two lose it at
+    the same tick; those two agree to the bit over the whole flight, and every run agrees
+    with the others up to the first tick a loss can take effect."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=20"])
+    hz = res.scenario.outer_hz
+    kill = round(10.0 * hz)
     runs = []
-    for _ in range(2):
-        killer = Killer(4, 10.0)
+    for _ in range(3):
+        killer = Killer(4, kill / hz)
         flight, report = fly_sitl(res, killer.progress, gcs_port=free_udp_port(),
                                   events=killer.event)
-        runs.append((flight, report.formation["lost_vehicles"][0]["t_s"]))
-    (a, ta), (b, tb) = runs
-    print(f"vehicle 4 lost at sim {ta:.2f} s and {tb:.2f} s")
-    if ta == tb:
-        np.testing.assert_array_equal(a.states, b.states)
-    else:  # (the kill landed on another tick: the flights agree up to the first loss)
-        k = round(min(ta, tb) * res.scenario.outer_hz)
-        np.testing.assert_array_equal(a.states[:k], b.states[:k])
+        (loss,) = report.formation["lost_vehicles"]
+        runs.append((round(loss["t_s"] * hz), flight))
+    ticks = [tick for tick, _ in runs]
+    print("vehicle 4 lost at ticks", ticks)
+    assert set(ticks) <= {kill + 1, kill + 2}
+    (_, a), (_, b) = next((x, y) for x, y in combinations(runs, 2) if x[0] == y[0])
+    np.testing.assert_array_equal(a.states, b.states)
+    assert a.t_s[-1] == 20.0  # the whole flight, to max_time_s
+    for _, other in runs[1:]:
+        np.testing.assert_array_equal(other.states[:kill + 1], runs[0][1].states[:kill + 1])
 
 
 @pytest.mark.parametrize("policy", ["continue", "land"])
@@ -377,7 +394,7 @@ def test_a_forged_high_sequence_leader_state_is_dropped(tmp_path):
                 session.put(key, state.encode(), attachment=b"\0" * 16)
                 seq += 1
                 sent[0] += 1
-                time.sleep(0.002)
+                time.sleep(0.002)  # (a stream of forged states, about 500 per second)
             token.undeclare()
 
     forger = threading.Thread(target=forge, daemon=True)
@@ -402,47 +419,62 @@ def test_a_forged_high_sequence_leader_state_is_dropped(tmp_path):
 
 
 def test_sigterm_mid_flight_leaves_a_partial_run_folder(tmp_path):
-    """SIGTERM to ``qswarm run`` in flight: exit 143, a parseable summary.json with
-    ``completed: false`` and the reason, the trajectory so far; no vehicle left running."""
+    """SIGTERM to ``qswarm run`` in flight (once its progress line says sim time 2 s has
+    passed): exit 143, a parseable summary.json with ``completed: false`` and the reason, the
+    trajectory so far (at least as far as the progress line said); no vehicle left running."""
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        qswarm("run", "--clock", "realtime", "--speed", "2", "--no-plots", "--out", str(out),
-               "--gcs-port", str(free_udp_port())),
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err = tmp_path / "stderr"
+    with err.open("w") as sink:
+        proc = subprocess.Popen(
+            qswarm("run", "--clock", "realtime", "--speed", "2", "--no-plots", "--out",
+                   str(out), "--gcs-port", str(free_udp_port())),
+            cwd=REPO, stdout=subprocess.DEVNULL, stderr=sink, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while not (out / "sitl-1-api.tlog").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(6.0)  # flying
+        def flying() -> bool:
+            lines = progress_lines(err)
+            return proc.poll() is not None or (bool(lines) and lines[-1][0] > 2.0)
+
+        wait_until(flying, 180.0, "a progress line past sim time 2 s")
+        assert proc.poll() is None, err.read_text()
+        flown_s = progress_lines(err)[-1][0]
         proc.send_signal(signal.SIGTERM)
-        _, stderr = proc.communicate(timeout=60)
+        proc.wait(60)
     finally:
         if proc.poll() is None:
             proc.kill()
+    stderr = err.read_text()
     assert proc.returncode == 143, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False and "SIGTERM" in summary["reason"]
-    assert summary["sim_time_s"] > 1.0 and summary["outer_ticks"] > 50
+    assert summary["sim_time_s"] >= flown_s and summary["outer_ticks"] > 50 * flown_s
     rows = (out / "trajectory.csv").read_text().splitlines()
     assert len(rows) == 1 + 5 * summary["outer_ticks"]
     assert "partial run folder" in stderr
+    assert not processes_mentioning(str(out))
 
 
 def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path):
     """Realtime: vehicles flown by ``qswarm gcs``; the station is killed with SIGKILL in
-    flight (the vehicles hold: offboard lost), a new ``qswarm gcs`` takes them over where they
-    are: no re-arming, no take-off, no return to the start."""
+    flight, once its progress line says the leader came 40 m closer to the target (the
+    vehicles hold: offboard lost), a new ``qswarm gcs`` takes them over where they are: no
+    re-arming, no take-off, no return to the start."""
     res = load_scenario("case1_big_obstacle")
     ports = free_udp_ports(5)
     gcs_port = free_udp_port()
 
     def station(out: Path, seconds: float) -> subprocess.Popen:
-        return subprocess.Popen(
-            qswarm("gcs", "--clock", "realtime", "--no-plots", "--quiet", "--out", str(out),
-                   "--set", f"mission.max_time_s={seconds}",
-                   *[f"--connect={s}=udpin:127.0.0.1:{p}" for s, p in zip(range(1, 6), ports,
-                                                                           strict=True)]),
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        out.mkdir()
+        with (out / "stderr").open("w") as sink:
+            return subprocess.Popen(
+                qswarm("gcs", "--clock", "realtime", "--no-plots", "--out", str(out),
+                       "--set", f"mission.max_time_s={seconds}",
+                       *[f"--connect={s}=udpin:127.0.0.1:{p}"
+                         for s, p in zip(range(1, 6), ports, strict=True)]),
+                cwd=REPO, stdout=subprocess.DEVNULL, stderr=sink, text=True)
+
+    def cruising() -> bool:  # (the leader's distance to the target, at tick 0 and now)
+        lines = progress_lines(tmp_path / "first" / "stderr")
+        return first.poll() is not None or (len(lines) > 1 and lines[-1][1] < lines[0][1] - 40)
 
     with ExitStack() as stack:
         for sysid, port in zip(range(1, 6), ports, strict=True):
@@ -454,15 +486,17 @@ def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path
                  "--param", "COM_OF_LAND_T=30"], sysid=sysid, instance=sysid - 1))
         first = station(tmp_path / "first", 120)
         try:
-            time.sleep(25.0)  # connected, took off, formed up, cruising
+            wait_until(cruising, 180.0, "the first station's leader 40 m on its way")
+            assert first.poll() is None, (tmp_path / "first" / "stderr").read_text()
             first.kill()
-            first.communicate(timeout=10)
+            first.wait(10)
             second = station(tmp_path / "second", 15)
-            _, stderr = second.communicate(timeout=120)
+            second.wait(120)
         finally:
             for proc in (first, locals().get("second")):
                 if proc is not None and proc.poll() is None:
                     proc.kill()
+    stderr = (tmp_path / "second" / "stderr").read_text()
     assert "taking over airborne vehicles [1, 2, 3, 4, 5]" in stderr, stderr
     rows = [line.split(",") for line in
             (tmp_path / "second" / "trajectory.csv").read_text().splitlines()[1:]]
@@ -478,7 +512,9 @@ def test_two_vehicles_on_one_port_get_a_clear_error():
     api, gcs = free_udp_port(), free_udp_port()
     args = ["--api-url", f"udpout:127.0.0.1:{api}", "--gcs-url", f"udpout:127.0.0.1:{gcs}"]
     with sitl_command(args) as first:
-        time.sleep(1.0)
+        claim = f"@qswarm-sitl-link:udp:127.0.0.1:{api}"  # (sitl.claim: the first one's)
+        wait_until(lambda: claim in Path("/proc/net/unix").read_text(), 60.0,
+                   "the first vehicle's claim of its link")
         second = subprocess.run([sys.executable, "-m", "sitl", *args], cwd=REPO,
                                 capture_output=True, text=True, timeout=120)
         assert first.poll() is None
