@@ -101,6 +101,7 @@ def test_lockstep_sitl_run_of_every_case_equals_the_engine(case, strategy, tmp_p
     assert flight_metrics(res, sitl).collisions == 0
     assert_same_as_engine(sitl, engine)
     assert clock.ticks == len(sitl.t_s)
+    assert clock.deadline_misses == 0 and clock.max_lateness_s == 0.0  # lockstep: no deadlines
     assert len(list(tmp_path.glob("sitl-*-api.tlog"))) == res.n_vehicles
     assert not processes_mentioning(str(tmp_path))  # every vehicle process was stopped
 
@@ -191,7 +192,9 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
 
 def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
     """5 vehicles at speed 1 for 20 s: a pymavlink client on the ground-control port (where
-    QGroundControl listens) sees all five system ids; missed deadlines are reported."""
+    QGroundControl listens) sees all five system ids; the run is paced by the wall clock
+    (missed deadlines are printed: how many a loaded machine misses is no test's business;
+    that a miss is counted is the next test's)."""
     gcs_port = free_udp_port()
     watcher = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}")
     out = tmp_path / "run"
@@ -237,9 +240,30 @@ def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
         f"max lateness {summary['max_lateness_s'] * 1000:.1f} ms,",
         f"wall time {summary['wall_time_s']:.2f} s for 20 s of sim time",
     )
-    assert isinstance(summary["deadline_misses"], int)
     assert summary["wall_time_s"] > 19.5  # paced by the wall clock, never ahead of it
     assert not processes_mentioning(str(out))
+
+
+def test_a_realtime_tick_whose_work_overruns_the_next_deadline_is_counted_missed():
+    """Realtime: the station held up for 0.3 s in one tick's progress call (at sim 3 s) ends
+    that tick's work after the next tick's deadline: counted as missed, and the next tick
+    starts at least 0.3 s less one period late; the flight goes on, every tick flown and
+    nobody lost."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=6"])
+    held = []
+
+    def progress(t_s: float, _distance: float) -> None:
+        if t_s >= 3.0 and not held:
+            held.append(t_s)
+            time.sleep(0.3)  # (the overrun under test: the station busy for 0.3 s)
+
+    flight, report = fly_sitl(res, progress, clock="realtime", gcs_port=free_udp_port())
+    print(f"deadline misses {report.deadline_misses}, max lateness "
+          f"{report.max_lateness_s * 1000:.0f} ms")
+    assert report.deadline_misses >= 1
+    assert report.max_lateness_s >= 0.3 - 1.0 / res.scenario.outer_hz
+    assert report.ticks == len(flight.t_s) == 301
+    assert report.formation["lost_vehicles"] == []
 
 
 def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
@@ -300,6 +324,7 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
         assert np.abs(rows - expected).max() < 1e-6  # csv: 9 significant digits
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["own_vehicles"] == [i + 1 for i in own]
+        assert summary["deadline_misses"] == 0  # lockstep: no deadlines
 
 
 class LossyRelay:
