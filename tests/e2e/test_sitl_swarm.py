@@ -33,6 +33,7 @@ from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
+from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 
@@ -163,12 +164,10 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         stderr=subprocess.PIPE,
     )
     try:
-        deadline = time.monotonic() + 120
-        while len(list(out.glob("sitl-*-api.tlog"))) < 5 or not all(
-            p.stat().st_size > 10000 for p in out.glob("sitl-*-api.tlog")
-        ):  # the vehicles are flying
-            assert time.monotonic() < deadline and proc.poll() is None
-            time.sleep(0.2)
+        wait_until(lambda: proc.poll() is not None or (
+            len(tlogs := list(out.glob("sitl-*-api.tlog"))) == 5
+            and all(p.stat().st_size > 10000 for p in tlogs)), 120.0, "five vehicles flying")
+        assert proc.poll() is None
         children = processes_mentioning(str(out), "-m sitl")
         cmdlines = [Path(f"/proc/{p}/cmdline").read_bytes().decode() for p in children]
         ports = [int(m) for c in cmdlines for m in re.findall(r"udpout:127.0.0.1:(\d+)", c)]
@@ -181,12 +180,8 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         if proc.poll() is None:
             proc.kill()
         proc.communicate()
-    deadline = time.monotonic() + 5.0
-    while (processes_mentioning(str(out), "-m sitl") or any(map(_alive, spinners))) \
-            and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not processes_mentioning(str(out))
-    assert not any(map(_alive, spinners))
+    wait_until(lambda: not processes_mentioning(str(out)) and not any(map(_alive, spinners)),
+               5.0, "every vehicle and spinner stopped")
     assert all(udp_port_is_free(p) for p in ports)
 
 
@@ -440,12 +435,9 @@ def test_vehicles_and_spinners_are_scheduled_as_the_clock_or_the_flags_say(
                                clock, scheduling=scheduling, idle_cpus=idle_cpus)
         assert {os.sched_getscheduler(p.pid) for p in procs} == {getattr(os, policy)}
         others = set(_children()) - before - {p.pid for p in procs}
-        deadline = time.monotonic() + 10.0  # a spinner sets its own policy once it runs
-        while (spinners and time.monotonic() < deadline
-               and {os.sched_getscheduler(pid) for pid in others} != {os.SCHED_IDLE}):
-            time.sleep(0.05)
-        if spinners:  # one per CPU, pinned to it, idle priority
-            assert {os.sched_getscheduler(pid) for pid in others} == {os.SCHED_IDLE}
+        if spinners:  # one per CPU, pinned to it, idle priority (set by each once it runs)
+            wait_until(lambda: {os.sched_getscheduler(pid) for pid in others} == {os.SCHED_IDLE},
+                       10.0, "every spinner at idle priority")
             assert sorted(next(iter(os.sched_getaffinity(pid))) for pid in others) == sorted(
                 os.sched_getaffinity(0))
             assert all(len(os.sched_getaffinity(pid)) == 1 for pid in others)

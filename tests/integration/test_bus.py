@@ -21,6 +21,7 @@ import pytest
 import zenoh
 
 from gcs.bus import Bus, StateFlags, VehicleState, state_key, zenoh_config
+from tests import waiting
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -115,13 +116,8 @@ def spawn() -> Iterator[Callable[..., Child]]:
 
 
 def wait_until(condition: Callable[[], bool], timeout_s: float) -> float:
-    """Poll ``condition`` every 2 ms; the seconds it took, failing after ``timeout_s``."""
-    start = time.monotonic()
-    while not condition():
-        if time.monotonic() - start > timeout_s:
-            pytest.fail(f"condition not met within {timeout_s} s")
-        time.sleep(0.002)
-    return time.monotonic() - start
+    """:func:`tests.waiting.wait_until` polling every 2 ms; the seconds it took."""
+    return waiting.wait_until(condition, timeout_s, "bus condition", step=0.002)
 
 
 def child_vehicle(spawn: Spawn, mode: str, to: str, own: int,

@@ -21,6 +21,7 @@ from gcs.bus import Bus, VehicleState, zenoh_config
 from sitl.errors import ConfigError
 from tests.integration import test_bus
 from tests.integration.test_bus import CHILD, REPO, Spawn, endpoint, free_port
+from tests.waiting import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 TEMPLATES = REPO / "configs" / "zenoh"
@@ -67,15 +68,6 @@ def seq(bus: Bus) -> int:
     return -1 if state is None else state.seq
 
 
-def wait_until(condition, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
 def test_tls_router_with_access_control_lets_members_in_and_keeps_others_out(
         tmp_path: Path, spawn: Spawn) -> None:
@@ -103,7 +95,7 @@ def test_tls_router_with_access_control_lets_members_in_and_keeps_others_out(
             vehicle.publish(VehicleState(1, k, k * 0.02, 1.0, 2.0, 3.0, 0, 0, 0, 0))
             intruder.publish(VehicleState(9, k, k * 0.02, 1.0, 2.0, 3.0, 0, 0, 0, 0))
             time.sleep(0.01)
-        assert wait_until(lambda: seq(station) == 149, 5.0)
+        assert wait_for(lambda: seq(station) == 149, 5.0)
         assert 1 in station.alive()
         assert station.latest(9) is None and 9 not in station.alive()  # denied at the router
     bare = tmp_path / "bare.json5"
@@ -139,15 +131,15 @@ def test_a_vehicle_session_goes_on_in_sequence_across_a_restarted_router(
         station.subscribe([1])
         spawn("-c", CHILD, "client", endpoint(port), "1", "2")  # vehicle 1, 50 Hz
         assert station.wait_for([1], timeout_s=15.0, need="alive")
-        assert wait_until(lambda: seq(station) > 20, 10.0)
+        assert wait_for(lambda: seq(station) > 20, 10.0)
         owner, before = station.owner(1), seq(station)
         assert station.connected()
         first.stop()
-        assert wait_until(lambda: not station.connected(), 5.0)
-        assert wait_until(lambda: 1 not in station.alive(), 5.0)  # the token goes after the link
+        assert wait_for(lambda: not station.connected(), 5.0)
+        assert wait_for(lambda: 1 not in station.alive(), 5.0)  # the token goes after the link
         cut_s = time.monotonic()
         router()
-        assert wait_until(lambda: seq(station) > before + 50, 30.0)
+        assert wait_for(lambda: seq(station) > before + 50, 30.0)
         print(f"states flow again {time.monotonic() - cut_s:.1f} s after the router came back")
         assert station.connected() and 1 in station.alive() and station.owner(1) == owner
         dropped = station.dropped

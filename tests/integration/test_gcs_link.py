@@ -27,6 +27,7 @@ from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
 from sitl.mavlink import setpoints
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
+from tests.waiting import wait_for
 
 pytestmark = pytest.mark.integration
 OUTER = 10  #: control ticks per 50 Hz outer-loop tick (500 Hz control)
@@ -390,9 +391,7 @@ def reference_setpoint(mav, seq: int, sysid: int, compid: int, pos, vel, yaw) ->
 
 
 def wait_received(vehicle: ScriptedVehicle, count: int) -> list[bytes]:
-    end = time.monotonic() + 5.0
-    while len(vehicle.received) < count and time.monotonic() < end:
-        time.sleep(0.01)
+    wait_for(lambda: len(vehicle.received) >= count, 5.0, step=0.01)
     return vehicle.received[-count:] if count else []
 
 

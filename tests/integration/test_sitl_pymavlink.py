@@ -321,7 +321,7 @@ def test_sigterm_stops_fast_and_flushes_tlog(tmp_path):
         hb2 = api.wait("HEARTBEAT", 3.0)
         assert hb2.system_status == mavlink.MAV_STATE_STANDBY
         api.command(400, 1.0)
-        time.sleep(0.3)
+        api.wait("LOCAL_POSITION_NED", 3.0)  # (what the tlog must hold besides the command)
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(5.0)

@@ -324,11 +324,11 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
     MAVLink 1 frames too) is counted and logged, in order; bad frames are not."""
     import random
     import socket
-    import time
 
     from pymavlink.dialects.v20 import common as mavlink
 
     from sitl.mavlink.server import MavlinkServer
+    from tests.waiting import wait_for
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -362,8 +362,11 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
         parser.robust_parsing = True
         sent += [bytes(m.get_msgbuf()) for m in parser.parse_buffer(data) or []
                  if m.get_type() != "BAD_DATA"]
-    time.sleep(0.05)
-    srv.poll(srv.api)
+    def read_all() -> bool:  # (what has arrived; all of it, once every datagram is in)
+        srv.poll(srv.api)
+        return srv.api.received >= len(sent)
+
+    wait_for(read_all, 5.0)
     received = srv.api.received
     srv.close()
     sock.close()
