@@ -103,6 +103,9 @@ class CommandService:
             m.MAV_CMD_DO_SET_MODE: self._set_mode,
             m.MAV_CMD_DO_CHANGE_SPEED: self._change_speed,
             m.MAV_CMD_MISSION_START: self._mission_start,
+            m.MAV_CMD_DO_LAND_START: lambda c: self._reply(c, v.land_start()),
+            m.MAV_CMD_DO_SET_HOME: self._set_home,
+            m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._reboot,
             m.MAV_CMD_DO_SET_MISSION_CURRENT: self._set_mission_current,
             m.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_interval,
             m.MAV_CMD_GET_MESSAGE_INTERVAL: self._get_interval,
@@ -252,6 +255,51 @@ class CommandService:
         if result[0] == mavlink.MAV_RESULT_ACCEPTED and speed > 0.0:
             v.set_cruise(speed)
         self._reply(c, result)
+
+    def _set_home(self, c: Command) -> None:
+        """DO_SET_HOME: p1 = 1 the vehicle's position, else latitude, longitude, altitude
+        (all three needed, else DENIED); then HOME_POSITION on every link."""
+        srv, v = self.server, self.server.v
+        if c.p[0] > 0.5:
+            home = v.state[0, :3].copy()
+        else:
+            lat, lon, alt = c.lat_deg, c.lon_deg, c.alt_m
+            if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)
+                    and abs(lat) <= 90.0 and abs(lon) <= 180.0):
+                self._ack(c, mavlink.MAV_RESULT_DENIED)
+                return
+            home = frames.global_to_local_enu(lat, lon, 0.0, *srv.origin)
+            home[2] = self._z(c)
+        v.set_home(home)
+        self._home_moved(c, mavlink.MAV_RESULT_ACCEPTED)
+
+    def _home_moved(self, c: Command, result: int) -> None:
+        """ACK ``c``, then the vehicle's new home as HOME_POSITION on every link."""
+        srv = self.server
+        srv.telemetry.home_moved()
+        self._reply(c, (result, ""))
+        for ep in srv.links:
+            srv.send_telemetry(ep, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def _reboot(self, c: Command) -> None:
+        """PREFLIGHT_REBOOT_SHUTDOWN: p1 = 0 nothing (ACCEPTED), 1 reboot (disarmed only:
+        :meth:`sitl.vehicle.vehicle.Vehicle.reboot`; uploads in progress end, streams at their
+        default rates again), anything else DENIED (no shutdown or bootloader here)."""
+        srv, what = self.server, c.p[0]
+        if what == 0.0:
+            self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
+            return
+        if what != 1.0:
+            self._ack(c, mavlink.MAV_RESULT_DENIED)
+            return
+        result = srv.v.reboot()
+        if result[0] != mavlink.MAV_RESULT_ACCEPTED:
+            self._reply(c, result)
+            return
+        srv.missions.cancel_uploads()
+        for ep in srv.links:
+            ep.streams.restore_defaults(srv.v.time_us)
+        self._home_moved(c, result[0])
 
     def _change_speed(self, c: Command) -> None:
         """DO_CHANGE_SPEED: p1 speed type (0 airspeed, 1 ground speed: both set the

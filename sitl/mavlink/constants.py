@@ -60,3 +60,7 @@ APM_NAMES = {APM_STABILIZE: "STABILIZE", APM_AUTO: "AUTO", APM_GUIDED: "GUIDED",
 # ------------------------------------------------------------------ datagrams
 #: The largest datagram built of queued frames [bytes]: a 1500-byte MTU less IP and UDP.
 MAX_DATAGRAM = 1472
+
+#: MAV_RESULT_CANCELLED of MAVLink's common dialect (pymavlink 2.4.50's lacks it): PX4's answer
+#: to DO_LAND_START without a landing sequence.
+RESULT_CANCELLED = 6

@@ -7,9 +7,10 @@ vehicle requests item after item with MISSION_REQUEST_INT, checks each one as it
 another mission type, inconsistent fence polygons) ends the upload with that MISSION_ACK and
 keeps what was stored. An out-of-order item inside the range is dropped and the expected one
 requested again; a request that gets no item within :data:`ITEM_TIMEOUT_S` (wall time) is
-sent again, up to :data:`RETRIES` times, then the upload ends with MISSION_ACK
-OPERATION_CANCELLED. One upload at a time per link: another partner on that link gets
-MISSION_ACK ERROR, the same partner restarts it with a MISSION_COUNT before its first item.
+sent again, until the uploader has been silent for :data:`UPLOAD_TIMEOUT_S`; then the
+upload ends with MISSION_ACK OPERATION_CANCELLED (PX4's timeouts). One upload at a time per
+link: another partner on that link gets MISSION_ACK ERROR, the same partner restarts it with
+a MISSION_COUNT before its first item.
 A completed upload replaces the stored list at once (a mission flown in AUTO.MISSION goes on
 with the new one, as PX4 does).
 
@@ -41,10 +42,11 @@ if TYPE_CHECKING:
     from sitl.mavlink.services import Server
 
 #: An upload request not answered within this is sent again [s of wall time] (the MAVLink
-#: mission protocol's item timeout) ...
+#: mission protocol's item timeout, PX4's retry timeout) ...
 ITEM_TIMEOUT_S = 0.25
-#: ... this many times; then the upload is cancelled.
-RETRIES = 5
+#: ... until the uploader has sent nothing of the upload for this long [s of wall time]; then
+#: it is cancelled (PX4's mission protocol timeout).
+UPLOAD_TIMEOUT_S = 5.0
 _ALL = mavlink.MAV_MISSION_TYPE_ALL
 R = mavlink  # MAV_MISSION_RESULT values
 
@@ -60,7 +62,7 @@ class _Upload:
     seq: int  #: the index requested next
     replace: bool  #: the whole list (MISSION_COUNT), else a range of it (a partial write)
     deadline: float = 0.0  #: perf_counter() time after which the request is sent again
-    tries: int = 0  #: requests of :attr:`seq` sent again
+    heard: float = 0.0  #: perf_counter() time of the uploader's latest message of it
     items: list[Item] = field(default_factory=list)
 
 
@@ -173,7 +175,7 @@ class MissionService:
             self._store(mtype, [])
             self._ack(ep, src, R.MAV_MISSION_ACCEPTED, mtype)
             return
-        up = _Upload(src, mtype, start, end, start, replace)
+        up = _Upload(src, mtype, start, end, start, replace, heard=time.perf_counter())
         self._uploads[id(ep)] = (ep, up)
         self._request(ep, up)
 
@@ -203,6 +205,7 @@ class MissionService:
         if not up.start <= msg.seq < up.end:  # beyond the count: never part of this upload
             self._cancel(ep, up, R.MAV_MISSION_INVALID_SEQUENCE)
             return
+        up.heard = time.perf_counter()
         if msg.seq != up.seq:  # out of order: dropped, the expected one asked for again
             if msg.seq > up.seq:
                 self._request(ep, up)
@@ -215,7 +218,6 @@ class MissionService:
             return
         up.items.append(item)
         up.seq += 1
-        up.tries = 0
         if up.seq < up.end:
             self._request(ep, up)
             return
@@ -238,17 +240,21 @@ class MissionService:
                 and msg.type == R.MAV_MISSION_OPERATION_CANCELLED):
             self._cancel(ep, entry[1], None)
 
+    def cancel_uploads(self) -> None:
+        """End every upload in progress without a MISSION_ACK (a reboot)."""
+        self._uploads.clear()
+
     def check_timeouts(self, now: float) -> None:
         """Send again the requests unanswered since :data:`ITEM_TIMEOUT_S`; cancel the
-        uploads that did not answer :data:`RETRIES` of them (``now``: ``perf_counter()``)."""
+        uploads whose uploader was silent for :data:`UPLOAD_TIMEOUT_S` (``now``:
+        ``perf_counter()``)."""
         for ep, up in list(self._uploads.values()):
             if now < up.deadline:
                 continue
-            if up.tries >= RETRIES:
+            if now - up.heard >= UPLOAD_TIMEOUT_S:
                 self.server.statustext(vh.SEV_WARNING, "Mission upload timed out")
                 self._cancel(ep, up, R.MAV_MISSION_OPERATION_CANCELLED)
             else:
-                up.tries += 1
                 self._request(ep, up)
         if self._uploads:
             self.server.flush()

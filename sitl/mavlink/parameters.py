@@ -94,7 +94,12 @@ PARAM_INDEX = {name: i for i, (name, *_rest) in enumerate(PARAM_TABLE)}
 
 
 class ParamError(ValueError):
-    """A PARAM_SET that cannot be applied (read-only, invalid value)."""
+    """A PARAM_SET that cannot be applied: ``error`` is its MAV_PARAM_ERROR (READ_ONLY or
+    VALUE_OUT_OF_RANGE)."""
+
+    def __init__(self, text: str, error: int = mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE):
+        super().__init__(text)
+        self.error = error
 
 
 def get_param(v: vh.Vehicle, sysid: int, index: int) -> float:
@@ -117,7 +122,7 @@ def set_param(v: vh.Vehicle, index: int, value: float) -> None:
     """Apply one parameter; the dataclasses validate (ValueError -> :class:`ParamError`)."""
     name, section, field, ptype = PARAM_TABLE[index]
     if section in ("rates", "sysid"):
-        raise ParamError(f"{name} is read-only")
+        raise ParamError(f"{name} is read-only", mavlink.MAV_PARAM_ERROR_READ_ONLY)
     if not math.isfinite(value):
         raise ParamError(f"{name}: value not finite")
     if ptype == T_INT32:
@@ -180,12 +185,21 @@ class ParamService:
             return  # PX4 stays silent on unknown parameters
         self.server.send(ep, self.value_message(idx))
 
+    def _refuse(self, ep: Endpoint, msg, index: int, error: int, text: str) -> None:
+        """A refused PARAM_SET: a STATUSTEXT, then PARAM_ERROR to its sender (the MAVLink
+        parameter protocol's answer; no PARAM_VALUE)."""
+        srv = self.server
+        srv.statustext(vh.SEV_WARNING, text, throttle=True)
+        srv.send(ep, mavlink.MAVLink_param_error_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), msg.param_id.encode()[:16], index,
+            error))
+
     def on_set(self, ep: Endpoint, msg) -> None:
         srv = self.server
         idx = PARAM_INDEX.get(msg.param_id.rstrip("\x00"))
         if idx is None:
-            srv.statustext(vh.SEV_WARNING, f"Unknown parameter {msg.param_id[:16]}",
-                           throttle=True)
+            self._refuse(ep, msg, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                         f"Unknown parameter {msg.param_id[:16]}")
             return
         ptype = PARAM_TABLE[idx][3]
         value = msg.param_value
@@ -195,7 +209,6 @@ class ParamService:
         try:
             set_param(srv.v, idx, value)
         except ParamError as exc:
-            srv.statustext(vh.SEV_WARNING, str(exc))
-            srv.send(ep, self.value_message(idx))  # the unchanged value: "not applied"
+            self._refuse(ep, msg, idx, exc.error, str(exc))
             return
         srv.send_all(self.value_message(idx))

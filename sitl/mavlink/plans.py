@@ -37,7 +37,8 @@ COMMANDS = {
     MISSION: {m.MAV_CMD_NAV_WAYPOINT: True, m.MAV_CMD_NAV_LOITER_UNLIM: True,
               m.MAV_CMD_NAV_LOITER_TIME: True, m.MAV_CMD_NAV_RETURN_TO_LAUNCH: False,
               m.MAV_CMD_NAV_LAND: True, m.MAV_CMD_NAV_TAKEOFF: True,
-              m.MAV_CMD_DO_CHANGE_SPEED: False},
+              m.MAV_CMD_DO_CHANGE_SPEED: False, m.MAV_CMD_DO_JUMP: False,
+              m.MAV_CMD_DO_LAND_START: False},
     FENCE: {m.MAV_CMD_NAV_FENCE_RETURN_POINT: True,
             m.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True,
             m.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: True,
@@ -142,6 +143,11 @@ def check(mission_type: int, it: Item) -> int:
             return r.MAV_MISSION_INVALID_PARAM1
         if not (p2 in (-1.0, -2.0) or (math.isfinite(p2) and p2 > 0.0)):
             return r.MAV_MISSION_INVALID_PARAM2
+    elif c == m.MAV_CMD_DO_JUMP:  # p1 the item to jump to, p2 how many times
+        if not (math.isfinite(p1) and 0.0 <= p1 < CAPACITY[MISSION] and p1 == math.floor(p1)):
+            return r.MAV_MISSION_INVALID_PARAM1
+        if not (math.isfinite(p2) and 0.0 <= p2 <= 0xFFFF and p2 == math.floor(p2)):
+            return r.MAV_MISSION_INVALID_PARAM2
     elif c in _VERTICES:
         if not (math.isfinite(p1) and p1 >= 3.0 and p1 == math.floor(p1)):
             return r.MAV_MISSION_INVALID_PARAM1
@@ -151,8 +157,15 @@ def check(mission_type: int, it: Item) -> int:
 
 
 def check_plan(mission_type: int, items: list[Item]) -> int:
-    """The MAV_MISSION_RESULT of a whole list: every polygon of a fence has as many
-    consecutive vertices of its kind as each of them says (else INVALID)."""
+    """The MAV_MISSION_RESULT of a whole list: every DO_JUMP of a mission jumps to another
+    item of it (else INVALID_PARAM1); every polygon of a fence has as many consecutive
+    vertices of its kind as each of them says (else INVALID)."""
+    if mission_type == MISSION:
+        for k, it in enumerate(items):
+            if it.command == m.MAV_CMD_DO_JUMP and not (
+                    int(it.param1) < len(items) and int(it.param1) != k):
+                return mavlink.MAV_MISSION_INVALID_PARAM1
+        return mavlink.MAV_MISSION_ACCEPTED
     if mission_type != FENCE:
         return mavlink.MAV_MISSION_ACCEPTED
     k = 0
@@ -194,6 +207,12 @@ def steps(items: list[Item], origin, home_z: float) -> tuple[ms.Step, ...]:
             continue
         if c == m.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             out.append(ms.Step(ms.RTL))
+            continue
+        if c == m.MAV_CMD_DO_JUMP:
+            out.append(ms.Step(ms.JUMP, target=int(it.param1), repeat=int(it.param2)))
+            continue
+        if c == m.MAV_CMD_DO_LAND_START:
+            out.append(ms.Step(ms.LAND_START))
             continue
         x, y, z = _enu(it, origin, home_z)
         kind = {m.MAV_CMD_NAV_WAYPOINT: ms.WAYPOINT, m.MAV_CMD_NAV_LOITER_UNLIM: ms.LOITER_UNLIM,

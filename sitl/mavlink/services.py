@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from sitl.mavlink.endpoint import Endpoint
+from sitl.mavlink.missions import MissionService
 from sitl.mavlink.telemetry import Telemetry
 from sitl.vehicle.vehicle import Vehicle
 
@@ -22,6 +23,8 @@ class Server(Protocol):
     origin: tuple[float, float, float]  #: the world ENU origin (lat, lon [deg], alt [m])
     lockstep: bool  #: time grants accepted (on :attr:`api`)
     api: Endpoint  #: the API link
+    links: tuple[Endpoint, Endpoint]  #: the API and GCS links
+    missions: MissionService  #: the mission protocol (uploads in progress)
     telemetry: Telemetry
     grants: int  #: lockstep grants run
     last_grant_wall: float  #: ``perf_counter()`` of the latest grant

@@ -180,6 +180,13 @@ class StreamSchedule:
         k = float(t["next_tick"])
         self.next_tick = int(k) if k != math.inf else math.inf
 
+    def restore_defaults(self, now_us: float) -> None:
+        """Every stream at its default interval again, from ``now_us`` (a reboot)."""
+        for msg_id in self.ids():
+            self.set_interval(msg_id, -1.0, now_us)
+        for msg_id, interval_us in self.default_interval_us.items():
+            self.set_interval(msg_id, interval_us, now_us)
+
     def default_of(self, msg_id: int) -> float:
         """The default interval of ``msg_id`` [us], -1 if it is off by default."""
         return self.default_interval_us.get(msg_id, -1.0)

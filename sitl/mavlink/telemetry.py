@@ -80,14 +80,14 @@ class Telemetry:
         self.sysid = sysid
         self.origin = origin
         self.epoch_us = epoch_us
-        self.home_global = frames.local_enu_to_global(vehicle.home_enu, *origin)
         #: metres east per radian of longitude (sitl.model.frames.local_enu_to_global)
         self._m_per_rad_lon = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
         #: the origin and home for :func:`sitl.mavlink.hotframes.pack_hot` (:data:`hf.GEO`)
         self.geo = np.zeros(1, hf.GEO)
         g = self.geo[0]
         g["lat0"], g["lon0"], g["alt0"] = origin
-        g["m_per_rad_lon"], g["home_z"] = self._m_per_rad_lon, vehicle.home_enu[2]
+        g["m_per_rad_lon"] = self._m_per_rad_lon
+        self.home_moved()
         m = mavlink
         #: message id -> function returning its field values (streams and on-request messages)
         self.fill = {
@@ -196,6 +196,12 @@ class Telemetry:
 
     def _ext_state(self) -> tuple:
         return (0, self.v.landed_state)
+
+    def home_moved(self) -> None:
+        """Take the vehicle's home (``home_enu``) again: HOME_POSITION and the relative
+        altitudes."""
+        self.home_global = frames.local_enu_to_global(self.v.home_enu, *self.origin)
+        self.geo[0]["home_z"] = self.v.home_enu[2]
 
     def _home(self) -> tuple:
         h, e = self.home_global, self.v.home_enu

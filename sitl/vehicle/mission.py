@@ -5,7 +5,9 @@ A mission is a tuple of :class:`Step` (world ENU, converted from MAVLink items b
 and each change of the current step as :attr:`MissionLogic.events` (the server sends them as
 MISSION_ITEM_REACHED and MISSION_CURRENT), and goes on with the next one, as PX4 does:
 
-* TAKEOFF: climb vertically at MPC_TKO_SPEED to the step's altitude (within 0.2 m);
+* TAKEOFF: on the ground, climb vertically at MPC_TKO_SPEED to the step's altitude (at
+  least MIS_TAKEOFF_ALT, within 0.2 m), then fly to its position if it has one; in the air,
+  a waypoint;
 * WAYPOINT: fly there (the inner loop limits the ground speed to the cruise speed; the
   altitude reference moves at MPC_TKO_SPEED up, MPC_LAND_SPEED down), reached within the
   step's acceptance radius (NAV_ACC_RAD if 0) and NAV_MC_ALT_RAD, then hold ``hold_s``;
@@ -13,7 +15,12 @@ MISSION_ITEM_REACHED and MISSION_CURRENT), and goes on with the next one, as PX4
 * LAND: fly above the point (if given), descend at MPC_LAND_SPEED, reached on touchdown (the
   vehicle then disarms after COM_DISARM_LAND);
 * RTL: reached at once, then AUTO.RTL (to the nearest rally point or home);
-* SPEED (DO_CHANGE_SPEED): the cruise speed from now on, reached at once.
+* SPEED (DO_CHANGE_SPEED): the cruise speed from now on, reached at once;
+* JUMP (DO_JUMP): reached at once, then step ``target`` next while it has jumped fewer than
+  ``repeat`` times (so the steps in between fly ``repeat`` + 1 times; the counts start
+  again with each load, reboot and restart of the mission), else the next step;
+* LAND_START (DO_LAND_START): a marker, reached at once; :meth:`MissionLogic.land_start`
+  flies the mission from there.
 
 Armed on the ground with a current step that is not a take-off, it first climbs to the
 step's altitude (at least MIS_TAKEOFF_ALT), as PX4 does without a take-off item. Hold
@@ -32,11 +39,12 @@ from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
 from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
 from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
+from sitl.mavlink.constants import RESULT_CANCELLED as CANCELLED
 from sitl.model.control import GAIN_CRUISE
 from sitl.model.dynamics import X, Y, Z
 from sitl.vehicle.settings import ALT_ACCEPT_M, NEVER
 
-TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM, LAND, RTL, SPEED = range(7)
+TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM, LAND, RTL, SPEED, JUMP, LAND_START = range(9)
 #: Altitude acceptance of a waypoint [m] (PX4's NAV_MC_ALT_RAD default).
 ALT_RADIUS_M = 0.8
 #: What :attr:`MissionLogic.events` holds: (REACHED, seq) and (CURRENT, seq).
@@ -47,13 +55,15 @@ REACHED, CURRENT = "reached", "current"
 class Step:
     """One mission step, world ENU; NaN coordinates: the vehicle's own (keep)."""
 
-    kind: int  #: TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM, LAND, RTL or SPEED
+    kind: int  #: TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM, LAND, RTL, SPEED, JUMP, ...
     x: float = math.nan
     y: float = math.nan
     z: float = math.nan
     radius_m: float = 0.0  #: acceptance radius [m] (0: NAV_ACC_RAD)
     hold_s: float = 0.0  #: hold time after reaching it [sim s]
     speed_mps: float = -1.0  #: SPEED: the new cruise speed (-1: unchanged, -2: the default)
+    target: int = 0  #: JUMP: the step it jumps to
+    repeat: int = 0  #: JUMP: how many times it jumps
 
 
 class MissionLogic:
@@ -70,6 +80,7 @@ class MissionLogic:
         self._m_phase = ""  # "", "climb", "go", "hold", "land", "done"
         self._m_target = (0.0, 0.0, 0.0)
         self._m_hold_end = NEVER
+        self._jumps: dict[int, int] = {}  # seq of a JUMP step -> jumps made
 
     # ------------------------------------------------------------------ loading, current
     def load_mission(self, steps, current: int = 0) -> None:
@@ -79,6 +90,7 @@ class MissionLogic:
         self.mission_seq = current if 0 <= current < len(self.mission) else 0
         self.mission_done = self.mission_started = False
         self._m_phase = ""
+        self._jumps = {}
         self.events.append((CURRENT, self.mission_seq))
         if self.mode == MODE_MISSION:
             if self.mission:
@@ -107,6 +119,7 @@ class MissionLogic:
             return DENIED, why
         if first is None and self.mission_done:
             first = 0
+            self._jumps = {}
         if first is not None and not self.set_mission_current(first):
             return DENIED, "Mission denied: no such item"
         self._set_mode(MODE_MISSION)
@@ -114,6 +127,16 @@ class MissionLogic:
         if self.armed:
             self._start_step()
         return ACCEPTED, ""
+
+    def land_start(self) -> tuple[int, str]:
+        """DO_LAND_START: fly the mission from its first LAND_START step (AUTO.MISSION);
+        CANCELLED without one, as PX4 does."""
+        first = next((k for k, st in enumerate(self.mission) if st.kind == LAND_START), None)
+        if first is None:
+            why = "Planned mission landing not available"
+            self._note(SEV_WARNING, why)
+            return CANCELLED, why
+        return self.start_mission(first)
 
     # ------------------------------------------------------------------ speed, RTL target
     def set_cruise(self, speed_mps: float) -> None:
@@ -157,15 +180,27 @@ class MissionLogic:
             self._step_reached()
             self.rtl()
             return
-        x = s[X] if math.isnan(step.x) or kind == TAKEOFF else step.x
-        y = s[Y] if math.isnan(step.y) or kind == TAKEOFF else step.y
+        if kind == LAND_START:
+            self._step_reached()
+            return
+        if kind == JUMP:
+            seq = self.mission_seq
+            done = self._jumps.get(seq, 0)
+            if done < step.repeat:
+                self._jumps[seq] = done + 1
+                self._step_reached(step.target)
+            else:
+                self._step_reached()
+            return
+        x = s[X] if math.isnan(step.x) else step.x
+        y = s[Y] if math.isnan(step.y) else step.y
         z = s[Z] if math.isnan(step.z) or kind == LAND else step.z
         self._m_target = (x, y, z)
         sp[3:9] = 0.0
-        if kind == TAKEOFF or not self._m_airborne():
+        if not self._m_airborne():
             sp[:3] = s[:3]
             sp[9] = self._yaw()
-            if kind != TAKEOFF and kind != LAND:  # no take-off item: climb first
+            if kind != LAND:  # (no take-off item: climb first)
                 z = max(z, self.home_enu[2] + self.settings.takeoff_alt_m)
                 self._m_target = (x, y, z)
             self._m_phase = "land" if kind == LAND and self.on_ground else "climb"
@@ -189,7 +224,7 @@ class MissionLogic:
         if phase == "climb":
             self._ramp_z(z, st.takeoff_speed_mps)
             if abs(s[Z] - z) < ALT_ACCEPT_M:
-                if step.kind == TAKEOFF:
+                if step.kind == TAKEOFF and math.hypot(s[X] - x, s[Y] - y) <= self._radius(step):
                     sp[5] = 0.0
                     self._step_reached()
                 else:
@@ -198,8 +233,7 @@ class MissionLogic:
         elif phase == "go":
             speed = st.takeoff_speed_mps if z > sp[2] else st.land_speed_mps
             at_z = self._ramp_z(z, speed)
-            radius = step.radius_m if step.radius_m > 0.0 else st.acceptance_radius_m
-            if (at_z and math.hypot(s[X] - x, s[Y] - y) <= radius
+            if (at_z and math.hypot(s[X] - x, s[Y] - y) <= self._radius(step)
                     and abs(s[Z] - z) <= ALT_RADIUS_M):
                 self._waypoint_reached(step)
         elif phase == "hold":
@@ -210,6 +244,10 @@ class MissionLogic:
                 self._step_reached()
             else:
                 self._tick_land()
+
+    def _radius(self, step: Step) -> float:
+        """The step's acceptance radius [m] (NAV_ACC_RAD if it has none)."""
+        return step.radius_m if step.radius_m > 0.0 else self.settings.acceptance_radius_m
 
     def _waypoint_reached(self, step: Step) -> None:
         """At the step's position: land, hold or go on."""
@@ -224,13 +262,15 @@ class MissionLogic:
         else:
             self._step_reached()
 
-    def _step_reached(self) -> None:
-        """The current step is done: report it, then the next one (or the end)."""
+    def _step_reached(self, following: int | None = None) -> None:
+        """The current step is done: report it, then step ``following`` (None: the next one,
+        or the end)."""
         seq = self.mission_seq
         self.events.append((REACHED, seq))
-        if seq + 1 < len(self.mission):
-            self.mission_seq = seq + 1
-            self.events.append((CURRENT, seq + 1))
+        nxt = seq + 1 if following is None else following
+        if nxt < len(self.mission):
+            self.mission_seq = nxt
+            self.events.append((CURRENT, nxt))
             self._m_phase = ""
             if self.mode == MODE_MISSION:
                 self._start_step()

@@ -39,7 +39,7 @@ from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.M
 from sitl.mavlink.constants import PX4_RTL as MODE_RTL
 from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 from sitl.model.control import SETPOINT_SIZE
-from sitl.model.dynamics import QW, QZ, VZ, X, Z, hover_state, rk4_step
+from sitl.model.dynamics import QW, QZ, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.model.params import VehicleConfig
 from sitl.model.stepping import advance
 from sitl.vehicle import kernels
@@ -252,17 +252,22 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
     def takeoff(self, target_z_enu_m: float = math.nan) -> tuple[int, str]:
         """NAV_TAKEOFF: climb to ``target_z`` (NaN: home + MIS_TAKEOFF_ALT), then Hold.
 
-        Accepted while disarmed (the climb starts when armed), as PX4 does.
+        A target below home + MIS_TAKEOFF_ALT is raised to it (a STATUSTEXT if by more than
+        0.1 m), one below the vehicle is its altitude (no descent), as PX4 does. Accepted
+        while disarmed (the climb starts when armed), as PX4 does.
         """
+        minimum = self.home_enu[2] + self.settings.takeoff_alt_m
         if not math.isfinite(target_z_enu_m):
-            target_z_enu_m = self.home_enu[2] + self.settings.takeoff_alt_m
+            target_z_enu_m = minimum
+        elif target_z_enu_m < minimum:
+            if target_z_enu_m < minimum - 0.1:
+                self._note(SEV_WARNING, "Using minimum takeoff altitude: "
+                           f"{self.settings.takeoff_alt_m:.2f} m")
+            target_z_enu_m = minimum
+        target_z_enu_m = max(target_z_enu_m, float(self.state[0, Z]))
         fence = self.settings.geofence_alt_m
         if fence > 0.0 and target_z_enu_m - self.home_enu[2] > fence:
             why = "Takeoff denied: above geofence"
-            self._note(SEV_CRITICAL, why)
-            return DENIED, why
-        if target_z_enu_m <= self.home_enu[2] + GROUND_Z_M:
-            why = "Takeoff denied: altitude below home"
             self._note(SEV_CRITICAL, why)
             return DENIED, why
         self._set_mode(MODE_TAKEOFF)
@@ -398,6 +403,38 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
 
     def set_settings(self, settings: Settings) -> None:
         self.settings = settings
+
+    def set_home(self, home_enu) -> None:
+        """DO_SET_HOME: home (HOME_POSITION, RTL, geofence centre, the reference of altitudes
+        above home) is ``home_enu`` from now on."""
+        self.home_enu[:] = [float(v) for v in home_enu]
+        self._set_clear_params()
+
+    def reboot(self) -> tuple[int, str]:
+        """PREFLIGHT_REBOOT_SHUTDOWN p1 = 1, disarmed only: the power-on state, on the ground
+        where the vehicle is (also its new home), heading kept. The parameters, the stored
+        mission, fence and rally points and the sim clock (tick count) stay, as PX4 keeps its
+        parameters and plans in storage; the arrays are reset in place (compiled code holds
+        them)."""
+        if self.armed:
+            why = "Reboot denied: armed"
+            self._note(SEV_CRITICAL, why)
+            return DENIED, why
+        s = self.state[0]
+        fresh = Vehicle(self.config, (s[X], s[Y], 0.0), self.settings, self._yaw())
+        keep = {"ticks", "mission", "fence", "rally", "config"}
+        for name, value in vars(fresh).items():
+            if name in keep:
+                continue
+            mine = getattr(self, name, None)
+            if isinstance(value, np.ndarray) and isinstance(mine, np.ndarray):
+                mine[...] = value
+            else:
+                setattr(self, name, value)
+        self._set_clear_params()
+        self.load_mission(self.mission)
+        self._note(SEV_INFO, "Rebooted")
+        return ACCEPTED, ""
 
     # ----------------------------------------------------------------------- stepping
     def step(self, n_ticks: int = 1) -> None:

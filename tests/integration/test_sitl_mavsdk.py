@@ -118,3 +118,34 @@ def test_mavsdk_mission_upload_download_fly():
     with sitl_process(udp_port, gcs_port, "--speed", SPEED, "--param", "RTL_RETURN_ALT=8") as p:
         asyncio.run(asyncio.wait_for(_fly_mission(udp_port, grpc_port), 120))
         assert p.poll() is None
+
+
+async def _refused_params(udp_port: int, grpc_port: int) -> None:
+    from mavsdk_grpc.param import ParamError, ParamResult
+
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await _first(drone.core.connection_state(), lambda s: s.is_connected, 20)
+        await drone.param.set_param_float("MIS_TAKEOFF_ALT", 4.0)  # a known one is set
+        assert await drone.param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(4.0)
+        R = ParamResult.Result
+        for name, value, why in (("QS_NO_SUCH", 1.0, R.DOES_NOT_EXIST),
+                                 ("QD_CTRL_HZ", 100.0, R.READ_ONLY),
+                                 ("QD_MASS", -1.0, R.VALUE_OUT_OF_RANGE)):
+            with pytest.raises(ParamError) as refused:
+                await drone.param.set_param_float(name, value)
+            assert refused.value._result.result == why, (name, refused.value._result)
+        assert await drone.param.get_param_float("QD_MASS") == pytest.approx(1.0)
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_set_param_refusals_are_errors_not_timeouts():
+    """An unknown, a read-only and an out-of-range PARAM_SET are answered with PARAM_ERROR,
+    which MAVSDK reports as that refusal (a silent vehicle would give TIMEOUT)."""
+    warm_kernels()
+    udp_port, gcs_port, grpc_port = free_udp_port(), free_udp_port(), free_tcp_port()
+    with sitl_process(udp_port, gcs_port, "--speed", SPEED) as p:
+        asyncio.run(asyncio.wait_for(_refused_params(udp_port, grpc_port), 90))
+        assert p.poll() is None
