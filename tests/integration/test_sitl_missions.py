@@ -9,7 +9,7 @@ import test_sitl_pymavlink as pymavlink_tests
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.app import DEFAULT_HOME
-from sitl.mavlink import ftp
+from sitl.mavlink import ftp, missions
 from sitl.model import frames
 from sitl.vehicle import vehicle as vh
 
@@ -202,15 +202,19 @@ def test_malformed_uploads_get_the_right_mission_ack(lockstep):
     poly = [item(k, m.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, e, n, p1=4.0, mtype=FENCE)
             for k, (e, n) in enumerate(((0, 0), (9, 0), (9, 9)))]
     assert upload(api, poly, FENCE).type == m.MAV_MISSION_INVALID
-    # Unanswered requests: sent again (250 ms), then the upload is cancelled.
+    # Unanswered requests: sent again (every 250 ms), then, 5 s after the uploader's last
+    # message, the upload is cancelled.
     api.drain()
+    api.log.clear()
     api.mav.mission_count_send(1, 1, 3, 0)
     t0 = time.monotonic()
-    ack = api.wait("MISSION_ACK", 5.0)
-    print(f"upload cancelled after {time.monotonic() - t0:.2f} s")
+    ack = api.wait("MISSION_ACK", 15.0)
+    waited = time.monotonic() - t0
+    print(f"upload cancelled after {waited:.2f} s")
     requests = [x for x in api.log if x.get_type() == "MISSION_REQUEST_INT"]
     assert ack.type == m.MAV_MISSION_OPERATION_CANCELLED
-    assert [x.seq for x in requests[-6:]] == [0] * 6  # the first and 5 retries
+    assert waited >= missions.UPLOAD_TIMEOUT_S - 0.1
+    assert len(requests) > 2 and {x.seq for x in requests} == {0}  # the first and retries
     # After all that, a good upload is stored.
     assert upload(api, [wp]).type == m.MAV_MISSION_ACCEPTED
     assert [fields(x) for x in download(api)] == [fields(wp)]
@@ -397,3 +401,96 @@ def test_launched_vehicles_offer_the_scenarios_obstacles_as_fence_circles():
         east, north, _ = frames.global_to_local_enu(x.x * 1e-7, x.y * 1e-7, 0.0, ref.x * 1e-7,
                                                     ref.y * 1e-7, 0.0)
         assert math.hypot(east - (e - obstacles[0][0]), north - (n - obstacles[0][1])) < 0.05
+
+
+def test_upload_with_a_3_s_pause_between_items_completes(lockstep):
+    """A ground station silent for 3 s in the middle of an upload (within PX4's 5 s) still
+    completes it."""
+    api, _, _ = lockstep
+    items = [item(k, m.MAV_CMD_NAV_WAYPOINT, 5.0 * k, 0.0, 5.0) for k in range(3)]
+    api.drain()
+    api.mav.mission_count_send(1, 1, len(items), 0)
+    paused = False
+    while True:
+        msg = wait_any(api, ("MISSION_REQUEST_INT", "MISSION_ACK"), 10.0)
+        if msg.get_type() == "MISSION_ACK":
+            break
+        if msg.seq == 1 and not paused:
+            time.sleep(3.0)  # the pause under test
+            paused = True
+        api.mav.send(items[msg.seq])
+    assert paused and msg.type == m.MAV_MISSION_ACCEPTED
+    assert [fields(x) for x in download(api)] == [fields(x) for x in items]
+
+
+def test_do_jump_repeats_the_items_between(lockstep):
+    """DO_JUMP (p1 the item, p2 the repeat count) flies items 1-2 three times; a jump to
+    itself or beyond the mission is refused."""
+    api, _, _ = lockstep
+    bad = [item(0, m.MAV_CMD_DO_JUMP, p1=0.0, p2=1.0, frame=m.MAV_FRAME_MISSION)]
+    assert upload(api, bad).type == m.MAV_MISSION_INVALID_PARAM1
+    plan = [
+        item(0, m.MAV_CMD_NAV_TAKEOFF, alt=5.0),
+        item(1, m.MAV_CMD_NAV_WAYPOINT, 6.0, 0.0, 5.0),
+        item(2, m.MAV_CMD_NAV_WAYPOINT, 6.0, 6.0, 5.0),
+        item(3, m.MAV_CMD_DO_JUMP, p1=1.0, p2=2.0, frame=m.MAV_FRAME_MISSION),
+        item(4, m.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 5.0),
+    ]
+    assert upload(api, plan).type == m.MAV_MISSION_ACCEPTED
+    assert [x.command for x in download(api)][3] == m.MAV_CMD_DO_JUMP
+    assert api.command(176, 1, 4, 4).result == 0
+    assert api.command(400, 1.0).result == 0
+    assert fly(api, 120, lambda log: 4 in reached(log))
+    assert reached(api.log) == [0, 1, 2, 3, 1, 2, 3, 1, 2, 3, 4]
+
+
+def test_do_land_start_jumps_to_the_landing_sequence(lockstep):
+    """DO_LAND_START (MAVProxy's ``land``) flies the mission from its DO_LAND_START item:
+    here out of an unlimited loiter, to land 10 m north; without one it is CANCELLED."""
+    api, _, _ = lockstep
+    take_off(api)
+    no_landing = [item(0, m.MAV_CMD_NAV_WAYPOINT, 3.0, 0.0, 5.0)]
+    assert upload(api, no_landing).type == m.MAV_MISSION_ACCEPTED
+    assert api.command(m.MAV_CMD_DO_LAND_START).result == 6  # MAV_RESULT_CANCELLED
+    plan = [
+        item(0, m.MAV_CMD_NAV_WAYPOINT, 6.0, 0.0, 5.0),
+        item(1, m.MAV_CMD_NAV_LOITER_UNLIM, 6.0, 0.0, 5.0),
+        item(2, m.MAV_CMD_DO_LAND_START, frame=m.MAV_FRAME_MISSION),
+        item(3, m.MAV_CMD_NAV_WAYPOINT, 0.0, 10.0, 5.0),
+        item(4, m.MAV_CMD_NAV_LAND, 0.0, 10.0),
+    ]
+    assert upload(api, plan).type == m.MAV_MISSION_ACCEPTED
+    assert api.command(m.MAV_CMD_MISSION_START, 0, 0).result == 0
+    assert fly(api, 30, lambda log: 0 in reached(log))
+    fly(api, 3)
+    assert last(api.log, "MISSION_CURRENT").seq == 1  # loitering for ever
+    api.log.clear()
+    assert api.command(m.MAV_CMD_DO_LAND_START).result == m.MAV_RESULT_ACCEPTED
+    assert fly(api, 60, lambda log: 4 in reached(log))
+    assert reached(api.log) == [2, 3, 4]
+    assert {x.custom_mode for x in api.log if x.get_type() == "HEARTBEAT"} >= {vh.MODE_MISSION}
+    pos = last(api.log, "LOCAL_POSITION_NED")
+    assert math.hypot(pos.x - 10.0, pos.y) < 1.0 and abs(pos.z) < 0.2
+
+
+def test_take_off_items_fly_to_their_position(lockstep):
+    """A take-off item's latitude/longitude is flown to: on the ground after the vertical
+    climb, in the air as a waypoint (10 m up, a take-off item 6 m east at 8 m: there, not
+    down in place)."""
+    api, _, _ = lockstep
+    assert upload(api, [item(0, m.MAV_CMD_NAV_TAKEOFF, 0.0, 6.0, 4.0)]).type == 0
+    assert api.command(176, 1, 4, 4).result == 0
+    assert api.command(400, 1.0).result == 0
+    assert fly(api, 40, lambda log: 0 in reached(log))
+    pos = last(api.log, "LOCAL_POSITION_NED")
+    assert math.dist((pos.x, pos.y, pos.z), (6.0, 0.0, -4.0)) < 2.0  # NED: 6 north, 4 up
+    assert api.command(m.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN,
+                       DEFAULT_HOME[2] + 10.0).result == 0
+    assert fly(api, 20, lambda log: any(x.get_type() == "STATUSTEXT"
+                                        and x.text == "Takeoff complete" for x in log))
+    assert upload(api, [item(0, m.MAV_CMD_NAV_TAKEOFF, 6.0, 6.0, 8.0)]).type == 0
+    api.log.clear()
+    assert api.command(176, 1, 4, 4).result == 0
+    assert fly(api, 40, lambda log: 0 in reached(log))
+    pos = last(api.log, "LOCAL_POSITION_NED")
+    assert math.dist((pos.x, pos.y), (6.0, 6.0)) < 2.0 and abs(pos.z + 8.0) < 0.8

@@ -133,7 +133,8 @@ def test_every_command_answered(lockstep):
         (m.MAV_CMD_DO_REPOSITION, (-1, 1, 0, NAN, NAN, NAN, NAN), R.MAV_RESULT_DENIED, None),
         (m.MAV_CMD_COMPONENT_ARM_DISARM, (0,), R.MAV_RESULT_ACCEPTED, None),
         (m.MAV_CMD_DO_CHANGE_SPEED, (1, 4.0, -1), R.MAV_RESULT_ACCEPTED, None),
-        (m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, (1,), R.MAV_RESULT_UNSUPPORTED, None),
+        (m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, (2,), R.MAV_RESULT_DENIED, None),  # no shutdown
+        (m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, (1,), R.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
         (m.MAV_CMD_USER_2, (), R.MAV_RESULT_UNSUPPORTED, None),
         (m.MAV_CMD_NAV_TAKEOFF, (NAN, 0, 0, NAN, NAN, NAN, NAN), R.MAV_RESULT_ACCEPTED, None),
         (m.MAV_CMD_COMPONENT_ARM_DISARM, (1,), R.MAV_RESULT_ACCEPTED, None),
@@ -170,6 +171,7 @@ def test_every_command_answered(lockstep):
     ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == m.MAV_CMD_DO_REPOSITION)
     assert ack.result == 0
     assert api.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == R.MAV_RESULT_DENIED
+    assert api.command(m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == R.MAV_RESULT_DENIED
     assert api.command(m.MAV_CMD_NAV_LAND).result == R.MAV_RESULT_ACCEPTED
     assert api.command(m.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == R.MAV_RESULT_ACCEPTED
     assert api.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196).result == 0
@@ -222,12 +224,20 @@ def test_parameters_list_read_set(lockstep):
     api.mav.param_set_send(1, 1, b"GF_ACTION", enc, mavlink.MAV_PARAM_TYPE_INT32)
     v = api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "GF_ACTION")
     assert struct.unpack("<i", struct.pack("<f", v.param_value))[0] == 5
-    # Invalid values are refused (the unchanged value comes back, with a STATUSTEXT).
-    api.mav.param_set_send(1, 1, b"QD_MASS", -1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    # Refused: PARAM_ERROR to the sender (with a STATUSTEXT), nothing changes.
+    api.log.clear()
+    for name, value, error in ((b"QD_MASS", -1.0, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE),
+                               (b"QD_CTRL_HZ", 100.0, mavlink.MAV_PARAM_ERROR_READ_ONLY),
+                               (b"QS_NO_SUCH", 1.0, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)):
+        api.mav.param_set_send(1, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32)
+        refused = api.wait("PARAM_ERROR", 2.0)
+        assert (refused.param_id, refused.error) == (name.decode(), error)
+        assert (refused.target_system, refused.target_component) == (245, 190)
+        assert any(m.get_type() == "STATUSTEXT" and name.decode() in m.text for m in api.log)
+    assert not any(m.get_type() == "PARAM_VALUE" and m.param_id in ("QD_MASS", "QD_CTRL_HZ")
+                   for m in api.log)
+    api.mav.param_request_read_send(1, 1, b"QD_MASS", -1)
     assert api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "QD_MASS").param_value == 1.0
-    assert any(m.get_type() == "STATUSTEXT" and "QD_MASS" in m.text for m in api.log)
-    api.mav.param_set_send(1, 1, b"QD_CTRL_HZ", 100.0, mavlink.MAV_PARAM_TYPE_REAL32)
-    assert api.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "QD_CTRL_HZ").param_value == 500
     # A gain change in flight takes effect: the default takeoff now climbs to 10 m.
     take_off(api)
     lpn = [m for m in api.log if m.get_type() == "LOCAL_POSITION_NED"][-1]
@@ -433,3 +443,69 @@ def test_batched_ticks_keep_the_failsafe_timings_in_sim_time():
     (disarmed,) = [t for t, text in notes if text == "Landing detected, disarmed"]
     assert disarmed - land > round(v.settings.disarm_land_s * hz) and not v.armed
     assert calls[0] < 8000 // 20  # the silent ticks ran as batches
+
+
+def _home(client):
+    """The vehicle's HOME_POSITION of now (GET_HOME_POSITION)."""
+    client.drain()
+    assert client.command(mavlink.MAV_CMD_GET_HOME_POSITION).result == 0
+    return client.wait("HOME_POSITION", 2.0)
+
+
+def test_set_home_as_long_and_int_then_reboot_in_place(lockstep):
+    """QGroundControl's "Set Home" (DO_SET_HOME as COMMAND_LONG and COMMAND_INT) moves
+    HOME_POSITION (on both links); a reboot is refused armed and, disarmed, brings the vehicle
+    back in its power-on state where it stands (home there, Hold, default streams), keeping
+    its parameters."""
+    from sitl.app import DEFAULT_HOME
+    from sitl.model import frames
+
+    api, gcs, _ = lockstep
+    m = mavlink
+    assert (_home(api).x, _home(api).y) == (0.0, 0.0)
+    lat, lon, _ = frames.local_enu_to_global((10.0, 5.0, 0.0), *DEFAULT_HOME)  # 10 E, 5 N
+    gcs.log.clear()
+    ack = api.command(m.MAV_CMD_DO_SET_HOME, 0, 0, 0, NAN, float(lat), float(lon),
+                      DEFAULT_HOME[2] + 3.0)
+    assert ack.result == m.MAV_RESULT_ACCEPTED
+    home = api.wait("HOME_POSITION", 2.0)
+    # (COMMAND_LONG carries latitude and longitude as float32: about 0.4 m here)
+    assert (home.x, home.y, home.z) == pytest.approx((5.0, 10.0, -3.0), abs=0.5)
+    assert home.latitude == pytest.approx(lat * 1e7, abs=50)
+    assert gcs.wait("HOME_POSITION", 2.0).x == pytest.approx(5.0, abs=0.5)
+    lat2, lon2, _ = frames.local_enu_to_global((-4.0, 8.0, 0.0), *DEFAULT_HOME)
+    api.mav.command_int_send(1, 1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_DO_SET_HOME,
+                             0, 0, 0, 0, 0, NAN, round(float(lat2) * 1e7),
+                             round(float(lon2) * 1e7), 0.0)
+    ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == m.MAV_CMD_DO_SET_HOME)
+    assert ack.result == m.MAV_RESULT_ACCEPTED
+    assert (_home(api).x, _home(api).y) == pytest.approx((8.0, -4.0), abs=0.01)
+    assert api.command(m.MAV_CMD_DO_SET_HOME, 0, 0, 0, NAN, NAN, NAN, NAN).result == (
+        m.MAV_RESULT_DENIED)
+    # Fly 6 m east (the take-off climbs to MIS_TAKEOFF_ALT above home, z = 3 + 2.5), land.
+    api.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 3.0, m.MAV_PARAM_TYPE_REAL32)
+    api.wait("PARAM_VALUE", 2.0, lambda x: x.param_id == "MIS_TAKEOFF_ALT")
+    assert api.command(m.MAV_CMD_DO_SET_HOME, 1).result == m.MAV_RESULT_ACCEPTED  # here
+    assert (_home(api).x, _home(api).y) == pytest.approx((0.0, 0.0), abs=0.01)
+    take_off(api)
+    assert api.command(m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == m.MAV_RESULT_DENIED
+    lat3, lon3, _ = frames.local_enu_to_global((6.0, 0.0, 0.0), *DEFAULT_HOME)
+    assert api.command(m.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, float(lat3), float(lon3),
+                       DEFAULT_HOME[2] + 3.0).result == 0
+    api.grant(8 * HZ)
+    assert api.command(m.MAV_CMD_NAV_LAND).result == 0
+    for _ in range(60):
+        if not heartbeat_after(api, HZ).base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED:
+            break
+    else:
+        raise AssertionError("did not land and disarm")
+    api.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_HEARTBEAT, -1)  # off
+    ack = api.command(m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
+    assert ack.result == m.MAV_RESULT_ACCEPTED
+    home = api.wait("HOME_POSITION", 2.0)
+    assert (home.x, home.y, home.z) == pytest.approx((0.0, 6.0, 0.0), abs=0.3)
+    assert any(x.get_type() == "STATUSTEXT" and x.text == "Rebooted" for x in api.log)
+    hb = heartbeat_after(api, HZ)  # the heartbeat streams again (its default rate)
+    assert hb.custom_mode == vh.MODE_HOLD and hb.system_status == m.MAV_STATE_STANDBY
+    api.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
+    assert api.wait("PARAM_VALUE", 2.0).param_value == 3.0  # parameters persist
