@@ -12,6 +12,7 @@ Install (the core console needs only pyserial beyond this project's own dependen
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import shutil
@@ -237,6 +238,53 @@ def test_mavproxy_wp_load_list_round_trip_and_fence_list(tmp_path):
             assert [c[5] for c in circles] == [3.0, 1.5]  # radius
             assert circles[0][2] == pytest.approx(47.397742, abs=1e-6)  # 20 m east of the origin
             assert circles[0][3] == pytest.approx(8.545594 + 20.0 / 75_320.0, abs=2e-6)
+            assert mp.proc.poll() is None, mp.output
+    finally:
+        mp.close()
+        api.close()
+    assert "Traceback" not in mp.output, mp.output
+
+
+LANDING_TXT = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t490.500000\t1
+1\t0\t3\t17\t0\t0\t0\t0\t47.397742\t8.545594\t4.000000\t1
+2\t0\t2\t189\t0\t0\t0\t0\t0\t0\t0\t1
+3\t0\t3\t21\t0\t0\t0\t0\t47.397787\t8.545594\t0.000000\t1
+"""
+
+
+@needs_mavproxy
+@pytest.mark.timeout(150)
+def test_mavproxy_takeoff_10_takes_off_and_land_flies_the_landing_sequence(tmp_path):
+    """``takeoff 10`` (NAV_TAKEOFF, param7 = 10 m above mean sea level, below home) climbs to
+    home + MIS_TAKEOFF_ALT, as PX4 does; ``land`` (DO_LAND_START) leaves an unlimited loiter
+    for the mission's landing sequence (item 2) and lands 5 m north."""
+    gcs_port = free_udp_port()
+    api = Client()
+    (tmp_path / "landing.txt").write_text(LANDING_TXT)
+    mp = MavProxy(gcs_port, tmp_path)
+    try:
+        with sitl_process(api.port, gcs_port, "--speed", "3"):
+            api.wait("HEARTBEAT", 30.0)
+            mp.expect(r"Detected vehicle 1:1 on link 0", 30.0)
+            mp.expect(r"Received \d+ parameters", 60.0)
+            start = mp.send("wp load landing.txt")
+            mp.expect(r"Sent all 4 waypoints", 20.0, start)
+            mp.send("arm throttle")
+            api.wait("HEARTBEAT", 10.0, lambda h: h.base_mode & 128)
+            start = mp.send("takeoff 10")
+            mp.expect(r"Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED", 10.0, start)
+            up = api.wait("GLOBAL_POSITION_INT", 30.0, lambda g: g.relative_alt > 2300)
+            assert up.relative_alt < 3000  # home + 2.5 m, not 10 m
+            # The mission (its item 0, then an unlimited loiter at item 1).
+            assert api.command(mavutil.mavlink.MAV_CMD_MISSION_START, 0, 0).result == 0
+            api.wait("MISSION_CURRENT", 30.0, lambda c: c.seq == 1)
+            start = mp.send("land")
+            mp.expect(r"Got COMMAND_ACK: DO_LAND_START: ACCEPTED", 10.0, start)
+            api.wait("MISSION_ITEM_REACHED", 10.0, lambda r: r.seq == 2)
+            api.wait("HEARTBEAT", 60.0, lambda h: not h.base_mode & 128)  # landed, disarmed
+            pos = api.wait("LOCAL_POSITION_NED", 5.0)
+            assert math.hypot(pos.x - 5.0, pos.y) < 1.0
             assert mp.proc.poll() is None, mp.output
     finally:
         mp.close()
