@@ -67,6 +67,8 @@ UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items() if hz[API] > 
     m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE))
 #: A command unanswered this long is sent again, whatever its timeout [wall s].
 COMMAND_ATTEMPT_S = 0.5
+#: A ``udpout:`` link waiting for its vehicle's first heartbeat sends its own this often [s].
+HELLO_S = 1.0
 __all__ = ["COMMAND_ATTEMPT_S", "GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError",
            "Flavour", "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink",
            "VehicleState", "command_name", "finish_grants", "grant_all", "poll_all"]
@@ -166,9 +168,16 @@ class VehicleLink(LinkReader):
         self.close()
 
     def _wait_heartbeat(self, timeout: float) -> None:
+        """Wait for the vehicle's first heartbeat. A UDP client link (``udpout:``) sends the
+        station's HEARTBEAT every :data:`HELLO_S` meanwhile: a vehicle serving ``udpin:``
+        learns where the station is only from what it receives."""
         end = time.monotonic() + timeout
+        hello = HELLO_S if self.udp and not self.conn.udp_server else math.inf
         while self.autopilot < 0:
-            if not self.poll(end - time.monotonic()) and time.monotonic() >= end:
+            if hello < math.inf:
+                self.beat(hello)
+            left = end - time.monotonic()
+            if not self.poll(min(left, hello)) and time.monotonic() >= end:
                 who = f"system {self.sysid}" if self.sysid else "any vehicle"
                 ids = ", ".join(map(str, sorted(self.others)))
                 heard = (f"; heard system {ids} there instead (set the vehicle's system id: "

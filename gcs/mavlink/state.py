@@ -1,12 +1,15 @@
 """What the station reads of one vehicle: its telemetry, kept as the latest state.
 
 :class:`LinkReader` owns one pymavlink connection and updates the state from every frame that
-arrives: on UDP (``udpin:``/``udpout:``) it reads the datagrams itself, first offered to the
-compiled reader of the lockstep answer (:func:`gcs.mavlink.wire.scan_answer`), the rest
-decoded by :class:`sitl.mavlink.reader.FrameReader` (the compiled scanner, then pymavlink's
-``decode`` for the messages wanted as objects and for signed and MAVLink 1 frames); other
-connections through pymavlink's ``recv_msg``. Positions are world ENU inside, NED on the wire
-(:mod:`sitl.model.frames`); values are the float64 of the float32 wire values.
+arrives, every transport through one reader, :class:`sitl.mavlink.reader.FrameReader` (the
+compiled scanner, then pymavlink's ``decode`` for the messages wanted as objects and for signed
+and MAVLink 1 frames; ArduPilot's dialect, so EKF_STATUS_REPORT too). The bytes come from the
+connection's own ``recv``: on UDP (``udpin:``/``udpout:``) one datagram at a time, first
+offered to the compiled reader of the lockstep answer (:func:`gcs.mavlink.wire.scan_answer`);
+on a byte stream (``tcp:``, ``tcpin:``, a serial port) what has arrived, a frame cut between
+two reads kept until its rest comes (:meth:`sitl.mavlink.reader.FrameReader.feed`). Positions
+are world ENU inside, NED on the wire (:mod:`sitl.model.frames`); values are the float64 of the
+float32 wire values.
 
 **Frames.** A vehicle reports LOCAL_POSITION_NED in its own frame, from its own origin
 (GPS_GLOBAL_ORIGIN; a real autopilot's EKF origin, a ``qswarm sitl`` vehicle's start). Given
@@ -38,7 +41,7 @@ from gcs.mavlink.readiness import Readiness
 from gcs.mavlink.watch import RESET, LinkEvent, Watch
 from gcs.mavlink.wire import ACK_FIELDS, ANSWER, HAS_ACK, HAS_ATTITUDE, HAS_LPN, scan_answer
 from sitl.mavlink.constants import APM_NAMES, PX4_NAMES
-from sitl.mavlink.reader import FrameReader
+from sitl.mavlink.reader import STREAM_CHUNK, FrameReader
 from sitl.model.frames import yaw_ned_to_enu
 from sitl.model.origin import home_origin_offset, origin_offset
 
@@ -186,13 +189,14 @@ class LinkReader:
             self.conn.select(min(left, 0.05))
         return n
 
-    def beat(self) -> None:
-        """Send the station's HEARTBEAT (a ground station's) if one is due
-        (:attr:`heartbeat_s`)."""
-        if self.heartbeat_s is None or self.dead:
+    def beat(self, every_s: float | None = None) -> None:
+        """Send the station's HEARTBEAT (a ground station's) if one is due: every
+        :attr:`heartbeat_s`, or ``every_s`` if given."""
+        every_s = self.heartbeat_s if every_s is None else every_s
+        if every_s is None or self.dead:
             return
         now = time.monotonic()
-        if now - self._beat_at >= self.heartbeat_s:
+        if now - self._beat_at >= every_s:
             self._beat_at = now
             try:
                 self.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -209,24 +213,38 @@ class LinkReader:
 
     def read_once(self) -> int | None:
         """Read one datagram (UDP: pymavlink's ``recv``, one ``recvfrom`` with the
-        connection's peer bookkeeping) or one message (other connections) and handle it; how
-        many messages were ours, None if nothing was pending."""
-        if not self.udp:
-            try:
-                msg = self.conn.recv_msg()
-            except OSError as exc:  # (a TCP link reset, a serial port gone)
-                self._reset(exc)
-                return None
-            if msg is None:
-                return None
-            frame = self._reader.from_message(msg)
-            return 0 if frame is None else self._on_frame(*frame)
+        connection's peer bookkeeping) or what a byte stream holds (up to
+        :data:`sitl.mavlink.reader.STREAM_CHUNK` bytes) and handle it; how many messages were
+        ours, None if nothing was pending."""
         try:
-            data = self.conn.recv()
-        except OSError as exc:
+            data = self.conn.recv() if self.udp else self._recv_stream()
+        except OSError as exc:  # (a TCP link reset or closed, a serial port gone)
             self._reset(exc)
             return None
-        return self.read_bytes(data) if data else None
+        if not data:
+            return None
+        return self.read_bytes(data) if self.udp else self.read_stream(data)
+
+    def _recv_stream(self) -> bytes:
+        """The bytes a byte stream holds (b"" if none). A TCP client's connection closed by
+        the vehicle raises ConnectionResetError; a TCP server's goes back to listening for
+        the vehicle's next connection (as pymavlink's ``mavtcpin`` does on an error)."""
+        conn = self.conn
+        tcp_client = isinstance(conn, mavutil.mavtcp)
+        if not tcp_client and not (isinstance(conn, mavutil.mavtcpin) and conn.port is not None):
+            return conn.recv(STREAM_CHUNK) or b""  # (a serial port; a server accepts first)
+        try:
+            data = conn.port.recv(STREAM_CHUNK)
+        except BlockingIOError:
+            return b""
+        if data:
+            return data
+        if tcp_client:
+            raise ConnectionResetError(f"{conn.address}: the vehicle closed the connection")
+        conn.port.close()
+        conn.port, conn.fd = None, conn.listen.fileno()
+        self._reader.forget()
+        return b""
 
     def _reset(self, exc: OSError) -> None:
         """The connection failed: an event (once), and the link reads nothing more."""
@@ -252,6 +270,16 @@ class LinkReader:
                 return self.take_answer(found, self._answer[0].tolist())
         n = 0
         for frame in self._reader.read(data):
+            n += self._on_frame(*frame)
+        return n
+
+    def read_stream(self, data: bytes) -> int:
+        """Handle the next bytes of a byte stream (the frames they complete); how many
+        messages were ours."""
+        if self.conn.first_byte:
+            self.conn.auto_mavlink_version(data)
+        n = 0
+        for frame in self._reader.feed(data):
             n += self._on_frame(*frame)
         return n
 

@@ -1,4 +1,5 @@
-"""Decode the MAVLink frames of one UDP datagram, only the ones a reader uses.
+"""Decode the MAVLink frames of one UDP datagram or of a byte stream, only the ones a reader
+uses.
 
 :func:`sitl.mavlink.scan.scan` delimits the frames (exactly as pymavlink's robust parser does)
 and CRC-checks the ``fields`` ids; a :class:`FrameReader` then decodes what its caller wants:
@@ -15,6 +16,10 @@ pymavlink's ``decode`` whole. Frames of other ids are reported with the body ``N
 count them). Every bad frame (garbage, a bad CRC, an unknown incompatibility flag, a
 truncated frame, a frame pymavlink refuses) counts in :attr:`FrameReader.bad`;
 :meth:`FrameReader.read` never raises on its input.
+
+A byte stream (TCP, a serial port) is cut anywhere, a frame may arrive in pieces:
+:meth:`FrameReader.feed` reads each chunk after the incomplete frame the last one ended with
+(kept, at most one frame's bytes), the same frames and rules as one datagram of all the bytes.
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ from sitl.mavlink import scan
 #: (a frame of another id, stepped over).
 Frame = tuple[int, int, int, object]
 
+#: The most bytes :meth:`FrameReader.feed` takes at once (with an incomplete frame before
+#: them, still within the scanner's room for one datagram).
+STREAM_CHUNK = 16384
 _ZEROS = tuple(bytes(k) for k in range(256))  # padding of trailing-zero truncated payloads
 _ABSENT = object()  # kind of an id not wanted: stepped over
 _MESSAGE = None  # kind of a ``messages`` id: decoded by pymavlink
@@ -76,6 +84,7 @@ class FrameReader:
         self._frames = scan.frames_for(UDP_MAX_PACKET_LEN)
         #: the same rows as plain integers (FRAME's fields in order; a quicker ``tolist``)
         self._rows = self._frames.view(np.int64).reshape(len(self._frames), len(scan.FRAME))
+        self._partial = b""  # a byte stream's incomplete last frame (feed)
 
     def read(self, data: bytes, raw: list[bytes] | None = None) -> list[Frame]:
         """The frames of one datagram (``bytes``), in order (bad frames and garbage left out).
@@ -84,6 +93,22 @@ class FrameReader:
         """
         n = scan.scan(np.frombuffer(data, np.uint8), self._table, self._frames)
         return self.decode(data, self._rows[:n].tolist(), raw)
+
+    def feed(self, chunk: bytes, raw: list[bytes] | None = None) -> list[Frame]:
+        """The frames completed by ``chunk``, the next bytes of a byte stream (at most
+        :data:`STREAM_CHUNK`), as :meth:`read` gives them; a frame ``chunk`` ends in the middle
+        of waits for the next chunk."""
+        data = self._partial + chunk
+        n = scan.scan(np.frombuffer(data, np.uint8), self._table, self._frames)
+        rows = self._rows[:n].tolist()
+        self._partial = b""
+        if rows and rows[-1][5] == scan.TRUNCATED:
+            self._partial = data[rows.pop()[0]:]
+        return self.decode(data, rows, raw)
+
+    def forget(self) -> None:
+        """Drop a byte stream's incomplete frame (the stream ended; another one begins)."""
+        self._partial = b""
 
     def decode(self, data: bytes, rows: list, raw: list[bytes] | None = None) -> list[Frame]:
         """The frames of ``data`` that :func:`sitl.mavlink.scan.scan` found (``rows``: its

@@ -1,15 +1,17 @@
 """The project's one MAVLink frame reader (numba): a datagram split into frames.
 
-:func:`scan` walks one datagram exactly as pymavlink's robust parser delimits frames:
-MAVLink 2 (0xFD) and MAVLink 1 (0xFE) magic bytes; bytes up to the next magic byte are garbage,
-skipped; a MAVLink 2 frame with an unknown incompatibility flag is dropped whole; a truncated
-frame ends the datagram (a UDP datagram carries whole frames: a parser that waited for the
-rest would only desynchronise). The ids of a table (:func:`table`: id, CRC extra, payload
-size) are CRC-checked (CRC-16/MCRF4XX with the message's CRC extra) when they come as unsigned
-MAVLink 2; every other frame is only delimited, for pymavlink's ``decode`` to check (CRC,
-signature). Each frame, and each run of garbage, gets a row of ``frames`` (:data:`FRAME`):
-where it starts and ends, its id, source system and component, and its :data:`status
-<OK>`; rows with a status from :data:`BAD` on are bad frames, for the caller to count.
+:func:`scan` walks one datagram exactly as pymavlink's robust parser delimits frames: MAVLink 2
+(0xFD) and MAVLink 1 (0xFE) magic bytes; bytes up to the next magic byte are garbage, skipped;
+a MAVLink 2 frame with an unknown incompatibility flag is dropped whole; a truncated frame ends
+the datagram (a UDP datagram carries whole frames: a parser that waited for the rest would only
+desynchronise; a byte stream's reader keeps it for the bytes that follow,
+:meth:`sitl.mavlink.reader.FrameReader.feed`). The ids of a table (:func:`table`: id, CRC
+extra, payload size) are CRC-checked (CRC-16/MCRF4XX with the message's CRC extra) when they
+come as unsigned MAVLink 2; every other frame is only delimited, for pymavlink's ``decode`` to
+check (CRC, signature). Each frame, and each run of garbage, gets a row of ``frames``
+(:data:`FRAME`): where it starts and ends, its id, source system and component, and its
+:data:`status <OK>`; rows with a status from :data:`BAD` on are bad frames, for the caller to
+count.
 
 Who reads with it: the vehicle's standard lockstep datagram (:mod:`sitl.mavlink.fastpath`), the
 station's lockstep answer (:mod:`gcs.mavlink.wire`) and the general path of both

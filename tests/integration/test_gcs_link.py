@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from null_modem import null_modem
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink.client import (
@@ -39,24 +40,42 @@ def _warm():
     warm_kernels()
 
 
+#: The connection strings a station may use (docs/gcs-link.md): the station's and the
+#: vehicle's API link for each (``{port}``: a free port; serial: the two ends of a null modem).
+TRANSPORTS = {
+    "udpin": ("udpin:127.0.0.1:{port}", "udpout:127.0.0.1:{port}"),
+    "udpout": ("udpout:127.0.0.1:{port}", "udpin:127.0.0.1:{port}"),
+    "tcp": ("tcp:127.0.0.1:{port}", "tcpin:127.0.0.1:{port}"),
+    "tcpin": ("tcpin:127.0.0.1:{port}", "tcp:127.0.0.1:{port}"),
+    "serial": ("{station}", "{vehicle}"),
+}
+
+
 @contextlib.contextmanager
-def lockstep_link(*extra: str, sysid: int = 1, start=START, tcp: bool = False):
-    """A VehicleLink to a fresh lockstep vehicle started at ``start`` (UDP, or TCP)."""
-    api, gcs_sock = free_udp_port(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def lockstep_link(*extra: str, sysid: int = 1, start=START, transport: str = "udpin"):
+    """A VehicleLink to a fresh lockstep vehicle started at ``start`` over ``transport`` (a
+    :data:`TRANSPORTS` key). The station's end is open before the vehicle starts."""
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))  # somewhere for the GCS link to send
     args = ("--clock", "lockstep", "--start", ",".join(map(str, start)), "--local-origin",
             "home", *extra)  # (positions in the shared frame: the link maps nothing)
-    url = f"udpin:127.0.0.1:{api}"
-    if tcp:  # the vehicle listens, the station connects (pymavlink's TCP path)
-        port = free_tcp_port()
-        args, url = (*args, "--api-url", f"tcpin:127.0.0.1:{port}"), f"tcp:127.0.0.1:{port}"
-    try:
-        with sitl_process(api, gcs_sock.getsockname()[1], *args, sysid=sysid,
-                          instance=sysid - 1), \
-                VehicleLink(url, sysid=sysid, timeout=30.0) as link:
-            yield link
-    finally:
-        gcs_sock.close()
+    station, vehicle = TRANSPORTS[transport]
+    with contextlib.ExitStack() as stack:
+        stack.callback(gcs_sock.close)
+        port = free_tcp_port() if transport.startswith("tcp") else free_udp_port()
+        ends = (stack.enter_context(null_modem()) if transport == "serial"
+                else (None, None))
+        url = station.format(port=port, station=ends[0])
+        args = (*args, "--api-url", vehicle.format(port=port, vehicle=ends[1]))
+        if transport == "tcp":  # (the vehicle listens first)
+            stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
+                                             sysid=sysid, instance=sysid - 1))
+        link = stack.enter_context(VehicleLink(url, sysid=sysid, wait=False))
+        if transport != "tcp":
+            stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
+                                             sysid=sysid, instance=sysid - 1))
+        link.connect(30.0)
+        yield link
 
 
 class Replica:
@@ -262,10 +281,12 @@ def test_grants_in_flight_on_three_vehicles_at_once():
         assert links[1].grant(0) == reps[1].v.ticks  # the refused link takes new grants
 
 
-def test_tcp_link_reads_through_pymavlink_the_same_values():
-    """Non-UDP connections keep pymavlink's own reader: the same bit-exact state."""
-    with lockstep_link(tcp=True) as link:
-        assert not link.udp
+@pytest.mark.parametrize("transport", [t for t in TRANSPORTS if t != "udpin"])
+def test_every_connection_string_reads_the_same_values(transport):
+    """UDP either way, TCP either way and a serial port: the same bit-exact state as the
+    replica's through every connection (a byte stream's frames cut anywhere)."""
+    with lockstep_link(transport=transport) as link:
+        assert link.udp == transport.startswith("udp")
         rep = Replica(link)
         (target,) = take_off([link], [rep])
         for _ in range(100):

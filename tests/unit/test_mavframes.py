@@ -3,6 +3,8 @@ fatal."""
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from fastcrc.crc16 import mcrf4xx
 from hypothesis import given, settings
@@ -100,6 +102,30 @@ def chunk(draw) -> bytes:
 def test_same_frames_as_pymavlinks_robust_parser(chunks):
     data = b"".join(chunks)
     assert decoded(data) == pymavlink_frames(data)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(chunk(), max_size=12), st.lists(st.integers(0, 4000), max_size=8))
+def test_a_byte_stream_cut_anywhere_gives_the_frames_of_its_bytes(chunks, cuts):
+    """feed: the frames of a stream are those of all its bytes read as one, wherever the reads
+    cut it (a frame split between two reads included)."""
+    data = b"".join(chunks)
+    points = sorted({min(c, len(data)) for c in cuts} | {0, len(data)})
+    r = reader()
+    fed = [key(f) for a, b in itertools.pairwise(points) for f in r.feed(data[a:b])
+           if f[3] is not None]
+    assert fed == decoded(data)
+
+
+def test_a_frame_split_over_reads_waits_for_its_rest():
+    frames = bytes(lpn(1, 2, 3, 4, 5, 6).pack(packer(7))) * 2
+    r = reader()
+    assert r.feed(frames[:30]) == []  # (the first frame is 48 bytes)
+    assert [f[:3] for f in r.feed(frames[30:70])] == [(LPN, 7, 1)]
+    assert [f[:3] for f in r.feed(frames[70:])] == [(LPN, 7, 1)]
+    r.feed(frames[:30])
+    r.forget()  # a new stream: the first one's rest is not a frame's
+    assert r.feed(frames[30:48]) == [] and r.bad == 1
 
 
 @settings(max_examples=300, deadline=None)
