@@ -7,8 +7,9 @@ the shared tools folder beside the repository. A test that needs one skips, sayi
 variable to set, where it is absent.
 
 Every instance gets its own working folder and only OS-chosen free ports: ArduCopter's
-SERIAL0 is a UDP client of the station's port (SERIAL1/2 to free ports nobody reads; its
-instance number ``-I`` is chosen so that its RC input port 5501 + 10 I is free); PX4's
+SERIAL0 is a UDP client of the station's port, or its own default, a TCP server on
+5760 + 10 I, or a serial port (SERIAL1/2 to free ports nobody reads; its instance number ``-I``
+is chosen so that its RC input port 5501 + 10 I and its TCP port 5760 + 10 I are free); PX4's
 start-up script for MAVLink is rewritten in the unpacked copy so that the instance opens its
 API link alone, on ports given by the test, with the system id given by the test.
 """
@@ -55,13 +56,21 @@ mavlink start -x -u $QSWARM_PX4_PORT_LOCAL -r 4000000 -f -m onboard -o $QSWARM_P
 """
 
 
+#: ArduCopter SITL's SERIAL0 by default: a TCP server on this port + 10 * instance
+ARDUPILOT_TCP_BASE = 5760
+_ARDUPILOT_RC_BASE = 5501  # its RC input (UDP) port + 10 * instance
+
+
 def ardupilot_instance_number() -> int:
-    """An instance number ``-I`` whose RC input port (5501 + 10 I) is free now."""
+    """An instance number ``-I`` whose RC input port (UDP 5501 + 10 I) and SERIAL0 TCP port
+    (5760 + 10 I) are free now."""
     for _ in range(200):
         i = random.randrange(10, 400)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s, \
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp, \
+                socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp, \
                 contextlib.suppress(OSError):
-            s.bind(("0.0.0.0", 5501 + 10 * i))
+            udp.bind(("0.0.0.0", _ARDUPILOT_RC_BASE + 10 * i))
+            tcp.bind(("0.0.0.0", ARDUPILOT_TCP_BASE + 10 * i))
             return i
     raise RuntimeError("no free ArduCopter instance number")
 
@@ -78,18 +87,24 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, wait_s: float = 5.0
 
 
 @contextlib.contextmanager
-def arducopter(workdir: Path, sysid: int, home: tuple, port: int,
-               speedup: float = 1.0) -> Iterator[subprocess.Popen]:
+def arducopter(workdir: Path, sysid: int, home: tuple, port: int | None,
+               speedup: float = 1.0, serial0: str | None = None,
+               instance: int | None = None) -> Iterator[subprocess.Popen]:
     """One ArduCopter SITL quad with system id ``sysid`` standing at ``home`` (lat, lon, alt
-    AMSL, heading), its MAVLink on SERIAL0 sent to UDP ``127.0.0.1:port``; stopped at exit."""
+    AMSL, heading), its MAVLink on SERIAL0 sent to UDP ``127.0.0.1:port``, or else on
+    ``serial0`` (an ArduPilot device string, e.g. ``uart:/dev/pts/3:115200``), or with both
+    None on its default, a TCP server on ``ARDUPILOT_TCP_BASE + 10 * instance`` (``instance``
+    None: :func:`ardupilot_instance_number`); stopped at exit."""
     workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "id.parm").write_text(f"MAV_SYSID {sysid}\n")
     spare = free_udp_ports(2)
+    if port is not None:
+        serial0 = f"udpclient:127.0.0.1:{port}"
     cmd = [str(ARDUPILOT), "--model", "quad", "--speedup", f"{speedup:g}", "-I",
-           str(ardupilot_instance_number()), "-w",
+           str(ardupilot_instance_number() if instance is None else instance), "-w",
            "--defaults", f"{ARDUPILOT_PARM},{workdir / 'id.parm'}",
            "--home", ",".join(f"{v:.9f}" if k < 2 else f"{v:g}" for k, v in enumerate(home)),
-           "--serial0", f"udpclient:127.0.0.1:{port}",
+           *(("--serial0", serial0) if serial0 else ()),
            "--serial1", f"udpclient:127.0.0.1:{spare[0]}",
            "--serial2", f"udpclient:127.0.0.1:{spare[1]}"]
     log = open(workdir / "arducopter.log", "wb")  # noqa: SIM115 (closed below)

@@ -7,17 +7,27 @@ answering within 1.5 s once the process is killed."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from autopilots import arducopter, needs_ardupilot, needs_px4, px4, px4_bundle
+from autopilots import (
+    ARDUPILOT_TCP_BASE,
+    arducopter,
+    ardupilot_instance_number,
+    needs_ardupilot,
+    needs_px4,
+    px4,
+    px4_bundle,
+)
+from null_modem import null_modem
 
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.startup import check_starts, make_safe, start_vehicle, wait_ready
-from gcs.mavlink.watch import LOST, LOST_AFTER_S
+from gcs.mavlink.watch import LOST, LOST_AFTER_S, RESET
 from gcs.sim.scenario import DEFAULT_ORIGIN
 from sitl.launch import free_udp_port
 from sitl.model.origin import origin_point, vehicle_origin
@@ -59,29 +69,63 @@ def _fly_east(link: VehicleLink, sim_speed: float, lines: list[str]) -> None:
 
 
 def _assert_lost_when_killed(link: VehicleLink, proc) -> None:
+    """Killed, the vehicle is lost within 1.5 s: by its silence, or at once where the
+    connection ends with the process (TCP: a ``reset``)."""
     proc.send_signal(signal.SIGKILL)
     killed = time.monotonic()
     events = []
     while not events and time.monotonic() - killed < 3.0:
         link.poll(0.05)
         events = link.events()
-    assert [e.kind for e in events] == [LOST]
+    stream_ends = link.conn.address.startswith("tcp:")
+    assert [e.kind for e in events] == [RESET if stream_ends else LOST]
     assert events[0].wall_s - killed < 1.5
-    assert make_safe(link, timeout=0.5).startswith("could not switch it to hold")  # no raise
+    said = make_safe(link, timeout=0.5)  # no raise
+    assert said == "connection lost: left to its own failsafe" if stream_ends \
+        else said.startswith("could not switch it to hold")
+
+
+@contextlib.contextmanager
+def _arducopter_link(tmp_path: Path, link: str):
+    """ArduCopter (system id 3) and the station's VehicleLink to it over ``link``: ``udpin``
+    (SERIAL0 a UDP client of the station), ``tcp`` (its default SERIAL0, a TCP server) or
+    ``serial`` (SERIAL0 a UART, the two ends of a null modem); connected."""
+    home = (*_home(), 0.0)
+    with contextlib.ExitStack() as stack:
+        if link == "tcp":
+            instance = ardupilot_instance_number()
+            proc = stack.enter_context(arducopter(tmp_path, 3, home, None, ARDUPILOT_SPEEDUP,
+                                                  instance=instance))
+            url = f"tcp:127.0.0.1:{ARDUPILOT_TCP_BASE + 10 * instance}"
+        elif link == "serial":
+            station, vehicle = stack.enter_context(null_modem())
+            url = station
+        else:
+            port = free_udp_port()
+            url = f"udpin:127.0.0.1:{port}"
+        vl = stack.enter_context(VehicleLink(url, sysid=3, rate_hz=10.0, wait=False,
+                                             frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0))
+        if link == "serial":
+            proc = stack.enter_context(arducopter(tmp_path, 3, home, None, ARDUPILOT_SPEEDUP,
+                                                  serial0=f"uart:{vehicle}:115200"))
+        elif link == "udpin":
+            proc = stack.enter_context(arducopter(tmp_path, 3, home, port, ARDUPILOT_SPEEDUP))
+        vl.connect(60.0)
+        yield vl, proc
 
 
 @needs_ardupilot
-def test_arducopter_arms_takes_off_and_follows_setpoints(tmp_path: Path):
-    port, lines = free_udp_port(), []
-    with VehicleLink(f"udpin:127.0.0.1:{port}", sysid=3, rate_hz=10.0, wait=False,
-                     frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
-            arducopter(tmp_path, 3, (*_home(), 0.0), port, ARDUPILOT_SPEEDUP) as proc:
-        link.connect(60.0)
-        assert link.flavour == "ardupilot"
-        _fly_east(link, ARDUPILOT_SPEEDUP, lines)
-        assert link.mode_name == "GUIDED"
+@pytest.mark.parametrize("link", ["udpin", "tcp", "serial"])
+def test_arducopter_arms_takes_off_and_follows_setpoints(tmp_path: Path, link: str):
+    """Over a UDP link, over its default TCP server and over a serial port alike (its
+    readiness needs EKF_STATUS_REPORT, which a byte stream must deliver whole)."""
+    lines = []
+    with _arducopter_link(tmp_path, link) as (vl, proc):
+        assert vl.flavour == "ardupilot"
+        _fly_east(vl, ARDUPILOT_SPEEDUP, lines)
+        assert vl.mode_name == "GUIDED"
         assert any("waiting" in line for line in lines)  # it came up unarmable
-        _assert_lost_when_killed(link, proc)
+        _assert_lost_when_killed(vl, proc)
 
 
 @needs_px4
