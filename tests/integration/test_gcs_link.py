@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from autopilots import wait_for
 from null_modem import null_modem
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -70,12 +71,23 @@ def lockstep_link(*extra: str, sysid: int = 1, start=START, transport: str = "ud
         if transport == "tcp":  # (the vehicle listens first)
             stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
                                              sysid=sysid, instance=sysid - 1))
+            assert wait_for(lambda: _tcp_port_taken(port), 60.0)
         link = stack.enter_context(VehicleLink(url, sysid=sysid, wait=False))
         if transport != "tcp":
             stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
                                              sysid=sysid, instance=sysid - 1))
         link.connect(30.0)
         yield link
+
+
+def _tcp_port_taken(port: int) -> bool:
+    """Whether something listens on TCP ``port`` (binding it fails; nothing connects to it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+        return False
 
 
 class Replica:
