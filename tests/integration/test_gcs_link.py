@@ -9,7 +9,6 @@ import time
 
 import numpy as np
 import pytest
-from autopilots import wait_for
 from null_modem import null_modem
 from pymavlink.dialects.v20 import common as mavlink
 
