@@ -27,7 +27,9 @@ watch (:mod:`gcs.mavlink.watch`: disarm, foreign mode change, lost telemetry, re
 from __future__ import annotations
 
 import enum
+import errno
 import math
+import socket
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -40,6 +42,7 @@ from pymavlink.dialects.v20 import common as m
 from gcs.mavlink.readiness import Readiness
 from gcs.mavlink.watch import RESET, LinkEvent, Watch
 from gcs.mavlink.wire import ACK_FIELDS, ANSWER, HAS_ACK, HAS_ATTITUDE, HAS_LPN, scan_answer
+from sitl.errors import ConfigError
 from sitl.mavlink.constants import APM_NAMES, PX4_NAMES
 from sitl.mavlink.reader import STREAM_CHUNK, FrameReader
 from sitl.model.frames import yaw_ned_to_enu
@@ -103,6 +106,27 @@ class Ack(NamedTuple):
     target_component: int
 
 
+def refuse_taken_port(url: str) -> None:
+    """A ``udpin:``/``udp:`` link's port must be free: pymavlink binds it with SO_REUSEADDR,
+    which on Linux lets a second process (a second station on the same vehicles) share it
+    silently. A bind without it fails at once where any socket holds the port: a
+    :class:`~sitl.errors.ConfigError` (one line, exit 2)."""
+    kind, _, where = url.partition(":")
+    host, _, port = where.rpartition(":")
+    if kind not in ("udpin", "udp") or not port.isdigit() or int(port) == 0:
+        return
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", int(port)))
+    except OSError as exc:
+        if exc.errno != errno.EADDRINUSE:
+            raise
+        raise ConfigError(url, "(port)", f"UDP port {port} is taken by another process (a "
+                          "second station on the same vehicles?)") from None
+    finally:
+        probe.close()
+
+
 class LinkReader:
     """The reading half of a vehicle link (module docstring): the connection, the state.
 
@@ -111,6 +135,7 @@ class LinkReader:
 
     def __init__(self, url: str, sysid: int | None, source_system: int,
                  source_component: int, frame_origin=None) -> None:
+        refuse_taken_port(url)
         self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                source_component=source_component,
                                                dialect="common")
