@@ -61,7 +61,7 @@ def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
 def add_station_arguments(parser: argparse.ArgumentParser) -> None:
     """Lost vehicles, taking over and signing (``run`` and ``gcs``)."""
     from gcs.station.membership import LEADER_POLICIES
-    from gcs.station.watch import LOST_AFTER_S
+    from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S
 
     parser.add_argument(
         "--on-leader-lost", choices=LEADER_POLICIES, default="continue",
@@ -70,7 +70,12 @@ def add_station_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--lost-after", type=float, default=LOST_AFTER_S, metavar="S",
         help=f"a vehicle whose link is silent this long [wall s] is lost (default "
-        f"{LOST_AFTER_S:g})")
+        f"{LOST_AFTER_S:g}; lockstep: --lockstep-lost-after)")
+    parser.add_argument(
+        "--lockstep-lost-after", type=float, default=LOCKSTEP_LOST_AFTER_S, metavar="S",
+        help="lockstep: a vehicle whose tick grant stays unanswered this long [wall s] is "
+        f"lost; a slower one is waited for (default {LOCKSTEP_LOST_AFTER_S:g}; the same "
+        "on every station of a swarm)")
     parser.add_argument(
         "--signing-key", metavar="FILE", default=None,
         help="MAVLink 2 signing on every link and signed bus states, with the swarm's key "
@@ -161,8 +166,10 @@ class Progress:
 def _check_clock(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ConfigError("--speed", str(args.speed), "must be > 0")
-    if not (math.isfinite(args.lost_after) and args.lost_after > 0):
-        raise ConfigError("--lost-after", str(args.lost_after), "must be > 0")
+    for flag, value in (("--lost-after", args.lost_after),
+                        ("--lockstep-lost-after", args.lockstep_lost_after)):
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(flag, str(value), "must be > 0")
 
 
 def _check_out(folder) -> None:
@@ -219,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
                 idle_cpus=args.idle_cpus,
                 leader_policy=args.on_leader_lost,
                 lost_after_s=args.lost_after,
+                lockstep_lost_after_s=args.lockstep_lost_after,
                 signing_key=args.signing_key,
                 allow_commands_from=args.allow_commands_from,
             )
@@ -270,6 +278,7 @@ def run_gcs(args: argparse.Namespace) -> int:
             flight, report = fly_station(
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
                 leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
+                lockstep_lost_after_s=args.lockstep_lost_after,
             )
         except LinkError:  # a vehicle that cannot start: any that took off is left holding;
             leave_safe(list(links.values()))  # then the partial run folder and one line, exit 3

@@ -16,7 +16,7 @@ group (the station's) resends sooner, after :data:`RESEND_FACTOR` times its typi
 time (a running mean of the grants answered at the first try), at least
 :data:`RESEND_MIN_S`, so a lost datagram costs milliseconds, not a quarter second. A repeat
 runs no tick twice, so resending early changes nothing but the wall time. :meth:`LinkGroup.finish`
-can give up on a link (``give_up``: e.g. its process died or it has not answered for a second):
+can give up on a link (``give_up``: e.g. its process died or it has not answered for a minute):
 that link's grant is abandoned and the link listed in :attr:`LinkGroup.given_up`, the others
 are collected as usual.
 """
@@ -256,8 +256,9 @@ class LinkGroup:
         :class:`gcs.mavlink.errors.CommandRejectedError` for a refused grant and
         :class:`LinkTimeoutError` if they are not all answered within ``timeout`` s; whatever
         ends the iteration early abandons the grants still in flight. ``give_up(link,
-        waited_s)``, asked every :data:`GIVE_UP_CHECK_S` for each link still waiting: True
-        abandons that link's grant and lists it in :attr:`given_up` instead."""
+        waited_s)``, asked every :data:`GIVE_UP_CHECK_S` for each link still waiting and once
+        more at the timeout: True abandons that link's grant and lists it in :attr:`given_up`
+        instead."""
         links, polls = self.links, self._polls
         for link in links:
             if link.pending is None:
@@ -278,7 +279,7 @@ class LinkGroup:
             while waiting:
                 now = time.monotonic()
                 if now >= wake:
-                    if now >= check_at:
+                    if now >= check_at or (give_up is not None and now >= deadline):
                         for j in sorted(waiting):
                             if give_up(links[j], now - started):
                                 links[j].abandon_grant()

@@ -31,7 +31,7 @@ from gcs.sim.scenario import ResolvedScenario
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
 from gcs.station.takeover import bring_up
-from gcs.station.watch import LOST_AFTER_S, LinkWatch
+from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
 from sitl.jit import compile_kernels
 from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
@@ -122,6 +122,7 @@ def fly_sitl(
     idle_cpus: str | None = None,
     leader_policy: str = "continue",
     lost_after_s: float = LOST_AFTER_S,
+    lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S,
     signing_key: str | None = None,
     allow_commands_from: list[str] = (),
     events: Callable[[str], None] | None = None,
@@ -180,9 +181,10 @@ def fly_sitl(
         )
         res, agents = bring_up(res, dict(zip(sysids, links, strict=True)), bus,
                                lockstep=clock == "lockstep", say=_quiet)
-        watches = {sysid: LinkWatch(link, proc, lost_after_s)
+        watches = {sysid: LinkWatch(link, proc, lost_after_s, lockstep_lost_after_s)
                    for sysid, link, proc in zip(sysids, links, procs, strict=True)}
         return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
                            watches=watches, leader_policy=leader_policy,
-                           lost_after_s=lost_after_s, safe_mode=None,
+                           lost_after_s=lost_after_s,
+                           lockstep_lost_after_s=lockstep_lost_after_s, safe_mode=None,
                            **({"events": events} if events else {}))

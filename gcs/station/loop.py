@@ -32,12 +32,14 @@ state rows and the guidance points are computed from them once, after the flight
 functions on the same values: the same numbers as per tick).
 
 **Lost vehicles** (:mod:`gcs.station.membership`, :mod:`gcs.station.watch`). An own vehicle
-whose process exited, whose link is silent for ``lost_after_s`` (lockstep: its grant
-unanswered that long) or, realtime, that was disarmed or switched to a mode the station did
-not set, or whose connection was reset, is declared lost on the bus at the tick it was found.
-A remote one is lost when its state carries the ``LOST`` flag or its owner's liveliness has
-been gone for ``lost_after_s`` while the station's bus is connected (lockstep: while the
-station waits for its state); a bus cut off from every router and peer loses nobody. The
+whose process exited or, realtime, whose link is silent for ``lost_after_s``, that was
+disarmed or switched to a mode the station did not set, or whose connection was reset, or,
+lockstep, whose grant stays unanswered for ``lockstep_lost_after_s`` (a slow vehicle is
+waited for), is declared lost on the bus at the tick it was found. A remote one is lost when
+its state carries the ``LOST`` flag or its owner's liveliness has been gone for
+``lost_after_s`` while the station's bus is connected (lockstep: while the station waits for
+its state, up to :data:`TICK_MARGIN_S` longer than ``lockstep_lost_after_s``: its own station
+may be waiting for it); a bus cut off from every router and peer loses nobody. The
 station says so in one line, re-parents the survivors and flies on with them; lockstep waits
 only for the survivors' states from then on. A lost leader: ``leader_policy`` (continue /
 hold / land).
@@ -68,13 +70,15 @@ from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
 from gcs.station.record import Record
-from gcs.station.watch import LOST_AFTER_S, LinkWatch
+from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
 
 Clock = Literal["lockstep", "realtime"]
 #: lockstep: wait this long for every vehicle's first state and first interval (the vehicles
 #: may load their kernels then)
 STARTUP_TIMEOUT_S = 60.0
-TICK_TIMEOUT_S = 10.0  #: lockstep: then this long per tick
+#: lockstep: then per tick, this much longer than ``lockstep_lost_after_s``: a remote
+#: vehicle's state (its own station declares it lost after that bound) [wall s]
+TICK_MARGIN_S = 10.0
 _FORMATION, _LOST = int(StateFlags.FORMATION), int(StateFlags.LOST)
 _WAIT_SLICE_S = 0.1  #: lockstep: a missing state is looked into this often [wall s]
 
@@ -131,21 +135,24 @@ def fly_station(
     watches: dict[int, LinkWatch] | None = None,
     leader_policy: str = "continue",
     lost_after_s: float = LOST_AFTER_S,
+    lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S,
     events: Callable[[str], None] = say,
     safe_mode: str | None = "hold",
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
     mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
-    own sysid, how its loss is seen (default: its link alone; realtime, the link's in-flight
-    events, :mod:`gcs.station.watch`). Returns the flight (with the links' events) and the
-    schedule report (with the losses, ``lost_vehicles``); raises :class:`FlightInterruptedError`
-    when it ends early. However it ends, every own vehicle is then left in ``safe_mode``
-    (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops the vehicles itself)."""
+    own sysid, how its loss is seen (default: its link alone, with ``lost_after_s`` and
+    ``lockstep_lost_after_s``, :mod:`gcs.station.watch`). Returns the flight (with the links'
+    events) and the schedule report (with the losses, ``lost_vehicles``); raises
+    :class:`FlightInterruptedError` when it ends early. However it ends, every own vehicle is
+    then left in ``safe_mode`` (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops
+    the vehicles itself)."""
     links = [agent.link for agent in agents]
     for link in links:
         link.watch(None if clock == "lockstep" else lost_after_s)
     station = _Station(res, agents, bus, list(sysids), clock, speed, progress,
-                       watches or {}, leader_policy, lost_after_s, events)
+                       watches or {}, leader_policy, lost_after_s, lockstep_lost_after_s,
+                       events)
     try:
         return station.fly()
     except BaseException as exc:
@@ -159,16 +166,18 @@ class _Station:
     """One flight of :func:`fly_station`."""
 
     def __init__(self, res, agents, bus, sysids, clock, speed, progress, watches,
-                 leader_policy, lost_after_s, events) -> None:
+                 leader_policy, lost_after_s, lockstep_lost_after_s, events) -> None:
         sc = res.scenario
         self.res, self.bus, self.sysids, self.clock, self.speed = res, bus, sysids, clock, speed
         self.progress, self.events = progress, events
         self.agents = list(agents)
         self.loop = agents[0].loop
         self.members = Membership(self.loop, sysids, leader_policy)
-        self.watches = {a.sysid: watches.get(a.sysid) or LinkWatch(a.link, None, lost_after_s)
+        self.watches = {a.sysid: watches.get(a.sysid)
+                        or LinkWatch(a.link, None, lost_after_s, lockstep_lost_after_s)
                         for a in agents}
         self.lost_after_s = lost_after_s
+        self.tick_timeout_s = lockstep_lost_after_s + TICK_MARGIN_S  #: lockstep, per tick
         self.own = {a.sysid for a in agents}
         self.period = 1.0 / sc.outer_hz
         self.starts = [tuple(map(float, start)) for start in sc.starts_m]
@@ -196,15 +205,16 @@ class _Station:
         self.wall_start = time.perf_counter()
         self.wall_start_monotonic = time.monotonic()
         together, members = self.together, self.members
+        first_timeout = max(STARTUP_TIMEOUT_S, self.tick_timeout_s)  # (lockstep, tick 0)
         if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
             for agent in self.agents:
                 agent.link.send_grant(0)
-            self._collect(0, 0.0, STARTUP_TIMEOUT_S, startup=True)
+            self._collect(0, 0.0, first_timeout, startup=True)
         while True:
             tick = self.tick
             t_s = tick * period
             if lockstep:
-                timeout = STARTUP_TIMEOUT_S if tick == 0 else TICK_TIMEOUT_S
+                timeout = first_timeout if tick == 0 else self.tick_timeout_s
                 full, stale = self._lockstep_states(tick, t_s, timeout)
             else:
                 self.max_late = max(self.max_late, _sleep_until(self.wall_start + t_s / self.speed))

@@ -5,10 +5,11 @@
 (:mod:`gcs.mavlink.watch`: nothing heard for ``lost_after_s`` of wall time, a disarm, a mode
 the station did not set, a reset connection) each make the vehicle lost, with the event's
 text as the cause; every event is kept (:attr:`LinkWatch.events`) for ``summary.json``.
-Lockstep: no answer to the tick's grant (resent meanwhile) for ``lost_after_s``. A lockstep
-vehicle whose process the station owns and sees running is given :data:`OWNED_SILENT_S`
-instead: on a busy machine a live vehicle can take longer than a second over a tick (its first
-ticks load kernels), and losing a live vehicle would change a deterministic run.
+Lockstep: a live vehicle that is slow is waited for (a loaded machine, a kernel being
+compiled, a paused container or process all look alike on the link: nothing comes back), so
+a vehicle is lost only when its process exits (where the station owns it) or when the
+tick's grant, resent meanwhile, stays unanswered for ``lockstep_lost_after_s``
+(:data:`LOCKSTEP_LOST_AFTER_S` by default, ``--lockstep-lost-after``).
 """
 
 from __future__ import annotations
@@ -17,16 +18,18 @@ import subprocess
 
 from gcs.mavlink.watch import LOST_AFTER_S, LinkEvent
 
-#: Lockstep, a running process the station owns: lost after this long without an answer [s].
-OWNED_SILENT_S = 10.0
+#: Lockstep: a vehicle whose tick grant stays unanswered this long is lost [wall s]
+LOCKSTEP_LOST_AFTER_S = 60.0
 
 
 class LinkWatch:
     """Loss detection of one own vehicle (module docstring)."""
 
     def __init__(self, link, proc: subprocess.Popen | None = None,
-                 lost_after_s: float = LOST_AFTER_S) -> None:
+                 lost_after_s: float = LOST_AFTER_S,
+                 lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S) -> None:
         self.link, self.proc, self.lost_after_s = link, proc, lost_after_s
+        self.lockstep_lost_after_s = lockstep_lost_after_s
         self.events: list[LinkEvent] = []  #: the link's in-flight events so far
 
     def exited(self) -> str | None:
@@ -51,8 +54,6 @@ class LinkWatch:
         cause = self.exited()
         if cause is not None:
             return cause
-        limit = self.lost_after_s if self.proc is None else max(self.lost_after_s,
-                                                                OWNED_SILENT_S)
-        if waited_s >= limit:
+        if waited_s >= self.lockstep_lost_after_s:
             return f"no answer to the tick grant for {waited_s:.1f} s"
         return None
