@@ -9,8 +9,9 @@ COPY sitl ./sitl
 COPY gcs ./gcs
 COPY configs ./configs
 RUN pip install --no-cache-dir -e . \
-    # compile the numba kernels into the image: containers start warm
-    && python -c "from sitl.launch import warm_kernels; warm_kernels()"
+    # compile every role's numba kernels into the image (vehicles, stations, the engine, the
+    # run folder's metrics): containers start warm and no kernel compiles during a flight
+    && qswarm warm
 
 # Run folders (summary.json, trajectory.csv, tlogs, plots) go here; mount a volume on it.
 VOLUME /app/runs

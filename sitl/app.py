@@ -26,6 +26,7 @@ from pathlib import Path
 
 from sitl.claim import claim_link
 from sitl.errors import ConfigError
+from sitl.warmups import VEHICLE
 
 API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 convention)
 GCS_PORT = 14550  #: ground-control link remote port, shared by all vehicles
@@ -86,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.launch import warm_kernels
+    from sitl.jit import compile_kernels
     from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
     from sitl.mavlink.server import MavlinkServer
     from sitl.model.params import load_vehicle
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             set_param(vehicle, PARAM_INDEX[name], float(raw))
         except (ValueError, ParamError) as exc:
             raise ConfigError("--param", name, str(exc)) from None
-    warm_kernels(cfg)  # load the kernels now, not at the first grant (a lockstep stall)
+    compile_kernels((VEHICLE,))  # loaded now (compiled if need be), not at the first grant
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
     server = MavlinkServer(vehicle, sysid, origin, api_url, args.gcs_url,

@@ -23,10 +23,10 @@ call.
 
 **Reporting.** :class:`CompileProgress` tells the user what is compiling and about how long it
 takes (one refreshing line on a terminal, plain lines otherwise), counting numba's
-``numba:compile`` events; :func:`compile_kernels` runs the warm-ups a command needs, some in
-child processes (:func:`main`) so the cores compile in parallel, and records in the cache
-folder which roles are compiled (and in ``~/.cache/qswarm`` how many kernels each took and
-how long: the next version's estimate).
+``numba:compile`` events; :func:`compile_kernels` warms the roles a command needs
+(:mod:`sitl.warmups`), some in child processes (:func:`main`) so the cores compile in
+parallel, and records in the cache folder which roles are compiled (and in ``~/.cache/qswarm``
+how many kernels each took and how long: the next version's estimate).
 """
 
 from __future__ import annotations
@@ -34,7 +34,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
-import importlib
 import importlib.abc
 import importlib.machinery
 import json
@@ -43,7 +42,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 #: packages whose kernels use the content-keyed cache and the plain-typed calls
@@ -363,23 +362,26 @@ class CompileProgress:
         return took
 
 
-def compile_kernels(here: dict[str, Callable[[], object]],
-                    children: dict[str, str] | None = None, stream=None) -> None:
-    """Run the warm-ups of the roles not yet compiled for this version: ``children`` (role ->
-    ``module:function``) each in a child process (:func:`main`), ``here`` (role -> function)
-    in this process meanwhile; with :class:`CompileProgress` over all of them. Nothing is shown
-    when every role is compiled. A warm-up that fails is left to the command itself (it
-    compiles what it needs when it needs it and reports its own errors). The line shows at
-    once when this version's cache is empty, else only when a kernel starts compiling (the
-    cache held them all but the role was not recorded: nothing to say)."""
-    children = {r: t for r, t in (children or {}).items() if not is_compiled(r)}
-    here = {r: f for r, f in here.items() if not is_compiled(r)}
-    if not (children or here):
-        return
-    estimates = {r: estimate(r) for r in [*children, *here]}
+def compile_kernels(here: Sequence[str] = (), children: Sequence[str] = (), res=None,
+                    stream=None) -> None:
+    """Warm the roles a command needs (:func:`sitl.warmups.warm`): ``here`` in this process
+    (compiled if this version's cache lacks them, else loaded: the command calls them next),
+    with the scenario ``res`` it flies; ``children`` each in a child process (:func:`main`)
+    meanwhile, only if not compiled yet (the command's own child processes load them). With
+    :class:`CompileProgress` over the roles that compile; nothing is shown when every role
+    is compiled. A warm-up that fails is left to the command itself (it compiles what it
+    needs when it needs it and reports its own errors). The line shows at once when this
+    version's cache is empty, else only when a kernel starts compiling (the cache held them
+    all but the role was not recorded: nothing to say)."""
+    from sitl.warmups import warm
+
+    children = [r for r in children if not is_compiled(r)]
+    cold = [*children, *(r for r in here if not is_compiled(r))]
+    estimates = {r: estimate(r) for r in cold}
     total = sum(n for n, _ in estimates.values())
-    seconds = max(sum(estimates[r][1] for r in children), sum(estimates[r][1] for r in here))
-    counts = dict.fromkeys(estimates, 0)
+    seconds = max(sum(estimates[r][1] for r in children),
+                  sum(estimates[r][1] for r in cold if r not in children))
+    counts = dict.fromkeys([*children, *here], 0)
     lock = threading.Lock()
     shown: list[CompileProgress] = []
 
@@ -393,12 +395,12 @@ def compile_kernels(here: dict[str, Callable[[], object]],
         counts[role] = n
         shown[0].update(sum(counts.values()))
 
-    if not any(cache_dir().glob("*/*.nbi")):
+    if cold and not any(cache_dir().glob("*/*.nbi")):
         started()
 
     procs = []
-    for role, target in children.items():
-        proc = subprocess.Popen([sys.executable, "-c", _CHILD, role, target],
+    for role in children:
+        proc = subprocess.Popen([sys.executable, "-c", _CHILD, role],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                 stdin=subprocess.DEVNULL)
         reader = threading.Thread(target=_read_counts, args=(proc, role, show, started),
@@ -406,10 +408,10 @@ def compile_kernels(here: dict[str, Callable[[], object]],
         reader.start()
         procs.append((proc, reader))
     try:
-        for role, warm in here.items():
+        for role in here:
             start = time.perf_counter()
             with counting_compiles(functools.partial(show, role), started) as n:
-                ok = _try(warm)
+                ok = _try(functools.partial(warm, role, res))
             if ok:
                 mark_compiled(role, n[0], time.perf_counter() - start)
         for proc, reader in procs:
@@ -442,19 +444,16 @@ def _try(warm: Callable[[], object]) -> bool:
     return True
 
 
-def _resolve(target: str) -> Callable[[], object]:
-    module, _, name = target.partition(":")
-    return getattr(importlib.import_module(module), name)
-
-
 _CHILD = "import sys; from sitl.jit import main; sys.exit(main(sys.argv[1:]))"
 
 
 def main(argv: list[str]) -> int:
-    """A warm-up child's ``ROLE MODULE:FUNCTION``: call the warm-up, print ``start`` when the
-    first kernel starts compiling and the count of compiled kernels after each, record the
-    role as compiled."""
-    role, target = argv
+    """A warm-up child's ``ROLE``: warm the role (:func:`sitl.warmups.warm`), print ``start``
+    when the first kernel starts compiling and the count of compiled kernels after each,
+    record the role as compiled."""
+    from sitl.warmups import warm
+
+    (role,) = argv
     start = time.perf_counter()
     first = []
 
@@ -464,6 +463,6 @@ def main(argv: list[str]) -> int:
             print("start", flush=True)
 
     with counting_compiles(lambda n: print(n, flush=True), started) as n:
-        _resolve(target)()
+        warm(role)
     mark_compiled(role, n[0], time.perf_counter() - start)
     return 0

@@ -304,9 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bus", type=int, default=1_000_000, help="payloads at the bus")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
-    from sitl.launch import warm_kernels
+    from sitl.warmups import VEHICLE, warm
 
-    warm_kernels()
+    warm(VEHICLE)
     if args.frames:
         vehicle = fuzz_vehicle(args.frames, args.seed, report_every=100_000)
         print("vehicle:", {k: v for k, v in vehicle.items() if k != "handled_messages"})

@@ -35,12 +35,13 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process, warm_kernels
+from sitl.launch import sitl_process
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink.framing import install_fast_pack
 from sitl.mavlink.reader import FrameReader
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 from sitl.probe import Client
+from sitl.warmups import VEHICLE, warm
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 _SETPOINT_S = 0.02  #: the realtime station's setpoint period [s] (50 Hz)
@@ -254,7 +255,7 @@ def _outer_loop_rate(seconds: float, lean: bool, ticks_per_grant: int = 10
 
 def bench_sitl(realtime_s: float = 10.0, lockstep_s: float = 3.0) -> list[dict]:
     """Measure one SITL vehicle; see the module docstring for the rows."""
-    warm_kernels()
+    warm(VEHICLE)
     rest_cpu, _ = _realtime(realtime_s, hover=False)
     hover_cpu, stats = _realtime(realtime_s, hover=True)
     rows = [

@@ -31,6 +31,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "departures": ("gcs.cli.studies",
                    "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
+    "warm": ("gcs.cli.warm", "compile the numba kernels of every role (an install, an image)"),
 }
 
 
@@ -86,24 +87,16 @@ def main(argv: list[str] | None = None) -> int:
 
 def _compile_first(args: argparse.Namespace) -> None:
     """The kernels of subcommands whose own modules do not compile them up front (``run``,
-    ``gcs`` and ``vehicles`` do), with the first-run progress line: ``sitl`` (the vehicle's),
+    ``gcs``, ``vehicles``, ``sitl`` and ``warm`` do), with the first-run progress line:
     ``compare``, ``sweep``, ``study`` and ``departures`` (the in-process engine's, once here
     rather than in every worker process: the workers load them from the cache)."""
-    from sitl.jit import compile_kernels
-
-    if args.command == "sitl":
-        from sitl.launch import warm_kernels
-
-        compile_kernels({"vehicle": warm_kernels})
-    elif args.command in ("compare", "sweep", "study", "departures"):
-        import functools
-
-        from gcs.cli.warm import METRICS, warm_engine
+    if args.command in ("compare", "sweep", "study", "departures"):
         from gcs.sim.scenario import load_scenario
+        from sitl.jit import compile_kernels
+        from sitl.warmups import ENGINE, METRICS
 
-        short = load_scenario(getattr(args, "scenario", "case1_big_obstacle"),
-                              [*args.overrides, "mission.max_time_s=0"])
-        compile_kernels({"engine": functools.partial(warm_engine, short)}, {"metrics": METRICS})
+        res = load_scenario(getattr(args, "scenario", "case1_big_obstacle"), args.overrides)
+        compile_kernels((ENGINE,), (METRICS,), res)
 
 
 def _exit_on_sigterm(signum: int, _frame: object) -> None:

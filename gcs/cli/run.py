@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import math
 import sys
 import time
@@ -36,6 +35,7 @@ from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
 from sitl.jit import compile_kernels
+from sitl.warmups import ENGINE, METRICS, STATION, VEHICLE
 
 
 def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
@@ -188,16 +188,10 @@ def run(args: argparse.Namespace) -> int:
     folder = args.out or default_folder(res)
     _check_out(folder)
     print(describe(res, args.engine, args.clock, folder), file=sys.stderr, flush=True)
-    from gcs.cli import warm
-
     if args.engine == "sitl":  # the vehicles' kernels in a child, the station's here
-        compile_kernels({"station": functools.partial(warm.warm_station, res),
-                         "metrics": functools.partial(warm.warm_metrics, res)},
-                        {"vehicle": warm.VEHICLE})
+        compile_kernels((STATION, METRICS), (VEHICLE,), res)
     elif args.clock == "lockstep":  # the engine's here, the metrics' in a child
-        short = resolve(args, args.strategy, ["mission.max_time_s=0"])
-        compile_kernels({"engine": functools.partial(warm.warm_engine, short)},
-                        {"metrics": warm.METRICS})
+        compile_kernels((ENGINE,), (METRICS,), res)
     from gcs.sim.engine import fly
 
     progress = Progress(args.quiet)
@@ -232,7 +226,6 @@ def run(args: argparse.Namespace) -> int:
 
 def run_gcs(args: argparse.Namespace) -> int:
     from gcs.bus import Bus
-    from gcs.cli import warm
     from gcs.mavlink.errors import LinkError
     from gcs.mavlink.startup import leave_safe
     from gcs.station.loop import fly_station
@@ -240,8 +233,7 @@ def run_gcs(args: argparse.Namespace) -> int:
 
     res = resolve(args, args.strategy)
     _check_clock(args)
-    compile_kernels({"station": functools.partial(warm.warm_station, res),
-                     "metrics": functools.partial(warm.warm_metrics, res)})
+    compile_kernels((STATION, METRICS), res=res)
     sysids = list(range(1, res.n_vehicles + 1))
     own = args.vehicles or sysids
     if not set(own) <= set(sysids):

@@ -21,6 +21,7 @@ from gcs.cli.args import (
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
 from sitl.jit import compile_kernels
+from sitl.warmups import VEHICLE
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,7 +84,6 @@ def resolve_url_host(url: str, flag: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from gcs.station.launcher import start_vehicles, vehicle_security
-    from sitl.launch import warm_kernels
     from sitl.mavlink.signing import read_key_file
 
     res = resolve(args)
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     args.gcs_url = resolve_url_host(args.gcs_url, "--gcs-url")
     if args.signing_key is not None:
         read_key_file(args.signing_key)  # (a bad file: one line, before anything starts)
-    compile_kernels({"vehicle": warm_kernels})
+    compile_kernels(children=(VEHICLE,))
     with ExitStack() as stack:
         procs = start_vehicles(
             stack,

@@ -142,17 +142,6 @@ class OuterLoop:
         """(N, 3) guidance points, eq. 21-24 (the leader's row is its own position)."""
         return guidance_points(positions, self.guides, self.offsets, self.rotation(course_rad))
 
-    def warm_kernels(self, positions: np.ndarray) -> None:
-        """Load (or compile) the kernels an agent calls every tick, for ``positions`` (N, 3)
-        (e.g. the starts), so the first tick of a flight does not pay for them; no state
-        changes."""
-        velocities = np.zeros_like(positions)
-        counted = self.clamps.copy()
-        agent_setpoint(self, 0, positions, velocities, TAKEOFF, self.initial_course())
-        self.clamps[:] = counted
-        self.next_phases(positions[:1], np.array([TAKEOFF]), slice(0, 1))
-        self.course(positions, self.initial_course())
-
     def next_phases(
         self, positions: np.ndarray, phases: np.ndarray, rows: slice = slice(None)
     ) -> np.ndarray:

@@ -22,7 +22,6 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.mavlink import exchange
 from gcs.mavlink.errors import (
     CommandRejectedError,
     LinkError,
@@ -133,7 +132,6 @@ class VehicleLink(LinkReader):
         conn = self.conn  # an IPv4 UDP server link: its peers (peer())
         self._clients = (conn.clients if self.udp and conn.udp_server
                          and conn.port.family == socket.AF_INET else None)
-        exchange.warm()
         self._rate_hz, self._lean_streams = rate_hz, lean_streams
         #: called about every 0.1 s while a command waits for its ACK (e.g. to keep other
         #: vehicles' setpoint streams alive during a start-up)

@@ -26,9 +26,7 @@ from gcs.mavlink.wire import (
     HAS_ACK,
     OUT_SIZE,
     frame_datagram,
-    ned_rows,
     scan_answer,
-    setpoint_ned,
 )
 from sitl.mavlink import libc
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
@@ -147,22 +145,3 @@ def next_answer(links: np.ndarray, answers: np.ndarray, polls: np.ndarray, io: n
             found |= ANSWERED
         return j << SHIFT | found
     return NOTHING
-
-
-_warm = []
-
-
-def warm() -> None:
-    """Load (or compile) the station's kernels now, not at the first lockstep tick (once per
-    process): the exchange's and the ones the links call from Python."""
-    if _warm:
-        return
-    links, answers, polls, io = buffers(1)
-    links[0]["framed"] = links[0]["setpoint"] = links[0]["grant"] = 1
-    send_datagrams(links, np.zeros((1, 6)), np.zeros(1), 0.0)
-    next_answer(links[:0], answers[:0], polls[:0], io, 0)
-    setpoint_ned(np.zeros(6), 0.0, np.zeros(7))
-    ned_rows(np.zeros((1, 10)), np.zeros((1, 3)), np.zeros((1, 6)))
-    for data in (np.zeros(0, np.uint8), np.frombuffer(b"", np.uint8)):  # (writable, read-only)
-        scan_answer(data, 1, answers, 0)
-    _warm.append(True)

@@ -34,8 +34,9 @@ from gcs.station.takeover import bring_up
 from gcs.station.watch import LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
 from sitl.jit import compile_kernels
-from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
+from sitl.launch import reserve_udp_ports, sitl_command
 from sitl.mavlink.signing import read_key_file
+from sitl.warmups import VEHICLE
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
 #: vehicle started with it (they start at once and share the CPUs: about 1-1.5 s of CPU each)
@@ -65,7 +66,7 @@ def start_vehicles(
     schedule = schedule_run(stack, clock, scheduling, idle_cpus)
     # Children load the compiled kernels instead of compiling them N times; once this version's
     # cache holds them (sitl.jit), this process need not load them itself.
-    compile_kernels({"vehicle": warm_kernels})
+    compile_kernels(children=(VEHICLE,))
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):

@@ -69,6 +69,7 @@ from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
 from gcs.station.record import Record
 from gcs.station.watch import LOST_AFTER_S, LinkWatch
+from sitl.warmups import STATION, warm
 
 Clock = Literal["lockstep", "realtime"]
 #: lockstep: wait this long for every vehicle's first state and first interval (the vehicles
@@ -192,7 +193,7 @@ class _Station:
         bus.subscribe(self.sysids)
         reached_at = None
         max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
-        loop.warm_kernels(np.array(self.starts))
+        warm(STATION, res)  # loaded now, not at the first tick
         self.wall_start = time.perf_counter()
         self.wall_start_monotonic = time.monotonic()
         together, members = self.together, self.members

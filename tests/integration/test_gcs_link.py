@@ -23,10 +23,11 @@ from gcs.mavlink.client import (
     finish_grants,
     grant_all,
 )
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
+from sitl.launch import free_tcp_port, free_udp_port, sitl_process
 from sitl.mavlink import setpoints
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = pytest.mark.integration
 OUTER = 10  #: control ticks per 50 Hz outer-loop tick (500 Hz control)
@@ -36,7 +37,7 @@ YAW0 = 0.0  #: ENU heading 0 (NED 90 deg): the only heading the inner loop holds
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    warm_kernels()
+    warm(VEHICLE)
 
 
 @contextlib.contextmanager

@@ -1,6 +1,6 @@
 """The numba cache is keyed on content: a second copy of the sources at another path (new
-mtimes) loads every kernel the first compiled; after ``qswarm run``'s warm-ups the flight
-compiles nothing."""
+mtimes) loads every kernel the first compiled; after ``qswarm warm`` no flight compiles a
+kernel in any of its processes; after ``qswarm run``'s warm-ups the flight compiles nothing."""
 
 from __future__ import annotations
 
@@ -56,6 +56,37 @@ def test_a_copy_at_another_path_loads_what_the_first_compiled(tmp_path):
     assert runs[0]["compiled"] > 0
     assert runs[1] == {"compiled": 0, "cache": runs[0]["cache"]}
     assert Path(runs[0]["cache"]).parent == tmp_path / "cache" / "qswarm" / "numba"
+
+
+def _cache_files(root: Path) -> set[str]:
+    """Every file of the kernel cache under ``root`` (one data file per compiled signature)."""
+    return {str(p.relative_to(root)) for p in root.rglob("*") if p.suffix in (".nbi", ".nbc")}
+
+
+def _qswarm(args: list[str], cache_home: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gcs.cli.main", *args], cwd=REPO,
+                          capture_output=True, text=True, timeout=900,
+                          env=_env(cache_home, REPO))
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(1200)
+def test_after_qswarm_warm_no_flight_compiles_a_kernel(tmp_path):
+    """A fresh cache warmed by ``qswarm warm`` (what the image build runs): a SITL flight
+    (vehicle processes and a station) and an in-process one add no file to the kernel cache,
+    in any process (a kernel compiled in flight writes its data file)."""
+    cache = tmp_path / "cache"
+    warm = _qswarm(["warm"], cache)
+    assert warm.returncode == 0, warm.stderr
+    assert "compiling kernels for this version (first run only" in warm.stderr
+    warmed = _cache_files(cache)
+    assert warmed
+    for engine in ("sitl", "inprocess"):
+        run = _qswarm(["run", "--engine", engine, "--set", "mission.max_time_s=5",
+                       "--no-plots", "--quiet", "--out", str(tmp_path / engine)], cache)
+        assert (tmp_path / engine / "summary.json").exists(), run.stderr  # (5 s: no target)
+        assert sorted(_cache_files(cache) - warmed) == [], engine
+        assert "compiling" not in run.stderr, run.stderr
 
 
 _RUN = """

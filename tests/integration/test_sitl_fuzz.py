@@ -6,8 +6,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process, warm_kernels
+from sitl.launch import sitl_process
 from sitl.probe import Client
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = pytest.mark.integration
 N_FRAMES = 100_000
@@ -95,7 +96,7 @@ def _snapshot(api: Client):
 
 
 def test_fuzz_frames_do_not_crash_or_change_state():
-    warm_kernels()
+    warm(VEHICLE)
     rng = random.Random(1234)
     templates = _templates()
     api, gcs = Client(), Client()

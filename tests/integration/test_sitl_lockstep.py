@@ -6,10 +6,11 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process, warm_kernels
+from sitl.launch import sitl_process
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
 from sitl.mavlink.constants import END_SPLIT as END_TICK_SPLIT
 from sitl.probe import Client
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = pytest.mark.integration
 REFUSED = "Time grant refused: bad end tick"
@@ -17,7 +18,7 @@ REFUSED = "Time grant refused: bad end tick"
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    warm_kernels()
+    warm(VEHICLE)
 
 
 @pytest.fixture()

@@ -24,9 +24,10 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from sitl.launch import free_udp_port, sitl_process, warm_kernels
+from sitl.launch import free_udp_port, sitl_process
 from sitl.probe import Client
 from sitl.vehicle import vehicle as vh
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = [pytest.mark.integration, pytest.mark.mavproxy]
 
@@ -138,7 +139,7 @@ def _vehicle_params(api: Client) -> dict:
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    warm_kernels()
+    warm(VEHICLE)
 
 
 @needs_mavproxy

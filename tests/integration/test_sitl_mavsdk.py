@@ -5,7 +5,8 @@ import math
 
 import pytest
 
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
+from sitl.launch import free_tcp_port, free_udp_port, sitl_process
+from sitl.warmups import VEHICLE, warm
 
 mavsdk_grpc = pytest.importorskip("mavsdk_grpc")
 from mavsdk_grpc import System  # noqa: E402
@@ -62,7 +63,7 @@ async def _fly(udp_port: int, grpc_port: int) -> None:
 
 
 def test_mavsdk_connect_takeoff_offboard_land():
-    warm_kernels()
+    warm(VEHICLE)
     udp_port, gcs_port, grpc_port = free_udp_port(), free_udp_port(), free_tcp_port()
     with sitl_process(udp_port, gcs_port, "--speed", SPEED) as proc:
         asyncio.run(asyncio.wait_for(_fly(udp_port, grpc_port), 90))
@@ -113,7 +114,7 @@ async def _fly_mission(udp_port: int, grpc_port: int) -> None:
 
 
 def test_mavsdk_mission_upload_download_fly():
-    warm_kernels()
+    warm(VEHICLE)
     udp_port, gcs_port, grpc_port = free_udp_port(), free_udp_port(), free_tcp_port()
     with sitl_process(udp_port, gcs_port, "--speed", SPEED, "--param", "RTL_RETURN_ALT=8") as p:
         asyncio.run(asyncio.wait_for(_fly_mission(udp_port, grpc_port), 120))

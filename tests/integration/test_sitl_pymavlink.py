@@ -10,9 +10,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process, warm_kernels
+from sitl.launch import sitl_process
 from sitl.probe import Client
 from sitl.vehicle import vehicle as vh
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = pytest.mark.integration
 NAN = math.nan
@@ -25,7 +26,7 @@ YAW_EAST = math.pi / 2
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    warm_kernels()
+    warm(VEHICLE)
 
 
 @pytest.fixture()

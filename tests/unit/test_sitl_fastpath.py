@@ -18,13 +18,13 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import warm_kernels
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink.commands import AT_END, grant_ticks
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink.server import MavlinkServer
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = pytest.mark.integration  # (real UDP sockets)
 
@@ -248,7 +248,7 @@ def _run(tmp_path, tlog: bool, script, monkeypatch, batch: int = 0,
          repeats: bool = False) -> tuple[Rig, collections.Counter]:
     """A rig through ``script`` (``batch``: in batches of that many datagrams, through the
     compiled loop) and its checks; (the rig, the kernel's outcomes)."""
-    warm_kernels()
+    warm(VEHICLE)
     seen: collections.Counter = collections.Counter()
     serve = fast.serve_loop
 
