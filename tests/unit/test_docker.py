@@ -120,3 +120,9 @@ def test_dockerfile_copies_what_exists():
             *sources, _ = line.split()[1:]
             for source in sources:
                 assert (root / source).exists(), source
+
+
+def test_the_image_warms_every_role():
+    """The image build runs ``qswarm warm`` with no role: every role's kernels."""
+    text = (DOCKER / "Dockerfile").read_text()
+    assert "&& qswarm warm\n" in text
