@@ -82,7 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
       help="with --station: another sender allowed to command (e.g. 255 for QGroundControl)")
     a("--signing-key", default=None, metavar="FILE",
-      help="MAVLink 2 signing on both links with this key (32 bytes or 64 hex digits)")
+      help="MAVLink 2 signing on both links with this key (32 bytes or 64 hex digits; "
+      "qswarm keygen FILE makes one); without it the vehicle says it runs unsigned")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.min_wake_ms <= 1000.0:
         raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
     admission, key = _security(args)
+    if key is None:
+        from sitl.mavlink.signing import unsigned_line
+
+        print(unsigned_line(f"vehicle {sysid}"), file=sys.stderr, flush=True)
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     claim = claim_link(api_url)  # (held open while the vehicle runs)
     cfg = load_vehicle(args.vehicle)

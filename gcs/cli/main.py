@@ -31,6 +31,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "departures": ("gcs.cli.studies",
                    "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
+    "keygen": ("gcs.cli.keygen", "write a new MAVLink signing key file (--signing-key FILE)"),
 }
 
 

@@ -74,7 +74,8 @@ def add_station_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--signing-key", metavar="FILE", default=None,
         help="MAVLink 2 signing on every link and signed bus states, with the swarm's key "
-        "(a file of 32 bytes, or 64 hex digits; docs/safety.md)")
+        "(a file of 32 bytes, or 64 hex digits; qswarm keygen FILE makes one; docs/safety.md); "
+        "default: run signs with a key made for the run, gcs runs unsigned and says so")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -250,6 +251,10 @@ def run_gcs(args: argparse.Namespace) -> int:
     folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
     _check_out(folder)
     key = read_key(args.signing_key)
+    if key is None:
+        from sitl.mavlink.signing import unsigned_line
+
+        print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
     progress = Progress(args.quiet)
     with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
                                                 {"own_vehicles": own}):

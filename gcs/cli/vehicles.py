@@ -59,7 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the vehicles also take commands from this sender (e.g. 255 for QGroundControl; "
         "default: from the ground station's 245:190 only)")
     parser.add_argument("--signing-key", metavar="FILE", default=None,
-                        help="MAVLink 2 signing on every link with this key (docs/safety.md)")
+                        help="MAVLink 2 signing on every link with this key (qswarm keygen "
+                        "FILE makes one; docs/safety.md); without it: unsigned, said in one line")
 
 
 def resolve_host(host: str, flag: str) -> str:
@@ -84,7 +85,7 @@ def resolve_url_host(url: str, flag: str) -> str:
 def run(args: argparse.Namespace) -> int:
     from gcs.station.launcher import start_vehicles, vehicle_security
     from sitl.launch import warm_kernels
-    from sitl.mavlink.signing import read_key_file
+    from sitl.mavlink.signing import read_key_file, unsigned_line
 
     res = resolve(args)
     sysids = args.vehicles or list(range(1, res.n_vehicles + 1))
@@ -95,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
     args.gcs_url = resolve_url_host(args.gcs_url, "--gcs-url")
     if args.signing_key is not None:
         read_key_file(args.signing_key)  # (a bad file: one line, before anything starts)
+    else:
+        print(unsigned_line("qswarm vehicles"), file=sys.stderr, flush=True)
     compile_kernels({"vehicle": warm_kernels})
     with ExitStack() as stack:
         procs = start_vehicles(

@@ -6,8 +6,10 @@ vehicle processes (``subprocess``: fork + exec, before the Zenoh session is open
 one :class:`gcs.mavlink.client.VehicleLink` per vehicle, opens the neighbour bus and flies the
 agents
 with :func:`gcs.station.loop.fly_station`. Every vehicle's ground-control link goes to
-``gcs_port`` (default 14550: QGroundControl there sees every vehicle). The children are always
-stopped on the way out: at the end, on an error and on Ctrl-C.
+``gcs_port`` (default 14550: QGroundControl there sees every vehicle). Every link and the bus
+are signed (:mod:`sitl.mavlink.signing`), with the key file given or else with a key made for
+the run (:func:`run_key`). The children are always stopped on the way out: at the end, on an
+error and on Ctrl-C.
 
 In lockstep the trajectory equals the in-process engine's to the bit on what crosses MAVLink:
 the vehicles' internal state is float64 and identical to the engine's; what the station (and
@@ -17,7 +19,9 @@ the same way (:func:`gcs.guidance.outer_loop.wire`).
 
 from __future__ import annotations
 
+import shutil
 import subprocess
+import tempfile
 from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
@@ -35,7 +39,7 @@ from gcs.station.watch import LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
 from sitl.jit import compile_kernels
 from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
-from sitl.mavlink.signing import read_key_file
+from sitl.mavlink.signing import read_key_file, write_key_file
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
 #: vehicle started with it (they start at once and share the CPUs: about 1-1.5 s of CPU each)
@@ -97,6 +101,16 @@ def vehicle_security(key_file: str | None = None, allow: list[str] = ()) -> list
     return out
 
 
+def run_key(stack: ExitStack) -> Path:
+    """A key file made for this run (:func:`sitl.mavlink.signing.write_key_file`) in a folder
+    of its own that only this user can read, removed when ``stack`` closes."""
+    folder = Path(tempfile.mkdtemp(prefix="qswarm-key-"))  # (mode 0700)
+    stack.callback(shutil.rmtree, folder, ignore_errors=True)
+    path = folder / "swarm.key"
+    write_key_file(path)
+    return path
+
+
 def _quiet(_line: str) -> None:
     """Our own vehicles come up armable: their start-up lines are not shown."""
 
@@ -122,7 +136,8 @@ def fly_sitl(
     idle_cpus: str | None = None,
     leader_policy: str = "continue",
     lost_after_s: float = LOST_AFTER_S,
-    signing_key: str | None = None,
+    signing_key: str | Path | None = None,
+    signed: bool = True,
     allow_commands_from: list[str] = (),
     events: Callable[[str], None] | None = None,
 ) -> tuple[Flight, ClockReport]:
@@ -131,13 +146,16 @@ def fly_sitl(
     whose process exits mid-flight is lost (:mod:`gcs.station.membership`: the others fly on,
     ``leader_policy`` if it led); an interrupted flight raises
     :class:`gcs.station.loop.FlightInterruptedError` with what was flown. ``signing_key``: the
-    key file every link and the bus sign with; ``allow_commands_from``: senders besides the
+    key file every link and the bus sign with (None: one made for the run, :func:`run_key`;
+    ``signed`` False: none, nothing signed); ``allow_commands_from``: senders besides the
     station the vehicles take commands from (:func:`vehicle_security`). The vehicles are not
     switched to a safe mode at the end: their processes are stopped."""
-    key = None if signing_key is None else read_key_file(signing_key)
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     with ExitStack() as stack:
+        if signed and signing_key is None:
+            signing_key = run_key(stack)
+        key = read_key_file(signing_key) if signed else None
         links = []  # bound before the vehicles start: their first heartbeats wait there
         for sysid, sock in zip(sysids, reserve_udp_ports(len(sysids), exclude={gcs_port}),
                                strict=True):
@@ -156,7 +174,8 @@ def fly_sitl(
             log_dir,
             scheduling=scheduling,
             idle_cpus=idle_cpus,
-            security=vehicle_security(signing_key, list(allow_commands_from)),
+            security=vehicle_security(signing_key if signed else None,
+                                      list(allow_commands_from)),
         )
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:

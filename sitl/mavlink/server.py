@@ -22,7 +22,9 @@ datagram, never the process.
 Who may command it is :class:`sitl.mavlink.admission.Admission`'s to say (refused senders are
 counted, commands answered DENIED); with a signing key (:mod:`sitl.mavlink.signing`) both links
 sign and accept only signed frames, which the compiled paths leave to the general one (its
-reader verifies them), and SETUP_SIGNING changes the key of both links.
+reader verifies them), newer than the last of their stream in one timestamp table of both
+links (a frame replayed on the other link is refused), and SETUP_SIGNING changes the key of
+both links.
 """
 
 from __future__ import annotations
@@ -123,6 +125,8 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.api = link("api", api_url, API)
         self.gcs = link("gcs", gcs_url, GCS)
         self.links = (self.api, self.gcs)
+        #: the last signed timestamp per stream (link id, system, component), of both links
+        self.signed_streams: dict[tuple[int, int, int], int] = {}
         self.admission = admission or Admission()
         self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
@@ -283,9 +287,11 @@ class MavlinkServer(SteadyServing, TickRunner):
 
     # ------------------------------------------------------------------ signing
     def set_signing(self, key: bytes | None, initial_timestamp: int | None = None) -> None:
-        """Sign both links with ``key`` (None: no signing) from ``initial_timestamp``."""
+        """Sign both links with ``key`` (None: no signing) from ``initial_timestamp``, their
+        streams' timestamps in one table (:attr:`signed_streams`)."""
         for link_id, ep in enumerate(self.links):
-            signing.sign_link(ep.conn, ep.parser, key, link_id, initial_timestamp)
+            signing.sign_link(ep.conn, ep.parser, key, link_id, initial_timestamp,
+                              self.signed_streams)
         self.signing_key = key
 
     def _on_setup_signing(self, ep: Endpoint, msg) -> None:

@@ -1,14 +1,18 @@
 """MAVLink 2 message signing for a swarm: the key file, a link's signing, SETUP_SIGNING.
 
-One secret key per swarm (``--signing-key FILE`` on ``qswarm sitl``, ``run``, ``gcs`` and
-``vehicles``): a file holding the 32 key bytes, raw or as 64 hex digits. With it every link of
-every vehicle and station signs what it sends (pymavlink's signing: SHA-256 over the key, the
-frame and a 48-bit timestamp in 10 us units since 2015, its first 6 bytes appended) and accepts
-only frames signed with the key; an unsigned frame or a bad signature is refused (counted in
-the link's ``signing.reject_count`` and ``badsig_count``) except RADIO_STATUS, which the
-MAVLink signing specification lets a radio inject unsigned. Replays are refused by the
-per-stream timestamp rule (a frame must be newer than the last one of its link id, system and
-component).
+One secret key per swarm: a file holding the 32 key bytes, raw or as 64 hex digits
+(:func:`write_key_file`, ``qswarm keygen FILE``, makes one), given as ``--signing-key FILE`` to
+``qswarm sitl``, ``run``, ``gcs`` and ``vehicles``; ``qswarm run`` without it signs with a key
+of its own made for the run. With a key every link of every vehicle and station signs what it
+sends (pymavlink's signing: SHA-256 over the key, the frame and a 48-bit timestamp in 10 us
+units since 2015, its first 6 bytes appended) and accepts only frames signed with the key; an
+unsigned frame or a bad signature is refused (counted in the link's ``signing.reject_count``
+and ``badsig_count``) except RADIO_STATUS, which the MAVLink signing specification (and PX4)
+let a radio inject unsigned. Replays are refused by the per-stream timestamp rule: a frame
+must be newer than the last one of its stream (link id, system, component), in one table
+that all links of a vehicle share (:func:`sign_link` ``streams``), so a frame captured on one
+link is refused on every other; only a frame whose signature holds moves its stream on (a
+forged frame with a far-future timestamp cannot lock a stream out).
 
 SETUP_SIGNING (:func:`setup_signing_message`) follows the specification: a vehicle takes a new
 key (and its initial timestamp; an all-zero key with a zero timestamp turns signing off) on
@@ -19,6 +23,8 @@ in a frame signed with its current key.
 from __future__ import annotations
 
 import binascii
+import os
+import secrets
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -51,29 +57,83 @@ def read_key_file(path: str | Path) -> bytes:
     return key
 
 
+def write_key_file(path: str | Path) -> None:
+    """A new random key in ``path`` as 64 hex digits, readable by its owner only (mode 0600);
+    :class:`ConfigError` if the file exists or cannot be written."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as exc:
+        raise ConfigError("keygen", str(path), exc.strerror or str(exc)) from None
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_bytes(KEY_SIZE).hex() + "\n")
+
+
+def unsigned_line(who: str) -> str:
+    """The one line a program says when it runs without a key: what that means."""
+    return (f"{who}: MAVLink unsigned: any program that reaches a vehicle's links can command "
+            f"it, whatever ids it claims (sign with --signing-key FILE; make one with qswarm "
+            f"keygen FILE)")
+
+
 def _allow_unsigned(_mav, msg_id: int) -> bool:
     return msg_id in UNSIGNED_OK
 
 
+def _verified_only(mav) -> None:
+    """Make ``mav`` (a pymavlink MAVLink object) refuse a frame not newer than the last of its
+    stream (counted in ``signing.replayed``) and move a stream's timestamp on only for a frame
+    whose signature holds (pymavlink stores the timestamp before it checks the signature)."""
+    check = type(mav).check_signature
+
+    def check_signature(msgbuf, src: int, comp: int) -> bool:
+        s = mav.signing
+        table = s.stream_timestamps
+        stream = (msgbuf[-13], src, comp)
+        before = table.get(stream)
+        if before is not None and int.from_bytes(msgbuf[-12:-6], "little") <= before:
+            s.replayed = getattr(s, "replayed", 0) + 1
+            return False
+        if check(mav, msgbuf, src, comp):
+            return True
+        if before is None:
+            table.pop(stream, None)
+        else:
+            table[stream] = before
+        return False
+
+    mav.check_signature = check_signature
+
+
 def sign_link(conn, parser, key: bytes | None, link_id: int,
-              initial_timestamp: int | None = None) -> None:
+              initial_timestamp: int | None = None, streams: dict | None = None) -> None:
     """Sign everything ``conn`` (a pymavlink connection) sends with ``key`` and accept only
     signed frames in ``parser`` (its reader's decoder, which then shares the connection's
-    signing state); ``key`` None or all zero turns signing off on the link."""
+    signing state); ``key`` None or all zero turns signing off on the link. ``streams``: the
+    last timestamp per stream, a dict shared by every link of one vehicle (None: the link's
+    own)."""
     if key is None or not any(key):
         conn.disable_signing()
     else:
         conn.setup_signing(bytes(key), sign_outgoing=True, allow_unsigned_callback=_allow_unsigned,
                            initial_timestamp=initial_timestamp or None, link_id=link_id)
+        if streams is not None:
+            conn.mav.signing.stream_timestamps = streams
+    for mav in (conn.mav, parser):
+        if hasattr(mav, "check_signature") and "check_signature" not in mav.__dict__:
+            _verified_only(mav)
     if parser is not None:
         parser.signing = conn.mav.signing
 
 
 def signing_counts(mav) -> dict[str, int]:
-    """What a link's signing refused and accepted so far."""
+    """What a link's signing refused and accepted so far: ``refused`` counts every frame
+    refused, ``replayed`` those not newer than their stream's last, ``bad_signature`` the
+    others with a signature that does not hold."""
     s = mav.signing
-    return {"good": s.goodsig_count, "bad_signature": s.badsig_count,
-            "refused": s.reject_count, "unsigned_accepted": s.unsigned_count}
+    replayed = getattr(s, "replayed", 0)
+    return {"good": s.goodsig_count, "bad_signature": s.badsig_count - replayed,
+            "replayed": replayed, "refused": s.reject_count,
+            "unsigned_accepted": s.unsigned_count}
 
 
 def setup_signing_message(msg) -> tuple[bytes | None, int]:

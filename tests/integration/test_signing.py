@@ -1,0 +1,213 @@
+"""MAVLink 2 signing of a vehicle process and of ``qswarm run``: a key file from ``qswarm
+keygen``, replays refused on every link of a vehicle, a spoofed station refused, a default run
+signed from end to end."""
+
+import json
+import os
+import socket
+import stat
+import subprocess
+import sys
+import threading
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.launch import REPO, free_udp_port, sitl_process, warm_kernels
+from sitl.mavlink.signing import read_key_file, sign_link
+from sitl.probe import Client
+
+pytestmark = pytest.mark.integration
+ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+
+
+def qswarm(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=REPO, capture_output=True,
+                          text=True, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def key_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("key") / "swarm.key"
+    made = qswarm("keygen", str(path), timeout=60)
+    assert made.returncode == 0, made.stderr
+    return path
+
+
+def test_keygen_writes_a_key_only_its_owner_reads_and_never_overwrites(key_file):
+    assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
+    assert len(read_key_file(key_file)) == 32
+    again = qswarm("keygen", str(key_file), timeout=60)
+    assert again.returncode == 2 and "keygen" in again.stderr and "Traceback" not in again.stderr
+
+
+@pytest.fixture()
+def signed_vehicle(key_file, tmp_path):
+    """(station client on the API link, client on the ground-control link, process) of a
+    lockstep vehicle that signs with ``key_file`` and takes commands from 245:190 only; both
+    clients sign as the station does (link id 0)."""
+    warm_kernels()
+    key = read_key_file(key_file)
+    api, gcs = Client(), Client()
+    for client in (api, gcs):
+        sign_link(client.conn, client.parser, key, link_id=0)
+    with sitl_process(api.port, gcs.port, "--clock", "lockstep", "--station", "245:190",
+                      "--signing-key", str(key_file), log_dir=str(tmp_path)) as proc:
+        api.wait("HEARTBEAT", 60.0)
+        gcs.wait("HEARTBEAT", 5.0)
+        yield api, gcs, proc
+    api.close()
+    gcs.close()
+
+
+def _stats(tmp_path) -> dict:
+    return json.loads((tmp_path / "sitl-1-stats.json").read_text())
+
+
+def _armed(api) -> bool:
+    api.grant(1)
+    return bool(api.wait("HEARTBEAT", 5.0).base_mode & ARMED)
+
+
+def _vehicle_address(client) -> tuple:
+    return next(iter(client.conn.clients))  # (learned from the vehicle's datagrams)
+
+
+def test_a_signed_command_replayed_on_any_link_is_refused_and_counted(signed_vehicle,
+                                                                      tmp_path):
+    """The station's signed ARM, captured byte for byte, replayed after a DISARM on the API
+    link and on the ground-control link: neither arms the vehicle, both are counted."""
+    api, gcs, _ = signed_vehicle
+    captured = api.mav.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(api.mav)
+    api.conn.write(captured)
+    assert api.wait("COMMAND_ACK", 5.0, lambda m: m.command == ARM).result == ACCEPTED
+    assert api.command(ARM, 0).result == ACCEPTED
+    assert not _armed(api)
+    gcs.drain()
+    gcs.conn.port.sendto(captured, _vehicle_address(gcs))  # the other link of the vehicle
+    api.conn.write(captured)  # the link it was captured on
+    assert not _armed(api)
+    with pytest.raises(TimeoutError):
+        gcs.wait("COMMAND_ACK", 1.0)
+    assert api.command(ARM, 1).result == ACCEPTED  # the station's next command still counts
+    signed_vehicle[2].terminate()
+    signed_vehicle[2].wait(10)
+    signing = _stats(tmp_path)["signing"]
+    assert signing["api"]["replayed"] == 1 and signing["gcs"]["replayed"] == 1, signing
+
+
+def test_a_forged_far_future_timestamp_does_not_lock_the_station_out(signed_vehicle,
+                                                                     tmp_path):
+    """A frame of the station's stream with the last possible timestamp and a wrong key is
+    refused and does not move the stream on: the station's next command is accepted."""
+    api, gcs, _ = signed_vehicle
+    forger = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    forger.signing.secret_key, forger.signing.sign_outgoing = os.urandom(32), True
+    forger.signing.link_id, forger.signing.timestamp = 0, (1 << 48) - 2
+    frame = forger.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(forger)
+    for client in (api, gcs):
+        client.conn.port.sendto(frame, _vehicle_address(client))
+    assert not _armed(api)
+    assert api.command(ARM, 1).result == ACCEPTED
+    signed_vehicle[2].terminate()
+    signed_vehicle[2].wait(10)
+    signing = _stats(tmp_path)["signing"]
+    assert signing["api"]["bad_signature"] == 1 and signing["gcs"]["bad_signature"] == 1
+
+
+def test_a_vehicle_without_a_key_says_in_one_line_that_it_runs_unsigned(tmp_path):
+    api, gcs = Client(), Client()
+    with sitl_process(api.port, gcs.port, "--clock", "lockstep") as proc:
+        api.wait("HEARTBEAT", 60.0)
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+    api.close()
+    gcs.close()
+    lines = [line for line in err.decode().splitlines() if "unsigned" in line]
+    assert len(lines) == 1 and "--signing-key" in lines[0], err
+
+
+class SpoofedStation:
+    """A program on the ground-control port that writes the station's ids (245:190): to every
+    vehicle whose heartbeat says it is armed it sends an unsigned forced DISARM and a
+    DO_SET_MODE (PX4 Hold), again and again (a thread)."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.armed_seen: set[int] = set()
+        self.sent = 0
+        self.acks: list[int] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, address = self.sock.recvfrom(65535)
+            except OSError:
+                continue
+            for msg in self.mav.parse_buffer(data) or []:
+                kind = msg.get_type()
+                if kind == "COMMAND_ACK":
+                    self.acks.append(msg.result)
+                elif kind == "HEARTBEAT" and msg.base_mode & ARMED:
+                    sysid = msg.get_srcSystem()
+                    self.armed_seen.add(sysid)
+                    for body in (
+                            self.mav.command_long_encode(sysid, 1, ARM, 0, 0, 21196,
+                                                         0, 0, 0, 0, 0),
+                            self.mav.command_long_encode(sysid, 1, mavlink.MAV_CMD_DO_SET_MODE,
+                                                         0, 1, 4, 3, 0, 0, 0, 0)):
+                        self.sock.sendto(body.pack(self.mav), address)
+                        self.sent += 1
+
+
+def _frames(tlog) -> list[bytes]:
+    """The frames of a ``.tlog`` (8-byte stamp, then the frame)."""
+    data, out, k = tlog.read_bytes(), [], 0
+    while k < len(data):
+        k += 8
+        size = (12 + data[k + 1] + (13 if data[k + 2] & 1 else 0)) if data[k] == 0xFD \
+            else 8 + data[k + 1]
+        out.append(data[k:k + size])
+        k += size
+    return out
+
+
+def test_a_default_qswarm_run_signs_every_link_and_refuses_a_spoofed_station(tmp_path):
+    """``qswarm run`` without ``--signing-key``: a program on the ground-control port with
+    the station's ids force-disarms and sets Hold on every armed vehicle: refused and
+    counted, nothing answered, nobody lost; every frame in the API tlogs, the station's and
+    the vehicle's, is signed."""
+    out, port = tmp_path / "run", free_udp_port()
+    with SpoofedStation(port) as spoof:
+        done = qswarm("run", "case2_small_obstacle", "--quiet", "--no-plots", "--out", str(out),
+                      "--set", "mission.max_time_s=8", "--gcs-port", str(port), timeout=300)
+    assert done.returncode == 1, done.stderr  # (8 s is too short to arrive)
+    assert "unsigned" not in done.stderr
+    assert spoof.armed_seen == {1, 2, 3, 4, 5} and spoof.sent >= 10
+    assert not spoof.acks
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outer_ticks"] == 401 and not summary.get("lost_vehicles")
+    for sysid in range(1, 6):
+        stats = json.loads((out / f"sitl-{sysid}-stats.json").read_text())
+        assert stats["signing"]["gcs"]["refused"] >= 1 and stats["refused_commands"] == 0
+        frames = _frames(out / f"sitl-{sysid}-api.tlog")
+        from_station = [f for f in frames if f[5:7] == bytes([245, 190])]
+        assert len(from_station) > 400 and len(frames) > len(from_station)
+        assert all(f[0] == 0xFD and f[2] & 1 for f in frames)  # MAVLink 2, signed
