@@ -338,7 +338,7 @@ def test_a_foreign_disarm_is_refused_and_the_mission_completes(tmp_path, key_fil
 
     try:
         flight, _ = fly_sitl(res, progress, gcs_port=gcs_port, log_dir=tmp_path,
-                             signing_key=str(key_file) if signed else None)
+                             signing_key=str(key_file) if signed else None, signed=signed)
     finally:
         foreign.close()
     assert len(foreign.addresses) == 5
