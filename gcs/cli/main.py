@@ -32,6 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
                    "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
     "warm": ("gcs.cli.warm", "compile the numba kernels of every role (an install, an image)"),
+    "keygen": ("gcs.cli.keygen", "write a new MAVLink signing key file (--signing-key FILE)"),
 }
 
 
