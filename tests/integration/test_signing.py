@@ -13,9 +13,10 @@ import threading
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import REPO, free_udp_port, sitl_process, warm_kernels
+from sitl.launch import REPO, free_udp_port, sitl_process
 from sitl.mavlink.signing import read_key_file, sign_link
 from sitl.probe import Client
+from sitl.warmups import VEHICLE, warm
 
 pytestmark = pytest.mark.integration
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -48,7 +49,7 @@ def signed_vehicle(key_file, tmp_path):
     """(station client on the API link, client on the ground-control link, process) of a
     lockstep vehicle that signs with ``key_file`` and takes commands from 245:190 only; both
     clients sign as the station does (link id 0)."""
-    warm_kernels()
+    warm(VEHICLE)
     key = read_key_file(key_file)
     api, gcs = Client(), Client()
     for client in (api, gcs):
