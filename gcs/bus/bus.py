@@ -54,6 +54,7 @@ import zenoh
 
 from gcs.bus import guard
 from gcs.bus.codec import (
+    DEFAULT_SWARM,
     KNOWN_FLAGS,
     PROTOCOL_VERSION,
     WIRE,
@@ -91,7 +92,7 @@ class Bus:
         self,
         config: zenoh.Config,
         *,
-        swarm: str = "default",
+        swarm: str = DEFAULT_SWARM,
         own: Iterable[int] = (),
         time_base: Literal["wall", "sim"] = "wall",
         on_state: Callable[[VehicleState, float], None] | None = None,

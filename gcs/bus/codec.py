@@ -67,6 +67,10 @@ def check_sysid(sysid: int) -> int:
     return sysid
 
 
+#: the swarm id when none is given (``--swarm``, :class:`gcs.bus.bus.Bus`)
+DEFAULT_SWARM = "qswarm"
+
+
 def check_swarm(swarm: str) -> str:
     """Return ``swarm`` if it is a valid swarm id (``[A-Za-z0-9_-]{1,64}``), else ValueError."""
     if not isinstance(swarm, str) or not _SWARM_RE.fullmatch(swarm):

@@ -22,6 +22,7 @@ import time
 from contextlib import ExitStack
 
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
+from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
     add_scenario_arguments,
     add_scheduling_arguments,
@@ -52,7 +53,8 @@ def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed", type=float, default=1.0, help="realtime speed factor (default 1)"
     )
     parser.add_argument(
-        "--swarm", default="qswarm", help="swarm id: the bus key prefix (default qswarm)"
+        "--swarm", default=DEFAULT_SWARM,
+        help=f"swarm id: the bus key prefix (default {DEFAULT_SWARM})"
     )
     add_zenoh_arguments(parser)
     add_station_arguments(parser)

@@ -71,9 +71,10 @@ def fly_point(point: Point) -> dict:
     try:
         summary = _fly(point)
     except Exception as exc:  # a bad value or a failing flight: reported, the study goes on
-        error = f"{type(exc).__name__}: {exc}"
+        error = str(exc)  # a bad value: its one line; a defect: its kind and where it arose
         if not isinstance(exc, ConfigError):
-            error += " | " + traceback.format_exc(limit=-1).strip().splitlines()[-2].strip()
+            error = (f"internal error ({type(exc).__name__}: {exc}) | "
+                     + traceback.format_exc(limit=-1).strip().splitlines()[-2].strip())
     return record(point, summary, error) | {
         "worker_s": round(time.perf_counter() - start, 3), "host": platform.node()}
 

@@ -64,6 +64,7 @@ import numpy as np
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, hold_setpoint
 from gcs.mavlink.client import poll_all
+from gcs.mavlink.errors import LinkError
 from gcs.mavlink.startup import leave_safe
 from gcs.sim.engine import Flight
 from gcs.sim.scenario import ResolvedScenario
@@ -71,6 +72,7 @@ from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
 from gcs.station.record import Record
 from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
+from sitl.errors import ConfigError
 from sitl.warmups import STATION, warm
 
 Clock = Literal["lockstep", "realtime"]
@@ -120,8 +122,10 @@ class FlightInterruptedError(Exception):
 
 
 def say(text: str) -> None:
-    """A station event on stderr, one line."""
-    print(f"qswarm: {text}", file=sys.stderr, flush=True)
+    """A station event on stderr, one line of its own (on a terminal it first clears the
+    refreshing progress line, which the next refresh draws again below it)."""
+    clear = "\r\033[K" if sys.stderr.isatty() else ""
+    print(f"{clear}qswarm: {text}", file=sys.stderr, flush=True)
 
 
 def fly_station(
@@ -291,8 +295,10 @@ class _Station:
         elif isinstance(exc, SystemExit):
             code = exc.code if isinstance(exc.code, int) else 1
             reason = "terminated (SIGTERM)" if code == 143 else f"exit {code}"
-        else:
-            reason, code = f"{type(exc).__name__}: {exc}", 1
+        elif isinstance(exc, LinkError | ConfigError):
+            reason, code = str(exc), 1
+        else:  # (a defect: its kind helps whoever reads the report)
+            reason, code = f"internal error ({type(exc).__name__}: {exc})", 1
         flight = self._flight(None)
         return FlightInterruptedError(reason, flight, self.report(len(self.record.t)),
                                  self.summary(), code)
@@ -405,11 +411,16 @@ class _Station:
     def _lose(self, losses: list[Loss]) -> None:
         """Take ``losses`` out of the formation: one line each, the survivors re-parented."""
         members = self.members
+        before = members.lost
         try:
             new = members.lose(losses)
         except ValueError:
             self.ending = "every vehicle is lost"
-            raise
+            for loss in sorted(losses, key=lambda x: x.sysid):
+                if loss.sysid not in before:
+                    self.events(f"vehicle {loss.sysid} lost at sim {loss.t_s:.2f} s "
+                                f"({loss.cause}); no vehicle is left")
+            raise LinkError("every vehicle of the formation is lost") from None
         if not new:
             return
         loop, rows = members.loop(), members.rows

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -103,3 +105,46 @@ def test_a_disk_that_fills_in_flight_is_one_line_and_leaves_no_false_record(smal
     names = {p.name for p in out.iterdir()}
     assert "summary.json" not in names and "trajectory.csv" not in names, names
     assert not [n for n in names if n.endswith(".tmp")], names
+
+
+def _vehicle_pids(parent: int) -> list[int]:
+    """The pids of ``parent``'s ``python -m sitl`` children."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        try:
+            stat = (entry / "stat").read_text()
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, ValueError):
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and b"sitl" in cmd[:3]:
+            out.append(int(entry.name))
+    return out
+
+
+def test_every_vehicle_lost_at_once_is_said_for_each_and_the_record_is_kept(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
+         "--out", str(out), "--gcs-port", str(free_udp_port())],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not _flying(out, 200_000):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        pids = _vehicle_pids(proc.pid)
+        assert len(pids) == 5
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        code = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _, err = proc.communicate()
+    assert code == 1, err
+    for sysid in range(1, 6):
+        assert f"vehicle {sysid} lost at sim" in err, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is False
+    assert summary["reason"] == "every vehicle of the formation is lost", summary
+    assert "Error" not in err, err  # no exception class names in what the operator reads
