@@ -29,6 +29,7 @@ from __future__ import annotations
 import enum
 import errno
 import math
+import os
 import socket
 import time
 from dataclasses import dataclass
@@ -121,10 +122,36 @@ def refuse_taken_port(url: str) -> None:
     except OSError as exc:
         if exc.errno != errno.EADDRINUSE:
             raise
-        raise ConfigError(url, "(port)", f"UDP port {port} is taken by another process (a "
-                          "second station on the same vehicles?)") from None
+        raise ConfigError(url, "(port)", f"UDP port {port} is held by {_holder(int(port))} "
+                          "(a second station on the same vehicles?)") from None
     finally:
         probe.close()
+
+
+def _holder(port: int) -> str:
+    """Which process holds UDP ``port`` (Linux ``/proc``), in words."""
+    from pathlib import Path
+
+    inodes = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            rows = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            fields = row.split()
+            if len(fields) > 9 and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f"socket:[{fields[9]}]")
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            if any(os.readlink(fd) in inodes for fd in (proc / "fd").iterdir()):
+                cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+                return f"process {proc.name} ({cmd[:80]})"
+        except OSError:
+            continue
+    return "another process"
 
 
 class LinkReader:
