@@ -121,8 +121,8 @@ def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rearm", action="store_true",
-        help="arm and fly vehicles found landed away from their starts (a mission flown "
-        "before) without asking")
+        help="arm and fly vehicles found on the ground farther than start_tolerance_m from "
+        "their starts (a mission flown before) from where they stand, without asking")
 
 
 class Progress:

@@ -5,8 +5,9 @@
   progress line per vehicle when its state changes (at most every :data:`SAY_EVERY_S`), and
   a one-line :class:`gcs.mavlink.errors.LinkError` naming the vehicle and the autopilot's own
   reason when it gives up;
-* :func:`check_starts`: every vehicle stands where the scenario says, within a tolerance,
-  in the scenario frame (its own origin mapped, :mod:`gcs.mavlink.state`);
+* :func:`check_starts`: every vehicle stands where the scenario says (:func:`at_start`: within
+  the scenario's ``start_tolerance_m``), in the scenario frame (its own origin mapped,
+  :mod:`gcs.mavlink.state`);
 * :func:`start_vehicle`: arm (retried while the autopilot refuses: its reasons said) and hand
   the vehicle to the setpoint stream, per flavour. ArduPilot: GUIDED, arm, NAV_TAKEOFF and
   wait for the climb (a position target sent earlier cancels the take-off); PX4 and ours:
@@ -121,18 +122,28 @@ def wait_ready(links: Sequence, timeout: float = READY_TIMEOUT_S,
             link.poll(0.05 / max(1, len(waiting)))
 
 
+def start_miss(link, start) -> float:
+    """How far ``link``'s vehicle stands from ``start`` [m; scenario ENU] (NaN: unknown)."""
+    pos = np.array(link.kinematics()[0])
+    return float(np.linalg.norm(pos - np.asarray(start, np.float64)))
+
+
+def at_start(link, start, tolerance_m: float) -> bool:
+    """Whether ``link``'s vehicle stands within ``tolerance_m`` of ``start`` [m; scenario
+    ENU]: the one rule for a vehicle on the ground (the start check, the take-over survey)."""
+    return start_miss(link, start) <= tolerance_m
+
+
 def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
-    """Raise :class:`LinkError` naming every vehicle farther than ``tolerance_m`` from its
-    start ``starts[k]`` [m; scenario ENU], with where it stands."""
+    """Raise :class:`LinkError` naming every vehicle not :func:`at_start` ``starts[k]``
+    [m; scenario ENU], with where it stands."""
     wrong = []
     for link, start in zip(links, starts, strict=True):
-        pos = np.array(link.kinematics()[0])
-        miss = float(np.linalg.norm(pos - np.asarray(start, np.float64)))
-        if not miss <= tolerance_m:
-            at = ", ".join(f"{v:.1f}" for v in pos.tolist())
+        if not at_start(link, start, tolerance_m):
+            at = ", ".join(f"{v:.1f}" for v in link.kinematics()[0])
             want = ", ".join(f"{v:g}" for v in start)
-            wrong.append(f"vehicle {link.sysid} stands at ({at}), {miss:.1f} m from its start "
-                         f"({want})")
+            wrong.append(f"vehicle {link.sysid} stands at ({at}), "
+                         f"{start_miss(link, start):.1f} m from its start ({want})")
     if wrong:
         raise LinkError("; ".join(wrong) + f" in the scenario frame (tolerance "
                         f"{tolerance_m:g} m): check each vehicle's home/origin (one that "

@@ -112,7 +112,8 @@ class Scenario:
     #: the geodetic point of the ENU frame's origin: latitude, longitude [deg], altitude
     #: AMSL [m]; every vehicle's telemetry is mapped into this frame from its own origin
     origin: tuple[float, float, float] = DEFAULT_ORIGIN
-    #: a vehicle must stand within this of its start (``starts_m``) before it is armed [m]
+    #: a vehicle on the ground within this of its start (``starts_m``) is at its start;
+    #: one farther away is armed only with ``--rearm`` and flies from where it stands [m]
     start_tolerance_m: float = 3.0
     #: ``qswarm gcs``: pymavlink connection string per vehicle, in order (empty: PX4's SITL
     #: convention, ``udpin:0.0.0.0:14540+I`` for vehicle I = 0..N-1)

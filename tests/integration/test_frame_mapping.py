@@ -1,19 +1,26 @@
 """A link maps its vehicle's own frame into the scenario's: a position read before the
 vehicle's origin is known is mapped too once it is (the start check reads it at once); the
-start check names a vehicle that stands elsewhere."""
+start check names a vehicle that stands elsewhere; one inside the start tolerance is at its
+start, one beyond it flies only with ``--rearm``, from where it stands."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m
 
+from gcs.bus import Bus, zenoh_config
+from gcs.mavlink.client import VehicleLink
+from gcs.mavlink.errors import LinkError
 from gcs.mavlink.state import LinkReader
-from gcs.sim.scenario import DEFAULT_ORIGIN
+from gcs.sim.scenario import DEFAULT_ORIGIN, load_scenario
+from gcs.station.takeover import bring_up
 from sitl.launch import REPO, free_tcp_port, free_udp_ports, sitl_process
 from sitl.model.origin import origin_offset, vehicle_origin
 
@@ -67,3 +74,51 @@ def test_gcs_names_a_vehicle_that_is_not_at_its_start_in_one_line(tmp_path):
     assert "vehicle 1 stands at (41.0, 1.0, 0.0), 40.0 m from its start (1, 1, 0)" in line
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())  # (nothing lost)
     assert summary["completed"] is False and "40.0 m from its start" in summary["reason"]
+
+
+def _armed_within(link: VehicleLink, timeout_s: float) -> bool:
+    """Whether the vehicle's heartbeat (asked for every 0.5 s: a lockstep vehicle sends it on
+    its sim-time schedule only) says armed within ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while not link.armed and time.monotonic() < end:
+        link.request(m.MAVLINK_MSG_ID_HEARTBEAT)
+        link.poll(0.5)
+    return link.armed
+
+
+SOUTH = (-35.363261, 149.165230, 584.0)  #: a southern-hemisphere origin (lat, lon, alt AMSL)
+
+
+@pytest.mark.parametrize(("miss_m", "rearm"), [(1.5, False), (4.0, False), (4.0, True)])
+def test_the_start_tolerance_is_the_one_rule_of_the_start_up(miss_m, rearm):
+    """A freshly started ``qswarm sitl`` vehicle ``miss_m`` east of its start, in its own
+    frame at a southern-hemisphere origin, through the station's start-up
+    (:func:`bring_up`): 1.5 m (inside the 3 m ``start_tolerance_m``) is at its start and is
+    armed for the scenario's start; 4 m is refused in one line naming it and ``--rearm``,
+    unarmed; with ``rearm`` it flies from where it stands."""
+    res = load_scenario("case1_big_obstacle")
+    res = dataclasses.replace(res, scenario=dataclasses.replace(res.scenario, origin=SOUTH))
+    start = res.scenario.starts_m[0]
+    stands = (start[0] + miss_m, start[1], start[2])
+    (api, gcs), zport = free_udp_ports(2), free_tcp_port()
+    with (
+        sitl_process(api, gcs, "--clock", "lockstep", "--home=" + ",".join(map(str, SOUTH)),
+                     "--start", ",".join(map(str, stands)), sysid=1, instance=0),
+        VehicleLink(f"udpin:127.0.0.1:{api}", sysid=1, rate_hz=50, timeout=60,
+                    frame_origin=SOUTH) as link,
+        Bus(zenoh_config(listen=[f"tcp/127.0.0.1:{zport}"]), swarm="starttol", own=[1],
+            time_base="sim") as bus,
+    ):
+        if miss_m > res.scenario.start_tolerance_m and not rearm:
+            with pytest.raises(LinkError) as refused:
+                bring_up(res, {1: link}, bus, lockstep=True, rearm=rearm, say=lambda _: None)
+            assert str(refused.value).startswith(
+                "vehicle 1 stands at (5.0, 1.0, 0.0), 4.0 m from its start (1, 1, 0)")
+            assert "--rearm" in str(refused.value)
+            return
+        flown, (agent,) = bring_up(res, {1: link}, bus, lockstep=True, rearm=rearm,
+                                   say=lambda _: None)
+        assert _armed_within(link, 5.0) and not agent.taken_over
+        want = stands if rearm else start
+        assert np.allclose(flown.scenario.starts_m[0], want, atol=0.05), flown.scenario.starts_m
+        assert np.allclose(agent.start, want, atol=0.05)
