@@ -11,7 +11,8 @@
 * :func:`start_vehicle`: arm (retried while the autopilot refuses: its reasons said) and hand
   the vehicle to the setpoint stream, per flavour. ArduPilot: GUIDED, arm, NAV_TAKEOFF and
   wait for the climb (a position target sent earlier cancels the take-off); PX4 and ours:
-  the first setpoints, arm, OFFBOARD (they take off from the ground in OFFBOARD);
+  the first setpoints, arm, OFFBOARD (they take off from the ground in OFFBOARD), done only
+  once the heartbeat says armed in OFFBOARD (:func:`hand_over`);
 * :func:`make_safe`: on any exit, a vehicle that flew is left in a safe mode: ``hold``
   (PX4 AUTO.LOITER, ArduPilot BRAKE), ``loiter`` (PX4 AUTO.LOITER, ArduPilot LOITER) or
   ``land`` (PX4 NAV_LAND, ArduPilot LAND); it never raises, it says what it did.
@@ -32,12 +33,15 @@ from pymavlink.dialects.v20 import common as m
 
 from gcs.mavlink.errors import CommandRejectedError, LinkError, LinkTimeoutError
 from gcs.mavlink.state import Flavour
-from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD
+from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD, PX4_OFFBOARD
 
 READY_TIMEOUT_S = 180.0  #: give up waiting for a vehicle that cannot arm after this [s]
 ARM_TIMEOUT_S = 60.0  #: keep retrying a refused arm this long [s]
 TAKEOFF_TIMEOUT_S = 60.0  #: ArduPilot: the take-off climb must end within this [s]
 ARMED_WITHIN_S = 3.0  #: an accepted arm shows in the heartbeat within this [s]
+#: PX4 and ours: the heartbeat says armed in OFFBOARD within this, retries included [s]
+OFFBOARD_WITHIN_S = 20.0
+OFFBOARD_ATTEMPT_S = 2.0  #: ... each attempt waits this long for such a heartbeat [s]
 REQUEST_EVERY_S = 1.0  #: ask again for the self-report this often [s]
 SAY_EVERY_S = 5.0  #: a waiting vehicle's progress line at most this often when unchanged [s]
 HOME_FALLBACK_S = 3.0  #: no GPS_GLOBAL_ORIGIN this long after HOME_POSITION: use home's [s]
@@ -241,7 +245,49 @@ def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
             link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
             arm(link, say=say)
         link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
-        link.start_offboard()
+        hand_over(link, say=say)
+
+
+def _in_offboard(link) -> bool:
+    return link.armed and link.mode == PX4_OFFBOARD
+
+
+def hand_over(link, timeout: float = OFFBOARD_WITHIN_S, say: Say = say_stderr) -> None:
+    """Hand ``link``'s vehicle to the setpoint stream (:meth:`start_offboard`; send a setpoint
+    first). ArduPilot: GUIDED. PX4 and ours: done only once a heartbeat says armed in OFFBOARD
+    (custom_mode main mode 6; asked for every :data:`REQUEST_EVERY_S` / 2, a lockstep vehicle
+    sends it on its sim-time schedule only). An ACCEPTED mode change is not enough: a PX4
+    whose arm was refused at first and went through late can be found in AUTO.LOITER. While
+    no such heartbeat comes within :data:`OFFBOARD_ATTEMPT_S`, the vehicle is armed again if
+    its heartbeat says disarmed and switched to OFFBOARD again, its last setpoint streaming
+    all the while (the link's ``on_wait``, :func:`keeping_alive`: PX4 takes OFFBOARD only
+    with a live stream); :class:`LinkError` naming what its heartbeat says after
+    ``timeout``."""
+    link.start_offboard()
+    if link.flavour == Flavour.ARDUPILOT:
+        return
+    end = time.monotonic() + timeout
+    said = None
+    while True:
+        attempt_end = min(end, time.monotonic() + OFFBOARD_ATTEMPT_S)
+        while time.monotonic() < attempt_end:
+            link.request(m.MAVLINK_MSG_ID_HEARTBEAT)
+            if _until(link, lambda: _in_offboard(link),
+                      min(REQUEST_EVERY_S / 2, max(0.0, attempt_end - time.monotonic()))):
+                return
+        state = f"{'armed' if link.armed else 'disarmed'} in {link.mode_name}"
+        if time.monotonic() >= end:
+            raise LinkError(f"{name(link)} not armed in OFFBOARD within {timeout:g} s: its "
+                            f"heartbeat says {state}")
+        if state != said:
+            say(f"{name(link)}: its heartbeat says {state}, not armed in OFFBOARD; retrying")
+            said = state
+        try:
+            if not link.armed:
+                link.arm()
+            link.start_offboard()
+        except (CommandRejectedError, LinkTimeoutError) as exc:
+            say(f"{name(link)}: {exc}; retrying")
 
 
 def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:

@@ -403,6 +403,11 @@ class LinkReader:
         return self._armed
 
     @property
+    def mode(self) -> int:
+        """HEARTBEAT: the flight mode (custom_mode; -1 before the first heartbeat)."""
+        return self._mode
+
+    @property
     def mode_name(self) -> str:
         """HEARTBEAT: the flight mode's name (its number if unknown)."""
         names = PX4_NAMES if self.flavour == Flavour.PX4 else APM_NAMES

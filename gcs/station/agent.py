@@ -51,7 +51,7 @@ from gcs.guidance.outer_loop import (
     wire,
 )
 from gcs.mavlink.client import LinkGroup, Vector, VehicleLink
-from gcs.mavlink.startup import keeping_alive, start_vehicle
+from gcs.mavlink.startup import hand_over, keeping_alive, start_vehicle
 from sitl.model.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
@@ -180,7 +180,7 @@ class Agent:
             self.position, self.phase, self.taken_over = pos, FORMATION, True
             self.link.send_setpoint(pos, np.zeros(3), self.loop.yaw_ref)
             with keeping_alive(self.link, keep_alive):
-                self.link.start_offboard()
+                hand_over(self.link)
             return
         climb = float(self.loop.takeoff[self.index, 2] - self.start[2])
         start_vehicle(self.link, self.loop.takeoff[self.index], climb, self.loop.yaw_ref,
