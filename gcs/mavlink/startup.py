@@ -23,6 +23,7 @@ The functions use a link's public surface (:class:`gcs.mavlink.client.VehicleLin
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import sys
 import time
@@ -248,46 +249,52 @@ def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
         hand_over(link, say=say)
 
 
-def _in_offboard(link) -> bool:
-    return link.armed and link.mode == PX4_OFFBOARD
-
-
 def hand_over(link, timeout: float = OFFBOARD_WITHIN_S, say: Say = say_stderr) -> None:
     """Hand ``link``'s vehicle to the setpoint stream (:meth:`start_offboard`; send a setpoint
     first). ArduPilot: GUIDED. PX4 and ours: done only once a heartbeat says armed in OFFBOARD
     (custom_mode main mode 6; asked for every :data:`REQUEST_EVERY_S` / 2, a lockstep vehicle
     sends it on its sim-time schedule only). An ACCEPTED mode change is not enough: a PX4
     whose arm was refused at first and went through late can be found in AUTO.LOITER. While
-    no such heartbeat comes within :data:`OFFBOARD_ATTEMPT_S`, the vehicle is armed again if
-    its heartbeat says disarmed and switched to OFFBOARD again, its last setpoint streaming
-    all the while (the link's ``on_wait``, :func:`keeping_alive`: PX4 takes OFFBOARD only
-    with a live stream); :class:`LinkError` naming what its heartbeat says after
-    ``timeout``."""
-    link.start_offboard()
+    no such heartbeat comes within :data:`OFFBOARD_ATTEMPT_S` of a mode change (or the mode
+    change is refused), the vehicle is armed again if its heartbeat says disarmed and switched
+    to OFFBOARD again, its last setpoint streaming all the while (the link's ``on_wait``,
+    :func:`keeping_alive`: PX4 takes OFFBOARD only with a live stream); :class:`LinkError`
+    naming the last reason after ``timeout``."""
     if link.flavour == Flavour.ARDUPILOT:
+        link.start_offboard()
         return
     end = time.monotonic() + timeout
     said = None
-    while True:
-        attempt_end = min(end, time.monotonic() + OFFBOARD_ATTEMPT_S)
-        while time.monotonic() < attempt_end:
-            link.request(m.MAVLINK_MSG_ID_HEARTBEAT)
-            if _until(link, lambda: _in_offboard(link),
-                      min(REQUEST_EVERY_S / 2, max(0.0, attempt_end - time.monotonic()))):
-                return
-        state = f"{'armed' if link.armed else 'disarmed'} in {link.mode_name}"
-        if time.monotonic() >= end:
-            raise LinkError(f"{name(link)} not armed in OFFBOARD within {timeout:g} s: its "
-                            f"heartbeat says {state}")
-        if state != said:
-            say(f"{name(link)}: its heartbeat says {state}, not armed in OFFBOARD; retrying")
-            said = state
+    for attempt in itertools.count():
         try:
-            if not link.armed:
+            if attempt and not link.armed:
                 link.arm()
             link.start_offboard()
         except (CommandRejectedError, LinkTimeoutError) as exc:
-            say(f"{name(link)}: {exc}; retrying")
+            why = str(exc)
+            _until(link, lambda: False, min(1.0, max(0.0, end - time.monotonic())))
+        else:
+            if _offboard_within(link, min(end, time.monotonic() + OFFBOARD_ATTEMPT_S)):
+                return
+            why = (f"its heartbeat says {'armed' if link.armed else 'disarmed'} in "
+                   f"{link.mode_name}")
+        if time.monotonic() >= end:
+            raise LinkError(f"{name(link)} not armed in OFFBOARD within {timeout:g} s: {why}")
+        if why != said:
+            say(f"{name(link)}: not armed in OFFBOARD ({why}); retrying")
+            said = why
+
+
+def _offboard_within(link, deadline: float) -> bool:
+    """Ask for heartbeats until one says armed in OFFBOARD or ``deadline``; whether one did."""
+    while True:
+        link.request(m.MAVLINK_MSG_ID_HEARTBEAT)
+        left = deadline - time.monotonic()
+        if _until(link, lambda: link.armed and link.mode == PX4_OFFBOARD,
+                  min(REQUEST_EVERY_S / 2, max(0.0, left))):
+            return True
+        if left <= REQUEST_EVERY_S / 2:
+            return False
 
 
 def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:
