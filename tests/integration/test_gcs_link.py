@@ -23,8 +23,10 @@ from gcs.mavlink.client import (
     finish_grants,
     grant_all,
 )
+from gcs.mavlink.startup import hand_over
 from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
 from sitl.mavlink import setpoints
+from sitl.mavlink.constants import PX4_OFFBOARD
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
 
@@ -655,3 +657,37 @@ def test_link_group_takes_the_general_path_after_a_signal():
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
+
+
+def _streaming(link: VehicleLink) -> None:
+    """A takeoff setpoint, sent again whenever the link waits (the station's keep-alive)."""
+    link.send_setpoint((START[0], START[1], 2.0), (0.0, 0.0, 0.0), YAW0)
+    link.on_wait = lambda: link.send_setpoint(*link.last_setpoint)
+
+
+def test_the_hand_over_ends_only_once_the_heartbeat_says_armed_in_offboard():
+    """A vehicle whose OFFBOARD switch is accepted while its heartbeat says disarmed (as a PX4
+    whose arm went through late and fell back): :func:`hand_over` arms it again, switches
+    again and returns only once a heartbeat says armed in OFFBOARD, saying why it retried."""
+    lines: list[str] = []
+    with lockstep_link() as link:
+        _streaming(link)
+        hand_over(link, say=lines.append)
+        assert link.armed and link.mode == PX4_OFFBOARD
+    assert lines == ["vehicle 1 (px4): not armed in OFFBOARD (its heartbeat says disarmed in "
+                     "OFFBOARD); retrying"]
+
+
+def test_a_vehicle_that_never_gets_armed_in_offboard_is_named_within_the_bound():
+    """A vehicle that refuses every arm (``QS_ARM_DENY``): one :class:`LinkError` naming it
+    after the hand-over's bound, its own reason said while it retried."""
+    lines: list[str] = []
+    with lockstep_link("--param", "QS_ARM_DENY=1") as link:
+        _streaming(link)
+        began = time.monotonic()
+        with pytest.raises(LinkError, match=r"vehicle 1 \(px4\) not armed in OFFBOARD within "
+                           "5 s"):
+            hand_over(link, timeout=5.0, say=lines.append)
+        assert time.monotonic() - began >= 5.0
+        assert not link.armed
+    assert any("QS_ARM_DENY" in line for line in lines), lines
