@@ -206,10 +206,11 @@ def run(args: argparse.Namespace) -> int:
 
     progress = Progress(args.quiet)
     extra: dict = {}
+    trajectory = None
     if args.engine == "sitl":
         from gcs.station.launcher import fly_sitl
 
-        with _partial_on_exit(folder, res, args, "sitl", progress):
+        with _partial_on_exit(folder, res, args, "sitl", progress) as trajectory:
             flight, report = fly_sitl(
                 res,
                 progress,
@@ -226,13 +227,14 @@ def run(args: argparse.Namespace) -> int:
                 lockstep_lost_after_s=args.lockstep_lost_after,
                 signing_key=args.signing_key,
                 allow_commands_from=args.allow_commands_from,
+                trajectory=trajectory,
             )
         extra = report.as_dict()
     else:
         if args.clock != "lockstep":
             raise ConfigError("--clock", args.clock, "the in-process engine runs lockstep only")
         flight = fly(res, progress)
-    return _finish(folder, res, flight, args, args.engine, extra, progress)
+    return _finish(folder, res, flight, args, args.engine, extra, progress, trajectory)
 
 
 def run_gcs(args: argparse.Namespace) -> int:
@@ -259,7 +261,7 @@ def run_gcs(args: argparse.Namespace) -> int:
         print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
     progress = Progress(args.quiet)
     with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
-                                                {"own_vehicles": own}):
+                                                {"own_vehicles": own}) as trajectory:
         bus = stack.enter_context(
             Bus(
                 zenoh_config_from_args(args),
@@ -277,13 +279,13 @@ def run_gcs(args: argparse.Namespace) -> int:
             flight, report = fly_station(
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
                 leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
-                lockstep_lost_after_s=args.lockstep_lost_after,
+                lockstep_lost_after_s=args.lockstep_lost_after, trajectory=trajectory,
             )
         except LinkError:  # a vehicle that cannot start: any that took off is left holding;
             leave_safe(list(links.values()))  # then the partial run folder and one line, exit 3
             raise
     extra = report.as_dict() | {"own_vehicles": own}
-    return _finish(folder, res, flight, args, "gcs", extra, progress)
+    return _finish(folder, res, flight, args, "gcs", extra, progress, trajectory)
 
 
 def _connect(stack, res: ResolvedScenario, own, urls, args, links: dict, key) -> None:
@@ -311,18 +313,20 @@ def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
 @contextlib.contextmanager
 def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
                      extra: dict | None = None):
-    """Whatever ends the flight early: the run folder of what was flown (``completed:
-    false``, the reason), one line, then the exit code it calls for."""
+    """The flight's trajectory file (:class:`gcs.sim.run_folder.TrajectoryFile`, written
+    while flying); whatever ends the flight early: the run folder of what was flown
+    (``completed: false``, the reason), one line, then the exit code it calls for."""
     from gcs.mavlink.errors import LinkError
-    from gcs.sim.run_folder import write_partial
+    from gcs.sim.run_folder import TrajectoryFile, write_partial
     from gcs.station.loop import FlightInterruptedError
 
+    trajectory = TrajectoryFile(folder)
     try:
-        yield
+        yield trajectory
     except FlightInterruptedError as exc:
         progress.done()
         write_partial(folder, res, exc.flight, engine, exc.reason,
-                      exc.report.as_dict() | exc.extra | (extra or {}))
+                      exc.report.as_dict() | exc.extra | (extra or {}), trajectory=trajectory)
         print(f"qswarm: flight ended early ({exc.reason}); partial run folder: {folder}",
               file=sys.stderr, flush=True)
         raise SystemExit(exc.exit_code) from None
@@ -347,12 +351,14 @@ def read_key(path: str | None) -> bytes | None:
     return read_key_file(path)
 
 
-def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:
+def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress,
+            trajectory=None) -> int:
     from gcs.sim.run_folder import RunFolderError, flight_metrics, summary, write_run
 
     progress.done()
     try:
-        result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+        result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra,
+                           trajectory=trajectory)
     except RunFolderError:  # what was flown is still shown (one line follows, exit 4)
         if len(flight.t_s):
             print_summary(summary(res, flight, flight_metrics(res, flight), engine))

@@ -23,6 +23,7 @@ clocks, no randomness, fixed summation orders.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -73,6 +74,14 @@ class Flight:
     observed: np.ndarray | None = None
     #: a station's in-flight link events (gcs.mavlink.watch.LinkEvent.as_dict), None: none kept
     events: list | None = None
+
+    def rows(self, start: int) -> Flight:
+        """The ticks from ``start`` on (what the trajectory file shows of them)."""
+        return dataclasses.replace(
+            self, t_s=self.t_s[start:], states=self.states[start:],
+            references=self.references[start:], guidance=self.guidance[start:],
+            phases=self.phases[start:],
+            observed=None if self.observed is None else self.observed[start:])
 
 
 def _leader_distance(observed: np.ndarray, target: np.ndarray) -> float:

@@ -181,6 +181,67 @@ def euler_angles(quats: np.ndarray) -> np.ndarray:
 
 
 def write_trajectory(path: Path, flight: Flight) -> None:
+    """``trajectory.csv`` of ``flight``, whole or not at all."""
+    with _whole(path) as f:
+        f.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        _write_rows(f, flight)
+
+
+class TrajectoryFile:
+    """``trajectory.csv`` written while flying: whole ticks are appended and flushed chunk by
+    chunk (:meth:`append`) under a temporary name, which :meth:`finish` (the run folder's
+    write) completes and renames. A station killed outright leaves ``.trajectory.csv.partial``
+    with every chunk flown; a chunk that cannot be written (a full disk) is cut back to the
+    last whole one and the rest is kept in memory for :meth:`finish`."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / "trajectory.csv"
+        self.partial = folder / ".trajectory.csv.partial"
+        self.ticks = 0  #: ticks written so far
+        self.failed = False  #: a write failed: nothing more is appended in flight
+        self._file: TextIO | None = None
+
+    def append(self, chunk: Flight) -> None:
+        """Append the ticks of ``chunk`` (the flight from tick :attr:`ticks` on)."""
+        if self.failed:
+            return
+        try:
+            if self._file is None:
+                self._file = self.partial.open("w")
+                self._file.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+            good = self._file.tell()
+            _write_rows(self._file, chunk)
+            self._file.flush()
+        except OSError:
+            self.failed = True
+            with contextlib.suppress(OSError, ValueError):
+                self._file.truncate(good)
+            return
+        self.ticks += len(chunk.t_s)
+
+    def finish(self, flight: Flight) -> None:
+        """The rest of ``flight`` appended, the file renamed ``trajectory.csv``; an OSError if
+        it cannot be (the partial file then goes: nothing truncated is left)."""
+        try:
+            if self.failed or self._file is None:
+                write_trajectory(self.path, flight)
+            else:
+                rest = flight.rows(self.ticks)
+                _write_rows(self._file, rest)
+                self._file.close()
+                self.partial.replace(self.path)
+        except OSError as exc:
+            self.partial.unlink(missing_ok=True)
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from None
+        finally:
+            if self._file is not None:
+                with contextlib.suppress(OSError):
+                    self._file.close()
+            self.partial.unlink(missing_ok=True)
+
+
+def _write_rows(f: TextIO, flight: Flight) -> None:
+    """The rows of ``flight``'s ticks, vehicle by vehicle (the trajectory's long format)."""
     t_count, n = flight.states.shape[:2]
     numeric = np.concatenate(
         [
@@ -194,10 +255,8 @@ def write_trajectory(path: Path, flight: Flight) -> None:
     times = np.repeat(flight.t_s, n)
     vehicles = np.tile(np.arange(1, n + 1), t_count)
     phases = np.array(PHASE_NAMES)[flight.phases.reshape(-1)]
-    with _whole(path) as f:
-        f.write(",".join(TRAJECTORY_COLUMNS) + "\n")
-        for t, v, ph, row in zip(times, vehicles, phases, numeric, strict=True):
-            f.write(f"{t:.3f},{v},{ph}," + ",".join(f"{x:.9g}" for x in row) + "\n")
+    for t, v, ph, row in zip(times, vehicles, phases, numeric, strict=True):
+        f.write(f"{t:.3f},{v},{ph}," + ",".join(f"{x:.9g}" for x in row) + "\n")
 
 
 def safety(flight: Flight) -> dict[str, Any]:
@@ -219,17 +278,19 @@ def write_run(
     engine: str,
     plots: bool = True,
     extra: dict[str, Any] | None = None,
+    trajectory: TrajectoryFile | None = None,
 ) -> dict[str, Any]:
     """Write the whole run folder; returns the summary (``extra``: engine-specific keys, e.g.
-    ``completed: false`` and the ``reason`` of a partial run). A flight without a single
-    tick (every own vehicle lost before the first) writes :func:`write_partial`'s summary."""
+    ``completed: false`` and the ``reason`` of a partial run; ``trajectory``: the file the
+    flight streamed to, completed here). A flight without a single tick (every own vehicle
+    lost before the first) writes :func:`write_partial`'s summary."""
     if not len(flight.t_s):
         return write_partial(folder, res, None, engine, "no tick flown", extra)
     metrics = flight_metrics(res, flight)
     result = (summary(res, flight, metrics, engine) | safety(flight) | {"completed": True}
               | (extra or {}))
     with _writing(folder):
-        write_trajectory(folder / "trajectory.csv", flight)
+        (trajectory or TrajectoryFile(folder)).finish(flight)
         write_record(folder, res)
         if plots:
             write_plots(folder, res, flight)
@@ -261,12 +322,14 @@ def write_record(folder: Path, res: ResolvedScenario) -> None:
 
 def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, engine: str,
                   reason: str, extra: dict[str, Any] | None = None,
-                  plots: bool = False) -> dict[str, Any]:
+                  plots: bool = False,
+                  trajectory: TrajectoryFile | None = None) -> dict[str, Any]:
     """The run folder of a run that ended early (module docstring): ``completed: false`` and
     ``reason``; without a flown tick, only ``summary.json`` with what was asked."""
     marks = {"completed": False, "reason": reason} | (extra or {})
     if flight is not None and len(flight.t_s):
-        return write_run(folder, res, flight, engine, plots=plots, extra=marks)
+        return write_run(folder, res, flight, engine, plots=plots, extra=marks,
+                         trajectory=trajectory)
     result = _heading(res, engine) | {
         "reached_target": False,
         "time_to_target_s": None,

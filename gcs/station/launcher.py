@@ -31,6 +31,7 @@ import zenoh
 from gcs.bus import Bus, zenoh_config
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
 from gcs.sim.engine import Flight
+from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
@@ -142,6 +143,7 @@ def fly_sitl(
     signed: bool = True,
     allow_commands_from: list[str] = (),
     events: Callable[[str], None] | None = None,
+    trajectory: TrajectoryFile | None = None,
 ) -> tuple[Flight, ClockReport]:
     """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says, the CPUs
     kept awake as ``idle_cpus`` says: :func:`start_vehicles`); always stops them. A vehicle
@@ -207,4 +209,5 @@ def fly_sitl(
                            watches=watches, leader_policy=leader_policy,
                            lost_after_s=lost_after_s,
                            lockstep_lost_after_s=lockstep_lost_after_s, safe_mode=None,
+                           trajectory=trajectory,
                            **({"events": events} if events else {}))

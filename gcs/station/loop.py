@@ -67,6 +67,7 @@ from gcs.mavlink.client import poll_all
 from gcs.mavlink.errors import LinkError
 from gcs.mavlink.startup import leave_safe
 from gcs.sim.engine import Flight
+from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
@@ -143,6 +144,7 @@ def fly_station(
     lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S,
     events: Callable[[str], None] = say,
     safe_mode: str | None = "hold",
+    trajectory: TrajectoryFile | None = None,
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
     mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
@@ -151,13 +153,14 @@ def fly_station(
     events) and the schedule report (with the losses, ``lost_vehicles``); raises
     :class:`FlightInterruptedError` when it ends early. However it ends, every own vehicle is
     then left in ``safe_mode`` (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops
-    the vehicles itself)."""
+    the vehicles itself). ``trajectory``: the run folder's trajectory file, written while
+    flying (:class:`gcs.sim.run_folder.TrajectoryFile`)."""
     links = [agent.link for agent in agents]
     for link in links:
         link.watch(None if clock == "lockstep" else lost_after_s)
     station = _Station(res, agents, bus, list(sysids), clock, speed, progress,
                        watches or {}, leader_policy, lost_after_s, lockstep_lost_after_s,
-                       events)
+                       events, trajectory)
     try:
         return station.fly()
     except BaseException as exc:
@@ -171,7 +174,8 @@ class _Station:
     """One flight of :func:`fly_station`."""
 
     def __init__(self, res, agents, bus, sysids, clock, speed, progress, watches,
-                 leader_policy, lost_after_s, lockstep_lost_after_s, events) -> None:
+                 leader_policy, lost_after_s, lockstep_lost_after_s, events,
+                 trajectory) -> None:
         sc = res.scenario
         self.res, self.bus, self.sysids, self.clock, self.speed = res, bus, sysids, clock, speed
         self.progress, self.events = progress, events
@@ -186,7 +190,7 @@ class _Station:
         self.own = {a.sysid for a in agents}
         self.period = 1.0 / sc.outer_hz
         self.starts = [tuple(map(float, start)) for start in sc.starts_m]
-        self.record = Record(self.loop, res.n_vehicles)
+        self.record = Record(self.loop, res.n_vehicles, trajectory)
         self.together = AgentGroup(agents)
         self.tick, self.misses, self.max_late = 0, 0, 0.0
         self.wall_start = time.perf_counter()

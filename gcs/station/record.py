@@ -15,14 +15,19 @@ import numpy as np
 
 from gcs.guidance.outer_loop import OuterLoop
 from gcs.sim.engine import Flight
+from gcs.sim.run_folder import TrajectoryFile
 from sitl.model.dynamics import STATE_SIZE
+
+#: ticks written to the trajectory file at a time while flying (1 s of sim time at 50 Hz)
+CHUNK_TICKS = 50
 
 
 class Record:
     """The rows of a :class:`gcs.sim.engine.Flight` (module docstring)."""
 
-    def __init__(self, loop: OuterLoop, n: int) -> None:
+    def __init__(self, loop: OuterLoop, n: int, sink: TrajectoryFile | None = None) -> None:
         self.n = n
+        self.sink = sink  #: where the ticks are written while flying, every CHUNK_TICKS
         self.rho0 = loop.rho0
         self.t: list[float] = []
         self.seen: list[np.ndarray] = []
@@ -46,14 +51,18 @@ class Record:
         self.courses.append(course_rad)
         self.phases.append(phases)
         self.tree_of.append(len(self.trees) - 1)
+        sink = self.sink
+        if sink is not None and len(self.t) - sink.ticks >= CHUNK_TICKS:
+            sink.append(self.flight(None, 0.0, start=sink.ticks))
 
-    def flight(self, reached_at: float | None, wall_time_s: float) -> Flight:
-        """The flight so far (a flight interrupted before its first tick has no rows)."""
-        n, ticks = self.n, len(self.t)
-        seen = np.array(self.seen).reshape(ticks, n, 7)
+    def flight(self, reached_at: float | None, wall_time_s: float, start: int = 0) -> Flight:
+        """The flight so far from tick ``start`` on (a flight interrupted before its first
+        tick has no rows)."""
+        n, ticks = self.n, len(self.t) - start
+        seen = np.array(self.seen[start:]).reshape(ticks, n, 7)
         guidance = np.full((ticks, n, 3), np.nan)
-        for k, (row, course, tree) in enumerate(zip(seen, self.courses, self.tree_of,
-                                                    strict=True)):
+        for k, (row, course, tree) in enumerate(zip(seen, self.courses[start:],
+                                                    self.tree_of[start:], strict=True)):
             loop, rows = self.trees[tree]
             if len(rows) == n:
                 guidance[k] = loop.guidance(np.ascontiguousarray(row[:, :3]), course)
@@ -61,11 +70,11 @@ class Record:
                 picked = np.ascontiguousarray(row[list(rows), :3])
                 guidance[k, list(rows)] = loop.guidance(picked, course)
         return Flight(
-            t_s=np.array(self.t),
+            t_s=np.array(self.t[start:]),
             states=state_rows(seen),
-            references=np.array(self.references).reshape(ticks, n, 3),
+            references=np.array(self.references[start:]).reshape(ticks, n, 3),
             guidance=guidance,
-            phases=np.array(self.phases, dtype=np.int64).reshape(ticks, n),
+            phases=np.array(self.phases[start:], dtype=np.int64).reshape(ticks, n),
             rho0_m=self.rho0,
             reached_target=reached_at is not None,
             time_to_target_s=reached_at,

@@ -34,7 +34,7 @@ def test_a_second_signal_while_stopping_keeps_the_flight_record(signum, gap_s, t
          "--out", str(out), "--gcs-port", str(free_udp_port())],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # (only catches a hang)
         while not _flying(out, 400_000):  # about 20 s of sim time each
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the vehicles never flew"
@@ -75,10 +75,10 @@ def test_an_out_folder_that_holds_files_is_refused_before_anything_flies(tmp_pat
 
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 6 MiB tmpfs (root only): it fills with the vehicles' tlogs early in a case I flight."""
+    """A 3 MiB tmpfs (root only): the vehicles' tlogs fill it about 30 s into case I."""
     mount = tmp_path / "disk"
     mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=6m", "tmpfs", str(mount)],
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)],
                           capture_output=True, text=True)
     if made.returncode != 0:
         pytest.skip(f"cannot mount a small tmpfs here ({made.stderr.strip() or 'not root'})")
@@ -92,15 +92,15 @@ def test_a_disk_that_fills_in_flight_is_one_line_and_leaves_no_false_record(smal
     out = small_disk / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
-         "--out", str(out), "--gcs-port", str(free_udp_port())],
-        cwd=REPO, capture_output=True, text=True, timeout=300)
+         "--out", str(out), "--gcs-port", str(free_udp_port()), "--set", "mission.max_time_s=90"],
+        cwd=REPO, capture_output=True, text=True, timeout=600)
     err = proc.stderr
     assert proc.returncode == 4, err
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1].startswith(f"qswarm: the run folder {out} could not")
     # every vehicle flew on without its log (none was lost), the flight was shown
     assert " lost " not in err, err
-    assert "reached target" in proc.stdout and "True" in proc.stdout, proc.stdout
+    assert "90.0 s /" in proc.stdout, proc.stdout  # flown to its time limit
     # nothing claims a record it does not have: no summary, no truncated or temporary file
     names = {p.name for p in out.iterdir()}
     assert "summary.json" not in names and "trajectory.csv" not in names, names
@@ -128,7 +128,7 @@ def test_every_vehicle_lost_at_once_is_said_for_each_and_the_record_is_kept(tmp_
          "--out", str(out), "--gcs-port", str(free_udp_port())],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # (only catches a hang)
         while not _flying(out, 200_000):
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)

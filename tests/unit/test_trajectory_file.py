@@ -1,0 +1,55 @@
+"""The trajectory written while flying equals the one written whole at the end."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from gcs.guidance.outer_loop import OuterLoop
+from gcs.sim.engine import fly
+from gcs.sim.run_folder import TrajectoryFile, write_trajectory
+from gcs.sim.scenario import load_scenario
+from gcs.station.record import CHUNK_TICKS, Record
+
+
+def test_chunks_appended_in_flight_then_finished_equal_the_whole_file(tmp_path):
+    res = load_scenario("case2_small_obstacle", ["mission.max_time_s=7.3"])
+    flight = fly(res)
+    write_trajectory(tmp_path / "whole.csv", flight)
+    stream = TrajectoryFile(tmp_path)
+    for start in range(0, 292, 73):  # uneven chunks; the last ticks are left to finish()
+        stream.append(_between(flight, start, 73))
+    assert stream.partial.is_file() and not stream.path.exists()
+    stream.finish(flight)
+    assert not stream.partial.exists()
+    assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
+
+
+def _between(flight, start: int, count: int):
+    """Ticks ``start`` to ``start + count`` of ``flight``."""
+    return dataclasses.replace(flight.rows(start), t_s=flight.t_s[start:start + count],
+                               states=flight.states[start:start + count],
+                               references=flight.references[start:start + count],
+                               guidance=flight.guidance[start:start + count],
+                               phases=flight.phases[start:start + count], observed=None)
+
+
+def test_a_record_streams_every_chunk_and_its_slices_equal_the_whole_flight(tmp_path):
+    res = load_scenario("case1_big_obstacle")
+    loop = OuterLoop.from_scenario(res)
+    stream = TrajectoryFile(tmp_path)
+    record = Record(loop, res.n_vehicles, stream)
+    rng = np.random.default_rng(7)
+    for k in range(2 * CHUNK_TICKS + 7):
+        seen = rng.normal(size=(res.n_vehicles, 7)) * 10.0
+        record.add(k * 0.02, seen, rng.normal(size=(res.n_vehicles, 3)), 0.1 * k,
+                   [1] * res.n_vehicles)
+    assert stream.ticks == 2 * CHUNK_TICKS
+    whole = record.flight(None, 0.0)
+    part = record.flight(None, 0.0, start=CHUNK_TICKS)
+    for name in ("t_s", "states", "references", "guidance", "phases"):
+        np.testing.assert_array_equal(getattr(part, name), getattr(whole, name)[CHUNK_TICKS:])
+    stream.finish(whole)
+    write_trajectory(tmp_path / "whole.csv", whole)
+    assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
