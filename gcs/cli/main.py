@@ -32,6 +32,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
                    "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
     "warm": ("gcs.cli.warm", "compile the numba kernels of every role (an install, an image)"),
+    "docs": ("gcs.cli.docs",
+             "regenerate the tables of README.md and docs/ from their runs (--check: compare)"),
     "keygen": ("gcs.cli.keygen", "write a new MAVLink signing key file (--signing-key FILE)"),
 }
 

@@ -34,6 +34,7 @@ from gcs.sim.studies import (
     departures_markdown,
     grid_points,
     study_points,
+    table_xi_rows,
     window_figures,
 )
 from sitl.errors import ConfigError
@@ -203,17 +204,7 @@ def run_compare(args: argparse.Namespace) -> int:
     records = _run(points, args, folder / "results.jsonl")
     print(f"Table XI for {base.scenario.name} (our runs)")
     print(f"{'criterion':34}" + "".join(f"{s:>12}" for s in STRATEGIES))
-    rows = [
-        ("path length, mean per vehicle [m]", lambda r: np.mean(r["path_length_m"])),
-        ("formation RMS error, mean [m]", lambda r: np.mean(r["rms_guidance_error_m"])),
-        ("index mean, eq. 33 [m]", lambda r: r["performance_index_mean"]),
-        ("index |mean| [m]", lambda r: r["performance_index_abs_mean"]),
-        ("index after form-up [m]", lambda r: _nan(window_figures(r)["after_form_up"])),
-        ("index, fixed window [m]", lambda r: _nan(window_figures(r)["fixed"])),
-        ("index in cruise, max |I| [m]", lambda r: _nan(window_figures(r)["cruise_max_abs"])),
-        ("time to target [s]", lambda r: r["time_to_target_s"] or float("nan")),
-        ("collisions", lambda r: r["collisions"]),
-    ]
+    rows = table_xi_rows()
     failed = [r for r in records if r["error"] is not None]
     for rec in failed:
         print(f"{rec['params']['strategy']}: {rec['error']}", file=sys.stderr)
@@ -225,10 +216,6 @@ def run_compare(args: argparse.Namespace) -> int:
         _overlay(folder / "overlay.png", base, [folder / s for s in STRATEGIES])
         print(f"overlay plot: {folder / 'overlay.png'}")
     return 0
-
-
-def _nan(value: float | None) -> float:
-    return float("nan") if value is None else value
 
 
 def leader_xy(run_folder: Path) -> np.ndarray:

@@ -64,6 +64,9 @@ class EnvelopeConfig:
     #: starts, the target and the obstacles grown by ``fence_margin_m``
     fence_m: tuple[float, float, float, float] | None = None
     fence_margin_m: float = 100.0  #: see ``fence_m`` [m]
+    #: false: no bound at all (the paper's method has no envelope; ``profile=paper`` sets
+    #: it); a non-finite setpoint still becomes "hold" and is counted
+    enabled: bool = True
 
     def __post_init__(self) -> None:
         for name in ("max_step_xy_m", "max_step_z_m", "max_lead_xy_m", "max_lead_z_m",
@@ -88,7 +91,10 @@ def envelope_array(env: EnvelopeConfig, points: np.ndarray, obstacles: np.ndarra
     """The kernels' parameters (``ENV_*`` layout) of ``env`` for a scenario whose starts,
     take-off points and target are ``points`` (K, 3) and obstacles ``obstacles`` (M, 4 rows
     x, y, height, radius); ``top_m``: the highest point the mission flies to (take-off points,
-    target) for the default ``max_alt_m``."""
+    target) for the default ``max_alt_m``. ``env.enabled`` false: every bound infinite."""
+    if not env.enabled:
+        inf = math.inf
+        return np.array([inf] * 6 + [-inf, inf, -inf, inf, -inf, inf], dtype=np.float64)
     max_alt = env.max_alt_m if env.max_alt_m is not None else top_m + env.alt_margin_m
     if env.fence_m is not None:
         x0, x1, y0, y1 = env.fence_m

@@ -120,20 +120,18 @@ def flight_metrics(res: ResolvedScenario, flight: Flight) -> FlightMetrics:
 
 def flight_windows(res: ResolvedScenario, flight: Flight) -> dict[str, Any]:
     """Eq. 33 over the named windows and the obstacle passes (:mod:`gcs.sim.windows`)."""
+    positions, guidance = metric_positions(flight.states[:, :, :3], flight.guidance)
+    return index_windows(formation_index(positions, guidance), *window_inputs(res, flight))
+
+
+def window_inputs(res: ResolvedScenario, flight: Flight) -> tuple:
+    """The arguments of :func:`gcs.sim.windows.index_windows` after ``index`` (and of
+    :func:`gcs.sim.windows.window_masks`) for one flight."""
     sc = res.scenario
     positions, guidance = metric_positions(flight.states[:, :, :3], flight.guidance)
-    return index_windows(
-        formation_index(positions, guidance),
-        flight.t_s,
-        positions,
-        guidance,
-        np.all(flight.phases == FORMATION, axis=1),
-        sc.obstacle_array(),
-        flight.rho0_m,
-        np.array(sc.mission.target_m),
-        res.vehicle.airframe.half_height_m,
-        sc.index,
-    )
+    return (flight.t_s, positions, guidance, np.all(flight.phases == FORMATION, axis=1),
+            sc.obstacle_array(), flight.rho0_m, np.array(sc.mission.target_m),
+            res.vehicle.airframe.half_height_m, sc.index)
 
 
 def _heading(res: ResolvedScenario, engine: str) -> dict:

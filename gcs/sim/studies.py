@@ -8,8 +8,9 @@ Every study is a list of :class:`gcs.sim.runner.Point` flown by :func:`gcs.sim.r
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
+import numpy as np
 import yaml
 
 from gcs.sim.montecarlo import Ranges, draw, overrides, sample_seed
@@ -29,6 +30,25 @@ def compare_points(scenario: str, extra: Sequence[str], folder, plots: bool) -> 
     return [Point(i, scenario, (*extra, f"apf.strategy={s}"), {"strategy": s},
                   folder=str(folder / s), plots=plots)
             for i, s in enumerate(STRATEGIES)]
+
+
+def table_xi_rows() -> list[tuple[str, Callable[[dict], float]]]:
+    """The criteria of ``qswarm compare``'s Table XI: (name, value of a run's summary; NaN
+    where the run has none)."""
+    def nan(value: float | None) -> float:
+        return float("nan") if value is None else value
+
+    return [
+        ("path length, mean per vehicle [m]", lambda r: float(np.mean(r["path_length_m"]))),
+        ("formation RMS error, mean [m]", lambda r: float(np.mean(r["rms_guidance_error_m"]))),
+        ("index mean, eq. 33 [m]", lambda r: r["performance_index_mean"]),
+        ("index |mean| [m]", lambda r: r["performance_index_abs_mean"]),
+        ("index after form-up [m]", lambda r: nan(window_figures(r)["after_form_up"])),
+        ("index, fixed window [m]", lambda r: nan(window_figures(r)["fixed"])),
+        ("index in cruise, max |I| [m]", lambda r: nan(window_figures(r)["cruise_max_abs"])),
+        ("time to target [s]", lambda r: nan(r["time_to_target_s"])),
+        ("collisions", lambda r: r["collisions"]),
+    ]
 
 
 def grid_points(scenario: str, extra: Sequence[str], grids: dict[str, list[str]],

@@ -120,17 +120,13 @@ def obstacle_passes(index: np.ndarray, t: np.ndarray, positions: np.ndarray,
     return out
 
 
-def index_windows(index: np.ndarray, t: np.ndarray, positions: np.ndarray,
-                  guidance: np.ndarray, phases_formed: np.ndarray, obstacles: np.ndarray,
-                  rho0: np.ndarray, target: np.ndarray, half_height_m: float,
-                  windows: Any) -> dict[str, Any]:
-    """The windows of the module docstring for one run -> a JSON-ready mapping.
-
-    ``index`` (T,): I(t); ``phases_formed`` (T,) bool: every vehicle past take-off;
-    ``windows``: the scenario's :class:`gcs.sim.scenario.IndexWindows`.
-    """
+def window_masks(t: np.ndarray, positions: np.ndarray, guidance: np.ndarray,
+                 phases_formed: np.ndarray, obstacles: np.ndarray, rho0: np.ndarray,
+                 target: np.ndarray, half_height_m: float, windows: Any):
+    """``(formed, after, cruise, approach, ranged)``: the form-up sample (None: never), the
+    (T,) masks of the ``after_form_up`` and ``cruise`` windows, the first sample of the
+    approach (T: none) and the (T, M) obstacles in range (arguments: :func:`index_windows`)."""
     n_t = len(t)
-    dt = float(t[1] - t[0]) if n_t > 1 else 0.0
     samples = np.arange(n_t)
     ranged = in_range(positions, obstacles, rho0, half_height_m)
     any_range = ranged.any(axis=1)
@@ -146,6 +142,23 @@ def index_windows(index: np.ndarray, t: np.ndarray, positions: np.ndarray,
     formed = form_up_index(positions, guidance, phases_formed, windows.formed_within_m)
     after = samples >= (formed if formed is not None else n_t)
     cruise = after & ~any_range & (since >= windows.settle_s) & (samples < approach)
+    return formed, after, cruise, approach, ranged
+
+
+def index_windows(index: np.ndarray, t: np.ndarray, positions: np.ndarray,
+                  guidance: np.ndarray, phases_formed: np.ndarray, obstacles: np.ndarray,
+                  rho0: np.ndarray, target: np.ndarray, half_height_m: float,
+                  windows: Any) -> dict[str, Any]:
+    """The windows of the module docstring for one run -> a JSON-ready mapping.
+
+    ``index`` (T,): I(t); ``phases_formed`` (T,) bool: every vehicle past take-off;
+    ``windows``: the scenario's :class:`gcs.sim.scenario.IndexWindows`.
+    """
+    n_t = len(t)
+    dt = float(t[1] - t[0]) if n_t > 1 else 0.0
+    samples = np.arange(n_t)
+    formed, after, cruise, approach, ranged = window_masks(
+        t, positions, guidance, phases_formed, obstacles, rho0, target, half_height_m, windows)
     result = {
         "formed_within_m": windows.formed_within_m,
         "form_up_s": float(t[formed]) if formed is not None else None,

@@ -23,6 +23,7 @@ PAPER = {
     ("keeping", "leader_speed_fraction"): 0.0,
     ("keeping", "follower_gain_per_s"): 0.0,
     ("keeping", "follower_guide_velocity"): False,
+    ("envelope", "enabled"): False,
 }
 
 
@@ -34,7 +35,7 @@ def test_the_paper_profile_sets_every_departure_to_the_papers_setting():
         assert getattr(getattr(default, section), key) != value, key  # a departure by default
     assert len(profile_settings("paper")) == len(PAPER)
     # the rest is the scenario's: only the departures differ
-    for section in ("apf", "keeping"):
+    for section in ("apf", "keeping", "envelope"):
         for f in dataclasses.fields(getattr(sc, section)):
             if (section, f.name) not in PAPER:
                 assert getattr(getattr(sc, section), f.name) == getattr(
