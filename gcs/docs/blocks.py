@@ -40,7 +40,8 @@ def blocks_of(path: Path) -> list[Block]:
     marker without its end."""
     text = path.read_text()
     found = [Block(path, m.group(1), m.group(2)) for m in _BLOCK.finditer(text)]
-    if text.count("<!-- qswarm docs:") != len(found):
+    begins = sum(line.startswith("<!-- qswarm docs:") for line in text.splitlines())
+    if begins != len(found):
         raise ConfigError(str(path), "<!-- qswarm docs: NAME -->",
                           f"a block without its end line {END}")
     return found
