@@ -20,9 +20,10 @@ runs a granted tick. Any exception out of the server is a crash (counted, then r
 
 **Bus** (:func:`fuzz_bus`): 72-byte records and other payloads through
 :meth:`gcs.bus.codec.VehicleState.decode` and :class:`gcs.bus.guard.StateGuard`: random bytes,
-valid records with mutated bytes, records with NaN, infinite or huge fields; only
-:class:`gcs.bus.codec.DecodeError` may come out, and the guard's last accepted state must stay
-finite and physically reachable.
+valid records with mutated bytes, records with NaN, infinite or huge fields, most signed by
+the vehicle's owner (the owner's own bugs), some sent by another session or with a copied
+signature; only :class:`gcs.bus.codec.DecodeError` may come out, and the guard's last accepted
+state must stay finite and physically reachable.
 """
 
 from __future__ import annotations
@@ -246,14 +247,14 @@ def _sane(server, fuzzer: socket.socket, api_address, api_sink) -> bool:
 def fuzz_bus(payloads: int, seed: int = 1) -> dict:
     """Fuzz the bus's decoder and guard with ``payloads`` payloads (module docstring)."""
     from gcs.bus.codec import STATE_SIZE, WIRE, DecodeError, StateFlags, VehicleState
-    from gcs.bus.guard import StateGuard, attachment, bus_key, zid_bytes
+    from gcs.bus.guard import ZID_SIZE, StateGuard, attachment, zid_bytes
+    from gcs.bus.keys import SigningKey
 
     rng = random.Random(seed)
     owner = zid_bytes("1234abcd")
-    guards = {"unsigned": (StateGuard(), None), "signed": (StateGuard(bus_key(b"k" * 32)),
-                                                              bus_key(b"k" * 32))}
-    for guard, _ in guards.values():
-        guard.token(1, owner, True)
+    key = SigningKey(b"k" * 32)
+    guard = StateGuard()
+    guard.token(1, owner, key.public, True)
     key_expr = "qswarm/fuzz/vehicle/1/state"
     seq, t, pos = 0, 0.0, [0.0, 0.0, 2.0]
     counts = {"decode_error": 0, "decoded": 0, "accepted": 0, "other_error": 0}
@@ -286,15 +287,18 @@ def fuzz_bus(payloads: int, seed: int = 1) -> dict:
             counts["other_error"] += 1
             raise
         counts["decoded"] += 1
-        for guard, key in guards.values():
-            sender = owner if rng.random() < 0.9 else rng.randbytes(16)
-            attached = attachment(key_expr, data, sender, key)
-            if guard.check(state, key_expr, data, attached, k * 0.02) and key is None:
-                counts["accepted"] += 1
-    for guard, _ in guards.values():
-        last = guard._tracks[1].last
-        assert last is None or all(math.isfinite(x) for x in last[2:10]), last
-    return counts | {f"dropped_{name}": dict(g.dropped) for name, (g, _) in guards.items()}
+        sender = rng.random()
+        if sender < 0.8:  # the owner, signed
+            attached = attachment(key_expr, data, owner, key)
+        elif sender < 0.9:  # another session
+            attached = rng.randbytes(ZID_SIZE) + rng.randbytes(rng.choice((0, 64)))
+        else:  # the owner's id, a signature copied from another record
+            attached = owner + rng.randbytes(64)
+        if guard.check(state, key_expr, data, attached, k * 0.02):
+            counts["accepted"] += 1
+    last = guard._tracks[1].last
+    assert last is None or all(math.isfinite(x) for x in last[2:10]), last
+    return counts | {"dropped": dict(guard.dropped)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,14 +12,16 @@ Semantics:
 * **Latest state.** A subscriber keeps only the newest state per vehicle, by ``seq``; an
   older or repeated one is dropped. Every received state passes :class:`gcs.bus.guard.StateGuard`
   first: it must come from the session that owns the vehicle (the first liveliness token
-  seen; with a bus key, signed), follow the last one in sequence (at most
+  seen whose key may own it), carry that session's signature (every state is signed,
+  :mod:`gcs.bus.keys`), follow the last one in sequence (at most
   :data:`gcs.bus.guard.MAX_SEQ_JUMP` ahead, more after a silence) and be physically
   possible; drops are counted in :attr:`Bus.dropped`. When the owner changes (its token
   went: a restarted publisher counts from 0 again), the next state is accepted whatever its
-  ``seq``. The last state of a vanished vehicle is kept (its last known position still matters). The
-  last :data:`HISTORY` accepted states per vehicle are also kept by ``seq``, so a lockstep
-  station can ask for exactly tick ``k`` (:meth:`Bus.wait_seq`) even when a faster
-  neighbour has already published ``k + 1``.
+  ``seq``. An own vehicle's states come from :meth:`Bus.publish` only: one received from
+  another session is dropped (``foreign``). The last state of a vanished vehicle is kept
+  (its last known position still matters). The last :data:`HISTORY` accepted states per
+  vehicle are also kept by ``seq``, so a lockstep station can ask for exactly tick ``k``
+  (:meth:`Bus.wait_seq`) even when a faster neighbour has already published ``k + 1``.
 * **Staleness** is measured on one of two time bases, chosen per bus: ``"sim"`` (lockstep):
   age = caller's sim time - the state's ``t_s``; ``"wall"`` (realtime): age =
   ``time.monotonic()`` given by the caller - the monotonic time the state was received.
@@ -47,7 +49,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Literal
 
 import zenoh
@@ -65,6 +67,7 @@ from gcs.bus.codec import (
     state_key,
 )
 from gcs.bus.config import open_session
+from gcs.bus.keys import SigningKey
 
 logger = logging.getLogger(__name__)
 
@@ -82,9 +85,12 @@ class Bus:
     :meth:`age_s` and :meth:`is_stale` measure age (module docstring). ``on_state``: called
     as ``on_state(state, received_s)`` for every accepted newer state, on a Zenoh thread
     (an own vehicle's state: in :meth:`publish`'s thread) (keep it quick). Use as a context
-    manager; the session is always closed. ``key``: the swarm's signing key (bytes): states
-    are signed and only signed ones accepted (:mod:`gcs.bus.guard`); ``max_speed_mps``: the
-    physical bound a received state must keep.
+    manager; the session is always closed. ``key``: the secret the bus's signing key is
+    derived from (a station's ``--signing-key`` file; None: a random key for this session,
+    :class:`gcs.bus.keys.SigningKey`); ``pinned``: the public key each listed vehicle's
+    states must be signed with (a station layout, :mod:`gcs.bus.stations`; None: the key in
+    its owner's liveliness token); ``max_speed_mps``: the physical bound a received state
+    must keep.
     """
 
     def __init__(
@@ -96,6 +102,7 @@ class Bus:
         time_base: Literal["wall", "sim"] = "wall",
         on_state: Callable[[VehicleState, float], None] | None = None,
         key: bytes | None = None,
+        pinned: Mapping[int, bytes] | None = None,
         max_speed_mps: float = guard.MAX_SPEED_MPS,
     ) -> None:
         if time_base not in ("wall", "sim"):
@@ -106,8 +113,9 @@ class Bus:
         self._congestion = (zenoh.CongestionControl.BLOCK if time_base == "sim"
                             else zenoh.CongestionControl.DROP)
         self.rejected = 0  #: received payloads that did not decode (logged, then dropped)
-        self._key = None if key is None else guard.bus_key(key)
-        self._guard = guard.StateGuard(self._key, max_speed_mps)
+        self._key = SigningKey(key)
+        self.public = self._key.public  #: the public key this bus's states verify with
+        self._guard = guard.StateGuard(pinned, max_speed_mps)
         self._on_state = on_state
         self._cond = threading.Condition()
         self._latest: dict[int, tuple[VehicleState, float]] = {}
@@ -128,7 +136,7 @@ class Bus:
     def _declare(self) -> None:
         liveliness = self._session.liveliness()
         self._alive_sub = liveliness.declare_subscriber(
-            f"qswarm/{self.swarm}/vehicle/*/alive/*", self._on_alive, history=True
+            f"qswarm/{self.swarm}/vehicle/*/alive/*/*", self._on_alive, history=True
         )
         self._publishers = {}
         self._entities: list[object] = []  # held so that they stay declared
@@ -148,7 +156,7 @@ class Bus:
                 )
             )
             self._entities.append(liveliness.declare_token(
-                guard.token_key(alive_key(self.swarm, sysid), self.zid)))
+                guard.token_key(alive_key(self.swarm, sysid), self.zid, self.public)))
 
     def __enter__(self) -> Bus:
         return self
@@ -187,9 +195,8 @@ class Bus:
         payload = WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
                              vz_mps, yaw_rad, flags)
         self._last_seq[sysid] = seq
-        attached = (self._owner if self._key is None else
-                    guard.attachment(state_key(self.swarm, sysid), payload, self._owner,
-                                     self._key))
+        attached = guard.attachment(state_key(self.swarm, sysid), payload, self._owner,
+                                    self._key)
         self._last_payload[sysid] = (payload, attached)  # served by the queryable
         publisher.put(payload, attachment=attached)
         if sysid not in self._subscribers:
@@ -235,9 +242,14 @@ class Bus:
             if rejected == 1 or rejected % 1000 == 0:
                 logger.warning("%s: %s (%d rejected so far)", sample.key_expr, exc, rejected)
             return
-        attached = sample.attachment
+        attached = None if sample.attachment is None else sample.attachment.to_bytes()
+        if sysid in self.own:  # only publish() speaks for an own vehicle
+            if attached is None or attached[:guard.ZID_SIZE] != self._owner:
+                with self._cond:  # (its own queryable's reply is no news: ignored)
+                    self._guard.dropped["foreign"] += 1
+            return
         self._accept(sysid, state, payload=payload, key_expr=str(sample.key_expr),
-                     attached=None if attached is None else attached.to_bytes())
+                     attached=attached)
 
     def _accept(self, sysid: int, state: VehicleState, *, own: bool = False,
                 payload: bytes = b"", key_expr: str = "", attached: bytes | None = None) -> None:
@@ -267,16 +279,20 @@ class Bus:
                 logger.exception("on_state callback failed for vehicle %d", sysid)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        parts = str(sample.key_expr).split("/")
         try:
-            sysid = check_sysid(int(parts[3]))
-            zid = guard.zid_bytes(parts[5])
-        except (ValueError, IndexError):
+            sysid, zid, public = guard.parse_token(str(sample.key_expr))
+            check_sysid(sysid)
+        except ValueError:
             logger.warning("ignoring liveliness token %s", sample.key_expr)
             return
         present = sample.kind == zenoh.SampleKind.PUT
         with self._cond:
-            self._guard.token(sysid, zid, present)
+            if not self._guard.may_own(sysid, public):
+                if present:
+                    logger.warning("vehicle %d: ignoring the claim of session %s: its key "
+                                   "is not the vehicle's station's", sysid, zid.hex())
+                return
+            self._guard.token(sysid, zid, public, present)
             claimants = self._guard.claimants(sysid)
             self._cond.notify_all()
         if present and claimants > 1:

@@ -1,39 +1,43 @@
-"""Which received vehicle states the bus accepts: owner, sequence, physics, signature.
+"""Which received vehicle states the bus accepts: owner, signature, sequence, physics.
 
 A :class:`StateGuard` decides for every decoded state of a neighbour whether it may steer the
 swarm, and counts what it drops (:attr:`StateGuard.dropped`, by reason):
 
 * **owner**: vehicle ``S`` is owned by the session whose liveliness token for ``S`` was seen
-  first (the token's key ends with the owner's session id, :func:`token_key`); a state is
-  accepted only if its attachment names that session (``foreign``); while no token of ``S``
+  first (the token's key ends with the owner's session id and public key, :func:`token_key`);
+  with a station layout (``pinned``: the public key each vehicle's station signs with,
+  :mod:`gcs.bus.stations`) only a token with that vehicle's key counts. A state is accepted
+  only if its attachment names the owner's session (``foreign``); while no token of ``S``
   is seen, none is accepted (``unowned``). When the owner's token goes, the next token's
   session owns ``S`` (a restarted or taking-over station).
-* **signature** (a bus key, :func:`bus_key`): the attachment also carries an HMAC-SHA256 tag
-  of the key expression, the payload and the owner id; a state without a valid tag is dropped
-  (``signature``) whoever sends it.
+* **signature**: the attachment also carries the owner's Ed25519 signature of the key
+  expression, the payload and the owner id (:mod:`gcs.bus.keys`); a state without a valid
+  one is dropped (``signature``), whoever sends it: a copied attachment signs another record.
 * **sequence**: a state must be newer than the last accepted one and at most
   :data:`MAX_SEQ_JUMP` + :data:`MAX_SEQ_RATE_HZ` x the wall time since that one arrived ahead
   of it (``old``, ``seq_jump``: a publisher silent for a while comes back with its count
-  moved on, a forged count is far beyond); after the owner changes any sequence number starts
-  again.
+  moved on, a forged count is far beyond); after the owner changes to another session any
+  sequence number starts again (a session that comes back, e.g. through a restarted router,
+  goes on in sequence).
 * **physics**: finite fields, ``t_s >= 0``, speed at most ``max_speed_mps``, and a position at
   most ``max_speed_mps`` x the elapsed time (the larger of the states' sim times and their
   arrival times) + :data:`JUMP_MARGIN_M` from the last accepted one (``physics``).
 
-A neighbour whose states are all dropped for the sequence or physics rules does not freeze
-its record: once :data:`RESYNC_AFTER` states in a row from its owner were dropped and each of
-them was consistent (by those same rules) with the one before, the latest is accepted
-(counted in ``resync``). Forged states from another session never count toward that.
+A neighbour whose states are all dropped for the sequence jump or physics rules does not
+freeze its record: once :data:`RESYNC_AFTER` signed states in a row from its owner were
+dropped and each of them was consistent (by those same rules) with the one before, the latest
+is accepted (counted in ``resync``). An old state (a replay of the owner's own signed states)
+never counts toward that, nor does a state of another session or with a bad signature.
 """
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from gcs.bus.codec import VehicleState
+from gcs.bus.keys import PUBLIC_SIZE, SIGNATURE_SIZE, SigningKey, Verifier, message
 
 #: A state more than this many sequence numbers ahead of the last accepted one (plus
 #: :data:`MAX_SEQ_RATE_HZ` per wall second since it arrived) is dropped.
@@ -48,18 +52,22 @@ MAX_SPEED_MPS = 25.0
 #: Dropped states in a row, each consistent with the previous one, before a resync.
 RESYNC_AFTER = 25
 ZID_SIZE = 16  #: bytes of a session id in an attachment
-TAG_SIZE = 16  #: bytes of the HMAC-SHA256 tag kept
+#: bytes of an attachment: the owner's session id, then its signature
+ATTACHMENT_SIZE = ZID_SIZE + SIGNATURE_SIZE
 REASONS = ("unowned", "foreign", "signature", "old", "seq_jump", "physics", "resync")
 
 
-def bus_key(secret: bytes) -> bytes:
-    """The bus's HMAC key derived from a swarm's signing key (not the MAVLink key itself)."""
-    return hashlib.sha256(b"qswarm-bus\0" + secret).digest()
+def token_key(alive_key: str, zid: str, public: bytes) -> str:
+    """The liveliness token of a vehicle held by session ``zid`` signing with ``public``."""
+    return f"{alive_key}/{zid}/{public.hex()}"
 
 
-def token_key(alive_key: str, zid: str) -> str:
-    """The liveliness token of a vehicle held by session ``zid``."""
-    return f"{alive_key}/{zid}"
+def parse_token(key_expr: str) -> tuple[int, bytes, bytes]:
+    """``(sysid, zid, public key)`` of a token's key expression; ValueError if it is none."""
+    parts = key_expr.split("/")
+    if len(parts) != 7 or len(parts[6]) != 2 * PUBLIC_SIZE:
+        raise ValueError(f"not a vehicle token: {key_expr}")
+    return int(parts[3]), zid_bytes(parts[5]), bytes.fromhex(parts[6])
 
 
 def zid_bytes(zid: str) -> bytes:
@@ -67,36 +75,33 @@ def zid_bytes(zid: str) -> bytes:
     return bytes.fromhex(zid.rjust(2 * ZID_SIZE, "0"))[-ZID_SIZE:]
 
 
-def attachment(key_expr: str, payload: bytes, owner: bytes, key: bytes | None) -> bytes:
-    """What a publisher attaches to a state: its session id and, with a bus key, the tag."""
-    if key is None:
-        return owner
-    return owner + _tag(key, key_expr, payload, owner)
-
-
-def _tag(key: bytes, key_expr: str, payload: bytes, owner: bytes) -> bytes:
-    return hmac.new(key, key_expr.encode() + b"\0" + payload + owner,
-                    hashlib.sha256).digest()[:TAG_SIZE]
+def attachment(key_expr: str, payload: bytes, owner: bytes, key: SigningKey) -> bytes:
+    """What a publisher attaches to a state: its session id and its signature."""
+    return owner + key.sign(message(key_expr, payload, owner))
 
 
 @dataclass(slots=True)
 class _Track:
     """What the guard knows of one vehicle."""
 
-    owners: list[bytes] = field(default_factory=list)  #: token holders, the first owns it
+    #: token holders (session id, its key), the first owns the vehicle
+    owners: list[tuple[bytes, Verifier]] = field(default_factory=list)
     last: VehicleState | None = None  #: the last accepted state
+    last_zid: bytes = b""  #: the session that owned the vehicle then
     last_s: float = 0.0  #: its arrival [monotonic s]
     rejected: VehicleState | None = None  #: the last state dropped by the seq/physics rules
     rejected_s: float = 0.0
     run: int = 0  #: consistent dropped states in a row
-    restarted: bool = False  #: the owner changed: any sequence number is accepted next
 
 
 class StateGuard:
-    """The acceptance rules of the module docstring for the vehicles of one bus."""
+    """The acceptance rules of the module docstring for the vehicles of one bus; ``pinned``:
+    the public key that owns each vehicle listed (a station layout), None: the first
+    token's."""
 
-    def __init__(self, key: bytes | None = None, max_speed_mps: float = MAX_SPEED_MPS) -> None:
-        self.key = key
+    def __init__(self, pinned: Mapping[int, bytes] | None = None,
+                 max_speed_mps: float = MAX_SPEED_MPS) -> None:
+        self.pinned = dict(pinned or {})
         self.max_speed_mps = max_speed_mps
         self.dropped = dict.fromkeys(REASONS, 0)
         self._tracks: dict[int, _Track] = {}
@@ -108,18 +113,25 @@ class StateGuard:
         return track
 
     # -- owners
-    def token(self, sysid: int, zid: bytes, present: bool) -> bool:
-        """A liveliness token of ``sysid`` held by ``zid`` appeared (``present``) or went;
-        whether the vehicle's owner changed."""
+    def may_own(self, sysid: int, public: bytes) -> bool:
+        """Whether a session signing with ``public`` may own ``sysid`` (the layout's key,
+        or any key without a layout)."""
+        return not self.pinned or self.pinned.get(sysid) == public
+
+    def token(self, sysid: int, zid: bytes, public: bytes, present: bool) -> bool:
+        """A liveliness token of ``sysid`` held by ``zid`` signing with ``public`` appeared
+        (``present``) or went; whether the vehicle's owner changed. A token whose key may not
+        own the vehicle (:meth:`may_own`) is ignored: False."""
+        if not self.may_own(sysid, public):
+            return False
         track = self._track(sysid)
-        before = track.owners[0] if track.owners else None
-        if present and zid not in track.owners:
-            track.owners.append(zid)
-        elif not present and zid in track.owners:
-            track.owners.remove(zid)
-        after = track.owners[0] if track.owners else None
-        if after != before:
-            track.restarted = True
+        before = self.owner(sysid)
+        held = [i for i, (z, v) in enumerate(track.owners) if z == zid and v.public == public]
+        if present and not held:
+            track.owners.append((zid, Verifier(public)))
+        elif not present and held:
+            del track.owners[held[0]]
+        if self.owner(sysid) != before:
             track.run, track.rejected = 0, None
             return True
         return False
@@ -127,14 +139,14 @@ class StateGuard:
     def owner(self, sysid: int) -> bytes | None:
         """The session that owns ``sysid`` now (None: no token seen)."""
         track = self._tracks.get(sysid)
-        return track.owners[0] if track is not None and track.owners else None
+        return track.owners[0][0] if track is not None and track.owners else None
 
     def owned(self) -> set[int]:
         """The vehicles some session holds a token of."""
         return {sysid for sysid, track in self._tracks.items() if track.owners}
 
     def claimants(self, sysid: int) -> int:
-        """How many sessions hold a token of ``sysid``."""
+        """How many sessions hold a token of ``sysid`` (that may own it)."""
         track = self._tracks.get(sysid)
         return 0 if track is None else len(track.owners)
 
@@ -146,11 +158,12 @@ class StateGuard:
         track = self._track(state.sysid)
         reason = self._source(track, key_expr, payload, attached)
         if reason is None:
-            reason = self._plausible(track.last, track.last_s, state, now_s, track.restarted)
+            restarted = track.last_zid != track.owners[0][0]  # another session's count
+            reason = self._plausible(track.last, track.last_s, state, now_s, restarted)
         if reason is None:
             self.accepted(state, now_s)
             return True
-        if reason in ("old", "seq_jump", "physics"):
+        if reason in ("seq_jump", "physics"):
             follows = (track.rejected is not None and self._plausible(
                 track.rejected, track.rejected_s, state, now_s, False) is None)
             track.run = track.run + 1 if follows else 1
@@ -165,7 +178,8 @@ class StateGuard:
     def accepted(self, state: VehicleState, now_s: float) -> None:
         """Record ``state`` as the vehicle's last accepted one (own states go here directly)."""
         track = self._track(state.sysid)
-        track.last, track.last_s, track.restarted = state, now_s, False
+        track.last, track.last_s = state, now_s
+        track.last_zid = track.owners[0][0] if track.owners else b""
         track.run, track.rejected = 0, None
 
     def _source(self, track: _Track, key_expr: str, payload: bytes,
@@ -173,16 +187,12 @@ class StateGuard:
         """Why the sender may not speak for the vehicle (None: it may)."""
         if not track.owners:
             return "unowned"
-        if attached is None or len(attached) < ZID_SIZE:
+        owner, verifier = track.owners[0]
+        if attached is None or attached[:ZID_SIZE] != owner:
             return "foreign"
-        owner = attached[:ZID_SIZE]
-        if owner != track.owners[0]:
-            return "foreign"
-        if self.key is not None:
-            tag = attached[ZID_SIZE:]
-            if len(tag) != TAG_SIZE or not hmac.compare_digest(
-                    tag, _tag(self.key, key_expr, payload, owner)):
-                return "signature"
+        if len(attached) != ATTACHMENT_SIZE or not verifier.verify(
+                attached[ZID_SIZE:], message(key_expr, payload, owner)):
+            return "signature"
         return None
 
     def _plausible(self, last: VehicleState | None, last_s: float, state: VehicleState,

@@ -4,7 +4,8 @@ No ``zenohd`` binary is installable here; a session opened with ``mode: "router"
 pub/sub, queries and liveliness between clients and peers the same way (for deployments
 the ``eclipse/zenoh`` image is the reference router). It prints its endpoints (as resolved
 by Zenoh, so a port 0 shows the port chosen) and a ``ready`` line, then runs until SIGINT
-or SIGTERM and closes its session.
+or SIGTERM and closes its session. ``--stations FILE`` adds the station layout's access
+control (:func:`gcs.bus.stations.access_control`) to its configuration.
 """
 
 from __future__ import annotations
@@ -40,16 +41,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", metavar="FILE", help="json5 Zenoh configuration (flags override it)"
     )
+    parser.add_argument(
+        "--stations", metavar="FILE",
+        help="station layout (qswarm stations): each station's certificate may claim and "
+        "serve only its own vehicles (replaces the configuration's access_control)")
+    parser.add_argument(
+        "--swarm", default="qswarm", help="swarm id the --stations rules cover (default qswarm)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the router until SIGINT or SIGTERM; 0 on a clean stop."""
     listen = args.listen or (None if args.config else [ROUTER_LISTEN])
     config = zenoh_config(mode="router", listen=listen, connect=args.connect, file=args.config)
-    try:
-        config.insert_json5("adminspace/enabled", "true")  # to report the resolved endpoints
-    except zenoh.ZError as exc:
-        raise ConfigError(args.config or "zenoh config", "adminspace", zenoh_message(exc)) from None
+    settings = {"adminspace/enabled": "true"}  # to report the resolved endpoints
+    if args.stations is not None:
+        from gcs.bus.stations import access_control, load_layout
+
+        stations = load_layout(args.stations)
+        try:
+            rules = access_control(stations, args.swarm)
+        except ValueError as exc:
+            raise ConfigError("--swarm", args.swarm, str(exc)) from None
+        settings["access_control"] = json.dumps(rules)
+    for key, value in settings.items():
+        try:
+            config.insert_json5(key, value)
+        except zenoh.ZError as exc:
+            raise ConfigError(args.config or "zenoh config", key, zenoh_message(exc)) from None
     stop = threading.Event()
     handlers = {
         sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)

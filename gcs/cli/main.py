@@ -31,6 +31,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "departures": ("gcs.cli.studies",
                    "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
+    "stations": ("gcs.bus.stations",
+                 "print a station layout: each station's vehicles and bus key (docs/safety.md)"),
 }
 
 

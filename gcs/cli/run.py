@@ -120,6 +120,10 @@ def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
         "connections, else udpin:0.0.0.0:14540+SYSID-1, PX4's SITL convention)",
     )
     parser.add_argument(
+        "--stations", metavar="FILE", default=None,
+        help="station layout (qswarm stations): a vehicle's bus states count only when "
+        "signed with its station's key; default --vehicles: this station's (docs/safety.md)")
+    parser.add_argument(
         "--rearm", action="store_true",
         help="arm and fly vehicles found landed away from their starts (a mission flown "
         "before) without asking")
@@ -243,13 +247,13 @@ def run_gcs(args: argparse.Namespace) -> int:
     compile_kernels({"station": functools.partial(warm.warm_station, res),
                      "metrics": functools.partial(warm.warm_metrics, res)})
     sysids = list(range(1, res.n_vehicles + 1))
-    own = args.vehicles or sysids
+    key = read_key(args.signing_key)
+    own, pinned = bus_owners(args, key, sysids)
     if not set(own) <= set(sysids):
         raise ConfigError("--vehicles", ",".join(map(str, own)), f"scenario has {sysids}")
     urls = vehicle_urls(res, args.connect)
     folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
     _check_out(folder)
-    key = read_key(args.signing_key)
     progress = Progress(args.quiet)
     with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
                                                 {"own_vehicles": own}):
@@ -260,6 +264,7 @@ def run_gcs(args: argparse.Namespace) -> int:
                 own=own,
                 time_base="sim" if args.clock == "lockstep" else "wall",
                 key=key,
+                pinned=pinned,
             )
         )
         links: dict = {}
@@ -328,6 +333,24 @@ def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
             if code == 143 else f"exit {code}"
         write_partial(folder, res, None, engine, f"{reason} before the flight", extra)
         raise
+
+
+def bus_owners(args: argparse.Namespace, key: bytes | None,
+               sysids: list[int]) -> tuple[list[int], dict[int, bytes] | None]:
+    """``qswarm gcs``'s own vehicles and the bus key pinned to each vehicle, from
+    ``--stations`` (:mod:`gcs.bus.stations`); without it none pinned, said in one line when
+    other stations fly some of the vehicles."""
+    if args.stations is None:
+        own = args.vehicles or sysids
+        if set(own) != set(sysids):
+            print("qswarm gcs: bus owners not pinned (no --stations FILE): the first session "
+                  "to claim a vehicle speaks for it (docs/safety.md)", file=sys.stderr)
+        return own, None
+    from gcs.bus.stations import load_layout, pinned, station_vehicles
+
+    stations = load_layout(args.stations)
+    own = station_vehicles(args.stations, stations, key, args.signing_key, args.vehicles)
+    return own, pinned(stations)
 
 
 def read_key(path: str | None) -> bytes | None:

@@ -25,8 +25,8 @@ def test_the_fuzzed_bus_decoder_raises_only_decode_errors_and_its_guard_stays_fi
     print(counts)
     assert counts["other_error"] == 0
     assert counts["decode_error"] and counts["decoded"] and counts["accepted"]
-    for guard in ("dropped_unsigned", "dropped_signed"):
-        assert counts[guard]["foreign"] and counts[guard]["physics"]
+    dropped = counts["dropped"]
+    assert dropped["foreign"] and dropped["signature"] and dropped["physics"]
 
 
 def test_the_benchmark_prints_its_counts(capsys):

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from gcs.bus.codec import VehicleState
-from gcs.bus.guard import MAX_SEQ_JUMP, RESYNC_AFTER, StateGuard, attachment, bus_key, zid_bytes
+from gcs.bus.guard import MAX_SEQ_JUMP, RESYNC_AFTER, ZID_SIZE, StateGuard, attachment, zid_bytes
+from gcs.bus.keys import SigningKey
 from gcs.guidance.formation import reparent
 from gcs.guidance.outer_loop import OuterLoop
 from gcs.sim.scenario import load_scenario
@@ -19,6 +20,8 @@ from sitl.errors import ConfigError
 
 KEY = "qswarm/t/vehicle/1/state"
 OWNER, OTHER = zid_bytes("ab12"), zid_bytes("cd34")
+#: the owner's key and another station's (a member of the swarm with a key of its own)
+OWNER_KEY, OTHER_KEY = SigningKey(b"o" * 32), SigningKey(b"x" * 32)
 GUIDES = np.array([-1, 0, 0, 1, 2])  # the V: 2, 3 follow 1; 4 follows 2; 5 follows 3
 OFFSETS = np.array([[0, 0, 0], [-4, -8, 0], [-8, -4, 0], [-4, -8, 0], [-8, -4, 0]], float)
 
@@ -28,18 +31,25 @@ def state(seq: int, x: float = 0.0, t: float | None = None, vx: float = 0.0) -> 
 
 
 def offer(guard: StateGuard, st: VehicleState, now: float, sender: bytes = OWNER,
-          key: bytes | None = None) -> bool:
+          key: SigningKey = OWNER_KEY) -> bool:
     payload = st.encode()
     return guard.check(st, KEY, payload, attachment(KEY, payload, sender, key), now)
+
+
+def owned(pinned=None) -> StateGuard:
+    """A guard that has seen the owner's token for vehicle 1."""
+    guard = StateGuard(pinned)
+    guard.token(1, OWNER, OWNER_KEY.public, True)
+    return guard
 
 
 def test_the_guard_takes_states_only_from_the_owner_in_sequence_and_possible():
     guard = StateGuard()
     assert not offer(guard, state(1), 0.0)  # no token seen: unowned
-    guard.token(1, OWNER, True)
-    guard.token(1, OTHER, True)  # a second claimant does not own it
+    guard.token(1, OWNER, OWNER_KEY.public, True)
+    guard.token(1, OTHER, OTHER_KEY.public, True)  # a second claimant does not own it
     assert offer(guard, state(1), 0.0)
-    assert not offer(guard, state(2, x=0.1), 0.1, sender=OTHER)  # foreign
+    assert not offer(guard, state(2, x=0.1), 0.1, sender=OTHER, key=OTHER_KEY)  # foreign
     assert not offer(guard, state(1), 0.1)  # old
     assert not offer(guard, state(2 + 10 * MAX_SEQ_JUMP, x=0.1), 0.1)  # seq_jump
     assert not offer(guard, state(2, x=500.0), 0.1)  # a 500 m jump in 0.1 s: physics
@@ -52,35 +62,76 @@ def test_the_guard_takes_states_only_from_the_owner_in_sequence_and_possible():
 
 
 def test_a_new_owner_starts_again_from_any_sequence_number():
-    guard = StateGuard()
-    guard.token(1, OWNER, True)
+    guard = owned()
     assert offer(guard, state(1000), 0.0)
-    assert guard.token(1, OWNER, False) is True  # the owner's token went
-    assert guard.token(1, OTHER, True) is True  # a restarted station holds it now
+    assert guard.token(1, OWNER, OWNER_KEY.public, False) is True  # the owner's token went
+    assert guard.token(1, OTHER, OWNER_KEY.public, True) is True  # a restarted station
     assert offer(guard, state(0, t=100.0), 0.5, sender=OTHER)
     assert guard.owner(1) == OTHER
 
 
+def test_a_session_that_comes_back_goes_on_in_sequence():
+    """The owner's token went and came back with the same session (a restarted router): its
+    old states are still old."""
+    guard = owned()
+    assert offer(guard, state(1000), 0.0)
+    guard.token(1, OWNER, OWNER_KEY.public, False)
+    assert guard.token(1, OWNER, OWNER_KEY.public, True) is True
+    assert not offer(guard, state(999), 1.0)  # a replay of its own earlier state
+    assert offer(guard, state(1001), 1.0)
+    assert guard.dropped["old"] == 1
+
+
 def test_a_consistent_run_of_dropped_states_resynchronises_and_forgeries_never_do():
-    guard = StateGuard()
-    guard.token(1, OWNER, True)
-    assert offer(guard, state(1000, t=0.0), 0.0)
-    # the owner's publisher restarted its count without its token changing: old, but
-    # consistent among themselves; accepted after RESYNC_AFTER of them
-    accepted = [offer(guard, state(k, t=1.0 + k * 0.1), 1.0 + k * 0.1) for k in range(1, 40)]
+    guard = owned()
+    assert offer(guard, state(1, t=0.0), 0.0)
+    # the owner's count jumped ahead at once (a lockstep station far ahead): out of sequence,
+    # but consistent among themselves; accepted after RESYNC_AFTER of them
+    jump = 10 * MAX_SEQ_JUMP
+    accepted = [offer(guard, state(jump + k, t=1.0 + k * 0.001), k * 0.001) for k in range(40)]
     assert accepted.index(True) == RESYNC_AFTER - 1 and guard.dropped["resync"] == 1
-    forged = [offer(guard, state(10**6 + k), 5.0, sender=OTHER) for k in range(100)]
+    forged = [offer(guard, state(10**6 + k), 5.0, sender=OTHER, key=OTHER_KEY)
+              for k in range(100)]
     assert not any(forged) and guard.dropped["foreign"] == 100
+    copied = [offer(guard, state(2 * 10**6 + k), 5.0, key=OTHER_KEY) for k in range(100)]
+    assert not any(copied) and guard.dropped["signature"] == 100
 
 
-def test_a_signed_guard_drops_a_bad_or_missing_tag():
-    key = bus_key(b"k" * 32)
-    guard = StateGuard(key)
-    guard.token(1, OWNER, True)
-    assert not offer(guard, state(1), 0.0)  # no tag
-    assert not offer(guard, state(1), 0.0, key=bus_key(b"x" * 32))  # another key
-    assert offer(guard, state(1), 0.0, key=key)
-    assert guard.dropped["signature"] == 2
+def test_a_replayed_run_of_the_owners_own_states_never_resynchronises():
+    """Old states validly signed by the owner, replayed in order: old, every one, however
+    many (a replay is consistent among itself, so the resync rule must not take it)."""
+    guard = owned()
+    captured = [state(k, x=0.01 * k) for k in range(1, 60)]
+    assert all(offer(guard, st, st.t_s) for st in captured)
+    replayed = [offer(guard, st, 10.0 + st.t_s) for st in captured]
+    assert not any(replayed)
+    assert guard.dropped["old"] == len(captured) and guard.dropped["resync"] == 0
+
+
+def test_the_guard_drops_a_bad_missing_or_copied_signature():
+    guard = owned()
+    payload = state(1).encode()
+    assert not guard.check(state(1), KEY, payload, OWNER, 0.0)  # no signature
+    assert not offer(guard, state(1), 0.0, key=OTHER_KEY)  # another station's key
+    good = attachment(KEY, payload, OWNER, OWNER_KEY)
+    assert not guard.check(state(2), KEY, state(2).encode(), good, 0.0)  # copied: seq + 1
+    assert not guard.check(state(1), KEY.replace("/1/", "/2/"), payload, good, 0.0)
+    assert guard.check(state(1), KEY, payload, good, 0.0)
+    assert guard.dropped["signature"] == 4 and len(good) == ZID_SIZE + 64
+
+
+def test_a_pinned_guard_ignores_claims_with_another_stations_key():
+    """With a station layout, a token whose key is not the vehicle's station's owns nothing:
+    the forger's states stay unowned even when it claims the vehicle first; the real
+    station's token then owns it."""
+    guard = StateGuard({1: OWNER_KEY.public})
+    assert guard.token(1, OTHER, OTHER_KEY.public, True) is False
+    assert guard.owner(1) is None
+    assert not offer(guard, state(1), 0.0, sender=OTHER, key=OTHER_KEY)  # unowned
+    guard.token(1, OWNER, OWNER_KEY.public, True)
+    assert not offer(guard, state(2), 0.0, sender=OTHER, key=OTHER_KEY)  # foreign
+    assert offer(guard, state(3), 0.0)
+    assert guard.dropped["unowned"] == 1 and guard.dropped["foreign"] == 1
 
 
 def test_a_lost_vehicles_followers_take_its_guide_and_keep_their_places():
