@@ -347,6 +347,11 @@ class Bus:
         with self._cond:
             return dict(self._guard.dropped)
 
+    def claimants(self, sysid: int) -> int:
+        """How many sessions claim ``sysid`` now (liveliness tokens whose key may own it)."""
+        with self._cond:
+            return self._guard.claimants(sysid)
+
     def owner(self, sysid: int) -> str | None:
         """The session id that owns ``sysid`` now (its first liveliness token), or None."""
         with self._cond:

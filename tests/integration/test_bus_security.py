@@ -12,12 +12,14 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
-from gcs.bus import Bus, VehicleState, zenoh_config
+from gcs.bus import Bus, VehicleState, state_key, zenoh_config
 from sitl.errors import ConfigError
 from tests.integration import test_bus
 from tests.integration.test_bus import CHILD, REPO, Spawn, endpoint, free_port
@@ -154,3 +156,208 @@ def test_a_vehicle_session_goes_on_in_sequence_across_a_restarted_router(
         print(f"states ahead of their token: {dropped['unowned']}")
         assert not any(n for reason, n in dropped.items() if reason != "unowned"), dropped
 
+
+
+# -- who may speak for a vehicle: signatures, a station layout, access control per station
+
+SECRETS = {"gcs-a": b"a" * 32, "gcs-b": b"b" * 32, "gcs-c": b"c" * 32}
+
+
+def client(port: int) -> zenoh.Config:
+    """A client of the router session listening on ``port`` (:func:`hub`)."""
+    return zenoh_config(mode="client", listen=[], connect=[endpoint(port)])
+
+
+def hub(port: int) -> zenoh.Session:
+    """A router session on ``port``, in this process: it relays between all the clients."""
+    return zenoh.open(zenoh_config(mode="router", listen=[endpoint(port)]))
+
+
+def position(k: int) -> float:
+    """Vehicle 1's true x at its state ``k`` [m]."""
+    return 0.05 * k
+
+
+def true_state(sysid: int, k: int) -> VehicleState:
+    return VehicleState(sysid, k, k * 0.02, position(k), 0.0, 2.0, 2.5, 0.0, 0.0, 0.0)
+
+
+def fly(bus: Bus, sysid: int, ticks: range, before=None) -> None:
+    """Publish ``sysid``'s true states at 50 Hz; ``before(k)`` is called before each one."""
+    for k in ticks:
+        if before is not None:
+            before(k)
+        bus.publish(true_state(sysid, k))
+        time.sleep(0.02)
+
+
+def forged_from(payload: bytes, dx_m: float = 2.0) -> bytes:
+    """The state in ``payload`` one sequence number on, ``dx_m`` further East."""
+    state = VehicleState.decode(payload)
+    return state._replace(seq=state.seq + 1, x_m=state.x_m + dx_m).encode()
+
+
+def test_a_copied_attachment_on_a_newer_state_is_dropped_and_counted() -> None:
+    """A default bus (``qswarm run``'s: no key given, so a random one for the session) signs
+    every state. A session that follows vehicle 1's states and republishes each with seq + 1,
+    2 m further East and the attachment copied reaches the observer, and every one is dropped
+    as a bad signature; the observer takes only the true positions."""
+    port = free_port()
+    accepted: list[VehicleState] = []
+    forged = [0]
+    with hub(port), Bus(client(port), swarm=SWARM, own=[1]) as owner, \
+            Bus(client(port), swarm=SWARM,
+                on_state=lambda st, _t: accepted.append(st)) as observer, \
+            zenoh.open(client(port)) as forger:
+        key = state_key(SWARM, 1)
+        seen: list[tuple[bytes, bytes]] = []
+        # (to the other sessions only: its own subscriber must not forge its forgeries)
+        publisher = forger.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+
+        def copy(sample: zenoh.Sample) -> None:
+            attached = sample.attachment.to_bytes()
+            seen.append((sample.payload.to_bytes(), attached))
+            publisher.put(forged_from(sample.payload.to_bytes()), attachment=attached)
+            forged[0] += 1
+
+        subscriber = forger.declare_subscriber(key, copy)
+        observer.subscribe([1])
+        assert observer.wait_for([1], timeout_s=10.0, need="alive")
+        fly(owner, 1, range(100))
+        assert wait_until(lambda: observer.dropped["signature"] >= forged[0] > 50, 10.0), \
+            (forged[0], observer.dropped)
+        subscriber.undeclare()
+    assert len(seen[0][1]) == 16 + 64  # the owner's session id and its Ed25519 signature
+    assert accepted and all(st.x_m == position(st.seq) for st in accepted)
+    assert observer.dropped["signature"] == forged[0]
+
+
+def test_a_replayed_old_signed_state_is_dropped_and_counted() -> None:
+    """States captured from the owner, validly signed, replayed in order once it has moved
+    on: every one is old (the resync rule never takes a replay), the record stays the
+    newest."""
+    port = free_port()
+    accepted: list[int] = []
+    with hub(port), Bus(client(port), swarm=SWARM, own=[1]) as owner, \
+            Bus(client(port), swarm=SWARM,
+                on_state=lambda st, _t: accepted.append(st.seq)) as observer, \
+            zenoh.open(client(port)) as replayer:
+        key = state_key(SWARM, 1)
+        captured: list[tuple[bytes, bytes]] = []
+        subscriber = replayer.declare_subscriber(key, lambda s: captured.append(
+            (s.payload.to_bytes(), s.attachment.to_bytes())))
+        observer.subscribe([1])
+        assert observer.wait_for([1], timeout_s=10.0, need="alive")
+        fly(owner, 1, range(60))
+        assert wait_until(lambda: len(captured) >= 50 and seq(observer) == 59, 10.0)
+        subscriber.undeclare()
+        replayed = captured[:50]
+        for payload, attached in replayed:
+            replayer.put(key, payload, attachment=attached)
+        assert wait_until(lambda: observer.dropped["old"] >= len(replayed), 10.0), \
+            observer.dropped
+        assert seq(observer) == 59 and observer.dropped["resync"] == 0
+    assert accepted == sorted(set(accepted))  # strictly increasing: no replay got in
+
+
+def layout_file(folder: Path, stations: dict[str, list[int]]) -> Path:
+    """``qswarm stations`` run for ``stations`` with the keys of :data:`SECRETS` (written to
+    ``folder``); the layout file it printed."""
+    args = []
+    for name, vehicles in stations.items():
+        (folder / f"{name}.key").write_text(SECRETS[name].hex())
+        args.append(f"{name}:{','.join(map(str, vehicles))}:{folder / f'{name}.key'}")
+    out = subprocess.run([sys.executable, "-m", "gcs", "stations", *args], cwd=REPO,
+                         capture_output=True, text=True, check=True, timeout=60)
+    path = folder / "stations.yaml"
+    path.write_text(out.stdout)
+    return path
+
+
+def test_a_member_key_cannot_speak_for_another_stations_vehicle(tmp_path: Path) -> None:
+    """Station gcs-b, with its own key of the layout, claims vehicle 1 (gcs-a's) before gcs-a
+    does and publishes states for it, and signs states with gcs-a's session id copied: an
+    observer pinned to the layout ignores the claim (gcs-a owns vehicle 1) and drops every
+    forged state, counted as foreign or as a bad signature; without the layout the first
+    claim would have owned the vehicle."""
+    from gcs.bus.guard import attachment, zid_bytes
+    from gcs.bus.keys import SigningKey
+    from gcs.bus.stations import load_layout, pinned
+
+    stations = load_layout(layout_file(tmp_path, {"gcs-a": [1], "gcs-b": [2]}))
+    port = free_port()
+    accepted: list[VehicleState] = []
+    with hub(port), Bus(client(port), swarm=SWARM, pinned=pinned(stations),
+                        on_state=lambda st, _t: accepted.append(st)) as observer, \
+            Bus(client(port), swarm=SWARM, own=[1], key=SECRETS["gcs-b"],
+                time_base="sim") as claim, \
+            zenoh.open(client(port)) as raw:
+        observer.subscribe([1])
+        unpinned = Bus(client(port), swarm=SWARM)
+        with unpinned:
+            unpinned.subscribe([1])
+            assert wait_until(lambda: 1 in unpinned.alive(), 10.0)
+            assert unpinned.owner(1) == claim.zid  # unpinned, the first claim owns it
+        for k in range(20):
+            claim.publish(VehicleState(1, 10**5 + k, 0.0, 2.0, 0.0, 2.0, 0, 0, 0, 0))
+        with Bus(client(port), swarm=SWARM, own=[1], key=SECRETS["gcs-a"]) as station_a:
+            assert wait_until(lambda: observer.owner(1) == station_a.zid, 10.0)
+            owner = zid_bytes(station_a.zid)
+            b_key, key = SigningKey(SECRETS["gcs-b"]), state_key(SWARM, 1)
+            # (BLOCK, as the claim's sim-time bus: a full queue delays a forgery, never drops
+            # it, so every one reaches the observer and is counted)
+            forger = raw.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+            def forge(k: int) -> None:
+                claim.publish(VehicleState(1, 2 * 10**5 + k, k * 0.02, position(k) + 2.0,
+                                           0.0, 2.0, 2.5, 0, 0, 0))
+                payload = true_state(1, k + 1)._replace(x_m=position(k) + 2.0).encode()
+                forger.put(payload, attachment=attachment(key, payload, owner, b_key))
+
+            fly(station_a, 1, range(100), before=forge)
+            assert wait_until(lambda: observer.dropped["foreign"] >= 100
+                              and observer.dropped["signature"] >= 100
+                              and seq(observer) == 99, 10.0), observer.dropped
+            assert observer.claimants(1) == 1
+    assert accepted and all(st.x_m == position(st.seq) for st in accepted)
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+def test_the_router_denies_a_member_certificate_another_stations_vehicle(
+        tmp_path: Path, spawn: Spawn) -> None:
+    """``qswarm router --stations FILE``: the access control generated from the layout lets
+    each station's certificate claim and publish only its own vehicles. gcs-b's certificate
+    claims vehicle 1 (gcs-a's) first and puts states for it: an observer (gcs-c, not even
+    pinned to the layout) never receives one (nothing dropped: nothing arrived), sees gcs-a
+    own vehicle 1 and gcs-b fly vehicle 2."""
+    certs = tmp_path / "certs"
+    certs.mkdir()
+    make_certificates(certs, ["router", "gcs-a", "gcs-b", "gcs-c"])
+    layout = layout_file(tmp_path, {"gcs-a": [1], "gcs-b": [2], "gcs-c": [3]})
+    port = free_port()
+    router_cfg = from_template("router-tls-acl.json5", tmp_path, certs, port, "router")
+    router = spawn("-m", "gcs", "router", "--config", str(router_cfg), "--stations",
+                   str(layout), "--swarm", SWARM)
+    lines = [router.read_line(timeout_s=15.0) for _ in range(3)]
+    assert lines[2].startswith("qswarm router: ready"), lines
+    member = {m: zenoh_config(file=str(from_template("client-tls.json5", tmp_path, certs, port,
+                                                       m)))
+              for m in ("gcs-a", "gcs-b", "gcs-c")}
+    with Bus(member["gcs-c"], swarm=SWARM) as observer, \
+            Bus(member["gcs-b"], swarm=SWARM, own=[1], key=SECRETS["gcs-b"]) as claim, \
+            Bus(member["gcs-b"], swarm=SWARM, own=[2], key=SECRETS["gcs-b"]) as station_b:
+        observer.subscribe([1, 2])
+        assert observer.wait_for([2], timeout_s=10.0, need="alive")
+        fly(station_b, 2, range(10), before=lambda k: claim.publish(true_state(1, 10**5 + k)))
+        with Bus(member["gcs-a"], swarm=SWARM, own=[1], key=SECRETS["gcs-a"]) as station_a:
+            fly(station_a, 1, range(100), before=lambda k: (
+                claim.publish(true_state(1, 2 * 10**5 + k)),
+                station_b.publish(true_state(2, 10 + k))))
+            assert wait_until(lambda: seq(observer) == 99
+                              and (st := observer.latest(2)) is not None and st.seq == 109,
+                              10.0)
+            assert observer.owner(1) == station_a.zid and observer.claimants(1) == 1
+    assert sum(observer.dropped.values()) == 0, observer.dropped
+    router.signal(signal.SIGTERM)
+    assert router.read_line(timeout_s=10.0) == "qswarm router: stopped"
