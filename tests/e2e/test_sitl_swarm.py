@@ -242,10 +242,14 @@ def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
     assert not processes_mentioning(str(out))
 
 
-def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
+@pytest.mark.parametrize("layout", [False, True], ids=["unpinned", "station-layout"])
+def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path, layout):
     """``qswarm gcs --vehicles 1,2,3`` and ``--vehicles 4,5`` as two processes (two Zenoh
     peers, one connecting to the other), five lockstep SITL vehicles: each station's view of
-    the whole swarm equals the in-process engine's."""
+    the whole swarm equals the in-process engine's. Without a layout each station says in one
+    line that the bus owners are not pinned; with one (``qswarm stations``, a key file per
+    station signing its MAVLink links and its bus states) each flies its own vehicles and
+    takes every state of the other's as signed by its owner."""
     overrides = ["mission.max_time_s=25"]
     res = load_scenario("case1_big_obstacle", overrides)
     engine = fly(res)
@@ -257,6 +261,21 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
         "two",
         *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(api_ports)],
     ]
+    keys = {name: tmp_path / f"{name}.key" for name in ("a", "b")}
+    own_flags = {"a": ["--vehicles", "1,2,3"], "b": ["--vehicles", "4,5"]}
+    vehicle_flags: list[list[str]] = [[] for _ in api_ports]
+    if layout:
+        for key in keys.values():
+            key.write_text(os.urandom(32).hex())
+        printed = subprocess.run(qswarm("stations", f"a:1,2,3:{keys['a']}",
+                                        f"b:4,5:{keys['b']}"),
+                                 cwd=REPO, capture_output=True, text=True, check=True)
+        (tmp_path / "stations.yaml").write_text(printed.stdout)
+        for name in keys:  # each station flies its layout's vehicles (no --vehicles)
+            own_flags[name] = ["--signing-key", str(keys[name]),
+                               "--stations", str(tmp_path / "stations.yaml")]
+        vehicle_flags = [["--signing-key", str(keys["a" if i < 3 else "b"])]
+                         for i in range(len(api_ports))]
     with ExitStack() as stack:
         for i, port in enumerate(api_ports):
             stack.enter_context(
@@ -267,21 +286,22 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
                     "lockstep",
                     "--start",
                     ",".join(map(str, res.scenario.starts_m[i])),
+                    *vehicle_flags[i],
                     sysid=i + 1,
                     instance=i,
                 )
             )
         stations = [
             subprocess.Popen(
-                qswarm("gcs", *common, "--vehicles", own, "--out", str(tmp_path / name), *zenoh),
+                qswarm("gcs", *common, *own_flags[name], "--out", str(tmp_path / name), *zenoh),
                 cwd=REPO,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            for name, own, zenoh in (
-                ("a", "1,2,3", ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]),
-                ("b", "4,5", ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]),
+            for name, zenoh in (
+                ("a", ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]),
+                ("b", ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]),
             )
         ]
         try:
@@ -292,6 +312,7 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
                     s.kill()
     for s, (_, err) in zip(stations, results, strict=True):
         assert s.returncode == 1, err  # 25 s: not arrived, reported
+        assert err.count("bus owners not pinned") == (0 if layout else 1), err
     expected = engine.observed
     for name, own in (("a", [0, 1, 2]), ("b", [3, 4])):
         rows = np.loadtxt(
@@ -300,6 +321,9 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path):
         assert np.abs(rows - expected).max() < 1e-6  # csv: 9 significant digits
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["own_vehicles"] == [i + 1 for i in own]
+        if layout:  # (a state ahead of its owner's token is unowned; a re-queried one old)
+            dropped = summary["bus_dropped"]
+            assert dropped["foreign"] == dropped["signature"] == 0, dropped
 
 
 class LossyRelay:
