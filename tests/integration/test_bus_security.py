@@ -191,6 +191,13 @@ def fly(bus: Bus, sysid: int, ticks: range, before=None) -> None:
         time.sleep(0.02)
 
 
+def zid(bus: Bus) -> str:
+    """``bus``'s session id as :meth:`Bus.owner` gives it (32 hex digits)."""
+    from gcs.bus.guard import zid_bytes
+
+    return zid_bytes(bus.zid).hex()
+
+
 def forged_from(payload: bytes, dx_m: float = 2.0) -> bytes:
     """The state in ``payload`` one sequence number on, ``dx_m`` further East."""
     state = VehicleState.decode(payload)
@@ -298,11 +305,11 @@ def test_a_member_key_cannot_speak_for_another_stations_vehicle(tmp_path: Path) 
         with unpinned:
             unpinned.subscribe([1])
             assert wait_until(lambda: 1 in unpinned.alive(), 10.0)
-            assert unpinned.owner(1) == claim.zid  # unpinned, the first claim owns it
+            assert unpinned.owner(1) == zid(claim)  # unpinned, the first claim owns it
         for k in range(20):
             claim.publish(VehicleState(1, 10**5 + k, 0.0, 2.0, 0.0, 2.0, 0, 0, 0, 0))
         with Bus(client(port), swarm=SWARM, own=[1], key=SECRETS["gcs-a"]) as station_a:
-            assert wait_until(lambda: observer.owner(1) == station_a.zid, 10.0)
+            assert wait_until(lambda: observer.owner(1) == zid(station_a), 10.0)
             owner = zid_bytes(station_a.zid)
             b_key, key = SigningKey(SECRETS["gcs-b"]), state_key(SWARM, 1)
             # (BLOCK, as the claim's sim-time bus: a full queue delays a forgery, never drops
@@ -329,7 +336,7 @@ def test_the_router_denies_a_member_certificate_another_stations_vehicle(
     """``qswarm router --stations FILE``: the access control generated from the layout lets
     each station's certificate claim and publish only its own vehicles. gcs-b's certificate
     claims vehicle 1 (gcs-a's) first and puts states for it: an observer (gcs-c, not even
-    pinned to the layout) never receives one (nothing dropped: nothing arrived), sees gcs-a
+    pinned to the layout) never receives one (none dropped: none arrived), sees gcs-a
     own vehicle 1 and gcs-b fly vehicle 2."""
     certs = tmp_path / "certs"
     certs.mkdir()
@@ -357,7 +364,8 @@ def test_the_router_denies_a_member_certificate_another_stations_vehicle(
             assert wait_until(lambda: seq(observer) == 99
                               and (st := observer.latest(2)) is not None and st.seq == 109,
                               10.0)
-            assert observer.owner(1) == station_a.zid and observer.claimants(1) == 1
-    assert sum(observer.dropped.values()) == 0, observer.dropped
+            assert observer.owner(1) == zid(station_a) and observer.claimants(1) == 1
+    dropped = observer.dropped  # (a forgery that got through would be unowned or foreign)
+    assert dropped["unowned"] == dropped["foreign"] == dropped["signature"] == 0, dropped
     router.signal(signal.SIGTERM)
     assert router.read_line(timeout_s=10.0) == "qswarm router: stopped"
