@@ -26,6 +26,7 @@ from pathlib import Path
 
 from sitl.claim import claim_link
 from sitl.errors import ConfigError
+from sitl.warmups import VEHICLE
 
 API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 convention)
 GCS_PORT = 14550  #: ground-control link remote port, shared by all vehicles
@@ -82,11 +83,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
       help="with --station: another sender allowed to command (e.g. 255 for QGroundControl)")
     a("--signing-key", default=None, metavar="FILE",
-      help="MAVLink 2 signing on both links with this key (32 bytes or 64 hex digits)")
+      help="MAVLink 2 signing on both links with this key (32 bytes or 64 hex digits; "
+      "qswarm keygen FILE makes one); without it the vehicle says it runs unsigned")
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.launch import warm_kernels
+    from sitl.jit import compile_kernels
     from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
     from sitl.mavlink.server import MavlinkServer
     from sitl.model.params import load_vehicle
@@ -103,6 +105,10 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.min_wake_ms <= 1000.0:
         raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
     admission, key = _security(args)
+    if key is None:
+        from sitl.mavlink.signing import unsigned_line
+
+        print(unsigned_line(f"vehicle {sysid}"), file=sys.stderr, flush=True)
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
     claim = claim_link(api_url)  # (held open while the vehicle runs)
     cfg = load_vehicle(args.vehicle)
@@ -116,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
             set_param(vehicle, PARAM_INDEX[name], float(raw))
         except (ValueError, ParamError) as exc:
             raise ConfigError("--param", name, str(exc)) from None
-    warm_kernels(cfg)  # load the kernels now, not at the first grant (a lockstep stall)
+    compile_kernels((VEHICLE,))  # loaded now (compiled if need be), not at the first grant
     lockstep = args.clock == "lockstep"
     log_dir = Path(args.log_dir) if args.log_dir else None
     server = MavlinkServer(vehicle, sysid, origin, api_url, args.gcs_url,
@@ -348,6 +354,7 @@ def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None
         "setpoint_latency_s": {"n": len(lat), "p50": pct(0.5), "p99": pct(0.99)},
         "refused_commands": server.admission.refused,
         "signing": {ep.name: signing_counts(ep.mav) for ep in server.links},
+        "tlog_lost_bytes": {ep.name: ep.tlog.lost_bytes for ep in server.links if ep.tlog},
     }
     with contextlib.suppress(OSError):
         path.write_text(json.dumps(stats, indent=1))

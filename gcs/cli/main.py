@@ -31,6 +31,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "departures": ("gcs.cli.studies",
                    "each designer's choice switched to the paper's alone, on the paper's runs"),
     "router": ("gcs.bus.router", "run a Zenoh router (Python session in router mode)"),
+    "warm": ("gcs.cli.warm", "compile the numba kernels of every role (an install, an image)"),
+    "keygen": ("gcs.cli.keygen", "write a new MAVLink signing key file (--signing-key FILE)"),
     "stations": ("gcs.bus.stations",
                  "print a station layout: each station's vehicles and bus key (docs/safety.md)"),
 }
@@ -79,35 +81,28 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except Exception as exc:
         from gcs.mavlink.errors import LinkError  # (imported only here: a quick first line)
+        from gcs.sim.run_folder import RunFolderError
 
-        if not isinstance(exc, LinkError):
+        if not isinstance(exc, LinkError | RunFolderError):
             raise
-        print(f"qswarm: {exc}", file=sys.stderr)  # a vehicle that cannot be flown: one line
-        return 3
+        print(f"qswarm: {exc}", file=sys.stderr)  # one line: a vehicle that cannot be flown
+        return 3 if isinstance(exc, LinkError) else 4  # (3), a run folder not written (4)
     except KeyboardInterrupt:
         return 130
 
 
 def _compile_first(args: argparse.Namespace) -> None:
     """The kernels of subcommands whose own modules do not compile them up front (``run``,
-    ``gcs`` and ``vehicles`` do), with the first-run progress line: ``sitl`` (the vehicle's),
+    ``gcs``, ``vehicles``, ``sitl`` and ``warm`` do), with the first-run progress line:
     ``compare``, ``sweep``, ``study`` and ``departures`` (the in-process engine's, once here
     rather than in every worker process: the workers load them from the cache)."""
-    from sitl.jit import compile_kernels
-
-    if args.command == "sitl":
-        from sitl.launch import warm_kernels
-
-        compile_kernels({"vehicle": warm_kernels})
-    elif args.command in ("compare", "sweep", "study", "departures"):
-        import functools
-
-        from gcs.cli.warm import METRICS, warm_engine
+    if args.command in ("compare", "sweep", "study", "departures"):
         from gcs.sim.scenario import load_scenario
+        from sitl.jit import compile_kernels
+        from sitl.warmups import ENGINE, METRICS
 
-        short = load_scenario(getattr(args, "scenario", "case1_big_obstacle"),
-                              [*args.overrides, "mission.max_time_s=0.001"])
-        compile_kernels({"engine": functools.partial(warm_engine, short)}, {"metrics": METRICS})
+        res = load_scenario(getattr(args, "scenario", "case1_big_obstacle"), args.overrides)
+        compile_kernels((ENGINE,), (METRICS,), res)
 
 
 class _Stop:

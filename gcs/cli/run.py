@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import math
 import sys
 import time
 from contextlib import ExitStack
 
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
+from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
     add_scenario_arguments,
     add_scheduling_arguments,
@@ -36,6 +36,7 @@ from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
 from sitl.jit import compile_kernels
+from sitl.warmups import ENGINE, METRICS, STATION, VEHICLE
 
 
 def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,7 +53,8 @@ def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed", type=float, default=1.0, help="realtime speed factor (default 1)"
     )
     parser.add_argument(
-        "--swarm", default="qswarm", help="swarm id: the bus key prefix (default qswarm)"
+        "--swarm", default=DEFAULT_SWARM,
+        help=f"swarm id: the bus key prefix (default {DEFAULT_SWARM})"
     )
     add_zenoh_arguments(parser)
     add_station_arguments(parser)
@@ -61,7 +63,7 @@ def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
 def add_station_arguments(parser: argparse.ArgumentParser) -> None:
     """Lost vehicles, taking over and signing (``run`` and ``gcs``)."""
     from gcs.station.membership import LEADER_POLICIES
-    from gcs.station.watch import LOST_AFTER_S
+    from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S
 
     parser.add_argument(
         "--on-leader-lost", choices=LEADER_POLICIES, default="continue",
@@ -70,11 +72,17 @@ def add_station_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--lost-after", type=float, default=LOST_AFTER_S, metavar="S",
         help=f"a vehicle whose link is silent this long [wall s] is lost (default "
-        f"{LOST_AFTER_S:g})")
+        f"{LOST_AFTER_S:g}; lockstep: --lockstep-lost-after)")
+    parser.add_argument(
+        "--lockstep-lost-after", type=float, default=LOCKSTEP_LOST_AFTER_S, metavar="S",
+        help="lockstep: a vehicle whose tick grant stays unanswered this long [wall s] is "
+        f"lost; a slower one is waited for (default {LOCKSTEP_LOST_AFTER_S:g}; the same "
+        "on every station of a swarm)")
     parser.add_argument(
         "--signing-key", metavar="FILE", default=None,
         help="MAVLink 2 signing on every link and signed bus states, with the swarm's key "
-        "(a file of 32 bytes, or 64 hex digits; docs/safety.md)")
+        "(a file of 32 bytes, or 64 hex digits; qswarm keygen FILE makes one; docs/safety.md); "
+        "default: run signs with a key made for the run, gcs runs unsigned and says so")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,8 +133,8 @@ def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
         "signed with its station's key; default --vehicles: this station's (docs/safety.md)")
     parser.add_argument(
         "--rearm", action="store_true",
-        help="arm and fly vehicles found landed away from their starts (a mission flown "
-        "before) without asking")
+        help="arm and fly vehicles found on the ground farther than start_tolerance_m from "
+        "their starts (a mission flown before) from where they stand, without asking")
 
 
 class Progress:
@@ -165,8 +173,10 @@ class Progress:
 def _check_clock(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise ConfigError("--speed", str(args.speed), "must be > 0")
-    if not (math.isfinite(args.lost_after) and args.lost_after > 0):
-        raise ConfigError("--lost-after", str(args.lost_after), "must be > 0")
+    for flag, value in (("--lost-after", args.lost_after),
+                        ("--lockstep-lost-after", args.lockstep_lost_after)):
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(flag, str(value), "must be > 0")
 
 
 def _check_out(folder) -> None:
@@ -192,16 +202,10 @@ def run(args: argparse.Namespace) -> int:
     folder = args.out or default_folder(res)
     _check_out(folder)
     print(describe(res, args.engine, args.clock, folder), file=sys.stderr, flush=True)
-    from gcs.cli import warm
-
     if args.engine == "sitl":  # the vehicles' kernels in a child, the station's here
-        compile_kernels({"station": functools.partial(warm.warm_station, res),
-                         "metrics": functools.partial(warm.warm_metrics, res)},
-                        {"vehicle": warm.VEHICLE})
+        compile_kernels((STATION, METRICS), (VEHICLE,), res)
     elif args.clock == "lockstep":  # the engine's here, the metrics' in a child
-        short = resolve(args, args.strategy, ["mission.max_time_s=0.001"])
-        compile_kernels({"engine": functools.partial(warm.warm_engine, short)},
-                        {"metrics": warm.METRICS})
+        compile_kernels((ENGINE,), (METRICS,), res)
     from gcs.sim.engine import fly
 
     progress = Progress(args.quiet)
@@ -223,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
                 idle_cpus=args.idle_cpus,
                 leader_policy=args.on_leader_lost,
                 lost_after_s=args.lost_after,
+                lockstep_lost_after_s=args.lockstep_lost_after,
                 signing_key=args.signing_key,
                 allow_commands_from=args.allow_commands_from,
             )
@@ -236,7 +241,6 @@ def run(args: argparse.Namespace) -> int:
 
 def run_gcs(args: argparse.Namespace) -> int:
     from gcs.bus import Bus
-    from gcs.cli import warm
     from gcs.mavlink.errors import LinkError
     from gcs.mavlink.startup import leave_safe
     from gcs.station.loop import fly_station
@@ -244,8 +248,7 @@ def run_gcs(args: argparse.Namespace) -> int:
 
     res = resolve(args, args.strategy)
     _check_clock(args)
-    compile_kernels({"station": functools.partial(warm.warm_station, res),
-                     "metrics": functools.partial(warm.warm_metrics, res)})
+    compile_kernels((STATION, METRICS), res=res)
     sysids = list(range(1, res.n_vehicles + 1))
     key = read_key(args.signing_key)
     own, pinned = bus_owners(args, key, sysids)
@@ -254,6 +257,10 @@ def run_gcs(args: argparse.Namespace) -> int:
     urls = vehicle_urls(res, args.connect)
     folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
     _check_out(folder)
+    if key is None:
+        from sitl.mavlink.signing import unsigned_line
+
+        print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
     progress = Progress(args.quiet)
     with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
                                                 {"own_vehicles": own}):
@@ -275,6 +282,7 @@ def run_gcs(args: argparse.Namespace) -> int:
             flight, report = fly_station(
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
                 leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
+                lockstep_lost_after_s=args.lockstep_lost_after,
             )
         except LinkError:  # a vehicle that cannot start: any that took off is left holding;
             leave_safe(list(links.values()))  # then the partial run folder and one line, exit 3
@@ -363,10 +371,15 @@ def read_key(path: str | None) -> bytes | None:
 
 
 def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:
-    from gcs.sim.run_folder import write_run
+    from gcs.sim.run_folder import RunFolderError, flight_metrics, summary, write_run
 
     progress.done()
-    result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+    try:
+        result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+    except RunFolderError:  # what was flown is still shown (one line follows, exit 4)
+        if len(flight.t_s):
+            print_summary(summary(res, flight, flight_metrics(res, flight), engine))
+        raise
     if not result["completed"]:  # (no tick flown)
         print(f"qswarm: {result['reason']}; partial run folder: {folder}", file=sys.stderr)
         return 1

@@ -5,12 +5,14 @@
   progress line per vehicle when its state changes (at most every :data:`SAY_EVERY_S`), and
   a one-line :class:`gcs.mavlink.errors.LinkError` naming the vehicle and the autopilot's own
   reason when it gives up;
-* :func:`check_starts`: every vehicle stands where the scenario says, within a tolerance,
-  in the scenario frame (its own origin mapped, :mod:`gcs.mavlink.state`);
+* :func:`check_starts`: every vehicle stands where the scenario says (:func:`at_start`: within
+  the scenario's ``start_tolerance_m``), in the scenario frame (its own origin mapped,
+  :mod:`gcs.mavlink.state`);
 * :func:`start_vehicle`: arm (retried while the autopilot refuses: its reasons said) and hand
   the vehicle to the setpoint stream, per flavour. ArduPilot: GUIDED, arm, NAV_TAKEOFF and
   wait for the climb (a position target sent earlier cancels the take-off); PX4 and ours:
-  the first setpoints, arm, OFFBOARD (they take off from the ground in OFFBOARD);
+  the first setpoints, arm, OFFBOARD (they take off from the ground in OFFBOARD), done only
+  once the heartbeat says armed in OFFBOARD (:func:`hand_over`);
 * :func:`make_safe`: on any exit, a vehicle that flew is left in a safe mode: ``hold``
   (PX4 AUTO.LOITER, ArduPilot BRAKE), ``loiter`` (PX4 AUTO.LOITER, ArduPilot LOITER) or
   ``land`` (PX4 NAV_LAND, ArduPilot LAND); it never raises, it says what it did.
@@ -21,6 +23,7 @@ The functions use a link's public surface (:class:`gcs.mavlink.client.VehicleLin
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import sys
 import time
@@ -31,12 +34,15 @@ from pymavlink.dialects.v20 import common as m
 
 from gcs.mavlink.errors import CommandRejectedError, LinkError, LinkTimeoutError
 from gcs.mavlink.state import Flavour
-from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD
+from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD, PX4_OFFBOARD
 
 READY_TIMEOUT_S = 180.0  #: give up waiting for a vehicle that cannot arm after this [s]
 ARM_TIMEOUT_S = 60.0  #: keep retrying a refused arm this long [s]
 TAKEOFF_TIMEOUT_S = 60.0  #: ArduPilot: the take-off climb must end within this [s]
 ARMED_WITHIN_S = 3.0  #: an accepted arm shows in the heartbeat within this [s]
+#: PX4 and ours: the heartbeat says armed in OFFBOARD within this, retries included [s]
+OFFBOARD_WITHIN_S = 20.0
+OFFBOARD_ATTEMPT_S = 2.0  #: ... each attempt waits this long for such a heartbeat [s]
 REQUEST_EVERY_S = 1.0  #: ask again for the self-report this often [s]
 SAY_EVERY_S = 5.0  #: a waiting vehicle's progress line at most this often when unchanged [s]
 HOME_FALLBACK_S = 3.0  #: no GPS_GLOBAL_ORIGIN this long after HOME_POSITION: use home's [s]
@@ -121,18 +127,28 @@ def wait_ready(links: Sequence, timeout: float = READY_TIMEOUT_S,
             link.poll(0.05 / max(1, len(waiting)))
 
 
+def start_miss(link, start) -> float:
+    """How far ``link``'s vehicle stands from ``start`` [m; scenario ENU] (NaN: unknown)."""
+    pos = np.array(link.kinematics()[0])
+    return float(np.linalg.norm(pos - np.asarray(start, np.float64)))
+
+
+def at_start(link, start, tolerance_m: float) -> bool:
+    """Whether ``link``'s vehicle stands within ``tolerance_m`` of ``start`` [m; scenario
+    ENU]: the one rule for a vehicle on the ground (the start check, the take-over survey)."""
+    return start_miss(link, start) <= tolerance_m
+
+
 def check_starts(links: Sequence, starts: Sequence, tolerance_m: float) -> None:
-    """Raise :class:`LinkError` naming every vehicle farther than ``tolerance_m`` from its
-    start ``starts[k]`` [m; scenario ENU], with where it stands."""
+    """Raise :class:`LinkError` naming every vehicle not :func:`at_start` ``starts[k]``
+    [m; scenario ENU], with where it stands."""
     wrong = []
     for link, start in zip(links, starts, strict=True):
-        pos = np.array(link.kinematics()[0])
-        miss = float(np.linalg.norm(pos - np.asarray(start, np.float64)))
-        if not miss <= tolerance_m:
-            at = ", ".join(f"{v:.1f}" for v in pos.tolist())
+        if not at_start(link, start, tolerance_m):
+            at = ", ".join(f"{v:.1f}" for v in link.kinematics()[0])
             want = ", ".join(f"{v:g}" for v in start)
-            wrong.append(f"vehicle {link.sysid} stands at ({at}), {miss:.1f} m from its start "
-                         f"({want})")
+            wrong.append(f"vehicle {link.sysid} stands at ({at}), "
+                         f"{start_miss(link, start):.1f} m from its start ({want})")
     if wrong:
         raise LinkError("; ".join(wrong) + f" in the scenario frame (tolerance "
                         f"{tolerance_m:g} m): check each vehicle's home/origin (one that "
@@ -230,7 +246,55 @@ def start_vehicle(link, takeoff_enu, climb_m: float, yaw_enu: float,
             link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
             arm(link, say=say)
         link.send_setpoint(takeoff_enu, np.zeros(3), yaw_enu)
+        hand_over(link, say=say)
+
+
+def hand_over(link, timeout: float = OFFBOARD_WITHIN_S, say: Say = say_stderr) -> None:
+    """Hand ``link``'s vehicle to the setpoint stream (:meth:`start_offboard`; send a setpoint
+    first). ArduPilot: GUIDED. PX4 and ours: done only once a heartbeat says armed in OFFBOARD
+    (custom_mode main mode 6; asked for every :data:`REQUEST_EVERY_S` / 2, a lockstep vehicle
+    sends it on its sim-time schedule only). An ACCEPTED mode change is not enough: a PX4
+    whose arm was refused at first and went through late can be found in AUTO.LOITER. While
+    no such heartbeat comes within :data:`OFFBOARD_ATTEMPT_S` of a mode change (or the mode
+    change is refused), the vehicle is armed again if its heartbeat says disarmed and switched
+    to OFFBOARD again, its last setpoint streaming all the while (the link's ``on_wait``,
+    :func:`keeping_alive`: PX4 takes OFFBOARD only with a live stream); :class:`LinkError`
+    naming the last reason after ``timeout``."""
+    if link.flavour == Flavour.ARDUPILOT:
         link.start_offboard()
+        return
+    end = time.monotonic() + timeout
+    said = None
+    for attempt in itertools.count():
+        try:
+            if attempt and not link.armed:
+                link.arm()
+            link.start_offboard()
+        except (CommandRejectedError, LinkTimeoutError) as exc:
+            why = str(exc)
+            _until(link, lambda: False, min(1.0, max(0.0, end - time.monotonic())))
+        else:
+            if _offboard_within(link, min(end, time.monotonic() + OFFBOARD_ATTEMPT_S)):
+                return
+            why = (f"its heartbeat says {'armed' if link.armed else 'disarmed'} in "
+                   f"{link.mode_name}")
+        if time.monotonic() >= end:
+            raise LinkError(f"{name(link)} not armed in OFFBOARD within {timeout:g} s: {why}")
+        if why != said:
+            say(f"{name(link)}: not armed in OFFBOARD ({why}); retrying")
+            said = why
+
+
+def _offboard_within(link, deadline: float) -> bool:
+    """Ask for heartbeats until one says armed in OFFBOARD or ``deadline``; whether one did."""
+    while True:
+        link.request(m.MAVLINK_MSG_ID_HEARTBEAT)
+        left = deadline - time.monotonic()
+        if _until(link, lambda: link.armed and link.mode == PX4_OFFBOARD,
+                  min(REQUEST_EVERY_S / 2, max(0.0, left))):
+            return True
+        if left <= REQUEST_EVERY_S / 2:
+            return False
 
 
 def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:

@@ -6,8 +6,10 @@ vehicle processes (``subprocess``: fork + exec, before the Zenoh session is open
 one :class:`gcs.mavlink.client.VehicleLink` per vehicle, opens the neighbour bus and flies the
 agents
 with :func:`gcs.station.loop.fly_station`. Every vehicle's ground-control link goes to
-``gcs_port`` (default 14550: QGroundControl there sees every vehicle). The children are always
-stopped on the way out: at the end, on an error and on Ctrl-C.
+``gcs_port`` (default 14550: QGroundControl there sees every vehicle). Every link and the bus
+are signed (:mod:`sitl.mavlink.signing`), with the key file given or else with a key made for
+the run (:func:`run_key`). The children are always stopped on the way out: at the end, on an
+error and on Ctrl-C.
 
 In lockstep the trajectory equals the in-process engine's to the bit on what crosses MAVLink:
 the vehicles' internal state is float64 and identical to the engine's; what the station (and
@@ -17,7 +19,9 @@ the same way (:func:`gcs.guidance.outer_loop.wire`).
 
 from __future__ import annotations
 
+import shutil
 import subprocess
+import tempfile
 from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
@@ -31,11 +35,12 @@ from gcs.sim.scenario import ResolvedScenario
 from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
 from gcs.station.takeover import bring_up
-from gcs.station.watch import LOST_AFTER_S, LinkWatch
+from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
 from sitl.jit import compile_kernels
-from sitl.launch import reserve_udp_ports, sitl_command, warm_kernels
-from sitl.mavlink.signing import read_key_file
+from sitl.launch import reserve_udp_ports, sitl_command
+from sitl.mavlink.signing import read_key_file, write_key_file
+from sitl.warmups import VEHICLE
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
 #: vehicle started with it (they start at once and share the CPUs: about 1-1.5 s of CPU each)
@@ -65,7 +70,7 @@ def start_vehicles(
     schedule = schedule_run(stack, clock, scheduling, idle_cpus)
     # Children load the compiled kernels instead of compiling them N times; once this version's
     # cache holds them (sitl.jit), this process need not load them itself.
-    compile_kernels({"vehicle": warm_kernels})
+    compile_kernels(children=(VEHICLE,))
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
@@ -97,6 +102,16 @@ def vehicle_security(key_file: str | None = None, allow: list[str] = ()) -> list
     return out
 
 
+def run_key(stack: ExitStack) -> Path:
+    """A key file made for this run (:func:`sitl.mavlink.signing.write_key_file`) in a folder
+    of its own that only this user can read, removed when ``stack`` closes."""
+    folder = Path(tempfile.mkdtemp(prefix="qswarm-key-"))  # (mode 0700)
+    stack.callback(shutil.rmtree, folder, ignore_errors=True)
+    path = folder / "swarm.key"
+    write_key_file(path)
+    return path
+
+
 def _quiet(_line: str) -> None:
     """Our own vehicles come up armable: their start-up lines are not shown."""
 
@@ -122,7 +137,9 @@ def fly_sitl(
     idle_cpus: str | None = None,
     leader_policy: str = "continue",
     lost_after_s: float = LOST_AFTER_S,
-    signing_key: str | None = None,
+    lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S,
+    signing_key: str | Path | None = None,
+    signed: bool = True,
     allow_commands_from: list[str] = (),
     events: Callable[[str], None] | None = None,
 ) -> tuple[Flight, ClockReport]:
@@ -131,13 +148,16 @@ def fly_sitl(
     whose process exits mid-flight is lost (:mod:`gcs.station.membership`: the others fly on,
     ``leader_policy`` if it led); an interrupted flight raises
     :class:`gcs.station.loop.FlightInterruptedError` with what was flown. ``signing_key``: the
-    key file every link and the bus sign with; ``allow_commands_from``: senders besides the
+    key file every link and the bus sign with (None: one made for the run, :func:`run_key`;
+    ``signed`` False: none, nothing signed); ``allow_commands_from``: senders besides the
     station the vehicles take commands from (:func:`vehicle_security`). The vehicles are not
     switched to a safe mode at the end: their processes are stopped."""
-    key = None if signing_key is None else read_key_file(signing_key)
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
     with ExitStack() as stack:
+        if signed and signing_key is None:
+            signing_key = run_key(stack)
+        key = read_key_file(signing_key) if signed else None
         links = []  # bound before the vehicles start: their first heartbeats wait there
         for sysid, sock in zip(sysids, reserve_udp_ports(len(sysids), exclude={gcs_port}),
                                strict=True):
@@ -156,7 +176,8 @@ def fly_sitl(
             log_dir,
             scheduling=scheduling,
             idle_cpus=idle_cpus,
-            security=vehicle_security(signing_key, list(allow_commands_from)),
+            security=vehicle_security(signing_key if signed else None,
+                                      list(allow_commands_from)),
         )
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
@@ -180,9 +201,10 @@ def fly_sitl(
         )
         res, agents = bring_up(res, dict(zip(sysids, links, strict=True)), bus,
                                lockstep=clock == "lockstep", say=_quiet)
-        watches = {sysid: LinkWatch(link, proc, lost_after_s)
+        watches = {sysid: LinkWatch(link, proc, lost_after_s, lockstep_lost_after_s)
                    for sysid, link, proc in zip(sysids, links, procs, strict=True)}
         return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
                            watches=watches, leader_policy=leader_policy,
-                           lost_after_s=lost_after_s, safe_mode=None,
+                           lost_after_s=lost_after_s,
+                           lockstep_lost_after_s=lockstep_lost_after_s, safe_mode=None,
                            **({"events": events} if events else {}))

@@ -33,6 +33,7 @@ from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
 from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
+from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 
@@ -101,6 +102,7 @@ def test_lockstep_sitl_run_of_every_case_equals_the_engine(case, strategy, tmp_p
     assert flight_metrics(res, sitl).collisions == 0
     assert_same_as_engine(sitl, engine)
     assert clock.ticks == len(sitl.t_s)
+    assert clock.deadline_misses == 0 and clock.max_lateness_s == 0.0  # lockstep: no deadlines
     assert len(list(tmp_path.glob("sitl-*-api.tlog"))) == res.n_vehicles
     assert not processes_mentioning(str(tmp_path))  # every vehicle process was stopped
 
@@ -162,12 +164,10 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         stderr=subprocess.PIPE,
     )
     try:
-        deadline = time.monotonic() + 120
-        while len(list(out.glob("sitl-*-api.tlog"))) < 5 or not all(
-            p.stat().st_size > 10000 for p in out.glob("sitl-*-api.tlog")
-        ):  # the vehicles are flying
-            assert time.monotonic() < deadline and proc.poll() is None
-            time.sleep(0.2)
+        wait_until(lambda: proc.poll() is not None or (
+            len(tlogs := list(out.glob("sitl-*-api.tlog"))) == 5
+            and all(p.stat().st_size > 10000 for p in tlogs)), 120.0, "five vehicles flying")
+        assert proc.poll() is None
         children = processes_mentioning(str(out), "-m sitl")
         cmdlines = [Path(f"/proc/{p}/cmdline").read_bytes().decode() for p in children]
         ports = [int(m) for c in cmdlines for m in re.findall(r"udpout:127.0.0.1:(\d+)", c)]
@@ -180,18 +180,16 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         if proc.poll() is None:
             proc.kill()
         proc.communicate()
-    deadline = time.monotonic() + 5.0
-    while (processes_mentioning(str(out), "-m sitl") or any(map(_alive, spinners))) \
-            and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not processes_mentioning(str(out))
-    assert not any(map(_alive, spinners))
+    wait_until(lambda: not processes_mentioning(str(out)) and not any(map(_alive, spinners)),
+               5.0, "every vehicle and spinner stopped")
     assert all(udp_port_is_free(p) for p in ports)
 
 
 def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
     """5 vehicles at speed 1 for 20 s: a pymavlink client on the ground-control port (where
-    QGroundControl listens) sees all five system ids; missed deadlines are reported."""
+    QGroundControl listens) sees all five system ids; the run is paced by the wall clock
+    (missed deadlines are printed: how many a loaded machine misses is no test's business;
+    that a miss is counted is the next test's)."""
     gcs_port = free_udp_port()
     watcher = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}")
     out = tmp_path / "run"
@@ -237,9 +235,30 @@ def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
         f"max lateness {summary['max_lateness_s'] * 1000:.1f} ms,",
         f"wall time {summary['wall_time_s']:.2f} s for 20 s of sim time",
     )
-    assert isinstance(summary["deadline_misses"], int)
     assert summary["wall_time_s"] > 19.5  # paced by the wall clock, never ahead of it
     assert not processes_mentioning(str(out))
+
+
+def test_a_realtime_tick_whose_work_overruns_the_next_deadline_is_counted_missed():
+    """Realtime: the station held up for 0.3 s in one tick's progress call (at sim 3 s) ends
+    that tick's work after the next tick's deadline: counted as missed, and the next tick
+    starts at least 0.3 s less one period late; the flight goes on, every tick flown and
+    nobody lost."""
+    res = load_scenario("case1_big_obstacle", ["mission.max_time_s=6"])
+    held = []
+
+    def progress(t_s: float, _distance: float) -> None:
+        if t_s >= 3.0 and not held:
+            held.append(t_s)
+            time.sleep(0.3)  # (the overrun under test: the station busy for 0.3 s)
+
+    flight, report = fly_sitl(res, progress, clock="realtime", gcs_port=free_udp_port())
+    print(f"deadline misses {report.deadline_misses}, max lateness "
+          f"{report.max_lateness_s * 1000:.0f} ms")
+    assert report.deadline_misses >= 1
+    assert report.max_lateness_s >= 0.3 - 1.0 / res.scenario.outer_hz
+    assert report.ticks == len(flight.t_s) == 301
+    assert report.formation["lost_vehicles"] == []
 
 
 @pytest.mark.parametrize("layout", [False, True], ids=["unpinned", "station-layout"])
@@ -321,6 +340,7 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path, la
         assert np.abs(rows - expected).max() < 1e-6  # csv: 9 significant digits
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["own_vehicles"] == [i + 1 for i in own]
+        assert summary["deadline_misses"] == 0  # lockstep: no deadlines
         if layout:  # (a state ahead of its owner's token is unowned; a re-queried one old)
             dropped = summary["bus_dropped"]
             assert dropped["foreign"] == dropped["signature"] == 0, dropped
@@ -439,12 +459,9 @@ def test_vehicles_and_spinners_are_scheduled_as_the_clock_or_the_flags_say(
                                clock, scheduling=scheduling, idle_cpus=idle_cpus)
         assert {os.sched_getscheduler(p.pid) for p in procs} == {getattr(os, policy)}
         others = set(_children()) - before - {p.pid for p in procs}
-        deadline = time.monotonic() + 10.0  # a spinner sets its own policy once it runs
-        while (spinners and time.monotonic() < deadline
-               and {os.sched_getscheduler(pid) for pid in others} != {os.SCHED_IDLE}):
-            time.sleep(0.05)
-        if spinners:  # one per CPU, pinned to it, idle priority
-            assert {os.sched_getscheduler(pid) for pid in others} == {os.SCHED_IDLE}
+        if spinners:  # one per CPU, pinned to it, idle priority (set by each once it runs)
+            wait_until(lambda: {os.sched_getscheduler(pid) for pid in others} == {os.SCHED_IDLE},
+                       10.0, "every spinner at idle priority")
             assert sorted(next(iter(os.sched_getaffinity(pid))) for pid in others) == sorted(
                 os.sched_getaffinity(0))
             assert all(len(os.sched_getaffinity(pid)) == 1 for pid in others)

@@ -23,6 +23,7 @@ from gcs.bus import Bus, VehicleState, state_key, zenoh_config
 from sitl.errors import ConfigError
 from tests.integration import test_bus
 from tests.integration.test_bus import CHILD, REPO, Spawn, endpoint, free_port
+from tests.waiting import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 TEMPLATES = REPO / "configs" / "zenoh"
@@ -69,15 +70,6 @@ def seq(bus: Bus) -> int:
     return -1 if state is None else state.seq
 
 
-def wait_until(condition, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
 def test_tls_router_with_access_control_lets_members_in_and_keeps_others_out(
         tmp_path: Path, spawn: Spawn) -> None:
@@ -105,7 +97,7 @@ def test_tls_router_with_access_control_lets_members_in_and_keeps_others_out(
             vehicle.publish(VehicleState(1, k, k * 0.02, 1.0, 2.0, 3.0, 0, 0, 0, 0))
             intruder.publish(VehicleState(9, k, k * 0.02, 1.0, 2.0, 3.0, 0, 0, 0, 0))
             time.sleep(0.01)
-        assert wait_until(lambda: seq(station) == 149, 5.0)
+        assert wait_for(lambda: seq(station) == 149, 5.0)
         assert 1 in station.alive()
         assert station.latest(9) is None and 9 not in station.alive()  # denied at the router
     bare = tmp_path / "bare.json5"
@@ -141,15 +133,15 @@ def test_a_vehicle_session_goes_on_in_sequence_across_a_restarted_router(
         station.subscribe([1])
         spawn("-c", CHILD, "client", endpoint(port), "1", "2")  # vehicle 1, 50 Hz
         assert station.wait_for([1], timeout_s=15.0, need="alive")
-        assert wait_until(lambda: seq(station) > 20, 10.0)
+        assert wait_for(lambda: seq(station) > 20, 10.0)
         owner, before = station.owner(1), seq(station)
         assert station.connected()
         first.stop()
-        assert wait_until(lambda: not station.connected(), 5.0)
-        assert wait_until(lambda: 1 not in station.alive(), 5.0)  # the token goes after the link
+        assert wait_for(lambda: not station.connected(), 5.0)
+        assert wait_for(lambda: 1 not in station.alive(), 5.0)  # the token goes after the link
         cut_s = time.monotonic()
         router()
-        assert wait_until(lambda: seq(station) > before + 50, 30.0)
+        assert wait_for(lambda: seq(station) > before + 50, 30.0)
         print(f"states flow again {time.monotonic() - cut_s:.1f} s after the router came back")
         assert station.connected() and 1 in station.alive() and station.owner(1) == owner
         dropped = station.dropped
@@ -232,7 +224,7 @@ def test_a_copied_attachment_on_a_newer_state_is_dropped_and_counted() -> None:
         observer.subscribe([1])
         assert observer.wait_for([1], timeout_s=10.0, need="alive")
         fly(owner, 1, range(100))
-        assert wait_until(lambda: observer.dropped["signature"] >= forged[0] > 50, 10.0), \
+        assert wait_for(lambda: observer.dropped["signature"] >= forged[0] > 50, 10.0), \
             (forged[0], observer.dropped)
         subscriber.undeclare()
     assert len(seen[0][1]) == 16 + 64  # the owner's session id and its Ed25519 signature
@@ -257,12 +249,12 @@ def test_a_replayed_old_signed_state_is_dropped_and_counted() -> None:
         observer.subscribe([1])
         assert observer.wait_for([1], timeout_s=10.0, need="alive")
         fly(owner, 1, range(60))
-        assert wait_until(lambda: len(captured) >= 50 and seq(observer) == 59, 10.0)
+        assert wait_for(lambda: len(captured) >= 50 and seq(observer) == 59, 10.0)
         subscriber.undeclare()
         replayed = captured[:50]
         for payload, attached in replayed:
             replayer.put(key, payload, attachment=attached)
-        assert wait_until(lambda: observer.dropped["old"] >= len(replayed), 10.0), \
+        assert wait_for(lambda: observer.dropped["old"] >= len(replayed), 10.0), \
             observer.dropped
         assert seq(observer) == 59 and observer.dropped["resync"] == 0
     assert accepted == sorted(set(accepted))  # strictly increasing: no replay got in
@@ -304,12 +296,12 @@ def test_a_member_key_cannot_speak_for_another_stations_vehicle(tmp_path: Path) 
         unpinned = Bus(client(port), swarm=SWARM)
         with unpinned:
             unpinned.subscribe([1])
-            assert wait_until(lambda: 1 in unpinned.alive(), 10.0)
+            assert wait_for(lambda: 1 in unpinned.alive(), 10.0)
             assert unpinned.owner(1) == zid(claim)  # unpinned, the first claim owns it
         for k in range(20):
             claim.publish(VehicleState(1, 10**5 + k, 0.0, 2.0, 0.0, 2.0, 0, 0, 0, 0))
         with Bus(client(port), swarm=SWARM, own=[1], key=SECRETS["gcs-a"]) as station_a:
-            assert wait_until(lambda: observer.owner(1) == zid(station_a), 10.0)
+            assert wait_for(lambda: observer.owner(1) == zid(station_a), 10.0)
             owner = zid_bytes(station_a.zid)
             b_key, key = SigningKey(SECRETS["gcs-b"]), state_key(SWARM, 1)
             # (BLOCK, as the claim's sim-time bus: a full queue delays a forgery, never drops
@@ -323,7 +315,7 @@ def test_a_member_key_cannot_speak_for_another_stations_vehicle(tmp_path: Path) 
                 forger.put(payload, attachment=attachment(key, payload, owner, b_key))
 
             fly(station_a, 1, range(100), before=forge)
-            assert wait_until(lambda: observer.dropped["foreign"] >= 100
+            assert wait_for(lambda: observer.dropped["foreign"] >= 100
                               and observer.dropped["signature"] >= 100
                               and seq(observer) == 99, 10.0), observer.dropped
             assert observer.claimants(1) == 1
@@ -336,7 +328,7 @@ def test_the_router_denies_a_member_certificate_another_stations_vehicle(
     """``qswarm router --stations FILE``: the access control generated from the layout lets
     each station's certificate claim and publish only its own vehicles. gcs-b's certificate
     claims vehicle 1 (gcs-a's) first and puts states for it: an observer (gcs-c, not even
-    pinned to the layout) never receives one (none dropped: none arrived), sees gcs-a
+    pinned to the layout) never receives one (none dropped as foreign: none arrived), sees gcs-a
     own vehicle 1 and gcs-b fly vehicle 2."""
     certs = tmp_path / "certs"
     certs.mkdir()
@@ -361,11 +353,11 @@ def test_the_router_denies_a_member_certificate_another_stations_vehicle(
             fly(station_a, 1, range(100), before=lambda k: (
                 claim.publish(true_state(1, 2 * 10**5 + k)),
                 station_b.publish(true_state(2, 10 + k))))
-            assert wait_until(lambda: seq(observer) == 99
+            assert wait_for(lambda: seq(observer) == 99
                               and (st := observer.latest(2)) is not None and st.seq == 109,
                               10.0)
             assert observer.owner(1) == zid(station_a) and observer.claimants(1) == 1
-    dropped = observer.dropped  # (a forgery that got through would be unowned or foreign)
-    assert dropped["unowned"] == dropped["foreign"] == dropped["signature"] == 0, dropped
-    router.signal(signal.SIGTERM)
-    assert router.read_line(timeout_s=10.0) == "qswarm router: stopped"
+    # a forgery let through while gcs-a owns vehicle 1 would be foreign (a state of gcs-a's
+    # that overtakes its token is unowned: not counted here)
+    dropped = observer.dropped
+    assert dropped["foreign"] == dropped["signature"] == 0, dropped

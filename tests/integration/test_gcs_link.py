@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from null_modem import null_modem
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink.client import (
@@ -23,10 +24,14 @@ from gcs.mavlink.client import (
     finish_grants,
     grant_all,
 )
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process, warm_kernels
+from gcs.mavlink.startup import hand_over
+from sitl.launch import free_tcp_port, free_udp_port, sitl_process
 from sitl.mavlink import setpoints
+from sitl.mavlink.constants import PX4_OFFBOARD
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
+from sitl.warmups import VEHICLE, warm
+from tests.waiting import wait_for
 
 pytestmark = pytest.mark.integration
 OUTER = 10  #: control ticks per 50 Hz outer-loop tick (500 Hz control)
@@ -36,27 +41,56 @@ YAW0 = 0.0  #: ENU heading 0 (NED 90 deg): the only heading the inner loop holds
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    warm_kernels()
+    warm(VEHICLE)
+
+
+#: The connection strings a station may use (docs/gcs-link.md): the station's and the
+#: vehicle's API link for each (``{port}``: a free port; serial: the two ends of a null modem).
+TRANSPORTS = {
+    "udpin": ("udpin:127.0.0.1:{port}", "udpout:127.0.0.1:{port}"),
+    "udpout": ("udpout:127.0.0.1:{port}", "udpin:127.0.0.1:{port}"),
+    "tcp": ("tcp:127.0.0.1:{port}", "tcpin:127.0.0.1:{port}"),
+    "tcpin": ("tcpin:127.0.0.1:{port}", "tcp:127.0.0.1:{port}"),
+    "serial": ("{station}", "{vehicle}"),
+}
 
 
 @contextlib.contextmanager
-def lockstep_link(*extra: str, sysid: int = 1, start=START, tcp: bool = False):
-    """A VehicleLink to a fresh lockstep vehicle started at ``start`` (UDP, or TCP)."""
-    api, gcs_sock = free_udp_port(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def lockstep_link(*extra: str, sysid: int = 1, start=START, transport: str = "udpin"):
+    """A VehicleLink to a fresh lockstep vehicle started at ``start`` over ``transport`` (a
+    :data:`TRANSPORTS` key). The station's end is open before the vehicle starts."""
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))  # somewhere for the GCS link to send
     args = ("--clock", "lockstep", "--start", ",".join(map(str, start)), "--local-origin",
             "home", *extra)  # (positions in the shared frame: the link maps nothing)
-    url = f"udpin:127.0.0.1:{api}"
-    if tcp:  # the vehicle listens, the station connects (pymavlink's TCP path)
-        port = free_tcp_port()
-        args, url = (*args, "--api-url", f"tcpin:127.0.0.1:{port}"), f"tcp:127.0.0.1:{port}"
-    try:
-        with sitl_process(api, gcs_sock.getsockname()[1], *args, sysid=sysid,
-                          instance=sysid - 1), \
-                VehicleLink(url, sysid=sysid, timeout=30.0) as link:
-            yield link
-    finally:
-        gcs_sock.close()
+    station, vehicle = TRANSPORTS[transport]
+    with contextlib.ExitStack() as stack:
+        stack.callback(gcs_sock.close)
+        port = free_tcp_port() if transport.startswith("tcp") else free_udp_port()
+        ends = (stack.enter_context(null_modem()) if transport == "serial"
+                else (None, None))
+        url = station.format(port=port, station=ends[0])
+        args = (*args, "--api-url", vehicle.format(port=port, vehicle=ends[1]))
+        if transport == "tcp":  # (the vehicle listens first)
+            stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
+                                             sysid=sysid, instance=sysid - 1))
+            assert wait_for(lambda: _tcp_port_taken(port), 60.0)
+        link = stack.enter_context(VehicleLink(url, sysid=sysid, wait=False))
+        if transport != "tcp":
+            stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
+                                             sysid=sysid, instance=sysid - 1))
+        link.connect(30.0)
+        yield link
+
+
+def _tcp_port_taken(port: int) -> bool:
+    """Whether something listens on TCP ``port`` (binding it fails; nothing connects to it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+        return False
 
 
 class Replica:
@@ -262,10 +296,12 @@ def test_grants_in_flight_on_three_vehicles_at_once():
         assert links[1].grant(0) == reps[1].v.ticks  # the refused link takes new grants
 
 
-def test_tcp_link_reads_through_pymavlink_the_same_values():
-    """Non-UDP connections keep pymavlink's own reader: the same bit-exact state."""
-    with lockstep_link(tcp=True) as link:
-        assert not link.udp
+@pytest.mark.parametrize("transport", [t for t in TRANSPORTS if t != "udpin"])
+def test_every_connection_string_reads_the_same_values(transport):
+    """UDP either way, TCP either way and a serial port: the same bit-exact state as the
+    replica's through every connection (a byte stream's frames cut anywhere)."""
+    with lockstep_link(transport=transport) as link:
+        assert link.udp == transport.startswith("udp")
         rep = Replica(link)
         (target,) = take_off([link], [rep])
         for _ in range(100):
@@ -390,9 +426,7 @@ def reference_setpoint(mav, seq: int, sysid: int, compid: int, pos, vel, yaw) ->
 
 
 def wait_received(vehicle: ScriptedVehicle, count: int) -> list[bytes]:
-    end = time.monotonic() + 5.0
-    while len(vehicle.received) < count and time.monotonic() < end:
-        time.sleep(0.01)
+    wait_for(lambda: len(vehicle.received) >= count, 5.0, step=0.01)
     return vehicle.received[-count:] if count else []
 
 
@@ -655,3 +689,37 @@ def test_link_group_takes_the_general_path_after_a_signal():
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
+
+
+def _streaming(link: VehicleLink) -> None:
+    """A takeoff setpoint, sent again whenever the link waits (the station's keep-alive)."""
+    link.send_setpoint((START[0], START[1], 2.0), (0.0, 0.0, 0.0), YAW0)
+    link.on_wait = lambda: link.send_setpoint(*link.last_setpoint)
+
+
+def test_the_hand_over_ends_only_once_the_heartbeat_says_armed_in_offboard():
+    """A vehicle whose OFFBOARD switch is accepted while its heartbeat says disarmed (as a PX4
+    whose arm went through late and fell back): :func:`hand_over` arms it again, switches
+    again and returns only once a heartbeat says armed in OFFBOARD, saying why it retried."""
+    lines: list[str] = []
+    with lockstep_link() as link:
+        _streaming(link)
+        hand_over(link, say=lines.append)
+        assert link.armed and link.mode == PX4_OFFBOARD
+    assert lines == ["vehicle 1 (px4): not armed in OFFBOARD (its heartbeat says disarmed in "
+                     "OFFBOARD); retrying"]
+
+
+def test_a_vehicle_that_never_gets_armed_in_offboard_is_named_within_the_bound():
+    """A vehicle that refuses every arm (``QS_ARM_DENY``): one :class:`LinkError` naming it
+    after the hand-over's bound, its own reason said while it retried."""
+    lines: list[str] = []
+    with lockstep_link("--param", "QS_ARM_DENY=1") as link:
+        _streaming(link)
+        began = time.monotonic()
+        with pytest.raises(LinkError, match=r"vehicle 1 \(px4\) not armed in OFFBOARD within "
+                           "5 s"):
+            hand_over(link, timeout=5.0, say=lines.append)
+        assert time.monotonic() - began >= 5.0
+        assert not link.armed
+    assert any("QS_ARM_DENY" in line for line in lines), lines
