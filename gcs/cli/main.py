@@ -35,6 +35,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "docs": ("gcs.cli.docs",
              "regenerate the tables of README.md and docs/ from their runs (--check: compare)"),
     "keygen": ("gcs.cli.keygen", "write a new MAVLink signing key file (--signing-key FILE)"),
+    "stations": ("gcs.bus.stations",
+                 "print a station layout: each station's vehicles and bus key (docs/safety.md)"),
 }
 
 
