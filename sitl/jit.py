@@ -53,6 +53,7 @@ PACKAGES = ("sitl", "gcs")
 #: has compiled none (then its own last figure)
 DEFAULT_ESTIMATES: dict[str, tuple[int, float]] = {
     "vehicle": (35, 25.0),
+    "face": (12, 10.0),
     "station": (21, 16.0),
     "metrics": (4, 5.0),
     "engine": (18, 30.0),

@@ -2,16 +2,17 @@
 sample calls compile it; :func:`warm` compiles (or loads) every kernel of a role from it.
 
 A role is the set of kernels one part of a run calls: ``vehicle`` (a ``qswarm sitl``
-process), ``station`` (a ground station's links and agents), ``engine`` (the in-process
-engine) and ``metrics`` (the run folder's). :data:`KERNELS` maps each kernel
+process), ``face`` (a firmware face process, :mod:`sitl.faces`), ``station`` (a ground
+station's links and agents), ``engine`` (the in-process engine) and ``metrics`` (the run
+folder's). :data:`KERNELS` maps each kernel
 (``module.name``) to its roles, and for each role to the sample call (``module:function``)
 that compiles it there: directly, or through the kernels that call it. A sample call calls
 kernels with the argument types of their real calls (a kernel called from Python with an
 integer and from a kernel with a float compiles twice: both are in the sample), so that a
-warmed role compiles nothing during a flight. The vehicle's sample calls are here; the other
-roles' are in :mod:`gcs.warmups` and are named here by string only, so a vehicle never
-imports :mod:`gcs`. A unit test checks that every kernel of both packages is in the table,
-and an integration test that a warmed cache does not grow during flights.
+warmed role compiles nothing during a flight. The vehicle's and the face's sample calls are
+here; the other roles' are in :mod:`gcs.warmups` and are named here by string only, so a
+vehicle never imports :mod:`gcs`. A unit test checks that every kernel of both packages is in
+the table, and an integration test that a warmed cache does not grow during flights.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 
-VEHICLE, STATION, ENGINE, METRICS = "vehicle", "station", "engine", "metrics"
-ROLES = (VEHICLE, STATION, ENGINE, METRICS)  #: every role, in the order ``qswarm warm`` warms
+VEHICLE, FACE, STATION, ENGINE, METRICS = "vehicle", "face", "station", "engine", "metrics"
+#: every role, in the order ``qswarm warm`` warms
+ROLES = (VEHICLE, FACE, STATION, ENGINE, METRICS)
 
 
 def vehicle_model(res=None) -> None:
@@ -104,7 +106,21 @@ def vehicle_link(res=None) -> None:
         scan.scan(datagram, scan.table(()), frames)  # (writable, read-only)
 
 
+def face_rotors(res=None) -> None:
+    """A firmware face's physics: the rotors and the physics step they drive."""
+    import numpy as np
+
+    from sitl.model.dynamics import hover_state
+    from sitl.model.params import load_vehicle
+    from sitl.model.rotors import fly
+
+    cfg = load_vehicle()
+    fly(hover_state(), np.zeros(4), np.zeros(4), cfg.rotors.as_array(),
+        cfg.airframe.as_array(), cfg.rates.physics_dt_s, 1)
+
+
 _MODEL = "sitl.warmups:vehicle_model"
+_ROTORS = "sitl.warmups:face_rotors"
 _TELEMETRY = "sitl.warmups:vehicle_telemetry"
 _LINK = "sitl.warmups:vehicle_link"
 _LINKS = "gcs.warmups:station_links"
@@ -224,19 +240,22 @@ KERNELS: dict[str, dict[str, str]] = {
     "sitl.model.control.heading_error": {VEHICLE: _MODEL, ENGINE: _ENGINE},
     "sitl.model.control.inner_loop": {},
     "sitl.model.control.tilt_references": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics._rk4_sum": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics._stage": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.apply_ground": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.as_tuple": {VEHICLE: _MODEL},
+    "sitl.model.dynamics._rk4_sum": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics._stage": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics.apply_ground": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics.as_tuple": {VEHICLE: _MODEL, FACE: _ROTORS},
     "sitl.model.dynamics.attitude_terms": {},
     "sitl.model.dynamics.derivative": {},
     "sitl.model.dynamics.euler_rates": {VEHICLE: _MODEL, ENGINE: _ENGINE},
     "sitl.model.dynamics.heading": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.input_terms": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.on_floor": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.rates": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.rk4": {VEHICLE: _MODEL, ENGINE: _ENGINE},
-    "sitl.model.dynamics.rk4_step": {VEHICLE: _MODEL},
+    "sitl.model.dynamics.input_terms": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics.on_floor": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics.rates": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics.rk4": {VEHICLE: _MODEL, FACE: _ROTORS, ENGINE: _ENGINE},
+    "sitl.model.dynamics.rk4_step": {VEHICLE: _MODEL, FACE: _ROTORS},
+    "sitl.model.rotors.fly": {FACE: _ROTORS},
+    "sitl.model.rotors.rotor_inputs": {FACE: _ROTORS},
+    "sitl.model.rotors.spin_up": {FACE: _ROTORS},
     "sitl.model.dynamics.tilt_terms": {VEHICLE: _MODEL, ENGINE: _ENGINE},
     "sitl.model.stepping._advance_block": {VEHICLE: _MODEL, ENGINE: _ENGINE},
     "sitl.model.stepping._air": {VEHICLE: _MODEL, ENGINE: _ENGINE},

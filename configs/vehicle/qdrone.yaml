@@ -41,3 +41,8 @@ inner_loop:
 rates:
   physics_hz: 1000.0      # RK4 physics rate [Hz]
   control_hz: 500.0       # inner-loop rate [Hz], a divisor of physics_hz
+rotors:                   # what a firmware face drives (docs/firmware-faces.md); designer's choices
+  thrust_max_n: 5.0       # one rotor at full command [N]: thrust/weight 2.04, hover at 49 % thrust
+  torque_max_nm: 0.08     # one rotor's yaw reaction at full command [N m]: 0.016 m per N of thrust
+  speed_max_rad_s: 1100.0 # rotor speed at full command [rad/s] (10,500 rpm, 8-inch class)
+  time_constant_s: 0.03   # motor speed lag [s] (small brushless motor with its propeller)

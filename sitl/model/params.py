@@ -141,16 +141,45 @@ class Rates:
 
 
 @dataclass(frozen=True)
+class Rotors:
+    """The four rotors a firmware drives (:mod:`sitl.model.rotors`; docs/firmware-faces.md).
+
+    Each rotor's speed follows its command ``c`` in 0..1 through a first-order lag toward
+    ``c * speed_max``; its thrust is ``k w^2`` and its yaw reaction torque ``k_q w^2`` with
+    ``k = thrust_max / speed_max^2`` and ``k_q = torque_max / speed_max^2``.
+    """
+
+    thrust_max_n: float = 5.0  #: one rotor's thrust at full command [N]
+    torque_max_nm: float = 0.08  #: one rotor's yaw reaction torque at full command [N m]
+    speed_max_rad_s: float = 1100.0  #: rotor speed at full command [rad/s]
+    time_constant_s: float = 0.03  #: motor time constant of the speed lag [s]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if not getattr(self, f.name) > 0.0:
+                raise ValueError(f"{f.name} must be > 0, got {getattr(self, f.name)}")
+
+    def as_array(self) -> np.ndarray:
+        return np.array(astuple(self), dtype=np.float64)
+
+    def hover_command(self, airframe: Airframe) -> float:
+        """The command of all four rotors that holds the airframe's weight."""
+        return math.sqrt(airframe.mass_kg * airframe.gravity_mps2 / (4.0 * self.thrust_max_n))
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """``configs/vehicle/*.yaml``: everything one simulated vehicle needs."""
 
     airframe: Airframe = Airframe()
     inner_loop: InnerLoop = InnerLoop()
     rates: Rates = Rates()
+    rotors: Rotors = Rotors()
 
 
 # Array layouts of the numba kernels (order = dataclass field order, checked by a test).
 (AIR_M, AIR_G, AIR_JXX, AIR_JYY, AIR_JZZ, AIR_L, AIR_D, AIR_THRUST_MAX, AIR_HALF_HEIGHT) = range(9)
+(ROT_THRUST_MAX, ROT_TORQUE_MAX, ROT_SPEED_MAX, ROT_TIME_CONSTANT) = range(4)
 (
     GAIN_K1,
     GAIN_L1,
