@@ -56,6 +56,16 @@ def reserve_udp_ports(n: int, exclude: Collection[int] = ()) -> list[socket.sock
     return sockets
 
 
+def udp_port_is_free(port: int) -> bool:
+    """Whether no socket of this host holds UDP ``port`` on loopback (binding it works)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def free_tcp_port() -> int:
     """A TCP port the OS just handed out (bind port 0, then release it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -22,6 +22,7 @@ import random
 import signal
 import socket
 import subprocess
+import sys
 import tarfile
 import tempfile
 from collections.abc import Iterator
@@ -29,8 +30,9 @@ from pathlib import Path
 
 import pytest
 
-from sitl.launch import REPO, free_udp_port, free_udp_ports
-from tests.waiting import wait_for  # noqa: F401 (the autopilot tests poll with it)
+from sitl.faces.ardupilot import BASE_PORT as JSON_BASE_PORT
+from sitl.launch import REPO, free_udp_port, free_udp_ports, udp_port_is_free
+from tests.waiting import wait_for, wait_until  # noqa: F401 (the autopilot tests poll with it)
 
 ARDUPILOT = Path(os.environ.get("ARDUPILOT_SITL", REPO / "../shared/tools/ardupilot/arducopter"))
 ARDUPILOT_PARM = Path(os.environ.get("ARDUPILOT_PARM", ARDUPILOT.parent / "copter.parm"))
@@ -59,17 +61,21 @@ mavlink start -x -u $QSWARM_PX4_PORT_LOCAL -r 4000000 -f -m onboard -o $QSWARM_P
 #: ArduCopter SITL's SERIAL0 by default: a TCP server on this port + 10 * instance
 ARDUPILOT_TCP_BASE = 5760
 _ARDUPILOT_RC_BASE = 5501  # its RC input (UDP) port + 10 * instance
+#: the Qdrone's ArduCopter parameters (loaded after copter.parm for the JSON physics face)
+QDRONE_PARM = REPO / "configs/ardupilot/qdrone.parm"
 
 
 def ardupilot_instance_number() -> int:
-    """An instance number ``-I`` whose RC input port (UDP 5501 + 10 I) and SERIAL0 TCP port
-    (5760 + 10 I) are free now."""
+    """An instance number ``-I`` whose RC input port (UDP 5501 + 10 I), SERIAL0 TCP port
+    (5760 + 10 I) and JSON physics port (UDP 9002 + 10 I) are free now."""
     for _ in range(200):
         i = random.randrange(10, 400)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as physics, \
                 socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp, \
                 contextlib.suppress(OSError):
             udp.bind(("0.0.0.0", _ARDUPILOT_RC_BASE + 10 * i))
+            physics.bind(("127.0.0.1", JSON_BASE_PORT + 10 * i))
             tcp.bind(("0.0.0.0", ARDUPILOT_TCP_BASE + 10 * i))
             return i
     raise RuntimeError("no free ArduCopter instance number")
@@ -89,20 +95,24 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, wait_s: float = 5.0
 @contextlib.contextmanager
 def arducopter(workdir: Path, sysid: int, home: tuple, port: int | None,
                speedup: float = 1.0, serial0: str | None = None,
-               instance: int | None = None) -> Iterator[subprocess.Popen]:
+               instance: int | None = None, model: str = "quad",
+               parms: tuple[Path, ...] = ()) -> Iterator[subprocess.Popen]:
     """One ArduCopter SITL quad with system id ``sysid`` standing at ``home`` (lat, lon, alt
     AMSL, heading), its MAVLink on SERIAL0 sent to UDP ``127.0.0.1:port``, or else on
     ``serial0`` (an ArduPilot device string, e.g. ``uart:/dev/pts/3:115200``), or with both
     None on its default, a TCP server on ``ARDUPILOT_TCP_BASE + 10 * instance`` (``instance``
-    None: :func:`ardupilot_instance_number`); stopped at exit."""
+    None: :func:`ardupilot_instance_number`); its physics ``model`` (its own ``quad``, or
+    ``JSON:127.0.0.1`` for a JSON physics face), ``parms`` loaded after copter.parm; stopped
+    at exit."""
     workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "id.parm").write_text(f"MAV_SYSID {sysid}\n")
     spare = free_udp_ports(2)
     if port is not None:
         serial0 = f"udpclient:127.0.0.1:{port}"
-    cmd = [str(ARDUPILOT), "--model", "quad", "--speedup", f"{speedup:g}", "-I",
+    defaults = ",".join(str(p) for p in (ARDUPILOT_PARM, *parms, workdir / "id.parm"))
+    cmd = [str(ARDUPILOT), "--model", model, "--speedup", f"{speedup:g}", "-I",
            str(ardupilot_instance_number() if instance is None else instance), "-w",
-           "--defaults", f"{ARDUPILOT_PARM},{workdir / 'id.parm'}",
+           "--defaults", defaults,
            "--home", ",".join(f"{v:.9f}" if k < 2 else f"{v:g}" for k, v in enumerate(home)),
            *(("--serial0", serial0) if serial0 else ()),
            "--serial1", f"udpclient:127.0.0.1:{spare[0]}",
@@ -111,6 +121,27 @@ def arducopter(workdir: Path, sysid: int, home: tuple, port: int | None,
     proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL)
     try:
+        yield proc
+    finally:
+        _stop(proc)
+        log.close()
+
+
+@contextlib.contextmanager
+def ardupilot_face(workdir: Path, instance: int) -> Iterator[subprocess.Popen]:
+    """The Qdrone's JSON physics for ArduCopter instance ``instance`` (``python -m
+    sitl.faces.ardupilot``), its true trajectory in ``workdir/trajectory.csv`` and its output
+    in ``workdir/face.log``; listening when this yields; stopped at exit."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    log = open(workdir / "face.log", "wb")  # noqa: SIM115 (closed below)
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.faces.ardupilot", "--instance",
+                             str(instance), "--trajectory", str(workdir / "trajectory.csv")],
+                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        port = JSON_BASE_PORT + 10 * instance
+        wait_until(lambda: not udp_port_is_free(port) or proc.poll() is not None, 300.0,
+                   "the face listening")
+        assert proc.poll() is None, (workdir / "face.log").read_text()
         yield proc
     finally:
         _stop(proc)

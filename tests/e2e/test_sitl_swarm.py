@@ -32,7 +32,14 @@ from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
-from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
+from sitl.launch import (
+    REPO,
+    free_tcp_port,
+    free_udp_port,
+    free_udp_ports,
+    sitl_process,
+    udp_port_is_free,
+)
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
@@ -67,15 +74,6 @@ def processes_mentioning(*texts: str) -> list[int]:
         if all(t in cmdline for t in texts) and state != "Z":
             pids.append(int(entry.name))
     return pids
-
-
-def udp_port_is_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def qswarm(*args: str) -> list[str]:
