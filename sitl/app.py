@@ -37,7 +37,7 @@ MAX_DATAGRAMS = 256  #: at most this many datagrams of one link are read per wak
 PARENT_CHECK_S = 0.5  #: --exit-with-parent: how often the parent is checked
 
 
-def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+def floats(text: str, n: int, what: str) -> tuple[float, ...]:
     try:
         vals = tuple(float(x) for x in text.split(","))
     except ValueError:
@@ -52,10 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--instance", type=int, default=0, help="vehicle index I (ports, default sysid I+1)")
     a("--sysid", type=int, default=None, help="MAVLink system id (default: instance + 1)")
     a("--vehicle", default="qdrone", help="vehicle config name or path (configs/vehicle/)")
-    a("--home", type=lambda s: _floats(s, 3, "--home"), default=DEFAULT_HOME,
+    a("--home", type=lambda s: floats(s, 3, "--home"), default=DEFAULT_HOME,
       metavar="LAT,LON,ALT", help="geodetic origin of the ENU frame of --start (deg, deg, "
       "m AMSL)")
-    a("--start", type=lambda s: _floats(s, 3, "--start"), default=(0.0, 0.0, 0.0),
+    a("--start", type=lambda s: floats(s, 3, "--start"), default=(0.0, 0.0, 0.0),
       metavar="X,Y,Z", help="start position in the --home ENU frame [m] (also home)")
     a("--local-origin", choices=("start", "home"), default="start",
       help="where LOCAL_POSITION_NED is measured from: start (default), the vehicle's own "
@@ -74,7 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--param", action="append", default=[], metavar="NAME=VALUE",
       help="set a vehicle parameter at start (e.g. COM_OF_LOSS_T=0.5); repeatable")
     a("--obstacle", action="append", default=[], metavar="X,Y,HEIGHT,RADIUS",
-      type=lambda s: _floats(s, 4, "--obstacle"),
+      type=lambda s: floats(s, 4, "--obstacle"),
       help="a scenario obstacle (world ENU [m]), offered as a geofence exclusion circle for "
            "ground-control tools to show, not enforced; repeatable")
     a("--station", default=None, metavar="SYSID:COMPID",

@@ -56,9 +56,10 @@ def reserve_udp_ports(n: int, exclude: Collection[int] = ()) -> list[socket.sock
     return sockets
 
 
-def udp_port_is_free(port: int) -> bool:
-    """Whether no socket of this host holds UDP ``port`` on loopback (binding it works)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def port_is_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
+    """Whether no socket of this host holds ``port`` on loopback, UDP (``SOCK_DGRAM``) or TCP
+    (``SOCK_STREAM``): binding it works (nothing connects to a TCP listener)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         try:
             s.bind(("127.0.0.1", port))
         except OSError:

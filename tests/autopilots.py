@@ -31,7 +31,8 @@ from pathlib import Path
 import pytest
 
 from sitl.faces.ardupilot import BASE_PORT as JSON_BASE_PORT
-from sitl.launch import REPO, free_udp_port, free_udp_ports, udp_port_is_free
+from sitl.faces.px4 import BASE_PORT as PX4_SIM_BASE_PORT
+from sitl.launch import REPO, free_udp_port, free_udp_ports, port_is_free
 from tests.waiting import wait_for, wait_until  # noqa: F401 (the autopilot tests poll with it)
 
 ARDUPILOT = Path(os.environ.get("ARDUPILOT_SITL", REPO / "../shared/tools/ardupilot/arducopter"))
@@ -128,21 +129,24 @@ def arducopter(workdir: Path, sysid: int, home: tuple, port: int | None,
 
 
 @contextlib.contextmanager
-def ardupilot_face(workdir: Path, instance: int) -> Iterator[subprocess.Popen]:
-    """The Qdrone's JSON physics for ArduCopter instance ``instance`` (``python -m
-    sitl.faces.ardupilot``), its true trajectory in ``workdir/trajectory.csv`` and its output
-    in ``workdir/face.log``; listening when this yields; stopped at exit."""
+def firmware_face(workdir: Path, face: str, instance: int, *args: str) -> Iterator[Path]:
+    """The Qdrone's ``face`` (``ardupilot``: ``python -m sitl.faces.ardupilot``, listening on
+    UDP 9002 + 10 I; ``px4``: ``python -m sitl.faces.px4``, on TCP 4560 + I) for firmware
+    instance ``instance``, with ``args``; its output in ``workdir/face.log``; listening when
+    this yields the path of its true trajectory (``workdir/trajectory.csv``); stopped at exit."""
     workdir.mkdir(parents=True, exist_ok=True)
+    trajectory = workdir / "trajectory.csv"
+    port, kind = ((JSON_BASE_PORT + 10 * instance, socket.SOCK_DGRAM) if face == "ardupilot"
+                  else (PX4_SIM_BASE_PORT + instance, socket.SOCK_STREAM))
     log = open(workdir / "face.log", "wb")  # noqa: SIM115 (closed below)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.faces.ardupilot", "--instance",
-                             str(instance), "--trajectory", str(workdir / "trajectory.csv")],
+    proc = subprocess.Popen([sys.executable, "-m", f"sitl.faces.{face}", "--instance",
+                             str(instance), "--trajectory", str(trajectory), *args],
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
-        port = JSON_BASE_PORT + 10 * instance
-        wait_until(lambda: not udp_port_is_free(port) or proc.poll() is not None, 300.0,
+        wait_until(lambda: not port_is_free(port, kind) or proc.poll() is not None, 300.0,
                    "the face listening")
         assert proc.poll() is None, (workdir / "face.log").read_text()
-        yield proc
+        yield trajectory
     finally:
         _stop(proc)
         log.close()
@@ -161,30 +165,40 @@ def px4_bundle() -> Iterator[Path]:
 
 
 def px4_instance_number() -> int:
-    """A PX4 instance number whose lock socket (``px4-sock-N`` in the temp folder) is free."""
+    """A PX4 instance number whose lock socket (``px4-sock-N`` in the temp folder) and
+    simulator port (TCP 4560 + N) are free."""
     for _ in range(200):
         i = random.randrange(100, 1000)
-        if not (Path(tempfile.gettempdir()) / f"px4-sock-{i}").exists():
+        if not (Path(tempfile.gettempdir()) / f"px4-sock-{i}").exists() \
+                and port_is_free(PX4_SIM_BASE_PORT + i, socket.SOCK_STREAM):
             return i
     raise RuntimeError("no free PX4 instance number")
 
 
 @contextlib.contextmanager
 def px4(root: Path, workdir: Path, sysid: int, home: tuple, port: int,
-        speed: float = 1.0) -> Iterator[subprocess.Popen]:
-    """One PX4 SIH quad (``root``: :func:`px4_bundle`) with system id ``sysid`` at ``home``
-    (lat, lon, alt AMSL), its API link sending to UDP ``127.0.0.1:port``; stopped at exit
-    (SIGINT, its socket removed)."""
+        speed: float = 1.0, instance: int | None = None,
+        face_params: dict[str, str] | None = None) -> Iterator[subprocess.Popen]:
+    """One PX4 quad (``root``: :func:`px4_bundle`) with system id ``sysid`` at ``home``
+    (lat, lon, alt AMSL), its API link sending to UDP ``127.0.0.1:port``: SIH (its own
+    physics), or with ``face_params`` airframe 10016 with those parameters, flown by a
+    simulator face on TCP 4560 + ``instance``; stopped at exit (SIGINT, its socket removed)."""
     workdir.mkdir(parents=True, exist_ok=True)
-    instance = px4_instance_number()
+    instance = px4_instance_number() if instance is None else instance
     env = os.environ | {
         "PX4_HOME_LAT": f"{home[0]:.9f}", "PX4_HOME_LON": f"{home[1]:.9f}",
         "PX4_HOME_ALT": f"{home[2]:g}", "PX4_SIM_SPEED_FACTOR": f"{speed:g}",
         "PX4_PARAM_MAV_SYS_ID": str(sysid), "QSWARM_PX4_PORT_LOCAL": str(free_udp_port()),
         "QSWARM_PX4_PORT_REMOTE": str(port)}
+    if face_params is None:
+        cmd = [str(root / "run_sih.sh"), str(instance), str(workdir)]
+    else:
+        cmd = [str(root / "bin/px4"), "-d", "-i", str(instance), "-w", str(workdir),
+               str(root / "etc")]
+        env |= {"PX4_SYS_AUTOSTART": "10016"}
+        env |= {f"PX4_PARAM_{k}": v for k, v in face_params.items()}
     log = open(workdir / "px4.log", "wb")  # noqa: SIM115 (closed below)
-    proc = subprocess.Popen([str(root / "run_sih.sh"), str(instance), str(workdir)], env=env,
-                            cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+    proc = subprocess.Popen(cmd, env=env, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         yield proc

@@ -27,22 +27,21 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import socket
 import struct
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from sitl.errors import ConfigError
+from sitl.faces import process
+from sitl.faces.process import Trajectory
 
 BASE_PORT = 9002  #: ArduPilot's JSON physics port for instance 0 (+ 10 per instance)
 MAGIC_16, MAGIC_32 = 18458, 29569
 _HEAD = struct.Struct("<HHI")
 PWM_MIN_US, PWM_MAX_US = 1000.0, 2000.0  #: PWM of command 0 and 1
 RECV_TIMEOUT_S = 0.1  #: the loop checks for a stop signal at least this often
-TRAJECTORY_EVERY = 20  #: --trajectory: one row every this many physics steps
 
 
 def pwm_frame(datagram: bytes) -> tuple[int, int, np.ndarray] | None:
@@ -135,45 +134,25 @@ class JsonFace:
         return b"\n" + json.dumps(state, separators=(",", ":")).encode() + b"\n"
 
 
-def serve(face: JsonFace, sock: socket.socket, stop: list, trajectory=None) -> None:
-    """Answer servo frames on ``sock`` until ``stop`` is not empty; ``trajectory``: a text
-    file that gets ``t,x,y,z`` (ENU [m] from home) every :data:`TRAJECTORY_EVERY` steps."""
-    from sitl.model.dynamics import X, Z
-
+def serve(face: JsonFace, sock: socket.socket, stop: list, trajectory: Trajectory) -> None:
+    """Answer servo frames on ``sock`` until ``stop`` is not empty, the true position going to
+    ``trajectory``."""
     sock.settimeout(RECV_TIMEOUT_S)
     while not stop:
         try:
             datagram, sender = sock.recvfrom(512)
         except (TimeoutError, InterruptedError):
             continue
-        steps = face.steps
         line = face.answer(datagram)
         if line is None:
             continue
         sock.sendto(line, sender)
-        if trajectory is not None and face.steps != steps and face.steps % TRAJECTORY_EVERY == 0:
-            x, y, z = face.s[X:Z + 1]
-            trajectory.write(f"{face.time_s:.3f},{x:.4f},{y:.4f},{z:.4f}\n")
+        trajectory.add(face.time_s, face.s)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl.faces.ardupilot",
-                                     description=__doc__.splitlines()[0])
-    a = parser.add_argument
-    a("--instance", type=int, default=0, help="ArduPilot's instance -I (port 9002 + 10 I)")
-    a("--port", type=int, default=None, help="UDP port to listen on (default 9002 + 10 I)")
-    a("--vehicle", default="qdrone", help="vehicle config name or path (configs/vehicle/)")
-    a("--heading-deg", type=float, default=0.0, help="initial heading [deg from north]")
-    a("--trajectory", default=None, metavar="FILE",
-      help="write the true position (t,x,y,z: ENU [m] from home) here at 50 Hz")
-    args = parser.parse_args(argv)
-    try:
-        return _run(args)
-    except ConfigError as exc:
-        print(f"sitl.faces.ardupilot: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    return process.main(process.parser("python -m sitl.faces.ardupilot", __doc__,
+                                       "UDP 9002 + 10 I"), _run, argv)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -181,28 +160,19 @@ def _run(args: argparse.Namespace) -> int:
     from sitl.model.params import load_vehicle
     from sitl.warmups import FACE
 
-    port = BASE_PORT + 10 * args.instance if args.port is None else args.port
-    if not 0 < port < 65536:
-        raise ConfigError("--port/--instance", str(port), "gives no UDP port (1..65535)")
     if not math.isfinite(args.heading_deg):
         raise ConfigError("--heading-deg", str(args.heading_deg), "must be a finite number")
     face = JsonFace(load_vehicle(args.vehicle), args.heading_deg)
     compile_kernels((FACE,))
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(("127.0.0.1", port))
-    except OSError as exc:
-        raise ConfigError("--port", str(port), f"cannot listen there: {exc.strerror}") from None
-    stop: list = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: stop.append(signum))
-    trajectory = open(Path(args.trajectory), "w") if args.trajectory else None  # noqa: SIM115
+    port = BASE_PORT + 10 * args.instance if args.port is None else args.port
+    sock = process.listen(socket.SOCK_DGRAM, port)
+    stop = process.stop_on_signals()
+    trajectory = Trajectory(args.trajectory)
     try:
         serve(face, sock, stop, trajectory)
     finally:
         sock.close()
-        if trajectory is not None:
-            trajectory.close()
+        trajectory.close()
     return 0
 
 

@@ -37,8 +37,8 @@ from sitl.launch import (
     free_tcp_port,
     free_udp_port,
     free_udp_ports,
+    port_is_free,
     sitl_process,
-    udp_port_is_free,
 )
 from tests.waiting import wait_until
 
@@ -143,7 +143,7 @@ def test_run_cli_defaults_to_sitl_and_leaves_nothing_behind(tmp_path):
     assert summary["outer_ticks"] == 301
     assert len(list(out.glob("sitl-*-api.tlog"))) == 5
     assert not processes_mentioning(str(out))
-    assert udp_port_is_free(gcs_port)
+    assert port_is_free(gcs_port)
 
 
 @pytest.mark.parametrize(
@@ -180,7 +180,7 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         proc.communicate()
     wait_until(lambda: not processes_mentioning(str(out)) and not any(map(_alive, spinners)),
                5.0, "every vehicle and spinner stopped")
-    assert all(udp_port_is_free(p) for p in ports)
+    assert all(port_is_free(p) for p in ports)
 
 
 def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):

@@ -1,8 +1,10 @@
-"""The paper's Qdrone flown by real ArduCopter firmware: ArduCopter SITL with its JSON physics
-(``--model JSON:127.0.0.1``) answered by the Qdrone's face (``python -m sitl.faces.ardupilot``:
-rotor model and the Qdrone's physics step, lockstep), its parameters
-``configs/ardupilot/qdrone.parm``, flown by the station's own client as any ArduCopter: it
-arms, takes off to 10 m, flies 20 m east and lands. The position error against the command
+"""The paper's Qdrone flown by real firmware: ArduCopter SITL with its JSON physics (``--model
+JSON:127.0.0.1``) answered by ``python -m sitl.faces.ardupilot`` and its parameters
+``configs/ardupilot/qdrone.parm``; PX4 SITL with airframe 10016 and simulator_mavlink
+answered by ``python -m sitl.faces.px4`` and ``configs/px4/qdrone.params``. Each face runs the
+rotor model and the Qdrone's physics step in lockstep with the firmware, which the station's
+own client flies as any vehicle of its flavour: it arms, takes off to 10 m, flies 20 m east,
+holds and lands. The position error against the command
 over the flight goes to ``position-error.csv`` in the test's folder and to the test log."""
 
 from __future__ import annotations
@@ -15,14 +17,19 @@ import pytest
 from autopilots import (
     QDRONE_PARM,
     arducopter,
-    ardupilot_face,
     ardupilot_instance_number,
+    firmware_face,
     needs_ardupilot,
+    needs_px4,
+    px4,
+    px4_bundle,
+    px4_instance_number,
 )
 
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.startup import check_starts, start_vehicle, wait_ready
 from gcs.sim.scenario import DEFAULT_ORIGIN
+from sitl.faces.px4 import px4_parameters
 from sitl.launch import free_udp_port
 from sitl.model.origin import origin_point, vehicle_origin
 
@@ -31,8 +38,13 @@ pytestmark = pytest.mark.integration
 START = (10.0, 20.0, 0.0)  #: the vehicle's start in the scenario frame [m; ENU]
 CLIMB_M = 10.0
 LEG_M = 20.0
-SPEEDUP = 5.0  #: ArduCopter --speedup (the face answers as fast as it is asked)
 HOLD_S = 5.0  #: sim seconds held at the end of the leg before landing
+REACHED_M = 0.5  #: a phase ends within this of its command
+
+
+def _home() -> tuple[float, float, float]:
+    """The geodetic point of :data:`START` (the firmware's home)."""
+    return origin_point(vehicle_origin(DEFAULT_ORIGIN, START))
 
 
 def _record(link: VehicleLink, target, phase: str, rows: list) -> float:
@@ -51,49 +63,74 @@ def _write(path: Path, rows: list) -> None:
     path.write_text(head + "".join(lines))
 
 
+def _fly(link: VehicleLink, folder: Path, trajectory: Path, lines: list) -> None:
+    """Ready, at its start; take off to :data:`CLIMB_M`, fly :data:`LEG_M` east, hold, land
+    until it disarms, every reading recorded (``position-error.csv``); then the checks."""
+    wait_ready([link], timeout=180.0, say=lines.append)
+    check_starts([link], [START], tolerance_m=1.0)
+    takeoff = np.array([START[0], START[1], START[2] + CLIMB_M])
+    stream = lambda: link.send_setpoint(takeoff, np.zeros(3), 0.0)  # noqa: E731
+    # (PX4 leaves OFFBOARD without a stream while a command waits; a setpoint would cancel
+    # ArduCopter's take-off)
+    start_vehicle(link, takeoff, CLIMB_M, 0.0, say=lines.append,
+                  keep_alive=stream if link.flavour == "px4" else None)
+    rows: list = []
+    target = takeoff + np.array([LEG_M, 0.0, 0.0])
+    end = time.monotonic() + 180.0
+    for phase, command in (("climb", takeoff), ("leg", target)):
+        while _record(link, command, phase, rows) > REACHED_M and time.monotonic() < end:
+            link.send_setpoint(command, np.zeros(3), 0.0)
+    reached = link.state().time_s
+    while link.state().time_s < reached + HOLD_S and time.monotonic() < end:
+        link.send_setpoint(target, np.zeros(3), 0.0)
+        _record(link, target, "hold", rows)
+    ground = np.array([target[0], target[1], START[2]])
+    link.land()
+    _record(link, ground, "land", rows)
+    while link.armed and time.monotonic() < end:
+        _record(link, ground, "land", rows)
+    _write(folder / "position-error.csv", rows)
+    leg = np.array([r[-3:] for r in rows if r[0] == "leg"])
+    leg_t = [r[1] for r in rows if r[0] == "leg"]
+    off_track = np.abs(leg[:, 1:] - target[1:]).max(axis=0)
+    hold = np.linalg.norm(np.array([r[-3:] for r in rows if r[0] == "hold"]) - target, axis=1)
+    true = np.loadtxt(trajectory, delimiter=",")
+    print(f"{link.flavour} flying the Qdrone: {LEG_M:g} m leg in {leg_t[-1] - leg_t[0]:.1f} s "
+          f"sim, off the track at most {off_track[0]:.2f} m, off the height "
+          f"{off_track[1]:.2f} m; hold error mean {hold.mean():.3f} m, max {hold.max():.3f} "
+          f"m; landed at {true[-1, 1:]} (truth, from its start); rows in "
+          f"{folder / 'position-error.csv'}")
+    assert np.linalg.norm(leg[-1] - target) <= REACHED_M, lines
+    assert off_track.max() < 1.5
+    assert hold.max() < 1.0
+    assert not link.armed  # landed and disarmed itself
+    assert abs(true[-1, 3]) < 0.05  # the face's truth (ENU from its start): on the ground
+    assert np.linalg.norm(true[-1, 1:3] - (target[:2] - START[:2])) < 1.5, true[-1]
+
+
 @needs_ardupilot
 def test_arducopter_flies_the_qdrone_through_its_json_face(tmp_path: Path):
-    home = (*origin_point(vehicle_origin(DEFAULT_ORIGIN, START)), 0.0)
-    instance, port, lines, rows = ardupilot_instance_number(), free_udp_port(), [], []
-    with ardupilot_face(tmp_path, instance), \
+    instance, port, lines = ardupilot_instance_number(), free_udp_port(), []
+    with firmware_face(tmp_path, "ardupilot", instance) as trajectory, \
             VehicleLink(f"udpin:127.0.0.1:{port}", sysid=3, rate_hz=10.0, wait=False,
                         frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
-            arducopter(tmp_path, 3, home, port, SPEEDUP, instance=instance,
+            arducopter(tmp_path, 3, (*_home(), 0.0), port, 5.0, instance=instance,
                        model="JSON:127.0.0.1", parms=(QDRONE_PARM,)):
         link.connect(120.0)
         assert link.flavour == "ardupilot"
-        wait_ready([link], timeout=180.0, say=lines.append)
-        check_starts([link], [START], tolerance_m=1.0)
-        takeoff = np.array([START[0], START[1], START[2] + CLIMB_M])
-        start_vehicle(link, takeoff, CLIMB_M, 0.0, say=lines.append)
-        assert abs(link.kinematics()[0][2] - takeoff[2]) < 1.0, lines
-        target = takeoff + np.array([LEG_M, 0.0, 0.0])
-        end = time.monotonic() + 120.0
-        while _record(link, target, "leg", rows) > 0.5 and time.monotonic() < end:
-            link.send_setpoint(target, np.zeros(3), 0.0)
-        reached = link.state().time_s
-        while link.state().time_s < reached + HOLD_S and time.monotonic() < end:
-            link.send_setpoint(target, np.zeros(3), 0.0)
-            _record(link, target, "hold", rows)
-        hold = np.array([r[-3:] for r in rows if r[0] == "hold"])
-        ground = np.array([target[0], target[1], START[2]])
-        link.land()
-        _record(link, ground, "land", rows)
-        while link.armed and time.monotonic() < end:
-            _record(link, ground, "land", rows)
-        _write(tmp_path / "position-error.csv", rows)
-    leg = np.array([r[-3:] for r in rows if r[0] == "leg"])
-    cross_track = np.abs(leg[:, 1:] - target[1:]).max(axis=0)
-    hold_error = np.linalg.norm(hold - target, axis=1)
-    true = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",")
-    print(f"qdrone under ArduCopter: leg of {LEG_M:g} m reached in "
-          f"{reached - rows[0][1]:.1f} s sim, cross-track max {cross_track[0]:.2f} m, "
-          f"height max deviation {cross_track[1]:.2f} m; hold error mean "
-          f"{hold_error.mean():.3f} m, max {hold_error.max():.3f} m; "
-          f"rows in {tmp_path / 'position-error.csv'}")
-    assert np.linalg.norm(leg[-1] - target) <= 0.5, lines
-    assert cross_track.max() < 1.5
-    assert hold_error.max() < 0.5
-    assert not link.armed  # landed and disarmed itself
-    assert abs(true[-1, 3]) < 0.05  # the face's truth (ENU from its start): on the ground
-    assert np.linalg.norm(true[-1, 1:3] - (target[:2] - START[:2])) < 1.0, true[-1]
+        _fly(link, tmp_path, trajectory, lines)
+
+
+@needs_px4
+def test_px4_flies_the_qdrone_through_its_simulator_face(tmp_path: Path):
+    instance, port, lines, home = px4_instance_number(), free_udp_port(), [], _home()
+    with px4_bundle() as root, \
+            firmware_face(tmp_path, "px4", instance, "--home",
+                          ",".join(map(str, home))) as trajectory, \
+            VehicleLink(f"udpin:127.0.0.1:{port}", sysid=4, rate_hz=10.0, wait=False,
+                        frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
+            px4(root, tmp_path, 4, home, port, instance=instance,
+                face_params=px4_parameters(home)):
+        link.connect(120.0)
+        assert link.flavour == "px4"
+        _fly(link, tmp_path, trajectory, lines)

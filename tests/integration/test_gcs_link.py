@@ -24,7 +24,7 @@ from gcs.mavlink.client import (
     finish_grants,
     grant_all,
 )
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process
+from sitl.launch import free_tcp_port, free_udp_port, port_is_free, sitl_process
 from sitl.mavlink import setpoints
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
@@ -72,23 +72,13 @@ def lockstep_link(*extra: str, sysid: int = 1, start=START, transport: str = "ud
         if transport == "tcp":  # (the vehicle listens first)
             stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
                                              sysid=sysid, instance=sysid - 1))
-            assert wait_for(lambda: _tcp_port_taken(port), 60.0)
+            assert wait_for(lambda: not port_is_free(port, socket.SOCK_STREAM), 60.0)
         link = stack.enter_context(VehicleLink(url, sysid=sysid, wait=False))
         if transport != "tcp":
             stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
                                              sysid=sysid, instance=sysid - 1))
         link.connect(30.0)
         yield link
-
-
-def _tcp_port_taken(port: int) -> bool:
-    """Whether something listens on TCP ``port`` (binding it fails; nothing connects to it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-        return False
 
 
 class Replica:

@@ -1,0 +1,93 @@
+"""The PX4 simulator face without PX4: its sensor and GPS messages from the true state (FRD,
+NED, units PX4 reads), seeded noise, the field and atmosphere models, its parameter file."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.errors import ConfigError
+from sitl.faces.px4 import (
+    ACCEL,
+    BARO,
+    GYRO,
+    MAG,
+    SLOW_EVERY,
+    Noise,
+    Px4Face,
+    atmosphere,
+    declination_deg,
+    magnetic_field_ned,
+    px4_parameters,
+)
+from sitl.model.params import load_vehicle
+
+CFG = load_vehicle()
+HOME = (47.397742, 8.545594, 488.0)
+MAV = mavlink.MAVLink(None)
+
+
+def test_at_rest_the_sensors_read_gravity_the_field_and_the_home_pressure():
+    face = Px4Face(CFG, HOME, heading_deg=0.0, noise=Noise().scaled(0.0))
+    msg = face.sensor(MAV)
+    assert msg.fields_updated == ACCEL | GYRO | MAG | BARO
+    assert (msg.xacc, msg.yacc, msg.zacc) == pytest.approx((0.0, 0.0, -9.81))
+    assert (msg.xgyro, msg.ygyro, msg.zgyro) == (0.0, 0.0, 0.0)
+    # facing north, level: the body field is the NED field
+    assert (msg.xmag, msg.ymag, msg.zmag) == pytest.approx(tuple(magnetic_field_ned(*HOME[:2])))
+    assert msg.abs_pressure == pytest.approx(atmosphere(488.0)[0])
+    assert [face.sensor(MAV).fields_updated for _ in range(SLOW_EVERY - 1)] == \
+        [ACCEL | GYRO] * (SLOW_EVERY - 1)
+    gps = face.gps(MAV)
+    assert (gps.lat, gps.lon, gps.alt, gps.fix_type) == (473977420, 85455940, 488000, 3)
+
+
+def test_facing_east_the_field_turns_in_the_body():
+    face = Px4Face(CFG, HOME, heading_deg=90.0, noise=Noise().scaled(0.0))
+    msg = face.sensor(MAV)
+    north, east, down = magnetic_field_ned(*HOME[:2])
+    assert (msg.xmag, msg.ymag, msg.zmag) == pytest.approx((east, -north, down))
+
+
+def test_noise_is_small_and_seeded():
+    a, b, c = (Px4Face(CFG, HOME, noise=Noise(seed=s)) for s in (7, 7, 8))
+    xs = [[m.xacc for m in (f.sensor(MAV) for _ in range(200))] for f in (a, b, c)]
+    assert xs[0] == xs[1] != xs[2]
+    assert 0.01 < np.std(xs[0]) < 0.03
+
+
+def test_climbing_under_full_thrust_reads_more_than_gravity():
+    face = Px4Face(CFG, HOME, noise=Noise().scaled(0.0))
+    face.actuate([1.0] * 4 + [0.0] * 12, 128)
+    for _ in range(50):
+        face.step()
+    msg = face.sensor(MAV)
+    assert msg.zacc < -9.81 and msg.pressure_alt > HOME[2]
+    assert face.gps(MAV).vd < 0  # climbing: down velocity negative
+    face.actuate([1.0] * 16, 0)  # disarmed: rotors off
+    assert not face.command.any()
+
+
+def test_the_field_and_the_atmosphere():
+    n, e, d = magnetic_field_ned(*HOME[:2])
+    strength = math.sqrt(n * n + e * e + d * d)
+    inclination = math.degrees(math.atan2(d, math.hypot(n, e)))
+    # the dipole at Zurich; PX4's tables there: 0.482 G, 63.2 deg, +3.3 deg (docs)
+    assert strength == pytest.approx(0.485, abs=0.005)
+    assert inclination == pytest.approx(65.7, abs=0.3)
+    assert declination_deg(*HOME[:2]) == pytest.approx(-13.7, abs=0.1)
+    assert atmosphere(0.0) == pytest.approx((1013.25, 15.0))
+    assert atmosphere(1000.0)[0] == pytest.approx(898.75, abs=0.05)
+
+
+def test_the_parameter_file_and_its_errors(tmp_path):
+    params = px4_parameters(HOME)
+    assert params["CA_ROTOR0_KM"] == "0.016" and params["EKF2_DECL_TYPE"] == "0"
+    assert float(params["EKF2_MAG_DECL"]) == pytest.approx(declination_deg(*HOME[:2]), abs=1e-3)
+    bad = tmp_path / "bad.params"
+    bad.write_text("# fine\nMPC_THR_HOVER 0.49\nMPC_XY_P\n")
+    with pytest.raises(ConfigError, match=r"bad.params: line 3: expected NAME VALUE"):
+        px4_parameters(HOME, bad)
