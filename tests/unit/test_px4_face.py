@@ -91,3 +91,14 @@ def test_the_parameter_file_and_its_errors(tmp_path):
     bad.write_text("# fine\nMPC_THR_HOVER 0.49\nMPC_XY_P\n")
     with pytest.raises(ConfigError, match=r"bad.params: line 3: expected NAME VALUE"):
         px4_parameters(HOME, bad)
+
+
+def test_bad_input_is_one_line_and_exit_2(capsys):
+    from sitl.faces import ardupilot, px4
+
+    assert px4.main(["--home", "47,8,488", "--noise", "-1"]) == 2
+    assert ardupilot.main(["--port", "70000"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["python -m sitl.faces.px4: --noise: -1.0: must be >= 0",
+                   "python -m sitl.faces.ardupilot: --port/--instance: 70000: gives no port "
+                   "(1..65535)"]
