@@ -32,7 +32,14 @@ from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
-from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_process
+from sitl.launch import (
+    REPO,
+    free_tcp_port,
+    free_udp_port,
+    free_udp_ports,
+    port_is_free,
+    sitl_process,
+)
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
@@ -67,15 +74,6 @@ def processes_mentioning(*texts: str) -> list[int]:
         if all(t in cmdline for t in texts) and state != "Z":
             pids.append(int(entry.name))
     return pids
-
-
-def udp_port_is_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def qswarm(*args: str) -> list[str]:
@@ -145,7 +143,7 @@ def test_run_cli_defaults_to_sitl_and_leaves_nothing_behind(tmp_path):
     assert summary["outer_ticks"] == 301
     assert len(list(out.glob("sitl-*-api.tlog"))) == 5
     assert not processes_mentioning(str(out))
-    assert udp_port_is_free(gcs_port)
+    assert port_is_free(gcs_port)
 
 
 @pytest.mark.parametrize(
@@ -182,7 +180,7 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
         proc.communicate()
     wait_until(lambda: not processes_mentioning(str(out)) and not any(map(_alive, spinners)),
                5.0, "every vehicle and spinner stopped")
-    assert all(udp_port_is_free(p) for p in ports)
+    assert all(port_is_free(p) for p in ports)
 
 
 def test_realtime_run_keeps_its_schedule_and_qgc_sees_every_vehicle(tmp_path):
