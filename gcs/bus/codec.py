@@ -18,7 +18,7 @@ Encoding (``struct``, little-endian, no padding, 72 bytes, version 1)::
     14      3xf64    x,y,z    position, local ENU [m]
     38      3xf64    vx,vy,vz velocity, local ENU [m/s]
     62      float64  yaw      heading, ENU (0 = East, counter-clockwise positive) [rad]
-    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation, lost)
+    70      uint16   flags    StateFlags bits (armed, in air, offboard, formation, lost, held)
 
 Float64 throughout so that a multi-process run feeds the outer loop bit-identical inputs to
 the in-process engine.
@@ -48,11 +48,14 @@ class StateFlags(enum.IntFlag):
     FORMATION = 8  #: the vehicle's outer loop is past take-off (gcs.guidance.outer_loop.FORMATION)
     #: the owner declares the vehicle lost from this state's tick on (its last known state)
     LOST = 16
+    #: an operator holds the vehicle (it left the formation; its states say where it is);
+    #: the first state without it hands the vehicle back
+    HELD = 32
 
 
 KNOWN_FLAGS = int(
     StateFlags.ARMED | StateFlags.IN_AIR | StateFlags.OFFBOARD | StateFlags.FORMATION
-    | StateFlags.LOST
+    | StateFlags.LOST | StateFlags.HELD
 )
 
 

@@ -75,37 +75,22 @@ class OuterLoop:
     @classmethod
     def from_scenario(cls, res: ResolvedScenario) -> OuterLoop:
         sc, form = res.scenario, res.formation
-        obstacles = sc.obstacle_array()
-        extent = formation_extent(form)
-        lf2 = leader_to_first_follower_distance(form)
-        rho0 = strategies.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3], extent, lf2, sc.apf)
-        leader_obstacles, leader_rho0 = strategies.leader_obstacles(obstacles, rho0, sc.apf)
-        takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
-        takeoff[:, 2] = np.maximum(takeoff[:, 2], sc.mission.takeoff_alt_m)
-        target = np.array(sc.mission.target_m, dtype=np.float64)
-        points = np.vstack([np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3), takeoff,
-                            target[None]])
-        top = max(float(takeoff[:, 2].max()), float(target[2]))
         return cls(
             params=sc.apf.as_array(res.vehicle.airframe.half_height_m),
             keeping=sc.keeping.as_array(res.vehicle.inner_loop.cruise_speed_mps,
                                         1.0 / sc.outer_hz, sc.apf.k_att),
             formation_distances=np.linalg.norm(ideal_positions(form), axis=1),
-            obstacles=obstacles,
-            rho0=rho0,
-            leader_obstacles=leader_obstacles,
-            leader_rho0=leader_rho0,
             guides=form.guides(),
             offsets=form.offsets(),
             target=np.array(sc.mission.target_m, dtype=np.float64),
-            takeoff=wire(takeoff),
+            takeoff=wire(_takeoff_points(res)),
             takeoff_tolerance_m=sc.mission.takeoff_tolerance_m,
             yaw_ref=yaw_ned_to_enu(float(np.float32(yaw_enu_to_ned(0.0)))),
             rotate_with_course=form.rotate_with_course,
             reference_course_rad=math.radians(form.reference_course_deg),
             course_hold_m=form.course_hold_m,
-            envelope=envelope_array(sc.envelope, points, obstacles, top),
             clamps=np.zeros((len(sc.starts_m), len(CLAMP_KINDS)), np.int64),
+            **obstacle_fields(res, sc.obstacle_array()),
         )
 
     def kernel_args(self) -> tuple:
@@ -149,6 +134,38 @@ class OuterLoop:
         one-row slice): takeoff ends when the vehicle is within the tolerance of its takeoff
         point on every axis."""
         return _next_phases(positions, phases, self.takeoff[rows], self.takeoff_tolerance_m)
+
+
+def _takeoff_points(res: ResolvedScenario) -> np.ndarray:
+    """(N, 3) takeoff points: each start raised to ``mission.takeoff_alt_m``."""
+    sc = res.scenario
+    takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
+    takeoff[:, 2] = np.maximum(takeoff[:, 2], sc.mission.takeoff_alt_m)
+    return takeoff
+
+
+def obstacle_fields(res: ResolvedScenario, obstacles: np.ndarray) -> dict:
+    """The :class:`OuterLoop` fields that depend on the obstacles, for ``obstacles`` (M, 4):
+    ``obstacles``, ``rho0`` (the strategy's, :func:`gcs.guidance.strategies.rho0_for_obstacles`),
+    the leader's view (:func:`gcs.guidance.strategies.leader_obstacles`) and the
+    ``envelope`` (:func:`gcs.guidance.envelope.envelope_array`, whose default geofence
+    surrounds the obstacles). :meth:`OuterLoop.from_scenario` takes them for the scenario's
+    obstacles; ``dataclasses.replace(loop, **obstacle_fields(res, more))`` is the same loop
+    with other obstacles (vehicles held by an operator, :mod:`gcs.station.membership`)."""
+    sc, form = res.scenario, res.formation
+    obstacles = np.ascontiguousarray(obstacles, dtype=np.float64).reshape(-1, 4)
+    rho0 = strategies.rho0_for_obstacles(sc.apf.strategy, obstacles[:, 3],
+                                         formation_extent(form),
+                                         leader_to_first_follower_distance(form), sc.apf)
+    leader_obstacles, leader_rho0 = strategies.leader_obstacles(obstacles, rho0, sc.apf)
+    takeoff = _takeoff_points(res)
+    target = np.array(sc.mission.target_m, dtype=np.float64)
+    points = np.vstack([np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3), takeoff,
+                        target[None]])
+    top = max(float(takeoff[:, 2].max()), float(target[2]))
+    return {"obstacles": obstacles, "rho0": rho0, "leader_obstacles": leader_obstacles,
+            "leader_rho0": leader_rho0,
+            "envelope": envelope_array(sc.envelope, points, obstacles, top)}
 
 
 @njit(cache=True, error_model="numpy")

@@ -3,7 +3,8 @@
 Once a vehicle flies the mission (:meth:`gcs.mavlink.state.LinkReader.watch`), its link
 turns what it reads into :class:`LinkEvent` s: the vehicle **disarmed**; its **mode** changed
 to one the station did not set (a pilot or the autopilot's failsafe switched it to LOITER,
-LAND, RTL ...); its telemetry stopped (**lost**: nothing heard for ``lost_after_s``, 1 s by
+LAND, RTL ...), or **resumed** the one the station set (an operator handing the vehicle back);
+its telemetry stopped (**lost**: nothing heard for ``lost_after_s``, 1 s by
 default, so it is said within 1.5 s); its connection was **reset** (a TCP link closed, a
 serial port gone). Each event is said once, in one line (:meth:`LinkEvent.line`), and the link's
 :attr:`Watch.health` says the worst state it is in. The station's loop takes them with
@@ -15,8 +16,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-DISARMED, MODE, LOST, RESET = "disarmed", "mode", "lost", "reset"
-EVENT_KINDS = (DISARMED, MODE, LOST, RESET)
+DISARMED, MODE, RESUMED, LOST, RESET = "disarmed", "mode", "resumed", "lost", "reset"
+EVENT_KINDS = (DISARMED, MODE, RESUMED, LOST, RESET)
 OK = "ok"  #: :attr:`Watch.health` of a vehicle flying as asked
 LOST_AFTER_S = 1.0  #: default: a vehicle not heard from for this long is lost [wall s]
 
@@ -47,7 +48,8 @@ class Watch:
         self.active = False
         self.health = OK  #: :data:`OK` or the kind of the first event
         self.lost_after_s: float | None = LOST_AFTER_S
-        self.mode = -1  #: the mode the station set (HEARTBEAT custom_mode)
+        self.mode = -1  #: the mode the vehicle was last seen in (HEARTBEAT custom_mode)
+        self.station_mode = -1  #: the mode the station set when the watch started
         self._pending: list[LinkEvent] = []
         self._lost = False
 
@@ -55,6 +57,7 @@ class Watch:
         """Watch from now on: ``mode`` is the one the station set; ``lost_after_s`` None does
         not time the telemetry (lockstep: the grants' timeouts do)."""
         self.active, self.mode, self.lost_after_s = True, mode, lost_after_s
+        self.station_mode = mode
         self._lost = False
 
     def stop(self) -> None:
@@ -62,7 +65,7 @@ class Watch:
 
     def add(self, kind: str, sysid: int, text: str) -> None:
         """Record an event (also when not watching: a reset is always news)."""
-        if self.health == OK:
+        if self.health == OK and kind != RESUMED:
             self.health = kind
         self._pending.append(LinkEvent(kind, sysid, time.monotonic(), text))
 
@@ -73,9 +76,12 @@ class Watch:
             return
         if was_armed and not armed:
             self.add(DISARMED, sysid, f"disarmed in flight (mode {name})")
-        if mode != self.mode:
-            self.add(MODE, sysid, f"mode changed to {name} by someone else")
-            self.mode = mode  # (said once per change)
+        if mode != self.mode:  # (said once per change)
+            if mode == self.station_mode:
+                self.add(RESUMED, sysid, f"mode back to {name}, the station's")
+            else:
+                self.add(MODE, sysid, f"mode changed to {name} by someone else")
+            self.mode = mode
 
     def take(self, sysid: int, last_heard_s: float, now: float | None = None) -> list[LinkEvent]:
         """The events since the last call; first checks how long ago the vehicle was heard

@@ -70,10 +70,20 @@ class Mission:
     max_time_s: float = 900.0  #: give up after this much sim time [s]
     #: a neighbour's state older than this is stale; a follower with a stale guide holds [s]
     stale_after_s: float = 0.5
+    #: a vehicle held by an operator is an obstacle for the others: a cylinder of this
+    #: radius around it [m] (the 0.4 m airframe, its hover wander and the others' tracking
+    #: error; below a quarter of the V's 8.9 m leader-follower spacing, so ``combined``
+    #: avoids it vehicle by vehicle)
+    held_radius_m: float = 2.0
+    #: ... standing on the ground up to this far above the held vehicle [m]
+    held_height_margin_m: float = 2.0
+    #: the obstacle is moved once the held vehicle is this far from where it was put [m]
+    held_moved_m: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("arrive_radius_m", "takeoff_alt_m", "takeoff_tolerance_m", "max_time_s",
-                     "stale_after_s"):
+                     "stale_after_s", "held_radius_m", "held_height_margin_m",
+                     "held_moved_m"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 

@@ -27,6 +27,12 @@ and flies on (its neighbours' last states still repel it).
 loop and its row in it (:meth:`Agent.regroup`, :mod:`gcs.station.membership`); an agent whose
 own vehicle is lost announces it on the bus (:meth:`Agent.declare_lost`) and stops.
 
+**Held by an operator.** An agent whose vehicle an operator holds
+(:attr:`Agent.operator_hold`) goes on observing and publishing its state, with the ``HELD``
+flag, and instead of the outer loop's setpoint sends its own current position at rest
+(:meth:`Agent.stream_position`): outside the station's mode the vehicle ignores it, and PX4
+takes OFFBOARD back only while setpoints stream.
+
 **Taking over.** :meth:`Agent.start_mission` takes over a vehicle that is already airborne
 and armed (a station restarted mid-flight) where it is: no arming, no take-off, its last
 position held until the outer loop's first setpoint.
@@ -58,7 +64,7 @@ from sitl.model.control import SP_VX
 SETPOINT_MODES = frozenset({"OFFBOARD", "GUIDED"})
 _ARMED, _OFFBOARD, _FORMATION = (int(StateFlags.ARMED), int(StateFlags.OFFBOARD),
                                  int(StateFlags.FORMATION))
-_LOST = int(StateFlags.LOST)
+_LOST, _HELD = int(StateFlags.LOST), int(StateFlags.HELD)
 #: a vehicle armed and this far above its start is airborne (taken over, not launched) [m]
 AIRBORNE_ABOVE_M = 0.5
 
@@ -82,6 +88,7 @@ class Agent:
     published: VehicleState | None = None  #: the own state last published, as the bus took it
     guide: int = field(init=False)  #: row of this vehicle's guide, -1 for the leader
     taken_over: bool = False  #: the vehicle was airborne when the station started
+    operator_hold: bool = False  #: an operator holds the vehicle (its states carry ``HELD``)
 
     def __post_init__(self) -> None:
         self.vehicle = self.index  #: original index of the vehicle in the scenario
@@ -109,6 +116,8 @@ class Agent:
             flags |= _ARMED
         if link.mode_name in SETPOINT_MODES:
             flags |= _OFFBOARD
+        if self.operator_hold:
+            flags |= _HELD
         self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
                                                  *self.velocity, self.yaw, flags)
 
@@ -126,6 +135,11 @@ class Agent:
         self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
                                                  *self.velocity, self.yaw, flags)
         return self.published
+
+    def stream_position(self) -> None:
+        """Held by an operator: send the own current position at rest as the setpoint."""
+        sp = hold_setpoint(self.loop, np.array(self.position)).tolist()
+        self.link.send_setpoint(sp[:3], sp[SP_VX : SP_VX + 3], self.loop.yaw_ref)
 
     def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
             grant_ticks: int | None = None) -> np.ndarray:
@@ -228,10 +242,10 @@ class AgentGroup:
         self._links = LinkGroup([agent.link for agent in self.agents], adaptive=True)
         self._by_link = {agent.link: agent for agent in self.agents}
 
-    def regroup(self, loop: OuterLoop, rows: Sequence[int], lost: set[int]) -> None:
-        """Keep the agents whose vehicles are not in ``lost`` (sysids), each in its row of the
-        survivors' ``loop`` (``rows``: original index of each row)."""
-        keep = [agent for agent in self.agents if agent.sysid not in lost]
+    def regroup(self, loop: OuterLoop, rows: Sequence[int], keep: Sequence[Agent]) -> None:
+        """Fly the agents ``keep`` from now on, each in its row of the survivors' ``loop``
+        (``rows``: original index of each row)."""
+        keep = list(keep)
         for agent in keep:
             agent.regroup(loop, list(rows).index(agent.vehicle))
         old = self._links

@@ -44,6 +44,17 @@ station says so in one line, re-parents the survivors and flies on with them; lo
 only for the survivors' states from then on. A lost leader: ``leader_policy`` (continue /
 hold / land).
 
+**Held vehicles** (realtime). An own vehicle switched by someone else to a mode the station
+did not set while its telemetry flows is *held by an operator*: from that tick its states
+carry the ``HELD`` flag, every station takes it out of the formation as a lost one (the same
+re-parented tree) and puts an obstacle where its states say it is
+(:meth:`gcs.station.membership.Membership.hold`); its own station keeps reading it and, instead
+of the outer loop's setpoints, streams its own current position. Switched back to the
+station's mode, its states go without the flag and it rejoins at that tick. A held vehicle
+that disarms, falls silent or is reset is lost. In lockstep the mode is not watched: a vehicle
+switched away from OFFBOARD stays in the formation, ignores its setpoints, and follows them
+again once switched back.
+
 **Nothing lost on the way out.** Whatever ends the flight early (Ctrl-C, SIGTERM, a link or
 bus error) is raised as :class:`FlightInterruptedError`, which carries the flight so far, the
 schedule report and the reason, for a partial run folder.
@@ -70,7 +81,7 @@ from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
 from gcs.station.record import Record
-from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
+from gcs.station.watch import HELD, LOCKSTEP_LOST_AFTER_S, LOST, LOST_AFTER_S, RESUMED, LinkWatch
 from sitl.warmups import STATION, warm
 
 Clock = Literal["lockstep", "realtime"]
@@ -81,7 +92,9 @@ STARTUP_TIMEOUT_S = 60.0
 #: vehicle's state (its own station declares it lost after that bound) [wall s]
 TICK_MARGIN_S = 10.0
 _FORMATION, _LOST = int(StateFlags.FORMATION), int(StateFlags.LOST)
+_HELD = int(StateFlags.HELD)
 _WAIT_SLICE_S = 0.1  #: lockstep: a missing state is looked into this often [wall s]
+HELD_ALL = "every other vehicle is lost or held"  #: why a mission ends when nobody flies
 
 
 @dataclass(frozen=True)
@@ -147,7 +160,8 @@ def fly_station(
     events) and the schedule report (with the losses, ``lost_vehicles``); raises
     :class:`FlightInterruptedError` when it ends early. However it ends, every own vehicle is
     then left in ``safe_mode`` (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops
-    the vehicles itself)."""
+    the vehicles itself); a vehicle an operator holds at the end is left as the operator has
+    it."""
     links = [agent.link for agent in agents]
     for link in links:
         link.watch(None if clock == "lockstep" else lost_after_s)
@@ -160,7 +174,11 @@ def fly_station(
         raise station.interrupted(exc) from exc
     finally:
         if safe_mode is not None:
-            leave_safe(links, safe_mode)
+            held = {agent.link for agent in station.held_agents}
+            for agent in station.held_agents:
+                events(f"vehicle {agent.sysid}: held by an operator at the end: left in "
+                       f"{agent.link.mode_name}")
+            leave_safe([link for link in links if link not in held], safe_mode)
 
 
 class _Station:
@@ -173,7 +191,8 @@ class _Station:
         self.progress, self.events = progress, events
         self.agents = list(agents)
         self.loop = agents[0].loop
-        self.members = Membership(self.loop, sysids, leader_policy)
+        self.members = Membership(res, self.loop, sysids, leader_policy)
+        self.held_agents: list[Agent] = []  #: own agents whose vehicles an operator holds
         self.watches = {a.sysid: watches.get(a.sysid)
                         or LinkWatch(a.link, None, lost_after_s, lockstep_lost_after_s)
                         for a in agents}
@@ -191,6 +210,7 @@ class _Station:
         self.cut_off = False  # the bus has no router or peer (said once)
         self.ending: str | None = None  # why the mission ends early (a leader policy)
         self.causes: dict[int, str] = {}  # own sysid -> why it was declared lost
+        self.reasons: dict[int, str] = {}  # own sysid -> why it was declared held / back
 
     # ------------------------------------------------------------------ the loop
     def fly(self) -> tuple[Flight, ClockReport]:
@@ -220,8 +240,10 @@ class _Station:
             else:
                 self.max_late = max(self.max_late, _sleep_until(self.wall_start + t_s / self.speed))
                 full, stale = self._realtime_states(tick, t_s)
-            if not together.agents:
+            if not together.agents and not self.held_agents:
                 self.ending = "every own vehicle is lost"
+                break
+            if self.ending == HELD_ALL:
                 break
             rows = members.rows
             seen = _seen(full, self.starts)
@@ -232,7 +254,7 @@ class _Station:
                 stale = [stale[i] for i in rows]
                 positions = np.ascontiguousarray(seen[list(rows), :3])
                 velocities = np.ascontiguousarray(seen[list(rows), 3:6])
-                seen[[i for i in range(n) if i not in rows]] = np.nan
+                seen[[members.index(s) for s in members.lost]] = np.nan  # (held: seen)
             phases = [FORMATION if st is not None and st.flags.value & _FORMATION else TAKEOFF
                       for st in full]
             if len(rows) < n:  # (a lost vehicle is out of the formation: not held in take-off)
@@ -245,13 +267,18 @@ class _Station:
             last = arrived or tick == max_ticks or (self.ending is not None and not self._holding())
             grant = None if last else ticks_per_grant
             references = np.full((n, 3), np.nan)
-            if self._holding():
+            if not together.agents:
+                acted = []
+            elif self._holding():
                 acted = self._hold(positions, grant)
             else:
                 acted = together.act(states, positions, velocities, stale, grant)
+            for agent in self.held_agents:
+                agent.stream_position()
             for agent, setpoint in zip(together.agents, acted, strict=True):
                 references[agent.vehicle] = setpoint[:3]
-            self.record.add(t_s, seen, references, together.agents[0].course_rad, phases)
+            course = (together.agents or self.held_agents)[0].course_rad
+            self.record.add(t_s, seen, references, course, phases)
             if self.progress is not None and tick % per_second == 0:
                 self.progress(t_s, float(np.linalg.norm(seen[leader, :3] - loop.target)))
             if last:
@@ -336,17 +363,24 @@ class _Station:
                          ) -> tuple[list[VehicleState | None], list[bool]]:
         """Realtime: read the own links, find own and remote losses, take the latest states."""
         together, bus = self.together, self.bus
-        poll_all([agent.link for agent in together.agents])
+        own = together.agents + self.held_agents
+        poll_all([agent.link for agent in own])
         now = time.monotonic()
-        for agent in list(together.agents):
-            cause = self.watches[agent.sysid].realtime()
-            if cause is None:
-                agent.observe(tick, t_s)
-            else:
+        for agent in own:
+            found = self.watches[agent.sysid].realtime()
+            what, text = found or (None, "")
+            if what == LOST:
                 agent.declare_lost(tick, t_s)
-                self.causes[agent.sysid] = cause
+                self.causes[agent.sysid] = text
+                continue
+            if what in (HELD, RESUMED) and agent.operator_hold != (what == HELD):
+                agent.operator_hold = what == HELD
+                self.reasons[agent.sysid] = text
+            agent.observe(tick, t_s)
         alive = bus.alive()
         losses = []
+        held: list[VehicleState] = []
+        back: list[int] = []
         full: list[VehicleState | None] = []
         stale: list[bool] = []
         for sysid in self.sysids:
@@ -361,11 +395,17 @@ class _Station:
                     and age is not None and age >= self.lost_after_s:
                 losses.append(Loss(sysid, t_s, "bus liveliness lost"))
                 state = None
+            elif state is not None and state.flags.value & _HELD:
+                held.append(state)
+            elif state is not None and sysid in self.members.held:
+                back.append(sysid)
             full.append(state)
             stale.append(sysid not in alive or age is None
                          or age * self.speed > self.res.scenario.mission.stale_after_s)
         if losses:
             self._lose(losses)
+        if held or back:
+            self._hold_and_release(held, back, t_s)
         return full, stale
 
     def _token_gone(self, sysid: int, alive: bool, now: float) -> bool:
@@ -412,16 +452,10 @@ class _Station:
             raise
         if not new:
             return
-        loop, rows = members.loop(), members.rows
-        lost = members.lost
-        self.together.regroup(loop, rows, set(lost))
-        self.record.regroup(loop, rows)
-        sysids = self.sysids
-        tree = ", ".join(f"{sysids[i]}->{sysids[rows[g]]}" for i, g in
-                         zip(rows[1:], loop.guides[1:].tolist(), strict=True))
+        tree = self._regroup()
         for loss in new:
             self.events(f"vehicle {loss.sysid} lost at sim {loss.t_s:.2f} s ({loss.cause}); "
-                        f"formation now led by {sysids[rows[0]]}: {tree or 'alone'}")
+                        f"{tree}")
         if members.leader_lost and members.policy != "continue" and self.ending is None:
             self.ending = f"leader lost: {members.policy}"
             self.events(f"leader lost: every remaining vehicle "
@@ -429,6 +463,49 @@ class _Station:
             if members.policy == "land":
                 for agent in self.together.agents:
                     agent.link.land()
+
+    def _hold_and_release(self, held: list[VehicleState], back: list[int], t_s: float) -> None:
+        """Vehicles whose states carry ``HELD`` leave the formation, or have their obstacle
+        moved (:meth:`Membership.hold`); held ones whose states no longer do rejoin: one line
+        each when the formation changes."""
+        members, lines = self.members, []
+        for sysid in back:
+            if members.release(sysid, t_s):
+                why = self.reasons.pop(sysid, "its station's word")
+                lines.append(f"vehicle {sysid} handed back at sim {t_s:.2f} s ({why}); "
+                             "it rejoins the formation")
+        moved = False
+        for state in held:
+            new = state.sysid not in members.held
+            try:
+                moved |= members.hold(state.sysid, t_s, state[3:6])
+            except ValueError:
+                self.ending = HELD_ALL
+                self.events(f"vehicle {state.sysid} held by an operator at sim {t_s:.2f} s: "
+                            "no other vehicle left to fly; the mission ends")
+                return
+            if new:
+                why = self.reasons.pop(state.sysid, "declared held by its station")
+                lines.append(f"vehicle {state.sysid} held by an operator at sim {t_s:.2f} s "
+                             f"({why}); an obstacle for the others until handed back")
+        if lines or moved:
+            tree = self._regroup()
+            for line in lines:
+                self.events(f"{line}; {tree}")
+
+    def _regroup(self) -> str:
+        """Hand the own agents the survivors' outer loop (the others are held or lost): the
+        new tree, in words."""
+        members = self.members
+        loop, rows = members.loop(), members.rows
+        flying = set(members.row_sysids)
+        self.together.regroup(loop, rows, [a for a in self.agents if a.sysid in flying])
+        self.held_agents = [a for a in self.agents if a.sysid in members.held]
+        self.record.regroup(loop, rows)
+        sysids = self.sysids
+        tree = ", ".join(f"{sysids[i]}->{sysids[rows[g]]}" for i, g in
+                         zip(rows[1:], loop.guides[1:].tolist(), strict=True))
+        return f"formation now led by {sysids[rows[0]]}: {tree or 'alone'}"
 
     # ------------------------------------------------------------------ leader policies
     def _holding(self) -> bool:

@@ -15,6 +15,17 @@ vehicle leaves the guidance route and the APF (its last state is no longer where
 first. If the leader is lost, :data:`LEADER_POLICIES` say what the survivors do:
 ``continue`` (the next vehicle in the tree leads to the target), ``hold`` (every survivor holds
 where it is until the run ends) or ``land`` (every survivor lands and the run ends).
+
+A vehicle **held** by an operator (its owner's states carry the ``HELD`` flag: an operator
+changed its mode, :mod:`gcs.station.watch`) leaves the formation as a lost one does, the
+leader too (the next vehicle of the tree leads while it is held, whatever the leader policy),
+but it stays where it is seen: every held vehicle is an obstacle for the others, a cylinder
+of ``mission.held_radius_m`` standing on the ground up to ``mission.held_height_margin_m``
+above it, moved when the vehicle is more than ``mission.held_moved_m`` from where it was put
+(:meth:`Membership.hold`). Released (its states without ``HELD`` again: handed back), it
+rejoins: the tree is the full one minus the vehicles still lost or held, its obstacle goes.
+The rows, the tree and the obstacles depend only on who is lost or held and on the held
+vehicles' states, so every station that sees the same states flies the same loop.
 """
 
 from __future__ import annotations
@@ -24,8 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.guidance.apf import OB_H, OB_R, OB_X, OB_Y
 from gcs.guidance.formation import Survivors, reparent
-from gcs.guidance.outer_loop import OuterLoop
+from gcs.guidance.outer_loop import OuterLoop, obstacle_fields
+from gcs.sim.scenario import ResolvedScenario
 
 LEADER_POLICIES = ("continue", "hold", "land")  #: ``--on-leader-lost``
 
@@ -42,18 +55,36 @@ class Loss:
         return {"sysid": self.sysid, "t_s": self.t_s, "cause": self.cause}
 
 
-class Membership:
-    """The lost vehicles of a run and the outer loop of the others.
+@dataclass
+class Hold:
+    """One time a vehicle was held by an operator, as ``summary.json`` lists it."""
 
-    ``base``: the full formation's outer loop; ``sysids``: every vehicle's system id in
-    scenario order (original index ``i`` is ``sysids[i]``).
+    sysid: int
+    from_s: float  #: sim time of the tick it left the formation [s]
+    to_s: float | None = None  #: sim time of the tick it rejoined (None: held to the end)
+
+    def as_dict(self) -> dict:
+        return {"sysid": self.sysid, "from_s": round(self.from_s, 6),
+                "to_s": None if self.to_s is None else round(self.to_s, 6)}
+
+
+class Membership:
+    """The lost and held vehicles of a run and the outer loop of the others.
+
+    ``res``: the scenario (the held vehicles' obstacles); ``base``: the full formation's outer
+    loop; ``sysids``: every vehicle's system id in scenario order (original index ``i`` is
+    ``sysids[i]``).
     """
 
-    def __init__(self, base: OuterLoop, sysids: list[int], policy: str = "continue") -> None:
+    def __init__(self, res: ResolvedScenario, base: OuterLoop, sysids: list[int],
+                 policy: str = "continue") -> None:
         if policy not in LEADER_POLICIES:
             raise ValueError(f"leader policy is one of {LEADER_POLICIES}, got {policy!r}")
-        self.base, self.sysids, self.policy = base, list(sysids), policy
+        self.res, self.base, self.sysids, self.policy = res, base, list(sysids), policy
         self.losses: list[Loss] = []
+        self.holds: list[Hold] = []
+        #: sysid -> (3,) where each vehicle held now was when its obstacle was put [m; ENU]
+        self.held: dict[int, np.ndarray] = {}
         self.leader_lost = False
         self._index = {s: i for i, s in enumerate(self.sysids)}
         self.survivors = Survivors(tuple(range(len(sysids))), base.guides, base.offsets,
@@ -94,22 +125,85 @@ class Membership:
         self.losses += new
         if any(self._index[loss.sysid] == 0 for loss in new):
             self.leader_lost = True
-        lost = frozenset(self._index[s] for s in self.lost)
+        for loss in new:
+            if self.held.pop(loss.sysid, None) is not None:
+                self._end_hold(loss.sysid, loss.t_s)
+        self._rebuild()
+        return new
+
+    def hold(self, sysid: int, t_s: float, position) -> bool:
+        """Vehicle ``sysid`` is held by an operator at ``position`` (its state of tick
+        ``t_s``): the first time, it leaves the formation and becomes an obstacle; later, its
+        obstacle is moved if it is more than ``mission.held_moved_m`` from where it was put.
+        Whether the outer loop changed. Raises ValueError when nobody is left to fly."""
+        if sysid not in self._index or sysid in self.lost:
+            return False
+        position = np.array(position, dtype=np.float64)
+        put = self.held.get(sysid)
+        if put is not None and not (np.linalg.norm(position - put)
+                                    > self.res.scenario.mission.held_moved_m):
+            return False
+        if put is None:
+            if len(self.rows) == 1:
+                raise ValueError("every other vehicle of the formation is lost or held")
+            self.holds.append(Hold(sysid, t_s))
+        self.held[sysid] = position
+        self._rebuild()
+        return True
+
+    def release(self, sysid: int, t_s: float) -> bool:
+        """Held vehicle ``sysid`` rejoins the formation at tick ``t_s`` (handed back by the
+        operator); whether it was held."""
+        if self.held.pop(sysid, None) is None:
+            return False
+        self._end_hold(sysid, t_s)
+        self._rebuild()
+        return True
+
+    def _end_hold(self, sysid: int, t_s: float) -> None:
+        next(h for h in reversed(self.holds) if h.sysid == sysid).to_s = t_s
+
+    def _rebuild(self) -> None:
+        """The survivors' tree (:func:`gcs.guidance.formation.reparent` of the lost and held
+        vehicles) and outer loop, with an obstacle per held vehicle."""
         base = self.base
-        self.survivors = reparent(base.guides, base.offsets, lost)
+        out = frozenset(self._index[s] for s in self.lost | self.held.keys())
+        if not out:
+            self.survivors = Survivors(tuple(range(len(self.sysids))), base.guides,
+                                       base.offsets, base.formation_distances)
+            self._loop = base
+            return
+        self.survivors = reparent(base.guides, base.offsets, out)
         rows = list(self.survivors.rows)
+        obstacles = {}
+        if self.held:
+            obstacles = obstacle_fields(self.res, np.vstack([base.obstacles,
+                                                             self.held_obstacles()]))
         self._loop = dataclasses.replace(
             base,
             guides=self.survivors.guides,
             offsets=np.ascontiguousarray(self.survivors.offsets),
             formation_distances=np.ascontiguousarray(self.survivors.distances),
             takeoff=np.ascontiguousarray(base.takeoff[rows]),
+            **obstacles,
         )
-        return new
+
+    def held_obstacles(self) -> np.ndarray:
+        """(H, 4) the held vehicles' obstacles, in sysid order (the APF's row layout)."""
+        mission = self.res.scenario.mission
+        out = np.zeros((len(self.held), 4))
+        for row, sysid in enumerate(sorted(self.held)):
+            x, y, z = self.held[sysid].tolist()
+            out[row, OB_X], out[row, OB_Y] = x, y
+            out[row, OB_H] = max(z + mission.held_height_margin_m, 0.0)
+            out[row, OB_R] = mission.held_radius_m
+        return out
 
     def summary(self) -> dict:
-        """``summary.json``'s ``lost_vehicles`` and the leader policy (when one applied)."""
-        out: dict = {"lost_vehicles": [loss.as_dict() for loss in self.losses]}
+        """``summary.json``'s ``lost_vehicles``, ``held_vehicles`` and the leader policy (when
+        one applied)."""
+        out: dict = {"lost_vehicles": [loss.as_dict() for loss in self.losses],
+                     "held_vehicles": [hold.as_dict() for hold in self.holds]}
         if self.leader_lost:
             out["leader_lost_policy"] = self.policy
             out["leader_sysid"] = self.sysids[self.rows[0]]

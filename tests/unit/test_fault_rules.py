@@ -3,6 +3,7 @@ in, the re-parented formation, the members of a run and the scenario's obstacle 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -12,10 +13,11 @@ import pytest
 from gcs.bus.codec import VehicleState
 from gcs.bus.guard import MAX_SEQ_JUMP, RESYNC_AFTER, StateGuard, attachment, bus_key, zid_bytes
 from gcs.guidance.formation import reparent
-from gcs.guidance.outer_loop import OuterLoop
+from gcs.guidance.outer_loop import FORMATION, OuterLoop, obstacle_fields, vehicle_setpoint
 from gcs.sim.scenario import load_scenario
 from gcs.station.membership import Loss, Membership
 from sitl.errors import ConfigError
+from sitl.model.control import SP_VX
 
 KEY = "qswarm/t/vehicle/1/state"
 OWNER, OTHER = zid_bytes("ab12"), zid_bytes("cd34")
@@ -104,7 +106,7 @@ def test_a_lost_leader_is_replaced_by_the_next_vehicle_of_the_tree():
 
 def test_membership_re_parents_and_records_the_leader_policy():
     res = load_scenario("case1_big_obstacle")
-    members = Membership(OuterLoop.from_scenario(res), [1, 2, 3, 4, 5], "land")
+    members = Membership(res, OuterLoop.from_scenario(res), [1, 2, 3, 4, 5], "land")
     assert members.lose([Loss(3, 30.0, "process exited (code -9)")])[0].sysid == 3
     assert members.lose([Loss(3, 31.0, "again")]) == []  # once only
     assert members.row_sysids == [1, 2, 4, 5] and not members.leader_lost
@@ -113,7 +115,7 @@ def test_membership_re_parents_and_records_the_leader_policy():
     assert summary["leader_lost_policy"] == "land" and summary["leader_sysid"] == 2
     assert [loss["sysid"] for loss in summary["lost_vehicles"]] == [3, 1]
     with pytest.raises(ValueError, match="leader policy"):
-        Membership(OuterLoop.from_scenario(res), [1, 2, 3, 4, 5], "panic")
+        Membership(res, OuterLoop.from_scenario(res), [1, 2, 3, 4, 5], "panic")
 
 
 @pytest.mark.parametrize(("override", "key"), [
@@ -145,3 +147,35 @@ def test_a_flight_without_a_tick_still_leaves_a_summary(tmp_path) -> None:
     assert written == result
     assert written["completed"] is False and written["reason"] == "no tick flown"
     assert written["sim_time_s"] == 0.0 and written["reached_target"] is False
+
+
+def test_a_held_vehicle_leaves_the_formation_as_an_obstacle_and_rejoins():
+    """Vehicle 3 held at (100, 100, 30): the others fly on re-parented (5 follows the
+    leader), with a cylinder of ``mission.held_radius_m`` there up to 2 m above it, which the
+    leader flying at it turns away from; moved once 3 is more than 1 m from it; 3 handed
+    back: the full formation's loop again, the hold in the summary."""
+    res = load_scenario("case1_big_obstacle")
+    base = OuterLoop.from_scenario(res)
+    members = Membership(res, base, [1, 2, 3, 4, 5])
+    assert members.hold(3, 20.0, (100.0, 100.0, 30.0))
+    assert members.row_sysids == [1, 2, 4, 5] and members.loop().guides.tolist() == [-1, 0, 1, 0]
+    loop = members.loop()
+    np.testing.assert_array_equal(loop.obstacles[1], [100.0, 100.0, 32.0, 2.0])
+    np.testing.assert_array_equal(loop.obstacles[:1], base.obstacles)
+    assert loop.rho0.shape == (2,) and loop.leader_obstacles.shape == (2, 4)
+    assert not members.hold(3, 20.1, (100.5, 100.5, 30.0)) and members.loop() is loop
+    assert members.hold(3, 20.2, (101.0, 100.5, 30.0))
+    np.testing.assert_array_equal(members.loop().obstacles[1, :2], [101.0, 100.5])
+    # the leader 10 m from the held vehicle, flying at it: turned away by its obstacle
+    positions = np.array([[94.0, 94.0, 30.0], [97.0, 85.0, 30.0], [85.0, 97.0, 30.0],
+                          [100.0, 76.0, 30.0]])
+    velocities = np.tile([2.0, 2.0, 0.0], (4, 1))
+    bare = dataclasses.replace(members.loop(), **obstacle_fields(res, base.obstacles))
+    course = base.initial_course()
+    held_sp = vehicle_setpoint(members.loop(), 0, positions, velocities, FORMATION, course)
+    bare_sp = vehicle_setpoint(bare, 0, positions, velocities, FORMATION, course)
+    toward = members.loop().obstacles[1, :2] - positions[0, :2]
+    assert held_sp[SP_VX:SP_VX + 2] @ toward < 0.0 < bare_sp[SP_VX:SP_VX + 2] @ toward
+    assert members.release(3, 40.0) and not members.release(3, 41.0)
+    assert members.row_sysids == [1, 2, 3, 4, 5] and members.loop() is base
+    assert members.summary()["held_vehicles"] == [{"sysid": 3, "from_s": 20.0, "to_s": 40.0}]

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 from pymavlink.dialects.v20 import common as m
 
 from gcs.mavlink.readiness import EKF_NEEDED, PREARM, Readiness
-from gcs.mavlink.watch import DISARMED, LOST, MODE, OK, Watch
+from gcs.mavlink.watch import DISARMED, LOST, MODE, OK, RESUMED, Watch
 
 
 def _sys_status(present=0, enabled=0, health=0):
@@ -68,3 +68,14 @@ def test_watch_says_a_disarm_a_foreign_mode_and_silence_once_each():
     assert [e.kind for e in w.take(2, last_heard_s=10.0, now=11.6)] == [LOST]
     assert w.take(2, last_heard_s=10.0, now=12.0) == []  # (said once)
     assert w.health == MODE != OK
+
+
+def test_watch_says_when_the_mode_comes_back_to_the_stations():
+    w = Watch()
+    w.start(mode=4, lost_after_s=1.0)
+    w.on_heartbeat(2, True, True, 5, "LOITER")
+    w.on_heartbeat(2, True, True, 6, "POSCTL")
+    w.on_heartbeat(2, True, True, 4, "GUIDED")
+    events = w.take(2, last_heard_s=10.0, now=10.5)
+    assert [e.kind for e in events] == [MODE, MODE, RESUMED]
+    assert events[-1].text == "mode back to GUIDED, the station's"
