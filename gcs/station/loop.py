@@ -33,7 +33,7 @@ functions on the same values: the same numbers as per tick).
 
 **Lost vehicles** (:mod:`gcs.station.membership`, :mod:`gcs.station.watch`). An own vehicle
 whose process exited or, realtime, whose link is silent for ``lost_after_s``, that was
-disarmed or switched to a mode the station did not set, or whose connection was reset, or,
+disarmed, or whose connection was reset, or,
 lockstep, whose grant stays unanswered for ``lockstep_lost_after_s`` (a slow vehicle is
 waited for), is declared lost on the bus at the tick it was found. A remote one is lost when
 its state carries the ``LOST`` flag or its owner's liveliness has been gone for

@@ -68,7 +68,7 @@ def test_wrong_version_is_rejected(version: int) -> None:
 
 @pytest.mark.parametrize(
     ("offset", "value", "problem"),
-    [(1, b"\x00", "system id"), (70, b"\x20\x00", "flag bits")],
+    [(1, b"\x00", "system id"), (70, b"\x40\x00", "flag bits")],
 )
 def test_invalid_field_is_rejected(offset: int, value: bytes, problem: str) -> None:
     data = bytearray(example().encode())
