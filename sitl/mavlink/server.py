@@ -47,6 +47,7 @@ from sitl.mavlink.ftp import FtpService
 from sitl.mavlink.missions import MissionService
 from sitl.mavlink.parameters import ParamService
 from sitl.mavlink.serving import SteadyServing
+from sitl.mavlink.signatures import SIGN
 from sitl.mavlink.streams import API, GCS, SCHEDULE, StreamSchedule
 from sitl.mavlink.telemetry import Telemetry
 from sitl.mavlink.ticks import TickRunner
@@ -126,7 +127,9 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.gcs = link("gcs", gcs_url, GCS)
         self.links = (self.api, self.gcs)
         #: the last signed timestamp per stream (link id, system, component), of both links
-        self.signed_streams: dict[tuple[int, int, int], int] = {}
+        self.signed_streams = signing.StreamTable()
+        #: both links' signing state (sitl.mavlink.signatures.SIGN), API first
+        self._signs = np.zeros(2, SIGN)
         self.admission = admission or Admission()
         self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
@@ -291,7 +294,7 @@ class MavlinkServer(SteadyServing, TickRunner):
         streams' timestamps in one table (:attr:`signed_streams`)."""
         for link_id, ep in enumerate(self.links):
             signing.sign_link(ep.conn, ep.parser, key, link_id, initial_timestamp,
-                              self.signed_streams)
+                              self.signed_streams, self._signs[link_id:link_id + 1])
         self.signing_key = key
 
     def _on_setup_signing(self, ep: Endpoint, msg) -> None:

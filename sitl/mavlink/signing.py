@@ -25,11 +25,14 @@ from __future__ import annotations
 import binascii
 import os
 import secrets
+from collections.abc import Iterator, MutableMapping
 from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.errors import ConfigError
+from sitl.mavlink.signatures import SIGN, STREAM
 
 KEY_SIZE = 32  #: bytes of a MAVLink 2 signing key
 #: unsigned messages a signing link still accepts (the specification's RADIO_STATUS)
@@ -75,6 +78,80 @@ def unsigned_line(who: str) -> str:
             f"keygen FILE)")
 
 
+class StreamTable(MutableMapping):
+    """The last timestamp per stream ``(link id, system, component)``: pymavlink's
+    ``stream_timestamps`` dict, its values in the :data:`sitl.mavlink.signatures.STREAM` rows
+    :attr:`rows` that the compiled paths read and move on (they add no stream)."""
+
+    def __init__(self, size: int = 8) -> None:
+        self.rows = np.zeros(size, STREAM)  #: the table (grows: pass it anew to each call)
+        self.rows["stream"] = -1
+        self._row: dict[tuple[int, int, int], int] = {}  # stream -> its row
+
+    def __getitem__(self, stream: tuple[int, int, int]) -> int:
+        return int(self.rows[self._row[stream]]["stamp"])
+
+    def __setitem__(self, stream: tuple[int, int, int], stamp: int) -> None:
+        row = self._row.get(stream)
+        if row is None:
+            free = np.flatnonzero(self.rows["stream"] < 0)
+            if not free.size:
+                free = [len(self.rows)]
+                self.rows = np.concatenate([self.rows, np.zeros(len(self.rows), STREAM)])
+                self.rows["stream"][free[0]:] = -1
+            row = self._row[stream] = int(free[0])
+            link_id, system, component = stream
+            self.rows[row]["stream"] = link_id << 16 | system << 8 | component
+        self.rows[row]["stamp"] = stamp
+
+    def __delitem__(self, stream: tuple[int, int, int]) -> None:
+        self.rows[self._row.pop(stream)]["stream"] = -1
+
+    def __iter__(self) -> Iterator[tuple[int, int, int]]:
+        return iter(list(self._row))
+
+    def __len__(self) -> int:
+        return len(self._row)
+
+
+def _record_field(name: str) -> property:
+    return property(lambda self: int(self._rec[name]),
+                    lambda self, value: self._rec.__setitem__(name, value))
+
+
+class LinkSigning(mavlink.MAVLinkSigning):
+    """pymavlink's signing state of one link with its key, timestamp and counters in a
+    :data:`sitl.mavlink.signatures.SIGN` record (``record``: an array of one, or one row of a
+    larger array, that the compiled paths read and write) and its stream timestamps in a
+    :class:`StreamTable`."""
+
+    timestamp = _record_field("timestamp")
+    link_id = _record_field("link_id")
+    sig_count = _record_field("sig_count")
+    badsig_count = _record_field("badsig_count")
+    goodsig_count = _record_field("goodsig_count")
+    unsigned_count = _record_field("unsigned_count")
+    reject_count = _record_field("reject_count")
+    replayed = _record_field("replayed")
+
+    def __init__(self, record: np.ndarray | None = None) -> None:
+        self.record = np.zeros(1, SIGN) if record is None else record
+        self._rec = self.record[0]  # (a view of the record)
+        self._key: bytes | None = None
+        super().__init__()
+        self.stream_timestamps = StreamTable()
+
+    @property
+    def secret_key(self) -> bytes | None:
+        return self._key
+
+    @secret_key.setter
+    def secret_key(self, key: bytes | None) -> None:
+        self._key = key
+        self._rec["on"] = key is not None
+        self._rec["key"] = np.frombuffer(key, np.uint8) if key is not None else 0
+
+
 def _allow_unsigned(_mav, msg_id: int) -> bool:
     return msg_id in UNSIGNED_OK
 
@@ -91,7 +168,7 @@ def _verified_only(mav) -> None:
         stream = (msgbuf[-13], src, comp)
         before = table.get(stream)
         if before is not None and int.from_bytes(msgbuf[-12:-6], "little") <= before:
-            s.replayed = getattr(s, "replayed", 0) + 1
+            s.replayed += 1
             return False
         if check(mav, msgbuf, src, comp):
             return True
@@ -105,12 +182,17 @@ def _verified_only(mav) -> None:
 
 
 def sign_link(conn, parser, key: bytes | None, link_id: int,
-              initial_timestamp: int | None = None, streams: dict | None = None) -> None:
+              initial_timestamp: int | None = None, streams: StreamTable | None = None,
+              record: np.ndarray | None = None) -> None:
     """Sign everything ``conn`` (a pymavlink connection) sends with ``key`` and accept only
     signed frames in ``parser`` (its reader's decoder, which then shares the connection's
-    signing state); ``key`` None or all zero turns signing off on the link. ``streams``: the
-    last timestamp per stream, a dict shared by every link of one vehicle (None: the link's
-    own)."""
+    signing state, a :class:`LinkSigning`); ``key`` None or all zero turns signing off on the
+    link. ``streams``: the last timestamp per stream, one table shared by every link of one
+    vehicle (None: the link's own); ``record``: where the link's state lives (a
+    :data:`sitl.mavlink.signatures.SIGN` array of one, e.g. a row of the vehicle's array of
+    both links; None: its own)."""
+    if not isinstance(conn.mav.signing, LinkSigning):
+        conn.mav.signing = LinkSigning(record)
     if key is None or not any(key):
         conn.disable_signing()
     else:
