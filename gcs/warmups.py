@@ -19,6 +19,7 @@ def _scenario(res: ResolvedScenario | None) -> ResolvedScenario:
 def station_links(res: ResolvedScenario | None = None) -> None:
     """The links' lockstep exchange and the kernels the links call from Python."""
     from gcs.mavlink import exchange, wire
+    from sitl.mavlink.signing import LinkSigning
 
     links, answers, polls, io = exchange.buffers(1)
     links[0]["framed"] = links[0]["setpoint"] = links[0]["grant"] = 1
@@ -27,7 +28,10 @@ def station_links(res: ResolvedScenario | None = None) -> None:
     wire.setpoint_ned(np.zeros(6), 0.0, np.zeros(7))
     wire.ned_rows(np.zeros((1, 10)), np.zeros((1, 3)), np.zeros((1, 6)))
     for data in (np.zeros(0, np.uint8), np.frombuffer(b"", np.uint8)):  # (writable, read-only)
-        wire.scan_answer(data, 1, answers, 0)
+        wire.scan_answer(data, 1, answers, 0, links)
+    signing = LinkSigning()
+    signing.stream_timestamps[0, 1, 1] = 0
+    signing.stream_timestamps.accept(signing, 1 << 8 | 1, 1, 1)  # (a signed answer accepted)
 
 
 def station_agents(res: ResolvedScenario | None = None) -> None:

@@ -76,6 +76,7 @@ def vehicle_link(res=None) -> None:
     from sitl.mavlink.commands import grant_ticks
     from sitl.mavlink.hotframes import GEO
     from sitl.mavlink.setpoints import decode_target, to_enu
+    from sitl.mavlink.signatures import SIGN, STREAM
     from sitl.model.dynamics import hover_state
     from sitl.model.params import load_vehicle
     from sitl.vehicle import kernels
@@ -84,12 +85,13 @@ def vehicle_link(res=None) -> None:
     s = hover_state()[None, :].copy()
     sp, air, gains = np.zeros((1, 10)), cfg.airframe.as_array(), cfg.inner_loop.as_array()
     serve, run, rec, out, api_last = fastpath.buffers()
-    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, serve)  # (a read-only one)
+    signs, table = np.zeros(2, SIGN), np.zeros(1, STREAM)  # (MavlinkServer's, its StreamTable's)
+    fastpath.read_standard(np.frombuffer(bytes(12), np.uint8), 1, serve, signs, table)
     ob = np.zeros(kernels.OB_SIZE)
     serve[0]["fd"] = -1  # (no socket: it returns at once)
     fastpath.serve_loop(serve, run, rec, out, api_last, ob, s, sp, air, gains,
                         np.zeros(kernels.CLEAR_SIZE), np.ones(1, GEO),
-                        np.zeros(2, streams.SCHEDULE))
+                        np.zeros(2, streams.SCHEDULE), signs, table)
     decode_target(0, np.zeros(11), np.zeros(11))
     to_enu(np.zeros(11))
     kernels.offboard_row(np.zeros(11), np.zeros(10))
@@ -168,6 +170,7 @@ KERNELS: dict[str, dict[str, str]] = {
     "gcs.mavlink.exchange.next_answer": {STATION: _LINKS},
     "gcs.mavlink.exchange.send_datagrams": {STATION: _LINKS},
     "gcs.mavlink.wire._frame_grant": {STATION: _LINKS},
+    "gcs.mavlink.wire._signed_answer": {STATION: _LINKS},
     "gcs.mavlink.wire._frame_setpoint": {STATION: _LINKS},
     "gcs.mavlink.wire.frame_datagram": {STATION: _LINKS},
     "gcs.mavlink.wire.ned_rows": {STATION: _LINKS},
@@ -182,6 +185,7 @@ KERNELS: dict[str, dict[str, str]] = {
     "sitl.mavlink.fastpath._fits": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath._log": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath._now_ns": {VEHICLE: _LINK},
+    "sitl.mavlink.fastpath._signed_pair": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath.read_standard": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath.serve_loop": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath.serve_standard": {VEHICLE: _LINK},
@@ -199,10 +203,20 @@ KERNELS: dict[str, dict[str, str]] = {
     "sitl.mavlink.hotframes._values": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes._yaw_enu": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes.pack_hot": {VEHICLE: _TELEMETRY},
-    "sitl.mavlink.scan._entry": {VEHICLE: _LINK, STATION: _LINKS},
+
+    "sitl.mavlink.scan.entry": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.scan.payload": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.scan.scan": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.setpoints.decode_target": {VEHICLE: _LINK},
+    "sitl.mavlink.signatures._compress": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures._rotr": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.accept_frames": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.check_frame": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.sha256": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.sign_frame": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.signature": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.stream_of": {VEHICLE: _LINK, STATION: _LINKS},
+    "sitl.mavlink.signatures.stream_row": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.setpoints.to_enu": {VEHICLE: _LINK},
     "sitl.mavlink.streams.due_ids": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.streams.first_due_tick": {VEHICLE: _TELEMETRY},

@@ -415,16 +415,20 @@ class VehicleLink(LinkReader):
         return next(iter(clients)) if clients is not None and len(clients) == 1 else None
 
     def framed(self) -> bool:
-        """Whether the compiled exchange may frame this link's datagrams: MAVLink 2, not
-        signing, no send callback (each message must then go through pymavlink's send)."""
+        """Whether the compiled exchange may frame this link's datagrams: MAVLink 2, signing
+        both ways or not at all (:func:`sitl.mavlink.signing.sign_link`), no send callback
+        (each message must then go through pymavlink's send)."""
         mav = self.mav
-        return self._v2 and not mav.signing.sign_outgoing and mav.send_callback is None
+        s = mav.signing
+        return (self._v2 and s.sign_outgoing == (s.secret_key is not None)
+                and mav.send_callback is None)
 
     def scanned(self) -> bool:
-        """Whether the compiled exchange may read this link's answers: the vehicle known, no
-        signing key (pymavlink's rules decide then), the MAVLink version settled."""
+        """Whether the compiled exchange may read this link's answers: the vehicle known, the
+        MAVLink version settled, the reader's signing the connection's (the compiled check
+        of signed answers keeps its state, :mod:`sitl.mavlink.signing`)."""
         return (self.autopilot >= 0 and not self.conn.first_byte
-                and self._reader.parser.signing.secret_key is None)
+                and self._reader.parser.signing is self.mav.signing)
 
     def counted(self, frames: int, size: int, data: bytes | None) -> None:
         """``frames`` frames of ``size`` bytes framed by the compiled exchange: what ``mav.send``

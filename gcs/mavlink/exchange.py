@@ -36,8 +36,10 @@ from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
 #: (``framed``) and read its answers (``scanned``); the station's own ids, the vehicle's, the
 #: next sequence number; the grant's end tick (0: relative) and whether one is waiting for
 #: its ACK; whether this datagram carries a setpoint and a grant; the datagram framed and its
-#: size. What the link's vehicle answered is its row of the :data:`gcs.mavlink.wire.ANSWER`
-#: rows.
+#: size; its signing (pymavlink's state of the link, :mod:`sitl.mavlink.signing`): whether it
+#: signs and reads only signed frames, the key, link id and next timestamp, the vehicle's
+#: stream (-1: not known) and its last timestamp, the frames of it the last answer held.
+#: What the link's vehicle answered is its row of the :data:`gcs.mavlink.wire.ANSWER` rows.
 LINK = np.dtype([
     ("fd", np.int64), ("peer", np.uint8, libc.SOCKADDR_IN_SIZE), ("direct", np.int64),
     ("framed", np.int64), ("scanned", np.int64), ("own_system", np.int64),
@@ -45,6 +47,8 @@ LINK = np.dtype([
     ("end", np.int64), ("waiting", np.int64), ("setpoint", np.int64), ("grant", np.int64),
     ("size", np.int64),
     ("out", np.uint8, OUT_SIZE),
+    ("signed", np.int64), ("key", np.uint8, 32), ("link_id", np.int64), ("timestamp", np.int64),
+    ("rx_stream", np.int64), ("rx_stamp", np.int64), ("rx_frames", np.int64),
 ])
 #: The datagram read (:func:`next_answer`): its bytes, size and sender (a ``sockaddr_in``).
 BUFFER_SIZE = 65536
@@ -132,7 +136,8 @@ def next_answer(links: np.ndarray, answers: np.ndarray, polls: np.ndarray, io: n
         rec.size = size
         if (rec.sender[:_PEER_BYTES] != link.peer[:_PEER_BYTES]).any():
             return j << SHIFT | FOREIGN
-        found = scan_answer(rec.buf[:size], link.sysid, answers, j)
+        link.rx_frames = 0
+        found = scan_answer(rec.buf[:size], link.sysid, answers, j, links)
         if found < 0:
             return j << SHIFT
         ack = answers[j]

@@ -173,7 +173,12 @@ class LinkGroup:
         links["seq"][sel] = [link.mav.seq for link in chosen]
         links["end"][sel] = ends
         links["setpoint"], links["grant"] = with_setpoint, grant
+        signing = [link.mav.signing for link in chosen]
+        links["timestamp"][sel] = [s.timestamp for s in signing]
         exchange.send_datagrams(links, rows, self._yaws, float(n_ticks) if grant else 0.0)
+        for j, s in zip(which, signing, strict=True):
+            if s.secret_key is not None:
+                s.timestamp = int(links[j]["timestamp"])
         now = time.monotonic()
         frames = int(with_setpoint) + int(grant)
         for j, link, end, size, direct in zip(which, chosen, ends, self._size[sel].tolist(),
@@ -213,12 +218,15 @@ class LinkGroup:
     def _identify(self, which, chosen: list) -> None:
         """The rows' ids and sockets of the links ``chosen`` (indices ``which``): they change
         when a link learns its vehicle."""
-        ids = [(link.fileno(), link.sysid, link.compid, *link.own_ids) for link in chosen]
+        ids = [(link.fileno(), link.sysid, link.compid, *link.own_ids,
+                link.mav.signing.secret_key, link.mav.signing.link_id) for link in chosen]
         if ids != [self._ids[j] for j in which]:
             links = self._links
             for j, key in zip(which, ids, strict=True):
                 (links["fd"][j], links["sysid"][j], links["compid"][j], links["own_system"][j],
-                 links["own_component"][j]) = key
+                 links["own_component"][j], secret, links["link_id"][j]) = key
+                links["signed"][j] = secret is not None
+                links["key"][j] = 0 if secret is None else np.frombuffer(secret, np.uint8)
                 self._ids[j] = key
 
     def _resend(self, j: int, now: float) -> float:
@@ -330,6 +338,17 @@ class LinkGroup:
         pending = [link.pending for link in group]
         links["waiting"] = [g is not None for g in pending]
         links["end"] = [0 if g is None else g.end for g in pending]
+        for j, link in enumerate(group):
+            self._sign_in(j, link)
+
+    def _sign_in(self, j: int, link: Exchanged) -> None:
+        """The vehicle's stream and its last timestamp (the link's stream table) into row
+        ``j``, for the compiled check of its signed answers."""
+        s = link.mav.signing
+        if s.secret_key is not None:
+            row = self._links[j]
+            row["rx_stream"], row["rx_stamp"] = s.stream_timestamps.sole(link.sysid,
+                                                                         link.compid)
 
     def _next(self, timeout_ms: int) -> tuple[int, bool]:
         """One step of the wait (:func:`gcs.mavlink.exchange.next_answer`): the index of the
@@ -343,6 +362,12 @@ class LinkGroup:
             return -1, False
         j, code = got >> exchange.SHIFT, got & exchange.CODE
         link = self.links[j]
+        row = self._links[j]
+        if row["rx_frames"]:  # a signed answer the compiled reader checked: accepted
+            s = link.mav.signing
+            s.stream_timestamps.accept(s, int(row["rx_stream"]), int(row["rx_stamp"]),
+                                       int(row["rx_frames"]))
+            row["rx_frames"] = 0
         if code & exchange.READABLE:
             link.read_once()
         elif code & exchange.ANSWERED:
@@ -356,6 +381,8 @@ class LinkGroup:
             link.read_bytes(data, exchange.address_of(self._io) if code else None)
         else:
             link.take_answer(code, self._answers[j].tolist())
+            return j, False
+        self._sign_in(j, link)  # (the general reader read it: the stream may have moved on)
         return j, False
 
 

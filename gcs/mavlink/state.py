@@ -39,6 +39,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as m
 
+from gcs.mavlink.exchange import LINK
 from gcs.mavlink.readiness import Readiness
 from gcs.mavlink.watch import RESET, LinkEvent, Watch
 from gcs.mavlink.wire import ACK_FIELDS, ANSWER, HAS_ACK, HAS_ATTITUDE, HAS_LPN, scan_answer
@@ -68,6 +69,7 @@ class Flavour(enum.StrEnum):
     ARDUPILOT = "ardupilot"  #: ArduPilot Copter
 
 
+_UNSIGNED = np.zeros(1, LINK)  # the link row of scan_answer for a link without signing
 FLAVOURS = {m.MAV_AUTOPILOT_PX4: Flavour.PX4, m.MAV_AUTOPILOT_ARDUPILOTMEGA: Flavour.ARDUPILOT}
 
 
@@ -290,7 +292,8 @@ class LinkReader:
         if conn.first_byte:
             conn.auto_mavlink_version(data)
         elif self.autopilot >= 0 and self._reader.parser.signing.secret_key is None:
-            found = scan_answer(np.frombuffer(data, np.uint8), self.sysid, self._answer, 0)
+            found = scan_answer(np.frombuffer(data, np.uint8), self.sysid, self._answer, 0,
+                                _UNSIGNED)
             if found >= 0:  # only the vehicle's telemetry and ACK (else the general reader)
                 return self.take_answer(found, self._answer[0].tolist())
         n = 0

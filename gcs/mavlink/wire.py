@@ -30,7 +30,8 @@ from pymavlink.dialects.v20 import common as m
 
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT
 from sitl.mavlink.framing import frame_payload, put_float32
-from sitl.mavlink.scan import FRAME, OK, payload, scan, table
+from sitl.mavlink.scan import FRAME, OK, SIGNED, entry, payload, scan, table
+from sitl.mavlink.signatures import SIGNATURE_SIZE, check_frame, sign_frame, stream_of
 from sitl.model.control import SP_VX, SP_VY, SP_VZ, SP_X, SP_Y, SP_Z
 
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
@@ -45,8 +46,8 @@ ANSWER = np.dtype([("time_boot_ms", np.int64), ("x", np.float64), ("y", np.float
                    ("result", np.int64), ("progress", np.int64), ("result_param2", np.int64),
                    ("target_system", np.int64), ("target_component", np.int64)])
 ACK_FIELDS = ANSWER.names.index("command")  #: where the COMMAND_ACK's fields start
-#: The most bytes :func:`frame_datagram` writes (two frames with full payloads).
-OUT_SIZE = 2 * 12 + 53 + 33
+#: The most bytes :func:`frame_datagram` writes (two signed frames with full payloads).
+OUT_SIZE = 2 * (12 + SIGNATURE_SIZE) + 53 + 33
 _SETPOINT, _LONG = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, m.MAVLINK_MSG_ID_COMMAND_LONG
 #: The ids :func:`scan_answer` reads (:func:`sitl.mavlink.scan.scan`'s table).
 ANSWERED_IDS = table((LPN, ATTITUDE, ACK))
@@ -57,13 +58,49 @@ _SIZE_ACK = m.MAVLink_command_ack_message.unpacker.size
 
 
 @njit(cache=True, error_model="numpy")
-def scan_answer(data: np.ndarray, sysid: int, answers: np.ndarray, j: int) -> int:
+def _signed_answer(data: np.ndarray, frames: np.ndarray, n: int, link) -> int:
+    """Whether the signed frames ``frames[:n]`` of ``data`` are all of the vehicle's stream
+    ``link.rx_stream`` and their CRCs and signatures hold with ``link.key``, with timestamps
+    newer than ``link.rx_stamp``, in order: the last timestamp, -1 if not. If they hold their
+    ends are moved before their signatures (for :func:`sitl.mavlink.scan.payload`)."""
+    after = link.rx_stamp
+    for k in range(n):
+        f = frames[k]
+        if f.status != SIGNED or stream_of(data, f.start, f.end) != link.rx_stream:
+            return -1
+        e = entry(ANSWERED_IDS, f.id)
+        if e < 0:
+            return -1
+        after = check_frame(data, f.start, f.end, ANSWERED_IDS[e].extra, link.key, after)
+        if after < 0:
+            return -1
+    for k in range(n):
+        frames[k].end -= SIGNATURE_SIZE
+        frames[k].status = OK
+    return after
+
+
+@njit(cache=True, error_model="numpy")
+def scan_answer(data: np.ndarray, sysid: int, answers: np.ndarray, j: int,
+                links: np.ndarray) -> int:
     """Read a datagram of the vehicle ``sysid`` (uint8 array) into ``answers[j]``
-    (:data:`ANSWER`); the ``HAS_*`` bits of what it held, -1 if it is declined."""
+    (:data:`ANSWER`); the ``HAS_*`` bits of what it held, -1 if it is declined. ``links[j]``:
+    the link's :data:`gcs.mavlink.exchange.LINK` row; if it is ``signed`` every frame must be
+    signed, of the vehicle's stream ``rx_stream`` whose last timestamp ``rx_stamp`` they
+    follow, and hold (else declined): then ``rx_stamp`` is the last one's and ``rx_frames``
+    how many, for the caller to accept (:func:`sitl.mavlink.signatures.accept_frames`)."""
     frames = np.empty(4, FRAME)
     n = scan(data, ANSWERED_IDS, frames)
     if n < 0:
         return -1
+    link = links[j]
+    stamp = -1
+    if link.signed:
+        if link.rx_stream < 0:
+            return -1  # a new stream: the general reader's rules (sitl.mavlink.signing)
+        stamp = _signed_answer(data, frames, n, link)
+        if stamp < 0:
+            return -1
     words = np.zeros(8, np.uint32)  # one payload, zero-padded, read through views
     raw = words.view(np.uint8)
     a = answers[j]
@@ -92,6 +129,8 @@ def scan_answer(data: np.ndarray, sysid: int, answers: np.ndarray, j: int) -> in
             a.command, a.result, a.progress = words.view(np.uint16)[0], raw[2], raw[3]
             a.result_param2 = words.view(np.int32)[1]
             a.target_system, a.target_component = raw[8], raw[9]
+    if stamp >= 0:
+        link.rx_stamp, link.rx_frames = stamp, n
     return found
 
 
@@ -166,8 +205,9 @@ def _frame_setpoint(out: np.ndarray, pos: int, link, ned: np.ndarray, mask: int,
         return -1
     payload[48], payload[49] = mask & 0xFF, (mask >> 8) & 0xFF
     payload[50], payload[51], payload[52] = link.sysid, link.compid, m.MAV_FRAME_LOCAL_NED
-    return frame_payload(out, pos, payload, _SETPOINT_SIZE, _SETPOINT, _EXTRA_SETPOINT, seq,
-                         link.own_system, link.own_component)
+    end = frame_payload(out, pos, payload, _SETPOINT_SIZE, _SETPOINT, _EXTRA_SETPOINT, seq,
+                        link.own_system, link.own_component)
+    return sign_frame(out, pos, end, _EXTRA_SETPOINT, link) if link.signed else end
 
 
 @njit(cache=True, error_model="numpy")
@@ -182,8 +222,9 @@ def _frame_grant(out: np.ndarray, pos: int, link, ticks: float, seq: int) -> int
     floats[1], floats[2] = link.end % END_SPLIT, link.end // END_SPLIT
     payload[28], payload[29] = CMD_LOCKSTEP_GRANT & 0xFF, CMD_LOCKSTEP_GRANT >> 8
     payload[30], payload[31] = link.sysid, link.compid
-    return frame_payload(out, pos, payload, _LONG_SIZE, _LONG, _EXTRA_LONG, seq,
-                         link.own_system, link.own_component)
+    end = frame_payload(out, pos, payload, _LONG_SIZE, _LONG, _EXTRA_LONG, seq,
+                        link.own_system, link.own_component)
+    return sign_frame(out, pos, end, _EXTRA_LONG, link) if link.signed else end
 
 
 @njit(cache=True, error_model="numpy")

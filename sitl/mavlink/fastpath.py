@@ -36,9 +36,18 @@ from pymavlink.mavutil import UDP_MAX_PACKET_LEN
 from sitl.mavlink import libc
 from sitl.mavlink.commands import grant_ticks
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_DATAGRAM, TICKS_MASK
-from sitl.mavlink.framing import ACK_SIZE, CRC_SIZE, HEADER_SIZE, frame_ack
-from sitl.mavlink.scan import FRAME, OK, payload, scan, table
+from sitl.mavlink.framing import ACK_EXTRA, ACK_SIZE, CRC_SIZE, HEADER_SIZE, frame_ack
+from sitl.mavlink.hotframes import HOT_IDS
+from sitl.mavlink.scan import FRAME, OK, SIGNED, entry, payload, scan, table
 from sitl.mavlink.setpoints import decode_target, to_enu
+from sitl.mavlink.signatures import (
+    SIGNATURE_SIZE,
+    accept_frames,
+    check_frame,
+    sign_frame,
+    stream_of,
+    stream_row,
+)
 from sitl.mavlink.stretches import DONE, FRAMES, MAX_RECORDS, OUT_BYTES, RUN, run_stretches
 from sitl.vehicle.kernels import (
     OB_REF_VEL,
@@ -53,6 +62,7 @@ _SP = mavlink.MAVLink_set_position_target_local_ned_message
 _CMD = mavlink.MAVLink_command_long_message
 _SP_ID, _SP_SIZE = _SP.id, _SP.unpacker.size
 _CMD_ID, _CMD_SIZE = _CMD.id, _CMD.unpacker.size
+_SP_EXTRA, _CMD_EXTRA = _SP.crc_extra, _CMD.crc_extra
 LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 _ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 _ACK_FRAME = HEADER_SIZE + ACK_SIZE + CRC_SIZE  # bytes of a COMMAND_ACK frame, at most
@@ -110,6 +120,8 @@ SUMS = ("served", "ran", "last_tick", "last_t0", "wall_ns", "sent_frames", "sent
         "logged", "streamed", "next_seq", "latencies")
 #: The ids :func:`read_standard` decodes: :func:`sitl.mavlink.scan.scan`'s table.
 STANDARD = table((_SP_ID, _CMD_ID))
+#: The ids :func:`serve_standard` sends (their CRC extras, for signing).
+_SENT = table((*sorted(HOT_IDS), mavlink.MAVLINK_MSG_ID_COMMAND_ACK))
 
 
 def buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -122,21 +134,59 @@ def buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarra
 
 
 @njit(cache=True, error_model="numpy")
-def read_standard(data: np.ndarray, sysid: int, serve: np.ndarray) -> bool:
+def _signed_pair(data: np.ndarray, frames: np.ndarray, s, streams: np.ndarray) -> tuple:
+    """Whether the two signed frames ``frames[:2]`` of ``data`` (the setpoint and the grant)
+    are of one stream of the table ``streams`` and their CRCs and signatures hold with the API
+    link's :data:`sitl.mavlink.signatures.SIGN` record ``s``, with timestamps newer than the
+    stream's, in order: ``(the stream's row, the grant's timestamp)``, the row -1 if not. If
+    they hold their ends are moved before their signatures (for
+    :func:`sitl.mavlink.scan.payload`); nothing else changes."""
+    f_sp, f_cmd = frames[0], frames[1]
+    stream = stream_of(data, f_sp.start, f_sp.end)
+    if stream_of(data, f_cmd.start, f_cmd.end) != stream:
+        return -1, 0
+    row = stream_row(streams, stream)
+    if row < 0:
+        return -1, 0  # a new stream: the general path's rules (sitl.mavlink.signing)
+    first = check_frame(data, f_sp.start, f_sp.end, _SP_EXTRA, s.key, streams[row].stamp)
+    if first < 0:
+        return -1, 0
+    last = check_frame(data, f_cmd.start, f_cmd.end, _CMD_EXTRA, s.key, first)
+    if last < 0:
+        return -1, 0
+    f_sp.end -= SIGNATURE_SIZE
+    f_cmd.end -= SIGNATURE_SIZE
+    return row, last
+
+
+@njit(cache=True, error_model="numpy")
+def read_standard(data: np.ndarray, sysid: int, serve: np.ndarray, signs: np.ndarray,
+                  streams: np.ndarray) -> bool:
     """Whether ``data`` is exactly the standard datagram (module docstring) for system
     ``sysid``, with an accepted setpoint; its values into the :data:`SERVE` record
-    ``serve[0]``."""
+    ``serve[0]``. ``signs``: both links' :data:`sitl.mavlink.signatures.SIGN` records; with
+    signing on the API link both frames must be signed, of a known stream, newer than its
+    last (``streams``: the vehicle's stream table) and hold: then they are accepted (the
+    stream, the link's counters and timestamp move on, as the general path moves them)."""
     sv = serve[0]
     frames = np.empty(3, FRAME)
     if scan(data, STANDARD, frames) != 2:
         return False
     f_sp, f_cmd = frames[0], frames[1]
-    if f_sp.status != OK or f_sp.id != _SP_ID or f_cmd.status != OK or f_cmd.id != _CMD_ID:
+    s = signs[0]
+    status = SIGNED if s.on else OK
+    if f_sp.status != status or f_sp.id != _SP_ID or f_cmd.status != status \
+            or f_cmd.id != _CMD_ID:
         return False
     station = sv.station
     if station[0] >= 0 and not (f_sp.src == f_cmd.src == station[0]
                                 and (station[1] < 0 or f_sp.comp == f_cmd.comp == station[1])):
         return False  # another sender: the general path decides (sitl.mavlink.admission)
+    row, stamp = -1, 0
+    if s.on:
+        row, stamp = _signed_pair(data, frames, s, streams)
+        if row < 0:
+            return False
     sp, cmd = np.empty(_SP_SIZE, np.uint8), np.empty(_CMD_SIZE, np.uint8)
     payload(data, f_sp, sp)
     payload(data, f_cmd, cmd)
@@ -151,6 +201,8 @@ def read_standard(data: np.ndarray, sysid: int, serve: np.ndarray) -> bool:
     vals = sp[4:48].copy().view(np.float32).astype(np.float64)
     if not decode_target(int(sp[48] | sp[49] << 8), vals, sv.target):
         return False
+    if s.on:
+        accept_frames(signs, 0, streams, row, stamp, 2)
     sv.frame = sp[52]
     if sp[52] == LOCAL_NED:
         to_enu(sv.target)
@@ -171,16 +223,19 @@ def _log(tlog: np.ndarray, pos: int, stamp_us: int, frame: np.ndarray) -> int:
 
 
 @njit(cache=True, error_model="numpy")
-def _fits(rec: np.ndarray, n_rec: int, tlog_used: int) -> bool:
+def _fits(rec: np.ndarray, n_rec: int, tlog_used: int, signs: np.ndarray) -> bool:
     """Whether the frames of the records ``rec[:n_rec]`` (and the ACK on the API link) fit one
-    datagram per link (:data:`WIRE_BYTES`), and their tlog records :data:`TLOG_BYTES`."""
+    datagram per link (:data:`WIRE_BYTES`), and their tlog records :data:`TLOG_BYTES`; on a
+    link that signs (``signs``) each frame with its signature."""
     size = np.zeros(2, np.int64)
     logged = np.zeros(2, np.int64)
-    size[0], logged[0] = _ACK_FRAME, tlog_used + 8 + _ACK_FRAME
+    ack = _ACK_FRAME + (SIGNATURE_SIZE if signs[0].on else 0)
+    size[0], logged[0] = ack, tlog_used + 8 + ack
     for i in range(n_rec):
         r = rec[i]
-        size[r.link] += r.stop - r.start
-        logged[r.link] += r.stop - r.start + 8 * r.count
+        more = r.count * SIGNATURE_SIZE if signs[r.link].on else 0
+        size[r.link] += r.stop - r.start + more
+        logged[r.link] += r.stop - r.start + more + 8 * r.count
     return (size[0] <= WIRE_BYTES and size[1] <= WIRE_BYTES and logged[0] <= TLOG_BYTES
             and logged[1] <= TLOG_BYTES)
 
@@ -189,7 +244,8 @@ def _fits(rec: np.ndarray, n_rec: int, tlog_used: int) -> bool:
 def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np.ndarray,
                    out: np.ndarray, api_last: np.ndarray, ob: np.ndarray, state: np.ndarray,
                    setpoint: np.ndarray, air: np.ndarray, gains: np.ndarray, clear: np.ndarray,
-                   geo: np.ndarray, tables: np.ndarray) -> int:
+                   geo: np.ndarray, tables: np.ndarray, signs: np.ndarray,
+                   streams: np.ndarray) -> int:
     """Serve the datagram ``data`` if it is the standard one (module docstring) and the
     vehicle is in the steady regime; returns :data:`SERVED`, :data:`PARTIAL`,
     :data:`DECLINED` or :data:`NOT_STANDARD`.
@@ -210,7 +266,7 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
     """
     sv, p = serve[0], run[0]
     t0 = p.tick
-    if not read_standard(data, sv.sysid, serve):
+    if not read_standard(data, sv.sysid, serve, signs, streams):
         return NOT_STANDARD
     if sv.frame != LOCAL_NED or p.idle_end < 0:
         return DECLINED
@@ -233,7 +289,7 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
                                      run, geo, tables, out, rec)
     sv.t0, sv.reached, sv.end, sv.records, sv.status = t0, t, end, n_rec, status
     sv.tlog_size[0] = used
-    if t < end or status != DONE or not _fits(rec, n_rec, used):
+    if t < end or status != DONE or not _fits(rec, n_rec, used, signs):
         return PARTIAL
     if p.write_row:
         row_ref_vel(ob)  # (Vehicle.stretches_ran)
@@ -244,15 +300,21 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
     sv.api_sent = 0
     for i in range(n_rec):
         r = rec[i]
-        link, a, b = r.link, r.start, r.stop
-        sv.wire[link, pos[link]:pos[link] + b - a] = out[a:b]
-        if log:
-            stamp, start = epoch + int(np.rint(r.tick * tick_us)), a
-            for j in range(r.count):
-                stop = a + r.ends[j]
-                logged[link] = _log(sv.tlog[link], logged[link], stamp, out[start:stop])
-                start = stop
-        pos[link] += b - a
+        link, a = r.link, r.start
+        wire, signed, stamp = sv.wire[link], signs[link].on, epoch + int(np.rint(r.tick * tick_us))
+        start = a
+        for j in range(r.count):
+            stop = a + r.ends[j]
+            at = pos[link]
+            after = at + stop - start
+            wire[at:after] = out[start:stop]
+            if signed:
+                after = sign_frame(wire, at, after, _SENT[entry(_SENT, r.ids[j])].extra,
+                                   signs[link])
+            if log:
+                logged[link] = _log(sv.tlog[link], logged[link], stamp, wire[at:after])
+            pos[link] = after
+            start = stop
         frames[link] += r.count
         if link == 0:
             api_last[0] = r
@@ -260,6 +322,8 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
     a = pos[0]
     pos[0] = frame_ack(sv.wire[0], a, CMD_LOCKSTEP_GRANT, _ACCEPTED, end & TICKS_MASK,
                        sv.grant_src, sv.grant_comp, p.seq[0], p.sys[0], p.comp[0])
+    if signs[0].on:
+        pos[0] = sign_frame(sv.wire[0], a, pos[0], ACK_EXTRA, signs[0])
     p.seq[0] = (p.seq[0] + 1) & 0xFF
     frames[0] += 1
     if log:
@@ -282,7 +346,7 @@ def _now_ns(ts: np.ndarray) -> int:
 def serve_loop(serve: np.ndarray, run: np.ndarray, rec: np.ndarray, out: np.ndarray,
                api_last: np.ndarray, ob: np.ndarray, state: np.ndarray, setpoint: np.ndarray,
                air: np.ndarray, gains: np.ndarray, clear: np.ndarray, geo: np.ndarray,
-               tables: np.ndarray) -> int:
+               tables: np.ndarray, signs: np.ndarray, streams: np.ndarray) -> int:
     """Receive the API link's datagrams and serve them with :func:`serve_standard`, sending
     each link's datagram (``sendto`` to ``addr[link]``, a ``struct sockaddr_in``), until one is
     not served (its status is returned, the datagram in ``buf``) or :data:`IDLE`,
@@ -325,7 +389,7 @@ def serve_loop(serve: np.ndarray, run: np.ndarray, rec: np.ndarray, out: np.ndar
         if sv.latency:  # (to the start of the grant's first tick, in serve_standard)
             sv.lats[sv.latencies] = 1e-9 * (_now_ns(ts) - received)
         status = serve_standard(buf[:n], serve, run, rec, out, api_last, ob, state, setpoint,
-                                air, gains, clear, geo, tables)
+                                air, gains, clear, geo, tables, signs, streams)
         if status != SERVED:
             return status
         t = sv.reached

@@ -58,7 +58,7 @@ def frames_for(size: int) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _entry(tab: np.ndarray, mid: int) -> int:
+def entry(tab: np.ndarray, mid: int) -> int:
     """The row of ``mid`` in ``tab``, -1 if none."""
     for k in range(tab.shape[0]):
         if tab[k].id == mid:
@@ -94,7 +94,7 @@ def scan(data: np.ndarray, tab: np.ndarray, frames: np.ndarray) -> int:
             elif flags:
                 f.status = SIGNED
             else:
-                k = _entry(tab, f.id)
+                k = entry(tab, f.id)
                 if k < 0:
                     f.status = UNCHECKED
                 elif crc16(data, i + 1, end - CRC_SIZE, tab[k].extra) \

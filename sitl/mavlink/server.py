@@ -204,13 +204,14 @@ class MavlinkServer(SteadyServing, TickRunner):
     def poll_one(self, ep: Endpoint) -> int | None:
         """Read and handle one datagram (UDP) or read (TCP) waiting on ``ep``; how many
         messages it held, None if nothing was waiting."""
-        if ep is self._fast_ep and ep.parser.signing.secret_key is None:
+        if ep is self._fast_ep:
             if self.serves_steady:
                 return self._after_serve(self._serve_steady(0, 0.0))
             data = ep.recv()
             if data is None:
                 return None
-            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._serve):
+            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._serve,
+                                  self._signs, self.signed_streams.rows):
                 return self._handle_standard(ep, data)
             return self.handle_datagram(ep, *ep.parse(data))
         data = ep.recv()

@@ -41,8 +41,8 @@ class SteadyServing:
         steady-grant kernel (:func:`sitl.mavlink.fastpath.serve_loop`) as long as it serves them,
         the
         rest here. False (nothing done) where the loop cannot read the API link (not
-        :attr:`serves_steady`, an incoming signing key)."""
-        if not self.serves_steady or self.api.parser.signing.secret_key is not None:
+        :attr:`serves_steady`)."""
+        if not self.serves_steady:
             return False
         status = self._serve_steady(max(1, round(wait_ms)), until_s)
         if status == fast.GCS_READY:
@@ -56,9 +56,8 @@ class SteadyServing:
         API link, no wait), then the Python state of what it served (:meth:`_sync_served`);
         returns its status."""
         v, sv = self.v, self._serve[0]
-        a, g = self.api.mav, self.gcs.mav
         idle_end = v.grant_idle_end()
-        if a.signing.sign_outgoing or g.signing.sign_outgoing or self.api.queued or self.gcs.queued:
+        if self.api.queued or self.gcs.queued:
             idle_end = -1  # (not steady: declined)
         offboard = v.mode == vh.MODE_OFFBOARD
         self.set_run(v.ticks, 0, idle_end, offboard, (1, 1))
@@ -66,7 +65,8 @@ class SteadyServing:
         sv["loss"] = idle_end - v.ticks if offboard and idle_end >= 0 else -1
         status = fast.serve_loop(self._serve, self._run, self._rec, self._out, self._api_last,
                                  v.ob, v.state, v.setpoint, v.air, v.gains, v.clear_params,
-                                 self.telemetry.geo, self._tables)
+                                 self.telemetry.geo, self._tables, self._signs,
+                                 self.signed_streams.rows)
         if sv["served"]:
             self._sync_served()
         return status

@@ -179,10 +179,13 @@ def check_frame(data: np.ndarray, start: int, end: int, extra: int, key: np.ndar
 
 
 @njit(cache=True, error_model="numpy")
-def accept_frames(s, streams: np.ndarray, row: int, stamp: int, n: int) -> None:
-    """``n`` frames of the stream in row ``row`` of ``streams`` accepted, the last with
-    timestamp ``stamp``: what pymavlink's check of each does (the stream's timestamp, the
-    link's signature counters, its next timestamp at least ``stamp``)."""
+def accept_frames(signs: np.ndarray, link: int, streams: np.ndarray, row: int, stamp: int,
+                  n: int) -> None:
+    """``n`` frames of the stream in row ``row`` of ``streams`` accepted on the link whose
+    :data:`SIGN` record is ``signs[link]``, the last with timestamp ``stamp``: what
+    pymavlink's check of each does (the stream's timestamp, the link's signature counters,
+    its next timestamp at least ``stamp``)."""
+    s = signs[link]
     streams[row].stamp = stamp
     s.sig_count += n
     s.goodsig_count += n

@@ -32,7 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.errors import ConfigError
-from sitl.mavlink.signatures import SIGN, STREAM
+from sitl.mavlink.signatures import SIGN, STREAM, accept_frames, stream_row
 
 KEY_SIZE = 32  #: bytes of a MAVLink 2 signing key
 #: unsigned messages a signing link still accepts (the specification's RADIO_STATUS)
@@ -112,6 +112,21 @@ class StreamTable(MutableMapping):
 
     def __len__(self) -> int:
         return len(self._row)
+
+    def sole(self, system: int, component: int) -> tuple[int, int]:
+        """The one stream of ``system``:``component`` (its key in :attr:`rows`, its last
+        timestamp); ``(-1, 0)`` if it has none or several."""
+        found = [(link_id << 16 | s << 8 | c, self[link_id, s, c])
+                 for link_id, s, c in self._row if s == system and c == component]
+        return found[0] if len(found) == 1 else (-1, 0)
+
+    def accept(self, signing: LinkSigning, stream: int, stamp: int, frames: int) -> None:
+        """``frames`` frames of ``stream`` (a key of :attr:`rows`) that compiled code checked
+        accepted on the link of ``signing``, the last with timestamp ``stamp``
+        (:func:`sitl.mavlink.signatures.accept_frames`)."""
+        row = stream_row(self.rows, stream)
+        if row >= 0:
+            accept_frames(signing.record, 0, self.rows, row, stamp, frames)
 
 
 def _record_field(name: str) -> property:

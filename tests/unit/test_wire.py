@@ -112,7 +112,7 @@ def _general(data: bytes) -> tuple[list, int]:
 
 def _scan(data: bytes):
     answer = np.zeros(1, ANSWER)
-    found = scan_answer(np.frombuffer(data, np.uint8), SYSID, answer, 0)
+    found = scan_answer(np.frombuffer(data, np.uint8), SYSID, answer, 0, buffers(1)[0])
     a = answer[0].tolist()
     return found, np.array([a[0], *a[8:]], np.int64), np.array(a[1:8])
 
