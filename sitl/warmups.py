@@ -203,7 +203,6 @@ KERNELS: dict[str, dict[str, str]] = {
     "sitl.mavlink.hotframes._values": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes._yaw_enu": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes.pack_hot": {VEHICLE: _TELEMETRY},
-
     "sitl.mavlink.scan.entry": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.scan.payload": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.scan.scan": {VEHICLE: _LINK, STATION: _LINKS},
