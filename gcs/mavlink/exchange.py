@@ -7,7 +7,7 @@ collect step, over the buffers of one factory.
 one step of the wait for the answers: ``poll`` over the links still waiting, then for a
 readable link either one ``recvfrom`` and :func:`gcs.mavlink.wire.scan_answer` of its datagram
 (with the check that its COMMAND_ACK finishes the link's grant) or, for a link the compiled
-reader cannot read (a stream connection, a signing key, no single peer), only the news that
+reader cannot read (a stream connection, no single peer), only the news that
 it is readable, for the link's own reader. It releases the GIL, so the bus's Zenoh callbacks
 run while it waits. The buffers: one :data:`LINK` row per link, the ``struct pollfd`` array and
 one :data:`IO` record, all made by :func:`buffers` (the group, the warm-up).

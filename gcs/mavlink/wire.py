@@ -11,11 +11,13 @@ grant's COMMAND_ACK):
   ignore bit and goes out as 0; acceleration and yaw rate always ignored; a NaN heading keeps
   it). Every setpoint the station sends, compiled or through pymavlink, is converted here.
 * :func:`frame_datagram` frames a link's datagram (the setpoint, the grant, or both; frames of
-  :func:`sitl.mavlink.framing.frame_payload`) into its :data:`gcs.mavlink.exchange.LINK` row.
-* :func:`scan_answer` reads a datagram only if every frame in it is an unsigned MAVLink 2
-  frame of LOCAL_POSITION_NED, ATTITUDE or COMMAND_ACK (at most one of each) from the vehicle,
-  with a valid CRC (:func:`sitl.mavlink.scan.scan`); anything else (a heartbeat, a STATUSTEXT,
-  garbage, a signed or bad frame) is declined whole, for the general reader. Values are those
+  :func:`sitl.mavlink.framing.frame_payload`, signed on a signing link) into its
+  :data:`gcs.mavlink.exchange.LINK` row.
+* :func:`scan_answer` reads a datagram only if every frame in it is a MAVLink 2 frame of
+  LOCAL_POSITION_NED, ATTITUDE or COMMAND_ACK (at most one of each) from the vehicle, with a
+  valid CRC (:func:`sitl.mavlink.scan.scan`), unsigned, or on a signing link signed and
+  checked (:mod:`sitl.mavlink.signatures`); anything else (a heartbeat, a STATUSTEXT,
+  garbage, a bad frame or signature) is declined whole, for the general reader. Values are those
   pymavlink decodes (float32 fields as their exact float64, short payloads padded, long ones
   truncated).
 """

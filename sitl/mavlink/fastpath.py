@@ -3,14 +3,17 @@
 (:func:`serve_standard`, the steady-grant kernel).
 
 Every outer tick a lockstep station sends each vehicle one datagram: a
-SET_POSITION_TARGET_LOCAL_NED and the time grant (COMMAND_LONG MAV_CMD_USER_1), unsigned
-MAVLink 2 (docs/sitl.md "Lockstep protocol"). :func:`read_standard` recognises exactly that
+SET_POSITION_TARGET_LOCAL_NED and the time grant (COMMAND_LONG MAV_CMD_USER_1), MAVLink 2,
+signed on a signing link (docs/sitl.md "Lockstep protocol"; the signatures checked and made
+by :mod:`sitl.mavlink.signatures`). :func:`read_standard` recognises exactly that
 datagram with the project's frame reader (:func:`sitl.mavlink.scan.scan`: no unknown
 incompatibility flags, CRC-16/MCRF4XX with the CRC extra, trailing-zero truncated payloads
 padded, longer ones truncated), checks that both frames are addressed to us and decodes the
 setpoint with :func:`sitl.mavlink.setpoints.decode_target`; in the usual frame,
 MAV_FRAME_LOCAL_NED, it also converts it to ENU (:func:`sitl.mavlink.setpoints.to_enu`).
-Anything else (other or more frames, signing, a bad CRC, garbage, another target, another
+Anything else (other or more frames, unsigned frames on a signing link or signed ones on
+another, a signature that does not hold or is not newer than its known stream's, a bad CRC,
+garbage, another target, another
 command, a setpoint the decoder rejects) is not the standard datagram and takes the general
 path, which reads, rejects and reports it.
 
@@ -252,8 +255,10 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
 
     ``serve``, ``run``, ``rec``, ``out``, ``api_last``: :func:`buffers`, with ``run.tick`` the
     tick count, ``run.idle_end`` :meth:`sitl.vehicle.vehicle.Vehicle.grant_idle_end` (-1: not
-    steady: declined), ``run.write_row`` Offboard, both links able to pack hot frames (no
-    signing); ``ob``: ``Vehicle.ob``; the rest :func:`sitl.mavlink.stretches.run_stretches`'s.
+    steady: declined), ``run.write_row`` Offboard, both links able to pack hot frames; ``signs``,
+    ``streams``: both links' signing records and the stream table (:func:`read_standard`; a
+    signing link's frames are signed as they go into its datagram); ``ob``: ``Vehicle.ob``;
+    the rest :func:`sitl.mavlink.stretches.run_stretches`'s.
     Declined (nothing changed): a setpoint in another frame or not a whole row, a grant with
     no tick to run or refused. Then it stores the setpoint and writes the tlog records of both
     received frames into ``tlog[0]`` and runs the grant's ticks; if they did not all run in

@@ -21,10 +21,10 @@ datagram, never the process.
 
 Who may command it is :class:`sitl.mavlink.admission.Admission`'s to say (refused senders are
 counted, commands answered DENIED); with a signing key (:mod:`sitl.mavlink.signing`) both links
-sign and accept only signed frames, which the compiled paths leave to the general one (its
-reader verifies them), newer than the last of their stream in one timestamp table of both
-links (a frame replayed on the other link is refused), and SETUP_SIGNING changes the key of
-both links.
+sign and accept only signed frames (the compiled paths check the standard datagram's,
+:mod:`sitl.mavlink.signatures`, the general reader the rest), newer than the last of their
+stream in one timestamp table of both links (a frame replayed on the other link is refused),
+and SETUP_SIGNING changes the key of both links.
 """
 
 from __future__ import annotations
