@@ -9,7 +9,8 @@ finite or does not fit float32) for the rest, both datagrams in one write.
 :meth:`LinkGroup.finish` is the one collector: :func:`gcs.mavlink.exchange.next_answer` over
 every link still waiting, the compiled reader for the lockstep answers, the link's own reader
 for whatever the scan declines or cannot read (a heartbeat, a STATUSTEXT, another sender, a
-new signed stream, a stream connection), unanswered grants resent. The group uses only the links' public surface (:class:`Exchanged`).
+new signed stream, a stream connection), unanswered grants resent.
+The group uses only the links' public surface (:class:`Exchanged`).
 
 Resends: a grant with an end tick is resent after ``link.grant_resend_s``; an ``adaptive``
 group (the station's) resends sooner, after :data:`RESEND_FACTOR` times its typical answer
