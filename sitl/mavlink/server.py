@@ -21,10 +21,10 @@ datagram, never the process.
 
 Who may command it is :class:`sitl.mavlink.admission.Admission`'s to say (refused senders are
 counted, commands answered DENIED); with a signing key (:mod:`sitl.mavlink.signing`) both links
-sign and accept only signed frames, which the compiled paths leave to the general one (its
-reader verifies them), newer than the last of their stream in one timestamp table of both
-links (a frame replayed on the other link is refused), and SETUP_SIGNING changes the key of
-both links.
+sign and accept only signed frames (the compiled paths check the standard datagram's,
+:mod:`sitl.mavlink.signatures`, the general reader the rest), newer than the last of their
+stream in one timestamp table of both links (a frame replayed on the other link is refused),
+and SETUP_SIGNING changes the key of both links.
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ from sitl.mavlink.ftp import FtpService
 from sitl.mavlink.missions import MissionService
 from sitl.mavlink.parameters import ParamService
 from sitl.mavlink.serving import SteadyServing
+from sitl.mavlink.signatures import SIGN
 from sitl.mavlink.streams import API, GCS, SCHEDULE, StreamSchedule
 from sitl.mavlink.telemetry import Telemetry
 from sitl.mavlink.ticks import TickRunner
@@ -126,7 +127,9 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.gcs = link("gcs", gcs_url, GCS)
         self.links = (self.api, self.gcs)
         #: the last signed timestamp per stream (link id, system, component), of both links
-        self.signed_streams: dict[tuple[int, int, int], int] = {}
+        self.signed_streams = signing.StreamTable()
+        #: both links' signing state (sitl.mavlink.signatures.SIGN), API first
+        self._signs = np.zeros(2, SIGN)
         self.admission = admission or Admission()
         self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
@@ -201,13 +204,14 @@ class MavlinkServer(SteadyServing, TickRunner):
     def poll_one(self, ep: Endpoint) -> int | None:
         """Read and handle one datagram (UDP) or read (TCP) waiting on ``ep``; how many
         messages it held, None if nothing was waiting."""
-        if ep is self._fast_ep and ep.parser.signing.secret_key is None:
+        if ep is self._fast_ep:
             if self.serves_steady:
                 return self._after_serve(self._serve_steady(0, 0.0))
             data = ep.recv()
             if data is None:
                 return None
-            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._serve):
+            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._serve,
+                                  self._signs, self.signed_streams.rows):
                 return self._handle_standard(ep, data)
             return self.handle_datagram(ep, *ep.parse(data))
         data = ep.recv()
@@ -291,7 +295,7 @@ class MavlinkServer(SteadyServing, TickRunner):
         streams' timestamps in one table (:attr:`signed_streams`)."""
         for link_id, ep in enumerate(self.links):
             signing.sign_link(ep.conn, ep.parser, key, link_id, initial_timestamp,
-                              self.signed_streams)
+                              self.signed_streams, self._signs[link_id:link_id + 1])
         self.signing_key = key
 
     def _on_setup_signing(self, ep: Endpoint, msg) -> None:
