@@ -1,7 +1,10 @@
 # One image for every qswarm role: vehicles (`qswarm vehicles`), ground stations (`qswarm gcs`),
 # the whole run (`qswarm run`) and a Zenoh router (`qswarm router`).
 # Build from the repository root:  docker build -f docker/Dockerfile -t qswarm .
-FROM python:3.11-slim
+# BASE: an image with Python 3.11 and pip; where no registry is reachable, docker/base-image.sh
+# makes one from Debian's packages (--build-arg BASE=qswarm-base:bookworm --network host).
+ARG BASE=python:3.11-slim
+FROM ${BASE}
 
 WORKDIR /app
 COPY pyproject.toml README.md ./

@@ -1,4 +1,4 @@
-"""docker/: no Docker engine runs here, so check what can be checked without one: every
+"""docker/ without a Docker engine (tests/e2e/test_compose.py runs the containers): every
 service's command parses with the real ``qswarm`` command line, the vehicle hosts send their
 API links to the station that flies those vehicles, every vehicle is flown exactly once, the
 namespace layout (:mod:`gcs.bench.layout`) is the compose file's, the ``zenohd`` override
@@ -18,21 +18,15 @@ from gcs.bench.hosts import compose_commands
 from gcs.bench.layout import SERVICES, STATIONS, VEHICLE_HOSTS, scaled_commands
 from gcs.bus.config import LEASE_MS
 from gcs.cli.main import SUBCOMMANDS, _entry_points
+from tests.containers import ComposeLoader
 
 DOCKER = Path(__file__).resolve().parents[2] / "docker"
-
-
-class _ComposeLoader(yaml.SafeLoader):
-    """YAML with compose's ``!reset`` tag (an override that clears a merged value)."""
-
-
-_ComposeLoader.add_constructor("!reset", lambda loader, node: "!reset")
 
 
 def _load(name: str) -> dict:
     text = (DOCKER / name).read_text()
     text = re.sub(r"\$\{(\w+):-([^}]*)\}", r"\2", text)  # compose's default substitution
-    return yaml.load(text, Loader=_ComposeLoader)["services"]
+    return yaml.load(text, Loader=ComposeLoader)["services"]
 
 
 def services() -> dict:
