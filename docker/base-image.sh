@@ -10,7 +10,7 @@
 #   docker/base-image.sh [NAME]        # as root; NAME defaults to qswarm-base:bookworm
 #   docker build --network host --build-arg BASE=qswarm-base:bookworm -f docker/Dockerfile -t qswarm .
 #
-# Needs debootstrap and a running Docker engine; about 1 minute and 300 MB.
+# Needs debootstrap and a running Docker engine; 3 minutes (mostly downloads), an image of 191 MB.
 set -eu
 name=${1:-qswarm-base:bookworm}
 

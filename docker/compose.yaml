@@ -3,6 +3,8 @@
 #
 #   docker compose -f docker/compose.yaml up --build --abort-on-container-exit
 #
+# (Where the Docker engine reaches no image registry: docs/ground-station.md, "Without an
+# image registry".)
 # vehicles-a (sysids 1-3) sends its API links to gcs-a, vehicles-b (4-5) to gcs-b; both
 # stations share neighbour states through the router and keep each other in lockstep through
 # it (docs/ground-station.md). Every vehicle's ground-control link goes to the Docker host's
