@@ -22,6 +22,7 @@ import time
 from contextlib import ExitStack
 
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
+from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
     add_scenario_arguments,
     add_scheduling_arguments,
@@ -52,7 +53,8 @@ def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed", type=float, default=1.0, help="realtime speed factor (default 1)"
     )
     parser.add_argument(
-        "--swarm", default="qswarm", help="swarm id: the bus key prefix (default qswarm)"
+        "--swarm", default=DEFAULT_SWARM,
+        help=f"swarm id: the bus key prefix (default {DEFAULT_SWARM})"
     )
     add_zenoh_arguments(parser)
     add_station_arguments(parser)
@@ -126,9 +128,13 @@ def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
         "connections, else udpin:0.0.0.0:14540+SYSID-1, PX4's SITL convention)",
     )
     parser.add_argument(
+        "--stations", metavar="FILE", default=None,
+        help="station layout (qswarm stations): a vehicle's bus states count only when "
+        "signed with its station's key; default --vehicles: this station's (docs/safety.md)")
+    parser.add_argument(
         "--rearm", action="store_true",
-        help="arm and fly vehicles found landed away from their starts (a mission flown "
-        "before) without asking")
+        help="arm and fly vehicles found on the ground farther than start_tolerance_m from "
+        "their starts (a mission flown before) from where they stand, without asking")
 
 
 class Progress:
@@ -204,10 +210,11 @@ def run(args: argparse.Namespace) -> int:
 
     progress = Progress(args.quiet)
     extra: dict = {}
+    trajectory = None
     if args.engine == "sitl":
         from gcs.station.launcher import fly_sitl
 
-        with _partial_on_exit(folder, res, args, "sitl", progress):
+        with _partial_on_exit(folder, res, args, "sitl", progress) as trajectory:
             flight, report = fly_sitl(
                 res,
                 progress,
@@ -224,13 +231,14 @@ def run(args: argparse.Namespace) -> int:
                 lockstep_lost_after_s=args.lockstep_lost_after,
                 signing_key=args.signing_key,
                 allow_commands_from=args.allow_commands_from,
+                trajectory=trajectory,
             )
         extra = report.as_dict()
     else:
         if args.clock != "lockstep":
             raise ConfigError("--clock", args.clock, "the in-process engine runs lockstep only")
         flight = fly(res, progress)
-    return _finish(folder, res, flight, args, args.engine, extra, progress)
+    return _finish(folder, res, flight, args, args.engine, extra, progress, trajectory)
 
 
 def run_gcs(args: argparse.Namespace) -> int:
@@ -244,20 +252,20 @@ def run_gcs(args: argparse.Namespace) -> int:
     _check_clock(args)
     compile_kernels((STATION, METRICS), res=res)
     sysids = list(range(1, res.n_vehicles + 1))
-    own = args.vehicles or sysids
+    key = read_key(args.signing_key)
+    own, pinned = bus_owners(args, key, sysids)
     if not set(own) <= set(sysids):
         raise ConfigError("--vehicles", ",".join(map(str, own)), f"scenario has {sysids}")
     urls = vehicle_urls(res, args.connect)
     folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
     _check_out(folder)
-    key = read_key(args.signing_key)
     if key is None:
         from sitl.mavlink.signing import unsigned_line
 
         print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
     progress = Progress(args.quiet)
     with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
-                                                {"own_vehicles": own}):
+                                                {"own_vehicles": own}) as trajectory:
         bus = stack.enter_context(
             Bus(
                 zenoh_config_from_args(args),
@@ -265,6 +273,7 @@ def run_gcs(args: argparse.Namespace) -> int:
                 own=own,
                 time_base="sim" if args.clock == "lockstep" else "wall",
                 key=key,
+                pinned=pinned,
             )
         )
         links: dict = {}
@@ -275,13 +284,13 @@ def run_gcs(args: argparse.Namespace) -> int:
             flight, report = fly_station(
                 res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
                 leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
-                lockstep_lost_after_s=args.lockstep_lost_after,
+                lockstep_lost_after_s=args.lockstep_lost_after, trajectory=trajectory,
             )
         except LinkError:  # a vehicle that cannot start: any that took off is left holding;
             leave_safe(list(links.values()))  # then the partial run folder and one line, exit 3
             raise
     extra = report.as_dict() | {"own_vehicles": own}
-    return _finish(folder, res, flight, args, "gcs", extra, progress)
+    return _finish(folder, res, flight, args, "gcs", extra, progress, trajectory)
 
 
 def _connect(stack, res: ResolvedScenario, own, urls, args, links: dict, key) -> None:
@@ -309,18 +318,20 @@ def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
 @contextlib.contextmanager
 def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
                      extra: dict | None = None):
-    """Whatever ends the flight early: the run folder of what was flown (``completed:
-    false``, the reason), one line, then the exit code it calls for."""
+    """The flight's trajectory file (:class:`gcs.sim.run_folder.TrajectoryFile`, written
+    while flying); whatever ends the flight early: the run folder of what was flown
+    (``completed: false``, the reason), one line, then the exit code it calls for."""
     from gcs.mavlink.errors import LinkError
-    from gcs.sim.run_folder import write_partial
+    from gcs.sim.run_folder import TrajectoryFile, write_partial
     from gcs.station.loop import FlightInterruptedError
 
+    trajectory = TrajectoryFile(folder)
     try:
-        yield
+        yield trajectory
     except FlightInterruptedError as exc:
         progress.done()
         write_partial(folder, res, exc.flight, engine, exc.reason,
-                      exc.report.as_dict() | exc.extra | (extra or {}))
+                      exc.report.as_dict() | exc.extra | (extra or {}), trajectory=trajectory)
         print(f"qswarm: flight ended early ({exc.reason}); partial run folder: {folder}",
               file=sys.stderr, flush=True)
         raise SystemExit(exc.exit_code) from None
@@ -336,6 +347,24 @@ def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
         raise
 
 
+def bus_owners(args: argparse.Namespace, key: bytes | None,
+               sysids: list[int]) -> tuple[list[int], dict[int, bytes] | None]:
+    """``qswarm gcs``'s own vehicles and the bus key pinned to each vehicle, from
+    ``--stations`` (:mod:`gcs.bus.stations`); without it none pinned, said in one line when
+    other stations fly some of the vehicles."""
+    if args.stations is None:
+        own = args.vehicles or sysids
+        if set(own) != set(sysids):
+            print("qswarm gcs: bus owners not pinned (no --stations FILE): the first session "
+                  "to claim a vehicle speaks for it (docs/safety.md)", file=sys.stderr)
+        return own, None
+    from gcs.bus.stations import load_layout, pinned, station_vehicles
+
+    stations = load_layout(args.stations)
+    own = station_vehicles(args.stations, stations, key, args.signing_key, args.vehicles)
+    return own, pinned(stations)
+
+
 def read_key(path: str | None) -> bytes | None:
     """The swarm's signing key from ``--signing-key FILE`` (None without the flag)."""
     if path is None:
@@ -345,12 +374,14 @@ def read_key(path: str | None) -> bytes | None:
     return read_key_file(path)
 
 
-def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress) -> int:
+def _finish(folder, res, flight, args, engine: str, extra: dict, progress: Progress,
+            trajectory=None) -> int:
     from gcs.sim.run_folder import RunFolderError, flight_metrics, summary, write_run
 
     progress.done()
     try:
-        result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra)
+        result = write_run(folder, res, flight, engine, plots=not args.no_plots, extra=extra,
+                           trajectory=trajectory)
     except RunFolderError:  # what was flown is still shown (one line follows, exit 4)
         if len(flight.t_s):
             print_summary(summary(res, flight, flight_metrics(res, flight), engine))

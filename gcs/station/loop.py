@@ -64,13 +64,16 @@ import numpy as np
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, hold_setpoint
 from gcs.mavlink.client import poll_all
+from gcs.mavlink.errors import LinkError
 from gcs.mavlink.startup import leave_safe
 from gcs.sim.engine import Flight
+from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
 from gcs.station.record import Record
 from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
+from sitl.errors import ConfigError
 from sitl.warmups import STATION, warm
 
 Clock = Literal["lockstep", "realtime"]
@@ -120,8 +123,10 @@ class FlightInterruptedError(Exception):
 
 
 def say(text: str) -> None:
-    """A station event on stderr, one line."""
-    print(f"qswarm: {text}", file=sys.stderr, flush=True)
+    """A station event on stderr, one line of its own (on a terminal it first clears the
+    refreshing progress line, which the next refresh draws again below it)."""
+    clear = "\r\033[K" if sys.stderr.isatty() else ""
+    print(f"{clear}qswarm: {text}", file=sys.stderr, flush=True)
 
 
 def fly_station(
@@ -139,6 +144,7 @@ def fly_station(
     lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S,
     events: Callable[[str], None] = say,
     safe_mode: str | None = "hold",
+    trajectory: TrajectoryFile | None = None,
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
     mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
@@ -147,13 +153,14 @@ def fly_station(
     events) and the schedule report (with the losses, ``lost_vehicles``); raises
     :class:`FlightInterruptedError` when it ends early. However it ends, every own vehicle is
     then left in ``safe_mode`` (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops
-    the vehicles itself)."""
+    the vehicles itself). ``trajectory``: the run folder's trajectory file, written while
+    flying (:class:`gcs.sim.run_folder.TrajectoryFile`)."""
     links = [agent.link for agent in agents]
     for link in links:
         link.watch(None if clock == "lockstep" else lost_after_s)
     station = _Station(res, agents, bus, list(sysids), clock, speed, progress,
                        watches or {}, leader_policy, lost_after_s, lockstep_lost_after_s,
-                       events)
+                       events, trajectory)
     try:
         return station.fly()
     except BaseException as exc:
@@ -167,7 +174,8 @@ class _Station:
     """One flight of :func:`fly_station`."""
 
     def __init__(self, res, agents, bus, sysids, clock, speed, progress, watches,
-                 leader_policy, lost_after_s, lockstep_lost_after_s, events) -> None:
+                 leader_policy, lost_after_s, lockstep_lost_after_s, events,
+                 trajectory) -> None:
         sc = res.scenario
         self.res, self.bus, self.sysids, self.clock, self.speed = res, bus, sysids, clock, speed
         self.progress, self.events = progress, events
@@ -182,7 +190,7 @@ class _Station:
         self.own = {a.sysid for a in agents}
         self.period = 1.0 / sc.outer_hz
         self.starts = [tuple(map(float, start)) for start in sc.starts_m]
-        self.record = Record(self.loop, res.n_vehicles)
+        self.record = Record(self.loop, res.n_vehicles, trajectory)
         self.together = AgentGroup(agents)
         self.tick, self.misses, self.max_late = 0, 0, 0.0
         self.wall_start = time.perf_counter()
@@ -291,8 +299,10 @@ class _Station:
         elif isinstance(exc, SystemExit):
             code = exc.code if isinstance(exc.code, int) else 1
             reason = "terminated (SIGTERM)" if code == 143 else f"exit {code}"
-        else:
-            reason, code = f"{type(exc).__name__}: {exc}", 1
+        elif isinstance(exc, LinkError | ConfigError):
+            reason, code = str(exc), 1
+        else:  # (a defect: its kind helps whoever reads the report)
+            reason, code = f"internal error ({type(exc).__name__}: {exc})", 1
         flight = self._flight(None)
         return FlightInterruptedError(reason, flight, self.report(len(self.record.t)),
                                  self.summary(), code)
@@ -405,11 +415,16 @@ class _Station:
     def _lose(self, losses: list[Loss]) -> None:
         """Take ``losses`` out of the formation: one line each, the survivors re-parented."""
         members = self.members
+        before = members.lost
         try:
             new = members.lose(losses)
         except ValueError:
             self.ending = "every vehicle is lost"
-            raise
+            for loss in sorted(losses, key=lambda x: x.sysid):
+                if loss.sysid not in before:
+                    self.events(f"vehicle {loss.sysid} lost at sim {loss.t_s:.2f} s "
+                                f"({loss.cause}); no vehicle is left")
+            raise LinkError("every vehicle of the formation is lost") from None
         if not new:
             return
         loop, rows = members.loop(), members.rows

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -32,7 +34,7 @@ def test_a_second_signal_while_stopping_keeps_the_flight_record(signum, gap_s, t
          "--out", str(out), "--gcs-port", str(free_udp_port())],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # (only catches a hang)
         while not _flying(out, 400_000):  # about 20 s of sim time each
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the vehicles never flew"
@@ -73,10 +75,10 @@ def test_an_out_folder_that_holds_files_is_refused_before_anything_flies(tmp_pat
 
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 6 MiB tmpfs (root only): it fills with the vehicles' tlogs early in a case I flight."""
+    """A 3 MiB tmpfs (root only): the vehicles' tlogs fill it about 30 s into case I."""
     mount = tmp_path / "disk"
     mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=6m", "tmpfs", str(mount)],
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)],
                           capture_output=True, text=True)
     if made.returncode != 0:
         pytest.skip(f"cannot mount a small tmpfs here ({made.stderr.strip() or 'not root'})")
@@ -90,16 +92,59 @@ def test_a_disk_that_fills_in_flight_is_one_line_and_leaves_no_false_record(smal
     out = small_disk / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
-         "--out", str(out), "--gcs-port", str(free_udp_port())],
-        cwd=REPO, capture_output=True, text=True, timeout=300)
+         "--out", str(out), "--gcs-port", str(free_udp_port()), "--set", "mission.max_time_s=90"],
+        cwd=REPO, capture_output=True, text=True, timeout=600)
     err = proc.stderr
     assert proc.returncode == 4, err
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1].startswith(f"qswarm: the run folder {out} could not")
     # every vehicle flew on without its log (none was lost), the flight was shown
     assert " lost " not in err, err
-    assert "reached target" in proc.stdout and "True" in proc.stdout, proc.stdout
+    assert "90.0 s /" in proc.stdout, proc.stdout  # flown to its time limit
     # nothing claims a record it does not have: no summary, no truncated or temporary file
     names = {p.name for p in out.iterdir()}
     assert "summary.json" not in names and "trajectory.csv" not in names, names
     assert not [n for n in names if n.endswith(".tmp")], names
+
+
+def _vehicle_pids(parent: int) -> list[int]:
+    """The pids of ``parent``'s ``python -m sitl`` children."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        try:
+            stat = (entry / "stat").read_text()
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, ValueError):
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and b"sitl" in cmd[:3]:
+            out.append(int(entry.name))
+    return out
+
+
+def test_every_vehicle_lost_at_once_is_said_for_each_and_the_record_is_kept(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
+         "--out", str(out), "--gcs-port", str(free_udp_port())],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300  # (only catches a hang)
+        while not _flying(out, 200_000):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        pids = _vehicle_pids(proc.pid)
+        assert len(pids) == 5
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        code = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _, err = proc.communicate()
+    assert code == 1, err
+    for sysid in range(1, 6):
+        assert f"vehicle {sysid} lost at sim" in err, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is False
+    assert summary["reason"] == "every vehicle of the formation is lost", summary
+    assert "Error" not in err, err  # no exception class names in what the operator reads

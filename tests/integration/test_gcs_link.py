@@ -24,8 +24,10 @@ from gcs.mavlink.client import (
     finish_grants,
     grant_all,
 )
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process
+from gcs.mavlink.startup import hand_over
+from sitl.launch import free_tcp_port, free_udp_port, port_is_free, sitl_process
 from sitl.mavlink import setpoints
+from sitl.mavlink.constants import PX4_OFFBOARD
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
 from sitl.warmups import VEHICLE, warm
@@ -72,23 +74,13 @@ def lockstep_link(*extra: str, sysid: int = 1, start=START, transport: str = "ud
         if transport == "tcp":  # (the vehicle listens first)
             stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
                                              sysid=sysid, instance=sysid - 1))
-            assert wait_for(lambda: _tcp_port_taken(port), 60.0)
+            assert wait_for(lambda: not port_is_free(port, socket.SOCK_STREAM), 60.0)
         link = stack.enter_context(VehicleLink(url, sysid=sysid, wait=False))
         if transport != "tcp":
             stack.enter_context(sitl_process(port, gcs_sock.getsockname()[1], *args,
                                              sysid=sysid, instance=sysid - 1))
         link.connect(30.0)
         yield link
-
-
-def _tcp_port_taken(port: int) -> bool:
-    """Whether something listens on TCP ``port`` (binding it fails; nothing connects to it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-        return False
 
 
 class Replica:
@@ -687,3 +679,37 @@ def test_link_group_takes_the_general_path_after_a_signal():
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
+
+
+def _streaming(link: VehicleLink) -> None:
+    """A takeoff setpoint, sent again whenever the link waits (the station's keep-alive)."""
+    link.send_setpoint((START[0], START[1], 2.0), (0.0, 0.0, 0.0), YAW0)
+    link.on_wait = lambda: link.send_setpoint(*link.last_setpoint)
+
+
+def test_the_hand_over_ends_only_once_the_heartbeat_says_armed_in_offboard():
+    """A vehicle whose OFFBOARD switch is accepted while its heartbeat says disarmed (as a PX4
+    whose arm went through late and fell back): :func:`hand_over` arms it again, switches
+    again and returns only once a heartbeat says armed in OFFBOARD, saying why it retried."""
+    lines: list[str] = []
+    with lockstep_link() as link:
+        _streaming(link)
+        hand_over(link, say=lines.append)
+        assert link.armed and link.mode == PX4_OFFBOARD
+    assert lines == ["vehicle 1 (px4): not armed in OFFBOARD (its heartbeat says disarmed in "
+                     "OFFBOARD); retrying"]
+
+
+def test_a_vehicle_that_never_gets_armed_in_offboard_is_named_within_the_bound():
+    """A vehicle that refuses every arm (``QS_ARM_DENY``): one :class:`LinkError` naming it
+    after the hand-over's bound, its own reason said while it retried."""
+    lines: list[str] = []
+    with lockstep_link("--param", "QS_ARM_DENY=1") as link:
+        _streaming(link)
+        began = time.monotonic()
+        with pytest.raises(LinkError, match=r"vehicle 1 \(px4\) not armed in OFFBOARD within "
+                           "5 s"):
+            hand_over(link, timeout=5.0, say=lines.append)
+        assert time.monotonic() - began >= 5.0
+        assert not link.armed
+    assert any("QS_ARM_DENY" in line for line in lines), lines
