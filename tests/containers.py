@@ -103,9 +103,8 @@ class Engine:
             raise AssertionError(f"docker build failed:\n{done.stdout[-3000:]}{done.stderr}")
         listed = _run([self.docker, "image", "ls", "--format", "{{.Repository}}:{{.Tag}}", IMAGE])
         old = [name for name in listed.stdout.split() if name != tag]
-        if old:
+        if old:  # (with their layers no other image uses)
             _run([self.docker, "image", "rm", *old])
-            _run([self.docker, "image", "prune", "--force"])
         return tag
 
     # ---------------------------------------------------------------- compose
