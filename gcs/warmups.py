@@ -31,20 +31,19 @@ def station_links(res: ResolvedScenario | None = None) -> None:
 
 
 def station_agents(res: ResolvedScenario | None = None) -> None:
-    """The agents' outer loop for ``res``'s vehicles: one by one (an agent's tick, its phase
-    and the leader's course) and all together."""
-    from gcs.guidance.outer_loop import TAKEOFF, OuterLoop, agent_setpoint, agent_setpoints
+    """The agents' outer loop for ``res``'s vehicles: an agent's phase, the leader's course
+    from Python and every agent's setpoints (:meth:`gcs.station.agent.AgentGroup.act`)."""
+    from gcs.guidance.outer_loop import TAKEOFF, OuterLoop, tick_setpoints
 
     res = _scenario(res)
     loop = OuterLoop.from_scenario(res)
     n = res.n_vehicles
     starts = np.array(res.scenario.starts_m, np.float64).reshape(n, 3)
-    velocities = np.zeros_like(starts)
-    agent_setpoint(loop, 0, starts, velocities, TAKEOFF, loop.initial_course())
-    loop.next_phases(starts[:1], np.array([TAKEOFF]), slice(0, 1))
+    loop.next_phase(0, tuple(starts[0].tolist()), TAKEOFF)
     loop.course(starts, loop.initial_course())
-    agent_setpoints(loop, np.arange(n, dtype=np.int64), starts, velocities,
-                    np.zeros(n, np.int64), np.full(n, loop.initial_course()))
+    tick_setpoints(loop, np.arange(n, dtype=np.int64), starts, np.zeros_like(starts),
+                   np.zeros(n, np.int64), loop.initial_course(), np.zeros(n, np.bool_),
+                   np.full((n, 3), np.nan))
 
 
 def engine(res: ResolvedScenario | None = None) -> None:

@@ -102,10 +102,10 @@ def position_references(
     rho0: np.ndarray,
     scales: np.ndarray,
     params: np.ndarray,
-    first: int = 0,
+    rows: np.ndarray,
 ) -> np.ndarray:
-    """:func:`position_reference` for all N vehicles at once -> (N, 3), bit-identical to it
-    (rows from ``first`` on; the rows before are left unset).
+    """:func:`position_reference` of vehicles ``rows`` at once -> (N, 3), bit-identical to it
+    (the other rows are left unset).
 
     Vehicle-vehicle repulsion uses a uniform grid of cells of size ``rho_uav`` (sorted cell
     keys, binary search): a vehicle's neighbours within ``rho_uav`` lie in the 27 cells around
@@ -118,7 +118,7 @@ def position_references(
     others = np.empty(n, dtype=np.int64)
     c = constants(params)
     if n <= ALL_PAIRS_UP_TO:
-        for i in range(first, n):
+        for i in rows:
             for j in range(n - 1):
                 others[j] = j if j < i else j + 1
             _reference_of(i, positions, targets, obstacles, rho0, scales, c, others, n - 1, out)
@@ -127,7 +127,7 @@ def position_references(
     cells, shape, keys = _cell_keys(positions, params[APF_RHO_UAV] * (1.0 + 1e-9))
     order = np.argsort(keys, kind="mergesort")
     sorted_keys = keys[order]
-    for i in range(first, n):
+    for i in rows:
         count = _grid_neighbours(i, cells, shape, order, sorted_keys, others)
         _reference_of(i, positions, targets, obstacles, rho0, scales, c, others, count, out)
     return out

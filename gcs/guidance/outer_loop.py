@@ -9,17 +9,21 @@ position and velocity setpoint (the leader cruises along the field below the fol
 speed limit; a follower's reference velocity is its guide's plus a feed-forward toward its
 guidance point).
 
+One kernel computes the setpoints, :func:`tick_setpoints`: the in-process engine calls it
+for all vehicles, a ground station for the vehicles it owns (a vehicle's setpoint is the same
+bits whichever others are computed with it). A follower whose guide's state is stale holds
+(a mask of the call, ``stale``). :class:`OuterLoop` is what the kernels take: one named
+tuple of the run's constants, passed as one argument.
+
 Inputs and outputs cross the MAVLink boundary in both the in-process engine and a
 multi-process run, so both round them the same way (:func:`wire`): positions, velocities and
 setpoints are float32 on the wire (LOCAL_POSITION_NED, SET_POSITION_TARGET_LOCAL_NED).
-:func:`all_setpoints` (the engine) and :func:`vehicle_setpoint` (one ground-station agent)
-return the same bits for the same inputs.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -45,9 +49,10 @@ def wire(values: np.ndarray | float) -> np.ndarray:
     return np.asarray(values, dtype=np.float64).astype(np.float32).astype(np.float64)
 
 
-@dataclass(frozen=True)
-class OuterLoop:
-    """Everything the outer loop needs that does not change during a run."""
+class OuterLoop(NamedTuple):
+    """Everything the outer loop needs that does not change during a run, as the kernels
+    take it (one argument: a named tuple of arrays and numbers, whose numba type does not
+    depend on the number of vehicles or obstacles)."""
 
     params: np.ndarray  #: APF kernel parameters (ApfConfig.as_array)
     keeping: np.ndarray  #: formation-keeping parameters (KeepingConfig.as_array)
@@ -67,9 +72,10 @@ class OuterLoop:
     rotate_with_course: bool
     reference_course_rad: float
     course_hold_m: float
+    arrive_radius_m: float  #: the mission ends when the leader is this close to the target
     #: the safety envelope's bounds (:func:`gcs.guidance.envelope.envelope_array`)
     envelope: np.ndarray
-    #: (N, len(CLAMP_KINDS)) clamps counted by the setpoint kernels (updated in place)
+    #: (N, len(CLAMP_KINDS)) clamps counted by the setpoint kernel (updated in place)
     clamps: np.ndarray
 
     @classmethod
@@ -97,39 +103,21 @@ class OuterLoop:
             leader_rho0=leader_rho0,
             guides=form.guides(),
             offsets=form.offsets(),
-            target=np.array(sc.mission.target_m, dtype=np.float64),
+            target=target,
             takeoff=wire(takeoff),
-            takeoff_tolerance_m=sc.mission.takeoff_tolerance_m,
+            takeoff_tolerance_m=float(sc.mission.takeoff_tolerance_m),
             yaw_ref=yaw_ned_to_enu(float(np.float32(yaw_enu_to_ned(0.0)))),
-            rotate_with_course=form.rotate_with_course,
+            rotate_with_course=bool(form.rotate_with_course),
             reference_course_rad=math.radians(form.reference_course_deg),
-            course_hold_m=form.course_hold_m,
+            course_hold_m=float(form.course_hold_m),
+            arrive_radius_m=float(sc.mission.arrive_radius_m),
             envelope=envelope_array(sc.envelope, points, obstacles, top),
             clamps=np.zeros((len(sc.starts_m), len(CLAMP_KINDS)), np.int64),
         )
 
-    def kernel_args(self) -> tuple:
-        """The constant arguments of the setpoint kernels, in their order."""
-        return (
-            self.params,
-            self.keeping,
-            self.formation_distances,
-            self.obstacles,
-            self.rho0,
-            self.leader_obstacles,
-            self.leader_rho0,
-            self.guides,
-            self.offsets,
-            self.target,
-            self.takeoff,
-            self.yaw_ref,
-            self.envelope,
-            self.clamps,
-        )
-
     def rotation(self, course_rad: float) -> float:
         """Rotation of the formation's offsets for the leader's course [rad]."""
-        return course_rad - self.reference_course_rad if self.rotate_with_course else 0.0
+        return _rotation(self, course_rad)
 
     def initial_course(self) -> float:
         return self.reference_course_rad
@@ -142,33 +130,51 @@ class OuterLoop:
         """(N, 3) guidance points, eq. 21-24 (the leader's row is its own position)."""
         return guidance_points(positions, self.guides, self.offsets, self.rotation(course_rad))
 
-    def next_phases(
-        self, positions: np.ndarray, phases: np.ndarray, rows: slice = slice(None)
-    ) -> np.ndarray:
-        """Phases this tick of the vehicles ``rows`` (all by default; an agent passes its own
-        one-row slice): takeoff ends when the vehicle is within the tolerance of its takeoff
-        point on every axis."""
-        return _next_phases(positions, phases, self.takeoff[rows], self.takeoff_tolerance_m)
+    def next_phase(self, row: int, position: tuple, phase: int) -> int:
+        """Vehicle ``row``'s phase this tick at ``position``: take-off ends when the vehicle
+        is within the tolerance of its takeoff point on every axis (:func:`update_phases`
+        for one vehicle)."""
+        phases = np.array([phase], np.int64)
+        update_phases(self, np.array([row], np.int64), np.array([position]), phases)
+        return phases.item(0)
+
+    def arrived(self, phase: int, leader: np.ndarray) -> bool:
+        """Whether the mission is over: the leader is past take-off and its ``leader``
+        position within ``arrive_radius_m`` of the target by numpy's norm; plain floats
+        decide when it is not near the radius."""
+        (x, y, z), (tx, ty, tz) = leader.tolist(), self.target.tolist()
+        if phase != FORMATION or math.sqrt((x - tx) ** 2 + (y - ty) ** 2 + (z - tz) ** 2) \
+                > self.arrive_radius_m * (1.0 + 1e-9):
+            return False
+        return float(np.linalg.norm(leader - self.target)) <= self.arrive_radius_m
+
 
 
 @njit(cache=True, error_model="numpy")
-def _next_phases(positions, phases, takeoff, tolerance):
-    out = phases.copy()
-    _update_phases(positions, out, takeoff, tolerance)
-    return out
-
-
-@njit(cache=True, error_model="numpy")
-def _update_phases(positions, phases, takeoff, tolerance) -> None:
-    """:meth:`OuterLoop.next_phases` in place."""
-    for i in range(positions.shape[0]):
+def update_phases(loop, rows, positions, phases) -> None:
+    """The phases ``phases[j]`` of vehicles ``rows[j]`` at ``positions[j]``, in place:
+    take-off ends within the tolerance of the takeoff point on every axis (never goes
+    back)."""
+    tolerance = loop.takeoff_tolerance_m
+    for j in range(rows.size):
+        i = rows[j]
         near = (
-            abs(positions[i, 0] - takeoff[i, 0]) < tolerance
-            and abs(positions[i, 1] - takeoff[i, 1]) < tolerance
-            and abs(positions[i, 2] - takeoff[i, 2]) < tolerance
+            abs(positions[j, 0] - loop.takeoff[i, 0]) < tolerance
+            and abs(positions[j, 1] - loop.takeoff[i, 1]) < tolerance
+            and abs(positions[j, 2] - loop.takeoff[i, 2]) < tolerance
         )
-        if phases[i] == TAKEOFF and near:
-            phases[i] = FORMATION
+        if phases[j] == TAKEOFF and near:
+            phases[j] = FORMATION
+
+
+@njit(cache=True, error_model="numpy")
+def may_arrive(loop, phase, leader) -> bool:
+    """Whether the leader at ``leader`` may have arrived (:meth:`OuterLoop.arrived`: within a
+    hair of the radius by a plain sum of squares), for a kernel to stop and ask."""
+    squared = 0.0
+    for k in range(3):
+        squared += (leader[k] - loop.target[k]) ** 2
+    return phase == FORMATION and math.sqrt(squared) <= loop.arrive_radius_m * (1.0 + 1e-9)
 
 
 @njit(cache=True, error_model="numpy")
@@ -184,72 +190,75 @@ def _leader_course(leader_m, target_m, previous_rad: float, hold_m: float) -> fl
     return math.atan2(dy, dx)
 
 
-def all_setpoints(
-    loop: OuterLoop,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    phases: np.ndarray,
-    course_rad: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Setpoints (N, 10) and guidance points (N, 3) of every vehicle (the engine's path).
-
-    ``positions``/``velocities`` (N, 3) as observed over the wire; ``phases`` (N,) this tick.
-    """
-    return _all_setpoints(
-        positions,
-        velocities,
-        phases,
-        loop.rotation(course_rad),
-        *loop.kernel_args(),
-    )
+@njit(cache=True, error_model="numpy")
+def _rotation(loop, course_rad: float) -> float:
+    """:meth:`OuterLoop.rotation`."""
+    return course_rad - loop.reference_course_rad if loop.rotate_with_course else 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def _all_setpoints(
-    positions,
-    velocities,
-    phases,
-    rotation,
-    params,
-    keeping_params,
-    formation_distances,
-    obstacles,
-    rho0,
-    leader_obstacles,
-    leader_rho0,
-    guides,
-    offsets,
-    target,
-    takeoff,
-    yaw_ref,
-    envelope,
-    clamps,
-):
-    """:func:`all_setpoints` in one kernel call (no per-tick Python in the engine)."""
-    n = positions.shape[0]
-    guidance = guidance_points(positions, guides, offsets, rotation)
+def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale, held):
+    """The outer loop's tick for vehicles ``rows`` (their ``phases``), on every vehicle's
+    ``positions``/``velocities`` (N, 3) as observed over the wire -> ``(setpoints, guidance,
+    course)``: their setpoints (len(rows), 10), every vehicle's guidance point (N, 3; the
+    leader's row is its own position) and the leader's course after ``course_rad``.
+
+    The leader's course (:meth:`OuterLoop.course`) turns the formation
+    (:meth:`OuterLoop.rotation`); the guidance route (eq. 21-24) and the formation-keeping
+    scales give the optimal APF's reference (eq. 25-32; the leader's from its look-ahead
+    probe), bounded and shaped by :func:`gcs.guidance.keeping.setpoint_of`, bounded again (the
+    envelope, :mod:`gcs.guidance.envelope`). In take-off a vehicle climbs to its takeoff
+    point. ``stale`` (N,) marks vehicles whose state is stale: a follower past take-off whose
+    guide is stale holds ``held[j]`` (set to its own position when NaN; NaN again when it
+    does not hold) at rest, the envelope aside, as :func:`hold_setpoint`."""
+    k = rows.size
+    course = _leader_course(positions[0], loop.target, course_rad, loop.course_hold_m)
+    guidance = guidance_points(positions, loop.guides, loop.offsets, _rotation(loop, course))
+    scales = keeping.xy_scales(positions, guidance, loop.formation_distances, loop.keeping)
+    flying = np.empty(k, np.int64)  # the followers past take-off that do not hold
+    count, leader = 0, -1
+    for j in range(k):
+        i = rows[j]
+        g = loop.guides[i]
+        if phases[j] == FORMATION and g >= 0 and stale[g]:
+            if math.isnan(held[j, 0]):
+                for c in range(3):
+                    held[j, c] = positions[i, c]
+            continue
+        held[j, 0] = held[j, 1] = held[j, 2] = math.nan
+        if phases[j] == FORMATION:
+            if g >= 0:
+                flying[count] = i
+                count += 1
+            else:
+                leader = j
     targets = guidance.copy()
-    targets[0] = target
-    scales = keeping.xy_scales(positions, guidance, formation_distances, keeping_params)
-    refs = neighbours.position_references(positions, targets, obstacles, rho0, scales, params, 1)
-    probe = keeping.leader_probe(apf.row3(positions, 0), apf.row3(velocities, 0), keeping_params)
-    refs[0] = apf.position_reference(
-        _vector(probe), target, leader_obstacles, leader_rho0, positions[1:], params, scales[0]
-    )
-    setpoints = np.zeros((n, SETPOINT_SIZE))
-    for i in range(n):
+    targets[0] = loop.target
+    refs = neighbours.position_references(positions, targets, loop.obstacles, loop.rho0,
+                                          scales, loop.params, flying[:count])
+    probe = keeping.leader_probe(apf.row3(positions, 0), apf.row3(velocities, 0), loop.keeping)
+    if leader >= 0:
+        refs[0] = apf.position_reference(_vector(probe), loop.target, loop.leader_obstacles,
+                                         loop.leader_rho0, positions[1:], loop.params, scales[0])
+    setpoints = np.zeros((k, SETPOINT_SIZE))
+    for j in range(k):
+        i = rows[j]
         x = apf.row3(positions, i)
-        if phases[i] == TAKEOFF:
-            pos, vel = apf.row3(takeoff, i), (0.0, 0.0, 0.0)
+        if not math.isnan(held[j, 0]):
+            hold = (np.float64(np.float32(held[j, 0])), np.float64(np.float32(held[j, 1])),
+                    np.float64(np.float32(held[j, 2])))
+            _put(setpoints, j, hold, (0.0, 0.0, 0.0), loop.yaw_ref)
+            continue
+        if phases[j] == TAKEOFF:
+            pos, vel = apf.row3(loop.takeoff, i), (0.0, 0.0, 0.0)
         else:
-            g = max(guides[i], 0)  # (the leader's guide velocity is not used)
+            g = max(loop.guides[i], 0)  # (the leader's guide velocity is not used)
             at = probe if i == 0 else x
-            ref = bounded_step(i, at, apf.row3(refs, i), envelope, clamps)
-            pos, vel = keeping.setpoint_of(i, x, at, ref, apf.row3(velocities, g),
-                                           keeping_params)
-        pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
-        _put(setpoints, i, pos, vel, yaw_ref)
-    return setpoints, guidance
+            ref = bounded_step(i, at, apf.row3(refs, i), loop.envelope, loop.clamps)
+            pos, vel = keeping.setpoint_of(i, x, at, ref, apf.row3(velocities, g), loop.keeping)
+        pos, vel = bounded_setpoint(i, x, pos, vel, loop.envelope, loop.clamps)
+        _put(setpoints, j, pos, vel, loop.yaw_ref)
+    return setpoints, guidance, course
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -272,170 +281,6 @@ def _vector(v) -> np.ndarray:
     out = np.empty(3)
     out[0], out[1], out[2] = v[0], v[1], v[2]
     return out
-
-
-def vehicle_setpoint(
-    loop: OuterLoop,
-    i: int,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    phase: int,
-    course_rad: float,
-) -> np.ndarray:
-    """Vehicle ``i``'s setpoint (10,): what one ground-station agent computes.
-
-    ``positions``/``velocities`` (N, 3): the agent's own vehicle from MAVLink, the others
-    from the neighbour bus (the leader needs its followers' to keep the formation; a follower
-    its guide's and its neighbours'). Equal to row ``i`` of :func:`all_setpoints`.
-    """
-    return _vehicle_setpoint(
-        i,
-        positions,
-        velocities,
-        phase,
-        loop.rotation(course_rad),
-        *loop.kernel_args(),
-    )
-
-
-@njit(cache=True, error_model="numpy")
-def _vehicle_setpoint(
-    i,
-    positions,
-    velocities,
-    phase,
-    rotation,
-    params,
-    keeping_params,
-    formation_distances,
-    obstacles,
-    rho0,
-    leader_obstacles,
-    leader_rho0,
-    guides,
-    offsets,
-    target,
-    takeoff,
-    yaw_ref,
-    envelope,
-    clamps,
-):
-    """:func:`vehicle_setpoint` in one kernel call (an agent's hot path): the guidance points
-    and APF scales of the formation (:func:`_formation_terms`), then :func:`_setpoint`."""
-    guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation,
-                                        formation_distances, keeping_params)
-    return _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping_params,
-                     obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff,
-                     yaw_ref, envelope, clamps)
-
-
-@njit(cache=True, error_model="numpy")
-def _formation_terms(phase, positions, guides, offsets, rotation, formation_distances,
-                     keeping_params):
-    """Past take-off: every vehicle's guidance point (eq. 21-24) and formation-keeping scale
-    (section II.D) for the formation turned by ``rotation``; none (empty arrays) in take-off."""
-    if phase == TAKEOFF:
-        return np.empty((0, 3)), np.empty(0)
-    guidance = guidance_points(positions, guides, offsets, rotation)
-    return guidance, keeping.xy_scales(positions, guidance, formation_distances, keeping_params)
-
-
-@njit(cache=True, error_model="numpy")
-def _setpoint(i, positions, velocities, phase, guidance, scales, params, keeping_params,
-              obstacles, rho0, leader_obstacles, leader_rho0, guides, target, takeoff, yaw_ref,
-              envelope, clamps):
-    """Vehicle ``i``'s setpoint from the formation's guidance points and scales
-    (:func:`_formation_terms`): the APF reference, bounded and shaped by
-    :func:`gcs.guidance.keeping.setpoint_of`, bounded again (the envelope,
-    :mod:`gcs.guidance.envelope`; the same code as :func:`_all_setpoints`)."""
-    setpoints = np.zeros((1, SETPOINT_SIZE))
-    x = apf.row3(positions, i)
-    if phase == TAKEOFF:
-        pos, vel = apf.row3(takeoff, i), (0.0, 0.0, 0.0)
-    else:
-        scale = scales[i]
-        n = positions.shape[0]
-        others = np.empty((n - 1, 3))  # the other vehicles, in ascending index
-        row = 0
-        for j in range(n):
-            if j != i:
-                for k in range(3):
-                    others[row, k] = positions[j, k]
-                row += 1
-        if i == 0:
-            probe = keeping.leader_probe(x, apf.row3(velocities, 0), keeping_params)
-            ref = apf.position_reference(
-                _vector(probe), target, leader_obstacles, leader_rho0, others, params, scale
-            )
-        else:
-            probe = x
-            ref = apf.position_reference(
-                positions[i], guidance[i], obstacles, rho0, others, params, scale
-            )
-        g = max(guides[i], 0)  # (the leader's guide velocity is not used)
-        bounded = bounded_step(i, probe, (ref[0], ref[1], ref[2]), envelope, clamps)
-        pos, vel = keeping.setpoint_of(i, x, probe, bounded, apf.row3(velocities, g),
-                                       keeping_params)
-    pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
-    _put(setpoints, 0, pos, vel, yaw_ref)
-    return setpoints[0]
-
-
-def agent_setpoint(
-    loop: OuterLoop,
-    i: int,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    phase: int,
-    previous_course_rad: float,
-) -> tuple[np.ndarray, float]:
-    """One ground-station agent's tick in one kernel call (:func:`agent_setpoints` of that
-    agent alone): the leader's course (:meth:`OuterLoop.course`) and, with it, vehicle
-    ``i``'s setpoint (:func:`vehicle_setpoint`); returns ``(setpoint, course)``."""
-    courses = np.array([previous_course_rad], np.float64)
-    setpoints = agent_setpoints(loop, np.array([i], np.int64), positions, velocities,
-                                np.array([phase], np.int64), courses)
-    return setpoints[0], courses.item(0)
-
-
-def agent_setpoints(loop: OuterLoop, indices: np.ndarray, positions: np.ndarray,
-                    velocities: np.ndarray, phases: np.ndarray,
-                    courses_rad: np.ndarray) -> np.ndarray:
-    """:func:`agent_setpoint` of the agents of vehicles ``indices`` (with their ``phases``
-    and previous courses ``courses_rad``, updated in place) on the same bus states, in one
-    kernel call: their setpoints, (len(indices), 10)."""
-    return _agent_setpoints(indices, positions, velocities, phases, courses_rad,
-                            loop.rotate_with_course, loop.reference_course_rad,
-                            loop.course_hold_m, *loop.kernel_args())
-
-
-@njit(cache=True, error_model="numpy")
-def _agent_setpoints(indices, positions, velocities, phases, courses_rad, rotate_with_course,
-                     reference_course_rad, course_hold_m, params, keeping_params,
-                     formation_distances, obstacles, rho0, leader_obstacles, leader_rho0,
-                     guides, offsets, target, takeoff, yaw_ref, envelope, clamps):
-    """:func:`agent_setpoints`: per agent in turn the leader's course (:meth:`OuterLoop.course`),
-    the formation's rotation (:meth:`OuterLoop.rotation`) and :func:`_vehicle_setpoint`'s two
-    steps; agents whose formation is turned by the same rotation (to the bit) share its
-    guidance points and APF scales (the same function of the same inputs)."""
-    setpoints = np.empty((indices.size, SETPOINT_SIZE))
-    guidance, scales = np.empty((0, 3)), np.empty(0)
-    shared = math.nan  # the rotation the terms were computed for (NaN: none yet)
-    for j in range(indices.size):
-        course = _leader_course(positions[0], target, courses_rad[j], course_hold_m)
-        courses_rad[j] = course
-        rotation = course - reference_course_rad if rotate_with_course else 0.0
-        phase = phases[j]
-        if phase != TAKEOFF and not (rotation == shared and math.copysign(1.0, rotation)
-                                     == math.copysign(1.0, shared)):
-            guidance, scales = _formation_terms(phase, positions, guides, offsets, rotation,
-                                                formation_distances, keeping_params)
-            shared = rotation
-        setpoints[j] = _setpoint(indices[j], positions, velocities, phase, guidance, scales,
-                                 params, keeping_params, obstacles, rho0, leader_obstacles,
-                                 leader_rho0, guides, target, takeoff, yaw_ref, envelope,
-                                 clamps)
-    return setpoints
 
 
 def hold_setpoint(loop: OuterLoop, position: np.ndarray) -> np.ndarray:

@@ -7,9 +7,9 @@ outer-loop tick (``scenario.outer_hz``), top to bottom:
    frame, whose origin is the geodetic point of its start (:mod:`sitl.model.origin`, as a
    ``qswarm sitl`` vehicle or a real autopilot has it), its position goes out as float32 in
    that frame and the station adds the origin's offset in the scenario frame (float64);
-2. each vehicle's phase, then every setpoint with :func:`gcs.guidance.outer_loop.all_setpoints`
-(guidance
-   route, eq. 21-24, and optimal APF, eq. 25-32: the functions a ground-station agent calls);
+2. each vehicle's phase, then every setpoint with
+   :func:`gcs.guidance.outer_loop.tick_setpoints` (guidance route, eq. 21-24, and optimal
+   APF, eq. 25-32: the kernel a ground station calls for the vehicles it owns);
 3. every position setpoint goes out as float32 in the vehicle's own frame (the scenario's
    minus the origin's offset), as a station's link sends it; step all vehicles
    ``control_hz / outer_hz`` inner-loop ticks with the one stepping kernel.
@@ -23,7 +23,6 @@ clocks, no randomness, fixed summation orders.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,9 +35,9 @@ from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,
     OuterLoop,
-    _all_setpoints,
-    _leader_course,
-    _update_phases,
+    may_arrive,
+    tick_setpoints,
+    update_phases,
 )
 from gcs.sim.scenario import ResolvedScenario
 from sitl.model.control import SETPOINT_SIZE
@@ -103,36 +102,8 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
     phases = np.full(n, TAKEOFF)
     setpoints = np.zeros((n, SETPOINT_SIZE))
     course = loop.initial_course()
-    args = (
-        loop.params,
-        loop.keeping,
-        loop.formation_distances,
-        loop.obstacles,
-        loop.rho0,
-        loop.leader_obstacles,
-        loop.leader_rho0,
-        loop.guides,
-        loop.offsets,
-        loop.target,
-        loop.takeoff,
-        loop.takeoff_tolerance_m,
-        loop.yaw_ref,
-        loop.envelope,
-        loop.clamps,
-        origins,
-        loop.rotate_with_course,
-        loop.reference_course_rad,
-        loop.course_hold_m,
-        veh.airframe.as_array(),
-        veh.inner_loop.as_array(),
-        veh.rates.physics_dt_s,
-        veh.rates.physics_per_control,
-        res.control_ticks_per_outer,
-        n >= PARALLEL_FROM,
-        dt_outer,
-        max_ticks,
-        sc.mission.arrive_radius_m,
-    )
+    step = (veh.airframe.as_array(), veh.inner_loop.as_array(), veh.rates.physics_dt_s,
+            veh.rates.physics_per_control, res.control_ticks_per_outer)
     # Start numba's thread pool: _fly_ticks calls the threaded kernel, and loaded from the cache
     # it does not start the pool itself (only advance_parallel's own dispatcher does).
     numba.get_num_threads()
@@ -149,9 +120,9 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
             np.empty((length, n, 3)),
             np.empty((length, n), dtype=phases.dtype),
         )
-        rows, status, course = _fly_ticks(
-            states, phases, setpoints, course, tick, length, step_first, *record, *args
-        )
+        rows, status, course = _fly_ticks(loop, states, phases, setpoints, course, tick, length,
+                                          step_first, record, origins, step, n >= PARALLEL_FROM,
+                                          dt_outer, max_ticks)
         chunks.append(tuple(a[:rows] for a in record))
         if progress is not None and tick % per_second == 0:
             progress(tick * dt_outer, _leader_distance(record[2][0], loop.target))
@@ -159,7 +130,7 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
         if status == LAST_TICK:
             break
         if status == MAY_HAVE_ARRIVED:
-            if _leader_distance(record[2][rows - 1], loop.target) <= sc.mission.arrive_radius_m:
+            if loop.arrived(FORMATION, record[2][rows - 1, 0, :3]):
                 reached_at = last * dt_outer
                 break
             if last == max_ticks:
@@ -184,63 +155,25 @@ def fly(res: ResolvedScenario, progress: Callable[[float, float], None] | None =
 
 
 @njit(cache=True, error_model="numpy")
-def _fly_ticks(
-    states: np.ndarray,
-    phases: np.ndarray,
-    setpoints: np.ndarray,
-    course: float,
-    tick: int,
-    n_rows: int,
-    step_first: bool,
-    rec_t: np.ndarray,
-    rec_states: np.ndarray,
-    rec_observed: np.ndarray,
-    rec_references: np.ndarray,
-    rec_guidance: np.ndarray,
-    rec_phases: np.ndarray,
-    params: np.ndarray,
-    keeping: np.ndarray,
-    formation_distances: np.ndarray,
-    obstacles: np.ndarray,
-    rho0: np.ndarray,
-    leader_obstacles: np.ndarray,
-    leader_rho0: np.ndarray,
-    guides: np.ndarray,
-    offsets: np.ndarray,
-    target: np.ndarray,
-    takeoff: np.ndarray,
-    takeoff_tolerance_m: float,
-    yaw_ref: float,
-    envelope: np.ndarray,
-    clamps: np.ndarray,
-    origins: np.ndarray,
-    rotate_with_course: bool,
-    reference_course_rad: float,
-    course_hold_m: float,
-    air: np.ndarray,
-    gains: np.ndarray,
-    dt_s: float,
-    physics_per_control: int,
-    n_control: int,
-    parallel: bool,
-    dt_outer: float,
-    max_ticks: int,
-    arrive_radius_m: float,
-):
-    """Ticks ``tick, tick + 1, ...`` of :func:`fly`: one recorded row each (``rec_*[row]``).
+def _fly_ticks(loop, states, phases, setpoints, course, tick, n_rows, step_first, record,
+               origins, step, parallel, dt_outer, max_ticks):
+    """Ticks ``tick, tick + 1, ...`` of :func:`fly` for the outer loop ``loop``: one recorded
+    row each (``record``: time, states, observed, references, guidance and phases rows).
 
     ``states`` (each vehicle in its own frame, whose origin is ``origins[i]`` in the
     scenario's), ``phases``, ``setpoints`` (the last sent, in the vehicles' frames) are
     updated in place; the rows record the states in the scenario frame. With
     ``step_first`` the vehicles first finish the previous tick (step with ``setpoints``).
     Returns ``(rows, status, course)``: after ``n_rows`` rows (``RAN``, the vehicles stepped
-    past the last), or at a row where the leader may have arrived (``MAY_HAVE_ARRIVED``: within
-    a hair of the radius by this sum of squares; :func:`fly` decides with numpy's norm, as
-    the agents' station does) or at ``max_ticks`` (``LAST_TICK``), both before stepping.
+    past the last), or at a row where the leader may have arrived (``MAY_HAVE_ARRIVED``,
+    :func:`gcs.guidance.outer_loop.may_arrive`; :func:`fly` decides with
+    :meth:`gcs.guidance.outer_loop.OuterLoop.arrived`, as the station does) or at
+    ``max_ticks`` (``LAST_TICK``), both before stepping.
     """
+    rec_t, rec_states, rec_observed, rec_references, rec_guidance, rec_phases = record
     n = states.shape[0]
     positions, velocities = np.empty((n, 3)), np.empty((n, 3))
-    step = (air, gains, dt_s, physics_per_control, n_control)
+    every, stale, held = np.arange(n), np.zeros(n, np.bool_), np.full((n, 3), np.nan)
     if step_first:
         _step(states, setpoints, step, parallel)
     for row in range(n_rows):
@@ -248,30 +181,9 @@ def _fly_ticks(
             for k in range(3):  # the wire (float32, the vehicle's frame), then the station
                 positions[i, k] = np.float64(np.float32(states[i, k])) + origins[i, k]
                 velocities[i, k] = np.float64(np.float32(states[i, 3 + k]))
-        _update_phases(positions, phases, takeoff, takeoff_tolerance_m)
-        if rotate_with_course:
-            course = _leader_course(positions[0], target, course, course_hold_m)
-        rotation = course - reference_course_rad if rotate_with_course else 0.0
-        sent, guidance = _all_setpoints(
-            positions,
-            velocities,
-            phases,
-            rotation,
-            params,
-            keeping,
-            formation_distances,
-            obstacles,
-            rho0,
-            leader_obstacles,
-            leader_rho0,
-            guides,
-            offsets,
-            target,
-            takeoff,
-            yaw_ref,
-            envelope,
-            clamps,
-        )
+        update_phases(loop, every, positions, phases)
+        sent, guidance, course = tick_setpoints(loop, every, positions, velocities, phases,
+                                                course, stale, held)
         setpoints[:] = sent
         for i in range(n):
             for k in range(3):  # the wire: float32 in the vehicle's own frame
@@ -286,10 +198,7 @@ def _fly_ticks(
         rec_references[row] = sent[:, :3]
         rec_guidance[row] = guidance
         rec_phases[row] = phases
-        squared = 0.0
-        for k in range(3):
-            squared += (positions[0, k] - target[k]) ** 2
-        if phases[0] == FORMATION and math.sqrt(squared) <= arrive_radius_m * (1.0 + 1e-9):
+        if may_arrive(loop, phases[0], positions[0]):
             return row + 1, MAY_HAVE_ARRIVED, course
         if tick + row == max_ticks:
             return row + 1, LAST_TICK, course

@@ -7,13 +7,12 @@ it takes its guide's and neighbours' states from the bus only, never from anothe
 agents can share a process or live on different machines. Each tick:
 
 1. :meth:`Agent.observe`: own state -> own phase
-(:meth:`gcs.guidance.outer_loop.OuterLoop.next_phases`)
-   -> published with the ``FORMATION`` flag set once past take-off;
-2. :meth:`Agent.act`: the outer loop of the paper (guidance route eq. 21-24, optimal APF
-   eq. 25-32, :func:`gcs.guidance.outer_loop.vehicle_setpoint` with the leader's course, in one
-   kernel
-   call: :func:`gcs.guidance.outer_loop.agent_setpoint`) on the bus states -> one setpoint sent
-   (in lockstep with the next grant, in one datagram).
+   (:meth:`gcs.guidance.outer_loop.OuterLoop.next_phase`) -> published with the
+   ``FORMATION`` flag set once past take-off;
+2. :meth:`AgentGroup.act`: the outer loop of the paper (the leader's course, guidance route
+   eq. 21-24, optimal APF eq. 25-32) for every agent of the station in one kernel call
+   (:func:`gcs.guidance.outer_loop.tick_setpoints`) on the bus states -> one setpoint per
+   vehicle sent (in lockstep with the next grant, in one datagram).
 
 The per-tick path works on plain floats and tuples (no per-tick dataclasses or small arrays
 besides the setpoint kernel's).
@@ -45,14 +44,11 @@ from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,
     OuterLoop,
-    agent_setpoint,
-    agent_setpoints,
-    hold_setpoint,
+    tick_setpoints,
     wire,
 )
 from gcs.mavlink.client import LinkGroup, Vector, VehicleLink
 from gcs.mavlink.startup import keeping_alive, start_vehicle
-from sitl.model.control import SP_VX
 
 #: flight modes in which the vehicle follows the setpoint stream (ours/PX4, ArduPilot)
 SETPOINT_MODES = frozenset({"OFFBOARD", "GUIDED"})
@@ -61,6 +57,7 @@ _ARMED, _OFFBOARD, _FORMATION = (int(StateFlags.ARMED), int(StateFlags.OFFBOARD)
 _LOST = int(StateFlags.LOST)
 #: a vehicle armed and this far above its start is airborne (taken over, not launched) [m]
 AIRBORNE_ABOVE_M = 0.5
+_NOT_HELD = (math.nan,) * 3  #: :attr:`Agent.held` of an agent that does not hold
 
 
 @dataclass
@@ -74,21 +71,17 @@ class Agent:
     bus: Bus
     start: np.ndarray  #: (3,) start position [m; ENU], assumed until the first telemetry
     phase: int = TAKEOFF
-    course_rad: float = field(init=False)
     position: Vector = field(init=False)  #: own position of this tick [m; ENU]
     velocity: Vector = field(init=False)  #: own velocity of this tick [m/s; ENU]
     yaw: float = field(init=False)  #: own heading of this tick [rad; ENU], 0 if unknown
     held: Vector | None = None  #: position held while the guide is stale [m; ENU]
     published: VehicleState | None = None  #: the own state last published, as the bus took it
-    guide: int = field(init=False)  #: row of this vehicle's guide, -1 for the leader
     taken_over: bool = False  #: the vehicle was airborne when the station started
 
     def __post_init__(self) -> None:
         self.vehicle = self.index  #: original index of the vehicle in the scenario
-        self.course_rad = self.loop.initial_course()
         self.start = wire(self.start)
         self.position, self.velocity, self.yaw = tuple(self.start.tolist()), (0.0,) * 3, 0.0
-        self.guide = int(self.loop.guides[self.index])
 
     def observe(self, seq: int, t_s: float) -> None:
         """Read the own state (telemetry received so far), update the phase, publish it as
@@ -101,9 +94,7 @@ class Agent:
             if math.isfinite(yaw):
                 self.yaw = yaw
         if self.phase == TAKEOFF:  # (the phase never goes back)
-            i = self.index
-            self.phase = int(self.loop.next_phases(
-                np.array([self.position]), np.array([TAKEOFF]), slice(i, i + 1))[0])
+            self.phase = self.loop.next_phase(self.index, self.position, TAKEOFF)
         flags = _FORMATION if self.phase == FORMATION else 0
         if link.armed:
             flags |= _ARMED
@@ -115,7 +106,6 @@ class Agent:
     def regroup(self, loop: OuterLoop, row: int) -> None:
         """Fly on in the survivors' formation ``loop`` as its row ``row``."""
         self.loop, self.index = loop, row
-        self.guide = int(loop.guides[row])
         self.held = None
 
     def declare_lost(self, seq: int, t_s: float) -> VehicleState | None:
@@ -126,38 +116,6 @@ class Agent:
         self.published = self.bus.publish_values(self.sysid, seq, t_s, *self.position,
                                                  *self.velocity, self.yaw, flags)
         return self.published
-
-    def act(self, positions: np.ndarray, velocities: np.ndarray, stale: Sequence[bool],
-            grant_ticks: int | None = None) -> np.ndarray:
-        """Compute and send this tick's setpoint (10,); returns it.
-
-        ``positions``/``velocities`` (N, 3): every vehicle's as taken from the bus (the own
-        row is taken from the own telemetry if it differs); ``stale`` (N,): whose state is
-        stale. ``grant_ticks``: lockstep, send the grant of the next interval with the
-        setpoint (:meth:`gcs.mavlink.client.VehicleLink.send_setpoint_and_grant`).
-        """
-        i = self.index
-        if (positions[i].tolist() != [*self.position]
-                or velocities[i].tolist() != [*self.velocity]):
-            positions, velocities = positions.copy(), velocities.copy()
-            positions[i], velocities[i] = self.position, self.velocity
-        if self.phase == FORMATION and self.guide >= 0 and stale[self.guide]:
-            self.course_rad = self.loop.course(positions, self.course_rad)
-            if self.held is None:
-                self.held = self.position
-            setpoint = hold_setpoint(self.loop, np.array(self.held))
-        else:
-            self.held = None
-            setpoint, self.course_rad = agent_setpoint(
-                self.loop, i, positions, velocities, self.phase, self.course_rad
-            )
-        sp = setpoint.tolist()
-        pos, vel = sp[:3], sp[SP_VX : SP_VX + 3]
-        if grant_ticks is None:
-            self.link.send_setpoint(pos, vel, self.loop.yaw_ref)
-        else:
-            self.link.send_setpoint_and_grant(pos, vel, self.loop.yaw_ref, grant_ticks)
-        return setpoint
 
     def airborne(self) -> bool:
         """Whether the vehicle is armed and above its start (telemetry read so far)."""
@@ -209,13 +167,11 @@ def start_all(agents: Sequence[Agent]) -> None:
 class AgentGroup:
     """The agents of one station, tick by tick, in few compiled calls.
 
-    :meth:`act` is :meth:`Agent.act` of every agent, with one kernel call for all their
-    setpoints (:func:`gcs.guidance.outer_loop.agent_setpoints`) and one for all their datagrams
-    (:meth:`gcs.mavlink.client.LinkGroup.send`): the same setpoints, courses, bytes and link state
-    as
-    agent by agent, each still computed from the bus states only. When a guide is stale (an
-    agent that holds) or the bus's state of an own vehicle is not the one its agent published
-    (its row could differ from the own telemetry), every agent acts on its own.
+    :meth:`act` computes every agent's setpoint in one kernel call
+    (:func:`gcs.guidance.outer_loop.tick_setpoints`, with the station's leader course
+    :attr:`course_rad`) and sends them in one call (:meth:`gcs.mavlink.client.LinkGroup.send`),
+    each computed from the bus states only; an own vehicle whose bus state is not the one its
+    agent published counts with its own telemetry.
     :meth:`observe_as_answered` (lockstep) collects the grants
     (:meth:`gcs.mavlink.client.LinkGroup.finish`) and lets each agent observe as soon as its
     vehicle has
@@ -227,6 +183,7 @@ class AgentGroup:
         self._indices = np.array([agent.index for agent in self.agents], np.int64)
         self._links = LinkGroup([agent.link for agent in self.agents], adaptive=True)
         self._by_link = {agent.link: agent for agent in self.agents}
+        self.course_rad = self.agents[0].loop.initial_course()  #: the leader's course
 
     def regroup(self, loop: OuterLoop, rows: Sequence[int], lost: set[int]) -> None:
         """Keep the agents whose vehicles are not in ``lost`` (sysids), each in its row of the
@@ -252,20 +209,30 @@ class AgentGroup:
 
     def act(self, states: Sequence[VehicleState | None], positions: np.ndarray,
             velocities: np.ndarray, stale: Sequence[bool],
-            grant_ticks: int | None = None) -> list[np.ndarray]:
-        """:meth:`Agent.act` of every agent (with ``grant_ticks``) on the bus ``states``
-        (their ``positions`` and ``velocities``); their setpoints."""
+            grant_ticks: int | None = None) -> np.ndarray:
+        """Compute and send every agent's setpoint of this tick; returns them (len(agents),
+        10).
+
+        ``states``: every vehicle's as taken from the bus (their ``positions`` and
+        ``velocities``, (N, 3)); ``stale`` (N,): whose state is stale (a follower whose guide
+        is stale holds, :attr:`Agent.held`). ``grant_ticks``: lockstep, send the grant of the
+        next interval with the setpoints (:meth:`gcs.mavlink.client.LinkGroup.send`).
+        """
         agents = self.agents
-        if any(stale) or not all(states[a.index] is a.published is not None for a in agents):
-            return [agent.act(positions, velocities, stale, grant_ticks) for agent in agents]
+        own = [a for a in agents if states[a.index] is not a.published or a.published is None]
+        if own:
+            positions, velocities = positions.copy(), velocities.copy()
+            for agent in own:
+                positions[agent.index], velocities[agent.index] = agent.position, agent.velocity
         loop = agents[0].loop
-        courses = np.array([agent.course_rad for agent in agents])
-        setpoints = agent_setpoints(loop, self._indices, positions, velocities,
-                                    np.array([agent.phase for agent in agents]), courses)
-        for agent, course in zip(agents, courses.tolist(), strict=True):
-            agent.course_rad, agent.held = course, None
+        held = np.array([_NOT_HELD if a.held is None else a.held for a in agents])
+        setpoints, _, self.course_rad = tick_setpoints(
+            loop, self._indices, positions, velocities, np.array([a.phase for a in agents]),
+            self.course_rad, np.array(stale, np.bool_), held)
+        for agent, row in zip(agents, held.tolist(), strict=True):
+            agent.held = None if math.isnan(row[0]) else tuple(row)
         self._links.send(setpoints, loop.yaw_ref, grant_ticks)
-        return list(setpoints)
+        return setpoints
 
     def observe_as_answered(self, seq: int, t_s: float, timeout_s: float,
                             lost: Callable[[Agent, float], str | None] | None = None,

@@ -52,7 +52,6 @@ schedule report and the reason, for a partial run folder.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -239,9 +238,8 @@ class _Station:
                 for i in set(range(n)) - set(rows):
                     phases[i] = FORMATION
             leader = rows[0]
-            arrived = (phases[leader] == FORMATION and self.ending is None
-                       and _within(seen[leader, :3], members.loop().target,
-                                   sc.mission.arrive_radius_m))
+            arrived = self.ending is None and members.loop().arrived(phases[leader],
+                                                                     seen[leader, :3])
             last = arrived or tick == max_ticks or (self.ending is not None and not self._holding())
             grant = None if last else ticks_per_grant
             references = np.full((n, 3), np.nan)
@@ -251,7 +249,7 @@ class _Station:
                 acted = together.act(states, positions, velocities, stale, grant)
             for agent, setpoint in zip(together.agents, acted, strict=True):
                 references[agent.vehicle] = setpoint[:3]
-            self.record.add(t_s, seen, references, together.agents[0].course_rad, phases)
+            self.record.add(t_s, seen, references, together.course_rad, phases)
             if self.progress is not None and tick % per_second == 0:
                 self.progress(t_s, float(np.linalg.norm(seen[leader, :3] - loop.target)))
             if last:
@@ -479,15 +477,6 @@ def _sleep_until(deadline: float) -> float:
     if late < 0:
         time.sleep(-late)
     return late
-
-
-def _within(position: np.ndarray, target: np.ndarray, radius: float) -> bool:
-    """Whether ``position`` is within ``radius`` of ``target`` by numpy's norm (the
-    engine's arrival test), decided by plain floats when it is not near the radius."""
-    (x, y, z), (tx, ty, tz) = position.tolist(), target.tolist()
-    if math.sqrt((x - tx) ** 2 + (y - ty) ** 2 + (z - tz) ** 2) > radius * (1.0 + 1e-9):
-        return False
-    return float(np.linalg.norm(position - target)) <= radius
 
 
 def _seen(states: Sequence[VehicleState | None], starts: Sequence[tuple]) -> np.ndarray:

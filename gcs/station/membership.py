@@ -19,7 +19,6 @@ where it is until the run ends) or ``land`` (every survivor lands and the run en
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,8 +97,7 @@ class Membership:
         base = self.base
         self.survivors = reparent(base.guides, base.offsets, lost)
         rows = list(self.survivors.rows)
-        self._loop = dataclasses.replace(
-            base,
+        self._loop = base._replace(
             guides=self.survivors.guides,
             offsets=np.ascontiguousarray(self.survivors.offsets),
             formation_distances=np.ascontiguousarray(self.survivors.distances),

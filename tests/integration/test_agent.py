@@ -13,7 +13,7 @@ from gcs.bus import Bus, StateFlags, VehicleState, zenoh_config
 from gcs.guidance.outer_loop import FORMATION, OuterLoop, wire
 from gcs.mavlink.client import VehicleLink
 from gcs.sim.scenario import load_scenario
-from gcs.station.agent import Agent
+from gcs.station.agent import Agent, AgentGroup
 from sitl.launch import free_tcp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration
@@ -51,6 +51,7 @@ def test_a_follower_holds_while_its_guide_is_stale_and_follows_when_it_is_back()
         bus.subscribe([1])
         agent = Agent(loop, 1, 2, link, bus, start)
         agent.start_mission()
+        group = AgentGroup([agent])
         silent = (10.0, 20.0)  # the leader publishes nothing in this window [s]
         log = []
         for tick in range(round(30.0 * HZ)):
@@ -66,7 +67,8 @@ def test_a_follower_holds_while_its_guide_is_stale_and_follows_when_it_is_back()
             latest = bus.latest(1)
             seen[0] = (latest.x_m, latest.y_m, latest.z_m, 0, 0, 0)
             stale = np.array([bus.is_stale(s, t, stale_after) for s in range(1, 6)])
-            setpoint = agent.act(seen[:, :3].copy(), seen[:, 3:].copy(), stale)
+            setpoint = group.act([None] * res.n_vehicles, seen[:, :3].copy(), seen[:, 3:].copy(),
+                                 stale)[0]
             log.append(
                 (
                     t,

@@ -335,7 +335,8 @@ def swarms(draw):
 @given(swarms())
 def test_all_vehicles_equal_one_vehicle_bit_for_bit(swarm) -> None:
     positions, targets, obstacles, rho0, scales, params = swarm
-    together = position_references(positions, targets, obstacles, rho0, scales, params)
+    together = position_references(positions, targets, obstacles, rho0, scales, params,
+                                   np.arange(positions.shape[0]))
     for i in range(positions.shape[0]):
         others = np.delete(positions, i, axis=0)  # ascending vehicle index
         alone = position_reference(
@@ -373,7 +374,8 @@ def test_grid_repulsion_matches_brute_force(n: int) -> None:
     side = 5.0 * n ** (1 / 3)  # about 2 neighbours within 4 m each
     positions = rng.uniform(0.0, side, (n, 3))
     targets = positions + rng.normal(0.0, 5.0, (n, 3))
-    refs = position_references(positions, targets, NO_OBSTACLES, NONE, np.ones(n), PARAMS)
+    refs = position_references(positions, targets, NO_OBSTACLES, NONE, np.ones(n), PARAMS,
+                               np.arange(n))
     quad = brute_force_quad(positions, targets, PARAMS)
     assert np.count_nonzero(np.linalg.norm(quad, axis=1)) >= n // 2  # not vacuous
     expected = positions + attractive_force(positions, targets, PARAMS) + quad

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gcs.guidance.outer_loop import FORMATION, TAKEOFF, OuterLoop, all_setpoints, wire
+from gcs.guidance.outer_loop import TAKEOFF, OuterLoop, tick_setpoints, wire
 from gcs.sim.engine import PARALLEL_FROM, fly, vehicle_origins
 from gcs.sim.scenario import ResolvedScenario, load_scenario
 from sitl.model.dynamics import STATE_SIZE, hover_state
@@ -38,17 +38,19 @@ def tick_by_tick(res: ResolvedScenario) -> dict:
     for tick in range(max_ticks + 1):
         observed = wire(states[:, :6])
         positions, velocities = observed[:, :3] + origins, observed[:, 3:]
-        phases = loop.next_phases(positions, phases)
-        course = loop.course(positions, course)
-        setpoints, guidance = all_setpoints(loop, positions, velocities, phases, course)
+        phases = np.array([loop.next_phase(i, tuple(p), phase)
+                           for i, (p, phase) in enumerate(zip(positions.tolist(), phases,
+                                                              strict=True))])
+        setpoints, guidance, course = tick_setpoints(
+            loop, np.arange(n), positions, velocities, phases, course, np.zeros(n, np.bool_),
+            np.full((n, 3), np.nan))
         scenario_states = states.copy()
         scenario_states[:, :3] += origins
         for key, value in zip(
             rows, (tick * dt, scenario_states, setpoints[:, :3], guidance, phases), strict=True
         ):
             rows[key].append(value)
-        distance = float(np.linalg.norm(positions[0] - loop.target))
-        if phases[0] == FORMATION and distance <= sc.mission.arrive_radius_m:
+        if loop.arrived(phases[0], positions[0]):
             reached_at = tick * dt
             break
         if tick < max_ticks:

@@ -1,8 +1,7 @@
-"""The outer loop is one implementation: an agent's one-vehicle setpoint equals the engine's."""
+"""The outer loop is one kernel: a vehicle's setpoint is the same bits whichever other
+vehicles a call computes with it (one agent, a station's agents, the engine's all)."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 from hypothesis import given, settings
@@ -12,14 +11,12 @@ from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,
     OuterLoop,
-    agent_setpoint,
-    agent_setpoints,
-    all_setpoints,
-    vehicle_setpoint,
+    tick_setpoints,
+    update_phases,
     wire,
 )
 from gcs.sim.scenario import load_scenario
-from sitl.model.control import SP_YAW
+from sitl.model.control import SP_VX, SP_YAW
 from sitl.model.frames import yaw_enu_to_ned, yaw_ned_to_enu
 
 LOOPS = {
@@ -39,48 +36,64 @@ def swarm_state(loop: OuterLoop, seed: int) -> tuple[np.ndarray, np.ndarray, np.
     return positions, wire(rng.uniform(-5, 5, (n, 3))), rng.choice([TAKEOFF, FORMATION], n)
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.floats(0.0, 6.3))
-def test_vehicle_setpoint_equals_the_engines_row(name, seed, course):
-    loop = LOOPS[name]
-    positions, velocities, phases = swarm_state(loop, seed)
-    together, _ = all_setpoints(loop, positions, velocities, phases, course)
-    for i in range(len(phases)):
-        alone = vehicle_setpoint(loop, i, positions, velocities, phases[i], course)
-        assert np.array_equal(alone, together[i]), i
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.floats(0.0, 6.3))
-def test_agent_setpoint_is_course_then_vehicle_setpoint(name, seed, previous):
-    loop = LOOPS[name]
-    positions, velocities, phases = swarm_state(loop, seed)
-    course = loop.course(positions, previous)
-    for i, phase in enumerate(phases.tolist()):
-        setpoint, got_course = agent_setpoint(loop, i, positions, velocities, phase, previous)
-        assert got_course == course
-        assert np.array_equal(setpoint, vehicle_setpoint(loop, i, positions, velocities, phase,
-                                                         course)), i
+def setpoints(loop, rows, positions, velocities, phases, course, stale=None, held=None):
+    """:func:`tick_setpoints` of vehicles ``rows`` (their phases taken from ``phases``, (N,))."""
+    rows = np.asarray(rows, np.int64)
+    n = positions.shape[0]
+    stale = np.zeros(n, np.bool_) if stale is None else stale
+    held = np.full((rows.size, 3), np.nan) if held is None else held
+    return tick_setpoints(loop, rows, positions, velocities, phases[rows], course, stale, held)
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.booleans(),
-       st.lists(st.floats(0.0, 6.3), min_size=1, max_size=3), st.booleans())
-def test_agent_setpoints_are_each_agents_setpoint(name, seed, rotate, previous, at_target):
-    """One call for several agents (which share the formation's terms where their rotations
-    agree to the bit) gives each agent's own agent_setpoint and course."""
-    loop = dataclasses.replace(LOOPS[name], rotate_with_course=rotate)
+       st.floats(0.0, 6.3), st.booleans())
+def test_a_vehicles_setpoint_does_not_depend_on_the_others_computed(name, seed, rotate,
+                                                                     previous, at_target):
+    """Each vehicle alone, any subset in any order, and all of them: the same bits."""
+    loop = LOOPS[name]._replace(rotate_with_course=rotate)
     positions, velocities, phases = swarm_state(loop, seed)
-    if at_target:  # the course is held: every agent keeps its own previous one
+    if at_target:  # the course is held
         positions[0, :2] = loop.target[:2]
     n = len(phases)
-    indices = np.random.default_rng(seed).permutation(n)[: max(1, n - 1)]
-    courses = np.array([previous[k % len(previous)] for k in range(indices.size)])
-    expected = [agent_setpoint(loop, int(i), positions, velocities, int(phases[i]), c)
-                for i, c in zip(indices, courses.tolist(), strict=True)]
-    got = agent_setpoints(loop, indices, positions, velocities, phases[indices], courses)
-    for k, (setpoint, course) in enumerate(expected):
-        assert np.array_equal(got[k], setpoint) and courses[k] == course, k
+    together, guidance, course = setpoints(loop, np.arange(n), positions, velocities, phases,
+                                           previous)
+    assert course == loop.course(positions, previous)
+    assert np.array_equal(guidance, loop.guidance(positions, course))
+    for i in range(n):
+        alone, _, alone_course = setpoints(loop, [i], positions, velocities, phases, previous)
+        assert np.array_equal(alone[0], together[i]) and alone_course == course, i
+    rows = np.random.default_rng(seed).permutation(n)[: max(1, n - 1)]
+    some, _, _ = setpoints(loop, rows, positions, velocities, phases, previous)
+    assert np.array_equal(some, together[rows])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1))
+def test_a_follower_whose_guide_is_stale_holds_and_the_others_fly_on(name, seed):
+    loop = LOOPS[name]
+    positions, velocities, _ = swarm_state(loop, seed)
+    n = len(loop.guides)
+    phases = np.full(n, FORMATION)
+    guide = 1 if 1 in loop.guides.tolist() else 0
+    holding = [i for i in range(n) if loop.guides[i] == guide]
+    stale = np.zeros(n, np.bool_)
+    stale[guide] = True
+    fresh, _, _ = setpoints(loop, np.arange(n), positions, velocities, phases, 0.0)
+    held = np.full((n, 3), np.nan)
+    held[holding[0]] = (1.0, 2.0, 3.0)  # already holding there
+    got, _, _ = setpoints(loop, np.arange(n), positions, velocities, phases, 0.0, stale, held)
+    for i in range(n):
+        if i not in holding:
+            assert np.array_equal(got[i], fresh[i]) and np.isnan(held[i]).all(), i
+            continue
+        point = (1.0, 2.0, 3.0) if i == holding[0] else positions[i]
+        assert np.array_equal(held[i], point), i
+        assert np.array_equal(got[i, :3], wire(point)), i
+        assert not got[i, SP_VX:SP_YAW].any() and got[i, SP_YAW] == loop.yaw_ref, i
+    again, _, _ = setpoints(loop, np.arange(n), positions, velocities, phases, 0.0,
+                            np.zeros(n, np.bool_), held)  # the guide is back
+    assert np.array_equal(again, fresh) and np.isnan(held).all()
 
 
 def test_phases_of_one_vehicle_equal_the_engines():
@@ -89,11 +102,11 @@ def test_phases_of_one_vehicle_equal_the_engines():
         [[0.0, 0.0, -0.29], [0.0, 0.0, -0.31], [0.2, 0.0, 0.1], [0.0, 0.5, 0.0], [0.0, 0.0, 0.0]]
     )
     phases = np.array([TAKEOFF, TAKEOFF, TAKEOFF, TAKEOFF, FORMATION])
-    together = loop.next_phases(positions, phases)
+    together = phases.copy()
+    update_phases(loop, np.arange(5), positions, together)
     assert together.tolist() == [FORMATION, TAKEOFF, FORMATION, TAKEOFF, FORMATION]
     for i in range(5):
-        alone = loop.next_phases(positions[i : i + 1], phases[i : i + 1], slice(i, i + 1))
-        assert alone.tolist() == [together[i]]
+        assert loop.next_phase(i, tuple(positions[i].tolist()), phases[i]) == together[i]
 
 
 def test_setpoints_are_what_the_wire_carries():
@@ -109,15 +122,15 @@ def test_setpoints_are_what_the_wire_carries():
             ]
         )
     )
-    setpoints, _ = all_setpoints(
-        loop, positions, np.zeros((5, 3)), np.full(5, FORMATION), loop.initial_course()
-    )
+    sent, _, _ = setpoints(loop, np.arange(5), positions, np.zeros((5, 3)),
+                           np.full(5, FORMATION), loop.initial_course())
     # positions stay float64 in the scenario frame (each link rounds them in its vehicle's
     # own frame); the rest is float32, as the wire carries it
-    values = np.delete(setpoints, SP_YAW, axis=1)[:, 3:]
+    values = np.delete(sent, SP_YAW, axis=1)[:, 3:]
     assert np.array_equal(values, values.astype(np.float32).astype(np.float64))
     # the heading as the vehicle decodes it: float32 NED on the wire, turned into ENU in float64
     decoded = yaw_ned_to_enu(float(np.float32(yaw_enu_to_ned(loop.yaw_ref))))
-    assert np.all(setpoints[:, SP_YAW] == decoded)
-    climbing, _ = all_setpoints(loop, positions, np.zeros((5, 3)), np.full(5, TAKEOFF), 0.0)
+    assert np.all(sent[:, SP_YAW] == decoded)
+    climbing, _, _ = setpoints(loop, np.arange(5), positions, np.zeros((5, 3)),
+                               np.full(5, TAKEOFF), 0.0)
     assert np.array_equal(climbing[:, :3], loop.takeoff)
