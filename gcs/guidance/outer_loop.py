@@ -155,13 +155,13 @@ def update_phases(loop, rows, positions, phases) -> None:
     """The phases ``phases[j]`` of vehicles ``rows[j]`` at ``positions[j]``, in place:
     take-off ends within the tolerance of the takeoff point on every axis (never goes
     back)."""
-    tolerance = loop.takeoff_tolerance_m
+    takeoff, tolerance = loop.takeoff, loop.takeoff_tolerance_m  # (a field read counts a ref)
     for j in range(rows.size):
         i = rows[j]
         near = (
-            abs(positions[j, 0] - loop.takeoff[i, 0]) < tolerance
-            and abs(positions[j, 1] - loop.takeoff[i, 1]) < tolerance
-            and abs(positions[j, 2] - loop.takeoff[i, 2]) < tolerance
+            abs(positions[j, 0] - takeoff[i, 0]) < tolerance
+            and abs(positions[j, 1] - takeoff[i, 1]) < tolerance
+            and abs(positions[j, 2] - takeoff[i, 2]) < tolerance
         )
         if phases[j] == TAKEOFF and near:
             phases[j] = FORMATION
@@ -201,7 +201,8 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
     """The outer loop's tick for vehicles ``rows`` (their ``phases``), on every vehicle's
     ``positions``/``velocities`` (N, 3) as observed over the wire -> ``(setpoints, guidance,
     course)``: their setpoints (len(rows), 10), every vehicle's guidance point (N, 3; the
-    leader's row is its own position) and the leader's course after ``course_rad``.
+    leader's row is its own position) and the leader's course after ``course_rad`` (with
+    ``rotate_with_course``; else ``course_rad``: only a turned formation uses it).
 
     The leader's course (:meth:`OuterLoop.course`) turns the formation
     (:meth:`OuterLoop.rotation`); the guidance route (eq. 21-24) and the formation-keeping
@@ -212,14 +213,19 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
     guide is stale holds ``held[j]`` (set to its own position when NaN; NaN again when it
     does not hold) at rest, the envelope aside, as :func:`hold_setpoint`."""
     k = rows.size
-    course = _leader_course(positions[0], loop.target, course_rad, loop.course_hold_m)
-    guidance = guidance_points(positions, loop.guides, loop.offsets, _rotation(loop, course))
-    scales = keeping.xy_scales(positions, guidance, loop.formation_distances, loop.keeping)
+    # each array field read once (a field read counts a reference)
+    guides, takeoff, kp, envelope, clamps = (loop.guides, loop.takeoff, loop.keeping,
+                                              loop.envelope, loop.clamps)
+    course = course_rad  # (used only to turn the formation)
+    if loop.rotate_with_course:
+        course = _leader_course(positions[0], loop.target, course_rad, loop.course_hold_m)
+    guidance = guidance_points(positions, guides, loop.offsets, _rotation(loop, course))
+    scales = keeping.xy_scales(positions, guidance, loop.formation_distances, kp)
     flying = np.empty(k, np.int64)  # the followers past take-off that do not hold
     count, leader = 0, -1
     for j in range(k):
         i = rows[j]
-        g = loop.guides[i]
+        g = guides[i]
         if phases[j] == FORMATION and g >= 0 and stale[g]:
             if math.isnan(held[j, 0]):
                 for c in range(3):
@@ -236,7 +242,7 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
     targets[0] = loop.target
     refs = neighbours.position_references(positions, targets, loop.obstacles, loop.rho0,
                                           scales, loop.params, flying[:count])
-    probe = keeping.leader_probe(apf.row3(positions, 0), apf.row3(velocities, 0), loop.keeping)
+    probe = keeping.leader_probe(apf.row3(positions, 0), apf.row3(velocities, 0), kp)
     if leader >= 0:
         refs[0] = apf.position_reference(_vector(probe), loop.target, loop.leader_obstacles,
                                          loop.leader_rho0, positions[1:], loop.params, scales[0])
@@ -250,13 +256,13 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
             _put(setpoints, j, hold, (0.0, 0.0, 0.0), loop.yaw_ref)
             continue
         if phases[j] == TAKEOFF:
-            pos, vel = apf.row3(loop.takeoff, i), (0.0, 0.0, 0.0)
+            pos, vel = apf.row3(takeoff, i), (0.0, 0.0, 0.0)
         else:
-            g = max(loop.guides[i], 0)  # (the leader's guide velocity is not used)
+            g = max(guides[i], 0)  # (the leader's guide velocity is not used)
             at = probe if i == 0 else x
-            ref = bounded_step(i, at, apf.row3(refs, i), loop.envelope, loop.clamps)
-            pos, vel = keeping.setpoint_of(i, x, at, ref, apf.row3(velocities, g), loop.keeping)
-        pos, vel = bounded_setpoint(i, x, pos, vel, loop.envelope, loop.clamps)
+            ref = bounded_step(i, at, apf.row3(refs, i), envelope, clamps)
+            pos, vel = keeping.setpoint_of(i, x, at, ref, apf.row3(velocities, g), kp)
+        pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
         _put(setpoints, j, pos, vel, loop.yaw_ref)
     return setpoints, guidance, course
 

@@ -58,7 +58,7 @@ def test_a_vehicles_setpoint_does_not_depend_on_the_others_computed(name, seed, 
     n = len(phases)
     together, guidance, course = setpoints(loop, np.arange(n), positions, velocities, phases,
                                            previous)
-    assert course == loop.course(positions, previous)
+    assert course == (loop.course(positions, previous) if rotate else previous)
     assert np.array_equal(guidance, loop.guidance(positions, course))
     for i in range(n):
         alone, _, alone_course = setpoints(loop, [i], positions, velocities, phases, previous)
