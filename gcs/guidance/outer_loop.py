@@ -167,13 +167,13 @@ def update_phases(loop, rows, positions, phases) -> None:
             phases[j] = FORMATION
 
 
-@njit(cache=True, error_model="numpy")
-def may_arrive(loop, phase, leader) -> bool:
-    """Whether the leader at ``leader`` may have arrived (:meth:`OuterLoop.arrived`: within a
-    hair of the radius by a plain sum of squares), for a kernel to stop and ask."""
-    squared = 0.0
+@njit(cache=True, error_model="numpy", inline="always")
+def may_arrive(loop, phase, positions) -> bool:
+    """Whether the leader (row 0 of ``positions``) may have arrived (:meth:`OuterLoop.arrived`:
+    within a hair of the radius by a plain sum of squares), for a kernel to stop and ask."""
+    squared, target = 0.0, loop.target
     for k in range(3):
-        squared += (leader[k] - loop.target[k]) ** 2
+        squared += (positions[0, k] - target[k]) ** 2
     return phase == FORMATION and math.sqrt(squared) <= loop.arrive_radius_m * (1.0 + 1e-9)
 
 

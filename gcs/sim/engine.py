@@ -198,7 +198,7 @@ def _fly_ticks(loop, states, phases, setpoints, course, tick, n_rows, step_first
         rec_references[row] = sent[:, :3]
         rec_guidance[row] = guidance
         rec_phases[row] = phases
-        if may_arrive(loop, phases[0], positions[0]):
+        if may_arrive(loop, phases[0], positions):
             return row + 1, MAY_HAVE_ARRIVED, course
         if tick + row == max_ticks:
             return row + 1, LAST_TICK, course
