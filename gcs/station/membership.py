@@ -30,7 +30,6 @@ vehicles' states, so every station that sees the same states flies the same loop
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,8 +178,7 @@ class Membership:
         if self.held:
             obstacles = obstacle_fields(self.res, np.vstack([base.obstacles,
                                                              self.held_obstacles()]))
-        self._loop = dataclasses.replace(
-            base,
+        self._loop = base._replace(
             guides=self.survivors.guides,
             offsets=np.ascontiguousarray(self.survivors.offsets),
             formation_distances=np.ascontiguousarray(self.survivors.distances),
