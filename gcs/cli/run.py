@@ -31,7 +31,7 @@ from gcs.cli.args import (
     resolve,
     sysid_list,
 )
-from gcs.sim.scenario import ResolvedScenario
+from gcs.sim.scenario import ResolvedScenario, check_mavlink_fleet
 from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
@@ -198,6 +198,8 @@ def describe(res: ResolvedScenario, engine: str, clock: str, folder) -> str:
 
 def run(args: argparse.Namespace) -> int:
     res = resolve(args, args.strategy)
+    if args.engine == "sitl":
+        check_mavlink_fleet(res)
     _check_clock(args)
     folder = args.out or default_folder(res)
     _check_out(folder)
@@ -249,6 +251,7 @@ def run_gcs(args: argparse.Namespace) -> int:
     from gcs.station.takeover import bring_up
 
     res = resolve(args, args.strategy)
+    check_mavlink_fleet(res)
     _check_clock(args)
     compile_kernels((STATION, METRICS), res=res)
     sysids = list(range(1, res.n_vehicles + 1))

@@ -18,6 +18,7 @@ from gcs.cli.args import (
     resolve,
     sysid_list,
 )
+from gcs.sim.scenario import check_mavlink_fleet
 from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.errors import ConfigError
 from sitl.jit import compile_kernels
@@ -88,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     from sitl.mavlink.signing import read_key_file, unsigned_line
 
     res = resolve(args)
+    check_mavlink_fleet(res)
     sysids = args.vehicles or list(range(1, res.n_vehicles + 1))
     host = resolve_host(args.api_host, "--api-host")
     urls = {s: f"udpout:{host}:{API_BASE_PORT + s - 1}" for s in sysids}

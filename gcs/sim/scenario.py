@@ -28,10 +28,12 @@ from sitl.model.params import VehicleConfig, load_vehicle
 #: altitude above mean sea level [m] (PX4's SITL home, which ``qswarm sitl`` also defaults to).
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 
-#: Bounds that keep a run's memory bounded whatever the scenario says: vehicles (their system
-#: ids 1..MAX_VEHICLES), obstacles (each costs every vehicle's APF term every tick), and
-#: vehicles x outer ticks recorded (about 200 bytes each in memory)
-MAX_VEHICLES, MAX_OBSTACLES, MAX_VEHICLE_TICKS = 244, 1000, 10_000_000
+#: Bounds that keep a run's memory bounded whatever the scenario says: vehicles, obstacles
+#: (each costs every vehicle's APF term every tick), and vehicles x outer ticks recorded (about
+#: 200 bytes each in memory)
+MAX_VEHICLES, MAX_OBSTACLES, MAX_VEHICLE_TICKS = 1000, 1000, 10_000_000
+#: vehicles flown over MAVLink: system ids 1..MAVLINK_VEHICLES (245 is the station's)
+MAVLINK_VEHICLES = 244
 
 #: The paper's runs (scenario, strategy): cases I-III with total and minimal, IV combined.
 PAPER_RUNS = (
@@ -148,9 +150,8 @@ class Scenario:
         if not self.start_tolerance_m > 0.0:
             raise ValueError(f"start_tolerance_m must be > 0, got {self.start_tolerance_m}")
         if not 1 <= len(self.starts_m) <= MAX_VEHICLES:
-            raise ValueError(f"starts_m: 1 to {MAX_VEHICLES} vehicles (MAVLink system ids "
-                             f"1-{MAX_VEHICLES}; {MAX_VEHICLES + 1} is the station's), "
-                             f"got {len(self.starts_m)}")
+            raise ValueError(f"starts_m: 1 to {MAX_VEHICLES} vehicles, got "
+                             f"{len(self.starts_m)}")
         if len(self.obstacles) > MAX_OBSTACLES:
             raise ValueError(f"obstacles: at most {MAX_OBSTACLES}, got {len(self.obstacles)}")
         ticks = len(self.starts_m) * self.mission.max_time_s * self.outer_hz
@@ -236,6 +237,14 @@ def resolved_record(res: ResolvedScenario) -> dict[str, Any]:
     data: a run folder's ``config.yaml``, which :func:`load_scenario` reads back."""
     return {"scenario": config.to_dict(res.scenario), "vehicle": config.to_dict(res.vehicle),
             "formation": config.to_dict(res.formation)}
+
+
+def check_mavlink_fleet(res: ResolvedScenario) -> None:
+    """A scenario flown over MAVLink has at most :data:`MAVLINK_VEHICLES` vehicles (their
+    system ids); else a :class:`ConfigError` naming ``starts_m``."""
+    if res.n_vehicles > MAVLINK_VEHICLES:
+        raise ConfigError(res.source, "starts_m", f"{res.n_vehicles} vehicles, but MAVLink "
+                          f"system ids give at most {MAVLINK_VEHICLES} (245 is the station's)")
 
 
 def check_obstacles(scenario: Scenario, source: str) -> None:

@@ -463,8 +463,7 @@ def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path
     gcs_port = free_udp_port()
 
     def station(out: Path, seconds: float) -> subprocess.Popen:
-        out.mkdir()
-        with (out / "stderr").open("w") as sink:
+        with out.with_suffix(".stderr").open("w") as sink:  # (beside: --out must be new)
             return subprocess.Popen(
                 qswarm("gcs", "--clock", "realtime", "--no-plots", "--out", str(out),
                        "--set", f"mission.max_time_s={seconds}",
@@ -473,7 +472,7 @@ def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path
                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=sink, text=True)
 
     def cruising() -> bool:  # (the leader's distance to the target, at tick 0 and now)
-        lines = progress_lines(tmp_path / "first" / "stderr")
+        lines = progress_lines(tmp_path / "first.stderr")
         return first.poll() is not None or (len(lines) > 1 and lines[-1][1] < lines[0][1] - 40)
 
     with ExitStack() as stack:
@@ -487,7 +486,7 @@ def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path
         first = station(tmp_path / "first", 120)
         try:
             wait_until(cruising, 180.0, "the first station's leader 40 m on its way")
-            assert first.poll() is None, (tmp_path / "first" / "stderr").read_text()
+            assert first.poll() is None, (tmp_path / "first.stderr").read_text()
             first.kill()
             first.wait(10)
             second = station(tmp_path / "second", 15)
@@ -496,7 +495,7 @@ def test_a_station_restarted_in_flight_takes_the_swarm_over_where_it_is(tmp_path
             for proc in (first, locals().get("second")):
                 if proc is not None and proc.poll() is None:
                     proc.kill()
-    stderr = (tmp_path / "second" / "stderr").read_text()
+    stderr = (tmp_path / "second.stderr").read_text()
     assert "taking over airborne vehicles [1, 2, 3, 4, 5]" in stderr, stderr
     rows = [line.split(",") for line in
             (tmp_path / "second" / "trajectory.csv").read_text().splitlines()[1:]]
