@@ -8,6 +8,7 @@ import argparse
 import json
 import re
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Literal
 
 import zenoh
@@ -61,6 +62,7 @@ def zenoh_config(
             config = zenoh.Config.from_file(file)
         except zenoh.ZError as exc:
             raise ConfigError(file, "(file)", zenoh_message(exc)) from None
+        _files_beside(config, Path(file))
     else:
         config = zenoh.Config()
         config.insert_json5("scouting/multicast/enabled", "false")
@@ -84,6 +86,21 @@ def zenoh_config(
         except zenoh.ZError as exc:
             raise ConfigError(source, key, zenoh_message(exc)) from None
     return config
+
+
+#: the TLS settings that name files (``transport/link/tls/...``)
+TLS_FILES = ("root_ca_certificate", "listen_private_key", "listen_certificate",
+             "connect_private_key", "connect_certificate")
+
+
+def _files_beside(config: zenoh.Config, file: Path) -> None:
+    """A relative certificate or key path in a config file is taken from the file's own
+    folder (so the file and its certificates work from any working directory)."""
+    for name in TLS_FILES:
+        key = f"transport/link/tls/{name}"
+        value = json.loads(config.get_json(key))
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            config.insert_json5(key, json.dumps(str(file.resolve().parent / value)))
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:

@@ -52,14 +52,15 @@ def make_certificates(folder: Path, names: list[str]) -> None:
                 cwd=folder)
 
 
-def from_template(name: str, out: Path, certs: Path, port: int, member: str = "station") -> Path:
-    """A template of ``configs/zenoh`` with its certificate paths in ``certs``, its port
-    ``port`` and the member's certificate ``member``."""
+def from_template(name: str, certs: Path, port: int, member: str = "station") -> Path:
+    """A copy of a template of ``configs/zenoh`` beside the certificates in ``certs`` (as the
+    docs say: its relative paths are taken from its folder), with its port ``port`` and the
+    member's certificate ``member``."""
     text = (TEMPLATES / name).read_text()
-    text = text.replace('"certs/', f'"{certs}/').replace("0.0.0.0:7447", f"127.0.0.1:{port}")
+    text = text.replace("0.0.0.0:7447", f"127.0.0.1:{port}")
     text = text.replace("127.0.0.1:7447", f"127.0.0.1:{port}")
     text = re.sub(r"station(-key)?\.pem", lambda m: f"{member}{m[1] or ''}.pem", text)
-    path = out / f"{member}-{name}"
+    path = certs / f"{member}-{name}"
     path.write_text(text)
     return path
 
@@ -82,11 +83,11 @@ def test_tls_router_with_access_control_lets_members_in_and_keeps_others_out(
     certs.mkdir()
     make_certificates(certs, ["router", "station", "vehicle", "intruder"])
     port = free_port()
-    router_cfg = from_template("router-tls-acl.json5", tmp_path, certs, port, "router")
+    router_cfg = from_template("router-tls-acl.json5", certs, port, "router")
     router = spawn("-m", "gcs", "router", "--config", str(router_cfg))
     lines = [router.read_line(timeout_s=15.0) for _ in range(3)]
     assert lines[1] == f"qswarm router: listening on tls/127.0.0.1:{port}", lines
-    member = {m: zenoh_config(file=str(from_template("client-tls.json5", tmp_path, certs, port,
+    member = {m: zenoh_config(file=str(from_template("client-tls.json5", certs, port,
                                                        m)))
               for m in ("station", "vehicle", "intruder")}
     with Bus(member["station"], swarm=SWARM, own=[2]) as station, \
@@ -100,9 +101,9 @@ def test_tls_router_with_access_control_lets_members_in_and_keeps_others_out(
         assert wait_for(lambda: seq(station) == 149, 5.0)
         assert 1 in station.alive()
         assert station.latest(9) is None and 9 not in station.alive()  # denied at the router
-    bare = tmp_path / "bare.json5"
+    bare = certs / "bare.json5"
     bare.write_text(re.sub(r"\s*connect_(private_key|certificate): [^\n]*", "",
-                           (tmp_path / "station-client-tls.json5").read_text()))
+                           (certs / "station-client-tls.json5").read_text()))
     plain = zenoh_config(mode="client", listen=[], connect=[endpoint(port)])
     for config in (zenoh_config(file=str(bare)), plain):
         with pytest.raises(ConfigError):
@@ -335,12 +336,12 @@ def test_the_router_denies_a_member_certificate_another_stations_vehicle(
     make_certificates(certs, ["router", "gcs-a", "gcs-b", "gcs-c"])
     layout = layout_file(tmp_path, {"gcs-a": [1], "gcs-b": [2], "gcs-c": [3]})
     port = free_port()
-    router_cfg = from_template("router-tls-acl.json5", tmp_path, certs, port, "router")
+    router_cfg = from_template("router-tls-acl.json5", certs, port, "router")
     router = spawn("-m", "gcs", "router", "--config", str(router_cfg), "--stations",
                    str(layout), "--swarm", SWARM)
     lines = [router.read_line(timeout_s=15.0) for _ in range(3)]
     assert lines[2].startswith("qswarm router: ready"), lines
-    member = {m: zenoh_config(file=str(from_template("client-tls.json5", tmp_path, certs, port,
+    member = {m: zenoh_config(file=str(from_template("client-tls.json5", certs, port,
                                                        m)))
               for m in ("gcs-a", "gcs-b", "gcs-c")}
     with Bus(member["gcs-c"], swarm=SWARM) as observer, \
