@@ -3,7 +3,6 @@ in, the re-parented formation, the members of a run and the scenario's obstacle 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 
@@ -14,7 +13,7 @@ from gcs.bus.codec import VehicleState
 from gcs.bus.guard import MAX_SEQ_JUMP, RESYNC_AFTER, ZID_SIZE, StateGuard, attachment, zid_bytes
 from gcs.bus.keys import SigningKey
 from gcs.guidance.formation import reparent
-from gcs.guidance.outer_loop import FORMATION, OuterLoop, obstacle_fields, vehicle_setpoint
+from gcs.guidance.outer_loop import FORMATION, OuterLoop, obstacle_fields, tick_setpoints
 from gcs.sim.scenario import load_scenario
 from gcs.station.membership import Loss, Membership
 from sitl.errors import ConfigError
@@ -221,10 +220,17 @@ def test_a_held_vehicle_leaves_the_formation_as_an_obstacle_and_rejoins():
     positions = np.array([[94.0, 94.0, 30.0], [97.0, 85.0, 30.0], [85.0, 97.0, 30.0],
                           [100.0, 76.0, 30.0]])
     velocities = np.tile([2.0, 2.0, 0.0], (4, 1))
-    bare = dataclasses.replace(members.loop(), **obstacle_fields(res, base.obstacles))
+    bare = members.loop()._replace(**obstacle_fields(res, base.obstacles))
     course = base.initial_course()
-    held_sp = vehicle_setpoint(members.loop(), 0, positions, velocities, FORMATION, course)
-    bare_sp = vehicle_setpoint(bare, 0, positions, velocities, FORMATION, course)
+
+    def leader_setpoint(loop: OuterLoop) -> np.ndarray:
+        rows, phases = np.array([0]), np.array([FORMATION])
+        held = np.full((1, 3), np.nan)
+        stale = np.zeros(len(positions), np.bool_)
+        return tick_setpoints(loop, rows, positions, velocities, phases, course, stale,
+                              held)[0][0]
+
+    held_sp, bare_sp = leader_setpoint(members.loop()), leader_setpoint(bare)
     toward = members.loop().obstacles[1, :2] - positions[0, :2]
     assert held_sp[SP_VX:SP_VX + 2] @ toward < 0.0 < bare_sp[SP_VX:SP_VX + 2] @ toward
     assert members.release(3, 40.0) and not members.release(3, 41.0)
