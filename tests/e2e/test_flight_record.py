@@ -3,6 +3,7 @@ folder is being written are held until it is written."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -10,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -25,28 +27,36 @@ def _flying(out, min_bytes: int) -> bool:
     return len(logs) == 5 and all(p.stat().st_size >= min_bytes for p in logs)
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-@pytest.mark.parametrize("gap_s", [0.05, 0.5])
-def test_a_second_signal_while_stopping_keeps_the_flight_record(signum, gap_s, tmp_path):
-    out = tmp_path / "run"
+@contextlib.contextmanager
+def _case1_flying(out, min_bytes: int) -> Iterator[subprocess.Popen]:
+    """``qswarm run`` of case I into ``out``, handed over once every vehicle's tlog holds
+    ``min_bytes``; killed at the end if it still runs."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
          "--out", str(out), "--gcs-port", str(free_udp_port())],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300  # (only catches a hang)
-        while not _flying(out, 400_000):  # about 20 s of sim time each
+        while not _flying(out, min_bytes):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the vehicles never flew"
             time.sleep(0.05)
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("gap_s", [0.05, 0.5])
+def test_a_second_signal_while_stopping_keeps_the_flight_record(signum, gap_s, tmp_path):
+    out = tmp_path / "run"
+    with _case1_flying(out, 400_000) as proc:  # about 20 s of sim time each
         proc.send_signal(signum)
         time.sleep(gap_s)  # the second signal lands while the first is being handled
         proc.send_signal(signum)
         code = proc.wait(60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        _, err = proc.communicate()
+    _, err = proc.communicate()
     assert code == 128 + signum, err
     summary = json.loads((out / "summary.json").read_text())
     reason = "interrupted (SIGINT)" if signum == signal.SIGINT else "terminated (SIGTERM)"
@@ -123,24 +133,13 @@ def _vehicle_pids(parent: int) -> list[int]:
 
 def test_every_vehicle_lost_at_once_is_said_for_each_and_the_record_is_kept(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",
-         "--out", str(out), "--gcs-port", str(free_udp_port())],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 300  # (only catches a hang)
-        while not _flying(out, 200_000):
-            assert proc.poll() is None and time.monotonic() < deadline
-            time.sleep(0.05)
+    with _case1_flying(out, 200_000) as proc:
         pids = _vehicle_pids(proc.pid)
         assert len(pids) == 5
         for pid in pids:
             os.kill(pid, signal.SIGKILL)
         code = proc.wait(60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        _, err = proc.communicate()
+    _, err = proc.communicate()
     assert code == 1, err
     for sysid in range(1, 6):
         assert f"vehicle {sysid} lost at sim" in err, err
