@@ -56,7 +56,7 @@ from sitl.mavlink.constants import (
     TICKS_MASK,
 )
 from sitl.mavlink.framing import install_fast_pack
-from sitl.mavlink.signing import sign_link
+from sitl.mavlink.signing import LinkSigning, sign_link
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 
 m = mavlink
@@ -416,19 +416,24 @@ class VehicleLink(LinkReader):
 
     def framed(self) -> bool:
         """Whether the compiled exchange may frame this link's datagrams: MAVLink 2, signing
-        both ways or not at all (:func:`sitl.mavlink.signing.sign_link`), no send callback
+        both ways (set up by :func:`sitl.mavlink.signing.sign_link`, whose state the compiled
+        code shares; signing set up through pymavlink alone stays with pymavlink) or not at
+        all, no send callback
         (each message must then go through pymavlink's send)."""
         mav = self.mav
         s = mav.signing
         return (self._v2 and s.sign_outgoing == (s.secret_key is not None)
+                and (s.secret_key is None or isinstance(s, LinkSigning))
                 and mav.send_callback is None)
 
     def scanned(self) -> bool:
         """Whether the compiled exchange may read this link's answers: the vehicle known, the
         MAVLink version settled, the reader's signing the connection's (the compiled check
         of signed answers keeps its state, :mod:`sitl.mavlink.signing`)."""
+        s = self.mav.signing
         return (self.autopilot >= 0 and not self.conn.first_byte
-                and self._reader.parser.signing is self.mav.signing)
+                and self._reader.parser.signing is s
+                and (s.secret_key is None or isinstance(s, LinkSigning)))
 
     def counted(self, frames: int, size: int, data: bytes | None) -> None:
         """``frames`` frames of ``size`` bytes framed by the compiled exchange: what ``mav.send``

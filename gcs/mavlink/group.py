@@ -36,6 +36,7 @@ from gcs.mavlink import exchange
 from gcs.mavlink.errors import LinkError, LinkTimeoutError, command_name
 from gcs.mavlink.wire import ACK_FIELDS, HAS_ACK, ned_row, ned_rows
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_GRANT_TICKS
+from sitl.mavlink.signing import LinkSigning
 from sitl.model.control import SP_VX
 from sitl.model.frames import yaw_enu_to_ned
 
@@ -346,7 +347,7 @@ class LinkGroup:
         """The vehicle's stream and its last timestamp (the link's stream table) into row
         ``j``, for the compiled check of its signed answers."""
         s = link.mav.signing
-        if s.secret_key is not None:
+        if s.secret_key is not None and isinstance(s, LinkSigning):
             row = self._links[j]
             row["rx_stream"], row["rx_stamp"] = s.stream_timestamps.sole(link.sysid,
                                                                          link.compid)

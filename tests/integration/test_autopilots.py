@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import socket
 import time
 from pathlib import Path
 
@@ -29,8 +30,9 @@ from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.startup import check_starts, make_safe, start_vehicle, wait_ready
 from gcs.mavlink.watch import LOST, LOST_AFTER_S, RESET
 from gcs.sim.scenario import DEFAULT_ORIGIN
-from sitl.launch import free_udp_port
+from sitl.launch import free_udp_port, port_is_free
 from sitl.model.origin import origin_point, vehicle_origin
+from tests.waiting import wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -96,7 +98,11 @@ def _arducopter_link(tmp_path: Path, link: str):
             instance = ardupilot_instance_number()
             proc = stack.enter_context(arducopter(tmp_path, 3, home, None, ARDUPILOT_SPEEDUP,
                                                   instance=instance))
-            url = f"tcp:127.0.0.1:{ARDUPILOT_TCP_BASE + 10 * instance}"
+            tcp = ARDUPILOT_TCP_BASE + 10 * instance
+            url = f"tcp:127.0.0.1:{tcp}"
+            # (pymavlink's connect retries for a few seconds only: wait for the listener)
+            assert wait_for(lambda: not port_is_free(tcp, socket.SOCK_STREAM)
+                            or proc.poll() is not None, 120.0, step=0.1)
         elif link == "serial":
             station, vehicle = stack.enter_context(null_modem())
             url = station
