@@ -82,6 +82,16 @@ def ardupilot_instance_number() -> int:
     raise RuntimeError("no free ArduCopter instance number")
 
 
+def log_tails(workdir: Path, *names: str, lines: int = 25) -> str:
+    """The last ``lines`` lines of each log ``names`` in ``workdir`` (what a failure shows)."""
+    out = []
+    for name in names:
+        path = workdir / name
+        text = path.read_text(errors="replace").splitlines()[-lines:] if path.is_file() else []
+        out.append(f"--- {path} (last {len(text)} lines)\n" + "\n".join(text))
+    return "\n".join(out)
+
+
 def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, wait_s: float = 5.0) -> None:
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):

@@ -91,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         return 3 if isinstance(exc, LinkError) else 4  # (3), a run folder not written (4)
     except KeyboardInterrupt:
         return 130
+    finally:
+        stop.hold()
 
 
 def _compile_first(args: argparse.Namespace) -> None:
@@ -128,6 +130,14 @@ class _Stop:
         if signum == signal.SIGINT:
             raise KeyboardInterrupt
         raise SystemExit(128 + signum)
+
+    def hold(self) -> None:
+        """Once stopping, SIGINT and SIGTERM ignored until the process has exited: the
+        interpreter's shutdown puts their default action back, which would end the process
+        by the signal (its exit code lost) if one came then."""
+        if self.first is not None:
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

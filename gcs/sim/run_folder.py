@@ -249,7 +249,8 @@ def _write_rows(f: TextIO, flight: Flight) -> None:
             flight.guidance,
         ],
         axis=2,
-    ).reshape(t_count * n, -1)
+    )
+    numeric = numeric.reshape(t_count * n, numeric.shape[2])  # (no rows left: none written)
     times = np.repeat(flight.t_s, n)
     vehicles = np.tile(np.arange(1, n + 1), t_count)
     phases = np.array(PHASE_NAMES)[flight.phases.reshape(-1)]

@@ -19,6 +19,7 @@ from autopilots import (
     arducopter,
     ardupilot_instance_number,
     firmware_face,
+    log_tails,
     needs_ardupilot,
     needs_px4,
     px4,
@@ -27,6 +28,7 @@ from autopilots import (
 )
 
 from gcs.mavlink.client import VehicleLink
+from gcs.mavlink.errors import LinkTimeoutError
 from gcs.mavlink.startup import check_starts, start_vehicle, wait_ready
 from gcs.sim.scenario import DEFAULT_ORIGIN
 from sitl.faces.px4 import px4_parameters
@@ -108,6 +110,16 @@ def _fly(link: VehicleLink, folder: Path, trajectory: Path, lines: list) -> None
     assert np.linalg.norm(true[-1, 1:3] - (target[:2] - START[:2])) < 1.5, true[-1]
 
 
+def _connect(link: VehicleLink, firmware, folder: Path, log: str) -> None:
+    """The firmware's first heartbeat; its log and the face's in the failure if none."""
+    try:
+        link.connect(120.0)
+    except LinkTimeoutError as exc:
+        state = "running" if firmware.poll() is None else f"exited {firmware.returncode}"
+        raise AssertionError(f"{exc}; the firmware {state}\n"
+                             f"{log_tails(folder, log, 'face.log')}") from None
+
+
 @needs_ardupilot
 def test_arducopter_flies_the_qdrone_through_its_json_face(tmp_path: Path):
     instance, port, lines = ardupilot_instance_number(), free_udp_port(), []
@@ -115,8 +127,8 @@ def test_arducopter_flies_the_qdrone_through_its_json_face(tmp_path: Path):
             VehicleLink(f"udpin:127.0.0.1:{port}", sysid=3, rate_hz=10.0, wait=False,
                         frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
             arducopter(tmp_path, 3, (*_home(), 0.0), port, 5.0, instance=instance,
-                       model="JSON:127.0.0.1", parms=(QDRONE_PARM,)):
-        link.connect(120.0)
+                       model="JSON:127.0.0.1", parms=(QDRONE_PARM,)) as proc:
+        _connect(link, proc, tmp_path, "arducopter.log")
         assert link.flavour == "ardupilot"
         _fly(link, tmp_path, trajectory, lines)
 
@@ -130,7 +142,7 @@ def test_px4_flies_the_qdrone_through_its_simulator_face(tmp_path: Path):
             VehicleLink(f"udpin:127.0.0.1:{port}", sysid=4, rate_hz=10.0, wait=False,
                         frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
             px4(root, tmp_path, 4, home, port, instance=instance,
-                face_params=px4_parameters(home)):
-        link.connect(120.0)
+                face_params=px4_parameters(home)) as proc:
+        _connect(link, proc, tmp_path, "px4.log")
         assert link.flavour == "px4"
         _fly(link, tmp_path, trajectory, lines)

@@ -26,6 +26,17 @@ def test_chunks_appended_in_flight_then_finished_equal_the_whole_file(tmp_path):
     assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
 
 
+def test_a_flight_streamed_whole_finishes_with_no_rows_left(tmp_path):
+    # (an interrupted flight whose every tick was streamed before the stop)
+    res = load_scenario("case2_small_obstacle", ["mission.max_time_s=1.0"])
+    flight = fly(res)
+    write_trajectory(tmp_path / "whole.csv", flight)
+    stream = TrajectoryFile(tmp_path)
+    stream.append(_between(flight, 0, len(flight.t_s)))
+    stream.finish(flight)
+    assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
+
+
 def _between(flight, start: int, count: int):
     """Ticks ``start`` to ``start + count`` of ``flight``."""
     return dataclasses.replace(flight.rows(start), t_s=flight.t_s[start:start + count],
