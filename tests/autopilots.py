@@ -139,23 +139,30 @@ def arducopter(workdir: Path, sysid: int, home: tuple, port: int | None,
 
 
 @contextlib.contextmanager
-def firmware_face(workdir: Path, face: str, instance: int, *args: str) -> Iterator[Path]:
+def firmware_face(workdir: Path, face: str, instance: int, *args: str,
+                  serial: str | None = None) -> Iterator[Path]:
     """The Qdrone's ``face`` (``ardupilot``: ``python -m sitl.faces.ardupilot``, listening on
-    UDP 9002 + 10 I; ``px4``: ``python -m sitl.faces.px4``, on TCP 4560 + I) for firmware
-    instance ``instance``, with ``args``; its output in ``workdir/face.log``; listening when
-    this yields the path of its true trajectory (``workdir/trajectory.csv``); stopped at exit."""
+    UDP 9002 + 10 I; ``px4``: ``python -m sitl.faces.px4``, on TCP 4560 + I, or with
+    ``serial`` on that serial port, HITL) for firmware instance ``instance``, with ``args``;
+    its output in ``workdir/face.log``; listening (serial: the port open) when this yields
+    the path of its true trajectory (``workdir/trajectory.csv``); stopped at exit."""
     workdir.mkdir(parents=True, exist_ok=True)
     trajectory = workdir / "trajectory.csv"
+    face_log = workdir / "face.log"
     port, kind = ((JSON_BASE_PORT + 10 * instance, socket.SOCK_DGRAM) if face == "ardupilot"
                   else (PX4_SIM_BASE_PORT + instance, socket.SOCK_STREAM))
-    log = open(workdir / "face.log", "wb")  # noqa: SIM115 (closed below)
+    if serial is None:
+        ready = lambda: not port_is_free(port, kind)  # noqa: E731
+    else:
+        args = (*args, "--serial", serial)
+        ready = lambda: f"HITL over {serial.split(',')[0]}" in face_log.read_text()  # noqa: E731
+    log = open(face_log, "wb")  # noqa: SIM115 (closed below)
     proc = subprocess.Popen([sys.executable, "-m", f"sitl.faces.{face}", "--instance",
                              str(instance), "--trajectory", str(trajectory), *args],
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
-        wait_until(lambda: not port_is_free(port, kind) or proc.poll() is not None, 300.0,
-                   "the face listening")
-        assert proc.poll() is None, (workdir / "face.log").read_text()
+        wait_until(lambda: ready() or proc.poll() is not None, 300.0, "the face listening")
+        assert proc.poll() is None, face_log.read_text()
         yield trajectory
     finally:
         _stop(proc)

@@ -8,10 +8,17 @@ gyroscope; magnetometer and barometer every :data:`SLOW_EVERY` th, ``fields_upda
 which) and HIL_GPS every :data:`GPS_EVERY` th, and reads HIL_ACTUATOR_CONTROLS: ``controls[0..3]``
 are the rotors in PX4's quad X order (:mod:`sitl.model.rotors`) in 0..1, ``mode`` bit 128 armed,
 ``flags`` bit 0 lockstep. PX4 sets its clock to each HIL_SENSOR's ``time_usec`` (lockstep):
-until its first actuator message the face sends at about real time (PX4 starts up), then it
+until its first actuator message the face sends on the wall clock (PX4 starts up), then it
 waits for one answer per sensor message and advances the physics one IMU period with the
 rotors at the commands it got, so PX4 never runs ahead of the physics and runs as fast as
 both can.
+
+HITL (``--serial DEVICE[,BAUD]``): PX4 runs on a flight controller with ``SYS_HITL`` and
+speaks the same messages over its USB serial port; the face opens the port instead of
+listening. PX4 in HIL mode keeps its own clock (it stamps each HIL_SENSOR as it arrives and
+its ``flags`` are a motor bitmask, not lockstep), so over serial the face stays on the wall
+clock throughout: HIL_SENSOR every IMU period of real time, the physics advanced by the
+periods that passed, the latest actuator message holding.
 
 Sensors come from the true state with seeded Gaussian noise (:class:`Noise`): specific force
 and body rates in FRD, the magnetic field of :func:`magnetic_field_ned` rotated into the
@@ -24,9 +31,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import select
 import socket
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +43,7 @@ import numpy as np
 
 from sitl.app import floats
 from sitl.errors import ConfigError
-from sitl.faces import process
+from sitl.faces import process, serial_port
 from sitl.faces.process import Trajectory
 
 BASE_PORT = 4560  #: PX4's simulator TCP port for instance 0 (+ 1 per instance)
@@ -124,15 +133,17 @@ class Px4Face:
         armed = bool(mode & ARMED)
         self.command[:] = np.clip(controls[:4], 0.0, 1.0) if armed else 0.0
 
-    def step(self) -> None:
-        """One IMU period of physics with the held commands."""
+    def step(self, periods: int = 1) -> None:
+        """``periods`` IMU periods of physics with the held commands (the next HIL_SENSOR
+        carries the mean acceleration over them)."""
         from sitl.model.dynamics import VX, VZ
         from sitl.model.rotors import fly
 
+        n = self.per_imu * periods
         v0 = self.s[VX:VZ + 1].copy()
-        fly(self.s, self.speed, self.command, self.rotors, self.air, self.dt_s, self.per_imu)
-        self.accel_enu[:] = (self.s[VX:VZ + 1] - v0) / (self.dt_s * self.per_imu)
-        self.steps += self.per_imu
+        fly(self.s, self.speed, self.command, self.rotors, self.air, self.dt_s, n)
+        self.accel_enu[:] = (self.s[VX:VZ + 1] - v0) / (self.dt_s * n)
+        self.steps += n
 
     def _gauss(self, sigma: float, n: int = 3) -> np.ndarray:
         return self.rng.normal(0.0, sigma, n) if sigma > 0.0 else np.zeros(n)
@@ -175,43 +186,73 @@ class Px4Face:
                                   round(cog * 100.0) % 36000, 10)
 
 
-def serve(face: Px4Face, conn: socket.socket, stop: list, trajectory: Trajectory) -> None:
-    """Drive PX4 over the connected ``conn`` until ``stop`` or PX4 hangs up: sensors out,
-    actuators in, one IMU period per answer (module docstring); the true position goes to
-    ``trajectory``."""
+def serve(face: Px4Face, fd: int, stop: list, trajectory: Trajectory,
+          lockstep_allowed: bool = True) -> None:
+    """Drive PX4 over the connected file descriptor ``fd`` (a TCP socket's, a serial port's)
+    until ``stop`` or the peer goes away: sensors out, actuators in (module docstring), the
+    true position to ``trajectory``.
+
+    On the wall clock (PX4 starting; always with ``lockstep_allowed`` False, HITL) the n-th
+    HIL_SENSOR leaves at n IMU periods from the start, the latest actuator message read in
+    between holds, and the physics advances by the periods due, several at once when the
+    face fell behind. Once an answer says lockstep (allowed only), the face waits for one
+    answer per HIL_SENSOR and advances one period per answer."""
     from pymavlink.dialects.v20 import common as mavlink
 
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
     mav.robust_parsing = True
     lockstep = False
-    period_s = face.per_imu * face.dt_s  # (until PX4 answers: about real time)
-    n = 0
+    period_s = face.per_imu * face.dt_s
+    epoch = time.monotonic()
+    n = periods = 0
     while not stop:
         out = face.sensor(mav).pack(mav)
         if n % GPS_EVERY == 0:
             out += face.gps(mav).pack(mav)
-        conn.sendall(out)
+        n += 1
+        if not _write(fd, out):
+            return
+        deadline = epoch + (periods + 1) * period_s
         answered = False
         while not stop and not answered:
-            data = _recv(conn, ANSWER_TIMEOUT_S if lockstep else period_s)
+            wait = ANSWER_TIMEOUT_S if lockstep else max(0.0, deadline - time.monotonic())
+            data = _read(fd, wait)
             if data is None:
                 break
             if not data:
-                return  # PX4 closed the connection
+                return  # PX4 closed the connection, the port is gone
             for msg in mav.parse_buffer(data) or ():
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
                     face.actuate(msg.controls, msg.mode)
-                    lockstep |= bool(msg.flags & 1)
-                    answered = True
-        face.step()
-        n += 1
+                    lockstep |= lockstep_allowed and bool(msg.flags & 1)
+                    answered = lockstep
+        due = 1 if lockstep else max(1, int((time.monotonic() - epoch) / period_s) - periods)
+        face.step(due)
+        periods += due
         trajectory.add(face.steps * face.dt_s, face.s)
 
 
-def _recv(conn: socket.socket, wait_s: float) -> bytes | None:
-    """What ``conn`` holds within ``wait_s`` (None: nothing; empty: the peer closed)."""
-    readable, _, _ = select.select([conn], [], [], wait_s)
-    return conn.recv(65536) if readable else None
+def _read(fd: int, wait_s: float) -> bytes | None:
+    """What ``fd`` holds within ``wait_s`` (None: nothing; empty: the peer closed, or the port
+    failed)."""
+    readable, _, _ = select.select([fd], [], [], wait_s)
+    if not readable:
+        return None
+    try:
+        return os.read(fd, 65536)
+    except OSError:  # (a reset connection; EIO: a serial port unplugged, a terminal closed)
+        return b""
+
+
+def _write(fd: int, data: bytes) -> bool:
+    """Write all of ``data`` to ``fd``; False if the peer is gone."""
+    view = memoryview(data)
+    try:
+        while view:
+            view = view[os.write(fd, view):]
+    except OSError:
+        return False
+    return True
 
 
 def px4_parameters(home, path: str | Path | None = None) -> dict[str, str]:
@@ -247,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     a = p.add_argument
     a("--home", type=lambda s: floats(s, 3, "--home"), required=True, metavar="LAT,LON,ALT",
       help="the vehicle's start (deg, deg, m AMSL): PX4_HOME_LAT/LON/ALT")
+    a("--serial", default=None, metavar="DEVICE[,BAUD]",
+      help="HITL: speak to PX4 over this serial port (baud rate default "
+      f"{serial_port.DEFAULT_BAUD}) on the wall clock, instead of listening on TCP")
     a("--noise", type=float, default=1.0, help="scale of the sensor noise (0: none)")
     a("--seed", type=int, default=1, help="seed of the sensor noise")
     return process.main(p, _run, argv)
@@ -261,28 +305,53 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--noise", str(args.noise), "must be >= 0")
     if not math.isfinite(args.heading_deg):
         raise ConfigError("--heading-deg", str(args.heading_deg), "must be a finite number")
+    if args.serial is not None and args.port is not None:
+        raise ConfigError("--serial", args.serial, "give --serial or --port, not both")
     noise = Noise(seed=args.seed).scaled(args.noise)
     face = Px4Face(load_vehicle(args.vehicle), args.home, args.heading_deg, noise)
+    device = serial_port.parse(args.serial) if args.serial is not None else None
     compile_kernels((FACE,))
-    server = process.listen(socket.SOCK_STREAM, BASE_PORT + args.instance
-                            if args.port is None else args.port)
-    server.settimeout(0.1)
     stop = process.stop_on_signals()
     trajectory = Trajectory(args.trajectory)
+    try:
+        if device is not None:
+            _serve_serial(face, *device, stop, trajectory)
+        else:
+            _serve_tcp(face, BASE_PORT + args.instance if args.port is None else args.port,
+                       stop, trajectory)
+    finally:
+        trajectory.close()
+    return 0
+
+
+def _serve_tcp(face: Px4Face, port: int, stop: list, trajectory: Trajectory) -> None:
+    """Listen on TCP ``port``; serve the first PX4 that connects (lockstep)."""
+    server = process.listen(socket.SOCK_STREAM, port)
+    server.settimeout(0.1)
     try:
         while not stop:
             try:
                 conn, _ = server.accept()
             except TimeoutError:
                 continue
+            conn.setblocking(True)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with conn:
-                serve(face, conn, stop, trajectory)
+                serve(face, conn.fileno(), stop, trajectory)
             break
     finally:
         server.close()
-        trajectory.close()
-    return 0
+
+
+def _serve_serial(face: Px4Face, device: str, baud: int, stop: list,
+                  trajectory: Trajectory) -> None:
+    """Serve PX4 in HITL over the serial port ``device`` at ``baud``, on the wall clock."""
+    fd = serial_port.open_port(device, baud)
+    print(f"python -m sitl.faces.px4: HITL over {device} at {baud} baud", flush=True)
+    try:
+        serve(face, fd, stop, trajectory, lockstep_allowed=False)
+    finally:
+        os.close(fd)
 
 
 if __name__ == "__main__":

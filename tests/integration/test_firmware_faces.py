@@ -4,11 +4,16 @@ JSON:127.0.0.1``) answered by ``python -m sitl.faces.ardupilot`` and its paramet
 answered by ``python -m sitl.faces.px4`` and ``configs/px4/qdrone.params``. Each face runs the
 rotor model and the Qdrone's physics step in lockstep with the firmware, which the station's
 own client flies as any vehicle of its flavour: it arms, takes off to 10 m, flies 20 m east,
-holds and lands. The position error against the command
-over the flight goes to ``position-error.csv`` in the test's folder and to the test log."""
+holds and lands; PX4 also over a serial port (HITL: the face on one end of a pseudo-terminal,
+PX4's simulator TCP connection relayed onto the other). The position error against the
+command over the flight goes to ``position-error.csv`` in the test's folder and to the test
+log; the step response (height and east position against time, beside the paper's inner
+loop given the same steps) to ``step-response.csv`` and ``step-response.png`` there, its
+rise times and overshoots to the log."""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -26,14 +31,18 @@ from autopilots import (
     px4_bundle,
     px4_instance_number,
 )
+from null_modem import tcp_to_serial
 
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.errors import LinkTimeoutError
 from gcs.mavlink.startup import check_starts, start_vehicle, wait_ready
 from gcs.sim.scenario import DEFAULT_ORIGIN
+from sitl.faces.px4 import BASE_PORT as PX4_SIM_BASE_PORT
 from sitl.faces.px4 import px4_parameters
+from sitl.faces.step_response import PNG_NAME, write_step_response
 from sitl.launch import free_udp_port
 from sitl.model.origin import origin_point, vehicle_origin
+from sitl.model.params import load_vehicle
 
 pytestmark = pytest.mark.integration
 
@@ -108,6 +117,23 @@ def _fly(link: VehicleLink, folder: Path, trajectory: Path, lines: list) -> None
     assert not link.armed  # landed and disarmed itself
     assert abs(true[-1, 3]) < 0.05  # the face's truth (ENU from its start): on the ground
     assert np.linalg.norm(true[-1, 1:3] - (target[:2] - START[:2])) < 1.5, true[-1]
+    _step_response(link.flavour, folder, trajectory, rows)
+
+
+def _step_response(flier: str, folder: Path, trajectory: Path, rows: list) -> None:
+    """The flight's step response beside the paper's inner loop (take-off to
+    :data:`CLIMB_M`, then :data:`LEG_M` east when the leg began, until the landing), its
+    metrics to the log."""
+    leg_s = next(r[1] for r in rows if r[0] == "leg")
+    land_s = next(r[1] for r in rows if r[0] == "land")
+    metrics = write_step_response(folder, flier, trajectory,
+                                  [(0.0, (0.0, 0.0, CLIMB_M)), (leg_s, (LEG_M, 0.0, CLIMB_M))],
+                                  land_s, load_vehicle("qdrone"))
+    for m in metrics:
+        print(m.line())
+    print(f"step response in {folder / PNG_NAME}")
+    assert (folder / PNG_NAME).stat().st_size > 0
+    assert all(math.isfinite(m.rise_s) for m in metrics), [m.line() for m in metrics]
 
 
 def _connect(link: VehicleLink, firmware, folder: Path, log: str) -> None:
@@ -142,6 +168,24 @@ def test_px4_flies_the_qdrone_through_its_simulator_face(tmp_path: Path):
             VehicleLink(f"udpin:127.0.0.1:{port}", sysid=4, rate_hz=10.0, wait=False,
                         frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
             px4(root, tmp_path, 4, home, port, instance=instance,
+                face_params=px4_parameters(home)) as proc:
+        _connect(link, proc, tmp_path, "px4.log")
+        assert link.flavour == "px4"
+        _fly(link, tmp_path, trajectory, lines)
+
+
+@needs_px4
+def test_px4_flies_the_qdrone_through_its_face_over_a_serial_port(tmp_path: Path):
+    """HITL's serial leg: PX4 SITL's simulator connection (TCP 4560 + I; its
+    simulator_mavlink speaks TCP or UDP only) relayed onto a terminal, the face on that
+    terminal as on a flight controller's USB port, on the wall clock."""
+    instance, port, lines, home = px4_instance_number(), free_udp_port(), [], _home()
+    with px4_bundle() as root, tcp_to_serial(PX4_SIM_BASE_PORT + instance) as terminal, \
+            firmware_face(tmp_path, "px4", instance, "--home", ",".join(map(str, home)),
+                          serial=f"{terminal},921600") as trajectory, \
+            VehicleLink(f"udpin:127.0.0.1:{port}", sysid=5, rate_hz=10.0, wait=False,
+                        frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
+            px4(root, tmp_path, 5, home, port, instance=instance,
                 face_params=px4_parameters(home)) as proc:
         _connect(link, proc, tmp_path, "px4.log")
         assert link.flavour == "px4"
