@@ -13,6 +13,7 @@ rise times and overshoots to the log."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from pathlib import Path
@@ -159,19 +160,31 @@ def test_arducopter_flies_the_qdrone_through_its_json_face(tmp_path: Path):
         _fly(link, tmp_path, trajectory, lines)
 
 
+def _fly_px4(folder: Path, sysid: int, serial_leg: bool) -> None:
+    """PX4 with airframe 10016 flown through the face (:func:`_fly`): on TCP 4560 + I, or
+    with ``serial_leg`` over a terminal that PX4's TCP connection is relayed onto."""
+    instance, port, lines, home = px4_instance_number(), free_udp_port(), [], _home()
+    with contextlib.ExitStack() as stack:
+        root = stack.enter_context(px4_bundle())
+        serial = None
+        if serial_leg:
+            terminal = stack.enter_context(tcp_to_serial(PX4_SIM_BASE_PORT + instance))
+            serial = f"{terminal},921600"
+        trajectory = stack.enter_context(firmware_face(
+            folder, "px4", instance, "--home", ",".join(map(str, home)), serial=serial))
+        link = stack.enter_context(VehicleLink(
+            f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=10.0, wait=False,
+            frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0))
+        proc = stack.enter_context(px4(root, folder, sysid, home, port, instance=instance,
+                                       face_params=px4_parameters(home)))
+        _connect(link, proc, folder, "px4.log")
+        assert link.flavour == "px4"
+        _fly(link, folder, trajectory, lines)
+
+
 @needs_px4
 def test_px4_flies_the_qdrone_through_its_simulator_face(tmp_path: Path):
-    instance, port, lines, home = px4_instance_number(), free_udp_port(), [], _home()
-    with px4_bundle() as root, \
-            firmware_face(tmp_path, "px4", instance, "--home",
-                          ",".join(map(str, home))) as trajectory, \
-            VehicleLink(f"udpin:127.0.0.1:{port}", sysid=4, rate_hz=10.0, wait=False,
-                        frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
-            px4(root, tmp_path, 4, home, port, instance=instance,
-                face_params=px4_parameters(home)) as proc:
-        _connect(link, proc, tmp_path, "px4.log")
-        assert link.flavour == "px4"
-        _fly(link, tmp_path, trajectory, lines)
+    _fly_px4(tmp_path, 4, serial_leg=False)
 
 
 @needs_px4
@@ -179,14 +192,4 @@ def test_px4_flies_the_qdrone_through_its_face_over_a_serial_port(tmp_path: Path
     """HITL's serial leg: PX4 SITL's simulator connection (TCP 4560 + I; its
     simulator_mavlink speaks TCP or UDP only) relayed onto a terminal, the face on that
     terminal as on a flight controller's USB port, on the wall clock."""
-    instance, port, lines, home = px4_instance_number(), free_udp_port(), [], _home()
-    with px4_bundle() as root, tcp_to_serial(PX4_SIM_BASE_PORT + instance) as terminal, \
-            firmware_face(tmp_path, "px4", instance, "--home", ",".join(map(str, home)),
-                          serial=f"{terminal},921600") as trajectory, \
-            VehicleLink(f"udpin:127.0.0.1:{port}", sysid=5, rate_hz=10.0, wait=False,
-                        frame_origin=DEFAULT_ORIGIN, heartbeat_s=1.0) as link, \
-            px4(root, tmp_path, 5, home, port, instance=instance,
-                face_params=px4_parameters(home)) as proc:
-        _connect(link, proc, tmp_path, "px4.log")
-        assert link.flavour == "px4"
-        _fly(link, tmp_path, trajectory, lines)
+    _fly_px4(tmp_path, 5, serial_leg=True)
