@@ -30,6 +30,7 @@ equirectangular tangent plane of :mod:`sitl.model.frames` at the home point.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import select
@@ -310,17 +311,20 @@ def _run(args: argparse.Namespace) -> int:
     noise = Noise(seed=args.seed).scaled(args.noise)
     face = Px4Face(load_vehicle(args.vehicle), args.home, args.heading_deg, noise)
     device = serial_port.parse(args.serial) if args.serial is not None else None
-    compile_kernels((FACE,))
-    stop = process.stop_on_signals()
-    trajectory = Trajectory(args.trajectory)
-    try:
-        if device is not None:
-            _serve_serial(face, *device, stop, trajectory)
-        else:
+    fd = serial_port.open_port(*device) if device is not None else None
+    with contextlib.ExitStack() as cleanup:
+        if fd is not None:
+            cleanup.callback(os.close, fd)
+        compile_kernels((FACE,))
+        stop = process.stop_on_signals()
+        trajectory = cleanup.enter_context(contextlib.closing(Trajectory(args.trajectory)))
+        if fd is None:
             _serve_tcp(face, BASE_PORT + args.instance if args.port is None else args.port,
                        stop, trajectory)
-    finally:
-        trajectory.close()
+        else:
+            print(f"python -m sitl.faces.px4: HITL over {device[0]} at {device[1]} baud",
+                  flush=True)
+            serve(face, fd, stop, trajectory, lockstep_allowed=False)
     return 0
 
 
@@ -341,17 +345,6 @@ def _serve_tcp(face: Px4Face, port: int, stop: list, trajectory: Trajectory) -> 
             break
     finally:
         server.close()
-
-
-def _serve_serial(face: Px4Face, device: str, baud: int, stop: list,
-                  trajectory: Trajectory) -> None:
-    """Serve PX4 in HITL over the serial port ``device`` at ``baud``, on the wall clock."""
-    fd = serial_port.open_port(device, baud)
-    print(f"python -m sitl.faces.px4: HITL over {device} at {baud} baud", flush=True)
-    try:
-        serve(face, fd, stop, trajectory, lockstep_allowed=False)
-    finally:
-        os.close(fd)
 
 
 if __name__ == "__main__":

@@ -1,15 +1,22 @@
 """The PX4 simulator face without PX4: its sensor and GPS messages from the true state (FRD,
-NED, units PX4 reads), seeded noise, the field and atmosphere models, its parameter file."""
+NED, units PX4 reads), seeded noise, the field and atmosphere models, its parameter file, its
+serial port (a pseudo-terminal) and its timing there."""
 
 from __future__ import annotations
 
 import math
+import os
+import threading
+import time
+import tty
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.errors import ConfigError
+from sitl.faces import serial_port
+from sitl.faces.process import Trajectory
 from sitl.faces.px4 import (
     ACCEL,
     BARO,
@@ -22,6 +29,7 @@ from sitl.faces.px4 import (
     declination_deg,
     magnetic_field_ned,
     px4_parameters,
+    serve,
 )
 from sitl.model.params import load_vehicle
 
@@ -102,3 +110,62 @@ def test_bad_input_is_one_line_and_exit_2(capsys):
     assert err == ["python -m sitl.faces.px4: --noise: -1.0: must be >= 0",
                    "python -m sitl.faces.ardupilot: --port/--instance: 70000: gives no port "
                    "(1..65535)"]
+
+
+def test_serial_port_strings_and_their_errors(tmp_path, capsys):
+    from sitl.faces import px4
+
+    assert serial_port.parse("/dev/ttyACM0") == ("/dev/ttyACM0", serial_port.DEFAULT_BAUD)
+    assert serial_port.parse("/dev/ttyACM0,57600") == ("/dev/ttyACM0", 57600)
+    with pytest.raises(ConfigError, match=r"--serial: /dev/ttyACM0,12345: expected DEVICE"):
+        serial_port.parse("/dev/ttyACM0,12345")
+    plain = tmp_path / "plain"
+    plain.write_text("")
+    with pytest.raises(ConfigError, match=r"not a serial port"):
+        serial_port.open_port(str(plain), 921600)
+    with pytest.raises(ConfigError, match=r"cannot open it"):
+        serial_port.open_port(str(tmp_path / "absent"), 921600)
+    assert px4.main(["--home", "47,8,488", "--serial", f"{tmp_path / 'absent'},921600"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"python -m sitl.faces.px4: --serial: {tmp_path / 'absent'}: cannot open it: "
+        "No such file or directory"]
+
+
+def _messages(master: int, parser, want: str, count: int, deadline_s: float) -> list:
+    """``count`` messages of type ``want`` read from ``master`` (fewer at ``deadline_s``)."""
+    got, end = [], time.monotonic() + deadline_s
+    while len(got) < count and time.monotonic() < end:
+        data = os.read(master, 4096)
+        got += [m for m in parser.parse_buffer(data) or () if m.get_type() == want]
+    return got
+
+
+def test_over_serial_the_face_keeps_the_wall_clock_whatever_the_flags_say():
+    """HITL: PX4's HIL_ACTUATOR_CONTROLS flags are a motor bitmask there (bit 0 set for a
+    quad), not lockstep: answered once with flags 1 and then no more, the face over serial
+    keeps sending (in lockstep it would wait 5 s for each answer), its sensor clock one IMU
+    period a message or more, the commands of the answer held."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    face = Px4Face(CFG, HOME, noise=Noise().scaled(0.0))
+    stop: list = []
+    runner = threading.Thread(target=serve, args=(face, slave, stop, Trajectory(None)),
+                              kwargs={"lockstep_allowed": False})
+    runner.start()
+    try:
+        parser = mavlink.MAVLink(None)
+        first = _messages(master, parser, "HIL_SENSOR", 1, 10.0)
+        assert first
+        answer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        os.write(master, answer.hil_actuator_controls_encode(
+            0, [0.5] * 4 + [0.0] * 12, 128, 0b1111).pack(answer))
+        later = _messages(master, parser, "HIL_SENSOR", 50, 30.0)
+        assert len(later) == 50  # no answer needed
+        stamps = np.diff([m.time_usec for m in first + later])
+        assert stamps.min() >= round(1e6 * face.per_imu * face.dt_s)
+        assert face.command.tolist() == [0.5] * 4
+    finally:
+        stop.append(1)
+        runner.join(10.0)
+        os.close(master)
+        os.close(slave)
