@@ -47,6 +47,17 @@ def compose_commands(env: Mapping[str, str] | None = None,
     return {name: [substitute(a) for a in spec["command"]] for name, spec in services.items()}
 
 
+def compose_hosts(path: Path = COMPOSE) -> dict[str, str]:
+    """The host (network namespace) of each compose service: the service whose network it
+    shares (``network_mode: service:NAME``), else its own."""
+    services = yaml.safe_load(path.read_text())["services"]
+    out = {}
+    for name, spec in services.items():
+        mode = str(spec.get("network_mode", ""))
+        out[name] = mode.removeprefix("service:") if mode.startswith("service:") else name
+    return out
+
+
 def unavailable() -> str | None:
     """Why network namespaces cannot be made here (None: they can)."""
     if not sys.platform.startswith("linux"):

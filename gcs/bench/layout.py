@@ -17,7 +17,7 @@ import json
 import os
 import re
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,6 +61,7 @@ class LayoutRun:
     """What one flight of the layout left: each station's summary (with its exit code),
     each service's log tail, the router's starts, and CPU samples of each host's processes."""
 
+    stations: Sequence[str] = STATIONS  #: the layout's stations
     summaries: dict[str, dict] = field(default_factory=dict)
     logs: dict[str, str] = field(default_factory=dict)
     router_starts: int = 0
@@ -70,8 +71,8 @@ class LayoutRun:
     vehicle_pss_mb: float = 0.0  #: the vehicle processes' memory (PSS), at the flight start
 
     def failure(self) -> str | None:
-        """Why the run is not a completed flight of both stations (None: it is)."""
-        for station in STATIONS:
+        """Why the run is not a completed flight of every station (None: it is)."""
+        for station in self.stations:
             s = self.summaries.get(station)
             if s is None:
                 return f"{station} wrote no summary: {self.logs.get(station, '')[-1500:]}"
@@ -100,34 +101,42 @@ MACHINE, MACHINE_ALL, STEAL = "(machine busy)", "(machine all)", "(machine steal
 
 def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: float,
                kill_router_after_sim_s: float | None = None,
-               quiet_before_stations_s: float = 0.0) -> LayoutRun:
-    """Run every service of ``commands`` in its own namespace, cwd ``folder`` (the run
-    folders and ``SERVICE.log`` land there), until both stations exit or ``timeout_s``.
+               quiet_before_stations_s: float = 0.0, stations: Sequence[str] = STATIONS,
+               hosts: Mapping[str, str] | None = None,
+               kill_after_sim_s: tuple[str, float] | None = None) -> LayoutRun:
+    """Run every service of ``commands`` in its own namespace (``hosts``: the host of each
+    service, :func:`gcs.bench.hosts.compose_hosts`; services of one host share its
+    namespace), cwd ``folder`` (the run folders and ``SERVICE.log`` land there), until every
+    one of ``stations`` exits or ``timeout_s``; the stations start after the other services.
 
-    ``kill_router_after_sim_s``: once ``gcs-a`` reports this sim time, the router is stopped
-    and started again 1 s later. ``quiet_before_stations_s``: start the stations only when
+    ``kill_router_after_sim_s``: once the first station reports this sim time, the router is
+    stopped and started again 1 s later. ``kill_after_sim_s`` (service, sim time): once the
+    first station reports that sim time, the service is killed (SIGKILL) and stays down.
+    ``quiet_before_stations_s``: start the stations only when
     the vehicle hosts have printed their links and the CPUs have been idle half the time for
     1 s (at most this long): many vehicle processes starting at once load the machine for a
     while."""
     folder.mkdir(parents=True, exist_ok=True)
-    run = LayoutRun()
+    run = LayoutRun(stations=tuple(stations))
+    host_of = {name: name for name in commands} | dict(hosts or {})
     logs = {name: (folder / f"{name}.log").open("w") for name in commands}
     try:
-        with VirtualHosts(list(commands)) as hosts:
+        with VirtualHosts(list(dict.fromkeys(host_of[n] for n in commands))) as virtual:
             def start(name: str):
-                return hosts.qswarm(name, commands[name], cwd=folder, stdout=logs[name],
-                                    stderr=logs[name])
+                return virtual.qswarm(host_of[name], commands[name], cwd=folder,
+                                      stdout=logs[name], stderr=logs[name])
 
-            procs = {name: start(name) for name in commands if name not in STATIONS}
+            procs = {name: start(name) for name in commands if name not in stations}
             run.router_starts = 1
             if quiet_before_stations_s > 0:
                 _wait_quiet(folder, procs, quiet_before_stations_s)
-            procs |= {name: start(name) for name in STATIONS}
+            procs |= {name: start(name) for name in stations}
             began = time.monotonic()
             deadline = began + timeout_s
             seen: dict[tuple[str, int], float] = {}  # (service, pid) -> CPU time so far
             killed = kill_router_after_sim_s is None
-            while (any(procs[s].poll() is None for s in STATIONS)
+            victim, victim_sim_s = kill_after_sim_s or (None, 0.0)
+            while (any(procs[s].poll() is None for s in stations)
                    and time.monotonic() < deadline):
                 now = time.monotonic() - began
                 for name, proc in procs.items():
@@ -142,24 +151,27 @@ def fly_layout(folder: Path, commands: Mapping[str, list[str]], *, timeout_s: fl
                            STEAL: steal / tick}
                 run.cpu_samples.append((now, totals))
                 if run.flight_start_s is None and all(_sim_seconds(folder, s) is not None
-                                                      for s in STATIONS):
+                                                      for s in stations):
                     run.flight_start_s = now
                     run.vehicle_pss_mb = sum(_tree_pss_mb(procs[h].pid) for h in VEHICLE_HOSTS
                                              if h in procs)
-                if not killed and (_sim_seconds(folder, "gcs-a") or 0.0) >= \
-                        kill_router_after_sim_s:
+                flown_s = _sim_seconds(folder, stations[0]) or 0.0
+                if victim is not None and flown_s >= victim_sim_s:
+                    procs[victim].kill()
+                    victim = None
+                if not killed and flown_s >= kill_router_after_sim_s:
                     stop(procs["router"])
                     time.sleep(1.0)
                     procs["router"] = start("router")
                     run.router_starts += 1
                     killed = True
                 time.sleep(SAMPLE_S)
-            codes = {s: procs[s].poll() for s in STATIONS}
+            codes = {s: procs[s].poll() for s in stations}
     finally:
         for log in logs.values():
             log.close()
     run.logs = {name: (folder / f"{name}.log").read_text()[-4000:] for name in commands}
-    for station in STATIONS:
+    for station in stations:
         summary = _station_folder(folder, commands[station]) / "summary.json"
         if summary.is_file() and codes[station] is not None:
             run.summaries[station] = json.loads(summary.read_text()) | {"exit": codes[station]}

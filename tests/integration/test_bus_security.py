@@ -35,13 +35,14 @@ def openssl(*args: str, cwd: Path) -> None:
     subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
 
 
-def make_certificates(folder: Path, names: list[str]) -> None:
+def make_certificates(folder: Path, names: list[str],
+                      valid_for: str = "IP:127.0.0.1,DNS:localhost") -> None:
     """``ca.pem`` and, per name, ``<name>.pem`` / ``<name>-key.pem`` (CN = name, valid for
-    127.0.0.1 and localhost) in ``folder``."""
+    the subject alternative names ``valid_for``) in ``folder``."""
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     openssl("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
             "-subj", "/CN=qswarm test CA", cwd=folder)
-    (folder / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n"
+    (folder / "ext.cnf").write_text(f"subjectAltName={valid_for}\n"
                                     "basicConstraints=CA:FALSE\n"
                                     "extendedKeyUsage=serverAuth,clientAuth\n")
     for name in names:
