@@ -7,7 +7,9 @@ file: the first half of the vehicles on ``vehicles-a``/``gcs-a``, the rest on
 ``vehicles-b``/``gcs-b``. :func:`fly_layout` starts the services, optionally kills the router
 mid-flight and starts it again, waits for both stations and returns what they wrote and what
 each host's processes cost (CPU time sampled from ``/proc``). The multi-host test
-(``tests/e2e/test_multihost.py``) and ``qswarm bench swarm``'s multi-host rows use it.
+(``tests/e2e/test_multihost.py``) and ``qswarm bench swarm``'s multi-host rows use it; the
+companion test (``tests/e2e/test_companions.py``) flies ``docker/compose.companions.yaml``
+with it (its own stations, two services per host, one station killed mid-flight).
 """
 
 from __future__ import annotations

@@ -2,19 +2,22 @@
 service's command parses with the real ``qswarm`` command line, the vehicle hosts send their
 API links to the station that flies those vehicles, every vehicle is flown exactly once, the
 namespace layout (:mod:`gcs.bench.layout`) is the compose file's, the ``zenohd`` override
-replaces only the router and keeps its endpoint and lease, and the Dockerfile copies what
-exists."""
+replaces only the router and keeps its endpoint and lease, the companion layout puts each
+vehicle's agent on its vehicle's host meshed with every other one, and the Dockerfile copies
+what exists."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 from pathlib import Path
 
 import pytest
 import yaml
+import zenoh
 
-from gcs.bench.hosts import compose_commands
+from gcs.bench.hosts import compose_commands, compose_hosts
 from gcs.bench.layout import SERVICES, STATIONS, VEHICLE_HOSTS, scaled_commands
 from gcs.bus.config import LEASE_MS
 from gcs.cli.main import SUBCOMMANDS, _entry_points
@@ -105,6 +108,38 @@ def test_the_zenohd_override_replaces_only_the_router():
     known = {"--listen", "--connect", "--config", "--cfg", "--no-multicast-scouting",
              "--rest-http-port", "--no-timestamp", "--adminspace-permissions", "--id"}
     assert {a for a in args if a.startswith("--")} <= known
+
+
+def test_each_companion_agent_flies_its_host_s_vehicle_meshed_with_the_others():
+    path = DOCKER / "compose.companions.yaml"
+    specs, hosts = _load(path.name), compose_hosts(path)
+    commands = compose_commands({}, path)
+    vehicle_hosts = sorted(h for h in set(hosts.values()))
+    assert len(vehicle_hosts) == 5 and len(hosts) == 10  # a vehicle and its agent per host
+    flown = []
+    for name, argv in commands.items():
+        args = parse(argv)
+        (sysid,) = args.vehicles
+        if argv[0] == "vehicles":
+            assert hosts[name] == name and args.api_host == "127.0.0.1"  # to its own agent
+            assert args.clock == "lockstep"
+            continue
+        host = hosts[name]
+        assert specs[name]["network_mode"] == f"service:{host}"
+        assert parse(commands[host]).vehicles == [sysid]  # the vehicle of its host
+        assert args.zenoh_mode is None and args.zenoh_listen is None  # the template's
+        assert args.zenoh_config == f"certs/{name}/peer-tls-acl.json5"
+        assert f"../certs/{name}:/app/certs/{name}:ro" in specs[name]["volumes"]
+        assert sorted(args.zenoh_connect) == [f"tls/{h}:7447" for h in vehicle_hosts
+                                              if h != host]
+        flown.append(sysid)
+    assert sorted(flown) == [1, 2, 3, 4, 5]
+    template = zenoh.Config.from_file(str(DOCKER.parent / "configs" / "zenoh" /
+                                          "peer-tls-acl.json5"))
+    assert json.loads(template.get_json("mode")) == "peer"
+    assert json.loads(template.get_json("listen/endpoints")) == ["tls/0.0.0.0:7447"]
+    (subject,) = json.loads(template.get_json("access_control/subjects"))
+    assert subject["cert_common_names"] == sorted(n for n, h in hosts.items() if h != n)
 
 
 def test_dockerfile_copies_what_exists():
