@@ -8,7 +8,8 @@ of its own whose ``/etc/hosts`` maps the compose service names to the namespaces
 so ``--api-host gcs-a`` and ``tcp/router:7447`` resolve as they do on a Docker network. The
 tests (``tests/e2e/test_multihost.py``) and ``qswarm bench swarm``'s multi-host rows use it.
 ``docker/compose.companions.yaml`` (an agent on every vehicle's host, no router) is read the
-same way; :func:`compose_hosts` says which services share a host's namespace. Needs root (``ip netns``); :func:`unavailable` says why not where it cannot run.
+same way; :func:`compose_hosts` says which services share a host's namespace. Needs root
+(``ip netns``); :func:`unavailable` says why not where it cannot run.
 """
 
 from __future__ import annotations
