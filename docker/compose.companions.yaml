@@ -34,7 +34,8 @@ services:
     volumes: ["../runs:/app/runs", "../certs/agent-1:/app/certs/agent-1:ro"]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "1", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-1/peer-tls-acl.json5",
-              "--zenoh-connect", "tls/vehicle-2:7447", "--zenoh-connect", "tls/vehicle-3:7447", "--zenoh-connect", "tls/vehicle-4:7447", "--zenoh-connect", "tls/vehicle-5:7447",
+              "--zenoh-connect", "tls/vehicle-2:7447", "--zenoh-connect", "tls/vehicle-3:7447",
+              "--zenoh-connect", "tls/vehicle-4:7447", "--zenoh-connect", "tls/vehicle-5:7447",
               "--out", "runs/companion-agent-1", "--no-plots"]
 
   vehicle-2:
@@ -51,7 +52,8 @@ services:
     volumes: ["../runs:/app/runs", "../certs/agent-2:/app/certs/agent-2:ro"]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "2", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-2/peer-tls-acl.json5",
-              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-3:7447", "--zenoh-connect", "tls/vehicle-4:7447", "--zenoh-connect", "tls/vehicle-5:7447",
+              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-3:7447",
+              "--zenoh-connect", "tls/vehicle-4:7447", "--zenoh-connect", "tls/vehicle-5:7447",
               "--out", "runs/companion-agent-2", "--no-plots"]
 
   vehicle-3:
@@ -68,7 +70,8 @@ services:
     volumes: ["../runs:/app/runs", "../certs/agent-3:/app/certs/agent-3:ro"]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "3", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-3/peer-tls-acl.json5",
-              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447", "--zenoh-connect", "tls/vehicle-4:7447", "--zenoh-connect", "tls/vehicle-5:7447",
+              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447",
+              "--zenoh-connect", "tls/vehicle-4:7447", "--zenoh-connect", "tls/vehicle-5:7447",
               "--out", "runs/companion-agent-3", "--no-plots"]
 
   vehicle-4:
@@ -85,7 +88,8 @@ services:
     volumes: ["../runs:/app/runs", "../certs/agent-4:/app/certs/agent-4:ro"]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "4", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-4/peer-tls-acl.json5",
-              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447", "--zenoh-connect", "tls/vehicle-3:7447", "--zenoh-connect", "tls/vehicle-5:7447",
+              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447",
+              "--zenoh-connect", "tls/vehicle-3:7447", "--zenoh-connect", "tls/vehicle-5:7447",
               "--out", "runs/companion-agent-4", "--no-plots"]
 
   vehicle-5:
@@ -102,5 +106,6 @@ services:
     volumes: ["../runs:/app/runs", "../certs/agent-5:/app/certs/agent-5:ro"]
     command: ["gcs", "case1_big_obstacle", "--vehicles", "5", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-5/peer-tls-acl.json5",
-              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447", "--zenoh-connect", "tls/vehicle-3:7447", "--zenoh-connect", "tls/vehicle-4:7447",
+              "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447",
+              "--zenoh-connect", "tls/vehicle-3:7447", "--zenoh-connect", "tls/vehicle-4:7447",
               "--out", "runs/companion-agent-5", "--no-plots"]
