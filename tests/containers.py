@@ -130,11 +130,13 @@ class Engine:
 
     @contextlib.contextmanager
     def compose(self, folder: Path, files: Sequence[str], image: str,
-                env: Mapping[str, str]) -> Iterator[ComposeProject]:
+                env: Mapping[str, str],
+                mounts: Mapping[str, Sequence[str]] | None = None) -> Iterator[ComposeProject]:
         """A compose project of ``docker/FILES`` plus an override that runs every service whose
         image is docker/compose.yaml's own from ``image``, with ``/app/runs`` bind-mounted
-        from ``folder/runs``; its containers, network and anonymous volumes are removed on
-        exit."""
+        from ``folder/runs`` and ``mounts[SERVICE]`` (``HOST:CONTAINER[:ro]``, in place of the
+        compose file's mounts of those container paths); its containers, network and
+        anonymous volumes are removed on exit."""
         runs = folder / "runs"
         runs.mkdir(parents=True, exist_ok=True)
         ours = {spec["image"] for spec in compose_services(COMPOSE).values()}
@@ -142,8 +144,10 @@ class Engine:
         for name in files:
             images |= {service: spec["image"] for service, spec
                        in compose_services(DOCKER / name).items() if "image" in spec}
-        override = {"services": {service: {"image": image, "volumes": [f"{runs}:/app/runs"]}
-                                 for service, used in images.items() if used in ours}}
+        mounts = mounts or {}
+        override = {"services": {service: {"image": image, "volumes": [
+            f"{runs}:/app/runs", *mounts.get(service, [])]}
+            for service, used in images.items() if used in ours}}
         path = folder / "compose.override.yaml"
         path.write_text(yaml.safe_dump(override))
         argv = [*self.compose_command(), "--project-name", f"qswarm-test-{os.getpid()}"]

@@ -8,8 +8,11 @@ stations exit 0 having reached the target with no collision, each station's view
 in-process engine (every vehicle, every tick), and each station's run folder and each vehicle
 host's tlogs (both links of each of its vehicles, the whole flight) are on the host through
 the compose file's bind mount. The same with ``docker/compose.zenohd.yaml`` (the official
-router, ``zenohd``, in place of ``qswarm router``) where its image can be pulled. Each test
-skips with a one-line reason where no container engine can run.
+router, ``zenohd``, in place of ``qswarm router``) where its image can be pulled. And
+``docker/compose.companions.yaml`` (an agent on every vehicle's host, the peers meshed over
+TLS, no router) in lockstep: every agent exits 0 at the target with no collision, its view
+equal to the engine's, every vehicle's tlogs on the host. Each test skips with a one-line
+reason where no container engine can run.
 """
 
 from __future__ import annotations
@@ -21,11 +24,12 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs.bench.hosts import compose_commands
-from gcs.bench.layout import SERVICES, STATIONS, VEHICLE_HOSTS, LayoutRun
+from gcs.bench.hosts import COMPOSE, compose_commands, compose_hosts
+from gcs.bench.layout import STATIONS, LayoutRun
 from gcs.sim.engine import fly
 from gcs.sim.scenario import load_scenario
-from tests.containers import UnavailableError, engine
+from tests.containers import DOCKER, UnavailableError, engine
+from tests.e2e.test_companions import AGENTS, COMPANIONS, peer_folders
 from tests.e2e.test_multihost import _positions
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e, pytest.mark.timeout(2400)]
@@ -55,13 +59,17 @@ def _folder(root: Path, argv: list[str], flag: str) -> Path:
     return root / argv[argv.index(flag) + 1]
 
 
-def _fly_compose(docker, image: str, folder: Path, files: list[str],
-                 env: dict[str, str]) -> LayoutRun:
-    commands = compose_commands(env)
-    with docker.compose(folder, files, image, env) as project:
+def _fly_compose(docker, image: str, folder: Path, files: list[str], env: dict[str, str],
+                 stations=STATIONS, mounts=None) -> LayoutRun:
+    """``compose up`` of ``docker/FILES`` (the first one's commands; ``mounts``: see
+    :meth:`tests.containers.Engine.compose`): each service's log and each of ``stations``'
+    summary."""
+    commands = compose_commands(env, DOCKER / files[0])
+    with docker.compose(folder, files, image, env, mounts) as project:
         project.up(UP_S)
-        run = LayoutRun(logs={name: project.logs(name)[-4000:] for name in SERVICES})
-        for station in STATIONS:
+        run = LayoutRun(stations=stations,
+                        logs={name: project.logs(name)[-4000:] for name in commands})
+        for station in stations:
             summary = _folder(folder, commands[station], "--out") / "summary.json"
             if summary.is_file():
                 run.summaries[station] = (json.loads(summary.read_text())
@@ -81,17 +89,19 @@ def _tlog(path: Path) -> tuple[float, set[str]]:
     return (last - first if first is not None else 0.0), types
 
 
-def _check(folder: Path, run: LayoutRun) -> None:
+def _check(folder: Path, run: LayoutRun, path: Path = COMPOSE) -> None:
+    """Every station of ``run`` flew to the end and saw the engine's flight; every vehicle's
+    tlogs (of the services of ``path`` that run ``qswarm vehicles``) span it."""
     assert run.failure() is None, run.failure()
-    commands = compose_commands(ENV)
-    expected = fly(load_scenario(commands["gcs-a"][1])).observed[:, :, :3]
-    for station in STATIONS:
+    commands = compose_commands(ENV, path)
+    expected = fly(load_scenario(commands[run.stations[0]][1])).observed[:, :, :3]
+    for station in run.stations:
         out = _folder(folder, commands[station], "--out")
         seen = _positions(out / "trajectory.csv")
         assert seen.shape == expected.shape
         assert np.abs(seen - expected).max() < 1e-6, station  # every vehicle, tick (csv 9 digits)
-    flight_s = run.summaries["gcs-a"]["sim_time_s"]
-    for host in VEHICLE_HOSTS:
+    flight_s = run.summaries[run.stations[0]]["sim_time_s"]
+    for host in (name for name, argv in commands.items() if argv[0] == "vehicles"):
         argv = commands[host]
         logs = _folder(folder, argv, "--log-dir")
         for sysid in argv[argv.index("--vehicles") + 1].split(","):
@@ -117,3 +127,11 @@ def test_compose_with_zenohd_case1_lockstep_equals_the_engine(docker, image, tmp
                     "docker-compose v1 here")
     run = _fly_compose(docker, image, tmp_path, ["compose.yaml", "compose.zenohd.yaml"], env)
     _check(tmp_path, run)
+
+
+def test_compose_companions_case1_lockstep_equals_the_engine(docker, image, tmp_path):
+    hosts = compose_hosts(COMPANIONS)
+    folders = peer_folders(tmp_path, list(AGENTS), ",".join(f"DNS:{hosts[a]}" for a in AGENTS))
+    mounts = {a: [f"{folder}:/app/certs/{a}:ro"] for a, folder in folders.items()}
+    run = _fly_compose(docker, image, tmp_path, [COMPANIONS.name], ENV, AGENTS, mounts)
+    _check(tmp_path, run, COMPANIONS)
