@@ -7,7 +7,9 @@ containers; here :class:`VirtualHosts` starts the same commands, each in a netwo
 of its own whose ``/etc/hosts`` maps the compose service names to the namespaces' addresses,
 so ``--api-host gcs-a`` and ``tcp/router:7447`` resolve as they do on a Docker network. The
 tests (``tests/e2e/test_multihost.py``) and ``qswarm bench swarm``'s multi-host rows use it.
-Needs root (``ip netns``); :func:`unavailable` says why not where it cannot run.
+``docker/compose.companions.yaml`` (an agent on every vehicle's host, no router) is read the
+same way; :func:`compose_hosts` says which services share a host's namespace. Needs root
+(``ip netns``); :func:`unavailable` says why not where it cannot run.
 """
 
 from __future__ import annotations
@@ -45,6 +47,17 @@ def compose_commands(env: Mapping[str, str] | None = None,
         return _VARIABLE.sub(lambda m: env.get(m[1], m[2] or ""), str(arg))
 
     return {name: [substitute(a) for a in spec["command"]] for name, spec in services.items()}
+
+
+def compose_hosts(path: Path = COMPOSE) -> dict[str, str]:
+    """The host (network namespace) of each compose service: the service whose network it
+    shares (``network_mode: service:NAME``), else its own."""
+    services = yaml.safe_load(path.read_text())["services"]
+    out = {}
+    for name, spec in services.items():
+        mode = str(spec.get("network_mode", ""))
+        out[name] = mode.removeprefix("service:") if mode.startswith("service:") else name
+    return out
 
 
 def unavailable() -> str | None:
