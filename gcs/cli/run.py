@@ -31,6 +31,7 @@ from gcs.cli.args import (
     resolve,
     sysid_list,
 )
+from gcs.mavlink.budget import say_budget
 from gcs.sim.scenario import ResolvedScenario, check_mavlink_fleet
 from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
@@ -266,6 +267,7 @@ def run_gcs(args: argparse.Namespace) -> int:
         from sitl.mavlink.signing import unsigned_line
 
         print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
+    say_budget(res.scenario, args.clock == "lockstep", key is not None)
     progress = Progress(args.quiet)
     with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
                                                 {"own_vehicles": own}) as trajectory:
@@ -305,7 +307,8 @@ def _connect(stack, res: ResolvedScenario, own, urls, args, links: dict, key) ->
     for sysid in own:
         print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
         links[sysid] = stack.enter_context(VehicleLink(
-            urls[sysid], sysid=sysid, rate_hz=sc.outer_hz, timeout=60.0, signing_key=key,
+            urls[sysid], sysid=sysid, rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz),
+            timeout=60.0, signing_key=key,
             frame_origin=sc.origin, heartbeat_s=None if args.clock == "lockstep" else 1.0))
 
 

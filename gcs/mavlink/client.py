@@ -85,14 +85,16 @@ class VehicleLink(LinkReader):
     sysid : int or None
         The vehicle's system id; None = the first autopilot whose heartbeat arrives.
     rate_hz : float
-        Outer-loop rate: LOCAL_POSITION_NED and ATTITUDE are requested at it.
+        LOCAL_POSITION_NED and ATTITUDE are requested at this rate (the station's: the
+        scenario's ``link.telemetry_hz``, :class:`gcs.sim.scenario.LinkConfig`).
     timeout : float
         Seconds to wait for the first heartbeat (and for the stream requests).
     source_system, source_component : int
         The station's own ids (MAVSDK's 245/190 by default).
     lean_streams : bool
-        PX4 flavour: also switch off the streams the link does not read
-        (:data:`UNUSED_STREAMS`; a vehicle that refuses one keeps it).
+        Also switch off the streams the link does not read: PX4 flavour
+        :data:`UNUSED_STREAMS` (a vehicle that refuses one keeps it), ArduPilot its stream
+        groups (the SRx_ rates of the port; :meth:`_stop_stream_groups`).
     wait : bool
         Connect now (:meth:`connect` with ``timeout``); False: only open the connection.
     grant_resend_s : float
@@ -143,12 +145,16 @@ class VehicleLink(LinkReader):
 
     def connect(self, timeout: float = 10.0) -> None:
         """Wait for the vehicle's heartbeat (within ``timeout`` s), request LOCAL_POSITION_NED
-        and ATTITUDE at the outer-loop rate, (``lean_streams``) switch off the unused streams
-        and, with a ``frame_origin``, ask for the vehicle's origin (GPS_GLOBAL_ORIGIN, the
-        answer read as it comes); on an error the connection is closed."""
+        and ATTITUDE at ``rate_hz``, (``lean_streams``) switch off the unused streams (PX4:
+        :data:`UNUSED_STREAMS`; ArduPilot: its stream groups, before each request) and, with a
+        ``frame_origin``, ask for the vehicle's origin (GPS_GLOBAL_ORIGIN, the answer read as
+        it comes); on an error the connection is closed."""
         try:
             self._wait_heartbeat(timeout)
+            ardupilot_lean = self._lean_streams and self.flavour == Flavour.ARDUPILOT
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
+                if ardupilot_lean:
+                    self._stop_stream_groups()
                 self.set_message_interval(msg_id, self._rate_hz, timeout=timeout)
             if self._lean_streams and self.flavour == Flavour.PX4:
                 self._switch_off(UNUSED_STREAMS, timeout)
@@ -186,6 +192,12 @@ class VehicleLink(LinkReader):
             raise LinkError(f"system {self.sysid}: autopilot {self.autopilot} is not supported "
                             "(PX4 = 12 or ArduPilot = 3)")
         self.flavour = FLAVOURS[self.autopilot]
+
+    def _stop_stream_groups(self) -> None:
+        """ArduPilot: REQUEST_DATA_STREAM of every stream group at 0 Hz, stop: the streams
+        its SRx_ parameters of this link's port set go off (no ACK; the message intervals set
+        by SET_MESSAGE_INTERVAL stay)."""
+        self.mav.request_data_stream_send(self.sysid, self.compid, m.MAV_DATA_STREAM_ALL, 0, 0)
 
     def _switch_off(self, msg_ids: Sequence[int], timeout: float) -> None:
         """Stop streaming ``msg_ids`` on this link; a refusal leaves that stream as it was."""

@@ -114,6 +114,33 @@ class IndexWindows:
 
 
 @dataclass(frozen=True)
+class LinkConfig:
+    """Scenario key ``link``: the rates the station uses on every vehicle's MAVLink link and
+    the traffic it may plan each way (:mod:`gcs.mavlink.budget`; docs/ground-station.md).
+    None: the outer-loop rate (``outer_hz``), no budget: loopback's plan."""
+
+    #: bytes per second the station may plan per vehicle, each way; over it the station says
+    #: so in one line at start-up (none: unlimited)
+    budget_bytes_s: float | None = None
+    #: LOCAL_POSITION_NED and ATTITUDE are requested at this rate [Hz] (none: ``outer_hz``)
+    telemetry_hz: float | None = None
+    #: setpoints go out at this rate, every ``outer_hz / setpoint_hz``-th outer tick; it must
+    #: divide ``outer_hz`` [Hz] (none: ``outer_hz``, every tick)
+    setpoint_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("budget_bytes_s", "telemetry_hz", "setpoint_hz"):
+            value = getattr(self, name)
+            if value is not None and not value > 0.0:
+                raise ValueError(f"{name} must be > 0 (or none), got {value}")
+
+    def rate_of(self, name: str, outer_hz: float) -> float:
+        """``telemetry_hz`` or ``setpoint_hz``, ``outer_hz`` where it is none."""
+        value = getattr(self, name)
+        return outer_hz if value is None else value
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One experiment: the paper's cases are ``case1_big_obstacle`` .. ``case4_combined``."""
 
@@ -141,6 +168,7 @@ class Scenario:
     #: ``qswarm gcs``: pymavlink connection string per vehicle, in order (empty: PX4's SITL
     #: convention, ``udpin:0.0.0.0:14540+I`` for vehicle I = 0..N-1)
     connections: tuple[str, ...] = ()
+    link: LinkConfig = field(default_factory=LinkConfig)
 
     def __post_init__(self) -> None:
         lat, lon, alt = self.origin
@@ -184,6 +212,12 @@ class ResolvedScenario:
     def control_ticks_per_outer(self) -> int:
         return round(self.vehicle.rates.control_hz / self.scenario.outer_hz)
 
+    @property
+    def outer_ticks_per_setpoint(self) -> int:
+        """A setpoint goes out every this many outer ticks (``link.setpoint_hz``)."""
+        sc = self.scenario
+        return round(sc.outer_hz / sc.link.rate_of("setpoint_hz", sc.outer_hz))
+
 
 def load_scenario(name: str | Path, overrides: list[str] | None = None) -> ResolvedScenario:
     """Load ``configs/scenarios/NAME.yaml`` (or a path), apply ``key.path=value`` overrides,
@@ -223,6 +257,10 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
             "outer_hz",
             f"must divide the vehicle's control_hz ({vehicle.rates.control_hz} Hz)",
         )
+    every = scenario.outer_hz / scenario.link.rate_of("setpoint_hz", scenario.outer_hz)
+    if not (every >= 1 and abs(every - round(every)) < 1e-9):
+        raise ConfigError(source, "link.setpoint_hz",
+                          f"must divide outer_hz ({scenario.outer_hz:g} Hz)")
     check_obstacles(scenario, source)
     return ResolvedScenario(scenario, vehicle, formation, source)
 
@@ -261,7 +299,7 @@ def check_obstacles(scenario: Scenario, source: str) -> None:
 
 
 #: the scenario's sections (mappings): present in the raw YAML, so overrides can name their keys
-_SECTIONS = ("apf", "keeping", "envelope", "index", "mission")
+_SECTIONS = ("apf", "keeping", "envelope", "index", "mission", "link")
 
 
 def _under(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:

@@ -187,15 +187,20 @@ class AgentGroup:
     (:func:`gcs.guidance.outer_loop.tick_setpoints`, with the station's leader course
     :attr:`course_rad`) and sends them in one call (:meth:`gcs.mavlink.client.LinkGroup.send`),
     each computed from the bus states only; an own vehicle whose bus state is not the one its
-    agent published counts with its own telemetry.
+    agent published counts with its own telemetry. With ``setpoint_every`` > 1 (the scenario's
+    ``link.setpoint_hz`` below ``outer_hz``) the outer loop still runs every tick, and the
+    setpoints go out every ``setpoint_every``-th call, from the first (in lockstep the grants
+    of the other ticks go alone: the vehicle keeps the last setpoint).
     :meth:`observe_as_answered` (lockstep) collects the grants
     (:meth:`gcs.mavlink.client.LinkGroup.finish`) and lets each agent observe as soon as its
     vehicle has
     answered.
     """
 
-    def __init__(self, agents: Sequence[Agent]) -> None:
+    def __init__(self, agents: Sequence[Agent], setpoint_every: int = 1) -> None:
         self.agents = list(agents)
+        self.setpoint_every = setpoint_every
+        self._acts = 0  # act() calls so far
         self._indices = np.array([agent.index for agent in self.agents], np.int64)
         self._links = LinkGroup([agent.link for agent in self.agents], adaptive=True)
         self._by_link = {agent.link: agent for agent in self.agents}
@@ -247,7 +252,10 @@ class AgentGroup:
             self.course_rad, np.array(stale, np.bool_), held)
         for agent, row in zip(agents, held.tolist(), strict=True):
             agent.held = None if math.isnan(row[0]) else tuple(row)
-        self._links.send(setpoints, loop.yaw_ref, grant_ticks)
+        due = self._acts % self.setpoint_every == 0
+        self._acts += 1
+        if due or grant_ticks is not None:
+            self._links.send(setpoints if due else None, loop.yaw_ref, grant_ticks)
         return setpoints
 
     def observe_as_answered(self, seq: int, t_s: float, timeout_s: float,

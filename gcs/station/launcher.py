@@ -29,6 +29,7 @@ from pathlib import Path
 import zenoh
 
 from gcs.bus import Bus, zenoh_config
+from gcs.mavlink.budget import say_budget
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
 from gcs.sim.engine import Flight
 from gcs.sim.run_folder import TrajectoryFile
@@ -156,6 +157,7 @@ def fly_sitl(
     switched to a safe mode at the end: their processes are stopped."""
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
+    say_budget(sc, clock == "lockstep", signed)
     with ExitStack() as stack:
         if signed and signing_key is None:
             signing_key = run_key(stack)
@@ -166,7 +168,8 @@ def fly_sitl(
             port = sock.getsockname()[1]
             sock.close()  # the link binds the port at once
             links.append(stack.enter_context(VehicleLink(
-                f"udpin:127.0.0.1:{port}", sysid=sysid, rate_hz=sc.outer_hz, wait=False,
+                f"udpin:127.0.0.1:{port}", sysid=sysid,
+                rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz), wait=False,
                 signing_key=key, frame_origin=sc.origin)))
         procs = start_vehicles(
             stack,

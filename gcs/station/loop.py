@@ -209,7 +209,7 @@ class _Station:
         self.period = 1.0 / sc.outer_hz
         self.starts = [tuple(map(float, start)) for start in sc.starts_m]
         self.record = Record(self.loop, res.n_vehicles, trajectory)
-        self.together = AgentGroup(agents)
+        self.together = AgentGroup(agents, res.outer_ticks_per_setpoint)
         self.tick, self.misses, self.max_late = 0, 0, 0.0
         self.wall_start = time.perf_counter()
         self.wall_start_monotonic = time.monotonic()

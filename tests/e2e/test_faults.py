@@ -1,11 +1,16 @@
 """Faults met as an operator meets them, on real processes: a vehicle killed (lockstep and
 realtime), the leader killed (each policy), the station killed and restarted while the swarm
-flies, a lossy link (loss, duplication, reordering), a foreign command and a forged bus state,
-SIGTERM mid-flight, and two vehicles on one port."""
+flies, a lossy link (loss, duplication, reordering), a telemetry radio per vehicle (narrow,
+late, losing bursts), a foreign command and a forged bus state, SIGTERM mid-flight, and two
+vehicles on one port."""
 
 from __future__ import annotations
 
+import collections
+import contextlib
+import heapq
 import json
+import math
 import os
 import random
 import re
@@ -227,40 +232,154 @@ class FaultyRelay(LossyRelay):
                     pass
 
 
-def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
-                        speed: float = 1.0) -> tuple:
-    """A flight through a relay per vehicle (faulty from the first heartbeat on, start-up
-    included, unless ``seed`` is None);
-    the flight, the report, the wall times to connect and start and to fly, and the relays'
-    counts."""
+class RadioRelay(LossyRelay):
+    """The UDP relay of :class:`LossyRelay` as a 57,600-baud telemetry radio pair, each way:
+    a token bucket of ``rate_bytes_s`` (``depth_bytes`` deep) behind a queue of at most
+    ``queue_s`` of its traffic (the oldest datagrams dropped when more arrives, as a radio's
+    buffer overflows), a latency drawn per datagram from ``latency_s`` (the order
+    kept), and burst loss: a datagram on the air starts a burst with ``burst_start``, a burst
+    loses each datagram with ``burst_loss`` and ends after each with ``burst_end`` (one seeded
+    RNG per relay). :attr:`offered` keeps the time and size of every datagram each side sent
+    into the radio, for :meth:`bytes_s`."""
+
+    def __init__(self, station_port: int, seed: int, rate_bytes_s: float = 5700.0,
+                 depth_bytes: int = 512, queue_s: float = 1.0,
+                 latency_s: tuple[float, float] = (0.02, 0.10), burst_start: float = 0.01,
+                 burst_loss: float = 0.7, burst_end: float = 0.3) -> None:
+        super().__init__(station_port)
+        self.rng = random.Random(seed)
+        self.rate, self.depth, self.queue_s = rate_bytes_s, depth_bytes, queue_s
+        self.latency_s, self.burst = latency_s, (burst_start, burst_loss, burst_end)
+        self.offered: dict[str, list[tuple[float, int]]] = {"up": [], "down": []}
+        self.counts = {"passed": 0, "lost": 0, "overflowed": 0}
+        now = time.monotonic()
+        self._tokens = {"up": float(depth_bytes), "down": float(depth_bytes)}
+        self._filled_at = {"up": now, "down": now}
+        self._queue: dict[str, collections.deque] = {"up": collections.deque(),
+                                                     "down": collections.deque()}
+        self._in_burst = {"up": False, "down": False}
+        self._air: list[tuple[float, int, bytes, str]] = []  # (arrival, n, data, direction)
+        self._last_arrival = {"up": 0.0, "down": 0.0}
+        self._sent = 0
+
+    def bytes_s(self, direction: str, t0: float, t1: float) -> float:
+        """Bytes per second offered to the radio in ``direction`` between the monotonic
+        times ``t0`` and ``t1``."""
+        return sum(n for t, n in self.offered[direction] if t0 <= t < t1) / (t1 - t0)
+
+    def _offer(self, direction: str, data: bytes, now: float) -> None:
+        """A datagram into the radio's queue, the oldest ones dropped while it holds more than
+        ``queue_s`` of traffic."""
+        self.offered[direction].append((now, len(data)))
+        queue = self._queue[direction]
+        queue.append(data)
+        while sum(len(d) for d in queue) > self.rate * self.queue_s:
+            queue.popleft()
+            self.counts["overflowed"] += 1
+
+    def _transmit(self, direction: str, now: float) -> float:
+        """Send what the bucket lets through now; when the next datagram can go (inf: none
+        queued)."""
+        tokens = min(self.depth, self._tokens[direction]
+                     + (now - self._filled_at[direction]) * self.rate)
+        self._filled_at[direction] = now
+        queue = self._queue[direction]
+        while queue and tokens >= min(len(queue[0]), self.depth):
+            data = queue.popleft()
+            tokens -= len(data)
+            start, loss, end = self.burst
+            in_burst = self._in_burst[direction] or self.rng.random() < start
+            lost = in_burst and self.rng.random() < loss
+            self._in_burst[direction] = in_burst and self.rng.random() >= end
+            if lost:
+                self.counts["lost"] += 1
+                continue
+            arrival = max(self._last_arrival[direction], now + self.rng.uniform(*self.latency_s))
+            self._last_arrival[direction] = arrival
+            self._sent += 1
+            heapq.heappush(self._air, (arrival, self._sent, data, direction))
+        self._tokens[direction] = tokens
+        if not queue:
+            return math.inf
+        return now + (min(len(queue[0]), self.depth) - tokens) / self.rate
+
+    def _deliver(self, now: float) -> float:
+        """Hand over every datagram whose latency has passed; when the next one lands."""
+        air = self._air
+        while air and air[0][0] <= now:
+            _, _, data, direction = heapq.heappop(air)
+            self.counts["passed"] += 1
+            with contextlib.suppress(OSError):
+                if direction == "down":
+                    self.station_side.sendto(data, self.station)
+                elif self._vehicle is not None:
+                    self.vehicle_side.sendto(data, self._vehicle)
+        return air[0][0] if air else math.inf
+
+    def _run(self) -> None:
+        ends = {self.vehicle_side: "down", self.station_side: "up"}
+        wake = math.inf
+        while not self._stop.is_set():
+            wait = min(0.05, max(0.0, wake - time.monotonic()))
+            for sock in select.select(list(ends), [], [], wait)[0]:
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except OSError:
+                    continue
+                if ends[sock] == "down":
+                    self._vehicle = addr
+                self._offer(ends[sock], data, time.monotonic())
+            now = time.monotonic()
+            wake = min(self._transmit("up", now), self._transmit("down", now),
+                       self._deliver(now))
+
+
+def _fly_through(res, relay, clock: str = "lockstep", speed: float = 1.0) -> tuple:
+    """A flight through a relay per vehicle (``relay(station_port, k)`` for vehicle ``k``,
+    started as each vehicle's only link), the station's links at the scenario's ``link``
+    rates; the flight, the report, the monotonic times of the start, of the flight's first
+    tick and of its end, and the relays."""
     sysids = list(range(1, res.n_vehicles + 1))
     loop = OuterLoop.from_scenario(res)
     station_ports = free_udp_ports(len(sysids))
+    sc = res.scenario
     with ExitStack() as stack:
-        relays = [stack.enter_context(FaultyRelay(port, (seed or 0) * 100 + k))
-                  for k, port in enumerate(station_ports)]
-        if seed is not None:  # (from the first heartbeat on)
-            for relay in relays:
-                relay.faulty.set()
-        t0 = time.perf_counter()
+        relays = [stack.enter_context(relay(port, k)) for k, port in enumerate(station_ports)]
+        t0 = time.monotonic()
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
                        f"udpout:127.0.0.1:{free_udp_port()}", clock, speed)
-        links = [stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
-                                                 rate_hz=res.scenario.outer_hz, timeout=60.0,
-                                                 frame_origin=res.scenario.origin))
-                 for port, sysid in zip(station_ports, sysids, strict=True)]
+        links = [stack.enter_context(VehicleLink(
+            f"udpin:127.0.0.1:{port}", sysid=sysid, timeout=60.0, frame_origin=sc.origin,
+            rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz),
+            heartbeat_s=None if clock == "lockstep" else 1.0))
+            for port, sysid in zip(station_ports, sysids, strict=True)]
         wait_ready(links, say=lambda _line: None)  # (each vehicle's origin read)
         bus = stack.enter_context(Bus(zenoh_config(), swarm="faulty", own=sysids,
                                       time_base="sim" if clock == "lockstep" else "wall"))
         agents = [Agent(loop, i, s, link, bus, start) for i, (s, link, start)
-                  in enumerate(zip(sysids, links, res.scenario.starts_m, strict=True))]
+                  in enumerate(zip(sysids, links, sc.starts_m, strict=True))]
         start_all(agents)  # (the station's start-up: setpoints kept alive while others start)
-        t1 = time.perf_counter()
+        t1 = time.monotonic()
         flight, report = fly_station(res, agents, bus, sysids, clock=clock, speed=speed,
                                      lost_after_s=3.0)
-        wall = (t1 - t0, time.perf_counter() - t1)
+        t2 = time.monotonic()
+    return flight, report, (t0, t1, t2), relays
+
+
+def _fly_through_relays(res, seed: int | None, clock: str = "lockstep",
+                        speed: float = 1.0) -> tuple:
+    """A flight through a :class:`FaultyRelay` per vehicle (faulty from the first heartbeat
+    on, start-up included, unless ``seed`` is None); the flight, the report, the wall times
+    to connect and start and to fly, and the relays' counts."""
+    def faulty(port: int, k: int) -> FaultyRelay:
+        out = FaultyRelay(port, (seed or 0) * 100 + k)
+        if seed is not None:  # (from the first heartbeat on)
+            out.faulty.set()
+        return out
+
+    flight, report, (t0, t1, t2), relays = _fly_through(res, faulty, clock, speed)
     counts = {k: sum(r.counts[k] for r in relays) for k in relays[0].counts}
-    return flight, report, wall, counts
+    return flight, report, (t1 - t0, t2 - t1), counts
 
 
 def test_lockstep_through_loss_duplication_and_reordering_equals_the_loss_free_run():
@@ -295,6 +414,33 @@ def test_realtime_through_loss_duplication_and_reordering_reaches_the_target():
     assert flight.reached_target and flight_metrics(res, flight).collisions == 0
     assert report.formation["lost_vehicles"] == []
     assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
+
+
+#: a station's plan for a 57,600-baud radio (docs/ground-station.md)
+RADIO = ["link.budget_bytes_s=2850", "link.telemetry_hz=25", "link.setpoint_hz=25"]
+
+
+def test_realtime_through_a_radio_per_vehicle_reaches_the_target_within_the_budget():
+    """Case I in real time, every vehicle behind its own emulated radio (5.7 kB/s each way,
+    20-100 ms, burst loss) and the station on the radio plan: the mission completes with 0
+    collisions and nobody lost, and the bytes per second each vehicle's radio was offered
+    each way during the flight stay within ``link.budget_bytes_s`` (the outer-rate plan,
+    4 kB/s of telemetry, does not)."""
+    res = load_scenario("case1_big_obstacle", [*SHORT, *RADIO, "mission.max_time_s=150"])
+    flight, report, (t0, t1, t2), relays = _fly_through(
+        res, lambda port, k: RadioRelay(port, 300 + k), "realtime")
+    budget = res.scenario.link.budget_bytes_s
+    rates = [(r.bytes_s("up", t1, t2), r.bytes_s("down", t1, t2)) for r in relays]
+    counts = {k: sum(r.counts[k] for r in relays) for k in relays[0].counts}
+    print(f"radio plan, realtime: {t1 - t0:.1f} s to connect and start, {t2 - t1:.1f} s to "
+          f"fly {flight.t_s[-1]:.1f} s; bytes/s per vehicle (up, down): "
+          + ", ".join(f"({up:.0f}, {down:.0f})" for up, down in rates)
+          + f"; radios {counts}; deadlines missed {report.deadline_misses}")
+    assert flight.reached_target and flight_metrics(res, flight).collisions == 0
+    assert report.formation["lost_vehicles"] == []
+    assert counts["lost"] > 0  # (the bursts happened)
+    for up, down in rates:
+        assert 0 < up <= budget and 0 < down <= budget
 
 
 @pytest.fixture
