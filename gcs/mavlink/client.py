@@ -64,6 +64,8 @@ m = mavlink
 #: streams besides the HEARTBEAT, LOCAL_POSITION_NED and ATTITUDE the link reads.
 UNUSED_STREAMS = tuple(mid for mid, hz in DEFAULT_RATES_HZ.items() if hz[API] > 0 and mid not in (
     m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE))
+#: ArduPilot: copies of the unanswered request that stops its stream groups (a lossy link)
+STOP_COPIES = 3
 #: A command unanswered this long is sent again, whatever its timeout [wall s].
 COMMAND_ATTEMPT_S = 0.5
 #: A ``udpout:`` link waiting for its vehicle's first heartbeat sends its own this often [s].
@@ -146,15 +148,14 @@ class VehicleLink(LinkReader):
     def connect(self, timeout: float = 10.0) -> None:
         """Wait for the vehicle's heartbeat (within ``timeout`` s), request LOCAL_POSITION_NED
         and ATTITUDE at ``rate_hz``, (``lean_streams``) switch off the unused streams (PX4:
-        :data:`UNUSED_STREAMS`; ArduPilot: its stream groups, before each request) and, with a
+        :data:`UNUSED_STREAMS`; ArduPilot: its stream groups, first) and, with a
         ``frame_origin``, ask for the vehicle's origin (GPS_GLOBAL_ORIGIN, the answer read as
         it comes); on an error the connection is closed."""
         try:
             self._wait_heartbeat(timeout)
-            ardupilot_lean = self._lean_streams and self.flavour == Flavour.ARDUPILOT
+            if self._lean_streams and self.flavour == Flavour.ARDUPILOT:
+                self._stop_stream_groups()
             for msg_id in (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE):
-                if ardupilot_lean:
-                    self._stop_stream_groups()
                 self.set_message_interval(msg_id, self._rate_hz, timeout=timeout)
             if self._lean_streams and self.flavour == Flavour.PX4:
                 self._switch_off(UNUSED_STREAMS, timeout)
@@ -194,10 +195,13 @@ class VehicleLink(LinkReader):
         self.flavour = FLAVOURS[self.autopilot]
 
     def _stop_stream_groups(self) -> None:
-        """ArduPilot: REQUEST_DATA_STREAM of every stream group at 0 Hz, stop: the streams
-        its SRx_ parameters of this link's port set go off (no ACK; the message intervals set
-        by SET_MESSAGE_INTERVAL stay)."""
-        self.mav.request_data_stream_send(self.sysid, self.compid, m.MAV_DATA_STREAM_ALL, 0, 0)
+        """ArduPilot: REQUEST_DATA_STREAM of every stream group at 0 Hz, stop, sent
+        :data:`STOP_COPIES` times (it has no ACK): the streams the SRx_ parameters of this
+        link's port set go off. It also ends the message intervals set before it, so it goes
+        before them."""
+        for _ in range(STOP_COPIES):
+            self.mav.request_data_stream_send(self.sysid, self.compid, m.MAV_DATA_STREAM_ALL,
+                                              0, 0)
 
     def _switch_off(self, msg_ids: Sequence[int], timeout: float) -> None:
         """Stop streaming ``msg_ids`` on this link; a refusal leaves that stream as it was."""

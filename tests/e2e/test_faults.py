@@ -239,7 +239,7 @@ class RadioRelay(LossyRelay):
     buffer overflows), a latency drawn per datagram from ``latency_s`` (the order
     kept), and burst loss: a datagram on the air starts a burst with ``burst_start``, a burst
     loses each datagram with ``burst_loss`` and ends after each with ``burst_end`` (one seeded
-    RNG per relay). :attr:`offered` keeps the time and size of every datagram each side sent
+    RNG per relay). :attr:`offered` keeps the time and bytes of every datagram each side sent
     into the radio, for :meth:`bytes_s`."""
 
     def __init__(self, station_port: int, seed: int, rate_bytes_s: float = 5700.0,
@@ -250,7 +250,7 @@ class RadioRelay(LossyRelay):
         self.rng = random.Random(seed)
         self.rate, self.depth, self.queue_s = rate_bytes_s, depth_bytes, queue_s
         self.latency_s, self.burst = latency_s, (burst_start, burst_loss, burst_end)
-        self.offered: dict[str, list[tuple[float, int]]] = {"up": [], "down": []}
+        self.offered: dict[str, list[tuple[float, bytes]]] = {"up": [], "down": []}
         self.counts = {"passed": 0, "lost": 0, "overflowed": 0}
         now = time.monotonic()
         self._tokens = {"up": float(depth_bytes), "down": float(depth_bytes)}
@@ -265,12 +265,12 @@ class RadioRelay(LossyRelay):
     def bytes_s(self, direction: str, t0: float, t1: float) -> float:
         """Bytes per second offered to the radio in ``direction`` between the monotonic
         times ``t0`` and ``t1``."""
-        return sum(n for t, n in self.offered[direction] if t0 <= t < t1) / (t1 - t0)
+        return sum(len(d) for t, d in self.offered[direction] if t0 <= t < t1) / (t1 - t0)
 
     def _offer(self, direction: str, data: bytes, now: float) -> None:
         """A datagram into the radio's queue, the oldest ones dropped while it holds more than
         ``queue_s`` of traffic."""
-        self.offered[direction].append((now, len(data)))
+        self.offered[direction].append((now, data))
         queue = self._queue[direction]
         queue.append(data)
         while sum(len(d) for d in queue) > self.rate * self.queue_s:

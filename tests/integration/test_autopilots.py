@@ -7,7 +7,9 @@ answering within 1.5 s once the process is killed."""
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import math
 import signal
 import socket
 import time
@@ -25,6 +27,7 @@ from autopilots import (
     px4_bundle,
 )
 from null_modem import null_modem
+from pymavlink.dialects.v20 import ardupilotmega
 
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.startup import check_starts, make_safe, start_vehicle, wait_ready
@@ -32,6 +35,7 @@ from gcs.mavlink.watch import LOST, LOST_AFTER_S, RESET
 from gcs.sim.scenario import DEFAULT_ORIGIN
 from sitl.launch import free_udp_port, port_is_free
 from sitl.model.origin import origin_point, vehicle_origin
+from tests.e2e.test_faults import RadioRelay
 from tests.waiting import wait_for
 
 pytestmark = pytest.mark.integration
@@ -146,3 +150,54 @@ def test_px4_arms_takes_off_and_follows_setpoints(tmp_path: Path):
         _fly_east(link, PX4_SPEED, lines)
         assert link.mode_name == "OFFBOARD"
         _assert_lost_when_killed(link, proc)
+
+
+#: ArduCopter's stream groups on its first MAVLink channel (SERIAL0; ``MAV1_``, SR0_ before
+#: ArduPilot 4.7) at the rates a ground station usually asks for
+STREAM_RATES = {"MAV1_RAW_SENS": 2, "MAV1_EXT_STAT": 2, "MAV1_RC_CHAN": 2, "MAV1_POSITION": 4,
+                "MAV1_EXTRA1": 4, "MAV1_EXTRA2": 4, "MAV1_EXTRA3": 2}
+#: what a lean link may still hear: the telemetry it asked for, and no stream
+NOT_STREAMS = {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "COMMAND_ACK", "STATUSTEXT",
+               "PARAM_VALUE", "TIMESYNC"}
+
+
+@needs_ardupilot
+@pytest.mark.parametrize("lean", [True, False])
+def test_arducopter_behind_a_radio_sends_only_what_the_station_reads(tmp_path: Path, lean):
+    """ArduCopter with its stream groups on (:data:`STREAM_RATES`), through an emulated
+    radio (:class:`tests.e2e.test_faults.RadioRelay`): once the station's link is connected
+    and the vehicle has a position the radio carries the HEARTBEAT and the
+    LOCAL_POSITION_NED and ATTITUDE asked for, and none of the streams
+    (``lean_streams=False``: they keep coming)."""
+    parm = tmp_path / "streams.parm"
+    parm.write_text("".join(f"{k} {v}\n" for k, v in STREAM_RATES.items()))
+    port = free_udp_port()
+    with contextlib.ExitStack() as stack:
+        relay = stack.enter_context(RadioRelay(port, seed=5))
+        link = stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=3, rate_hz=10.0,
+                                               wait=False, lean_streams=lean, heartbeat_s=1.0))
+        stack.enter_context(arducopter(tmp_path, 3, (*_home(), 0.0), relay.port,
+                                       ARDUPILOT_SPEEDUP, parms=(parm,)))
+        link.connect(60.0)
+        assert wait_for(lambda: link.poll(0.1) is None or math.isfinite(
+            link.kinematics()[0][0]), 120.0, step=0.0), "no position estimate"
+        t0 = time.monotonic() + 1.0  # (what was queued before the requests has gone)
+        while time.monotonic() < t0 + 4.0:
+            link.poll(0.1)
+        t1 = time.monotonic()
+    parser = ardupilotmega.MAVLink(None)
+    parser.robust_parsing = True  # (a datagram of ArduPilot's may end inside a frame)
+    types = collections.Counter()
+    for t, data in relay.offered["down"]:
+        names = [msg.get_type() for msg in parser.parse_buffer(data) or []]
+        if t0 <= t < t1:
+            types.update(names)
+    del types["BAD_DATA"]
+    down = relay.bytes_s("down", t0, t1)
+    print(f"lean={lean}: {down:.0f} B/s down; messages over {t1 - t0:.1f} s: {dict(types)}")
+    assert types["LOCAL_POSITION_NED"] and types["ATTITUDE"]
+    streams = set(types) - NOT_STREAMS
+    if lean:
+        assert not streams
+    else:
+        assert {"RAW_IMU", "SYS_STATUS", "GLOBAL_POSITION_INT", "VFR_HUD"} <= streams
