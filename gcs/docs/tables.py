@@ -271,6 +271,13 @@ def fidelity(runs: Runs) -> str:
     return claims(runs)
 
 
+def link_plans(_runs: Runs) -> str:
+    """The traffic per vehicle each way the station plans (:mod:`gcs.mavlink.budget`)."""
+    from gcs.mavlink.budget import plans_markdown
+
+    return plans_markdown()
+
+
 #: block name -> generator
 GENERATORS: dict[str, Callable[[Runs], str]] = {
     "first-run": first_run,
@@ -282,4 +289,5 @@ GENERATORS: dict[str, Callable[[Runs], str]] = {
     "departures": departures,
     "paper-profile": paper_profile,
     "monte-carlo": monte_carlo,
+    "link-plans": link_plans,
 }

@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.bus import Bus, VehicleState, zenoh_config
 from gcs.bus.codec import StateFlags, state_key
 from gcs.guidance.outer_loop import OuterLoop
+from gcs.mavlink.budget import RADIO_57600
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.startup import wait_ready
 from gcs.sim.engine import fly
@@ -416,17 +417,13 @@ def test_realtime_through_loss_duplication_and_reordering_reaches_the_target():
     assert counts["dropped"] > 0.05 * (counts["passed"] + counts["dropped"])
 
 
-#: a station's plan for a 57,600-baud radio (docs/ground-station.md)
-RADIO = ["link.budget_bytes_s=2850", "link.telemetry_hz=25", "link.setpoint_hz=25"]
-
-
 def test_realtime_through_a_radio_per_vehicle_reaches_the_target_within_the_budget():
     """Case I in real time, every vehicle behind its own emulated radio (5.7 kB/s each way,
     20-100 ms, burst loss) and the station on the radio plan: the mission completes with 0
     collisions and nobody lost, and the bytes per second each vehicle's radio was offered
     each way during the flight stay within ``link.budget_bytes_s`` (the outer-rate plan,
     4 kB/s of telemetry, does not)."""
-    res = load_scenario("case1_big_obstacle", [*SHORT, *RADIO, "mission.max_time_s=150"])
+    res = load_scenario("case1_big_obstacle", [*SHORT, *RADIO_57600, "mission.max_time_s=150"])
     flight, report, (t0, t1, t2), relays = _fly_through(
         res, lambda port, k: RadioRelay(port, 300 + k), "realtime")
     budget = res.scenario.link.budget_bytes_s
