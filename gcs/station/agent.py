@@ -231,8 +231,9 @@ class AgentGroup:
     def act(self, states: Sequence[VehicleState | None], positions: np.ndarray,
             velocities: np.ndarray, stale: Sequence[bool],
             grant_ticks: int | None = None) -> np.ndarray:
-        """Compute and send every agent's setpoint of this tick; returns them (len(agents),
-        10).
+        """Compute every agent's setpoint of this tick and send them (every
+        ``setpoint_every``-th call; the grant, if any, every call); returns them
+        (len(agents), 10).
 
         ``states``: every vehicle's as taken from the bus (their ``positions`` and
         ``velocities``, (N, 3)); ``stale`` (N,): whose state is stale (a follower whose guide
