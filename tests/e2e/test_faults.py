@@ -235,7 +235,8 @@ class FaultyRelay(LossyRelay):
 
 class RadioRelay(LossyRelay):
     """The UDP relay of :class:`LossyRelay` as a 57,600-baud telemetry radio pair, each way:
-    a token bucket of ``rate_bytes_s`` (``depth_bytes`` deep) behind a queue of at most
+    a token bucket of ``rate_bytes_s`` (``depth_bytes`` deep; a datagram goes out whole
+    once the bucket is not in debt, and its bytes are its debt) behind a queue of at most
     ``queue_s`` of its traffic (the oldest datagrams dropped when more arrives, as a radio's
     buffer overflows), a latency drawn per datagram from ``latency_s`` (the order
     kept), and burst loss: a datagram on the air starts a burst with ``burst_start``, a burst
@@ -285,7 +286,7 @@ class RadioRelay(LossyRelay):
                      + (now - self._filled_at[direction]) * self.rate)
         self._filled_at[direction] = now
         queue = self._queue[direction]
-        while queue and tokens >= min(len(queue[0]), self.depth):
+        while queue and tokens >= 0.0:  # (a datagram goes whole; the next waits off its debt)
             data = queue.popleft()
             tokens -= len(data)
             start, loss, end = self.burst
@@ -300,9 +301,7 @@ class RadioRelay(LossyRelay):
             self._sent += 1
             heapq.heappush(self._air, (arrival, self._sent, data, direction))
         self._tokens[direction] = tokens
-        if not queue:
-            return math.inf
-        return now + (min(len(queue[0]), self.depth) - tokens) / self.rate
+        return now - tokens / self.rate if queue else math.inf
 
     def _deliver(self, now: float) -> float:
         """Hand over every datagram whose latency has passed; when the next one lands."""
@@ -418,12 +417,13 @@ def test_realtime_through_loss_duplication_and_reordering_reaches_the_target():
 
 
 def test_realtime_through_a_radio_per_vehicle_reaches_the_target_within_the_budget():
-    """Case I in real time, every vehicle behind its own emulated radio (5.7 kB/s each way,
-    20-100 ms, burst loss) and the station on the radio plan: the mission completes with 0
-    collisions and nobody lost, and the bytes per second each vehicle's radio was offered
-    each way during the flight stay within ``link.budget_bytes_s`` (the outer-rate plan,
-    4 kB/s of telemetry, does not)."""
-    res = load_scenario("case1_big_obstacle", [*SHORT, *RADIO_57600, "mission.max_time_s=150"])
+    """Case I in real time (its 206 s of flight past the big obstacle, at speed 1: the
+    radio's bytes are wall-time bytes), every vehicle behind its own emulated radio
+    (5.7 kB/s each way, 20-100 ms, burst loss) and the station on the radio plan: the
+    mission completes with 0 collisions and nobody lost, and the bytes per second each
+    vehicle's radio was offered each way during the flight stay within
+    ``link.budget_bytes_s`` (the outer-rate plan, 4 kB/s of telemetry, does not)."""
+    res = load_scenario("case1_big_obstacle", [*RADIO_57600, "mission.max_time_s=300"])
     flight, report, (t0, t1, t2), relays = _fly_through(
         res, lambda port, k: RadioRelay(port, 300 + k), "realtime")
     budget = res.scenario.link.budget_bytes_s
