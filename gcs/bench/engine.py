@@ -2,13 +2,17 @@
 
 Case I (5 vehicles, to the target) and grid formations of 100 and 1000 vehicles flying 20 s
 of sim time toward a far target with no obstacles (the inter-vehicle repulsion is the part
-that must scale like N, not N^2). Each case is flown once to compile, then timed.
+that must scale like N, not N^2): the families ``case1`` and ``grid``. Each case is flown once
+to compile, then timed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 import numpy as np
 
+from gcs.bench.suites import FAMILIES
 from gcs.guidance.formation import grid, ideal_positions
 from gcs.sim.engine import fly
 from gcs.sim.scenario import Mission, ResolvedScenario, Scenario, load_scenario
@@ -27,12 +31,13 @@ def grid_scenario(n: int, seconds: float, spacing_m: float = 8.0) -> ResolvedSce
     return ResolvedScenario(scenario, load_vehicle(scenario.vehicle), formation, "bench")
 
 
-def bench_engine() -> list[dict]:
-    cases = [
-        ("case1 (to target)", load_scenario("case1_big_obstacle")),
-        ("grid 100, 20 s", grid_scenario(100, 20.0)),
-        ("grid 1000, 20 s", grid_scenario(1000, 20.0)),
-    ]
+def bench_engine(families: Collection[str] = tuple(FAMILIES["engine"])) -> list[dict]:
+    cases = []
+    if "case1" in families:
+        cases.append(("case1 (to target)", load_scenario("case1_big_obstacle")))
+    if "grid" in families:
+        cases += [("grid 100, 20 s", grid_scenario(100, 20.0)),
+                  ("grid 1000, 20 s", grid_scenario(1000, 20.0))]
     rows = []
     for name, res in cases:
         fly(res)  # compile (or load the cache) outside the timing

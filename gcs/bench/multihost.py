@@ -5,20 +5,21 @@ each service in its own network namespace on one bridge.
 
 Rows (the format of :mod:`gcs.bench.suites`), for N in :data:`SIZES`:
 
-* ``multihost/lockstep grid N``: a grid of N vehicles (:func:`gcs.bench.engine.grid_scenario`)
-  flying :data:`LOCKSTEP_SECONDS` of sim time in lockstep: the real-time factor (the slower
-  station's), whether both stations flew it to the end;
-* ``multihost/realtime grid N``: the same at speed 1 for :data:`REALTIME_SECONDS`: the share
-  of outer-loop ticks that missed their deadline (the worse station) and the latest tick;
-* each flight row also says where the time goes: the CPU time each host's processes used
-  during the flight as a share of the machine's (``cpu_pct_*``: both stations, both vehicle
-  hosts, the router; ``cpu_pct_machine``: every process's, this layout's or not, and
-  ``steal_pct``: the hypervisor's share for others), the stations' and the vehicles' CPU
-  time per vehicle and outer tick [us], and the vehicle processes' memory (PSS: shared
-  pages in shares);
-* ``bus latency ... 2 hosts via the router``: one-way state propagation of N vehicles at
-  50 Hz from a publisher in one namespace to this process, both clients of the router in a
-  third (:func:`gcs.bench.bus.measure`).
+* ``multihost/lockstep grid N`` (family ``lockstep``): a grid of N vehicles
+  (:func:`gcs.bench.engine.grid_scenario`) flying :data:`LOCKSTEP_SECONDS` of sim time in
+  lockstep: the real-time factor (the slower station's), whether both stations flew it to the
+  end;
+* ``multihost/realtime grid N`` (family ``realtime``, with the capacity row): the same at speed
+  1 for :data:`REALTIME_SECONDS`: the share of outer-loop ticks that missed their deadline (the
+  worse station) and the latest tick;
+* each flight row also says where the time goes: the CPU time each host's processes used during
+  the flight as a share of the machine's (``cpu_pct_*``: both stations, both vehicle hosts, the
+  router; ``cpu_pct_machine``: every process's, this layout's or not, and ``steal_pct``: the
+  hypervisor's share for others), the stations' and the vehicles' CPU time per vehicle and outer
+  tick [us], and the vehicle processes' memory (PSS: shared pages in shares);
+* ``bus latency ... 2 hosts via the router`` (family ``bus``): one-way state propagation of N
+  vehicles at 50 Hz from a publisher in one namespace to this process, both clients of the
+  router in a third (:func:`gcs.bench.bus.measure`).
 
 Where namespaces cannot be made (not Linux, not root) one row says why.
 """
@@ -30,6 +31,7 @@ import os
 import subprocess
 import tempfile
 import time
+from collections.abc import Collection
 from pathlib import Path
 
 import yaml
@@ -46,6 +48,7 @@ from gcs.bench.layout import (
     fly_layout,
     scaled_commands,
 )
+from gcs.bench.suites import FAMILIES
 from gcs.bus import zenoh_config
 from sitl import config
 
@@ -57,19 +60,22 @@ PROPAGATION_S = 3.0
 TIMEOUT_S = 900.0
 
 
-def bench_multihost(sizes: tuple[int, ...] = SIZES) -> list[dict]:
+def bench_multihost(sizes: tuple[int, ...] = SIZES,
+                    families: Collection[str] = tuple(FAMILIES["multihost"])) -> list[dict]:
     why = unavailable()
     if why is not None:
         return [{"name": "multihost", "skipped": f"no network namespaces: {why}"}]
     rows = []
     with tempfile.TemporaryDirectory(prefix="qswarm-multihost-") as tmp:
         for clock, seconds in (("lockstep", LOCKSTEP_SECONDS), ("realtime", REALTIME_SECONDS)):
-            for n in sizes:
+            for n in sizes if clock in families else ():
                 folder = Path(tmp) / f"{clock}-{n}"
                 rows.append(flight_row(folder, n, seconds, clock))
-    rows.append({"name": "multihost/realtime capacity (<= 1 % missed)",
-                 "n_vehicles": capacity(rows)})
-    rows.extend(propagation_rows(sizes))
+    if "realtime" in families:
+        rows.append({"name": "multihost/realtime capacity (<= 1 % missed)",
+                     "n_vehicles": capacity(rows)})
+    if "bus" in families:
+        rows.extend(propagation_rows(sizes))
     return rows
 
 

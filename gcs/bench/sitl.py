@@ -3,24 +3,24 @@
 :func:`bench_sitl` returns rows ``{"name": ..., <number columns>}`` (the format of
 :mod:`gcs.bench.suites`):
 
-* ``sitl/cpu_realtime_resting`` and ``sitl/cpu_realtime_hovering``: CPU share of one
-  realtime vehicle at the default stream rates with 50 Hz setpoints arriving (process CPU
-  time / wall time, %, over a window after start-up; resting = disarmed on the ground,
-  hovering = armed, holding 2.5 m in OFFBOARD after a takeoff);
-* ``sitl/lockstep_1tick`` and ``sitl/lockstep_10tick``: lockstep grants and control ticks
-  per second through a lean pymavlink station (:class:`_Station`; one grant in flight at a
-  time; the vehicle rests disarmed on the ground);
-* ``sitl/lockstep_outer_loop``: outer-loop ticks per second of one vehicle hovering in
-  OFFBOARD, one tick = one datagram of a SET_POSITION_TARGET_LOCAL_NED and a grant (protocol
-  version 2, with its end tick) of 10 control ticks (a 50 Hz outer loop), the station reading
-  the vehicle's LOCAL_POSITION_NED of each tick; on the API link only HEARTBEAT (1 Hz),
-  LOCAL_POSITION_NED and ATTITUDE (50 Hz) stream, the GCS link keeps its defaults (what a
-  lockstep station asks for); ``sitl/lockstep_outer_loop_default_streams``: the same with the
-  default API streams;
-* the lockstep rows also give ``vehicle_cpu_us``: CPU time of the vehicle process per grant
-  (per outer tick) [us], what N vehicles sharing the cores cost;
-* ``sitl/setpoint_latency``: setpoint datagram received -> start of the control tick that
-  uses it, p50/p99 [ms], measured inside the vehicle (stats JSON) in realtime, hovering.
+* family ``realtime``: ``sitl/cpu_realtime_resting`` and ``sitl/cpu_realtime_hovering``: CPU
+  share of one realtime vehicle at the default stream rates with 50 Hz setpoints arriving
+  (process CPU time / wall time, %, over a window after start-up; resting = disarmed on the
+  ground, hovering = armed, holding 2.5 m in OFFBOARD after a takeoff);
+* family ``lockstep``: ``sitl/lockstep_1tick`` and ``sitl/lockstep_10tick``: lockstep grants and
+  control ticks per second through a lean pymavlink station (:class:`_Station`; one grant in
+  flight at a time; the vehicle rests disarmed on the ground);
+* ``sitl/lockstep_outer_loop``: outer-loop ticks per second of one vehicle hovering in OFFBOARD,
+  one tick = one datagram of a SET_POSITION_TARGET_LOCAL_NED and a grant (protocol version 2,
+  with its end tick) of 10 control ticks (a 50 Hz outer loop), the station reading the vehicle's
+  LOCAL_POSITION_NED of each tick; on the API link only HEARTBEAT (1 Hz), LOCAL_POSITION_NED and
+  ATTITUDE (50 Hz) stream, the GCS link keeps its defaults (what a lockstep station asks for);
+  ``sitl/lockstep_outer_loop_default_streams``: the same with the default API streams;
+* the lockstep rows also give ``vehicle_cpu_us``: CPU time of the vehicle process per grant (per
+  outer tick) [us], what N vehicles sharing the cores cost;
+* ``sitl/setpoint_latency`` (family ``realtime``): setpoint datagram received -> start of the
+  control tick that uses it, p50/p99 [ms], measured inside the vehicle (stats JSON) in realtime,
+  hovering.
 """
 
 from __future__ import annotations
@@ -31,10 +31,12 @@ import os
 import select
 import tempfile
 import time
+from collections.abc import Collection
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.bench.suites import FAMILIES
 from sitl.launch import sitl_process
 from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink.framing import install_fast_pack
@@ -253,32 +255,37 @@ def _outer_loop_rate(seconds: float, lean: bool, ticks_per_grant: int = 10
     return n / dt, n * ticks_per_grant / dt, 1e6 * cpu / n
 
 
-def bench_sitl(realtime_s: float = 10.0, lockstep_s: float = 3.0) -> list[dict]:
+def bench_sitl(realtime_s: float = 10.0, lockstep_s: float = 3.0,
+               families: Collection[str] = tuple(FAMILIES["sitl"])) -> list[dict]:
     """Measure one SITL vehicle; see the module docstring for the rows."""
     warm(VEHICLE)
-    rest_cpu, _ = _realtime(realtime_s, hover=False)
-    hover_cpu, stats = _realtime(realtime_s, hover=True)
-    rows = [
-        {"name": "sitl/cpu_realtime_resting", "cpu_percent": round(rest_cpu, 2),
-         "wall_s": realtime_s},
-        {"name": "sitl/cpu_realtime_hovering", "cpu_percent": round(hover_cpu, 2),
-         "wall_s": realtime_s},
-    ]
-    for ticks in (1, 10):
-        grants, tick_rate, cpu_us = _lockstep_rate(ticks, lockstep_s)
-        rows.append({"name": f"sitl/lockstep_{ticks}tick", "grants_per_s": round(grants),
-                     "ticks_per_s": round(tick_rate), "vehicle_cpu_us": round(cpu_us)})
-    for name, lean in (("", True), ("_default_streams", False)):
-        outer, tick_rate, cpu_us = _outer_loop_rate(lockstep_s, lean)
-        rows.append({"name": f"sitl/lockstep_outer_loop{name}", "outer_ticks_per_s": round(outer),
-                     "ticks_per_s": round(tick_rate), "vehicle_cpu_us": round(cpu_us)})
-    lat = stats["setpoint_latency_s"]
-    rows.append({"name": "sitl/setpoint_latency",
-                 "p50_ms": round(1e3 * lat["p50"], 3) if lat["n"] else math.nan,
-                 "p99_ms": round(1e3 * lat["p99"], 3) if lat["n"] else math.nan,
-                 "n": lat["n"]})
+    rows = []
+    if "realtime" in families:
+        rest_cpu, _ = _realtime(realtime_s, hover=False)
+        hover_cpu, stats = _realtime(realtime_s, hover=True)
+        rows += [
+            {"name": "sitl/cpu_realtime_resting", "cpu_percent": round(rest_cpu, 2),
+             "wall_s": realtime_s},
+            {"name": "sitl/cpu_realtime_hovering", "cpu_percent": round(hover_cpu, 2),
+             "wall_s": realtime_s},
+        ]
+    if "lockstep" in families:
+        for ticks in (1, 10):
+            grants, tick_rate, cpu_us = _lockstep_rate(ticks, lockstep_s)
+            rows.append({"name": f"sitl/lockstep_{ticks}tick", "grants_per_s": round(grants),
+                         "ticks_per_s": round(tick_rate), "vehicle_cpu_us": round(cpu_us)})
+        for name, lean in (("", True), ("_default_streams", False)):
+            outer, tick_rate, cpu_us = _outer_loop_rate(lockstep_s, lean)
+            rows.append({"name": f"sitl/lockstep_outer_loop{name}",
+                         "outer_ticks_per_s": round(outer), "ticks_per_s": round(tick_rate),
+                         "vehicle_cpu_us": round(cpu_us)})
+    if "realtime" in families:
+        lat = stats["setpoint_latency_s"]
+        rows.append({"name": "sitl/setpoint_latency",
+                     "p50_ms": round(1e3 * lat["p50"], 3) if lat["n"] else math.nan,
+                     "p99_ms": round(1e3 * lat["p99"], 3) if lat["n"] else math.nan,
+                     "n": lat["n"]})
     return rows
-
 
 if __name__ == "__main__":
     for row in bench_sitl():

@@ -1,9 +1,9 @@
 """The benchmark suites of ``qswarm bench SUITE`` (:mod:`gcs.cli.bench`): performance figures
-printed as a table or JSON lines.
+printed as a table, JSON lines or a block of docs/performance.md (:mod:`gcs.bench.report`).
 
-Benchmarks measure, they never assert: targets are in the issues and the README, the numbers
-are printed with the machine they were taken on. Each row is one JSON object with ``name``
-and the measured values, plus ``machine`` (cores, CPU model, Python, numba).
+Benchmarks measure, they never assert. Each row is one dict with ``name`` and the measured
+values; a suite's rows come in families (:data:`FAMILIES`), each measured on its own with
+``--only``.
 """
 
 from __future__ import annotations
@@ -15,25 +15,58 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from importlib.metadata import version
 
 import numpy as np
 
 from sitl.model.params import VehicleConfig
 
-SUITES = ("model", "engine", "sitl", "swarm", "multihost")
+#: suite -> its row families (what each measures), in the order the suite measures them
+FAMILIES: dict[str, dict[str, str]] = {
+    "model": {
+        "kernel": "drone-steps per second of the stepping kernel, per vehicle count",
+        "jit": "import + first step in a fresh interpreter, empty and filled numba cache",
+    },
+    "engine": {
+        "case1": "the in-process engine flying case I to the target",
+        "grid": "the in-process engine flying grids of 100 and 1000 vehicles",
+    },
+    "sitl": {
+        "realtime": "CPU share of one realtime vehicle, setpoint arrival -> applied tick",
+        "lockstep": "lockstep grants and outer-loop ticks per second of one vehicle",
+    },
+    "swarm": {
+        "start": "fresh interpreter -> first setpoint of case I, cold and warm cache",
+        "wake": "UDP ping-pong round trips on one CPU, across two, across two kept awake",
+        "case1": "case I, 5 SITL processes in lockstep, idle CPUs halted and spinning",
+        "lockstep": "grids of 10, 25, 50 SITL processes in lockstep",
+        "realtime": "grids of 10 to 75 SITL processes in realtime: missed deadlines",
+        "bus": "state propagation over Zenoh between two processes",
+        "multihost": "the whole multihost suite",
+    },
+    "multihost": {
+        "lockstep": "the scaled compose layout in lockstep, 25, 50, 100 vehicles",
+        "realtime": "the same in realtime: missed deadlines, the realtime capacity",
+        "bus": "state propagation between two hosts through the router",
+    },
+}
+SUITES = tuple(FAMILIES)
 
 
-def run_suite(suite: str, vehicle: VehicleConfig, cases: list[int], seconds: float) -> list[dict]:
-    """The rows of one suite of :data:`SUITES` (``cases`` and ``seconds``: the model suite's
-    vehicle counts and sim seconds per case)."""
+def run_suite(suite: str, vehicle: VehicleConfig, cases: list[int], seconds: float,
+              families: Collection[str] | None = None) -> list[dict]:
+    """The rows of one suite of :data:`SUITES` (``families``: just these of
+    :data:`FAMILIES`, default all; ``cases`` and ``seconds``: the model suite's vehicle
+    counts and sim seconds per case)."""
+    only = tuple(FAMILIES[suite]) if families is None else tuple(families)
     suites: dict[str, Callable[[], list[dict]]] = {
-        "model": lambda: bench_model(vehicle, cases, seconds),
-        "engine": lambda: importlib.import_module("gcs.bench.engine").bench_engine(),
-        "sitl": lambda: importlib.import_module("gcs.bench.sitl").bench_sitl(),
-        "swarm": lambda: importlib.import_module("gcs.bench.swarm").bench_swarm(),
-        "multihost": lambda: importlib.import_module("gcs.bench.multihost").bench_multihost(),
+        "model": lambda: bench_model(vehicle, cases, seconds, only),
+        "engine": lambda: importlib.import_module("gcs.bench.engine").bench_engine(only),
+        "sitl": lambda: importlib.import_module("gcs.bench.sitl").bench_sitl(families=only),
+        "swarm": lambda: importlib.import_module("gcs.bench.swarm").bench_swarm(only),
+        "multihost": lambda: importlib.import_module("gcs.bench.multihost").bench_multihost(
+            families=only),
     }
     return suites[suite]()
 
@@ -53,36 +86,18 @@ def machine_info() -> dict:
     }
 
 
-def print_table(rows: list[dict], machine: dict) -> None:
-    columns = list(dict.fromkeys(k for row in rows for k in row))
-    cells = [[_fmt(row.get(c, "")) for c in columns] for row in rows]
-    widths = [max(len(c), *(len(r[i]) for r in cells)) for i, c in enumerate(columns)]
-    print("  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)))
-    for r in cells:
-        print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)))
-    print(
-        f"machine: {machine['cores']} cores, {machine['cpu']}, Python {machine['python']}, "
-        f"numba {machine['numba']}"
-    )
-
-
-def _fmt(value: object) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}" if abs(value) < 1e5 else f"{value:.3e}"
-    return str(value)
-
-
-def bench_model(vehicle: VehicleConfig, counts: list[int], seconds: float) -> list[dict]:
-    """Drone-steps per second of the stepping kernel, and its cold/warm JIT start."""
+def bench_model(vehicle: VehicleConfig, counts: list[int], seconds: float,
+                families: Collection[str] = tuple(FAMILIES["model"])) -> list[dict]:
+    """Drone-steps per second of the stepping kernel (family ``kernel``), and its cold/warm
+    JIT start (``jit``)."""
     from sitl.model.dynamics import hover_state
     from sitl.model.stepping import advance, advance_parallel
 
     rates = vehicle.rates
     air, gains = vehicle.airframe.as_array(), vehicle.inner_loop.as_array()
-    cold, warm = jit_start_times()
     rows = []
     rng = np.random.default_rng(0)
-    for n in counts:
+    for n in counts if "kernel" in families else ():
         for kernel in (advance, advance_parallel) if n >= 100 else (advance,):
             states = np.array([hover_state(*rng.uniform(-100, 100, 2), 10.0) for _ in range(n)])
             setpoints = np.zeros((n, 10))
@@ -100,10 +115,11 @@ def bench_model(vehicle: VehicleConfig, counts: list[int], seconds: float) -> li
                     "n_vehicles": n,
                     "drone_steps_per_s": steps / wall,
                     "real_time_factor": ticks / rates.control_hz / wall,
-                    "jit_cold_s": cold,
-                    "jit_warm_s": warm,
                 }
             )
+    if "jit" in families:
+        cold, warm = jit_start_times()
+        rows.append({"name": "model/jit start", "cold_s": cold, "warm_s": warm})
     return rows
 
 

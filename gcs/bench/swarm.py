@@ -2,33 +2,32 @@
 
 Rows (the format of :mod:`gcs.bench.suites`):
 
-* ``swarm/lockstep case1``: real-time factor of the paper's case I, 5 SITL processes in
-  lockstep, from take-off to the target (the ``qswarm run`` default, idle CPUs left to
-  halt); ``... spin``: the same with ``--idle-cpus spin`` (a spinner per CPU,
-  :mod:`gcs.station.scheduling`). Each is flown :data:`CASE1_RUNS` times, alternating with
-  the other (a shared VM's speed drifts within minutes): the row holds the medians and every
-  run's factor (``real_time_factors``);
-* ``swarm/lockstep grid N``: the same for a grid of N = 10, 25, 50 vehicles flying
-  :data:`GRID_SECONDS` of sim time (:func:`gcs.bench.engine.grid_scenario`);
-* ``swarm/realtime grid N``: N vehicles at speed 1 for :data:`REALTIME_SECONDS`: the share
-  of outer-loop ticks that missed their deadline (:mod:`gcs.station.loop`); the realtime capacity
-  is the largest N with at most 1 % missed;
+* ``swarm/lockstep case1`` (family ``case1``): real-time factor of the paper's case I, 5 SITL
+  processes in lockstep, from take-off to the target (the ``qswarm run`` default, idle CPUs left
+  to halt); ``... spin``: the same with ``--idle-cpus spin`` (a spinner per CPU,
+  :mod:`gcs.station.scheduling`), flown right after it (``--runs N`` then alternates them, a
+  shared VM's speed drifting within minutes);
+* ``swarm/lockstep grid N`` (family ``lockstep``): the same for a grid of N = 10, 25, 50
+  vehicles flying :data:`GRID_SECONDS` of sim time (:func:`gcs.bench.engine.grid_scenario`);
+* ``swarm/realtime grid N`` (family ``realtime``): N vehicles at speed 1 for
+  :data:`REALTIME_SECONDS`: the share of outer-loop ticks that missed their deadline
+  (:mod:`gcs.station.loop`); the realtime capacity is the largest N with at most 1 % missed;
 * every flight row also gives the station's CPU time (this process, Zenoh's threads included)
   per vehicle and outer-loop tick, and the vehicle processes' CPU time per vehicle and tick,
-  from the first progress report (sim second 0) to the last (Linux ``/proc``), and the
-  share of the machine's CPU time the hypervisor took for others meanwhile (``steal_pct``,
-  0 on bare metal: the speed of a shared VM drifts with it);
-* ``machine/wake``: round trip of a 60-byte UDP ping-pong between two processes on one CPU,
-  on two CPUs, and on two CPUs kept awake by :mod:`gcs.station.scheduling` [us] (what a lockstep
-  tick
-  pays a dozen times);
-* ``swarm/start cold`` and ``swarm/start warm``: wall time from a fresh interpreter to the
-  first setpoint sent (case I, 5 vehicles), with an empty and with a filled numba cache;
-* ``bus latency ...``: one-way state propagation over Zenoh between two processes
-  (:mod:`gcs.bench.bus`);
-* ``multihost/...``: the compose layout scaled to 25, 50 and 100 vehicles over network
-  namespaces, lockstep and realtime, and the propagation between hosts through the router
-  (:mod:`gcs.bench.multihost`; also alone as ``qswarm bench multihost``).
+  from the first progress report (sim second 0) to the last (Linux ``/proc``), and the share of
+  the machine's CPU time the hypervisor took for others meanwhile (``steal_pct``, 0 on bare
+  metal: the speed of a shared VM drifts with it);
+* ``machine/wake`` (family ``wake``): round trip of a 60-byte UDP ping-pong between two
+  processes on one CPU, on two CPUs, and on two CPUs kept awake by :mod:`gcs.station.scheduling`
+  [us] (what a lockstep tick pays a dozen times);
+* ``swarm/start cold`` and ``swarm/start warm`` (family ``start``): wall time from a fresh
+  interpreter to the first setpoint sent (case I, 5 vehicles), with an empty and with a filled
+  numba cache;
+* ``bus latency ...`` (family ``bus``): one-way state propagation over Zenoh between two
+  processes (:mod:`gcs.bench.bus`);
+* ``multihost/...`` (family ``multihost``): the compose layout scaled to 25, 50 and 100 vehicles
+  over network namespaces, lockstep and realtime, and the propagation between hosts through the
+  router (:mod:`gcs.bench.multihost`; also alone as ``qswarm bench multihost``).
 """
 
 from __future__ import annotations
@@ -42,17 +41,18 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Collection
 from pathlib import Path
 
 from gcs.bench.bus import bench_bus
 from gcs.bench.engine import grid_scenario
 from gcs.bench.multihost import bench_multihost
+from gcs.bench.suites import FAMILIES
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
 from gcs.station.scheduling import keep_awake
 from sitl.launch import REPO, free_udp_port
 
-CASE1_RUNS = 3  #: flights of case I per row (median)
 GRID_SIZES = (10, 25, 50)
 GRID_SECONDS = 10.0
 REALTIME_SIZES = (10, 25, 50, 75)
@@ -74,23 +74,26 @@ fly_sitl(load_scenario("case1_big_obstacle", ["mission.max_time_s=0.001"]), firs
 """
 
 
-def bench_swarm() -> list[dict]:
-    rows = [_start_row(cold) for cold in (True, False)]
-    rows.append(_wake_row())
-    case1 = load_scenario("case1_big_obstacle")
-    runs: dict[str, list[dict]] = {"halt": [], "spin": []}
-    for _ in range(CASE1_RUNS):
-        for idle_cpus, flights in runs.items():
-            flights.append(_flight_row("", case1, idle_cpus=idle_cpus))
-    rows.append(_median_row("swarm/lockstep case1", runs["halt"]))
-    rows.append(_median_row("swarm/lockstep case1 spin", runs["spin"]))
-    for n in GRID_SIZES:
+def bench_swarm(families: Collection[str] = tuple(FAMILIES["swarm"])) -> list[dict]:
+    """The rows of ``families`` (module docstring)."""
+    rows = []
+    if "start" in families:
+        rows += [_start_row(cold) for cold in (True, False)]
+    if "wake" in families:
+        rows.append(_wake_row())
+    if "case1" in families:
+        case1 = load_scenario("case1_big_obstacle")
+        rows.append(_flight_row("swarm/lockstep case1", case1, idle_cpus="halt"))
+        rows.append(_flight_row("swarm/lockstep case1 spin", case1, idle_cpus="spin"))
+    for n in GRID_SIZES if "lockstep" in families else ():
         rows.append(_flight_row(f"swarm/lockstep grid {n}", grid_scenario(n, GRID_SECONDS)))
-    for n in REALTIME_SIZES:
+    for n in REALTIME_SIZES if "realtime" in families else ():
         res = grid_scenario(n, REALTIME_SECONDS)
         rows.append(_flight_row(f"swarm/realtime grid {n}", res, clock="realtime"))
-    rows.extend(bench_bus())
-    rows.extend(bench_multihost())
+    if "bus" in families:
+        rows.extend(bench_bus())
+    if "multihost" in families:
+        rows.extend(bench_multihost())
     return rows
 
 
@@ -117,17 +120,6 @@ def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None =
         "vehicle_cpu_us_per_tick": per_tick * (vehicles1 - vehicles0),
         "steal_pct": 100.0 * (cpu1[1] - cpu0[1]) / max(cpu1[0] - cpu0[0], 1),
     }
-
-
-def _median_row(name: str, flights: list[dict]) -> dict:
-    """One row of the medians of ``flights`` (rows of :func:`_flight_row`), with every
-    flight's real-time factor."""
-    row: dict = {"name": name}
-    for key, value in flights[0].items():
-        if isinstance(value, int | float):
-            row[key] = statistics.median(f[key] for f in flights)
-    row["real_time_factors"] = [round(f["real_time_factor"], 1) for f in flights]
-    return row
 
 
 def _vehicles_cpu_s() -> float:

@@ -1,7 +1,8 @@
 """``qswarm docs``: re-run what every generated table and figure of README.md and docs/*.md
 shows and rewrite its marked block in place; ``--check``: write nothing, name each block
-that differs and exit 1 (0 when every block is current). docs/maintaining.md describes the
-markers."""
+that differs and exit 1 (0 when every block is current). Either way the bench blocks of
+docs/performance.md are checked, never their figures (:mod:`gcs.docs.bench`): a fault is
+named and the exit code is 1. docs/development.md describes the markers."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gcs.docs.bench import problems
     from gcs.docs.blocks import update
     from gcs.docs.tables import GENERATORS, Runs
 
@@ -37,4 +39,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{where}: block {b.name} {verb}", file=sys.stderr if args.check else sys.stdout)
     print(f"qswarm docs: {len(differ)} block(s) {'stale' if args.check else 'rewritten'}, "
           f"{len(runs)} runs flown in {took:.1f} s", file=sys.stderr)
-    return 1 if args.check and differ else 0
+    faults = problems(args.root)
+    for fault in faults:
+        print(fault, file=sys.stderr)
+    return 1 if faults or (args.check and differ) else 0

@@ -1,9 +1,11 @@
 """The generated blocks of the Markdown docs: find them, compare them, rewrite them in place.
 
-A block is the text between a line ``<!-- qswarm docs: NAME -->`` and the next line
-``<!-- /qswarm docs -->`` in ``README.md`` or ``docs/*.md``; ``NAME`` is a generator of
-:data:`gcs.docs.tables.GENERATORS`. Everything outside the markers is written by hand and
-never touched.
+A block is the text between a line ``<!-- qswarm KIND: NAME -->`` and the next line
+``<!-- /qswarm KIND -->`` in ``README.md`` or ``docs/*.md``. Two kinds exist: ``docs``
+blocks (:data:`DOCS`), where ``NAME`` is a generator of :data:`gcs.docs.tables.GENERATORS`
+(``qswarm docs``), and ``bench`` blocks (:data:`BENCH`), where ``NAME`` is a suite of
+``qswarm bench`` (its ``--markdown``, :mod:`gcs.bench.report`). Everything outside the markers
+is written by hand and never touched.
 """
 
 from __future__ import annotations
@@ -15,10 +17,29 @@ from pathlib import Path
 
 from sitl.errors import ConfigError
 
-BEGIN = "<!-- qswarm docs: {name} -->"
-END = "<!-- /qswarm docs -->"
-_BLOCK = re.compile(r"^<!-- qswarm docs: ([\w-]+) -->\n(.*?)^<!-- /qswarm docs -->$",
-                    re.M | re.S)
+
+@dataclass(frozen=True)
+class Markers:
+    """The marker lines of one kind of block."""
+
+    kind: str  #: ``docs`` or ``bench``
+
+    def begin(self, name: str) -> str:
+        return f"<!-- qswarm {self.kind}: {name} -->"
+
+    @property
+    def end(self) -> str:
+        return f"<!-- /qswarm {self.kind} -->"
+
+    @property
+    def pattern(self) -> re.Pattern:
+        """A whole block; group 1 its name, group 2 its body."""
+        return re.compile(rf"^<!-- qswarm {self.kind}: ([\w-]+) -->\n(.*?)"
+                          rf"^<!-- /qswarm {self.kind} -->$", re.M | re.S)
+
+
+DOCS = Markers("docs")  #: the blocks of ``qswarm docs``
+BENCH = Markers("bench")  #: the blocks of ``qswarm bench SUITE --markdown``
 
 
 @dataclass(frozen=True)
@@ -35,15 +56,15 @@ def doc_files(root: Path) -> list[Path]:
     return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
 
 
-def blocks_of(path: Path) -> list[Block]:
-    """The marked blocks of one file, in file order; ConfigError naming the file for a begin
-    marker without its end."""
+def blocks_of(path: Path, markers: Markers = DOCS) -> list[Block]:
+    """The blocks of one kind in one file, in file order; ConfigError naming the file for a
+    begin marker without its end."""
     text = path.read_text()
-    found = [Block(path, m.group(1), m.group(2)) for m in _BLOCK.finditer(text)]
-    begins = sum(line.startswith("<!-- qswarm docs:") for line in text.splitlines())
+    found = [Block(path, m.group(1), m.group(2)) for m in markers.pattern.finditer(text)]
+    begins = sum(line.startswith(f"<!-- qswarm {markers.kind}:") for line in text.splitlines())
     if begins != len(found):
-        raise ConfigError(str(path), "<!-- qswarm docs: NAME -->",
-                          f"a block without its end line {END}")
+        raise ConfigError(str(path), markers.begin("NAME"),
+                          f"a block without its end line {markers.end}")
     return found
 
 
@@ -53,17 +74,18 @@ def stale(found: Iterable[Block], generate: Callable[[str], str]) -> list[Block]
 
 
 def rewrite(path: Path, generate: Callable[[str], str],
-            only: Iterable[str] | None = None) -> bool:
-    """Replace every block of ``path`` (``only``: of these names) by ``generate(name)``;
-    whether the file changed."""
+            only: Iterable[str] | None = None, markers: Markers = DOCS) -> bool:
+    """Replace every block of ``markers``' kind in ``path`` (``only``: of these names) by
+    ``generate(name)``; whether the file changed."""
     text = path.read_text()
 
     def body(m: re.Match) -> str:
         if only is not None and m.group(1) not in only:
             return m.group(0)
-        return BEGIN.format(name=m.group(1)) + "\n" + _as_body(generate(m.group(1))) + END
+        return (markers.begin(m.group(1)) + "\n" + _as_body(generate(m.group(1)))
+                + markers.end)
 
-    new = _BLOCK.sub(body, text)
+    new = markers.pattern.sub(body, text)
     if new != text:
         path.write_text(new)
     return new != text
