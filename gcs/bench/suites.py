@@ -72,7 +72,9 @@ def run_suite(suite: str, vehicle: VehicleConfig, cases: list[int], seconds: flo
 
 
 def machine_info() -> dict:
-    cpu = platform.processor() or platform.machine()
+    """Cores, CPU model (``/proc/cpuinfo``, else the architecture), Python and numba
+    versions."""
+    cpu = platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
             cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))

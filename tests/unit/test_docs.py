@@ -1,5 +1,7 @@
 """The docs: the equation table names, for each equation, a file whose code carries its
-marker; every generated block matches what its runs give; the README's structure."""
+marker; every generated block matches what its runs give; every bench block of
+docs/performance.md is there, stamped, with a command ``qswarm bench`` takes; the README's
+structure."""
 
 from __future__ import annotations
 
@@ -8,7 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from gcs.docs.blocks import blocks_of, doc_files, update
+from gcs.bench.report import PERFORMANCE
+from gcs.bench.suites import SUITES
+from gcs.docs.bench import problems
+from gcs.docs.blocks import BENCH, blocks_of, doc_files, update
 from gcs.docs.tables import GENERATORS, Runs
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,6 +71,81 @@ def test_a_stale_block_is_named_and_rewritten(tmp_path):
     assert readme.read_text() == ("# x\n<!-- qswarm docs: a -->\n\nnew\n\n<!-- /qswarm docs -->"
                                   "\nhand\n")
     assert update(tmp_path, False, gens) == []
+
+
+def test_every_bench_suite_has_its_stamped_block_in_performance_md():
+    assert problems(ROOT) == []
+    names = [b.name for b in blocks_of(ROOT / PERFORMANCE, BENCH)]
+    assert names == list(SUITES)
+
+
+_STAMPED = """<!-- qswarm bench: {suite} -->
+
+- command: `{command}`
+- date: 2026-01-01 00:00 UTC
+- machine: 2 cores, Test CPU
+- software: Python 3.11.7, numba 0.68.1
+- load average (1, 5, 15 min): 0.10 0.10 0.10 before, 0.20 0.20 0.20 after
+- figures: one run
+
+| name | x |
+|---|---|
+| {suite}/row | 1 |
+
+<!-- /qswarm bench -->
+"""
+
+
+def _docs(root: Path, performance: str, readme: str = "# R\n") -> None:
+    (root / "docs").mkdir(exist_ok=True)
+    (root / "README.md").write_text(readme)
+    (root / PERFORMANCE).write_text(performance)
+
+
+def _all_stamped(**commands: str) -> str:
+    return "".join(_STAMPED.format(suite=s, command=commands.get(
+        s, f"qswarm bench {s} --markdown --runs 1")) for s in SUITES)
+
+
+def test_the_check_takes_stamped_blocks_of_every_suite(tmp_path):
+    _docs(tmp_path, "# P\n" + _all_stamped())
+    assert problems(tmp_path) == []
+
+
+@pytest.mark.parametrize("command, fault", [
+    ("qswarm bench swarm --markdown --only lockstp", "no row family 'lockstp'"),
+    ("qswarm bench swarm --markdown --runs many", "invalid int value"),
+    ("qswarm bench engine --markdown", "does not rewrite this block"),
+    ("qswarm bench swarm --runs 1", "does not rewrite this block"),
+    ("qswarm run --markdown", "is not a qswarm bench command"),
+])
+def test_a_block_whose_command_bench_does_not_take_is_named(tmp_path, command, fault):
+    _docs(tmp_path, _all_stamped(swarm=command))
+    (found,) = problems(tmp_path)
+    assert found.startswith("docs/performance.md: bench block swarm: ") and fault in found
+
+
+def test_a_missing_block_a_missing_stamp_line_and_a_block_elsewhere_are_named(tmp_path):
+    text = _all_stamped().replace("- date: 2026-01-01 00:00 UTC\n", "", 1)
+    text = text.split("<!-- qswarm bench: multihost -->")[0]
+    _docs(tmp_path, text, readme="# R\n" + _STAMPED.format(suite="sitl", command="x"))
+    assert problems(tmp_path) == [
+        "README.md: bench block sitl: timing figures belong in docs/performance.md",
+        "docs/performance.md: 0 bench blocks multihost (one each: "
+        "<!-- qswarm bench: multihost --> ... <!-- /qswarm bench -->)",
+        "docs/performance.md: bench block model: no stamp line '- date: ...'",
+    ]
+
+
+def test_qswarm_docs_check_fails_on_a_bad_bench_block(tmp_path, capsys):
+    from gcs.cli.main import main
+
+    _docs(tmp_path, _all_stamped().replace("| model/row | 1 |\n", "").replace(
+        "| name | x |\n|---|---|\n", "", 1))
+    assert main(["docs", "--check", "--root", str(tmp_path)]) == 1
+    assert "docs/performance.md: bench block model: no table of figures" in capsys.readouterr().err
+    _docs(tmp_path, _all_stamped())
+    assert main(["docs", "--check", "--root", str(tmp_path)]) == 0
 
 
 def test_the_readme_first_screen_is_the_quick_start_then_its_output_then_the_docs():
