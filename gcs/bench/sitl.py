@@ -10,12 +10,13 @@
 * family ``lockstep``: ``sitl/lockstep_1tick`` and ``sitl/lockstep_10tick``: lockstep grants and
   control ticks per second through a lean pymavlink station (:class:`_Station`; one grant in
   flight at a time; the vehicle rests disarmed on the ground);
-* ``sitl/lockstep_outer_loop``: outer-loop ticks per second of one vehicle hovering in OFFBOARD,
-  one tick = one datagram of a SET_POSITION_TARGET_LOCAL_NED and a grant (protocol version 2,
-  with its end tick) of 10 control ticks (a 50 Hz outer loop), the station reading the vehicle's
-  LOCAL_POSITION_NED of each tick; on the API link only HEARTBEAT (1 Hz), LOCAL_POSITION_NED and
-  ATTITUDE (50 Hz) stream, the GCS link keeps its defaults (what a lockstep station asks for);
-  ``sitl/lockstep_outer_loop_default_streams``: the same with the default API streams;
+* ``sitl/lockstep_outer_loop`` (family ``lockstep``): outer-loop ticks per second of one vehicle
+  hovering in OFFBOARD, one tick = one datagram of a SET_POSITION_TARGET_LOCAL_NED and a grant
+  (protocol version 2, with its end tick) of 10 control ticks (a 50 Hz outer loop), the station
+  reading the vehicle's LOCAL_POSITION_NED of each tick; on the API link only HEARTBEAT (1 Hz),
+  LOCAL_POSITION_NED and ATTITUDE (50 Hz) stream, the GCS link keeps its defaults (what a
+  lockstep station asks for); ``sitl/lockstep_outer_loop_default_streams``: the same with the
+  default API streams;
 * the lockstep rows also give ``vehicle_cpu_us``: CPU time of the vehicle process per grant (per
   outer tick) [us], what N vehicles sharing the cores cost;
 * ``sitl/setpoint_latency`` (family ``realtime``): setpoint datagram received -> start of the
