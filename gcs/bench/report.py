@@ -39,10 +39,10 @@ def measure(run_once: Callable[[], list[dict]], runs: int,
 
 
 def summarise(runs: list[list[dict]]) -> list[dict]:
-    """One row per row of the runs: every number the median of the runs' (NaN left out),
-    ``spread`` ``{key: (min, max)}`` of the numbers that differ, any other value as it is
-    when the runs agree, else their values joined by `` / ``; ``runs``: how many runs had
-    the row, where not all did."""
+    """One row per row of the runs: every number the median of the runs' (NaN left out;
+    whole numbers kept whole), ``spread`` ``{key: (min, max)}`` of the numbers that differ,
+    any other value as it is when the runs agree, else their values joined by `` / ``;
+    ``runs``: how many runs had the row, where not all did."""
     same: dict[tuple[str, int], list[dict]] = {}
     for rows in runs:
         seen: Counter[str] = Counter()
@@ -57,7 +57,7 @@ def summarise(runs: list[list[dict]]) -> list[dict]:
             values = [row[key] for row in rows if key in row]
             if all(_is_number(v) for v in values):
                 finite = [v for v in values if not math.isnan(v)]
-                out[key] = statistics.median(finite) if finite else math.nan
+                out[key] = _median(finite)
                 if finite and min(finite) != max(finite):
                     spread[key] = (min(finite), max(finite))
             else:
@@ -69,6 +69,15 @@ def summarise(runs: list[list[dict]]) -> list[dict]:
             out["spread"] = spread
         summary.append(out)
     return summary
+
+
+def _median(values: list) -> float | int:
+    """The median (NaN of none); whole numbers stay whole where the median is one."""
+    if not values:
+        return math.nan
+    median = statistics.median(values)
+    whole = all(isinstance(v, int) for v in values) and float(median).is_integer()
+    return int(median) if whole else median
 
 
 def _is_number(value: object) -> bool:

@@ -43,6 +43,12 @@ def test_nan_is_left_out_of_the_median_other_values_shown_as_they_differ():
     assert row["error"] == "lost"
 
 
+def test_whole_numbers_stay_whole_where_their_median_is_one():
+    (row,) = summarise([[{"name": "a", "n": 5, "k": 1}], [{"name": "a", "n": 5, "k": 2}]])
+    assert (row["n"], type(row["n"])) == (5, int)
+    assert row["k"] == 1.5
+
+
 def test_a_row_missing_from_some_runs_says_in_how_many_it_was():
     rows = summarise([[{"name": "a", "x": 1}], [{"name": "a", "x": 1}, {"name": "b", "x": 2}]])
     assert [r.get("runs") for r in rows] == [None, 1]
