@@ -39,7 +39,7 @@ FAMILIES: dict[str, dict[str, str]] = {
     "swarm": {
         "start": "fresh interpreter -> first setpoint of case I, cold and warm cache",
         "wake": "UDP ping-pong round trips on one CPU, across two, across two kept awake",
-        "case1": "case I, 5 SITL processes in lockstep, idle CPUs halted and spinning",
+        "case1": "case I, 5 SITL processes in lockstep: idle CPUs halted, spinning; batch",
         "lockstep": "grids of 10, 25, 50 SITL processes in lockstep",
         "realtime": "grids of 10 to 75 SITL processes in realtime: missed deadlines",
         "bus": "state propagation over Zenoh between two processes",

@@ -5,8 +5,9 @@ Rows (the format of :mod:`gcs.bench.suites`):
 * ``swarm/lockstep case1`` (family ``case1``): real-time factor of the paper's case I, 5 SITL
   processes in lockstep, from take-off to the target (the ``qswarm run`` default, idle CPUs left
   to halt); ``... spin``: the same with ``--idle-cpus spin`` (a spinner per CPU,
-  :mod:`gcs.station.scheduling`), flown right after it (``--runs N`` then alternates them, a
-  shared VM's speed drifting within minutes);
+  :mod:`gcs.station.scheduling`), and ``... batch``: the vehicles under ``--vehicle-scheduling
+  batch``, each flown right after the other (``--runs N`` then alternates them, a shared VM's
+  speed drifting within minutes);
 * ``swarm/lockstep grid N`` (family ``lockstep``): the same for a grid of N = 10, 25, 50
   vehicles flying :data:`GRID_SECONDS` of sim time (:func:`gcs.bench.engine.grid_scenario`);
 * ``swarm/realtime grid N`` (family ``realtime``): N vehicles at speed 1 for
@@ -85,6 +86,8 @@ def bench_swarm(families: Collection[str] = tuple(FAMILIES["swarm"])) -> list[di
         case1 = load_scenario("case1_big_obstacle")
         rows.append(_flight_row("swarm/lockstep case1", case1, idle_cpus="halt"))
         rows.append(_flight_row("swarm/lockstep case1 spin", case1, idle_cpus="spin"))
+        rows.append(_flight_row("swarm/lockstep case1 batch", case1, idle_cpus="halt",
+                                scheduling="batch"))
     for n in GRID_SIZES if "lockstep" in families else ():
         rows.append(_flight_row(f"swarm/lockstep grid {n}", grid_scenario(n, GRID_SECONDS)))
     for n in REALTIME_SIZES if "realtime" in families else ():
@@ -97,14 +100,15 @@ def bench_swarm(families: Collection[str] = tuple(FAMILIES["swarm"])) -> list[di
     return rows
 
 
-def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None = None) -> dict:
+def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None = None,
+                scheduling: str | None = None) -> dict:
     marks: list[tuple[float, float, float, tuple]] = []  # station, vehicles CPU [s], sim [s]
 
     def progress(sim_s: float, _distance_m: float) -> None:
         marks.append((time.process_time(), _vehicles_cpu_s(), sim_s, _cpu_ticks()))
 
     flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
-                              swarm="bench", idle_cpus=idle_cpus)
+                              swarm="bench", scheduling=scheduling, idle_cpus=idle_cpus)
     sim = float(flight.t_s[-1])
     (station0, vehicles0, sim0, cpu0), (station1, vehicles1, sim1, cpu1) = marks[0], marks[-1]
     per_tick = 1e6 / max((sim1 - sim0) * res.scenario.outer_hz, 1.0) / res.n_vehicles
