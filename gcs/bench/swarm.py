@@ -102,6 +102,8 @@ def bench_swarm(families: Collection[str] = tuple(FAMILIES["swarm"])) -> list[di
 
 def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None = None,
                 scheduling: str | None = None) -> dict:
+    """One flight (module docstring); a flight that ended before it flew a row (the station
+    says why on stderr) is a row with ``completed`` false, the suite's other rows kept."""
     marks: list[tuple[float, float, float, tuple]] = []  # station, vehicles CPU [s], sim [s]
 
     def progress(sim_s: float, _distance_m: float) -> None:
@@ -109,6 +111,9 @@ def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None =
 
     flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
                               swarm="bench", scheduling=scheduling, idle_cpus=idle_cpus)
+    if len(flight.t_s) == 0 or not marks:
+        return {"name": name, "n_vehicles": res.n_vehicles, "completed": False,
+                "error": "the flight ended before its first row"}
     sim = float(flight.t_s[-1])
     (station0, vehicles0, sim0, cpu0), (station1, vehicles1, sim1, cpu1) = marks[0], marks[-1]
     per_tick = 1e6 / max((sim1 - sim0) * res.scenario.outer_hz, 1.0) / res.n_vehicles
