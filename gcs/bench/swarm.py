@@ -211,22 +211,22 @@ def _ping_pong(cpu: int) -> float:
 
 
 def _start_row(cold: bool) -> dict:
-    """Fresh interpreter -> first setpoint of case I [s]; cold = empty numba cache."""
+    """Fresh interpreter -> first setpoint of case I [s]; cold = empty numba cache. A start
+    that fails is a row with the last line the child wrote to stderr."""
+    row: dict = {"name": f"swarm/start {'cold' if cold else 'warm'}", "n_vehicles": 5}
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ)
         if cold:
             env["NUMBA_CACHE_DIR"] = cache
-        out = subprocess.run(
+        child = subprocess.run(
             [sys.executable, "-c", _FIRST_SETPOINT],
             env=env,
             cwd=REPO,
-            check=True,
             capture_output=True,
             text=True,
             timeout=600,
-        ).stdout
-    return {
-        "name": f"swarm/start {'cold' if cold else 'warm'}",
-        "n_vehicles": 5,
-        "to_first_setpoint_s": float(out.split()[0]),
-    }
+        )
+    if child.returncode != 0 or not child.stdout.split():
+        last = (child.stderr.strip().splitlines() or ["no output"])[-1]
+        return row | {"error": f"exit {child.returncode}: {last}"}
+    return row | {"to_first_setpoint_s": float(child.stdout.split()[0])}
