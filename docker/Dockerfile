@@ -8,6 +8,7 @@ FROM ${BASE}
 
 WORKDIR /app
 COPY pyproject.toml README.md ./
+COPY common ./common
 COPY sitl ./sitl
 COPY gcs ./gcs
 COPY configs ./configs

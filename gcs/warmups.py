@@ -18,8 +18,8 @@ def _scenario(res: ResolvedScenario | None) -> ResolvedScenario:
 
 def station_links(res: ResolvedScenario | None = None) -> None:
     """The links' lockstep exchange and the kernels the links call from Python."""
+    from common.mavlink.signing import LinkSigning
     from gcs.mavlink import exchange, wire
-    from sitl.mavlink.signing import LinkSigning
 
     links, answers, polls, io = exchange.buffers(1)
     links[0]["framed"] = links[0]["setpoint"] = links[0]["grant"] = 1

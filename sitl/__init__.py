@@ -9,7 +9,7 @@ edited kernel gets a fresh cache, an unchanged install reuses its warm one. ``gc
 this package first, so the variable is set before numba is imported. Set
 ``NUMBA_CACHE_DIR`` to choose the folder yourself.
 
-Inside that folder, :mod:`sitl.jit` files each kernel by its module name and stamps it with
+Inside that folder, :mod:`common.jit` files each kernel by its module name and stamps it with
 its source file's content (numba alone keys on the file's path and mtime), so another clone
 of the same sources, anywhere, loads the kernels one clone compiled.
 """
@@ -38,6 +38,6 @@ def _kernel_cache_dir() -> str:
 if "NUMBA_CACHE_DIR" not in os.environ:
     os.environ["NUMBA_CACHE_DIR"] = _kernel_cache_dir()
 
-from sitl import jit  # noqa: E402  (after the cache folder is chosen)
+from common import jit  # noqa: E402  (after the cache folder is chosen)
 
 jit.install()

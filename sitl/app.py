@@ -24,8 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+from common.errors import ConfigError
 from sitl.claim import claim_link
-from sitl.errors import ConfigError
 from sitl.warmups import VEHICLE
 
 API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 convention)
@@ -88,7 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.jit import compile_kernels
+    from common.jit import compile_kernels
     from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
     from sitl.mavlink.server import MavlinkServer
     from sitl.model.params import load_vehicle
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
     admission, key = _security(args)
     if key is None:
-        from sitl.mavlink.signing import unsigned_line
+        from common.mavlink.signing import unsigned_line
 
         print(unsigned_line(f"vehicle {sysid}"), file=sys.stderr, flush=True)
     api_url = args.api_url or f"udpout:127.0.0.1:{API_BASE_PORT + args.instance}"
@@ -156,8 +156,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _security(args: argparse.Namespace):
     """The :class:`sitl.mavlink.admission.Admission` and signing key the flags ask for."""
+    from common.mavlink.signing import read_key_file
     from sitl.mavlink.admission import Admission, parse_sender
-    from sitl.mavlink.signing import read_key_file
 
     try:
         station = None if args.station is None else parse_sender(args.station)
@@ -172,12 +172,12 @@ def local_frame(home, start, local_origin: str = "start") -> tuple[tuple, tuple]
     """The geodetic origin of the vehicle's local frame and its start in that frame.
 
     ``start``: the vehicle's origin is the geodetic point of ``start`` in the frame of
-    ``home``, quantised as GPS_GLOBAL_ORIGIN carries it (:func:`sitl.model.origin.vehicle_origin`),
+    ``home``, quantised as GPS_GLOBAL_ORIGIN carries it (:func:`common.origin.vehicle_origin`),
     and its start is ``start`` minus that origin's offset (a few millimetres at most);
     ``home``: the frame of ``home`` itself."""
     if local_origin == "home":
         return tuple(home), tuple(start)
-    from sitl.model.origin import origin_offset, origin_point, vehicle_origin
+    from common.origin import origin_offset, origin_point, vehicle_origin
 
     ints = vehicle_origin(home, start)
     offset = origin_offset(ints, home).tolist()
@@ -333,7 +333,7 @@ def _read_stamped(server, clock, links: list, ready: select.poll) -> None:
 
 
 def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None:
-    from sitl.mavlink.signing import signing_counts
+    from common.mavlink.signing import signing_counts
 
     lat = sorted(server.latencies_s)
 

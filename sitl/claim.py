@@ -15,7 +15,7 @@ import contextlib
 import socket
 import sys
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 
 def claim_link(url: str, flag: str = "--api-url") -> socket.socket | None:

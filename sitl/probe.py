@@ -14,7 +14,7 @@ import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT
 
 
 class Client:

@@ -74,11 +74,12 @@ def vehicle_link(res=None) -> None:
     import numpy as np
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.mavlink import fastpath, framing, scan, streams
+    from common.mavlink import framing, scan
+    from common.mavlink.signatures import SIGN, STREAM
+    from sitl.mavlink import fastpath, streams
     from sitl.mavlink.commands import grant_ticks
     from sitl.mavlink.hotframes import GEO
     from sitl.mavlink.setpoints import decode_target, to_enu
-    from sitl.mavlink.signatures import SIGN, STREAM
     from sitl.model.dynamics import hover_state
     from sitl.model.params import load_vehicle
     from sitl.vehicle import kernels
@@ -202,12 +203,12 @@ KERNELS: dict[str, dict[str, str]] = {
     "sitl.mavlink.fastpath.read_standard": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath.serve_loop": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath.serve_standard": {VEHICLE: _LINK},
-    "sitl.mavlink.framing._crc_byte": {VEHICLE: _TELEMETRY, STATION: _LINKS},
-    "sitl.mavlink.framing.crc16": {VEHICLE: _TELEMETRY, STATION: _LINKS},
-    "sitl.mavlink.framing.frame_ack": {VEHICLE: _LINK},
-    "sitl.mavlink.framing.frame_payload": {VEHICLE: _TELEMETRY, STATION: _LINKS},
-    "sitl.mavlink.framing.put_float32": {VEHICLE: _TELEMETRY, STATION: _LINKS},
-    "sitl.mavlink.framing.put_int": {VEHICLE: _TELEMETRY},
+    "common.mavlink.framing._crc_byte": {VEHICLE: _TELEMETRY, STATION: _LINKS},
+    "common.mavlink.framing.crc16": {VEHICLE: _TELEMETRY, STATION: _LINKS},
+    "common.mavlink.framing.frame_ack": {VEHICLE: _LINK},
+    "common.mavlink.framing.frame_payload": {VEHICLE: _TELEMETRY, STATION: _LINKS},
+    "common.mavlink.framing.put_float32": {VEHICLE: _TELEMETRY, STATION: _LINKS},
+    "common.mavlink.framing.put_int": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes._frame": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes._gpi": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes._hud": {VEHICLE: _TELEMETRY},
@@ -216,19 +217,19 @@ KERNELS: dict[str, dict[str, str]] = {
     "sitl.mavlink.hotframes._values": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes._yaw_enu": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.hotframes.pack_hot": {VEHICLE: _TELEMETRY},
-    "sitl.mavlink.scan.entry": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.scan.payload": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.scan.scan": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.scan.entry": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.scan.payload": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.scan.scan": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.setpoints.decode_target": {VEHICLE: _LINK},
-    "sitl.mavlink.signatures._compress": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures._rotr": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.accept_frames": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.check_frame": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.sha256": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.sign_frame": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.signature": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.stream_of": {VEHICLE: _LINK, STATION: _LINKS},
-    "sitl.mavlink.signatures.stream_row": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures._compress": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures._rotr": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.accept_frames": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.check_frame": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.sha256": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.sign_frame": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.signature": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.stream_of": {VEHICLE: _LINK, STATION: _LINKS},
+    "common.mavlink.signatures.stream_row": {VEHICLE: _LINK, STATION: _LINKS},
     "sitl.mavlink.setpoints.to_enu": {VEHICLE: _LINK},
     "sitl.mavlink.streams.due_ids": {VEHICLE: _TELEMETRY},
     "sitl.mavlink.streams.first_due_tick": {VEHICLE: _TELEMETRY},

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import pytest
 
+from common.launch import REPO, free_udp_port, free_udp_ports, port_is_free
 from sitl.faces.ardupilot import BASE_PORT as JSON_BASE_PORT
 from sitl.faces.px4 import BASE_PORT as PX4_SIM_BASE_PORT
-from sitl.launch import REPO, free_udp_port, free_udp_ports, port_is_free
 from tests.waiting import wait_for, wait_until  # noqa: F401 (the autopilot tests poll with it)
 
 ARDUPILOT = Path(os.environ.get("ARDUPILOT_SITL", REPO / "../shared/tools/ardupilot/arducopter"))

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import yaml
 
+from common.launch import REPO
 from gcs.bench.hosts import COMPOSE, stop
-from sitl.launch import REPO
 from tests.waiting import wait_for
 
 DOCKER = REPO / "docker"

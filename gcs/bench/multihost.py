@@ -36,6 +36,7 @@ from pathlib import Path
 
 import yaml
 
+from common import config
 from gcs.bench.bus import measure
 from gcs.bench.engine import grid_scenario
 from gcs.bench.hosts import VirtualHosts, compose_commands, unavailable
@@ -50,7 +51,6 @@ from gcs.bench.layout import (
 )
 from gcs.bench.suites import FAMILIES
 from gcs.bus import zenoh_config
-from sitl import config
 
 SIZES = (25, 50, 100)
 LOCKSTEP_SECONDS = 30.0

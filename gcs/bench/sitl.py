@@ -37,11 +37,11 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.launch import sitl_process
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
+from common.mavlink.framing import install_fast_pack
+from common.mavlink.reader import FrameReader
 from gcs.bench.suites import FAMILIES
-from sitl.launch import sitl_process
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
-from sitl.mavlink.framing import install_fast_pack
-from sitl.mavlink.reader import FrameReader
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 from sitl.probe import Client
 from sitl.warmups import VEHICLE, warm
@@ -104,7 +104,7 @@ class _Station:
 
     It sends pre-built message objects packed by :func:`sitl.mavlink.endpoint.fast_pack`
     (pymavlink's
-    bytes) and reads with the station's frame stepper (:class:`sitl.mavlink.reader.FrameReader`,
+    bytes) and reads with the station's frame stepper (:class:`common.mavlink.reader.FrameReader`,
     the one :class:`gcs.mavlink.client.VehicleLink` uses): of what arrives it decodes only what a
     50 Hz
     outer loop needs, COMMAND_ACK (the grant is done) and LOCAL_POSITION_NED (the position to

@@ -45,6 +45,7 @@ import time
 from collections.abc import Collection
 from pathlib import Path
 
+from common.launch import REPO, free_udp_port
 from gcs.bench.bus import bench_bus
 from gcs.bench.engine import grid_scenario
 from gcs.bench.multihost import bench_multihost
@@ -52,7 +53,6 @@ from gcs.bench.suites import FAMILIES
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
 from gcs.station.scheduling import keep_awake
-from sitl.launch import REPO, free_udp_port
 
 GRID_SIZES = (10, 25, 50)
 GRID_SECONDS = 10.0
@@ -65,7 +65,7 @@ t0 = time.perf_counter()
 import sys
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
-from sitl.launch import free_udp_port
+from common.launch import free_udp_port
 
 def first(sim_s, distance_m):
     print(time.perf_counter() - t0, flush=True)

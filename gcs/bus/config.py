@@ -13,7 +13,7 @@ from typing import Literal
 
 import zenoh
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 #: Link lease [ms]: a hung session (and its liveliness tokens) is dropped after about this.
 LEASE_MS = 1000

@@ -17,8 +17,8 @@ import threading
 
 import zenoh
 
+from common.errors import ConfigError
 from gcs.bus.config import open_session, zenoh_config, zenoh_message
-from sitl.errors import ConfigError
 
 #: Zenoh's conventional router endpoint (every interface, port 7447).
 ROUTER_LISTEN = "tcp/0.0.0.0:7447"

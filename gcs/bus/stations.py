@@ -24,10 +24,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from common.config import read_yaml
+from common.errors import ConfigError
 from gcs.bus.codec import check_swarm
 from gcs.bus.keys import PUBLIC_SIZE, SigningKey, Verifier
-from sitl.config import read_yaml
-from sitl.errors import ConfigError
 
 #: a station's name: also its certificate's common name
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
@@ -155,7 +155,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the layout of ``args.stations`` (checked as :func:`load_layout` checks a file)."""
-    from sitl.mavlink.signing import read_key_file
+    from common.mavlink.signing import read_key_file
 
     lines = ["# qswarm station layout: qswarm gcs --stations FILE, qswarm router --stations "
              "FILE", "stations:"]

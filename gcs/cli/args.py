@@ -6,9 +6,9 @@ import argparse
 from datetime import datetime
 from pathlib import Path
 
+from common.errors import ConfigError
 from gcs.sim.scenario import ResolvedScenario, load_scenario
 from gcs.station.scheduling import IDLE_CPUS, VEHICLE_SCHEDULING
-from sitl.errors import ConfigError
 
 
 def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:

@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+from common.errors import ConfigError
 from gcs.cli.docs import ROOT
-from sitl.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,4 +1,4 @@
-"""``qswarm keygen FILE``: a new swarm signing key (:func:`sitl.mavlink.signing.write_key_file`)
+"""``qswarm keygen FILE``: a new swarm signing key (:func:`common.mavlink.signing.write_key_file`)
 for ``--signing-key FILE`` of ``qswarm run``, ``gcs``, ``vehicles`` and ``sitl``."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.mavlink.signing import write_key_file
+    from common.mavlink.signing import write_key_file
 
     write_key_file(args.file)
     print(f"signing key written to {args.file}")

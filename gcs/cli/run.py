@@ -21,6 +21,8 @@ import sys
 import time
 from contextlib import ExitStack
 
+from common.errors import ConfigError
+from common.jit import compile_kernels
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
 from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
@@ -35,8 +37,6 @@ from gcs.mavlink.budget import say_budget
 from gcs.sim.scenario import ResolvedScenario, check_mavlink_fleet
 from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
-from sitl.errors import ConfigError
-from sitl.jit import compile_kernels
 from sitl.warmups import ENGINE, METRICS, STATION, VEHICLE
 
 
@@ -264,7 +264,7 @@ def run_gcs(args: argparse.Namespace) -> int:
     folder = args.out or default_folder(res, "gcs-" + "-".join(map(str, own)))
     _check_out(folder)
     if key is None:
-        from sitl.mavlink.signing import unsigned_line
+        from common.mavlink.signing import unsigned_line
 
         print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
     say_budget(res.scenario, args.clock == "lockstep", key is not None)
@@ -375,7 +375,7 @@ def read_key(path: str | None) -> bytes | None:
     """The swarm's signing key from ``--signing-key FILE`` (None without the flag)."""
     if path is None:
         return None
-    from sitl.mavlink.signing import read_key_file
+    from common.mavlink.signing import read_key_file
 
     return read_key_file(path)
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import ConfigError
 from gcs.cli.args import add_scenario_arguments, default_folder, resolve
 from gcs.sim import study_report
 from gcs.sim.montecarlo import Ranges
@@ -37,7 +38,6 @@ from gcs.sim.studies import (
     table_xi_rows,
     window_figures,
 )
-from sitl.errors import ConfigError
 
 
 class StudyProgress:

@@ -11,6 +11,8 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
+from common.errors import ConfigError
+from common.jit import compile_kernels
 from gcs.cli.args import (
     add_scenario_overrides,
     add_scheduling_arguments,
@@ -20,8 +22,6 @@ from gcs.cli.args import (
 )
 from gcs.sim.scenario import check_mavlink_fleet
 from sitl.app import API_BASE_PORT, GCS_PORT
-from sitl.errors import ConfigError
-from sitl.jit import compile_kernels
 from sitl.warmups import VEHICLE
 
 
@@ -85,8 +85,8 @@ def resolve_url_host(url: str, flag: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from common.mavlink.signing import read_key_file, unsigned_line
     from gcs.station.launcher import start_vehicles, vehicle_security
-    from sitl.mavlink.signing import read_key_file, unsigned_line
 
     res = resolve(args)
     check_mavlink_fleet(res)

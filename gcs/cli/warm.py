@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import argparse
 
-from sitl.errors import ConfigError
-from sitl.jit import compile_kernels, is_compiled
+from common.errors import ConfigError
+from common.jit import compile_kernels, is_compiled
 from sitl.warmups import ROLES, VEHICLE, warm
 
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 import shlex
 from pathlib import Path
 
+from common.errors import ConfigError
 from gcs.bench.report import PERFORMANCE, STAMP_KEYS, stamp_of
 from gcs.bench.suites import SUITES
 from gcs.docs.blocks import BENCH, Block, blocks_of, doc_files
-from sitl.errors import ConfigError
 
 
 def problems(root: Path) -> list[str]:

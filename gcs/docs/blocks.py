@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 
 @dataclass(frozen=True)

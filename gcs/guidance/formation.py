@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from sitl import config
+from common import config
 
 
 @dataclass(frozen=True)

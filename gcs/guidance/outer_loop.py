@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from common.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from gcs.guidance import apf, keeping, neighbours, strategies
 from gcs.guidance.envelope import CLAMP_KINDS, bounded_setpoint, bounded_step, envelope_array
 from gcs.guidance.formation import (
@@ -38,7 +39,6 @@ from gcs.guidance.formation import (
 )
 from gcs.sim.scenario import ResolvedScenario
 from sitl.model.control import SETPOINT_SIZE, SP_VX, SP_YAW
-from sitl.model.frames import yaw_enu_to_ned, yaw_ned_to_enu
 
 TAKEOFF, FORMATION = 0, 1
 PHASE_NAMES = ("takeoff", "formation")

@@ -22,6 +22,17 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.mavlink.constants import (
+    APM_GUIDED,
+    APM_LAND,
+    CMD_LOCKSTEP_GRANT,
+    END_SPLIT,
+    FORCE_MAGIC,
+    PX4_OFFBOARD,
+    TICKS_MASK,
+)
+from common.mavlink.framing import install_fast_pack
+from common.mavlink.signing import LinkSigning, sign_link
 from gcs.mavlink.errors import (
     CommandRejectedError,
     LinkError,
@@ -46,17 +57,6 @@ from gcs.mavlink.state import (
     VehicleState,
 )
 from gcs.mavlink.wire import ned_row, setpoint_ned
-from sitl.mavlink.constants import (
-    APM_GUIDED,
-    APM_LAND,
-    CMD_LOCKSTEP_GRANT,
-    END_SPLIT,
-    FORCE_MAGIC,
-    PX4_OFFBOARD,
-    TICKS_MASK,
-)
-from sitl.mavlink.framing import install_fast_pack
-from sitl.mavlink.signing import LinkSigning, sign_link
 from sitl.mavlink.streams import API, DEFAULT_RATES_HZ
 
 m = mavlink
@@ -102,7 +102,7 @@ class VehicleLink(LinkReader):
     grant_resend_s : float
         Lockstep: resend an unanswered grant after this many wall seconds.
     signing_key : bytes or None
-        MAVLink 2 signing (:mod:`sitl.mavlink.signing`): all sent signed, only signed read.
+        MAVLink 2 signing (:mod:`common.mavlink.signing`): all sent signed, only signed read.
     frame_origin : (lat, lon, alt) or None
         The scenario's geodetic origin (module docstring); None: the vehicle's own frame.
     heartbeat_s : float or None
@@ -127,7 +127,7 @@ class VehicleLink(LinkReader):
         self.last_setpoint: tuple | None = None  #: ``(pos_enu, vel_enu, yaw_enu)`` last sent
         self._solo = LinkGroup([self])  # this link's own lockstep exchange
         # Sending: message objects built once, packed by pymavlink's generated code and framed
-        # by sitl.mavlink.framing (signed frames: pymavlink's own), sent by mav.send.
+        # by common.mavlink.framing (signed frames: pymavlink's own), sent by mav.send.
         self._v2 = isinstance(self.mav, m.MAVLink)
         self._m_setpoint = install_fast_pack(m.MAVLink_set_position_target_local_ned_message(
             0, 0, 0, m.MAV_FRAME_LOCAL_NED, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -432,7 +432,7 @@ class VehicleLink(LinkReader):
 
     def framed(self) -> bool:
         """Whether the compiled exchange may frame this link's datagrams: MAVLink 2, signing
-        both ways (set up by :func:`sitl.mavlink.signing.sign_link`, whose state the compiled
+        both ways (set up by :func:`common.mavlink.signing.sign_link`, whose state the compiled
         code shares; signing set up through pymavlink alone stays with pymavlink) or not at
         all, no send callback
         (each message must then go through pymavlink's send)."""
@@ -445,7 +445,7 @@ class VehicleLink(LinkReader):
     def scanned(self) -> bool:
         """Whether the compiled exchange may read this link's answers: the vehicle known, the
         MAVLink version settled, the reader's signing the connection's (the compiled check
-        of signed answers keeps its state, :mod:`sitl.mavlink.signing`)."""
+        of signed answers keeps its state, :mod:`common.mavlink.signing`)."""
         s = self.mav.signing
         return (self.autopilot >= 0 and not self.conn.first_byte
                 and self._reader.parser.signing is s

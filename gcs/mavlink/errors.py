@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT
 
 RESULT_NAMES = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
 

@@ -21,6 +21,8 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED
 
+from common.mavlink import libc
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
 from gcs.mavlink.wire import (
     ANSWER,
     HAS_ACK,
@@ -28,15 +30,13 @@ from gcs.mavlink.wire import (
     frame_datagram,
     scan_answer,
 )
-from sitl.mavlink import libc
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, TICKS_MASK
 
 #: One link of the exchange: the socket; where its vehicle sends from (a ``sockaddr_in``);
 #: whether the compiled send may ``sendto`` it (``direct``), frame its datagrams at all
 #: (``framed``) and read its answers (``scanned``); the station's own ids, the vehicle's, the
 #: next sequence number; the grant's end tick (0: relative) and whether one is waiting for
 #: its ACK; whether this datagram carries a setpoint and a grant; the datagram framed and its
-#: size; its signing (pymavlink's state of the link, :mod:`sitl.mavlink.signing`): whether it
+#: size; its signing (pymavlink's state of the link, :mod:`common.mavlink.signing`): whether it
 #: signs and reads only signed frames, the key, link id and next timestamp, the vehicle's
 #: stream (-1: not known) and its last timestamp, the frames of it the last answer held.
 #: What the link's vehicle answered is its row of the :data:`gcs.mavlink.wire.ANSWER` rows.

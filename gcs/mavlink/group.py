@@ -32,13 +32,13 @@ from typing import Protocol
 
 import numpy as np
 
+from common.frames import yaw_enu_to_ned
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_GRANT_TICKS
+from common.mavlink.signing import LinkSigning
 from gcs.mavlink import exchange
 from gcs.mavlink.errors import LinkError, LinkTimeoutError, command_name
 from gcs.mavlink.wire import ACK_FIELDS, HAS_ACK, ned_row, ned_rows
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_GRANT_TICKS
-from sitl.mavlink.signing import LinkSigning
 from sitl.model.control import SP_VX
-from sitl.model.frames import yaw_enu_to_ned
 
 GRANT_RESEND_S = 0.25  #: lockstep: an unanswered grant is resent after this [wall s]
 RESEND_MIN_S = 0.002  #: adaptive resends: never sooner than this [wall s]

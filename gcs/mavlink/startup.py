@@ -32,9 +32,9 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as m
 
+from common.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD, PX4_OFFBOARD
 from gcs.mavlink.errors import CommandRejectedError, LinkError, LinkTimeoutError
 from gcs.mavlink.state import Flavour
-from sitl.mavlink.constants import APM_BRAKE, APM_GUIDED, APM_LOITER, PX4_HOLD, PX4_OFFBOARD
 
 READY_TIMEOUT_S = 180.0  #: give up waiting for a vehicle that cannot arm after this [s]
 ARM_TIMEOUT_S = 60.0  #: keep retrying a refused arm this long [s]

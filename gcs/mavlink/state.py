@@ -1,21 +1,21 @@
 """What the station reads of one vehicle: its telemetry, kept as the latest state.
 
 :class:`LinkReader` owns one pymavlink connection and updates the state from every frame that
-arrives, every transport through one reader, :class:`sitl.mavlink.reader.FrameReader` (the
+arrives, every transport through one reader, :class:`common.mavlink.reader.FrameReader` (the
 compiled scanner, then pymavlink's ``decode`` for the messages wanted as objects and for signed
 and MAVLink 1 frames; ArduPilot's dialect, so EKF_STATUS_REPORT too). The bytes come from the
 connection's own ``recv``: on UDP (``udpin:``/``udpout:``) one datagram at a time, first
 offered to the compiled reader of the lockstep answer (:func:`gcs.mavlink.wire.scan_answer`);
 on a byte stream (``tcp:``, ``tcpin:``, a serial port) what has arrived, a frame cut between
-two reads kept until its rest comes (:meth:`sitl.mavlink.reader.FrameReader.feed`). Positions
-are world ENU inside, NED on the wire (:mod:`sitl.model.frames`); values are the float64 of the
+two reads kept until its rest comes (:meth:`common.mavlink.reader.FrameReader.feed`). Positions
+are world ENU inside, NED on the wire (:mod:`common.frames`); values are the float64 of the
 float32 wire values.
 
 **Frames.** A vehicle reports LOCAL_POSITION_NED in its own frame, from its own origin
 (GPS_GLOBAL_ORIGIN; a real autopilot's EKF origin, a ``qswarm sitl`` vehicle's start). Given
 the scenario's geodetic origin (``frame_origin``), the reader maps every position into the
 scenario frame: ``position = offset + local``, with ``offset``
-(:func:`sitl.model.origin.origin_offset`) from GPS_GLOBAL_ORIGIN, or else from HOME_POSITION
+(:func:`common.origin.origin_offset`) from GPS_GLOBAL_ORIGIN, or else from HOME_POSITION
 (:meth:`LinkReader.use_home_origin`); setpoints go the other way
 (:mod:`gcs.mavlink.client`). Without ``frame_origin`` positions stay in the vehicle's frame.
 
@@ -40,15 +40,15 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as m
 
+from common.errors import ConfigError
+from common.frames import yaw_ned_to_enu
+from common.mavlink.constants import APM_NAMES, PX4_NAMES
+from common.mavlink.reader import STREAM_CHUNK, FrameReader
+from common.origin import home_origin_offset, origin_offset
 from gcs.mavlink.exchange import LINK
 from gcs.mavlink.readiness import Readiness
 from gcs.mavlink.watch import RESET, LinkEvent, Watch
 from gcs.mavlink.wire import ACK_FIELDS, ANSWER, HAS_ACK, HAS_ATTITUDE, HAS_LPN, scan_answer
-from sitl.errors import ConfigError
-from sitl.mavlink.constants import APM_NAMES, PX4_NAMES
-from sitl.mavlink.reader import STREAM_CHUNK, FrameReader
-from sitl.model.frames import yaw_ned_to_enu
-from sitl.model.origin import home_origin_offset, origin_offset
 
 _HEARTBEAT, _LPN, _ATTITUDE = (m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                m.MAVLINK_MSG_ID_ATTITUDE)
@@ -113,7 +113,7 @@ def refuse_taken_port(url: str) -> None:
     """A ``udpin:``/``udp:`` link's port must be free: pymavlink binds it with SO_REUSEADDR,
     which on Linux lets a second process (a second station on the same vehicles) share it
     silently. A bind without it fails at once where any socket holds the port: a
-    :class:`~sitl.errors.ConfigError` (one line, exit 2)."""
+    :class:`~common.errors.ConfigError` (one line, exit 2)."""
     kind, _, where = url.partition(":")
     host, _, port = where.rpartition(":")
     if kind not in ("udpin", "udp") or not port.isdigit() or int(port) == 0:
@@ -268,7 +268,7 @@ class LinkReader:
     def read_once(self) -> int | None:
         """Read one datagram (UDP: pymavlink's ``recv``, one ``recvfrom`` with the
         connection's peer bookkeeping) or what a byte stream holds (up to
-        :data:`sitl.mavlink.reader.STREAM_CHUNK` bytes) and handle it; how many messages were
+        :data:`common.mavlink.reader.STREAM_CHUNK` bytes) and handle it; how many messages were
         ours, None if nothing was pending."""
         try:
             data = self.conn.recv() if self.udp else self._recv_stream()
@@ -368,7 +368,7 @@ class LinkReader:
             self._acks.append(body)
 
     def _on_frame(self, msg_id: int, src: int, comp: int, body) -> int:
-        """Update the state from one frame (:class:`sitl.mavlink.reader.FrameReader`: a field
+        """Update the state from one frame (:class:`common.mavlink.reader.FrameReader`: a field
         tuple for LOCAL_POSITION_NED, ATTITUDE and COMMAND_ACK, a pymavlink message for the
         other ids used, None for the rest); 1 if it came from our vehicle."""
         if body is None:

@@ -11,12 +11,12 @@ grant's COMMAND_ACK):
   ignore bit and goes out as 0; acceleration and yaw rate always ignored; a NaN heading keeps
   it). Every setpoint the station sends, compiled or through pymavlink, is converted here.
 * :func:`frame_datagram` frames a link's datagram (the setpoint, the grant, or both; frames of
-  :func:`sitl.mavlink.framing.frame_payload`, signed on a signing link) into its
+  :func:`common.mavlink.framing.frame_payload`, signed on a signing link) into its
   :data:`gcs.mavlink.exchange.LINK` row.
 * :func:`scan_answer` reads a datagram only if every frame in it is a MAVLink 2 frame of
   LOCAL_POSITION_NED, ATTITUDE or COMMAND_ACK (at most one of each) from the vehicle, with a
-  valid CRC (:func:`sitl.mavlink.scan.scan`), unsigned, or on a signing link signed and
-  checked (:mod:`sitl.mavlink.signatures`); anything else (a heartbeat, a STATUSTEXT,
+  valid CRC (:func:`common.mavlink.scan.scan`), unsigned, or on a signing link signed and
+  checked (:mod:`common.mavlink.signatures`); anything else (a heartbeat, a STATUSTEXT,
   garbage, a bad frame or signature) is declined whole, for the general reader. Values are those
   pymavlink decodes (float32 fields as their exact float64, short payloads padded, long ones
   truncated).
@@ -30,10 +30,10 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as m
 
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT
-from sitl.mavlink.framing import frame_payload, put_float32
-from sitl.mavlink.scan import FRAME, OK, SIGNED, entry, payload, scan, table
-from sitl.mavlink.signatures import SIGNATURE_SIZE, check_frame, sign_frame, stream_of
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT
+from common.mavlink.framing import frame_payload, put_float32
+from common.mavlink.scan import FRAME, OK, SIGNED, entry, payload, scan, table
+from common.mavlink.signatures import SIGNATURE_SIZE, check_frame, sign_frame, stream_of
 from sitl.model.control import SP_VX, SP_VY, SP_VZ, SP_X, SP_Y, SP_Z
 
 LPN, ATTITUDE, ACK = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE,
@@ -51,7 +51,7 @@ ACK_FIELDS = ANSWER.names.index("command")  #: where the COMMAND_ACK's fields st
 #: The most bytes :func:`frame_datagram` writes (two signed frames with full payloads).
 OUT_SIZE = 2 * (12 + SIGNATURE_SIZE) + 53 + 33
 _SETPOINT, _LONG = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, m.MAVLINK_MSG_ID_COMMAND_LONG
-#: The ids :func:`scan_answer` reads (:func:`sitl.mavlink.scan.scan`'s table).
+#: The ids :func:`scan_answer` reads (:func:`common.mavlink.scan.scan`'s table).
 ANSWERED_IDS = table((LPN, ATTITUDE, ACK))
 _EXTRA_SETPOINT = m.MAVLink_set_position_target_local_ned_message.crc_extra
 _EXTRA_LONG = m.MAVLink_command_long_message.crc_extra
@@ -64,7 +64,7 @@ def _signed_answer(data: np.ndarray, frames: np.ndarray, n: int, link) -> int:
     """Whether the signed frames ``frames[:n]`` of ``data`` are all of the vehicle's stream
     ``link.rx_stream`` and their CRCs and signatures hold with ``link.key``, with timestamps
     newer than ``link.rx_stamp``, in order: the last timestamp, -1 if not. If they hold their
-    ends are moved before their signatures (for :func:`sitl.mavlink.scan.payload`)."""
+    ends are moved before their signatures (for :func:`common.mavlink.scan.payload`)."""
     after = link.rx_stamp
     for k in range(n):
         f = frames[k]
@@ -90,7 +90,7 @@ def scan_answer(data: np.ndarray, sysid: int, answers: np.ndarray, j: int,
     the link's :data:`gcs.mavlink.exchange.LINK` row; if it is ``signed`` every frame must be
     signed, of the vehicle's stream ``rx_stream`` whose last timestamp ``rx_stamp`` they
     follow, and hold (else declined): then ``rx_stamp`` is the last one's and ``rx_frames``
-    how many, for the caller to accept (:func:`sitl.mavlink.signatures.accept_frames`)."""
+    how many, for the caller to accept (:func:`common.mavlink.signatures.accept_frames`)."""
     frames = np.empty(4, FRAME)
     n = scan(data, ANSWERED_IDS, frames)
     if n < 0:
@@ -99,7 +99,7 @@ def scan_answer(data: np.ndarray, sysid: int, answers: np.ndarray, j: int,
     stamp = -1
     if link.signed:
         if link.rx_stream < 0:
-            return -1  # a new stream: the general reader's rules (sitl.mavlink.signing)
+            return -1  # a new stream: the general reader's rules (common.mavlink.signing)
         stamp = _signed_answer(data, frames, n, link)
         if stamp < 0:
             return -1

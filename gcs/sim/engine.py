@@ -4,7 +4,7 @@ It is the reference a lockstep multi-process run must match and the tool for fas
 outer-loop tick (``scenario.outer_hz``), top to bottom:
 
 1. observe every vehicle's state as it crosses MAVLink: each vehicle flies in its own local
-   frame, whose origin is the geodetic point of its start (:mod:`sitl.model.origin`, as a
+   frame, whose origin is the geodetic point of its start (:mod:`common.origin`, as a
    ``qswarm sitl`` vehicle or a real autopilot has it), its position goes out as float32 in
    that frame and the station adds the origin's offset in the scenario frame (float64);
 2. each vehicle's phase, then every setpoint with
@@ -32,6 +32,7 @@ import numba
 import numpy as np
 from numba import njit
 
+from common.origin import origin_offset, vehicle_origin
 from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,
@@ -43,7 +44,6 @@ from gcs.guidance.outer_loop import (
 from gcs.sim.scenario import ResolvedScenario
 from sitl.model.control import SETPOINT_SIZE
 from sitl.model.dynamics import STATE_SIZE, hover_state
-from sitl.model.origin import origin_offset, vehicle_origin
 from sitl.model.stepping import advance, advance_parallel
 
 #: from this many vehicles on, the kernel's threaded variant is used (same results)
@@ -90,7 +90,7 @@ def _leader_distance(observed: np.ndarray, target: np.ndarray) -> float:
 
 def vehicle_origins(res: ResolvedScenario) -> np.ndarray:
     """(N, 3) the offsets [m; ENU] of every vehicle's own local origin in the scenario frame:
-    the origin of a vehicle is the geodetic point of its start (:mod:`sitl.model.origin`),
+    the origin of a vehicle is the geodetic point of its start (:mod:`common.origin`),
     as ``qswarm sitl`` places it and a station reads it back from GPS_GLOBAL_ORIGIN."""
     origin = res.scenario.origin
     return np.array([origin_offset(vehicle_origin(origin, start), origin)

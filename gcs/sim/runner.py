@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 #: a summary's keys that depend on the machine, not on the point (left out of comparisons)
 TIMING_KEYS = ("wall_time_s", "real_time_factor")

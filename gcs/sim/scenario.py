@@ -1,7 +1,7 @@
 """Scenarios (``configs/scenarios/*.yaml``): vehicles, formation, obstacles, mission, rates.
 
 One frozen dataclass tree mirrors the YAML key for key and is validated on load
-(:mod:`sitl.config`): a wrong key or type names the file and the key, and the command line
+(:mod:`common.config`): a wrong key or type names the file and the key, and the command line
 exits with code 2. ``--set key.path=value`` overrides are applied to the raw YAML before
 validation, so they are checked the same way. A ``profile`` (``configs/profiles/NAME.yaml``,
 e.g. ``paper``: the paper's literal method) fills in every key the scenario and the
@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from common import config
+from common.errors import ConfigError
 from gcs.guidance.apf import ApfConfig
 from gcs.guidance.envelope import EnvelopeConfig
 from gcs.guidance.formation import FormationConfig, load_formation
 from gcs.guidance.keeping import KeepingConfig
-from sitl import config
-from sitl.errors import ConfigError
 from sitl.model.params import VehicleConfig, load_vehicle
 
 #: The geodetic origin of a scenario's ENU frame when it names none: latitude, longitude [deg],

@@ -110,7 +110,7 @@ def window_figures(result: dict) -> dict:
 
 def profile_settings(name: str) -> list[str]:
     """The ``key.path=value`` overrides of ``configs/profiles/NAME.yaml``, in file order."""
-    from sitl import config
+    from common import config
 
     data = config.read_yaml(config.resolve_config_path(name, "profiles"))
     out = []

@@ -7,7 +7,7 @@ one :class:`gcs.mavlink.client.VehicleLink` per vehicle, opens the neighbour bus
 agents
 with :func:`gcs.station.loop.fly_station`. Every vehicle's ground-control link goes to
 ``gcs_port`` (default 14550: QGroundControl there sees every vehicle). Every link and the bus
-are signed (:mod:`sitl.mavlink.signing`), with the key file given or else with a key made for
+are signed (:mod:`common.mavlink.signing`), with the key file given or else with a key made for
 the run (:func:`run_key`). The children are always stopped on the way out: at the end, on an
 error and on Ctrl-C.
 
@@ -28,6 +28,9 @@ from pathlib import Path
 
 import zenoh
 
+from common.jit import compile_kernels
+from common.launch import reserve_udp_ports, sitl_command
+from common.mavlink.signing import read_key_file, write_key_file
 from gcs.bus import Bus, zenoh_config
 from gcs.mavlink.budget import say_budget
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
@@ -39,9 +42,6 @@ from gcs.station.scheduling import schedule_run
 from gcs.station.takeover import bring_up
 from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
-from sitl.jit import compile_kernels
-from sitl.launch import reserve_udp_ports, sitl_command
-from sitl.mavlink.signing import read_key_file, write_key_file
 from sitl.warmups import VEHICLE
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per
@@ -71,7 +71,7 @@ def start_vehicles(
     the station's 245:190 only, :func:`vehicle_security`)."""
     schedule = schedule_run(stack, clock, scheduling, idle_cpus)
     # Children load the compiled kernels instead of compiling them N times; once this version's
-    # cache holds them (sitl.jit), this process need not load them itself.
+    # cache holds them (common.jit), this process need not load them itself.
     compile_kernels(children=(VEHICLE,))
     clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
     procs = []
@@ -95,7 +95,7 @@ def start_vehicles(
 def vehicle_security(key_file: str | None = None, allow: list[str] = ()) -> list[str]:
     """The ``qswarm sitl`` flags of a launched vehicle: commands from the station (its
     VehicleLink's ids, 245:190) and the ``allow`` senders only, signed with ``key_file``'s key
-    if given (:mod:`sitl.mavlink.admission`, :mod:`sitl.mavlink.signing`)."""
+    if given (:mod:`sitl.mavlink.admission`, :mod:`common.mavlink.signing`)."""
     out = ["--station", STATION_IDS]
     for sender in allow:
         out += ["--allow-commands-from", sender]
@@ -105,7 +105,7 @@ def vehicle_security(key_file: str | None = None, allow: list[str] = ()) -> list
 
 
 def run_key(stack: ExitStack) -> Path:
-    """A key file made for this run (:func:`sitl.mavlink.signing.write_key_file`) in a folder
+    """A key file made for this run (:func:`common.mavlink.signing.write_key_file`) in a folder
     of its own that only this user can read, removed when ``stack`` closes."""
     folder = Path(tempfile.mkdtemp(prefix="qswarm-key-"))  # (mode 0700)
     stack.callback(shutil.rmtree, folder, ignore_errors=True)

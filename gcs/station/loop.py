@@ -71,6 +71,7 @@ from typing import Literal
 
 import numpy as np
 
+from common.errors import ConfigError
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF, hold_setpoint
 from gcs.mavlink.client import poll_all
@@ -83,7 +84,6 @@ from gcs.station.agent import Agent, AgentGroup
 from gcs.station.membership import Loss, Membership
 from gcs.station.record import Record
 from gcs.station.watch import HELD, LOCKSTEP_LOST_AFTER_S, LOST, LOST_AFTER_S, RESUMED, LinkWatch
-from sitl.errors import ConfigError
 from sitl.warmups import STATION, warm
 
 Clock = Literal["lockstep", "realtime"]

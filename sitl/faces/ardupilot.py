@@ -33,7 +33,7 @@ import sys
 
 import numpy as np
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 from sitl.faces import process
 from sitl.faces.process import Trajectory
 
@@ -114,8 +114,8 @@ class JsonFace:
     def state_line(self) -> bytes:
         """The state as ArduPilot's JSON line (NED, FRD; no spaces after the colons: its
         parser reads a value right after ``"key":``)."""
+        from common.frames import quat_enu_flu_to_ned_frd_fast, quat_to_rotmat
         from sitl.model.dynamics import QW, QZ, VX, VZ, P, R, X, Z
-        from sitl.model.frames import quat_enu_flu_to_ned_frd_fast, quat_to_rotmat
 
         s = self.s
         g = self.air[1]
@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from sitl.jit import compile_kernels
+    from common.jit import compile_kernels
     from sitl.model.params import load_vehicle
     from sitl.warmups import FACE
 

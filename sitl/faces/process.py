@@ -9,7 +9,7 @@ import socket
 import sys
 from collections.abc import Callable
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 TRAJECTORY_HZ = 50.0  #: --trajectory rows per second of sim time
 

@@ -24,7 +24,7 @@ Sensors come from the true state with seeded Gaussian noise (:class:`Noise`): sp
 and body rates in FRD, the magnetic field of :func:`magnetic_field_ned` rotated into the
 body, static pressure of the standard atmosphere at the true altitude (hPa) with the
 temperature there, and GPS (position in 1e-7 deg and mm, velocity in cm/s) from the
-equirectangular tangent plane of :mod:`sitl.model.frames` at the home point.
+equirectangular tangent plane of :mod:`common.frames` at the home point.
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import ConfigError
 from sitl.app import floats
-from sitl.errors import ConfigError
 from sitl.faces import process, serial_port
 from sitl.faces.process import Trajectory
 
@@ -151,8 +151,8 @@ class Px4Face:
 
     def sensor(self, mav):
         """The HIL_SENSOR of now (magnetometer and barometer every :data:`SLOW_EVERY` th)."""
+        from common.frames import T_ENU_NED, quat_to_rotmat
         from sitl.model.dynamics import QW, QZ, P, R, Z
-        from sitl.model.frames import T_ENU_NED, quat_to_rotmat
 
         s, nz = self.s, self.noise
         r_t = quat_to_rotmat(s[QW:QZ + 1]).T  # world ENU -> body FLU
@@ -172,8 +172,8 @@ class Px4Face:
 
     def gps(self, mav):
         """The HIL_GPS of now: a 3D fix, 10 satellites, 0.3 m / 0.4 m accuracy."""
+        from common.frames import local_enu_to_global
         from sitl.model.dynamics import VX, VZ, X, Z
-        from sitl.model.frames import local_enu_to_global
 
         nz = self.noise
         lat, lon, alt = local_enu_to_global(self.s[X:Z + 1] + self._gauss(nz.gps_m),
@@ -261,7 +261,7 @@ def px4_parameters(home, path: str | Path | None = None) -> dict[str, str]:
     the ``NAME VALUE`` lines of ``path`` (default ``configs/px4/qdrone.params``; ``#``
     comments) and ``EKF2_MAG_DECL``, the declination of :func:`magnetic_field_ned` at home. A
     launcher gives each to PX4 as the environment variable ``PX4_PARAM_NAME``."""
-    from sitl.config import CONFIG_ROOT
+    from common.config import CONFIG_ROOT
 
     path = Path(path) if path is not None else CONFIG_ROOT / "px4" / "qdrone.params"
     try:
@@ -298,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from sitl.jit import compile_kernels
+    from common.jit import compile_kernels
     from sitl.model.params import load_vehicle
     from sitl.warmups import FACE
 

@@ -12,7 +12,7 @@ import os
 import termios
 import tty
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 DEFAULT_BAUD = 921600
 

@@ -17,7 +17,8 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink.constants import (
+from common import frames
+from common.mavlink.constants import (
     CMD_LOCKSTEP_GRANT,
     END_SPLIT,
     FORCE_MAGIC,
@@ -25,7 +26,6 @@ from sitl.mavlink.constants import (
     TICKS_MASK,
 )
 from sitl.mavlink.setpoints import alt_to_z
-from sitl.model import frames
 from sitl.vehicle import vehicle as vh
 
 if TYPE_CHECKING:
@@ -126,7 +126,7 @@ class CommandService:
     # ------------------------------------------------------------------ messages
     def on_command_long(self, ep: Endpoint, src: int, comp: int, f: tuple) -> None:
         """COMMAND_LONG as its field values (``target_system, target_component, command,
-        confirmation, param1 .. param7``; :class:`sitl.mavlink.reader.FrameReader`); the lockstep
+        confirmation, param1 .. param7``; :class:`common.mavlink.reader.FrameReader`); the lockstep
         grant of every outer tick goes straight to :meth:`grant`."""
         if f[2] == CMD_LOCKSTEP_GRANT:
             self.grant(ep, src, comp, f[4], f[5], f[6])

@@ -3,12 +3,12 @@
 Any ``mavutil.mavlink_connection`` string works (``udpout:``, ``udpin:``, ``tcp:``). Sending
 uses pymavlink's sender state (sequence numbers, system/component id): a pymavlink message is
 packed by pymavlink's generated code and framed by the project's framer
-(:func:`sitl.mavlink.framing.fast_pack`, :meth:`Endpoint.send`); frames built in compiled code
+(:func:`common.mavlink.framing.fast_pack`, :meth:`Endpoint.send`); frames built in compiled code
 (the hot telemetry, the ACKs) are queued as they are (:meth:`Endpoint.send_framed`), on a
 signing link re-packed by pymavlink, which signs. Frames are queued and leave in as few
 datagrams as possible (:meth:`Endpoint.flush`, at most :data:`MAX_DATAGRAM` bytes each, whole
 frames only): the caller flushes after each received datagram and after each batch of ticks.
-Receiving: each UDP datagram is split into frames by :class:`sitl.mavlink.reader.FrameReader`
+Receiving: each UDP datagram is split into frames by :class:`common.mavlink.reader.FrameReader`
 (the compiled scanner, then pymavlink's ``decode``) with every message id of the dialect
 wanted; the ids given as ``fields`` (the hot ones: setpoints, grants) come as tuples of field
 values, the others as pymavlink messages. A malformed datagram costs only itself. TCP links
@@ -29,10 +29,10 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink import libc
-from sitl.mavlink.constants import MAX_DATAGRAM
-from sitl.mavlink.framing import install_fast_pack
-from sitl.mavlink.reader import Frame, FrameReader
+from common.mavlink import libc
+from common.mavlink.constants import MAX_DATAGRAM
+from common.mavlink.framing import install_fast_pack
+from common.mavlink.reader import Frame, FrameReader
 from sitl.mavlink.streams import StreamSchedule
 
 #: The .tlog is written in chunks of about this many bytes [bytes].
@@ -103,7 +103,7 @@ class Endpoint:
         Write everything sent and every valid frame received there.
     fields : iterable of int
         Message ids (scalar fields only) that :meth:`read` gives as tuples of field values
-        (:class:`sitl.mavlink.reader.FrameReader`); every other id comes as a pymavlink message.
+        (:class:`common.mavlink.reader.FrameReader`); every other id comes as a pymavlink message.
     """
 
     def __init__(self, name: str, url: str, sysid: int, streams: StreamSchedule,
@@ -184,7 +184,7 @@ class Endpoint:
 
     def read_one(self) -> tuple[list[Frame], list | None] | None:
         """One UDP datagram or TCP read, None if nothing is waiting: its valid frames in order
-        (:data:`sitl.mavlink.reader.Frame`; the body is None for an id outside the dialect) and,
+        (:data:`common.mavlink.reader.Frame`; the body is None for an id outside the dialect) and,
         with a tlog, the raw bytes of each (else None). Bad frames only count in :attr:`bad`."""
         data = self.recv()
         return None if data is None else self.parse(data)

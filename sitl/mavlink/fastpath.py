@@ -5,8 +5,8 @@
 Every outer tick a lockstep station sends each vehicle one datagram: a
 SET_POSITION_TARGET_LOCAL_NED and the time grant (COMMAND_LONG MAV_CMD_USER_1), MAVLink 2,
 signed on a signing link (docs/sitl.md "Lockstep protocol"; the signatures checked and made
-by :mod:`sitl.mavlink.signatures`). :func:`read_standard` recognises exactly that
-datagram with the project's frame reader (:func:`sitl.mavlink.scan.scan`: no unknown
+by :mod:`common.mavlink.signatures`). :func:`read_standard` recognises exactly that
+datagram with the project's frame reader (:func:`common.mavlink.scan.scan`: no unknown
 incompatibility flags, CRC-16/MCRF4XX with the CRC extra, trailing-zero truncated payloads
 padded, longer ones truncated), checks that both frames are addressed to us and decodes the
 setpoint with :func:`sitl.mavlink.setpoints.decode_target`; in the usual frame,
@@ -21,7 +21,7 @@ path, which reads, rejects and reports it.
 what the Python path does with it, in the same order: the setpoint
 (:func:`sitl.vehicle.kernels.store_offboard`), the grant's checks and ticks
 (:func:`sitl.mavlink.commands.grant_ticks`, :func:`sitl.mavlink.stretches.run_stretches`), the
-telemetry that fell due and the ACK (:func:`sitl.mavlink.framing.frame_ack`) framed into one
+telemetry that fell due and the ACK (:func:`common.mavlink.framing.frame_ack`) framed into one
 datagram per link (:data:`WIRE_BYTES`), the tlog records of what was received and sent. Where
 it cannot go on it declines before changing anything, or stops at a point the Python path
 resumes from (:data:`PARTIAL`). :func:`serve_loop` receives, serves and answers datagram after
@@ -36,14 +36,11 @@ from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.mavutil import UDP_MAX_PACKET_LEN
 
-from sitl.mavlink import libc
-from sitl.mavlink.commands import grant_ticks
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_DATAGRAM, TICKS_MASK
-from sitl.mavlink.framing import ACK_EXTRA, ACK_SIZE, CRC_SIZE, HEADER_SIZE, frame_ack
-from sitl.mavlink.hotframes import HOT_IDS
-from sitl.mavlink.scan import FRAME, OK, SIGNED, entry, payload, scan, table
-from sitl.mavlink.setpoints import decode_target, to_enu
-from sitl.mavlink.signatures import (
+from common.mavlink import libc
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, MAX_DATAGRAM, TICKS_MASK
+from common.mavlink.framing import ACK_EXTRA, ACK_SIZE, CRC_SIZE, HEADER_SIZE, frame_ack
+from common.mavlink.scan import FRAME, OK, SIGNED, entry, payload, scan, table
+from common.mavlink.signatures import (
     SIGNATURE_SIZE,
     accept_frames,
     check_frame,
@@ -51,6 +48,9 @@ from sitl.mavlink.signatures import (
     stream_of,
     stream_row,
 )
+from sitl.mavlink.commands import grant_ticks
+from sitl.mavlink.hotframes import HOT_IDS
+from sitl.mavlink.setpoints import decode_target, to_enu
 from sitl.mavlink.stretches import DONE, FRAMES, MAX_RECORDS, OUT_BYTES, RUN, run_stretches
 from sitl.vehicle.kernels import (
     OB_REF_VEL,
@@ -121,7 +121,7 @@ SERVE = np.dtype([
 #: The sums of :data:`SERVE` that :func:`serve_loop` adds to (zeroed by the caller).
 SUMS = ("served", "ran", "last_tick", "last_t0", "wall_ns", "sent_frames", "sent_bytes",
         "logged", "streamed", "next_seq", "latencies")
-#: The ids :func:`read_standard` decodes: :func:`sitl.mavlink.scan.scan`'s table.
+#: The ids :func:`read_standard` decodes: :func:`common.mavlink.scan.scan`'s table.
 STANDARD = table((_SP_ID, _CMD_ID))
 #: The ids :func:`serve_standard` sends (their CRC extras, for signing).
 _SENT = table((*sorted(HOT_IDS), mavlink.MAVLINK_MSG_ID_COMMAND_ACK))
@@ -140,17 +140,17 @@ def buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarra
 def _signed_pair(data: np.ndarray, frames: np.ndarray, s, streams: np.ndarray) -> tuple:
     """Whether the two signed frames ``frames[:2]`` of ``data`` (the setpoint and the grant)
     are of one stream of the table ``streams`` and their CRCs and signatures hold with the API
-    link's :data:`sitl.mavlink.signatures.SIGN` record ``s``, with timestamps newer than the
+    link's :data:`common.mavlink.signatures.SIGN` record ``s``, with timestamps newer than the
     stream's, in order: ``(the stream's row, the grant's timestamp)``, the row -1 if not. If
     they hold their ends are moved before their signatures (for
-    :func:`sitl.mavlink.scan.payload`); nothing else changes."""
+    :func:`common.mavlink.scan.payload`); nothing else changes."""
     f_sp, f_cmd = frames[0], frames[1]
     stream = stream_of(data, f_sp.start, f_sp.end)
     if stream_of(data, f_cmd.start, f_cmd.end) != stream:
         return -1, 0
     row = stream_row(streams, stream)
     if row < 0:
-        return -1, 0  # a new stream: the general path's rules (sitl.mavlink.signing)
+        return -1, 0  # a new stream: the general path's rules (common.mavlink.signing)
     first = check_frame(data, f_sp.start, f_sp.end, _SP_EXTRA, s.key, streams[row].stamp)
     if first < 0:
         return -1, 0
@@ -167,7 +167,7 @@ def read_standard(data: np.ndarray, sysid: int, serve: np.ndarray, signs: np.nda
                   streams: np.ndarray) -> bool:
     """Whether ``data`` is exactly the standard datagram (module docstring) for system
     ``sysid``, with an accepted setpoint; its values into the :data:`SERVE` record
-    ``serve[0]``. ``signs``: both links' :data:`sitl.mavlink.signatures.SIGN` records; with
+    ``serve[0]``. ``signs``: both links' :data:`common.mavlink.signatures.SIGN` records; with
     signing on the API link both frames must be signed, of a known stream, newer than its
     last (``streams``: the vehicle's stream table) and hold: then they are accepted (the
     stream, the link's counters and timestamp move on, as the general path moves them)."""

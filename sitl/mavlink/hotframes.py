@@ -4,7 +4,7 @@ ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and VFR_HUD, straight from the state ro
 They stream at up to 50 Hz on both links and are functions of the state row alone (and, for
 GLOBAL_POSITION_INT and VFR_HUD, of the fixed origin and home, :data:`GEO`, and the
 throttle), so :func:`pack_hot` computes their field values, packs the payloads and frames
-them (:func:`sitl.mavlink.framing.frame_payload`) in one call, message by message. A value
+them (:func:`common.mavlink.framing.frame_payload`) in one call, message by message. A value
 that does not fit its field (a float beyond float32, a time beyond uint32, an integer field
 beyond its range, a NaN or inf in an integer field) drops that message only; the caller
 counts it. LOCAL_POSITION_NED carries exactly ``float32`` of the state (docs/sitl.md).
@@ -18,9 +18,9 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink.framing import frame_payload, put_float32, put_int
+from common.frames import EARTH_RADIUS_M, yaw_enu_to_ned
+from common.mavlink.framing import frame_payload, put_float32, put_int
 from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
-from sitl.model.frames import EARTH_RADIUS_M, yaw_enu_to_ned
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ATT = mavlink.MAVLINK_MSG_ID_ATTITUDE
@@ -43,7 +43,7 @@ _INT32_MIN, _INT32_MAX = -2147483648.0, 2147483647.0
 _LPN_EXTRA = mavlink.MAVLink_local_position_ned_message.crc_extra
 _ATT_EXTRA = mavlink.MAVLink_attitude_message.crc_extra
 _ATTQ_EXTRA = mavlink.MAVLink_attitude_quaternion_message.crc_extra
-_SQRT_HALF = 0.7071067811865476  # sitl.model.frames.quat_enu_flu_to_ned_frd_fast
+_SQRT_HALF = 0.7071067811865476  # common.frames.quat_enu_flu_to_ned_frd_fast
 #: Bytes :func:`pack_hot` may write for one call (five frames, 212 bytes at most).
 OUT_SIZE = 256
 
@@ -73,7 +73,7 @@ def _yaw_enu(s: np.ndarray) -> float:
 def _values(mid: int, s: np.ndarray, vals: np.ndarray) -> int:
     """The float fields of LOCAL_POSITION_NED, ATTITUDE or ATTITUDE_QUATERNION ``mid`` (after
     time_boot_ms) into ``vals``; how many. NED and FRD on the wire
-    (:func:`sitl.model.frames.quat_enu_flu_to_ned_frd_fast`), Euler angles ZYX."""
+    (:func:`common.frames.quat_enu_flu_to_ned_frd_fast`), Euler angles ZYX."""
     if mid == LPN:  # north = y, east = x, down = -z (docs/sitl.md)
         vals[0], vals[1], vals[2] = s[Y], s[X], -s[Z]
         vals[3], vals[4], vals[5] = s[VY], s[VX], -s[VZ]
@@ -113,7 +113,7 @@ def _i16(x: float) -> tuple:
 def _gpi(out: np.ndarray, pos: int, s: np.ndarray, t_ms: int, geo: np.ndarray, seq: int,
          sysid: int, compid: int) -> int:
     """The GLOBAL_POSITION_INT frame at ``out[pos:]`` (position on the equirectangular tangent
-    plane of :func:`sitl.model.frames.local_enu_to_global`, relative altitude above home,
+    plane of :func:`common.frames.local_enu_to_global`, relative altitude above home,
     velocity NED [cm/s], heading [cdeg]); the position after it, -1 if a value does not fit."""
     pay, g = np.zeros(28, np.uint8), geo[0]
     put_int(pay, 0, t_ms, 4)

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from common import frames
 from sitl.mavlink.setpoints import alt_to_z
-from sitl.model import frames
 from sitl.vehicle import mission as ms
 from sitl.vehicle.fence import Circle, Polygon, Zones
 

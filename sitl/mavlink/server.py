@@ -11,7 +11,7 @@ through
 (:mod:`sitl.mavlink.ticks`: :mod:`sitl.mavlink.telemetry` messages on the
 :mod:`sitl.mavlink.streams` schedule) and serves the lockstep API link in compiled code as
 :class:`SteadyServing` (:mod:`sitl.mavlink.serving`).
-MAVLink's NED becomes the vehicle's ENU in those modules only (:mod:`sitl.model.frames`).
+MAVLink's NED becomes the vehicle's ENU in those modules only (:mod:`common.frames`).
 
 Single-threaded: the caller's select loop hands it readable endpoints (:meth:`poll`) and asks
 it to run due ticks (:meth:`run_ticks`); :meth:`next_event_tick` says when it next has
@@ -20,9 +20,9 @@ inside ``try``: a malformed frame, a field out of range or a bug in one handler 
 datagram, never the process.
 
 Who may command it is :class:`sitl.mavlink.admission.Admission`'s to say (refused senders are
-counted, commands answered DENIED); with a signing key (:mod:`sitl.mavlink.signing`) both links
+counted, commands answered DENIED); with a signing key (:mod:`common.mavlink.signing`) both links
 sign and accept only signed frames (the compiled paths check the standard datagram's,
-:mod:`sitl.mavlink.signatures`, the general reader the rest), newer than the last of their
+:mod:`common.mavlink.signatures`, the general reader the rest), newer than the last of their
 stream in one timestamp table of both links (a frame replayed on the other link is refused),
 and SETUP_SIGNING changes the key of both links.
 """
@@ -36,18 +36,18 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.mavlink import signing
+from common.mavlink.framing import MAX_FRAME
+from common.mavlink.signatures import SIGN
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink import setpoints as sp
-from sitl.mavlink import signing
 from sitl.mavlink.admission import COMMANDING, Admission
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.endpoint import Endpoint
-from sitl.mavlink.framing import MAX_FRAME
 from sitl.mavlink.ftp import FtpService
 from sitl.mavlink.missions import MissionService
 from sitl.mavlink.parameters import ParamService
 from sitl.mavlink.serving import SteadyServing
-from sitl.mavlink.signatures import SIGN
 from sitl.mavlink.streams import API, GCS, SCHEDULE, StreamSchedule
 from sitl.mavlink.telemetry import Telemetry
 from sitl.mavlink.ticks import TickRunner
@@ -128,7 +128,7 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.links = (self.api, self.gcs)
         #: the last signed timestamp per stream (link id, system, component), of both links
         self.signed_streams = signing.StreamTable()
-        #: both links' signing state (sitl.mavlink.signatures.SIGN), API first
+        #: both links' signing state (common.mavlink.signatures.SIGN), API first
         self._signs = np.zeros(2, SIGN)
         self.admission = admission or Admission()
         self.set_signing(signing_key)
@@ -299,7 +299,7 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.signing_key = key
 
     def _on_setup_signing(self, ep: Endpoint, msg) -> None:
-        """SETUP_SIGNING (:mod:`sitl.mavlink.signing`): the admission check has passed; while
+        """SETUP_SIGNING (:mod:`common.mavlink.signing`): the admission check has passed; while
         signing, pymavlink has verified the frame's signature with the current key."""
         key, stamp = signing.setup_signing_message(msg)
         self.set_signing(key, stamp)

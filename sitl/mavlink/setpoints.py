@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.model import frames
+from common import frames
 
 m = mavlink
 #: Frames whose altitude is relative to home (terrain is flat: relative too).
@@ -122,7 +122,7 @@ def from_local_ned(msg, state_row, yaw_ned_rad: float) -> Setpoint | str:
 def from_local_ned_fields(fields: tuple, state_row,
                           yaw_ned: Callable[[], float]) -> Setpoint | str:
     """SET_POSITION_TARGET_LOCAL_NED as its field values (:data:`LOCAL_NED_FIELDS` order, as
-    :class:`sitl.mavlink.reader.FrameReader` gives them) -> :class:`Setpoint`, or why it is
+    :class:`common.mavlink.reader.FrameReader` gives them) -> :class:`Setpoint`, or why it is
     rejected.
 
     ``state_row`` is the vehicle's state (position in [0:3], ENU); ``yaw_ned()`` its heading

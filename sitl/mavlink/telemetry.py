@@ -1,5 +1,5 @@
 """Telemetry messages of the vehicle: their field values from the vehicle state (world ENU
-inside, NED on the wire, :mod:`sitl.model.frames`).
+inside, NED on the wire, :mod:`common.frames`).
 
 :meth:`Telemetry.values` computes a message's fields for the current tick (at most once per
 tick, however many links send it) and :meth:`Telemetry.message` makes the pymavlink message of
@@ -16,9 +16,9 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from common import frames
 from sitl.mavlink import hotframes as hf
 from sitl.mavlink.hotframes import HOT_IDS, OUT_SIZE, pack_hot
-from sitl.model import frames
 from sitl.model.dynamics import VX, VY, X, Y, Z
 from sitl.vehicle import vehicle as vh
 from sitl.vehicle.settings import SUPPORTED_MODES
@@ -80,7 +80,7 @@ class Telemetry:
         self.sysid = sysid
         self.origin = origin
         self.epoch_us = epoch_us
-        #: metres east per radian of longitude (sitl.model.frames.local_enu_to_global)
+        #: metres east per radian of longitude (common.frames.local_enu_to_global)
         self._m_per_rad_lon = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
         #: the origin and home for :func:`sitl.mavlink.hotframes.pack_hot` (:data:`hf.GEO`)
         self.geo = np.zeros(1, hf.GEO)
@@ -166,7 +166,7 @@ class Telemetry:
         return (v.ticks, v.state[0].tolist(), t_us // 1000, t_us)
 
     def _global(self, s: list[float]) -> tuple[float, float, float]:
-        """:func:`sitl.model.frames.local_enu_to_global` of the position, in scalar form."""
+        """:func:`common.frames.local_enu_to_global` of the position, in scalar form."""
         lat0, lon0, alt0 = self.origin
         return (lat0 + math.degrees(s[Y] / frames.EARTH_RADIUS_M),
                 lon0 + math.degrees(s[X] / self._m_per_rad_lon), alt0 + s[Z])

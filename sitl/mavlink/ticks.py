@@ -16,9 +16,9 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.mavlink.framing import frame_ack
 from sitl.mavlink import stretches
 from sitl.mavlink.endpoint import Endpoint
-from sitl.mavlink.framing import frame_ack
 from sitl.mavlink.hotframes import HOT_IDS
 from sitl.mavlink.streams import API
 from sitl.vehicle import kernels
@@ -39,7 +39,7 @@ class TickRunner:
     def send_ack(self, ep: Endpoint, command: int, result: int, param2: int, src: int,
                  comp: int) -> None:
         """COMMAND_ACK of ``command`` to ``src``/``comp`` on ``ep``
-        (:func:`sitl.mavlink.framing.frame_ack`)."""
+        (:func:`common.mavlink.framing.frame_ack`)."""
         mav = ep.mav
         end = frame_ack(self._ack, 0, command, result, param2, src, comp, mav.seq,
                         mav.srcSystem, mav.srcComponent)

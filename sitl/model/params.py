@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl import config
+from common import config
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
 from pymavlink.dialects.v20.common import MAV_SEVERITY_NOTICE as SEV_NOTICE
 
-from sitl.mavlink.constants import PX4_LAND as MODE_LAND
-from sitl.mavlink.constants import PX4_RTL as MODE_RTL
+from common.mavlink.constants import PX4_LAND as MODE_LAND
+from common.mavlink.constants import PX4_RTL as MODE_RTL
 
 
 @dataclass(frozen=True, slots=True)

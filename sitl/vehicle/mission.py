@@ -38,8 +38,8 @@ from pymavlink.dialects.v20.common import MAV_RESULT_DENIED as DENIED
 from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
 from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
-from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
-from sitl.mavlink.constants import RESULT_CANCELLED as CANCELLED
+from common.mavlink.constants import PX4_MISSION as MODE_MISSION
+from common.mavlink.constants import RESULT_CANCELLED as CANCELLED
 from sitl.model.control import GAIN_CRUISE
 from sitl.model.dynamics import X, Y, Z
 from sitl.vehicle.settings import ALT_ACCEPT_M, NEVER

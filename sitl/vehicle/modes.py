@@ -9,9 +9,9 @@ import math
 from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
 from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
 
-from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
-from sitl.mavlink.constants import PX4_NAMES as MODE_NAMES
-from sitl.mavlink.constants import PX4_RTL as MODE_RTL
+from common.mavlink.constants import PX4_HOLD as MODE_HOLD
+from common.mavlink.constants import PX4_NAMES as MODE_NAMES
+from common.mavlink.constants import PX4_RTL as MODE_RTL
 from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, X, Y, Z
 from sitl.vehicle import kernels
 from sitl.vehicle.settings import ALT_ACCEPT_M, LAND_REF_BELOW_M, RTL_ACCEPT_M, RTL_ACCEPT_MPS

@@ -1,6 +1,6 @@
 """The vehicle's behaviour settings (PX4-named parameters) and the numbers of its modes.
 
-Modes use PX4's ``custom_mode`` encoding (:mod:`sitl.mavlink.constants`); results, landed
+Modes use PX4's ``custom_mode`` encoding (:mod:`common.mavlink.constants`); results, landed
 states and severities are the MAVLink standard's (pymavlink's). docs/sitl.md lists every
 behaviour and default value.
 """
@@ -11,12 +11,12 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
-from sitl.mavlink.constants import PX4_LAND as MODE_LAND
-from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
-from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
-from sitl.mavlink.constants import PX4_RTL as MODE_RTL
-from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
+from common.mavlink.constants import PX4_HOLD as MODE_HOLD
+from common.mavlink.constants import PX4_LAND as MODE_LAND
+from common.mavlink.constants import PX4_MISSION as MODE_MISSION
+from common.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
+from common.mavlink.constants import PX4_RTL as MODE_RTL
+from common.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 
 SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL, MODE_MISSION)
 

@@ -30,14 +30,14 @@ from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
 from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
 from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
-from sitl.mavlink.constants import PX4_HOLD as MODE_HOLD
-from sitl.mavlink.constants import PX4_LAND as MODE_LAND
-from sitl.mavlink.constants import PX4_MISSION as MODE_MISSION
-from sitl.mavlink.constants import PX4_NAMES as MODE_NAMES
-from sitl.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
-from sitl.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.MODE_POSCTL)
-from sitl.mavlink.constants import PX4_RTL as MODE_RTL
-from sitl.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
+from common.mavlink.constants import PX4_HOLD as MODE_HOLD
+from common.mavlink.constants import PX4_LAND as MODE_LAND
+from common.mavlink.constants import PX4_MISSION as MODE_MISSION
+from common.mavlink.constants import PX4_NAMES as MODE_NAMES
+from common.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
+from common.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.MODE_POSCTL)
+from common.mavlink.constants import PX4_RTL as MODE_RTL
+from common.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 from sitl.model.control import SETPOINT_SIZE
 from sitl.model.dynamics import QW, QZ, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.model.params import VehicleConfig

@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 from autopilots import arducopter, needs_ardupilot, needs_px4, px4, px4_bundle
 
+from common.launch import REPO, free_tcp_port, free_udp_ports
+from common.origin import origin_point, vehicle_origin
 from gcs.sim.scenario import load_scenario
-from sitl.launch import REPO, free_tcp_port, free_udp_ports
-from sitl.model.origin import origin_point, vehicle_origin
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e, pytest.mark.timeout(900)]
 

@@ -30,6 +30,7 @@ import pytest
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_command
 from gcs.bus import Bus, VehicleState, zenoh_config
 from gcs.bus.codec import StateFlags, state_key
 from gcs.guidance.outer_loop import OuterLoop
@@ -42,7 +43,6 @@ from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent, start_all
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
-from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports, sitl_command
 from tests.e2e.test_sitl_swarm import LossyRelay, processes_mentioning
 from tests.waiting import wait_until
 

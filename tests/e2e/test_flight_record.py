@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.launch import REPO, free_udp_port
+from common.launch import REPO, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
 

@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports
 from gcs.sim.engine import fly
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
-from sitl.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports
 from tests.e2e.test_faults import SHORT, assert_completed_without, qswarm
 from tests.e2e.test_faults import vehicle_pid as own_vehicle_pid
 from tests.e2e.test_multihost import _positions

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.launch import REPO, free_udp_port
+from common.mavlink.constants import PX4_HOLD, PX4_OFFBOARD
+from common.mavlink.signing import read_key_file
 from gcs.sim.scenario import load_scenario
-from sitl.launch import REPO, free_udp_port
-from sitl.mavlink.constants import PX4_HOLD, PX4_OFFBOARD
-from sitl.mavlink.signing import read_key_file
 from tests.e2e.test_faults import progress_lines, qswarm
 from tests.e2e.test_sitl_swarm import processes_mentioning
 from tests.waiting import wait_until

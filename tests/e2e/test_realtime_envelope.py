@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.launch import free_udp_port
 from gcs.sim.engine import fly
 from gcs.sim.run_folder import flight_metrics
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
-from sitl.launch import free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e, pytest.mark.timeout(600)]
 

@@ -21,6 +21,14 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from common.launch import (
+    REPO,
+    free_tcp_port,
+    free_udp_port,
+    free_udp_ports,
+    port_is_free,
+    sitl_process,
+)
 from gcs.bus import Bus, zenoh_config
 from gcs.guidance.outer_loop import OuterLoop
 from gcs.mavlink.client import VehicleLink
@@ -32,14 +40,6 @@ from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
-from sitl.launch import (
-    REPO,
-    free_tcp_port,
-    free_udp_port,
-    free_udp_ports,
-    port_is_free,
-    sitl_process,
-)
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]

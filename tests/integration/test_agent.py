@@ -9,12 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.launch import free_tcp_port, free_udp_ports, sitl_process
 from gcs.bus import Bus, StateFlags, VehicleState, zenoh_config
 from gcs.guidance.outer_loop import FORMATION, OuterLoop, wire
 from gcs.mavlink.client import VehicleLink
 from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent, AgentGroup
-from sitl.launch import free_tcp_port, free_udp_ports, sitl_process
 
 pytestmark = pytest.mark.integration
 

@@ -29,12 +29,12 @@ from autopilots import (
 from null_modem import null_modem
 from pymavlink.dialects.v20 import ardupilotmega
 
+from common.launch import free_udp_port, port_is_free
+from common.origin import origin_point, vehicle_origin
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.startup import check_starts, make_safe, start_vehicle, wait_ready
 from gcs.mavlink.watch import LOST, LOST_AFTER_S, RESET
 from gcs.sim.scenario import DEFAULT_ORIGIN
-from sitl.launch import free_udp_port, port_is_free
-from sitl.model.origin import origin_point, vehicle_origin
 from tests.e2e.test_faults import RadioRelay
 from tests.waiting import wait_for
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from common.errors import ConfigError
 from gcs.bus import Bus, VehicleState, state_key, zenoh_config
-from sitl.errors import ConfigError
 from tests.integration import test_bus
 from tests.integration.test_bus import CHILD, REPO, Spawn, endpoint, free_port
 from tests.waiting import wait_for

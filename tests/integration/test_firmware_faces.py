@@ -34,6 +34,8 @@ from autopilots import (
 )
 from null_modem import tcp_to_serial
 
+from common.launch import free_udp_port
+from common.origin import origin_point, vehicle_origin
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.errors import LinkTimeoutError
 from gcs.mavlink.startup import check_starts, start_vehicle, wait_ready
@@ -41,8 +43,6 @@ from gcs.sim.scenario import DEFAULT_ORIGIN
 from sitl.faces.px4 import BASE_PORT as PX4_SIM_BASE_PORT
 from sitl.faces.px4 import px4_parameters
 from sitl.faces.step_response import PNG_NAME, write_step_response
-from sitl.launch import free_udp_port
-from sitl.model.origin import origin_point, vehicle_origin
 from sitl.model.params import load_vehicle
 
 pytestmark = pytest.mark.integration

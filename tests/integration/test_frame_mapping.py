@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m
 
+from common.launch import REPO, free_tcp_port, free_udp_ports, sitl_process
+from common.origin import origin_offset, vehicle_origin
 from gcs.bus import Bus, zenoh_config
 from gcs.mavlink.client import VehicleLink
 from gcs.mavlink.errors import LinkError
 from gcs.mavlink.state import LinkReader
 from gcs.sim.scenario import DEFAULT_ORIGIN, load_scenario
 from gcs.station.takeover import bring_up
-from sitl.launch import REPO, free_tcp_port, free_udp_ports, sitl_process
-from sitl.model.origin import origin_offset, vehicle_origin
 
 pytestmark = pytest.mark.integration  # (the link binds a UDP port)
 

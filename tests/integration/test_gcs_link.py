@@ -12,6 +12,8 @@ import pytest
 from null_modem import null_modem
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.launch import free_tcp_port, free_udp_port, port_is_free, sitl_process
+from common.mavlink.constants import PX4_OFFBOARD
 from gcs.mavlink.client import (
     CMD_LOCKSTEP_GRANT,
     GRANT_RESEND_S,
@@ -25,9 +27,7 @@ from gcs.mavlink.client import (
     grant_all,
 )
 from gcs.mavlink.startup import hand_over
-from sitl.launch import free_tcp_port, free_udp_port, port_is_free, sitl_process
 from sitl.mavlink import setpoints
-from sitl.mavlink.constants import PX4_OFFBOARD
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
 from sitl.warmups import VEHICLE, warm
@@ -396,7 +396,7 @@ class ScriptedVehicle:
 def reference_setpoint(mav, seq: int, sysid: int, compid: int, pos, vel, yaw) -> bytes:
     """The frame pymavlink builds for a setpoint, computed as VehicleLink always did
     (np.nan_to_num), with pymavlink's own message and packing."""
-    from sitl.model.frames import yaw_enu_to_ned
+    from common.frames import yaw_enu_to_ned
 
     pos_ned = [pos[1], pos[0], -pos[2]]
     vel_ned = [math.nan] * 3 if vel is None else [vel[1], vel[0], -vel[2]]

@@ -13,14 +13,14 @@ from pathlib import Path
 
 import pytest
 
-from sitl.launch import REPO
+from common.launch import REPO
 
 pytestmark = pytest.mark.integration
 
 _SMALL = """
 import json, os
 import numpy as np
-from sitl.jit import counting_compiles
+from common.jit import counting_compiles
 from sitl.model.dynamics import derivative, hover_state
 from sitl.model.params import load_vehicle
 from gcs.guidance.formation import guidance_points
@@ -93,7 +93,7 @@ _RUN = """
 import contextlib, json, sys
 from gcs.cli import run as cli_run
 from gcs.cli.main import main
-from sitl.jit import counting_compiles
+from common.jit import counting_compiles
 
 counts, stack = [], contextlib.ExitStack()
 compile_kernels = cli_run.compile_kernels

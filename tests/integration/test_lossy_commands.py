@@ -10,8 +10,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.launch import free_udp_port
 from gcs.mavlink.client import COMMAND_ATTEMPT_S, VehicleLink
-from sitl.launch import free_udp_port
 
 pytestmark = pytest.mark.integration
 

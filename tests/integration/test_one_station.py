@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from sitl.launch import REPO, free_udp_port
+from common.launch import REPO, free_udp_port
 
 pytestmark = pytest.mark.integration
 

@@ -13,8 +13,8 @@ import threading
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import REPO, free_udp_port, sitl_process
-from sitl.mavlink.signing import read_key_file, sign_link
+from common.launch import REPO, free_udp_port, sitl_process
+from common.mavlink.signing import read_key_file, sign_link
 from sitl.probe import Client
 from sitl.warmups import VEHICLE, warm
 

@@ -6,7 +6,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process
+from common.launch import sitl_process
 from sitl.probe import Client
 from sitl.warmups import VEHICLE, warm
 

@@ -6,9 +6,9 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
-from sitl.mavlink.constants import END_SPLIT as END_TICK_SPLIT
+from common.launch import sitl_process
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT
+from common.mavlink.constants import END_SPLIT as END_TICK_SPLIT
 from sitl.probe import Client
 from sitl.warmups import VEHICLE, warm
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from sitl.launch import free_udp_port, sitl_process
+from common.launch import free_udp_port, sitl_process
 from sitl.probe import Client
 from sitl.vehicle import vehicle as vh
 from sitl.warmups import VEHICLE, warm

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from sitl.launch import free_tcp_port, free_udp_port, sitl_process
+from common.launch import free_tcp_port, free_udp_port, sitl_process
 from sitl.warmups import VEHICLE, warm
 
 mavsdk_grpc = pytest.importorskip("mavsdk_grpc")

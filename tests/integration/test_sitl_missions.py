@@ -8,9 +8,9 @@ import pytest
 import test_sitl_pymavlink as pymavlink_tests
 from pymavlink.dialects.v20 import common as mavlink
 
+from common import frames
 from sitl.app import DEFAULT_HOME
 from sitl.mavlink import ftp, missions
-from sitl.model import frames
 from sitl.vehicle import vehicle as vh
 
 pytestmark = pytest.mark.integration
@@ -379,9 +379,9 @@ def test_launched_vehicles_offer_the_scenarios_obstacles_as_fence_circles():
     """``qswarm run --engine sitl`` starts its vehicles with the scenario's obstacles."""
     from contextlib import ExitStack
 
+    from common.launch import free_udp_port
     from gcs.sim.scenario import load_scenario
     from gcs.station.launcher import start_vehicles
-    from sitl.launch import free_udp_port
     from sitl.probe import Client
 
     res = load_scenario("case3_various_obstacles")

@@ -10,7 +10,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.launch import sitl_process
+from common.launch import sitl_process
 from sitl.probe import Client
 from sitl.vehicle import vehicle as vh
 from sitl.warmups import VEHICLE, warm
@@ -458,8 +458,8 @@ def test_set_home_as_long_and_int_then_reboot_in_place(lockstep):
     HOME_POSITION (on both links); a reboot is refused armed and, disarmed, brings the vehicle
     back in its power-on state where it stands (home there, Hold, default streams), keeping
     its parameters."""
+    from common import frames
     from sitl.app import DEFAULT_HOME
-    from sitl.model import frames
 
     api, gcs, _ = lockstep
     m = mavlink

@@ -11,6 +11,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from common import config
+from common.errors import ConfigError
 from gcs.guidance.apf import (
     APF_GOAL_FLOOR,
     APF_K_REP,
@@ -29,8 +31,6 @@ from gcs.guidance.apf import (
 from gcs.guidance.formation import formation_extent, leader_to_first_follower_distance, v_formation
 from gcs.guidance.neighbours import position_references
 from gcs.guidance.strategies import leader_obstacles, rho0_for_obstacles, uses_total
-from sitl import config
-from sitl.errors import ConfigError
 from sitl.model.params import VehicleConfig
 
 HALF_HEIGHT = VehicleConfig().airframe.half_height_m

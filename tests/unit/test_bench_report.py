@@ -11,11 +11,11 @@ import time
 
 import pytest
 
+from common.errors import ConfigError
 from gcs.bench.report import PERFORMANCE, markdown, measure, stamp, stamp_of, summarise
 from gcs.bench.suites import FAMILIES
 from gcs.cli.bench import command_line, families, parse_command
 from gcs.docs.blocks import BENCH, DOCS, blocks_of, rewrite
-from sitl.errors import ConfigError
 
 MACHINE = {"cores": 2, "cpu": "Test CPU", "python": "3.11.7", "numba": "0.68.1"}
 

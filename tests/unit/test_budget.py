@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from common.errors import ConfigError
 from gcs.mavlink.budget import RADIO_57600, budget_line, say_budget, scenario_plan
 from gcs.sim.scenario import load_scenario
-from sitl.errors import ConfigError
 
 
 def test_the_outer_rate_plan_is_the_frames_at_50_hz():

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from common.errors import ConfigError
 from gcs.bus import STATE_SIZE, DecodeError, StateFlags, VehicleState, alive_key, state_key
 from gcs.bus.codec import PROTOCOL_VERSION
 from gcs.bus.config import check_endpoint, zenoh_config
-from sitl.errors import ConfigError
 
 FLOAT_FIELDS = ("t_s", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "yaw_rad")
 

@@ -28,7 +28,7 @@ def tick_by_tick(res: ResolvedScenario) -> dict:
         veh.rates.physics_per_control,
         res.control_ticks_per_outer,
     )
-    origins = vehicle_origins(res)  # each vehicle flies in its own frame (sitl.model.origin)
+    origins = vehicle_origins(res)  # each vehicle flies in its own frame (common.origin)
     starts = np.array(sc.starts_m).reshape(n, 3) - origins
     states = np.array([hover_state(*start) for start in starts]).reshape(n, STATE_SIZE)
     phases, course = np.full(n, TAKEOFF), loop.initial_course()

@@ -9,6 +9,7 @@ import re
 import numpy as np
 import pytest
 
+from common.errors import ConfigError
 from gcs.bus.codec import VehicleState
 from gcs.bus.guard import MAX_SEQ_JUMP, RESYNC_AFTER, ZID_SIZE, StateGuard, attachment, zid_bytes
 from gcs.bus.keys import SigningKey
@@ -16,7 +17,6 @@ from gcs.guidance.formation import reparent
 from gcs.guidance.outer_loop import FORMATION, OuterLoop, obstacle_fields, tick_setpoints
 from gcs.sim.scenario import load_scenario
 from gcs.station.membership import Loss, Membership
-from sitl.errors import ConfigError
 from sitl.model.control import SP_VX
 
 KEY = "qswarm/t/vehicle/1/state"

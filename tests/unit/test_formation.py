@@ -9,6 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import config
+from common.errors import ConfigError
 from gcs.guidance.formation import (
     FormationConfig,
     formation_extent,
@@ -23,8 +25,6 @@ from gcs.guidance.formation import (
     v_formation,
     wedge,
 )
-from sitl import config
-from sitl.errors import ConfigError
 
 # Table IV as printed (16.003 is the paper's rounding of 16).
 TABLE_IV = np.array(

@@ -1,4 +1,4 @@
-"""sitl.model.frames: known values and round trips (Hypothesis)."""
+"""common.frames: known values and round trips (Hypothesis)."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl.model import frames as f
+from common import frames as f
 
 fin = st.floats(-1e4, 1e4, allow_nan=False)
 ang = st.floats(-math.pi, math.pi, allow_nan=False)

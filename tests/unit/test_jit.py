@@ -1,4 +1,4 @@
-"""sitl.jit: calls between our kernels with constant arguments compile one specialisation
+"""common.jit: calls between our kernels with constant arguments compile one specialisation
 (the literal one only where the plain types do not type), and the progress line."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import io
 import numba
 import numpy as np
 
-from sitl import jit
+from common import jit
 
 _KERNELS = '''
 def callee(data, start, n):

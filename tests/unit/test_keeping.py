@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from common import config
+from common.errors import ConfigError
 from gcs.guidance.keeping import KeepingConfig, leader_probe, setpoint_of, xy_scale, xy_scales
-from sitl import config
-from sitl.errors import ConfigError
 
 CRUISE, DT, K_ATT = 5.0, 0.02, 0.3
 

@@ -1,4 +1,4 @@
-"""sitl.mavlink.reader.FrameReader: the frames pymavlink's robust parser finds, garbage never
+"""common.mavlink.reader.FrameReader: the frames pymavlink's robust parser finds, garbage never
 fatal."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink.reader import FrameReader
+from common.mavlink.reader import FrameReader
 
 LPN, ATT = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE
 HB, ACK, TEXT = (mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,

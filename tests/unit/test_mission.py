@@ -7,6 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from gcs.guidance.outer_loop import (
     FORMATION,
     TAKEOFF,
@@ -17,7 +18,6 @@ from gcs.guidance.outer_loop import (
 )
 from gcs.sim.scenario import load_scenario
 from sitl.model.control import SP_VX, SP_YAW
-from sitl.model.frames import yaw_enu_to_ned, yaw_ned_to_enu
 
 LOOPS = {
     name: OuterLoop.from_scenario(load_scenario(name))

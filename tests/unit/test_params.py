@@ -8,8 +8,8 @@ import sys
 import pytest
 import yaml
 
-from sitl.config import CONFIG_ROOT
-from sitl.errors import ConfigError
+from common.config import CONFIG_ROOT
+from common.errors import ConfigError
 from sitl.model.params import Airframe, InnerLoop, load_vehicle
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 from sitl.faces import serial_port
 from sitl.faces.process import Trajectory
 from sitl.faces.px4 import (

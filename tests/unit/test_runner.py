@@ -8,9 +8,9 @@ import json
 
 import pytest
 
+from common.errors import ConfigError
 from gcs.sim.runner import Point, comparable, fly_point, read_results, record, run_points
 from gcs.sim.studies import grid_points
-from sitl.errors import ConfigError
 
 
 def _points(n: int) -> list[Point]:

@@ -6,12 +6,12 @@ import dataclasses
 
 import pytest
 
+from common.config import CONFIG_ROOT
+from common.errors import ConfigError
 from gcs.guidance.apf import ApfConfig
 from gcs.guidance.keeping import KeepingConfig
 from gcs.sim.scenario import load_scenario
 from gcs.sim.studies import profile_settings
-from sitl.config import CONFIG_ROOT
-from sitl.errors import ConfigError
 
 #: every designer's choice that changes the paper's method, with the paper's setting
 PAPER = {

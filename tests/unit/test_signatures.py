@@ -1,4 +1,4 @@
-"""The compiled MAVLink 2 signatures (:mod:`sitl.mavlink.signatures`) against hashlib and
+"""The compiled MAVLink 2 signatures (:mod:`common.mavlink.signatures`) against hashlib and
 pymavlink: SHA-256 of random inputs, frames pymavlink signs checked, frames the kernel signs
 accepted by pymavlink, and what a check refuses."""
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m
 
-from sitl.mavlink.framing import frame_ack
-from sitl.mavlink.signatures import check_frame, sha256, sign_frame
-from sitl.mavlink.signing import LinkSigning
+from common.mavlink.framing import frame_ack
+from common.mavlink.signatures import check_frame, sha256, sign_frame
+from common.mavlink.signing import LinkSigning
 
 KEY = bytes(range(1, 33))
 ACK = m.MAVLink_command_ack_message
@@ -74,7 +74,7 @@ def test_the_signature_takes_about_a_microsecond_or_two():
     """(Reported, not asserted: the machine may be loaded.)"""
     import time
 
-    from sitl.mavlink.signatures import signature
+    from common.mavlink.signatures import signature
 
     key, data, out = np.frombuffer(KEY, np.uint8), np.zeros(100, np.uint8), np.empty(6, np.uint8)
     signature(key, data, 0, 100, out)

@@ -18,9 +18,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink.commands import AT_END, grant_ticks
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT, END_SPLIT, TICKS_MASK
 from sitl.mavlink.server import MavlinkServer
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from common.errors import ConfigError
 from gcs.bus.keys import SigningKey
 from gcs.bus.stations import access_control, load_layout, pinned, run, station_vehicles
 from gcs.cli.run import bus_owners
-from sitl.errors import ConfigError
 
 SECRETS = {"gcs-a": b"a" * 32, "gcs-b": b"b" * 32}
 

@@ -186,7 +186,7 @@ def test_deterministic():
 
 
 # ----------------------------------------------------------------------------------------------
-# The vehicle's frames (sitl.mavlink.framing, sitl.mavlink.hotframes, sitl.mavlink.endpoint)
+# The vehicle's frames (common.mavlink.framing, sitl.mavlink.hotframes, sitl.mavlink.endpoint)
 # against pymavlink.
 
 def _random_values(cls, rng):
@@ -213,13 +213,13 @@ def _random_values(cls, rng):
 
 
 def test_fast_pack_frames_what_pymavlink_frames_for_every_message():
-    """pymavlink's payload framed by sitl.mavlink.framing: pymavlink's own frame, which
+    """pymavlink's payload framed by common.mavlink.framing: pymavlink's own frame, which
     pymavlink decodes to the values, for every message of the dialect; signed: pymavlink's."""
     import random
 
     from pymavlink.dialects.v20 import common as mavlink
 
-    from sitl.mavlink.framing import install_fast_pack
+    from common.mavlink.framing import install_fast_pack
 
     rng, n = random.Random(5), 0
     mav, ref = mavlink.MAVLink(None, 7, 1), mavlink.MAVLink(None, 7, 1)
@@ -247,8 +247,8 @@ def test_sent_frames_are_queued_and_logged_as_pymavlink_reads_them(tmp_path):
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import common as mavlink
 
+    from common.mavlink.framing import frame_ack
     from sitl.mavlink.endpoint import Endpoint
-    from sitl.mavlink.framing import frame_ack
     from sitl.mavlink.streams import API, StreamSchedule
     from sitl.mavlink.telemetry import Telemetry
 
@@ -288,8 +288,8 @@ def test_sent_frames_are_queued_and_logged_as_pymavlink_reads_them(tmp_path):
 def test_scalar_global_position_is_frames_bit_for_bit():
     import random
 
+    from common import frames
     from sitl.mavlink.telemetry import Telemetry
-    from sitl.model import frames
 
     rng = random.Random(3)
     cfg = load_vehicle()
@@ -383,7 +383,7 @@ def test_received_frames_logged_as_pymavlink_finds_them(tmp_path):
 def _hot_reference(mid: int, s: list, t_ms: int, origin, home_z: float, armed: bool):
     """The fields of hot message ``mid`` of state row ``s`` (the MAVLink definitions, NED and
     FRD on the wire), None where one does not fit its field."""
-    from sitl.model import frames
+    from common import frames
 
     f32 = np.float32
     w, x, y, z = frames.quat_enu_flu_to_ned_frd_fast(*s[6:10])
@@ -487,8 +487,8 @@ def test_hot_frames_decode_in_pymavlink_to_the_state_for_random_and_special_stat
 
 
 def test_end_tick_of_grant_params():
+    from common.mavlink.constants import END_SPLIT as END_TICK_SPLIT
     from sitl.mavlink.commands import AT_END, BAD_COUNT, BAD_END, grant_ticks
-    from sitl.mavlink.constants import END_SPLIT as END_TICK_SPLIT
 
     big = 10_000_000.0
     assert grant_ticks(7.0, 0.0, 0.0, 3) == grant_ticks(7.0, -0.0, 0.0, 3) == 7  # no end tick

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT
 from gcs.mavlink.exchange import buffers
 from gcs.mavlink.wire import (
     ANSWER,
@@ -24,7 +25,6 @@ from gcs.mavlink.wire import (
     frame_datagram,
     scan_answer,
 )
-from sitl.mavlink.constants import CMD_LOCKSTEP_GRANT
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 floats32 = st.floats(width=32)  # every float32 value, NaN and infinities included

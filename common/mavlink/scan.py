@@ -5,7 +5,7 @@
 a MAVLink 2 frame with an unknown incompatibility flag is dropped whole; a truncated frame ends
 the datagram (a UDP datagram carries whole frames: a parser that waited for the rest would only
 desynchronise; a byte stream's reader keeps it for the bytes that follow,
-:meth:`sitl.mavlink.reader.FrameReader.feed`). The ids of a table (:func:`table`: id, CRC
+:meth:`common.mavlink.reader.FrameReader.feed`). The ids of a table (:func:`table`: id, CRC
 extra, payload size) are CRC-checked (CRC-16/MCRF4XX with the message's CRC extra) when they
 come as unsigned MAVLink 2; every other frame is only delimited, for pymavlink's ``decode`` to
 check (CRC, signature). Each frame, and each run of garbage, gets a row of ``frames``
@@ -15,7 +15,7 @@ count.
 
 Who reads with it: the vehicle's standard lockstep datagram (:mod:`sitl.mavlink.fastpath`), the
 station's lockstep answer (:mod:`gcs.mavlink.wire`) and the general path of both
-(:class:`sitl.mavlink.reader.FrameReader`, which decodes the frames it found).
+(:class:`common.mavlink.reader.FrameReader`, which decodes the frames it found).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavlink.framing import CRC_SIZE, HEADER_SIZE, crc16
+from common.mavlink.framing import CRC_SIZE, HEADER_SIZE, crc16
 
 #: One row of :func:`scan`'s ``frames``: the frame's first byte and the byte after it in the
 #: datagram, message id, source system and component, status.

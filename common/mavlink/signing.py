@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.errors import ConfigError
-from sitl.mavlink.signatures import SIGN, STREAM, accept_frames, stream_row
+from common.errors import ConfigError
+from common.mavlink.signatures import SIGN, STREAM, accept_frames, stream_row
 
 KEY_SIZE = 32  #: bytes of a MAVLink 2 signing key
 #: unsigned messages a signing link still accepts (the specification's RADIO_STATUS)
@@ -80,7 +80,7 @@ def unsigned_line(who: str) -> str:
 
 class StreamTable(MutableMapping):
     """The last timestamp per stream ``(link id, system, component)``: pymavlink's
-    ``stream_timestamps`` dict, its values in the :data:`sitl.mavlink.signatures.STREAM` rows
+    ``stream_timestamps`` dict, its values in the :data:`common.mavlink.signatures.STREAM` rows
     :attr:`rows` that the compiled paths read and move on (they add no stream)."""
 
     def __init__(self, size: int = 8) -> None:
@@ -123,7 +123,7 @@ class StreamTable(MutableMapping):
     def accept(self, signing: LinkSigning, stream: int, stamp: int, frames: int) -> None:
         """``frames`` frames of ``stream`` (a key of :attr:`rows`) that compiled code checked
         accepted on the link of ``signing``, the last with timestamp ``stamp``
-        (:func:`sitl.mavlink.signatures.accept_frames`)."""
+        (:func:`common.mavlink.signatures.accept_frames`)."""
         row = stream_row(self.rows, stream)
         if row >= 0:
             accept_frames(signing.record, 0, self.rows, row, stamp, frames)
@@ -136,7 +136,7 @@ def _record_field(name: str) -> property:
 
 class LinkSigning(mavlink.MAVLinkSigning):
     """pymavlink's signing state of one link with its key, timestamp and counters in a
-    :data:`sitl.mavlink.signatures.SIGN` record (``record``: an array of one, or one row of a
+    :data:`common.mavlink.signatures.SIGN` record (``record``: an array of one, or one row of a
     larger array, that the compiled paths read and write) and its stream timestamps in a
     :class:`StreamTable`."""
 
@@ -204,7 +204,7 @@ def sign_link(conn, parser, key: bytes | None, link_id: int,
     signing state, a :class:`LinkSigning`); ``key`` None or all zero turns signing off on the
     link. ``streams``: the last timestamp per stream, one table shared by every link of one
     vehicle (None: the link's own); ``record``: where the link's state lives (a
-    :data:`sitl.mavlink.signatures.SIGN` array of one, e.g. a row of the vehicle's array of
+    :data:`common.mavlink.signatures.SIGN` array of one, e.g. a row of the vehicle's array of
     both links; None: its own)."""
     if not isinstance(conn.mav.signing, LinkSigning):
         conn.mav.signing = LinkSigning(record)

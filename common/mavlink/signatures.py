@@ -7,12 +7,12 @@ first 6 bytes of SHA-256(key + frame up to and including the timestamp) (:func:`
 :func:`check_frame` says whether a received frame's CRC and signature hold and its timestamp
 is newer than its stream's; :func:`accept_frames` moves the stream and the counters on for
 frames it accepted. The state is pymavlink's, in arrays the Python path
-(:mod:`sitl.mavlink.signing`) reads and writes too: a link's :data:`SIGN` record (key, link
+(:mod:`common.mavlink.signing`) reads and writes too: a link's :data:`SIGN` record (key, link
 id, next timestamp, pymavlink's counters) and the stream table (:data:`STREAM` rows: the last
 timestamp per (link id, system, component) stream). The compiled paths only check frames of
 streams already in the table and accept only what holds; everything else (a new stream, an
 unsigned frame, a bad signature, an old timestamp) they leave to the Python path, which
-refuses and counts it (:func:`sitl.mavlink.signing.signing_counts`).
+refuses and counts it (:func:`common.mavlink.signing.signing_counts`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from sitl.mavlink.framing import CRC_SIZE, crc16
+from common.mavlink.framing import CRC_SIZE, crc16
 
 #: A link's signing state: signing on, the key, the link id, the timestamp of the next frame
 #: sent, then pymavlink's counters (``MAVLinkSigning``) and frames refused as replayed.

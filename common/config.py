@@ -1,7 +1,7 @@
 """Typed, validated configuration: YAML mappings -> frozen dataclasses, key for key.
 
 One loader serves every config of the project (vehicle, scenario, formation). A missing or
-unknown key, or a value of the wrong type, raises :class:`~sitl.errors.ConfigError` naming the
+unknown key, or a value of the wrong type, raises :class:`~common.errors.ConfigError` naming the
 file and the dotted key, so the command line can print one line and exit with code 2.
 """
 
@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from sitl.errors import ConfigError
+from common.errors import ConfigError
 
 T = TypeVar("T")
 

@@ -445,7 +445,7 @@ def _try(warm: Callable[[], object]) -> bool:
     return True
 
 
-_CHILD = "import sys; from sitl.jit import main; sys.exit(main(sys.argv[1:]))"
+_CHILD = "import sys; from common.jit import main; sys.exit(main(sys.argv[1:]))"
 
 
 def main(argv: list[str]) -> int:

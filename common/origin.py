@@ -10,14 +10,14 @@ A ground station maps each vehicle into the scenario's frame (its own geodetic o
 :func:`origin_offset`: the ENU position of the vehicle's origin in that frame. The SITL
 vehicle, the station and the in-process engine all call these functions on the same integers,
 so they get the same offsets to the bit. The projection is
-:func:`sitl.model.frames.global_to_local_enu` (equirectangular tangent plane).
+:func:`common.frames.global_to_local_enu` (equirectangular tangent plane).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sitl.model.frames import global_to_local_enu, local_enu_to_global
+from common.frames import global_to_local_enu, local_enu_to_global
 
 Origin = tuple[int, int, int]  #: latitude, longitude [1e-7 deg], altitude AMSL [mm]
 

@@ -1,7 +1,7 @@
 """Decode the MAVLink frames of one UDP datagram or of a byte stream, only the ones a reader
 uses.
 
-:func:`sitl.mavlink.scan.scan` delimits the frames (exactly as pymavlink's robust parser does)
+:func:`common.mavlink.scan.scan` delimits the frames (exactly as pymavlink's robust parser does)
 and CRC-checks the ``fields`` ids; a :class:`FrameReader` then decodes what its caller wants:
 
 * ``fields`` ids (messages made only of scalar fields, e.g. LOCAL_POSITION_NED, ATTITUDE):
@@ -31,7 +31,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.mavutil import UDP_MAX_PACKET_LEN
 
-from sitl.mavlink import scan
+from common.mavlink import scan
 
 #: One frame of a datagram: (message id, source system, source component, body). The body is
 #: a tuple of field values (``fields`` ids), a pymavlink message (``messages`` ids) or None
@@ -111,8 +111,8 @@ class FrameReader:
         self._partial = b""
 
     def decode(self, data: bytes, rows: list, raw: list[bytes] | None = None) -> list[Frame]:
-        """The frames of ``data`` that :func:`sitl.mavlink.scan.scan` found (``rows``: its
-        rows' values in :data:`sitl.mavlink.scan.FRAME`'s order, with this reader's table), as
+        """The frames of ``data`` that :func:`common.mavlink.scan.scan` found (``rows``: its
+        rows' values in :data:`common.mavlink.scan.FRAME`'s order, with this reader's table), as
         :meth:`read` gives them."""
         out: list[Frame] = []
         kinds, bad, ok = self._kind, scan.BAD, scan.OK
