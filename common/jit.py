@@ -2,9 +2,9 @@
 
 **The cache.** numba files a cached kernel under a folder named from the absolute path of its
 source file, so a second clone of the same commit (another path) compiles everything again.
-:func:`install` (called by :mod:`sitl` before numba is imported) registers
-:class:`ContentLocator` with numba's caching machinery: a kernel of ``sitl`` or ``gcs`` is
-filed under ``NUMBA_CACHE_DIR/<module name>`` (the folder :mod:`sitl` names after a hash of
+:func:`install` (called by :mod:`common` before numba is imported) registers
+:class:`ContentLocator` with numba's caching machinery: a kernel of :data:`PACKAGES` is
+filed under ``NUMBA_CACHE_DIR/<module name>`` (the folder :mod:`common` names after a hash of
 every kernel source file) and its freshness stamp is the SHA-256 of its source file. Any clone
 of the same sources, at any path and with any mtimes, loads what another compiled. Writes to
 a kernel's cache index are serialised with a file lock, so processes that compile at the same
@@ -16,7 +16,7 @@ caches as it always does.
 (``read_frame(data, 0, ...)``) is compiled by numba for that literal value, once per distinct
 constant: a case I run compiled the frame packer ``sitl.mavlink.hotframes.frame_payload`` nine
 times and 81 kernels in all. For kernels of
-``sitl`` and ``gcs`` the dispatcher first types such a call with the constants' plain types
+:data:`PACKAGES` the dispatcher first types such a call with the constants' plain types
 (``int64``), and uses the literal only if that does not type (60 kernels in all). The
 kernel's code is the same for every value; LLVM still sees the constant where it inlines the
 call.
@@ -45,8 +45,9 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-#: packages whose kernels use the content-keyed cache and the plain-typed calls
-PACKAGES = ("sitl", "gcs")
+#: packages whose kernels use the content-keyed cache and the plain-typed calls (and whose
+#: kernel sources key the cache folder, :mod:`common`)
+PACKAGES = ("common", "sitl", "gcs")
 
 #: compile events and seconds of a role with an empty cache on one core of the 2-core
 #: development machine: the estimate shown before a role's first compile on a machine that
@@ -263,7 +264,7 @@ def counting_compiles(on_compile: Callable[[int], None] | None = None,
 
 
 def cache_dir() -> Path:
-    """This version's numba cache folder (set by :mod:`sitl`)."""
+    """This version's numba cache folder (set by :mod:`common`)."""
     return Path(os.environ["NUMBA_CACHE_DIR"])
 
 

@@ -1,5 +1,6 @@
-"""The one table of every numba kernel of ``sitl`` and ``gcs``: which roles call it and which
-sample calls compile it; :func:`warm` compiles (or loads) every kernel of a role from it.
+"""The one table of every numba kernel of ``common``, ``sitl`` and ``gcs``: which roles call
+it and which sample calls compile it; :func:`warm` compiles (or loads) every kernel of a role
+from it.
 
 A role is the set of kernels one part of a run calls: ``vehicle`` (a ``qswarm sitl``
 process), ``face`` (a firmware face process, :mod:`sitl.faces`), ``station`` (a ground

@@ -32,9 +32,9 @@ print(json.dumps({"compiled": n[0], "cache": os.environ["NUMBA_CACHE_DIR"]}))
 
 
 def _copy_sources(to: Path) -> Path:
-    """``sitl``, ``gcs`` and ``configs`` copied without their metadata (new mtimes) and
+    """``common``, ``sitl``, ``gcs`` and ``configs`` copied without their metadata (new mtimes) and
     without bytecode."""
-    for tree in ("sitl", "gcs", "configs"):
+    for tree in ("common", "sitl", "gcs", "configs"):
         shutil.copytree(REPO / tree, to / tree, copy_function=shutil.copy,
                         ignore=shutil.ignore_patterns("__pycache__"))
     return to

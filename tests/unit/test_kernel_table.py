@@ -1,5 +1,6 @@
-"""The kernel table (:data:`sitl.warmups.KERNELS`) holds every numba kernel of ``sitl`` and
-``gcs``, each with a role and a sample call that exists; the vehicle's stay in ``sitl``."""
+"""The kernel table (:data:`sitl.warmups.KERNELS`) holds every numba kernel of ``common``,
+``sitl`` and ``gcs``, each with a role and a sample call that exists; the vehicle's stay in
+``common`` and ``sitl``."""
 
 from __future__ import annotations
 
@@ -8,15 +9,17 @@ import pkgutil
 
 from numba.core.registry import CPUDispatcher
 
+import common
 import gcs
 import sitl
 from sitl.warmups import KERNELS, ROLES, VEHICLE, _resolve, samples
 
 
 def _kernels() -> set[str]:
-    """Every ``@njit`` kernel defined in a module of ``sitl`` or ``gcs`` (``module.name``)."""
+    """Every ``@njit`` kernel defined in a module of ``common``, ``sitl`` or ``gcs``
+    (``module.name``)."""
     found = set()
-    for package in (sitl, gcs):
+    for package in (common, sitl, gcs):
         for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
             if info.name.endswith("__main__"):  # (runs its command line)
                 continue
@@ -46,4 +49,5 @@ def test_every_row_has_known_roles_and_sample_calls_that_exist():
 
 def test_a_vehicle_warms_from_sitl_alone():
     assert all(t.startswith("sitl.") for t in samples(VEHICLE))
-    assert all(name.startswith("sitl.") for name, roles in KERNELS.items() if VEHICLE in roles)
+    assert all(name.startswith(("common.", "sitl."))
+               for name, roles in KERNELS.items() if VEHICLE in roles)
