@@ -88,12 +88,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.jit import compile_kernels
     from sitl.mavlink.parameters import PARAM_INDEX, ParamError, set_param
     from sitl.mavlink.server import MavlinkServer
     from sitl.model.params import load_vehicle
     from sitl.vehicle.clock import LockstepClock, RealtimeClock
     from sitl.vehicle.vehicle import Vehicle
+    from sitl.warming import compile_kernels
 
     if not 0 <= args.instance < 10000:
         raise ConfigError("--instance", str(args.instance), "must be in 0..9999")

@@ -101,8 +101,8 @@ def _compile_first(args: argparse.Namespace) -> None:
     ``compare``, ``sweep``, ``study`` and ``departures`` (the in-process engine's, once here
     rather than in every worker process: the workers load them from the cache)."""
     if args.command in ("compare", "sweep", "study", "departures"):
-        from common.jit import compile_kernels
         from gcs.sim.scenario import load_scenario
+        from sitl.warming import compile_kernels
         from sitl.warmups import ENGINE, METRICS
 
         res = load_scenario(getattr(args, "scenario", "case1_big_obstacle"), args.overrides)

@@ -22,7 +22,6 @@ import time
 from contextlib import ExitStack
 
 from common.errors import ConfigError
-from common.jit import compile_kernels
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
 from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
@@ -37,6 +36,7 @@ from gcs.mavlink.budget import say_budget
 from gcs.sim.scenario import ResolvedScenario, check_mavlink_fleet
 from gcs.sim.studies import STRATEGIES
 from sitl.app import API_BASE_PORT, GCS_PORT
+from sitl.warming import compile_kernels
 from sitl.warmups import ENGINE, METRICS, STATION, VEHICLE
 
 

@@ -12,7 +12,6 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from common.errors import ConfigError
-from common.jit import compile_kernels
 from gcs.cli.args import (
     add_scenario_overrides,
     add_scheduling_arguments,
@@ -22,6 +21,7 @@ from gcs.cli.args import (
 )
 from gcs.sim.scenario import check_mavlink_fleet
 from sitl.app import API_BASE_PORT, GCS_PORT
+from sitl.warming import compile_kernels
 from sitl.warmups import VEHICLE
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 
 from common.errors import ConfigError
-from common.jit import compile_kernels, is_compiled
+from common.jit import is_compiled
+from sitl.warming import compile_kernels
 from sitl.warmups import ROLES, VEHICLE, warm
 
 

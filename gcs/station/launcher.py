@@ -28,7 +28,6 @@ from pathlib import Path
 
 import zenoh
 
-from common.jit import compile_kernels
 from common.launch import reserve_udp_ports, sitl_command
 from common.mavlink.signing import read_key_file, write_key_file
 from gcs.bus import Bus, zenoh_config
@@ -42,6 +41,7 @@ from gcs.station.scheduling import schedule_run
 from gcs.station.takeover import bring_up
 from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
 from sitl.app import GCS_PORT
+from sitl.warming import compile_kernels
 from sitl.warmups import VEHICLE
 
 #: a vehicle process must send its first heartbeat within this, plus CONNECT_PER_VEHICLE_S per

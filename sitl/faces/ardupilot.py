@@ -156,8 +156,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from common.jit import compile_kernels
     from sitl.model.params import load_vehicle
+    from sitl.warming import compile_kernels
     from sitl.warmups import FACE
 
     if not math.isfinite(args.heading_deg):
