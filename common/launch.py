@@ -3,8 +3,8 @@
 :func:`sitl_process` is a context manager over one ``python -m sitl`` child that is always
 stopped on exit (SIGTERM, then SIGKILL after 3 s); ports come from the OS
 (:func:`free_udp_port`, :func:`free_tcp_port`) so parallel runs never collide. The fixed PX4
-convention (API port 14540 + instance, GCS port 14550, sysid instance + 1) lives in
-:mod:`sitl.app`.
+convention's ports (:data:`API_BASE_PORT` + instance, :data:`GCS_PORT`) are here, for the
+vehicle's defaults and the ground station's; its sysid (instance + 1) is :mod:`sitl.app`'s.
 """
 
 from __future__ import annotations
@@ -19,6 +19,9 @@ from collections.abc import Collection, Iterator
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+
+API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 convention)
+GCS_PORT = 14550  #: ground-control link remote port, shared by all vehicles
 
 
 def free_udp_port() -> int:

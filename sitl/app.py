@@ -25,11 +25,10 @@ import time
 from pathlib import Path
 
 from common.errors import ConfigError
+from common.launch import API_BASE_PORT, GCS_PORT
 from sitl.claim import claim_link
 from sitl.warmups import VEHICLE
 
-API_BASE_PORT = 14540  #: API link remote port = API_BASE_PORT + instance (PX4 convention)
-GCS_PORT = 14550  #: ground-control link remote port, shared by all vehicles
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  #: PX4's SITL default (Zurich), never 0/0
 SELECT_MAX_S = 0.05  #: the loop wakes at least this often (stop latency)
 HOUSEKEEPING_S = 0.05  #: presence heartbeat and parent checks at most this often

@@ -22,6 +22,7 @@ import time
 from contextlib import ExitStack
 
 from common.errors import ConfigError
+from common.launch import API_BASE_PORT, GCS_PORT
 from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
 from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
@@ -35,7 +36,6 @@ from gcs.cli.args import (
 from gcs.mavlink.budget import say_budget
 from gcs.sim.scenario import ResolvedScenario, check_mavlink_fleet
 from gcs.sim.studies import STRATEGIES
-from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.warming import compile_kernels
 from sitl.warmups import ENGINE, METRICS, STATION, VEHICLE
 

@@ -12,6 +12,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from common.errors import ConfigError
+from common.launch import API_BASE_PORT, GCS_PORT
 from gcs.cli.args import (
     add_scenario_overrides,
     add_scheduling_arguments,
@@ -20,7 +21,6 @@ from gcs.cli.args import (
     sysid_list,
 )
 from gcs.sim.scenario import check_mavlink_fleet
-from sitl.app import API_BASE_PORT, GCS_PORT
 from sitl.warming import compile_kernels
 from sitl.warmups import VEHICLE
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import zenoh
 
-from common.launch import reserve_udp_ports, sitl_command
+from common.launch import GCS_PORT, reserve_udp_ports, sitl_command
 from common.mavlink.signing import read_key_file, write_key_file
 from gcs.bus import Bus, zenoh_config
 from gcs.mavlink.budget import say_budget
@@ -40,7 +40,6 @@ from gcs.station.loop import Clock, ClockReport, fly_station
 from gcs.station.scheduling import schedule_run
 from gcs.station.takeover import bring_up
 from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
-from sitl.app import GCS_PORT
 from sitl.warming import compile_kernels
 from sitl.warmups import VEHICLE
 
