@@ -23,7 +23,7 @@ setpoints are float32 on the wire (LOCAL_POSITION_NED, SET_POSITION_TARGET_LOCAL
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from numba import njit
@@ -32,13 +32,14 @@ from common.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from gcs.guidance import apf, keeping, neighbours, strategies
 from gcs.guidance.envelope import CLAMP_KINDS, bounded_setpoint, bounded_step, envelope_array
 from gcs.guidance.formation import (
+    FormationConfig,
     formation_extent,
     guidance_points,
     ideal_positions,
     leader_to_first_follower_distance,
 )
-from gcs.sim.scenario import ResolvedScenario
 from sitl.model.control import SETPOINT_SIZE, SP_VX, SP_YAW
+from sitl.model.params import VehicleConfig
 
 TAKEOFF, FORMATION = 0, 1
 PHASE_NAMES = ("takeoff", "formation")
@@ -47,6 +48,17 @@ PHASE_NAMES = ("takeoff", "formation")
 def wire(values: np.ndarray | float) -> np.ndarray:
     """Round float64 values through float32, as MAVLink's position/setpoint fields do."""
     return np.asarray(values, dtype=np.float64).astype(np.float32).astype(np.float64)
+
+
+class Flight(Protocol):
+    """What the outer loop reads of a resolved scenario (the engine's and the stations'
+    :class:`gcs.sim.scenario.ResolvedScenario` is one): of ``scenario`` its ``apf``,
+    ``keeping``, ``envelope``, ``mission``, ``starts_m``, ``outer_hz`` and
+    ``obstacle_array()``; the ``formation``; the ``vehicle``'s airframe and inner loop."""
+
+    scenario: Any
+    formation: FormationConfig
+    vehicle: VehicleConfig
 
 
 class OuterLoop(NamedTuple):
@@ -79,7 +91,7 @@ class OuterLoop(NamedTuple):
     clamps: np.ndarray
 
     @classmethod
-    def from_scenario(cls, res: ResolvedScenario) -> OuterLoop:
+    def from_scenario(cls, res: Flight) -> OuterLoop:
         sc, form = res.scenario, res.formation
         return cls(
             params=sc.apf.as_array(res.vehicle.airframe.half_height_m),
@@ -134,7 +146,7 @@ class OuterLoop(NamedTuple):
         return float(np.linalg.norm(leader - self.target)) <= self.arrive_radius_m
 
 
-def _takeoff_points(res: ResolvedScenario) -> np.ndarray:
+def _takeoff_points(res: Flight) -> np.ndarray:
     """(N, 3) takeoff points: each start raised to ``mission.takeoff_alt_m``."""
     sc = res.scenario
     takeoff = np.array(sc.starts_m, dtype=np.float64).reshape(-1, 3)
@@ -142,7 +154,7 @@ def _takeoff_points(res: ResolvedScenario) -> np.ndarray:
     return takeoff
 
 
-def obstacle_fields(res: ResolvedScenario, obstacles: np.ndarray) -> dict:
+def obstacle_fields(res: Flight, obstacles: np.ndarray) -> dict:
     """The :class:`OuterLoop` fields that depend on the obstacles, for ``obstacles`` (M, 4):
     ``obstacles``, ``rho0`` (the strategy's, :func:`gcs.guidance.strategies.rho0_for_obstacles`),
     the leader's view (:func:`gcs.guidance.strategies.leader_obstacles`) and the
