@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from gcs.sim.runner import Point, record, run_points
-from gcs.sim.scenario import PAPER_RUNS
+from gcs.sim.scenario import PAPER_RUNS, load_scenario
 from gcs.sim.studies import (
     STRATEGIES,
     departure_points,
@@ -272,10 +272,26 @@ def fidelity(runs: Runs) -> str:
 
 
 def link_plans(_runs: Runs) -> str:
-    """The traffic per vehicle each way the station plans (:mod:`gcs.mavlink.budget`)."""
-    from gcs.mavlink.budget import plans_markdown
+    """The table of docs/ground-station.md: the traffic per vehicle each way the station plans
+    (:mod:`gcs.mavlink.budget`) for case I on the outer-loop rates (loopback) and on
+    :data:`~gcs.mavlink.budget.RADIO_57600`, realtime and lockstep, unsigned and signed."""
+    from gcs.mavlink.budget import RADIO_57600, scenario_plan
 
-    return plans_markdown()
+    budget = load_scenario("case1_big_obstacle", list(RADIO_57600)).scenario.link.budget_bytes_s
+    lines = ["| plan | clock | signed | telemetry, setpoints | up B/s | down B/s "
+             f"| within {budget:g} B/s |", "|---|---|---|---|---|---|---|"]
+    for title, overrides in (("outer rate (default)", ()), ("radio", RADIO_57600)):
+        sc = load_scenario("case1_big_obstacle", list(overrides)).scenario
+        rates = (f"{sc.link.rate_of('telemetry_hz', sc.outer_hz):g} Hz, "
+                 f"{sc.link.rate_of('setpoint_hz', sc.outer_hz):g} Hz")
+        for lockstep in (False, True):
+            for signed in (False, True):
+                p = scenario_plan(sc, lockstep, signed)
+                fits = "yes" if max(p.up_bytes_s, p.down_bytes_s) <= budget else "no"
+                lines.append(f"| {title} | {'lockstep' if lockstep else 'realtime'} "
+                             f"| {'yes' if signed else 'no'} | {rates} | {p.up_bytes_s:.0f} "
+                             f"| {p.down_bytes_s:.0f} | {fits} |")
+    return "\n".join(lines)
 
 
 #: block name -> generator

@@ -99,26 +99,3 @@ def say_budget(scenario, lockstep: bool, signed: bool) -> None:
     line = budget_line(scenario, lockstep, signed)
     if line is not None:
         print(line, file=sys.stderr, flush=True)
-
-
-def plans_markdown() -> str:
-    """The table of docs/ground-station.md: the plan per vehicle each way of case I on the
-    outer-loop rates (loopback) and on :data:`RADIO_57600`, realtime and lockstep, unsigned
-    and signed."""
-    from gcs.sim.scenario import load_scenario
-
-    budget = load_scenario("case1_big_obstacle", list(RADIO_57600)).scenario.link.budget_bytes_s
-    lines = ["| plan | clock | signed | telemetry, setpoints | up B/s | down B/s "
-             f"| within {budget:g} B/s |", "|---|---|---|---|---|---|---|"]
-    for title, overrides in (("outer rate (default)", ()), ("radio", RADIO_57600)):
-        sc = load_scenario("case1_big_obstacle", list(overrides)).scenario
-        rates = (f"{sc.link.rate_of('telemetry_hz', sc.outer_hz):g} Hz, "
-                 f"{sc.link.rate_of('setpoint_hz', sc.outer_hz):g} Hz")
-        for lockstep in (False, True):
-            for signed in (False, True):
-                p = scenario_plan(sc, lockstep, signed)
-                fits = "yes" if max(p.up_bytes_s, p.down_bytes_s) <= budget else "no"
-                lines.append(f"| {title} | {'lockstep' if lockstep else 'realtime'} "
-                             f"| {'yes' if signed else 'no'} | {rates} | {p.up_bytes_s:.0f} "
-                             f"| {p.down_bytes_s:.0f} | {fits} |")
-    return "\n".join(lines)
