@@ -39,6 +39,16 @@ def _font_cache() -> None:
     import matplotlib.font_manager  # (builds or loads the cache)
 
 
+@pytest.fixture(scope="session")
+def warm_kernels() -> None:
+    """Every role's kernels compiled (``qswarm warm``), as on a vehicle host or companion
+    computer whose image ran it: layouts that start many processes at once, each waiting for
+    the others within its own time-outs, do not share a fresh machine's first compile."""
+    import sys
+
+    subprocess.run([sys.executable, "-m", "gcs", "warm"], check=True, timeout=900)
+
+
 @pytest.fixture(autouse=True)
 def _sockets_and_processes_need_the_integration_marker(request, monkeypatch):
     if request.node.get_closest_marker("integration") is not None:

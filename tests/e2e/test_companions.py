@@ -75,7 +75,7 @@ def fly_companions(folder: Path, env: dict[str, str], **kwargs):
 
 
 @pytest.fixture
-def namespaces():
+def namespaces(warm_kernels):
     why = unavailable()
     if why is not None:
         pytest.skip(f"no network namespaces: {why}")

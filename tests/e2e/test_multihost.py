@@ -29,7 +29,7 @@ REALTIME_SPEED = "3"
 
 
 @pytest.fixture(autouse=True)
-def _namespaces():
+def _namespaces(warm_kernels):
     why = unavailable()
     if why is not None:
         pytest.skip(f"no network namespaces: {why}")
