@@ -2,10 +2,11 @@
 on the machine), but every suite of ``qswarm bench`` has one block in docs/performance.md,
 each block carries its stamp (:data:`gcs.bench.report.STAMP_KEYS`) and a table, the command
 it names is one ``qswarm bench``'s parser takes and rewrites that block, and no other page
-of README.md and docs/ holds a bench block."""
+of README.md and docs/ holds a bench block or a "Measured" heading (:data:`MEASURED`)."""
 
 from __future__ import annotations
 
+import re
 import shlex
 from pathlib import Path
 
@@ -14,9 +15,13 @@ from gcs.bench.report import PERFORMANCE, STAMP_KEYS, stamp_of
 from gcs.bench.suites import SUITES
 from gcs.docs.blocks import BENCH, Block, blocks_of, doc_files
 
+#: a Markdown heading that opens a section of measured figures, which only PERFORMANCE holds
+MEASURED = re.compile(r"^#{1,6} +measured\b.*$", re.I | re.M)
+
 
 def problems(root: Path) -> list[str]:
-    """One line per fault of the bench blocks of the docs at ``root`` (none: all is well)."""
+    """One line per fault of the bench blocks and the measured headings of the docs at
+    ``root`` (none: all is well)."""
     found = []
     page = root / PERFORMANCE
     for path in doc_files(root):
@@ -29,6 +34,8 @@ def problems(root: Path) -> list[str]:
         if path != page:
             found += [f"{where}: bench block {b.name}: timing figures belong in {PERFORMANCE}"
                       for b in blocks]
+            found += [f"{where}: heading '{m.group(0)}': measured figures belong in "
+                      f"{PERFORMANCE}" for m in MEASURED.finditer(path.read_text())]
             continue
         names = [b.name for b in blocks]
         found += [f"{where}: {names.count(s)} bench blocks {s} (one each: "

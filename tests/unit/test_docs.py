@@ -1,7 +1,7 @@
 """The docs: the equation table names, for each equation, a file whose code carries its
 marker; every generated block matches what its runs give; every bench block of
-docs/performance.md is there, stamped, with a command ``qswarm bench`` takes; the README's
-structure."""
+docs/performance.md is there, stamped, with a command ``qswarm bench`` takes, and no other
+page has one or a "Measured" heading; the README's structure."""
 
 from __future__ import annotations
 
@@ -134,6 +134,18 @@ def test_a_missing_block_a_missing_stamp_line_and_a_block_elsewhere_are_named(tm
         "docs/performance.md: 0 bench blocks multihost (one each: "
         "<!-- qswarm bench: multihost --> ... <!-- /qswarm bench -->)",
         "docs/performance.md: bench block model: no stamp line '- date: ...'",
+    ]
+
+
+def test_a_measured_heading_outside_performance_md_is_named(tmp_path):
+    _docs(tmp_path, "# P\n## Measured\n" + _all_stamped(),
+          readme="# R\n## Measured here\ntext\n## What is measured\n")
+    (tmp_path / "docs/bus.md").write_text("# Bus\n### measured latency\n")
+    assert problems(tmp_path) == [
+        "README.md: heading '## Measured here': measured figures belong in "
+        "docs/performance.md",
+        "docs/bus.md: heading '### measured latency': measured figures belong in "
+        "docs/performance.md",
     ]
 
 
