@@ -221,6 +221,42 @@ def departures(runs: Runs) -> str:
     return departures_markdown(departure_rows(runs.records(departure_points())))
 
 
+def departure_effects(runs: Runs) -> str:
+    """Each designer's choice switched to the paper's alone against the default, over the
+    seven paper runs of :func:`departures`: collisions (which runs), the change of arrival
+    and of minimum clearance (least to most), the index after form-up (lowest to highest)."""
+    rows = departure_rows(runs.records(departure_points()))
+    default = rows[0]["runs"]
+    names = [f"{c.split('_')[0]} {s}" for c, s in PAPER_RUNS]
+    lines = ["| switched to the paper's | collisions | arrival vs default [s] "
+             "| min clearance vs default [m] | index after form-up [m] |", "|---" * 5 + "|"]
+    for row in rows[1:]:
+        pairs = [(n, d, r) for n, d, r in zip(names, default, row["runs"], strict=True)
+                 if "error" not in r and "error" not in d]
+        hit = [f"{r['collisions']} ({n})" for n, _, r in pairs if r["collisions"]]
+        late = [r["time_to_target_s"] - d["time_to_target_s"] for _, d, r in pairs
+                if r["reached"] and d["reached"]]
+        missed = sum(1 for _, _, r in pairs if not r["reached"])
+        arrival = _spread(late, 0, signed=True) + (f"; {missed} not arrived" if missed else "")
+        clearance = _spread([r["min_clearance_m"] - d["min_clearance_m"] for _, d, r in pairs],
+                            1, signed=True)
+        formed = [r["after_form_up"] for _, _, r in pairs if r["after_form_up"] is not None]
+        index = _spread(formed, 3) + (f"; {len(pairs) - len(formed)} never formed up"
+                                      if len(formed) < len(pairs) else "")
+        lines.append(f"| `{row['variant']}` | {', '.join(hit) or '0'} | {arrival} "
+                     f"| {clearance} | {index} |")
+    return "\n".join(lines)
+
+
+def _spread(values: Sequence[float], digits: int, signed: bool = False) -> str:
+    """``least .. most`` of ``values`` (one value alone; ``-`` for none)."""
+    if not values:
+        return "-"
+    fmt = f"{{:{'+' if signed else ''}.{digits}f}}"
+    low, high = (fmt.format(round(v, digits) + 0.0) for v in (min(values), max(values)))
+    return low if low == high else f"{low} .. {high}"
+
+
 def paper_profile(runs: Runs) -> str:
     """The paper profile flown until it arrives, and with our reference velocity kept."""
     variants = (PAPER_PROFILE_LONG,
@@ -303,6 +339,7 @@ GENERATORS: dict[str, Callable[[Runs], str]] = {
     "table-x-drift": table_x_drift,
     "table-xi": table_xi,
     "departures": departures,
+    "departure-effects": departure_effects,
     "paper-profile": paper_profile,
     "monte-carlo": monte_carlo,
     "link-plans": link_plans,
