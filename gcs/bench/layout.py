@@ -78,9 +78,10 @@ class LayoutRun:
             s = self.summaries.get(station)
             if s is None:
                 return f"{station} wrote no summary: {self.logs.get(station, '')[-1500:]}"
-            if s["exit"] != 0 or not s["reached_target"] or s["collisions"]:
-                return (f"{station}: exit {s['exit']}, reached {s['reached_target']}, "
-                        f"collisions {s['collisions']}")
+            if s["exit"] != 0 or not s.get("reached_target") or s.get("collisions", 1):
+                return (f"{station}: exit {s['exit']}, reached {s.get('reached_target')}, "
+                        f"collisions {s.get('collisions')}, {s.get('reason', 'completed')}: "
+                        f"{self.logs.get(station, '')[-1500:]}")
         return None
 
     def cpu_between(self, t0: float, t1: float) -> dict[str, float]:

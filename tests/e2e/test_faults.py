@@ -344,15 +344,19 @@ def _fly_through(res, relay, clock: str = "lockstep", speed: float = 1.0) -> tup
     station_ports = free_udp_ports(len(sysids))
     sc = res.scenario
     with ExitStack() as stack:
+        # (the station's ports bound first: a relay's own sockets, bound to port 0, cannot
+        # be handed one of them)
+        links = [stack.enter_context(VehicleLink(
+            f"udpin:127.0.0.1:{port}", sysid=sysid, timeout=60.0, frame_origin=sc.origin,
+            rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz), wait=False,
+            heartbeat_s=None if clock == "lockstep" else 1.0))
+            for port, sysid in zip(station_ports, sysids, strict=True)]
         relays = [stack.enter_context(relay(port, k)) for k, port in enumerate(station_ports)]
         t0 = time.monotonic()
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
                        f"udpout:127.0.0.1:{free_udp_port()}", clock, speed)
-        links = [stack.enter_context(VehicleLink(
-            f"udpin:127.0.0.1:{port}", sysid=sysid, timeout=60.0, frame_origin=sc.origin,
-            rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz),
-            heartbeat_s=None if clock == "lockstep" else 1.0))
-            for port, sysid in zip(station_ports, sysids, strict=True)]
+        for link in links:
+            link.connect(60.0)
         wait_ready(links, say=lambda _line: None)  # (each vehicle's origin read)
         bus = stack.enter_context(Bus(zenoh_config(), swarm="faulty", own=sysids,
                                       time_base="sim" if clock == "lockstep" else "wall"))
