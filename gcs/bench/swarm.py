@@ -102,15 +102,22 @@ def bench_swarm(families: Collection[str] = tuple(FAMILIES["swarm"])) -> list[di
 
 def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None = None,
                 scheduling: str | None = None) -> dict:
-    """One flight (module docstring); a flight that ended before it flew a row (the station
-    says why on stderr) is a row with ``completed`` false, the suite's other rows kept."""
+    """One flight (module docstring); a flight that ended early or before it flew a row (the
+    station says why on stderr) is a row with ``completed`` false, the suite's other rows
+    kept."""
     marks: list[tuple[float, float, float, tuple]] = []  # station, vehicles CPU [s], sim [s]
 
     def progress(sim_s: float, _distance_m: float) -> None:
         marks.append((time.process_time(), _vehicles_cpu_s(), sim_s, _cpu_ticks()))
 
-    flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
-                              swarm="bench", scheduling=scheduling, idle_cpus=idle_cpus)
+    from gcs.station.loop import FlightInterruptedError
+
+    try:
+        flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
+                                  swarm="bench", scheduling=scheduling, idle_cpus=idle_cpus)
+    except FlightInterruptedError as exc:  # (e.g. realtime past the machine's capacity)
+        return {"name": name, "n_vehicles": res.n_vehicles, "completed": False,
+                "error": f"the flight ended early: {exc.reason}"}
     if len(flight.t_s) == 0 or not marks:
         return {"name": name, "n_vehicles": res.n_vehicles, "completed": False,
                 "error": "the flight ended before its first row"}
