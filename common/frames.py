@@ -197,20 +197,35 @@ def euler_enu_flu_to_ned_frd(roll_rad: float, pitch_rad: float, yaw_rad: float):
     return roll_rad, -pitch_rad, yaw_enu_to_ned(yaw_rad)
 
 
+RAD_TO_DEG = 180.0 / math.pi  #: radians -> degrees (math.degrees and np.degrees multiply by it)
+
+
+def metres_per_radian_lon(origin_lat_deg: float) -> float:
+    """Metres east per radian of longitude on the tangent plane at ``origin_lat_deg``."""
+    return EARTH_RADIUS_M * math.cos(math.radians(origin_lat_deg))
+
+
+@register_jitable
+def enu_to_geodetic(east, north, up, lat0: float, lon0: float, alt0: float,
+                    m_per_rad_lon: float):
+    """ENU [m] (scalars or arrays) -> ``(lat_deg, lon_deg, alt_m)`` on the equirectangular
+    tangent plane at the origin ``lat0, lon0, alt0`` (``m_per_rad_lon``:
+    :func:`metres_per_radian_lon` of ``lat0``): ``lat = lat0 + north / R``,
+    ``lon = lon0 + east / (R cos lat0)``, ``alt = alt0 + up``. The one implementation; compiled
+    code (the hot telemetry) calls it too."""
+    return (lat0 + north / EARTH_RADIUS_M * RAD_TO_DEG,
+            lon0 + east / m_per_rad_lon * RAD_TO_DEG, alt0 + up)
+
+
 def local_enu_to_global(
     enu_m, origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float
 ) -> np.ndarray:
-    """Local ENU [m] -> ``[lat_deg, lon_deg, alt_m]`` (equirectangular tangent plane).
-
-    ``lat = lat0 + north / R``, ``lon = lon0 + east / (R cos lat0)``, ``alt = alt0 + up``;
-    ``alt`` is above mean sea level when ``origin_alt_m`` is.
-    """
+    """Local ENU [m] -> ``[lat_deg, lon_deg, alt_m]`` (:func:`enu_to_geodetic`); ``alt`` is
+    above mean sea level when ``origin_alt_m`` is."""
     v = np.asarray(enu_m, dtype=np.float64)
-    lat = origin_lat_deg + np.degrees(v[..., 1] / EARTH_RADIUS_M)
-    lon = origin_lon_deg + np.degrees(
-        v[..., 0] / (EARTH_RADIUS_M * math.cos(math.radians(origin_lat_deg)))
-    )
-    return np.stack([lat, lon, origin_alt_m + v[..., 2]], axis=-1)
+    geo = enu_to_geodetic(v[..., 0], v[..., 1], v[..., 2], origin_lat_deg, origin_lon_deg,
+                          origin_alt_m, metres_per_radian_lon(origin_lat_deg))
+    return np.stack(geo, axis=-1)
 
 
 def global_to_local_enu(

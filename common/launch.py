@@ -1,6 +1,6 @@
 """Start SITL vehicle processes and pick free local ports (tests, benchmarks, launchers).
 
-:func:`sitl_process` is a context manager over one ``python -m sitl`` child that is always
+:func:`sitl_process` is a context manager over one ``qswarm sitl`` child that is always
 stopped on exit (SIGTERM, then SIGKILL after 3 s); ports come from the OS
 (:func:`free_udp_port`, :func:`free_tcp_port`) so parallel runs never collide. The fixed PX4
 convention's ports (:data:`API_BASE_PORT` + instance, :data:`GCS_PORT`) are here, for the
@@ -81,7 +81,7 @@ def free_tcp_port() -> int:
 def sitl_process(api_port: int, gcs_port: int, *extra: str, sysid: int = 1,
                  instance: int = 0, log_dir: str | None = None,
                  env: dict | None = None) -> Iterator[subprocess.Popen]:
-    """Start ``python -m sitl`` sending to the given local UDP ports; always stopped at exit.
+    """Start ``qswarm sitl`` sending to the given local UDP ports; always stopped at exit.
 
     ``extra`` are more command-line arguments (e.g. ``"--clock", "lockstep"``).
     """
@@ -96,10 +96,10 @@ def sitl_process(api_port: int, gcs_port: int, *extra: str, sysid: int = 1,
 @contextlib.contextmanager
 def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
                  env: dict | None = None) -> Iterator[subprocess.Popen]:
-    """Start ``python -m sitl --instance I --sysid S *args``; stopped at exit (SIGTERM, then
-    SIGKILL after 3 s, then waited for), and by itself if this process dies first
-    (``--exit-with-parent``)."""
-    cmd = [sys.executable, "-m", "sitl", "--instance", str(instance), "--sysid", str(sysid),
+    """Start ``qswarm sitl --instance I --sysid S *args`` (this interpreter's ``python -m gcs``);
+    stopped at exit (SIGTERM, then SIGKILL after 3 s, then waited for), and by itself if this
+    process dies first (``--exit-with-parent``)."""
+    cmd = [sys.executable, "-m", "gcs", "sitl", "--instance", str(instance), "--sysid", str(sysid),
            "--exit-with-parent", *args]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env or os.environ.copy(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

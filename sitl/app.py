@@ -25,6 +25,12 @@ import time
 from pathlib import Path
 
 from common.errors import ConfigError
+from common.flags import (
+    add_allow_commands_arguments,
+    add_clock_arguments,
+    add_signing_arguments,
+    check_positive,
+)
 from common.launch import API_BASE_PORT, GCS_PORT
 from sitl.claim import claim_link
 from sitl.warmups import VEHICLE
@@ -63,8 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--yaw-deg", type=float, default=0.0, help="initial ENU heading [deg]")
     a("--gcs-url", default=f"udpout:127.0.0.1:{GCS_PORT}", help="ground-control link")
     a("--api-url", default=None, help="API link (default udpout:127.0.0.1:14540+I)")
-    a("--clock", choices=("realtime", "lockstep"), default="realtime")
-    a("--speed", type=float, default=1.0, help="realtime speed factor")
+    add_clock_arguments(parser, default="realtime")
     a("--min-wake-ms", type=float, default=20.0,
       help="realtime: wake at most every this many ms of wall time (telemetry leaves then)")
     a("--log-dir", default=None, help="write .tlog files and a stats JSON here")
@@ -79,11 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--station", default=None, metavar="SYSID:COMPID",
       help="take commands only from this ground station (and --allow-commands-from); "
       "default: from everyone")
-    a("--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
-      help="with --station: another sender allowed to command (e.g. 255 for QGroundControl)")
-    a("--signing-key", default=None, metavar="FILE",
-      help="MAVLink 2 signing on both links with this key (32 bytes or 64 hex digits; "
-      "qswarm keygen FILE makes one); without it the vehicle says it runs unsigned")
+    add_allow_commands_arguments(parser)
+    add_signing_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,8 +101,7 @@ def run(args: argparse.Namespace) -> int:
     sysid = args.instance + 1 if args.sysid is None else args.sysid
     if not 1 <= sysid <= 255:
         raise ConfigError("--sysid", str(sysid), "must be in 1..255")
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        raise ConfigError("--speed", str(args.speed), "must be > 0")
+    check_positive("--speed", args.speed)
     if not 0.0 <= args.min_wake_ms <= 1000.0:
         raise ConfigError("--min-wake-ms", str(args.min_wake_ms), "must be in 0..1000")
     admission, key = _security(args)
@@ -141,15 +142,15 @@ def run(args: argparse.Namespace) -> int:
     wall0 = time.perf_counter()
     try:
         _loop(server, clock, stop, os.getppid() if args.exit_with_parent else None)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        if log_dir:
+    finally:  # (a second SIGINT/SIGTERM still only sets the flag: the tlogs and stats are
+        if log_dir:  # written whole)
             _write_stats(log_dir / f"sitl-{sysid}-stats.json", server, clock,
                          time.process_time() - cpu0, time.perf_counter() - wall0)
         server.close()
         if claim is not None:
             claim.close()
+        for s, h in old.items():
+            signal.signal(s, h)
     return 0
 
 
@@ -359,7 +360,9 @@ def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None
         path.write_text(json.dumps(stats, indent=1))
 
 
-def main() -> int:  # ``python -m sitl``
+def main() -> int:
+    """``python -m sitl``: the vehicle without the ``qswarm`` command around it (its parser is
+    :func:`add_arguments`, as ``qswarm sitl``'s; it may not import the ground station)."""
     parser = argparse.ArgumentParser(prog="python -m sitl", description=__doc__.splitlines()[0])
     add_arguments(parser)
     args = parser.parse_args()
@@ -370,4 +373,3 @@ def main() -> int:  # ``python -m sitl``
         return 2
     except KeyboardInterrupt:
         return 130
-

@@ -116,9 +116,16 @@ class StreamTable(MutableMapping):
     def sole(self, system: int, component: int) -> tuple[int, int]:
         """The one stream of ``system``:``component`` (its key in :attr:`rows`, its last
         timestamp); ``(-1, 0)`` if it has none or several."""
-        found = [(link_id << 16 | s << 8 | c, self[link_id, s, c])
-                 for link_id, s, c in self._row if s == system and c == component]
-        return found[0] if len(found) == 1 else (-1, 0)
+        found = None
+        for stream, row in self._row.items():
+            if stream[1] == system and stream[2] == component:
+                if found is not None:
+                    return -1, 0
+                found = stream, row
+        if found is None:
+            return -1, 0
+        (link_id, _, _), row = found
+        return link_id << 16 | system << 8 | component, int(self.rows["stamp"][row])
 
     def accept(self, signing: LinkSigning, stream: int, stamp: int, frames: int) -> None:
         """``frames`` frames of ``stream`` (a key of :attr:`rows`) that compiled code checked

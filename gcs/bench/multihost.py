@@ -109,6 +109,10 @@ def flight_row(folder: Path, n: int, seconds: float, clock: str) -> dict:
                       "error": f"{missing} wrote no summary: "
                                + " | ".join(run.logs[s][-300:] for s in missing)}
     summaries = [run.summaries[s] for s in STATIONS]
+    early = [f"{name}: {s.get('reason')}" for name, s in zip(STATIONS, summaries, strict=True)
+             if "wall_time_s" not in s]  # (a partial run folder: the flight ended early)
+    if early:
+        return row | {"completed": False, "error": "the flight ended early: " + "; ".join(early)}
     sim = min(s["sim_time_s"] for s in summaries)
     row["completed"] = all(s["sim_time_s"] >= seconds - 1e-6 for s in summaries)
     row["sim_time_s"] = sim

@@ -52,6 +52,7 @@ from gcs.bench.multihost import bench_multihost
 from gcs.bench.suites import FAMILIES
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
+from gcs.station.options import Options
 from gcs.station.scheduling import keep_awake
 
 GRID_SIZES = (10, 25, 50)
@@ -65,13 +66,14 @@ t0 = time.perf_counter()
 import sys
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
+from gcs.station.options import Options
 from common.launch import free_udp_port
 
 def first(sim_s, distance_m):
     print(time.perf_counter() - t0, flush=True)
 
-fly_sitl(load_scenario("case1_big_obstacle", ["mission.max_time_s=0.001"]), first,
-         gcs_port=free_udp_port(), swarm="benchstart")
+fly_sitl(load_scenario("case1_big_obstacle", ["mission.max_time_s=0.001"]),
+         Options(gcs_port=free_udp_port(), swarm="benchstart"), first)
 """
 
 
@@ -113,8 +115,9 @@ def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None =
     from gcs.station.loop import FlightInterruptedError
 
     try:
-        flight, report = fly_sitl(res, progress, clock=clock, gcs_port=free_udp_port(),
-                                  swarm="bench", scheduling=scheduling, idle_cpus=idle_cpus)
+        options = Options(clock=clock, gcs_port=free_udp_port(), swarm="bench",
+                          scheduling=scheduling, idle_cpus=idle_cpus)
+        flight, report = fly_sitl(res, options, progress)
     except FlightInterruptedError as exc:  # (e.g. realtime past the machine's capacity)
         return {"name": name, "n_vehicles": res.n_vehicles, "completed": False,
                 "error": f"the flight ended early: {exc.reason}"}
@@ -140,7 +143,7 @@ def _flight_row(name: str, res, clock: str = "lockstep", idle_cpus: str | None =
 
 def _vehicles_cpu_s() -> float:
     """CPU time [s] (user + system) of this process's live vehicle processes (its
-    ``python -m sitl`` children)."""
+    ``qswarm sitl`` children)."""
     tick = os.sysconf("SC_CLK_TCK")
     total = 0
     for pid in Path(f"/proc/self/task/{threading.get_native_id()}/children").read_text().split():

@@ -39,7 +39,9 @@ reach other sessions only (on the ``"sim"`` time base, i.e. lockstep, with conge
 control BLOCK: a full queue delays a put instead of dropping a state that a lockstep station
 waits for; on ``"wall"`` DROP, the next state supersedes it); a bus that also subscribes to
 its own vehicles records their states in :meth:`Bus.publish` itself, decoded from the same
-payload, so a station waiting for its own agents' states never waits on a thread hop. The
+payload, so a station waiting for its own agents' states never waits on a thread hop. A state
+goes out (signed and put) only while the session has a link to some router or peer (with
+none, a put reaches nobody); the queryable signs the last one when it is asked for it. The
 session is always closed by :meth:`Bus.close` / ``with`` (an unclosed session with callbacks
 hangs the process at exit).
 """
@@ -140,9 +142,10 @@ class Bus:
             f"qswarm/{self.swarm}/vehicle/*/alive/*/*", self._on_alive, history=True
         )
         self._publishers = {}
+        self._keys: dict[int, str] = {}  # own sysid -> its state's key expression
         self._entities: list[object] = []  # held so that they stay declared
         for sysid in sorted(self.own):
-            key = state_key(self.swarm, sysid)
+            key = self._keys[sysid] = state_key(self.swarm, sysid)
             # express: sent at once, not batched; REMOTE: this session's own subscribers get
             # the state from publish_values directly (no hop through Zenoh's callback thread);
             # sim time (lockstep): BLOCK, a put waits for queue space rather than dropping a
@@ -196,10 +199,12 @@ class Bus:
         payload = WIRE.pack(PROTOCOL_VERSION, sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps,
                              vz_mps, yaw_rad, flags)
         self._last_seq[sysid] = seq
-        attached = guard.attachment(state_key(self.swarm, sysid), payload, self._owner,
-                                    self._key)
+        if self.connected():
+            attached = guard.attachment(self._keys[sysid], payload, self._owner, self._key)
+            publisher.put(payload, attachment=attached)
+        else:  # (no router or peer: a put reaches nobody) signed only if a query asks for it
+            attached = None
         self._last_payload[sysid] = (payload, attached)  # served by the queryable
-        publisher.put(payload, attachment=attached)
         if sysid not in self._subscribers:
             return None
         state = VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
@@ -210,7 +215,11 @@ class Bus:
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
         last = self._last_payload.get(sysid)
         if last is not None:
-            query.reply(state_key(self.swarm, sysid), last[0], attachment=last[1])
+            payload, attached = last
+            key = self._keys[sysid]
+            if attached is None:
+                attached = guard.attachment(key, payload, self._owner, self._key)
+            query.reply(key, payload, attachment=attached)
 
     # -- subscribing
 

@@ -42,6 +42,7 @@ def add_scheduling_arguments(parser: argparse.ArgumentParser) -> None:
     :mod:`gcs.station.scheduling`)."""
     parser.add_argument(
         "--vehicle-scheduling",
+        dest="scheduling",
         choices=VEHICLE_SCHEDULING,
         default=None,
         help="Linux scheduling of the vehicle processes: normal (default) or batch "

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 
+from common import stopping
 from common.errors import ConfigError
 
 #: subcommand -> (module, one-line help); the module's ``add_arguments`` and ``run`` are used,
@@ -72,9 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         args = build_parser().parse_args(argv)
         runner = _entry_points(args.command)[1]
-    stop = _Stop()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, stop)
+    stopping.install()
     try:
         _compile_first(args)
         return int(runner(args) or 0)
@@ -92,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     finally:
-        stop.hold()
+        stopping.hold()
 
 
 def _compile_first(args: argparse.Namespace) -> None:
@@ -107,37 +105,6 @@ def _compile_first(args: argparse.Namespace) -> None:
 
         res = load_scenario(getattr(args, "scenario", "case1_big_obstacle"), args.overrides)
         compile_kernels((ENGINE,), (METRICS,), res)
-
-
-class _Stop:
-    """SIGINT and SIGTERM: the first ends the command (KeyboardInterrupt, or SystemExit(143)
-    for SIGTERM), so its clean-up runs (vehicles stopped, the partial run folder written);
-    every later one is held until the process exits: a second Ctrl-C cannot cut the flight
-    record short (SIGKILL still can)."""
-
-    def __init__(self) -> None:
-        self.first: int | None = None
-        self.told = False
-
-    def __call__(self, signum: int, _frame: object) -> None:
-        if self.first is not None:
-            if not self.told:
-                print("qswarm: stopping: the run folder is being written, the signal is "
-                      "held until it is", file=sys.stderr, flush=True)
-                self.told = True
-            return
-        self.first = signum
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise SystemExit(128 + signum)
-
-    def hold(self) -> None:
-        """Once stopping, SIGINT and SIGTERM ignored until the process has exited: the
-        interpreter's shutdown puts their default action back, which would end the process
-        by the signal (its exit code lost) if one came then."""
-        if self.first is not None:
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import sys
 import time
-from contextlib import ExitStack
 
 from common.errors import ConfigError
+from common.flags import add_allow_commands_arguments, add_clock_arguments, add_signing_arguments
 from common.launch import API_BASE_PORT, GCS_PORT
-from gcs.bus import add_zenoh_arguments, zenoh_config_from_args
+from gcs.bus import add_zenoh_arguments
 from gcs.bus.codec import DEFAULT_SWARM
 from gcs.cli.args import (
     add_scenario_arguments,
@@ -33,62 +32,46 @@ from gcs.cli.args import (
     resolve,
     sysid_list,
 )
-from gcs.mavlink.budget import say_budget
 from gcs.sim.scenario import ResolvedScenario, check_mavlink_fleet
 from gcs.sim.studies import STRATEGIES
+from gcs.station.options import Options
 from sitl.warming import compile_kernels
 from sitl.warmups import ENGINE, METRICS, STATION, VEHICLE
 
 
-def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--clock``, ``--speed``, ``--swarm`` and the Zenoh options (``run`` and ``gcs``)."""
+def add_flight_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``run`` and ``gcs``: the scenario, its strategy, the clock, the bus, lost
+    vehicles, taking over and signing (each flag's ``dest`` an :class:`Options` field)."""
+    from gcs.station.membership import LEADER_POLICIES
+    from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S
+
+    add_scenario_arguments(parser)
     parser.add_argument("--strategy", choices=STRATEGIES, help="override the scenario's strategy")
-    parser.add_argument(
-        "--clock",
-        choices=("lockstep", "realtime"),
-        default="lockstep",
-        help="lockstep: deterministic, as fast as the machine allows (default); realtime: "
-        "for watching live in QGroundControl",
-    )
-    parser.add_argument(
-        "--speed", type=float, default=1.0, help="realtime speed factor (default 1)"
-    )
+    add_clock_arguments(parser)
     parser.add_argument(
         "--swarm", default=DEFAULT_SWARM,
         help=f"swarm id: the bus key prefix (default {DEFAULT_SWARM})"
     )
     add_zenoh_arguments(parser)
-    add_station_arguments(parser)
-
-
-def add_station_arguments(parser: argparse.ArgumentParser) -> None:
-    """Lost vehicles, taking over and signing (``run`` and ``gcs``)."""
-    from gcs.station.membership import LEADER_POLICIES
-    from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S
-
     parser.add_argument(
-        "--on-leader-lost", choices=LEADER_POLICIES, default="continue",
+        "--on-leader-lost", dest="leader_policy", choices=LEADER_POLICIES, default="continue",
         help="when the leader is lost: continue (the next vehicle of the tree leads; "
         "default), hold (everyone holds where it is) or land (everyone lands)")
     parser.add_argument(
-        "--lost-after", type=float, default=LOST_AFTER_S, metavar="S",
+        "--lost-after", dest="lost_after_s", type=float, default=LOST_AFTER_S, metavar="S",
         help=f"a vehicle whose link is silent this long [wall s] is lost (default "
         f"{LOST_AFTER_S:g}; lockstep: --lockstep-lost-after)")
     parser.add_argument(
-        "--lockstep-lost-after", type=float, default=LOCKSTEP_LOST_AFTER_S, metavar="S",
+        "--lockstep-lost-after", dest="lockstep_lost_after_s", type=float,
+        default=LOCKSTEP_LOST_AFTER_S, metavar="S",
         help="lockstep: a vehicle whose tick grant stays unanswered this long [wall s] is "
         f"lost; a slower one is waited for (default {LOCKSTEP_LOST_AFTER_S:g}; the same "
         "on every station of a swarm)")
-    parser.add_argument(
-        "--signing-key", metavar="FILE", default=None,
-        help="MAVLink 2 signing on every link and signed bus states, with the swarm's key "
-        "(a file of 32 bytes, or 64 hex digits; qswarm keygen FILE makes one; docs/safety.md); "
-        "default: run signs with a key made for the run, gcs runs unsigned and says so")
+    add_signing_arguments(parser)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(parser)
-    add_clock_arguments(parser)
+    add_flight_arguments(parser)
     parser.add_argument(
         "--engine",
         choices=("sitl", "inprocess"),
@@ -97,6 +80,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default); inprocess: every vehicle in this process (the reference; lockstep only)",
     )
     parser.add_argument(
+        "--autopilot", choices=("qswarm", "px4", "ardupilot"), default="qswarm",
+        help="qswarm: our own SITL vehicles (default); px4, ardupilot: the Qdrone flown by "
+        "that firmware, found through PX4_SITL_BUNDLE / ARDUPILOT_SITL (either clock; "
+        "docs/firmware-faces.md)")
+    parser.add_argument(
         "--gcs-port",
         type=int,
         default=GCS_PORT,
@@ -104,15 +92,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "QGroundControl's)",
     )
     add_scheduling_arguments(parser)
-    parser.add_argument(
-        "--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
-        help="the vehicles also take commands from this sender (e.g. 255 for QGroundControl; "
-        "default: from this station only)")
+    add_allow_commands_arguments(parser)
 
 
 def add_gcs_arguments(parser: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(parser)
-    add_clock_arguments(parser)
+    add_flight_arguments(parser)
     parser.add_argument(
         "--vehicles",
         type=sysid_list,
@@ -171,15 +155,6 @@ class Progress:
             print(file=sys.stderr)
 
 
-def _check_clock(args: argparse.Namespace) -> None:
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        raise ConfigError("--speed", str(args.speed), "must be > 0")
-    for flag, value in (("--lost-after", args.lost_after),
-                        ("--lockstep-lost-after", args.lockstep_lost_after)):
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(flag, str(value), "must be > 0")
-
-
 def _check_out(folder) -> None:
     """``--out`` (or the default folder) must be writable before anything flies."""
     from gcs.sim.run_folder import check_folder
@@ -201,59 +176,44 @@ def run(args: argparse.Namespace) -> int:
     res = resolve(args, args.strategy)
     if args.engine == "sitl":
         check_mavlink_fleet(res)
-    _check_clock(args)
+    if args.autopilot != "qswarm":
+        from gcs.station.firmware import check_fleet
+        from gcs.station.fleet import fly_fleet
+
+        check_fleet(args.autopilot, args.engine)
     folder = args.out or default_folder(res)
+    options = Options.from_args(args, log_dir=folder)
     _check_out(folder)
-    print(describe(res, args.engine, args.clock, folder), file=sys.stderr, flush=True)
-    if args.engine == "sitl":  # the vehicles' kernels in a child, the station's here
-        compile_kernels((STATION, METRICS), (VEHICLE,), res)
-    elif args.clock == "lockstep":  # the engine's here, the metrics' in a child
-        compile_kernels((ENGINE,), (METRICS,), res)
-    from gcs.sim.engine import fly
-
+    print(describe(res, args.engine, options.clock, folder), file=sys.stderr, flush=True)
     progress = Progress(args.quiet)
-    extra: dict = {}
-    trajectory = None
-    if args.engine == "sitl":
-        from gcs.station.launcher import fly_sitl
+    if args.autopilot != "qswarm":
+        compile_kernels((STATION, METRICS), res=res)  # the faces' in fly_fleet
+        with _partial_on_exit(folder, res, "sitl", progress) as trajectory:
+            flight, report, extra = fly_fleet(res, args.autopilot, options, progress,
+                                              trajectory=trajectory)
+        return _finish(folder, res, flight, args, "sitl", extra | report.as_dict(), progress,
+                       trajectory)
+    if args.engine == "inprocess":
+        if not options.lockstep:
+            raise ConfigError("--clock", options.clock, "the in-process engine runs lockstep only")
+        compile_kernels((ENGINE,), (METRICS,), res)  # the engine's here, the metrics' in a child
+        from gcs.sim.engine import fly
 
-        with _partial_on_exit(folder, res, args, "sitl", progress) as trajectory:
-            flight, report = fly_sitl(
-                res,
-                progress,
-                log_dir=folder,
-                clock=args.clock,
-                speed=args.speed,
-                gcs_port=args.gcs_port,
-                swarm=args.swarm,
-                bus_config=zenoh_config_from_args(args),
-                scheduling=args.vehicle_scheduling,
-                idle_cpus=args.idle_cpus,
-                leader_policy=args.on_leader_lost,
-                lost_after_s=args.lost_after,
-                lockstep_lost_after_s=args.lockstep_lost_after,
-                signing_key=args.signing_key,
-                allow_commands_from=args.allow_commands_from,
-                trajectory=trajectory,
-            )
-        extra = report.as_dict()
-    else:
-        if args.clock != "lockstep":
-            raise ConfigError("--clock", args.clock, "the in-process engine runs lockstep only")
-        flight = fly(res, progress)
-    return _finish(folder, res, flight, args, args.engine, extra, progress, trajectory)
+        return _finish(folder, res, fly(res, progress), args, "inprocess", {}, progress)
+    compile_kernels((STATION, METRICS), (VEHICLE,), res)  # the vehicles' in a child
+    from gcs.station.launcher import fly_sitl
+
+    with _partial_on_exit(folder, res, "sitl", progress) as trajectory:
+        flight, report = fly_sitl(res, options, progress, trajectory=trajectory)
+    return _finish(folder, res, flight, args, "sitl", report.as_dict(), progress, trajectory)
 
 
 def run_gcs(args: argparse.Namespace) -> int:
-    from gcs.bus import Bus
-    from gcs.mavlink.errors import LinkError
-    from gcs.mavlink.startup import leave_safe
-    from gcs.station.loop import fly_station
-    from gcs.station.takeover import bring_up
+    from gcs.station.launcher import fly_gcs
 
     res = resolve(args, args.strategy)
     check_mavlink_fleet(res)
-    _check_clock(args)
+    options = Options.from_args(args, signed=args.signing_key is not None)
     compile_kernels((STATION, METRICS), res=res)
     sysids = list(range(1, res.n_vehicles + 1))
     key = read_key(args.signing_key)
@@ -267,49 +227,12 @@ def run_gcs(args: argparse.Namespace) -> int:
         from common.mavlink.signing import unsigned_line
 
         print(unsigned_line("qswarm gcs"), file=sys.stderr, flush=True)
-    say_budget(res.scenario, args.clock == "lockstep", key is not None)
     progress = Progress(args.quiet)
-    with ExitStack() as stack, _partial_on_exit(folder, res, args, "gcs", progress,
-                                                {"own_vehicles": own}) as trajectory:
-        bus = stack.enter_context(
-            Bus(
-                zenoh_config_from_args(args),
-                swarm=args.swarm,
-                own=own,
-                time_base="sim" if args.clock == "lockstep" else "wall",
-                key=key,
-                pinned=pinned,
-            )
-        )
-        links: dict = {}
-        try:
-            _connect(stack, res, own, urls, args, links, key)
-            res, agents = bring_up(res, links, bus, lockstep=args.clock == "lockstep",
-                                   rearm=args.rearm)
-            flight, report = fly_station(
-                res, agents, bus, sysids, clock=args.clock, speed=args.speed, progress=progress,
-                leader_policy=args.on_leader_lost, lost_after_s=args.lost_after,
-                lockstep_lost_after_s=args.lockstep_lost_after, trajectory=trajectory,
-            )
-        except LinkError:  # a vehicle that cannot start: any that took off is left holding;
-            leave_safe(list(links.values()))  # then the partial run folder and one line, exit 3
-            raise
+    with _partial_on_exit(folder, res, "gcs", progress, {"own_vehicles": own}) as trajectory:
+        flight, report = fly_gcs(res, options, urls, own, key, pinned=pinned, rearm=args.rearm,
+                                 progress=progress, trajectory=trajectory)
     extra = report.as_dict() | {"own_vehicles": own}
     return _finish(folder, res, flight, args, "gcs", extra, progress, trajectory)
-
-
-def _connect(stack, res: ResolvedScenario, own, urls, args, links: dict, key) -> None:
-    """Connect every vehicle of ``own`` (its positions mapped into the scenario frame from its
-    own origin), each link put in ``links`` by sysid."""
-    from gcs.mavlink.client import VehicleLink
-
-    sc = res.scenario
-    for sysid in own:
-        print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}", file=sys.stderr)
-        links[sysid] = stack.enter_context(VehicleLink(
-            urls[sysid], sysid=sysid, rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz),
-            timeout=60.0, signing_key=key,
-            frame_origin=sc.origin, heartbeat_s=None if args.clock == "lockstep" else 1.0))
 
 
 def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
@@ -322,7 +245,7 @@ def vehicle_urls(res: ResolvedScenario, connect: list[str]) -> dict[int, str]:
 
 
 @contextlib.contextmanager
-def _partial_on_exit(folder, res, args, engine: str, progress: Progress,
+def _partial_on_exit(folder, res, engine: str, progress: Progress,
                      extra: dict | None = None):
     """The flight's trajectory file (:class:`gcs.sim.run_folder.TrajectoryFile`, written
     while flying); whatever ends the flight early: the run folder of what was flown

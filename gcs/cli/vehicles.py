@@ -12,6 +12,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from common.errors import ConfigError
+from common.flags import add_allow_commands_arguments, add_clock_arguments, add_signing_arguments
 from common.launch import API_BASE_PORT, GCS_PORT
 from gcs.cli.args import (
     add_scenario_overrides,
@@ -21,8 +22,7 @@ from gcs.cli.args import (
     sysid_list,
 )
 from gcs.sim.scenario import check_mavlink_fleet
-from sitl.warming import compile_kernels
-from sitl.warmups import VEHICLE
+from gcs.station.options import Options
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,8 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="1,2,3",
         help="system ids to start (default: all of the scenario)",
     )
-    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
+    add_clock_arguments(parser)
     parser.add_argument(
         "--api-host",
         default="127.0.0.1",
@@ -56,13 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--log-dir", type=Path, default=None, help="tlogs and stats here")
     add_scheduling_arguments(parser)
-    parser.add_argument(
-        "--allow-commands-from", action="append", default=[], metavar="SYSID[:COMPID]|any",
-        help="the vehicles also take commands from this sender (e.g. 255 for QGroundControl; "
-        "default: from the ground station's 245:190 only)")
-    parser.add_argument("--signing-key", metavar="FILE", default=None,
-                        help="MAVLink 2 signing on every link with this key (qswarm keygen "
-                        "FILE makes one; docs/safety.md); without it: unsigned, said in one line")
+    add_allow_commands_arguments(parser)
+    add_signing_arguments(parser)
 
 
 def resolve_host(host: str, flag: str) -> str:
@@ -86,10 +80,11 @@ def resolve_url_host(url: str, flag: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from common.mavlink.signing import read_key_file, unsigned_line
-    from gcs.station.launcher import start_vehicles, vehicle_security
+    from gcs.station.launcher import start_vehicles
 
     res = resolve(args)
     check_mavlink_fleet(res)
+    options = Options.from_args(args)
     sysids = args.vehicles or list(range(1, res.n_vehicles + 1))
     host = resolve_host(args.api_host, "--api-host")
     urls = {s: f"udpout:{host}:{API_BASE_PORT + s - 1}" for s in sysids}
@@ -100,21 +95,9 @@ def run(args: argparse.Namespace) -> int:
         read_key_file(args.signing_key)  # (a bad file: one line, before anything starts)
     else:
         print(unsigned_line("qswarm vehicles"), file=sys.stderr, flush=True)
-    compile_kernels(children=(VEHICLE,))
     with ExitStack() as stack:
-        procs = start_vehicles(
-            stack,
-            res,
-            [urls[s] for s in sysids],
-            args.gcs_url,
-            args.clock,
-            args.speed,
-            args.log_dir,
-            sysids,
-            args.vehicle_scheduling,
-            args.idle_cpus,
-            vehicle_security(args.signing_key, args.allow_commands_from),
-        )
+        procs = start_vehicles(stack, res, [urls[s] for s in sysids], args.gcs_url, options,
+                               sysids)
         for sysid in sysids:
             print(f"vehicle {sysid}: API link {urls[sysid]}, ground control {args.gcs_url}")
         sys.stdout.flush()

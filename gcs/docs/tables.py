@@ -96,7 +96,8 @@ def figures(res, flight, s: dict) -> dict:
     """What the docs quote of a flight beyond summary.json: each follower's largest distance
     from its guidance point after form-up, the followers' median and largest distance in
     cruise, the largest |I(t)| (eq. 33) from form-up to the approach (obstacle passes
-    included), and each vehicle's smallest horizontal distance to each obstacle's surface."""
+    included) and from the approach on (the leader braking to the target), and each vehicle's
+    smallest horizontal distance to each obstacle's surface."""
     from gcs.sim.metrics import formation_index
     from gcs.sim.run_folder import window_inputs
     from gcs.sim.windows import window_masks
@@ -107,11 +108,13 @@ def figures(res, flight, s: dict) -> dict:
     index = np.abs(formation_index(positions, guidance))
     _, after, cruise, approach, _ = window_masks(*inputs)
     dodging = after & (np.arange(len(after)) < approach)
+    braking = after & (np.arange(len(after)) >= approach)
     return {
         "max_error_after_form_up_m": error[after].max(axis=0).tolist() if after.any() else None,
         "cruise_error_median_m": float(np.median(error[cruise])) if cruise.any() else None,
         "cruise_error_max_m": float(error[cruise].max()) if cruise.any() else None,
         "dodging_max_abs_m": float(index[dodging].max()) if dodging.any() else None,
+        "approach_max_abs_m": float(index[braking].max()) if braking.any() else None,
         "clearance_m": [(np.hypot(*(positions[:, :, :2] - (o.x_m, o.y_m)).transpose(2, 0, 1))
                          - o.radius_m).min(axis=0).tolist() for o in res.scenario.obstacles],
     }
@@ -248,6 +251,31 @@ def departure_effects(runs: Runs) -> str:
     return "\n".join(lines)
 
 
+#: the keeping values of docs/outer-loop.md's table against the alternatives its reasons
+#: name, each alone on case I (total avoidance)
+KEEPING_VALUES = ((), ("keeping.leader_braking_mps2=0.25",), ("keeping.leader_braking_mps2=0.0",),
+                  ("keeping.leader_anticipation_s=0.0",), ("keeping.leader_anticipation_s=1.0",),
+                  ("keeping.follower_gain_per_s=0.0",))
+
+
+def keeping_values(runs: Runs) -> str:
+    """Case I (total) with each keeping value of :data:`KEEPING_VALUES` changed alone: the
+    arrival, the mean path, the largest |I(t)| in cruise, dodging and braking to the target,
+    and the largest follower distance from its guidance point after form-up."""
+    lines = ["| changed | arrival [s] | mean path [m] | cruise max abs I [m] "
+             "| dodging max abs I [m] | braking max abs I [m] | largest follower error [m] |",
+             "|---" * 7 + "|"]
+    for overrides in KEEPING_VALUES:
+        s = runs.run("case1_big_obstacle", "apf.strategy=total", *overrides)
+        g, d = window_figures(s), s["docs"]
+        arrival = _num(g["time_to_target_s"], 0) if g["reached"] else "not arrived"
+        lines.append(f"| {', '.join(f'`{o}`' for o in overrides) or 'none (default)'} "
+                     f"| {arrival} | {np.mean(s['path_length_m']):.1f} "
+                     f"| {_num(g['cruise_max_abs'], 2)} | {_num(d['dodging_max_abs_m'], 2)} "
+                     f"| {_num(d['approach_max_abs_m'], 2)} | {_num(largest_error(s), 2)} |")
+    return "\n".join(lines)
+
+
 def _spread(values: Sequence[float], digits: int, signed: bool = False) -> str:
     """``least .. most`` of ``values`` (one value alone; ``-`` for none)."""
     if not values:
@@ -330,6 +358,41 @@ def link_plans(_runs: Runs) -> str:
     return "\n".join(lines)
 
 
+#: PX4's world magnetic model tables (``geo_magnetic_tables.hpp``, WMM on a 10 degree grid)
+#: at two places: strength [gauss], inclination, declination [deg] (None: not quoted)
+PX4_FIELD = (("the default origin (47.398 N 8.546 E)", (47.397742, 8.545594), (0.482, 63.2, 3.3)),
+             ("the South Atlantic anomaly (30 S 60 W)", (-30.0, -60.0), (0.22, None, None)))
+
+
+def face_figures(_runs: Runs) -> str:
+    """docs/firmware-faces.md: what the Qdrone's rotor values imply (thrust/weight, hover,
+    the thrust and torque coefficients), and the faces' dipole field against PX4's tables."""
+    from sitl.faces.px4 import declination_deg, magnetic_field_ned
+    from sitl.model.params import load_vehicle
+
+    cfg = load_vehicle("qdrone")
+    r, weight = cfg.rotors, cfg.airframe.mass_kg * cfg.airframe.gravity_mps2
+    rpm = r.speed_max_rad_s * 60.0 / (2.0 * np.pi)
+    lines = ["| figure | value |", "|---|---|",
+             f"| thrust / weight | {4.0 * r.thrust_max_n / weight:.2f} |",
+             "| hover: share of full thrust, rotor command "
+             f"| {weight / (4.0 * r.thrust_max_n):.0%}, {r.hover_command(cfg.airframe):.2f} |",
+             f"| thrust coefficient `k` | {r.thrust_max_n / r.speed_max_rad_s ** 2:.2g} N s^2 |",
+             f"| rotor speed at full command | {rpm:,.0f} rpm |",
+             f"| yaw torque per newton of thrust | {r.torque_max_nm / r.thrust_max_n:.3f} m |",
+             "", "| place | PX4's tables: gauss / inclination / declination | the dipole |",
+             "|---|---|---|"]
+    for place, (lat, lon), table in PX4_FIELD:
+        n, e, d = magnetic_field_ned(lat, lon)
+        dipole = (float(np.sqrt(n * n + e * e + d * d)),
+                  float(np.degrees(np.arctan2(d, np.hypot(n, e)))), declination_deg(lat, lon))
+        shown = [f"{v:.3f}" if i == 0 else f"{v:+.1f} deg" for i, v in enumerate(dipole)]
+        quoted = " / ".join("-" if v is None else (f"{v:.3f}" if i == 0 else f"{v:+.1f} deg")
+                            for i, v in enumerate(table))
+        lines.append(f"| {place} | {quoted} | {' / '.join(shown)} |")
+    return "\n".join(lines)
+
+
 #: block name -> generator
 GENERATORS: dict[str, Callable[[Runs], str]] = {
     "first-run": first_run,
@@ -340,7 +403,9 @@ GENERATORS: dict[str, Callable[[Runs], str]] = {
     "table-xi": table_xi,
     "departures": departures,
     "departure-effects": departure_effects,
+    "keeping-values": keeping_values,
     "paper-profile": paper_profile,
     "monte-carlo": monte_carlo,
     "link-plans": link_plans,
+    "face-figures": face_figures,
 }

@@ -32,6 +32,7 @@ import math
 import os
 import socket
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -57,10 +58,29 @@ _HOME, _TEXT, _ACK = (m.MAVLINK_MSG_ID_HOME_POSITION, m.MAVLINK_MSG_ID_STATUSTEX
 _ORIGIN, _SYS, _GPS = (m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, m.MAVLINK_MSG_ID_SYS_STATUS,
                        m.MAVLINK_MSG_ID_GPS_RAW_INT)
 _EKF = ardupilotmega.MAVLINK_MSG_ID_EKF_STATUS_REPORT  # (ArduPilot's dialect)
+_VERSION = m.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 #: The messages the link reads: the rest is stepped over.
-READ_IDS = (_HEARTBEAT, _LPN, _ATTITUDE, _HOME, _TEXT, _ACK, _ORIGIN, _SYS, _GPS, _EKF)
+READ_IDS = (_HEARTBEAT, _LPN, _ATTITUDE, _HOME, _TEXT, _ACK, _ORIGIN, _SYS, _GPS, _EKF,
+            _VERSION)
+#: FIRMWARE_VERSION_TYPE (the low byte of AUTOPILOT_VERSION.flight_sw_version) as a suffix
+_VERSION_TYPES = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc"}
 
 Vector = tuple[float, float, float]  #: x, y, z [ENU]
+
+
+def version_string(sw_version: int, custom: Sequence[int]) -> str:
+    """AUTOPILOT_VERSION as ``MAJOR.MINOR.PATCH[-TYPE] (HASH)``: ``flight_sw_version``'s
+    bytes, ``flight_custom_version`` the git hash, ASCII (ArduPilot) or a little-endian
+    binary whose first 8 hex digits are shown (PX4)."""
+    major, minor, patch, kind = (sw_version >> s & 0xFF for s in (24, 16, 8, 0))
+    text = f"{major}.{minor}.{patch}{_VERSION_TYPES.get(kind, '')}"
+    raw = bytes(custom).rstrip(b"\0")
+    if not raw:
+        return text
+    if all(0x20 < b < 0x7F for b in raw):
+        return f"{text} ({raw.decode()})"
+    git = f"{int.from_bytes(bytes(custom), 'little'):016x}"
+    return f"{text} ({git[:8]})"
 
 
 class Flavour(enum.StrEnum):
@@ -185,6 +205,9 @@ class LinkReader:
         self.offset_known = frame_origin is None
         self.readiness = Readiness()
         self.watch_state = Watch()
+        #: the firmware's version from AUTOPILOT_VERSION (:func:`version_string`), None: not
+        #: heard yet (it comes when asked: ``request(MAVLINK_MSG_ID_AUTOPILOT_VERSION)``)
+        self.version: str | None = None
         #: system ids of other autopilots heard on this link (a misconfigured MAV_SYSID)
         self.others: set[int] = set()
         self.last_heard = -math.inf  #: ``time.monotonic()`` of the vehicle's latest message
@@ -206,7 +229,7 @@ class LinkReader:
         parser = ardupilotmega.MAVLink(None)  # (a superset of common: EKF_STATUS_REPORT)
         parser.robust_parsing = True
         self._reader = FrameReader(messages=(_HEARTBEAT, _HOME, _TEXT, _ORIGIN, _SYS, _GPS,
-                                             _EKF),
+                                             _EKF, _VERSION),
                                    fields=(_LPN, _ATTITUDE, _ACK), parser=parser)
         if hasattr(self.mav, "signing"):  # the connection's signing rules decide
             self._reader.parser.signing = self.mav.signing
@@ -414,6 +437,8 @@ class LinkReader:
             self.readiness.on_gps(body)
         elif msg_id == _EKF:
             self.readiness.on_ekf(body)
+        elif msg_id == _VERSION:
+            self.version = version_string(body.flight_sw_version, body.flight_custom_version)
 
     def _on_origin(self, origin: tuple[int, int, int]) -> None:
         """GPS_GLOBAL_ORIGIN: the offset of the vehicle's frame, once (a later, different

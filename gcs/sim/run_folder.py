@@ -203,6 +203,7 @@ class TrajectoryFile:
         """Append the ticks of ``chunk`` (the flight from tick :attr:`ticks` on)."""
         if self.failed:
             return
+        good = None
         try:
             if self._file is None:
                 self._file = self.partial.open("w")
@@ -212,10 +213,20 @@ class TrajectoryFile:
             self._file.flush()
         except OSError:
             self.failed = True
-            with contextlib.suppress(OSError, ValueError):
-                self._file.truncate(good)
+            self._cut(good)
             return
+        except BaseException:  # a signal mid-chunk: back to the last whole tick, for finish
+            self._cut(good)
+            raise
         self.ticks += len(chunk.t_s)
+
+    def _cut(self, good: int | None) -> None:
+        """The file cut back to ``good`` (its end after the last whole tick), the next write
+        there."""
+        if self._file is not None and good is not None:
+            with contextlib.suppress(OSError, ValueError):
+                self._file.seek(good)
+                self._file.truncate()
 
     def finish(self, flight: Flight) -> None:
         """The rest of ``flight`` appended, the file renamed ``trajectory.csv``; an OSError if
@@ -238,6 +249,9 @@ class TrajectoryFile:
             self.partial.unlink(missing_ok=True)
 
 
+_G9 = "{:.9g}".format  #: a trajectory value's text
+
+
 def _write_rows(f: TextIO, flight: Flight) -> None:
     """The rows of ``flight``'s ticks, vehicle by vehicle (the trajectory's long format)."""
     t_count, n = flight.states.shape[:2]
@@ -254,8 +268,9 @@ def _write_rows(f: TextIO, flight: Flight) -> None:
     times = np.repeat(flight.t_s, n)
     vehicles = np.tile(np.arange(1, n + 1), t_count)
     phases = np.array(PHASE_NAMES)[flight.phases.reshape(-1)]
-    for t, v, ph, row in zip(times, vehicles, phases, numeric, strict=True):
-        f.write(f"{t:.3f},{v},{ph}," + ",".join(f"{x:.9g}" for x in row) + "\n")
+    for t, v, ph, row in zip(times.tolist(), vehicles.tolist(), phases.tolist(),
+                             numeric.tolist(), strict=True):
+        f.write(f"{t:.3f},{v},{ph}," + ",".join(map(_G9, row)) + "\n")
 
 
 def safety(flight: Flight) -> dict[str, Any]:

@@ -1,14 +1,15 @@
-"""``qswarm run --engine sitl``: one ``qswarm sitl`` process per vehicle and one ground
-station flying them all.
+"""The start-ups of ``qswarm vehicles``, ``qswarm gcs`` and ``qswarm run --engine sitl``, all
+from one :class:`gcs.station.options.Options`.
 
-:func:`fly_sitl` picks free local ports for every vehicle's API link (any N), starts the
-vehicle processes (``subprocess``: fork + exec, before the Zenoh session is opened), connects
-one :class:`gcs.mavlink.client.VehicleLink` per vehicle, opens the neighbour bus and flies the
-agents
-with :func:`gcs.station.loop.fly_station`. Every vehicle's ground-control link goes to
-``gcs_port`` (default 14550: QGroundControl there sees every vehicle). Every link and the bus
-are signed (:mod:`common.mavlink.signing`), with the key file given or else with a key made for
-the run (:func:`run_key`). The children are always stopped on the way out: at the end, on an
+:func:`start_vehicles` starts ``qswarm sitl`` processes (``subprocess``: fork + exec, before
+the Zenoh session is opened); the station is the neighbour bus (:func:`open_bus`) and
+:func:`fly_links` (:func:`gcs.station.takeover.bring_up`,
+:func:`gcs.station.loop.fly_station`); :func:`fly_gcs` connects it to vehicles that run
+elsewhere and :func:`fly_sitl` to vehicles it starts itself, on free local ports for every
+vehicle's API link (any N), every ground-control link to ``options.gcs_port`` (default 14550:
+QGroundControl there sees every vehicle). There every link and the bus are signed
+(:mod:`common.mavlink.signing`), with the key file given or else with a key made for the run
+(:func:`run_key`), and the children are always stopped on the way out: at the end, on an
 error and on Ctrl-C.
 
 In lockstep the trajectory equals the in-process engine's to the bit on what crosses MAVLink:
@@ -21,25 +22,27 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 import tempfile
 from collections.abc import Callable
 from contextlib import ExitStack
+from dataclasses import replace
 from pathlib import Path
 
-import zenoh
-
-from common.launch import GCS_PORT, reserve_udp_ports, sitl_command
+from common.launch import reserve_udp_ports, sitl_command
 from common.mavlink.signing import read_key_file, write_key_file
 from gcs.bus import Bus, zenoh_config
 from gcs.mavlink.budget import say_budget
 from gcs.mavlink.client import LinkError, LinkTimeoutError, VehicleLink
+from gcs.mavlink.startup import leave_safe, say_stderr
 from gcs.sim.engine import Flight
 from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
-from gcs.station.loop import Clock, ClockReport, fly_station
+from gcs.station.loop import ClockReport, fly_station
+from gcs.station.options import DEFAULTS, Options
 from gcs.station.scheduling import schedule_run
 from gcs.station.takeover import bring_up
-from gcs.station.watch import LOCKSTEP_LOST_AFTER_S, LOST_AFTER_S, LinkWatch
+from gcs.station.watch import LinkWatch
 from sitl.warming import compile_kernels
 from sitl.warmups import VEHICLE
 
@@ -50,56 +53,47 @@ CONNECT_TIMEOUT_S, CONNECT_PER_VEHICLE_S = 60.0, 1.0
 STATION_IDS = "245:190"
 
 
-def start_vehicles(
-    stack: ExitStack,
-    res: ResolvedScenario,
-    api_urls: list[str],
-    gcs_url: str,
-    clock: Clock,
-    speed: float = 1.0,
-    log_dir: Path | None = None,
-    sysids: list[int] | None = None,
-    scheduling: str | None = None,
-    idle_cpus: str | None = None,
-    security: list[str] | None = None,
-) -> list[subprocess.Popen]:
+def start_vehicles(stack: ExitStack, res: ResolvedScenario, api_urls: list[str], gcs_url: str,
+                   options: Options = DEFAULTS,
+                   sysids: list[int] | None = None) -> list[subprocess.Popen]:
     """Start one ``qswarm sitl`` process per vehicle of ``sysids`` (default all) at its
-    scenario start, entered into ``stack`` (stopped when it closes); ``scheduling`` and
-    ``idle_cpus`` as :func:`gcs.station.scheduling.schedule_run` takes them (None: the
-    defaults); ``security``: the vehicles' admission and signing flags (default: commands from
-    the station's 245:190 only, :func:`vehicle_security`)."""
-    schedule = schedule_run(stack, clock, scheduling, idle_cpus)
+    scenario start, entered into ``stack`` (stopped when it closes), on ``options``' clock,
+    scheduled as its ``scheduling`` and ``idle_cpus`` say
+    (:func:`gcs.station.scheduling.schedule_run`), taking commands and signing as
+    :func:`vehicle_security` says."""
+    schedule = schedule_run(stack, options.lockstep, options.scheduling, options.idle_cpus)
     # Children load the compiled kernels instead of compiling them N times; once this version's
     # cache holds them (common.jit), this process need not load them itself.
     compile_kernels(children=(VEHICLE,))
-    clock_args = ["--clock", "lockstep"] if clock == "lockstep" else ["--speed", str(speed)]
+    shared = ["--clock", "lockstep"] if options.lockstep else ["--speed", str(options.speed)]
+    shared += vehicle_security(options)
+    if options.log_dir:
+        shared += ["--log-dir", str(options.log_dir)]
+    # the scenario's obstacles, shown as fence exclusion circles (not enforced)
+    shared += ["--obstacle=" + ",".join(repr(float(v)) for v in o)
+               for o in res.scenario.obstacle_array()]
+    home = ",".join(map(repr, res.scenario.origin))  # (its own origin: its start there)
     procs = []
     for sysid, api_url in zip(sysids or range(1, res.n_vehicles + 1), api_urls, strict=True):
         start = ",".join(map(repr, res.scenario.starts_m[sysid - 1]))
-        home = ",".join(map(repr, res.scenario.origin))  # (its own origin: its start there)
-        args = [*clock_args, f"--start={start}", f"--home={home}", "--api-url", api_url,
-                "--gcs-url", gcs_url,
-                *(vehicle_security() if security is None else security)]
-        if log_dir:
-            args += ["--log-dir", str(log_dir)]
-        # the scenario's obstacles, shown as fence exclusion circles (not enforced)
-        args += ["--obstacle=" + ",".join(repr(float(v)) for v in o)
-                 for o in res.scenario.obstacle_array()]
+        args = [f"--start={start}", f"--home={home}", "--api-url", api_url,
+                "--gcs-url", gcs_url, *shared]
         procs.append(stack.enter_context(sitl_command(args, sysid=sysid, instance=sysid - 1)))
         schedule(procs[-1].pid)
     stack.callback(_terminate, procs)  # (runs first: every vehicle stops at once, each
     return procs  # sitl_command then waits for its own)
 
 
-def vehicle_security(key_file: str | None = None, allow: list[str] = ()) -> list[str]:
+def vehicle_security(options: Options) -> list[str]:
     """The ``qswarm sitl`` flags of a launched vehicle: commands from the station (its
-    VehicleLink's ids, 245:190) and the ``allow`` senders only, signed with ``key_file``'s key
-    if given (:mod:`sitl.mavlink.admission`, :mod:`common.mavlink.signing`)."""
+    VehicleLink's ids, 245:190) and ``options.allow_commands_from`` only, signed with the key
+    of ``options.signing_key`` if given and ``options.signed`` (:mod:`sitl.mavlink.admission`,
+    :mod:`common.mavlink.signing`)."""
     out = ["--station", STATION_IDS]
-    for sender in allow:
+    for sender in options.allow_commands_from:
         out += ["--allow-commands-from", sender]
-    if key_file is not None:
-        out += ["--signing-key", str(key_file)]
+    if options.signed and options.signing_key is not None:
+        out += ["--signing-key", str(options.signing_key)]
     return out
 
 
@@ -124,45 +118,27 @@ def _terminate(procs: list[subprocess.Popen]) -> None:
             proc.terminate()
 
 
-def fly_sitl(
-    res: ResolvedScenario,
-    progress: Callable[[float, float], None] | None = None,
-    *,
-    log_dir: Path | None = None,
-    clock: Clock = "lockstep",
-    speed: float = 1.0,
-    gcs_port: int = GCS_PORT,
-    swarm: str = "qswarm",
-    bus_config: zenoh.Config | None = None,
-    scheduling: str | None = None,
-    idle_cpus: str | None = None,
-    leader_policy: str = "continue",
-    lost_after_s: float = LOST_AFTER_S,
-    lockstep_lost_after_s: float = LOCKSTEP_LOST_AFTER_S,
-    signing_key: str | Path | None = None,
-    signed: bool = True,
-    allow_commands_from: list[str] = (),
-    events: Callable[[str], None] | None = None,
-    trajectory: TrajectoryFile | None = None,
-) -> tuple[Flight, ClockReport]:
-    """Fly the scenario through N SITL processes (scheduled as ``scheduling`` says, the CPUs
-    kept awake as ``idle_cpus`` says: :func:`start_vehicles`); always stops them. A vehicle
-    whose process exits mid-flight is lost (:mod:`gcs.station.membership`: the others fly on,
-    ``leader_policy`` if it led); an interrupted flight raises
-    :class:`gcs.station.loop.FlightInterruptedError` with what was flown. ``signing_key``: the
-    key file every link and the bus sign with (None: one made for the run, :func:`run_key`;
-    ``signed`` False: none, nothing signed); ``allow_commands_from``: senders besides the
-    station the vehicles take commands from (:func:`vehicle_security`). The vehicles are not
-    switched to a safe mode at the end: their processes are stopped."""
+def fly_sitl(res: ResolvedScenario, options: Options = DEFAULTS,
+             progress: Callable[[float, float], None] | None = None, *,
+             events: Callable[[str], None] | None = None,
+             trajectory: TrajectoryFile | None = None) -> tuple[Flight, ClockReport]:
+    """``qswarm run --engine sitl``: the vehicles of ``qswarm vehicles``
+    (:func:`start_vehicles`, API links to free local ports) flown by the station of ``qswarm
+    gcs`` (:func:`fly_links`), in this process; the vehicles are always stopped at the end
+    (not switched to a safe mode). A vehicle whose process exits mid-flight is lost
+    (:mod:`gcs.station.membership`); an interrupted flight raises
+    :class:`gcs.station.loop.FlightInterruptedError` with what was flown. Every link and the
+    bus sign with ``options.signing_key`` (None: a key made for the run, :func:`run_key`;
+    ``options.signed`` False: nothing signed)."""
     sc = res.scenario
     sysids = list(range(1, res.n_vehicles + 1))
-    say_budget(sc, clock == "lockstep", signed)
+    say_budget(sc, options.lockstep, options.signed)
     with ExitStack() as stack:
-        if signed and signing_key is None:
-            signing_key = run_key(stack)
-        key = read_key_file(signing_key) if signed else None
+        if options.signed and options.signing_key is None:
+            options = replace(options, signing_key=run_key(stack))
+        key = read_key_file(options.signing_key) if options.signed else None
         links = []  # bound before the vehicles start: their first heartbeats wait there
-        for sysid, sock in zip(sysids, reserve_udp_ports(len(sysids), exclude={gcs_port}),
+        for sysid, sock in zip(sysids, reserve_udp_ports(len(sysids), exclude={options.gcs_port}),
                                strict=True):
             port = sock.getsockname()[1]
             sock.close()  # the link binds the port at once
@@ -171,18 +147,8 @@ def fly_sitl(
                 rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz), wait=False,
                 signing_key=key, frame_origin=sc.origin)))
         procs = start_vehicles(
-            stack,
-            res,
-            [f"udpout:127.0.0.1:{link.conn.port.getsockname()[1]}" for link in links],
-            f"udpout:127.0.0.1:{gcs_port}",
-            clock,
-            speed,
-            log_dir,
-            scheduling=scheduling,
-            idle_cpus=idle_cpus,
-            security=vehicle_security(signing_key if signed else None,
-                                      list(allow_commands_from)),
-        )
+            stack, res, [f"udpout:127.0.0.1:{link.conn.port.getsockname()[1]}" for link in links],
+            f"udpout:127.0.0.1:{options.gcs_port}", options)
         for link, sysid, proc in zip(links, sysids, procs, strict=True):
             try:
                 link.connect(CONNECT_TIMEOUT_S + CONNECT_PER_VEHICLE_S * len(links))
@@ -194,22 +160,68 @@ def fly_sitl(
                     f"vehicle {sysid} exited with code {proc.returncode}: "
                     f"{why[-1] if why else 'no message'}"
                 ) from None
-        bus = stack.enter_context(
-            Bus(
-                bus_config or zenoh_config(),
-                swarm=swarm,
-                own=sysids,
-                time_base="sim" if clock == "lockstep" else "wall",
-                key=key,
-            )
-        )
-        res, agents = bring_up(res, dict(zip(sysids, links, strict=True)), bus,
-                               lockstep=clock == "lockstep", say=_quiet)
-        watches = {sysid: LinkWatch(link, proc, lost_after_s, lockstep_lost_after_s)
+        watches = {sysid: LinkWatch(link, proc, options.lost_after_s,
+                                    options.lockstep_lost_after_s)
                    for sysid, link, proc in zip(sysids, links, procs, strict=True)}
-        return fly_station(res, agents, bus, sysids, clock=clock, speed=speed, progress=progress,
-                           watches=watches, leader_policy=leader_policy,
-                           lost_after_s=lost_after_s,
-                           lockstep_lost_after_s=lockstep_lost_after_s, safe_mode=None,
-                           trajectory=trajectory,
-                           **({"events": events} if events else {}))
+        bus = open_bus(stack, options, sysids, key)
+        return fly_links(res, options, dict(zip(sysids, links, strict=True)), bus,
+                         watches=watches, say=_quiet, safe_mode=None, progress=progress,
+                         events=events, trajectory=trajectory)
+
+
+def fly_gcs(res: ResolvedScenario, options: Options, urls: dict[int, str], own: list[int],
+            key: bytes | None, *, pinned: dict[int, bytes] | None = None, rearm: bool = False,
+            progress: Callable[[float, float], None] | None = None,
+            trajectory: TrajectoryFile | None = None) -> tuple[Flight, ClockReport]:
+    """``qswarm gcs``: connect to the vehicles of ``own`` at ``urls`` (each one's positions
+    mapped into the scenario frame from its own origin) and fly them (:func:`fly_links`); the
+    other vehicles fly elsewhere. The bus is opened first: the other stations' sessions find
+    this one while its vehicles are connected. A vehicle that cannot start raises LinkError,
+    the ones that took off left holding."""
+    sc = res.scenario
+    say_budget(sc, options.lockstep, key is not None)
+    with ExitStack() as stack:
+        bus = open_bus(stack, options, own, key, pinned)
+        links: dict = {}
+        try:
+            for sysid in own:
+                print(f"vehicle {sysid}: waiting for its heartbeat on {urls[sysid]}",
+                      file=sys.stderr)
+                links[sysid] = stack.enter_context(VehicleLink(
+                    urls[sysid], sysid=sysid,
+                    rate_hz=sc.link.rate_of("telemetry_hz", sc.outer_hz), timeout=60.0,
+                    signing_key=key, frame_origin=sc.origin,
+                    heartbeat_s=None if options.lockstep else 1.0))
+            return fly_links(res, options, links, bus, rearm=rearm, progress=progress,
+                             trajectory=trajectory)
+        except LinkError:
+            leave_safe(list(links.values()))
+            raise
+
+
+def open_bus(stack: ExitStack, options: Options, own: list[int], key: bytes | None,
+             pinned: dict[int, bytes] | None = None) -> Bus:
+    """The neighbour bus of a station speaking for the vehicles ``own`` (``pinned``:
+    :mod:`gcs.bus.stations`), entered into ``stack``."""
+    return stack.enter_context(Bus(options.bus_config or zenoh_config(), swarm=options.swarm,
+                                   own=own, time_base="sim" if options.lockstep else "wall",
+                                   key=key, pinned=pinned))
+
+
+def fly_links(res: ResolvedScenario, options: Options, links: dict, bus: Bus, *,
+              watches: dict[int, LinkWatch] | None = None, rearm: bool = False,
+              say: Callable[[str], None] = say_stderr, safe_mode: str | None = "hold",
+              progress: Callable[[float, float], None] | None = None,
+              events: Callable[[str], None] | None = None,
+              trajectory: TrajectoryFile | None = None) -> tuple[Flight, ClockReport]:
+    """The station of ``qswarm run`` and ``qswarm gcs``: :func:`gcs.station.takeover.bring_up`
+    of the vehicles of ``links`` (sysid -> connected link) on ``bus`` (:func:`open_bus`), then
+    :func:`gcs.station.loop.fly_station` to the end of the mission."""
+    sysids = list(range(1, res.n_vehicles + 1))
+    res, agents = bring_up(res, links, bus, lockstep=options.lockstep, rearm=rearm, say=say)
+    return fly_station(res, agents, bus, sysids, clock=options.clock, speed=options.speed,
+                       progress=progress, watches=watches, leader_policy=options.leader_policy,
+                       lost_after_s=options.lost_after_s,
+                       lockstep_lost_after_s=options.lockstep_lost_after_s,
+                       safe_mode=safe_mode, trajectory=trajectory,
+                       **({"events": events} if events else {}))

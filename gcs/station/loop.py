@@ -31,57 +31,30 @@ tick it keeps the bus states, its own references, the phases and the leader's co
 state rows and the guidance points are computed from them once, after the flight (the same
 functions on the same values: the same numbers as per tick).
 
-**Lost vehicles** (:mod:`gcs.station.membership`, :mod:`gcs.station.watch`). An own vehicle
-whose process exited or, realtime, whose link is silent for ``lost_after_s``, that was
-disarmed, or whose connection was reset, or,
-lockstep, whose grant stays unanswered for ``lockstep_lost_after_s`` (a slow vehicle is
-waited for), is declared lost on the bus at the tick it was found. A remote one is lost when
-its state carries the ``LOST`` flag or its owner's liveliness has been gone for
-``lost_after_s`` while the station's bus is connected (lockstep: while the station waits for
-its state, up to :data:`TICK_MARGIN_S` longer than ``lockstep_lost_after_s``: its own station
-may be waiting for it); a bus cut off from every router and peer loses nobody. The
-station says so in one line, re-parents the survivors and flies on with them; lockstep waits
-only for the survivors' states from then on. A lost leader: ``leader_policy`` (continue /
-hold / land).
-
-**Held vehicles** (realtime). An own vehicle switched by someone else to a mode the station
-did not set while its telemetry flows is *held by an operator*: from that tick its states
-carry the ``HELD`` flag, every station takes it out of the formation as a lost one (the same
-re-parented tree) and puts an obstacle where its states say it is
-(:meth:`gcs.station.membership.Membership.hold`); its own station keeps reading it and, instead
-of the outer loop's setpoints, streams its own current position. Switched back to the
-station's mode, its states go without the flag and it rejoins at that tick. A held vehicle
-that disarms, falls silent or is reset is lost. In lockstep the mode is not watched: a vehicle
-switched away from OFFBOARD stays in the formation, ignores its setpoints, and follows them
-again once switched back.
-
-**Nothing lost on the way out.** Whatever ends the flight early (Ctrl-C, SIGTERM, a link or
-bus error) is raised as :class:`FlightInterruptedError`, which carries the flight so far, the
-schedule report and the reason, for a partial run folder.
+Losses, operator holds, the leader policies and an early end are the formation's
+(:class:`gcs.station.events.Formation`, owned by the loop).
 """
 
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
-from common.errors import ConfigError
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
-from gcs.guidance.outer_loop import FORMATION, TAKEOFF, hold_setpoint
+from gcs.guidance.outer_loop import FORMATION, TAKEOFF
 from gcs.mavlink.client import poll_all
-from gcs.mavlink.errors import LinkError
 from gcs.mavlink.startup import leave_safe
 from gcs.sim.engine import Flight
 from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
-from gcs.station.membership import Loss, Membership
+from gcs.station.events import HELD_ALL, FlightInterruptedError, Formation, ending_of, say
+from gcs.station.membership import Loss
 from gcs.station.record import Record
 from gcs.station.watch import HELD, LOCKSTEP_LOST_AFTER_S, LOST, LOST_AFTER_S, RESUMED, LinkWatch
 from sitl.warmups import STATION, warm
@@ -96,7 +69,57 @@ TICK_MARGIN_S = 10.0
 _FORMATION, _LOST = int(StateFlags.FORMATION), int(StateFlags.LOST)
 _HELD = int(StateFlags.HELD)
 _WAIT_SLICE_S = 0.1  #: lockstep: a missing state is looked into this often [wall s]
-HELD_ALL = "every other vehicle is lost or held"  #: why a mission ends when nobody flies
+
+
+#: lockstep: ``lost(agent, waited_s)``, the cause if that own vehicle, not yet at its tick
+#: after ``waited_s`` [wall s], is lost (None: wait on)
+LostCheck = Callable[[Agent, float], "str | None"]
+
+
+class LockstepTime(Protocol):
+    """What advances the own vehicles' sim time in lockstep: :class:`VehicleGrants` (our
+    vehicles' own tick grants) or the firmware faces' fleet clock
+    (:class:`gcs.station.fleet.FaceClocks`). Each step returns the agents whose vehicles it
+    declared lost (:meth:`gcs.station.agent.Agent.declare_lost`), with the cause."""
+
+    #: control ticks granted in each setpoint datagram (None: the setpoints carry no grant)
+    ticks_per_grant: int | None
+
+    def start(self, group: AgentGroup, timeout_s: float,
+              lost: LostCheck) -> list[tuple[Agent, str]]:
+        """Before tick 0: hold the vehicles where they are; each agent observes and
+        publishes state 0."""
+
+    def advance(self, group: AgentGroup, seq: int, t_s: float, timeout_s: float,
+                lost: LostCheck) -> list[tuple[Agent, str]]:
+        """Run the vehicles of ``group`` to tick ``seq`` (sim time ``t_s``); each agent
+        observes and publishes state ``seq`` once its vehicle is there."""
+
+    def summary(self) -> dict:
+        """Its own keys of the run's summary."""
+
+
+class VehicleGrants:
+    """Lockstep on the vehicles' tick grants (grant protocol v2, :mod:`gcs.mavlink.client`):
+    a 0-tick grant each before tick 0 (their tick counts), then each tick's setpoints carry
+    the grant of the next ``ticks_per_grant`` control ticks, and the answers are collected as
+    they come (:meth:`gcs.station.agent.AgentGroup.observe_as_answered`)."""
+
+    def __init__(self, ticks_per_grant: int) -> None:
+        self.ticks_per_grant = ticks_per_grant
+
+    def start(self, group: AgentGroup, timeout_s: float,
+              lost: LostCheck) -> list[tuple[Agent, str]]:
+        for agent in group.agents:
+            agent.link.send_grant(0)
+        return group.observe_as_answered(0, 0.0, timeout_s, lost)
+
+    def advance(self, group: AgentGroup, seq: int, t_s: float, timeout_s: float,
+                lost: LostCheck) -> list[tuple[Agent, str]]:
+        return group.observe_as_answered(seq, t_s, timeout_s, lost)
+
+    def summary(self) -> dict:
+        return {}
 
 
 @dataclass(frozen=True)
@@ -123,24 +146,6 @@ class ClockReport:
         }
 
 
-class FlightInterruptedError(Exception):
-    """The flight ended early; :attr:`flight` and :attr:`report` hold what was flown."""
-
-    def __init__(self, reason: str, flight: Flight, report: ClockReport, extra: dict,
-                 exit_code: int) -> None:
-        super().__init__(reason)
-        self.reason, self.flight, self.report = reason, flight, report
-        self.extra = extra  #: summary keys (lost vehicles)
-        self.exit_code = exit_code  #: what the command should exit with
-
-
-def say(text: str) -> None:
-    """A station event on stderr, one line of its own (on a terminal it first clears the
-    refreshing progress line, which the next refresh draws again below it)."""
-    clear = "\r\033[K" if sys.stderr.isatty() else ""
-    print(f"{clear}qswarm: {text}", file=sys.stderr, flush=True)
-
-
 def fly_station(
     res: ResolvedScenario,
     agents: Sequence[Agent],
@@ -157,6 +162,7 @@ def fly_station(
     events: Callable[[str], None] = say,
     safe_mode: str | None = "hold",
     trajectory: TrajectoryFile | None = None,
+    lockstep_time: LockstepTime | None = None,
 ) -> tuple[Flight, ClockReport]:
     """Fly ``agents`` (already started, :meth:`Agent.start_mission`) to the end of the
     mission; ``sysids`` are all N vehicles' system ids in scenario order. ``watches``: per
@@ -167,21 +173,23 @@ def fly_station(
     then left in ``safe_mode`` (:func:`gcs.mavlink.startup.leave_safe`; None: the caller stops
     the vehicles itself); a vehicle an operator holds at the end is left as the operator has
     it. ``trajectory``: the run folder's trajectory file, written while flying
-    (:class:`gcs.sim.run_folder.TrajectoryFile`)."""
+    (:class:`gcs.sim.run_folder.TrajectoryFile`). ``lockstep_time``: what advances the own
+    vehicles' sim time in lockstep (default: their tick grants, :class:`VehicleGrants`)."""
     links = [agent.link for agent in agents]
     for link in links:
         link.watch(None if clock == "lockstep" else lost_after_s)
     station = _Station(res, agents, bus, list(sysids), clock, speed, progress,
                        watches or {}, leader_policy, lost_after_s, lockstep_lost_after_s,
-                       events, trajectory)
+                       events, trajectory, lockstep_time)
     try:
         return station.fly()
     except BaseException as exc:
         raise station.interrupted(exc) from exc
     finally:
         if safe_mode is not None:
-            held = {agent.link for agent in station.held_agents}
-            for agent in station.held_agents:
+            held_agents = station.formation.held_agents
+            held = {agent.link for agent in held_agents}
+            for agent in held_agents:
                 events(f"vehicle {agent.sysid}: held by an operator at the end: left in "
                        f"{agent.link.mode_name}")
             leave_safe([link for link in links if link not in held], safe_mode)
@@ -192,32 +200,28 @@ class _Station:
 
     def __init__(self, res, agents, bus, sysids, clock, speed, progress, watches,
                  leader_policy, lost_after_s, lockstep_lost_after_s, events,
-                 trajectory) -> None:
+                 trajectory, lockstep_time) -> None:
         sc = res.scenario
         self.res, self.bus, self.sysids, self.clock, self.speed = res, bus, sysids, clock, speed
         self.progress, self.events = progress, events
         self.agents = list(agents)
         self.loop = agents[0].loop
-        self.members = Membership(res, self.loop, sysids, leader_policy)
-        self.held_agents: list[Agent] = []  #: own agents whose vehicles an operator holds
         self.watches = {a.sysid: watches.get(a.sysid)
                         or LinkWatch(a.link, None, lost_after_s, lockstep_lost_after_s)
                         for a in agents}
         self.lost_after_s = lost_after_s
         self.tick_timeout_s = lockstep_lost_after_s + TICK_MARGIN_S  #: lockstep, per tick
-        self.own = {a.sysid for a in agents}
         self.period = 1.0 / sc.outer_hz
         self.starts = [tuple(map(float, start)) for start in sc.starts_m]
         self.record = Record(self.loop, res.n_vehicles, trajectory)
         self.together = AgentGroup(agents, res.outer_ticks_per_setpoint)
+        self.formation = Formation(res, agents, bus, sysids, leader_policy, lost_after_s,
+                                   events, self.record, self.together)
+        self.members = self.formation.members
+        self.time: LockstepTime = lockstep_time or VehicleGrants(res.control_ticks_per_outer)
         self.tick, self.misses, self.max_late = 0, 0, 0.0
         self.wall_start = time.perf_counter()
         self.wall_start_monotonic = time.monotonic()
-        self.gone_since: dict[int, float] = {}  # remote sysid -> monotonic, no token since
-        self.cut_off = False  # the bus has no router or peer (said once)
-        self.ending: str | None = None  # why the mission ends early (a leader policy)
-        self.causes: dict[int, str] = {}  # own sysid -> why it was declared lost
-        self.reasons: dict[int, str] = {}  # own sysid -> why it was declared held / back
 
     # ------------------------------------------------------------------ the loop
     def fly(self) -> tuple[Flight, ClockReport]:
@@ -225,19 +229,17 @@ class _Station:
         n, loop, period = res.n_vehicles, self.loop, self.period
         per_second = round(sc.outer_hz)
         lockstep = self.clock == "lockstep"
-        ticks_per_grant = res.control_ticks_per_outer if lockstep else None
+        ticks_per_grant = self.time.ticks_per_grant if lockstep else None
         bus.subscribe(self.sysids)
         reached_at = None
         max_ticks = round(sc.mission.max_time_s * sc.outer_hz)
         warm(STATION, res)  # loaded now, not at the first tick
         self.wall_start = time.perf_counter()
         self.wall_start_monotonic = time.monotonic()
-        together, members = self.together, self.members
+        together, members, formation = self.together, self.members, self.formation
         first_timeout = max(STARTUP_TIMEOUT_S, self.tick_timeout_s)  # (lockstep, tick 0)
-        if lockstep:  # a 0-tick grant each: the vehicles' tick counts, then state 0 is published
-            for agent in self.agents:
-                agent.link.send_grant(0)
-            self._collect(0, 0.0, first_timeout, startup=True)
+        if lockstep:  # the vehicles held at their tick 0, state 0 published
+            self._advance(0, 0.0, first_timeout, startup=True)
         while True:
             tick = self.tick
             t_s = tick * period
@@ -247,10 +249,10 @@ class _Station:
             else:
                 self.max_late = max(self.max_late, _sleep_until(self.wall_start + t_s / self.speed))
                 full, stale = self._realtime_states(tick, t_s)
-            if not together.agents and not self.held_agents:
-                self.ending = "every own vehicle is lost"
+            if not together.agents and not formation.held_agents:
+                formation.ending = "every own vehicle is lost"
                 break
-            if self.ending == HELD_ALL:
+            if formation.ending == HELD_ALL:
                 break
             rows = members.rows
             seen = _seen(full, self.starts)
@@ -268,18 +270,19 @@ class _Station:
                 for i in set(range(n)) - set(rows):
                     phases[i] = FORMATION
             leader = rows[0]
-            arrived = self.ending is None and members.loop().arrived(phases[leader],
-                                                                     seen[leader, :3])
-            last = arrived or tick == max_ticks or (self.ending is not None and not self._holding())
+            arrived = formation.ending is None and members.loop().arrived(phases[leader],
+                                                                          seen[leader, :3])
+            holding = formation.holding()
+            last = arrived or tick == max_ticks or (formation.ending is not None and not holding)
             grant = None if last else ticks_per_grant
             references = np.full((n, 3), np.nan)
             if not together.agents:
                 acted = []
-            elif self._holding():
-                acted = self._hold(positions, grant)
+            elif holding:
+                acted = formation.hold(grant)
             else:
                 acted = together.act(states, positions, velocities, stale, grant)
-            for agent in self.held_agents:
+            for agent in formation.held_agents:
                 agent.stream_position()
             for agent, setpoint in zip(together.agents, acted, strict=True):
                 references[agent.vehicle] = setpoint[:3]
@@ -290,7 +293,7 @@ class _Station:
                 reached_at = t_s if arrived else None
                 break
             if lockstep:
-                self._collect(tick + 1, (tick + 1) * period, timeout)
+                self._advance(tick + 1, (tick + 1) * period, timeout)
             elif time.perf_counter() > self.wall_start + (t_s + period) / self.speed:
                 self.misses += 1
             self.tick += 1
@@ -312,31 +315,24 @@ class _Station:
 
     def summary(self) -> dict:
         out = self.members.summary() | {"bus_dropped": self.bus.dropped}
-        if self.ending is not None:
-            out["ended_early"] = self.ending
+        if self.clock == "lockstep":
+            out |= self.time.summary()
+        if self.formation.ending is not None:
+            out["ended_early"] = self.formation.ending
         return out
 
     def interrupted(self, exc: BaseException) -> FlightInterruptedError:
         """The flight so far, for an exception that ended it."""
-        if isinstance(exc, KeyboardInterrupt):
-            reason, code = "interrupted (SIGINT)", 130
-        elif isinstance(exc, SystemExit):
-            code = exc.code if isinstance(exc.code, int) else 1
-            reason = "terminated (SIGTERM)" if code == 143 else f"exit {code}"
-        elif isinstance(exc, LinkError | ConfigError):
-            reason, code = str(exc), 1
-        else:  # (a defect: its kind helps whoever reads the report)
-            reason, code = f"internal error ({type(exc).__name__}: {exc})", 1
-        flight = self._flight(None)
-        return FlightInterruptedError(reason, flight, self.report(len(self.record.t)),
-                                 self.summary(), code)
+        reason, code = ending_of(exc)
+        return FlightInterruptedError(reason, self._flight(None), self.report(len(self.record.t)),
+                                      self.summary(), code)
 
     # ------------------------------------------------------------------ states and losses
     def _lockstep_states(self, tick: int, t_s: float, timeout: float
                          ) -> tuple[list[VehicleState | None], list[bool]]:
         """Lockstep: state ``tick`` of every survivor (waiting for it); a survivor whose
         owner's liveliness is gone while its state is missing is lost at this tick."""
-        bus, members = self.bus, self.members
+        bus, members, formation = self.bus, self.members, self.formation
         want = members.row_sysids
         deadline = time.monotonic() + timeout
         while True:
@@ -347,9 +343,9 @@ class _Station:
             except TimeoutError:
                 missing = [s for s in want if bus.numbered(s, tick) is None]
                 alive, now = bus.alive(), time.monotonic()
-                gone = [s for s in missing if self._token_gone(s, s in alive, now)]
+                gone = [s for s in missing if formation.token_gone(s, s in alive, now)]
                 if gone:
-                    self._lose([Loss(s, t_s, "bus liveliness lost") for s in gone])
+                    formation.lose([Loss(s, t_s, "bus liveliness lost") for s in gone])
                     want = members.row_sysids
                     if not want:
                         raise
@@ -358,10 +354,10 @@ class _Station:
         full: list[VehicleState | None] = [None] * len(self.sysids)
         for sysid, state in zip(want, got, strict=True):
             full[self.members.index(sysid)] = state
-        announced = [Loss(st.sysid, t_s, self._cause(st.sysid)) for st in got
+        announced = [Loss(st.sysid, t_s, formation.cause(st.sysid)) for st in got
                      if st.flags.value & _LOST]
         if announced:
-            self._lose(announced)
+            formation.lose(announced)
             for loss in announced:
                 full[self.members.index(loss.sysid)] = None
         return full, [False] * len(self.sysids)
@@ -369,8 +365,8 @@ class _Station:
     def _realtime_states(self, tick: int, t_s: float
                          ) -> tuple[list[VehicleState | None], list[bool]]:
         """Realtime: read the own links, find own and remote losses, take the latest states."""
-        together, bus = self.together, self.bus
-        own = together.agents + self.held_agents
+        together, bus, formation = self.together, self.bus, self.formation
+        own = together.agents + formation.held_agents
         poll_all([agent.link for agent in own])
         now = time.monotonic()
         for agent in own:
@@ -378,11 +374,11 @@ class _Station:
             what, text = found or (None, "")
             if what == LOST:
                 agent.declare_lost(tick, t_s)
-                self.causes[agent.sysid] = text
+                formation.causes[agent.sysid] = text
                 continue
             if what in (HELD, RESUMED) and agent.operator_hold != (what == HELD):
                 agent.operator_hold = what == HELD
-                self.reasons[agent.sysid] = text
+                formation.reasons[agent.sysid] = text
             agent.observe(tick, t_s)
         alive = bus.alive()
         losses = []
@@ -396,9 +392,9 @@ class _Station:
             if sysid in self.members.lost:
                 state = None
             elif state is not None and state.flags.value & _LOST:
-                losses.append(Loss(sysid, t_s, self._cause(sysid)))
+                losses.append(Loss(sysid, t_s, formation.cause(sysid)))
                 state = None
-            elif state is not None and self._token_gone(sysid, sysid in alive, now) \
+            elif state is not None and formation.token_gone(sysid, sysid in alive, now) \
                     and age is not None and age >= self.lost_after_s:
                 losses.append(Loss(sysid, t_s, "bus liveliness lost"))
                 state = None
@@ -410,156 +406,27 @@ class _Station:
             stale.append(sysid not in alive or age is None
                          or age * self.speed > self.res.scenario.mission.stale_after_s)
         if losses:
-            self._lose(losses)
+            formation.lose(losses)
         if held or back:
-            self._hold_and_release(held, back, t_s)
+            formation.hold_and_release(held, back, t_s)
         return full, stale
 
-    def _token_gone(self, sysid: int, alive: bool, now: float) -> bool:
-        """Whether remote ``sysid``'s liveliness token has been gone for ``lost_after_s``
-        while this station's bus was connected (a bus cut off from every router and peer,
-        e.g. a restarted router, loses nobody: its vehicles come back with it)."""
-        if sysid in self.own or alive:
-            self.gone_since.pop(sysid, None)
-            return False
-        if not self.bus.connected():
-            if not self.cut_off:
-                self.events("bus: no router or peer reachable; remote vehicles held as stale")
-            self.cut_off = True
-            self.gone_since.pop(sysid, None)
-            return False
-        if self.cut_off:
-            self.events("bus: reconnected")
-            self.cut_off = False
-        return now - self.gone_since.setdefault(sysid, now) >= self.lost_after_s
-
-    def _cause(self, sysid: int) -> str:
-        """Why ``sysid`` was declared lost: the own watch's cause, else its owner's word."""
-        return self.causes.pop(sysid, "declared lost by its station")
-
-    def _collect(self, seq: int, t_s: float, timeout: float, startup: bool = False) -> None:
-        """Lockstep: collect the grants; own vehicles lost meanwhile are declared as state
-        ``seq`` (the loss takes effect at that tick on every station)."""
+    def _advance(self, seq: int, t_s: float, timeout: float, startup: bool = False) -> None:
+        """Lockstep: the own vehicles to tick ``seq`` (:attr:`time`), each observed there;
+        own vehicles lost meanwhile are declared as state ``seq`` (the loss takes effect at
+        that tick on every station)."""
         watches = self.watches
 
         def lost(agent: Agent, waited_s: float) -> str | None:
             watch = watches[agent.sysid]
             return watch.exited() if startup else watch.lockstep(waited_s)
 
-        for agent, cause in self.together.observe_as_answered(seq, t_s, timeout, lost):
-            self.causes[agent.sysid] = cause
-
-    def _lose(self, losses: list[Loss]) -> None:
-        """Take ``losses`` out of the formation: one line each, the survivors re-parented."""
-        members = self.members
-        before = members.lost
-        try:
-            new = members.lose(losses)
-        except ValueError:
-            self.ending = "every vehicle is lost"
-            for loss in sorted(losses, key=lambda x: x.sysid):
-                if loss.sysid not in before:
-                    self.events(f"vehicle {loss.sysid} lost at sim {loss.t_s:.2f} s "
-                                f"({loss.cause}); no vehicle is left")
-            raise LinkError("every vehicle of the formation is lost") from None
-        if not new:
-            return
-        tree = self._regroup()
-        for loss in new:
-            self.events(f"vehicle {loss.sysid} lost at sim {loss.t_s:.2f} s ({loss.cause}); "
-                        f"{tree}")
-        if members.leader_lost and members.policy != "continue" and self.ending is None:
-            self.ending = f"leader lost: {members.policy}"
-            self.events(f"leader lost: every remaining vehicle "
-                        f"{'holds' if members.policy == 'hold' else 'lands'}")
-            if members.policy == "land":
-                for agent in self.together.agents:
-                    agent.link.land()
-
-    def _hold_and_release(self, held: list[VehicleState], back: list[int], t_s: float) -> None:
-        """Vehicles whose states carry ``HELD`` leave the formation, or have their obstacle
-        moved (:meth:`Membership.hold`); held ones whose states no longer do rejoin: one line
-        each when the formation changes."""
-        members, lines = self.members, []
-        for sysid in back:
-            if members.release(sysid, t_s):
-                why = self.reasons.pop(sysid, "its station's word")
-                lines.append(f"vehicle {sysid} handed back at sim {t_s:.2f} s ({why}); "
-                             "it rejoins the formation")
-        moved = False
-        for state in held:
-            new = state.sysid not in members.held
-            try:
-                moved |= members.hold(state.sysid, t_s, state[3:6])
-            except ValueError:
-                self.ending = HELD_ALL
-                self.events(f"vehicle {state.sysid} held by an operator at sim {t_s:.2f} s: "
-                            "no other vehicle left to fly; the mission ends")
-                return
-            if new:
-                why = self.reasons.pop(state.sysid, "declared held by its station")
-                lines.append(f"vehicle {state.sysid} held by an operator at sim {t_s:.2f} s "
-                             f"({why}); an obstacle for the others until handed back")
-        if lines or moved:
-            tree = self._regroup()
-            for line in lines:
-                self.events(f"{line}; {tree}")
-
-    def _regroup(self) -> str:
-        """Hand the own agents the survivors' outer loop (the others are held or lost): the
-        new tree, in words."""
-        members = self.members
-        loop, rows = members.loop(), members.rows
-        flying = set(members.row_sysids)
-        self.together.regroup(loop, rows, [a for a in self.agents if a.sysid in flying])
-        self.held_agents = [a for a in self.agents if a.sysid in members.held]
-        self.record.regroup(loop, rows)
-        sysids = self.sysids
-        tree = ", ".join(f"{sysids[i]}->{sysids[rows[g]]}" for i, g in
-                         zip(rows[1:], loop.guides[1:].tolist(), strict=True))
-        return f"formation now led by {sysids[rows[0]]}: {tree or 'alone'}"
-
-    # ------------------------------------------------------------------ leader policies
-    def _holding(self) -> bool:
-        """Whether the survivors hold or land (a leader policy) instead of flying on."""
-        return self.ending is not None and self.members.policy in ("hold", "land") \
-            and self.members.leader_lost and not self._landed()
-
-    def _landed(self) -> bool:
-        """Policy ``land``: every own survivor has landed (disarmed); ``hold``: never."""
-        if self.members.policy != "land":
-            return False
-        return all(not agent.link.armed for agent in self.together.agents)
-
-    def _hold(self, positions: np.ndarray, grant: int | None) -> list[np.ndarray]:
-        """Every own survivor holds where it was when the policy began (``land``: grants
-        only, the vehicles land by themselves)."""
-        out = []
-        for agent in self.together.agents:
-            if agent.held is None:
-                agent.held = agent.position
-            out.append(hold_setpoint(agent.loop, np.array(agent.held)))
-        if self.members.policy == "land":
-            if grant is not None:
-                self.together.grant_only(grant)
-            return out
-        for agent, setpoint in zip(self.together.agents, out, strict=True):
-            sp = setpoint.tolist()
-            if grant is None:
-                agent.link.send_setpoint(sp[:3], sp[3:6], agent.loop.yaw_ref)
-            else:
-                agent.link.send_setpoint_and_grant(sp[:3], sp[3:6], agent.loop.yaw_ref, grant)
-        return out
-
-
-def _link_events(links, events: list) -> bool:
-    """Take the links' in-flight events into ``events``, each said in one line; whether
-    there was one (the flight then ends: every vehicle holds, :func:`fly_station`)."""
-    new = [event for link in links for event in link.events()]
-    for event in new:
-        print(f"qswarm: {event.line()}; ending the flight", file=sys.stderr, flush=True)
-    events += new
-    return bool(new)
+        if startup:
+            gone = self.time.start(self.together, timeout, lost)
+        else:
+            gone = self.time.advance(self.together, seq, t_s, timeout, lost)
+        for agent, cause in gone:
+            self.formation.causes[agent.sysid] = cause
 
 
 def _sleep_until(deadline: float) -> float:

@@ -38,21 +38,17 @@ BATCH_IN_LOCKSTEP = False
 _PARENT_CHECK_LOOPS = 200_000  #: a spinner checks its parent every this many loops (~5 ms)
 
 
-def vehicle_policy(clock: str, scheduling: str | None = None) -> str:
-    """``scheduling`` if given, else the clock's default (:data:`BATCH_IN_LOCKSTEP`)."""
-    if scheduling is not None:
-        return scheduling
-    return "batch" if clock == "lockstep" and BATCH_IN_LOCKSTEP else "normal"
-
-
-def schedule_run(stack: ExitStack, clock: str, scheduling: str | None = None,
+def schedule_run(stack: ExitStack, lockstep: bool, scheduling: str | None = None,
                  idle_cpus: str | None = None) -> Callable[[int], None]:
     """Start what ``idle_cpus`` asks for (default ``halt``: nothing; ``spin``:
     :func:`keep_awake` until ``stack`` closes); return the function that schedules one
-    vehicle process (by pid) as ``scheduling`` says (:func:`vehicle_policy`)."""
+    vehicle process (by pid) as ``scheduling`` says (None: ``batch`` in lockstep if
+    :data:`BATCH_IN_LOCKSTEP`, else ``normal``)."""
     if (idle_cpus or "halt") == "spin":
         keep_awake(stack)
-    if vehicle_policy(clock, scheduling) == "batch":
+    if scheduling is None:
+        scheduling = "batch" if lockstep and BATCH_IN_LOCKSTEP else "normal"
+    if scheduling == "batch":
         return schedule_batch
     return lambda pid: None
 

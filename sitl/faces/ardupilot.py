@@ -11,7 +11,9 @@ datagram to port ``9002 + 10 I`` (its instance ``-I I``), little-endian ``uint16
 
 gyro [rad/s] and specific force [m/s^2] in body FRD, position [m] from ArduPilot's home and
 velocity [m/s] in NED, the attitude FRD -> NED. ArduPilot waits for the answer and takes its
-time from ``timestamp``, so the face drives its clock: a new frame advances the physics one
+time from ``timestamp``, so the face drives its clock (with ``--speed S`` at most S times
+real time, :class:`sitl.faces.process.Pace`; with ``--clock-port`` only as far as the station
+grants, :class:`sitl.faces.process.FleetClock`): a new frame advances the physics one
 step (``rates.physics_hz`` of the vehicle config; ``configs/ardupilot/qdrone.parm`` sets
 ArduPilot's frame rate to match), a repeated frame (ArduPilot re-sends after a second
 without an answer) is answered with the same state, a frame count that goes back (ArduPilot
@@ -35,7 +37,7 @@ import numpy as np
 
 from common.errors import ConfigError
 from sitl.faces import process
-from sitl.faces.process import Trajectory
+from sitl.faces.process import UNPACED, Pace, Trajectory
 
 BASE_PORT = 9002  #: ArduPilot's JSON physics port for instance 0 (+ 10 per instance)
 MAGIC_16, MAGIC_32 = 18458, 29569
@@ -134,9 +136,11 @@ class JsonFace:
         return b"\n" + json.dumps(state, separators=(",", ":")).encode() + b"\n"
 
 
-def serve(face: JsonFace, sock: socket.socket, stop: list, trajectory: Trajectory) -> None:
+def serve(face: JsonFace, sock: socket.socket, stop: list, trajectory: Trajectory,
+          pace: Pace | process.FleetClock = UNPACED) -> None:
     """Answer servo frames on ``sock`` until ``stop`` is not empty, the true position going to
-    ``trajectory``."""
+    ``trajectory``, each answer held back by ``pace`` until the wall clock (or the station's
+    fleet clock) allows its time."""
     sock.settimeout(RECV_TIMEOUT_S)
     while not stop:
         try:
@@ -146,6 +150,7 @@ def serve(face: JsonFace, sock: socket.socket, stop: list, trajectory: Trajector
         line = face.answer(datagram)
         if line is None:
             continue
+        pace.wait(face.time_s)
         sock.sendto(line, sender)
         trajectory.add(face.time_s, face.s)
 
@@ -168,11 +173,14 @@ def _run(args: argparse.Namespace) -> int:
     sock = process.listen(socket.SOCK_DGRAM, port)
     stop = process.stop_on_signals()
     trajectory = Trajectory(args.trajectory)
+    clock = process.clock_of(args, stop)
     try:
-        serve(face, sock, stop, trajectory)
+        serve(face, sock, stop, trajectory, clock)
     finally:
         sock.close()
         trajectory.close()
+        if isinstance(clock, process.FleetClock):
+            clock.close()
     return 0
 
 

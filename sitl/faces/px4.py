@@ -11,7 +11,8 @@ are the rotors in PX4's quad X order (:mod:`sitl.model.rotors`) in 0..1, ``mode`
 until its first actuator message the face sends on the wall clock (PX4 starts up), then it
 waits for one answer per sensor message and advances the physics one IMU period with the
 rotors at the commands it got, so PX4 never runs ahead of the physics and runs as fast as
-both can.
+both can, or with ``--speed S`` at most S times real time (:class:`sitl.faces.process.Pace`),
+or with ``--clock-port`` only as far as the station grants (:class:`sitl.faces.process.FleetClock`).
 
 HITL (``--serial DEVICE[,BAUD]``): PX4 runs on a flight controller with ``SYS_HITL`` and
 speaks the same messages over its USB serial port; the face opens the port instead of
@@ -45,7 +46,7 @@ import numpy as np
 from common.errors import ConfigError
 from sitl.app import floats
 from sitl.faces import process, serial_port
-from sitl.faces.process import Trajectory
+from sitl.faces.process import UNPACED, Pace, Trajectory
 
 BASE_PORT = 4560  #: PX4's simulator TCP port for instance 0 (+ 1 per instance)
 IMU_HZ = 250.0  #: HIL_SENSOR rate (PX4's IMU_INTEG_RATE for simulators)
@@ -188,7 +189,7 @@ class Px4Face:
 
 
 def serve(face: Px4Face, fd: int, stop: list, trajectory: Trajectory,
-          lockstep_allowed: bool = True) -> None:
+          lockstep_allowed: bool = True, pace: Pace | process.FleetClock = UNPACED) -> None:
     """Drive PX4 over the connected file descriptor ``fd`` (a TCP socket's, a serial port's)
     until ``stop`` or the peer goes away: sensors out, actuators in (module docstring), the
     true position to ``trajectory``.
@@ -197,7 +198,8 @@ def serve(face: Px4Face, fd: int, stop: list, trajectory: Trajectory,
     HIL_SENSOR leaves at n IMU periods from the start, the latest actuator message read in
     between holds, and the physics advances by the periods due, several at once when the
     face fell behind. Once an answer says lockstep (allowed only), the face waits for one
-    answer per HIL_SENSOR and advances one period per answer."""
+    answer per HIL_SENSOR and advances one period per answer, each HIL_SENSOR held back by
+    ``pace`` until the wall clock (or the station's fleet clock) allows its time."""
     from pymavlink.dialects.v20 import common as mavlink
 
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
@@ -207,6 +209,8 @@ def serve(face: Px4Face, fd: int, stop: list, trajectory: Trajectory,
     epoch = time.monotonic()
     n = periods = 0
     while not stop:
+        if lockstep:
+            pace.wait(face.steps * face.dt_s)
         out = face.sensor(mav).pack(mav)
         if n % GPS_EVERY == 0:
             out += face.gps(mav).pack(mav)
@@ -319,8 +323,11 @@ def _run(args: argparse.Namespace) -> int:
         stop = process.stop_on_signals()
         trajectory = cleanup.enter_context(contextlib.closing(Trajectory(args.trajectory)))
         if fd is None:
+            clock = process.clock_of(args, stop)
+            if isinstance(clock, process.FleetClock):
+                cleanup.callback(clock.close)
             _serve_tcp(face, BASE_PORT + args.instance if args.port is None else args.port,
-                       stop, trajectory)
+                       stop, trajectory, clock)
         else:
             print(f"python -m sitl.faces.px4: HITL over {device[0]} at {device[1]} baud",
                   flush=True)
@@ -328,7 +335,8 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _serve_tcp(face: Px4Face, port: int, stop: list, trajectory: Trajectory) -> None:
+def _serve_tcp(face: Px4Face, port: int, stop: list, trajectory: Trajectory,
+               pace: Pace | process.FleetClock) -> None:
     """Listen on TCP ``port``; serve the first PX4 that connects (lockstep)."""
     server = process.listen(socket.SOCK_STREAM, port)
     server.settimeout(0.1)
@@ -341,7 +349,7 @@ def _serve_tcp(face: Px4Face, port: int, stop: list, trajectory: Trajectory) -> 
             conn.setblocking(True)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with conn:
-                serve(face, conn.fileno(), stop, trajectory)
+                serve(face, conn.fileno(), stop, trajectory, pace=pace)
             break
     finally:
         server.close()

@@ -25,6 +25,7 @@ from common.mavlink.constants import (
     MAX_GRANT_TICKS,
     TICKS_MASK,
 )
+from sitl.mavlink.modes import MAV_RESULT, set_custom_mode
 from sitl.mavlink.setpoints import alt_to_z
 from sitl.vehicle import vehicle as vh
 
@@ -103,7 +104,7 @@ class CommandService:
             m.MAV_CMD_DO_SET_MODE: self._set_mode,
             m.MAV_CMD_DO_CHANGE_SPEED: self._change_speed,
             m.MAV_CMD_MISSION_START: self._mission_start,
-            m.MAV_CMD_DO_LAND_START: lambda c: self._reply(c, v.land_start()),
+            m.MAV_CMD_DO_LAND_START: lambda c: self._reply(c, v.mission.land_start()),
             m.MAV_CMD_DO_SET_HOME: self._set_home,
             m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._reboot,
             m.MAV_CMD_DO_SET_MISSION_CURRENT: self._set_mission_current,
@@ -148,7 +149,7 @@ class CommandService:
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
             return
-        self._reply(cmd, self.server.v.set_mode(msg.custom_mode & 0xFFFF0000))
+        self._reply(cmd, set_custom_mode(self.server.v, msg.custom_mode & 0xFFFF0000))
 
     def _run(self, c: Command) -> None:
         handler = self._table.get(c.id)
@@ -161,9 +162,9 @@ class CommandService:
     def _ack(self, c: Command, result: int, param2: int = 0) -> None:
         self.server.send_ack(c.ep, c.id, result, param2, c.src, c.comp)
 
-    def _reply(self, c: Command, result_reason: tuple[int, str]) -> None:
+    def _reply(self, c: Command, result_reason: tuple[vh.Result, str]) -> None:
         """ACK a vehicle call's result, then its STATUSTEXTs."""
-        self._ack(c, result_reason[0])
+        self._ack(c, MAV_RESULT[result_reason[0]])
         self.server.flush_vehicle_messages()
 
     def _accept_and_send(self, c: Command, msg_id: int) -> None:
@@ -226,7 +227,7 @@ class CommandService:
             self._ack(c, mavlink.MAV_RESULT_UNSUPPORTED)
             return
         custom = (int(main_mode) << 16) | (int(sub_mode) << 24)
-        self._reply(c, self.server.v.set_mode(custom))
+        self._reply(c, set_custom_mode(self.server.v, custom))
 
     def _reposition(self, c: Command) -> None:
         """DO_REPOSITION: p1 ground speed (-1 or NaN: unchanged), p2 flags
@@ -247,12 +248,12 @@ class CommandService:
             self._ack(c, mavlink.MAV_RESULT_DENIED)
             return
         change_mode = math.isfinite(flags) and int(flags) & _CHANGE_MODE
-        if not change_mode and v.mode != vh.MODE_HOLD:  # PX4: only Hold takes it then
+        if not change_mode and v.mode != vh.Mode.HOLD:  # PX4: only Hold takes it then
             self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
             return
         yaw = frames.yaw_ned_to_enu(c.p[3]) if math.isfinite(c.p[3]) else math.nan
         result = v.reposition((x, y, z), yaw)
-        if result[0] == mavlink.MAV_RESULT_ACCEPTED and speed > 0.0:
+        if result[0] == vh.ACCEPTED and speed > 0.0:
             v.set_cruise(speed)
         self._reply(c, result)
 
@@ -271,9 +272,9 @@ class CommandService:
             home = frames.global_to_local_enu(lat, lon, 0.0, *srv.origin)
             home[2] = self._z(c)
         v.set_home(home)
-        self._home_moved(c, mavlink.MAV_RESULT_ACCEPTED)
+        self._home_moved(c, vh.ACCEPTED)
 
-    def _home_moved(self, c: Command, result: int) -> None:
+    def _home_moved(self, c: Command, result: vh.Result) -> None:
         """ACK ``c``, then the vehicle's new home as HOME_POSITION on every link."""
         srv = self.server
         srv.telemetry.home_moved()
@@ -293,7 +294,7 @@ class CommandService:
             self._ack(c, mavlink.MAV_RESULT_DENIED)
             return
         result = srv.v.reboot()
-        if result[0] != mavlink.MAV_RESULT_ACCEPTED:
+        if result[0] != vh.ACCEPTED:
             self._reply(c, result)
             return
         srv.missions.cancel_uploads()
@@ -320,7 +321,7 @@ class CommandService:
         """MISSION_START: p1 the first item (NaN or 0 ... : from there), p2 the last (all)."""
         first = c.p[0]
         start = int(first) if math.isfinite(first) and first >= 0 else None
-        self._reply(c, self.server.v.start_mission(start))
+        self._reply(c, self.server.v.mission.start(start))
 
     def _set_mission_current(self, c: Command) -> None:
         """DO_SET_MISSION_CURRENT: p1 the item (-1: unchanged), p2 = 1 resets the mission to
@@ -328,9 +329,9 @@ class CommandService:
         v, seq, reset = self.server.v, c.p[0], c.p[1]
         if reset == 1.0:
             seq = 0.0
-        ok = seq == -1.0 or (math.isfinite(seq) and v.set_mission_current(int(seq)))
+        ok = seq == -1.0 or (math.isfinite(seq) and v.mission.set_current(int(seq)))
         if ok and reset == 1.0:
-            v.mission_started = False
+            v.mission.started = False
         self._ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
         self.server.flush_vehicle_messages()
 

@@ -254,7 +254,7 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
     :data:`DECLINED` or :data:`NOT_STANDARD`.
 
     ``serve``, ``run``, ``rec``, ``out``, ``api_last``: :func:`buffers`, with ``run.tick`` the
-    tick count, ``run.idle_end`` :meth:`sitl.vehicle.vehicle.Vehicle.grant_idle_end` (-1: not
+    tick count, ``run.idle_end`` :meth:`sitl.vehicle.batching.Batching.grant_idle_end` (-1: not
     steady: declined), ``run.write_row`` Offboard, both links able to pack hot frames; ``signs``,
     ``streams``: both links' signing records and the stream table (:func:`read_standard`; a
     signing link's frames are signed as they go into its datagram); ``ob``: ``Vehicle.ob``;
@@ -297,7 +297,7 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
     if t < end or status != DONE or not _fits(rec, n_rec, used, signs):
         return PARTIAL
     if p.write_row:
-        row_ref_vel(ob)  # (Vehicle.stretches_ran)
+        row_ref_vel(ob)  # (Batching.stretches_ran)
     pos = np.zeros(2, np.int64)
     logged = np.zeros(2, np.int64)
     logged[0] = used

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from common.frames import EARTH_RADIUS_M, yaw_enu_to_ned
+from common.frames import RAD_TO_DEG, enu_to_geodetic, yaw_enu_to_ned
 from common.mavlink.framing import frame_payload, put_float32, put_int
 from sitl.model.dynamics import QW, QX, QY, QZ, VX, VY, VZ, P, Q, R, X, Y, Z
 
@@ -38,7 +38,6 @@ GEO = np.dtype([("lat0", np.float64), ("lon0", np.float64), ("alt0", np.float64)
                 ("m_per_rad_lon", np.float64), ("home_z", np.float64)])
 _GPI_EXTRA = mavlink.MAVLink_global_position_int_message.crc_extra
 _HUD_EXTRA = mavlink.MAVLink_vfr_hud_message.crc_extra
-_RAD_TO_DEG = 180.0 / math.pi  # math.degrees(x) is x * this
 _INT32_MIN, _INT32_MAX = -2147483648.0, 2147483647.0
 _LPN_EXTRA = mavlink.MAVLink_local_position_ned_message.crc_extra
 _ATT_EXTRA = mavlink.MAVLink_attitude_message.crc_extra
@@ -64,7 +63,7 @@ def _frame(out: np.ndarray, pos: int, mid: int, extra: int, t_ms: int, vals: np.
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _yaw_enu(s: np.ndarray) -> float:
-    """The heading of the state row's quaternion, ENU [rad] (``Vehicle._yaw``)."""
+    """The heading of the state row's quaternion, ENU [rad] (``Vehicle.yaw``)."""
     qw, qx, qy, qz = s[QW], s[QX], s[QY], s[QZ]
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
@@ -113,13 +112,12 @@ def _i16(x: float) -> tuple:
 def _gpi(out: np.ndarray, pos: int, s: np.ndarray, t_ms: int, geo: np.ndarray, seq: int,
          sysid: int, compid: int) -> int:
     """The GLOBAL_POSITION_INT frame at ``out[pos:]`` (position on the equirectangular tangent
-    plane of :func:`common.frames.local_enu_to_global`, relative altitude above home,
+    plane, :func:`common.frames.enu_to_geodetic`, relative altitude above home,
     velocity NED [cm/s], heading [cdeg]); the position after it, -1 if a value does not fit."""
     pay, g = np.zeros(28, np.uint8), geo[0]
     put_int(pay, 0, t_ms, 4)
-    lat = g.lat0 + s[Y] / EARTH_RADIUS_M * _RAD_TO_DEG
-    lon = g.lon0 + s[X] / g.m_per_rad_lon * _RAD_TO_DEG
-    ints = (lat * 1e7, lon * 1e7, (g.alt0 + s[Z]) * 1000.0, (s[Z] - g.home_z) * 1000.0)
+    lat, lon, alt = enu_to_geodetic(s[X], s[Y], s[Z], g.lat0, g.lon0, g.alt0, g.m_per_rad_lon)
+    ints = (lat * 1e7, lon * 1e7, alt * 1000.0, (s[Z] - g.home_z) * 1000.0)
     for k in range(4):
         value, ok = _round_i32(ints[k])
         if not ok:
@@ -131,7 +129,7 @@ def _gpi(out: np.ndarray, pos: int, s: np.ndarray, t_ms: int, geo: np.ndarray, s
         if not ok:
             return -1
         put_int(pay, 20 + 2 * k, value, 2)
-    hdg = np.rint(yaw_enu_to_ned(_yaw_enu(s)) * _RAD_TO_DEG * 100.0)
+    hdg = np.rint(yaw_enu_to_ned(_yaw_enu(s)) * RAD_TO_DEG * 100.0)
     if not np.isfinite(hdg):
         return -1
     put_int(pay, 26, int(hdg) % 36000, 2)
@@ -149,7 +147,7 @@ def _hud(out: np.ndarray, pos: int, s: np.ndarray, geo: np.ndarray, throttle: in
     for k, value in enumerate((gs, gs, geo[0].alt0 + s[Z], s[VZ])):
         if not put_float32(floats, k, value):
             return -1
-    hdg = np.rint(yaw_enu_to_ned(_yaw_enu(s)) * _RAD_TO_DEG)
+    hdg = np.rint(yaw_enu_to_ned(_yaw_enu(s)) * RAD_TO_DEG)
     if not np.isfinite(hdg):
         return -1
     put_int(pay, 16, int(hdg) % 360, 2)

@@ -19,7 +19,7 @@ MISSION_REQUEST) is answered with MISSION_ITEM_INT (or MISSION_ITEM), an index o
 with MISSION_ACK INVALID_SEQUENCE; MISSION_REQUEST_PARTIAL_LIST sends the items of its range.
 MISSION_CLEAR_ALL clears a type (or all), MISSION_SET_CURRENT picks the current mission item
 (MISSION_CURRENT to all on success, a STATUSTEXT otherwise). The vehicle's progress
-(:attr:`sitl.vehicle.mission.MissionLogic.events`) leaves as MISSION_ITEM_REACHED and
+(:attr:`sitl.vehicle.mission.Mission.events`) leaves as MISSION_ITEM_REACHED and
 MISSION_CURRENT on both links; MISSION_CURRENT also streams (:meth:`MissionService.current`).
 """
 
@@ -118,17 +118,17 @@ class MissionService:
         """MISSION_CURRENT's fields: seq, total (UINT16_MAX: no mission), mission_state,
         mission_mode (1 in AUTO.MISSION, else 2)."""
         v = self.server.v
-        n = len(v.mission)
-        flying = v.mode == vh.MODE_MISSION
+        n = len(v.mission.steps)
+        flying = v.mode == vh.Mode.MISSION
         if not n:
             state = mavlink.MISSION_STATE_NO_MISSION
-        elif v.mission_done:
+        elif v.mission.done:
             state = mavlink.MISSION_STATE_COMPLETE
-        elif v.mission_started:
+        elif v.mission.started:
             state = mavlink.MISSION_STATE_ACTIVE if flying else mavlink.MISSION_STATE_PAUSED
         else:
             state = mavlink.MISSION_STATE_NOT_STARTED
-        return (v.mission_seq if n else 0, n if n else 0xFFFF, state, 1 if flying else 2)
+        return (v.mission.seq if n else 0, n if n else 0xFFFF, state, 1 if flying else 2)
 
     # ------------------------------------------------------------------ replies
     def _send(self, ep: Endpoint, msg) -> None:
@@ -266,12 +266,12 @@ class MissionService:
         self.store[mission_type] = items
         if mission_type == MISSION:
             current = next((k for k, it in enumerate(items) if it.current), 0)
-            v.load_mission(plans.steps(items, origin, home_z), current)
+            v.mission.load(plans.steps(items, origin, home_z), current)
         elif mission_type == FENCE:
             self.fence_informational = False
-            v.set_fence(plans.zones(items, origin))
+            v.fence.zones = plans.zones(items, origin)
         else:
-            v.rally = plans.rally_points(items, origin, home_z)
+            v.mission.rally = plans.rally_points(items, origin, home_z)
         srv.flush_vehicle_messages()
 
     # ------------------------------------------------------------------ downloads, clear
@@ -284,7 +284,7 @@ class MissionService:
                                                              len(self.store[mtype]), mtype))
 
     def _item(self, ep: Endpoint, to, mtype: int, seq: int, as_int: bool) -> None:
-        current = mtype == MISSION and seq == self.server.v.mission_seq
+        current = mtype == MISSION and seq == self.server.v.mission.seq
         self._send(ep, self.store[mtype][seq].message(seq, mtype, to, current, as_int))
 
     def on_request(self, ep: Endpoint, msg) -> None:
@@ -316,9 +316,9 @@ class MissionService:
         for t in (TYPES if mtype == _ALL else (mtype,)):
             self._store(t, [])
         if mtype in (FENCE, _ALL):
-            self.server.v.set_fence(Zones())
+            self.server.v.fence.zones = Zones()
         self._ack(ep, src, R.MAV_MISSION_ACCEPTED, mtype)
 
     def on_set_current(self, ep: Endpoint, msg) -> None:
-        self.server.v.set_mission_current(msg.seq)
+        self.server.v.mission.set_current(msg.seq)
         self.server.flush_vehicle_messages()

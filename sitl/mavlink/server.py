@@ -7,10 +7,10 @@ like a PX4 SITL vehicle (docs/sitl.md). It dispatches what arrives to the parts 
 one job: :mod:`sitl.mavlink.commands`, :mod:`sitl.mavlink.setpoints`,
 :mod:`sitl.mavlink.parameters`, :mod:`sitl.mavlink.missions`, :mod:`sitl.mavlink.ftp` (which see it
 through
-:class:`sitl.mavlink.services.Server`); it sends and runs ticks as :class:`TickRunner`
-(:mod:`sitl.mavlink.ticks`: :mod:`sitl.mavlink.telemetry` messages on the
-:mod:`sitl.mavlink.streams` schedule) and serves the lockstep API link in compiled code as
-:class:`SteadyServing` (:mod:`sitl.mavlink.serving`).
+:class:`sitl.mavlink.services.Server`); it sends on its links itself, runs ticks through its
+:class:`sitl.mavlink.ticks.TickRunner` (:mod:`sitl.mavlink.telemetry` messages on the
+:mod:`sitl.mavlink.streams` schedule) and serves the lockstep API link in compiled code through
+its :class:`sitl.mavlink.serving.SteadyServing`.
 MAVLink's NED becomes the vehicle's ENU in those modules only (:mod:`common.frames`).
 
 Single-threaded: the caller's select loop hands it readable endpoints (:meth:`poll`) and asks
@@ -37,7 +37,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from common.mavlink import signing
-from common.mavlink.framing import MAX_FRAME
+from common.mavlink.framing import MAX_FRAME, frame_ack
 from common.mavlink.signatures import SIGN
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink import setpoints as sp
@@ -45,7 +45,9 @@ from sitl.mavlink.admission import COMMANDING, Admission
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.endpoint import Endpoint
 from sitl.mavlink.ftp import FtpService
+from sitl.mavlink.hotframes import HOT_IDS
 from sitl.mavlink.missions import MissionService
+from sitl.mavlink.modes import NAMES
 from sitl.mavlink.parameters import ParamService
 from sitl.mavlink.serving import SteadyServing
 from sitl.mavlink.streams import API, GCS, SCHEDULE, StreamSchedule
@@ -76,7 +78,7 @@ def _type_name(frame) -> str:
     return cls.msgname if cls is not None else f"UNKNOWN_{mid}"
 
 
-class MavlinkServer(SteadyServing, TickRunner):
+class MavlinkServer:
     """A :class:`Vehicle` on two MAVLink links (API first, GCS second).
 
     Parameters
@@ -105,6 +107,7 @@ class MavlinkServer(SteadyServing, TickRunner):
                  wall_epoch: bool = True, admission: Admission | None = None,
                  signing_key: bytes | None = None) -> None:
         self.v = vehicle
+        vehicle.mode_names = NAMES  # (its notes name the modes as PX4 does)
         self.sysid = sysid
         self._for_us = (0, sysid)  # target_system values addressed to us
         self.origin = tuple(float(x) for x in origin)
@@ -114,11 +117,11 @@ class MavlinkServer(SteadyServing, TickRunner):
             log.mkdir(parents=True, exist_ok=True)
 
         #: both links' stream schedules in one array (sitl.mavlink.stretches.run_stretches reads it)
-        self._tables = np.zeros(2, SCHEDULE)
+        self.tables = np.zeros(2, SCHEDULE)
 
         def link(name: str, url: str, column: int) -> Endpoint:
             streams = StreamSchedule(column, vehicle.tick_us,
-                                     self._tables[column:column + 1])
+                                     self.tables[column:column + 1])
             return Endpoint(name, url, sysid, streams,
                             log / f"sitl-{sysid}-{name}.tlog" if log else None,
                             fields=_FIELD_IDS)
@@ -129,7 +132,7 @@ class MavlinkServer(SteadyServing, TickRunner):
         #: the last signed timestamp per stream (link id, system, component), of both links
         self.signed_streams = signing.StreamTable()
         #: both links' signing state (common.mavlink.signatures.SIGN), API first
-        self._signs = np.zeros(2, SIGN)
+        self.signs = np.zeros(2, SIGN)
         self.admission = admission or Admission()
         self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
@@ -144,9 +147,6 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.setpoint_new = False  #: a setpoint was stored that no tick has used yet
         self.latencies_s: list[float] = []
         self.received_s = 0.0  # perf_counter() arrival of the datagram being handled, 0: now
-        #: (tick, runs of _send_streams) of the latest telemetry streamed on the API link; None:
-        #: the record in _api_last (the steady-grant kernel sent it)
-        self._api_sent: tuple[int, list] | None = (-1, [])
         self.commands = CommandService(self)
         self.missions = MissionService(self)
         tm, mc = self.telemetry, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT  # it streams too
@@ -155,18 +155,15 @@ class MavlinkServer(SteadyServing, TickRunner):
         self._ack = np.zeros(MAX_FRAME, np.uint8)  # send_ack's frame
         # the compiled runners' buffers: the serving record, the stretch runner's parameters,
         # frame records and frames, the record of the latest API telemetry
-        self._serve, self._run, self._rec, self._out, self._api_last = fast.buffers()
-        a, g = self.api.mav, self.gcs.mav
-        #: the fields of the RUN record that do not change (:meth:`TickRunner.set_run`)
-        self._run_fixed = (vehicle.physics_per_control, (a.srcSystem, g.srcSystem),
-                           (a.srcComponent, g.srcComponent), vehicle.physics_dt_s,
-                           vehicle.tick_us)
+        self.serve_rec, self.run_rec, self.frame_recs, self.frames_out, self.api_last = (
+            fast.buffers())
+        self.ticker = TickRunner(self)
         #: the link whose standard lockstep datagrams are read in compiled code (None: none)
         self._fast_ep = self.api if lockstep and self.api.udp else None
         #: the API link's datagrams go through the steady-grant kernel
         #: (sitl.mavlink.fastpath.serve_loop)
         self.serves_steady = lockstep and self.api.direct and self.gcs.direct
-        self._init_steady(log is not None)
+        self.serving = SteadyServing(self, log is not None)
         self.fast_datagrams = 0  #: standard datagrams read by the fast path
         self.fast_ticks = 0  #: ticks run by sitl.mavlink.stretches.run_stretches
         #: message type -> handler(ep, msg), for the ids read as pymavlink messages
@@ -206,13 +203,13 @@ class MavlinkServer(SteadyServing, TickRunner):
         messages it held, None if nothing was waiting."""
         if ep is self._fast_ep:
             if self.serves_steady:
-                return self._after_serve(self._serve_steady(0, 0.0))
+                return self.serving.after_serve(self.serving.serve_steady(0, 0.0))
             data = ep.recv()
             if data is None:
                 return None
-            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self._serve,
-                                  self._signs, self.signed_streams.rows):
-                return self._handle_standard(ep, data)
+            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self.serve_rec,
+                                  self.signs, self.signed_streams.rows):
+                return self.serving.handle_standard(ep, data)
             return self.handle_datagram(ep, *ep.parse(data))
         data = ep.recv()
         if data is None:
@@ -229,12 +226,12 @@ class MavlinkServer(SteadyServing, TickRunner):
             try:
                 self._handle(ep, frame, raw[k] if raw is not None else None)
             except Exception as exc:
-                self._rejected(ep, _type_name(frame), exc)
+                self.rejected(ep, _type_name(frame), exc)
         if frames:
             self.flush()
         return len(frames)
 
-    def _rejected(self, ep: Endpoint, type_name: str, exc: Exception) -> None:
+    def rejected(self, ep: Endpoint, type_name: str, exc: Exception) -> None:
         """A frame of ``type_name`` whose handler raised ``exc``: count it, say so."""
         ep.bad += 1
         with contextlib.suppress(Exception):
@@ -295,7 +292,7 @@ class MavlinkServer(SteadyServing, TickRunner):
         streams' timestamps in one table (:attr:`signed_streams`)."""
         for link_id, ep in enumerate(self.links):
             signing.sign_link(ep.conn, ep.parser, key, link_id, initial_timestamp,
-                              self.signed_streams, self._signs[link_id:link_id + 1])
+                              self.signed_streams, self.signs[link_id:link_id + 1])
         self.signing_key = key
 
     def _on_setup_signing(self, ep: Endpoint, msg) -> None:
@@ -306,13 +303,13 @@ class MavlinkServer(SteadyServing, TickRunner):
         self.statustext(vh.SEV_WARNING, "Signing on" if key is not None else "Signing off")
 
     # ------------------------------------------------------------------ setpoints, time sync
-    def _apply_setpoint(self, target: sp.Setpoint | str) -> None:
+    def apply_setpoint(self, target: sp.Setpoint | str) -> None:
         if isinstance(target, str):
             self.statustext(vh.SEV_WARNING, f"Setpoint rejected: {target}", throttle=True)
         else:
-            self._setpoint_stored(self.v.offboard_setpoint(*target))
+            self.setpoint_stored(self.v.offboard_setpoint(*target))
 
-    def _setpoint_stored(self, ok: bool) -> None:
+    def setpoint_stored(self, ok: bool) -> None:
         """After the vehicle took (``ok``) or refused an offboard setpoint."""
         if ok:
             self.setpoint_new = True
@@ -323,10 +320,10 @@ class MavlinkServer(SteadyServing, TickRunner):
 
     def _on_sp_local(self, ep: Endpoint, src: int, comp: int, fields: tuple) -> None:
         target = sp.from_local_ned_fields(fields, self.v.state[0], self.telemetry.yaw_ned)
-        self._apply_setpoint(target)
+        self.apply_setpoint(target)
 
     def _on_sp_global(self, ep: Endpoint, msg) -> None:
-        self._apply_setpoint(sp.from_global_int(msg, self.origin, self.v.home_enu[2]))
+        self.apply_setpoint(sp.from_global_int(msg, self.origin, self.v.home_enu[2]))
 
     def _on_timesync(self, ep: Endpoint, msg) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) time in ns, echo ts1
@@ -337,6 +334,94 @@ class MavlinkServer(SteadyServing, TickRunner):
             self.send(ep, mavlink.MAVLink_ping_message(msg.time_usec, msg.seq,
                                                        msg.get_srcSystem(),
                                                        msg.get_srcComponent()))
+
+    # ------------------------------------------------------------------ output
+    def stamp_us(self) -> int:
+        """tlog stamp of now: epoch + sim time [us]."""
+        return self.epoch_us + self.v.time_us
+
+    def send(self, ep: Endpoint, msg) -> None:
+        ep.send(msg, self.stamp_us())
+
+    def send_ack(self, ep: Endpoint, command: int, result: int, param2: int, src: int,
+                 comp: int) -> None:
+        """COMMAND_ACK of ``command`` to ``src``/``comp`` on ``ep``
+        (:func:`common.mavlink.framing.frame_ack`)."""
+        mav = ep.mav
+        end = frame_ack(self._ack, 0, command, result, param2, src, comp, mav.seq,
+                        mav.srcSystem, mav.srcComponent)
+        ep.send_framed(self._ack[:end].tobytes(), [end], self.stamp_us())
+
+    def send_all(self, msg) -> None:
+        for ep in self.links:
+            ep.send(msg, self.stamp_us())
+
+    def statustext(self, severity: int, text: str, throttle: bool = False) -> None:
+        """STATUSTEXT on both links; ``throttle``: a repeated text at most once per sim s."""
+        if throttle:
+            last = self._throttle.get(text)
+            if last is not None and self.v.ticks - last < self.v.control_hz:
+                return
+            self._throttle[text] = self.v.ticks
+        msg = mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        self.send_all(msg)
+
+    def flush_vehicle_messages(self) -> None:
+        """Send the vehicle's pending notes as STATUSTEXT and its mission events
+        (:meth:`sitl.mavlink.missions.MissionService.vehicle_events`)."""
+        v = self.v
+        msgs = v.messages
+        if msgs:
+            v.messages = []
+            for severity, text in msgs:
+                self.statustext(severity, text)
+        if v.mission.events:
+            events, v.mission.events = v.mission.events, []
+            self.missions.vehicle_events(events)
+
+    def flush(self) -> None:
+        """Send what both links have queued (one datagram each, if it fits)."""
+        if self.api.queued:
+            self.api.flush()
+        if self.gcs.queued:
+            self.gcs.flush()
+
+    def presence_heartbeat(self) -> None:
+        """Lockstep idle: a heartbeat off the sim schedule so stations can find us."""
+        self.send_all(self.telemetry.message(mavlink.MAVLINK_MSG_ID_HEARTBEAT))
+
+    def send_hot(self, ep: Endpoint, msg_ids, stamp_us: int) -> None:
+        """Send the hot messages ``msg_ids`` of this tick, produced in one compiled call."""
+        mav = ep.mav
+        data, ends, _ = self.telemetry.hot_frames(msg_ids, mav.seq, mav.srcSystem,
+                                                  mav.srcComponent)
+        if ends:
+            ep.send_framed(data, ends, stamp_us)
+
+    def send_telemetry(self, ep: Endpoint, msg_id: int) -> None:
+        """Send the message ``msg_id`` of now on ``ep`` (a request: its values computed anew)."""
+        if msg_id in HOT_IDS:
+            self.send_hot(ep, (msg_id,), self.stamp_us())
+        else:
+            self.send(ep, self.telemetry.message(msg_id, refill=True))
+
+    # ------------------------------------------------------------------ time
+    def run_ticks(self, n: int) -> None:
+        """Advance ``n`` control ticks with the telemetry due in them
+        (:meth:`sitl.mavlink.ticks.TickRunner.run_ticks`)."""
+        self.ticker.run_ticks(n)
+
+    def resend_api_telemetry(self) -> None:
+        """:meth:`sitl.mavlink.ticks.TickRunner.resend_api_telemetry`."""
+        self.ticker.resend_api_telemetry()
+
+    def next_event_tick(self) -> int:
+        """:meth:`sitl.mavlink.ticks.TickRunner.next_event_tick`."""
+        return self.ticker.next_event_tick()
+
+    def serve_lockstep(self, until_s: float, wait_ms: float) -> bool:
+        """:meth:`sitl.mavlink.serving.SteadyServing.serve_lockstep`."""
+        return self.serving.serve_lockstep(until_s, wait_ms)
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:

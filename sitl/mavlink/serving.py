@@ -1,11 +1,11 @@
 """The lockstep API link served in compiled code: the steady-grant loop and the Python path's
 resumption from where it stopped.
 
-:class:`SteadyServing` is the part of :class:`sitl.mavlink.server.MavlinkServer` that hands
-the API link's datagrams to :func:`sitl.mavlink.fastpath.serve_loop` (lockstep, ``udpout``
+:class:`SteadyServing`, owned by a :class:`sitl.mavlink.server.MavlinkServer`, hands its
+API link's datagrams to :func:`sitl.mavlink.fastpath.serve_loop` (lockstep, ``udpout``
 links), syncs what it served back into the Python state, and handles the datagram it stopped
-at: declined (the standard datagram read once, :meth:`SteadyServing._handle_standard`), served
-in part (:meth:`SteadyServing._resume`) or not the standard datagram (the general path).
+at: declined (the standard datagram read once, :meth:`SteadyServing.handle_standard`), served
+in part (:meth:`SteadyServing.resume`) or not the standard datagram (the general path).
 """
 
 from __future__ import annotations
@@ -19,19 +19,20 @@ from sitl.vehicle import vehicle as vh
 
 
 class SteadyServing:
-    """Compiled serving for a :class:`sitl.mavlink.server.MavlinkServer`."""
+    """Compiled serving of a :class:`sitl.mavlink.server.MavlinkServer`'s API link."""
 
-    def _init_steady(self, logging: bool) -> None:
+    def __init__(self, server, logging: bool) -> None:
         """The serving record's parameters (:data:`sitl.mavlink.fastpath.SERVE`): our ids,
         logging, both links' sockets and addresses."""
-        sv = self._serve[0]
-        self._sums = self._serve[list(fast.SUMS)]  # (a view)
-        sv["sysid"], sv["log"], sv["epoch"] = self.sysid, logging, self.epoch_us
-        sv["latency"] = self.track_latency
-        adm = self.admission  # the compiled paths serve the station alone (or anyone)
+        self.srv = srv = server
+        sv = srv.serve_rec[0]
+        self._sums = srv.serve_rec[list(fast.SUMS)]  # (a view)
+        sv["sysid"], sv["log"], sv["epoch"] = srv.sysid, logging, srv.epoch_us
+        sv["latency"] = srv.track_latency
+        adm = srv.admission  # the compiled paths serve the station alone (or anyone)
         sv["station"] = (-1, -1) if adm.everyone else adm.station
-        if self.serves_steady:
-            for k, ep in enumerate(self.links):
+        if srv.serves_steady:
+            for k, ep in enumerate(srv.links):
                 sv["fd"][k] = sv["pollfd"][2 * k] = ep.fileno()
                 sv["addr"][k] = np.frombuffer(ep.sockaddr(), np.uint8)
 
@@ -39,34 +40,34 @@ class SteadyServing:
         """Lockstep: wait for datagrams (at most ``wait_ms`` at a time, until ``perf_counter()``
         time ``until_s``) and handle them; the API link's in the compiled loop of the
         steady-grant kernel (:func:`sitl.mavlink.fastpath.serve_loop`) as long as it serves them,
-        the
-        rest here. False (nothing done) where the loop cannot read the API link (not
-        :attr:`serves_steady`)."""
-        if not self.serves_steady:
+        the rest in the server. False (nothing done) where the loop cannot read the API link
+        (not the server's ``serves_steady``)."""
+        if not self.srv.serves_steady:
             return False
-        status = self._serve_steady(max(1, round(wait_ms)), until_s)
+        status = self.serve_steady(max(1, round(wait_ms)), until_s)
         if status == fast.GCS_READY:
-            self.poll_one(self.gcs)
+            self.srv.poll_one(self.srv.gcs)
         else:
-            self._after_serve(status)
+            self.after_serve(status)
         return True
 
-    def _serve_steady(self, wait_ms: int, until_s: float) -> int:
+    def serve_steady(self, wait_ms: int, until_s: float) -> int:
         """:func:`sitl.mavlink.fastpath.serve_loop` (``wait_ms`` 0: one datagram waiting on the
         API link, no wait), then the Python state of what it served (:meth:`_sync_served`);
         returns its status."""
-        v, sv = self.v, self._serve[0]
-        idle_end = v.grant_idle_end()
-        if self.api.queued or self.gcs.queued:
+        srv = self.srv
+        v, sv = srv.v, srv.serve_rec[0]
+        idle_end = v.batching.grant_idle_end()
+        if srv.api.queued or srv.gcs.queued:
             idle_end = -1  # (not steady: declined)
-        offboard = v.mode == vh.MODE_OFFBOARD
-        self.set_run(v.ticks, 0, idle_end, offboard, (1, 1))
+        offboard = v.mode == vh.Mode.OFFBOARD
+        srv.ticker.set_run(v.ticks, 0, idle_end, offboard, (1, 1))
         sv["wait_ms"], sv["until_ns"] = wait_ms, int(until_s * 1e9)
         sv["loss"] = idle_end - v.ticks if offboard and idle_end >= 0 else -1
-        status = fast.serve_loop(self._serve, self._run, self._rec, self._out, self._api_last,
-                                 v.ob, v.state, v.setpoint, v.air, v.gains, v.clear_params,
-                                 self.telemetry.geo, self._tables, self._signs,
-                                 self.signed_streams.rows)
+        status = fast.serve_loop(srv.serve_rec, srv.run_rec, srv.frame_recs, srv.frames_out,
+                                 srv.api_last, v.ob, v.state, v.setpoint, v.air, v.gains,
+                                 v.clear_params, srv.telemetry.geo, srv.tables, srv.signs,
+                                 srv.signed_streams.rows)
         if sv["served"]:
             self._sync_served()
         return status
@@ -76,98 +77,103 @@ class SteadyServing:
         changed that the kernels do not keep (the tick count, the setpoint bookkeeping, the
         counters, sequence numbers, tlog records, stream schedules, the resend record,
         latencies), from its sums (:data:`sitl.mavlink.fastpath.SUMS`); zeroes them."""
+        srv = self.srv
         sums = self._sums  # (a view of the SUMS fields of the serving record)
         n, ran, last_tick, last_t0, wall_ns, *pairs, lats = sums[0].tolist()
         frames, sizes, logged, streamed, seqs = (x.tolist() for x in pairs)  # (views: copy first)
         sums[0] = 0
-        v = self.v
-        v.ticks = last_tick  # (clear of the ground: the rest of Vehicle.stretches_ran holds)
+        v = srv.v
+        v.ticks = last_tick  # (clear of the ground: the rest of Batching.stretches_ran holds)
         v.took_whole_row(last_t0, n)
-        self.fast_datagrams += n
-        self.fast_ticks += ran
-        self.grants += n
-        self.last_grant_wall = 1e-9 * wall_ns
-        self.api.received += 2 * n
-        logs = self._serve[0]["logs"] if self.api.tlog is not None else None
+        srv.fast_datagrams += n
+        srv.fast_ticks += ran
+        srv.grants += n
+        srv.last_grant_wall = 1e-9 * wall_ns
+        srv.api.received += 2 * n
+        logs = srv.serve_rec[0]["logs"] if srv.api.tlog is not None else None
         for k, ep, seq, count, size, used, changed in zip(
-                (0, 1), self.links, seqs, frames, sizes, logged, streamed, strict=True):
+                (0, 1), srv.links, seqs, frames, sizes, logged, streamed, strict=True):
             ep.mav.seq = seq
             ep.sent_elsewhere(count, size, b"" if logs is None else logs[k, :used].data)
             if changed:
                 ep.streams.sync()
         if streamed[0]:
-            self._api_sent = None
-        if self.track_latency:
-            self.latencies_s += self._serve[0]["lats"][:lats].tolist()
-            self.setpoint_wall = 0.0
+            srv.ticker.api_sent = None
+        if srv.track_latency:
+            srv.latencies_s += srv.serve_rec[0]["lats"][:lats].tolist()
+            srv.setpoint_wall = 0.0
 
-    def _after_serve(self, status: int) -> int | None:
-        """What :meth:`poll_one` returns after :func:`sitl.mavlink.fastpath.serve_loop` returned
-        ``status``: the API link's datagram it stopped at handled here (None: none)."""
+    def after_serve(self, status: int) -> int | None:
+        """What the server's ``poll_one`` returns after
+        :func:`sitl.mavlink.fastpath.serve_loop` returned ``status``: the API link's datagram
+        it stopped at handled here (None: none)."""
+        srv = self.srv
         x = fast
         if status == x.SERVED:
             return 2
         if status not in (x.NOT_STANDARD, x.DECLINED, x.PARTIAL):
             return None
-        ep = self.api
+        ep = srv.api
         if status == x.PARTIAL:
-            return self._resume(ep)
-        sv = self._serve[0]
+            return self.resume(ep)
+        sv = srv.serve_rec[0]
         data = sv["buf"][:int(sv["size"])].tobytes()
         if status == x.DECLINED:
-            return self._handle_standard(ep, data)
-        return self.handle_datagram(ep, *ep.parse(data))
+            return self.handle_standard(ep, data)
+        return srv.handle_datagram(ep, *ep.parse(data))
 
-    def _resume(self, ep: Endpoint) -> int:
+    def resume(self, ep: Endpoint) -> int:
         """The steady-grant kernel stored the setpoint of a standard datagram, logged both
         frames and ran the grant's ticks in stretches up to where it stopped (the serving
-        record): what :meth:`_handle_standard` does from there."""
-        sv = self._serve[0]
+        record): what :meth:`handle_standard` does from there."""
+        srv = self.srv
+        sv = srv.serve_rec[0]
         t0, t, end, n_rec, status = (int(sv[name]) for name in
                                      ("t0", "reached", "end", "records", "status"))
         tl = int(sv["tlog_size"][0])
-        self.v.took_whole_row(t0)
-        self.fast_datagrams += 1
-        self.received_s = 0.0
+        srv.v.took_whole_row(t0)
+        srv.fast_datagrams += 1
+        srv.received_s = 0.0
         ep.received += 2
         if ep.tlog is not None:
             ep.tlog.buf += sv["tlog"][0, :tl].data
-        self._setpoint_stored(True)
+        srv.setpoint_stored(True)
         try:
-            self.run_ticks(end - t0, (t, n_rec, status))
-            self.commands.granted(ep, int(sv["grant_src"]), int(sv["grant_comp"]))
+            srv.ticker.run_ticks(end - t0, (t, n_rec, status))
+            srv.commands.granted(ep, int(sv["grant_src"]), int(sv["grant_comp"]))
         except Exception as exc:
-            self._rejected(ep, "COMMAND_LONG", exc)
-        self.flush()
+            srv.rejected(ep, "COMMAND_LONG", exc)
+        srv.flush()
         return 2
 
-    def _handle_standard(self, ep: Endpoint, data: bytes) -> int:
+    def handle_standard(self, ep: Endpoint, data: bytes) -> int:
         """The standard lockstep datagram (:func:`sitl.mavlink.fastpath.read_standard` read it
-        into the serving record): what :meth:`handle_datagram` does with its two frames,
+        into the serving record): what the server's ``handle_datagram`` does with its two frames,
         without reading them again."""
-        sv = self._serve[0]
+        srv = self.srv
+        sv = srv.serve_rec[0]
         split, target = int(sv["split"]), sv["target"]
-        self.fast_datagrams += 1
-        self.received_s = 0.0
+        srv.fast_datagrams += 1
+        srv.received_s = 0.0
         ep.received += 1
         if ep.tlog is not None:
-            ep.log(data[:split], self.stamp_us())
+            ep.log(data[:split], srv.stamp_us())
         try:
             frame = int(sv["frame"])
             if frame == fast.LOCAL_NED:  # converted in compiled code
-                self._setpoint_stored(self.v.offboard_target(target.copy()))
+                srv.setpoint_stored(srv.v.offboard_target(target.copy()))
             else:
-                self._apply_setpoint(sp.from_local_ned_target(
-                    frame, target.copy(), self.v.state[0], self.telemetry.yaw_ned))
+                srv.apply_setpoint(sp.from_local_ned_target(
+                    frame, target.copy(), srv.v.state[0], srv.telemetry.yaw_ned))
         except Exception as exc:
-            self._rejected(ep, "SET_POSITION_TARGET_LOCAL_NED", exc)
+            srv.rejected(ep, "SET_POSITION_TARGET_LOCAL_NED", exc)
         ep.received += 1
         if ep.tlog is not None:
-            ep.log(data[split:], self.stamp_us())
+            ep.log(data[split:], srv.stamp_us())
         try:
-            self.commands.grant(ep, int(sv["grant_src"]), int(sv["grant_comp"]),
-                                *sv["params"].tolist())
+            srv.commands.grant(ep, int(sv["grant_src"]), int(sv["grant_comp"]),
+                               *sv["params"].tolist())
         except Exception as exc:
-            self._rejected(ep, "COMMAND_LONG", exc)
-        self.flush()
+            srv.rejected(ep, "COMMAND_LONG", exc)
+        srv.flush()
         return 2

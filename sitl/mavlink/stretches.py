@@ -4,7 +4,7 @@ lockstep runner of whole grants (numba).
 :func:`clear_ticks` is the rule that lets :class:`sitl.vehicle.vehicle.Vehicle` run a batch of
 ticks as
 one kernel call (it stays clear of the ground and of the geofence boundaries, see
-``Vehicle._batch_len``). :func:`run_stretches` is the loop of
+``Batching.length``). :func:`run_stretches` is the loop of
 :meth:`sitl.mavlink.server.MavlinkServer.run_ticks` for a vehicle that flies steadily (armed,
 airborne,
 Hold or Offboard with a constant setpoint row): stretches up to the next tick at which a stream
@@ -99,13 +99,13 @@ def run_stretches(state: np.ndarray, setpoint: np.ndarray, row: np.ndarray, air:
         if n_rec + 2 > MAX_RECORDS or pos + 2 * _MAX_HOT > out.shape[0]:
             return t, n_rec, DONE
         na, ng = tables[0].next_tick, tables[1].next_tick
-        k = min(stretch_end(na, ng, t, end) - t, idle_end - t)  # Vehicle._batch_len of it
+        k = min(stretch_end(na, ng, t, end) - t, idle_end - t)  # Batching.length of it
         if k < 2:
             return t, n_rec, DONE
         k = clear_ticks(state[0], k, clear, p.breached != 0)
         if k < 2:
             return t, n_rec, DONE
-        if p.write_row:  # Vehicle._tick_offboard of a whole row
+        if p.write_row:  # Modes.tick_offboard of a whole row
             setpoint[0, :10] = row
         advance(state, setpoint, air, gains, p.dt, p.ppc, k)
         t += k

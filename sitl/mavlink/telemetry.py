@@ -19,9 +19,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from common import frames
 from sitl.mavlink import hotframes as hf
 from sitl.mavlink.hotframes import HOT_IDS, OUT_SIZE, pack_hot
+from sitl.mavlink.modes import CUSTOM_MODE
 from sitl.model.dynamics import VX, VY, X, Y, Z
 from sitl.vehicle import vehicle as vh
-from sitl.vehicle.settings import SUPPORTED_MODES
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -80,8 +80,8 @@ class Telemetry:
         self.sysid = sysid
         self.origin = origin
         self.epoch_us = epoch_us
-        #: metres east per radian of longitude (common.frames.local_enu_to_global)
-        self._m_per_rad_lon = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
+        #: metres east per radian of longitude (common.frames.enu_to_geodetic)
+        self._m_per_rad_lon = frames.metres_per_radian_lon(origin[0])
         #: the origin and home for :func:`sitl.mavlink.hotframes.pack_hot` (:data:`hf.GEO`)
         self.geo = np.zeros(1, hf.GEO)
         g = self.geo[0]
@@ -155,7 +155,7 @@ class Telemetry:
 
     def yaw_ned(self) -> float:
         """The vehicle's heading, NED [rad]."""
-        return frames.yaw_enu_to_ned(self.v._yaw())
+        return frames.yaw_enu_to_ned(self.v.yaw())
 
     def _snapshot(self) -> tuple[int, list[float], int, int]:
         """``(tick, state row, time_boot_ms, time_usec)`` now, the row as Python floats (the
@@ -166,29 +166,26 @@ class Telemetry:
         return (v.ticks, v.state[0].tolist(), t_us // 1000, t_us)
 
     def _global(self, s: list[float]) -> tuple[float, float, float]:
-        """:func:`common.frames.local_enu_to_global` of the position, in scalar form."""
-        lat0, lon0, alt0 = self.origin
-        return (lat0 + math.degrees(s[Y] / frames.EARTH_RADIUS_M),
-                lon0 + math.degrees(s[X] / self._m_per_rad_lon), alt0 + s[Z])
+        """:func:`common.frames.enu_to_geodetic` of the position."""
+        return frames.enu_to_geodetic(s[X], s[Y], s[Z], *self.origin, self._m_per_rad_lon)
 
     def _heartbeat(self) -> tuple:
         v = self.v
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if v.mode in SUPPORTED_MODES:
-            base |= (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-                     | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
+        base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+                | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
         if v.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if v._failsafe_hold_since >= 0 or v.geofence_breached:
+        if v.modes.failsafe_hold_since >= 0 or v.fence.breached:
             status = mavlink.MAV_STATE_CRITICAL
         else:
             status = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
-        return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, v.mode, status, 3)
+        return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, CUSTOM_MODE[v.mode],
+                status, 3)
 
     def _sys_status(self) -> tuple:
         v = self.v
         health = SENSORS
-        if v.geofence_breached:
+        if v.fence.breached:
             health &= ~mavlink.MAV_SYS_STATUS_GEOFENCE
         if not v.is_armable:
             health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK

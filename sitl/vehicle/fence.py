@@ -1,7 +1,7 @@
-"""The geofence of :class:`sitl.vehicle.vehicle.Vehicle`: the built-in cylinder around home
+"""The geofence of a vehicle: the built-in cylinder around home
 (GF_MAX_HOR_DIST, GF_MAX_VER_DIST) and the zones uploaded with the mission protocol
 (polygons and circles, inclusion and exclusion, horizontal only, in the world ENU plane),
-breaches and GF_ACTION (:class:`GeofenceLogic`).
+breaches and GF_ACTION (:class:`Geofence`).
 
 A position is inside the uploaded zones when it lies inside at least one inclusion zone (if
 there are any) and outside every exclusion zone, as PX4 decides it (:class:`Zones`).
@@ -15,8 +15,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
 from pymavlink.dialects.v20.common import MAV_SEVERITY_NOTICE as SEV_NOTICE
 
-from common.mavlink.constants import PX4_LAND as MODE_LAND
-from common.mavlink.constants import PX4_RTL as MODE_RTL
+from sitl.vehicle.settings import Mode
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,37 +71,44 @@ class Zones:
         return included or not any_inclusion
 
 
-class GeofenceLogic:
-    """The geofence part of :class:`sitl.vehicle.vehicle.Vehicle` (its state, settings,
-    :attr:`fence` zones, notes)."""
+class Geofence:
+    """A vehicle's geofence: the built-in cylinder around home from its settings, the
+    uploaded :attr:`zones`, whether it is breached, and GF_ACTION on a breach."""
 
-    def _outside_geofence(self, pos=None) -> bool:
-        p = self.state[0] if pos is None else pos
-        st = self.settings
-        h = self.home_enu
+    def __init__(self, vehicle) -> None:
+        self.v = vehicle
+        self.zones = Zones()  #: the uploaded zones, enforced with GF_ACTION (empty: none)
+        self.breached = False  #: outside since the last tick's check
+
+    def outside(self, pos=None) -> bool:
+        """Whether ``pos`` (default: the vehicle's position) is outside the geofence."""
+        v = self.v
+        p = v.state[0] if pos is None else pos
+        st = v.settings
+        h = v.home_enu
         if st.geofence_radius_m > 0.0 and (
             (p[0] - h[0]) ** 2 + (p[1] - h[1]) ** 2 > st.geofence_radius_m**2
         ):
             return True
         if st.geofence_alt_m > 0.0 and p[2] - h[2] > st.geofence_alt_m:
             return True
-        return bool(self.fence) and not self.fence.contains(float(p[0]), float(p[1]))
+        return bool(self.zones) and not self.zones.contains(float(p[0]), float(p[1]))
 
-    def set_fence(self, zones: Zones) -> None:
-        """Enforce ``zones`` from the next tick on (empty: none)."""
-        self.fence = zones
-
-    def _geofence_changed(self) -> None:
-        self.geofence_breached = not self.geofence_breached
-        if not self.geofence_breached:
-            self._note(SEV_NOTICE, "Geofence: back inside")
+    def check(self) -> None:
+        """Once per tick: a breach or a return inside is noted, a breach acted on."""
+        if self.breached == self.outside():
             return
-        action = self.settings.geofence_action
-        self._note(SEV_CRITICAL, "Geofence breached")
-        if action == 2 and self.mode != MODE_LAND:
-            self.hold()
-        elif action == 3 and self.mode not in (MODE_RTL, MODE_LAND):
-            self.rtl()
-        elif action == 5 and self.mode != MODE_LAND:
-            self._set_mode(MODE_LAND)
-            self._start_land()
+        v = self.v
+        self.breached = not self.breached
+        if not self.breached:
+            v.note(SEV_NOTICE, "Geofence: back inside")
+            return
+        action = v.settings.geofence_action
+        v.note(SEV_CRITICAL, "Geofence breached")
+        if action == 2 and v.mode != Mode.LAND:
+            v.hold()
+        elif action == 3 and v.mode not in (Mode.RTL, Mode.LAND):
+            v.rtl()
+        elif action == 5 and v.mode != Mode.LAND:
+            v.modes.set(Mode.LAND)
+            v.modes.start_land()

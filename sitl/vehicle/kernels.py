@@ -33,7 +33,7 @@ OB_SIZE = 24
 def offboard_row(t: np.ndarray, row: np.ndarray) -> int:
     """The offboard rule of :meth:`sitl.vehicle.vehicle.Vehicle.offboard_target` for the ENU target
     ``t`` (x y z, vx vy vz, ax ay az, yaw, yaw rate; NaN = ignored): ROW_REJECTED if a value
-    is infinite; ROW_FULL, with the setpoint row ``Vehicle._tick_offboard`` writes on every
+    is infinite; ROW_FULL, with the setpoint row ``Modes.tick_offboard`` writes on every
     tick in ``row``, when every axis has a position and the yaw is given (velocity and
     acceleration feed-forward 0 where not given); else ROW_KEPT (an axis or the yaw is kept
     or integrated: the row depends on the previous one)."""
@@ -62,7 +62,7 @@ def store_offboard(ob: np.ndarray, t: np.ndarray) -> int:
 @njit(cache=True, error_model="numpy")
 def row_ref_vel(ob: np.ndarray) -> None:
     """A tick written from the whole row of ``ob``: its velocity is the reference velocity
-    (``Vehicle._tick_offboard``)."""
+    (``Modes.tick_offboard``)."""
     ob[OB_REF_VEL:OB_SIZE] = ob[OB_ROW + 3:OB_ROW + 6]
 
 

@@ -1,24 +1,36 @@
-"""The vehicle's behaviour settings (PX4-named parameters) and the numbers of its modes.
-
-Modes use PX4's ``custom_mode`` encoding (:mod:`common.mavlink.constants`); results, landed
-states and severities are the MAVLink standard's (pymavlink's). docs/sitl.md lists every
-behaviour and default value.
+"""The vehicle's behaviour settings (PX4-named parameters), its modes and the results of its
+commands, in its own terms (:mod:`sitl.mavlink.modes` maps them to MAVLink's); landed states
+and severities are the MAVLink standard's (pymavlink's). docs/sitl.md lists every behaviour
+and default value.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from dataclasses import dataclass
 
-from common.mavlink.constants import PX4_HOLD as MODE_HOLD
-from common.mavlink.constants import PX4_LAND as MODE_LAND
-from common.mavlink.constants import PX4_MISSION as MODE_MISSION
-from common.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
-from common.mavlink.constants import PX4_RTL as MODE_RTL
-from common.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
 
-SUPPORTED_MODES = (MODE_HOLD, MODE_TAKEOFF, MODE_OFFBOARD, MODE_LAND, MODE_RTL, MODE_MISSION)
+class Mode(enum.Enum):
+    """The vehicle's flight modes (docs/sitl.md "Modes, arming, failsafes")."""
+
+    HOLD = enum.auto()  #: stay where it is (idle thrust on the ground); the mode at power-on
+    TAKEOFF = enum.auto()  #: climb to the take-off altitude, then Hold
+    OFFBOARD = enum.auto()  #: follow the streamed setpoints
+    LAND = enum.auto()  #: descend where it is, disarm after touchdown
+    RTL = enum.auto()  #: climb, fly to home or the nearest rally point, land
+    MISSION = enum.auto()  #: fly the uploaded mission
+
+
+class Result(enum.Enum):
+    """What a vehicle command answers."""
+
+    ACCEPTED = enum.auto()
+    TEMPORARILY_REJECTED = enum.auto()  #: not now (e.g. Offboard without a setpoint stream)
+    DENIED = enum.auto()
+    CANCELLED = enum.auto()  #: nothing to do it with (DO_LAND_START without a landing)
+
 
 #: On the ground: below GROUND_Z_M [m] (sitl.stretch) and this vertical speed [m/s].
 GROUND_VZ_MPS = 0.2

@@ -9,9 +9,10 @@ like a real-time one. :mod:`sitl.mavlink.commands` and :mod:`sitl.mavlink.setpoi
 MAVLink (NED)
 to the ENU calls below.
 
-Modes use PX4's ``custom_mode`` encoding (``main << 16 | sub << 24``): AUTO.LOITER ("Hold",
-also the mode on the ground), AUTO.TAKEOFF, OFFBOARD, AUTO.LAND, AUTO.RTL. docs/sitl.md lists
-every behaviour and default value.
+Its modes are :class:`sitl.vehicle.settings.Mode` (Hold, also the mode on the ground,
+Takeoff, Offboard, Land, RTL, Mission), its commands answer a
+:class:`sitl.vehicle.settings.Result`; :mod:`sitl.mavlink.modes` maps both to MAVLink's.
+docs/sitl.md lists every behaviour and default value.
 """
 
 from __future__ import annotations
@@ -23,41 +24,31 @@ from pymavlink.dialects.v20.common import MAV_LANDED_STATE_IN_AIR as LANDED_IN_A
 from pymavlink.dialects.v20.common import MAV_LANDED_STATE_LANDING as LANDED_LANDING
 from pymavlink.dialects.v20.common import MAV_LANDED_STATE_ON_GROUND as LANDED_ON_GROUND
 from pymavlink.dialects.v20.common import MAV_LANDED_STATE_TAKEOFF as LANDED_TAKEOFF
-from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED as ACCEPTED
-from pymavlink.dialects.v20.common import MAV_RESULT_DENIED as DENIED
-from pymavlink.dialects.v20.common import MAV_RESULT_TEMPORARILY_REJECTED as TEMPORARILY_REJECTED
 from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL as SEV_CRITICAL
 from pymavlink.dialects.v20.common import MAV_SEVERITY_INFO as SEV_INFO
 from pymavlink.dialects.v20.common import MAV_SEVERITY_WARNING as SEV_WARNING
 
-from common.mavlink.constants import PX4_HOLD as MODE_HOLD
-from common.mavlink.constants import PX4_LAND as MODE_LAND
-from common.mavlink.constants import PX4_MISSION as MODE_MISSION
-from common.mavlink.constants import PX4_NAMES as MODE_NAMES
-from common.mavlink.constants import PX4_OFFBOARD as MODE_OFFBOARD
-from common.mavlink.constants import PX4_POSCTL as MODE_POSCTL  # noqa: F401 (vh.MODE_POSCTL)
-from common.mavlink.constants import PX4_RTL as MODE_RTL
-from common.mavlink.constants import PX4_TAKEOFF as MODE_TAKEOFF
-from sitl.model.control import SETPOINT_SIZE
-from sitl.model.dynamics import QW, QZ, VZ, X, Y, Z, hover_state, rk4_step
+from sitl.model.control import GAIN_CRUISE, SETPOINT_SIZE
+from sitl.model.dynamics import QW, QX, QY, QZ, VZ, X, Y, Z, hover_state, rk4_step
 from sitl.model.params import VehicleConfig
 from sitl.model.stepping import advance
 from sitl.vehicle import kernels
 from sitl.vehicle.batching import Batching
-from sitl.vehicle.fence import GeofenceLogic, Zones
+from sitl.vehicle.fence import Geofence
 from sitl.vehicle.kernels import GROUND_Z_M
-from sitl.vehicle.mission import MissionLogic
-from sitl.vehicle.modes import ModeLogic
-from sitl.vehicle.settings import (
-    GROUND_VZ_MPS,
-    Settings,
-)
+from sitl.vehicle.mission import Mission
+from sitl.vehicle.modes import Modes
+from sitl.vehicle.settings import GROUND_VZ_MPS, Mode, Result, Settings
+
+ACCEPTED, DENIED = Result.ACCEPTED, Result.DENIED
 
 
-class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
+class Vehicle:
     """The vehicle state machine around the physics kernel. All positions world ENU [m].
 
-    Stepping runs silent stretches of ticks as one kernel call (:meth:`run`).
+    It owns its :class:`~sitl.vehicle.modes.Modes`, :class:`~sitl.vehicle.mission.Mission`,
+    :class:`~sitl.vehicle.fence.Geofence` and :class:`~sitl.vehicle.batching.Batching` (which
+    runs silent stretches of ticks as one kernel call, :meth:`run`).
 
     Parameters
     ----------
@@ -96,20 +87,17 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
         self.home_enu = self.state[0, :3].copy()
         self.ticks = 0
         self.armed = False
-        self.mode = MODE_HOLD
+        self.mode = Mode.HOLD
+        #: the name of each mode in the vehicle's notes (a face names them as its protocol does)
+        self.mode_names = {mode: mode.name for mode in Mode}
         self.was_airborne = False
         self.on_ground = self.state[0, Z] <= GROUND_Z_M
         self.messages: list[tuple[int, str]] = []  #: (MAV_SEVERITY, text) for STATUSTEXT
-        self.geofence_breached = False
-        #: the uploaded geofence zones, enforced with GF_ACTION (empty: none)
-        self.fence = Zones()
-        self._init_mission()
-        self._rtl_xy = (float(self.home_enu[0]), float(self.home_enu[1]))  # RTL lands here
-        # Mode internals.
-        self._takeoff_target_z = math.nan
-        self._rtl_phase = ""
-        self._failsafe_hold_since = -1  # tick the loss-of-offboard Hold began, -1 if none
-        self._ground_ticks = 0
+        self.fence = Geofence(self)
+        self.mission = Mission(self)
+        self.modes = Modes(self)
+        self.batching = Batching(self)
+        self.ground_ticks = 0  #: ticks armed on the ground
         #: Offboard (layout ``sitl.mavlink.stretches.OB_*``): the latest setpoint in ENU (NaN =
         #: ignored,
         #: type_mask), the setpoint row it gives when it is whole (:attr:`_ob_full`), the
@@ -117,8 +105,8 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
         #: steady-grant kernel (:func:`sitl.mavlink.fastpath.serve_standard`) keeps it too.
         self.ob = np.full(kernels.OB_SIZE, math.nan)
         self.ob[kernels.OB_REF_VEL:] = 0.0
-        self._ob_constant = True  # the setpoint row is the same on every tick (batchable)
-        self._ob_full = False  # the row in ob is the whole setpoint row (offboard_row)
+        self.ob_constant = True  #: the setpoint row is the same on every tick (batchable)
+        self.ob_full = False  #: the row in ob is the whole setpoint row (offboard_row)
         #: the parameters of sitl.vehicle.kernels.clear_ticks (layout sitl.mavlink.stretches.C_*)
         self.clear_params = np.zeros(kernels.CLEAR_SIZE)
         self.settings = settings or Settings()  # (sets clear_params)
@@ -134,9 +122,9 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
     @settings.setter
     def settings(self, settings: Settings) -> None:
         self._settings = settings
-        #: COM_OF_LOSS_T and COM_OF_LAND_T in ticks (:meth:`_ticks`), read every tick
-        self._loss_ticks = self._ticks(settings.offboard_loss_s)
-        self._loss_land_ticks = self._ticks(settings.offboard_loss_land_s)
+        #: COM_OF_LOSS_T and COM_OF_LAND_T in ticks (:meth:`ticks_of`), read every tick
+        self.loss_ticks = self.ticks_of(settings.offboard_loss_s)
+        self.loss_land_ticks = self.ticks_of(settings.offboard_loss_land_s)
         self._set_clear_params()
 
     def _set_clear_params(self) -> None:
@@ -170,32 +158,34 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
     @property
     def landed_state(self) -> int:
         """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
-        if self.on_ground and self.mode != MODE_TAKEOFF:
+        if self.on_ground and self.mode != Mode.TAKEOFF:
             return LANDED_ON_GROUND
         if not self.armed:
             return LANDED_ON_GROUND if self.on_ground else LANDED_IN_AIR
-        if self.mode == MODE_TAKEOFF:
+        if self.mode == Mode.TAKEOFF:
             return LANDED_TAKEOFF
-        if self.mode == MODE_LAND or (self.mode == MODE_RTL and self._rtl_phase == "land"):
+        if self.mode == Mode.LAND or (self.mode == Mode.RTL and self.modes.rtl_phase == "land"):
             return LANDED_LANDING
-        if self.mode == MODE_MISSION and self._m_phase in ("climb", "land"):
-            return LANDED_TAKEOFF if self._m_phase == "climb" else LANDED_LANDING
+        phase = self.mission.phase
+        if self.mode == Mode.MISSION and phase in ("climb", "land"):
+            return LANDED_TAKEOFF if phase == "climb" else LANDED_LANDING
         return LANDED_ON_GROUND if self.on_ground else LANDED_IN_AIR
 
-    def _ticks(self, seconds: float) -> int:
+    def ticks_of(self, seconds: float) -> int:
+        """``seconds`` of sim time in control ticks (rounded up)."""
         return math.ceil(seconds * self.control_hz - 1e-9)
 
     def offboard_fresh(self) -> bool:
         """A setpoint arrived within COM_OF_LOSS_T (sim time)."""
         return self.last_setpoint_tick >= 0 and (
-            self.ticks - self.last_setpoint_tick <= self._loss_ticks
+            self.ticks - self.last_setpoint_tick <= self.loss_ticks
         )
 
     def prearm_failure(self) -> str | None:
         """Why arming would be refused now (mode-independent checks), or None if armable."""
         if not np.isfinite(self.state).all():
             return "Preflight Fail: state estimate invalid"
-        if self._outside_geofence():
+        if self.fence.outside():
             return "Preflight Fail: outside geofence"
         if self.settings.arm_deny:
             return "Preflight Fail: QS_ARM_DENY is set"
@@ -207,49 +197,58 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
     def is_armable(self) -> bool:
         return self.prearm_failure() is None
 
-    def _note(self, severity: int, text: str) -> None:
+    def note(self, severity: int, text: str) -> None:
+        """Queue a STATUSTEXT (severity, text of at most 50 characters)."""
         self.messages.append((severity, text[:50]))
 
+    def yaw(self) -> float:
+        """The heading of the attitude [rad; ENU]."""
+        s = self.state[0]
+        return math.atan2(
+            2.0 * (s[QW] * s[QZ] + s[QX] * s[QY]), 1.0 - 2.0 * (s[QY] ** 2 + s[QZ] ** 2)
+        )
+
     # ----------------------------------------------------------------------- commands
-    def arm(self, force: bool = False) -> tuple[int, str]:
-        """ARM_DISARM p1 = 1. Returns (MAV_RESULT, reason)."""
+    def arm(self, force: bool = False) -> tuple[Result, str]:
+        """ARM_DISARM p1 = 1. Returns (result, reason)."""
         if self.armed:
             return ACCEPTED, ""
         if not force:
             why = self.prearm_failure()
-            if why is None and self.mode in (MODE_LAND, MODE_RTL):
-                why = f"Arming denied: not in {MODE_NAMES[self.mode]}"
-            if why is None and self.mode == MODE_OFFBOARD and not self.offboard_fresh():
+            if why is None and self.mode in (Mode.LAND, Mode.RTL):
+                why = f"Arming denied: not in {self.mode_names[self.mode]}"
+            if why is None and self.mode == Mode.OFFBOARD and not self.offboard_fresh():
                 why = "Arming denied: no offboard setpoints"
             if why is not None:
-                self._note(SEV_CRITICAL, why)
+                self.note(SEV_CRITICAL, why)
                 return DENIED, why
         self.armed = True
-        self._ground_ticks = 0
+        self.ground_ticks = 0
         self.was_airborne = not self.on_ground
-        if self.mode == MODE_TAKEOFF:
-            self._start_takeoff(self._takeoff_target_z)
-        elif self.mode == MODE_HOLD:
-            self._hold_here()
-        elif self.mode == MODE_OFFBOARD:
-            self._enter_offboard()
-        elif self.mode == MODE_MISSION:
-            self._start_step()
-        self._note(SEV_INFO, "Armed")
+        modes = self.modes
+        if self.mode == Mode.TAKEOFF:
+            modes.start_takeoff(modes.takeoff_target_z)
+        elif self.mode == Mode.HOLD:
+            modes.hold_here()
+        elif self.mode == Mode.OFFBOARD:
+            modes.enter_offboard()
+        elif self.mode == Mode.MISSION:
+            self.mission.start_step()
+        self.note(SEV_INFO, "Armed")
         return ACCEPTED, ""
 
-    def disarm(self, force: bool = False) -> tuple[int, str]:
+    def disarm(self, force: bool = False) -> tuple[Result, str]:
         """ARM_DISARM p1 = 0: on the ground, or anywhere with p2 = 21196."""
         if not self.armed:
             return ACCEPTED, ""
         if not (self.on_ground or force):
             why = "Disarming denied: not landed"
-            self._note(SEV_CRITICAL, why)
+            self.note(SEV_CRITICAL, why)
             return DENIED, why
         self._disarm("Disarmed")
         return ACCEPTED, ""
 
-    def takeoff(self, target_z_enu_m: float = math.nan) -> tuple[int, str]:
+    def takeoff(self, target_z_enu_m: float = math.nan) -> tuple[Result, str]:
         """NAV_TAKEOFF: climb to ``target_z`` (NaN: home + MIS_TAKEOFF_ALT), then Hold.
 
         A target below home + MIS_TAKEOFF_ALT is raised to it (a STATUSTEXT if by more than
@@ -261,70 +260,63 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
             target_z_enu_m = minimum
         elif target_z_enu_m < minimum:
             if target_z_enu_m < minimum - 0.1:
-                self._note(SEV_WARNING, "Using minimum takeoff altitude: "
+                self.note(SEV_WARNING, "Using minimum takeoff altitude: "
                            f"{self.settings.takeoff_alt_m:.2f} m")
             target_z_enu_m = minimum
         target_z_enu_m = max(target_z_enu_m, float(self.state[0, Z]))
         fence = self.settings.geofence_alt_m
         if fence > 0.0 and target_z_enu_m - self.home_enu[2] > fence:
             why = "Takeoff denied: above geofence"
-            self._note(SEV_CRITICAL, why)
+            self.note(SEV_CRITICAL, why)
             return DENIED, why
-        self._set_mode(MODE_TAKEOFF)
-        self._takeoff_target_z = target_z_enu_m
+        self.modes.set(Mode.TAKEOFF)
+        self.modes.takeoff_target_z = target_z_enu_m
         if self.armed:
-            self._start_takeoff(target_z_enu_m)
+            self.modes.start_takeoff(target_z_enu_m)
         return ACCEPTED, ""
 
-    def land(self) -> tuple[int, str]:
+    def land(self) -> tuple[Result, str]:
         """NAV_LAND: descend at MPC_LAND_SPEED where we are, disarm after touchdown."""
         if not self.armed:
             why = "Land denied: not armed"
-            self._note(SEV_WARNING, why)
+            self.note(SEV_WARNING, why)
             return DENIED, why
-        self._set_mode(MODE_LAND)
-        self._start_land()
+        self.modes.set(Mode.LAND)
+        self.modes.start_land()
         return ACCEPTED, ""
 
-    def rtl(self) -> tuple[int, str]:
+    def rtl(self) -> tuple[Result, str]:
         """NAV_RETURN_TO_LAUNCH: climb to RTL_RETURN_ALT, fly home, land."""
         if not self.armed or self.on_ground:
             why = "RTL denied: not flying"
-            self._note(SEV_WARNING, why)
+            self.note(SEV_WARNING, why)
             return DENIED, why
-        self._set_mode(MODE_RTL)
-        self._rtl_phase = "climb"
-        self._rtl_xy = self.rtl_destination()
-        sp = self.setpoint[0]
-        sp[:3] = self.state[0, :3]
-        sp[3:9] = 0.0
-        self._takeoff_target_z = max(
-            self.state[0, Z], self.home_enu[2] + self.settings.rtl_alt_m
-        )
+        self.modes.set(Mode.RTL)
+        self.modes.start_rtl(self.mission.rtl_destination())
         return ACCEPTED, ""
 
-    def hold(self) -> tuple[int, str]:
+    def hold(self) -> tuple[Result, str]:
         """AUTO.LOITER: stay where we are (idle thrust on the ground)."""
-        self._set_mode(MODE_HOLD)
-        self._hold_here()
+        self.modes.set(Mode.HOLD)
+        self.modes.hold_here()
         return ACCEPTED, ""
 
-    def reposition(self, target_enu, yaw_enu_rad: float = math.nan) -> tuple[int, str]:
+    def reposition(self, target_enu, yaw_enu_rad: float = math.nan) -> tuple[Result, str]:
         """DO_REPOSITION: Hold at ``target_enu`` (NaN components: keep the current one)."""
         if not self.armed or self.on_ground:
             why = "Reposition denied: not flying"
-            self._note(SEV_WARNING, why)
+            self.note(SEV_WARNING, why)
             return DENIED, why
         tgt = [float(v) for v in target_enu]
         if not all(math.isfinite(v) or math.isnan(v) for v in tgt) or math.isinf(yaw_enu_rad):
             return DENIED, "Reposition denied: invalid target"
         cur = self.state[0, :3]
         tgt = [cur[i] if math.isnan(v) else v for i, v in enumerate(tgt)]
-        if self._outside_geofence(tgt):
+        if self.fence.outside(tgt):
             why = "Reposition denied: outside geofence"
-            self._note(SEV_CRITICAL, why)
+            self.note(SEV_CRITICAL, why)
             return DENIED, why
-        self._set_mode(MODE_HOLD)
+        self.modes.set(Mode.HOLD)
         sp = self.setpoint[0]
         sp[:3] = tgt
         sp[3:9] = 0.0
@@ -332,32 +324,28 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
             sp[9] = yaw_enu_rad
         return ACCEPTED, ""
 
-    def set_mode(self, custom_mode: int) -> tuple[int, str]:
-        """DO_SET_MODE / SET_MODE with a PX4 custom_mode."""
-        if custom_mode == self.mode:
+    def set_mode(self, mode: Mode) -> tuple[Result, str]:
+        """Switch to ``mode`` as its command does (Mission: from the current step; Offboard:
+        only with a fresh setpoint stream)."""
+        if mode == self.mode:
             return ACCEPTED, ""
-        if custom_mode == MODE_HOLD:
+        if mode == Mode.HOLD:
             return self.hold()
-        if custom_mode == MODE_TAKEOFF:
+        if mode == Mode.TAKEOFF:
             return self.takeoff()
-        if custom_mode == MODE_LAND:
+        if mode == Mode.LAND:
             return self.land()
-        if custom_mode == MODE_RTL:
+        if mode == Mode.RTL:
             return self.rtl()
-        if custom_mode == MODE_MISSION:
-            return self.start_mission()
-        if custom_mode == MODE_OFFBOARD:
-            if not self.offboard_fresh():
-                why = "Offboard denied: no setpoint stream"
-                self._note(SEV_WARNING, why)
-                return TEMPORARILY_REJECTED, why
-            self._set_mode(MODE_OFFBOARD)
-            self._enter_offboard()
-            return ACCEPTED, ""
-        name = MODE_NAMES.get(custom_mode, hex(custom_mode))
-        why = f"Mode {name} not available"
-        self._note(SEV_WARNING, why)
-        return DENIED, why
+        if mode == Mode.MISSION:
+            return self.mission.start()
+        if not self.offboard_fresh():
+            why = "Offboard denied: no setpoint stream"
+            self.note(SEV_WARNING, why)
+            return Result.TEMPORARILY_REJECTED, why
+        self.modes.set(Mode.OFFBOARD)
+        self.modes.enter_offboard()
+        return ACCEPTED, ""
 
     def offboard_setpoint(self, pos_enu, vel_enu, acc_enu, yaw_enu: float, yaw_rate_enu: float):
         """Store an offboard setpoint; ENU components set to NaN are ignored (type_mask).
@@ -375,11 +363,11 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
         kernel does the same in compiled code and then :meth:`took_whole_row`."""
         kind = kernels.store_offboard(self.ob, t)
         if kind == kernels.ROW_REJECTED:
-            self._note(SEV_WARNING, "Offboard setpoint rejected: not finite")
+            self.note(SEV_WARNING, "Offboard setpoint rejected: not finite")
             return False
         full = kind == kernels.ROW_FULL
-        self._ob_full = full
-        self._ob_constant = full or self._reference_constant()
+        self.ob_full = full
+        self.ob_constant = full or self.batching.reference_constant()
         self.last_setpoint_tick = self.ticks
         self.setpoints_received += 1
         return True
@@ -388,7 +376,7 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
         """What :meth:`offboard_target` does besides :func:`sitl.vehicle.kernels.store_offboard` for
         ``count`` whole-row targets, the latest received at ``tick`` (the steady-grant kernel
         stored them)."""
-        self._ob_full = self._ob_constant = True
+        self.ob_full = self.ob_constant = True
         self.last_setpoint_tick = tick
         self.setpoints_received += count
 
@@ -404,13 +392,19 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
     def set_settings(self, settings: Settings) -> None:
         self.settings = settings
 
+    def set_cruise(self, speed_mps: float) -> None:
+        """The horizontal cruise speed from now on [m/s] (DO_CHANGE_SPEED; -2: MPC_XY_CRUISE
+        again); the parameter keeps its value, a PARAM_SET of it or a disarm ends this."""
+        self.gains[GAIN_CRUISE] = (self.config.inner_loop.cruise_speed_mps
+                                   if speed_mps == -2.0 else speed_mps)
+
     def set_home(self, home_enu) -> None:
         """DO_SET_HOME: home (HOME_POSITION, RTL, geofence centre, the reference of altitudes
         above home) is ``home_enu`` from now on."""
         self.home_enu[:] = [float(v) for v in home_enu]
         self._set_clear_params()
 
-    def reboot(self) -> tuple[int, str]:
+    def reboot(self) -> tuple[Result, str]:
         """PREFLIGHT_REBOOT_SHUTDOWN p1 = 1, disarmed only: the power-on state, on the ground
         where the vehicle is (also its new home), heading kept. The parameters, the stored
         mission, fence and rally points and the sim clock (tick count) stay, as PX4 keeps its
@@ -418,11 +412,11 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
         them)."""
         if self.armed:
             why = "Reboot denied: armed"
-            self._note(SEV_CRITICAL, why)
+            self.note(SEV_CRITICAL, why)
             return DENIED, why
         s = self.state[0]
-        fresh = Vehicle(self.config, (s[X], s[Y], 0.0), self.settings, self._yaw())
-        keep = {"ticks", "mission", "fence", "rally", "config"}
+        fresh = Vehicle(self.config, (s[X], s[Y], 0.0), self.settings, self.yaw())
+        keep = {"ticks", "mission", "fence", "modes", "batching", "config", "mode_names"}
         for name, value in vars(fresh).items():
             if name in keep:
                 continue
@@ -432,8 +426,11 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
             else:
                 setattr(self, name, value)
         self._set_clear_params()
-        self.load_mission(self.mission)
-        self._note(SEV_INFO, "Rebooted")
+        self.modes = Modes(self)
+        self.fence.breached = False
+        self.mission.events = []
+        self.mission.load(self.mission.steps)
+        self.note(SEV_INFO, "Rebooted")
         return ACCEPTED, ""
 
     # ----------------------------------------------------------------------- stepping
@@ -447,19 +444,20 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
         """Advance up to ``max_ticks`` (>= 1) control ticks; returns how many ran.
 
         The result is exactly that of as many single ticks (:meth:`_tick`): ticks whose
-        per-tick logic provably does nothing run as one kernel call (:meth:`_batch_len`),
-        the others one by one. With ``stop_on_note`` it returns after the first tick that
-        queued a note (STATUSTEXT), so the caller can send it at that tick's sim time.
+        per-tick logic provably does nothing run as one kernel call
+        (:meth:`sitl.vehicle.batching.Batching.length`), the others one by one. With
+        ``stop_on_note`` it returns after the first tick that queued a note (STATUSTEXT), so
+        the caller can send it at that tick's sim time.
         """
-        k = self._batch_len(max_ticks) if max_ticks > 1 else 0
+        k = self.batching.length(max_ticks) if max_ticks > 1 else 0
         if k > 1:
-            self._run_batch(k)
+            self.batching.run(k)
             return k
         done = 0
         while done < max_ticks:
             self._tick()
             done += 1
-            if stop_on_note and (self.messages or self.events):
+            if stop_on_note and (self.messages or self.mission.events):
                 break
         return done
 
@@ -470,48 +468,51 @@ class Vehicle(Batching, ModeLogic, MissionLogic, GeofenceLogic):
                 for _ in range(self.physics_per_control):
                     rk4_step(s, self._zero_u, self.air, self.physics_dt_s)
             self.ticks += 1
-            self._update_ground()
+            self.update_ground()
             return
-        mode = self.mode
-        if mode == MODE_OFFBOARD:
-            self._tick_offboard()
-        elif mode == MODE_TAKEOFF:
-            self._tick_takeoff()
-        elif mode == MODE_LAND:
-            self._tick_land()
-        elif mode == MODE_RTL:
-            self._tick_rtl()
-        elif mode == MODE_MISSION:
-            self._tick_mission()
-        elif (
-            mode == MODE_HOLD
-            and self._failsafe_hold_since >= 0
-            and self.ticks - self._failsafe_hold_since >= self._loss_land_ticks
-        ):
-            self._note(SEV_CRITICAL, "Failsafe: offboard lost, landing")
-            self._set_mode(MODE_LAND)
-            self._start_land()
-        if self.geofence_breached != self._outside_geofence():
-            self._geofence_changed()
+        mode, modes = self.mode, self.modes
+        if mode == Mode.OFFBOARD:
+            modes.tick_offboard()
+        elif mode == Mode.TAKEOFF:
+            modes.tick_takeoff()
+        elif mode == Mode.LAND:
+            modes.tick_land()
+        elif mode == Mode.RTL:
+            modes.tick_rtl()
+        elif mode == Mode.MISSION:
+            self.mission.tick()
+        elif mode == Mode.HOLD:
+            modes.tick_failsafe_hold()
+        self.fence.check()
         advance(
             self.state, self.setpoint, self.air, self.gains, self.physics_dt_s,
             self.physics_per_control, 1,
         )
         self.ticks += 1
-        self._update_ground()
+        self.update_ground()
         if self.armed and self.on_ground:
-            self._ground_ticks += 1
+            self.ground_ticks += 1
             limit = (
                 self.settings.disarm_land_s if self.was_airborne
                 else self.settings.disarm_preflight_s
             )
-            if self.mode != MODE_TAKEOFF and self._ground_ticks >= self._ticks(limit):
+            if self.mode != Mode.TAKEOFF and self.ground_ticks >= self.ticks_of(limit):
                 self._disarm("Landing detected, disarmed" if self.was_airborne
                              else "Disarmed: no takeoff")
         else:
-            self._ground_ticks = 0
+            self.ground_ticks = 0
 
-    def _update_ground(self) -> None:
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self.was_airborne = False
+        self.ground_ticks = 0
+        self.modes.set(Mode.HOLD)
+        self.modes.hold_here()
+        self.set_cruise(-2.0)  # a DO_CHANGE_SPEED lasts until the disarm
+        self.note(SEV_INFO, text)
+
+    def update_ground(self) -> None:
+        """On the ground (or not) from the state; lifting off while armed is being airborne."""
         z, vz = self.state.item(Z), self.state.item(VZ)
         self.on_ground = z <= GROUND_Z_M and abs(vz) <= GROUND_VZ_MPS
         if not self.on_ground and z > 2.0 * GROUND_Z_M:

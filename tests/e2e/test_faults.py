@@ -43,6 +43,7 @@ from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent, start_all
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
+from gcs.station.options import Options
 from tests.e2e.test_sitl_swarm import LossyRelay, processes_mentioning
 from tests.waiting import wait_until
 
@@ -121,9 +122,9 @@ def test_a_killed_follower_is_detected_and_the_formation_re_parents(clock):
     killer = Killer(3, 30.0)
     # (realtime on a loaded machine: twice real time, and a silence of 3 s before a live
     # vehicle counts as lost; the killed one is found by its exit)
-    flight, report = fly_sitl(res, killer.progress, clock=clock, speed=2.0,
-                              gcs_port=free_udp_port(), events=killer.event,
-                              lost_after_s=3.0 if clock == "realtime" else 1.0)
+    options = Options(clock=clock, speed=2.0, gcs_port=free_udp_port(),
+                      lost_after_s=3.0 if clock == "realtime" else 1.0)
+    flight, report = fly_sitl(res, options, killer.progress, events=killer.event)
     assert_completed_without(res, flight, report, 3)
     delay = killer.detected_after_s()
     print(f"{clock}: vehicle 3 lost {delay * 1000:.0f} ms after kill -9")
@@ -146,7 +147,7 @@ def test_lockstep_runs_with_the_same_kill_tick_fly_the_same_trajectory():
     runs = []
     for _ in range(3):
         killer = Killer(4, kill / hz)
-        flight, report = fly_sitl(res, killer.progress, gcs_port=free_udp_port(),
+        flight, report = fly_sitl(res, Options(gcs_port=free_udp_port()), killer.progress,
                                   events=killer.event)
         (loss,) = report.formation["lost_vehicles"]
         runs.append((round(loss["t_s"] * hz), flight))
@@ -166,8 +167,8 @@ def test_a_killed_leader_is_followed_by_the_policy(policy):
     ``land``: every survivor lands and the run ends early, saying why."""
     res = load_scenario("case1_big_obstacle", ["mission.max_time_s=300"])
     killer = Killer(1, 30.0)
-    flight, report = fly_sitl(res, killer.progress, gcs_port=free_udp_port(),
-                              leader_policy=policy, events=killer.event)
+    flight, report = fly_sitl(res, Options(gcs_port=free_udp_port(), leader_policy=policy),
+                              killer.progress, events=killer.event)
     formation = report.formation
     assert [loss["sysid"] for loss in formation["lost_vehicles"]] == [1]
     assert killer.detected_after_s() < 1.5
@@ -354,7 +355,7 @@ def _fly_through(res, relay, clock: str = "lockstep", speed: float = 1.0) -> tup
         relays = [stack.enter_context(relay(port, k)) for k, port in enumerate(station_ports)]
         t0 = time.monotonic()
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
-                       f"udpout:127.0.0.1:{free_udp_port()}", clock, speed)
+                       f"udpout:127.0.0.1:{free_udp_port()}", Options(clock=clock, speed=speed))
         for link in links:
             link.connect(60.0)
         wait_ready(links, say=lambda _line: None)  # (each vehicle's origin read)
@@ -501,8 +502,9 @@ def test_a_foreign_disarm_is_refused_and_the_mission_completes(tmp_path, key_fil
             foreign.listen(0.3)
 
     try:
-        flight, _ = fly_sitl(res, progress, gcs_port=gcs_port, log_dir=tmp_path,
-                             signing_key=str(key_file) if signed else None, signed=signed)
+        options = Options(gcs_port=gcs_port, log_dir=tmp_path,
+                          signing_key=str(key_file) if signed else None, signed=signed)
+        flight, _ = fly_sitl(res, options, progress)
     finally:
         foreign.close()
     assert len(foreign.addresses) == 5
@@ -553,8 +555,8 @@ def test_a_forged_high_sequence_leader_state_is_dropped(tmp_path):
             forger.start()
 
     try:
-        flight, report = fly_sitl(res, progress, gcs_port=free_udp_port(), swarm="forged",
-                                  bus_config=config)
+        options = Options(gcs_port=free_udp_port(), swarm="forged", bus_config=config)
+        flight, report = fly_sitl(res, options, progress)
     finally:
         stop.set()
         if started[0]:

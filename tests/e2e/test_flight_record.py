@@ -118,7 +118,7 @@ def test_a_disk_that_fills_in_flight_is_one_line_and_leaves_no_false_record(smal
 
 
 def _vehicle_pids(parent: int) -> list[int]:
-    """The pids of ``parent``'s ``python -m sitl`` children."""
+    """The pids of ``parent``'s ``qswarm sitl`` children."""
     out = []
     for entry in Path("/proc").iterdir():
         try:
@@ -126,7 +126,7 @@ def _vehicle_pids(parent: int) -> list[int]:
             cmd = (entry / "cmdline").read_bytes().split(b"\0")
         except (OSError, ValueError):
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and b"sitl" in cmd[:3]:
+        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and b"sitl" in cmd[:4]:
             out.append(int(entry.name))
     return out
 

@@ -32,6 +32,7 @@ from common.launch import REPO, free_tcp_port, free_udp_port, free_udp_ports
 from gcs.sim.engine import fly
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
+from gcs.station.options import Options
 from tests.e2e.test_faults import SHORT, assert_completed_without, qswarm
 from tests.e2e.test_faults import vehicle_pid as own_vehicle_pid
 from tests.e2e.test_multihost import _positions
@@ -207,8 +208,8 @@ def test_an_owned_vehicle_frozen_past_the_bound_is_lost_and_the_others_fly_on():
             os.kill(frozen[0], signal.SIGCONT)  # (resumed after its loss: it flies no more)
 
     try:
-        flight, report = fly_sitl(res, progress, gcs_port=free_udp_port(), events=event,
-                                  lockstep_lost_after_s=bound_s)
+        options = Options(gcs_port=free_udp_port(), lockstep_lost_after_s=bound_s)
+        flight, report = fly_sitl(res, options, progress, events=event)
     finally:
         if frozen:
             with suppress(ProcessLookupError):  # (stopped by fly_sitl once resumed)

@@ -14,6 +14,7 @@ from gcs.sim.engine import fly
 from gcs.sim.run_folder import flight_metrics
 from gcs.sim.scenario import load_scenario
 from gcs.station.launcher import fly_sitl
+from gcs.station.options import Options
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e, pytest.mark.timeout(600)]
 
@@ -29,8 +30,9 @@ def _distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
 def test_realtime_case1_at_speed_4_stays_near_the_lockstep_path(tmp_path):
     res = load_scenario("case1_big_obstacle")
     engine = fly(res)
-    flight, report = fly_sitl(res, clock="realtime", speed=4.0, gcs_port=free_udp_port(),
-                              swarm="envelope-rt", log_dir=tmp_path)
+    options = Options(clock="realtime", speed=4.0, gcs_port=free_udp_port(),
+                      swarm="envelope-rt", log_dir=tmp_path)
+    flight, report = fly_sitl(res, options)
     metrics = flight_metrics(res, flight)
     cruise = res.scenario.mission.target_m[2]
     positions = flight.states[:, :, :3]

@@ -40,6 +40,7 @@ from gcs.sim.scenario import load_scenario
 from gcs.station.agent import Agent
 from gcs.station.launcher import fly_sitl, start_vehicles
 from gcs.station.loop import fly_station
+from gcs.station.options import Options
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
@@ -95,7 +96,8 @@ def assert_same_as_engine(sitl, engine) -> None:
 def test_lockstep_sitl_run_of_every_case_equals_the_engine(case, strategy, tmp_path):
     res = load_scenario(case, [f"apf.strategy={strategy}"])
     engine = fly(res)
-    sitl, clock = fly_sitl(res, log_dir=tmp_path, gcs_port=free_udp_port(), swarm="t" + case[4])
+    options = Options(log_dir=tmp_path, gcs_port=free_udp_port(), swarm="t" + case[4])
+    sitl, clock = fly_sitl(res, options)
     assert sitl.reached_target
     assert flight_metrics(res, sitl).collisions == 0
     assert_same_as_engine(sitl, engine)
@@ -108,7 +110,7 @@ def test_lockstep_sitl_run_of_every_case_equals_the_engine(case, strategy, tmp_p
 def test_two_lockstep_runs_write_identical_trajectories(tmp_path):
     res = load_scenario("case2_small_obstacle", ["mission.max_time_s=20"])
     for name in ("a", "b"):
-        flight, _ = fly_sitl(res, gcs_port=free_udp_port(), swarm=name)
+        flight, _ = fly_sitl(res, Options(gcs_port=free_udp_port(), swarm=name))
         write_trajectory(tmp_path / f"{name}.csv", flight)
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
 
@@ -166,7 +168,7 @@ def test_an_interrupted_run_stops_every_vehicle_and_frees_every_port(signum, cod
             len(tlogs := list(out.glob("sitl-*-api.tlog"))) == 5
             and all(p.stat().st_size > 10000 for p in tlogs)), 120.0, "five vehicles flying")
         assert proc.poll() is None
-        children = processes_mentioning(str(out), "-m sitl")
+        children = processes_mentioning(str(out), "-m gcs sitl")
         cmdlines = [Path(f"/proc/{p}/cmdline").read_bytes().decode() for p in children]
         ports = [int(m) for c in cmdlines for m in re.findall(r"udpout:127.0.0.1:(\d+)", c)]
         assert len(children) == 5 and len(ports) == 10
@@ -250,7 +252,7 @@ def test_a_realtime_tick_whose_work_overruns_the_next_deadline_is_counted_missed
             held.append(t_s)
             time.sleep(0.3)  # (the overrun under test: the station busy for 0.3 s)
 
-    flight, report = fly_sitl(res, progress, clock="realtime", gcs_port=free_udp_port())
+    flight, report = fly_sitl(res, Options(clock="realtime", gcs_port=free_udp_port()), progress)
     print(f"deadline misses {report.deadline_misses}, max lateness "
           f"{report.max_lateness_s * 1000:.0f} ms")
     assert report.deadline_misses >= 1
@@ -413,7 +415,7 @@ def test_lockstep_run_through_a_lossy_link_equals_the_engine():
     with ExitStack() as stack:
         relays = [stack.enter_context(LossyRelay(port)) for port in station_ports]
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{r.port}" for r in relays],
-                       f"udpout:127.0.0.1:{free_udp_port()}", "lockstep")
+                       f"udpout:127.0.0.1:{free_udp_port()}", Options(clock="lockstep"))
         links = [
             stack.enter_context(VehicleLink(f"udpin:127.0.0.1:{port}", sysid=sysid,
                                             rate_hz=res.scenario.outer_hz, timeout=60.0,
@@ -454,7 +456,7 @@ def test_vehicles_and_spinners_are_scheduled_as_the_clock_or_the_flags_say(
     before = set(_children())
     with ExitStack() as stack:
         procs = start_vehicles(stack, res, urls, f"udpout:127.0.0.1:{free_udp_port()}",
-                               clock, scheduling=scheduling, idle_cpus=idle_cpus)
+                               Options(clock=clock, scheduling=scheduling, idle_cpus=idle_cpus))
         assert {os.sched_getscheduler(p.pid) for p in procs} == {getattr(os, policy)}
         others = set(_children()) - before - {p.pid for p in procs}
         if spinners:  # one per CPU, pinned to it, idle priority (set by each once it runs)

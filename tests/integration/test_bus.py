@@ -237,6 +237,7 @@ def test_own_states_are_recorded_at_publish_once_and_still_reach_other_sessions(
         with Bus(zenoh_config(listen=[], connect=[endpoint(port)]), swarm=SWARM) as other:
             other.subscribe([1])
             assert other.wait_for([1], timeout_s=5.0, need="alive")
+            wait_until(bus.connected, 5.0)  # (own states go out while a peer is linked)
             for seq in range(20):
                 publish_own(bus, 1, seq)
                 assert bus.wait_seq([1], seq, timeout_s=0.0)[0].seq == seq  # no waiting
@@ -244,6 +245,21 @@ def test_own_states_are_recorded_at_publish_once_and_still_reach_other_sessions(
             assert other.wait_seq([1], 19, timeout_s=1.0)[0] == bus.latest(1)
         time.sleep(0.1)  # a duplicate through Zenoh would arrive by now
     assert seen == [(1, seq) for seq in range(20)]  # each own state exactly once
+
+
+def test_a_state_published_with_no_other_session_reaches_a_later_one_signed() -> None:
+    """Nobody else listens while the states go out (none is signed then); a session that
+    comes later gets the last one from the queryable, signed: its guard accepts it."""
+    port = free_port()
+    with Bus(zenoh_config(listen=[endpoint(port)]), swarm=SWARM, own=[1]) as bus:
+        for seq in range(5):
+            publish_own(bus, 1, seq)
+        with Bus(zenoh_config(listen=[], connect=[endpoint(port)]), swarm=SWARM) as other:
+            other.subscribe([1])
+            assert other.wait_for([1], timeout_s=5.0)
+            assert other.latest(1) == VehicleState(1, 4, 4 * 0.02, 2.0, 0.0, 1.5, 0.0, 0.0,
+                                                   0.0, 0.0)
+            assert other.dropped["signature"] == other.dropped["foreign"] == 0
 
 
 def test_router_relays_between_two_clients(spawn: Spawn) -> None:

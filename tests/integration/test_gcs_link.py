@@ -142,7 +142,7 @@ def test_lockstep_arm_offboard_takeoff_and_fly_east():
         link.send_setpoint(takeoff_pt, (0.0, 0.0, 0.0), YAW0)
         link.start_offboard()  # at tick 0: no time passes
         rep.apply_setpoints()
-        assert rep.v.set_mode(vh.MODE_OFFBOARD)[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert rep.v.set_mode(vh.Mode.OFFBOARD)[0] == vh.ACCEPTED
         assert link.grant(0) == 0
         fly(link, rep, takeoff_pt, max_s=10.0, radius=0.3)
         st = link.state()
@@ -172,7 +172,7 @@ def test_denied_command_raises_with_reason():
         assert "QS_ARM_DENY" in str(err.value)
         assert time.monotonic() - t0 < 1.0  # no retries after an answer
         with pytest.raises(CommandRejectedError, match="TEMPORARILY_REJECTED"):
-            link.set_mode(vh.MODE_OFFBOARD)  # no setpoint stream
+            link.set_mode(PX4_OFFBOARD)  # no setpoint stream
         with pytest.raises(CommandRejectedError, match="DENIED"):
             link.grant(-1)
 
@@ -229,7 +229,7 @@ def take_off(links: list[VehicleLink], reps: list[Replica]) -> list:
         link.send_setpoint(targets[-1], (0.0, 0.0, 0.0), YAW0)
         link.start_offboard()
         rep.apply_setpoints()
-        assert rep.v.set_mode(vh.MODE_OFFBOARD)[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert rep.v.set_mode(vh.Mode.OFFBOARD)[0] == vh.ACCEPTED
     return targets
 
 

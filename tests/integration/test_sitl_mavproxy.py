@@ -26,8 +26,8 @@ import pytest
 from pymavlink import mavutil
 
 from common.launch import free_udp_port, sitl_process
+from common.mavlink.constants import PX4_HOLD
 from sitl.probe import Client
-from sitl.vehicle import vehicle as vh
 from sitl.warmups import VEHICLE, warm
 
 pytestmark = [pytest.mark.integration, pytest.mark.mavproxy]
@@ -157,7 +157,7 @@ def test_mavproxy_sees_vehicle_mode_and_parameters(tmp_path):
             # (1) Heartbeat: MAVProxy detects system 1, component 1.
             mp.expect(r"Detected vehicle 1:1 on link 0", 30.0)
             # (2) Mode: the PX4 name of the vehicle's current mode (Hold = AUTO.LOITER).
-            assert hb.custom_mode == vh.MODE_HOLD
+            assert hb.custom_mode == PX4_HOLD
             mode = mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
             assert mode == "LOITER"
             mp.expect(rf"\bMode {mode}\b", 10.0)

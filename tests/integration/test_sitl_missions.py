@@ -9,9 +9,9 @@ import test_sitl_pymavlink as pymavlink_tests
 from pymavlink.dialects.v20 import common as mavlink
 
 from common import frames
+from common.mavlink.constants import PX4_HOLD, PX4_MISSION, PX4_RTL
 from sitl.app import DEFAULT_HOME
 from sitl.mavlink import ftp, missions
-from sitl.vehicle import vehicle as vh
 
 pytestmark = pytest.mark.integration
 m = mavlink
@@ -151,12 +151,12 @@ def test_mission_upload_read_back_fly_pause_resume_rtl_land(lockstep):
     there = last(api.log, "LOCAL_POSITION_NED")
     assert math.dist((here.x, here.y), (there.x, there.y)) < 1.0 and not reached(api.log)
     assert last(api.log, "MISSION_CURRENT").mission_state == m.MISSION_STATE_PAUSED
-    assert heartbeat(api).custom_mode == vh.MODE_HOLD
+    assert heartbeat(api).custom_mode == PX4_HOLD
     # Resume from the current item, then RTL (item 7) and land at home.
     assert api.command(176, 1, 4, 4).result == 0
     assert fly(api, 60, lambda log: 7 in reached(log), also=gcs)
     assert reached(api.log) == [4, 5, 6, 7]
-    assert heartbeat(api).custom_mode == vh.MODE_RTL
+    assert heartbeat(api).custom_mode == PX4_RTL
     assert fly(api, 60, lambda log: any(x.get_type() == "STATUSTEXT" and "disarmed" in x.text
                                         for x in log))
     pos = last(api.log, "LOCAL_POSITION_NED")
@@ -265,7 +265,7 @@ def test_mission_start_command_and_upload_in_flight_replaces(lockstep):
     take_off(api)
     assert upload(api, [item(0, m.MAV_CMD_NAV_WAYPOINT, 30.0, 0.0, 5.0)]).type == 0
     assert api.command(m.MAV_CMD_MISSION_START, 0, 0).result == 0
-    assert heartbeat(api).custom_mode == vh.MODE_MISSION
+    assert heartbeat(api).custom_mode == PX4_MISSION
     fly(api, 2)
     # A new mission while flying the old one: flown at once from its first item.
     assert upload(api, [item(0, m.MAV_CMD_NAV_WAYPOINT, 0.0, 8.0, 5.0)]).type == 0
@@ -286,7 +286,7 @@ def test_reposition_goes_to_the_point_within_1_m(lockstep):
     fly(api, 15)
     pos = last(api.log, "LOCAL_POSITION_NED")
     assert math.dist((pos.x, pos.y, pos.z), (-4.0, 6.0, -8.0)) < 1.0
-    assert heartbeat(api).custom_mode == vh.MODE_HOLD
+    assert heartbeat(api).custom_mode == PX4_HOLD
     # NaN position: keep it; a new altitude only.
     api.mav.command_int_send(1, 1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_DO_REPOSITION,
                              0, 0, 2.0, 1, 0, NAN, 2**31 - 1, 2**31 - 1, 4.0)
@@ -302,7 +302,7 @@ def test_reposition_goes_to_the_point_within_1_m(lockstep):
     assert api.wait("COMMAND_ACK", 3.0, lambda a: a.command == 192).result == 0
     fly(api, 5)
     assert last(api.log, "LOCAL_POSITION_NED").z > -5.0
-    assert heartbeat(api).custom_mode == vh.MODE_MISSION
+    assert heartbeat(api).custom_mode == PX4_MISSION
 
 
 def test_ping_and_ftp_answered(lockstep):
@@ -351,7 +351,7 @@ def test_obstacles_are_fence_circles_and_an_uploaded_fence_is_enforced(lockstep)
     assert [fields(x) for x in download(api, FENCE)] == [fields(fence[0])]
     fly(api, 1)
     assert any(x.get_type() == "STATUSTEXT" and x.text == "Geofence breached" for x in api.log)
-    assert heartbeat(api).custom_mode == vh.MODE_HOLD
+    assert heartbeat(api).custom_mode == PX4_HOLD
     api.mav.mission_clear_all_send(1, 1, FENCE)
     assert api.wait("MISSION_ACK", 3.0).type == 0 and download(api, FENCE) == []
 
@@ -382,6 +382,7 @@ def test_launched_vehicles_offer_the_scenarios_obstacles_as_fence_circles():
     from common.launch import free_udp_port
     from gcs.sim.scenario import load_scenario
     from gcs.station.launcher import start_vehicles
+    from gcs.station.options import Options
     from sitl.probe import Client
 
     res = load_scenario("case3_various_obstacles")
@@ -389,7 +390,7 @@ def test_launched_vehicles_offer_the_scenarios_obstacles_as_fence_circles():
     api = Client()
     with ExitStack() as stack:
         start_vehicles(stack, res, [f"udpout:127.0.0.1:{api.port}"],
-                       f"udpout:127.0.0.1:{free_udp_port()}", "lockstep", sysids=[1])
+                       f"udpout:127.0.0.1:{free_udp_port()}", Options(clock="lockstep"), sysids=[1])
         api.wait("HEARTBEAT", 30.0)
         circles = download(api, FENCE)
     api.close()
@@ -468,7 +469,7 @@ def test_do_land_start_jumps_to_the_landing_sequence(lockstep):
     assert api.command(m.MAV_CMD_DO_LAND_START).result == m.MAV_RESULT_ACCEPTED
     assert fly(api, 60, lambda log: 4 in reached(log))
     assert reached(api.log) == [2, 3, 4]
-    assert {x.custom_mode for x in api.log if x.get_type() == "HEARTBEAT"} >= {vh.MODE_MISSION}
+    assert {x.custom_mode for x in api.log if x.get_type() == "HEARTBEAT"} >= {PX4_MISSION}
     pos = last(api.log, "LOCAL_POSITION_NED")
     assert math.hypot(pos.x - 10.0, pos.y) < 1.0 and abs(pos.z) < 0.2
 

@@ -11,6 +11,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from common.launch import sitl_process
+from common.mavlink.constants import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, PX4_RTL
 from sitl.probe import Client
 from sitl.vehicle import vehicle as vh
 from sitl.warmups import VEHICLE, warm
@@ -74,7 +75,7 @@ def test_heartbeat_fields(lockstep):
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert hb.custom_mode == vh.MODE_HOLD and hb.system_status == mavlink.MAV_STATE_STANDBY
+    assert hb.custom_mode == PX4_HOLD and hb.system_status == mavlink.MAV_STATE_STANDBY
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     ss = [m for m in api.log if m.get_type() == "SYS_STATUS"][-1]
     assert ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
@@ -82,7 +83,7 @@ def test_heartbeat_fields(lockstep):
     hb = heartbeat_after(api, HZ)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.system_status == mavlink.MAV_STATE_ACTIVE
-    assert gcs.wait("HEARTBEAT", 2.0).custom_mode == vh.MODE_HOLD
+    assert gcs.wait("HEARTBEAT", 2.0).custom_mode == PX4_HOLD
 
 
 def test_stream_rates_after_set_message_interval(lockstep):
@@ -148,9 +149,9 @@ def test_every_command_answered(lockstep):
         if reply:
             api.wait(reply, 2.0)
     api.grant(10 * HZ)  # take off (AUTO.TAKEOFF then Hold)
-    assert heartbeat_after(api).custom_mode == vh.MODE_HOLD
+    assert heartbeat_after(api).custom_mode == PX4_HOLD
     # Legacy SET_MODE is acknowledged with command 11.
-    api.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, vh.MODE_RTL)
+    api.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_RTL)
     ack = api.wait("COMMAND_ACK", 2.0, lambda a: a.command == 11)
     assert ack.result == 0
     # DO_REPOSITION as COMMAND_INT (QGC), in flight: accepted, then Hold.
@@ -304,15 +305,15 @@ def test_setpoint_timeout_hold_then_land(lockstep):
     for _ in range(50):
         sp_local(api, 0.0, 0.0, -2.5)
         api.grant(10)
-    assert heartbeat_after(api).custom_mode == vh.MODE_OFFBOARD
+    assert heartbeat_after(api).custom_mode == PX4_OFFBOARD
     # Stop streaming: Hold within COM_OF_LOSS_T (+ a tick), then Land 2 s later.
     api.log.clear()
     api.grant(int(0.5 * HZ) + 2)
     texts = [m.text for m in api.log if m.get_type() == "STATUSTEXT"]
     assert any("offboard lost" in t for t in texts)
-    assert heartbeat_after(api, 1).custom_mode == vh.MODE_HOLD
+    assert heartbeat_after(api, 1).custom_mode == PX4_HOLD
     api.grant(2 * HZ)
-    assert heartbeat_after(api, 1).custom_mode == vh.MODE_LAND
+    assert heartbeat_after(api, 1).custom_mode == PX4_LAND
 
 
 def test_nan_setpoint_ignored_with_statustext(lockstep):
@@ -428,7 +429,7 @@ def test_batched_ticks_keep_the_failsafe_timings_in_sim_time():
     v.takeoff()
     run(3000)
     v.offboard_setpoint(*target)
-    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.ACCEPTED
+    assert v.set_mode(vh.Mode.OFFBOARD)[0] == vh.ACCEPTED
     for _ in range(500):
         v.offboard_setpoint(*target)
         run(10)
@@ -507,6 +508,6 @@ def test_set_home_as_long_and_int_then_reboot_in_place(lockstep):
     assert (home.x, home.y, home.z) == pytest.approx((0.0, 6.0, 0.0), abs=0.3)
     assert any(x.get_type() == "STATUSTEXT" and x.text == "Rebooted" for x in api.log)
     hb = heartbeat_after(api, HZ)  # the heartbeat streams again (its default rate)
-    assert hb.custom_mode == vh.MODE_HOLD and hb.system_status == m.MAV_STATE_STANDBY
+    assert hb.custom_mode == PX4_HOLD and hb.system_status == m.MAV_STATE_STANDBY
     api.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
     assert api.wait("PARAM_VALUE", 2.0).param_value == 3.0  # parameters persist

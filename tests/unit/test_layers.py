@@ -4,7 +4,8 @@ functions too), lowest first:
 1. ``common``: errors, config loading, the numba cache, MAVLink framing and signing, frames
    and geodesy, launch helpers; imports neither ``sitl`` nor ``gcs``;
 2. ``sitl.model``: the vehicle's physics and inner loop; nothing else of ``sitl``;
-3. ``sitl``: the vehicle process; never ``gcs``;
+3. ``sitl``: the vehicle process; never ``gcs``; its core ``sitl.vehicle`` knows no protocol
+   (neither ``sitl.mavlink`` nor ``common.mavlink``);
 4. ``gcs.bus``, ``gcs.mavlink``, ``gcs.guidance``: the station's parts, none of them imports
    another;
 5. ``gcs.sim``: scenarios, the in-process engine, metrics and studies;
@@ -107,6 +108,13 @@ def test_common_imports_neither_sitl_nor_gcs():
 
 def test_sitl_never_imports_gcs():
     assert _offending("sitl", "gcs") == []
+
+
+@pytest.mark.parametrize("wire", ["sitl.mavlink", "common.mavlink"])
+def test_the_vehicle_core_imports_no_wire(wire):
+    """Modes, mission, fence and the tick in the vehicle's own terms; MAVLink's numbers and
+    names of them live in sitl.mavlink."""
+    assert _offending("sitl.vehicle", wire) == []
 
 
 @pytest.mark.parametrize("above", ["gcs.sim", "gcs.station", "gcs.cli", "gcs.bench",

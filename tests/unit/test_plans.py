@@ -103,8 +103,8 @@ def run(v, seconds):
     events = []
     for _ in range(int(seconds * HZ / 10)):
         v.step(10)
-        events += v.events
-        v.events = []
+        events += v.mission.events
+        v.mission.events = []
     return events
 
 
@@ -113,8 +113,8 @@ def test_mission_flown_paused_resumed_in_process():
     steps = (ms.Step(ms.TAKEOFF, z=4.0), ms.Step(ms.SPEED, speed_mps=2.0),
              ms.Step(ms.WAYPOINT, 8.0, 0.0, 4.0, hold_s=1.0),
              ms.Step(ms.LOITER_TIME, 8.0, 6.0, 5.0, hold_s=2.0), ms.Step(ms.LAND, 0.0, 6.0))
-    v.load_mission(steps)
-    assert v.start_mission() == (vh.ACCEPTED, "") and v.mode == vh.MODE_MISSION
+    v.mission.load(steps)
+    assert v.mission.start() == (vh.ACCEPTED, "") and v.mode == vh.Mode.MISSION
     v.arm()
     events = run(v, 12)
     assert [s for k, s in events if k == ms.REACHED] == [0, 1, 2]
@@ -122,29 +122,29 @@ def test_mission_flown_paused_resumed_in_process():
     v.hold()
     here = v.state[0, :2].copy()
     assert not run(v, 2) and math.dist(here, v.state[0, :2]) < 0.5
-    v.start_mission()
+    v.mission.start()
     events = run(v, 40)
     assert [s for k, s in events if k == ms.REACHED] == [3, 4]
-    assert v.mission_done and not v.armed  # landed, disarmed
+    assert v.mission.done and not v.armed  # landed, disarmed
     assert math.hypot(v.state[0, 0], v.state[0, 1] - 6.0) < 0.5
     assert v.gains.tolist() == load_vehicle().inner_loop.as_array().tolist()  # speed reset
 
 
 def test_uploaded_fence_breach_holds_and_rally_is_the_rtl_destination():
     v = vh.Vehicle(load_vehicle(), (0.0, 0.0, 0.0))
-    v.rally = ((30.0, 0.0, 0.0), (-5.0, 5.0, 0.0))
-    assert v.rtl_destination() == (0.0, 0.0)  # home is nearest
+    v.mission.rally = ((30.0, 0.0, 0.0), (-5.0, 5.0, 0.0))
+    assert v.mission.rtl_destination() == (0.0, 0.0)  # home is nearest
     v.state[0, :2] = (-5.0, 4.0)
-    assert v.rtl_destination() == (-5.0, 5.0)
+    assert v.mission.rtl_destination() == (-5.0, 5.0)
     v.state[0, :2] = 0.0
     v.arm()
     v.takeoff()
     run(v, 5)
-    v.set_fence(Zones((Circle(0.0, 0.0, 3.0, True),)))
+    v.fence.zones = Zones((Circle(0.0, 0.0, 3.0, True),))
     v.reposition((10.0, 0.0, 2.5))
-    assert v.mode == vh.MODE_HOLD and abs(v.setpoint[0, 0]) < 0.1  # outside: refused
-    v.set_fence(Zones())
+    assert v.mode == vh.Mode.HOLD and abs(v.setpoint[0, 0]) < 0.1  # outside: refused
+    v.fence.zones = Zones()
     v.reposition((10.0, 0.0, 2.5))
-    v.set_fence(Zones((Circle(0.0, 0.0, 3.0, True),)))
+    v.fence.zones = Zones((Circle(0.0, 0.0, 3.0, True),))
     run(v, 3)
-    assert v.geofence_breached and v.mode == vh.MODE_HOLD and abs(v.state[0, 0]) < 8.0  # not 10
+    assert v.fence.breached and v.mode == vh.Mode.HOLD and abs(v.state[0, 0]) < 8.0  # not 10

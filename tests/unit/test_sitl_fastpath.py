@@ -304,7 +304,7 @@ def _run(tmp_path, tlog: bool, script, monkeypatch, batch: int = 0,
 @pytest.mark.parametrize("tlog", [False, True])
 def test_steady_grant_kernel_exits(tmp_path, tlog, monkeypatch):
     rig, seen = _run(tmp_path, tlog, _steady_exits, monkeypatch)
-    assert rig.v.mode == vh.MODE_LAND and rig.v.geofence_breached
+    assert rig.v.mode == vh.Mode.LAND and rig.v.fence.breached
     for outcome in (fast.SERVED, fast.PARTIAL, fast.DECLINED, fast.NOT_STANDARD, "due",
                     "stopped", "size"):
         assert seen[outcome] > 0, (outcome, seen)
@@ -325,6 +325,6 @@ def test_lockstep_flight_answers_every_grant(tmp_path, tlog, monkeypatch):
     and a grant for another vehicle (no answer, the bad frame counted), a rejected
     setpoint (a STATUSTEXT), trailing garbage (counted)."""
     rig, _ = _run(tmp_path, tlog, _script, monkeypatch, repeats=True)
-    assert rig.v.mode == vh.MODE_OFFBOARD and rig.v.state[0, 2] > 2.0
+    assert rig.v.mode == vh.Mode.OFFBOARD and rig.v.state[0, 2] > 2.0
     assert rig.srv.fast_datagrams > 250 and rig.srv.fast_ticks > 10000
     assert rig.srv.api.bad >= 400 // 17 + 400 // 29

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import signal
 
 import numpy as np
+import pytest
 
 from gcs.guidance.outer_loop import OuterLoop
+from gcs.sim import run_folder
 from gcs.sim.engine import fly
 from gcs.sim.run_folder import TrajectoryFile, write_trajectory
 from gcs.sim.scenario import load_scenario
@@ -35,6 +38,40 @@ def test_a_flight_streamed_whole_finishes_with_no_rows_left(tmp_path):
     stream.append(_between(flight, 0, len(flight.t_s)))
     stream.finish(flight)
     assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
+
+
+def test_a_signal_mid_chunk_leaves_no_partial_tick(tmp_path, monkeypatch):
+    # (a Ctrl-C between two rows of a chunk: the run folder is then written from the file)
+    res = load_scenario("case2_small_obstacle", ["mission.max_time_s=1.0"])
+    flight = fly(res)
+    write_trajectory(tmp_path / "whole.csv", flight)
+    stream = TrajectoryFile(tmp_path)
+    stream.append(_between(flight, 0, 10))
+
+    def interrupted(f, _chunk):
+        f.write("0.220,1,formation,1.5,2.")  # a row begun when the signal lands
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(run_folder, "_write_rows", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            stream.append(_between(flight, 10, 10))
+    stream.finish(flight)
+    assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
+
+
+def test_a_signal_inside_a_compiled_call_ends_the_flight_as_that_signal(monkeypatch):
+    from common import stopping
+    from gcs.station.events import ending_of
+
+    # what CPython raised once when SIGTERM's handler ran as a compiled kernel returned
+    lost = SystemError("CPUDispatcher(...) returned a result with an exception set")
+    assert ending_of(lost)[1] == 1  # no signal received: a defect, said as one
+    for signum, expected in ((signal.SIGTERM, ("terminated (SIGTERM)", 143)),
+                             (signal.SIGINT, ("interrupted (SIGINT)", 130))):
+        monkeypatch.setattr(stopping, "_first", [signum])
+        assert ending_of(lost) == expected
+        assert ending_of(ValueError("anything")) == expected
 
 
 def _between(flight, start: int, count: int):

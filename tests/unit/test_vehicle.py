@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from common.mavlink.constants import PX4_POSCTL
+from sitl.mavlink.modes import set_custom_mode
 from sitl.model.params import load_vehicle
 from sitl.vehicle import vehicle as vh
 
@@ -24,13 +26,13 @@ def fly_to_hover(v, alt=5.0):
     assert v.takeoff(alt)[0] == vh.ACCEPTED
     for _ in range(60 * HZ):
         v.step(1)
-        if v.mode == vh.MODE_HOLD:
+        if v.mode == vh.Mode.HOLD:
             break
-    assert v.mode == vh.MODE_HOLD and abs(v.state[0, 2] - alt) < 0.25
+    assert v.mode == vh.Mode.HOLD and abs(v.state[0, 2] - alt) < 0.25
 
 
 def test_initial_state(v):
-    assert not v.armed and v.mode == vh.MODE_HOLD and v.on_ground
+    assert not v.armed and v.mode == vh.Mode.HOLD and v.on_ground
     assert v.landed_state == vh.LANDED_ON_GROUND and v.is_armable
     before = v.state.copy()
     v.step(HZ)
@@ -46,7 +48,7 @@ def test_arm_denied_when_not_armable(v):
 
 
 def test_arm_denied_in_land_mode(v):
-    v.mode = vh.MODE_LAND
+    v.mode = vh.Mode.LAND
     assert v.arm()[0] == vh.DENIED
 
 
@@ -65,12 +67,12 @@ def test_takeoff_hover_land_auto_disarm(v):
 
 def test_takeoff_default_altitude_and_accepted_disarmed(v):
     assert v.takeoff()[0] == vh.ACCEPTED  # QGC: takeoff first, then arm
-    assert v.mode == vh.MODE_TAKEOFF
+    assert v.mode == vh.Mode.TAKEOFF
     v.step(HZ)
     assert v.state[0, 2] == 0.0  # nothing happens until armed
     v.arm()
     v.step(20 * HZ)
-    assert v.mode == vh.MODE_HOLD
+    assert v.mode == vh.Mode.HOLD
     assert abs(v.state[0, 2] - v.settings.takeoff_alt_m) < 0.25
 
 
@@ -89,31 +91,31 @@ def test_forced_disarm_in_flight_falls(v):
 
 def test_offboard_needs_fresh_stream(v):
     fly_to_hover(v)
-    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.TEMPORARILY_REJECTED
+    assert v.set_mode(vh.Mode.OFFBOARD)[0] == vh.Result.TEMPORARILY_REJECTED
     v.offboard_setpoint([10.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
     v.step(round(1.5 * HZ))  # older than COM_OF_LOSS_T
-    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.TEMPORARILY_REJECTED
+    assert v.set_mode(vh.Mode.OFFBOARD)[0] == vh.Result.TEMPORARILY_REJECTED
     v.offboard_setpoint([10.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
-    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.ACCEPTED
+    assert v.set_mode(vh.Mode.OFFBOARD)[0] == vh.ACCEPTED
 
 
 def test_offboard_position_and_loss_failsafe(v):
     fly_to_hover(v)
     v.offboard_setpoint([11.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
-    v.set_mode(vh.MODE_OFFBOARD)
+    v.set_mode(vh.Mode.OFFBOARD)
     for _ in range(30):
         v.offboard_setpoint([11.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
         v.step(HZ // 2)
-    assert abs(v.state[0, 0] - 11.0) < 0.5 and v.mode == vh.MODE_OFFBOARD
+    assert abs(v.state[0, 0] - 11.0) < 0.5 and v.mode == vh.Mode.OFFBOARD
     # Stop streaming: Hold after COM_OF_LOSS_T, Land after COM_OF_LAND_T more.
     loss = round(v.settings.offboard_loss_s * HZ)
     v.offboard_setpoint([11.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
     v.step(loss)
-    assert v.mode == vh.MODE_OFFBOARD
+    assert v.mode == vh.Mode.OFFBOARD
     v.step(2)
-    assert v.mode == vh.MODE_HOLD
+    assert v.mode == vh.Mode.HOLD
     v.step(round(v.settings.offboard_loss_land_s * HZ) + 1)
-    assert v.mode == vh.MODE_LAND
+    assert v.mode == vh.Mode.LAND
 
 
 def test_velocity_only_setpoint_integrates_reference(v):
@@ -122,7 +124,7 @@ def test_velocity_only_setpoint_integrates_reference(v):
     v.offboard_setpoint(
         [math.nan, math.nan, 5.0], [1.0, math.nan, math.nan], NAN3, math.nan, math.nan
     )
-    v.set_mode(vh.MODE_OFFBOARD)
+    v.set_mode(vh.Mode.OFFBOARD)
     for _ in range(10):
         v.offboard_setpoint(
             [math.nan, math.nan, 5.0], [1.0, math.nan, math.nan], NAN3, math.nan, math.nan
@@ -159,18 +161,19 @@ def test_geofence_breach_holds(v):
     fly_to_hover(v, 5.0)
     v.set_settings(dataclasses.replace(v.settings, geofence_radius_m=5.0))
     v.offboard_setpoint([20.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
-    v.set_mode(vh.MODE_OFFBOARD)
+    v.set_mode(vh.Mode.OFFBOARD)
     for _ in range(20):
         v.offboard_setpoint([20.0, 2.0, 5.0], NAN3, NAN3, math.nan, math.nan)
         v.step(HZ // 2)
-        if v.geofence_breached:
+        if v.fence.breached:
             break
-    assert v.geofence_breached and v.mode == vh.MODE_HOLD
+    assert v.fence.breached and v.mode == vh.Mode.HOLD
 
 
 def test_unsupported_mode_denied(v):
-    assert v.set_mode(vh.MODE_POSCTL)[0] == vh.DENIED
-    assert v.set_mode(vh.MODE_MISSION)[0] == vh.DENIED
+    assert set_custom_mode(v, PX4_POSCTL) == (vh.DENIED, "Mode POSCTL not available")
+    assert v.messages[-1][1] == "Mode POSCTL not available"
+    assert v.set_mode(vh.Mode.MISSION)[0] == vh.DENIED  # no mission
 
 
 def test_deterministic():
@@ -179,7 +182,7 @@ def test_deterministic():
         w = vh.Vehicle(load_vehicle(), (0.0, 0.0, 0.0))
         fly_to_hover(w, 4.0)
         w.offboard_setpoint([3.0, -2.0, 6.0], NAN3, NAN3, 0.5, math.nan)
-        w.set_mode(vh.MODE_OFFBOARD)
+        w.set_mode(vh.Mode.OFFBOARD)
         w.step(2 * HZ)
         runs.append(w.state.copy())
     assert (runs[0] == runs[1]).all()
@@ -304,16 +307,17 @@ def test_scalar_global_position_is_frames_bit_for_bit():
 @pytest.mark.parametrize("vel, acc", [(NAN3, NAN3), ([0.5, -1.0, 0.25], NAN3),
                                       ([math.nan, 2.0, math.nan], [0.1, math.nan, -0.2])])
 def test_offboard_whole_row_equals_axis_by_axis(v, vel, acc):
-    """The whole-row shortcut of _tick_offboard writes what the per-axis rules write."""
+    """The whole-row shortcut of Modes.tick_offboard writes what the per-axis rules write."""
     fly_to_hover(v, 5.0)
     v.offboard_setpoint([3.0, 4.0, 6.0], vel, acc, 0.7, math.nan)
-    assert v.set_mode(vh.MODE_OFFBOARD)[0] == vh.ACCEPTED
+    assert v.set_mode(vh.Mode.OFFBOARD)[0] == vh.ACCEPTED
     w = vh.Vehicle(load_vehicle(), (1.0, 2.0, 0.0))
-    w.__dict__.update({k: (x.copy() if hasattr(x, "copy") else x) for k, x in v.__dict__.items()})
-    assert v._ob_full
-    w._ob_full = False  # the per-axis rules
-    v._tick_offboard()
-    w._tick_offboard()
+    w.__dict__.update({k: (x.copy() if hasattr(x, "copy") else x) for k, x in v.__dict__.items()
+                       if k not in ("modes", "mission", "fence", "batching")})  # (w's own)
+    assert v.ob_full
+    w.ob_full = False  # the per-axis rules
+    v.modes.tick_offboard()
+    w.modes.tick_offboard()
     assert v.setpoint.tobytes() == w.setpoint.tobytes()
     assert v.ob.tobytes() == w.ob.tobytes()  # the target, the row, the velocity reference
 
