@@ -7,6 +7,7 @@ file and the dotted key, so the command line can print one line and exit with co
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
@@ -28,11 +29,12 @@ CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
 def resolve_config_path(name: str | Path, folder: str) -> Path:
     """Find a config: a path as given, else ``configs/<folder>/<name>[.yaml]``."""
     path = Path(name)
-    if path.is_file():
-        return path
-    for candidate in (CONFIG_ROOT / folder / path, CONFIG_ROOT / folder / f"{path}.yaml"):
-        if candidate.is_file():
-            return candidate
+    try:
+        for candidate in (path, CONFIG_ROOT / folder / path, CONFIG_ROOT / folder / f"{path}.yaml"):
+            if candidate.is_file():
+                return candidate
+    except OSError as exc:  # a name too long for a path
+        raise ConfigError(str(name), "(file)", exc.strerror or str(exc)) from None
     raise ConfigError(
         str(name), "(file)", f"no such config file (looked in {CONFIG_ROOT / folder})"
     )
@@ -42,9 +44,26 @@ def resolve_config_path(name: str | Path, folder: str) -> Path:
 MAX_CONFIG_BYTES = 1 << 20
 
 
+#: the longest integer a config may write [characters]: far past any count or seed, and
+#: every such integer converts to a float (a longer one may not, or may take seconds to read)
+MAX_INT_CHARS = 100
+
+
+class _LongInteger:
+    """An integer written with more than :data:`MAX_INT_CHARS` characters, left unconverted:
+    :func:`build` names its key."""
+
+    def __init__(self, chars: int) -> None:
+        self.chars = chars
+
+    def __repr__(self) -> str:
+        return f"an integer of {self.chars} characters (at most {MAX_INT_CHARS})"
+
+
 class _PlainLoader(yaml.SafeLoader):
     """YAML's safe loader without aliases (``*name``): a config is plain data, and an alias
-    can expand a few bytes into gigabytes."""
+    can expand a few bytes into gigabytes. An integer longer than :data:`MAX_INT_CHARS` is a
+    :class:`_LongInteger`."""
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self.check_event(yaml.AliasEvent):
@@ -52,6 +71,14 @@ class _PlainLoader(yaml.SafeLoader):
                 None, None, "aliases (*name) are not allowed in a config",
                 self.peek_event().start_mark)
         return super().compose_node(parent, index)
+
+    def construct_yaml_int(self, node: Any) -> Any:
+        if len(node.value) > MAX_INT_CHARS:
+            return _LongInteger(len(node.value))
+        return super().construct_yaml_int(node)
+
+
+_PlainLoader.add_constructor("tag:yaml.org,2002:int", _PlainLoader.construct_yaml_int)
 
 
 def parse_yaml(text: str) -> Any:
@@ -113,6 +140,8 @@ def _join(prefix: str, key: Any) -> str:
 
 
 def _convert(hint: Any, value: Any, source: str, key: str) -> Any:
+    if isinstance(value, _LongInteger):
+        raise ConfigError(source, key, repr(value))
     origin = typing.get_origin(hint)
     if dataclasses.is_dataclass(hint):
         return build(hint, value, source, key)
@@ -185,7 +214,7 @@ def to_dict(obj: Any) -> Any:
 
 def with_overrides(data: dict[str, Any], overrides: list[str], source: str) -> dict[str, Any]:
     """Apply ``key.path=value`` overrides (value parsed as YAML) to a raw config mapping."""
-    out = yaml.safe_load(yaml.safe_dump(data))  # deep copy of plain data
+    out = copy.deepcopy(data)
     for item in overrides:
         path, sep, raw = item.partition("=")
         if not sep or not path:

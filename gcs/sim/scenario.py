@@ -32,6 +32,11 @@ DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 #: (each costs every vehicle's APF term every tick), and vehicles x outer ticks recorded (about
 #: 200 bytes each in memory)
 MAX_VEHICLES, MAX_OBSTACLES, MAX_VEHICLE_TICKS = 1000, 1000, 10_000_000
+#: the farthest any start, the target or an obstacle may be from the frame's origin, on each
+#: axis [m]: x and y within +-EXTENT_M, altitudes (z, an obstacle's height) 0..EXTENT_M. The
+#: frame is a flat tangent plane (:mod:`common.frames`) and MAVLink carries local positions
+#: as 32-bit floats, whose step grows with the distance (docs/configuration.md)
+EXTENT_M = 1e5
 #: vehicles flown over MAVLink: system ids 1..MAVLINK_VEHICLES (245 is the station's)
 MAVLINK_VEHICLES = 244
 
@@ -225,8 +230,11 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
     is a resolved record (:func:`resolved_record`): its scenario, vehicle and formation are
     taken as written, so the run repeats exactly whatever the defaults are today."""
     path = Path(name)
-    if path.is_dir() and (path / RECORD_NAME).is_file():
-        path = path / RECORD_NAME
+    try:
+        if path.is_dir() and (path / RECORD_NAME).is_file():
+            path = path / RECORD_NAME
+    except OSError:  # a name too long for a path: resolve_config_path says so
+        pass
     path = config.resolve_config_path(path, "scenarios")
     source = str(path)
     raw = config.read_yaml(path)
@@ -261,6 +269,7 @@ def load_scenario(name: str | Path, overrides: list[str] | None = None) -> Resol
     if not (every >= 1 and abs(every - round(every)) < 1e-9):
         raise ConfigError(source, "link.setpoint_hz",
                           f"must divide outer_hz ({scenario.outer_hz:g} Hz)")
+    check_extent(scenario, source)
     check_obstacles(scenario, source)
     return ResolvedScenario(scenario, vehicle, formation, source)
 
@@ -283,6 +292,24 @@ def check_mavlink_fleet(res: ResolvedScenario) -> None:
     if res.n_vehicles > MAVLINK_VEHICLES:
         raise ConfigError(res.source, "starts_m", f"{res.n_vehicles} vehicles, but MAVLink "
                           f"system ids give at most {MAVLINK_VEHICLES} (245 is the station's)")
+
+
+def check_extent(scenario: Scenario, source: str) -> None:
+    """Every start, the target and every obstacle within :data:`EXTENT_M` of the origin (x, y
+    within +-EXTENT_M, altitudes 0..EXTENT_M), else a :class:`ConfigError` naming the key."""
+    points = [(f"starts_m[{i}]", start) for i, start in enumerate(scenario.starts_m)]
+    points.append(("mission.target_m", scenario.mission.target_m))
+    points += [(f"obstacles[{k}]", (ob.x_m, ob.y_m, ob.height_m))
+               for k, ob in enumerate(scenario.obstacles)]
+    for key, (x, y, z) in points:
+        if not (abs(x) <= EXTENT_M and abs(y) <= EXTENT_M and 0.0 <= z <= EXTENT_M):
+            raise ConfigError(source, key, f"({x:g}, {y:g}, {z:g}) is outside the "
+                              f"{EXTENT_M:g} m a scenario may span (x, y within +-{EXTENT_M:g}, "
+                              f"altitude 0 to {EXTENT_M:g})")
+    for k, ob in enumerate(scenario.obstacles):
+        if ob.radius_m > EXTENT_M:
+            raise ConfigError(source, f"obstacles[{k}].radius_m", f"{ob.radius_m:g} is more "
+                              f"than the {EXTENT_M:g} m a scenario may span")
 
 
 def check_obstacles(scenario: Scenario, source: str) -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 
 import pytest
 
@@ -10,7 +12,7 @@ from common.config import CONFIG_ROOT
 from common.errors import ConfigError
 from gcs.guidance.apf import ApfConfig
 from gcs.guidance.keeping import KeepingConfig
-from gcs.sim.scenario import load_scenario
+from gcs.sim.scenario import EXTENT_M, load_scenario
 from gcs.sim.studies import profile_settings
 
 #: every designer's choice that changes the paper's method, with the paper's setting
@@ -134,3 +136,73 @@ def test_an_error_line_quoting_a_huge_value_is_cut():
     with pytest.raises(ConfigError) as err:
         load_scenario("case1_big_obstacle", ["mission.takeoff_alt_m=[" + "1, " * 10000 + "1]"])
     assert len(str(err.value)) < 500
+
+
+def _run_cli(tmp_path, *args):
+    """``qswarm run`` (in-process engine) as a process: its exit code and stderr."""
+    proc = subprocess.run([sys.executable, "-m", "gcs", "run", "--engine", "inprocess",
+                           "--out", str(tmp_path / "out"), *args],
+                          capture_output=True, text=True, timeout=120)
+    return proc.returncode, proc.stderr
+
+
+def _one_config_line(tmp_path, source, key, *args):
+    """``qswarm run *args`` exits 2 with one short line naming ``source`` and ``key``."""
+    code, err = _run_cli(tmp_path, *args)
+    assert code == 2 and "Traceback" not in err, err[-2000:]
+    assert err.count("\n") == 1 and len(err) < 1000, err[:2000]
+    assert err.startswith(f"qswarm: {source}: {key}: "), err
+
+
+_BIG = "1" + "0" * 5000  # past Python's int-str limit (4300 digits)
+_PAST_FLOATS = "1" + "0" * 400  # an integer no float holds
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    (f"mission.max_time_s={_BIG}", "mission.max_time_s"),
+    (f"mission.arrive_radius_m={_PAST_FLOATS}", "mission.arrive_radius_m"),
+    (f"starts_m=[[0x{'f' * 400}, 1.0, 0.0]]", "starts_m[0][0]"),
+])
+@pytest.mark.integration
+def test_an_integer_too_long_to_use_is_one_line_naming_its_key(tmp_path, override, key):
+    source = CONFIG_ROOT / "scenarios" / "case1_big_obstacle.yaml"
+    _one_config_line(tmp_path, source, key, "--set", override)
+
+
+@pytest.mark.integration
+def test_an_integer_too_long_in_a_scenario_file_names_the_file_and_key(tmp_path):
+    text = (CONFIG_ROOT / "scenarios" / "case1_big_obstacle.yaml").read_text()
+    path = tmp_path / "s.yaml"
+    path.write_text(text.replace("target_m: [500.0, 500.0, 30.0]",
+                                 f"target_m: [500.0, {_BIG}, 30.0]"))
+    _one_config_line(tmp_path, path, "mission.target_m[1]", str(path))
+
+
+@pytest.mark.integration
+def test_a_huge_key_or_file_name_is_cut_in_the_error_line(tmp_path):
+    source = CONFIG_ROOT / "scenarios" / "case1_big_obstacle.yaml"
+    _one_config_line(tmp_path, source, "k" * 299 + "…", "--set", "k" * 100_000 + "=1")
+    _one_config_line(tmp_path, "s" * 299 + "…", "(file)", "s" * 100_000)
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("mission.target_m=[100001.0, 0.0, 30.0]", "mission.target_m"),
+    ("mission.target_m=[500.0, 500.0, -1.0]", "mission.target_m"),
+    ("starts_m=[[1.0, 1.0, 0.0], [50.0, -200000.0, 0.0], [1.0, 50.0, 0.0], [25.0, 20.0, 0.0], "
+     "[20.0, 25.0, 0.0]]", "starts_m[1]"),
+    ("obstacles=[{x_m: 0.0, y_m: 0.0, height_m: 200000.0, radius_m: 1.0}]", "obstacles[0]"),
+    ("obstacles=[{x_m: 1000000.0, y_m: 0.0, height_m: 5.0, radius_m: 1.0}]", "obstacles[0]"),
+    ("obstacles=[{x_m: 0.0, y_m: 0.0, height_m: 5.0, radius_m: 1000000.0}]",
+     "obstacles[0].radius_m"),
+])
+def test_a_position_past_the_scenarios_extent_names_its_key(override, key):
+    with pytest.raises(ConfigError) as err:
+        load_scenario("case1_big_obstacle", [override])
+    assert err.value.key == key and "may span" in err.value.problem
+
+
+@pytest.mark.integration
+def test_a_position_past_the_extent_exits_2_in_one_line(tmp_path):
+    source = CONFIG_ROOT / "scenarios" / "case1_big_obstacle.yaml"
+    _one_config_line(tmp_path, source, "mission.target_m",
+                     "--set", f"mission.target_m=[{EXTENT_M * 10}, 0.0, 30.0]")
