@@ -13,7 +13,8 @@ says which signal came, so the flight ends as that signal whatever the exception
 from __future__ import annotations
 
 import signal
-import sys
+
+from common.terminal import say
 
 _first: list[int] = []  # the first signal this process received (at most one entry)
 _told: list[bool] = []  # a later one was told that it is held (at most one entry)
@@ -42,8 +43,7 @@ def hold() -> None:
 def _handle(signum: int, _frame: object) -> None:
     if _first:
         if not _told:
-            print("qswarm: stopping: the run folder is being written, the signal is held "
-                  "until it is", file=sys.stderr, flush=True)
+            say("stopping: the run folder is being written, the signal is held until it is")
             _told.append(True)
         return
     _first.append(signum)

@@ -175,7 +175,7 @@ def propagation_rows(sizes: tuple[int, ...] = SIZES, rate_hz: float = 50.0) -> l
                               path="2 hosts via the router")
             except Exception as exc:  # (no router, a lost publisher)
                 row = {"name": f"bus latency, {rate_hz:g} Hz x {n} vehicles, 2 hosts via the "
-                       "router", "error": f"{type(exc).__name__}: {exc}"}
+                       "router", "error": f"not measured: {exc}"}
             rows.append(row)
     return rows
 

@@ -326,8 +326,8 @@ class LinkReader:
     def _reset(self, exc: OSError) -> None:
         """The connection failed: an event (once), and the link reads nothing more."""
         if self.watch_state.health != RESET:
-            self.watch_state.add(RESET, self.sysid, f"connection lost ({exc.__class__.__name__}: "
-                                 f"{exc})")
+            self.watch_state.add(RESET, self.sysid,
+                                 f"connection lost: {exc.strerror or exc}")
             self.watch_state.health = RESET
         self.dead = True
 

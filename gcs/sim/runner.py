@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.errors import ConfigError
+from common.errors import ConfigError, internal_error
 
 #: a summary's keys that depend on the machine, not on the point (left out of comparisons)
 TIMING_KEYS = ("wall_time_s", "real_time_factor")
@@ -73,8 +73,8 @@ def fly_point(point: Point) -> dict:
     except Exception as exc:  # a bad value or a failing flight: reported, the study goes on
         error = str(exc)  # a bad value: its one line; a defect: its kind and where it arose
         if not isinstance(exc, ConfigError):
-            error = (f"internal error ({type(exc).__name__}: {exc}) | "
-                     + traceback.format_exc(limit=-1).strip().splitlines()[-2].strip())
+            where = traceback.format_exc(limit=-1).strip().splitlines()[-2].strip()
+            error = f"{internal_error(exc)} | {where}"
     return record(point, summary, error) | {
         "worker_s": round(time.perf_counter() - start, 3), "host": platform.node()}
 
@@ -213,11 +213,24 @@ def _run_on_dask(points: Sequence[Point], scheduler: str, workers: int | None,
                     try:
                         rec = future.result()
                     except Exception as exc:  # a worker lost mid-flight, a cancelled task
-                        rec = record(point, None, f"{type(exc).__name__}: {exc}")
+                        rec = record(point, None, _not_flown(exc))
                     finished(rec)
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def _not_flown(exc: Exception) -> str:
+    """Why Dask gave no record of a point, in words (:func:`_run_on_dask`)."""
+    from concurrent.futures import CancelledError
+
+    from distributed import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        return f"lost with the Dask worker flying it: {exc}"
+    if isinstance(exc, CancelledError):
+        return f"its Dask task was cancelled: {exc}"
+    return internal_error(exc)  # (a result that cannot be sent back, a defect)
 
 
 def comparable(rec: dict) -> dict:

@@ -36,14 +36,13 @@ schedule report and the reason (:func:`ending_of`), for a partial run folder.
 from __future__ import annotations
 
 import signal
-import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from common import stopping
-from common.errors import ConfigError
+from common.errors import ConfigError, internal_error
 from gcs.bus import Bus, VehicleState
 from gcs.guidance.outer_loop import hold_setpoint
 from gcs.mavlink.errors import LinkError
@@ -85,14 +84,7 @@ def ending_of(exc: BaseException) -> tuple[str, int]:
         return ("terminated (SIGTERM)" if code == 143 else f"exit {code}"), code
     if isinstance(exc, LinkError | ConfigError):
         return str(exc), 1
-    return f"internal error ({type(exc).__name__}: {exc})", 1  # (a defect: its kind helps)
-
-
-def say(text: str) -> None:
-    """A station event on stderr, one line of its own (on a terminal it first clears the
-    refreshing progress line, which the next refresh draws again below it)."""
-    clear = "\r\033[K" if sys.stderr.isatty() else ""
-    print(f"{clear}qswarm: {text}", file=sys.stderr, flush=True)
+    return internal_error(exc), 1
 
 
 class Formation:

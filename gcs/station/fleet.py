@@ -17,11 +17,11 @@ from pathlib import Path
 
 from common.launch import GCS_PORT, free_udp_ports, reserve_udp_ports
 from common.origin import origin_point, vehicle_origin
+from common.terminal import say
 from gcs.mavlink.errors import LinkError
 from gcs.sim.engine import Flight
 from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
-from gcs.station.events import say
 from gcs.station.firmware import (
     CONNECT_S,
     FirmwareVehicle,

@@ -45,6 +45,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from common.terminal import say
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF
 from gcs.mavlink.client import poll_all
@@ -53,7 +54,7 @@ from gcs.sim.engine import Flight
 from gcs.sim.run_folder import TrajectoryFile
 from gcs.sim.scenario import ResolvedScenario
 from gcs.station.agent import Agent, AgentGroup
-from gcs.station.events import HELD_ALL, FlightInterruptedError, Formation, ending_of, say
+from gcs.station.events import HELD_ALL, FlightInterruptedError, Formation, ending_of
 from gcs.station.membership import Loss
 from gcs.station.record import Record
 from gcs.station.watch import HELD, LOCKSTEP_LOST_AFTER_S, LOST, LOST_AFTER_S, RESUMED, LinkWatch
