@@ -308,7 +308,8 @@ def write_run(
         write_record(folder, res)
         if plots:
             write_plots(folder, res, flight)
-        _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")  # last
+        rows = {"trajectory.csv": len(flight.t_s) * flight.states.shape[1]}
+        _write_summary(folder, result, rows)
     return result
 
 
@@ -351,8 +352,34 @@ def write_partial(folder: Path, res: ResolvedScenario, flight: Flight | None, en
     } | marks
     with _writing(folder):
         write_record(folder, res)
-        _write_text(folder / "summary.json", json.dumps(result, indent=2) + "\n")
+        _write_summary(folder, result)
     return result
+
+
+SUMMARY_NAME = "summary.json"
+
+
+def _write_summary(folder: Path, result: dict[str, Any],
+                   rows: dict[str, int] | None = None) -> None:
+    """``summary.json``, the run folder's last file: ``result`` and its ``files`` (added to
+    ``result``), every other file of the folder as written (:func:`listing`)."""
+    result["files"] = listing(folder, rows or {})
+    _write_text(folder / SUMMARY_NAME, json.dumps(result, indent=2) + "\n")
+
+
+def listing(folder: Path, rows: dict[str, int]) -> dict[str, dict[str, int]]:
+    """summary.json's ``files``: every file under ``folder`` but ``summary.json`` and hidden
+    ones (a write in progress), by its path relative to ``folder`` in sorted order, with its
+    size (``bytes``) and, for the names in ``rows``, its data rows (``rows``)."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        name = path.relative_to(folder).as_posix()
+        if name == SUMMARY_NAME or any(part.startswith(".") for part in name.split("/")) \
+                or not path.is_file():
+            continue
+        out[name] = {"bytes": path.stat().st_size} | (
+            {"rows": rows[name]} if name in rows else {})
+    return out
 
 
 def _write_text(path: Path, text: str) -> None:

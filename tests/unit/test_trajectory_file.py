@@ -101,3 +101,23 @@ def test_a_record_streams_every_chunk_and_its_slices_equal_the_whole_flight(tmp_
     stream.finish(whole)
     write_trajectory(tmp_path / "whole.csv", whole)
     assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
+
+
+def test_the_summary_lists_every_file_written_before_it_with_its_size(tmp_path):
+    import json
+
+    res = load_scenario("case2_small_obstacle", ["mission.max_time_s=2.0"])
+    flight = fly(res)
+    folder = tmp_path / "run"
+    result = run_folder.write_run(folder, res, flight, "inprocess", plots=True)
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary == result
+    on_disk = {p.name: p.stat().st_size for p in folder.iterdir() if p.name != "summary.json"}
+    assert {"trajectory.csv", "config.yaml", "index.png"} <= set(on_disk)
+    assert {name: f["bytes"] for name, f in summary["files"].items()} == on_disk
+    lines = (folder / "trajectory.csv").read_text().splitlines()
+    assert summary["files"]["trajectory.csv"]["rows"] == len(lines) - 1 == \
+        len(flight.t_s) * res.n_vehicles
+    partial = run_folder.write_partial(tmp_path / "early", res, None, "gcs", "interrupted")
+    assert partial["files"] == {
+        "config.yaml": {"bytes": (tmp_path / "early" / "config.yaml").stat().st_size}}
