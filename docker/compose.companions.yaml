@@ -6,9 +6,10 @@
 # 127.0.0.1 (the default), the agent's Zenoh peer listens on the host's tls/0.0.0.0:7447 and
 # connects to the four other hosts' (a full mesh, multicast scouting off). Each peer runs
 # configs/zenoh/peer-tls-acl.json5 (mutual TLS, access control: only agents' certificates,
-# only qswarm/**), a copy beside its certificates in ./certs/agent-I (docs/running.md):
+# only qswarm/**), a copy beside its certificates in $QSWARM_CERTS/agent-I, a folder outside
+# the checkout (docs/ground-station.md):
 #
-#   docker compose -f docker/compose.companions.yaml up --build --abort-on-container-exit
+#   QSWARM_CERTS=FOLDER docker compose -f docker/compose.companions.yaml up --build --abort-on-container-exit
 #
 # Every vehicle's ground-control link goes to the Docker host's UDP 14550 (QGroundControl);
 # each agent writes its run folder to ./runs on the host. For realtime, set CLOCK=realtime.
@@ -31,7 +32,9 @@ services:
     <<: *qswarm
     network_mode: "service:vehicle-1"
     extra_hosts: []
-    volumes: ["../runs:/app/runs", "../certs/agent-1:/app/certs/agent-1:ro"]
+    volumes:
+      - "../runs:/app/runs"
+      - "${QSWARM_CERTS:?set QSWARM_CERTS to the agents certificate folder}/agent-1:/app/certs/agent-1:ro"
     command: ["gcs", "case1_big_obstacle", "--vehicles", "1", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-1/peer-tls-acl.json5",
               "--zenoh-connect", "tls/vehicle-2:7447", "--zenoh-connect", "tls/vehicle-3:7447",
@@ -49,7 +52,9 @@ services:
     <<: *qswarm
     network_mode: "service:vehicle-2"
     extra_hosts: []
-    volumes: ["../runs:/app/runs", "../certs/agent-2:/app/certs/agent-2:ro"]
+    volumes:
+      - "../runs:/app/runs"
+      - "${QSWARM_CERTS:?set QSWARM_CERTS to the agents certificate folder}/agent-2:/app/certs/agent-2:ro"
     command: ["gcs", "case1_big_obstacle", "--vehicles", "2", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-2/peer-tls-acl.json5",
               "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-3:7447",
@@ -67,7 +72,9 @@ services:
     <<: *qswarm
     network_mode: "service:vehicle-3"
     extra_hosts: []
-    volumes: ["../runs:/app/runs", "../certs/agent-3:/app/certs/agent-3:ro"]
+    volumes:
+      - "../runs:/app/runs"
+      - "${QSWARM_CERTS:?set QSWARM_CERTS to the agents certificate folder}/agent-3:/app/certs/agent-3:ro"
     command: ["gcs", "case1_big_obstacle", "--vehicles", "3", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-3/peer-tls-acl.json5",
               "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447",
@@ -85,7 +92,9 @@ services:
     <<: *qswarm
     network_mode: "service:vehicle-4"
     extra_hosts: []
-    volumes: ["../runs:/app/runs", "../certs/agent-4:/app/certs/agent-4:ro"]
+    volumes:
+      - "../runs:/app/runs"
+      - "${QSWARM_CERTS:?set QSWARM_CERTS to the agents certificate folder}/agent-4:/app/certs/agent-4:ro"
     command: ["gcs", "case1_big_obstacle", "--vehicles", "4", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-4/peer-tls-acl.json5",
               "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447",
@@ -103,7 +112,9 @@ services:
     <<: *qswarm
     network_mode: "service:vehicle-5"
     extra_hosts: []
-    volumes: ["../runs:/app/runs", "../certs/agent-5:/app/certs/agent-5:ro"]
+    volumes:
+      - "../runs:/app/runs"
+      - "${QSWARM_CERTS:?set QSWARM_CERTS to the agents certificate folder}/agent-5:/app/certs/agent-5:ro"
     command: ["gcs", "case1_big_obstacle", "--vehicles", "5", "--clock", "${CLOCK:-lockstep}",
               "--speed", "${SPEED:-1}", "--zenoh-config", "certs/agent-5/peer-tls-acl.json5",
               "--zenoh-connect", "tls/vehicle-1:7447", "--zenoh-connect", "tls/vehicle-2:7447",

@@ -130,13 +130,11 @@ class Engine:
 
     @contextlib.contextmanager
     def compose(self, folder: Path, files: Sequence[str], image: str,
-                env: Mapping[str, str],
-                mounts: Mapping[str, Sequence[str]] | None = None) -> Iterator[ComposeProject]:
+                env: Mapping[str, str]) -> Iterator[ComposeProject]:
         """A compose project of ``docker/FILES`` plus an override that runs every service whose
         image is docker/compose.yaml's own from ``image``, with ``/app/runs`` bind-mounted
-        from ``folder/runs`` and ``mounts[SERVICE]`` (``HOST:CONTAINER[:ro]``, in place of the
-        compose file's mounts of those container paths); its containers, network and
-        anonymous volumes are removed on exit."""
+        from ``folder/runs`` (``env``: the compose file's variables); its containers, network
+        and anonymous volumes are removed on exit."""
         runs = folder / "runs"
         runs.mkdir(parents=True, exist_ok=True)
         ours = {spec["image"] for spec in compose_services(COMPOSE).values()}
@@ -144,9 +142,7 @@ class Engine:
         for name in files:
             images |= {service: spec["image"] for service, spec
                        in compose_services(DOCKER / name).items() if "image" in spec}
-        mounts = mounts or {}
-        override = {"services": {service: {"image": image, "volumes": [
-            f"{runs}:/app/runs", *mounts.get(service, [])]}
+        override = {"services": {service: {"image": image, "volumes": [f"{runs}:/app/runs"]}
             for service, used in images.items() if used in ours}}
         path = folder / "compose.override.yaml"
         path.write_text(yaml.safe_dump(override))

@@ -60,12 +60,11 @@ def _folder(root: Path, argv: list[str], flag: str) -> Path:
 
 
 def _fly_compose(docker, image: str, folder: Path, files: list[str], env: dict[str, str],
-                 stations=STATIONS, mounts=None) -> LayoutRun:
-    """``compose up`` of ``docker/FILES`` (the first one's commands; ``mounts``: see
-    :meth:`tests.containers.Engine.compose`): each service's log and each of ``stations``'
-    summary."""
+                 stations=STATIONS) -> LayoutRun:
+    """``compose up`` of ``docker/FILES`` (the first one's commands, ``env`` their variables):
+    each service's log and each of ``stations``' summary."""
     commands = compose_commands(env, DOCKER / files[0])
-    with docker.compose(folder, files, image, env, mounts) as project:
+    with docker.compose(folder, files, image, env) as project:
         project.up(UP_S)
         run = LayoutRun(stations=stations,
                         logs={name: project.logs(name)[-4000:] for name in commands})
@@ -132,6 +131,8 @@ def test_compose_with_zenohd_case1_lockstep_equals_the_engine(docker, image, tmp
 def test_compose_companions_case1_lockstep_equals_the_engine(docker, image, tmp_path):
     hosts = compose_hosts(COMPANIONS)
     folders = peer_folders(tmp_path, list(AGENTS), ",".join(f"DNS:{hosts[a]}" for a in AGENTS))
-    mounts = {a: [f"{folder}:/app/certs/{a}:ro"] for a, folder in folders.items()}
-    run = _fly_compose(docker, image, tmp_path, [COMPANIONS.name], ENV, AGENTS, mounts)
+    # the compose file's own mounts, from the folder its QSWARM_CERTS names
+    (certs,) = {folder.parent for folder in folders.values()}
+    run = _fly_compose(docker, image, tmp_path, [COMPANIONS.name],
+                       ENV | {"QSWARM_CERTS": str(certs)}, AGENTS)
     _check(tmp_path, run, COMPANIONS)

@@ -129,7 +129,10 @@ def test_each_companion_agent_flies_its_host_s_vehicle_meshed_with_the_others():
         assert parse(commands[host]).vehicles == [sysid]  # the vehicle of its host
         assert args.zenoh_mode is None and args.zenoh_listen is None  # the template's
         assert args.zenoh_config == f"certs/{name}/peer-tls-acl.json5"
-        assert f"../certs/{name}:/app/certs/{name}:ro" in specs[name]["volumes"]
+        # the certificates from a folder outside the checkout, required (no default)
+        certs = [v for v in specs[name]["volumes"] if v.endswith(f":/app/certs/{name}:ro")]
+        assert len(certs) == 1 and certs[0].startswith("${QSWARM_CERTS:?"), specs[name]
+        assert certs[0].split("}", 1)[1].startswith(f"/{name}:")
         assert sorted(args.zenoh_connect) == [f"tls/{h}:7447" for h in vehicle_hosts
                                               if h != host]
         flown.append(sysid)
