@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import yaml
 
+from common.config import parse_yaml
 from gcs.sim.montecarlo import Ranges, draw, overrides, sample_seed
 from gcs.sim.runner import Point
 from gcs.sim.scenario import PAPER_RUNS, load_scenario
@@ -61,12 +62,24 @@ def grid_points(scenario: str, extra: Sequence[str], grids: dict[str, list[str]]
     points = []
     for combo in combos:
         for strategy in strategies:
-            params = {k: yaml.safe_load(v) for k, v in zip(keys, combo, strict=True)}
+            params = {k: _grid_value(v) for k, v in zip(keys, combo, strict=True)}
             sets = [f"{k}={v}" for k, v in zip(keys, combo, strict=True)]
             points.append(Point(len(points), scenario,
                                 (*extra, *sets, f"apf.strategy={strategy}"),
                                 params | {"strategy": strategy}))
     return points
+
+
+def _grid_value(text: str) -> object:
+    """A grid value as a point's ``params`` record it: as YAML reads it, else (malformed, or an
+    integer too long to use) its text; such a point then fails alone, with ``--set``'s one
+    line naming the key."""
+    try:
+        value = parse_yaml(text)
+    except yaml.YAMLError:
+        return text
+    plain = (str, int, float, bool, list, dict, type(None))
+    return value if isinstance(value, plain) else text
 
 
 def study_points(scenario: str, extra: Sequence[str], samples: int, seed: int,

@@ -72,6 +72,19 @@ def test_a_failing_point_is_recorded_and_the_study_goes_on(tmp_path):
     assert flown == [1, 2]  # ... until asked to retry it
 
 
+@pytest.mark.parametrize("value", ["9" * 5000, "[1,"], ids=["long-integer", "malformed"])
+def test_a_grid_value_yaml_cannot_use_fails_its_point_alone_naming_the_key(value, tmp_path):
+    """An integer too long to use or a malformed value: its point records the one-line error
+    of ``--set`` (the key named, cut to a sane length), the others fly."""
+    points = grid_points("case2_small_obstacle", ["mission.max_time_s=5"],
+                         {"apf.k_att": ["1", value]}, False, ["total"])
+    assert points[1].params["apf.k_att"] == value  # (a record JSON can hold)
+    got = run_points(points, results=tmp_path / "results.jsonl", scheduler="inprocess")
+    assert got[0]["error"] is None
+    assert "k_att" in got[1]["error"] and len(got[1]["error"]) < 1000, got[1]["error"]
+    assert "Error" not in got[1]["error"]  # no class name
+
+
 def test_fly_point_summaries_are_deterministic():
     point = Point(0, "case2_small_obstacle", ("mission.max_time_s=15",), {})
     a, b = fly_point(point), fly_point(point)
