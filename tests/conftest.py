@@ -62,3 +62,18 @@ def _sockets_and_processes_need_the_integration_marker(request, monkeypatch):
     for call in ("bind", "connect", "connect_ex", "sendto"):
         monkeypatch.setattr(socket.socket, call, refuse(f"calls socket.{call}"))
     monkeypatch.setattr(subprocess.Popen, "__init__", refuse("starts a process"))
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 3 MiB tmpfs (root only) at ``tmp_path/disk``: a disk that fills up."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({made.stderr.strip() or 'not root'})")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)

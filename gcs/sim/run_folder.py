@@ -190,7 +190,9 @@ class TrajectoryFile:
     chunk (:meth:`append`) under a temporary name, which :meth:`finish` (the run folder's
     write) completes and renames. A station killed outright leaves ``.trajectory.csv.partial``
     with every chunk flown; a chunk that cannot be written (a full disk) is cut back to the
-    last whole one and the rest is kept in memory for :meth:`finish`."""
+    last whole one and the rest is kept in memory for :meth:`finish`; when that cannot write
+    it either, the partial file is left with its whole ticks (nothing truncated, nothing
+    lost that reached the disk)."""
 
     def __init__(self, folder: Path) -> None:
         self.path = folder / "trajectory.csv"
@@ -198,6 +200,7 @@ class TrajectoryFile:
         self.ticks = 0  #: ticks written so far
         self.failed = False  #: a write failed: nothing more is appended in flight
         self._file: TextIO | None = None
+        self._whole = 0  #: the partial file's size after its last whole tick [bytes]
 
     def append(self, chunk: Flight) -> None:
         """Append the ticks of ``chunk`` (the flight from tick :attr:`ticks` on)."""
@@ -211,6 +214,7 @@ class TrajectoryFile:
             good = self._file.tell()
             _write_rows(self._file, chunk)
             self._file.flush()
+            self._whole = self._file.tell()
         except OSError:
             self.failed = True
             self._cut(good)
@@ -230,23 +234,36 @@ class TrajectoryFile:
 
     def finish(self, flight: Flight) -> None:
         """The rest of ``flight`` appended, the file renamed ``trajectory.csv``; an OSError if
-        it cannot be (the partial file then goes: nothing truncated is left)."""
+        it cannot be, saying what is kept: the partial file cut back to its last whole tick
+        (removed when it holds none)."""
         try:
             if self.failed or self._file is None:
                 write_trajectory(self.path, flight)
             else:
-                rest = flight.rows(self.ticks)
-                _write_rows(self._file, rest)
+                _write_rows(self._file, flight.rows(self.ticks))
                 self._file.close()
                 self.partial.replace(self.path)
         except OSError as exc:
-            self.partial.unlink(missing_ok=True)
-            raise OSError(exc.errno, exc.strerror, str(self.path)) from None
+            self._close()  # (its unwritten buffer dropped before the cut)
+            kept = self._keep_whole_ticks()
+            raise OSError(exc.errno, f"{exc.strerror}; {kept}", str(self.path)) from None
         finally:
-            if self._file is not None:
-                with contextlib.suppress(OSError):
-                    self._file.close()
-            self.partial.unlink(missing_ok=True)
+            self._close()
+        self.partial.unlink(missing_ok=True)  # (written whole after a failed chunk)
+
+    def _close(self) -> None:
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+    def _keep_whole_ticks(self) -> str:
+        """The partial file cut back to its whole ticks (or removed, with none); in words."""
+        if self.ticks and self.partial.exists():
+            with contextlib.suppress(OSError), self.partial.open("r+") as f:
+                f.truncate(self._whole)
+                return f"the {self.ticks} ticks written in flight are kept in {self.partial.name}"
+        self.partial.unlink(missing_ok=True)
+        return "no tick was written in flight"
 
 
 _G9 = "{:.9g}".format  #: a trajectory value's text

@@ -83,22 +83,8 @@ def test_an_out_folder_that_holds_files_is_refused_before_anything_flies(tmp_pat
     assert sorted(p.name for p in out.iterdir()) == ["trajectory.csv"]
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 3 MiB tmpfs (root only): the vehicles' tlogs fill it about 30 s into case I."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here ({made.stderr.strip() or 'not root'})")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
 def test_a_disk_that_fills_in_flight_is_one_line_and_leaves_no_false_record(small_disk):
+    # (the vehicles' tlogs fill the 3 MiB disk about 30 s into case I)
     out = small_disk / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "gcs", "run", "case1_big_obstacle", "--quiet", "--no-plots",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 
 import numpy as np
@@ -58,6 +59,27 @@ def test_a_signal_mid_chunk_leaves_no_partial_tick(tmp_path, monkeypatch):
             stream.append(_between(flight, 10, 10))
     stream.finish(flight)
     assert stream.path.read_text() == (tmp_path / "whole.csv").read_text()
+
+
+@pytest.mark.integration  # (mounts a tmpfs)
+def test_a_disk_full_at_the_end_keeps_the_whole_ticks_written_in_flight(tmp_path, small_disk):
+    res = load_scenario("case2_small_obstacle", ["mission.max_time_s=7.3"])
+    flight = fly(res)
+    write_trajectory(tmp_path / "whole.csv", flight)
+    stats = os.statvfs(small_disk)
+    (small_disk / "filler").write_bytes(bytes(stats.f_bavail * stats.f_frsize - 150_000))
+    stream = TrajectoryFile(small_disk)
+    for start in range(0, 292, 73):
+        stream.append(_between(flight, start, 73))
+    assert stream.failed and 0 < stream.ticks < 292  # the disk filled up in flight
+    with pytest.raises(OSError) as raised:
+        stream.finish(flight)
+    assert f"the {stream.ticks} ticks written in flight are kept in .trajectory.csv.partial" \
+        in str(raised.value)
+    assert not stream.path.exists()  # nothing that looks whole
+    rows = 1 + stream.ticks * res.n_vehicles  # the header, then whole ticks only
+    whole = (tmp_path / "whole.csv").read_text().splitlines(keepends=True)
+    assert stream.partial.read_text() == "".join(whole[:rows])
 
 
 def test_a_signal_inside_a_compiled_call_ends_the_flight_as_that_signal(monkeypatch):
