@@ -9,6 +9,7 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -212,3 +213,117 @@ def test_a_default_qswarm_run_signs_every_link_and_refuses_a_spoofed_station(tmp
         from_station = [f for f in frames if f[5:7] == bytes([245, 190])]
         assert len(from_station) > 400 and len(frames) > len(from_station)
         assert all(f[0] == 0xFD and f[2] & 1 for f in frames)  # MAVLink 2, signed
+
+
+class Replayer:
+    """An attacker on the loopback (root, a raw packet socket): it captures the station's
+    signed datagrams to every vehicle's API link and, :data:`DELAY_S` later, sends each
+    captured one back byte for byte to that vehicle on both its links (the API socket it was
+    sent to and the vehicle's ground-control socket, learned from its datagrams to
+    ``gcs_port``). (Sent at once, a copy on the ground-control link can be read before the
+    original waiting on the API link: the copy is then the first of its stream, and the
+    original the replay.)"""
+
+    CAPTURE = 30  #: station datagrams captured before the replays start
+    DELAY_S = 0.3  #: from the last capture to the replays [s wall]
+
+    def __init__(self, gcs_port: int) -> None:
+        self.sniff = socket.socket(socket.AF_PACKET, socket.SOCK_DGRAM, socket.htons(0x0800))
+        self.sniff.bind(("lo", 0x0800))
+        self.sniff.settimeout(0.05)
+        self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.gcs_port = gcs_port
+        self.api_port: dict[int, int] = {}  # sysid -> its API socket's port
+        self.gcs_addr: dict[int, int] = {}  # sysid -> its ground-control socket's port
+        self.captured: list[tuple[int, bytes]] = []  # (destination port, datagram)
+        self.delivered = {"api": {}, "gcs": {}}  # link -> sysid -> station frames replayed
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.sniff.close()
+        self.out.close()
+
+    @staticmethod
+    def _udp(packet: bytes) -> tuple[int, int, bytes] | None:
+        """(source port, destination port, payload) of an IPv4 UDP packet."""
+        ihl = (packet[0] & 0x0F) * 4
+        if len(packet) < ihl + 8 or packet[9] != 17:
+            return None
+        sport, dport = int.from_bytes(packet[ihl:ihl + 2]), int.from_bytes(packet[ihl + 2:ihl + 4])
+        return sport, dport, packet[ihl + 8:]
+
+    @staticmethod
+    def _station_frames(data: bytes) -> int:
+        """How many signed MAVLink 2 frames from 245:190 ``data`` holds (0 if any other)."""
+        k = count = 0
+        while k + 12 <= len(data):
+            if data[k] != 0xFD or not data[k + 2] & 1 or data[k + 5:k + 7] != bytes([245, 190]):
+                return 0
+            k += 12 + data[k + 1] + 13
+            count += 1
+        return count if k == len(data) else 0
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                packet, (_, _, kind, *_rest) = self.sniff.recvfrom(65535)
+            except OSError:
+                continue
+            udp = self._udp(packet) if kind == socket.PACKET_HOST else None
+            if udp is None:
+                continue
+            sport, dport, data = udp
+            if data[:1] == b"\xfd" and len(data) > 7 and 1 <= data[5] <= 5 and data[6] == 1:
+                (self.gcs_addr if dport == self.gcs_port else self.api_port)[data[5]] = sport
+            elif len(self.captured) < self.CAPTURE and self._station_frames(data):
+                self.captured.append((dport, data))
+            if len(self.captured) == self.CAPTURE and len(self.gcs_addr) == 5:
+                time.sleep(self.DELAY_S)
+                self._replay()
+                self.captured.append((0, b""))  # (once)
+
+    def _replay(self) -> None:
+        vehicle_of = {port: sysid for sysid, port in self.api_port.items()}
+        for dport, data in self.captured:
+            sysid = vehicle_of.get(dport)
+            if sysid is None:
+                continue
+            frames = self._station_frames(data)
+            for link, port in (("api", dport), ("gcs", self.gcs_addr[sysid])):
+                self.out.sendto(data, ("127.0.0.1", port))
+                self.delivered[link][sysid] = self.delivered[link].get(sysid, 0) + frames
+
+
+def test_a_default_qswarm_runs_signed_frames_replayed_on_both_links_are_refused(tmp_path):
+    """``qswarm run`` without ``--signing-key``, an attacker sniffing the loopback: the
+    station's signed frames captured early in the flight and replayed byte for byte to their
+    vehicle on its API link and on its ground-control link are refused and counted as replays
+    on each, and the flight is the same to the byte as one nobody attacked."""
+    def run(out, port) -> subprocess.CompletedProcess:
+        return qswarm("run", "case2_small_obstacle", "--quiet", "--no-plots", "--out", str(out),
+                      "--set", "mission.max_time_s=8", "--gcs-port", str(port), timeout=300)
+
+    try:
+        attacker = Replayer(free_udp_port())
+    except PermissionError:
+        pytest.skip("no raw packet socket here (needs root)")
+    with attacker:
+        attacked = run(tmp_path / "attacked", attacker.gcs_port)
+    assert attacked.returncode == 1, attacked.stderr  # (8 s is too short to arrive)
+    clean = run(tmp_path / "clean", free_udp_port())
+    assert clean.returncode == 1, clean.stderr
+    delivered = attacker.delivered
+    assert set(delivered["api"]) == set(delivered["gcs"]) and delivered["gcs"], delivered
+    for sysid in delivered["gcs"]:
+        stats = json.loads((tmp_path / f"attacked/sitl-{sysid}-stats.json").read_text())
+        for link in ("api", "gcs"):
+            assert stats["signing"][link]["replayed"] >= delivered[link][sysid], (link, stats)
+    assert (tmp_path / "attacked/trajectory.csv").read_bytes() == \
+        (tmp_path / "clean/trajectory.csv").read_bytes()
