@@ -131,7 +131,30 @@ def test_a_vehicle_without_a_key_says_in_one_line_that_it_runs_unsigned(tmp_path
     assert len(lines) == 1 and "--signing-key" in lines[0], err
 
 
-class SpoofedStation:
+class _Attacker:
+    """A program that runs :meth:`_run` in a thread while its ``with`` block lasts, then
+    closes its sockets."""
+
+    def __init__(self, *sockets: socket.socket) -> None:
+        self._sockets = sockets
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        for sock in self._sockets:
+            sock.close()
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+
+class SpoofedStation(_Attacker):
     """A program on the ground-control port that writes the station's ids (245:190): to every
     vehicle whose heartbeat says it is armed it sends an unsigned forced DISARM and a
     DO_SET_MODE (PX4 Hold), again and again (a thread)."""
@@ -145,17 +168,7 @@ class SpoofedStation:
         self.armed_seen: set[int] = set()
         self.sent = 0
         self.acks: list[int] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.sock.close()
+        super().__init__(self.sock)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -215,7 +228,7 @@ def test_a_default_qswarm_run_signs_every_link_and_refuses_a_spoofed_station(tmp
         assert all(f[0] == 0xFD and f[2] & 1 for f in frames)  # MAVLink 2, signed
 
 
-class Replayer:
+class Replayer(_Attacker):
     """An attacker on the loopback (root, a raw packet socket): it captures the station's
     signed datagrams to every vehicle's API link and, :data:`DELAY_S` later, sends each
     captured one back byte for byte to that vehicle on both its links (the API socket it was
@@ -237,18 +250,7 @@ class Replayer:
         self.gcs_addr: dict[int, int] = {}  # sysid -> its ground-control socket's port
         self.captured: list[tuple[int, bytes]] = []  # (destination port, datagram)
         self.delivered = {"api": {}, "gcs": {}}  # link -> sysid -> station frames replayed
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self.sniff.close()
-        self.out.close()
+        super().__init__(self.sniff, self.out)
 
     @staticmethod
     def _udp(packet: bytes) -> tuple[int, int, bytes] | None:
