@@ -18,6 +18,7 @@ from common.launch import REPO, free_udp_port, sitl_process
 from common.mavlink.signing import read_key_file, sign_link
 from sitl.probe import Client
 from sitl.warmups import VEHICLE, warm
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.integration
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -129,6 +130,31 @@ def test_a_vehicle_without_a_key_says_in_one_line_that_it_runs_unsigned(tmp_path
     gcs.close()
     lines = [line for line in err.decode().splitlines() if "unsigned" in line]
     assert len(lines) == 1 and "--signing-key" in lines[0], err
+
+
+@pytest.mark.parametrize("command", ["vehicles", "gcs"])
+def test_a_layout_without_a_key_says_in_one_line_that_it_runs_unsigned(command, tmp_path):
+    """``qswarm vehicles`` and ``qswarm gcs`` (the layouts over several processes or hosts)
+    without ``--signing-key``: one line, at start, saying what that means and how to sign."""
+    port = free_udp_port()
+    args = (["--api-url", f"1=udpout:127.0.0.1:{port}", "--gcs-url",
+             f"udpout:127.0.0.1:{free_udp_port()}"] if command == "vehicles"
+            else ["--connect", f"1=udpin:127.0.0.1:{port}", "--out", str(tmp_path / "run")])
+    err = tmp_path / "stderr"
+    with err.open("w") as sink:
+        proc = subprocess.Popen([sys.executable, "-m", "gcs", command, "case1_big_obstacle",
+                                 "--vehicles", "1", *args], cwd=REPO, stdout=subprocess.DEVNULL,
+                                stderr=sink)
+    try:
+        wait_until(lambda: proc.poll() is not None or "unsigned" in err.read_text(), 120.0,
+                   f"qswarm {command} saying it runs unsigned")
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    lines = [line for line in err.read_text().splitlines() if "unsigned" in line]
+    assert len(lines) == 1, err.read_text()
+    assert lines[0].startswith(f"qswarm {command}: MAVLink unsigned") \
+        and "--signing-key" in lines[0], lines
 
 
 class _Attacker:
