@@ -353,6 +353,7 @@ def _write_stats(path: Path, server, clock, cpu_s: float, wall_s: float) -> None
         "bad": {ep.name: ep.bad for ep in server.links},
         "setpoint_latency_s": {"n": len(lat), "p50": pct(0.5), "p99": pct(0.99)},
         "refused_commands": server.admission.refused,
+        "refused_held": server.admission.held_refused,
         "signing": {ep.name: signing_counts(ep.mav) for ep in server.links},
         "tlog_lost_bytes": {ep.name: ep.tlog.lost_bytes for ep in server.links if ep.tlog},
     }

@@ -64,3 +64,10 @@ MAX_DATAGRAM = 1472
 #: MAV_RESULT_CANCELLED of MAVLink's common dialect (pymavlink 2.4.50's lacks it): PX4's answer
 #: to DO_LAND_START without a landing sequence.
 RESULT_CANCELLED = 6
+
+# ------------------------------------------------------------------ one station per vehicle
+#: How a vehicle held by one station (docs/safety.md "One station per vehicle") starts the
+#: STATUSTEXT that answers another station's command (after its COMMAND_ACK DENIED):
+#: ``held by station SYSID:COMPID at HOST:PORT`` (at most 48 characters: it fits the 50 of a
+#: STATUSTEXT). The station that reads it stops (:class:`gcs.mavlink.errors.VehicleHeldError`).
+HELD_BY = "held by station"

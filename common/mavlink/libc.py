@@ -29,6 +29,12 @@ POLLIN = select.POLLIN
 SOCKADDR_IN_SIZE = 16  #: bytes of a ``struct sockaddr_in``
 
 
+def address_of(sockaddr: bytes) -> tuple[str, int]:
+    """The IPv4 (host, port) of a ``struct sockaddr_in`` (Linux), :func:`sockaddr_in`'s
+    inverse."""
+    return socket.inet_ntoa(sockaddr[4:8]), struct.unpack(">H", sockaddr[2:4])[0]
+
+
 def sockaddr_in(host: str, port: int) -> bytes:
     """The ``struct sockaddr_in`` (Linux) of an IPv4 ``host`` (dotted) and ``port``."""
     return (struct.pack("<H", socket.AF_INET) + struct.pack(">H", port)

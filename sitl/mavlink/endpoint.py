@@ -115,14 +115,15 @@ class Endpoint:
         )
         self.mav = self.conn.mav  # sender: sequence numbers, sysid/compid
         self.udp = isinstance(self.conn, mavutil.mavudp)
-        #: receive one datagram (b"" if none): pymavlink's ``recv``, or straight from the socket
-        #: where pymavlink keeps no per-peer state (udpout without broadcast)
-        self._recv = self.conn.recv
+        #: receive one datagram (b"" if none) and its sender's address: pymavlink's ``recv``
+        #: (its peer bookkeeping), or straight from the socket where pymavlink keeps no
+        #: per-peer state (udpout without broadcast)
+        self._recv = self._pymavlink_recv
         #: where :meth:`flush` sends straight from the socket (udpout without broadcast), else
         #: None (pymavlink's ``write``)
         self._dest: tuple[str, int] | None = None
         if self.udp and not self.conn.udp_server and not self.conn.broadcast:
-            self._recv = functools.partial(self.conn.port.recv, mavutil.UDP_MAX_PACKET_LEN)
+            self._recv = functools.partial(self.conn.port.recvfrom, mavutil.UDP_MAX_PACKET_LEN)
             host, port = self.conn.destination_addr
             with contextlib.suppress(OSError):  # unresolvable now: pymavlink's write retries
                 self._dest = (socket.gethostbyname(host), port)
@@ -139,7 +140,15 @@ class Endpoint:
         self.bad = 0  #: datagrams or frames that could not be parsed or handled
         self.queued: list[bytes] = []  #: frames waiting for the next datagram (:meth:`flush`)
         self.arrival_s = 0.0  #: kernel arrival time of the latest datagram (stamp_arrivals)
+        #: the address the latest datagram came from (:meth:`recv`; None on TCP: one peer)
+        self.sender: tuple | None = None
         self._out_len = 0
+
+    def _pymavlink_recv(self) -> tuple[bytes, tuple | None]:
+        """pymavlink's ``recv`` (UDP: it keeps the peer it answers), and where the data came
+        from (a UDP server's or broadcast link's peer, else None)."""
+        data = self.conn.recv()
+        return data, getattr(self.conn, "last_address", None)
 
     def stamp_arrivals(self) -> bool:
         """From now on record each datagram's kernel arrival time, :attr:`arrival_s` (epoch
@@ -155,16 +164,16 @@ class Endpoint:
             return False
         size, anc_size = mavutil.UDP_MAX_PACKET_LEN, socket.CMSG_SPACE(_TIMESPEC.size)
 
-        def recv() -> bytes:
-            data, anc, _, _ = sock.recvmsg(size, anc_size)
+        def recv() -> tuple[bytes, tuple]:
+            data, anc, _, sender = sock.recvmsg(size, anc_size)
             for level, kind, cdata in anc:
                 if (level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS
                         and len(cdata) == _TIMESPEC.size):
                     sec, ns = _TIMESPEC.unpack(cdata)
                     self.arrival_s = sec + 1e-9 * ns
-                    return data
+                    return data, sender
             self.arrival_s = time.time()
-            return data
+            return data, sender
 
         self._recv = recv
         self._direct = False
@@ -190,9 +199,10 @@ class Endpoint:
         return None if data is None else self.parse(data)
 
     def recv(self) -> bytes | None:
-        """One UDP datagram or TCP read (raw bytes), None if nothing is waiting."""
+        """One UDP datagram or TCP read (raw bytes), None if nothing is waiting; its sender's
+        address in :attr:`sender`."""
         try:
-            data = self._recv()
+            data, self.sender = self._recv()
         except OSError:  # nothing waiting (EAGAIN), or a refused earlier send
             return None
         return data or None
@@ -328,6 +338,21 @@ class Endpoint:
                 self.conn.write(data)
         except Exception:  # a lost datagram, as UDP may lose one anyway
             pass
+
+    def flush_to(self, address: tuple) -> None:
+        """Send the queued frames as one datagram to ``address`` (a UDP link; a TCP link's
+        one peer: :meth:`flush`), not to where the link sends."""
+        if not self.udp:
+            self.flush()
+            return
+        data = b"".join(self.queued)
+        self.queued.clear()
+        self._out_len = 0
+        tlog = self.tlog
+        if tlog is not None and len(tlog.buf) >= TLOG_CHUNK:
+            tlog.drain()
+        with contextlib.suppress(OSError):  # (lost, as a datagram may be)
+            self._sendto(data, address)
 
     def log(self, raw: bytes, stamp_us: int) -> None:
         """Append a received frame's raw bytes to the tlog (if any)."""

@@ -117,6 +117,11 @@ SERVE = np.dtype([
     ("tlog", np.uint8, (2, TLOG_BYTES)), ("logs", np.uint8, (2, LOG_BYTES)),
     ("lats", np.float64, LATENCIES),
     ("station", np.int64, 2),  # the only sender served (sysid, compid; -1: any), else declined
+    # the only address served (sitl.mavlink.admission: the holder; its sockaddr_in's family,
+    # port and IPv4 address) if ``held`` is 1; 0: nobody holds the vehicle yet, -1: anyone;
+    # the address of the datagram received (a sockaddr_in) and its length
+    ("held", np.int64), ("holder", np.uint8, 8), ("sender", np.uint8, libc.SOCKADDR_IN_SIZE),
+    ("sender_len", np.uint32, 1),
 ])
 #: The sums of :data:`SERVE` that :func:`serve_loop` adds to (zeroed by the caller).
 SUMS = ("served", "ran", "last_tick", "last_t0", "wall_ns", "sent_frames", "sent_bytes",
@@ -340,6 +345,12 @@ def serve_standard(data: np.ndarray, serve: np.ndarray, run: np.ndarray, rec: np
     return SERVED
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _from_holder(sender: np.ndarray, holder: np.ndarray) -> bool:
+    """Whether the sockaddr_in ``sender`` has the family, port and address of ``holder``."""
+    return (sender[:holder.shape[0]] == holder).all()
+
+
 @njit(cache=True, error_model="numpy")
 def _now_ns(ts: np.ndarray) -> int:
     """``time.perf_counter()`` [ns] (``ts``: a 2-element int64 scratch: struct timespec)."""
@@ -382,11 +393,16 @@ def serve_loop(serve: np.ndarray, run: np.ndarray, rec: np.ndarray, out: np.ndar
                 continue
             if pollfd[3] >> 16:  # revents of the GCS link
                 return GCS_READY
-        n = libc.recv(sv.fd[0], buf.ctypes.data, buf.shape[0], libc.MSG_DONTWAIT)
+        sv.sender_len[0] = libc.SOCKADDR_IN_SIZE
+        n = libc.recvfrom(sv.fd[0], buf.ctypes.data, buf.shape[0], libc.MSG_DONTWAIT,
+                          sv.sender.ctypes.data, sv.sender_len.ctypes.data)
         if n < 0 or (n == 0 and wait_ms == 0):
             return IDLE  # nothing waiting (or a refused earlier send: Python's recv skips it)
         if n == 0:
             continue  # an empty datagram: nothing to handle
+        if sv.held >= 0 and (sv.held == 0 or not _from_holder(sv.sender, sv.holder)):
+            sv.size = n
+            return NOT_STANDARD  # not the holder's (or no holder yet): the general path
         received = _now_ns(ts) if sv.latency else 0
         if sv.loss >= 0 and p.idle_end >= 0:
             p.idle_end = p.tick + sv.loss

@@ -134,6 +134,9 @@ class MavlinkServer:
         #: both links' signing state (common.mavlink.signatures.SIGN), API first
         self.signs = np.zeros(2, SIGN)
         self.admission = admission or Admission()
+        if lockstep:
+            self.admission.hold_s = None  # (sitl.mavlink.admission: held while flown)
+        self._holder_ep: Endpoint | None = None  #: the link the holder was last obeyed on
         self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
         self.epoch_us = int(time.time() * 1e6) if wall_epoch else SIM_EPOCH_US
@@ -207,8 +210,9 @@ class MavlinkServer:
             data = ep.recv()
             if data is None:
                 return None
-            if fast.read_standard(np.frombuffer(data, np.uint8), self.sysid, self.serve_rec,
-                                  self.signs, self.signed_streams.rows):
+            if (self.admission.everyone or self.admission.holds(ep.sender, time.monotonic())) \
+                    and fast.read_standard(np.frombuffer(data, np.uint8), self.sysid,
+                                           self.serve_rec, self.signs, self.signed_streams.rows):
                 return self.serving.handle_standard(ep, data)
             return self.handle_datagram(ep, *ep.parse(data))
         data = ep.recv()
@@ -266,10 +270,12 @@ class MavlinkServer:
     # ------------------------------------------------------------------ who may command
     def _admitted(self, ep: Endpoint, mid: int, src: int, comp: int, body) -> bool:
         """Whether ``src``:``comp`` may send this message (a field tuple or a pymavlink
-        message); a refusal is counted, a command answered DENIED."""
+        message) from :attr:`Endpoint.sender`; a refusal is counted, a command answered
+        DENIED (:mod:`sitl.mavlink.admission`)."""
         adm = self.admission
-        if adm.allows(src, comp):
-            return True
+        allowed = adm.allows(src, comp)
+        if allowed and not adm.is_station(src, comp):
+            return True  # an operator
         if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
             command = body[2]
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_INT:
@@ -280,11 +286,37 @@ class MavlinkServer:
             return True  # reads and requests: served to everyone
         if command is not None and adm.command_is_read_only(command):
             return True
+        if allowed:
+            before = adm.holder
+            if adm.hold(ep.sender, src, comp, time.monotonic()):
+                if adm.holder != before:
+                    self._holder_ep = ep
+                    self.serving.held_by(adm.holder)
+                return True
+            self._refuse_held(ep, command, src, comp)
+            return False
         adm.refuse(src, comp)
         if command is not None:
             self.send_ack(ep, command, mavlink.MAV_RESULT_DENIED, 0, src, comp)
         self.statustext(vh.SEV_WARNING, f"Refused commands from {src}:{comp}", throttle=True)
         return False
+
+    def _refuse_held(self, ep: Endpoint, command: int | None, src: int, comp: int) -> None:
+        """The station's ids from another address than the holder's: counted; a command
+        answered DENIED and, at most every ``TELL_EVERY_S``, a STATUSTEXT naming the holder,
+        both sent to that address alone."""
+        sender = ep.sender
+        text = self.admission.refuse_held(sender, time.monotonic())
+        if command is None and text is None:
+            return
+        ep.flush()  # (what was queued goes where the link sends)
+        if command is not None:
+            self.send_ack(ep, command, mavlink.MAV_RESULT_DENIED, 0, src, comp)
+        if text is not None:
+            self.send(ep, mavlink.MAVLink_statustext_message(vh.SEV_WARNING, text.encode(), 0, 0))
+        ep.flush_to(sender)
+        if ep is self._holder_ep and getattr(ep.conn, "udp_server", False):
+            ep.conn.last_address = self.admission.holder  # (a UDP server answers the holder)
 
     # ------------------------------------------------------------------ signing
     def set_signing(self, key: bytes | None, initial_timestamp: int | None = None) -> None:

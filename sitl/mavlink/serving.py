@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.mavlink import libc
 from sitl.mavlink import fastpath as fast
 from sitl.mavlink import setpoints as sp
 from sitl.mavlink.endpoint import Endpoint
@@ -31,10 +32,22 @@ class SteadyServing:
         sv["latency"] = srv.track_latency
         adm = srv.admission  # the compiled paths serve the station alone (or anyone)
         sv["station"] = (-1, -1) if adm.everyone else adm.station
+        sv["held"] = -1 if adm.everyone else 0  # (held_by: the holder's address alone)
         if srv.serves_steady:
             for k, ep in enumerate(srv.links):
                 sv["fd"][k] = sv["pollfd"][2 * k] = ep.fileno()
                 sv["addr"][k] = np.frombuffer(ep.sockaddr(), np.uint8)
+
+    def held_by(self, holder: tuple | None) -> None:
+        """From now on the compiled paths serve datagrams of the address ``holder`` alone
+        (:mod:`sitl.mavlink.admission`; one that is not an IPv4 (host, port): none)."""
+        sv = self.srv.serve_rec[0]
+        try:
+            sv["holder"] = np.frombuffer(libc.sockaddr_in(*holder)[:8], np.uint8)
+        except (TypeError, ValueError, OSError):
+            sv["held"] = 0
+        else:
+            sv["held"] = 1
 
     def serve_lockstep(self, until_s: float, wait_ms: float) -> bool:
         """Lockstep: wait for datagrams (at most ``wait_ms`` at a time, until ``perf_counter()``
@@ -113,10 +126,10 @@ class SteadyServing:
             return 2
         if status not in (x.NOT_STANDARD, x.DECLINED, x.PARTIAL):
             return None
-        ep = srv.api
+        ep, sv = srv.api, srv.serve_rec[0]
+        ep.sender = libc.address_of(sv["sender"].tobytes())  # (the datagram's, recvfrom)
         if status == x.PARTIAL:
             return self.resume(ep)
-        sv = srv.serve_rec[0]
         data = sv["buf"][:int(sv["size"])].tobytes()
         if status == x.DECLINED:
             return self.handle_standard(ep, data)
