@@ -80,13 +80,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"qswarm: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:
-        from gcs.mavlink.errors import LinkError  # (imported only here: a quick first line)
+        from gcs.mavlink.errors import (  # (imported only here: a quick first line)
+            LinkError,
+            VehicleHeldError,
+        )
         from gcs.sim.run_folder import RunFolderError
 
         if not isinstance(exc, LinkError | RunFolderError):
             raise
-        print(f"qswarm: {exc}", file=sys.stderr)  # one line: a vehicle that cannot be flown
-        return 3 if isinstance(exc, LinkError) else 4  # (3), a run folder not written (4)
+        print(f"qswarm: {exc}", file=sys.stderr)  # one line: a vehicle held by another
+        if isinstance(exc, VehicleHeldError):  # station (2, as a port held by one), one that
+            return 2  # cannot be flown (3), a run folder not written (4)
+        return 3 if isinstance(exc, LinkError) else 4
     except KeyboardInterrupt:
         return 130
     finally:

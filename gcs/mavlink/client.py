@@ -37,6 +37,7 @@ from gcs.mavlink.errors import (
     CommandRejectedError,
     LinkError,
     LinkTimeoutError,
+    VehicleHeldError,
     command_name,
 )
 from gcs.mavlink.group import (
@@ -259,9 +260,13 @@ class VehicleLink(LinkReader):
 
     def _check_result(self, command: int, result: int) -> None:
         """Raise :class:`CommandRejectedError` (with the STATUSTEXTs that explain it, which
-        follow the ACK) unless ``result`` is ACCEPTED."""
+        follow the ACK) unless ``result`` is ACCEPTED; :class:`VehicleHeldError` if they say
+        another station holds the vehicle."""
         if result != m.MAV_RESULT_ACCEPTED:
             self.poll(0.05)
+            held = VehicleHeldError.of(self.sysid, result, self._texts)
+            if held is not None:
+                raise held
             raise CommandRejectedError(command, result, "; ".join(self._texts))
 
     def set_message_interval(self, msg_id: int, rate_hz: float, timeout: float = 3.0) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from common.mavlink.constants import CMD_LOCKSTEP_GRANT
+from common.mavlink.constants import CMD_LOCKSTEP_GRANT, HELD_BY
 
 RESULT_NAMES = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
 
@@ -24,6 +24,25 @@ class CommandRejectedError(LinkError):
         self.command, self.result, self.text = command, result, text
         why = f": {text}" if text else ""
         super().__init__(f"{command_name(command)} {RESULT_NAMES.get(result, result)}{why}")
+
+
+class VehicleHeldError(LinkError):
+    """The vehicle answers another station: a command DENIED with the STATUSTEXT that names
+    the station holding it (:data:`common.mavlink.constants.HELD_BY`; docs/safety.md "One
+    station per vehicle"). One line, exit 2 (:mod:`gcs.cli.main`): a second station on the
+    same vehicle is a layout error, never retried."""
+
+    @staticmethod
+    def of(sysid: int, result: int, texts: list[str]) -> VehicleHeldError | None:
+        """The error for a result ``result`` of vehicle ``sysid`` with the STATUSTEXTs
+        ``texts`` that followed it, None if it does not say the vehicle is held."""
+        if result != mavlink.MAV_RESULT_DENIED:
+            return None
+        held = next((t for t in texts if t.startswith(HELD_BY)), None)
+        if held is None:
+            return None
+        return VehicleHeldError(f"vehicle {sysid} answers another station: it is {held} "
+                                "(a second station on the same vehicle?)")
 
 
 def command_name(command: int) -> str:
