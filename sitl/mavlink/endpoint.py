@@ -145,10 +145,19 @@ class Endpoint:
         self._out_len = 0
 
     def _pymavlink_recv(self) -> tuple[bytes, tuple | None]:
-        """pymavlink's ``recv`` (UDP: it keeps the peer it answers), and where the data came
-        from (a UDP server's or broadcast link's peer, else None)."""
-        data = self.conn.recv()
-        return data, getattr(self.conn, "last_address", None)
+        """pymavlink's ``recv`` and where the data came from: on UDP read here with
+        ``recvfrom`` and pymavlink's peer bookkeeping kept as its ``recv`` keeps it (a server
+        answers every client heard, a broadcast link the last one); a TCP link: None."""
+        conn = self.conn
+        if not self.udp:
+            return conn.recv(), None
+        data, sender = conn.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+        if conn.udp_server:
+            conn.clients.add(sender)
+            conn.clients_last_alive[sender] = time.time()
+        elif conn.broadcast:
+            conn.last_address = sender
+        return data, sender
 
     def stamp_arrivals(self) -> bool:
         """From now on record each datagram's kernel arrival time, :attr:`arrival_s` (epoch

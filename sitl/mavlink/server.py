@@ -136,7 +136,6 @@ class MavlinkServer:
         self.admission = admission or Admission()
         if lockstep:
             self.admission.hold_s = None  # (sitl.mavlink.admission: held while flown)
-        self._holder_ep: Endpoint | None = None  #: the link the holder was last obeyed on
         self.set_signing(signing_key)
         #: SYSTEM_TIME / tlog stamps: epoch + sim time (wall epoch of the start, or fixed).
         self.epoch_us = int(time.time() * 1e6) if wall_epoch else SIM_EPOCH_US
@@ -290,7 +289,6 @@ class MavlinkServer:
             before = adm.holder
             if adm.hold(ep.sender, src, comp, time.monotonic()):
                 if adm.holder != before:
-                    self._holder_ep = ep
                     self.serving.held_by(adm.holder)
                 return True
             self._refuse_held(ep, command, src, comp)
@@ -315,8 +313,6 @@ class MavlinkServer:
         if text is not None:
             self.send(ep, mavlink.MAVLink_statustext_message(vh.SEV_WARNING, text.encode(), 0, 0))
         ep.flush_to(sender)
-        if ep is self._holder_ep and getattr(ep.conn, "udp_server", False):
-            ep.conn.last_address = self.admission.holder  # (a UDP server answers the holder)
 
     # ------------------------------------------------------------------ signing
     def set_signing(self, key: bytes | None, initial_timestamp: int | None = None) -> None:
