@@ -25,6 +25,7 @@ from __future__ import annotations
 import binascii
 import os
 import secrets
+import time
 from collections.abc import Iterator, MutableMapping
 from pathlib import Path
 
@@ -147,7 +148,6 @@ class LinkSigning(mavlink.MAVLinkSigning):
     larger array, that the compiled paths read and write) and its stream timestamps in a
     :class:`StreamTable`."""
 
-    timestamp = _record_field("timestamp")
     link_id = _record_field("link_id")
     sig_count = _record_field("sig_count")
     badsig_count = _record_field("badsig_count")
@@ -160,8 +160,22 @@ class LinkSigning(mavlink.MAVLinkSigning):
         self.record = np.zeros(1, SIGN) if record is None else record
         self._rec = self.record[0]  # (a view of the record)
         self._key: bytes | None = None
+        #: never sign behind the wall clock (:func:`sign_link`'s ``follow_clock``)
+        self.follows_clock = False
         super().__init__()
         self.stream_timestamps = StreamTable()
+
+    @property
+    def timestamp(self) -> int:
+        """The next frame's timestamp: one more than the last, and on a link that follows the
+        clock at least the wall clock's (the signing specification's rule for a sender with
+        a clock)."""
+        stored = int(self._rec["timestamp"])
+        return max(stored, wall_timestamp()) if self.follows_clock else stored
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._rec["timestamp"] = value
 
     @property
     def secret_key(self) -> bytes | None:
@@ -172,6 +186,15 @@ class LinkSigning(mavlink.MAVLinkSigning):
         self._key = key
         self._rec["on"] = key is not None
         self._rec["key"] = np.frombuffer(key, np.uint8) if key is not None else 0
+
+
+#: The signing timestamps' epoch, 2015-01-01 00:00 UTC [s since 1970]; their unit is 10 us.
+SIGNING_EPOCH_S = 1420070400
+
+
+def wall_timestamp() -> int:
+    """The wall clock as a signing timestamp."""
+    return int((time.time() - SIGNING_EPOCH_S) * 100_000)
 
 
 def _allow_unsigned(_mav, msg_id: int) -> bool:
@@ -205,14 +228,15 @@ def _verified_only(mav) -> None:
 
 def sign_link(conn, parser, key: bytes | None, link_id: int,
               initial_timestamp: int | None = None, streams: StreamTable | None = None,
-              record: np.ndarray | None = None) -> None:
+              record: np.ndarray | None = None, follow_clock: bool = False) -> None:
     """Sign everything ``conn`` (a pymavlink connection) sends with ``key`` and accept only
     signed frames in ``parser`` (its reader's decoder, which then shares the connection's
     signing state, a :class:`LinkSigning`); ``key`` None or all zero turns signing off on the
     link. ``streams``: the last timestamp per stream, one table shared by every link of one
     vehicle (None: the link's own); ``record``: where the link's state lives (a
     :data:`common.mavlink.signatures.SIGN` array of one, e.g. a row of the vehicle's array of
-    both links; None: its own)."""
+    both links; None: its own); ``follow_clock``: never sign behind the wall clock (a
+    station: its stream stays current whatever another sender of it did)."""
     if not isinstance(conn.mav.signing, LinkSigning):
         conn.mav.signing = LinkSigning(record)
     if key is None or not any(key):
@@ -222,6 +246,7 @@ def sign_link(conn, parser, key: bytes | None, link_id: int,
                            initial_timestamp=initial_timestamp or None, link_id=link_id)
         if streams is not None:
             conn.mav.signing.stream_timestamps = streams
+        conn.mav.signing.follows_clock = follow_clock
     for mav in (conn.mav, parser):
         if hasattr(mav, "check_signature") and "check_signature" not in mav.__dict__:
             _verified_only(mav)

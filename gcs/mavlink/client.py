@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import secrets
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -71,6 +72,13 @@ STOP_COPIES = 3
 COMMAND_ATTEMPT_S = 0.5
 #: A ``udpout:`` link waiting for its vehicle's first heartbeat sends its own this often [s].
 HELLO_S = 1.0
+#: This station's signing link id, drawn once per process (1-255): two stations that share a
+#: key sign different streams, so a second station (refused by a vehicle its first holds,
+#: docs/safety.md "One station per vehicle") cannot make the first one's frames look like
+#: replays. Its timestamps follow the wall clock too, so even on the same id the first one's
+#: frames are current again as soon as the second stops.
+STATION_LINK_ID = secrets.randbelow(255) + 1
+
 __all__ = ["COMMAND_ATTEMPT_S", "GRANT_RESEND_S", "UNUSED_STREAMS", "Ack", "CommandRejectedError",
            "Flavour", "LinkError", "LinkGroup", "LinkTimeoutError", "Vector", "VehicleLink",
            "VehicleState", "command_name", "finish_grants", "grant_all", "poll_all"]
@@ -119,7 +127,8 @@ class VehicleLink(LinkReader):
         super().__init__(url, sysid, source_system, source_component, frame_origin)
         self.heartbeat_s = heartbeat_s
         if signing_key is not None:
-            sign_link(self.conn, self._reader.parser, signing_key, link_id=0)
+            sign_link(self.conn, self._reader.parser, signing_key, STATION_LINK_ID,
+                      follow_clock=True)
         #: lockstep: the vehicle's total tick count as last acknowledged; None = unknown
         #: (before the first grant's ACK, and after a grant that timed out)
         self.ticks: int | None = None

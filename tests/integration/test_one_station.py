@@ -146,19 +146,27 @@ def test_a_second_station_from_another_port_is_refused_and_not_obeyed(key_file, 
     assert stats["refused_held"] == 4, stats  # two commands, a setpoint and a grant
 
 
-def test_a_second_qswarm_gcs_through_another_port_exits_2_naming_the_holder(tmp_path):
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "same-key"])
+def test_a_second_qswarm_gcs_through_another_port_exits_2_naming_the_holder(signed, tmp_path):
     """Realtime: ``qswarm gcs`` flies a vehicle over its API link; a second
     ``qswarm gcs`` reaches the vehicle's ground-control link (another
-    socket, another port): it exits 2 with one line naming the vehicle and the holder; the
-    first one flies on to its time limit."""
+    socket, another port), unsigned or with the same key as the first: it exits 2 with one
+    line naming the vehicle and the holder; the first one flies on to its time limit (with
+    the same key, the second one's frames never make the first one's look like replays)."""
     res = load_scenario("case1_big_obstacle")
     api_port = free_udp_port()
     gcs_url = f"udpin:127.0.0.1:{free_udp_port()}"
     start = ",".join(map(str, res.scenario.starts_m[0]))
+    key = []
+    if signed:
+        key = ["--signing-key", str(tmp_path / "swarm.key")]
+        made = subprocess.run([sys.executable, "-m", "gcs", "keygen", key[1]], cwd=REPO,
+                              capture_output=True, text=True, timeout=60)
+        assert made.returncode == 0, made.stderr
     station = [sys.executable, "-m", "gcs", "gcs", "case1_big_obstacle", "--vehicles", "1",
-               "--clock", "realtime", "--no-plots"]
+               "--clock", "realtime", "--no-plots", *key]
     with sitl_command(["--start=" + start, "--api-url", f"udpout:127.0.0.1:{api_port}",
-                       "--gcs-url", gcs_url, "--station", "245:190"]):
+                       "--gcs-url", gcs_url, "--station", "245:190", *key]):
         log = tmp_path / "first.stderr"
         with log.open("w") as sink:
             first = subprocess.Popen(
@@ -185,3 +193,4 @@ def test_a_second_qswarm_gcs_through_another_port_exits_2_naming_the_holder(tmp_
     assert "Traceback" not in second.stderr
     summary = json.loads((tmp_path / "first" / "summary.json").read_text())
     assert first.returncode == 1 and summary["completed"], (summary, log.read_text())
+    assert not summary["lost_vehicles"] and not summary["held_vehicles"], summary
