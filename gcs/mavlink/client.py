@@ -275,6 +275,7 @@ class VehicleLink(LinkReader):
             self.poll(0.05)
             held = VehicleHeldError.of(self.sysid, result, self._texts)
             if held is not None:
+                self.held_elsewhere = True
                 raise held
             raise CommandRejectedError(command, result, "; ".join(self._texts))
 

@@ -305,6 +305,8 @@ def make_safe(link, mode: str = "hold", timeout: float = 2.0) -> str:
         return f"unknown safe mode {mode!r}: left as it is"
     if link.dead:
         return "connection lost: left to its own failsafe"
+    if link.held_elsewhere:
+        return "held by another station: left to it"
     if not link.armed:
         return "disarmed: nothing to do"
     ardupilot = link.flavour == Flavour.ARDUPILOT

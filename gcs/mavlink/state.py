@@ -212,6 +212,8 @@ class LinkReader:
         self.others: set[int] = set()
         self.last_heard = -math.inf  #: ``time.monotonic()`` of the vehicle's latest message
         self.dead = False  #: the connection failed (reset): nothing is read any more
+        #: the vehicle said another station holds it (docs/safety.md): this one leaves it be
+        self.held_elsewhere = False
         self.commanded_mode = -1  #: the mode the station last set (HEARTBEAT custom_mode)
         #: send the station's own HEARTBEAT this often while reading [s] (a real autopilot's
         #: link-loss failsafe and its STATUSTEXTs want one); None: never (a lockstep vehicle)

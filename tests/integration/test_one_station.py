@@ -191,6 +191,7 @@ def test_a_second_qswarm_gcs_through_another_port_exits_2_naming_the_holder(sign
     assert len(lines) == 1 and "vehicle 1" in lines[0], second.stderr
     assert f"held by station 245:190 at 127.0.0.1:{api_port}" in lines[0], lines
     assert "Traceback" not in second.stderr
+    assert "could not switch" not in second.stderr  # (it leaves the vehicle to its holder)
     summary = json.loads((tmp_path / "first" / "summary.json").read_text())
     assert first.returncode == 1 and summary["completed"], (summary, log.read_text())
     assert not summary["lost_vehicles"] and not summary["held_vehicles"], summary
