@@ -9,6 +9,7 @@ the autopilots (skipped, saying which variable to set, where absent)."""
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -16,9 +17,18 @@ from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
-from autopilots import arducopter, needs_ardupilot, needs_px4, px4, px4_bundle
+from autopilots import (
+    ARDUPILOT_TCP_BASE,
+    arducopter,
+    ardupilot_instance_number,
+    needs_ardupilot,
+    needs_px4,
+    px4,
+    px4_bundle,
+    wait_for,
+)
 
-from common.launch import REPO, free_tcp_port, free_udp_ports
+from common.launch import REPO, free_tcp_port, free_udp_ports, port_is_free
 from common.origin import origin_point, vehicle_origin
 from gcs.sim.scenario import load_scenario
 
@@ -94,6 +104,33 @@ def test_five_arducopters_fly_case1(tmp_path: Path):
 @needs_px4
 def test_five_px4_vehicles_fly_case1(tmp_path: Path):
     _assert_flew_case1(_fly_case1(tmp_path, "px4", speed=2.0))
+
+
+@needs_ardupilot
+def test_qswarm_gcs_flies_an_arducopter_on_its_default_tcp_server(tmp_path: Path):
+    """The command a MAVProxy or Mission Planner user has at hand: ``qswarm gcs --vehicles 1
+    --connect 1=tcp:127.0.0.1:5760+10i`` against ArduCopter's default SERIAL0 (a TCP server),
+    case I's vehicle 1 at its start: ready, armed, flown to the time limit, no link event."""
+    sc = load_scenario(CASE).scenario
+    instance = ardupilot_instance_number()
+    tcp = ARDUPILOT_TCP_BASE + 10 * instance
+    home = origin_point(vehicle_origin(sc.origin, sc.starts_m[0]))
+    out, speed = tmp_path / "run", 4.0
+    with arducopter(tmp_path / "vehicle1", 1, (*home, 0.0), None, speed,
+                    instance=instance) as proc:
+        assert wait_for(lambda: not port_is_free(tcp, socket.SOCK_STREAM)
+                        or proc.poll() is not None, 120.0, step=0.1), "no TCP server"
+        done = subprocess.run(
+            [sys.executable, "-m", "gcs", "gcs", CASE, "--vehicles", "1", "--clock",
+             "realtime", "--speed", f"{speed:g}", "--no-plots", "--quiet", "--out", str(out),
+             "--swarm", "autopilots-tcp", "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+             "--connect", f"1=tcp:127.0.0.1:{tcp}", "--set", "mission.max_time_s=30"],
+            cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert "ready to arm" in done.stderr, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] and summary["sim_time_s"] >= 29.9, (summary, done.stderr)
+    assert not summary["link_events"] and not summary["lost_vehicles"], summary
+    assert done.returncode == 1, done.stderr[-3000:]  # (30 s is too short to arrive)
 
 
 @needs_ardupilot
