@@ -228,17 +228,18 @@ class MavlinkServer:
         for k, frame in enumerate(frames):
             try:
                 self._handle(ep, frame, raw[k] if raw is not None else None)
-            except Exception as exc:
-                self.rejected(ep, _type_name(frame), exc)
+            except Exception:
+                self.rejected(ep, _type_name(frame))
         if frames:
             self.flush()
         return len(frames)
 
-    def rejected(self, ep: Endpoint, type_name: str, exc: Exception) -> None:
-        """A frame of ``type_name`` whose handler raised ``exc``: count it, say so."""
+    def rejected(self, ep: Endpoint, type_name: str) -> None:
+        """A frame of ``type_name`` whose handler raised: count it, say so (one text per
+        message type, so the throttle's table stays as small as the dialect)."""
         ep.bad += 1
         with contextlib.suppress(Exception):
-            self.statustext(vh.SEV_WARNING, f"Rejected {type_name}: {type(exc).__name__}",
+            self.statustext(vh.SEV_WARNING, f"Rejected {type_name}: its fields are unusable",
                             throttle=True)
 
     def _handle(self, ep: Endpoint, frame, raw) -> None:

@@ -154,8 +154,8 @@ class SteadyServing:
         try:
             srv.ticker.run_ticks(end - t0, (t, n_rec, status))
             srv.commands.granted(ep, int(sv["grant_src"]), int(sv["grant_comp"]))
-        except Exception as exc:
-            srv.rejected(ep, "COMMAND_LONG", exc)
+        except Exception:
+            srv.rejected(ep, "COMMAND_LONG")
         srv.flush()
         return 2
 
@@ -178,15 +178,15 @@ class SteadyServing:
             else:
                 srv.apply_setpoint(sp.from_local_ned_target(
                     frame, target.copy(), srv.v.state[0], srv.telemetry.yaw_ned))
-        except Exception as exc:
-            srv.rejected(ep, "SET_POSITION_TARGET_LOCAL_NED", exc)
+        except Exception:
+            srv.rejected(ep, "SET_POSITION_TARGET_LOCAL_NED")
         ep.received += 1
         if ep.tlog is not None:
             ep.log(data[split:], srv.stamp_us())
         try:
             srv.commands.grant(ep, int(sv["grant_src"]), int(sv["grant_comp"]),
                                *sv["params"].tolist())
-        except Exception as exc:
-            srv.rejected(ep, "COMMAND_LONG", exc)
+        except Exception:
+            srv.rejected(ep, "COMMAND_LONG")
         srv.flush()
         return 2
