@@ -198,6 +198,7 @@ KERNELS: dict[str, dict[str, str]] = {
     "gcs.sim.metrics.separations": {METRICS: _METRICS},
     "sitl.mavlink.commands.grant_ticks": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath._fits": {VEHICLE: _LINK},
+    "sitl.mavlink.fastpath._from_holder": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath._log": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath._now_ns": {VEHICLE: _LINK},
     "sitl.mavlink.fastpath._signed_pair": {VEHICLE: _LINK},
