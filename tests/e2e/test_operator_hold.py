@@ -25,7 +25,10 @@ from tests.e2e.test_sitl_swarm import processes_mentioning
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.e2e]
-HELD_SYSID = 3  # a follower; vehicle 5 follows it
+#: (the vehicle held, what the station's held line says of the formation): a follower (5 then
+#: follows the leader) and the leader (the next vehicle of the tree leads while it is held)
+HELD = [(3, "formation now led by 1: 2->1, 4->2, 5->1"),
+        (1, "formation now led by 2: 3->2, 4->2, 5->3")]
 MARGIN_M = 0.5  # how far inside the held vehicle's obstacle radius another may come [m]
 
 
@@ -88,11 +91,13 @@ def trajectory(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, values[:, :, :3], values[:, :, 3:]
 
 
-def test_an_operator_holds_a_follower_and_hands_it_back(tmp_path):
-    """Vehicle 3 switched to Hold (AUTO.LOITER) mid-flight by a signed client: the station
-    says it is held (one line), 5 follows the leader, the others fly on around it; switched
-    back to OFFBOARD it rejoins and flies to its guidance point; the leader reaches the target,
-    0 collisions, nobody lost, the hold in summary.json."""
+@pytest.mark.parametrize(("held_sysid", "held_tree"), HELD, ids=["follower", "leader"])
+def test_an_operator_holds_a_vehicle_and_hands_it_back(held_sysid, held_tree, tmp_path):
+    """A vehicle switched to Hold (AUTO.LOITER) mid-flight by a signed client: the station
+    says it is held (one line) and how the formation flies without it (a held leader hands the
+    lead to the next vehicle), the others fly on around it; switched back to OFFBOARD it
+    rejoins, the original tree again, and flies to its guidance point; the leader reaches the
+    target, 0 collisions, nobody lost, the hold in summary.json."""
     res = load_scenario("case1_big_obstacle")
     key_file = tmp_path / "swarm.key"
     assert subprocess.run(qswarm("keygen", str(key_file)), cwd=REPO, timeout=60).returncode == 0
@@ -112,12 +117,12 @@ def test_an_operator_holds_a_follower_and_hands_it_back(tmp_path):
                 bool(lines := progress_lines(err)) and lines[-1][0] >= sim_s)
 
         wait_until(at(30.0), 300.0, "sim time 30 s")
-        operator.set_mode(HELD_SYSID, PX4_HOLD)
+        operator.set_mode(held_sysid, PX4_HOLD)
         wait_until(lambda: proc.poll() is not None or "held by an operator" in err.read_text(),
-                   60.0, "the station saying vehicle 3 is held")
+                   60.0, f"the station saying vehicle {held_sysid} is held")
         held_at = progress_lines(err)[-1][0]
         wait_until(at(held_at + 20.0), 120.0, "20 s of sim time held")
-        operator.set_mode(HELD_SYSID, PX4_OFFBOARD)
+        operator.set_mode(held_sysid, PX4_OFFBOARD)
         proc.wait(600)
     finally:
         operator.close()
@@ -127,16 +132,18 @@ def test_an_operator_holds_a_follower_and_hands_it_back(tmp_path):
     assert proc.returncode == 0, stderr
     held_lines = [line for line in stderr.splitlines() if "held by an operator" in line]
     assert len(held_lines) == 1, stderr
-    assert held_lines[0].startswith("qswarm: vehicle 3 held by an operator at sim ")
-    assert "AUTO.LOITER" in held_lines[0] and "5->1" in held_lines[0], held_lines
-    assert sum("vehicle 3 handed back" in line for line in stderr.splitlines()) == 1, stderr
+    assert held_lines[0].startswith(f"qswarm: vehicle {held_sysid} held by an operator at sim ")
+    assert "AUTO.LOITER" in held_lines[0] and held_lines[0].endswith(held_tree), held_lines
+    back = [line for line in stderr.splitlines() if f"vehicle {held_sysid} handed back" in line]
+    assert len(back) == 1, stderr
+    assert back[0].endswith("formation now led by 1: 2->1, 3->1, 4->2, 5->3"), back
     summary = json.loads((out / "summary.json").read_text())
     assert summary["reached_target"] and summary["collisions"] == 0, summary
     assert summary["lost_vehicles"] == []
     (hold,) = summary["held_vehicles"]
-    assert hold["sysid"] == HELD_SYSID and hold["from_s"] < hold["to_s"], hold
+    assert hold["sysid"] == held_sysid and hold["from_s"] < hold["to_s"], hold
     t, positions, guidance = trajectory(out / "trajectory.csv")
-    i = HELD_SYSID - 1
+    i = held_sysid - 1
     during = (t >= hold["from_s"]) & (t < hold["to_s"])
     assert np.isfinite(positions[during, i]).all()  # still seen while held
     others = np.delete(positions[during], i, axis=1)
