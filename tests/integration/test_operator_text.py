@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import dask
+import distributed  # noqa: F401 (its config defaults in place before one is set below)
 import pytest
 
 from gcs.mavlink.client import VehicleLink

@@ -335,8 +335,9 @@ def test_a_default_qswarm_runs_signed_frames_replayed_on_both_links_are_refused(
     vehicle on its API link and on its ground-control link are refused and counted as replays
     on each, and the flight is the same to the byte as one nobody attacked."""
     def run(out, port) -> subprocess.CompletedProcess:
+        # (60 s of sim time: a few seconds of wall time, the replays land in flight)
         return qswarm("run", "case2_small_obstacle", "--quiet", "--no-plots", "--out", str(out),
-                      "--set", "mission.max_time_s=8", "--gcs-port", str(port), timeout=300)
+                      "--set", "mission.max_time_s=60", "--gcs-port", str(port), timeout=300)
 
     try:
         attacker = Replayer(free_udp_port())
@@ -344,9 +345,9 @@ def test_a_default_qswarm_runs_signed_frames_replayed_on_both_links_are_refused(
         pytest.skip("no raw packet socket here (needs root)")
     with attacker:
         attacked = run(tmp_path / "attacked", attacker.gcs_port)
-    assert attacked.returncode == 1, attacked.stderr  # (8 s is too short to arrive)
+    assert attacked.returncode in (0, 1), attacked.stderr
     clean = run(tmp_path / "clean", free_udp_port())
-    assert clean.returncode == 1, clean.stderr
+    assert clean.returncode == attacked.returncode, clean.stderr
     delivered = attacker.delivered
     assert set(delivered["api"]) == set(delivered["gcs"]) and delivered["gcs"], delivered
     for sysid in delivered["gcs"]:
