@@ -10,6 +10,7 @@ vehicle's defaults and the ground station's; its sysid (instance + 1) is :mod:`s
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import signal
 import socket
@@ -17,6 +18,8 @@ import subprocess
 import sys
 from collections.abc import Collection, Iterator
 from pathlib import Path
+
+from common.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -115,3 +118,48 @@ def sitl_command(args: list[str], *, sysid: int = 1, instance: int = 0,
                 proc.wait()  # (SIGKILL always ends it; an overloaded machine may take > 3 s)
         if proc.stderr:
             proc.stderr.close()
+
+
+def refuse_taken_port(url: str) -> None:
+    """A ``udpin:``/``udp:`` link's port must be free: pymavlink binds it with SO_REUSEADDR,
+    which on Linux lets a second process (a second station on the same vehicles) share it
+    silently. A bind without it fails at once where any socket holds the port: a
+    :class:`~common.errors.ConfigError` (one line, exit 2)."""
+    kind, _, where = url.partition(":")
+    host, _, port = where.rpartition(":")
+    if kind not in ("udpin", "udp") or not port.isdigit() or int(port) == 0:
+        return
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", int(port)))
+    except OSError as exc:
+        if exc.errno != errno.EADDRINUSE:
+            raise
+        raise ConfigError(url, "(port)", f"UDP port {port} is held by {_holder(int(port))} "
+                          "(a second station on the same vehicles?)") from None
+    finally:
+        probe.close()
+
+
+def _holder(port: int) -> str:
+    """Which process holds UDP ``port`` (Linux ``/proc``), in words."""
+    inodes = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            rows = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            fields = row.split()
+            if len(fields) > 9 and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f"socket:[{fields[9]}]")
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            if any(os.readlink(fd) in inodes for fd in (proc / "fd").iterdir()):
+                cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+                return f"process {proc.name} ({cmd[:80]})"
+        except OSError:
+            continue
+    return "another process"

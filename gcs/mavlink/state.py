@@ -27,10 +27,7 @@ watch (:mod:`gcs.mavlink.watch`: disarm, foreign mode change, lost telemetry, re
 from __future__ import annotations
 
 import enum
-import errno
 import math
-import os
-import socket
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -41,8 +38,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as m
 
-from common.errors import ConfigError
 from common.frames import yaw_ned_to_enu
+from common.launch import refuse_taken_port
 from common.mavlink.constants import APM_NAMES, PX4_NAMES
 from common.mavlink.reader import STREAM_CHUNK, FrameReader
 from common.origin import home_origin_offset, origin_offset
@@ -127,53 +124,6 @@ class Ack(NamedTuple):
     result_param2: int
     target_system: int
     target_component: int
-
-
-def refuse_taken_port(url: str) -> None:
-    """A ``udpin:``/``udp:`` link's port must be free: pymavlink binds it with SO_REUSEADDR,
-    which on Linux lets a second process (a second station on the same vehicles) share it
-    silently. A bind without it fails at once where any socket holds the port: a
-    :class:`~common.errors.ConfigError` (one line, exit 2)."""
-    kind, _, where = url.partition(":")
-    host, _, port = where.rpartition(":")
-    if kind not in ("udpin", "udp") or not port.isdigit() or int(port) == 0:
-        return
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        probe.bind((host or "0.0.0.0", int(port)))
-    except OSError as exc:
-        if exc.errno != errno.EADDRINUSE:
-            raise
-        raise ConfigError(url, "(port)", f"UDP port {port} is held by {_holder(int(port))} "
-                          "(a second station on the same vehicles?)") from None
-    finally:
-        probe.close()
-
-
-def _holder(port: int) -> str:
-    """Which process holds UDP ``port`` (Linux ``/proc``), in words."""
-    from pathlib import Path
-
-    inodes = set()
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            rows = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for row in rows:
-            fields = row.split()
-            if len(fields) > 9 and int(fields[1].rsplit(":", 1)[1], 16) == port:
-                inodes.add(f"socket:[{fields[9]}]")
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            if any(os.readlink(fd) in inodes for fd in (proc / "fd").iterdir()):
-                cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
-                return f"process {proc.name} ({cmd[:80]})"
-        except OSError:
-            continue
-    return "another process"
 
 
 class LinkReader:
