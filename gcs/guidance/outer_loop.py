@@ -30,6 +30,7 @@ from numba import njit
 
 from common.frames import yaw_enu_to_ned, yaw_ned_to_enu
 from gcs.guidance import apf, keeping, neighbours, strategies
+from gcs.guidance.apf import APF_HALF_HEIGHT, OB_H, OB_R, OB_X, OB_Y
 from gcs.guidance.envelope import CLAMP_KINDS, bounded_setpoint, bounded_step, envelope_array
 from gcs.guidance.formation import (
     FormationConfig,
@@ -89,6 +90,9 @@ class OuterLoop(NamedTuple):
     envelope: np.ndarray
     #: (N, len(CLAMP_KINDS)) clamps counted by the setpoint kernel (updated in place)
     clamps: np.ndarray
+    #: (H, 4) cylinders (the obstacle layout) a follower's guidance point is kept out of:
+    #: vehicles held by an operator (:mod:`gcs.station.membership`); none from a scenario
+    keep_out: np.ndarray
 
     @classmethod
     def from_scenario(cls, res: Flight) -> OuterLoop:
@@ -109,6 +113,7 @@ class OuterLoop(NamedTuple):
             course_hold_m=float(form.course_hold_m),
             arrive_radius_m=float(sc.mission.arrive_radius_m),
             clamps=np.zeros((len(sc.starts_m), len(CLAMP_KINDS)), np.int64),
+            keep_out=np.zeros((0, 4)),
             **obstacle_fields(res, sc.obstacle_array()),
         )
 
@@ -268,6 +273,9 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
                 leader = j
     targets = guidance.copy()
     targets[0] = loop.target
+    if loop.keep_out.shape[0]:
+        for j in range(count):
+            _keep_out(flying[j], positions, targets, loop.keep_out, loop.params)
     refs = neighbours.position_references(positions, targets, loop.obstacles, loop.rho0,
                                           scales, loop.params, flying[:count])
     probe = keeping.leader_probe(apf.row3(positions, 0), apf.row3(velocities, 0), kp)
@@ -293,6 +301,26 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
         pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
         _put(setpoints, j, pos, vel, loop.yaw_ref)
     return setpoints, guidance, course
+
+
+@njit(cache=True, error_model="numpy")
+def _keep_out(i: int, positions, targets, keep_out, params) -> None:
+    """Follower ``i``'s APF target moved out of each ``keep_out`` cylinder it lies in (at its
+    height, the height rule of the repulsion): onto the cylinder's edge on the follower's
+    side, so that a guidance point passing through a held vehicle is waited for at the edge
+    rather than flown into (the APF's attraction would otherwise pull against the
+    repulsion)."""
+    for m in range(keep_out.shape[0]):
+        cx, cy, r = keep_out[m, OB_X], keep_out[m, OB_Y], keep_out[m, OB_R]
+        dx, dy = targets[i, 0] - cx, targets[i, 1] - cy
+        if (targets[i, 2] - params[APF_HALF_HEIGHT] > keep_out[m, OB_H]
+                or dx * dx + dy * dy >= r * r):
+            continue
+        sx, sy = positions[i, 0] - cx, positions[i, 1] - cy
+        d = math.sqrt(sx * sx + sy * sy)
+        if d == 0.0:
+            sx, sy, d = 1.0, 0.0, 1.0
+        targets[i, 0], targets[i, 1] = cx + r * sx / d, cy + r * sy / d
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -22,8 +22,12 @@ leader too (the next vehicle of the tree leads while it is held, whatever the le
 but it stays where it is seen: every held vehicle is an obstacle for the others, a cylinder
 of ``mission.held_radius_m`` standing on the ground up to ``mission.held_height_margin_m``
 above it, moved when the vehicle is more than ``mission.held_moved_m`` from where it was put
-(:meth:`Membership.hold`). Released (its states without ``HELD`` again: handed back), it
-rejoins: the tree is the full one minus the vehicles still lost or held, its obstacle goes.
+(:meth:`Membership.hold`). A follower whose guidance point passes through that obstacle grown
+by ``apf.rho_uav_m`` (the distance at which vehicles repel each other) waits at the grown
+edge on its own side until its point is clear again (``OuterLoop.keep_out``): its place is
+not flown into while the held vehicle stands in it. Released (its states without ``HELD``
+again: handed back), it rejoins: the tree is the full one minus the vehicles still lost or
+held, its obstacle goes.
 The rows, the tree and the obstacles depend only on who is lost or held and on the held
 vehicles' states, so every station that sees the same states flies the same loop.
 """
@@ -174,15 +178,18 @@ class Membership:
             return
         self.survivors = reparent(base.guides, base.offsets, out)
         rows = list(self.survivors.rows)
-        obstacles = {}
+        obstacles, keep_out = {}, base.keep_out
         if self.held:
-            obstacles = obstacle_fields(self.res, np.vstack([base.obstacles,
-                                                             self.held_obstacles()]))
+            held = self.held_obstacles()
+            obstacles = obstacle_fields(self.res, np.vstack([base.obstacles, held]))
+            keep_out = held.copy()
+            keep_out[:, OB_R] += self.res.scenario.apf.rho_uav_m
         self._loop = base._replace(
             guides=self.survivors.guides,
             offsets=np.ascontiguousarray(self.survivors.offsets),
             formation_distances=np.ascontiguousarray(self.survivors.distances),
             takeoff=np.ascontiguousarray(base.takeoff[rows]),
+            keep_out=np.ascontiguousarray(keep_out),
             **obstacles,
         )
 

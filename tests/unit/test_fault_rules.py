@@ -203,7 +203,8 @@ def test_a_held_vehicle_leaves_the_formation_as_an_obstacle_and_rejoins():
     """Vehicle 3 held at (100, 100, 30): the others fly on re-parented (5 follows the
     leader), with a cylinder of ``mission.held_radius_m`` there up to 2 m above it, which the
     leader flying at it turns away from; moved once 3 is more than 1 m from it; 3 handed
-    back: the full formation's loop again, the hold in the summary."""
+    back: the full formation's loop again, the hold in the summary. A follower whose guidance
+    point lies on the held vehicle waits outside it."""
     res = load_scenario("case1_big_obstacle")
     base = OuterLoop.from_scenario(res)
     members = Membership(res, base, [1, 2, 3, 4, 5])
@@ -233,6 +234,24 @@ def test_a_held_vehicle_leaves_the_formation_as_an_obstacle_and_rejoins():
     held_sp, bare_sp = leader_setpoint(members.loop()), leader_setpoint(bare)
     toward = members.loop().obstacles[1, :2] - positions[0, :2]
     assert held_sp[SP_VX:SP_VX + 2] @ toward < 0.0 < bare_sp[SP_VX:SP_VX + 2] @ toward
+    # a follower whose guidance point lies on the held vehicle is drawn to the edge of its
+    # obstacle grown by rho_uav on its own side, 6 m from it, not into it
+    loop = members.loop()
+    np.testing.assert_array_equal(loop.keep_out, [[101.0, 100.5, 32.0, 6.0]])
+    centre = loop.keep_out[0, :3] - [0.0, 0.0, 2.0]
+    positions[0] += centre - loop.guidance(positions, course)[1]  # 2's point on the centre
+    positions[1] = centre - np.array([8.0, 0.0, 0.0])
+    rows, phases = np.array([0, 1]), np.array([FORMATION, FORMATION])
+
+    def follower_position_setpoint(loop: OuterLoop) -> np.ndarray:
+        return tick_setpoints(loop, rows, positions, np.zeros_like(positions), phases, course,
+                              np.zeros(len(positions), np.bool_), np.full((2, 3), np.nan))[0][1, :3]
+
+    waits = follower_position_setpoint(loop)
+    flies_in = follower_position_setpoint(loop._replace(keep_out=np.zeros((0, 4))))
+    # (the follower is 8 m from it: the edge is 2 m ahead, its repulsion holds it there)
+    assert np.linalg.norm(waits[:2] - centre[:2]) > 8.0, waits
+    assert np.linalg.norm(flies_in[:2] - centre[:2]) < 8.0, flies_in
     assert members.release(3, 40.0) and not members.release(3, 41.0)
     assert members.row_sysids == [1, 2, 3, 4, 5] and members.loop() is base
     assert members.summary()["held_vehicles"] == [{"sysid": 3, "from_s": 20.0, "to_s": 40.0}]
