@@ -242,9 +242,11 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
     scales give the optimal APF's reference (eq. 25-32; the leader's from its look-ahead
     probe), bounded and shaped by :func:`gcs.guidance.keeping.setpoint_of`, bounded again (the
     envelope, :mod:`gcs.guidance.envelope`). In take-off a vehicle climbs to its takeoff
-    point. ``stale`` (N,) marks vehicles whose state is stale: a follower past take-off whose
-    guide is stale holds ``held[j]`` (set to its own position when NaN; NaN again when it
-    does not hold) at rest, the envelope aside, as :func:`hold_setpoint`."""
+    point. ``stale`` (N,) marks vehicles a follower cannot follow (state stale, or still
+    taking off: callers mark both): a follower past take-off whose guide is so marked holds
+    ``held[j]`` (set to its own position when NaN; NaN again when it does not hold) at rest,
+    the envelope aside, as :func:`hold_setpoint`. A follower's APF target inside a
+    ``keep_out`` cylinder is moved to its edge (:func:`_keep_out`)."""
     k = rows.size
     # each array field read once (a field read counts a reference)
     guides, takeoff, kp, envelope, clamps = (loop.guides, loop.takeoff, loop.keeping,

@@ -191,6 +191,8 @@ def _fly_ticks(loop, states, phases, setpoints, course, tick, n_rows, step_first
                 positions[i, k] = np.float64(np.float32(states[i, k])) + origins[i, k]
                 velocities[i, k] = np.float64(np.float32(states[i, 3 + k]))
         update_phases(loop, every, positions, phases)
+        for i in range(n):  # a guide still taking off is not followed yet (as the station)
+            stale[i] = phases[i] == TAKEOFF
         sent, guidance, course = tick_setpoints(loop, every, positions, velocities, phases,
                                                 course, stale, held)
         setpoints[:] = sent

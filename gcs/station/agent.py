@@ -18,8 +18,11 @@ The per-tick path works on plain floats and tuples (no per-tick dataclasses or s
 besides the setpoint kernel's).
 
 **Stale guide -> hold.** A follower whose guide's state is stale (older than
-``mission.stale_after_s``, or never seen) stops following: it holds the position it had when
-the guide went stale (zero velocity) until the guide is fresh again. The leader has no guide
+``mission.stale_after_s``, or never seen) or whose guide is still taking off (its state
+without the ``FORMATION`` flag) stops following: it holds the position it had then (zero
+velocity) until the guide is fresh and past take-off. So a follower does not form up on a
+guide that is still climbing from its start and about to fly off (autopilots that arm one
+after the other, PX4), which would cross their paths. The leader has no guide
 and flies on (its neighbours' last states still repel it).
 
 **Lost vehicles.** When vehicles are lost the station hands every agent the survivors' outer

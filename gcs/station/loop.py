@@ -257,6 +257,13 @@ class _Station:
                 break
             rows = members.rows
             seen = _seen(full, self.starts)
+            phases = [FORMATION if st is not None and st.flags.value & _FORMATION else TAKEOFF
+                      for st in full]
+            if len(rows) < n:  # (a lost vehicle is out of the formation: not held in take-off)
+                for i in set(range(n)) - set(rows):
+                    phases[i] = FORMATION
+            # a guide still taking off is not followed yet, as a stale one (its followers hold)
+            stale = [old or phase == TAKEOFF for old, phase in zip(stale, phases, strict=True)]
             if len(rows) == n:
                 states, positions, velocities = full, seen[:, :3].copy(), seen[:, 3:6].copy()
             else:
@@ -265,11 +272,6 @@ class _Station:
                 positions = np.ascontiguousarray(seen[list(rows), :3])
                 velocities = np.ascontiguousarray(seen[list(rows), 3:6])
                 seen[[members.index(s) for s in members.lost]] = np.nan  # (held: seen)
-            phases = [FORMATION if st is not None and st.flags.value & _FORMATION else TAKEOFF
-                      for st in full]
-            if len(rows) < n:  # (a lost vehicle is out of the formation: not held in take-off)
-                for i in set(range(n)) - set(rows):
-                    phases[i] = FORMATION
             leader = rows[0]
             arrived = formation.ending is None and members.loop().arrived(phases[leader],
                                                                           seen[leader, :3])
