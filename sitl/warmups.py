@@ -178,6 +178,7 @@ KERNELS: dict[str, dict[str, str]] = {
     "gcs.guidance.outer_loop._leader_course": {STATION: _AGENTS, ENGINE: _ENGINE},
     "gcs.guidance.outer_loop._rotation": {STATION: _AGENTS, ENGINE: _ENGINE},
     "gcs.guidance.outer_loop.may_arrive": {ENGINE: _ENGINE},
+    "gcs.guidance.outer_loop._blocked": {STATION: _AGENTS, ENGINE: _ENGINE},
     "gcs.guidance.outer_loop._keep_out": {STATION: _AGENTS, ENGINE: _ENGINE},
     "gcs.guidance.outer_loop._put": {STATION: _AGENTS, ENGINE: _ENGINE},
     "gcs.guidance.outer_loop._vector": {STATION: _AGENTS, ENGINE: _ENGINE},

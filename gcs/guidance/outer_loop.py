@@ -243,10 +243,11 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
     probe), bounded and shaped by :func:`gcs.guidance.keeping.setpoint_of`, bounded again (the
     envelope, :mod:`gcs.guidance.envelope`). In take-off a vehicle climbs to its takeoff
     point. ``stale`` (N,) marks vehicles a follower cannot follow (state stale, or still
-    taking off: callers mark both): a follower past take-off whose guide is so marked holds
-    ``held[j]`` (set to its own position when NaN; NaN again when it does not hold) at rest,
-    the envelope aside, as :func:`hold_setpoint`. A follower's APF target inside a
-    ``keep_out`` cylinder is moved to its edge (:func:`_keep_out`)."""
+    taking off: callers mark both): a follower past take-off with a vehicle so marked up its
+    chain of guides (:func:`_blocked`) holds ``held[j]`` (set to its own position when NaN;
+    NaN again when it does not hold) at rest, the envelope aside, as :func:`hold_setpoint`.
+    A follower's APF target inside a ``keep_out`` cylinder is moved to its edge
+    (:func:`_keep_out`)."""
     k = rows.size
     # each array field read once (a field read counts a reference)
     guides, takeoff, kp, envelope, clamps = (loop.guides, loop.takeoff, loop.keeping,
@@ -258,10 +259,11 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
     scales = keeping.xy_scales(positions, guidance, loop.formation_distances, kp)
     flying = np.empty(k, np.int64)  # the followers past take-off that do not hold
     count, leader = 0, -1
+    blocked = _blocked(guides, stale)
     for j in range(k):
         i = rows[j]
         g = guides[i]
-        if phases[j] == FORMATION and g >= 0 and stale[g]:
+        if phases[j] == FORMATION and blocked[i]:
             if math.isnan(held[j, 0]):
                 for c in range(3):
                     held[j, c] = positions[i, c]
@@ -303,6 +305,23 @@ def tick_setpoints(loop, rows, positions, velocities, phases, course_rad, stale,
         pos, vel = bounded_setpoint(i, x, pos, vel, envelope, clamps)
         _put(setpoints, j, pos, vel, loop.yaw_ref)
     return setpoints, guidance, course
+
+
+@njit(cache=True, error_model="numpy")
+def _blocked(guides, stale):
+    """(N,) whether a vehicle marked ``stale`` is up vehicle i's chain of guides (its guide,
+    its guide's guide, ... to the leader): a follower whose guide waits waits too, so that no
+    follower forms up beside a guide that will still fly off to its own place."""
+    n = guides.size
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        g, steps = guides[i], 0
+        while g >= 0 and steps < n:
+            if stale[g]:
+                out[i] = True
+                break
+            g, steps = guides[g], steps + 1
+    return out
 
 
 @njit(cache=True, error_model="numpy")

@@ -19,11 +19,11 @@ besides the setpoint kernel's).
 
 **Stale guide -> hold.** A follower whose guide's state is stale (older than
 ``mission.stale_after_s``, or never seen) or whose guide is still taking off (its state
-without the ``FORMATION`` flag) stops following: it holds the position it had then (zero
-velocity) until the guide is fresh and past take-off. So a follower does not form up on a
-guide that is still climbing from its start and about to fly off (autopilots that arm one
-after the other, PX4), which would cross their paths. The leader has no guide
-and flies on (its neighbours' last states still repel it).
+without the ``FORMATION`` flag), or whose guide holds for either reason, stops following: it
+holds the position it had then (zero velocity) until every guide up its chain is fresh and
+past take-off. So no follower forms up beside a guide that is still waiting to fly off to its
+own place (autopilots that arm one after the other, PX4), which would cross their paths.
+The leader has no guide and flies on (its neighbours' last states still repel it).
 
 **Lost vehicles.** When vehicles are lost the station hands every agent the survivors' outer
 loop and its row in it (:meth:`Agent.regroup`, :mod:`gcs.station.membership`); an agent whose

@@ -68,15 +68,27 @@ def test_a_vehicles_setpoint_does_not_depend_on_the_others_computed(name, seed, 
     assert np.array_equal(some, together[rows])
 
 
+def up_the_tree(guides: np.ndarray, i: int) -> list[int]:
+    """Vehicle ``i``'s guide, its guide's guide, ... to the leader."""
+    chain = []
+    while guides[i] >= 0:
+        i = int(guides[i])
+        chain.append(i)
+    return chain
+
+
 @settings(max_examples=30, deadline=None)
-@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1))
-def test_a_follower_whose_guide_is_stale_holds_and_the_others_fly_on(name, seed):
+@given(st.sampled_from(sorted(LOOPS)), st.integers(0, 2**32 - 1), st.sampled_from([0, 1]))
+def test_a_follower_whose_guide_is_stale_holds_and_the_others_fly_on(name, seed, guide):
+    """Vehicle ``guide`` stale (the leader, or vehicle 2 that guides 4): every follower with
+    it up its chain of guides holds (a follower whose guide holds holds too), the others fly
+    on; the guide back, all fly on."""
     loop = LOOPS[name]
     positions, velocities, _ = swarm_state(loop, seed)
     n = len(loop.guides)
     phases = np.full(n, FORMATION)
-    guide = 1 if 1 in loop.guides.tolist() else 0
-    holding = [i for i in range(n) if loop.guides[i] == guide]
+    holding = [i for i in range(n) if guide in up_the_tree(loop.guides, i)]
+    assert holding == ([1, 2, 3, 4] if guide == 0 else [3])  # (the V of five)
     stale = np.zeros(n, np.bool_)
     stale[guide] = True
     fresh, _, _ = setpoints(loop, np.arange(n), positions, velocities, phases, 0.0)
