@@ -28,7 +28,7 @@ from autopilots import (
     wait_for,
 )
 
-from common.launch import REPO, free_tcp_port, free_udp_ports, port_is_free
+from common.launch import REPO, free_tcp_port, port_is_free, reserve_udp_ports
 from common.origin import origin_point, vehicle_origin
 from gcs.sim.scenario import load_scenario
 
@@ -44,10 +44,15 @@ def _fly_case1(tmp_path: Path, flavour: str, speed: float,
     that vehicle's process ``s`` wall seconds after every vehicle was ready to arm; ``extra``:
     more ``qswarm gcs`` arguments."""
     sc = load_scenario(CASE).scenario
-    ports = free_udp_ports(len(sc.starts_m))
     began = time.monotonic()
     out, log = tmp_path / "run", tmp_path / "station.log"
     with ExitStack() as stack:
+        # the station's ports held while the autopilots start: a port each of them is told to
+        # bind for itself (PX4's local port) is then never one of the station's
+        reserved = reserve_udp_ports(len(sc.starts_m))
+        for sock in reserved:
+            stack.callback(sock.close)
+        ports = [sock.getsockname()[1] for sock in reserved]
         root = stack.enter_context(px4_bundle()) if flavour == "px4" else None
         procs = []
         for i, (port, start) in enumerate(zip(ports, sc.starts_m, strict=True)):
@@ -60,6 +65,8 @@ def _fly_case1(tmp_path: Path, flavour: str, speed: float,
                f"{speed:g}", "--no-plots", "--quiet", "--out", str(out), "--swarm",
                f"autopilots-{flavour}", "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
                *[f"--connect={i + 1}=udpin:127.0.0.1:{p}" for i, p in enumerate(ports)], *extra]
+        for sock in reserved:
+            sock.close()
         with log.open("w") as err:
             station = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err)
         try:
