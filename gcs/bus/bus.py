@@ -29,9 +29,15 @@ Semantics:
   whose token is seen. A killed process's token vanishes in milliseconds (its socket
   closes); a hung one's after the link lease, set to :data:`LEASE_MS` (about 1 s).
 * **No state is lost at start.** Zenoh keeps no history (a put before the subscriber is
-  matched is dropped), so each own vehicle also serves its last state on a queryable; a
-  new subscription queries it, and :meth:`Bus.wait_for` re-queries missing vehicles every
-  0.1 s.
+  matched is dropped), so each own vehicle also serves its last :data:`HISTORY` states on a
+  queryable (the last one, or the one numbered ``seq`` when the query's parameters say
+  ``seq=k``); a new subscription queries the last one, :meth:`Bus.wait_for` re-queries
+  missing vehicles every 0.1 s and :meth:`Bus.wait_seq` asks for the missing number. A
+  lockstep station that starts late needs this: the owner moves on to ``k + 1`` as soon as
+  it has the late station's state ``k``, perhaps before the late station had the owner's
+  ``k``. A state answering such a question, older than the last one accepted, goes into
+  the history alone (the owner's signature checked, not the sequence: it does not move the
+  record on, :meth:`gcs.bus.guard.StateGuard.check_asked`).
 
 Concurrency: Zenoh's default (indirect) callbacks on Zenoh's threads, a lock around the
 tables; no asyncio. Publishers are *express* (sent at once, not batched with later puts) and
@@ -41,7 +47,7 @@ waits for; on ``"wall"`` DROP, the next state supersedes it); a bus that also su
 its own vehicles records their states in :meth:`Bus.publish` itself, decoded from the same
 payload, so a station waiting for its own agents' states never waits on a thread hop. A state
 goes out (signed and put) only while the session has a link to some router or peer (with
-none, a put reaches nobody); the queryable signs the last one when it is asked for it. The
+none, a put reaches nobody); the queryable signs such a state when it is asked for it. The
 session is always closed by :meth:`Bus.close` / ``with`` (an unclosed session with callbacks
 hangs the process at exit).
 """
@@ -84,16 +90,16 @@ class Bus:
     """Publish own vehicles' states and track neighbours' latest states and liveliness.
 
     ``own``: the sysids this process publishes (each gets a publisher, a queryable serving
-    its last state and a liveliness token). ``time_base``: ``"wall"`` or ``"sim"``, how
-    :meth:`age_s` and :meth:`is_stale` measure age (module docstring). ``on_state``: called
-    as ``on_state(state, received_s)`` for every accepted newer state, on a Zenoh thread
-    (an own vehicle's state: in :meth:`publish`'s thread) (keep it quick). Use as a context
-    manager; the session is always closed. ``key``: the secret the bus's signing key is
-    derived from (a station's ``--signing-key`` file; None: a random key for this session,
-    :class:`gcs.bus.keys.SigningKey`); ``pinned``: the public key each listed vehicle's
-    states must be signed with (a station layout, :mod:`gcs.bus.stations`; None: the key in
-    its owner's liveliness token); ``max_speed_mps``: the physical bound a received state
-    must keep.
+    its last :data:`HISTORY` states and a liveliness token). ``time_base``: ``"wall"`` or
+    ``"sim"``, how :meth:`age_s` and :meth:`is_stale` measure age (module docstring).
+    ``on_state``: called as ``on_state(state, received_s)`` for every accepted newer state,
+    on a Zenoh thread (an own vehicle's state: in :meth:`publish`'s thread) (keep it quick).
+    Use as a context manager; the session is always closed. ``key``: the secret the bus's
+    signing key is derived from (a station's ``--signing-key`` file; None: a random key for
+    this session, :class:`gcs.bus.keys.SigningKey`); ``pinned``: the public key each listed
+    vehicle's states must be signed with (a station layout, :mod:`gcs.bus.stations`; None:
+    the key in its owner's liveliness token); ``max_speed_mps``: the physical bound a
+    received state must keep.
     """
 
     def __init__(
@@ -124,7 +130,9 @@ class Bus:
         self._latest: dict[int, tuple[VehicleState, float]] = {}
         #: per vehicle, the last HISTORY accepted states, state k in slot k % HISTORY
         self._history: dict[int, list[VehicleState | None]] = {}
-        self._last_payload: dict[int, bytes] = {}
+        #: per own vehicle, the last HISTORY published (seq, payload, attachment or None),
+        #: state k in slot k % HISTORY: served by the queryable
+        self._served: dict[int, list[tuple[int, bytes, bytes | None] | None]] = {}
         self._last_seq: dict[int, int] = {}
         self._subscribers: dict[int, zenoh.Subscriber] = {}
         self._session = open_session(config)
@@ -204,7 +212,10 @@ class Bus:
             publisher.put(payload, attachment=attached)
         else:  # (no router or peer: a put reaches nobody) signed only if a query asks for it
             attached = None
-        self._last_payload[sysid] = (payload, attached)  # served by the queryable
+        served = self._served.get(sysid)
+        if served is None:
+            served = self._served[sysid] = [None] * HISTORY
+        served[seq % HISTORY] = (seq, payload, attached)
         if sysid not in self._subscribers:
             return None
         state = VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
@@ -213,13 +224,21 @@ class Bus:
         return state
 
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
-        last = self._last_payload.get(sysid)
-        if last is not None:
-            payload, attached = last
-            key = self._keys[sysid]
-            if attached is None:
-                attached = guard.attachment(key, payload, self._owner, self._key)
-            query.reply(key, payload, attachment=attached)
+        """Serve own ``sysid``'s last state, or the one numbered ``seq`` (the query's
+        parameter) while it is among the last :data:`HISTORY`; nothing if it is not."""
+        served, last = self._served.get(sysid), self._last_seq.get(sysid)
+        if served is None or last is None:
+            return
+        asked = query.parameters.get("seq")
+        seq = last if asked is None or not asked.isdigit() else int(asked)
+        slot = served[seq % HISTORY]
+        if slot is None or slot[0] != seq:
+            return
+        _, payload, attached = slot
+        key = self._keys[sysid]
+        if attached is None:
+            attached = guard.attachment(key, payload, self._owner, self._key)
+        query.reply(key, payload, attachment=attached)
 
     # -- subscribing
 
@@ -232,14 +251,17 @@ class Bus:
             )
             self._query(sysid)
 
-    def _query(self, sysid: int) -> None:
+    def _query(self, sysid: int, seq: int | None = None) -> None:
+        """Ask ``sysid``'s owner for its last state, or for the one numbered ``seq``."""
         def on_reply(reply: zenoh.Reply) -> None:
             if reply.ok is not None:
-                self._on_sample(sysid, reply.ok)
+                self._on_sample(sysid, reply.ok, asked=seq)
 
-        self._session.get(state_key(self.swarm, sysid), on_reply, timeout=_QUERY_TIMEOUT_S)
+        key = state_key(self.swarm, sysid)
+        self._session.get(key if seq is None else f"{key}?seq={seq}", on_reply,
+                          timeout=_QUERY_TIMEOUT_S)
 
-    def _on_sample(self, sysid: int, sample: zenoh.Sample) -> None:
+    def _on_sample(self, sysid: int, sample: zenoh.Sample, asked: int | None = None) -> None:
         payload = sample.payload.to_bytes()
         try:
             state = VehicleState.decode(payload)
@@ -259,14 +281,20 @@ class Bus:
                     self._guard.dropped["foreign"] += 1
             return
         self._accept(sysid, state, payload=payload, key_expr=str(sample.key_expr),
-                     attached=attached)
+                     attached=attached, asked=asked)
 
     def _accept(self, sysid: int, state: VehicleState, *, own: bool = False,
-                payload: bytes = b"", key_expr: str = "", attached: bytes | None = None) -> None:
+                payload: bytes = b"", key_expr: str = "", attached: bytes | None = None,
+                asked: int | None = None) -> None:
         """Record a decoded state of ``sysid`` if the guard lets it in (``own``: this bus
-        published it)."""
+        published it; ``asked``: the number this bus queried for, :meth:`_query`)."""
         received_s = time.monotonic()
         with self._cond:
+            if asked is not None and state.seq == asked and self._missed(sysid, asked):
+                if self._guard.check_asked(state, key_expr, payload, attached):
+                    self._history[sysid][asked % HISTORY] = state
+                    self._cond.notify_all()
+                return
             if own:
                 self._guard.accepted(state, received_s)
             elif not self._guard.check(state, key_expr, payload, attached, received_s):
@@ -384,7 +412,7 @@ class Bus:
         if need == "alive":
             return self._wait(lambda: wanted - self._alive_now(), timeout_s)
         self._check_subscribed(wanted)
-        return self._wait(lambda: wanted - self._latest.keys(), timeout_s, query=True)
+        return self._wait(lambda: wanted - self._latest.keys(), timeout_s, query=self._query)
 
     def wait_seq(self, sysids: Sequence[int], seq: int, timeout_s: float) -> list[VehicleState]:
         """The states numbered ``seq`` of ``sysids`` (in that order), waiting for missing
@@ -399,7 +427,7 @@ class Bus:
         def missing() -> set[int]:
             return {s for s in wanted if self._numbered(s, seq) is None}
 
-        if not self._wait(missing, timeout_s, query=True):
+        if not self._wait(missing, timeout_s, query=lambda sysid: self._query(sysid, seq)):
             with self._cond:
                 late = sorted(missing())
             raise TimeoutError(
@@ -410,6 +438,16 @@ class Bus:
         if None in states:  # pushed out of the history by HISTORY newer ones meanwhile
             raise TimeoutError(f"neighbour bus: state {seq} is no longer in the history")
         return states  # type: ignore[return-value]
+
+    def _missed(self, sysid: int, seq: int) -> bool:
+        """Whether state ``seq`` of ``sysid`` is older than the last one accepted, within
+        the history and not in it (call under the lock)."""
+        entry, history = self._latest.get(sysid), self._history.get(sysid)
+        if entry is None or history is None:
+            return False
+        last = entry[0].seq
+        slot = history[seq % HISTORY]
+        return last - HISTORY < seq < last and (slot is None or slot.seq != seq)
 
     def numbered(self, sysid: int, seq: int) -> VehicleState | None:
         """State ``seq`` of ``sysid`` if the bus holds it (its last :data:`HISTORY`)."""
@@ -430,20 +468,27 @@ class Bus:
             )
 
     def _wait(
-        self, missing: Callable[[], set[int]], timeout_s: float, *, query: bool = False
+        self, missing: Callable[[], set[int]], timeout_s: float, *,
+        query: Callable[[int], None] | None = None,
     ) -> bool:
-        """Wait until ``missing()`` (evaluated under the lock) is empty, re-querying the
-        missing vehicles' states every 0.1 s when ``query``; False on timeout."""
-        deadline = time.monotonic() + timeout_s
-        next_query = time.monotonic() + _REQUERY_S
+        """Wait until ``missing()`` (evaluated under the lock) is empty, asking for the
+        missing vehicles' states every 0.1 s with ``query(sysid)``, and once more when the
+        time is up (a caller that waits in short slices keeps asking); False on timeout."""
+        start = time.monotonic()
+        deadline, next_query = start + timeout_s, start + _REQUERY_S
         while True:
             with self._cond:
                 left = missing()
                 now = time.monotonic()
-                if not left or now >= deadline:
-                    return not left
-                self._cond.wait(min(deadline, next_query) - now)
-            if query and time.monotonic() >= next_query:
+                if not left:
+                    return True
+                due = min(deadline, next_query)
+                if now < due:
+                    self._cond.wait(due - now)
+                    continue
+            if query is not None:
                 for sysid in left:
-                    self._query(sysid)
-                next_query = time.monotonic() + _REQUERY_S
+                    query(sysid)
+            next_query = now + _REQUERY_S
+            if now >= deadline:
+                return False

@@ -18,7 +18,10 @@ swarm, and counts what it drops (:attr:`StateGuard.dropped`, by reason):
   of it (``old``, ``seq_jump``: a publisher silent for a while comes back with its count
   moved on, a forged count is far beyond); after the owner changes to another session any
   sequence number starts again (a session that comes back, e.g. through a restarted router,
-  goes on in sequence).
+  goes on in sequence). A state this bus asked its owner for by number (a lockstep
+  station's missed tick, :meth:`StateGuard.check_asked`) and older than the last accepted
+  one is checked for owner, signature and sane fields alone: it fills the history, never the
+  record.
 * **physics**: finite fields, ``t_s >= 0``, speed at most ``max_speed_mps``, and a position at
   most ``max_speed_mps`` x the elapsed time (the larger of the states' sim times and their
   arrival times) + :data:`JUMP_MARGIN_M` from the last accepted one (``physics``).
@@ -172,6 +175,21 @@ class StateGuard:
                 self.dropped["resync"] += 1
                 self.accepted(state, now_s)
                 return True
+        self.dropped[reason] += 1
+        return False
+
+    def check_asked(self, state: VehicleState, key_expr: str, payload: bytes,
+                    attached: bytes | None) -> bool:
+        """Whether to take ``state``, older than the last accepted one, as the answer to a
+        query for exactly its number (:meth:`gcs.bus.Bus.wait_seq`): it must come from the
+        owner, signed, with sane fields; the sequence and jump rules do not apply (it goes
+        into the history alone and does not move the record on). A drop is counted."""
+        track = self._track(state.sysid)
+        reason = self._source(track, key_expr, payload, attached)
+        if reason is None and not _sane(state, self.max_speed_mps):
+            reason = "physics"
+        if reason is None:
+            return True
         self.dropped[reason] += 1
         return False
 

@@ -333,10 +333,12 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path, la
         assert s.returncode == 1, err  # 25 s: not arrived, reported
         assert err.count("bus owners not pinned") == (0 if layout else 1), err
     expected = engine.observed
-    for name, own in (("a", [0, 1, 2]), ("b", [3, 4])):
+    for (name, own), (_, err) in zip((("a", [0, 1, 2]), ("b", [3, 4])), results, strict=True):
         rows = np.loadtxt(
             tmp_path / name / "trajectory.csv", delimiter=",", skiprows=1, usecols=range(3, 9)
-        ).reshape(len(engine.t_s), 5, 6)
+        )
+        assert rows.shape == (len(engine.t_s) * 5, 6), f"station {name}: {err}"
+        rows = rows.reshape(len(engine.t_s), 5, 6)
         assert np.abs(rows - expected).max() < 1e-6  # csv: 9 significant digits
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["own_vehicles"] == [i + 1 for i in own]

@@ -247,6 +247,29 @@ def test_own_states_are_recorded_at_publish_once_and_still_reach_other_sessions(
     assert seen == [(1, seq) for seq in range(20)]  # each own state exactly once
 
 
+def test_a_station_that_starts_late_gets_the_very_tick_it_missed() -> None:
+    """Lockstep start-up: the owner moves on to state k + 1 as soon as it has a late station's
+    state k, perhaps before the late station had the owner's k (its puts went out before the
+    sessions matched). The late one asks for k by number: the owner serves each of its last
+    HISTORY states, and the asking bus takes one older than its latest into its history."""
+    port = free_port()
+    with Bus(zenoh_config(listen=[endpoint(port)]), swarm=SWARM, own=[1]) as bus:
+        for seq in range(3):
+            publish_own(bus, 1, seq)
+        with Bus(zenoh_config(listen=[], connect=[endpoint(port)]), swarm=SWARM,
+                 time_base="sim") as other:
+            other.subscribe([1])
+            assert other.wait_for([1], timeout_s=5.0)
+            assert other.latest(1).seq == 2  # type: ignore[union-attr]
+            assert [other.wait_seq([1], k, timeout_s=5.0)[0].seq for k in (0, 1)] == [0, 1]
+            assert other.wait_seq([1], 0, timeout_s=0.0)[0] == VehicleState(
+                1, 0, 0.0, 2.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0)
+            assert other.latest(1).seq == 2  # type: ignore[union-attr]  # (history only)
+            assert other.dropped["old"] == 0
+            with pytest.raises(TimeoutError):  # never published: nothing to serve
+                other.wait_seq([1], 5, timeout_s=0.5)
+
+
 def test_a_state_published_with_no_other_session_reaches_a_later_one_signed() -> None:
     """Nobody else listens while the states go out (none is signed then); a session that
     comes later gets the last one from the queryable, signed: its guard accepts it."""

@@ -109,6 +109,25 @@ def test_a_replayed_run_of_the_owners_own_states_never_resynchronises():
     assert guard.dropped["old"] == len(captured) and guard.dropped["resync"] == 0
 
 
+def test_a_state_asked_for_by_number_needs_the_owners_signature_alone():
+    """An answer to a query for state k (older than the last accepted one) skips the
+    sequence rule, not the source or physics rules."""
+    guard = owned()
+    assert offer(guard, state(5), 0.0)
+
+    def asked(st: VehicleState, sender: bytes = OWNER, key: SigningKey = OWNER_KEY) -> bool:
+        payload = st.encode()
+        return guard.check_asked(st, KEY, payload, attachment(KEY, payload, sender, key))
+
+    assert asked(state(3))
+    assert not asked(state(3), sender=OTHER, key=OTHER_KEY)  # foreign
+    assert not asked(state(3), key=OTHER_KEY)  # signed by another key
+    assert not asked(state(3, vx=90.0))  # faster than the bound
+    assert guard.dropped == {"unowned": 0, "foreign": 1, "signature": 1, "old": 0,
+                             "seq_jump": 0, "physics": 1, "resync": 0}
+    assert not offer(guard, state(3), 1.0)  # the record did not move: still old
+
+
 def test_the_guard_drops_a_bad_missing_or_copied_signature():
     guard = owned()
     payload = state(1).encode()
