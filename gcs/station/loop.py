@@ -49,6 +49,7 @@ from common.terminal import say
 from gcs.bus import KINEMATICS, Bus, StateFlags, VehicleState
 from gcs.guidance.outer_loop import FORMATION, TAKEOFF
 from gcs.mavlink.client import poll_all
+from gcs.mavlink.errors import LinkTimeoutError
 from gcs.mavlink.startup import leave_safe
 from gcs.sim.engine import Flight
 from gcs.sim.run_folder import TrajectoryFile
@@ -353,7 +354,9 @@ class _Station:
                     if not want:
                         raise
                 elif time.monotonic() >= deadline:
-                    raise
+                    raise LinkTimeoutError(
+                        f"no state {tick} of vehicles {missing} on the bus within {timeout:g} s"
+                    ) from None
         full: list[VehicleState | None] = [None] * len(self.sysids)
         for sysid, state in zip(want, got, strict=True):
             full[self.members.index(sysid)] = state

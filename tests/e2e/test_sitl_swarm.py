@@ -261,14 +261,18 @@ def test_a_realtime_tick_whose_work_overruns_the_next_deadline_is_counted_missed
     assert report.formation["lost_vehicles"] == []
 
 
-@pytest.mark.parametrize("layout", [False, True], ids=["unpinned", "station-layout"])
-def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path, layout):
+@pytest.mark.parametrize(("layout", "late_s"), [(False, 0.0), (True, 0.0), (False, 6.0)],
+                         ids=["unpinned", "station-layout", "listener-late"])
+def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path, layout, late_s):
     """``qswarm gcs --vehicles 1,2,3`` and ``--vehicles 4,5`` as two processes (two Zenoh
     peers, one connecting to the other), five lockstep SITL vehicles: each station's view of
     the whole swarm equals the in-process engine's. Without a layout each station says in one
     line that the bus owners are not pinned; with one (``qswarm stations``, a key file per
     station signing its MAVLink links and its bus states) each flies its own vehicles and
-    takes every state of the other's as signed by its owner."""
+    takes every state of the other's as signed by its owner. ``listener-late``: the station
+    that listens starts ``late_s`` after the one that connects to it (the staged fault: the
+    other's first states go out before the sessions meet, and the first station to have the
+    other's tick-0 states moves on): neither is left without a tick it missed."""
     overrides = ["mission.max_time_s=25"]
     res = load_scenario("case1_big_obstacle", overrides)
     engine = fly(res)
@@ -310,19 +314,19 @@ def test_agents_in_two_station_processes_fly_the_engines_trajectory(tmp_path, la
                     instance=i,
                 )
             )
-        stations = [
-            subprocess.Popen(
+        started = {}
+        for name, zenoh in (("b", ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]),
+                            ("a", ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"])):
+            started[name] = subprocess.Popen(
                 qswarm("gcs", *common, *own_flags[name], "--out", str(tmp_path / name), *zenoh),
                 cwd=REPO,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            for name, zenoh in (
-                ("a", ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]),
-                ("b", ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]),
-            )
-        ]
+            if name == "b":
+                time.sleep(late_s)  # the fault under test: the listener starts late
+        stations = [started["a"], started["b"]]
         try:
             results = [s.communicate(timeout=240) for s in stations]
         finally:
