@@ -154,6 +154,7 @@ class Bus:
         self._entities: list[object] = []  # held so that they stay declared
         for sysid in sorted(self.own):
             key = self._keys[sysid] = state_key(self.swarm, sysid)
+            self._served[sysid] = [None] * HISTORY
             # express: sent at once, not batched; REMOTE: this session's own subscribers get
             # the state from publish_values directly (no hop through Zenoh's callback thread);
             # sim time (lockstep): BLOCK, a put waits for queue space rather than dropping a
@@ -212,10 +213,7 @@ class Bus:
             publisher.put(payload, attachment=attached)
         else:  # (no router or peer: a put reaches nobody) signed only if a query asks for it
             attached = None
-        served = self._served.get(sysid)
-        if served is None:
-            served = self._served[sysid] = [None] * HISTORY
-        served[seq % HISTORY] = (seq, payload, attached)
+        self._served[sysid][seq % HISTORY] = (seq, payload, attached)
         if sysid not in self._subscribers:
             return None
         state = VehicleState.checked(sysid, seq, t_s, x_m, y_m, z_m, vx_mps, vy_mps, vz_mps,
@@ -226,12 +224,12 @@ class Bus:
     def _on_query(self, sysid: int, query: zenoh.Query) -> None:
         """Serve own ``sysid``'s last state, or the one numbered ``seq`` (the query's
         parameter) while it is among the last :data:`HISTORY`; nothing if it is not."""
-        served, last = self._served.get(sysid), self._last_seq.get(sysid)
-        if served is None or last is None:
+        last = self._last_seq.get(sysid)
+        if last is None:
             return
         asked = query.parameters.get("seq")
         seq = last if asked is None or not asked.isdigit() else int(asked)
-        slot = served[seq % HISTORY]
+        slot = self._served[sysid][seq % HISTORY]
         if slot is None or slot[0] != seq:
             return
         _, payload, attached = slot
