@@ -238,6 +238,8 @@ def test_own_states_are_recorded_at_publish_once_and_still_reach_other_sessions(
             other.subscribe([1])
             assert other.wait_for([1], timeout_s=5.0, need="alive")
             wait_until(bus.connected, 5.0)  # (own states go out while a peer is linked)
+            # a put before the other's subscriber is matched reaches nobody
+            wait_until(lambda: bus._publishers[1].matching_status.matching, 5.0)
             for seq in range(20):
                 publish_own(bus, 1, seq)
                 assert bus.wait_seq([1], seq, timeout_s=0.0)[0].seq == seq  # no waiting
